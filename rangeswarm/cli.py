@@ -1,0 +1,130 @@
+"""The ``swarm`` command line: one subcommand per job, one clear message per error."""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+import time
+from collections.abc import Sequence
+from pathlib import Path
+
+from rangeswarm.generate import SCHEDULE_KINDS, ScheduleKindError, random_scenario
+from rangeswarm.policies import PolicyError, resolve
+from rangeswarm.progress import ProgressBar
+from rangeswarm.scenario import BUILTIN, ScenarioError, load, to_toml
+from rangeswarm.trace import format_summary, save_run
+
+USER_ERRORS = (ScenarioError, PolicyError, ScheduleKindError, FileNotFoundError,
+               NotADirectoryError, PermissionError)
+
+
+class CommandError(Exception):
+    """A user-facing failure of a command: printed as one line, exit status 2."""
+
+
+def default_run_dir(name: str, kind: str) -> Path:
+    """runs/<scenario>-<kind>-<UTC timestamp> (unique per second)."""
+    stamp = time.strftime("%Y%m%d-%H%M%S", time.gmtime())
+    return Path("runs") / f"{name}-{kind}-{stamp}"
+
+
+def cmd_simulate(args: argparse.Namespace) -> int:
+    from rangeswarm.sim import simulate
+
+    scenario = load(args.scenario)
+    if args.policy:
+        resolve(args.policy)
+        scenario = scenario.with_policy(args.policy)
+    out = Path(args.out) if args.out else default_run_dir(scenario.name, "sim")
+    trace = simulate(scenario, ProgressBar("simulate", enabled=not args.quiet))
+    save_run(trace, out, {"engine": "simulator"})
+    print(format_summary(trace.summary()))
+    print(f"run directory: {out}")
+    return 0
+
+
+def cmd_scenario_random(args: argparse.Namespace) -> int:
+    resolve(args.policy)
+    scenario = random_scenario(
+        agents=args.agents, seed=args.seed, schedule=args.schedule, policy=args.policy,
+        steps=args.steps, T=args.T, gamma=args.gamma, name=args.name,
+    )
+    text = to_toml(scenario)
+    if args.out in (None, "-"):
+        sys.stdout.write(text)
+    else:
+        Path(args.out).write_text(text)
+        print(f"wrote {args.out}: {scenario.n} agents, schedule {args.schedule}, "
+              f"policy {scenario.policy}, T = {scenario.T:g}")
+    return 0
+
+
+def cmd_scenario_show(args: argparse.Namespace) -> int:
+    sys.stdout.write(to_toml(load(args.scenario)))
+    return 0
+
+
+def positive_int(text: str) -> int:
+    value = int(text)
+    if value < 1:
+        raise argparse.ArgumentTypeError(f"must be >= 1, got {value}")
+    return value
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(
+        prog="swarm",
+        description="rangeswarm: consensus with variable communication ranges, simulated "
+        "and emulated over Zenoh.",
+    )
+    sub = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
+    builtins = ", ".join(sorted(BUILTIN))
+    scenario_help = f"a scenario TOML file or a built-in name ({builtins})"
+
+    p = sub.add_parser("simulate", help="run the vectorized reference simulator",
+                       description="Run SCENARIO in the reference simulator and write its run "
+                       "directory (scenario.toml, trace.npz, summary.json).")
+    p.add_argument("scenario", help=scenario_help)
+    p.add_argument("--out", help="run directory (default runs/<name>-sim-<time>)")
+    p.add_argument("--policy", help="override the scenario's range policy")
+    p.add_argument("--quiet", action="store_true", help="no progress bar")
+    p.set_defaults(func=cmd_simulate)
+
+    p = sub.add_parser("scenario", help="generate or show scenarios",
+                       description="Generate or show scenario files.")
+    ssub = p.add_subparsers(dest="scenario_command", required=True, metavar="ACTION")
+    r = ssub.add_parser("random", help="write a random scenario with a connected initial graph",
+                        description="Write a random valid scenario whose initial graph has a "
+                        "directed spanning tree.")
+    r.add_argument("--agents", type=positive_int, required=True, help="team size N")
+    r.add_argument("--seed", type=int, default=0, help="root seed (default 0)")
+    r.add_argument("--schedule", default="sync",
+                   help=f"send schedule kind: {', '.join(SCHEDULE_KINDS)} (default sync)")
+    r.add_argument("--policy", default="alg1", help="range policy (default alg1)")
+    r.add_argument("--steps", type=positive_int, default=300, help="steps K (default 300)")
+    r.add_argument("--T", type=float, default=None, help="sampling period (default min(0.1, 0.5/N))")
+    r.add_argument("--gamma", type=float, default=1.0, help="control bound (default 1.0)")
+    r.add_argument("--name", default=None, help="scenario name")
+    r.add_argument("--out", default=None, help="output file (default: stdout)")
+    r.set_defaults(func=cmd_scenario_random)
+    s = ssub.add_parser("show", help="print a scenario (e.g. a built-in) as TOML")
+    s.add_argument("scenario", help=scenario_help)
+    s.set_defaults(func=cmd_scenario_show)
+    return parser
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    args = build_parser().parse_args(argv)
+    try:
+        return int(args.func(args))
+    except (*USER_ERRORS, CommandError) as exc:
+        print(f"swarm: error: {exc}", file=sys.stderr)
+        return 2
+    except KeyboardInterrupt:
+        print("swarm: interrupted", file=sys.stderr)
+        return 130
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

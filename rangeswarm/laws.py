@@ -1,0 +1,89 @@
+"""The pure laws of the model (DESIGN §1-2): numpy arrays in, numpy arrays out.
+
+Every function accepts any number of leading batch axes ("...") so that the reference
+simulator (all agents, many scenarios at once) and an agent process (one row) call the very
+same code and get bitwise identical numbers. Positions and ranges are in length units,
+controls in length per unit time. Nothing here imports zenoh, rerun or asyncio.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from numpy.typing import ArrayLike, NDArray
+
+FloatArray = NDArray[np.float64]
+BoolArray = NDArray[np.bool_]
+IntArray = NDArray[np.int64]
+
+
+def norm2(z: FloatArray) -> FloatArray:
+    """Euclidean norm of planar vectors: (..., 2) -> (...)."""
+    return np.hypot(z[..., 0], z[..., 1])
+
+
+def saturate(z: FloatArray, gamma: ArrayLike) -> FloatArray:
+    """The paper's sat_gamma: z where ||z|| <= gamma, else gamma z / ||z||.
+
+    z: (..., 2); gamma: scalar or (...) broadcastable to z's leading axes.
+    """
+    n = norm2(z)
+    g = np.asarray(gamma, dtype=np.float64)
+    scale = np.where(n <= g, 1.0, g / np.where(n > 0.0, n, 1.0))
+    return z * scale[..., None]
+
+
+def consensus_control(
+    position: FloatArray, held: FloatArray, valid: BoolArray, gamma: ArrayLike
+) -> FloatArray:
+    """Bounded consensus control u = -sat_gamma(sum over valid j of (r - h_j)).
+
+    position: (..., 2) own position r; held: (..., N, 2) held neighbour positions h_j
+    (rows of invalid entries are ignored); valid: (..., N) which held values count.
+    The sum runs over j in increasing order. Returns u: (..., 2).
+    """
+    diff = np.where(valid[..., None], position[..., None, :] - held, 0.0)
+    return -saturate(np.sum(diff, axis=-2), gamma)
+
+
+def pairwise_distances(position: FloatArray) -> FloatArray:
+    """All distances ||r_i - r_j||: (..., N, 2) -> (..., N, N), symmetric, zero diagonal."""
+    x = position[..., 0]
+    y = position[..., 1]
+    return np.hypot(x[..., :, None] - x[..., None, :], y[..., :, None] - y[..., None, :])
+
+
+def delivery(distance: FloatArray, ranges: FloatArray, sent: BoolArray) -> BoolArray:
+    """Who hears whom: out[..., i, j] is True when i transmits and j != i lies within d_i.
+
+    distance: (..., N, N) true distances; ranges: (..., N) transmit ranges d_i;
+    sent: (..., N) which agents transmit. The range test is inclusive (<=).
+    """
+    n = distance.shape[-1]
+    heard = (distance <= ranges[..., :, None]) & sent[..., :, None]
+    heard &= ~np.eye(n, dtype=np.bool_)
+    return heard
+
+
+def transmit_energy(
+    ranges: FloatArray, sent: BoolArray, epsilon: ArrayLike, alpha: ArrayLike
+) -> FloatArray:
+    """Energy charged for one step: epsilon * d**alpha per transmission, 0 when silent."""
+    eps = np.asarray(epsilon, dtype=np.float64)
+    alp = np.asarray(alpha, dtype=np.float64)
+    safe = np.where(sent, ranges, 0.0)
+    return np.where(sent, eps * safe**alp, 0.0)
+
+
+def spread(position: FloatArray) -> FloatArray:
+    """Maximal pairwise distance of a team: (..., N, 2) -> (...)."""
+    return np.max(pairwise_distances(position), axis=(-2, -1))
+
+
+def has_spanning_tree(adjacency: BoolArray) -> bool:
+    """Whether the directed graph adjacency[i, j] (i -> j: j hears i) has a directed spanning
+    tree, i.e. some root reaches every agent."""
+    n = adjacency.shape[0]
+    reach = adjacency | np.eye(n, dtype=np.bool_)
+    for _ in range(max(1, int(np.ceil(np.log2(max(n, 2)))))):
+        reach = reach | ((reach.astype(np.int64) @ reach.astype(np.int64)) > 0)
+    return bool(np.any(np.all(reach, axis=1)))

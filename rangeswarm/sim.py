@@ -1,0 +1,121 @@
+"""The vectorized reference simulator: DESIGN §2 step by step, no loop over agents.
+
+``simulate_batch`` advances B independent scenarios of the same team size, step count and
+policy in one pass (a leading batch axis); ``simulate`` is the batch of one. Per step it
+applies, in order: transmissions at the planned ranges, the delivery rule and energy on the
+true positions, the held-message update, the bounded consensus control and the move, and
+each transmitter's plan for its next range from its acks.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable, Sequence
+
+import numpy as np
+
+from rangeswarm.laws import (
+    consensus_control,
+    delivery,
+    pairwise_distances,
+    transmit_energy,
+)
+from rangeswarm.policies import PlanInput, plan_ranges, resolve
+from rangeswarm.scenario import Scenario
+from rangeswarm.schedules import NO_NEXT, schedule_table
+from rangeswarm.trace import Trace
+
+Progress = Callable[[int, int], None]  # (completed steps, total steps)
+
+
+def simulate(scenario: Scenario, progress: Progress | None = None) -> Trace:
+    """Run one scenario; see ``simulate_batch``."""
+    return simulate_batch([scenario], progress)[0]
+
+
+def simulate_batch(scenarios: Sequence[Scenario], progress: Progress | None = None) -> list[Trace]:
+    """Run B scenarios with equal N, steps and policy at once; one Trace per scenario.
+
+    Each returned trace equals what ``simulate`` gives for its scenario alone.
+    """
+    if not scenarios:
+        return []
+    first = scenarios[0]
+    n, steps, policy_name = first.n, first.steps, first.policy
+    for s in scenarios:
+        if (s.n, s.steps, s.policy) != (n, steps, policy_name):
+            raise ValueError("a batch needs equal agents, steps and policy in every scenario")
+    policy = resolve(policy_name)
+    b = len(scenarios)
+
+    def per_scenario(values: list[float]) -> np.ndarray:
+        return np.repeat(np.asarray(values, dtype=np.float64)[:, None], n, axis=1)
+
+    T = per_scenario([s.T for s in scenarios])  # (B, N)
+    gamma = per_scenario([s.gamma for s in scenarios])
+    epsilon = per_scenario([s.energy.epsilon for s in scenarios])
+    alpha = per_scenario([s.energy.alpha for s in scenarios])
+    initial = np.stack([s.initial_ranges() for s in scenarios])  # (B, N)
+    tables = [schedule_table([a.send for a in s.agents], s.seed, steps) for s in scenarios]
+    sent_all = np.stack([t[0] for t in tables], axis=1)  # (K, B, N)
+    next_all = np.stack([t[1] for t in tables], axis=1)  # (K, B, N)
+
+    positions = np.empty((steps + 1, b, n, 2))
+    positions[0] = np.stack([s.positions() for s in scenarios])
+    controls = np.empty((steps, b, n, 2))
+    ranges = np.full((steps, b, n), np.nan)
+    energy = np.zeros((steps, b, n))
+    delivered = np.zeros((steps, b, n, n), dtype=np.bool_)
+    lost = np.zeros((steps, b, n), dtype=np.int64)
+
+    plan = initial.copy()  # range of each agent's next transmission
+    held = np.zeros((b, n, n, 2))  # [receiver j, sender i]: held position of i
+    held_until = np.full((b, n, n), -1, dtype=np.int64)  # valid while step < held_until
+    last_reached = np.zeros((b, n, n), dtype=np.bool_)  # [sender, receiver] at its last send
+
+    for k in range(steps):
+        pos = positions[k]
+        sent, next_k = sent_all[k], next_all[k]
+        dist = pairwise_distances(pos)
+        heard = delivery(dist, plan, sent)  # [sender i, receiver j]
+        delivered[k] = heard
+        energy[k] = transmit_energy(plan, sent, epsilon, alpha)
+        ranges[k] = np.where(sent, plan, np.nan)
+        lost[k] = np.sum(last_reached & ~heard, axis=-1) * sent
+        np.copyto(last_reached, heard, where=sent[..., None])
+
+        received = heard.transpose(0, 2, 1)  # [receiver j, sender i]
+        np.copyto(held, pos[:, None, :, :], where=received[..., None])
+        np.copyto(held_until, np.broadcast_to(next_k[:, None, :], held_until.shape),
+                  where=received)
+        u = consensus_control(pos, held, held_until > k, gamma)
+        controls[k] = u
+        positions[k + 1] = pos + T[..., None] * u
+
+        planners = sent & (next_k != NO_NEXT)
+        if planners.any():
+            plan[planners] = plan_ranges(policy, PlanInput(
+                reached=heard[planners],
+                distance=np.where(heard, dist, 0.0)[planners],
+                control=u[planners],
+                delta=(next_k - k)[planners],
+                range=plan[planners],
+                initial_range=initial[planners],
+                T=T[planners],
+                gamma=gamma[planners],
+            ), policy_name)
+        if progress is not None:
+            progress(k + 1, steps)
+
+    return [
+        Trace(
+            scenario=s,
+            positions=positions[:, i],
+            controls=controls[:, i],
+            sent=sent_all[:, i],
+            ranges=ranges[:, i],
+            energy=energy[:, i],
+            delivered=delivered[:, i],
+            lost=lost[:, i],
+        )
+        for i, s in enumerate(scenarios)
+    ]

@@ -1,0 +1,94 @@
+"""Per-step telemetry: what one completed step looked like, for viewers and recorders.
+
+The channel publishes one ``StepRecord`` per completed lockstep step (msgpack, key
+``swarm/<run>/telemetry``); the simulator yields the same records from a Trace, so that
+live streams and recordings of both engines share one code path. Arrays become float and
+bool lists only in ``to_wire``/``from_wire``.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Iterator
+from dataclasses import dataclass
+from typing import Any
+
+import msgpack
+import numpy as np
+
+from rangeswarm.laws import BoolArray, FloatArray, IntArray
+from rangeswarm.trace import Trace
+
+
+class TelemetryError(ValueError):
+    """A telemetry message that does not decode to a valid StepRecord."""
+
+
+@dataclass(frozen=True)
+class StepRecord:
+    """Step k of a run with N agents.
+
+    positions (N, 2): r[k]; next_positions (N, 2): r[k+1]; controls (N, 2): u[k];
+    sent (N,); ranges (N,) range transmitted with (NaN if silent); energy (N,) charged at k;
+    delivered (N, N) [i, j] j heard i; lost (N,) edges lost by i at k; T: sampling period.
+    """
+
+    k: int
+    T: float
+    positions: FloatArray
+    next_positions: FloatArray
+    controls: FloatArray
+    sent: BoolArray
+    ranges: FloatArray
+    energy: FloatArray
+    delivered: BoolArray
+    lost: IntArray
+
+    @property
+    def n(self) -> int:
+        return int(self.sent.shape[0])
+
+    def to_wire(self) -> bytes:
+        n = self.n
+        return msgpack.packb({
+            "kind": "step", "k": self.k, "T": self.T, "n": n,
+            "positions": self.positions.ravel().tolist(),
+            "next_positions": self.next_positions.ravel().tolist(),
+            "controls": self.controls.ravel().tolist(),
+            "sent": self.sent.tolist(),
+            "ranges": self.ranges.tolist(),
+            "energy": self.energy.tolist(),
+            "delivered": np.packbits(self.delivered.ravel()).tobytes(),
+            "lost": self.lost.tolist(),
+        })
+
+    @staticmethod
+    def from_wire(payload: bytes) -> StepRecord:
+        try:
+            m: dict[str, Any] = msgpack.unpackb(payload)
+            n = int(m["n"])
+            bits = np.unpackbits(np.frombuffer(m["delivered"], dtype=np.uint8))[: n * n]
+            record = StepRecord(
+                k=int(m["k"]), T=float(m["T"]),
+                positions=np.asarray(m["positions"], dtype=np.float64).reshape(n, 2),
+                next_positions=np.asarray(m["next_positions"], dtype=np.float64).reshape(n, 2),
+                controls=np.asarray(m["controls"], dtype=np.float64).reshape(n, 2),
+                sent=np.asarray(m["sent"], dtype=np.bool_).reshape(n),
+                ranges=np.asarray(m["ranges"], dtype=np.float64).reshape(n),
+                energy=np.asarray(m["energy"], dtype=np.float64).reshape(n),
+                delivered=bits.astype(np.bool_).reshape(n, n),
+                lost=np.asarray(m["lost"], dtype=np.int64).reshape(n),
+            )
+        except (ValueError, KeyError, TypeError, msgpack.UnpackException) as exc:
+            raise TelemetryError(f"bad telemetry message: {exc}") from exc
+        return record
+
+
+def records(trace: Trace) -> Iterator[StepRecord]:
+    """The StepRecords of a finished (or partial) trace, in step order."""
+    for k in range(trace.steps):
+        yield StepRecord(
+            k=k, T=trace.scenario.T,
+            positions=trace.positions[k], next_positions=trace.positions[k + 1],
+            controls=trace.controls[k], sent=trace.sent[k], ranges=trace.ranges[k],
+            energy=trace.energy[k], delivered=trace.delivered[k], lost=trace.lost[k],
+        )

@@ -1,0 +1,122 @@
+"""A run's result (DESIGN §5): the trace arrays, its summary, and the run directory on disk."""
+
+from __future__ import annotations
+
+import json
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from rangeswarm.laws import BoolArray, FloatArray, IntArray, spread
+from rangeswarm.scenario import Scenario, load, to_toml
+
+ARRAYS = ("positions", "controls", "sent", "ranges", "energy", "delivered", "lost")
+
+
+@dataclass(frozen=True)
+class Trace:
+    """Everything a run produced, K steps and N agents.
+
+    positions (K+1, N, 2): r[k], k = 0..K. controls (K, N, 2): u[k].
+    sent (K, N): who transmitted at k. ranges (K, N): range transmitted with (NaN if silent).
+    energy (K, N): energy charged at k. delivered (K, N, N): [k, i, j] j received i's step-k
+    transmission. lost (K, N): edges i lost at its step-k transmission.
+    """
+
+    scenario: Scenario
+    positions: FloatArray
+    controls: FloatArray
+    sent: BoolArray
+    ranges: FloatArray
+    energy: FloatArray
+    delivered: BoolArray
+    lost: IntArray
+
+    @property
+    def steps(self) -> int:
+        return int(self.sent.shape[0])
+
+    def arrays(self) -> dict[str, np.ndarray]:
+        return {name: getattr(self, name) for name in ARRAYS}
+
+    def spread(self) -> FloatArray:
+        """Maximal pairwise distance at each recorded step: (K+1,)."""
+        return spread(self.positions)
+
+    def fixed_range_energy(self) -> FloatArray:
+        """Energy per step and agent had every agent kept its initial range (K, N)."""
+        e = self.scenario.energy
+        d0 = self.scenario.initial_ranges()
+        return np.where(self.sent, e.epsilon * d0[None, :] ** e.alpha, 0.0)
+
+    def summary(self) -> dict[str, Any]:
+        return summarize(self.scenario, self.positions, self.energy, self.lost, self.sent,
+                         self.steps)
+
+
+def summarize(
+    scenario: Scenario,
+    positions: FloatArray,
+    energy: FloatArray,
+    lost: IntArray,
+    sent: BoolArray,
+    steps: int,
+) -> dict[str, Any]:
+    """summary.json of a run (possibly partial: ``steps`` completed steps)."""
+    spreads = spread(positions[: steps + 1])
+    hits = np.flatnonzero(spreads <= scenario.tolerance)
+    per_agent = energy[:steps].sum(axis=0)
+    e = scenario.energy
+    baseline = (sent[:steps] * (e.epsilon * scenario.initial_ranges() ** e.alpha)).sum()
+    return {
+        "scenario": scenario.name,
+        "steps": int(steps),
+        "planned_steps": int(scenario.steps),
+        "agents": scenario.n,
+        "policy": scenario.policy,
+        "total_energy": float(per_agent.sum()),
+        "energy_per_agent": [float(x) for x in per_agent],
+        "fixed_range_energy": float(baseline),
+        "transmissions": int(sent[:steps].sum()),
+        "lost_edges": int(lost[:steps].sum()),
+        "final_spread": float(spreads[-1]),
+        "tolerance": scenario.tolerance,
+        "consensus_step": int(hits[0]) if hits.size else None,
+    }
+
+
+def save_run(trace: Trace, out: Path, extra: dict[str, Any] | None = None) -> Path:
+    """Write scenario.toml, trace.npz and summary.json into ``out``; return ``out``."""
+    out.mkdir(parents=True, exist_ok=True)
+    (out / "scenario.toml").write_text(to_toml(trace.scenario))
+    np.savez_compressed(out / "trace.npz", **trace.arrays())
+    summary = trace.summary() | (extra or {})
+    (out / "summary.json").write_text(json.dumps(summary, indent=2) + "\n")
+    return out
+
+
+def load_run(run_dir: Path) -> Trace:
+    """Read a run directory back into a Trace."""
+    scenario = load(run_dir / "scenario.toml")
+    with np.load(run_dir / "trace.npz") as data:
+        arrays = {name: data[name] for name in ARRAYS}
+    return Trace(scenario=scenario, **arrays)
+
+
+def format_summary(summary: dict[str, Any]) -> str:
+    """A short human summary of a run."""
+    cs = summary["consensus_step"]
+    lines = [
+        f"scenario {summary['scenario']}: {summary['agents']} agents, {summary['steps']} steps, "
+        f"policy {summary['policy']}",
+        f"  total energy    {summary['total_energy']:.6g}  "
+        f"(fixed initial ranges: {summary['fixed_range_energy']:.6g})",
+        f"  lost edges      {summary['lost_edges']}",
+        f"  final spread    {summary['final_spread']:.3e}",
+        "  consensus       "
+        + (f"at step {cs} (spread <= {summary['tolerance']:g})" if cs is not None
+           else f"not reached (tolerance {summary['tolerance']:g})"),
+    ]
+    return "\n".join(lines)
