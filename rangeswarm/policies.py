@@ -32,6 +32,9 @@ class PlanInput:
     range: (M,) float, the range it transmitted with at this step.
     initial_range: (M,) float, its initial range d_i[0].
     T, gamma: (M,) float, the scenario's sampling period and control bound.
+    position: (M, 2) float, the agent's own position r_i[k].
+    heard: (M, N) bool, whose step-k transmissions the agent itself received at k.
+    heard_position: (M, N, 2) float, the positions r_j[k] in those messages (0 elsewhere).
     """
 
     reached: BoolArray
@@ -42,6 +45,9 @@ class PlanInput:
     initial_range: FloatArray
     T: FloatArray
     gamma: FloatArray
+    position: FloatArray
+    heard: BoolArray
+    heard_position: FloatArray
 
     @property
     def farthest(self) -> FloatArray:

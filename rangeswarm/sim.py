@@ -102,6 +102,9 @@ def simulate_batch(scenarios: Sequence[Scenario], progress: Progress | None = No
                 initial_range=initial[planners],
                 T=T[planners],
                 gamma=gamma[planners],
+                position=pos[planners],
+                heard=received[planners],
+                heard_position=np.where(received[..., None], pos[:, None, :, :], 0.0)[planners],
             ), policy_name)
         if progress is not None:
             progress(k + 1, steps)

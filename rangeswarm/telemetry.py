@@ -92,3 +92,42 @@ def records(trace: Trace) -> Iterator[StepRecord]:
             controls=trace.controls[k], sent=trace.sent[k], ranges=trace.ranges[k],
             energy=trace.energy[k], delivered=trace.delivered[k], lost=trace.lost[k],
         )
+
+
+@dataclass(frozen=True)
+class StartRecord:
+    """First message of a run: the exact scenario (TOML text) and the run's key."""
+
+    run: str
+    scenario_toml: str
+
+    def to_wire(self) -> bytes:
+        return msgpack.packb({"kind": "start", "run": self.run, "scenario": self.scenario_toml})
+
+
+@dataclass(frozen=True)
+class EndRecord:
+    """Last message of a run: how many steps completed, and why it ended."""
+
+    steps: int
+    reason: str = "completed"
+
+    def to_wire(self) -> bytes:
+        return msgpack.packb({"kind": "end", "steps": self.steps, "reason": self.reason})
+
+
+def decode(payload: bytes) -> StartRecord | StepRecord | EndRecord:
+    """Decode any telemetry message; raises TelemetryError on anything malformed."""
+    try:
+        m = msgpack.unpackb(payload)
+        kind = m.get("kind") if isinstance(m, dict) else None
+    except (ValueError, msgpack.UnpackException) as exc:
+        raise TelemetryError(f"bad telemetry message: {exc}") from exc
+    match kind:
+        case "step":
+            return StepRecord.from_wire(payload)
+        case "start" if isinstance(m.get("run"), str) and isinstance(m.get("scenario"), str):
+            return StartRecord(m["run"], m["scenario"])
+        case "end" if isinstance(m.get("steps"), int) and isinstance(m.get("reason"), str):
+            return EndRecord(m["steps"], m["reason"])
+    raise TelemetryError(f"bad telemetry message of kind {kind!r}")
