@@ -1,0 +1,1 @@
+"""Agent processes of the emulator: ``python -m agents`` (see agents.__main__)."""

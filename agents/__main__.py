@@ -1,0 +1,114 @@
+"""One agent process: ``python -m agents --connect EP --run RUN --agent I --scenario FILE``.
+
+A thin shell around ``AgentState``: a Zenoh client session, and under one asyncio
+TaskGroup the step loop (delivery in, law, report out) and a watch on the channel's
+liveliness (the agent leaves when the channel goes). SIGINT/SIGTERM end it cleanly; the
+session is always closed. Malformed or out-of-step deliveries are counted, logged on
+stderr and ignored.
+"""
+
+from __future__ import annotations
+
+import argparse
+import asyncio
+import logging
+import signal
+import sys
+from collections.abc import Sequence
+
+import zenoh
+
+from agents.state import AgentState, ProtocolError
+from channel.bridge import Inbox, Liveliness, client_config, key, publisher
+from rangeswarm.scenario import load
+from rangeswarm.wire import Delivery, decode_delivery
+
+log = logging.getLogger("agents")
+
+
+class ChannelGone(Exception):
+    """The channel's liveliness token disappeared: the run is over for this agent."""
+
+
+async def step_loop(state: AgentState, inbox: Inbox[Delivery], pub: zenoh.Publisher) -> int:
+    """Publish the round-0 report, then one report per delivery; return rejected count."""
+    ignored = 0
+    pub.put(state.report().to_wire())
+    while not state.done:
+        d = await inbox.get()
+        try:
+            report = state.on_delivery(d)
+        except ProtocolError as exc:
+            ignored += 1
+            log.warning("agent %d: ignored delivery: %s", state.agent, exc)
+            continue
+        pub.put(report.to_wire())
+    return ignored
+
+
+async def watch_channel(alive: Liveliness, channel_key: str) -> None:
+    while channel_key not in alive.gone:
+        await alive.wait_change()
+    raise ChannelGone
+
+
+async def run_agent(connect: str, run: str, agent: int, scenario_path: str) -> int:
+    state = AgentState(load(scenario_path), agent)
+    loop = asyncio.get_running_loop()
+    inbox: Inbox[Delivery] = Inbox(loop, lambda b: decode_delivery(b, state.n), 64,
+                                   f"agent {agent}")
+    alive = Liveliness(loop)
+    channel_key = key(run, "alive", "channel")
+    with zenoh.open(client_config(connect)) as session:
+        # keep every declaration referenced: a dropped token or subscriber is undeclared
+        declared = (
+            session.liveliness().declare_subscriber(channel_key, alive.callback, history=True),
+            session.declare_subscriber(key(run, "deliver", agent), inbox.callback),
+        )
+        pub = publisher(session, key(run, "report", agent))
+        token = session.liveliness().declare_token(key(run, "ready", "agent", agent))
+        gone = False
+        try:
+            async with asyncio.TaskGroup() as tg:
+                watcher = tg.create_task(watch_channel(alive, channel_key))
+                steps = tg.create_task(step_loop(state, inbox, pub))
+                await steps
+                watcher.cancel()
+        except* ChannelGone:
+            gone = True
+        if gone:
+            log.warning("agent %d: channel gone at step %d", agent, state.k)
+            return 3
+        bad = inbox.rejected + steps.result()
+        if bad:
+            log.warning("agent %d: %d malformed or out-of-step deliveries ignored", agent, bad)
+        del declared, token
+    return 0
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    p = argparse.ArgumentParser(prog="python -m agents", description=__doc__)
+    p.add_argument("--connect", required=True, help="router endpoint, tcp/127.0.0.1:PORT")
+    p.add_argument("--run", required=True, help="run key")
+    p.add_argument("--agent", type=int, required=True, help="agent id (0-based)")
+    p.add_argument("--scenario", required=True, help="the run's scenario.toml")
+    args = p.parse_args(argv)
+    logging.basicConfig(level=logging.WARNING, stream=sys.stderr,
+                        format="%(name)s: %(message)s")
+
+    async def guarded() -> int:
+        task = asyncio.current_task()
+        assert task is not None
+        loop = asyncio.get_running_loop()
+        for sig in (signal.SIGINT, signal.SIGTERM):
+            loop.add_signal_handler(sig, task.cancel)
+        try:
+            return await run_agent(args.connect, args.run, args.agent, args.scenario)
+        except asyncio.CancelledError:
+            return 143
+
+    return asyncio.run(guarded())
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

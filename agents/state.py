@@ -1,0 +1,95 @@
+"""What one agent knows and does, without any networking (DESIGN §2, one row).
+
+``AgentState`` holds only the agent's own position, its schedule, its held messages and
+its planned range. ``on_delivery`` is one lockstep step seen from the agent: store the
+received messages, compute u_i[k] with the same law as the simulator (one row), move,
+plan the next range from the ack with a one-row PlanInput filled exactly like
+``rangeswarm.sim`` fills it, and return the report that opens round k+1.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from rangeswarm.laws import consensus_control
+from rangeswarm.policies import PlanInput, plan_ranges, resolve
+from rangeswarm.scenario import Scenario
+from rangeswarm.schedules import NO_NEXT, next_after, send_steps
+from rangeswarm.wire import Delivery, Report
+
+
+class ProtocolError(ValueError):
+    """A well-formed message that does not fit the agent's state (wrong step, own id...)."""
+
+
+class AgentState:
+    def __init__(self, scenario: Scenario, agent: int) -> None:
+        spec = scenario.agents[agent]
+        self.agent, self.n, self.steps = agent, scenario.n, scenario.steps
+        self.T, self.gamma = scenario.T, scenario.gamma
+        self.policy_name = scenario.policy
+        self.policy = resolve(scenario.policy)
+        self.initial_range = spec.range
+        self.next_of = next_after(send_steps(spec.send, scenario.seed, agent, scenario.steps))
+        self.k = 0
+        self.position = np.array(spec.position, dtype=np.float64)
+        self.control: np.ndarray | None = None  # u_i[k-1]
+        self.plan = spec.range  # range of the next transmission
+        self.held = np.zeros((self.n, 2))  # held position of each sender
+        self.held_until = np.full(self.n, -1, dtype=np.int64)  # valid while step < this
+
+    @property
+    def done(self) -> bool:
+        return self.k >= self.steps
+
+    def sends(self, k: int) -> bool:
+        return k < self.steps and k in self.next_of
+
+    def report(self) -> Report:
+        """The report opening round k: r_i[k], u_i[k-1], and the step-k transmission."""
+        if self.sends(self.k):
+            return Report(self.agent, self.k, self.position, self.control, self.plan,
+                          self.next_of[self.k])
+        return Report(self.agent, self.k, self.position, self.control)
+
+    def on_delivery(self, d: Delivery) -> Report:
+        """Step k: received messages and ack in; the report of round k+1 out."""
+        k = self.k
+        if self.done or d.k != k:
+            raise ProtocolError(f"delivery for step {d.k}, agent is at step {k}")
+        sent = self.sends(k)
+        if np.any(d.senders == self.agent) or (d.acked is not None and not sent):
+            raise ProtocolError(f"step {k}: delivery inconsistent with own state")
+        if sent and d.acked is None:
+            raise ProtocolError(f"step {k}: transmitted but the delivery has no ack")
+        self.held[d.senders] = d.positions
+        self.held_until[d.senders] = d.next_k
+        pos = self.position[None, :]
+        u = consensus_control(pos, self.held[None], self.held_until[None] > k,
+                              np.array([self.gamma]))
+        next_k = self.next_of[k] if sent else NO_NEXT
+        if sent and next_k != NO_NEXT:
+            self.plan = float(self._plan(d, u, next_k - k)[0])
+        self.control = u[0]
+        self.position = self.position + self.T * u[0]
+        self.k = k + 1
+        return self.report()
+
+    def _plan(self, d: Delivery, u: np.ndarray, delta: int) -> np.ndarray:
+        assert d.acked is not None and d.distance is not None
+        reached = np.zeros((1, self.n), dtype=np.bool_)
+        reached[0, d.acked] = True
+        distance = np.zeros((1, self.n))
+        distance[0, d.acked] = d.distance
+        heard = np.zeros((1, self.n), dtype=np.bool_)
+        heard[0, d.senders] = True
+        heard_position = np.zeros((1, self.n, 2))
+        heard_position[0, d.senders] = d.positions
+        plan = PlanInput(
+            reached=reached, distance=distance, control=u,
+            delta=np.array([delta], dtype=np.int64),
+            range=np.array([self.plan]), initial_range=np.array([self.initial_range]),
+            T=np.array([self.T]), gamma=np.array([self.gamma]),
+            position=self.position[None, :], heard=heard, heard_position=heard_position,
+        )
+        return plan_ranges(self.policy, plan, self.policy_name)

@@ -1,0 +1,28 @@
+"""The channel process: Zenoh router, lockstep clock, delivery rule, energy ledger, trace.
+
+``emulate(scenario, out)`` runs a whole emulation (see ``channel.emulator``); ``recover`` and
+``finish`` rebuild a run directory from its step log. Imports are lazy so that agent
+processes, which use ``channel.bridge``, do not load the channel's own modules.
+"""
+
+from __future__ import annotations
+
+from typing import TYPE_CHECKING, Any
+
+if TYPE_CHECKING:
+    from channel.emulator import EmulationError, Interrupted, Timeouts, emulate
+    from channel.steplog import finish, recover
+
+__all__ = ["EmulationError", "Interrupted", "Timeouts", "emulate", "finish", "recover"]
+
+
+def __getattr__(name: str) -> Any:
+    if name in {"EmulationError", "Interrupted", "Timeouts", "emulate"}:
+        from channel import emulator
+
+        return getattr(emulator, name)
+    if name in {"finish", "recover"}:
+        from channel import steplog
+
+        return getattr(steplog, name)
+    raise AttributeError(f"module 'channel' has no attribute {name!r}")

@@ -1,0 +1,127 @@
+"""Zenoh plumbing shared by the channel and the agents: key space, configs, and the one
+bridge from Zenoh's callback threads into asyncio.
+
+Key space of run ``<run>`` (DESIGN §6), one round trip per step:
+
+- ``swarm/<run>/report/<i>``   agent i -> channel (Report)
+- ``swarm/<run>/deliver/<i>``  channel -> agent i (Delivery)
+- ``swarm/<run>/telemetry``    channel -> observers (rangeswarm.telemetry records)
+- ``swarm/<run>/ready/agent/<i>``, ``swarm/<run>/ready/viz``  liveliness: subscribed, ready
+- ``swarm/<run>/alive/channel``  liveliness of the channel; agents leave when it goes
+"""
+
+from __future__ import annotations
+
+import asyncio
+import json
+import logging
+from collections.abc import Callable
+from typing import Generic, TypeVar
+
+import zenoh
+
+T = TypeVar("T")
+log = logging.getLogger(__name__)
+
+
+def key(run: str, *parts: str | int) -> str:
+    return "/".join(["swarm", run, *(str(p) for p in parts)])
+
+
+def router_config(port: int) -> zenoh.Config:
+    """The channel's session: a router on loopback, no multicast scouting."""
+    cfg = zenoh.Config()
+    cfg.insert_json5("mode", json.dumps("router"))
+    cfg.insert_json5("listen/endpoints", json.dumps([f"tcp/127.0.0.1:{port}"]))
+    cfg.insert_json5("scouting/multicast/enabled", "false")
+    return cfg
+
+
+def client_config(connect: str, timeout_ms: int = 10_000) -> zenoh.Config:
+    """A client session that waits (retrying) up to ``timeout_ms`` for a late router."""
+    cfg = zenoh.Config()
+    cfg.insert_json5("mode", json.dumps("client"))
+    cfg.insert_json5("connect/endpoints", json.dumps([connect]))
+    cfg.insert_json5("connect/timeout_ms", str(timeout_ms))
+    cfg.insert_json5("connect/exit_on_failure", "true")
+    cfg.insert_json5("connect/retry", json.dumps({"period_init_ms": 50, "period_max_ms": 500}))
+    cfg.insert_json5("scouting/multicast/enabled", "false")
+    return cfg
+
+
+def publisher(session: zenoh.Session, key_expr: str) -> zenoh.Publisher:
+    """A publisher for what must not be lost: congestion control BLOCK, express."""
+    return session.declare_publisher(
+        key_expr, congestion_control=zenoh.CongestionControl.BLOCK, express=True
+    )
+
+
+class Inbox(Generic[T]):
+    """Zenoh samples -> a bounded asyncio queue of decoded, validated items.
+
+    ``callback`` runs on a Zenoh thread: it decodes the payload there (``decode`` raises
+    ValueError on anything malformed: counted in ``rejected`` and logged, never raised)
+    and hands the item to the event loop. When the queue is full the item is dropped and
+    counted in ``dropped`` (the lockstep protocol keeps at most a few items in flight).
+    """
+
+    def __init__(self, loop: asyncio.AbstractEventLoop, decode: Callable[[bytes], T],
+                 maxsize: int, what: str) -> None:
+        self.loop = loop
+        self.decode = decode
+        self.queue: asyncio.Queue[T] = asyncio.Queue(maxsize)
+        self.what = what
+        self.rejected = 0
+        self.dropped = 0
+
+    def callback(self, sample: zenoh.Sample) -> None:
+        try:
+            item = self.decode(sample.payload.to_bytes())
+        except ValueError as exc:
+            self.rejected += 1
+            log.warning("%s: rejected malformed message on %s: %s", self.what,
+                        sample.key_expr, exc)
+            return
+        try:
+            self.loop.call_soon_threadsafe(self._put, item)
+        except RuntimeError:  # the loop is closed: the process is shutting down
+            pass
+
+    def _put(self, item: T) -> None:
+        try:
+            self.queue.put_nowait(item)
+        except asyncio.QueueFull:
+            self.dropped += 1
+            log.error("%s: queue full, dropped a message", self.what)
+
+    async def get(self) -> T:
+        return await self.queue.get()
+
+
+class Liveliness:
+    """Liveliness tokens under a key expression -> the set of live keys and a change event."""
+
+    def __init__(self, loop: asyncio.AbstractEventLoop) -> None:
+        self.loop = loop
+        self.alive: set[str] = set()
+        self.gone: set[str] = set()
+        self.changed = asyncio.Event()
+
+    def callback(self, sample: zenoh.Sample) -> None:
+        name, put = str(sample.key_expr), sample.kind == zenoh.SampleKind.PUT
+        try:
+            self.loop.call_soon_threadsafe(self._update, name, put)
+        except RuntimeError:
+            pass
+
+    def _update(self, name: str, put: bool) -> None:
+        if put:
+            self.alive.add(name)
+        else:
+            self.alive.discard(name)
+            self.gone.add(name)
+        self.changed.set()
+
+    async def wait_change(self) -> None:
+        await self.changed.wait()
+        self.changed.clear()

@@ -1,0 +1,186 @@
+"""``emulate``: one run of the Zenoh emulator, from a Scenario to a run directory.
+
+This process is the channel: it hosts the router (a Python Zenoh session in router mode on
+tcp/127.0.0.1:PORT, a free port per run), spawns the N agent processes (and an optional
+observer, ``python -m viz --connect ... --run ...``), waits for their ready tokens, runs
+the lockstep clock and writes the run directory as it goes. Whatever happens (completion,
+SIGINT/SIGTERM, a dead agent), every child is stopped and the completed steps end up in
+trace.npz and summary.json.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import contextlib
+import logging
+import signal
+import socket
+import sys
+import uuid
+from collections.abc import Iterator, Sequence
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import zenoh
+
+from channel.bridge import router_config
+from channel.procs import Children, ChildFailed
+from channel.shell import ChannelShell, StartTimeout
+from channel.steplog import StepLog, finish
+from channel.world import World
+from rangeswarm.progress import ProgressBar
+from rangeswarm.scenario import Scenario
+from rangeswarm.trace import Trace
+
+log = logging.getLogger("channel")
+VIZ = (sys.executable, "-m", "viz")
+
+
+class EmulationError(RuntimeError):
+    """A run that could not complete (a child failed, a start timed out); ``trace`` holds
+    the completed steps, also written to the run directory."""
+
+    def __init__(self, message: str, trace: Trace | None = None) -> None:
+        super().__init__(message)
+        self.trace = trace
+
+
+class Interrupted(KeyboardInterrupt):
+    """SIGINT or SIGTERM stopped the run; ``trace`` holds the completed steps."""
+
+    def __init__(self, signum: int, trace: Trace | None = None) -> None:
+        super().__init__(f"interrupted by {signal.Signals(signum).name}")
+        self.signum = signum
+        self.trace = trace
+
+
+@dataclass(frozen=True)
+class Timeouts:
+    """Seconds to wait for: ready tokens, agents leaving after the run, the observer."""
+
+    ready: float = 60.0
+    agents_exit: float = 5.0
+    observer_exit: float = 30.0
+
+
+def free_port() -> int:
+    with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as s:
+        s.bind(("127.0.0.1", 0))
+        return int(s.getsockname()[1])
+
+
+def emulate(
+    scenario: Scenario,
+    out: Path,
+    quiet: bool = True,
+    *,
+    observer: Sequence[str] | None = None,
+    observer_cmd: Sequence[str] = VIZ,
+    port: int | None = None,
+    run: str | None = None,
+    timeouts: Timeouts = Timeouts(),
+) -> Trace:
+    """Run ``scenario`` on real processes; write ``out`` and return its Trace.
+
+    observer: extra arguments of an observer to start before the clock (None: no
+    observer); it is run as ``observer_cmd --connect EP --run RUN *observer`` and must
+    declare the liveliness token ``swarm/<run>/ready/viz``. Raises Interrupted on
+    SIGINT/SIGTERM (when called from the main thread) and EmulationError when a child
+    fails; the run directory holds the completed steps in both cases.
+    """
+    job = _Run(scenario, Path(out), quiet, observer, observer_cmd, port, run, timeouts)
+    trace = asyncio.run(job.main())
+    if job.signum is not None:
+        raise Interrupted(job.signum, trace)
+    if job.error is not None:
+        raise EmulationError(str(job.error), trace) from job.error
+    return trace
+
+
+class _Run:
+    def __init__(self, scenario: Scenario, out: Path, quiet: bool,
+                 observer: Sequence[str] | None, observer_cmd: Sequence[str],
+                 port: int | None, run: str | None, timeouts: Timeouts) -> None:
+        self.scenario, self.out, self.quiet = scenario, out, quiet
+        self.observer, self.observer_cmd = observer, observer_cmd
+        self.port = port or free_port()
+        self.run = run or "r" + uuid.uuid4().hex[:12]
+        self.timeouts = timeouts
+        self.signum: int | None = None
+        self.error: Exception | None = None
+        self.reason = "completed"
+
+    def _on_signal(self, signum: int, task: asyncio.Task[Any]) -> None:
+        if self.signum is None:
+            self.signum = signum
+            task.cancel()
+
+    @contextlib.contextmanager
+    def _signals(self) -> Iterator[None]:
+        loop, task = asyncio.get_running_loop(), asyncio.current_task()
+        assert task is not None
+        installed = []
+        for sig in (signal.SIGINT, signal.SIGTERM):
+            try:
+                loop.add_signal_handler(sig, self._on_signal, sig, task)
+                installed.append(sig)
+            except (ValueError, RuntimeError):  # not the main thread
+                pass
+        try:
+            yield
+        finally:
+            for sig in installed:
+                loop.remove_signal_handler(sig)
+
+    async def main(self) -> Trace:
+        steplog = StepLog(self.out, self.scenario)
+        children = Children(self.out / "logs")
+        shell: ChannelShell | None = None
+        try:
+            with self._signals(), zenoh.open(router_config(self.port)) as session:
+                shell = ChannelShell(session, self.run, self.scenario.n,
+                                     asyncio.get_running_loop())
+                try:
+                    await self._drive(shell, steplog, children)
+                except* (ChildFailed, StartTimeout) as group:
+                    self.error = group.exceptions[0]
+                    self.reason = "failed"
+                finally:
+                    self._wind_down(shell, children)
+        except asyncio.CancelledError:
+            if self.signum is None:
+                raise
+            self.reason = "interrupted"
+        finally:
+            children.stop()
+            steplog.close()
+            extra = {"engine": "emulator", "run": self.run, "reason": self.reason,
+                     "malformed_reports": shell.malformed if shell else 0}
+            trace = finish(self.out, extra)
+        return trace
+
+    async def _drive(self, shell: ChannelShell, steplog: StepLog, children: Children) -> None:
+        connect = f"tcp/127.0.0.1:{self.port}"
+        children.start_agents(self.scenario.n, connect, self.run, self.out / "scenario.toml")
+        if self.observer is not None:
+            children.start_observer(self.observer_cmd, connect, self.run, self.observer)
+        bar = ProgressBar("emulate", enabled=not self.quiet)
+        async with asyncio.TaskGroup() as tg:
+            watch = tg.create_task(children.watch(lambda i: bool(shell.finished[i])))
+            await shell.wait_ready(self.observer is not None, self.timeouts.ready)
+            await shell.run_clock(World(self.scenario), steplog, bar)
+            watch.cancel()
+
+    def _wind_down(self, shell: ChannelShell, children: Children) -> None:
+        """After the clock: let agents leave, end the telemetry, wait for the observer."""
+        if self.reason == "completed" and self.signum is None:
+            children.wait_agents(self.timeouts.agents_exit)
+        reason = "interrupted" if self.signum is not None else self.reason
+        with contextlib.suppress(zenoh.ZError):
+            shell.publish_end(reason)
+        if reason == "completed" and not children.wait_observer(self.timeouts.observer_exit):
+            log.warning("channel: observer still running %g s after the end; stopping it",
+                        self.timeouts.observer_exit)
+        children.stop()
+        shell.close()

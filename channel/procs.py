@@ -1,0 +1,140 @@
+"""The emulator's child processes: N agents and an optional observer.
+
+Children are started with ``subprocess`` (fork + exec, nothing of this interpreter runs in
+the child, so the Zenoh session of the channel is never forked) in a new session, so that
+a terminal's Ctrl-C reaches only the launcher, which then stops them in order. Each
+child's stderr goes to ``<run>/logs/<name>.log``; a failure reports the exit code and the
+last lines of that log.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import os
+import signal
+import subprocess
+import sys
+import time
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass
+from pathlib import Path
+
+POLL = 0.05  # seconds between liveness checks of the children (off the step path)
+
+
+class ChildFailed(RuntimeError):
+    """A child process that failed to start or died before its work was done."""
+
+
+@dataclass
+class Child:
+    name: str
+    proc: subprocess.Popen[bytes]
+    log_path: Path
+    exited_at: float | None = None
+
+    def tail(self, lines: int = 8) -> str:
+        try:
+            text = self.log_path.read_text(errors="replace").strip().splitlines()
+        except OSError:
+            return "(no stderr log)"
+        return "\n".join("    " + line for line in text[-lines:]) or "    (stderr empty)"
+
+    def failure(self, why: str) -> ChildFailed:
+        return ChildFailed(f"{self.name} (pid {self.proc.pid}) {why}; last stderr lines:\n"
+                           f"{self.tail()}")
+
+
+class Children:
+    """Starts, watches and stops the run's child processes."""
+
+    def __init__(self, log_dir: Path) -> None:
+        self.log_dir = log_dir
+        self.agents: list[Child] = []
+        self.observer: Child | None = None
+        log_dir.mkdir(parents=True, exist_ok=True)
+
+    def _spawn(self, name: str, args: Sequence[str]) -> Child:
+        log_path = self.log_dir / f"{name.replace(' ', '-')}.log"
+        with open(log_path, "wb") as err:
+            proc = subprocess.Popen(list(args), stdin=subprocess.DEVNULL,
+                                    stdout=subprocess.DEVNULL, stderr=err,
+                                    start_new_session=True, env=os.environ.copy())
+        return Child(name, proc, log_path)
+
+    def start_agents(self, n: int, connect: str, run: str, scenario_path: Path) -> None:
+        for i in range(n):
+            self.agents.append(self._spawn(f"agent {i}", [
+                sys.executable, "-m", "agents", "--connect", connect, "--run", run,
+                "--agent", str(i), "--scenario", str(scenario_path),
+            ]))
+
+    def start_observer(self, cmd: Sequence[str], connect: str, run: str,
+                       extra: Sequence[str]) -> None:
+        self.observer = self._spawn("observer", [*cmd, "--connect", connect, "--run", run,
+                                                 *extra])
+
+    async def watch(self, finished: Callable[[int], bool], grace: float = 2.0) -> None:
+        """Raise ChildFailed as soon as an agent dies before its final report.
+
+        An agent that exits 0 believes it is done; its final report may still be in flight,
+        so it fails only if that report has not arrived ``grace`` seconds later.
+        """
+        while True:
+            now = time.monotonic()
+            for i, child in enumerate(self.agents):
+                rc = child.proc.poll()
+                if rc is None or finished(i):
+                    continue
+                if rc != 0:
+                    raise child.failure(f"exited with code {rc}")
+                child.exited_at = child.exited_at or now
+                if now - child.exited_at > grace:
+                    raise child.failure("exited (code 0) before its final report")
+            if self.observer is not None and self.observer.exited_at is None:
+                rc = self.observer.proc.poll()
+                if rc is not None:
+                    self.observer.exited_at = now
+                    if rc != 0:
+                        raise self.observer.failure(f"exited with code {rc}")
+            await asyncio.sleep(POLL)
+
+    def wait_agents(self, timeout: float) -> None:
+        """Give agents ``timeout`` seconds to leave by themselves (after a complete run)."""
+        deadline = time.monotonic() + timeout
+        for child in self.agents:
+            try:
+                child.proc.wait(max(0.0, deadline - time.monotonic()))
+            except subprocess.TimeoutExpired:
+                return
+
+    def wait_observer(self, timeout: float) -> bool:
+        if self.observer is None:
+            return True
+        try:
+            self.observer.proc.wait(timeout)
+        except subprocess.TimeoutExpired:
+            return False
+        return True
+
+    def stop(self, term_timeout: float = 1.0) -> None:
+        """SIGTERM every child still running, SIGKILL what is left after ``term_timeout``."""
+        children = [*self.agents, *([self.observer] if self.observer else [])]
+        running = [c for c in children if c.proc.poll() is None]
+        for c in running:
+            _signal(c.proc, signal.SIGTERM)
+        deadline = time.monotonic() + term_timeout
+        for c in running:
+            try:
+                c.proc.wait(max(0.0, deadline - time.monotonic()))
+            except subprocess.TimeoutExpired:
+                _signal(c.proc, signal.SIGKILL)
+        for c in running:
+            c.proc.wait()
+
+
+def _signal(proc: subprocess.Popen[bytes], sig: int) -> None:
+    try:
+        proc.send_signal(sig)
+    except ProcessLookupError:
+        pass

@@ -1,0 +1,106 @@
+"""The channel's model of the world (DESIGN §2): true positions, who hears whom, energy.
+
+``World`` is pure state and numpy, no zenoh: the shell feeds it one round of agent
+reports at a time. Per step it applies the shared laws to the whole team at once
+(``pairwise_distances``, ``delivery``, ``transmit_energy``), keeps the energy ledger and
+the lost-edge bookkeeping, and integrates the true positions r[k+1] = r[k] + T u[k].
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from rangeswarm.laws import (
+    BoolArray,
+    FloatArray,
+    IntArray,
+    delivery,
+    pairwise_distances,
+    transmit_energy,
+)
+from rangeswarm.scenario import Scenario
+from rangeswarm.wire import Delivery
+
+
+@dataclass(frozen=True)
+class Transmissions:
+    """What happened on the air at step k, for every agent at once."""
+
+    k: int
+    positions: FloatArray  # (N, 2) r[k]
+    sent: BoolArray  # (N,)
+    ranges: FloatArray  # (N,) range transmitted with, NaN where silent
+    next_k: IntArray  # (N,) next transmission step of each sender
+    distance: FloatArray  # (N, N) true distances at k
+    heard: BoolArray  # (N, N) [i, j]: j received i's step-k transmission
+    energy: FloatArray  # (N,) charged at k
+    lost: IntArray  # (N,) edges i lost at its step-k transmission
+
+    def delivery_for(self, j: int) -> Delivery:
+        """Agent j's delivery message: the messages it received, and its ack if it sent."""
+        senders = np.flatnonzero(self.heard[:, j])
+        acked = distance = None
+        if self.sent[j]:
+            acked = np.flatnonzero(self.heard[j])
+            distance = self.distance[j, acked]
+        return Delivery(self.k, senders, self.positions[senders], self.next_k[senders],
+                        acked, distance)
+
+
+@dataclass(frozen=True)
+class StepRow:
+    """One completed step k: everything the trace records about it."""
+
+    air: Transmissions
+    controls: FloatArray  # (N, 2) u[k]
+    next_positions: FloatArray  # (N, 2) r[k+1]
+
+
+class World:
+    """The ground truth of one run: positions, the delivery rule and the energy ledger."""
+
+    def __init__(self, scenario: Scenario) -> None:
+        self.scenario = scenario
+        self.n = scenario.n
+        self.k = 0
+        self.positions = scenario.positions()
+        # per-agent parameter arrays, as the simulator passes them (bitwise equal energy)
+        self._epsilon = np.full(self.n, scenario.energy.epsilon)
+        self._alpha = np.full(self.n, scenario.energy.alpha)
+        self.energy_total = np.zeros(self.n)  # the ledger: energy charged so far, per agent
+        self._last_reached = np.zeros((self.n, self.n), dtype=np.bool_)
+        self._air: Transmissions | None = None
+
+    def transmit(self, sent: BoolArray, ranges: FloatArray, next_k: IntArray) -> Transmissions:
+        """Step k on the air: deliver every transmission on the true positions r[k].
+
+        sent (N,), ranges (N,) the planned ranges (ignored where silent), next_k (N,).
+        """
+        if self._air is not None:
+            raise RuntimeError(f"step {self.k}: transmit called twice")
+        rng = np.where(sent, ranges, 0.0)
+        dist = pairwise_distances(self.positions)
+        heard = delivery(dist, rng, sent)
+        energy = transmit_energy(rng, sent, self._epsilon, self._alpha)
+        lost = (np.sum(self._last_reached & ~heard, axis=-1) * sent).astype(np.int64)
+        np.copyto(self._last_reached, heard, where=sent[:, None])
+        self.energy_total += energy
+        self._air = Transmissions(
+            k=self.k, positions=self.positions.copy(), sent=sent.copy(),
+            ranges=np.where(sent, ranges, np.nan), next_k=next_k.copy(),
+            distance=dist, heard=heard, energy=energy, lost=lost,
+        )
+        return self._air
+
+    def advance(self, controls: FloatArray) -> StepRow:
+        """Close step k with every agent's control u[k]: move to r[k+1] and return the row."""
+        if self._air is None:
+            raise RuntimeError(f"step {self.k}: advance before transmit")
+        nxt = self.positions + self.scenario.T * controls
+        row = StepRow(self._air, controls.copy(), nxt)
+        self.positions = nxt
+        self.k += 1
+        self._air = None
+        return row

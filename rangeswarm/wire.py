@@ -1,0 +1,212 @@
+"""The emulator's wire schema: every message between agents and the channel (msgpack).
+
+One round trip per lockstep step (DESIGN §2, §6):
+
+- ``Report`` (agent i -> channel, key ``swarm/<run>/report/<i>``) opens round k: the agent's
+  position r_i[k], its control u_i[k-1] of the previous step (none at k = 0) and, if it
+  transmits at k, the planned range d_i and its next transmission step ``next_k``. Round K
+  (after the last step) carries only r_i[K] and u_i[K-1].
+- ``Delivery`` (channel -> agent j, key ``swarm/<run>/deliver/<j>``) closes round k: the
+  step-k messages j received (sender ids, their positions r_i[k] and ``next_k``) and, if j
+  transmitted, its acknowledgement (receivers and their distances at k).
+
+Arrays travel as little-endian binary fields; they become numpy arrays only here.
+``decode`` validates a payload completely (types, shapes, ids, finiteness) and raises
+``WireError`` naming the field; receivers count and log the error and go on.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from typing import Any
+
+import msgpack
+import numpy as np
+
+from rangeswarm.laws import FloatArray, IntArray
+from rangeswarm.schedules import NO_NEXT
+
+
+class WireError(ValueError):
+    """A payload that is not a valid message of the expected kind."""
+
+
+def _int(m: dict[str, Any], key: str, low: int = 0, high: int | None = None) -> int:
+    v = m.get(key)
+    if isinstance(v, bool) or not isinstance(v, int):
+        raise WireError(f"{key}: must be an integer, got {type(v).__name__}")
+    if v < low or (high is not None and v >= high):
+        raise WireError(f"{key}: out of range: {v}")
+    return v
+
+
+def _float(v: Any, key: str) -> float:
+    if isinstance(v, bool) or not isinstance(v, int | float):
+        raise WireError(f"{key}: must be a number, got {type(v).__name__}")
+    x = float(v)
+    if not math.isfinite(x):
+        raise WireError(f"{key}: must be finite, got {x!r}")
+    return x
+
+
+def _vec(v: Any, key: str) -> FloatArray:
+    if not isinstance(v, list) or len(v) != 2:
+        raise WireError(f"{key}: must be [x, y]")
+    return np.array([_float(v[0], f"{key}[0]"), _float(v[1], f"{key}[1]")])
+
+
+def _array(m: dict[str, Any], key: str, dtype: str, width: int = 1) -> np.ndarray:
+    v = m.get(key)
+    if not isinstance(v, bytes):
+        raise WireError(f"{key}: must be binary, got {type(v).__name__}")
+    item = np.dtype(dtype).itemsize * width
+    if len(v) % item:
+        raise WireError(f"{key}: length {len(v)} is not a multiple of {item}")
+    a = np.frombuffer(v, dtype=dtype)
+    return a.reshape(-1, width) if width > 1 else a
+
+
+def _ids(m: dict[str, Any], key: str, n: int | None) -> IntArray:
+    ids = _array(m, key, "<i4").astype(np.int64)
+    if ids.size and (ids.min() < 0 or (n is not None and ids.max() >= n)):
+        raise WireError(f"{key}: agent id out of range")
+    if np.unique(ids).size != ids.size:
+        raise WireError(f"{key}: repeated agent id")
+    return ids
+
+
+@dataclass(frozen=True)
+class Report:
+    """Agent ``agent`` opens round ``k``: r_i[k], u_i[k-1] and its step-k transmission.
+
+    ``range`` is None when the agent is silent at k; ``next_k`` is NO_NEXT after its last
+    transmission.
+    """
+
+    agent: int
+    k: int
+    position: FloatArray
+    control: FloatArray | None = None
+    range: float | None = None
+    next_k: int = NO_NEXT
+
+    @property
+    def sends(self) -> bool:
+        return self.range is not None
+
+    def to_wire(self) -> bytes:
+        return msgpack.packb({
+            "t": "report", "i": self.agent, "k": self.k,
+            "r": [float(self.position[0]), float(self.position[1])],
+            "u": None if self.control is None
+            else [float(self.control[0]), float(self.control[1])],
+            "d": self.range,
+            "n": None if self.next_k == NO_NEXT else self.next_k,
+        })
+
+    @staticmethod
+    def from_map(m: dict[str, Any], n: int | None = None) -> Report:
+        agent, k = _int(m, "i", 0, n), _int(m, "k")
+        control = None if m.get("u") is None else _vec(m["u"], "u")
+        if k > 0 and control is None:
+            raise WireError("u: missing (required for k > 0)")
+        rng = None if m.get("d") is None else _float(m["d"], "d")
+        if rng is not None and rng < 0.0:
+            raise WireError(f"d: must be >= 0, got {rng!r}")
+        next_k = NO_NEXT if m.get("n") is None else _int(m, "n", k + 1)
+        if rng is None and next_k != NO_NEXT:
+            raise WireError("n: given without a transmission (d)")
+        return Report(agent, k, _vec(m.get("r"), "r"), control, rng, next_k)
+
+
+@dataclass(frozen=True)
+class Delivery:
+    """The channel closes round ``k`` for one agent.
+
+    senders (M,) ids whose step-k transmission it received, positions (M, 2) their r_i[k],
+    next_k (M,) their next transmission step (NO_NEXT if none); acked (A,) the receivers of
+    its own step-k transmission and distance (A,) their distances, or both None when it
+    was silent.
+    """
+
+    k: int
+    senders: IntArray
+    positions: FloatArray
+    next_k: IntArray
+    acked: IntArray | None = None
+    distance: FloatArray | None = None
+
+    def to_wire(self) -> bytes:
+        m: dict[str, Any] = {
+            "t": "deliver", "k": self.k,
+            "from": self.senders.astype("<i4").tobytes(),
+            "r": self.positions.astype("<f8").tobytes(),
+            "n": self.next_k.astype("<i8").tobytes(),
+            "ack": None,
+        }
+        if self.acked is not None and self.distance is not None:
+            m["ack"] = {"to": self.acked.astype("<i4").tobytes(),
+                        "d": self.distance.astype("<f8").tobytes()}
+        return msgpack.packb(m)
+
+    @staticmethod
+    def from_map(m: dict[str, Any], n: int | None = None) -> Delivery:
+        k = _int(m, "k")
+        senders = _ids(m, "from", n)
+        positions = _array(m, "r", "<f8", 2)
+        next_k = _array(m, "n", "<i8")
+        if positions.shape[0] != senders.size or next_k.size != senders.size:
+            raise WireError("r, n: lengths differ from 'from'")
+        if not np.all(np.isfinite(positions)):
+            raise WireError("r: non-finite position")
+        if np.any(next_k <= k):
+            raise WireError("n: next transmission step must be > k")
+        ack = m.get("ack")
+        if ack is None:
+            return Delivery(k, senders, positions, next_k.astype(np.int64))
+        if not isinstance(ack, dict):
+            raise WireError(f"ack: must be a map or nil, got {type(ack).__name__}")
+        acked = _ids(ack, "to", n)
+        distance = _array(ack, "d", "<f8")
+        if distance.size != acked.size:
+            raise WireError("ack.d: length differs from ack.to")
+        if not np.all(np.isfinite(distance)) or np.any(distance < 0.0):
+            raise WireError("ack.d: distances must be finite and >= 0")
+        return Delivery(k, senders, positions, next_k.astype(np.int64), acked, distance)
+
+
+Message = Report | Delivery
+
+
+def decode(payload: bytes, n: int | None = None) -> Message:
+    """Decode and validate any message; ``n`` bounds agent ids. Raises WireError."""
+    try:
+        m = msgpack.unpackb(payload, raw=False, strict_map_key=True)
+    except (ValueError, TypeError, msgpack.UnpackException) as exc:
+        raise WireError(f"not msgpack: {exc}") from exc
+    if not isinstance(m, dict):
+        raise WireError(f"not a map: {type(m).__name__}")
+    match m.get("t"):
+        case "report":
+            return Report.from_map(m, n)
+        case "deliver":
+            return Delivery.from_map(m, n)
+        case kind:
+            raise WireError(f"t: unknown message kind {kind!r}")
+
+
+def decode_report(payload: bytes, n: int | None = None) -> Report:
+    """A Report or WireError (another kind is an error too)."""
+    msg = decode(payload, n)
+    if not isinstance(msg, Report):
+        raise WireError(f"expected a report, got {type(msg).__name__}")
+    return msg
+
+
+def decode_delivery(payload: bytes, n: int | None = None) -> Delivery:
+    """A Delivery or WireError (another kind is an error too)."""
+    msg = decode(payload, n)
+    if not isinstance(msg, Delivery):
+        raise WireError(f"expected a delivery, got {type(msg).__name__}")
+    return msg
