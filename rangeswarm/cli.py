@@ -44,6 +44,30 @@ def cmd_simulate(args: argparse.Namespace) -> int:
     return 0
 
 
+def cmd_run(args: argparse.Namespace) -> int:
+    from channel.emulator import EmulationError, Interrupted, emulate
+
+    scenario = load(args.scenario)
+    if args.policy:
+        resolve(args.policy)
+        scenario = scenario.with_policy(args.policy)
+    out = Path(args.out) if args.out else default_run_dir(scenario.name, "emu")
+    observer = args.viz_arg if args.viz or args.viz_arg else None
+    try:
+        trace = emulate(scenario, out, quiet=args.quiet, observer=observer)
+    except Interrupted as exc:
+        if exc.trace is not None:
+            print(format_summary(exc.trace.summary()))
+        print(f"run directory: {out} (partial)")
+        print(f"swarm: {exc}", file=sys.stderr)
+        return 128 + exc.signum
+    except EmulationError as exc:
+        raise CommandError(f"{exc}\n(completed steps kept in {out})") from exc
+    print(format_summary(trace.summary()))
+    print(f"run directory: {out}")
+    return 0
+
+
 def cmd_scenario_random(args: argparse.Namespace) -> int:
     resolve(args.policy)
     scenario = random_scenario(
@@ -90,6 +114,21 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--policy", help="override the scenario's range policy")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
     p.set_defaults(func=cmd_simulate)
+
+    p = sub.add_parser("run", help="run the Zenoh emulator (one process per agent)",
+                       description="Run SCENARIO on real processes: a channel process hosting "
+                       "the Zenoh router on loopback and one process per agent. Writes the run "
+                       "directory as steps complete; Ctrl-C keeps what was done.")
+    p.add_argument("scenario", help=scenario_help)
+    p.add_argument("--out", help="run directory (default runs/<name>-emu-<time>)")
+    p.add_argument("--policy", help="override the scenario's range policy")
+    p.add_argument("--quiet", action="store_true", help="no progress bar")
+    p.add_argument("--viz", action="store_true",
+                   help="start the observer `python -m viz` before the clock")
+    p.add_argument("--viz-arg", action="append", default=[], metavar="ARG",
+                   help="extra argument for the observer (repeatable; implies --viz; "
+                   "write --viz-arg=--flag for dashed arguments)")
+    p.set_defaults(func=cmd_run)
 
     p = sub.add_parser("scenario", help="generate or show scenarios",
                        description="Generate or show scenario files.")

@@ -1,0 +1,109 @@
+"""The channel's World and the agents' AgentState, wired in one process without Zenoh:
+the protocol itself reproduces the simulator; the step log survives interruption."""
+
+from __future__ import annotations
+
+from dataclasses import replace
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from agents.state import AgentState, ProtocolError
+from channel.steplog import LOG_NAME, StepLog, finish, recover
+from channel.world import World
+from emu_helpers import assert_traces_equal
+from rangeswarm.generate import random_scenario
+from rangeswarm.scenario import PAPER, Scenario
+from rangeswarm.sim import simulate
+from rangeswarm.trace import load_run
+from rangeswarm.wire import decode_delivery, decode_report
+
+
+def run_in_process(s: Scenario, out: Path, stop_after: int | None = None) -> None:
+    """The emulator's message flow, with every message through its wire encoding."""
+    world, log = World(s), StepLog(out, s)
+    agents = [AgentState(s, i) for i in range(s.n)]
+    reports = [decode_report(a.report().to_wire(), s.n) for a in agents]
+    for k in range(s.steps if stop_after is None else stop_after):
+        sent = np.array([r.sends for r in reports])
+        ranges = np.array([r.range or 0.0 for r in reports])
+        nxt = np.array([r.next_k for r in reports])
+        air = world.transmit(sent, ranges, nxt)
+        reports = [decode_report(a.on_delivery(
+            decode_delivery(air.delivery_for(j).to_wire(), s.n)).to_wire(), s.n)
+            for j, a in enumerate(agents)]
+        assert all(r.k == k + 1 and r.control is not None for r in reports)
+        controls = np.array([r.control for r in reports])
+        log.append(world.advance(controls))
+        np.testing.assert_array_equal(np.array([r.position for r in reports]), world.positions)
+    log.close()
+
+
+SCENARIOS = {
+    "paper-fixed": PAPER.with_policy("fixed"),
+    "paper-lemma": PAPER.with_policy("lemma"),
+    "paper-alg1": PAPER,
+    "periodic": random_scenario(6, seed=3, schedule="periodic:1-4", steps=120),
+    "at": random_scenario(5, seed=4, schedule="at:1-3", policy="lemma", steps=120),
+    "random": random_scenario(6, seed=5, schedule="random:1-5", steps=120),
+    "bursty": random_scenario(5, seed=6, schedule="bursty:2-6", steps=120),
+}
+
+
+@pytest.mark.parametrize("scenario", SCENARIOS.values(), ids=SCENARIOS.keys())
+def test_protocol_reproduces_simulator(scenario: Scenario, tmp_path: Path) -> None:
+    run_in_process(scenario, tmp_path)
+    trace = finish(tmp_path, {"engine": "in-process"})
+    ref = simulate(scenario)
+    assert_traces_equal(trace, ref)
+    assert trace.summary() == ref.summary()
+    assert_traces_equal(load_run(tmp_path), ref)
+
+
+def test_partial_log_recovers_completed_steps(tmp_path: Path) -> None:
+    s = replace(PAPER, steps=50)
+    run_in_process(s, tmp_path, stop_after=17)
+    with open(tmp_path / LOG_NAME, "ab") as f:  # a torn record after the last complete one
+        f.write(b"\x01" * 40)
+    trace = finish(tmp_path)
+    assert trace.steps == 17
+    assert_traces_equal(trace, simulate(s), steps=17)
+    assert load_run(tmp_path).steps == 17
+
+
+def test_recover_rejects_foreign_file(tmp_path: Path) -> None:
+    StepLog(tmp_path, PAPER).close()
+    (tmp_path / LOG_NAME).write_bytes(b"not a log")
+    with pytest.raises(ValueError, match="not a step log"):
+        recover(tmp_path)
+
+
+def test_agent_rejects_out_of_step_delivery() -> None:
+    s = PAPER
+    world = World(s)
+    agent = AgentState(s, 0)
+    air = world.transmit(np.ones(4, bool), s.initial_ranges(), np.ones(4, np.int64))
+    d = air.delivery_for(0)
+    stale = replace(d, k=5)
+    with pytest.raises(ProtocolError):
+        agent.on_delivery(stale)
+    no_ack = replace(d, acked=None, distance=None)
+    with pytest.raises(ProtocolError):
+        agent.on_delivery(no_ack)
+    assert agent.k == 0  # rejected deliveries leave the state untouched
+    agent.on_delivery(d)
+    assert agent.k == 1
+
+
+def test_world_energy_ledger_and_lost_edges() -> None:
+    s = PAPER
+    world = World(s)
+    sent = np.array([True, True, False, True])
+    air = world.transmit(sent, s.initial_ranges(), np.full(4, 3))
+    assert np.isnan(air.ranges[2]) and air.energy[2] == 0.0
+    np.testing.assert_allclose(world.energy_total, sent * s.initial_ranges() ** 2)
+    world.advance(np.zeros((4, 2)))
+    air = world.transmit(sent, np.zeros(4), np.full(4, 3))  # range 0: every edge is lost
+    np.testing.assert_array_equal(air.lost, np.sum(
+        World(s).transmit(sent, s.initial_ranges(), np.full(4, 3)).heard, axis=1))

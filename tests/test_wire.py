@@ -1,0 +1,192 @@
+"""The emulator's wire schema: round trips, and malformed payloads rejected and counted."""
+
+from __future__ import annotations
+
+import asyncio
+import math
+from dataclasses import dataclass
+
+import msgpack
+import numpy as np
+import pytest
+from hypothesis import given
+from hypothesis import strategies as st
+
+from channel.bridge import Inbox
+from rangeswarm.schedules import NO_NEXT
+from rangeswarm.wire import (
+    Delivery,
+    Report,
+    WireError,
+    decode,
+    decode_delivery,
+    decode_report,
+)
+
+finite = st.floats(allow_nan=False, allow_infinity=False, width=64)
+
+
+@given(agent=st.integers(0, 63), k=st.integers(0, 10**6), x=finite, y=finite,
+       u=st.none() | st.tuples(finite, finite), d=st.none() | st.floats(0, 1e6),
+       delta=st.none() | st.integers(1, 1000))
+def test_report_round_trip(agent: int, k: int, x: float, y: float,
+                           u: tuple[float, float] | None, d: float | None,
+                           delta: int | None) -> None:
+    control = None if u is None and k == 0 else np.array(u or (0.0, 0.0))
+    next_k = k + delta if d is not None and delta is not None else NO_NEXT
+    r = Report(agent, k, np.array([x, y]), control, d, next_k)
+    back = decode_report(r.to_wire(), n=64)
+    assert (back.agent, back.k, back.range, back.next_k) == (agent, k, d, next_k)
+    np.testing.assert_array_equal(back.position, r.position)
+    if control is None:
+        assert back.control is None
+    else:
+        assert back.control is not None
+        np.testing.assert_array_equal(back.control, control)
+
+
+def sample_delivery(ack: bool = True) -> Delivery:
+    return Delivery(
+        k=7, senders=np.array([0, 2, 5]), positions=np.array([[1.0, 2.0], [-3.5, 1e-300],
+                                                              [0.1, 0.2]]),
+        next_k=np.array([8, 10, NO_NEXT]),
+        acked=np.array([1, 3]) if ack else None,
+        distance=np.array([0.5, 2.25]) if ack else None,
+    )
+
+
+@pytest.mark.parametrize("ack", [True, False])
+def test_delivery_round_trip(ack: bool) -> None:
+    d = sample_delivery(ack)
+    back = decode_delivery(d.to_wire(), n=6)
+    assert back.k == d.k
+    for name in ("senders", "positions", "next_k"):
+        np.testing.assert_array_equal(getattr(back, name), getattr(d, name))
+    if ack:
+        assert back.acked is not None and back.distance is not None
+        np.testing.assert_array_equal(back.acked, [1, 3])
+        np.testing.assert_array_equal(back.distance, [0.5, 2.25])
+    else:
+        assert back.acked is None and back.distance is None
+
+
+def test_empty_delivery_round_trip() -> None:
+    d = Delivery(0, np.zeros(0, np.int64), np.zeros((0, 2)), np.zeros(0, np.int64))
+    back = decode_delivery(d.to_wire(), n=4)
+    assert back.senders.size == 0 and back.positions.shape == (0, 2)
+
+
+def report_map(**changes: object) -> bytes:
+    m: dict[str, object] = {"t": "report", "i": 1, "k": 3, "r": [1.0, 2.0], "u": [0.0, 0.1],
+                            "d": 1.5, "n": 4}
+    m.update(changes)
+    return msgpack.packb({k: v for k, v in m.items() if v != "DROP"})
+
+
+def delivery_map(**changes: object) -> bytes:
+    m = msgpack.unpackb(sample_delivery().to_wire())
+    m.update(changes)
+    return msgpack.packb(m)
+
+
+BAD_REPORTS = {
+    "garbage bytes": b"\xc1\xff\x00garbage",
+    "truncated": report_map()[:-3],
+    "not a map": msgpack.packb([1, 2, 3]),
+    "unknown kind": report_map(t="hello"),
+    "id as string": report_map(i="1"),
+    "id out of range": report_map(i=9),
+    "negative step": report_map(k=-1),
+    "bool step": report_map(k=True),
+    "NaN position": report_map(r=[math.nan, 0.0]),
+    "inf control": report_map(u=[0.0, math.inf]),
+    "position of 3": report_map(r=[1.0, 2.0, 3.0]),
+    "position as text": report_map(r="here"),
+    "missing control": report_map(u=None),
+    "negative range": report_map(d=-1.0),
+    "NaN range": report_map(d=math.nan),
+    "next not after k": report_map(n=3),
+    "next without range": report_map(d=None),
+    "a delivery": sample_delivery().to_wire(),
+}
+
+BAD_DELIVERIES = {
+    "garbage bytes": b"\x93\x01",
+    "empty": b"",
+    "senders as list": delivery_map(**{"from": [0, 2, 5]}),
+    "torn positions": delivery_map(r=b"\x00" * 20),
+    "NaN position": delivery_map(r=np.array([[math.nan, 0], [0, 0], [0, 0]]).tobytes()),
+    "lengths differ": delivery_map(n=np.array([8, 9], "<i8").tobytes()),
+    "id out of range": delivery_map(**{"from": np.array([0, 2, 6], "<i4").tobytes()}),
+    "repeated id": delivery_map(**{"from": np.array([2, 2, 5], "<i4").tobytes()}),
+    "next in the past": delivery_map(n=np.array([8, 7, 9], "<i8").tobytes()),
+    "ack not a map": delivery_map(ack=[1, 2]),
+    "negative distance": delivery_map(ack={"to": np.array([1], "<i4").tobytes(),
+                                           "d": np.array([-1.0]).tobytes()}),
+    "ack lengths": delivery_map(ack={"to": np.array([1, 3], "<i4").tobytes(),
+                                     "d": np.array([1.0]).tobytes()}),
+    "a report": report_map(),
+}
+
+
+@pytest.mark.parametrize("payload", BAD_REPORTS.values(), ids=BAD_REPORTS.keys())
+def test_malformed_report_rejected(payload: bytes) -> None:
+    with pytest.raises(WireError):
+        decode_report(payload, n=6)
+
+
+@pytest.mark.parametrize("payload", BAD_DELIVERIES.values(), ids=BAD_DELIVERIES.keys())
+def test_malformed_delivery_rejected(payload: bytes) -> None:
+    with pytest.raises(WireError):
+        decode_delivery(payload, n=6)
+
+
+def test_errors_name_the_field() -> None:
+    with pytest.raises(WireError, match=r"r\[0\]: must be finite"):
+        decode(report_map(r=[math.nan, 0.0]))
+    with pytest.raises(WireError, match="i: must be an integer"):
+        decode(report_map(i="1"))
+
+
+@dataclass
+class FakePayload:
+    data: bytes
+
+    def to_bytes(self) -> bytes:
+        return self.data
+
+
+@dataclass
+class FakeSample:
+    payload: FakePayload
+    key_expr: str = "swarm/test/report/0"
+
+
+def test_inbox_counts_malformed_and_keeps_going() -> None:
+    async def scenario() -> tuple[list[Report], int, int]:
+        inbox: Inbox[Report] = Inbox(asyncio.get_running_loop(),
+                                     lambda b: decode_report(b, 6), 8, "test")
+        good = [Report(0, 0, np.array([1.0, 2.0])), Report(1, 0, np.array([3.0, 4.0]), None,
+                                                           2.0, 5)]
+        payloads = [*BAD_REPORTS.values(), good[0].to_wire(), *BAD_REPORTS.values(),
+                    good[1].to_wire()]
+        for p in payloads:
+            inbox.callback(FakeSample(FakePayload(p)))  # type: ignore[arg-type]
+        got = [await asyncio.wait_for(inbox.get(), 1.0) for _ in good]
+        return got, inbox.rejected, inbox.queue.qsize()
+
+    got, rejected, left = asyncio.run(scenario())
+    assert [r.agent for r in got] == [0, 1] and got[1].range == 2.0
+    assert rejected == 2 * len(BAD_REPORTS)
+    assert left == 0
+
+
+def test_inbox_bounded_drops_and_counts() -> None:
+    async def scenario() -> tuple[int, int]:
+        inbox: Inbox[Report] = Inbox(asyncio.get_running_loop(), decode_report, 3, "test")
+        for i in range(5):
+            inbox.callback(FakeSample(FakePayload(Report(i, 0, np.zeros(2)).to_wire())))  # type: ignore[arg-type]
+        await asyncio.sleep(0.01)
+        return inbox.queue.qsize(), inbox.dropped
+
+    assert asyncio.run(scenario()) == (3, 2)
