@@ -13,6 +13,7 @@ Key space of run ``<run>`` (DESIGN §6), one round trip per step:
 from __future__ import annotations
 
 import asyncio
+import contextlib
 import json
 import logging
 from collections.abc import Callable
@@ -82,10 +83,8 @@ class Inbox(Generic[T]):
             log.warning("%s: rejected malformed message on %s: %s", self.what,
                         sample.key_expr, exc)
             return
-        try:
+        with contextlib.suppress(RuntimeError):  # a closed loop: the process is leaving
             self.loop.call_soon_threadsafe(self._put, item)
-        except RuntimeError:  # the loop is closed: the process is shutting down
-            pass
 
     def _put(self, item: T) -> None:
         try:
@@ -109,10 +108,8 @@ class Liveliness:
 
     def callback(self, sample: zenoh.Sample) -> None:
         name, put = str(sample.key_expr), sample.kind == zenoh.SampleKind.PUT
-        try:
+        with contextlib.suppress(RuntimeError):
             self.loop.call_soon_threadsafe(self._update, name, put)
-        except RuntimeError:
-            pass
 
     def _update(self, name: str, put: bool) -> None:
         if put:

@@ -25,7 +25,7 @@ from typing import Any
 import zenoh
 
 from channel.bridge import router_config
-from channel.procs import Children, ChildFailed
+from channel.procs import ChildFailed, Children
 from channel.shell import ChannelShell, StartTimeout
 from channel.steplog import StepLog, finish
 from channel.world import World

@@ -13,6 +13,7 @@ import asyncio
 import logging
 from collections.abc import Callable
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 import zenoh
@@ -20,8 +21,8 @@ import zenoh
 from channel.bridge import Inbox, Liveliness, key, publisher
 from channel.steplog import StepLog
 from channel.world import StepRow, World
-from rangeswarm.schedules import NO_NEXT
 from rangeswarm.scenario import to_toml
+from rangeswarm.schedules import NO_NEXT
 from rangeswarm.telemetry import EndRecord, StartRecord, StepRecord
 from rangeswarm.wire import Report, decode_report
 
@@ -60,7 +61,7 @@ class ChannelShell:
         self.ignored = 0  # well-formed reports that did not fit the round
         self.finished = np.zeros(n, dtype=np.bool_)  # sent its final (round K) report
         self.step = 0  # completed steps
-        self._decl: list[object] = [
+        self._decl: list[Any] = [
             session.liveliness().declare_subscriber(key(run, "ready", "**"),
                                                     self.ready.callback, history=True),
             session.declare_subscriber(key(run, "report", "*"), self.reports.callback),
@@ -152,6 +153,6 @@ class ChannelShell:
 
     def close(self) -> None:
         for d in self._decl:
-            d.undeclare()  # type: ignore[attr-defined]
+            d.undeclare()
         for p in [*self.deliver, self.telemetry]:
-            p.undeclare()
+            p.undeclare()  # type: ignore[no-untyped-call]

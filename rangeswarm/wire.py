@@ -32,6 +32,11 @@ class WireError(ValueError):
     """A payload that is not a valid message of the expected kind."""
 
 
+def _pack(m: dict[str, Any]) -> bytes:
+    out: bytes = msgpack.packb(m)
+    return out
+
+
 def _int(m: dict[str, Any], key: str, low: int = 0, high: int | None = None) -> int:
     v = m.get(key)
     if isinstance(v, bool) or not isinstance(v, int):
@@ -96,7 +101,7 @@ class Report:
         return self.range is not None
 
     def to_wire(self) -> bytes:
-        return msgpack.packb({
+        return _pack({
             "t": "report", "i": self.agent, "k": self.k,
             "r": [float(self.position[0]), float(self.position[1])],
             "u": None if self.control is None
@@ -148,7 +153,7 @@ class Delivery:
         if self.acked is not None and self.distance is not None:
             m["ack"] = {"to": self.acked.astype("<i4").tobytes(),
                         "d": self.distance.astype("<f8").tobytes()}
-        return msgpack.packb(m)
+        return _pack(m)
 
     @staticmethod
     def from_map(m: dict[str, Any], n: int | None = None) -> Delivery:

@@ -8,11 +8,11 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from emu_helpers import assert_traces_equal
 
 from agents.state import AgentState, ProtocolError
 from channel.steplog import LOG_NAME, StepLog, finish, recover
 from channel.world import World
-from emu_helpers import assert_traces_equal
 from rangeswarm.generate import random_scenario
 from rangeswarm.scenario import PAPER, Scenario
 from rangeswarm.sim import simulate

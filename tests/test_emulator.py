@@ -16,11 +16,11 @@ import msgpack
 import numpy as np
 import pytest
 import zenoh
+from emu_helpers import assert_traces_equal
 
 from channel import EmulationError, emulate
 from channel.bridge import client_config, key, publisher
 from channel.emulator import Timeouts, free_port
-from emu_helpers import assert_traces_equal
 from rangeswarm.generate import random_scenario
 from rangeswarm.scenario import PAPER, Scenario
 from rangeswarm.sim import simulate

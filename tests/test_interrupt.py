@@ -1,0 +1,101 @@
+"""`swarm run` stopped by SIGINT or SIGTERM: every process gone within 2 s, no hang, and
+the completed steps on disk (equal to the simulator's first steps)."""
+
+from __future__ import annotations
+
+import json
+import signal
+import subprocess
+import sys
+import time
+from dataclasses import replace
+from pathlib import Path
+
+import psutil
+import pytest
+from emu_helpers import assert_traces_equal
+
+from channel.steplog import LOG_NAME, record_dtype
+from rangeswarm.generate import random_scenario
+from rangeswarm.scenario import to_toml
+from rangeswarm.sim import simulate
+from rangeswarm.trace import load_run
+
+pytestmark = [pytest.mark.integration, pytest.mark.timeout(120)]
+
+
+def procs_mentioning(text: str) -> list[psutil.Process]:
+    found = []
+    for p in psutil.process_iter(["cmdline"]):
+        try:
+            if any(text in arg for arg in p.info["cmdline"] or []):
+                found.append(p)
+        except psutil.Error:
+            pass
+    return found
+
+
+@pytest.mark.parametrize("sig", [signal.SIGINT, signal.SIGTERM], ids=["SIGINT", "SIGTERM"])
+def test_signal_stops_everything_and_keeps_completed_steps(
+        sig: signal.Signals, tmp_path: Path) -> None:
+    scenario = random_scenario(5, seed=21, schedule="random:1-3", steps=100_000)
+    path, out = tmp_path / "long.toml", tmp_path / "run"
+    path.write_text(to_toml(scenario))
+    launcher = subprocess.Popen([sys.executable, "-m", "rangeswarm.cli", "run", str(path),
+                                 "--out", str(out), "--quiet"],
+                                stdout=subprocess.PIPE, stderr=subprocess.PIPE)
+    record = record_dtype(scenario.n).itemsize
+    deadline = time.monotonic() + 60
+    while time.monotonic() < deadline:  # wait until the clock runs: 20 steps on disk
+        log = out / LOG_NAME
+        if log.exists() and log.stat().st_size > 16 + 20 * record:
+            break
+        assert launcher.poll() is None, launcher.communicate()
+        time.sleep(0.05)
+    children = psutil.Process(launcher.pid).children(recursive=True)
+    assert len(children) == scenario.n
+
+    t0 = time.monotonic()
+    launcher.send_signal(sig)
+    stdout, stderr = launcher.communicate(timeout=10)
+    _, alive = psutil.wait_procs(children, timeout=max(0.0, 2.0 - (time.monotonic() - t0)))
+    elapsed = time.monotonic() - t0
+    assert not alive, f"left running: {alive}"
+    assert elapsed < 2.0, f"took {elapsed:.2f} s"
+    assert not procs_mentioning(str(out)), "a process of the run is still alive"
+    assert launcher.returncode == 128 + sig
+    assert b"partial" in stdout and b"interrupted" in stderr
+
+    trace = load_run(out)
+    summary = json.loads((out / "summary.json").read_text())
+    assert 20 <= trace.steps < scenario.steps
+    assert summary["steps"] == trace.steps and summary["reason"] == "interrupted"
+    assert_traces_equal(trace, simulate(replace(scenario, steps=trace.steps)))
+
+
+def test_killed_launcher_leaves_no_orphans_and_log_recovers(tmp_path: Path) -> None:
+    """SIGKILL gives the launcher no chance to clean up: the agents leave on their own when
+    the channel's liveliness token goes, and ``finish`` rebuilds the run from steps.bin."""
+    from channel import finish
+
+    scenario = random_scenario(4, seed=22, steps=100_000)
+    path, out = tmp_path / "long.toml", tmp_path / "run"
+    path.write_text(to_toml(scenario))
+    launcher = subprocess.Popen([sys.executable, "-m", "rangeswarm.cli", "run", str(path),
+                                 "--out", str(out), "--quiet"],
+                                stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    record = record_dtype(scenario.n).itemsize
+    deadline = time.monotonic() + 60
+    while not ((out / LOG_NAME).exists() and (out / LOG_NAME).stat().st_size > 16 + 20 * record):
+        assert time.monotonic() < deadline and launcher.poll() is None
+        time.sleep(0.05)
+    children = psutil.Process(launcher.pid).children(recursive=True)
+    launcher.kill()
+    launcher.wait(5)
+    _, alive = psutil.wait_procs(children, timeout=5)
+    for p in alive:
+        p.kill()
+    assert not alive, f"orphans after the launcher was killed: {alive}"
+    trace = finish(out, {"engine": "emulator", "reason": "recovered"})
+    assert trace.steps >= 20
+    assert_traces_equal(load_run(out), simulate(replace(scenario, steps=trace.steps)))
