@@ -52,7 +52,8 @@ async def watch_channel(alive: Liveliness, channel_key: str) -> None:
     raise ChannelGone
 
 
-async def run_agent(connect: str, run: str, agent: int, scenario_path: str) -> int:
+async def run_agent(connect: str, run: str, agent: int, scenario_path: str,
+                    express: bool) -> int:
     state = AgentState(load(scenario_path), agent)
     loop = asyncio.get_running_loop()
     inbox: Inbox[Delivery] = Inbox(loop, lambda b: decode_delivery(b, state.n), 64,
@@ -65,7 +66,7 @@ async def run_agent(connect: str, run: str, agent: int, scenario_path: str) -> i
             session.liveliness().declare_subscriber(channel_key, alive.callback, history=True),
             session.declare_subscriber(key(run, "deliver", agent), inbox.callback),
         )
-        pub = publisher(session, key(run, "report", agent))
+        pub = publisher(session, key(run, "report", agent), express)
         token = session.liveliness().declare_token(key(run, "ready", "agent", agent))
         gone = False
         try:
@@ -92,6 +93,8 @@ def main(argv: Sequence[str] | None = None) -> int:
     p.add_argument("--run", required=True, help="run key")
     p.add_argument("--agent", type=int, required=True, help="agent id (0-based)")
     p.add_argument("--scenario", required=True, help="the run's scenario.toml")
+    p.add_argument("--express", action=argparse.BooleanOptionalAction, default=True,
+                   help="Zenoh express publication of reports (default on)")
     args = p.parse_args(argv)
     logging.basicConfig(level=logging.WARNING, stream=sys.stderr,
                         format="%(name)s: %(message)s")
@@ -103,7 +106,8 @@ def main(argv: Sequence[str] | None = None) -> int:
         for sig in (signal.SIGINT, signal.SIGTERM):
             loop.add_signal_handler(sig, task.cancel)
         try:
-            return await run_agent(args.connect, args.run, args.agent, args.scenario)
+            return await run_agent(args.connect, args.run, args.agent, args.scenario,
+                                   args.express)
         except asyncio.CancelledError:
             return 143
 

@@ -37,6 +37,10 @@ class AgentState:
         self.plan = spec.range  # range of the next transmission
         self.held = np.zeros((self.n, 2))  # held position of each sender
         self.held_until = np.full(self.n, -1, dtype=np.int64)  # valid while step < this
+        # one-row arrays handed to the laws, allocated once
+        self._gamma = np.array([self.gamma])
+        self._T = np.array([self.T])
+        self._d0 = np.array([self.initial_range])
 
     @property
     def done(self) -> bool:
@@ -58,15 +62,14 @@ class AgentState:
         if self.done or d.k != k:
             raise ProtocolError(f"delivery for step {d.k}, agent is at step {k}")
         sent = self.sends(k)
-        if np.any(d.senders == self.agent) or (d.acked is not None and not sent):
-            raise ProtocolError(f"step {k}: delivery inconsistent with own state")
-        if sent and d.acked is None:
-            raise ProtocolError(f"step {k}: transmitted but the delivery has no ack")
+        if (d.acked is not None) != sent:
+            raise ProtocolError(f"step {k}: ack {'missing' if sent else 'for a silent step'}")
+        if self.agent in d.senders or (d.acked is not None and self.agent in d.acked):
+            raise ProtocolError(f"step {k}: own id among senders or receivers")
         self.held[d.senders] = d.positions
         self.held_until[d.senders] = d.next_k
         pos = self.position[None, :]
-        u = consensus_control(pos, self.held[None], self.held_until[None] > k,
-                              np.array([self.gamma]))
+        u = consensus_control(pos, self.held[None], self.held_until[None] > k, self._gamma)
         next_k = self.next_of[k] if sent else NO_NEXT
         if sent and next_k != NO_NEXT:
             self.plan = float(self._plan(d, u, next_k - k)[0])
@@ -88,8 +91,7 @@ class AgentState:
         plan = PlanInput(
             reached=reached, distance=distance, control=u,
             delta=np.array([delta], dtype=np.int64),
-            range=np.array([self.plan]), initial_range=np.array([self.initial_range]),
-            T=np.array([self.T]), gamma=np.array([self.gamma]),
+            range=np.array([self.plan]), initial_range=self._d0, T=self._T, gamma=self._gamma,
             position=self.position[None, :], heard=heard, heard_position=heard_position,
         )
         return plan_ranges(self.policy, plan, self.policy_name)

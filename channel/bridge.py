@@ -16,6 +16,7 @@ import asyncio
 import contextlib
 import json
 import logging
+import threading
 from collections.abc import Callable
 from typing import Generic, TypeVar
 
@@ -50,48 +51,70 @@ def client_config(connect: str, timeout_ms: int = 10_000) -> zenoh.Config:
     return cfg
 
 
-def publisher(session: zenoh.Session, key_expr: str) -> zenoh.Publisher:
-    """A publisher for what must not be lost: congestion control BLOCK, express."""
+def publisher(session: zenoh.Session, key_expr: str, express: bool = True) -> zenoh.Publisher:
+    """A publisher for what must not be lost: congestion control BLOCK.
+
+    ``express`` sends each message at once instead of through Zenoh's batching queue.
+    """
     return session.declare_publisher(
-        key_expr, congestion_control=zenoh.CongestionControl.BLOCK, express=True
+        key_expr, congestion_control=zenoh.CongestionControl.BLOCK, express=express
     )
 
 
 class Inbox(Generic[T]):
     """Zenoh samples -> a bounded asyncio queue of decoded, validated items.
 
-    ``callback`` runs on a Zenoh thread: it decodes the payload there (``decode`` raises
-    ValueError on anything malformed: counted in ``rejected`` and logged, never raised)
-    and hands the item to the event loop. When the queue is full the item is dropped and
-    counted in ``dropped`` (the lockstep protocol keeps at most a few items in flight).
+    ``callback`` runs on a Zenoh thread and does as little as possible under the GIL: it
+    appends the payload to a pending list and, if the event loop has not been woken yet,
+    wakes it once (one wake-up for a burst of samples). On the loop, ``decode`` validates
+    each payload (a ValueError is counted in ``rejected`` and logged, never raised) and the
+    item goes to the queue. At most ``maxsize`` payloads wait and ``maxsize`` items are
+    queued; beyond that a message is dropped and counted in ``dropped`` (the lockstep
+    protocol keeps only a few in flight).
     """
 
     def __init__(self, loop: asyncio.AbstractEventLoop, decode: Callable[[bytes], T],
                  maxsize: int, what: str) -> None:
         self.loop = loop
         self.decode = decode
+        self.maxsize = maxsize
         self.queue: asyncio.Queue[T] = asyncio.Queue(maxsize)
         self.what = what
         self.rejected = 0
         self.dropped = 0
+        self._pending: list[tuple[bytes, str]] = []
+        self._lock = threading.Lock()
+        self._woken = False
 
     def callback(self, sample: zenoh.Sample) -> None:
-        try:
-            item = self.decode(sample.payload.to_bytes())
-        except ValueError as exc:
-            self.rejected += 1
-            log.warning("%s: rejected malformed message on %s: %s", self.what,
-                        sample.key_expr, exc)
-            return
+        item = (sample.payload.to_bytes(), str(sample.key_expr))
+        with self._lock:
+            if len(self._pending) >= self.maxsize:
+                self.dropped += 1
+                return
+            self._pending.append(item)
+            if self._woken:
+                return
+            self._woken = True
         with contextlib.suppress(RuntimeError):  # a closed loop: the process is leaving
-            self.loop.call_soon_threadsafe(self._put, item)
+            self.loop.call_soon_threadsafe(self._drain)
 
-    def _put(self, item: T) -> None:
-        try:
-            self.queue.put_nowait(item)
-        except asyncio.QueueFull:
-            self.dropped += 1
-            log.error("%s: queue full, dropped a message", self.what)
+    def _drain(self) -> None:
+        with self._lock:
+            pending, self._pending, self._woken = self._pending, [], False
+        for payload, key_expr in pending:
+            try:
+                item = self.decode(payload)
+            except ValueError as exc:
+                self.rejected += 1
+                log.warning("%s: rejected malformed message on %s: %s", self.what, key_expr,
+                            exc)
+                continue
+            try:
+                self.queue.put_nowait(item)
+            except asyncio.QueueFull:
+                self.dropped += 1
+                log.error("%s: queue full, dropped a message", self.what)
 
     async def get(self) -> T:
         return await self.queue.get()

@@ -17,7 +17,7 @@ import signal
 import socket
 import sys
 import uuid
-from collections.abc import Iterator, Sequence
+from collections.abc import Callable, Iterator, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -80,16 +80,22 @@ def emulate(
     port: int | None = None,
     run: str | None = None,
     timeouts: Timeouts = Timeouts(),
+    progress: Callable[[int, int], None] | None = None,
+    express: bool = True,
 ) -> Trace:
     """Run ``scenario`` on real processes; write ``out`` and return its Trace.
 
     observer: extra arguments of an observer to start before the clock (None: no
     observer); it is run as ``observer_cmd --connect EP --run RUN *observer`` and must
-    declare the liveliness token ``swarm/<run>/ready/viz``. Raises Interrupted on
-    SIGINT/SIGTERM (when called from the main thread) and EmulationError when a child
-    fails; the run directory holds the completed steps in both cases.
+    declare the liveliness token ``swarm/<run>/ready/viz``. ``progress(done, total)`` is
+    called after each completed step (default: a ProgressBar unless quiet). ``express``:
+    Zenoh express publication of reports and deliveries (see bench/bench_emulator.py).
+    Raises Interrupted on SIGINT/SIGTERM (when called from the main thread) and
+    EmulationError when a child fails; the run directory holds the completed steps in
+    both cases.
     """
-    job = _Run(scenario, Path(out), quiet, observer, observer_cmd, port, run, timeouts)
+    job = _Run(scenario, Path(out), observer, observer_cmd, port, run, timeouts,
+               progress or ProgressBar("emulate", enabled=not quiet), express)
     trace = asyncio.run(job.main())
     if job.signum is not None:
         raise Interrupted(job.signum, trace)
@@ -99,10 +105,12 @@ def emulate(
 
 
 class _Run:
-    def __init__(self, scenario: Scenario, out: Path, quiet: bool,
+    def __init__(self, scenario: Scenario, out: Path,
                  observer: Sequence[str] | None, observer_cmd: Sequence[str],
-                 port: int | None, run: str | None, timeouts: Timeouts) -> None:
-        self.scenario, self.out, self.quiet = scenario, out, quiet
+                 port: int | None, run: str | None, timeouts: Timeouts,
+                 progress: Callable[[int, int], None], express: bool) -> None:
+        self.scenario, self.out, self.progress = scenario, out, progress
+        self.express = express
         self.observer, self.observer_cmd = observer, observer_cmd
         self.port = port or free_port()
         self.run = run or "r" + uuid.uuid4().hex[:12]
@@ -140,7 +148,7 @@ class _Run:
         try:
             with self._signals(), zenoh.open(router_config(self.port)) as session:
                 shell = ChannelShell(session, self.run, self.scenario.n,
-                                     asyncio.get_running_loop())
+                                     asyncio.get_running_loop(), self.express)
                 try:
                     await self._drive(shell, steplog, children)
                 except* (ChildFailed, StartTimeout) as group:
@@ -162,14 +170,14 @@ class _Run:
 
     async def _drive(self, shell: ChannelShell, steplog: StepLog, children: Children) -> None:
         connect = f"tcp/127.0.0.1:{self.port}"
-        children.start_agents(self.scenario.n, connect, self.run, self.out / "scenario.toml")
+        children.start_agents(self.scenario.n, connect, self.run, self.out / "scenario.toml",
+                              self.express)
         if self.observer is not None:
             children.start_observer(self.observer_cmd, connect, self.run, self.observer)
-        bar = ProgressBar("emulate", enabled=not self.quiet)
         async with asyncio.TaskGroup() as tg:
             watch = tg.create_task(children.watch(lambda i: bool(shell.finished[i])))
             await shell.wait_ready(self.observer is not None, self.timeouts.ready)
-            await shell.run_clock(World(self.scenario), steplog, bar)
+            await shell.run_clock(World(self.scenario), steplog, self.progress)
             watch.cancel()
 
     def _wind_down(self, shell: ChannelShell, children: Children) -> None:

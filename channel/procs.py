@@ -63,11 +63,13 @@ class Children:
                                     start_new_session=True, env=os.environ.copy())
         return Child(name, proc, log_path)
 
-    def start_agents(self, n: int, connect: str, run: str, scenario_path: Path) -> None:
+    def start_agents(self, n: int, connect: str, run: str, scenario_path: Path,
+                     express: bool) -> None:
         for i in range(n):
             self.agents.append(self._spawn(f"agent {i}", [
                 sys.executable, "-m", "agents", "--connect", connect, "--run", run,
                 "--agent", str(i), "--scenario", str(scenario_path),
+                "--express" if express else "--no-express",
             ]))
 
     def start_observer(self, cmd: Sequence[str], connect: str, run: str,

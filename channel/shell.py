@@ -53,7 +53,7 @@ class ChannelShell:
     """Declarations of the channel's session and the clock that uses them."""
 
     def __init__(self, session: zenoh.Session, run: str, n: int,
-                 loop: asyncio.AbstractEventLoop) -> None:
+                 loop: asyncio.AbstractEventLoop, express: bool = True) -> None:
         self.run, self.n = run, n
         self.reports: Inbox[Report] = Inbox(loop, lambda b: decode_report(b, n), 4 * n + 256,
                                             "channel")
@@ -67,8 +67,8 @@ class ChannelShell:
             session.declare_subscriber(key(run, "report", "*"), self.reports.callback),
             session.liveliness().declare_token(key(run, "alive", "channel")),
         ]
-        self.deliver = [publisher(session, key(run, "deliver", j)) for j in range(n)]
-        self.telemetry = publisher(session, key(run, "telemetry"))
+        self.deliver = [publisher(session, key(run, "deliver", j), express) for j in range(n)]
+        self.telemetry = publisher(session, key(run, "telemetry"), express)
 
     @property
     def malformed(self) -> int:
@@ -148,8 +148,8 @@ class ChannelShell:
             self._check_positions(k, rnd.positions, world.positions)
             if k < s.steps:
                 air = world.transmit(rnd.sent, rnd.ranges, rnd.next_k)
-                for j, pub in enumerate(self.deliver):
-                    pub.put(air.delivery_for(j).to_wire())
+                for pub, payload in zip(self.deliver, air.wire(), strict=True):
+                    pub.put(payload)
 
     def close(self) -> None:
         for d in self._decl:

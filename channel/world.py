@@ -21,7 +21,7 @@ from rangeswarm.laws import (
     transmit_energy,
 )
 from rangeswarm.scenario import Scenario
-from rangeswarm.wire import Delivery
+from rangeswarm.wire import Delivery, encode_deliveries
 
 
 @dataclass(frozen=True)
@@ -37,6 +37,11 @@ class Transmissions:
     heard: BoolArray  # (N, N) [i, j]: j received i's step-k transmission
     energy: FloatArray  # (N,) charged at k
     lost: IntArray  # (N,) edges i lost at its step-k transmission
+
+    def wire(self) -> list[bytes]:
+        """Every agent's delivery message, encoded (vectorized; equals delivery_for)."""
+        return encode_deliveries(self.k, self.heard, self.positions, self.next_k, self.sent,
+                                 self.distance)
 
     def delivery_for(self, j: int) -> Delivery:
         """Agent j's delivery message: the messages it received, and its ack if it sent."""

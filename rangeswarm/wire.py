@@ -24,7 +24,7 @@ from typing import Any
 import msgpack
 import numpy as np
 
-from rangeswarm.laws import FloatArray, IntArray
+from rangeswarm.laws import BoolArray, FloatArray, IntArray
 from rangeswarm.schedules import NO_NEXT
 
 
@@ -55,10 +55,13 @@ def _float(v: Any, key: str) -> float:
     return x
 
 
-def _vec(v: Any, key: str) -> FloatArray:
+Vec = tuple[float, float]
+
+
+def _vec(v: Any, key: str) -> Vec:
     if not isinstance(v, list) or len(v) != 2:
         raise WireError(f"{key}: must be [x, y]")
-    return np.array([_float(v[0], f"{key}[0]"), _float(v[1], f"{key}[1]")])
+    return _float(v[0], f"{key}[0]"), _float(v[1], f"{key}[1]")
 
 
 def _array(m: dict[str, Any], key: str, dtype: str, width: int = 1) -> np.ndarray:
@@ -73,11 +76,12 @@ def _array(m: dict[str, Any], key: str, dtype: str, width: int = 1) -> np.ndarra
 
 
 def _ids(m: dict[str, Any], key: str, n: int | None) -> IntArray:
-    ids = _array(m, key, "<i4").astype(np.int64)
-    if ids.size and (ids.min() < 0 or (n is not None and ids.max() >= n)):
+    """Agent ids, strictly increasing (hence distinct), in 0..n-1."""
+    ids = _array(m, key, "<i4")
+    if ids.size and (ids[0] < 0 or (n is not None and ids[-1] >= n)):
         raise WireError(f"{key}: agent id out of range")
-    if np.unique(ids).size != ids.size:
-        raise WireError(f"{key}: repeated agent id")
+    if ids.size > 1 and not (ids[1:] > ids[:-1]).all():
+        raise WireError(f"{key}: agent ids must be strictly increasing")
     return ids
 
 
@@ -85,14 +89,15 @@ def _ids(m: dict[str, Any], key: str, n: int | None) -> IntArray:
 class Report:
     """Agent ``agent`` opens round ``k``: r_i[k], u_i[k-1] and its step-k transmission.
 
-    ``range`` is None when the agent is silent at k; ``next_k`` is NO_NEXT after its last
-    transmission.
+    ``position`` and ``control`` are (x, y) pairs (anything indexable, e.g. an array of
+    shape (2,), when encoding; tuples after decoding). ``range`` is None when the agent is
+    silent at k; ``next_k`` is NO_NEXT after its last transmission.
     """
 
     agent: int
     k: int
-    position: FloatArray
-    control: FloatArray | None = None
+    position: Vec | FloatArray
+    control: Vec | FloatArray | None = None
     range: float | None = None
     next_k: int = NO_NEXT
 
@@ -129,10 +134,10 @@ class Report:
 class Delivery:
     """The channel closes round ``k`` for one agent.
 
-    senders (M,) ids whose step-k transmission it received, positions (M, 2) their r_i[k],
-    next_k (M,) their next transmission step (NO_NEXT if none); acked (A,) the receivers of
-    its own step-k transmission and distance (A,) their distances, or both None when it
-    was silent.
+    senders (M,) strictly increasing ids whose step-k transmission it received,
+    positions (M, 2) their r_i[k], next_k (M,) their next transmission step (NO_NEXT if
+    none); acked (A,) the receivers of its own step-k transmission and distance (A,) their
+    distances, or both None when it was silent.
     """
 
     k: int
@@ -145,14 +150,14 @@ class Delivery:
     def to_wire(self) -> bytes:
         m: dict[str, Any] = {
             "t": "deliver", "k": self.k,
-            "from": self.senders.astype("<i4").tobytes(),
-            "r": self.positions.astype("<f8").tobytes(),
-            "n": self.next_k.astype("<i8").tobytes(),
+            "from": self.senders.astype("<i4", copy=False).tobytes(),
+            "r": self.positions.astype("<f8", copy=False).tobytes(),
+            "n": self.next_k.astype("<i8", copy=False).tobytes(),
             "ack": None,
         }
         if self.acked is not None and self.distance is not None:
-            m["ack"] = {"to": self.acked.astype("<i4").tobytes(),
-                        "d": self.distance.astype("<f8").tobytes()}
+            m["ack"] = {"to": self.acked.astype("<i4", copy=False).tobytes(),
+                        "d": self.distance.astype("<f8", copy=False).tobytes()}
         return _pack(m)
 
     @staticmethod
@@ -163,25 +168,55 @@ class Delivery:
         next_k = _array(m, "n", "<i8")
         if positions.shape[0] != senders.size or next_k.size != senders.size:
             raise WireError("r, n: lengths differ from 'from'")
-        if not np.all(np.isfinite(positions)):
+        if senders.size and not np.isfinite(positions).all():
             raise WireError("r: non-finite position")
-        if np.any(next_k <= k):
+        if senders.size and not (next_k > k).all():
             raise WireError("n: next transmission step must be > k")
         ack = m.get("ack")
         if ack is None:
-            return Delivery(k, senders, positions, next_k.astype(np.int64))
+            return Delivery(k, senders, positions, next_k)
         if not isinstance(ack, dict):
             raise WireError(f"ack: must be a map or nil, got {type(ack).__name__}")
         acked = _ids(ack, "to", n)
         distance = _array(ack, "d", "<f8")
         if distance.size != acked.size:
             raise WireError("ack.d: length differs from ack.to")
-        if not np.all(np.isfinite(distance)) or np.any(distance < 0.0):
+        if distance.size and not (np.isfinite(distance).all() and (distance >= 0.0).all()):
             raise WireError("ack.d: distances must be finite and >= 0")
-        return Delivery(k, senders, positions, next_k.astype(np.int64), acked, distance)
+        return Delivery(k, senders, positions, next_k, acked, distance)
 
 
 Message = Report | Delivery
+
+
+def encode_deliveries(k: int, heard: BoolArray, positions: FloatArray, next_k: IntArray,
+                      sent: BoolArray, distance: FloatArray) -> list[bytes]:
+    """Every agent's Delivery of step k at once, vectorized over the team.
+
+    heard (N, N) [i, j]: j received i; positions (N, 2) r[k]; next_k (N,); sent (N,);
+    distance (N, N). Entry j equals ``Delivery(...).to_wire()`` of agent j's delivery
+    (same bytes), with only O(1) numpy calls per agent.
+    """
+    n = heard.shape[0]
+    recv, send = np.nonzero(heard.T)  # pairs sorted by receiver, then sender
+    rbounds = np.searchsorted(recv, np.arange(n + 1)).tolist()
+    ids = send.astype("<i4").tobytes()
+    pos = positions[send].astype("<f8", copy=False).tobytes()
+    nxt = next_k[send].astype("<i8", copy=False).tobytes()
+    src, dst = np.nonzero(heard)  # pairs sorted by sender: the acks
+    abounds = np.searchsorted(src, np.arange(n + 1)).tolist()
+    to = dst.astype("<i4").tobytes()
+    dd = distance[src, dst].astype("<f8", copy=False).tobytes()
+    out = []
+    for j, transmitted in enumerate(sent.tolist()):
+        a, b = rbounds[j], rbounds[j + 1]
+        m: dict[str, Any] = {"t": "deliver", "k": k, "from": ids[4 * a:4 * b],
+                             "r": pos[16 * a:16 * b], "n": nxt[8 * a:8 * b], "ack": None}
+        if transmitted:
+            c, e = abounds[j], abounds[j + 1]
+            m["ack"] = {"to": to[4 * c:4 * e], "d": dd[8 * c:8 * e]}
+        out.append(_pack(m))
+    return out
 
 
 def decode(payload: bytes, n: int | None = None) -> Message:

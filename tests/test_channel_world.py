@@ -96,6 +96,19 @@ def test_agent_rejects_out_of_step_delivery() -> None:
     assert agent.k == 1
 
 
+@pytest.mark.parametrize("seed", range(5))
+def test_vectorized_deliveries_equal_one_by_one(seed: int) -> None:
+    s = random_scenario(7, seed=seed, schedule="random:1-3", steps=40)
+    world = World(s)
+    rng = np.random.default_rng(seed)
+    for k in range(5):
+        sent = rng.random(7) < 0.6
+        air = world.transmit(sent, s.initial_ranges() * rng.uniform(0.5, 2.0, 7),
+                             np.full(7, k + 2))
+        assert air.wire() == [air.delivery_for(j).to_wire() for j in range(7)]
+        world.advance(rng.normal(size=(7, 2)))
+
+
 def test_world_energy_ledger_and_lost_edges() -> None:
     s = PAPER
     world = World(s)

@@ -119,6 +119,7 @@ BAD_DELIVERIES = {
     "lengths differ": delivery_map(n=np.array([8, 9], "<i8").tobytes()),
     "id out of range": delivery_map(**{"from": np.array([0, 2, 6], "<i4").tobytes()}),
     "repeated id": delivery_map(**{"from": np.array([2, 2, 5], "<i4").tobytes()}),
+    "ids not increasing": delivery_map(**{"from": np.array([5, 2, 0], "<i4").tobytes()}),
     "next in the past": delivery_map(n=np.array([8, 7, 9], "<i8").tobytes()),
     "ack not a map": delivery_map(ack=[1, 2]),
     "negative distance": delivery_map(ack={"to": np.array([1], "<i4").tobytes(),
@@ -165,7 +166,7 @@ class FakeSample:
 def test_inbox_counts_malformed_and_keeps_going() -> None:
     async def scenario() -> tuple[list[Report], int, int]:
         inbox: Inbox[Report] = Inbox(asyncio.get_running_loop(),
-                                     lambda b: decode_report(b, 6), 8, "test")
+                                     lambda b: decode_report(b, 6), 64, "test")
         good = [Report(0, 0, np.array([1.0, 2.0])), Report(1, 0, np.array([3.0, 4.0]), None,
                                                            2.0, 5)]
         payloads = [*BAD_REPORTS.values(), good[0].to_wire(), *BAD_REPORTS.values(),

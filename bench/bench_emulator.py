@@ -1,0 +1,162 @@
+"""Emulator speed and memory, measured side by side in one run.
+
+``python bench/bench_emulator.py [--agents 4 16 64] [--steps 1500 600 300] [--pings 2000]``
+
+1. The Zenoh round-trip floor: this process opens a router session exactly like the
+   channel (``channel.bridge.router_config``), a client process (``client_config``) echoes
+   every message back; median of ``--pings`` round trips, raw callbacks and through the
+   asyncio bridge (``channel.bridge.Inbox``) that the emulator uses.
+2. Lockstep steps/s of ``channel.emulate`` with N agent processes (synchronous schedules,
+   every agent transmits every step): median time between completed steps, startup
+   excluded (the first 20 steps are dropped).
+3. Memory of each agent process (RSS and USS, psutil) sampled mid-run.
+"""
+
+from __future__ import annotations
+
+import argparse
+import asyncio
+import itertools
+import os
+import statistics
+import subprocess
+import sys
+import tempfile
+import threading
+import time
+from pathlib import Path
+
+import psutil
+import zenoh
+
+sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
+
+from channel import emulate
+from channel.bridge import Inbox, publisher, router_config
+from channel.emulator import free_port
+from rangeswarm.generate import random_scenario
+
+ROOT = Path(__file__).resolve().parent.parent
+ECHO = """
+import sys, threading, zenoh
+from channel.bridge import client_config, publisher
+with zenoh.open(client_config(sys.argv[1])) as s:
+    pub = publisher(s, "bench/pong")
+    sub = s.declare_subscriber("bench/ping", lambda smp: pub.put(smp.payload.to_bytes()))
+    token = s.liveliness().declare_token("bench/ready")
+    sys.stdin.read()  # until the parent closes our stdin
+"""
+
+
+def ping_pong(pings: int) -> tuple[float, float]:
+    """Median round trip (s): raw callback + threading.Event, and via the asyncio Inbox."""
+    port = free_port()
+    with zenoh.open(router_config(port)) as s:
+        ready = threading.Event()
+        lv = s.liveliness().declare_subscriber("bench/ready", lambda _: ready.set(),
+                                               history=True)
+        echo = subprocess.Popen([sys.executable, "-c", ECHO, f"tcp/127.0.0.1:{port}"],
+                                stdin=subprocess.PIPE)
+        try:
+            if not ready.wait(30):
+                raise RuntimeError("echo process not ready")
+            pub = publisher(s, "bench/ping")
+            got = threading.Event()
+            sub = s.declare_subscriber("bench/pong", lambda _: got.set())
+            raw = []
+            for _ in range(pings):
+                got.clear()
+                t0 = time.perf_counter()
+                pub.put(b"x" * 64)
+                got.wait(5)
+                raw.append(time.perf_counter() - t0)
+            sub.undeclare()  # type: ignore[no-untyped-call]
+            bridged = asyncio.run(_ping_async(s, pub, pings))
+        finally:
+            assert echo.stdin is not None
+            echo.stdin.close()
+            echo.wait(10)
+        lv.undeclare()  # type: ignore[no-untyped-call]
+    return statistics.median(raw[20:]), statistics.median(bridged[20:])
+
+
+async def _ping_async(s: zenoh.Session, pub: zenoh.Publisher, pings: int) -> list[float]:
+    inbox: Inbox[bytes] = Inbox(asyncio.get_running_loop(), bytes, 16, "bench")
+    sub = s.declare_subscriber("bench/pong", inbox.callback)
+    out = []
+    for _ in range(pings):
+        t0 = time.perf_counter()
+        pub.put(b"x" * 64)
+        await inbox.get()
+        out.append(time.perf_counter() - t0)
+    sub.undeclare()  # type: ignore[no-untyped-call]
+    return out
+
+
+def _cpu(p: psutil.Process) -> float:
+    t = p.cpu_times()
+    return float(t.user + t.system)
+
+
+def lockstep(n: int, steps: int, express: bool) -> tuple[float, float, float, float, float, float]:
+    """Median s per step, total s incl. startup, median agent RSS and USS (MB), and CPU
+    seconds per step of the channel and of one agent (mean), between steps 20 and K-1."""
+    scenario = random_scenario(n, seed=1, schedule="sync", steps=steps)
+    stamps: list[float] = []
+    mem: list[tuple[float, float]] = []
+    cpu: dict[int, tuple[float, float]] = {}  # done -> (channel, sum over agents)
+    me = psutil.Process()
+
+    def progress(done: int, total: int) -> None:
+        stamps.append(time.perf_counter())
+        if done in (20, total - 1):
+            cpu[done] = (_cpu(me), sum(_cpu(c) for c in me.children()))
+        if done == total // 2:
+            for child in me.children():
+                try:
+                    info = child.memory_full_info()
+                    mem.append((info.rss / 2**20, info.uss / 2**20))
+                except psutil.Error:
+                    pass
+
+    t0 = time.perf_counter()
+    with tempfile.TemporaryDirectory() as tmp:
+        emulate(scenario, Path(tmp) / "run", progress=progress, express=express)
+    total = time.perf_counter() - t0
+    gaps = [b - a for a, b in itertools.pairwise(stamps[20:])]
+    span = steps - 1 - 20
+    ch = (cpu[steps - 1][0] - cpu[20][0]) / span
+    ag = (cpu[steps - 1][1] - cpu[20][1]) / span / n
+    return (statistics.median(gaps), total, statistics.median(m[0] for m in mem),
+            statistics.median(m[1] for m in mem), ch, ag)
+
+
+def main() -> None:
+    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    p.add_argument("--agents", type=int, nargs="+", default=[4, 16, 64])
+    p.add_argument("--steps", type=int, nargs="+", default=[1500, 600, 300])
+    p.add_argument("--pings", type=int, default=2000)
+    args = p.parse_args()
+    # child processes (agents, echo) import this checkout too
+    os.environ["PYTHONPATH"] = os.pathsep.join([str(ROOT), os.environ.get("PYTHONPATH", "")])
+    if len(args.steps) != len(args.agents):
+        p.error("give one --steps value per --agents value")
+    raw, bridged = ping_pong(args.pings)
+    print(f"zenoh round trip through a Python router (median of {args.pings}): "
+          f"raw {raw * 1e3:.3f} ms, via asyncio bridge {bridged * 1e3:.3f} ms")
+    print(f"{'N':>4} {'express':>7} {'steps':>6} {'ms/step':>8} {'steps/s':>8} {'step/rtt':>8} "
+          f"{'total s':>8} {'RSS MB':>7} {'USS MB':>7} {'chan us':>8} {'agent us':>8}")
+    for (n, steps), express in itertools.product(zip(args.agents, args.steps, strict=True),
+                                                 (True, False)):
+        step, total, rss, uss, ch, ag = lockstep(n, steps, express)
+        print(f"{n:>4} {'yes' if express else 'no':>7} {steps:>6} {step * 1e3:>8.3f} "
+              f"{1 / step:>8.1f} {step / raw:>8.2f} "
+              f"{total:>8.1f} {rss:>7.1f} {uss:>7.1f} {ch * 1e6:>8.0f} {ag * 1e6:>8.0f}",
+              flush=True)
+    print("step/rtt: median lockstep step over the raw round-trip median (target <= 2 at "
+          "N = 4); targets: >= 100 steps/s at N = 64, RSS <= 60 MB per agent.\n"
+          "chan us / agent us: CPU time per step of the channel process and of one agent.")
+
+
+if __name__ == "__main__":
+    main()
