@@ -26,7 +26,7 @@ import zenoh
 
 from channel.bridge import router_config
 from channel.procs import ChildFailed, Children
-from channel.shell import ChannelShell, StartTimeout
+from channel.shell import ChannelShell, StartTimeout, StepTimeout
 from channel.steplog import StepLog, finish
 from channel.world import World
 from rangeswarm.progress import ProgressBar
@@ -57,9 +57,11 @@ class Interrupted(KeyboardInterrupt):
 
 @dataclass(frozen=True)
 class Timeouts:
-    """Seconds to wait for: ready tokens, agents leaving after the run, the observer."""
+    """Seconds to wait for: ready tokens, one round of reports (a hung agent), agents
+    leaving after the run, the observer's exit."""
 
     ready: float = 60.0
+    step: float = 30.0
     agents_exit: float = 5.0
     observer_exit: float = 30.0
 
@@ -151,7 +153,7 @@ class _Run:
                                      asyncio.get_running_loop(), self.express)
                 try:
                     await self._drive(shell, steplog, children)
-                except* (ChildFailed, StartTimeout) as group:
+                except* (ChildFailed, StartTimeout, StepTimeout) as group:
                     self.error = group.exceptions[0]
                     self.reason = "failed"
                 finally:
@@ -177,7 +179,8 @@ class _Run:
         async with asyncio.TaskGroup() as tg:
             watch = tg.create_task(children.watch(lambda i: bool(shell.finished[i])))
             await shell.wait_ready(self.observer is not None, self.timeouts.ready)
-            await shell.run_clock(World(self.scenario), steplog, self.progress)
+            await shell.run_clock(World(self.scenario), steplog, self.progress,
+                                  self.timeouts.step)
             watch.cancel()
 
     def _wind_down(self, shell: ChannelShell, children: Children) -> None:

@@ -33,6 +33,10 @@ class StartTimeout(RuntimeError):
     """Not every process declared its ready token in time."""
 
 
+class StepTimeout(RuntimeError):
+    """Some agents, alive, sent no report for a round in time (a hung agent)."""
+
+
 @dataclass
 class Round:
     """The reports of one round, as arrays over agents."""
@@ -88,11 +92,19 @@ class ChannelShell:
             missing = sorted(want - self.ready.alive)
             raise StartTimeout(f"not ready after {timeout:g} s: {', '.join(missing)}") from None
 
-    async def collect(self, k: int, final: bool) -> Round:
+    async def collect(self, k: int, final: bool, timeout: float) -> Round:
         rnd = Round.empty(self.n)
         got = np.zeros(self.n, dtype=np.bool_)
+        loop = asyncio.get_running_loop()
+        deadline = loop.time() + timeout
         while not got.all():
-            r = await self.reports.get()
+            try:
+                async with asyncio.timeout_at(deadline):
+                    r = await self.reports.get()
+            except TimeoutError:
+                missing = np.flatnonzero(~got).tolist()
+                raise StepTimeout(f"round {k}: no report after {timeout:g} s from agents "
+                                  f"{missing}") from None
             problem = (f"step {r.k}, expected {k}" if r.k != k
                        else "duplicate" if got[r.agent]
                        else "transmission after the last step" if final and r.sends
@@ -136,12 +148,12 @@ class ChannelShell:
             ).to_wire())
 
     async def run_clock(self, world: World, steplog: StepLog,
-                        progress: Callable[[int, int], None]) -> None:
+                        progress: Callable[[int, int], None], step_timeout: float) -> None:
         """Rounds 0..K; returns when step K-1 is on disk."""
         s = world.scenario
         self.publish_start(to_toml(s))
         for k in range(s.steps + 1):
-            rnd = await self.collect(k, final=k == s.steps)
+            rnd = await self.collect(k, k == s.steps, step_timeout)
             if k > 0:
                 self._complete(world.advance(rnd.controls), steplog, s.T)
                 progress(k, s.steps)

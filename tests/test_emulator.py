@@ -98,6 +98,9 @@ calls = 0
 def policy(plan):
     global calls
     calls += 1
+    if calls == 20 and os.environ.get("HANG_AT_20"):
+        import time
+        time.sleep(3600)
     if calls == 20:
         print("boom: policy failed", file=sys.stderr, flush=True)
         os._exit(7)
@@ -138,3 +141,14 @@ def test_agent_failing_to_start_is_reported(
         emulate(scenario, tmp_path / "run", timeouts=Timeouts(ready=30))
     assert "this agent cannot start" in str(err.value)
     assert err.value.trace is not None and err.value.trace.steps == 0
+
+
+def test_hung_agent_is_reported_not_waited_for(
+        tmp_path: Path, failing_policy: str, monkeypatch: pytest.MonkeyPatch) -> None:
+    monkeypatch.setenv("HANG_AT_20", "1")
+    scenario = replace(PAPER, steps=100).with_policy(failing_policy)
+    t0 = time.monotonic()
+    with pytest.raises(EmulationError, match=r"round 20: no report after 2 s from agents \["):
+        emulate(scenario, tmp_path / "run", timeouts=Timeouts(step=2))
+    assert time.monotonic() - t0 < 20
+    assert load_run(tmp_path / "run").steps == 19
