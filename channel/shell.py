@@ -95,33 +95,36 @@ class ChannelShell:
     async def collect(self, k: int, final: bool, timeout: float) -> Round:
         rnd = Round.empty(self.n)
         got = np.zeros(self.n, dtype=np.bool_)
-        loop = asyncio.get_running_loop()
-        deadline = loop.time() + timeout
-        while not got.all():
-            try:
-                async with asyncio.timeout_at(deadline):
-                    r = await self.reports.get()
-            except TimeoutError:
-                missing = np.flatnonzero(~got).tolist()
-                raise StepTimeout(f"round {k}: no report after {timeout:g} s from agents "
-                                  f"{missing}") from None
-            problem = (f"step {r.k}, expected {k}" if r.k != k
-                       else "duplicate" if got[r.agent]
-                       else "transmission after the last step" if final and r.sends
-                       else "")
-            if problem:
-                self.ignored += 1
-                log.warning("channel: ignored report of agent %d: %s", r.agent, problem)
-                continue
-            got[r.agent] = True
-            self.finished[r.agent] = final
-            rnd.positions[r.agent] = r.position
-            if r.control is not None:
-                rnd.controls[r.agent] = r.control
-            if r.range is not None:
-                rnd.sent[r.agent], rnd.ranges[r.agent] = True, r.range
-                rnd.next_k[r.agent] = r.next_k
+        taken = 0
+        try:
+            async with asyncio.timeout(timeout):
+                while taken < self.n:
+                    taken += self._take(await self.reports.get(), k, final, rnd, got)
+        except TimeoutError:
+            missing = np.flatnonzero(~got).tolist()
+            raise StepTimeout(f"round {k}: no report after {timeout:g} s from agents "
+                              f"{missing}") from None
         return rnd
+
+    def _take(self, r: Report, k: int, final: bool, rnd: Round, got: np.ndarray) -> bool:
+        """Store a report in the round; False (counted, logged) if it does not fit."""
+        problem = (f"step {r.k}, expected {k}" if r.k != k
+                   else "duplicate" if got[r.agent]
+                   else "transmission after the last step" if final and r.sends
+                   else "")
+        if problem:
+            self.ignored += 1
+            log.warning("channel: ignored report of agent %d: %s", r.agent, problem)
+            return False
+        got[r.agent] = True
+        self.finished[r.agent] = final
+        rnd.positions[r.agent] = r.position
+        if r.control is not None:
+            rnd.controls[r.agent] = r.control
+        if r.range is not None:
+            rnd.sent[r.agent], rnd.ranges[r.agent] = True, r.range
+            rnd.next_k[r.agent] = r.next_k
+        return True
 
     def publish_start(self, scenario_toml: str) -> None:
         self.telemetry.put(StartRecord(self.run, scenario_toml).to_wire())
@@ -136,10 +139,16 @@ class ChannelShell:
             log.warning("channel: step %d: agents %s report positions off the truth", k,
                         bad.tolist())
 
+    def _observed(self) -> bool:
+        """Whether anyone subscribes to the telemetry (zenoh 1.10 returns a MatchingStatus
+        object here, typed as bool in its stubs)."""
+        status = self.telemetry.matching_status
+        return bool(getattr(status, "matching", status))
+
     def _complete(self, row: StepRow, steplog: StepLog, T: float) -> None:
         steplog.append(row)
         self.step += 1
-        if self.telemetry.matching_status:
+        if self._observed():
             a = row.air
             self.telemetry.put(StepRecord(
                 k=a.k, T=T, positions=a.positions, next_positions=row.next_positions,
