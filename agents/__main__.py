@@ -64,7 +64,7 @@ async def run_agent(connect: str, run: str, agent: int, scenario_path: str,
         # keep every declaration referenced: a dropped token or subscriber is undeclared
         declared = (
             session.liveliness().declare_subscriber(channel_key, alive.callback, history=True),
-            session.declare_subscriber(key(run, "deliver", agent), inbox.callback),
+            session.declare_subscriber(key(run, "deliver", agent), inbox.handler()),
         )
         pub = publisher(session, key(run, "report", agent), express)
         token = session.liveliness().declare_token(key(run, "ready", "agent", agent))

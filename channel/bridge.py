@@ -119,6 +119,12 @@ class Inbox(Generic[T]):
     async def get(self) -> T:
         return await self.queue.get()
 
+    def handler(self) -> zenoh.handlers.Callback[zenoh.Sample]:
+        """The subscriber handler: ``callback`` run directly on Zenoh's network thread
+        (``indirect=False``, unstable in zenoh 1.10), which saves one thread hop per
+        message over a plain Python callback; ``callback`` holds the GIL only briefly."""
+        return zenoh.handlers.Callback(self.callback, indirect=False)
+
 
 class Liveliness:
     """Liveliness tokens under a key expression -> the set of live keys and a change event."""

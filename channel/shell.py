@@ -68,7 +68,7 @@ class ChannelShell:
         self._decl: list[Any] = [
             session.liveliness().declare_subscriber(key(run, "ready", "**"),
                                                     self.ready.callback, history=True),
-            session.declare_subscriber(key(run, "report", "*"), self.reports.callback),
+            session.declare_subscriber(key(run, "report", "*"), self.reports.handler()),
             session.liveliness().declare_token(key(run, "alive", "channel")),
         ]
         self.deliver = [publisher(session, key(run, "deliver", j), express) for j in range(n)]
