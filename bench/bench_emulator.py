@@ -1,6 +1,7 @@
 """Emulator speed and memory, measured side by side in one run.
 
-``python bench/bench_emulator.py [--agents 4 16 64] [--steps 1500 600 300] [--pings 2000]``
+``python bench/bench_emulator.py [--agents 4 16 64] [--steps 1500 600 300] [--pings 2000]
+[--compare-express]``
 
 1. The Zenoh round-trip floor: this process opens a router session exactly like the
    channel (``channel.bridge.router_config``), a client process (``client_config``) echoes
@@ -10,6 +11,8 @@
    every agent transmits every step): median time between completed steps, startup
    excluded (the first 20 steps are dropped).
 3. Memory of each agent process (RSS and USS, psutil) sampled mid-run.
+4. The compute floor: the same protocol in one process without Zenoh (World + one
+   AgentState per agent, every message through its wire encoding), median per step.
 """
 
 from __future__ import annotations
@@ -31,10 +34,15 @@ import zenoh
 
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 
+import numpy as np
+
+from agents.state import AgentState
 from channel import emulate
 from channel.bridge import Inbox, publisher, router_config
 from channel.emulator import free_port
+from channel.world import World
 from rangeswarm.generate import random_scenario
+from rangeswarm.wire import decode_delivery, decode_report
 
 ROOT = Path(__file__).resolve().parent.parent
 ECHO = """
@@ -93,6 +101,25 @@ async def _ping_async(s: zenoh.Session, pub: zenoh.Publisher, pings: int) -> lis
     return out
 
 
+def compute_floor(n: int, steps: int) -> float:
+    """Median seconds per step of the protocol run in-process (no Zenoh, no asyncio)."""
+    scenario = random_scenario(n, seed=1, schedule="sync", steps=steps)
+    world = World(scenario)
+    agents = [AgentState(scenario, i) for i in range(n)]
+    reports = [decode_report(a.report().to_wire(), n) for a in agents]
+    times = []
+    for _ in range(steps):
+        t0 = time.perf_counter()
+        air = world.transmit(np.array([r.sends for r in reports]),
+                             np.array([r.range or 0.0 for r in reports]),
+                             np.array([r.next_k for r in reports]))
+        reports = [decode_report(a.on_delivery(decode_delivery(w, n)).to_wire(), n)
+                   for a, w in zip(agents, air.wire(), strict=True)]
+        world.advance(np.array([r.control for r in reports]))
+        times.append(time.perf_counter() - t0)
+    return statistics.median(times)
+
+
 def _cpu(p: psutil.Process) -> float:
     t = p.cpu_times()
     return float(t.user + t.system)
@@ -136,6 +163,8 @@ def main() -> None:
     p.add_argument("--agents", type=int, nargs="+", default=[4, 16, 64])
     p.add_argument("--steps", type=int, nargs="+", default=[1500, 600, 300])
     p.add_argument("--pings", type=int, default=2000)
+    p.add_argument("--compare-express", action="store_true",
+                   help="also run every N with express=False publications")
     args = p.parse_args()
     # child processes (agents, echo) import this checkout too
     os.environ["PYTHONPATH"] = os.pathsep.join([str(ROOT), os.environ.get("PYTHONPATH", "")])
@@ -145,17 +174,21 @@ def main() -> None:
     print(f"zenoh round trip through a Python router (median of {args.pings}): "
           f"raw {raw * 1e3:.3f} ms, via asyncio bridge {bridged * 1e3:.3f} ms")
     print(f"{'N':>4} {'express':>7} {'steps':>6} {'ms/step':>8} {'steps/s':>8} {'step/rtt':>8} "
-          f"{'total s':>8} {'RSS MB':>7} {'USS MB':>7} {'chan us':>8} {'agent us':>8}")
+          f"{'total s':>8} {'RSS MB':>7} {'USS MB':>7} {'chan us':>8} {'agent us':>8} "
+          f"{'floor ms':>8}")
     for (n, steps), express in itertools.product(zip(args.agents, args.steps, strict=True),
-                                                 (True, False)):
+                                                 (True, False) if args.compare_express
+                                                 else (True,)):
         step, total, rss, uss, ch, ag = lockstep(n, steps, express)
+        floor = compute_floor(n, min(steps, 300))
         print(f"{n:>4} {'yes' if express else 'no':>7} {steps:>6} {step * 1e3:>8.3f} "
               f"{1 / step:>8.1f} {step / raw:>8.2f} "
-              f"{total:>8.1f} {rss:>7.1f} {uss:>7.1f} {ch * 1e6:>8.0f} {ag * 1e6:>8.0f}",
-              flush=True)
+              f"{total:>8.1f} {rss:>7.1f} {uss:>7.1f} {ch * 1e6:>8.0f} {ag * 1e6:>8.0f} "
+              f"{floor * 1e3:>8.3f}", flush=True)
     print("step/rtt: median lockstep step over the raw round-trip median (target <= 2 at "
           "N = 4); targets: >= 100 steps/s at N = 64, RSS <= 60 MB per agent.\n"
-          "chan us / agent us: CPU time per step of the channel process and of one agent.")
+          "chan us / agent us: CPU time per step of the channel process and of one agent.\n"
+          "floor ms: the same protocol computed in one process without Zenoh (per step).")
 
 
 if __name__ == "__main__":

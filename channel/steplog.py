@@ -9,7 +9,6 @@ step. A run that is interrupted, or whose channel is killed, keeps every complet
 
 from __future__ import annotations
 
-import json
 from pathlib import Path
 from typing import Any, BinaryIO
 
@@ -107,8 +106,3 @@ def finish(run_dir: Path, extra: dict[str, Any] | None = None) -> Trace:
     trace = recover(run_dir)
     save_run(trace, run_dir, extra)
     return trace
-
-
-def read_summary(run_dir: Path) -> dict[str, Any]:
-    summary: dict[str, Any] = json.loads((run_dir / "summary.json").read_text())
-    return summary
