@@ -120,6 +120,7 @@ class _Run:
         self.signum: int | None = None
         self.error: Exception | None = None
         self.reason = "completed"
+        self.ended = False
 
     def _on_signal(self, signum: int, task: asyncio.Task[Any]) -> None:
         if self.signum is None:
@@ -153,11 +154,14 @@ class _Run:
                                      asyncio.get_running_loop(), self.express)
                 try:
                     await self._drive(shell, steplog, children)
+                    await self._wind_down(shell, children)
                 except* (ChildFailed, StartTimeout, StepTimeout) as group:
                     self.error = group.exceptions[0]
                     self.reason = "failed"
                 finally:
-                    self._wind_down(shell, children)
+                    self._end(shell)
+                    children.stop()
+                    shell.close()
         except asyncio.CancelledError:
             if self.signum is None:
                 raise
@@ -183,15 +187,20 @@ class _Run:
                                   self.timeouts.step)
             watch.cancel()
 
-    def _wind_down(self, shell: ChannelShell, children: Children) -> None:
-        """After the clock: let agents leave, end the telemetry, wait for the observer."""
-        if self.reason == "completed" and self.signum is None:
-            children.wait_agents(self.timeouts.agents_exit)
+    async def _wind_down(self, shell: ChannelShell, children: Children) -> None:
+        """After a complete clock: let agents leave, end the telemetry, wait for the
+        observer (asynchronously, so that a signal still stops everything at once)."""
+        await children.wait_agents(self.timeouts.agents_exit)
+        self._end(shell)
+        if not await children.wait_observer(self.timeouts.observer_exit):
+            log.warning("channel: observer still running %g s after the end; stopping it",
+                        self.timeouts.observer_exit)
+
+    def _end(self, shell: ChannelShell) -> None:
+        """Publish the EndRecord, once."""
+        if self.ended:
+            return
+        self.ended = True
         reason = "interrupted" if self.signum is not None else self.reason
         with contextlib.suppress(zenoh.ZError):
             shell.publish_end(reason)
-        if reason == "completed" and not children.wait_observer(self.timeouts.observer_exit):
-            log.warning("channel: observer still running %g s after the end; stopping it",
-                        self.timeouts.observer_exit)
-        children.stop()
-        shell.close()

@@ -102,23 +102,12 @@ class Children:
                         raise self.observer.failure(f"exited with code {rc}")
             await asyncio.sleep(POLL)
 
-    def wait_agents(self, timeout: float) -> None:
+    async def wait_agents(self, timeout: float) -> bool:
         """Give agents ``timeout`` seconds to leave by themselves (after a complete run)."""
-        deadline = time.monotonic() + timeout
-        for child in self.agents:
-            try:
-                child.proc.wait(max(0.0, deadline - time.monotonic()))
-            except subprocess.TimeoutExpired:
-                return
+        return await _wait_all(self.agents, timeout)
 
-    def wait_observer(self, timeout: float) -> bool:
-        if self.observer is None:
-            return True
-        try:
-            self.observer.proc.wait(timeout)
-        except subprocess.TimeoutExpired:
-            return False
-        return True
+    async def wait_observer(self, timeout: float) -> bool:
+        return await _wait_all([self.observer] if self.observer else [], timeout)
 
     def stop(self, term_timeout: float = 1.0) -> None:
         """SIGTERM every child still running, SIGKILL what is left after ``term_timeout``."""
@@ -134,6 +123,16 @@ class Children:
                 _signal(c.proc, signal.SIGKILL)
         for c in running:
             c.proc.wait()
+
+
+async def _wait_all(children: list[Child], timeout: float) -> bool:
+    """Whether every child exited within ``timeout`` seconds (polled, cancellable)."""
+    deadline = time.monotonic() + timeout
+    while any(c.proc.poll() is None for c in children):
+        if time.monotonic() >= deadline:
+            return False
+        await asyncio.sleep(POLL)
+    return True
 
 
 def _signal(proc: subprocess.Popen[bytes], sig: int) -> None:

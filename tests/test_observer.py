@@ -2,12 +2,16 @@
 
 from __future__ import annotations
 
+import json
+import signal
+import subprocess
 import sys
 import time
 from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
+import psutil
 import pytest
 
 from channel import EmulationError, emulate
@@ -46,3 +50,36 @@ def test_observer_that_crashes_is_reported(tmp_path: Path) -> None:
     crash = [sys.executable, "-c", "import sys; sys.exit('viz: no display')"]
     with pytest.raises(EmulationError, match=r"observer .*exited with code 1"):
         emulate(replace(PAPER, steps=20), tmp_path / "run", observer=[], observer_cmd=crash)
+
+
+LAUNCH = """
+import sys
+from dataclasses import replace
+from pathlib import Path
+from channel import Interrupted, emulate
+from rangeswarm.scenario import PAPER
+try:
+    emulate(replace(PAPER, steps=30), Path(sys.argv[1]), observer_cmd=sys.argv[2:4],
+            observer=["--out", sys.argv[4], "--linger", "60"])
+except Interrupted as exc:
+    sys.exit(128 + exc.signum)
+"""
+
+
+def test_signal_while_waiting_for_the_observer_stops_it(tmp_path: Path) -> None:
+    """After the EndRecord the launcher waits for the observer; SIGINT still ends all."""
+    got = tmp_path / "got.npz"
+    launcher = subprocess.Popen([sys.executable, "-c", LAUNCH, str(tmp_path / "run"), *FAKE,
+                                 str(got)])
+    deadline = time.monotonic() + 60
+    while not got.exists():
+        assert time.monotonic() < deadline and launcher.poll() is None
+        time.sleep(0.05)
+    children = psutil.Process(launcher.pid).children(recursive=True)
+    assert len(children) == 1  # the agents are gone; the observer lingers
+    t0 = time.monotonic()
+    launcher.send_signal(signal.SIGINT)
+    assert launcher.wait(5) == 128 + signal.SIGINT
+    _, alive = psutil.wait_procs(children, timeout=max(0.0, 2.0 - (time.monotonic() - t0)))
+    assert not alive and time.monotonic() - t0 < 2.0
+    assert json.loads((tmp_path / "run" / "summary.json").read_text())["steps"] == 30
