@@ -1,0 +1,67 @@
+"""The real viz process: Zenoh telemetry in, .rrd out (integration, loopback only)."""
+
+from __future__ import annotations
+
+import signal
+import time
+from pathlib import Path
+
+import pytest
+import zenoh
+from viz_support import assert_same_trace, paper_run, router, start_viz, wait_ready
+
+from rangeswarm.telemetry import EndRecord, StartRecord, records
+from rangeswarm.scenario import to_toml
+from rangeswarm.trace import Trace
+from viz.review import read_recording
+
+pytestmark = pytest.mark.integration
+
+
+def publish(session: zenoh.Session, run: str, trace: Trace, steps: int, end: bool) -> None:
+    pub = session.declare_publisher(f"swarm/{run}/telemetry",
+                                    congestion_control=zenoh.CongestionControl.BLOCK)
+    pub.put(StartRecord(run, to_toml(trace.scenario)).to_wire())
+    for record in records(trace):
+        if record.k >= steps:
+            break
+        pub.put(record.to_wire())
+    if end:
+        pub.put(EndRecord(steps).to_wire())
+    pub.undeclare()
+
+
+def test_viz_process_records_every_step(tmp_path: Path) -> None:
+    trace = paper_run(tmp_path, steps=120)
+    rrd = tmp_path / "live.rrd"
+    with router() as (session, endpoint):
+        proc = start_viz(endpoint, "r1", "--record", str(rrd))
+        try:
+            wait_ready(session, "r1", proc)
+            publish(session, "r1", trace, trace.steps, end=True)
+            out, err = proc.communicate(timeout=60)
+        finally:
+            proc.kill()
+    assert proc.returncode == 0, err.decode()
+    got = read_recording(rrd)
+    assert got.run == "r1" and got.beyond_gap == ()
+    assert_same_trace(got.trace, trace)
+
+
+def test_sigterm_mid_stream_leaves_a_readable_recording(tmp_path: Path) -> None:
+    trace = paper_run(tmp_path, steps=200)
+    rrd = tmp_path / "cut.rrd"
+    with router() as (session, endpoint):
+        proc = start_viz(endpoint, "r2", "--record", str(rrd))
+        try:
+            wait_ready(session, "r2", proc)
+            publish(session, "r2", trace, 80, end=False)
+            time.sleep(1.0)
+            proc.send_signal(signal.SIGTERM)
+            out, err = proc.communicate(timeout=30)
+        finally:
+            proc.kill()
+    assert proc.returncode == 0, err.decode()
+    got = read_recording(rrd)
+    assert 0 < got.trace.steps <= 80
+    assert_same_trace(got.trace, trace, got.trace.steps)

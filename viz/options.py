@@ -1,0 +1,49 @@
+"""The recording options shared by ``swarm simulate``, ``swarm run`` and ``python -m viz``.
+
+Pure argparse: importing this module does not import rerun.
+"""
+
+from __future__ import annotations
+
+import argparse
+from pathlib import Path
+
+RECORDING = "session.rrd"
+
+
+def add_record_options(parser: argparse.ArgumentParser) -> None:
+    """--record FILE.rrd, --no-record, --live, --viewer URL."""
+    g = parser.add_argument_group("recording (Rerun)")
+    g.add_argument("--record", metavar="FILE.rrd",
+                   help=f"recording file (default: {RECORDING} in the run directory)")
+    g.add_argument("--no-record", action="store_true", help="write no recording")
+    g.add_argument("--live", action="store_true",
+                   help="show the run in a new viewer (native if DISPLAY is set, else the "
+                   "web viewer on 127.0.0.1, its address printed)")
+    g.add_argument("--viewer", metavar="URL",
+                   help="also stream to a running viewer, e.g. rerun+http://127.0.0.1:9876/proxy")
+
+
+def record_path(args: argparse.Namespace, run_dir: Path) -> Path | None:
+    """The .rrd to write for these options (None with --no-record)."""
+    if args.no_record:
+        return None
+    return Path(args.record) if args.record else run_dir / RECORDING
+
+
+def wants_recording(args: argparse.Namespace) -> bool:
+    """Whether the options ask for any sink at all."""
+    return not args.no_record or bool(args.live) or bool(args.viewer)
+
+
+def viz_args(args: argparse.Namespace, run_dir: Path) -> list[str]:
+    """The arguments of ``python -m viz`` (after --connect and --run) for these options."""
+    out: list[str] = []
+    path = record_path(args, run_dir)
+    if path is not None:
+        out += ["--record", str(path)]
+    if args.live:
+        out.append("--live")
+    if args.viewer:
+        out += ["--viewer", str(args.viewer)]
+    return out

@@ -1,0 +1,160 @@
+"""``python -m viz``: listen to a run's telemetry on Zenoh and record it with Rerun.
+
+    python -m viz --connect tcp/127.0.0.1:PORT --run RUN [--record FILE.rrd] [--live]
+                  [--viewer URL]
+
+Subscribes (Zenoh client) to ``swarm/<run>/telemetry``, then declares the liveliness token
+``swarm/<run>/ready/viz`` so that the channel may start. Logs the StartRecord, every
+StepRecord and the EndRecord, then exits. SIGINT or SIGTERM, or the death of the parent
+process, end the recording early: what was received is flushed to the .rrd.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import queue
+import signal
+import sys
+import threading
+import tomllib
+from collections.abc import Sequence
+from pathlib import Path
+from types import FrameType
+
+import zenoh
+
+from rangeswarm.scenario import ScenarioError, parse
+from rangeswarm.telemetry import EndRecord, StartRecord, StepRecord, TelemetryError, decode
+from viz.options import add_record_options, record_path, wants_recording
+from viz.recorder import Recorder
+from viz.sinks import open_sinks
+
+POLL = 0.2  # seconds between checks for a stop request
+QUEUE = 4096  # bounded: a full queue blocks Zenoh's thread, and BLOCK publishers with it
+
+
+def telemetry_key(run: str) -> str:
+    return f"swarm/{run}/telemetry"
+
+
+def ready_key(run: str) -> str:
+    return f"swarm/{run}/ready/viz"
+
+
+def client_config(endpoint: str) -> zenoh.Config:
+    """A Zenoh client of the router at ``endpoint``, loopback only (no multicast scouting)."""
+    cfg = zenoh.Config()
+    cfg.insert_json5("mode", '"client"')
+    cfg.insert_json5("connect/endpoints", json.dumps([endpoint]))
+    cfg.insert_json5("scouting/multicast/enabled", "false")
+    return cfg
+
+
+def build_parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(prog="python -m viz",
+                                description="Record a run's telemetry (Zenoh) with Rerun.")
+    p.add_argument("--connect", required=True, metavar="ENDPOINT",
+                   help="the channel's Zenoh router, e.g. tcp/127.0.0.1:7447")
+    p.add_argument("--run", required=True, help="the run's key: swarm/<run>/...")
+    add_record_options(p)
+    return p
+
+
+class Listener:
+    """Decodes telemetry payloads from a queue and feeds them to a Recorder."""
+
+    def __init__(self, args: argparse.Namespace) -> None:
+        self.args = args
+        self.inbox: queue.Queue[bytes] = queue.Queue(QUEUE)
+        self.stop = threading.Event()
+        self.sinks = open_sinks(args.run, record_path(args, Path.cwd()), args.live, args.viewer)
+        self.recorder: Recorder | None = None
+        self.early: list[StepRecord] = []  # steps that arrived before the StartRecord
+        self.ended = False
+
+    def on_sample(self, sample: zenoh.Sample) -> None:
+        """Zenoh's thread: hand the payload over (blocks while the queue is full)."""
+        payload = sample.payload.to_bytes()
+        while not self.stop.is_set():
+            try:
+                self.inbox.put(payload, timeout=POLL)
+                return
+            except queue.Full:
+                continue
+
+    def handle(self, payload: bytes) -> None:
+        try:
+            record = decode(payload)
+        except TelemetryError as exc:
+            print(f"viz: ignored: {exc}", file=sys.stderr)
+            return
+        match record:
+            case StartRecord(run=run, scenario_toml=text) if self.recorder is None:
+                try:
+                    scenario = parse(tomllib.loads(text))
+                except (ScenarioError, tomllib.TOMLDecodeError) as exc:
+                    print(f"viz: bad scenario in the start record: {exc}", file=sys.stderr)
+                    return
+                recorder = Recorder(self.sinks.stream, scenario, run or self.args.run)
+                self.recorder = recorder
+                for step in self.early:
+                    recorder.log(step)
+                self.early.clear()
+            case StartRecord():
+                pass  # a repeated start record
+            case StepRecord() if self.recorder is not None:
+                self.recorder.log(record)
+            case StepRecord():
+                self.early.append(record)
+            case EndRecord():
+                if self.recorder is not None:
+                    self.recorder.finish(record)
+                self.ended = True
+
+    def run(self, session: zenoh.Session) -> int:
+        parent = os.getppid()
+        with session.declare_subscriber(telemetry_key(self.args.run), self.on_sample):
+            token = session.liveliness().declare_token(ready_key(self.args.run))
+            try:
+                while not self.ended and not self.stop.is_set():
+                    if os.getppid() != parent:
+                        print("viz: parent process gone; stopping", file=sys.stderr)
+                        break
+                    try:
+                        self.handle(self.inbox.get(timeout=POLL))
+                    except queue.Empty:
+                        continue
+            finally:
+                self.stop.set()
+                token.undeclare()
+        return 0
+
+    def close(self) -> None:
+        if not self.ended and self.recorder is not None:
+            self.recorder.finish(None)
+        self.sinks.close()
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    args = build_parser().parse_args(argv)
+    if not wants_recording(args):
+        print("viz: nothing to record to (--no-record without --live or --viewer)",
+              file=sys.stderr)
+        return 2
+    listener = Listener(args)
+
+    def on_signal(signum: int, frame: FrameType | None) -> None:
+        listener.stop.set()
+
+    signal.signal(signal.SIGTERM, on_signal)
+    signal.signal(signal.SIGINT, on_signal)
+    try:
+        with zenoh.open(client_config(args.connect)) as session:
+            return listener.run(session)
+    except zenoh.ZError as exc:
+        print(f"viz: cannot reach the router at {args.connect}: {exc}", file=sys.stderr)
+        return 1
+    finally:
+        listener.close()

@@ -1,0 +1,205 @@
+"""Log a run to a Rerun RecordingStream, one StepRecord at a time.
+
+The same ``Recorder`` serves the simulator (``records(trace)``) and the live telemetry of the
+emulator. Per step k it logs, on timelines ``step`` (k) and ``sim_time`` (k T):
+
+- ``world/agents``: one batched Points2D of r[k] with the scenario's names;
+- ``world/ranges``: Ellipses2D of the ranges transmitted at k (empty when nobody sends);
+- ``world/links``: Arrows2D i -> j for every delivery, shortened so the heads show;
+- ``world/trails``: the segments r[k] -> r[k+1] (the blueprint shows them from the start);
+- ``world/lost`` and ``events``: lost edges, as red marks and WARN text lines;
+- ``series/range``, ``series/energy``, ``series/spread``: the curves of the paper's figures;
+- ``data/step``: exact float64 copies of what ``swarm review`` reads back (AnyValues).
+
+The scenario TOML is logged once as the static TextDocument ``scenario``.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import rerun as rr
+import rerun.blueprint as rrb
+
+from rangeswarm.laws import BoolArray, FloatArray, spread
+from rangeswarm.scenario import Scenario, to_toml
+from rangeswarm.telemetry import EndRecord, StepRecord
+
+TIMELINES = ("step", "sim_time")
+LOST_COLOR = (230, 30, 30)
+TEAM_COLOR = (235, 235, 235)
+FIXED_COLOR = (150, 150, 150)
+# matplotlib's tab10: the same colours as the PNG figures.
+PALETTE = np.array([
+    (31, 119, 180), (255, 127, 14), (44, 160, 44), (214, 39, 40), (148, 103, 189),
+    (140, 86, 75), (227, 119, 194), (127, 127, 127), (188, 189, 34), (23, 190, 207),
+], dtype=np.uint8)
+
+
+def agent_colors(n: int) -> np.ndarray:
+    """(n, 3) uint8 RGB colours, one per agent, cycling through tab10."""
+    return PALETTE[np.arange(n) % len(PALETTE)]
+
+
+def shorten(origins: FloatArray, targets: FloatArray, gap: float) -> FloatArray:
+    """Vectors origin -> target shortened by ``gap`` at the head (never reversed)."""
+    vectors = targets - origins
+    length = np.hypot(vectors[:, 0], vectors[:, 1])
+    keep = np.clip(length - gap, 0.0, None) / np.where(length > 0.0, length, 1.0)
+    return vectors * keep[:, None]
+
+
+def world_bounds(scenario: Scenario) -> rrb.VisualBounds2D:
+    """The initial team's bounding box, padded, as the world view's initial bounds."""
+    pos = scenario.positions()
+    low, high = pos.min(axis=0), pos.max(axis=0)
+    pad = 0.15 * float(np.max(high - low)) + 0.5
+    return rrb.VisualBounds2D(x_range=[low[0] - pad, high[0] + pad],
+                              y_range=[low[1] - pad, high[1] + pad])
+
+
+def blueprint(scenario: Scenario) -> rrb.Blueprint:
+    """World on the left; ranges, energy and spread curves and the event log on the right."""
+    since_start = [
+        rrb.VisibleTimeRange(t, start=rrb.TimeRangeBoundary.infinite(),
+                             end=rrb.TimeRangeBoundary.cursor_relative())
+        for t in TIMELINES
+    ]
+    world = rrb.Spatial2DView(
+        origin="world", name="swarm", visual_bounds=world_bounds(scenario),
+        overrides={"world/trails": rrb.VisibleTimeRanges(since_start),
+                   "world/lost": rrb.VisibleTimeRanges(since_start)},
+    )
+    return rrb.Blueprint(
+        rrb.Horizontal(
+            world,
+            rrb.Vertical(
+                rrb.TimeSeriesView(origin="series/range", name="transmit ranges",
+                                   plot_legend=rrb.PlotLegend("RightTop")),
+                rrb.TimeSeriesView(origin="series/energy", name="cumulative energy",
+                                   plot_legend=rrb.PlotLegend("LeftTop")),
+                rrb.TimeSeriesView(origin="series/spread", name="spread (max distance)",
+                                   plot_legend=rrb.PlotLegend(visible=False)),
+                rrb.TextLogView(origin="events", name="events"),
+                row_shares=[3, 3, 2, 2],
+            ),
+            column_shares=[3, 2],
+        ),
+        collapse_panels=True,
+    )
+
+
+class Recorder:
+    """Logs one run of ``scenario`` to ``stream`` (never the global recording)."""
+
+    def __init__(self, stream: rr.RecordingStream, scenario: Scenario, run: str = "") -> None:
+        self.stream = stream
+        self.scenario = scenario
+        self.run = run
+        n = scenario.n
+        self.names = scenario.names()
+        self.colors = agent_colors(n)
+        self.steps = 0
+        self.cumulative = np.zeros(n)
+        self.fixed_cumulative = 0.0
+        self.fixed_cost = scenario.energy.epsilon * scenario.initial_ranges() ** scenario.energy.alpha
+        self.last_reached = np.zeros((n, n), dtype=np.bool_)
+        self.last: StepRecord | None = None
+        self.radius = 0.02 * max(1.0, float(spread(scenario.positions())))
+        stream.send_blueprint(blueprint(scenario), make_active=True, make_default=True)
+        self._static()
+
+    def _static(self) -> None:
+        s, log = self.scenario, self.stream.log
+        log("scenario", rr.TextDocument(to_toml(s)), static=True)
+        log("run", rr.AnyValues(run=self.run, planned_steps=s.steps, T=s.T), static=True)
+        log("series/range", rr.SeriesLines(colors=self.colors, names=self.names, widths=1.5),
+            static=True)
+        log("series/energy", rr.SeriesLines(
+            colors=[*self.colors, TEAM_COLOR, FIXED_COLOR],
+            names=[*self.names, "team", "team, fixed initial ranges"],
+            widths=[1.5] * s.n + [2.5, 2.5]), static=True)
+        log("series/spread", rr.SeriesLines(colors=[TEAM_COLOR], names=["spread"], widths=2.0),
+            static=True)
+        self._time(0)
+        self.stream.log("events", rr.TextLog(
+            f"run {self.run or '?'}: scenario {s.name}, {s.n} agents, {s.steps} steps planned, "
+            f"policy {s.policy}", level=rr.TextLogLevel.INFO))
+
+    def _time(self, k: int) -> None:
+        self.stream.set_time("step", sequence=k)
+        self.stream.set_time("sim_time", duration=k * self.scenario.T)
+
+    def log(self, r: StepRecord) -> None:
+        """Log step ``r.k`` (records arrive in step order)."""
+        log, n = self.stream.log, self.scenario.n
+        if r.n != n:
+            raise ValueError(f"step {r.k} has {r.n} agents, the scenario {n}")
+        self._time(r.k)
+        log("data/step", rr.AnyValues(
+            positions=r.positions.ravel(), next_positions=r.next_positions.ravel(),
+            controls=r.controls.ravel(),
+            ranges=r.ranges, energy=r.energy, sent=r.sent, lost=r.lost,
+            delivered=r.delivered.ravel()))
+        log("world/agents", rr.Points2D(r.positions, labels=self.names, colors=self.colors,
+                                        radii=self.radius, show_labels=True, draw_order=30.0))
+        s = r.sent
+        log("world/ranges", rr.Ellipses2D(
+            centers=r.positions[s], half_sizes=np.repeat(r.ranges[s, None], 2, axis=1),
+            colors=self.colors[s], line_radii=0.4 * self.radius, draw_order=10.0))
+        src, dst = np.nonzero(r.delivered)
+        log("world/links", rr.Arrows2D(
+            origins=r.positions[src],
+            vectors=shorten(r.positions[src], r.positions[dst], 1.6 * self.radius),
+            colors=self.colors[src], radii=0.25 * self.radius, draw_order=20.0))
+        log("world/trails", rr.LineStrips2D(
+            np.stack([r.positions, r.next_positions], axis=1), colors=self.colors,
+            radii=0.3 * self.radius, draw_order=5.0))
+        self._lost(r)
+        self.cumulative += r.energy
+        self.fixed_cumulative += float(np.sum(self.fixed_cost[s]))
+        log("series/range", rr.Scalars(r.ranges))
+        log("series/energy", rr.Scalars(
+            np.concatenate([self.cumulative, [self.cumulative.sum(), self.fixed_cumulative]])))
+        log("series/spread", rr.Scalars([float(spread(r.positions))]))
+        self.steps, self.last = r.k + 1, r
+
+    def _lost(self, r: StepRecord) -> None:
+        """Edges i -> j that i reached at its previous transmission and misses now."""
+        sent: BoolArray = r.sent
+        lost = self.last_reached & ~r.delivered & sent[:, None]
+        self.last_reached[sent] = r.delivered[sent]
+        src, dst = np.nonzero(lost)
+        if src.size == 0:
+            return
+        a, b = r.positions[src], r.positions[dst]
+        self.stream.log("world/lost", rr.LineStrips2D(
+            np.stack([a, b], axis=1), colors=LOST_COLOR, radii=0.6 * self.radius,
+            labels=[f"lost {self.names[i]}->{self.names[j]} @ {r.k}"
+                    for i, j in zip(src, dst, strict=True)], draw_order=40.0))
+        for i, j in zip(src, dst, strict=True):
+            gap = float(np.hypot(*(r.positions[i] - r.positions[j])))
+        self.stream.log("events", rr.TextLog(
+                f"step {r.k}: edge {self.names[i]} -> {self.names[j]} lost "
+                f"(distance {gap:.4g} > range {r.ranges[i]:.4g})",
+                level=rr.TextLogLevel.WARN, color=LOST_COLOR))
+
+    def finish(self, end: EndRecord | None = None) -> None:
+        """Show r[K] at step K and log why the run ended (None: the stream was cut)."""
+        if self.last is not None:
+            k = self.last.k + 1
+            self._time(k)
+            self.stream.log("world/agents", rr.Points2D(
+                self.last.next_positions, labels=self.names, colors=self.colors,
+                radii=self.radius, show_labels=True, draw_order=30.0))
+            self.stream.log("world/ranges", rr.Ellipses2D(centers=np.zeros((0, 2)),
+                                                          half_sizes=np.zeros((0, 2))))
+            self.stream.log("world/links", rr.Arrows2D(vectors=np.zeros((0, 2))))
+        if end is None:
+            text, level = f"stream ended after {self.steps} steps (interrupted)", "WARN"
+        else:
+            text = f"run ended after {end.steps} steps: {end.reason}"
+            level = "INFO" if end.reason == "completed" else "WARN"
+            if end.steps != self.steps:
+                text += f" (recorded {self.steps} steps)"
+                level = "WARN"
+        self.stream.log("events", rr.TextLog(text, level=level))

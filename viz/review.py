@@ -1,0 +1,139 @@
+"""Read a recording back: the run's Trace and summary from the .rrd alone.
+
+The Recorder logs the scenario TOML (static ``scenario``) and exact float64 copies of each
+step (``data/step``); this module rebuilds the Trace from them with ``rerun.chunk`` and
+computes the summary with the very function that wrote ``summary.json``.
+"""
+
+from __future__ import annotations
+
+import os
+import tomllib
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import pyarrow as pa
+from rerun.chunk import RrdReader
+
+from rangeswarm.scenario import parse
+from rangeswarm.trace import Trace
+
+RECORDING = "session.rrd"
+STEP_ENTITY = "/data/step"
+FIELDS = ("positions", "next_positions", "controls", "ranges", "energy", "sent", "lost",
+          "delivered")
+
+
+class RecordingError(ValueError):
+    """A file that is not a readable rangeswarm recording."""
+
+
+@dataclass(frozen=True)
+class Recording:
+    """A recording read back: the trace of its first ``trace.steps`` consecutive steps, and
+    the steps logged beyond a gap (never silently dropped: reported)."""
+
+    path: Path
+    trace: Trace
+    run: str
+    beyond_gap: tuple[int, ...]
+
+
+def recording_path(path: Path) -> Path:
+    """An .rrd file, or the session.rrd of a run directory."""
+    if path.is_dir():
+        path = path / RECORDING
+    if not path.is_file():
+        raise FileNotFoundError(f"{path}: no such recording")
+    return path
+
+
+def _column(batch: pa.RecordBatch, name: str) -> pa.Array:
+    index = batch.schema.get_field_index(name)
+    if index < 0:
+        raise RecordingError(f"{STEP_ENTITY} has no column {name!r}")
+    return batch.column(index)
+
+
+def _rows(column: pa.Array, dtype: type, width: int) -> np.ndarray:
+    """A list<...> column of equal-length rows as an array (rows, width)."""
+    values = np.asarray(column.flatten().to_numpy(zero_copy_only=False), dtype=dtype)
+    if values.size != len(column) * width:
+        raise RecordingError(f"rows of unexpected length in {STEP_ENTITY}")
+    return values.reshape(len(column), width)
+
+
+def read_recording(path: Path) -> Recording:
+    """Rebuild the Trace recorded in ``path`` (an .rrd or a run directory)."""
+    path = recording_path(path)
+    try:
+        store = RrdReader(path).stream().collect()
+        chunks = list(store.stream().to_chunks())
+    except Exception as exc:  # rerun raises its own error types for unreadable files
+        raise RecordingError(f"{path}: not a readable .rrd file: {exc}") from exc
+    toml_text, run = None, ""
+    steps: list[pa.RecordBatch] = []
+    for chunk in chunks:
+        if chunk.entity_path == "/scenario":
+            toml_text = _column(chunk.to_record_batch(), "TextDocument:text")[0][0].as_py()
+        elif chunk.entity_path == "/run":
+            run = str(_column(chunk.to_record_batch(), "run")[0][0].as_py())
+        elif chunk.entity_path == STEP_ENTITY:
+            steps.append(chunk.to_record_batch())
+    if toml_text is None:
+        raise RecordingError(f"{path}: no scenario in this recording (not made by rangeswarm?)")
+    scenario = parse(tomllib.loads(toml_text))
+    n = scenario.n
+    widths = {"positions": 2 * n, "next_positions": 2 * n, "controls": 2 * n,
+              "delivered": n * n}
+    dtypes: dict[str, type] = {"sent": np.bool_, "lost": np.int64, "delivered": np.bool_}
+    ks = np.concatenate([_column(b, "step").to_numpy() for b in steps]) if steps else \
+        np.zeros(0, dtype=np.int64)
+    data = {
+        f: np.concatenate([_rows(_column(b, f), dtypes.get(f, np.float64), widths.get(f, n))
+                           for b in steps]) if steps else
+        np.zeros((0, widths.get(f, n)), dtype=dtypes.get(f, np.float64))
+        for f in FIELDS
+    }
+    order = np.argsort(ks, kind="stable")
+    ks = ks[order]
+    unique, first = np.unique(ks, return_index=True)
+    gap = np.flatnonzero(unique != np.arange(unique.size))
+    count = int(gap[0]) if gap.size else int(unique.size)
+    take = order[first[:count]]
+    beyond = tuple(int(k) for k in unique[count:])
+    pos = data["positions"][take].reshape(count, n, 2)
+    last = data["next_positions"][take[-1:]].reshape(-1, n, 2) if count else \
+        scenario.positions()[None]
+    trace = Trace(
+        scenario=scenario,
+        positions=np.concatenate([pos, last]),
+        controls=data["controls"][take].reshape(count, n, 2),
+        sent=data["sent"][take],
+        ranges=data["ranges"][take],
+        energy=data["energy"][take],
+        delivered=data["delivered"][take].reshape(count, n, n),
+        lost=data["lost"][take],
+    )
+    return Recording(path=path, trace=trace, run=run, beyond_gap=beyond)
+
+
+def review_summary(path: Path) -> dict[str, Any]:
+    """The run's summary (the keys of summary.json that a run's arrays determine)."""
+    return read_recording(path).trace.summary()
+
+
+def open_in_viewer(path: Path) -> str:
+    """Open a recording in the Rerun viewer, its own process bound to 127.0.0.1: the native
+    viewer if DISPLAY is set, else the web viewer. Returns what to tell the user."""
+    from viz.sinks import free_port, start_viewer, web_url
+
+    rrd = str(recording_path(path))
+    if os.environ.get("DISPLAY"):
+        start_viewer(rrd)
+        return f"opened {rrd} in the Rerun viewer"
+    port, web = free_port(), free_port()
+    start_viewer("--serve-web", "--port", str(port), "--web-viewer-port", str(web), rrd)
+    return f"no DISPLAY: serving {rrd} in the web viewer at {web_url(web, port)}"
