@@ -14,9 +14,11 @@ from rangeswarm.policies import PolicyError, resolve
 from rangeswarm.progress import ProgressBar
 from rangeswarm.scenario import BUILTIN, ScenarioError, load, to_toml
 from rangeswarm.trace import format_summary, save_run
+from viz.commands import add_commands, record_trace
+from viz.options import VizError, add_record_options
 
 USER_ERRORS = (ScenarioError, PolicyError, ScheduleKindError, FileNotFoundError,
-               NotADirectoryError, PermissionError)
+               NotADirectoryError, PermissionError, VizError)
 
 
 class CommandError(Exception):
@@ -39,8 +41,9 @@ def cmd_simulate(args: argparse.Namespace) -> int:
     out = Path(args.out) if args.out else default_run_dir(scenario.name, "sim")
     trace = simulate(scenario, ProgressBar("simulate", enabled=not args.quiet))
     save_run(trace, out, {"engine": "simulator"})
+    recording = record_trace(trace, out.name, args, out)
     print(format_summary(trace.summary()))
-    print(f"run directory: {out}")
+    print(f"run directory: {out}" + (f" (recording {recording})" if recording else ""))
     return 0
 
 
@@ -84,11 +87,12 @@ def build_parser() -> argparse.ArgumentParser:
 
     p = sub.add_parser("simulate", help="run the vectorized reference simulator",
                        description="Run SCENARIO in the reference simulator and write its run "
-                       "directory (scenario.toml, trace.npz, summary.json).")
+                       "directory (scenario.toml, trace.npz, summary.json, session.rrd).")
     p.add_argument("scenario", help=scenario_help)
     p.add_argument("--out", help="run directory (default runs/<name>-sim-<time>)")
     p.add_argument("--policy", help="override the scenario's range policy")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
+    add_record_options(p)
     p.set_defaults(func=cmd_simulate)
 
     p = sub.add_parser("scenario", help="generate or show scenarios",
@@ -111,6 +115,7 @@ def build_parser() -> argparse.ArgumentParser:
     s = ssub.add_parser("show", help="print a scenario (e.g. a built-in) as TOML")
     s.add_argument("scenario", help=scenario_help)
     s.set_defaults(func=cmd_scenario_show)
+    add_commands(sub)
     return parser
 
 

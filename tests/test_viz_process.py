@@ -10,8 +10,8 @@ import pytest
 import zenoh
 from viz_support import assert_same_trace, paper_run, router, start_viz, wait_ready
 
-from rangeswarm.telemetry import EndRecord, StartRecord, records
 from rangeswarm.scenario import to_toml
+from rangeswarm.telemetry import EndRecord, StartRecord, records
 from rangeswarm.trace import Trace
 from viz.review import read_recording
 
@@ -28,7 +28,7 @@ def publish(session: zenoh.Session, run: str, trace: Trace, steps: int, end: boo
         pub.put(record.to_wire())
     if end:
         pub.put(EndRecord(steps).to_wire())
-    pub.undeclare()
+    pub.undeclare()  # type: ignore[no-untyped-call]
 
 
 def test_viz_process_records_every_step(tmp_path: Path) -> None:
@@ -39,7 +39,7 @@ def test_viz_process_records_every_step(tmp_path: Path) -> None:
         try:
             wait_ready(session, "r1", proc)
             publish(session, "r1", trace, trace.steps, end=True)
-            out, err = proc.communicate(timeout=60)
+            _, err = proc.communicate(timeout=60)
         finally:
             proc.kill()
     assert proc.returncode == 0, err.decode()
@@ -58,7 +58,7 @@ def test_sigterm_mid_stream_leaves_a_readable_recording(tmp_path: Path) -> None:
             publish(session, "r2", trace, 80, end=False)
             time.sleep(1.0)
             proc.send_signal(signal.SIGTERM)
-            out, err = proc.communicate(timeout=30)
+            _, err = proc.communicate(timeout=30)
         finally:
             proc.kill()
     assert proc.returncode == 0, err.decode()

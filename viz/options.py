@@ -47,3 +47,7 @@ def viz_args(args: argparse.Namespace, run_dir: Path) -> list[str]:
     if args.viewer:
         out += ["--viewer", str(args.viewer)]
     return out
+
+
+class VizError(Exception):
+    """A user-facing failure of a viz command (printed as one line by the CLI)."""

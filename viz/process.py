@@ -128,7 +128,7 @@ class Listener:
                         continue
             finally:
                 self.stop.set()
-                token.undeclare()
+                token.undeclare()  # type: ignore[no-untyped-call]
         return 0
 
     def close(self) -> None:

@@ -101,7 +101,8 @@ class Recorder:
         self.steps = 0
         self.cumulative = np.zeros(n)
         self.fixed_cumulative = 0.0
-        self.fixed_cost = scenario.energy.epsilon * scenario.initial_ranges() ** scenario.energy.alpha
+        e = scenario.energy
+        self.fixed_cost = e.epsilon * scenario.initial_ranges() ** e.alpha
         self.last_reached = np.zeros((n, n), dtype=np.bool_)
         self.last: StepRecord | None = None
         self.radius = 0.02 * max(1.0, float(spread(scenario.positions())))

@@ -19,14 +19,14 @@ from rerun.chunk import RrdReader
 
 from rangeswarm.scenario import parse
 from rangeswarm.trace import Trace
+from viz.options import RECORDING, VizError
 
-RECORDING = "session.rrd"
 STEP_ENTITY = "/data/step"
 FIELDS = ("positions", "next_positions", "controls", "ranges", "energy", "sent", "lost",
           "delivered")
 
 
-class RecordingError(ValueError):
+class RecordingError(VizError, ValueError):
     """A file that is not a readable rangeswarm recording."""
 
 
@@ -59,7 +59,7 @@ def _column(batch: pa.RecordBatch, name: str) -> pa.Array:
 
 def _rows(column: pa.Array, dtype: type, width: int) -> np.ndarray:
     """A list<...> column of equal-length rows as an array (rows, width)."""
-    values = np.asarray(column.flatten().to_numpy(zero_copy_only=False), dtype=dtype)
+    values: np.ndarray = np.asarray(column.flatten().to_numpy(zero_copy_only=False), dtype=dtype)
     if values.size != len(column) * width:
         raise RecordingError(f"rows of unexpected length in {STEP_ENTITY}")
     return values.reshape(len(column), width)

@@ -35,13 +35,13 @@ def screenshot(rrd: Path, out: Path, step: int | None = None, size: str = "1400x
         while True:
             state = client.get_state()
             steps = [t for r in state.recordings for t in r.timelines if t.name == "step"]
-            if steps and not state.loading:
+            if steps and steps[0].end is not None and not state.loading:
                 break
             if time.monotonic() > deadline:
                 raise TimeoutError(f"the viewer did not load {rrd}")
             time.sleep(0.2)
-        client.set_time("step", sequence=steps[0].end if step is None else step,
-                        play_state="paused")
+        at = int(steps[0].end or 0) if step is None else step
+        client.set_time("step", sequence=at, play_state="paused")
         time.sleep(settle)
         out.write_bytes(client.take_screenshot())
     finally:

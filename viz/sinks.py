@@ -11,13 +11,12 @@ import os
 import socket
 import subprocess
 import sys
-from urllib.parse import quote
 from dataclasses import dataclass, field
 from pathlib import Path
 from types import TracebackType
+from urllib.parse import quote
 
 import rerun as rr
-
 
 APP_ID = "rangeswarm"
 
@@ -54,6 +53,8 @@ class Sinks:
     stream: rr.RecordingStream
     path: Path | None = None
     urls: list[str] = field(default_factory=list)
+    viewers: list[subprocess.Popen[bytes]] = field(default_factory=list)  # started here
+    web: str | None = None  # the web viewer's address, if one was started
 
     def close(self) -> None:
         self.stream.flush(timeout_sec=10.0)
@@ -69,9 +70,10 @@ class Sinks:
 
 def open_sinks(run: str, record: Path | None = None, live: bool = False,
                viewer: str | None = None) -> Sinks:
-    """A stream for run ``run`` (the Recorder sends the blueprint) writing to ``record`` (.rrd), to a new viewer (``live``:
+    """A stream for run ``run`` writing to ``record`` (.rrd), to a new viewer (``live``:
     native if DISPLAY is set, else the web viewer, its URL printed) and to the running
     viewer at ``viewer`` (a rerun+http://.../proxy URL). With none of them, nothing is kept.
+    The Recorder sends the blueprint.
     """
     enabled = record is not None or live or bool(viewer)
     stream = rr.RecordingStream(APP_ID, recording_id=run or None, default_enabled=enabled)
@@ -84,13 +86,15 @@ def open_sinks(run: str, record: Path | None = None, live: bool = False,
     if live:
         port = free_port()
         if os.environ.get("DISPLAY"):
-            start_viewer("--port", str(port))
+            out.viewers.append(start_viewer("--port", str(port)))
             print(f"viz: native viewer on {proxy_url(port)}", file=sys.stderr)
         else:
             web = free_port()
-            start_viewer("--serve-web", "--port", str(port), "--web-viewer-port", str(web))
-            print(f"viz: web viewer at {web_url(web, port)} "
-                  "(stop it with Ctrl-C there, or kill the rerun process)", file=sys.stderr)
+            out.viewers.append(start_viewer("--serve-web", "--port", str(port),
+                                            "--web-viewer-port", str(web)))
+            out.web = web_url(web, port)
+            print(f"viz: web viewer at {out.web} (rerun process {out.viewers[-1].pid} keeps "
+                  "serving after the run: kill it when done)", file=sys.stderr)
         out.urls.append(proxy_url(port))
     if viewer:
         out.urls.append(viewer)

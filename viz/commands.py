@@ -1,0 +1,89 @@
+"""The viz side of the ``swarm`` CLI: recording a simulated trace, ``review`` and ``figures``.
+
+Importing this module is cheap (no rerun, no matplotlib): they load when a command runs.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+from pathlib import Path
+from typing import TYPE_CHECKING
+
+from viz.options import record_path, wants_recording
+
+if TYPE_CHECKING:
+    from rangeswarm.trace import Trace
+
+
+def record_trace(trace: Trace, run: str, args: argparse.Namespace, run_dir: Path) -> Path | None:
+    """Record a finished (or partial) trace with the sinks the options ask for; the .rrd path."""
+    if not wants_recording(args):
+        return None
+    from rangeswarm.telemetry import EndRecord, records
+    from viz.recorder import Recorder
+    from viz.sinks import open_sinks
+
+    path = record_path(args, run_dir)
+    with open_sinks(run, path, args.live, args.viewer) as sinks:
+        recorder = Recorder(sinks.stream, trace.scenario, run)
+        for record in records(trace):
+            recorder.log(record)
+        done = trace.steps == trace.scenario.steps
+        recorder.finish(EndRecord(trace.steps, "completed" if done else "partial"))
+    return path
+
+
+def cmd_review(args: argparse.Namespace) -> int:
+    from rangeswarm.trace import format_summary
+    from viz.review import open_in_viewer, read_recording
+
+    recording = read_recording(Path(args.path))
+    summary = recording.trace.summary()
+    if args.json:
+        print(json.dumps(summary, indent=2))
+    else:
+        print(f"recording {recording.path} (run {recording.run or '?'})")
+        print(format_summary(summary))
+        names = recording.trace.scenario.names()
+        per_agent = ", ".join(f"{n}: {e:.6g}" for n, e in
+                              zip(names, summary["energy_per_agent"], strict=True))
+        print(f"  energy per agent {per_agent}")
+        if summary["steps"] < summary["planned_steps"]:
+            print(f"  partial run: {summary['steps']} of {summary['planned_steps']} steps")
+    if recording.beyond_gap:
+        print(f"swarm: warning: steps missing from the recording after step "
+              f"{recording.trace.steps - 1}; ignored {len(recording.beyond_gap)} later steps")
+    if args.open:
+        print(open_in_viewer(recording.path))
+    return 0
+
+
+def cmd_figures(args: argparse.Namespace) -> int:
+    from viz.figures import write_figures
+
+    run_dir = Path(args.run_dir)
+    if not run_dir.is_dir():
+        raise NotADirectoryError(f"{run_dir}: not a run directory")
+    for path in write_figures(run_dir, Path(args.out) if args.out else None):
+        print(path)
+    return 0
+
+
+def add_commands(sub: argparse._SubParsersAction) -> None:  # type: ignore[type-arg]
+    """Register ``review`` and ``figures`` on the ``swarm`` subcommand parser."""
+    p = sub.add_parser("review", help="summarize (and open) a recording",
+                       description="Print a run's summary computed from its Rerun recording "
+                       "alone (equal to its summary.json), and optionally open it.")
+    p.add_argument("path", help="an .rrd recording or a run directory (its session.rrd)")
+    p.add_argument("--open", action="store_true", help="open it in the Rerun viewer")
+    p.add_argument("--json", action="store_true", help="print the summary as JSON")
+    p.set_defaults(func=cmd_review)
+
+    p = sub.add_parser("figures", help="write the paper's figures of a run as PNG",
+                       description="Write PNG figures like the paper's Section V "
+                       "(trajectories, x and y components, ranges, energy against fixed "
+                       "ranges) from a run directory (trace.npz, else session.rrd).")
+    p.add_argument("run_dir", help="a run directory")
+    p.add_argument("--out", help="output directory (default RUN_DIR/figures)")
+    p.set_defaults(func=cmd_figures)
