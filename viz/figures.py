@@ -100,7 +100,7 @@ def component(trace: Trace, axis: int) -> Figure:
     label = "xy"[axis]
     for i, (name, c) in enumerate(zip(trace.scenario.names(), _colors(trace), strict=True)):
         ax.plot(t, trace.positions[:, i, axis], color=c, lw=1.8, label=f"agent {name}")
-    ax.set(xlabel="time t = kT", ylabel=f"{label}_i",
+    ax.set(xlabel="time $t = kT$", ylabel=f"${label}_i$",
            title=_title(trace, f"{label} components of the trajectories"))
     ax.grid(alpha=0.3)
     ax.legend(fontsize=8)
@@ -117,7 +117,8 @@ def ranges(trace: Trace) -> Figure:
         ax.plot(t[sent], trace.ranges[sent, i], color=c, lw=1.6,
                 drawstyle="steps-post" if sparse else "default",
                 marker="." if sparse else None, ms=4, label=f"agent {name}")
-    ax.set(xlabel="time t = kT", ylabel="range d_i", title=_title(trace, "Communication ranges"))
+    ax.set(xlabel="time $t = kT$", ylabel="range $d_i$",
+           title=_title(trace, "Communication ranges"))
     ax.grid(alpha=0.3)
     ax.legend(fontsize=8)
     return fig
@@ -125,11 +126,11 @@ def ranges(trace: Trace) -> Figure:
 
 def _cumulative(ax: Axes, t: np.ndarray, per_step: np.ndarray, trace: Trace,
                 what: str) -> None:
-    cumulative = np.cumsum(per_step, axis=0)
+    cumulative = np.concatenate([np.zeros((1, per_step.shape[1])), np.cumsum(per_step, axis=0)])
     for i, (name, c) in enumerate(zip(trace.scenario.names(), _colors(trace), strict=True)):
         ax.plot(t, cumulative[:, i], color=c, lw=1.5, label=f"agent {name}")
     ax.plot(t, cumulative.sum(axis=1), color="black", lw=2.2, label="team")
-    ax.set(xlabel="time t = kT", title=f"{what}\nteam total {cumulative[-1].sum():.4g}"
+    ax.set(xlabel="time $t = kT$", title=f"{what}\nteam total {cumulative[-1].sum():.4g}"
            if len(t) else what)
     ax.grid(alpha=0.3)
 
@@ -137,11 +138,11 @@ def _cumulative(ax: Axes, t: np.ndarray, per_step: np.ndarray, trace: Trace,
 def energy(trace: Trace) -> Figure:
     """Cumulative energy of the run beside the same team keeping its initial ranges."""
     fig, (a, b) = plt.subplots(1, 2, figsize=(11.0, 4.2))
-    t = _time(trace, trace.steps + 1)[1:]
+    t = _time(trace, trace.steps + 1)
     e = trace.scenario.energy
     _cumulative(a, t, trace.energy, trace, f"policy {trace.scenario.policy}")
-    _cumulative(b, t, trace.fixed_range_energy(), trace, "fixed initial ranges d_i[0]")
-    a.set_ylabel(f"cumulative energy (epsilon = {e.epsilon:g}, alpha = {e.alpha:g})")
+    _cumulative(b, t, trace.fixed_range_energy(), trace, "fixed initial ranges $d_i[0]$")
+    a.set_ylabel(rf"cumulative energy ($\epsilon$ = {e.epsilon:g}, $\alpha$ = {e.alpha:g})")
     a.legend(fontsize=8)
     fig.suptitle(_title(trace, "Communication energy"), fontsize=11)
     return fig

@@ -179,7 +179,7 @@ class Recorder:
                     for i, j in zip(src, dst, strict=True)], draw_order=40.0))
         for i, j in zip(src, dst, strict=True):
             gap = float(np.hypot(*(r.positions[i] - r.positions[j])))
-        self.stream.log("events", rr.TextLog(
+            self.stream.log("events", rr.TextLog(
                 f"step {r.k}: edge {self.names[i]} -> {self.names[j]} lost "
                 f"(distance {gap:.4g} > range {r.ranges[i]:.4g})",
                 level=rr.TextLogLevel.WARN, color=LOST_COLOR))

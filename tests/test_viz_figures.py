@@ -1,0 +1,60 @@
+"""The paper's figures of a run: written, decodable, and showing every agent's curve."""
+
+from __future__ import annotations
+
+import argparse
+from pathlib import Path
+
+import matplotlib.image
+import numpy as np
+import pytest
+from viz_support import paper_run
+
+from rangeswarm.cli import main
+from rangeswarm.trace import save_run
+from viz.commands import record_trace
+from viz.figures import FIGURES, load_trace
+from viz.recorder import agent_colors
+
+
+def colour_pixels(png: Path, rgb: np.ndarray, tol: float = 0.06) -> int:
+    """How many pixels of ``png`` are within ``tol`` of the colour ``rgb`` (0..255)."""
+    image = matplotlib.image.imread(png)[..., :3]
+    return int(np.sum(np.all(np.abs(image - rgb / 255.0) < tol, axis=-1)))
+
+
+def check_figures(out: Path, agents: int) -> None:
+    for name in FIGURES:
+        png = out / f"{name}.png"
+        image = matplotlib.image.imread(png)
+        assert image.shape[0] > 300 and image.shape[1] > 300
+        assert image[..., :3].std() > 0.05, f"{name}.png is nearly blank"
+        for rgb in agent_colors(agents):
+            assert colour_pixels(png, rgb) > 30, f"{name}.png lacks the colour {rgb}"
+
+
+def test_figures_of_a_run(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    paper_run(tmp_path)
+    assert main(["figures", str(tmp_path)]) == 0
+    written = capsys.readouterr().out.split()
+    assert written == [str(tmp_path / "figures" / f"{n}.png") for n in FIGURES]
+    check_figures(tmp_path / "figures", 4)
+
+
+def test_figures_of_a_partial_run_from_its_recording_alone(tmp_path: Path) -> None:
+    trace = paper_run(tmp_path / "full")
+    part = tmp_path / "part"
+    cut = type(trace)(scenario=trace.scenario, positions=trace.positions[:51],
+                      **{k: v[:50] for k, v in trace.arrays().items() if k != "positions"})
+    save_run(cut, part)
+    options = argparse.Namespace(record=None, no_record=False, live=False, viewer=None)
+    record_trace(cut, "part", options, part)
+    (part / "trace.npz").unlink()
+    assert load_trace(part).steps == 50
+    assert main(["figures", str(part), "--out", str(tmp_path / "figs")]) == 0
+    check_figures(tmp_path / "figs", 4)
+
+
+def test_figures_need_a_run_directory(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    assert main(["figures", str(tmp_path / "nope")]) == 2
+    assert "not a run directory" in capsys.readouterr().err

@@ -1,0 +1,150 @@
+"""Recordings read back with rerun.chunk equal the trace; review equals summary.json."""
+
+from __future__ import annotations
+
+import argparse
+import json
+from dataclasses import replace
+from pathlib import Path
+
+import numpy as np
+import pytest
+from rerun.chunk import RrdReader
+from viz_support import assert_same_trace, intermittent_scenario, paper_run
+
+from rangeswarm.cli import main
+from rangeswarm.sim import simulate
+from rangeswarm.trace import Trace, save_run
+from viz.commands import record_trace
+from viz.options import viz_args
+from viz.review import RecordingError, read_recording, review_summary
+
+
+def record_options(**kw: object) -> argparse.Namespace:
+    return argparse.Namespace(**({"record": None, "no_record": False, "live": False,
+                                  "viewer": None} | kw))
+
+
+def entity_rows(rrd: Path, entity: str, component: str) -> list[tuple[int, list[object]]]:
+    """(step, value) of every logged row of ``component`` of ``entity``, in step order."""
+    out: list[tuple[int, list[object]]] = []
+    for chunk in RrdReader(rrd).stream().collect().stream().to_chunks():
+        if chunk.entity_path != entity:
+            continue
+        batch = chunk.to_record_batch()
+        if component not in batch.schema.names:
+            continue
+        for k, value in zip(batch.column("step").to_pylist(),
+                            batch.column(component).to_pylist(), strict=True):
+            if value is not None:
+                out.append((k, value))
+    return sorted(out, key=lambda row: row[0])
+
+
+def truncate(trace: Trace, steps: int) -> Trace:
+    """The first ``steps`` steps of a trace: what a run cut short leaves."""
+    return replace(trace, **{name: getattr(trace, name)[: steps + (name == "positions")]
+                             for name in trace.arrays()})
+
+
+@pytest.mark.parametrize("kind", ["paper", "intermittent"])
+def test_every_step_recorded_with_its_positions_and_ranges(tmp_path: Path, kind: str) -> None:
+    if kind == "paper":
+        trace = paper_run(tmp_path, steps=150)
+    else:
+        trace = simulate(intermittent_scenario())
+        save_run(trace, tmp_path)
+        assert np.isnan(trace.ranges).any()  # silent agents are in the test
+    rrd = record_trace(trace, "t1", record_options(), tmp_path)
+    assert rrd == tmp_path / "session.rrd"
+    # exact float64 copies
+    got = read_recording(rrd)
+    assert got.beyond_gap == ()
+    assert_same_trace(got.trace, trace)
+    # what the viewer draws: one batched Points2D per step, disks of the transmitted ranges
+    points = dict(entity_rows(rrd, "/world/agents", "Points2D:positions"))
+    assert sorted(points) == list(range(trace.steps + 1))
+    for k, value in points.items():
+        np.testing.assert_allclose(np.array(value), trace.positions[k], rtol=1e-6, atol=1e-6)
+    disks = dict(entity_rows(rrd, "/world/ranges", "Ellipses2D:half_sizes"))
+    assert set(range(trace.steps)) <= set(disks)
+    for k in range(trace.steps):
+        want = trace.ranges[k][trace.sent[k]]
+        half = np.array(disks[k], dtype=np.float64).reshape(-1, 2)
+        np.testing.assert_allclose(half[:, 0], want, rtol=1e-6)
+        np.testing.assert_allclose(half[:, 1], want, rtol=1e-6)
+    links = dict(entity_rows(rrd, "/world/links", "Arrows2D:vectors"))
+    assert all(len(links[k]) == trace.delivered[k].sum() for k in range(trace.steps))
+
+
+def test_review_equals_summary_json(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    run = tmp_path / "run"
+    assert main(["simulate", "paper", "--out", str(run), "--quiet"]) == 0
+    assert (run / "session.rrd").is_file()
+    capsys.readouterr()
+    assert main(["review", str(run), "--json"]) == 0
+    reviewed = json.loads(capsys.readouterr().out)
+    written = json.loads((run / "summary.json").read_text())
+    assert set(written) - set(reviewed) == {"engine"}  # how it ran is not in the arrays
+    assert reviewed == {k: written[k] for k in reviewed}
+    assert reviewed["consensus_step"] is not None and reviewed["lost_edges"] == 0
+    assert main(["review", str(run / "session.rrd")]) == 0
+    text = capsys.readouterr().out
+    assert "energy per agent" in text and "consensus       at step" in text
+
+
+def test_partial_run_reviews_and_equals_its_summary(tmp_path: Path) -> None:
+    full = paper_run(tmp_path / "full")
+    part = truncate(full, 37)
+    save_run(part, tmp_path / "part")
+    record_trace(part, "part", record_options(), tmp_path / "part")
+    summary = review_summary(tmp_path / "part")
+    written = json.loads((tmp_path / "part" / "summary.json").read_text())
+    assert summary == {k: written[k] for k in summary}
+    assert summary["steps"] == 37 and summary["planned_steps"] == 400
+
+
+def test_simulate_record_options(tmp_path: Path) -> None:
+    assert main(["simulate", "paper", "--out", str(tmp_path / "a"), "--quiet",
+                 "--no-record"]) == 0
+    assert not (tmp_path / "a" / "session.rrd").exists()
+    chosen = tmp_path / "elsewhere" / "x.rrd"
+    assert main(["simulate", "paper", "--out", str(tmp_path / "b"), "--quiet",
+                 "--record", str(chosen)]) == 0
+    assert read_recording(chosen).trace.steps == 400
+
+
+def test_viz_args_follow_the_options(tmp_path: Path) -> None:
+    assert viz_args(record_options(), tmp_path) == ["--record", str(tmp_path / "session.rrd")]
+    assert viz_args(record_options(no_record=True, live=True, viewer="rerun+http://x/proxy"),
+                    tmp_path) == ["--live", "--viewer", "rerun+http://x/proxy"]
+    assert viz_args(record_options(record="f.rrd"), tmp_path) == ["--record", "f.rrd"]
+
+
+def test_unreadable_recording_is_a_clear_error(tmp_path: Path,
+                                               capsys: pytest.CaptureFixture[str]) -> None:
+    bad = tmp_path / "bad.rrd"
+    bad.write_bytes(b"not a recording")
+    with pytest.raises(RecordingError):
+        read_recording(bad)
+    assert main(["review", str(bad)]) == 2
+    assert "not a readable .rrd" in capsys.readouterr().err
+
+
+def test_lost_edges_are_warned_and_marked(tmp_path: Path) -> None:
+    from rangeswarm.generate import random_scenario
+
+    scenario = random_scenario(agents=6, seed=4, schedule="sync", policy="fixed", steps=60)
+    trace = simulate(scenario)
+    assert trace.lost.sum() == 2  # the fixed baseline loses edges in this team
+    rrd = record_trace(trace, "lost", record_options(), tmp_path)
+    assert rrd is not None
+    events = [(k, text) for k, texts in entity_rows(rrd, "/events", "TextLog:text")
+              for text in texts]
+    levels = [lv for _, lvs in entity_rows(rrd, "/events", "TextLog:level") for lv in lvs]
+    warned = [(k, text) for k, text in events if "edge" in text and "lost" in text]
+    assert len(warned) == levels.count("WARN") == trace.lost.sum()
+    want_steps = np.repeat(np.arange(trace.steps), trace.lost.sum(axis=1))
+    assert [k for k, _ in warned] == want_steps.tolist()
+    marks = entity_rows(rrd, "/world/lost", "LineStrips2D:strips")
+    assert sum(len(v) for _, v in marks) == trace.lost.sum()
