@@ -139,7 +139,7 @@ def test_lost_edges_are_warned_and_marked(tmp_path: Path) -> None:
     assert trace.lost.sum() == 2  # the fixed baseline loses edges in this team
     rrd = record_trace(trace, "lost", record_options(), tmp_path)
     assert rrd is not None
-    events = [(k, text) for k, texts in entity_rows(rrd, "/events", "TextLog:text")
+    events = [(k, str(text)) for k, texts in entity_rows(rrd, "/events", "TextLog:text")
               for text in texts]
     levels = [lv for _, lvs in entity_rows(rrd, "/events", "TextLog:level") for lv in lvs]
     warned = [(k, text) for k, text in events if "edge" in text and "lost" in text]

@@ -25,6 +25,10 @@ from rangeswarm.scenario import Scenario, to_toml
 from rangeswarm.telemetry import EndRecord, StepRecord
 
 TIMELINES = ("step", "sim_time")
+WORLD = ("world/agents", "world/ranges", "world/links", "world/trails", "world/lost")
+# Rerun's 2D views draw y downwards; the paper's plots have y upwards. Mirroring each world
+# entity keeps the logged (and hovered) coordinates true while the picture matches the paper.
+Y_UP = rr.Transform3D(scale=[1.0, -1.0, 1.0])
 LOST_COLOR = (230, 30, 30)
 TEAM_COLOR = (235, 235, 235)
 FIXED_COLOR = (150, 150, 150)
@@ -54,7 +58,7 @@ def world_bounds(scenario: Scenario) -> rrb.VisualBounds2D:
     low, high = pos.min(axis=0), pos.max(axis=0)
     pad = 0.15 * float(np.max(high - low)) + 0.5
     return rrb.VisualBounds2D(x_range=[low[0] - pad, high[0] + pad],
-                              y_range=[low[1] - pad, high[1] + pad])
+                              y_range=[-high[1] - pad, -low[1] + pad])  # y up: see Y_UP
 
 
 def blueprint(scenario: Scenario) -> rrb.Blueprint:
@@ -112,6 +116,8 @@ class Recorder:
     def _static(self) -> None:
         s, log = self.scenario, self.stream.log
         log("scenario", rr.TextDocument(to_toml(s)), static=True)
+        for entity in WORLD:
+            log(entity, Y_UP, static=True)
         log("run", rr.AnyValues(run=self.run, planned_steps=s.steps, T=s.T), static=True)
         log("series/range", rr.SeriesLines(colors=self.colors, names=self.names, widths=1.5),
             static=True)

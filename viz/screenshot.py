@@ -1,5 +1,5 @@
-"""Screenshots of a recording in the real Rerun viewer, headless (needs a Vulkan driver,
-e.g. Mesa's software one: apt-get install mesa-vulkan-drivers libvulkan1).
+"""Screenshots of recordings in the real Rerun viewer, headless (needs a Vulkan driver, e.g.
+Mesa's software one: apt-get install mesa-vulkan-drivers libvulkan1).
 
 Uses rerun.experimental.ViewerClient (unstable API in rerun 0.41).
 """
@@ -9,6 +9,8 @@ from __future__ import annotations
 import os
 import subprocess
 import time
+from collections.abc import Iterator
+from contextlib import contextmanager
 from pathlib import Path
 
 from rerun.experimental import ViewerClient
@@ -16,50 +18,37 @@ from rerun.experimental import ViewerClient
 from viz.sinks import free_port, proxy_url
 
 
-def screenshot(rrd: Path, out: Path, step: int | None = None, size: str = "1400x900",
-               settle: float = 2.0, timeout: float = 60.0) -> Path:
-    """Open ``rrd`` in a headless viewer on 127.0.0.1, pause at ``step`` (default: the
-    last), and write the whole viewer as the PNG ``out``."""
+@contextmanager
+def headless_viewer(log: Path, size: str = "1400x900",
+                    timeout: float = 60.0) -> Iterator[tuple[ViewerClient, str]]:
+    """A headless viewer on 127.0.0.1 (its output in ``log``): its client and proxy URL."""
     port = free_port()
-    log = (out.parent / f"{out.stem}.viewer.log").open("wb")
-    viewer = subprocess.Popen(
-        ["rerun", "--headless", "--bind", "127.0.0.1", "--port", str(port),
-         "--hide-welcome-screen", "--window-size", size],
-        env=os.environ | {"RERUN_APP_ONLY": "true"}, stdout=log, stderr=subprocess.STDOUT,
-        stdin=subprocess.DEVNULL, start_new_session=True,
-    )
-    try:
-        client = _connect(proxy_url(port), viewer, time.monotonic() + timeout)
-        client.open(str(rrd))
-        deadline = time.monotonic() + timeout
-        while True:
-            state = client.get_state()
-            steps = [t for r in state.recordings for t in r.timelines if t.name == "step"]
-            if steps and steps[0].end is not None and not state.loading:
-                break
-            if time.monotonic() > deadline:
-                raise TimeoutError(f"the viewer did not load {rrd}")
-            time.sleep(0.2)
-        at = int(steps[0].end or 0) if step is None else step
-        client.set_time("step", sequence=at, play_state="paused")
-        time.sleep(settle)
-        out.write_bytes(client.take_screenshot())
-    finally:
-        viewer.terminate()
+    with log.open("wb") as sink:
+        viewer = subprocess.Popen(
+            ["rerun", "--headless", "--bind", "127.0.0.1", "--port", str(port),
+             "--hide-welcome-screen", "--window-size", size],
+            env=os.environ | {"RERUN_APP_ONLY": "true"}, stdout=sink, stderr=subprocess.STDOUT,
+            stdin=subprocess.DEVNULL, start_new_session=True,
+        )
         try:
-            viewer.wait(10)
-        except subprocess.TimeoutExpired:
-            viewer.kill()
-            viewer.wait()
-        log.close()
-    return out
+            url = proxy_url(port)
+            yield _connect(url, viewer, time.monotonic() + timeout, log), url
+        finally:
+            viewer.terminate()
+            try:
+                viewer.wait(10)
+            except subprocess.TimeoutExpired:
+                viewer.kill()
+                viewer.wait()
 
 
-def _connect(url: str, viewer: subprocess.Popen[bytes], deadline: float) -> ViewerClient:
+def _connect(url: str, viewer: subprocess.Popen[bytes], deadline: float,
+             log: Path) -> ViewerClient:
     while True:
         if viewer.poll() is not None:
-            raise RuntimeError(f"the viewer exited with status {viewer.returncode} "
-                               "(no Vulkan driver? see its .viewer.log)")
+            raise RuntimeError(f"the viewer exited with status {viewer.returncode} (no Vulkan "
+                               f"driver? apt-get install mesa-vulkan-drivers libvulkan1); "
+                               f"its output: {log}")
         try:
             client = ViewerClient.connect(url)
             client.get_state()
@@ -68,3 +57,42 @@ def _connect(url: str, viewer: subprocess.Popen[bytes], deadline: float) -> View
             if time.monotonic() > deadline:
                 raise
             time.sleep(0.2)
+
+
+def wait_loaded(client: ViewerClient, timeout: float = 60.0) -> int:
+    """Until the active recording has a ``step`` timeline and nothing loads; its last step."""
+    deadline = time.monotonic() + timeout
+    while True:
+        state = client.get_state()
+        ends = [t.end for r in state.recordings for t in r.timelines
+                if t.name == "step" and t.end is not None]
+        if ends and not state.loading:
+            return int(max(ends))
+        if time.monotonic() > deadline:
+            raise TimeoutError("the viewer shows no recording with a step timeline")
+        time.sleep(0.2)
+
+
+def capture(client: ViewerClient, out: Path, step: int, view: str | None = None,
+            settle: float = 1.5) -> Path:
+    """Pause at ``step`` and write the whole viewer, or the view named ``view``, to ``out``."""
+    client.set_time("step", sequence=step, play_state="paused")
+    time.sleep(settle)
+    view_id = None
+    if view is not None:
+        ids = [v.view_id for v in client.get_state().views if v.name == view]
+        if not ids:
+            raise LookupError(f"no view named {view!r}")
+        view_id = ids[0]
+    out.write_bytes(client.take_screenshot(view_id))
+    return out
+
+
+def screenshot(rrd: Path, out: Path, step: int | None = None, view: str | None = None,
+               size: str = "1400x900") -> Path:
+    """Open ``rrd`` in a headless viewer and write its screenshot at ``step`` (default: the
+    last) as the PNG ``out``."""
+    with headless_viewer(out.with_suffix(".viewer.log"), size) as (client, _):
+        client.open(str(rrd))
+        last = wait_loaded(client)
+        return capture(client, out, last if step is None else step, view)

@@ -1,0 +1,85 @@
+"""The real Rerun viewer shows the swarm: headless, software Vulkan (mesa-vulkan-drivers).
+
+These tests need the Vulkan driver installed (the lead's .ci/run installs it); without it
+they fail, saying so, rather than skip.
+"""
+
+from __future__ import annotations
+
+import argparse
+import time
+import urllib.request
+from pathlib import Path
+
+import matplotlib.image
+import numpy as np
+import pytest
+from viz_support import paper_run
+
+from rangeswarm.cli import main
+from rangeswarm.scenario import load
+from viz.commands import record_trace
+from viz.recorder import Recorder, agent_colors
+from viz.screenshot import capture, headless_viewer, screenshot, wait_loaded
+from viz.sinks import open_sinks
+
+pytestmark = pytest.mark.integration
+
+
+def colour_counts(png: Path) -> list[int]:
+    """Pixels close to each agent's colour, per agent."""
+    image = matplotlib.image.imread(png)[..., :3]
+    return [int(np.sum(np.all(np.abs(image - rgb / 255.0) < 0.08, axis=-1)))
+            for rgb in agent_colors(4)]
+
+
+def test_viewer_screenshot_shows_the_swarm(tmp_path: Path) -> None:
+    trace = paper_run(tmp_path / "run", steps=60)
+    options = argparse.Namespace(record=None, no_record=False, live=False, viewer=None)
+    rrd = record_trace(trace, "shot", options, tmp_path / "run")
+    assert rrd is not None
+    empty = tmp_path / "empty.rrd"
+    with open_sinks("empty", empty) as sinks:
+        Recorder(sinks.stream, load("paper"), "empty").finish(None)
+
+    whole = screenshot(rrd, tmp_path / "whole.png", step=12)
+    swarm = screenshot(rrd, tmp_path / "swarm.png", step=12, view="swarm")
+    blank = screenshot(empty, tmp_path / "empty.png", step=0, view="swarm")
+    assert matplotlib.image.imread(whole).shape[:2] == (900, 1400)
+    shown, nothing = colour_counts(swarm), colour_counts(blank)
+    assert min(shown) > 500, f"agent colours missing from the world view: {shown}"
+    assert max(nothing) < 50, f"the empty recording shows agent colours: {nothing}"
+    brightness = matplotlib.image.imread(swarm)[..., :3].std()
+    assert brightness > 3 * matplotlib.image.imread(blank)[..., :3].std()
+
+
+def test_streaming_to_a_running_viewer(tmp_path: Path) -> None:
+    with headless_viewer(tmp_path / "viewer.log") as (client, url):
+        assert main(["simulate", "paper", "--out", str(tmp_path / "run"), "--quiet",
+                     "--no-record", "--viewer", url]) == 0
+        assert not (tmp_path / "run" / "session.rrd").exists()
+        assert wait_loaded(client) == 400  # every step arrived, and r[K] at step K
+        shot = capture(client, tmp_path / "live.png", 5, view="swarm")
+    assert min(colour_counts(shot)) > 500
+
+
+def test_live_without_display_serves_the_web_viewer(tmp_path: Path,
+                                                    monkeypatch: pytest.MonkeyPatch) -> None:
+    monkeypatch.delenv("DISPLAY", raising=False)
+    sinks = open_sinks("web", tmp_path / "w.rrd", live=True)
+    try:
+        assert sinks.web is not None and sinks.web.startswith("http://127.0.0.1:")
+        deadline = time.monotonic() + 30
+        while True:
+            try:
+                with urllib.request.urlopen(sinks.web, timeout=5) as page:
+                    assert page.status == 200
+                    break
+            except OSError:
+                assert time.monotonic() < deadline, "the web viewer never answered"
+                time.sleep(0.3)
+        sinks.close()
+    finally:
+        for viewer in sinks.viewers:
+            viewer.terminate()
+            viewer.wait(10)
