@@ -14,7 +14,6 @@ from __future__ import annotations
 import argparse
 import json
 import os
-import queue
 import signal
 import sys
 import threading
@@ -32,7 +31,6 @@ from viz.recorder import Recorder
 from viz.sinks import open_sinks
 
 POLL = 0.2  # seconds between checks for a stop request
-QUEUE = 4096  # bounded: a full queue blocks Zenoh's thread, and BLOCK publishers with it
 
 
 def telemetry_key(run: str) -> str:
@@ -58,31 +56,35 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--connect", required=True, metavar="ENDPOINT",
                    help="the channel's Zenoh router, e.g. tcp/127.0.0.1:7447")
     p.add_argument("--run", required=True, help="the run's key: swarm/<run>/...")
+    p.add_argument("--nice", type=int, default=10,
+                   help="lower this process's CPU priority by this much (default 10): the "
+                   "recording yields the CPU to the run it observes")
     add_record_options(p)
     return p
 
 
 class Listener:
-    """Decodes telemetry payloads from a queue and feeds them to a Recorder."""
+    """Feeds decoded telemetry to a Recorder, in Zenoh's subscriber thread.
+
+    Handling a record in the callback itself (under a lock) costs far less CPU than handing
+    it to another thread; while it runs, Zenoh holds back further samples, and BLOCK
+    publishers with them. The main thread only waits for the end, flushes the Recorder's
+    buffered steps every POLL seconds (so a live viewer stays current) and handles signals.
+    """
 
     def __init__(self, args: argparse.Namespace) -> None:
         self.args = args
-        self.inbox: queue.Queue[bytes] = queue.Queue(QUEUE)
-        self.stop = threading.Event()
+        self.lock = threading.Lock()
+        self.done = threading.Event()  # set by the EndRecord or a stop request
         self.sinks = open_sinks(args.run, record_path(args, Path.cwd()), args.live, args.viewer)
         self.recorder: Recorder | None = None
         self.early: list[StepRecord] = []  # steps that arrived before the StartRecord
         self.ended = False
 
     def on_sample(self, sample: zenoh.Sample) -> None:
-        """Zenoh's thread: hand the payload over (blocks while the queue is full)."""
-        payload = sample.payload.to_bytes()
-        while not self.stop.is_set():
-            try:
-                self.inbox.put(payload, timeout=POLL)
-                return
-            except queue.Full:
-                continue
+        with self.lock:
+            if not self.done.is_set():
+                self.handle(sample.payload.to_bytes())
 
     def handle(self, payload: bytes) -> None:
         try:
@@ -112,29 +114,30 @@ class Listener:
                 if self.recorder is not None:
                     self.recorder.finish(record)
                 self.ended = True
+                self.done.set()
 
     def run(self, session: zenoh.Session) -> int:
         parent = os.getppid()
         with session.declare_subscriber(telemetry_key(self.args.run), self.on_sample):
             token = session.liveliness().declare_token(ready_key(self.args.run))
             try:
-                while not self.ended and not self.stop.is_set():
+                while not self.done.wait(POLL):
                     if os.getppid() != parent:
                         print("viz: parent process gone; stopping", file=sys.stderr)
                         break
-                    try:
-                        self.handle(self.inbox.get(timeout=POLL))
-                    except queue.Empty:
-                        continue
+                    with self.lock:
+                        if self.recorder is not None:
+                            self.recorder.flush()
             finally:
-                self.stop.set()
+                self.done.set()
                 token.undeclare()  # type: ignore[no-untyped-call]
         return 0
 
     def close(self) -> None:
-        if not self.ended and self.recorder is not None:
-            self.recorder.finish(None)
-        self.sinks.close()
+        with self.lock:
+            if not self.ended and self.recorder is not None:
+                self.recorder.finish(None)
+            self.sinks.close()
 
 
 def main(argv: Sequence[str] | None = None) -> int:
@@ -143,10 +146,12 @@ def main(argv: Sequence[str] | None = None) -> int:
         print("viz: nothing to record to (--no-record without --live or --viewer)",
               file=sys.stderr)
         return 2
+    if args.nice > 0:
+        os.nice(args.nice)
     listener = Listener(args)
 
     def on_signal(signum: int, frame: FrameType | None) -> None:
-        listener.stop.set()
+        listener.done.set()
 
     signal.signal(signal.SIGTERM, on_signal)
     signal.signal(signal.SIGINT, on_signal)

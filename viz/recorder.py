@@ -17,6 +17,7 @@ The scenario TOML is logged once as the static TextDocument ``scenario``.
 from __future__ import annotations
 
 import numpy as np
+import pyarrow as pa
 import rerun as rr
 import rerun.blueprint as rrb
 
@@ -93,32 +94,49 @@ def blueprint(scenario: Scenario) -> rrb.Blueprint:
 
 
 class Recorder:
-    """Logs one run of ``scenario`` to ``stream`` (never the global recording)."""
+    """Logs one run of ``scenario`` to ``stream`` (never the global recording).
 
-    def __init__(self, stream: rr.RecordingStream, scenario: Scenario, run: str = "") -> None:
+    Steps are buffered and sent as columns (``send_columns``, one call per entity) every
+    ``batch`` steps, on ``flush()`` and on ``finish()``: one ``rr.log`` per entity and step
+    would cost about a millisecond per step. Lost edges are logged at once.
+    """
+
+    def __init__(self, stream: rr.RecordingStream, scenario: Scenario, run: str = "",
+                 batch: int = 256) -> None:
         self.stream = stream
         self.scenario = scenario
         self.run = run
+        self.batch = batch
         n = scenario.n
         self.names = scenario.names()
         self.colors = agent_colors(n)
         self.steps = 0
-        self.cumulative = np.zeros(n)
-        self.fixed_cumulative = 0.0
+        self.cumulative = np.zeros(n + 2)  # agents, team, team with fixed initial ranges
         e = scenario.energy
         self.fixed_cost = e.epsilon * scenario.initial_ranges() ** e.alpha
         self.last_reached = np.zeros((n, n), dtype=np.bool_)
         self.last: StepRecord | None = None
+        self.pending: list[tuple[StepRecord, np.ndarray]] = []  # with cumulative energy
         self.radius = 0.02 * max(1.0, float(spread(scenario.positions())))
         stream.send_blueprint(blueprint(scenario), make_active=True, make_default=True)
         self._static()
 
     def _static(self) -> None:
-        s, log = self.scenario, self.stream.log
+        s, log, r = self.scenario, self.stream.log, self.radius
         log("scenario", rr.TextDocument(to_toml(s)), static=True)
         for entity in WORLD:
             log(entity, Y_UP, static=True)
         log("run", rr.AnyValues(run=self.run, planned_steps=s.steps, T=s.T), static=True)
+        # what does not change from step to step is logged once
+        log("world/agents", rr.Points2D.from_fields(
+            labels=self.names, colors=self.colors, radii=r, show_labels=True,
+            draw_order=30.0), static=True)
+        log("world/trails", rr.LineStrips2D.from_fields(
+            colors=self.colors, radii=0.3 * r, draw_order=5.0), static=True)
+        log("world/ranges", rr.Ellipses2D.from_fields(line_radii=0.4 * r, draw_order=10.0),
+            static=True)
+        log("world/links", rr.Arrows2D.from_fields(radii=0.25 * r, draw_order=20.0),
+            static=True)
         log("series/range", rr.SeriesLines(colors=self.colors, names=self.names, widths=1.5),
             static=True)
         log("series/energy", rr.SeriesLines(
@@ -128,7 +146,7 @@ class Recorder:
         log("series/spread", rr.SeriesLines(colors=[TEAM_COLOR], names=["spread"], widths=2.0),
             static=True)
         self._time(0)
-        self.stream.log("events", rr.TextLog(
+        log("events", rr.TextLog(
             f"run {self.run or '?'}: scenario {s.name}, {s.n} agents, {s.steps} steps planned, "
             f"policy {s.policy}", level=rr.TextLogLevel.INFO))
 
@@ -138,37 +156,69 @@ class Recorder:
 
     def log(self, r: StepRecord) -> None:
         """Log step ``r.k`` (records arrive in step order)."""
-        log, n = self.stream.log, self.scenario.n
-        if r.n != n:
-            raise ValueError(f"step {r.k} has {r.n} agents, the scenario {n}")
-        self._time(r.k)
-        log("data/step", rr.AnyValues(
-            positions=r.positions.ravel(), next_positions=r.next_positions.ravel(),
-            controls=r.controls.ravel(),
-            ranges=r.ranges, energy=r.energy, sent=r.sent, lost=r.lost,
-            delivered=r.delivered.ravel()))
-        log("world/agents", rr.Points2D(r.positions, labels=self.names, colors=self.colors,
-                                        radii=self.radius, show_labels=True, draw_order=30.0))
-        s = r.sent
-        log("world/ranges", rr.Ellipses2D(
-            centers=r.positions[s], half_sizes=np.repeat(r.ranges[s, None], 2, axis=1),
-            colors=self.colors[s], line_radii=0.4 * self.radius, draw_order=10.0))
-        src, dst = np.nonzero(r.delivered)
-        log("world/links", rr.Arrows2D(
-            origins=r.positions[src],
-            vectors=shorten(r.positions[src], r.positions[dst], 1.6 * self.radius),
-            colors=self.colors[src], radii=0.25 * self.radius, draw_order=20.0))
-        log("world/trails", rr.LineStrips2D(
-            np.stack([r.positions, r.next_positions], axis=1), colors=self.colors,
-            radii=0.3 * self.radius, draw_order=5.0))
+        if r.n != self.scenario.n:
+            raise ValueError(f"step {r.k} has {r.n} agents, the scenario {self.scenario.n}")
         self._lost(r)
-        self.cumulative += r.energy
-        self.fixed_cumulative += float(np.sum(self.fixed_cost[s]))
-        log("series/range", rr.Scalars(r.ranges))
-        log("series/energy", rr.Scalars(
-            np.concatenate([self.cumulative, [self.cumulative.sum(), self.fixed_cumulative]])))
-        log("series/spread", rr.Scalars([float(spread(r.positions))]))
+        e = r.energy
+        self.cumulative += np.concatenate([e, [e.sum(), self.fixed_cost[r.sent].sum()]])
+        self.pending.append((r, self.cumulative.copy()))
         self.steps, self.last = r.k + 1, r
+        if len(self.pending) >= self.batch:
+            self.flush()
+
+    def flush(self) -> None:
+        """Send the buffered steps."""
+        if not self.pending:
+            return
+        rs = [r for r, _ in self.pending]
+        ks = np.array([r.k for r in rs])
+        b, n = len(rs), self.scenario.n
+        cumulative = np.stack([c for _, c in self.pending])
+        self.pending = []
+        pos = np.stack([r.positions for r in rs])  # (B, N, 2)
+        nxt = np.stack([r.next_positions for r in rs])
+        ranges = np.stack([r.ranges for r in rs])
+        sent = np.stack([r.sent for r in rs])
+        delivered = np.stack([r.delivered for r in rs])
+        index = [rr.TimeColumn("step", sequence=ks),
+                 rr.TimeColumn("sim_time", duration=ks * self.scenario.T)]
+
+        def send(entity: str, *columns: rr.ComponentColumnList) -> None:
+            self.stream.send_columns(entity, indexes=index,
+                                     columns=[c for group in columns for c in group])
+
+        def rows(width: int | np.ndarray) -> list[int]:
+            return [int(w) for w in np.broadcast_to(width, (b,))]
+
+        def flat(a: np.ndarray) -> pa.Array:  # a numpy array would be converted row by row
+            return pa.array(a.ravel())
+
+        send("data/step",
+             rr.AnyValues.columns(positions=flat(pos), next_positions=flat(nxt),
+                                  controls=flat(np.stack([r.controls for r in rs]))
+                                  ).partition(rows(2 * n)),
+             rr.AnyValues.columns(ranges=flat(ranges), sent=flat(sent),
+                                  energy=flat(np.stack([r.energy for r in rs])),
+                                  lost=flat(np.stack([r.lost for r in rs]))
+                                  ).partition(rows(n)),
+             rr.AnyValues.columns(delivered=flat(delivered)).partition(rows(n * n)))
+        send("world/agents", rr.Points2D.columns(positions=pos.reshape(-1, 2)).partition(rows(n)))
+        send("world/trails", rr.LineStrips2D.columns(
+            strips=np.stack([pos, nxt], axis=2).reshape(-1, 2, 2).astype(np.float32)
+        ).partition(rows(n)))
+        who = np.nonzero(sent)  # (step row, agent) of every transmission
+        send("world/ranges", rr.Ellipses2D.columns(
+            centers=pos[who], half_sizes=np.repeat(ranges[who][:, None], 2, axis=1),
+            colors=self.colors[who[1]]).partition(sent.sum(axis=1)))
+        row, src, dst = np.nonzero(delivered)
+        origins = pos[row, src]
+        send("world/links", rr.Arrows2D.columns(
+            origins=origins, vectors=shorten(origins, pos[row, dst], 1.6 * self.radius),
+            colors=self.colors[src]).partition(delivered.sum(axis=(1, 2))))
+        send("series/range", rr.Scalars.columns(scalars=ranges.ravel()).partition(rows(n)))
+        send("series/energy", rr.Scalars.columns(scalars=cumulative.ravel()).partition(
+            rows(n + 2)))
+        send("series/spread", rr.Scalars.columns(scalars=spread(pos)))
 
     def _lost(self, r: StepRecord) -> None:
         """Edges i -> j that i reached at its previous transmission and misses now."""
@@ -178,6 +228,7 @@ class Recorder:
         src, dst = np.nonzero(lost)
         if src.size == 0:
             return
+        self._time(r.k)
         a, b = r.positions[src], r.positions[dst]
         self.stream.log("world/lost", rr.LineStrips2D(
             np.stack([a, b], axis=1), colors=LOST_COLOR, radii=0.6 * self.radius,
@@ -191,16 +242,17 @@ class Recorder:
                 level=rr.TextLogLevel.WARN, color=LOST_COLOR))
 
     def finish(self, end: EndRecord | None = None) -> None:
-        """Show r[K] at step K and log why the run ended (None: the stream was cut)."""
+        """Send what is buffered, show r[K] at step K, and log why the run ended (None: the
+        stream was cut)."""
+        self.flush()
+        self._time(self.steps)
         if self.last is not None:
-            k = self.last.k + 1
-            self._time(k)
-            self.stream.log("world/agents", rr.Points2D(
-                self.last.next_positions, labels=self.names, colors=self.colors,
-                radii=self.radius, show_labels=True, draw_order=30.0))
-            self.stream.log("world/ranges", rr.Ellipses2D(centers=np.zeros((0, 2)),
-                                                          half_sizes=np.zeros((0, 2))))
-            self.stream.log("world/links", rr.Arrows2D(vectors=np.zeros((0, 2))))
+            self.stream.log("world/agents", rr.Points2D.from_fields(
+                positions=self.last.next_positions))
+            self.stream.log("world/ranges", rr.Ellipses2D.from_fields(
+                centers=np.zeros((0, 2)), half_sizes=np.zeros((0, 2))))
+            self.stream.log("world/links", rr.Arrows2D.from_fields(
+                origins=np.zeros((0, 2)), vectors=np.zeros((0, 2))))
         if end is None:
             text, level = f"stream ended after {self.steps} steps (interrupted)", "WARN"
         else:

@@ -1,0 +1,141 @@
+"""Recording cost per step, measured side by side with the steps it records, in one run.
+
+``python bench/bench_viz.py [--agents 4 16 64] [--steps 400] [--repeats 5]``
+
+1. Simulator: median time of one reference-simulator step (``simulate`` / K).
+2. Recorder: time of ``Recorder.log`` per StepRecord into a file sink (.rrd), amortized
+   over the recording (steps are sent in batches), and with decoding each record from its
+   wire form first (what the viz process does); median over the repeats.
+3. If the emulator's ``channel`` package is importable: the lockstep step time of
+   ``channel.emulate`` with and without the viz process recording (``python -m viz
+   --record``): the median time between completed steps (or, if ``emulate`` reports no
+   progress, the difference of runs of K and 2K steps); bare and recorded runs
+   interleaved; medians of the repeats. Target: at most +20 %.
+"""
+
+from __future__ import annotations
+
+import argparse
+import inspect
+import statistics
+import sys
+import tempfile
+import time
+from dataclasses import replace
+from pathlib import Path
+
+import numpy as np
+
+ROOT = Path(__file__).resolve().parent.parent
+sys.path.insert(0, str(ROOT))
+
+from rangeswarm.generate import random_scenario  # noqa: E402
+from rangeswarm.scenario import Scenario, load  # noqa: E402
+from rangeswarm.sim import simulate  # noqa: E402
+from rangeswarm.telemetry import StepRecord, records  # noqa: E402
+from viz.recorder import Recorder  # noqa: E402
+from viz.sinks import open_sinks  # noqa: E402
+
+
+def team(agents: int, steps: int) -> Scenario:
+    if agents == 4:
+        return replace(load("paper"), steps=steps)
+    return random_scenario(agents=agents, seed=1, schedule="sync", policy="alg1", steps=steps)
+
+
+def sim_step(scenario: Scenario, repeats: int) -> float:
+    times = []
+    for _ in range(repeats):
+        t = time.perf_counter()
+        simulate(scenario)
+        times.append((time.perf_counter() - t) / scenario.steps)
+    return statistics.median(times)
+
+
+def record_step(scenario: Scenario, repeats: int, wire: bool) -> float:
+    """Per-step time of (decode +) Recorder.log, amortized over a whole recording (the
+    Recorder buffers steps and sends them in batches, so a per-call median would hide the
+    batches); median over ``repeats`` recordings."""
+    trace = simulate(scenario)
+    payloads = [r.to_wire() for r in records(trace)]
+    steps = list(records(trace))
+    per_step = []
+    with tempfile.TemporaryDirectory() as tmp:
+        for i in range(repeats):
+            with open_sinks(f"bench{i}", Path(tmp) / f"{i}.rrd") as sinks:
+                recorder = Recorder(sinks.stream, scenario, f"bench{i}")
+                t = time.perf_counter()
+                for payload, record in zip(payloads, steps, strict=True):
+                    recorder.log(StepRecord.from_wire(payload) if wire else record)
+                recorder.finish(None)
+                per_step.append((time.perf_counter() - t) / len(steps))
+    return statistics.median(per_step)
+
+
+def emulator_step(scenario: Scenario, record: bool) -> float | None:
+    """Lockstep seconds per step of the emulator, or None if it is not installed: the
+    median time between completed steps (first 20 dropped) where ``emulate`` reports
+    progress, else the difference of runs of K and 2K steps (startup removed)."""
+    try:
+        from channel import emulate  # type: ignore[import-not-found, unused-ignore]
+    except ImportError:
+        return None
+    with tempfile.TemporaryDirectory() as tmp:
+        def run(steps: int, **kw: object) -> float:
+            out = Path(tmp) / f"{steps}-{record}"
+            observer = ["--record", str(out / "session.rrd")] if record else None
+            t = time.perf_counter()
+            emulate(replace(scenario, steps=steps), out, quiet=True, observer=observer, **kw)
+            return time.perf_counter() - t
+
+        if "progress" in inspect.signature(emulate).parameters:
+            stamps: list[float] = []
+            run(scenario.steps, progress=lambda done, total: stamps.append(time.perf_counter()))
+            return statistics.median(np.diff(stamps[20:]).tolist())
+        return (run(2 * scenario.steps) - run(scenario.steps)) / scenario.steps
+
+
+def main() -> None:
+    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    p.add_argument("--agents", type=int, nargs="+", default=[4, 16, 64])
+    p.add_argument("--steps", type=int, default=400)
+    p.add_argument("--repeats", type=int, default=5)
+    p.add_argument("--emulator-agents", type=int, nargs="+", default=[4],
+                   help="team sizes for the emulator comparison (default 4)")
+    p.add_argument("--emulator-steps", type=int, default=300,
+                   help="K of the emulator runs (K and 2K are run; default 300)")
+    p.add_argument("--emulator-repeats", type=int, default=3)
+    args = p.parse_args()
+
+    print("per step in microseconds (medians over repeats)")
+    print(f"{'N':>4} {'simulate':>10} {'log':>10} {'decode+log':>11} {'log/sim':>9}")
+    for n in args.agents:
+        s = team(n, args.steps)
+        sim = sim_step(s, args.repeats)
+        log = record_step(s, args.repeats, wire=False)
+        both = record_step(s, args.repeats, wire=True)
+        print(f"{n:>4} {sim * 1e6:>10.1f} {log * 1e6:>10.1f} {both * 1e6:>11.1f} "
+              f"{log / sim:>9.2f}")
+
+    for n in args.emulator_agents:
+        s = team(n, args.emulator_steps)
+        bares, recs = [], []
+        for _ in range(args.emulator_repeats):  # interleaved, against drifting load
+            bare = emulator_step(s, record=False)
+            if bare is None:
+                print("emulator: the channel package is not importable; comparison skipped")
+                return
+            recorded = emulator_step(s, record=True)
+            assert recorded is not None
+            bares.append(bare)
+            recs.append(recorded)
+        bare, recorded = statistics.median(bares), statistics.median(recs)
+        cost = (recorded - bare) / bare
+        verdict = "meets" if cost <= 0.20 else "MISSES"
+        print(f"emulator N={n}: lockstep step {bare * 1e3:.3f} ms bare, "
+              f"{recorded * 1e3:.3f} ms recording: +{cost * 100:.1f} % ({verdict} the "
+              f"20 % target)")
+
+
+if __name__ == "__main__":
+    main()
