@@ -21,7 +21,7 @@ from rangeswarm.scenario import load
 from viz.commands import record_trace
 from viz.recorder import Recorder, agent_colors
 from viz.screenshot import capture, headless_viewer, screenshot, wait_loaded
-from viz.sinks import open_sinks
+from viz.sinks import open_sinks, stop_viewer
 
 pytestmark = pytest.mark.integration
 
@@ -81,5 +81,5 @@ def test_live_without_display_serves_the_web_viewer(tmp_path: Path,
         sinks.close()
     finally:
         for viewer in sinks.viewers:
-            viewer.terminate()
-            viewer.wait(10)
+            stop_viewer(viewer)
+        assert all(v.poll() is not None for v in sinks.viewers)

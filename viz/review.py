@@ -132,8 +132,9 @@ def open_in_viewer(path: Path) -> str:
 
     rrd = str(recording_path(path))
     if os.environ.get("DISPLAY"):
-        start_viewer(rrd)
-        return f"opened {rrd} in the Rerun viewer"
+        viewer = start_viewer(rrd)
+        return f"opened {rrd} in the Rerun viewer (process {viewer.pid})"
     port, web = free_port(), free_port()
-    start_viewer("--serve-web", "--port", str(port), "--web-viewer-port", str(web), rrd)
-    return f"no DISPLAY: serving {rrd} in the web viewer at {web_url(web, port)}"
+    viewer = start_viewer("--serve-web", "--port", str(port), "--web-viewer-port", str(web), rrd)
+    return (f"no DISPLAY: serving {rrd} in the web viewer at {web_url(web, port)} "
+            f"(process {viewer.pid}: kill it when done)")

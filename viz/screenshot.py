@@ -6,7 +6,6 @@ Uses rerun.experimental.ViewerClient (unstable API in rerun 0.41).
 
 from __future__ import annotations
 
-import os
 import subprocess
 import time
 from collections.abc import Iterator
@@ -15,7 +14,7 @@ from pathlib import Path
 
 from rerun.experimental import ViewerClient
 
-from viz.sinks import free_port, proxy_url
+from viz.sinks import free_port, proxy_url, start_viewer, stop_viewer
 
 
 @contextmanager
@@ -24,22 +23,13 @@ def headless_viewer(log: Path, size: str = "1400x900",
     """A headless viewer on 127.0.0.1 (its output in ``log``): its client and proxy URL."""
     port = free_port()
     with log.open("wb") as sink:
-        viewer = subprocess.Popen(
-            ["rerun", "--headless", "--bind", "127.0.0.1", "--port", str(port),
-             "--hide-welcome-screen", "--window-size", size],
-            env=os.environ | {"RERUN_APP_ONLY": "true"}, stdout=sink, stderr=subprocess.STDOUT,
-            stdin=subprocess.DEVNULL, start_new_session=True,
-        )
+        viewer = start_viewer("--headless", "--port", str(port), "--hide-welcome-screen",
+                              "--window-size", size, log=sink)
         try:
             url = proxy_url(port)
             yield _connect(url, viewer, time.monotonic() + timeout, log), url
         finally:
-            viewer.terminate()
-            try:
-                viewer.wait(10)
-            except subprocess.TimeoutExpired:
-                viewer.kill()
-                viewer.wait()
+            stop_viewer(viewer)
 
 
 def _connect(url: str, viewer: subprocess.Popen[bytes], deadline: float,

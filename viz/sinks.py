@@ -7,13 +7,17 @@ recording process: the user closes them.
 
 from __future__ import annotations
 
+import contextlib
+import importlib.util
 import os
+import signal
 import socket
 import subprocess
 import sys
 from dataclasses import dataclass, field
 from pathlib import Path
 from types import TracebackType
+from typing import IO
 from urllib.parse import quote
 
 import rerun as rr
@@ -37,13 +41,37 @@ def web_url(web: int, port: int) -> str:
     return f"http://127.0.0.1:{web}/?url={quote(proxy_url(port), safe='')}"
 
 
-def start_viewer(*args: str) -> subprocess.Popen[bytes]:
-    """A ``rerun`` process with ``args``, detached from ours, its chatter discarded."""
+def rerun_executable() -> str:
+    """The viewer binary itself (the ``rerun`` script on PATH would run it as a child, which
+    terminating the script leaves running)."""
+    spec = importlib.util.find_spec("rerun_cli")
+    if spec is not None and spec.origin is not None:
+        binary = Path(spec.origin).parent / "rerun"
+        if binary.is_file():
+            return str(binary)
+    return "rerun"
+
+
+def start_viewer(*args: str, log: int | IO[bytes] = subprocess.DEVNULL) -> subprocess.Popen[bytes]:
+    """A viewer process bound to 127.0.0.1 with ``args``, in its own session (it outlives
+    ours), its output to ``log``."""
     env = os.environ | {"RERUN_APP_ONLY": "true"}
     return subprocess.Popen(
-        ["rerun", "--bind", "127.0.0.1", *args], env=env, start_new_session=True,
-        stdin=subprocess.DEVNULL, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL,
+        [rerun_executable(), "--bind", "127.0.0.1", *args], env=env, start_new_session=True,
+        stdin=subprocess.DEVNULL, stdout=log, stderr=subprocess.STDOUT,
     )
+
+
+def stop_viewer(viewer: subprocess.Popen[bytes]) -> None:
+    """Terminate a viewer started here (its whole process group), kill it if it lingers."""
+    for sig, wait in ((signal.SIGTERM, 10.0), (signal.SIGKILL, 10.0)):
+        with contextlib.suppress(ProcessLookupError):
+            os.killpg(viewer.pid, sig)
+        try:
+            viewer.wait(wait)
+            return
+        except subprocess.TimeoutExpired:
+            continue
 
 
 @dataclass
