@@ -65,3 +65,21 @@ def test_sigterm_mid_stream_leaves_a_readable_recording(tmp_path: Path) -> None:
     got = read_recording(rrd)
     assert 0 < got.trace.steps <= 80
     assert_same_trace(got.trace, trace, got.trace.steps)
+
+
+def test_sigkilled_recorder_leaves_a_readable_prefix(tmp_path: Path) -> None:
+    trace = paper_run(tmp_path, steps=200)
+    rrd = tmp_path / "killed.rrd"
+    with router() as (session, endpoint):
+        proc = start_viz(endpoint, "r3", "--record", str(rrd))
+        try:
+            wait_ready(session, "r3", proc)
+            publish(session, "r3", trace, 120, end=False)
+            time.sleep(1.5)  # the viz process sends what it holds every 0.2 s
+            proc.kill()
+            proc.communicate(timeout=30)
+        finally:
+            proc.kill()
+    got = read_recording(rrd)
+    assert 0 < got.trace.steps <= 120
+    assert_same_trace(got.trace, trace, got.trace.steps)

@@ -13,6 +13,7 @@ from rerun.chunk import RrdReader
 from viz_support import assert_same_trace, intermittent_scenario, paper_run
 
 from rangeswarm.cli import main
+from rangeswarm.scenario import load as load_scenario
 from rangeswarm.sim import simulate
 from rangeswarm.trace import Trace, save_run
 from viz.commands import record_trace
@@ -148,3 +149,17 @@ def test_lost_edges_are_warned_and_marked(tmp_path: Path) -> None:
     assert [k for k, _ in warned] == want_steps.tolist()
     marks = entity_rows(rrd, "/world/lost", "LineStrips2D:strips")
     assert sum(len(v) for _, v in marks) == trace.lost.sum()
+
+
+def test_a_file_cut_mid_frame_is_read_up_to_its_last_whole_frame(tmp_path: Path) -> None:
+    trace = simulate(replace(load_scenario("paper"), steps=300))
+    options = record_options(record=str(tmp_path / "whole.rrd"))
+    whole = record_trace(trace, "cut", options, tmp_path)
+    assert whole is not None
+    data = whole.read_bytes()
+    cut = tmp_path / "cut.rrd"
+    cut.write_bytes(data[: int(len(data) * 0.8)])  # a writer killed mid-frame
+    got = read_recording(cut)
+    assert got.salvaged is not None and got.salvaged < len(data)
+    assert got.trace.steps >= 256  # the first batch of steps was written whole
+    assert_same_trace(got.trace, trace, got.trace.steps)

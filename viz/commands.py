@@ -7,6 +7,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import sys
 from pathlib import Path
 from typing import TYPE_CHECKING
 
@@ -51,9 +52,13 @@ def cmd_review(args: argparse.Namespace) -> int:
         print(f"  energy per agent {per_agent}")
         if summary["steps"] < summary["planned_steps"]:
             print(f"  partial run: {summary['steps']} of {summary['planned_steps']} steps")
+    if recording.salvaged is not None:
+        print(f"swarm: warning: {recording.path} was cut short while being written; read its "
+              f"first {recording.salvaged} bytes", file=sys.stderr)
     if recording.beyond_gap:
         print(f"swarm: warning: steps missing from the recording after step "
-              f"{recording.trace.steps - 1}; ignored {len(recording.beyond_gap)} later steps")
+              f"{recording.trace.steps - 1}; ignored {len(recording.beyond_gap)} later steps",
+              file=sys.stderr)
     if args.open:
         print(open_in_viewer(recording.path))
     return 0

@@ -8,7 +8,9 @@ computes the summary with the very function that wrote ``summary.json``.
 from __future__ import annotations
 
 import os
+import tempfile
 import tomllib
+import warnings
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -32,13 +34,56 @@ class RecordingError(VizError, ValueError):
 
 @dataclass(frozen=True)
 class Recording:
-    """A recording read back: the trace of its first ``trace.steps`` consecutive steps, and
-    the steps logged beyond a gap (never silently dropped: reported)."""
+    """A recording read back: the trace of its first ``trace.steps`` consecutive steps, the
+    steps logged beyond a gap (never silently dropped: reported), and how many bytes of a
+    truncated file (a recorder killed while writing) could be read (None: all)."""
 
     path: Path
     trace: Trace
     run: str
     beyond_gap: tuple[int, ...]
+    salvaged: int | None = None
+
+
+RRD_HEADER = 12  # b"RRF2", version, options
+FRAME_HEADER = 16  # kind and payload length, little-endian u64 each
+
+
+def complete_prefix(data: bytes) -> int:
+    """Length of the longest prefix of an .rrd made of whole frames."""
+    end = RRD_HEADER
+    while end + FRAME_HEADER <= len(data):
+        length = int.from_bytes(data[end + 8: end + 16], "little")
+        if end + FRAME_HEADER + length > len(data):
+            break
+        end += FRAME_HEADER + length
+    return end
+
+
+def _read(path: Path) -> list[Any]:
+    with warnings.catch_warnings():
+        # a file whose writer died has no footer: rerun then scans it whole, and says so
+        warnings.filterwarnings("ignore", message="RRD file has no footer")
+        return list(RrdReader(path).stream().collect().stream().to_chunks())
+
+
+def _chunks(path: Path) -> tuple[list[Any], int | None]:
+    """The recording's chunks; a file cut short while being written is read up to its last
+    whole frame (then the prefix length is returned too)."""
+    try:
+        return _read(path), None
+    except Exception as exc:  # rerun raises its own error types for unreadable files
+        data = path.read_bytes()
+        keep = complete_prefix(data)
+        if not data.startswith(b"RRF2") or keep >= len(data):
+            raise RecordingError(f"{path}: not a readable .rrd file: {exc}") from exc
+    with tempfile.TemporaryDirectory() as tmp:
+        cut = Path(tmp) / "prefix.rrd"
+        cut.write_bytes(data[:keep])
+        try:
+            return _read(cut), keep
+        except Exception as exc:
+            raise RecordingError(f"{path}: not a readable .rrd file: {exc}") from exc
 
 
 def recording_path(path: Path) -> Path:
@@ -68,11 +113,7 @@ def _rows(column: pa.Array, dtype: type, width: int) -> np.ndarray:
 def read_recording(path: Path) -> Recording:
     """Rebuild the Trace recorded in ``path`` (an .rrd or a run directory)."""
     path = recording_path(path)
-    try:
-        store = RrdReader(path).stream().collect()
-        chunks = list(store.stream().to_chunks())
-    except Exception as exc:  # rerun raises its own error types for unreadable files
-        raise RecordingError(f"{path}: not a readable .rrd file: {exc}") from exc
+    chunks, salvaged = _chunks(path)
     toml_text, run = None, ""
     steps: list[pa.RecordBatch] = []
     for chunk in chunks:
@@ -117,7 +158,7 @@ def read_recording(path: Path) -> Recording:
         delivered=data["delivered"][take].reshape(count, n, n),
         lost=data["lost"][take],
     )
-    return Recording(path=path, trace=trace, run=run, beyond_gap=beyond)
+    return Recording(path=path, trace=trace, run=run, beyond_gap=beyond, salvaged=salvaged)
 
 
 def review_summary(path: Path) -> dict[str, Any]:
