@@ -8,7 +8,8 @@ emulator. Per step k it logs, on timelines ``step`` (k) and ``sim_time`` (k T):
 - ``world/links``: Arrows2D i -> j for every delivery, shortened so the heads show;
 - ``world/trails``: the segments r[k] -> r[k+1] (the blueprint shows them from the start);
 - ``world/lost`` and ``events``: lost edges, as red marks and WARN text lines;
-- ``series/range``, ``series/energy``, ``series/spread``: the curves of the paper's figures;
+- ``series/range`` (each agent's latest transmitted range, held between transmissions),
+  ``series/energy``, ``series/spread``: the curves of the paper's figures;
 - ``data/step``: exact float64 copies of what ``swarm review`` reads back (AnyValues).
 
 The scenario TOML is logged once as the static TextDocument ``scenario``.
@@ -31,6 +32,8 @@ WORLD = ("world/agents", "world/ranges", "world/links", "world/trails", "world/l
 # entity keeps the logged (and hovered) coordinates true while the picture matches the paper.
 Y_UP = rr.Transform3D(scale=[1.0, -1.0, 1.0])
 LOST_COLOR = (230, 30, 30)
+INFO_COLOR = (200, 200, 200)
+WARN_COLOR = (255, 170, 40)
 TEAM_COLOR = (235, 235, 235)
 FIXED_COLOR = (150, 150, 150)
 # matplotlib's tab10: the same colours as the PNG figures.
@@ -117,6 +120,7 @@ class Recorder:
         self.last_reached = np.zeros((n, n), dtype=np.bool_)
         self.last: StepRecord | None = None
         self.pending: list[tuple[StepRecord, np.ndarray]] = []  # with cumulative energy
+        self.held = np.full(n, np.nan)  # range of each agent's latest transmission
         self.radius = 0.02 * max(1.0, float(spread(scenario.positions())))
         stream.send_blueprint(blueprint(scenario), make_active=True, make_default=True)
         self._static()
@@ -137,8 +141,8 @@ class Recorder:
             static=True)
         log("world/links", rr.Arrows2D.from_fields(radii=0.25 * r, draw_order=20.0),
             static=True)
-        log("series/range", rr.SeriesLines(colors=self.colors, names=self.names, widths=1.5),
-            static=True)
+        log("series/range", rr.SeriesLines(colors=self.colors, names=self.names, widths=1.5,
+                                           interpolation_mode="StepAfter"), static=True)
         log("series/energy", rr.SeriesLines(
             colors=[*self.colors, TEAM_COLOR, FIXED_COLOR],
             names=[*self.names, "team", "team, fixed initial ranges"],
@@ -148,7 +152,7 @@ class Recorder:
         self._time(0)
         log("events", rr.TextLog(
             f"run {self.run or '?'}: scenario {s.name}, {s.n} agents, {s.steps} steps planned, "
-            f"policy {s.policy}", level=rr.TextLogLevel.INFO))
+            f"policy {s.policy}", level=rr.TextLogLevel.INFO, color=INFO_COLOR))
 
     def _time(self, k: int) -> None:
         self.stream.set_time("step", sequence=k)
@@ -215,7 +219,11 @@ class Recorder:
         send("world/links", rr.Arrows2D.columns(
             origins=origins, vectors=shorten(origins, pos[row, dst], 1.6 * self.radius),
             colors=self.colors[src]).partition(delivered.sum(axis=(1, 2))))
-        send("series/range", rr.Scalars.columns(scalars=ranges.ravel()).partition(rows(n)))
+        held = np.empty_like(ranges)  # the range of each agent's latest transmission
+        for i, row in enumerate(ranges):
+            self.held = np.where(np.isnan(row), self.held, row)
+            held[i] = self.held
+        send("series/range", rr.Scalars.columns(scalars=held.ravel()).partition(rows(n)))
         send("series/energy", rr.Scalars.columns(scalars=cumulative.ravel()).partition(
             rows(n + 2)))
         send("series/spread", rr.Scalars.columns(scalars=spread(pos)))
@@ -261,4 +269,5 @@ class Recorder:
             if end.steps != self.steps:
                 text += f" (recorded {self.steps} steps)"
                 level = "WARN"
-        self.stream.log("events", rr.TextLog(text, level=level))
+        self.stream.log("events", rr.TextLog(
+            text, level=level, color=INFO_COLOR if level == "INFO" else WARN_COLOR))
