@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import argparse
-import json
 import sys
 import time
 from collections.abc import Sequence
@@ -103,7 +102,8 @@ def build_parser() -> argparse.ArgumentParser:
                    help=f"send schedule kind: {', '.join(SCHEDULE_KINDS)} (default sync)")
     r.add_argument("--policy", default="alg1", help="range policy (default alg1)")
     r.add_argument("--steps", type=positive_int, default=300, help="steps K (default 300)")
-    r.add_argument("--T", type=float, default=None, help="sampling period (default min(0.1, 0.5/N))")
+    r.add_argument("--T", type=float, default=None,
+                   help="sampling period (default min(0.1, 0.5/N))")
     r.add_argument("--gamma", type=float, default=1.0, help="control bound (default 1.0)")
     r.add_argument("--name", default=None, help="scenario name")
     r.add_argument("--out", default=None, help="output file (default: stdout)")

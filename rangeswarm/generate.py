@@ -28,7 +28,8 @@ def parse_kind(kind: str) -> tuple[str, int, int]:
     if name == "sync" and not bounds:
         return "sync", 1, 1
     if name not in {"periodic", "random", "at", "bursty"} or not bounds:
-        raise ScheduleKindError(f"schedule kind {kind!r}: expected one of {', '.join(SCHEDULE_KINDS)}")
+        known = ", ".join(SCHEDULE_KINDS)
+        raise ScheduleKindError(f"schedule kind {kind!r}: expected one of {known}")
     low_s, _, high_s = bounds.partition("-")
     try:
         low, high = int(low_s), int(high_s or low_s)

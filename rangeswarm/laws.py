@@ -28,7 +28,7 @@ def saturate(z: FloatArray, gamma: ArrayLike) -> FloatArray:
     """
     n = norm2(z)
     g = np.asarray(gamma, dtype=np.float64)
-    scale = np.where(n <= g, 1.0, g / np.where(n > 0.0, n, 1.0))
+    scale = np.where(n <= g, 1.0, g / np.where(n > g, n, 1.0))
     return z * scale[..., None]
 
 
@@ -76,7 +76,8 @@ def transmit_energy(
 
 def spread(position: FloatArray) -> FloatArray:
     """Maximal pairwise distance of a team: (..., N, 2) -> (...)."""
-    return np.max(pairwise_distances(position), axis=(-2, -1))
+    out: FloatArray = np.max(pairwise_distances(position), axis=(-2, -1))
+    return out
 
 
 def has_spanning_tree(adjacency: BoolArray) -> bool:

@@ -52,12 +52,14 @@ class PlanInput:
     @property
     def farthest(self) -> FloatArray:
         """Largest acked distance per row (0 when nobody was reached)."""
-        return np.max(np.where(self.reached, self.distance, 0.0), axis=-1)
+        out: FloatArray = np.max(np.where(self.reached, self.distance, 0.0), axis=-1)
+        return out
 
     @property
     def reached_all(self) -> BoolArray:
         """Whether each row's transmission reached all N-1 other agents."""
-        return np.sum(self.reached, axis=-1) == self.reached.shape[-1] - 1
+        out: BoolArray = np.sum(self.reached, axis=-1) == self.reached.shape[-1] - 1
+        return out
 
 
 Policy = Callable[[PlanInput], FloatArray]

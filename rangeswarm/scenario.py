@@ -6,6 +6,7 @@ paper's example of Section V is built in as ``paper``.
 
 from __future__ import annotations
 
+import itertools
 import math
 import tomllib
 from dataclasses import dataclass, field, replace
@@ -151,7 +152,7 @@ def _schedule(value: Any, key: str) -> Schedule:
         if not isinstance(steps, list):
             raise ScenarioError(f"{key}.at: must be a list of steps")
         ints = [_integer(s, f"{key}.at[{j}]", 0) for j, s in enumerate(steps)]
-        if any(b <= a for a, b in zip(ints, ints[1:], strict=False)):
+        if any(b <= a for a, b in itertools.pairwise(ints)):
             raise ScenarioError(f"{key}.at: steps must be strictly increasing")
         return At(tuple(ints))
     _check_keys(table, {"random", "offset"}, key)
@@ -237,7 +238,7 @@ def parse(data: dict[str, Any]) -> Scenario:
 
 def validate(s: Scenario) -> None:
     """The cross-field rules of the paper: T < 1/N, alpha in [2, 4], a spanning tree."""
-    if s.T >= 1.0 / s.n:
+    if s.n * s.T >= 1.0:
         raise ScenarioError(f"T: the paper requires T < 1/N = {1.0 / s.n:.6g}, got {s.T!r}")
     if not (2.0 <= s.energy.alpha <= 4.0) and not s.allow.any_alpha:
         raise ScenarioError(

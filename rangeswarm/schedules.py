@@ -55,8 +55,8 @@ def send_steps(schedule: Schedule, seed: int, agent: int, horizon: int) -> IntAr
         case Every(every=p, offset=o):
             last = o + p * max(0, -(-(horizon - o) // p))
             return np.arange(o, last + 1, p, dtype=np.int64)
-        case At(steps=steps):
-            arr = np.asarray(steps, dtype=np.int64)
+        case At(steps=listed):
+            arr = np.asarray(listed, dtype=np.int64)
             beyond = np.flatnonzero(arr >= horizon)
             return arr if beyond.size == 0 else arr[: beyond[0] + 1]
         case Random(low=a, high=b, offset=o):

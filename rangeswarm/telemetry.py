@@ -49,7 +49,7 @@ class StepRecord:
 
     def to_wire(self) -> bytes:
         n = self.n
-        return msgpack.packb({
+        return bytes(msgpack.packb({
             "kind": "step", "k": self.k, "T": self.T, "n": n,
             "positions": self.positions.ravel().tolist(),
             "next_positions": self.next_positions.ravel().tolist(),
@@ -59,7 +59,7 @@ class StepRecord:
             "energy": self.energy.tolist(),
             "delivered": np.packbits(self.delivered.ravel()).tobytes(),
             "lost": self.lost.tolist(),
-        })
+        }))
 
     @staticmethod
     def from_wire(payload: bytes) -> StepRecord:
@@ -102,7 +102,8 @@ class StartRecord:
     scenario_toml: str
 
     def to_wire(self) -> bytes:
-        return msgpack.packb({"kind": "start", "run": self.run, "scenario": self.scenario_toml})
+        return bytes(msgpack.packb(
+            {"kind": "start", "run": self.run, "scenario": self.scenario_toml}))
 
 
 @dataclass(frozen=True)
@@ -113,7 +114,7 @@ class EndRecord:
     reason: str = "completed"
 
     def to_wire(self) -> bytes:
-        return msgpack.packb({"kind": "end", "steps": self.steps, "reason": self.reason})
+        return bytes(msgpack.packb({"kind": "end", "steps": self.steps, "reason": self.reason}))
 
 
 def decode(payload: bytes) -> StartRecord | StepRecord | EndRecord:

@@ -91,7 +91,7 @@ def save_run(trace: Trace, out: Path, extra: dict[str, Any] | None = None) -> Pa
     """Write scenario.toml, trace.npz and summary.json into ``out``; return ``out``."""
     out.mkdir(parents=True, exist_ok=True)
     (out / "scenario.toml").write_text(to_toml(trace.scenario))
-    np.savez_compressed(out / "trace.npz", **trace.arrays())
+    np.savez_compressed(out / "trace.npz", **trace.arrays())  # type: ignore[arg-type]
     summary = trace.summary() | (extra or {})
     (out / "summary.json").write_text(json.dumps(summary, indent=2) + "\n")
     return out
