@@ -34,7 +34,8 @@ class PlanInput:
     T, gamma: (M,) float, the scenario's sampling period and control bound.
     position: (M, 2) float, the agent's own position r_i[k].
     heard: (M, N) bool, whose step-k transmissions the agent itself received at k.
-    heard_position: (M, N, 2) float, the positions r_j[k] in those messages (0 elsewhere).
+    heard_position: (M, N, 2) float, the positions r_j[k] in those messages; entries where
+        ``heard`` is False are unspecified (possibly a read-only view): mask with ``heard``.
     """
 
     reached: BoolArray

@@ -27,6 +27,15 @@ from rangeswarm.trace import Trace
 Progress = Callable[[int, int], None]  # (completed steps, total steps)
 
 
+def heard_positions(pos: np.ndarray, planners: np.ndarray) -> np.ndarray:
+    """PlanInput.heard_position for the planner rows: every row sees its scenario's r[k]
+    (only the entries it heard are meaningful). A zero-copy view for a single scenario."""
+    rows = int(planners.sum())
+    if pos.shape[0] == 1:
+        return np.broadcast_to(pos[0], (rows, *pos.shape[1:]))
+    return pos[np.nonzero(planners)[0]]
+
+
 def simulate(scenario: Scenario, progress: Progress | None = None) -> Trace:
     """Run one scenario; see ``simulate_batch``."""
     return simulate_batch([scenario], progress)[0]
@@ -104,7 +113,7 @@ def simulate_batch(scenarios: Sequence[Scenario], progress: Progress | None = No
                 gamma=gamma[planners],
                 position=pos[planners],
                 heard=received[planners],
-                heard_position=np.where(received[..., None], pos[:, None, :, :], 0.0)[planners],
+                heard_position=heard_positions(pos, planners),
             ), policy_name)
         if progress is not None:
             progress(k + 1, steps)
