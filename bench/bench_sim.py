@@ -13,6 +13,7 @@ import sys
 import time
 from collections.abc import Callable
 from dataclasses import replace
+from functools import partial
 from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
@@ -45,12 +46,10 @@ def main() -> None:
         loop_steps = {16: 100, 128: 10, 1024: 2}[n]
         sim_s = replace(base, steps=sim_steps)
         loop_s = replace(base, steps=loop_steps)
-        t_sim = median_seconds(lambda s=sim_s: simulate(s), repeats) / sim_steps
-        t_loop = median_seconds(lambda s=loop_s: loop_simulate(s), max(1, repeats // 2))
+        t_sim = median_seconds(partial(simulate, sim_s), repeats) / sim_steps
+        t_loop = median_seconds(partial(loop_simulate, loop_s), max(1, repeats // 2))
         t_loop /= loop_steps
-        pos = base.positions()
-        t_floor = median_seconds(lambda p=pos: [pairwise_distances(p) for _ in range(20)],
-                                 repeats) / 20
+        t_floor = median_seconds(partial(pairwise_distances, base.positions()), 20 * repeats)
         print(f"{n:>5} {n / t_sim:>18,.0f} {n / t_loop:>19,.0f} {t_loop / t_sim:>9.1f} "
               f"{t_sim * 1e3:>12.3f} {t_floor * 1e3:>9.3f} {t_sim / t_floor:>11.2f}")
 
