@@ -1,0 +1,33 @@
+"""The README's promises: two newcomer commands, CI runs the test command, the example parses."""
+
+from __future__ import annotations
+
+import re
+import tomllib
+from pathlib import Path
+
+from rangeswarm.scenario import parse
+
+ROOT = Path(__file__).resolve().parent.parent
+README = (ROOT / "README.md").read_text()
+
+
+def test_readme_has_exactly_two_shell_commands() -> None:
+    blocks = re.findall(r"```sh\n(.*?)```", README, flags=re.S)
+    assert len(blocks) == 2
+    run, test = (b.strip() for b in blocks)
+    assert run.startswith("pip install") and "swarm run paper" in run
+    assert test.startswith("pip install") and "pytest" in test
+
+
+def test_ci_runs_the_readme_test_command() -> None:
+    test = re.findall(r"```sh\n(.*?)```", README, flags=re.S)[1].strip()
+    ci = (ROOT / ".ci" / "run").read_text().splitlines()
+    assert test in ci
+
+
+def test_readme_scenario_example_is_valid() -> None:
+    example = re.search(r"```toml\n(.*?)```", README, flags=re.S)
+    assert example is not None
+    scenario = parse(tomllib.loads(example.group(1)))
+    assert scenario.name == "paper" and scenario.policy == "alg1" and scenario.n == 1
