@@ -39,6 +39,26 @@ class Allow:
 
 
 @dataclass(frozen=True)
+class Crash:
+    """Agent ``agent`` (0-based id) is down from ``step`` until ``restart`` (or for good)."""
+
+    agent: int
+    step: int
+    restart: int | None = None
+
+
+@dataclass(frozen=True)
+class Faults:
+    """Injected faults (rangeswarm.faults): delivery loss probability and agent crashes."""
+
+    loss: float = 0.0
+    crashes: tuple[Crash, ...] = ()
+
+    def crash_triples(self) -> tuple[tuple[int, int, int | None], ...]:
+        return tuple((c.agent, c.step, c.restart) for c in self.crashes)
+
+
+@dataclass(frozen=True)
 class AgentSpec:
     position: tuple[float, float]
     range: float
@@ -58,6 +78,7 @@ class Scenario:
     policy: str = "alg1"
     energy: Energy = field(default_factory=Energy)
     allow: Allow = field(default_factory=Allow)
+    faults: Faults = field(default_factory=Faults)
 
     @property
     def n(self) -> int:
@@ -95,7 +116,7 @@ BUILTIN = {"paper": PAPER}
 # ----------------------------------------------------------------------------- decoding
 
 _TOP_KEYS = {"name", "steps", "T", "gamma", "seed", "tolerance", "energy", "policy", "agents",
-             "allow"}
+             "allow", "faults"}
 
 
 def _check_keys(table: dict[str, Any], allowed: set[str], where: str) -> None:
@@ -166,6 +187,38 @@ def _schedule(value: Any, key: str) -> Schedule:
     return Random(low, high, _integer(table.get("offset", 0), f"{key}.offset", 0))
 
 
+def _faults(value: Any, n: int, steps: int) -> Faults:
+    table = _table(value, "faults")
+    _check_keys(table, {"loss", "crash"}, "faults")
+    loss = _number(table.get("loss", 0.0), "faults.loss")
+    if not 0.0 <= loss < 1.0:
+        raise ScenarioError(f"faults.loss: must lie in [0, 1), got {loss!r}")
+    crashes_v = table.get("crash", [])
+    if not isinstance(crashes_v, list):
+        raise ScenarioError("faults.crash: must be an array of tables ([[faults.crash]])")
+    crashes = []
+    for c, entry in enumerate(crashes_v):
+        key = f"faults.crash[{c}]"
+        t = _table(entry, key)
+        _check_keys(t, {"agent", "step", "restart"}, key)
+        for required in ("agent", "step"):
+            if required not in t:
+                raise ScenarioError(f"{key}.{required}: missing")
+        agent = _integer(t["agent"], f"{key}.agent", 0)
+        if agent >= n:
+            raise ScenarioError(f"{key}.agent: no agent {agent} (ids are 0..{n - 1})")
+        step = _integer(t["step"], f"{key}.step", 0)
+        restart = t.get("restart")
+        if restart is not None and _integer(restart, f"{key}.restart", step + 1) > steps:
+            raise ScenarioError(f"{key}.restart: after the last step {steps}")
+        crashes.append(Crash(agent, step, restart))
+    by_agent = sorted(crashes, key=lambda c: (c.agent, c.step))
+    for a, b in itertools.pairwise(by_agent):
+        if a.agent == b.agent and (a.restart is None or b.step < a.restart):
+            raise ScenarioError(f"faults.crash: crashes of agent {a.agent} overlap")
+    return Faults(loss=loss, crashes=tuple(crashes))
+
+
 def _agent(value: Any, key: str) -> AgentSpec:
     table = _table(value, key)
     _check_keys(table, {"position", "range", "send", "name"}, key)
@@ -216,13 +269,14 @@ def parse(data: dict[str, Any]) -> Scenario:
     if not isinstance(agents_v, list) or not agents_v:
         raise ScenarioError("agents: must be a non-empty array of tables ([[agents]])")
     agents = tuple(_agent(a, f"agents[{i}]") for i, a in enumerate(agents_v))
+    steps = _integer(data["steps"], "steps", 1)
     energy = Energy(
         epsilon=_positive(energy_t.get("epsilon", 1.0), "energy.epsilon"),
         alpha=_positive(energy_t.get("alpha", 2.0), "energy.alpha"),
     )
     scenario = Scenario(
         name=name,
-        steps=_integer(data["steps"], "steps", 1),
+        steps=steps,
         T=_positive(data["T"], "T"),
         gamma=_positive(data.get("gamma", 1.0), "gamma"),
         seed=_integer(data.get("seed", 0), "seed", 0),
@@ -231,6 +285,7 @@ def parse(data: dict[str, Any]) -> Scenario:
         energy=energy,
         allow=allow,
         agents=agents,
+        faults=_faults(data.get("faults", {}), len(agents), steps),
     )
     validate(scenario)
     return scenario
@@ -309,6 +364,12 @@ def to_toml(s: Scenario) -> str:
     if s.allow != Allow():
         lines += ["", "[allow]", f"any_alpha = {str(s.allow.any_alpha).lower()}",
                   f"no_spanning_tree = {str(s.allow.no_spanning_tree).lower()}"]
+    if s.faults != Faults():
+        lines += ["", "[faults]", f"loss = {s.faults.loss!r}"]
+        for c in s.faults.crashes:
+            lines += ["", "[[faults.crash]]", f"agent = {c.agent}", f"step = {c.step}"]
+            if c.restart is not None:
+                lines.append(f"restart = {c.restart}")
     for a in s.agents:
         lines += ["", "[[agents]]"]
         if a.name:

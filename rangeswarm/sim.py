@@ -13,6 +13,7 @@ from collections.abc import Callable, Sequence
 
 import numpy as np
 
+from rangeswarm.faults import alive_table, dropped_deliveries
 from rangeswarm.laws import (
     consensus_control,
     delivery,
@@ -75,6 +76,11 @@ def simulate_batch(scenarios: Sequence[Scenario], progress: Progress | None = No
     energy = np.zeros((steps, b, n))
     delivered = np.zeros((steps, b, n, n), dtype=np.bool_)
     lost = np.zeros((steps, b, n), dtype=np.int64)
+    dropped = np.zeros((steps, b, n), dtype=np.int64)
+    lossy = [(i, s) for i, s in enumerate(scenarios) if s.faults.loss > 0.0]
+    alive = np.stack([alive_table(n, steps, s.faults.crash_triples()) for s in scenarios],
+                     axis=1)  # (K, B, N)
+    crashes = not alive.all()
 
     plan = initial.copy()  # range of each agent's next transmission
     held = np.zeros((b, n, n, 2))  # [receiver j, sender i]: held position of i
@@ -85,18 +91,33 @@ def simulate_batch(scenarios: Sequence[Scenario], progress: Progress | None = No
         pos = positions[k]
         sent, next_k = sent_all[k], next_all[k]
         dist = pairwise_distances(pos)
-        heard = delivery(dist, plan, sent)  # [sender i, receiver j]
+        in_range = delivery(dist, plan, sent)  # [sender i, receiver j]
+        if crashes:
+            up = alive[k]
+            restarted = up & ~alive[k - 1] if k else np.zeros_like(up)
+            sent = sent_all[k] = sent & up
+            in_range &= sent[..., :, None] & up[..., None, :]
+            held_until[restarted] = -1  # a restarted agent has lost its memory
+            plan[restarted] = initial[restarted]
+        heard = in_range
+        if lossy:
+            heard = in_range.copy()
+            for i, s in lossy:
+                heard[i] &= ~dropped_deliveries(s.seed, k, n, s.faults.loss)
+            dropped[k] = np.sum(in_range & ~heard, axis=-1)
         delivered[k] = heard
         energy[k] = transmit_energy(plan, sent, epsilon, alpha)
         ranges[k] = np.where(sent, plan, np.nan)
-        lost[k] = np.sum(last_reached & ~heard, axis=-1) * sent
-        np.copyto(last_reached, heard, where=sent[..., None])
+        lost[k] = np.sum(last_reached & ~in_range, axis=-1) * sent
+        np.copyto(last_reached, in_range, where=sent[..., None])
 
         received = heard.transpose(0, 2, 1)  # [receiver j, sender i]
         np.copyto(held, pos[:, None, :, :], where=received[..., None])
         np.copyto(held_until, np.broadcast_to(next_k[:, None, :], held_until.shape),
                   where=received)
         u = consensus_control(pos, held, held_until > k, gamma)
+        if crashes:
+            u[~alive[k]] = 0.0  # a crashed agent does not move
         controls[k] = u
         positions[k + 1] = pos + T[..., None] * u
 
@@ -128,6 +149,7 @@ def simulate_batch(scenarios: Sequence[Scenario], progress: Progress | None = No
             energy=energy[:, i],
             delivered=delivered[:, i],
             lost=lost[:, i],
+            dropped=dropped[:, i],
         )
         for i, s in enumerate(scenarios)
     ]

@@ -3,7 +3,7 @@
 from __future__ import annotations
 
 import json
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
@@ -12,7 +12,7 @@ import numpy as np
 from rangeswarm.laws import BoolArray, FloatArray, IntArray, spread
 from rangeswarm.scenario import Scenario, load, to_toml
 
-ARRAYS = ("positions", "controls", "sent", "ranges", "energy", "delivered", "lost")
+ARRAYS = ("positions", "controls", "sent", "ranges", "energy", "delivered", "lost", "dropped")
 
 
 @dataclass(frozen=True)
@@ -22,7 +22,9 @@ class Trace:
     positions (K+1, N, 2): r[k], k = 0..K. controls (K, N, 2): u[k].
     sent (K, N): who transmitted at k. ranges (K, N): range transmitted with (NaN if silent).
     energy (K, N): energy charged at k. delivered (K, N, N): [k, i, j] j received i's step-k
-    transmission. lost (K, N): edges i lost at its step-k transmission.
+    transmission. lost (K, N): edges i lost at its step-k transmission. dropped (K, N):
+    deliveries of i's step-k transmission that the channel dropped (fault injection; zeros
+    when absent).
     """
 
     scenario: Scenario
@@ -33,6 +35,11 @@ class Trace:
     energy: FloatArray
     delivered: BoolArray
     lost: IntArray
+    dropped: IntArray = field(default_factory=lambda: np.zeros((0, 0), dtype=np.int64))
+
+    def __post_init__(self) -> None:
+        if self.dropped.shape != self.lost.shape:
+            object.__setattr__(self, "dropped", np.zeros_like(self.lost))
 
     @property
     def steps(self) -> int:
@@ -53,7 +60,7 @@ class Trace:
 
     def summary(self) -> dict[str, Any]:
         return summarize(self.scenario, self.positions, self.energy, self.lost, self.sent,
-                         self.steps)
+                         self.steps) | {"dropped_deliveries": int(self.dropped.sum())}
 
 
 def summarize(
@@ -101,7 +108,7 @@ def load_run(run_dir: Path) -> Trace:
     """Read a run directory back into a Trace."""
     scenario = load(run_dir / "scenario.toml")
     with np.load(run_dir / "trace.npz") as data:
-        arrays = {name: data[name] for name in ARRAYS}
+        arrays = {name: data[name] for name in ARRAYS if name in data.files}
     return Trace(scenario=scenario, **arrays)
 
 
