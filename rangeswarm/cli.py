@@ -64,6 +64,60 @@ def cmd_scenario_show(args: argparse.Namespace) -> int:
     return 0
 
 
+def cmd_stress(args: argparse.Namespace) -> int:
+    import importlib
+
+    from rangeswarm.generate import parse_kind
+    from rangeswarm.stress import (
+        StressConfig,
+        emulate_trials,
+        format_table,
+        run_stress,
+        write_outputs,
+        write_reproducers,
+    )
+
+    parse_kind(args.schedule)
+    policies = tuple(p.strip() for p in args.policies.split(",") if p.strip())
+    if not policies:
+        raise CommandError("--policies: give at least one policy")
+    for p in policies:
+        resolve(p)
+    emulate = None
+    if args.emulate:
+        try:
+            emulate = importlib.import_module("channel").emulate
+        except (ImportError, AttributeError) as exc:
+            raise CommandError(f"--emulate needs the Zenoh emulator (channel.emulate), which "
+                               f"is not available here: {exc}") from exc
+    cfg = StressConfig(agents=args.agents, trials=args.trials, schedule=args.schedule,
+                       policies=policies, steps=args.steps, seed=args.seed)
+    out = Path(args.out) if args.out else default_run_dir(f"stress-n{args.agents}", "stress")
+    result = run_stress(cfg, ProgressBar("stress", enabled=not args.quiet),
+                        keep=args.emulate or 0)
+    write_reproducers(result, out)
+    extra = {}
+    if emulate is not None:
+        records = emulate_trials(result, out, args.emulate, emulate)
+        extra["emulate"] = records
+    write_outputs(result, out, extra)
+    print(format_table(result))
+    lossy = sum(r.reproducer is not None for r in result.trials)
+    if lossy:
+        print(f"{lossy} lossy run(s) saved as reproducers in {out / 'reproducers'}")
+    print(f"results: {out / 'stress.json'}, {out / 'summary.csv'}, {out / 'trials.csv'}")
+    if emulate is not None:
+        bad = [r for r in extra["emulate"] if not r["ok"]]
+        print(f"emulator: {len(extra['emulate']) - len(bad)} of {len(extra['emulate'])} runs "
+              "agree with the simulator to 1e-9")
+        if bad:
+            first = bad[0]
+            raise CommandError(f"emulator disagrees with the simulator on trial "
+                               f"{first['trial']} policy {first['policy']}: "
+                               f"{first['differences'][0]}")
+    return 0
+
+
 def positive_int(text: str) -> int:
     value = int(text)
     if value < 1:
@@ -111,6 +165,26 @@ def build_parser() -> argparse.ArgumentParser:
     s = ssub.add_parser("show", help="print a scenario (e.g. a built-in) as TOML")
     s.add_argument("scenario", help=scenario_help)
     s.set_defaults(func=cmd_scenario_show)
+
+    p = sub.add_parser("stress", help="run random scenarios through every policy",
+                       description="Generate TRIALS random scenarios with a connected initial "
+                       "graph, run every policy on each (batched simulator), report lost "
+                       "edges, consensus and energy per policy, and save every lossy trial as a "
+                       "replayable scenario file (docs/stress.md).")
+    p.add_argument("--agents", type=positive_int, required=True, help="team size N")
+    p.add_argument("--trials", type=positive_int, required=True, help="number of scenarios B")
+    p.add_argument("--schedule", default="random:1-5",
+                   help=f"send schedule kind: {', '.join(SCHEDULE_KINDS)} (default random:1-5)")
+    p.add_argument("--policies", default="fixed,lemma,alg1,safe",
+                   help="comma-separated range policies (default fixed,lemma,alg1,safe)")
+    p.add_argument("--steps", type=positive_int, default=300, help="steps K (default 300)")
+    p.add_argument("--seed", type=int, default=0, help="root seed (default 0)")
+    p.add_argument("--emulate", type=positive_int, default=None, metavar="M",
+                   help="also run the first M trials (every policy) through the Zenoh "
+                   "emulator and require agreement to 1e-9")
+    p.add_argument("--out", help="output directory (default runs/stress-n<N>-stress-<time>)")
+    p.add_argument("--quiet", action="store_true", help="no progress bar")
+    p.set_defaults(func=cmd_stress)
     return parser
 
 

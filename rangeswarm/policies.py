@@ -6,8 +6,9 @@ control and its own schedule. It returns one non-negative finite range per row. 
 simulator calls it with every transmitting agent of every scenario at once, an agent
 process with its single row; both get the same numbers.
 
-Built-in names: ``fixed``, ``lemma``, ``alg1``. A scenario may also name its own policy as a
-dotted path ``package.module:function``.
+Built-in names: ``fixed``, ``lemma``, ``alg1`` (the paper's) and ``safe`` (ours, provably
+lossless under every send schedule; proof in docs/policies.md). A scenario may also name its
+own policy as a dotted path ``package.module:function``.
 """
 
 from __future__ import annotations
@@ -18,7 +19,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from rangeswarm.laws import BoolArray, FloatArray, IntArray, norm2
+from rangeswarm.laws import BoolArray, FloatArray, IntArray, norm2, pairwise_distances
 
 
 @dataclass(frozen=True)
@@ -84,7 +85,42 @@ def alg1(plan: PlanInput) -> FloatArray:
     return np.where(plan.reached_all, 2.0 * plan.farthest, lemma(plan))
 
 
-BUILTIN: dict[str, Policy] = {"fixed": fixed, "lemma": lemma, "alg1": alg1}
+SAFE_SLACK = 1e-10  # relative rounding allowance of ``safe`` (docs/policies.md, section 4)
+
+
+def safe(plan: PlanInput) -> FloatArray:
+    """Ours: the smallest range that a worst-case argument proves keeps every acked receiver,
+    under any send schedule and stale held messages (docs/policies.md).
+
+    Per receiver j of this transmission at k, for the next one at k' = k + delta:
+    ``b_j + (2 delta - 1) g T`` where ``b_j = ||r_i[k+1] - r_j[k]||`` exactly if j's step-k
+    message was heard, else ``dist_j + T ||u_i[k]||``, and g = gamma bounds every agent's
+    speed. If the agent heard all N-1 others at k (so everyone transmitted at k and every held
+    value is a step-k position), the hull of r[k] contains all future positions: the range is
+    also capped by its diameter D and by ``max_l ||r_i[k+1] - r_l[k]|| + (delta - 1) g T``,
+    and speeds are bounded by g = min(gamma, (N-1) D). An empty ack gives 0. A relative
+    slack SAFE_SLACK covers floating-point rounding.
+    """
+    n = plan.reached.shape[-1]
+    T, gamma, delta = plan.T, plan.gamma, plan.delta
+    own_next = plan.position + T[:, None] * plan.control  # r_i[k+1], as the simulator moves it
+    step = T * norm2(plan.control)
+    exact = norm2(own_next[:, None, :] - plan.heard_position)
+    b = np.where(plan.heard, exact, plan.distance + step[:, None])
+    points = np.where(plan.heard[..., None], plan.heard_position, plan.position[:, None, :])
+    certified = (np.sum(plan.heard, axis=-1) == n - 1) & (T * (n - 1) <= 1.0)
+    diameter = np.max(pairwise_distances(points), axis=(-2, -1))
+    g = np.where(certified, np.minimum(gamma, (n - 1) * diameter), gamma)
+    worst = np.max(np.where(plan.reached, b, 0.0), axis=-1) + (2 * delta - 1) * g * T
+    triangle = np.where(np.any(plan.reached, axis=-1), worst, 0.0)
+    far = np.max(norm2(own_next[:, None, :] - points), axis=-1) + (delta - 1) * g * T
+    hull = np.where(certified, np.minimum(diameter, far), np.inf)
+    scale = 1.0 + np.max(np.abs(plan.position), axis=-1)
+    out: FloatArray = np.minimum(triangle, hull) + SAFE_SLACK * scale
+    return out
+
+
+BUILTIN: dict[str, Policy] = {"fixed": fixed, "lemma": lemma, "alg1": alg1, "safe": safe}
 
 
 class PolicyError(ValueError):
