@@ -32,8 +32,8 @@ def compare_traces(a: Trace, b: Trace, atol: float = 1e-9) -> list[str]:
             worst = ""
             if x.dtype.kind == "f":
                 with np.errstate(invalid="ignore"):
-                    gap = np.nanmax(np.where(bad, np.abs(x - y), np.nan))
-                worst = f", max |diff| {gap:.3g}" if np.isfinite(gap) else ""
+                    gaps = np.abs(x - y)[bad & np.isfinite(x) & np.isfinite(y)]
+                worst = f", max |diff| {gaps.max():.3g}" if gaps.size else ""
             out.append(f"{name}: {int(bad.sum())} of {bad.size} entries differ{worst}; "
                        f"first at {first}: {x[first].item()!r} vs {y[first].item()!r}")
     return out

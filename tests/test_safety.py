@@ -1,0 +1,114 @@
+"""Each policy's safety claim, checked on generated scenarios and schedules.
+
+What docs/policies.md proves safe must never lose an edge: ``safe`` under any schedule;
+``lemma`` and ``alg1`` in the synchronous case. Their intermittent losses are documented
+by the reproducers in tests/reproducers/ (test_reproducers.py).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+from rangeswarm.audit import lost_edges
+from rangeswarm.generate import random_scenario
+from rangeswarm.policies import PlanInput, safe
+from rangeswarm.scenario import Allow, AgentSpec, Scenario
+from rangeswarm.schedules import At, Every, Random, Schedule
+from rangeswarm.sim import simulate, simulate_batch
+
+STEPS = 60
+KINDS = ["sync", "periodic:1-6", "random:1-6", "at:1-4", "bursty:2-8"]
+
+
+def schedules(steps: int) -> st.SearchStrategy[Schedule]:
+    """Any schedule: arbitrary step sets, periods with offsets, random intervals."""
+    return st.one_of(
+        st.sets(st.integers(0, steps + 5), max_size=steps).map(lambda s: At(tuple(sorted(s)))),
+        st.builds(Every, st.integers(1, 7), st.integers(0, 6)),
+        st.builds(lambda a, w, o: Random(a, a + w, o), st.integers(1, 4), st.integers(0, 5),
+                  st.integers(0, 3)),
+    )
+
+
+@st.composite
+def arbitrary_scenarios(draw: st.DrawFn, policy: str, sync: bool = False) -> Scenario:
+    """Teams in a small box with generous ranges (many edges to keep), any schedules, any
+    gamma, T < 1/N; the spanning-tree requirement is waived (safety does not need it)."""
+    n = draw(st.integers(2, 7))
+    coord = st.floats(0.0, 3.0, allow_nan=False)
+    agents = tuple(
+        AgentSpec(
+            position=(draw(coord), draw(coord)),
+            range=draw(st.floats(0.05, 4.0)),
+            send=Every(1, 0) if sync else draw(schedules(STEPS)),
+        )
+        for _ in range(n)
+    )
+    return Scenario(
+        name="arbitrary", steps=STEPS, T=draw(st.floats(0.05, 0.99)) / n,
+        gamma=draw(st.floats(0.1, 5.0)), seed=draw(st.integers(0, 2**31)), policy=policy,
+        agents=agents, allow=Allow(no_spanning_tree=True),
+    )
+
+
+@settings(max_examples=150, deadline=None)
+@given(arbitrary_scenarios("safe"))
+def test_safe_never_loses_an_edge_under_any_schedule(s: Scenario) -> None:
+    assert lost_edges(simulate(s)) == []
+
+
+@settings(max_examples=30, deadline=None)
+@given(st.integers(0, 10**6), st.sampled_from(KINDS), st.integers(2, 10))
+def test_safe_never_loses_an_edge_on_random_scenarios(seed: int, kind: str, n: int) -> None:
+    batch = [random_scenario(n, seed=seed + m, schedule=kind, policy="safe", steps=120)
+             for m in range(8)]
+    assert all(t.lost.sum() == 0 for t in simulate_batch(batch))
+
+
+@settings(max_examples=60, deadline=None)
+@given(st.sampled_from(["lemma", "alg1", "safe"]).flatmap(
+    lambda p: arbitrary_scenarios(p, sync=True)))
+def test_paper_policies_never_lose_an_edge_when_synchronous(s: Scenario) -> None:
+    assert lost_edges(simulate(s)) == []
+
+
+def row(reached: list[bool], distance: list[float], heard: list[bool],
+        heard_position: list[tuple[float, float]], position: tuple[float, float] = (0.0, 0.0),
+        u: tuple[float, float] = (0.0, 0.0), delta: int = 1, gamma: float = 1.0,
+        T: float = 0.1) -> PlanInput:
+    n = len(reached)
+    return PlanInput(
+        reached=np.array([reached]), distance=np.array([distance]), control=np.array([u]),
+        delta=np.array([delta]), range=np.array([1.0]), initial_range=np.array([1.0]),
+        T=np.array([T]), gamma=np.array([gamma]), position=np.array([position]),
+        heard=np.array([heard]), heard_position=np.array([heard_position]).reshape(1, n, 2),
+    )
+
+
+def test_safe_unheard_receiver_gets_triangle_bound_with_two_delta_minus_one() -> None:
+    p = row([False, True, False], [0.0, 2.0, 0.0], [False, False, False], [(0, 0)] * 3,
+            u=(0.3, 0.4), delta=3)
+    # 2 + T ||u|| + (2 delta - 1) gamma T = 2 + 0.05 + 0.5
+    assert abs(safe(p)[0] - 2.55) < 1e-9
+
+
+def test_safe_heard_receiver_uses_own_next_position() -> None:
+    p = row([False, True, False], [0.0, 2.0, 0.0], [False, True, False],
+            [(0, 0), (2.0, 0.0), (0, 0)], u=(1.0, 0.0), delta=1)
+    # r_i[k+1] = (0.1, 0): 1.9 to agent 1, plus gamma T for its move.
+    assert abs(safe(p)[0] - 2.0) < 1e-9
+
+
+def test_safe_certified_hull_caps_the_range() -> None:
+    # Heard everyone: hull diameter 0.2, speeds bounded by (N-1) D = 0.4 < gamma.
+    pts = [(0.0, 0.0), (0.2, 0.0), (0.1, 0.1)]
+    p = row([False, True, True], [0.0, 0.2, float(np.hypot(0.1, 0.1))], [False, True, True],
+            pts, delta=5)
+    assert abs(safe(p)[0] - 0.2) < 1e-9
+
+
+def test_safe_with_empty_ack_is_only_the_rounding_slack() -> None:
+    p = row([False, False], [0.0, 0.0], [False, False], [(0, 0)] * 2, delta=4)
+    assert 0.0 < safe(p)[0] < 1e-9
