@@ -14,7 +14,7 @@ from hypothesis import strategies as st
 from rangeswarm.audit import lost_edges
 from rangeswarm.generate import random_scenario
 from rangeswarm.policies import PlanInput, safe
-from rangeswarm.scenario import Allow, AgentSpec, Scenario
+from rangeswarm.scenario import AgentSpec, Allow, Scenario
 from rangeswarm.schedules import At, Every, Random, Schedule
 from rangeswarm.sim import simulate, simulate_batch
 

@@ -1,0 +1,135 @@
+"""swarm stress end to end, bounded in size: the table, the files, the reproducers, and the
+--emulate path (with stand-in emulators; the real one is tested where it lives)."""
+
+from __future__ import annotations
+
+import csv
+import json
+import sys
+import types
+from dataclasses import replace
+from pathlib import Path
+from typing import Any
+
+import pytest
+
+from rangeswarm.audit import Edge, first_lost_edge
+from rangeswarm.cli import main
+from rangeswarm.scenario import Scenario, load
+from rangeswarm.sim import simulate
+from rangeswarm.stress import StressConfig, emulate_trials, run_stress, trial_scenarios
+from rangeswarm.trace import Trace, load_run
+
+pytestmark = pytest.mark.stress
+KINDS = ["sync", "periodic:1-5", "random:1-5", "bursty:2-8", "at:1-4"]
+POLICIES = ("fixed", "lemma", "alg1", "safe")
+
+
+@pytest.mark.parametrize("kind", KINDS)
+def test_safety_claims_hold_in_a_stress_run(kind: str) -> None:
+    cfg = StressConfig(agents=6, trials=60, schedule=kind, policies=POLICIES, steps=150, seed=5)
+    result = run_stress(cfg)
+    lost = {p: sum(r.lost_edges for r in result.rows(p)) for p in POLICIES}
+    assert lost["safe"] == 0
+    if kind == "sync":
+        assert lost["lemma"] == lost["alg1"] == 0
+    for r in result.trials:
+        assert r.bound > 0 and r.fixed_energy > 0
+        if r.lost_edges == 0:
+            assert r.bound <= r.energy * (1 + 1e-12)
+
+
+def run_cli(tmp_path: Path, *extra: str, seed: int = 0) -> tuple[int, Path]:
+    out = tmp_path / f"out-{seed}"
+    code = main(["stress", "--agents", "6", "--trials", "40", "--schedule", "random:1-5",
+                 "--steps", "120", "--seed", str(seed), "--quiet", "--out", str(out), *extra])
+    return code, out
+
+
+def test_cli_writes_table_json_csv_and_replayable_reproducers(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    code, out = run_cli(tmp_path)
+    assert code == 0
+    table = capsys.readouterr().out
+    for p in POLICIES:
+        assert f"\n{p} " in table
+    doc = json.loads((out / "stress.json").read_text())
+    assert [s["policy"] for s in doc["policies"]] == list(POLICIES)
+    assert len(doc["trials"]) == 40 * len(POLICIES)
+    with (out / "summary.csv").open() as f:
+        assert [r["policy"] for r in csv.DictReader(f)] == list(POLICIES)
+    lossy = [t for t in doc["trials"] if t["lost_edges"]]
+    assert lossy, "fixed ranges lose edges on random schedules: expected reproducers"
+    assert all(t["reproducer"] for t in lossy)
+    assert not any(t["reproducer"] for t in doc["trials"] if not t["lost_edges"])
+    for t in lossy[:5]:
+        path = Path(t["reproducer"])
+        edge = Edge(**t["first_lost"])
+        text = path.read_text()
+        assert text.splitlines()[1].startswith(
+            f"# first lost edge: step {edge.step}, sender {edge.sender}, "
+            f"receiver {edge.receiver}")
+        assert load(path).policy == t["policy"]
+        run = tmp_path / f"replay-{path.stem}"
+        assert main(["simulate", str(path), "--out", str(run), "--quiet"]) == 0
+        assert first_lost_edge(load_run(run)) == edge
+
+
+def test_same_seed_same_results_other_seed_other_scenarios(tmp_path: Path) -> None:
+    _, a = run_cli(tmp_path / "a")
+    _, b = run_cli(tmp_path / "b")
+    ja = json.loads((a / "stress.json").read_text())["policies"]
+    jb = json.loads((b / "stress.json").read_text())["policies"]
+    assert ja == jb
+    cfg = StressConfig(6, 3, "random:1-5", ("safe",), 20, seed=1)
+    assert trial_scenarios(cfg) != trial_scenarios(replace(cfg, seed=2))
+
+
+def test_emulate_without_emulator_is_a_clear_error(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch, capsys: pytest.CaptureFixture[str]
+) -> None:
+    monkeypatch.setitem(sys.modules, "channel", None)  # import channel -> ImportError
+    code, _ = run_cli(tmp_path, "--emulate", "1")
+    assert code == 2
+    assert "channel.emulate" in capsys.readouterr().err
+
+
+def fake_channel(monkeypatch: pytest.MonkeyPatch, shift: float) -> list[Path]:
+    calls: list[Path] = []
+
+    def emulate(scenario: Scenario, out: Path, quiet: bool = True) -> Trace:
+        calls.append(out)
+        t = simulate(scenario)
+        return replace(t, positions=t.positions + shift)
+
+    module: Any = types.ModuleType("channel")
+    module.emulate = emulate
+    monkeypatch.setitem(sys.modules, "channel", module)
+    return calls
+
+
+def test_emulate_agreeing_runs_pass(tmp_path: Path, monkeypatch: pytest.MonkeyPatch,
+                                    capsys: pytest.CaptureFixture[str]) -> None:
+    calls = fake_channel(monkeypatch, shift=1e-12)
+    code, out = run_cli(tmp_path, "--emulate", "2")
+    assert code == 0 and len(calls) == 2 * len(POLICIES)
+    assert "8 of 8 runs agree" in capsys.readouterr().out
+    records = json.loads((out / "stress.json").read_text())["emulate"]
+    assert all(r["ok"] for r in records)
+
+
+def test_emulate_disagreement_is_an_error(tmp_path: Path, monkeypatch: pytest.MonkeyPatch,
+                                          capsys: pytest.CaptureFixture[str]) -> None:
+    fake_channel(monkeypatch, shift=1e-6)
+    code, out = run_cli(tmp_path, "--emulate", "1")
+    assert code == 2
+    assert "disagrees" in capsys.readouterr().err
+    assert "positions" in (out / "stress.json").read_text()
+
+
+def test_emulate_trials_compares_against_the_kept_traces(tmp_path: Path) -> None:
+    cfg = StressConfig(4, 3, "periodic:1-3", ("lemma",), 30, seed=9)
+    result = run_stress(cfg, keep=2)
+    records = emulate_trials(result, tmp_path, 2, lambda s, out, quiet: simulate(s))
+    assert [r["ok"] for r in records] == [True, True]
