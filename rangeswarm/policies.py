@@ -19,7 +19,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from rangeswarm.laws import BoolArray, FloatArray, IntArray, norm2, pairwise_distances
+from rangeswarm.laws import BoolArray, FloatArray, IntArray, norm2
 
 
 @dataclass(frozen=True)
@@ -97,23 +97,26 @@ def safe(plan: PlanInput) -> FloatArray:
     message was heard, else ``dist_j + T ||u_i[k]||``, and g = gamma bounds every agent's
     speed. If the agent heard all N-1 others at k (so everyone transmitted at k and every held
     value is a step-k position), the hull of r[k] contains all future positions: the range is
-    also capped by its diameter D and by ``max_l ||r_i[k+1] - r_l[k]|| + (delta - 1) g T``,
-    and speeds are bounded by g = min(gamma, (N-1) D). An empty ack gives 0. A relative
-    slack SAFE_SLACK covers floating-point rounding.
+    also capped by D, the diagonal of r[k]'s bounding box (>= the hull's diameter), and by
+    ``max_l ||r_i[k+1] - r_l[k]|| + (delta - 1) g T``, and speeds are bounded by
+    g = min(gamma, (N-1) D). An empty ack gives 0. A relative slack SAFE_SLACK covers
+    floating-point rounding. Cost O(N) per row.
     """
     n = plan.reached.shape[-1]
     T, gamma, delta = plan.T, plan.gamma, plan.delta
     own_next = plan.position + T[:, None] * plan.control  # r_i[k+1], as the simulator moves it
-    step = T * norm2(plan.control)
-    exact = norm2(own_next[:, None, :] - plan.heard_position)
-    b = np.where(plan.heard, exact, plan.distance + step[:, None])
-    points = np.where(plan.heard[..., None], plan.heard_position, plan.position[:, None, :])
+    nx, ny = own_next[:, 0:1], own_next[:, 1:2]
+    # Components (M, N): the positions of r[k] that the agent knows, its own where unheard.
+    px = np.where(plan.heard, plan.heard_position[..., 0], plan.position[:, 0:1])
+    py = np.where(plan.heard, plan.heard_position[..., 1], plan.position[:, 1:2])
+    to_known = np.hypot(nx - px, ny - py)
+    b = np.where(plan.heard, to_known, plan.distance + (T * norm2(plan.control))[:, None])
     certified = (np.sum(plan.heard, axis=-1) == n - 1) & (T * (n - 1) <= 1.0)
-    diameter = np.max(pairwise_distances(points), axis=(-2, -1))
+    diameter = np.hypot(px.max(axis=-1) - px.min(axis=-1), py.max(axis=-1) - py.min(axis=-1))
     g = np.where(certified, np.minimum(gamma, (n - 1) * diameter), gamma)
     worst = np.max(np.where(plan.reached, b, 0.0), axis=-1) + (2 * delta - 1) * g * T
     triangle = np.where(np.any(plan.reached, axis=-1), worst, 0.0)
-    far = np.max(norm2(own_next[:, None, :] - points), axis=-1) + (delta - 1) * g * T
+    far = np.max(to_known, axis=-1) + (delta - 1) * g * T
     hull = np.where(certified, np.minimum(diameter, far), np.inf)
     scale = 1.0 + np.max(np.abs(plan.position), axis=-1)
     out: FloatArray = np.minimum(triangle, hull) + SAFE_SLACK * scale

@@ -91,20 +91,22 @@ def simulate_batch(scenarios: Sequence[Scenario], progress: Progress | None = No
         controls[k] = u
         positions[k + 1] = pos + T[..., None] * u
 
-        planners = sent & (next_k != NO_NEXT)
-        if planners.any():
-            plan[planners] = plan_ranges(policy, PlanInput(
-                reached=heard[planners],
-                distance=np.where(heard, dist, 0.0)[planners],
-                control=u[planners],
-                delta=(next_k - k)[planners],
-                range=plan[planners],
-                initial_range=initial[planners],
-                T=T[planners],
-                gamma=gamma[planners],
-                position=pos[planners],
-                heard=received[planners],
-                heard_position=np.where(received[..., None], pos[:, None, :, :], 0.0)[planners],
+        bi, ii = np.nonzero(sent & (next_k != NO_NEXT))  # planners, in row-major order
+        if bi.size:
+            reached = heard[bi, ii]
+            hears = received[bi, ii]
+            plan[bi, ii] = plan_ranges(policy, PlanInput(
+                reached=reached,
+                distance=np.where(reached, dist[bi, ii], 0.0),
+                control=u[bi, ii],
+                delta=next_k[bi, ii] - k,
+                range=plan[bi, ii],
+                initial_range=initial[bi, ii],
+                T=T[bi, ii],
+                gamma=gamma[bi, ii],
+                position=pos[bi, ii],
+                heard=hears,
+                heard_position=np.where(hears[..., None], pos[bi], 0.0),
             ), policy_name)
         if progress is not None:
             progress(k + 1, steps)

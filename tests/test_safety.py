@@ -102,11 +102,14 @@ def test_safe_heard_receiver_uses_own_next_position() -> None:
 
 
 def test_safe_certified_hull_caps_the_range() -> None:
-    # Heard everyone: hull diameter 0.2, speeds bounded by (N-1) D = 0.4 < gamma.
+    # Heard everyone: the hull of r[k] holds all future positions. Bounding-box diagonal
+    # D = hypot(0.2, 0.1); speeds bounded by (N-1) D < gamma.
     pts = [(0.0, 0.0), (0.2, 0.0), (0.1, 0.1)]
-    p = row([False, True, True], [0.0, 0.2, float(np.hypot(0.1, 0.1))], [False, True, True],
-            pts, delta=5)
-    assert abs(safe(p)[0] - 0.2) < 1e-9
+    reached, dist = [False, True, True], [0.0, 0.2, float(np.hypot(0.1, 0.1))]
+    heard = [False, True, True]
+    assert abs(safe(row(reached, dist, heard, pts, delta=5))[0] - np.hypot(0.2, 0.1)) < 1e-9
+    # delta = 1: the farthest known point from r_i[k+1] = r_i[k] binds (0.2 < D).
+    assert abs(safe(row(reached, dist, heard, pts, delta=1))[0] - 0.2) < 1e-9
 
 
 def test_safe_with_empty_ack_is_only_the_rounding_slack() -> None:
