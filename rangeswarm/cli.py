@@ -96,12 +96,15 @@ def cmd_stress(args: argparse.Namespace) -> int:
     result = run_stress(cfg, ProgressBar("stress", enabled=not args.quiet),
                         keep=args.emulate or 0)
     write_reproducers(result, out)
+    write_outputs(result, out)
+    print(format_table(result))
     extra = {}
     if emulate is not None:
-        records = emulate_trials(result, out, args.emulate, emulate)
-        extra["emulate"] = records
-    write_outputs(result, out, extra)
-    print(format_table(result))
+        try:
+            extra["emulate"] = emulate_trials(result, out, args.emulate, emulate)
+        except RuntimeError as exc:  # channel.EmulationError: a child failed
+            raise CommandError(f"the emulator failed: {exc}") from exc
+        write_outputs(result, out, extra)
     lossy = sum(r.reproducer is not None for r in result.trials)
     if lossy:
         print(f"{lossy} lossy run(s) saved as reproducers in {out / 'reproducers'}")

@@ -7,6 +7,8 @@ by the reproducers in tests/reproducers/ (test_reproducers.py).
 
 from __future__ import annotations
 
+from pathlib import Path
+
 import numpy as np
 from hypothesis import given, settings
 from hypothesis import strategies as st
@@ -14,7 +16,7 @@ from hypothesis import strategies as st
 from rangeswarm.audit import lost_edges
 from rangeswarm.generate import random_scenario
 from rangeswarm.policies import PlanInput, safe
-from rangeswarm.scenario import AgentSpec, Allow, Scenario
+from rangeswarm.scenario import AgentSpec, Allow, Scenario, load
 from rangeswarm.schedules import At, Every, Random, Schedule
 from rangeswarm.sim import simulate, simulate_batch
 
@@ -115,3 +117,13 @@ def test_safe_certified_hull_caps_the_range() -> None:
 def test_safe_with_empty_ack_is_only_the_rounding_slack() -> None:
     p = row([False, False], [0.0, 0.0], [False, False], [(0, 0)] * 2, delta=4)
     assert 0.0 < safe(p)[0] < 1e-9
+
+
+def test_safe_margin_is_attained_by_the_lemma_counterexample() -> None:
+    # docs/policies.md section 5: the distance at step 2 equals safe's planned range
+    # 1 + 3 gamma T (up to rounding), so no smaller answer to that PlanInput is safe.
+    s = load(Path(__file__).parent / "reproducers" / "lemma-held-pull.toml")
+    t = simulate(s.with_policy("safe"))
+    gap = float(np.hypot(*(t.positions[2, 0] - t.positions[2, 1])))
+    assert t.delivered[2, 0, 1]
+    assert abs(t.ranges[2, 0] - 1.3) < 1e-9 and abs(gap - 1.3) < 1e-12
