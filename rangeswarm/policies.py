@@ -111,7 +111,7 @@ def safe(plan: PlanInput) -> FloatArray:
     py = np.where(plan.heard, plan.heard_position[..., 1], plan.position[:, 1:2])
     to_known = np.hypot(nx - px, ny - py)
     b = np.where(plan.heard, to_known, plan.distance + (T * norm2(plan.control))[:, None])
-    certified = (np.sum(plan.heard, axis=-1) == n - 1) & (T * (n - 1) <= 1.0)
+    certified = (np.count_nonzero(plan.heard, axis=-1) == n - 1) & (T * (n - 1) <= 1.0)
     diameter = np.hypot(px.max(axis=-1) - px.min(axis=-1), py.max(axis=-1) - py.min(axis=-1))
     g = np.where(certified, np.minimum(gamma, (n - 1) * diameter), gamma)
     worst = np.max(np.where(plan.reached, b, 0.0), axis=-1) + (2 * delta - 1) * g * T

@@ -80,7 +80,7 @@ def simulate_batch(scenarios: Sequence[Scenario], progress: Progress | None = No
         delivered[k] = heard
         energy[k] = transmit_energy(plan, sent, epsilon, alpha)
         ranges[k] = np.where(sent, plan, np.nan)
-        lost[k] = np.sum(last_reached & ~heard, axis=-1) * sent
+        lost[k] = np.count_nonzero(last_reached & ~heard, axis=-1) * sent
         np.copyto(last_reached, heard, where=sent[..., None])
 
         received = heard.transpose(0, 2, 1)  # [receiver j, sender i]

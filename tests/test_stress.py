@@ -133,3 +133,14 @@ def test_emulate_trials_compares_against_the_kept_traces(tmp_path: Path) -> None
     result = run_stress(cfg, keep=2)
     records = emulate_trials(result, tmp_path, 2, lambda s, out, quiet: simulate(s))
     assert [r["ok"] for r in records] == [True, True]
+
+
+@pytest.mark.parametrize("args", [["--schedule", "weekly"], ["--policies", "fixed,nonsense"],
+                                  ["--policies", ","]])
+def test_cli_user_errors_are_one_line_exit_2(
+    args: list[str], tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    code = main(["stress", "--agents", "3", "--trials", "2", "--steps", "5", "--quiet",
+                 "--out", str(tmp_path), *args])
+    err = capsys.readouterr().err
+    assert code == 2 and err.startswith("swarm: error:") and err.count("\n") == 1
