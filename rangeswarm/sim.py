@@ -28,13 +28,12 @@ from rangeswarm.trace import Trace
 Progress = Callable[[int, int], None]  # (completed steps, total steps)
 
 
-def heard_positions(pos: np.ndarray, planners: np.ndarray) -> np.ndarray:
-    """PlanInput.heard_position for the planner rows: every row sees its scenario's r[k]
-    (only the entries it heard are meaningful). A zero-copy view for a single scenario."""
-    rows = int(planners.sum())
+def heard_positions(pos: np.ndarray, batch_rows: np.ndarray) -> np.ndarray:
+    """PlanInput.heard_position for planners of the given batch rows: every row sees its
+    scenario's r[k] (only the entries it heard are meaningful). A view for one scenario."""
     if pos.shape[0] == 1:
-        return np.broadcast_to(pos[0], (rows, *pos.shape[1:]))
-    return pos[np.nonzero(planners)[0]]
+        return np.broadcast_to(pos[0], (batch_rows.size, *pos.shape[1:]))
+    return pos[batch_rows]
 
 
 def simulate(scenario: Scenario, progress: Progress | None = None) -> Trace:
@@ -108,7 +107,7 @@ def simulate_batch(scenarios: Sequence[Scenario], progress: Progress | None = No
         delivered[k] = heard
         energy[k] = transmit_energy(plan, sent, epsilon, alpha)
         ranges[k] = np.where(sent, plan, np.nan)
-        lost[k] = np.sum(last_reached & ~in_range, axis=-1) * sent
+        lost[k] = np.count_nonzero(last_reached & ~in_range, axis=-1) * sent
         np.copyto(last_reached, in_range, where=sent[..., None])
 
         received = heard.transpose(0, 2, 1)  # [receiver j, sender i]
@@ -121,20 +120,22 @@ def simulate_batch(scenarios: Sequence[Scenario], progress: Progress | None = No
         controls[k] = u
         positions[k + 1] = pos + T[..., None] * u
 
-        planners = sent & (next_k != NO_NEXT)
-        if planners.any():
-            plan[planners] = plan_ranges(policy, PlanInput(
-                reached=heard[planners],
-                distance=np.where(heard, dist, 0.0)[planners],
-                control=u[planners],
-                delta=(next_k - k)[planners],
-                range=plan[planners],
-                initial_range=initial[planners],
-                T=T[planners],
-                gamma=gamma[planners],
-                position=pos[planners],
-                heard=received[planners],
-                heard_position=heard_positions(pos, planners),
+        bi, ii = np.nonzero(sent & (next_k != NO_NEXT))  # planners, in row-major order
+        if bi.size:
+            reached = heard[bi, ii]
+            hears = received[bi, ii]
+            plan[bi, ii] = plan_ranges(policy, PlanInput(
+                reached=reached,
+                distance=np.where(reached, dist[bi, ii], 0.0),
+                control=u[bi, ii],
+                delta=next_k[bi, ii] - k,
+                range=plan[bi, ii],
+                initial_range=initial[bi, ii],
+                T=T[bi, ii],
+                gamma=gamma[bi, ii],
+                position=pos[bi, ii],
+                heard=hears,
+                heard_position=heard_positions(pos, bi),
             ), policy_name)
         if progress is not None:
             progress(k + 1, steps)
