@@ -29,7 +29,8 @@ class StepRecord:
 
     positions (N, 2): r[k]; next_positions (N, 2): r[k+1]; controls (N, 2): u[k];
     sent (N,); ranges (N,) range transmitted with (NaN if silent); energy (N,) charged at k;
-    delivered (N, N) [i, j] j heard i; lost (N,) edges lost by i at k; T: sampling period.
+    delivered (N, N) [i, j] j heard i; lost (N,) edges lost by i at k; T: sampling period;
+    dropped (N,) deliveries of i's transmission dropped by a loss fault (None: zeros).
     """
 
     k: int
@@ -42,10 +43,14 @@ class StepRecord:
     energy: FloatArray
     delivered: BoolArray
     lost: IntArray
+    dropped: IntArray | None = None
 
     @property
     def n(self) -> int:
         return int(self.sent.shape[0])
+
+    def dropped_or_zeros(self) -> IntArray:
+        return np.zeros(self.n, dtype=np.int64) if self.dropped is None else self.dropped
 
     def to_wire(self) -> bytes:
         n = self.n
@@ -59,7 +64,7 @@ class StepRecord:
             "energy": self.energy.tolist(),
             "delivered": np.packbits(self.delivered.ravel()).tobytes(),
             "lost": self.lost.tolist(),
-        }))
+        } | ({} if self.dropped is None else {"dropped": self.dropped.tolist()})))
 
     @staticmethod
     def from_wire(payload: bytes) -> StepRecord:
@@ -77,6 +82,8 @@ class StepRecord:
                 energy=np.asarray(m["energy"], dtype=np.float64).reshape(n),
                 delivered=bits.astype(np.bool_).reshape(n, n),
                 lost=np.asarray(m["lost"], dtype=np.int64).reshape(n),
+                dropped=np.asarray(m["dropped"], dtype=np.int64).reshape(n)
+                if "dropped" in m else None,
             )
         except (ValueError, KeyError, TypeError, msgpack.UnpackException) as exc:
             raise TelemetryError(f"bad telemetry message: {exc}") from exc
@@ -91,6 +98,7 @@ def records(trace: Trace) -> Iterator[StepRecord]:
             positions=trace.positions[k], next_positions=trace.positions[k + 1],
             controls=trace.controls[k], sent=trace.sent[k], ranges=trace.ranges[k],
             energy=trace.energy[k], delivered=trace.delivered[k], lost=trace.lost[k],
+            dropped=trace.dropped[k],
         )
 
 

@@ -163,3 +163,21 @@ def test_a_file_cut_mid_frame_is_read_up_to_its_last_whole_frame(tmp_path: Path)
     assert got.salvaged is not None and got.salvaged < len(data)
     assert got.trace.steps >= 256  # the first batch of steps was written whole
     assert_same_trace(got.trace, trace, got.trace.steps)
+
+
+def test_review_of_a_lossy_run_counts_its_dropped_deliveries(tmp_path: Path,
+                                                            capsys: pytest.CaptureFixture[str]
+                                                            ) -> None:
+    from rangeswarm.scenario import Faults, to_toml
+
+    lossy = replace(load_scenario("paper"), steps=120, faults=Faults(loss=0.3))
+    (tmp_path / "lossy.toml").write_text(to_toml(lossy))
+    run = tmp_path / "run"
+    assert main(["simulate", str(tmp_path / "lossy.toml"), "--out", str(run), "--quiet"]) == 0
+    capsys.readouterr()
+    assert main(["review", str(run), "--json"]) == 0
+    reviewed = json.loads(capsys.readouterr().out)
+    written = json.loads((run / "summary.json").read_text())
+    assert reviewed["dropped_deliveries"] == written["dropped_deliveries"] > 0
+    assert reviewed == {k: written[k] for k in reviewed}
+    assert_same_trace(read_recording(run).trace, simulate(lossy))

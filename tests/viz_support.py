@@ -51,6 +51,7 @@ def assert_same_trace(got: Trace, want: Trace, steps: int | None = None) -> None
     np.testing.assert_array_equal(got.sent, want.sent[:k])
     np.testing.assert_array_equal(got.delivered, want.delivered[:k])
     np.testing.assert_array_equal(got.lost, want.lost[:k])
+    np.testing.assert_array_equal(got.dropped, want.dropped[:k])
 
 
 def env() -> dict[str, str]:

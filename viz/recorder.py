@@ -10,7 +10,7 @@ emulator. Per step k it logs, on timelines ``step`` (k) and ``sim_time`` (k T):
 - ``world/lost`` and ``events``: lost edges, as red marks and WARN text lines;
 - ``series/range`` (each agent's latest transmitted range, held between transmissions),
   ``series/energy``, ``series/spread``: the curves of the paper's figures;
-- ``data/step``: exact float64 copies of what ``swarm review`` reads back (AnyValues).
+- ``data/step``: exact copies of what ``swarm review`` reads back (AnyValues).
 
 The scenario TOML is logged once as the static TextDocument ``scenario``.
 """
@@ -203,7 +203,8 @@ class Recorder:
                                   ).partition(rows(2 * n)),
              rr.AnyValues.columns(ranges=flat(ranges), sent=flat(sent),
                                   energy=flat(np.stack([r.energy for r in rs])),
-                                  lost=flat(np.stack([r.lost for r in rs]))
+                                  lost=flat(np.stack([r.lost for r in rs])),
+                                  dropped=flat(np.stack([r.dropped_or_zeros() for r in rs]))
                                   ).partition(rows(n)),
              rr.AnyValues.columns(delivered=flat(delivered)).partition(rows(n * n)))
         send("world/agents", rr.Points2D.columns(positions=pos.reshape(-1, 2)).partition(rows(n)))

@@ -25,7 +25,8 @@ from viz.options import RECORDING, VizError
 
 STEP_ENTITY = "/data/step"
 FIELDS = ("positions", "next_positions", "controls", "ranges", "energy", "sent", "lost",
-          "delivered")
+          "delivered", "dropped")
+OPTIONAL = {"dropped"}  # absent from recordings made before loss faults existed
 
 
 class RecordingError(VizError, ValueError):
@@ -102,6 +103,12 @@ def _column(batch: pa.RecordBatch, name: str) -> pa.Array:
     return batch.column(index)
 
 
+def _field(batch: pa.RecordBatch, name: str, dtype: type, width: int) -> np.ndarray:
+    if name in OPTIONAL and batch.schema.get_field_index(name) < 0:
+        return np.zeros((batch.num_rows, width), dtype=dtype)
+    return _rows(_column(batch, name), dtype, width)
+
+
 def _rows(column: pa.Array, dtype: type, width: int) -> np.ndarray:
     """A list<...> column of equal-length rows as an array (rows, width)."""
     values: np.ndarray = np.asarray(column.flatten().to_numpy(zero_copy_only=False), dtype=dtype)
@@ -129,11 +136,12 @@ def read_recording(path: Path) -> Recording:
     n = scenario.n
     widths = {"positions": 2 * n, "next_positions": 2 * n, "controls": 2 * n,
               "delivered": n * n}
-    dtypes: dict[str, type] = {"sent": np.bool_, "lost": np.int64, "delivered": np.bool_}
+    dtypes: dict[str, type] = {"sent": np.bool_, "lost": np.int64, "delivered": np.bool_,
+                               "dropped": np.int64}
     ks = np.concatenate([_column(b, "step").to_numpy() for b in steps]) if steps else \
         np.zeros(0, dtype=np.int64)
     data = {
-        f: np.concatenate([_rows(_column(b, f), dtypes.get(f, np.float64), widths.get(f, n))
+        f: np.concatenate([_field(b, f, dtypes.get(f, np.float64), widths.get(f, n))
                            for b in steps]) if steps else
         np.zeros((0, widths.get(f, n)), dtype=dtypes.get(f, np.float64))
         for f in FIELDS
@@ -157,6 +165,7 @@ def read_recording(path: Path) -> Recording:
         energy=data["energy"][take],
         delivered=data["delivered"][take].reshape(count, n, n),
         lost=data["lost"][take],
+        dropped=data["dropped"][take],
     )
     return Recording(path=path, trace=trace, run=run, beyond_gap=beyond, salvaged=salvaged)
 
