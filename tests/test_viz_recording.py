@@ -181,3 +181,16 @@ def test_review_of_a_lossy_run_counts_its_dropped_deliveries(tmp_path: Path,
     assert reviewed["dropped_deliveries"] == written["dropped_deliveries"] > 0
     assert reviewed == {k: written[k] for k in reviewed}
     assert_same_trace(read_recording(run).trace, simulate(lossy))
+
+
+def test_step_records_carry_dropped_deliveries_on_the_wire() -> None:
+    from rangeswarm.telemetry import StepRecord, records
+
+    trace = simulate(replace(load_scenario("paper"), steps=3))
+    record = next(records(trace))
+    assert record.dropped is not None
+    back = StepRecord.from_wire(record.to_wire())
+    np.testing.assert_array_equal(back.dropped_or_zeros(), trace.dropped[0])
+    older = replace(record, dropped=None)  # what an emulator without loss faults sends
+    assert StepRecord.from_wire(older.to_wire()).dropped is None
+    assert StepRecord.from_wire(older.to_wire()).dropped_or_zeros().tolist() == [0, 0, 0, 0]
