@@ -48,7 +48,8 @@ def test_viz_process_records_every_step(tmp_path: Path) -> None:
     assert_same_trace(got.trace, trace)
 
 
-def test_sigterm_mid_stream_leaves_a_readable_recording(tmp_path: Path) -> None:
+@pytest.mark.parametrize("signum", [signal.SIGTERM, signal.SIGINT])
+def test_stopped_mid_stream_leaves_a_readable_recording(tmp_path: Path, signum: int) -> None:
     trace = paper_run(tmp_path, steps=200)
     rrd = tmp_path / "cut.rrd"
     with router() as (session, endpoint):
@@ -57,12 +58,13 @@ def test_sigterm_mid_stream_leaves_a_readable_recording(tmp_path: Path) -> None:
             wait_ready(session, "r2", proc)
             publish(session, "r2", trace, 80, end=False)
             time.sleep(1.0)
-            proc.send_signal(signal.SIGTERM)
+            proc.send_signal(signum)
             _, err = proc.communicate(timeout=30)
         finally:
             proc.kill()
     assert proc.returncode == 0, err.decode()
     got = read_recording(rrd)
+    assert got.salvaged is None  # flushed and closed properly
     assert 0 < got.trace.steps <= 80
     assert_same_trace(got.trace, trace, got.trace.steps)
 
