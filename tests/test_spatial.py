@@ -1,0 +1,161 @@
+"""The grid delivery and the sparse control sum equal the dense laws bit for bit."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+from hypothesis.extra.numpy import arrays
+
+from rangeswarm import spatial
+from rangeswarm.generate import random_scenario
+from rangeswarm.laws import consensus_control, delivery, pairwise_distances
+from rangeswarm.sim import simulate
+from rangeswarm.spatial import sparse_consensus_control, sparse_delivery
+
+# Coordinates on a coarse lattice (coincident points, exact ties) or anywhere in a box.
+lattice = st.integers(-4, 4).map(lambda k: k * 0.75)
+anywhere = st.floats(-1e3, 1e3, allow_nan=False, allow_subnormal=True)
+coordinate = st.one_of(lattice, anywhere, st.sampled_from([0.0, -0.0, 1e-300, 5e-324]))
+
+
+@st.composite
+def teams(draw: st.DrawFn) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """(positions, ranges, sent) where many ranges lie exactly on, or one ulp around, a
+    distance to another agent, plus 0, -0.0, inf, NaN and negative ranges."""
+    n = draw(st.integers(1, 24))
+    pos = np.array(draw(st.lists(st.tuples(coordinate, coordinate), min_size=n, max_size=n)))
+    dist = pairwise_distances(pos)
+    ranges = np.empty(n)
+    for i in range(n):
+        kind = draw(st.sampled_from(["on", "below", "above", "free", "special"]))
+        j = draw(st.integers(0, n - 1))
+        if kind == "on":
+            ranges[i] = dist[i, j]
+        elif kind == "below":
+            ranges[i] = np.nextafter(dist[i, j], -np.inf)
+        elif kind == "above":
+            ranges[i] = np.nextafter(dist[i, j], np.inf)
+        elif kind == "free":
+            ranges[i] = draw(st.floats(0.0, 3e3))
+        else:
+            ranges[i] = draw(st.sampled_from([0.0, -0.0, np.inf, np.nan, -1.0]))
+    sent = np.array(draw(st.lists(st.booleans(), min_size=n, max_size=n)), dtype=np.bool_)
+    return pos, ranges, sent
+
+
+def check_equal(pos: np.ndarray, ranges: np.ndarray, sent: np.ndarray,
+                cell: float | None = None) -> spatial.Deliveries:
+    dist = pairwise_distances(pos)
+    dense = delivery(dist, ranges, sent)
+    sparse = sparse_delivery(pos, ranges, sent, cell=cell)
+    np.testing.assert_array_equal(sparse.dense(), dense)
+    # Bitwise: the same float64 distances, not merely close ones.
+    assert sparse.distance.tobytes() == dist[sparse.sender, sparse.receiver].tobytes()
+    assert np.array_equal(sparse.dense_distance(), np.where(dense, dist, 0.0))
+    key = sparse.sender * pos.shape[0] + sparse.receiver
+    assert np.all(np.diff(key) > 0), "pairs must be sorted by sender then receiver"
+    return sparse
+
+
+@settings(max_examples=300, deadline=None)
+@given(teams())
+def test_sparse_delivery_equals_dense_law(team: tuple[np.ndarray, ...]) -> None:
+    check_equal(*team)
+
+
+@settings(max_examples=150, deadline=None)
+@given(teams(), st.floats(1e-3, 1e4))
+def test_any_cell_size_gives_the_same_pairs(team: tuple[np.ndarray, ...], cell: float) -> None:
+    check_equal(*team, cell=cell)
+
+
+@settings(max_examples=100, deadline=None)
+@given(teams())
+def test_small_chunks_give_the_same_pairs(team: tuple[np.ndarray, ...]) -> None:
+    with pytest.MonkeyPatch.context() as mp:
+        mp.setattr(spatial, "CHUNK", 3)
+        check_equal(*team)
+
+
+def test_exact_boundary_and_coincident_points() -> None:
+    pos = np.array([[0.0, 0.0], [3.0, 4.0], [3.0, 4.0], [0.1, 0.2], [0.3, 0.0]])
+    d01 = pairwise_distances(pos)[0, 1]  # 5.0 exactly
+    ranges = np.array([d01, 0.0, 0.0, np.nextafter(pairwise_distances(pos)[3, 4], 0.0), 1.0])
+    sparse = check_equal(pos, ranges, np.ones(5, dtype=np.bool_))
+    pairs = set(zip(sparse.sender.tolist(), sparse.receiver.tolist(), strict=True))
+    assert {(0, 1), (0, 2), (1, 2), (2, 1)} <= pairs  # on the boundary, and range 0
+    assert not any(i == 3 and j == 4 for i, j in pairs)  # one ulp short
+
+
+def test_matches_every_step_of_a_simulated_run() -> None:
+    trace = simulate(random_scenario(60, seed=3, schedule="random:1-4", steps=25))
+    for k in range(trace.sent.shape[0]):
+        sparse = sparse_delivery(trace.positions[k], trace.ranges[k], trace.sent[k])
+        np.testing.assert_array_equal(sparse.dense(), trace.delivered[k])
+
+
+def test_indptr_slices_each_senders_receivers() -> None:
+    s = random_scenario(40, seed=1)
+    sparse = sparse_delivery(s.positions(), s.initial_ranges(), np.ones(40, dtype=np.bool_))
+    dense = sparse.dense()
+    ptr = sparse.indptr
+    for i in range(40):
+        assert sparse.receiver[ptr[i]:ptr[i + 1]].tolist() == np.flatnonzero(dense[i]).tolist()
+
+
+def test_bad_input_is_rejected() -> None:
+    with pytest.raises(ValueError, match="finite"):
+        sparse_delivery([[0.0, np.nan]], [1.0], [True])
+    with pytest.raises(ValueError, match="shape"):
+        sparse_delivery([[0.0, 0.0]], [1.0, 2.0], [True])
+    with pytest.raises(ValueError, match="sorted"):
+        sparse_consensus_control([[0.0, 0.0], [1.0, 1.0]], [1, 0], [[0.0, 0.0], [1.0, 1.0]], 1.0)
+
+
+# No tiny magnitudes here: laws.saturate warns (overflow in gamma / n) on subnormal norms.
+signed = st.one_of(st.floats(1e-6, 1e6), st.floats(-1e6, -1e-6), st.sampled_from([0.0, -0.0]))
+
+
+@st.composite
+def held_sets(draw: st.DrawFn) -> tuple[np.ndarray, np.ndarray, np.ndarray, float]:
+    """(positions (N, 2), held (N, N, 2) [receiver, sender], valid (N, N), gamma)."""
+    n = draw(st.integers(1, 16))
+    pos = draw(arrays(np.float64, (n, 2), elements=signed))
+    held = draw(arrays(np.float64, (n, n, 2), elements=signed))
+    valid = draw(arrays(np.bool_, (n, n)))
+    np.fill_diagonal(valid, False)  # nobody holds its own message
+    return pos, held, valid, draw(st.one_of(st.floats(1e-3, 1e3), st.just(np.inf)))
+
+
+@settings(max_examples=200, deadline=None)
+@given(held_sets())
+def test_sparse_control_equals_dense_law(
+    case: tuple[np.ndarray, np.ndarray, np.ndarray, float],
+) -> None:
+    pos, held, valid, gamma = case
+    dense = consensus_control(pos, held, valid, gamma)
+    recv, send = np.nonzero(valid)  # receiver-major, senders increasing
+    sparse = sparse_consensus_control(pos, recv, held[recv, send], gamma)
+    assert sparse.tobytes() == dense.tobytes()
+
+
+def test_sparse_control_long_sums_keep_the_dense_order() -> None:
+    # Long runs with wildly mixed magnitudes: a pairwise or reordered sum would differ.
+    rng = np.random.default_rng(5)
+    n = 300
+    pos = rng.normal(size=(n, 2)) * 10.0 ** rng.integers(-8, 9, size=(n, 2))
+    held = rng.normal(size=(n, n, 2)) * 10.0 ** rng.integers(-8, 9, size=(n, n, 2))
+    valid = rng.random((n, n)) < 0.8
+    np.fill_diagonal(valid, False)
+    gamma = rng.uniform(0.5, 2.0, size=n) * 1e9
+    dense = consensus_control(pos, held, valid, gamma)
+    recv, send = np.nonzero(valid)
+    assert sparse_consensus_control(pos, recv, held[recv, send], gamma).tobytes() == \
+        dense.tobytes()
+    # The check has teeth: summing the same terms in reverse order changes the bits.
+    reverse = np.argsort(-send, kind="stable")
+    reverse = reverse[np.argsort(recv[reverse], kind="stable")]
+    flipped = sparse_consensus_control(pos, recv[reverse], held[recv, send][reverse], gamma)
+    assert flipped.tobytes() != dense.tobytes()
