@@ -51,9 +51,10 @@ def test_zenoh_router_and_client_talk_across_namespaces() -> None:
 def test_no_router_no_connection() -> None:
     # Control: the same client fails when nothing listens at the far end of the veth.
     with Network(hosts=2) as net:
-        client = net.run(1, [sys.executable, SCRIPT, "client", f"tcp/{net.address(0)}:7447"],
-                         timeout=40)
+        endpoint = f"tcp/{net.address(0)}:7447"
+        client = net.run(1, [sys.executable, SCRIPT, "client", endpoint, "1000"], timeout=40)
         assert client.returncode != 0
+        assert "pong" not in client.stdout
 
 
 def test_teardown_runs_after_a_failure_and_kills_processes() -> None:
