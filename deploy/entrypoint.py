@@ -1,0 +1,102 @@
+"""Container entrypoint: ``entrypoint.py channel|agent|viz`` -> the process's command line.
+
+The whole configuration comes from environment variables (docs/deploy.md has the table),
+so that one image and one compose file serve every host; this file is the only place that
+maps them onto the command lines of ``python -m channel``, ``python -m agents`` and
+``python -m viz``. The agent id is ``SWARM_AGENT_ID`` when set, else the compose replica
+index (1-based, read from the container's DNS name ``<project>-agents-<index>``) minus 1
+plus ``SWARM_AGENT_ID_OFFSET``.
+"""
+
+from __future__ import annotations
+
+import os
+import re
+import socket
+import sys
+from collections.abc import Callable, Mapping
+
+DEFAULTS = {
+    "SWARM_RUN": "run",
+    "SWARM_SCENARIO": "/scenarios/paper.toml",
+    "SWARM_RUNS": "/runs",
+    "SWARM_LISTEN": "tcp/0.0.0.0:7447",
+    "SWARM_CONNECT": "tcp/channel:7447",
+    "SWARM_AGENT_ID_OFFSET": "0",
+}
+ROLES = ("channel", "agent", "viz")
+
+
+class EntrypointError(ValueError):
+    """A missing or malformed setting; the message names the variable."""
+
+
+def replica_index(name: str) -> int:
+    """The replica number in a compose container name: ``proj-agents-3`` (compose v2) or
+    ``proj_agents_3`` (v1), optionally followed by ``.network``."""
+    match = re.search(r"[-_](\d+)$", name.split(".", 1)[0])
+    if match is None:
+        raise EntrypointError(
+            f"cannot read a replica index from the container name {name!r}: set SWARM_AGENT_ID"
+        )
+    return int(match.group(1))
+
+
+def own_dns_name() -> str:
+    """The container's name as Docker's embedded DNS reports it for its own address."""
+    address = socket.gethostbyname(socket.gethostname())
+    return socket.gethostbyaddr(address)[0]
+
+
+def agent_id(env: Mapping[str, str], dns_name: Callable[[], str] = own_dns_name) -> int:
+    def integer(var: str, text: str) -> int:
+        try:
+            value = int(text)
+        except ValueError:
+            raise EntrypointError(f"{var}: must be an integer, got {text!r}") from None
+        if value < 0:
+            raise EntrypointError(f"{var}: must be >= 0, got {value}")
+        return value
+
+    if env.get("SWARM_AGENT_ID", "") != "":
+        return integer("SWARM_AGENT_ID", env["SWARM_AGENT_ID"])
+    offset = integer("SWARM_AGENT_ID_OFFSET", env["SWARM_AGENT_ID_OFFSET"])
+    return replica_index(dns_name()) - 1 + offset
+
+
+def command(role: str, environ: Mapping[str, str],
+            dns_name: Callable[[], str] = own_dns_name) -> list[str]:
+    """The argv that runs ``role`` with the settings in ``environ`` (defaults filled in)."""
+    env = {**DEFAULTS, **{k: v for k, v in environ.items() if k.startswith("SWARM_")}}
+    run_dir = f"{env['SWARM_RUNS'].rstrip('/')}/{env['SWARM_RUN']}"
+    extra = ["--zenoh-config", env["SWARM_ZENOH_CONFIG"]] if env.get("SWARM_ZENOH_CONFIG") else []
+    py = [sys.executable, "-m"]
+    if role == "channel":
+        return [*py, "channel", "--scenario", env["SWARM_SCENARIO"],
+                "--listen", env["SWARM_LISTEN"], "--out", run_dir, *extra]
+    if role == "agent":
+        return [*py, "agents", "--connect", env["SWARM_CONNECT"],
+                "--scenario", env["SWARM_SCENARIO"], "--id", str(agent_id(env, dns_name)),
+                *extra]
+    if role == "viz":
+        return [*py, "viz", "--connect", env["SWARM_CONNECT"], "--run", env["SWARM_RUN"],
+                "--record", f"{run_dir}/session.rrd", *extra]
+    raise EntrypointError(f"role: expected one of {', '.join(ROLES)}, got {role!r}")
+
+
+def main(argv: list[str]) -> int:
+    if len(argv) != 1:
+        print(f"usage: entrypoint.py {{{'|'.join(ROLES)}}}", file=sys.stderr)
+        return 2
+    try:
+        args = command(argv[0], os.environ)
+    except (EntrypointError, OSError) as exc:
+        print(f"entrypoint: {exc}", file=sys.stderr)
+        return 2
+    print("entrypoint: " + " ".join(args), file=sys.stderr, flush=True)
+    os.execv(args[0], args)
+    return 0  # not reached
+
+
+if __name__ == "__main__":
+    raise SystemExit(main(sys.argv[1:]))

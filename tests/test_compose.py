@@ -1,0 +1,111 @@
+"""compose.yaml is valid for a real compose implementation (its ``config`` command, which
+needs no container engine) and resolves to the documented contract; broken copies are
+rejected. CI needs ``docker compose`` or ``docker-compose`` (Debian: apt-get install
+docker-compose)."""
+
+from __future__ import annotations
+
+import os
+import shutil
+import subprocess
+from pathlib import Path
+from typing import Any
+
+import pytest
+import yaml
+
+from deploy.entrypoint import command
+
+ROOT = Path(__file__).resolve().parents[1]
+COMPOSE = ROOT / "compose.yaml"
+
+
+def compose_tool() -> list[str]:
+    for tool in (["docker", "compose"], ["docker-compose"], ["podman-compose"]):
+        if shutil.which(tool[0]) is None:
+            continue
+        probe = subprocess.run([*tool, "version"], capture_output=True, timeout=60)
+        if probe.returncode == 0:
+            return tool
+    pytest.fail("no compose implementation found: apt-get install docker-compose "
+                "(or install the docker compose plugin)")
+
+
+def config(path: Path, **env: str) -> subprocess.CompletedProcess[str]:
+    """``compose -f PATH config`` with only PATH/HOME and the given SWARM_* variables."""
+    clean = {k: os.environ[k] for k in ("PATH", "HOME") if k in os.environ}
+    return subprocess.run([*compose_tool(), "-f", str(path), "config"], capture_output=True,
+                          text=True, cwd=path.parent, env={**clean, **env}, timeout=60)
+
+
+def resolved(**env: str) -> dict[str, Any]:
+    proc = config(COMPOSE, **env)
+    assert proc.returncode == 0, proc.stderr
+    doc = yaml.safe_load(proc.stdout)
+    assert isinstance(doc, dict)
+    return doc
+
+
+def environment(service: dict[str, Any]) -> dict[str, str]:
+    env = service["environment"]
+    if isinstance(env, list):  # some implementations print KEY=VALUE lists
+        env = dict(item.split("=", 1) for item in env)
+    return {k: "" if v is None else str(v) for k, v in env.items()}
+
+
+def test_compose_file_resolves_to_the_contract() -> None:
+    doc = resolved()
+    services = doc["services"]
+    assert set(services) == {"channel", "agents", "viz"}
+    assert len({s["image"] for s in services.values()}) == 1  # one image for every role
+    for s in services.values():
+        assert any(str(v).endswith(":/runs") or ":/runs:" in str(v) or
+                   (isinstance(v, dict) and v.get("target") == "/runs") for v in s["volumes"])
+    assert int(services["agents"]["deploy"]["replicas"]) == 4
+    ports = services["channel"]["ports"]
+    assert any("7447" in str(p) for p in ports)
+
+    def argv(name: str, replica: str = "rangeswarm-agents-3") -> list[str]:
+        role = services[name]["command"][0]
+        return command(role, environment(services[name]), lambda: replica)[1:]
+
+    assert argv("channel") == ["-m", "channel", "--scenario", "/scenarios/paper.toml",
+                               "--listen", "tcp/0.0.0.0:7447", "--out", "/runs/run"]
+    assert argv("agents") == ["-m", "agents", "--connect", "tcp/channel:7447",
+                              "--scenario", "/scenarios/paper.toml", "--id", "2"]
+    assert argv("viz") == ["-m", "viz", "--connect", "tcp/channel:7447", "--run", "run",
+                           "--record", "/runs/run/session.rrd"]
+
+
+def test_the_same_file_serves_a_remote_agent_host() -> None:
+    doc = resolved(SWARM_CONNECT="tcp/router.example:7447", SWARM_AGENTS="6",
+                   SWARM_AGENT_ID_OFFSET="4", SWARM_RUN="demo")
+    agents = doc["services"]["agents"]
+    assert int(agents["deploy"]["replicas"]) == 6
+    argv = command("agent", environment(agents), lambda: "rangeswarm_agents_1")
+    assert argv[argv.index("--connect") + 1] == "tcp/router.example:7447"
+    assert argv[argv.index("--id") + 1] == "4"  # first replica of this host, offset 4
+
+
+BROKEN = {
+    "unknown key": ('    command: ["viz"]', '    comand: ["viz"]'),
+    "bad replicas": ("replicas: ${SWARM_AGENTS:-4}", "replicas: many"),
+    "missing dependency": ("      - channel\n\n  viz:", "      - chanel\n\n  viz:"),
+    "yaml syntax": ("services:\n", "services: [\n"),
+}
+
+
+@pytest.mark.parametrize("case", sorted(BROKEN))
+def test_broken_copies_are_rejected(case: str, tmp_path: Path) -> None:
+    old, new = BROKEN[case]
+    text = COMPOSE.read_text()
+    assert old in text, f"the mutation {case!r} no longer applies to compose.yaml"
+    (tmp_path / "scenarios").mkdir()
+    broken = tmp_path / "compose.yaml"
+    broken.write_text(text.replace(old, new, 1))
+    proc = config(broken)
+    assert proc.returncode != 0, f"{case}: accepted:\n{proc.stdout}"
+
+
+def test_an_unusable_replica_count_from_the_environment_is_rejected() -> None:
+    assert config(COMPOSE, SWARM_AGENTS="lots").returncode != 0
