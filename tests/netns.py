@@ -10,7 +10,8 @@ and the bridge and cannot leave. Interfaces are created directly inside their na
 ``Network`` is a context manager: on exit, even after a failure, it kills the processes
 it started (their whole process groups) and deletes every namespace it made, which also
 removes their veths and the bridge. Names carry a per-run prefix (``rsw<pid>x<hex>``), so
-the teardown never touches namespaces it did not make.
+the teardown never touches namespaces it did not make; ``reap_stale`` removes those of a
+harness process that was killed before its teardown ran.
 """
 
 from __future__ import annotations
@@ -18,6 +19,7 @@ from __future__ import annotations
 import contextlib
 import json
 import os
+import re
 import secrets
 import signal
 import subprocess
@@ -145,3 +147,25 @@ class Network:
 def existing() -> set[str]:
     """Names of the namespaces that exist now."""
     return {line.split()[0] for line in ip("netns", "list").splitlines() if line.strip()}
+
+
+STALE = re.compile(r"^rsw(\d+)x[0-9a-f]{6}-(sw|h\d+)$")
+
+
+def reap_stale() -> list[str]:
+    """Delete namespaces left by a harness process that no longer exists (one killed
+    before its teardown could run); return their names. Only names of this harness's
+    pattern whose creator pid is dead are touched."""
+    reaped = []
+    for name in sorted(existing()):
+        match = STALE.match(name)
+        if match is None:
+            continue
+        try:
+            os.kill(int(match.group(1)), 0)
+        except ProcessLookupError:
+            ip("netns", "del", name)
+            reaped.append(name)
+        except (PermissionError, OverflowError):
+            continue  # alive (someone else's) or not a pid: leave it
+    return reaped

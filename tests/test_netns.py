@@ -4,12 +4,13 @@ and a bridge, and nothing left behind afterwards, even when the test body fails.
 from __future__ import annotations
 
 import json
+import os
 import subprocess
 import sys
 from pathlib import Path
 
 import pytest
-from netns import NetnsError, Network, available, existing
+from netns import NetnsError, Network, available, existing, ip, reap_stale
 
 pytestmark = [pytest.mark.integration, pytest.mark.timeout(90)]
 
@@ -21,6 +22,7 @@ def need_netns() -> None:
     reason = available()
     if reason is not None:  # a failure, not a skip: CI runs as root with iproute2
         pytest.fail(f"ip netns does not work here (root and iproute2 needed): {reason}")
+    reap_stale()
 
 
 def test_zenoh_router_and_client_talk_across_namespaces() -> None:
@@ -76,3 +78,17 @@ def test_failed_build_removes_what_it_made() -> None:
     with pytest.raises(NetnsError), net:
         pass
     assert existing() == before
+
+
+def test_reap_stale_removes_only_namespaces_of_dead_harness_processes() -> None:
+    dead = "rsw4194305xabcdef-h0"  # above the largest pid_max (2**22): never alive
+    alive = f"rsw{os.getpid()}xabcdef-sw"
+    ip("netns", "add", dead)
+    ip("netns", "add", alive)
+    try:
+        assert reap_stale() == [dead]
+        assert alive in existing() and dead not in existing()
+    finally:
+        for name in (dead, alive):
+            if name in existing():
+                ip("netns", "del", name)
