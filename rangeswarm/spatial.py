@@ -52,6 +52,11 @@ class Deliveries:
         """(N+1,) offsets: sender i's receivers are ``receiver[indptr[i]:indptr[i+1]]``."""
         return np.searchsorted(self.sender, np.arange(self.n + 1)).astype(np.int64)
 
+    def receiver_order(self) -> IntArray:
+        """Permutation listing the pairs by receiver, then increasing sender: the order of
+        each agent's held messages (e.g. ``sender[p]`` for ``receiver[p] == j``)."""
+        return np.argsort(self.receiver, kind="stable").astype(np.int64)
+
     def dense(self) -> BoolArray:
         """The (N, N) matrix of ``laws.delivery``: out[i, j] when j heard i."""
         out = np.zeros((self.n, self.n), dtype=np.bool_)

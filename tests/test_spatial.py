@@ -96,13 +96,18 @@ def test_matches_every_step_of_a_simulated_run() -> None:
         np.testing.assert_array_equal(sparse.dense(), trace.delivered[k])
 
 
-def test_indptr_slices_each_senders_receivers() -> None:
+def test_indptr_and_receiver_order_slice_acks_and_held_sets() -> None:
     s = random_scenario(40, seed=1)
     sparse = sparse_delivery(s.positions(), s.initial_ranges(), np.ones(40, dtype=np.bool_))
     dense = sparse.dense()
     ptr = sparse.indptr
     for i in range(40):
         assert sparse.receiver[ptr[i]:ptr[i + 1]].tolist() == np.flatnonzero(dense[i]).tolist()
+    by_receiver = sparse.receiver_order()
+    recv, send = sparse.receiver[by_receiver], sparse.sender[by_receiver]
+    for j in range(40):
+        assert send[recv == j].tolist() == np.flatnonzero(dense[:, j]).tolist()
+    assert np.all(np.diff(recv) >= 0)
 
 
 def test_bad_input_is_rejected() -> None:
