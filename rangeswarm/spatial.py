@@ -152,14 +152,16 @@ def sparse_delivery(
     y = np.ascontiguousarray(pos[:, 1])
     d = d_all[active]
     finite = d[np.isfinite(d)]
-    grid = _grid(x, y, float(np.median(finite)) if finite.size else 0.0, cell)
+    median = float(np.partition(finite, finite.size // 2)[finite.size // 2]) if finite.size else 0.0
+    grid = _grid(x, y, median, cell)
 
     # Scan window of each transmitter: columns cxlo..cxhi, rows cylo..cyhi.
-    scale = float(np.max(np.abs(pos)))
-    pad = PAD * (scale + d) + 1e-300
-    xa, ya = x[active], y[active]
-    cxlo, cxhi = grid.cx(xa - d - pad), grid.cx(xa + d + pad)
-    cylo, cyhi = grid.cy(ya - d - pad), grid.cy(ya + d + pad)
+    # Huge windows may overflow to +-inf: intended, they are clipped to the grid.
+    with np.errstate(over="ignore"):
+        pad = PAD * (float(np.max(np.abs(pos))) + d) + 1e-300
+        xa, ya = x[active], y[active]
+        cxlo, cxhi = grid.cx(xa - d - pad), grid.cx(xa + d + pad)
+        cylo, cyhi = grid.cy(ya - d - pad), grid.cy(ya + d + pad)
 
     # One (transmitter, column) pair per column: the column's cells cylo..cyhi are
     # consecutive in the cell numbering, so their points form one slice of grid.order.

@@ -40,7 +40,8 @@ def teams(draw: st.DrawFn) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         elif kind == "free":
             ranges[i] = draw(st.floats(0.0, 3e3))
         else:
-            ranges[i] = draw(st.sampled_from([0.0, -0.0, np.inf, np.nan, -1.0]))
+            ranges[i] = draw(st.sampled_from([0.0, -0.0, np.inf, np.nan, -1.0, 5e-324,
+                                              1.7e308]))
     sent = np.array(draw(st.lists(st.booleans(), min_size=n, max_size=n)), dtype=np.bool_)
     return pos, ranges, sent
 
@@ -87,6 +88,13 @@ def test_exact_boundary_and_coincident_points() -> None:
     pairs = set(zip(sparse.sender.tolist(), sparse.receiver.tolist(), strict=True))
     assert {(0, 1), (0, 2), (1, 2), (2, 1)} <= pairs  # on the boundary, and range 0
     assert not any(i == 3 and j == 4 for i, j in pairs)  # one ulp short
+
+
+@pytest.mark.parametrize("d", [5e-324, 1e-300, 1.7e308, np.finfo(np.float64).max])
+def test_extreme_ranges(d: float) -> None:
+    pos = np.array([[0.0, 0.75], [1e-300, 0.75], [-3.0, 2.0], [1e6, -1e6]])
+    for n in (1, 4):
+        check_equal(pos[:n], np.full(n, d), np.ones(n, dtype=np.bool_))
 
 
 def test_matches_every_step_of_a_simulated_run() -> None:
