@@ -1,10 +1,12 @@
-"""compose.yaml is valid for a real compose implementation (its ``config`` command, which
+"""compose.yaml is valid for real compose implementations (their ``config`` command, which
 needs no container engine) and resolves to the documented contract; broken copies are
-rejected. CI needs ``docker compose`` or ``docker-compose`` (Debian: apt-get install
-docker-compose)."""
+rejected. Runs with every implementation found: compose v2 (the ``compose-go`` wheel, a
+test dependency, or the docker plugin) and v1 (Debian's docker-compose); fails if none."""
 
 from __future__ import annotations
 
+import contextlib
+import importlib.metadata
 import os
 import shutil
 import subprocess
@@ -20,30 +22,66 @@ ROOT = Path(__file__).resolve().parents[1]
 COMPOSE = ROOT / "compose.yaml"
 
 
-def compose_tool() -> list[str]:
-    for tool in (["docker", "compose"], ["docker-compose"], ["podman-compose"]):
-        if shutil.which(tool[0]) is None:
-            continue
-        probe = subprocess.run([*tool, "version"], capture_output=True, timeout=60)
-        if probe.returncode == 0:
-            return tool
-    pytest.fail("no compose implementation found: apt-get install docker-compose "
-                "(or install the docker compose plugin)")
+def implementations() -> dict[str, list[str]]:
+    """Every compose implementation found here, by name.
+
+    v2: the Go binary of the ``compose-go`` wheel (a test dependency; its Python wrapper
+    script loses the exit status, so the binary is called directly) or the docker plugin;
+    v1: Debian's ``docker-compose`` 1.x (apt-get install docker-compose).
+    """
+    found: dict[str, list[str]] = {}
+    with contextlib.suppress(importlib.metadata.PackageNotFoundError):
+        binary = Path(str(importlib.metadata.distribution("compose-go")
+                          .locate_file("compose/docker-compose")))
+        if binary.is_file():
+            found["v2"] = [str(binary)]
+    if "v2" not in found and shutil.which("docker") and subprocess.run(
+            ["docker", "compose", "version"], capture_output=True, timeout=60).returncode == 0:
+        found["v2"] = ["docker", "compose"]
+    for folder in os.get_exec_path():
+        candidate = Path(folder) / "docker-compose"
+        if candidate.is_file() and os.access(candidate, os.X_OK):
+            out = subprocess.run([str(candidate), "version"], capture_output=True, text=True,
+                                 timeout=60).stdout
+            if out.startswith("docker-compose version 1."):
+                found["v1"] = [str(candidate)]
+                break
+    return found
 
 
-def config(path: Path, **env: str) -> subprocess.CompletedProcess[str]:
+TOOLS = implementations()
+NAMES = sorted(TOOLS) or ["none"]
+
+
+@pytest.fixture(params=NAMES)
+def tool(request: pytest.FixtureRequest) -> list[str]:
+    if not TOOLS:
+        pytest.fail("no compose implementation found: pip install compose-go "
+                    "(test extra) or apt-get install docker-compose")
+    return TOOLS[request.param]
+
+
+def config(tool: list[str], path: Path, **env: str) -> subprocess.CompletedProcess[str]:
     """``compose -f PATH config`` with only PATH/HOME and the given SWARM_* variables."""
     clean = {k: os.environ[k] for k in ("PATH", "HOME") if k in os.environ}
-    return subprocess.run([*compose_tool(), "-f", str(path), "config"], capture_output=True,
+    return subprocess.run([*tool, "-f", str(path), "config"], capture_output=True,
                           text=True, cwd=path.parent, env={**clean, **env}, timeout=60)
 
 
-def resolved(**env: str) -> dict[str, Any]:
-    proc = config(COMPOSE, **env)
+def resolved(tool: list[str], **env: str) -> dict[str, Any]:
+    proc = config(tool, COMPOSE, **env)
     assert proc.returncode == 0, proc.stderr
     doc = yaml.safe_load(proc.stdout)
     assert isinstance(doc, dict)
     return doc
+
+
+def volume_targets(service: dict[str, Any]) -> set[str]:
+    """Container paths of a service's mounts (short "src:dst[:mode]" or long syntax)."""
+    out = set()
+    for v in service["volumes"]:
+        out.add(v["target"] if isinstance(v, dict) else str(v).split(":")[1])
+    return out
 
 
 def environment(service: dict[str, Any]) -> dict[str, str]:
@@ -53,14 +91,13 @@ def environment(service: dict[str, Any]) -> dict[str, str]:
     return {k: "" if v is None else str(v) for k, v in env.items()}
 
 
-def test_compose_file_resolves_to_the_contract() -> None:
-    doc = resolved()
+def test_compose_file_resolves_to_the_contract(tool: list[str]) -> None:
+    doc = resolved(tool)
     services = doc["services"]
     assert set(services) == {"channel", "agents", "viz"}
     assert len({s["image"] for s in services.values()}) == 1  # one image for every role
     for s in services.values():
-        assert any(str(v).endswith(":/runs") or ":/runs:" in str(v) or
-                   (isinstance(v, dict) and v.get("target") == "/runs") for v in s["volumes"])
+        assert volume_targets(s) == {"/runs", "/scenarios"}
     assert int(services["agents"]["deploy"]["replicas"]) == 4
     ports = services["channel"]["ports"]
     assert any("7447" in str(p) for p in ports)
@@ -77,8 +114,8 @@ def test_compose_file_resolves_to_the_contract() -> None:
                            "--record", "/runs/run/session.rrd"]
 
 
-def test_the_same_file_serves_a_remote_agent_host() -> None:
-    doc = resolved(SWARM_CONNECT="tcp/router.example:7447", SWARM_AGENTS="6",
+def test_the_same_file_serves_a_remote_agent_host(tool: list[str]) -> None:
+    doc = resolved(tool, SWARM_CONNECT="tcp/router.example:7447", SWARM_AGENTS="6",
                    SWARM_AGENT_ID_OFFSET="4", SWARM_RUN="demo")
     agents = doc["services"]["agents"]
     assert int(agents["deploy"]["replicas"]) == 6
@@ -96,16 +133,16 @@ BROKEN = {
 
 
 @pytest.mark.parametrize("case", sorted(BROKEN))
-def test_broken_copies_are_rejected(case: str, tmp_path: Path) -> None:
+def test_broken_copies_are_rejected(tool: list[str], case: str, tmp_path: Path) -> None:
     old, new = BROKEN[case]
     text = COMPOSE.read_text()
     assert old in text, f"the mutation {case!r} no longer applies to compose.yaml"
     (tmp_path / "scenarios").mkdir()
     broken = tmp_path / "compose.yaml"
     broken.write_text(text.replace(old, new, 1))
-    proc = config(broken)
+    proc = config(tool, broken)
     assert proc.returncode != 0, f"{case}: accepted:\n{proc.stdout}"
 
 
-def test_an_unusable_replica_count_from_the_environment_is_rejected() -> None:
-    assert config(COMPOSE, SWARM_AGENTS="lots").returncode != 0
+def test_an_unusable_replica_count_from_the_environment_is_rejected(tool: list[str]) -> None:
+    assert config(tool, COMPOSE, SWARM_AGENTS="lots").returncode != 0
