@@ -103,7 +103,9 @@ def _cell(v: FloatArray, origin: float, h: float, size: int) -> IntArray:
 def _grid(x: FloatArray, y: FloatArray, typical: float, cell: float | None) -> _Grid:
     n = x.shape[0]
     x0, y0 = float(x.min()), float(y.min())
-    if not (np.isfinite(x.max() - x0) and np.isfinite(y.max() - y0)):
+    with np.errstate(over="ignore"):
+        spans = (float(x.max()) - x0, float(y.max()) - y0)
+    if not np.all(np.isfinite(spans)):
         raise ValueError("position: coordinate span overflows float64")
     g = max(1.0, float(np.ceil(np.sqrt(n))))  # at most about N cells in all
     span_h = max(float(x.max()) / g - x0 / g, float(y.max()) / g - y0 / g)

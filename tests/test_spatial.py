@@ -121,6 +121,8 @@ def test_indptr_and_receiver_order_slice_acks_and_held_sets() -> None:
 def test_bad_input_is_rejected() -> None:
     with pytest.raises(ValueError, match="finite"):
         sparse_delivery([[0.0, np.nan]], [1.0], [True])
+    with pytest.raises(ValueError, match="span overflows"):
+        sparse_delivery([[-1.5e308, 0.0], [1.5e308, 0.0]], [1.0, 1.0], [True, True])
     with pytest.raises(ValueError, match="shape"):
         sparse_delivery([[0.0, 0.0]], [1.0, 2.0], [True])
     with pytest.raises(ValueError, match="sorted"):
