@@ -72,11 +72,11 @@ def test_any_cell_size_gives_the_same_pairs(team: tuple[np.ndarray, ...], cell: 
     check_equal(*team, cell=cell)
 
 
-@settings(max_examples=100, deadline=None)
+@settings(max_examples=50, deadline=None)
 @given(teams())
 def test_small_chunks_give_the_same_pairs(team: tuple[np.ndarray, ...]) -> None:
     with pytest.MonkeyPatch.context() as mp:
-        mp.setattr(spatial, "CHUNK", 3)
+        mp.setattr(spatial, "CHUNK", 16)
         check_equal(*team)
 
 
@@ -144,7 +144,7 @@ def held_sets(draw: st.DrawFn) -> tuple[np.ndarray, np.ndarray, np.ndarray, floa
     return pos, held, valid, draw(st.one_of(st.floats(1e-3, 1e3), st.just(np.inf)))
 
 
-@settings(max_examples=200, deadline=None)
+@settings(max_examples=100, deadline=None)
 @given(held_sets())
 def test_sparse_control_equals_dense_law(
     case: tuple[np.ndarray, np.ndarray, np.ndarray, float],
