@@ -1,6 +1,9 @@
 """Delivery step with and without the grid index, side by side in one run.
 
-    PYTHONPATH=. python bench/bench_spatial.py [--agents 1000 10000] [--repeats 5]
+    PYTHONPATH=. python bench/bench_spatial.py [--agents 1000 10000] [--repeats 3]
+
+With 3 repeats it took 38 s here on a lightly loaded 2-core machine; the dense N = 10000
+step peaks at about 2.3 GB of memory.
 
 For each team size N it builds a ``random_scenario`` (uniform density, initial ranges that
 give a connected graph: the densities the emulator will see) and times, on the same
@@ -52,7 +55,7 @@ def median_seconds(step: Callable[..., Pairs], args: tuple[np.ndarray, ...],
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--agents", type=int, nargs="+", default=[1000, 10000])
-    parser.add_argument("--repeats", type=int, default=5)
+    parser.add_argument("--repeats", type=int, default=3)
     parser.add_argument("--seed", type=int, default=0)
     args = parser.parse_args()
     print(f"{'N':>6} {'ranges':>7} {'deliveries':>10} {'dense ms':>9} {'grid ms':>8} "

@@ -2,9 +2,17 @@
 
 from __future__ import annotations
 
+import json
+import os
+import subprocess
+import sys
+from pathlib import Path
+
 import pytest
 
 from deploy.entrypoint import EntrypointError, agent_id, command, replica_index
+
+ENTRYPOINT = Path(__file__).resolve().parents[1] / "deploy" / "entrypoint.py"
 
 
 def no_dns() -> str:
@@ -49,3 +57,19 @@ def test_zenoh_config_and_remote_router_are_passed_through() -> None:
                         "/scenarios/paper.toml", "--id", "1",
                         "--zenoh-config", "/etc/zenoh.json5"]
     assert command("viz", env)[-3:-2] == ["/runs/r9/session.rrd"]
+
+
+def test_main_execs_the_role_with_its_arguments(tmp_path: Path) -> None:
+    fake = tmp_path / "viz"
+    fake.mkdir()
+    (fake / "__main__.py").write_text("import json, sys\nprint(json.dumps(sys.argv[1:]))\n")
+    env = {"PATH": os.environ.get("PATH", ""), "PYTHONPATH": str(tmp_path),
+           "SWARM_RUN": "r2", "SWARM_CONNECT": "tcp/127.0.0.1:1"}
+    proc = subprocess.run([sys.executable, str(ENTRYPOINT), "viz"], capture_output=True,
+                          text=True, env=env, cwd=tmp_path, timeout=60)
+    assert proc.returncode == 0, proc.stderr
+    assert json.loads(proc.stdout) == ["--connect", "tcp/127.0.0.1:1", "--run", "r2",
+                                       "--record", "/runs/r2/session.rrd"]
+    bad = subprocess.run([sys.executable, str(ENTRYPOINT), "router"], capture_output=True,
+                         text=True, env=env, timeout=60)
+    assert bad.returncode == 2 and "role" in bad.stderr
