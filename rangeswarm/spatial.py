@@ -227,3 +227,27 @@ def sparse_consensus_control(
             at = by_rank[a:b]  # each agent sums in sender order, like np.sum
             total[recv[at]] += diff[at]
     return -saturate(total, gamma)
+
+
+def lost_edges(
+    reached: IntArray, now: Deliveries, sent: ArrayLike
+) -> tuple[IntArray, IntArray]:
+    """DESIGN §2.6 on sparse sets: edges lost at this step, and the updated reach.
+
+    reached: sorted keys ``i * N + j`` of the pairs each agent i reached at its previous
+    transmission (start with an empty array); now: this step's deliveries; sent: (N,) bool.
+    Returns (lost (N,) int64: for each transmitter, the agents it reached last time and
+    misses now; 0 for silent agents, as in the simulator's ``lost``), and the new sorted
+    keys, where each transmitter's previous reach is replaced by this step's.
+    """
+    n = now.n
+    on = np.asarray(sent, dtype=np.bool_)
+    keys = np.asarray(reached, dtype=np.int64)
+    current = now.sender * n + now.receiver  # sorted: pairs are by sender, then receiver
+    owner = keys // n
+    renewed = on[owner]
+    previous = keys[renewed]
+    at = np.minimum(np.searchsorted(current, previous), max(current.size - 1, 0))
+    still = current[at] == previous if current.size else np.zeros(previous.size, np.bool_)
+    lost = np.bincount(owner[renewed][~still], minlength=n).astype(np.int64)
+    return lost, np.sort(np.concatenate([keys[~renewed], current]), kind="stable")

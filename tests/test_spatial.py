@@ -174,3 +174,16 @@ def test_sparse_control_long_sums_keep_the_dense_order() -> None:
     reverse = reverse[np.argsort(recv[reverse], kind="stable")]
     flipped = sparse_consensus_control(pos, recv[reverse], held[recv, send][reverse], gamma)
     assert flipped.tobytes() != dense.tobytes()
+
+
+@pytest.mark.parametrize(("policy", "schedule"), [("fixed", "sync"), ("fixed", "bursty:2-4"),
+                                                  ("alg1", "random:1-4")])
+def test_lost_edges_follow_the_simulator(policy: str, schedule: str) -> None:
+    trace = simulate(random_scenario(30, seed=4, schedule=schedule, policy=policy, steps=60))
+    reached = np.zeros(0, dtype=np.int64)
+    for k in range(trace.sent.shape[0]):
+        now = sparse_delivery(trace.positions[k], trace.ranges[k], trace.sent[k])
+        lost, reached = spatial.lost_edges(reached, now, trace.sent[k])
+        np.testing.assert_array_equal(lost, trace.lost[k], err_msg=f"step {k}")
+    if policy == "fixed":
+        assert trace.lost.sum() > 0  # the comparison covered real losses
