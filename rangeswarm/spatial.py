@@ -16,7 +16,9 @@ where candidates are about (2d + 2h)^2 / (pi d^2) times the deliveries for cell 
 
 ``sparse_consensus_control`` is the held-message control law on a sparse held set: it sums
 in increasing sender order like ``laws.consensus_control`` and returns the same bits.
-Nothing here imports zenoh, rerun or asyncio.
+``lost_edges`` counts lost edges (DESIGN §2.6) on sparse reach sets. Together they are
+what a channel or simulator needs per step without any N x N array. Nothing here imports
+zenoh, rerun or asyncio.
 """
 
 from __future__ import annotations
