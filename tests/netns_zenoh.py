@@ -42,7 +42,7 @@ def router(endpoint: str) -> int:
             print("ready", flush=True)
             sys.stdin.read()
         finally:
-            sub.undeclare()
+            sub.undeclare()  # type: ignore[no-untyped-call]
     return 0
 
 
@@ -63,7 +63,7 @@ def client(endpoint: str, wait_ms: int) -> int:
                 print(json.dumps({"pong": pong.decode(), "routers": routers}), flush=True)
                 return 0
         finally:
-            sub.undeclare()
+            sub.undeclare()  # type: ignore[no-untyped-call]
     return 1
 
 

@@ -20,8 +20,11 @@ anywhere = st.floats(-1e3, 1e3, allow_nan=False, allow_subnormal=True)
 coordinate = st.one_of(lattice, anywhere, st.sampled_from([0.0, -0.0, 1e-300, 5e-324]))
 
 
+Team = tuple[np.ndarray, np.ndarray, np.ndarray]  # positions, ranges, sent
+
+
 @st.composite
-def teams(draw: st.DrawFn) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+def teams(draw: st.DrawFn) -> Team:
     """(positions, ranges, sent) where many ranges lie exactly on, or one ulp around, a
     distance to another agent, plus 0, -0.0, inf, NaN and negative ranges."""
     n = draw(st.integers(1, 24))
@@ -62,19 +65,19 @@ def check_equal(pos: np.ndarray, ranges: np.ndarray, sent: np.ndarray,
 
 @settings(max_examples=300, deadline=None)
 @given(teams())
-def test_sparse_delivery_equals_dense_law(team: tuple[np.ndarray, ...]) -> None:
+def test_sparse_delivery_equals_dense_law(team: Team) -> None:
     check_equal(*team)
 
 
 @settings(max_examples=150, deadline=None)
 @given(teams(), st.floats(1e-3, 1e4))
-def test_any_cell_size_gives_the_same_pairs(team: tuple[np.ndarray, ...], cell: float) -> None:
+def test_any_cell_size_gives_the_same_pairs(team: Team, cell: float) -> None:
     check_equal(*team, cell=cell)
 
 
 @settings(max_examples=50, deadline=None)
 @given(teams())
-def test_small_chunks_give_the_same_pairs(team: tuple[np.ndarray, ...]) -> None:
+def test_small_chunks_give_the_same_pairs(team: Team) -> None:
     with pytest.MonkeyPatch.context() as mp:
         mp.setattr(spatial, "CHUNK", 16)
         check_equal(*team)
