@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
-from hypothesis import given, settings
+from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 from hypothesis.extra.numpy import arrays
 
@@ -13,6 +13,8 @@ from rangeswarm.generate import random_scenario
 from rangeswarm.laws import consensus_control, delivery, pairwise_distances
 from rangeswarm.sim import simulate
 from rangeswarm.spatial import sparse_consensus_control, sparse_delivery
+
+SLOW_OK = [HealthCheck.too_slow]  # a loaded machine may generate slowly; that is no failure
 
 # Coordinates on a coarse lattice (coincident points, exact ties) or anywhere in a box.
 lattice = st.integers(-4, 4).map(lambda k: k * 0.75)
@@ -63,19 +65,19 @@ def check_equal(pos: np.ndarray, ranges: np.ndarray, sent: np.ndarray,
     return sparse
 
 
-@settings(max_examples=300, deadline=None)
+@settings(max_examples=300, deadline=None, suppress_health_check=SLOW_OK)
 @given(teams())
 def test_sparse_delivery_equals_dense_law(team: Team) -> None:
     check_equal(*team)
 
 
-@settings(max_examples=150, deadline=None)
+@settings(max_examples=150, deadline=None, suppress_health_check=SLOW_OK)
 @given(teams(), st.floats(1e-3, 1e4))
 def test_any_cell_size_gives_the_same_pairs(team: Team, cell: float) -> None:
     check_equal(*team, cell=cell)
 
 
-@settings(max_examples=50, deadline=None)
+@settings(max_examples=50, deadline=None, suppress_health_check=SLOW_OK)
 @given(teams())
 def test_small_chunks_give_the_same_pairs(team: Team) -> None:
     with pytest.MonkeyPatch.context() as mp:
@@ -147,7 +149,7 @@ def held_sets(draw: st.DrawFn) -> tuple[np.ndarray, np.ndarray, np.ndarray, floa
     return pos, held, valid, draw(st.one_of(st.floats(1e-3, 1e3), st.just(np.inf)))
 
 
-@settings(max_examples=100, deadline=None)
+@settings(max_examples=100, deadline=None, suppress_health_check=SLOW_OK)
 @given(held_sets())
 def test_sparse_control_equals_dense_law(
     case: tuple[np.ndarray, np.ndarray, np.ndarray, float],
