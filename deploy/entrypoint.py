@@ -13,6 +13,7 @@ from __future__ import annotations
 import os
 import re
 import socket
+import struct
 import sys
 from collections.abc import Callable, Mapping
 
@@ -42,10 +43,68 @@ def replica_index(name: str) -> int:
     return int(match.group(1))
 
 
+def _read_name(data: bytes, offset: int) -> tuple[str, int]:
+    """A (possibly compressed) DNS name at ``offset``; returns it and the offset after it."""
+    labels: list[str] = []
+    end = -1
+    for _ in range(128):  # bounded: a pointer loop cannot hang us
+        length = data[offset]
+        if length >= 0xC0:  # compression pointer
+            if end < 0:
+                end = offset + 2
+            offset = ((length & 0x3F) << 8) | data[offset + 1]
+        elif length == 0:
+            return ".".join(labels), end if end >= 0 else offset + 1
+        else:
+            labels.append(data[offset + 1:offset + 1 + length].decode("ascii"))
+            offset += 1 + length
+    raise EntrypointError("malformed DNS answer")
+
+
+def ptr_lookup(address: str, server: str, port: int = 53, timeout: float = 2.0) -> str:
+    """Ask the DNS server ``server`` for the PTR name of IPv4 ``address``.
+
+    Unlike ``socket.gethostbyaddr`` this skips /etc/hosts, where Docker maps the
+    container's address to its hostname (the container id), not to its compose name.
+    """
+    qid = int.from_bytes(os.urandom(2), "big")
+    labels = [*reversed(address.split(".")), "in-addr", "arpa"]
+    question = b"".join(bytes([len(p)]) + p.encode("ascii") for p in labels) + b"\0"
+    packet = struct.pack("!6H", qid, 0x0100, 1, 0, 0, 0) + question + struct.pack("!2H", 12, 1)
+    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as sock:
+        sock.settimeout(timeout)
+        sock.sendto(packet, (server, port))
+        data = sock.recv(4096)
+    rid, flags, qdcount, ancount = struct.unpack("!4H", data[:8])
+    if rid != qid or flags & 0x000F or ancount == 0:
+        raise EntrypointError(f"no PTR record for {address} from {server}")
+    offset = 12
+    for _ in range(qdcount):
+        offset = _read_name(data, offset)[1] + 4
+    for _ in range(ancount):
+        offset = _read_name(data, offset)[1]
+        rtype, _cls, _ttl, rdlength = struct.unpack("!2HIH", data[offset:offset + 10])
+        offset += 10
+        if rtype == 12:
+            return _read_name(data, offset)[0]
+        offset += rdlength
+    raise EntrypointError(f"no PTR record for {address} from {server}")
+
+
+def nameserver(resolv_conf: str = "/etc/resolv.conf") -> str:
+    """The first nameserver of resolv.conf (127.0.0.11, Docker's embedded DNS, in compose
+    networks)."""
+    with open(resolv_conf) as f:
+        for line in f:
+            parts = line.split()
+            if len(parts) >= 2 and parts[0] == "nameserver":
+                return parts[1]
+    raise EntrypointError(f"{resolv_conf}: no nameserver: set SWARM_AGENT_ID")
+
+
 def own_dns_name() -> str:
     """The container's name as Docker's embedded DNS reports it for its own address."""
-    address = socket.gethostbyname(socket.gethostname())
-    return socket.gethostbyaddr(address)[0]
+    return ptr_lookup(socket.gethostbyname(socket.gethostname()), nameserver())
 
 
 def agent_id(env: Mapping[str, str], dns_name: Callable[[], str] = own_dns_name) -> int:

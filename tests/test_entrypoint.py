@@ -4,13 +4,24 @@ from __future__ import annotations
 
 import json
 import os
+import socket
+import struct
 import subprocess
 import sys
+import threading
 from pathlib import Path
 
 import pytest
 
-from deploy.entrypoint import EntrypointError, agent_id, command, replica_index
+from deploy.entrypoint import (
+    EntrypointError,
+    _read_name,
+    agent_id,
+    command,
+    nameserver,
+    ptr_lookup,
+    replica_index,
+)
 
 ENTRYPOINT = Path(__file__).resolve().parents[1] / "deploy" / "entrypoint.py"
 
@@ -73,3 +84,64 @@ def test_main_execs_the_role_with_its_arguments(tmp_path: Path) -> None:
     bad = subprocess.run([sys.executable, str(ENTRYPOINT), "router"], capture_output=True,
                          text=True, env=env, timeout=60)
     assert bad.returncode == 2 and "role" in bad.stderr
+
+
+def encode(name: str) -> bytes:
+    return b"".join(bytes([len(p)]) + p.encode() for p in name.split(".")) + b"\0"
+
+
+class FakeDns:
+    """A one-shot DNS server on loopback answering one PTR query with ``answer`` (bytes of
+    the rdata) or with rcode ``rcode``; records the question's name."""
+
+    def __init__(self, answer: bytes = b"", rcode: int = 0) -> None:
+        self.sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        self.sock.bind(("127.0.0.1", 0))
+        self.port = self.sock.getsockname()[1]
+        self.asked = ""
+        self.thread = threading.Thread(target=self.serve, args=(answer, rcode))
+        self.thread.start()
+
+    def serve(self, answer: bytes, rcode: int) -> None:
+        with self.sock:
+            self.sock.settimeout(10)
+            query, peer = self.sock.recvfrom(512)
+            qid = struct.unpack("!H", query[:2])[0]
+            self.asked, end = _read_name(query, 12)
+            question = query[12:end + 4]
+            ancount = 0 if rcode else 1
+            reply = struct.pack("!6H", qid, 0x8180 | rcode, 1, ancount, 0, 0) + question
+            if ancount:
+                reply += struct.pack("!HHHIH", 0xC00C, 12, 1, 0, len(answer)) + answer
+            self.sock.sendto(reply, peer)
+
+
+def test_ptr_lookup_asks_the_dns_server_for_the_compose_name() -> None:
+    dns = FakeDns(encode("proj-agents-5.proj_default"))
+    assert ptr_lookup("172.18.0.7", "127.0.0.1", dns.port) == "proj-agents-5.proj_default"
+    dns.thread.join(5)
+    assert dns.asked == "7.0.18.172.in-addr.arpa"
+
+
+def test_ptr_lookup_follows_compression_pointers() -> None:
+    # rdata "proj-agents-2" followed by a pointer to the question's "in-addr.arpa" label
+    in_addr = 12 + len(encode("9.0.0.10")) - 1  # offset of that label in the reply
+    dns = FakeDns(b"\x0dproj-agents-2" + struct.pack("!H", 0xC000 | in_addr))
+    assert ptr_lookup("10.0.0.9", "127.0.0.1", dns.port) == "proj-agents-2.in-addr.arpa"
+    dns.thread.join(5)
+
+
+def test_ptr_lookup_without_record_names_the_fix() -> None:
+    dns = FakeDns(rcode=3)  # NXDOMAIN
+    with pytest.raises(EntrypointError, match="no PTR record"):
+        ptr_lookup("10.0.0.9", "127.0.0.1", dns.port)
+    dns.thread.join(5)
+
+
+def test_nameserver_reads_resolv_conf(tmp_path: Path) -> None:
+    conf = tmp_path / "resolv.conf"
+    conf.write_text("# docker\nsearch lab\nnameserver 127.0.0.11\nnameserver 1.1.1.1\n")
+    assert nameserver(str(conf)) == "127.0.0.11"
+    conf.write_text("search lab\n")
+    with pytest.raises(EntrypointError, match="SWARM_AGENT_ID"):
+        nameserver(str(conf))
