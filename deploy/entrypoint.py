@@ -75,20 +75,22 @@ def ptr_lookup(address: str, server: str, port: int = 53, timeout: float = 2.0) 
         sock.settimeout(timeout)
         sock.sendto(packet, (server, port))
         data = sock.recv(4096)
-    rid, flags, qdcount, ancount = struct.unpack("!4H", data[:8])
-    if rid != qid or flags & 0x000F or ancount == 0:
-        raise EntrypointError(f"no PTR record for {address} from {server}")
-    offset = 12
-    for _ in range(qdcount):
-        offset = _read_name(data, offset)[1] + 4
-    for _ in range(ancount):
-        offset = _read_name(data, offset)[1]
-        rtype, _cls, _ttl, rdlength = struct.unpack("!2HIH", data[offset:offset + 10])
-        offset += 10
-        if rtype == 12:
-            return _read_name(data, offset)[0]
-        offset += rdlength
-    raise EntrypointError(f"no PTR record for {address} from {server}")
+    try:
+        rid, flags, qdcount, ancount = struct.unpack("!4H", data[:8])
+        if rid == qid and not flags & 0x000F:
+            offset = 12
+            for _ in range(qdcount):
+                offset = _read_name(data, offset)[1] + 4
+            for _ in range(ancount):
+                offset = _read_name(data, offset)[1]
+                rtype, _cls, _ttl, rdlength = struct.unpack("!2HIH", data[offset:offset + 10])
+                offset += 10
+                if rtype == 12:
+                    return _read_name(data, offset)[0]
+                offset += rdlength
+    except (struct.error, IndexError, UnicodeDecodeError):
+        raise EntrypointError(f"malformed DNS answer from {server}: set SWARM_AGENT_ID") from None
+    raise EntrypointError(f"no PTR record for {address} from {server}: set SWARM_AGENT_ID")
 
 
 def nameserver(resolv_conf: str = "/etc/resolv.conf") -> str:

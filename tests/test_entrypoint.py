@@ -145,3 +145,10 @@ def test_nameserver_reads_resolv_conf(tmp_path: Path) -> None:
     conf.write_text("search lab\n")
     with pytest.raises(EntrypointError, match="SWARM_AGENT_ID"):
         nameserver(str(conf))
+
+
+def test_ptr_lookup_rejects_a_truncated_answer() -> None:
+    dns = FakeDns(b"\x0dproj-ag")  # label longer than the data
+    with pytest.raises(EntrypointError, match="SWARM_AGENT_ID"):
+        ptr_lookup("10.0.0.9", "127.0.0.1", dns.port)
+    dns.thread.join(5)
