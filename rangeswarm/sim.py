@@ -32,8 +32,10 @@ def heard_positions(pos: np.ndarray, batch_rows: np.ndarray) -> np.ndarray:
     """PlanInput.heard_position for planners of the given batch rows: every row sees its
     scenario's r[k] (only the entries it heard are meaningful). A view for one scenario."""
     if pos.shape[0] == 1:
-        return np.broadcast_to(pos[0], (batch_rows.size, *pos.shape[1:]))
-    return pos[batch_rows]
+        view: np.ndarray = np.broadcast_to(pos[0], (batch_rows.size, *pos.shape[1:]))
+        return view
+    rows: np.ndarray = pos[batch_rows]
+    return rows
 
 
 def simulate(scenario: Scenario, progress: Progress | None = None) -> Trace:
