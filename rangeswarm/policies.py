@@ -6,8 +6,9 @@ control and its own schedule. It returns one non-negative finite range per row. 
 simulator calls it with every transmitting agent of every scenario at once, an agent
 process with its single row; both get the same numbers.
 
-Built-in names: ``fixed``, ``lemma``, ``alg1``. A scenario may also name its own policy as a
-dotted path ``package.module:function``.
+Built-in names: ``fixed``, ``lemma``, ``alg1`` (the paper's) and ``safe`` (ours, provably
+lossless under every send schedule; proof in docs/policies.md). A scenario may also name its
+own policy as a dotted path ``package.module:function``.
 """
 
 from __future__ import annotations
@@ -34,7 +35,8 @@ class PlanInput:
     T, gamma: (M,) float, the scenario's sampling period and control bound.
     position: (M, 2) float, the agent's own position r_i[k].
     heard: (M, N) bool, whose step-k transmissions the agent itself received at k.
-    heard_position: (M, N, 2) float, the positions r_j[k] in those messages (0 elsewhere).
+    heard_position: (M, N, 2) float, the positions r_j[k] in those messages; entries where
+        ``heard`` is False are unspecified (possibly a read-only view): mask with ``heard``.
     """
 
     reached: BoolArray
@@ -52,12 +54,14 @@ class PlanInput:
     @property
     def farthest(self) -> FloatArray:
         """Largest acked distance per row (0 when nobody was reached)."""
-        return np.max(np.where(self.reached, self.distance, 0.0), axis=-1)
+        out: FloatArray = np.max(np.where(self.reached, self.distance, 0.0), axis=-1)
+        return out
 
     @property
     def reached_all(self) -> BoolArray:
         """Whether each row's transmission reached all N-1 other agents."""
-        return np.sum(self.reached, axis=-1) == self.reached.shape[-1] - 1
+        out: BoolArray = np.sum(self.reached, axis=-1) == self.reached.shape[-1] - 1
+        return out
 
 
 Policy = Callable[[PlanInput], FloatArray]
@@ -82,7 +86,45 @@ def alg1(plan: PlanInput) -> FloatArray:
     return np.where(plan.reached_all, 2.0 * plan.farthest, lemma(plan))
 
 
-BUILTIN: dict[str, Policy] = {"fixed": fixed, "lemma": lemma, "alg1": alg1}
+SAFE_SLACK = 1e-10  # relative rounding allowance of ``safe`` (docs/policies.md, section 4)
+
+
+def safe(plan: PlanInput) -> FloatArray:
+    """Ours: the smallest range that a worst-case argument proves keeps every acked receiver,
+    under any send schedule and stale held messages (docs/policies.md).
+
+    Per receiver j of this transmission at k, for the next one at k' = k + delta:
+    ``b_j + (2 delta - 1) g T`` where ``b_j = ||r_i[k+1] - r_j[k]||`` exactly if j's step-k
+    message was heard, else ``dist_j + T ||u_i[k]||``, and g = gamma bounds every agent's
+    speed. If the agent heard all N-1 others at k (so everyone transmitted at k and every held
+    value is a step-k position), the hull of r[k] contains all future positions: the range is
+    also capped by D, the diagonal of r[k]'s bounding box (>= the hull's diameter), and by
+    ``max_l ||r_i[k+1] - r_l[k]|| + (delta - 1) g T``, and speeds are bounded by
+    g = min(gamma, (N-1) D). An empty ack gives 0. A relative slack SAFE_SLACK covers
+    floating-point rounding. Cost O(N) per row.
+    """
+    n = plan.reached.shape[-1]
+    T, gamma, delta = plan.T, plan.gamma, plan.delta
+    own_next = plan.position + T[:, None] * plan.control  # r_i[k+1], as the simulator moves it
+    nx, ny = own_next[:, 0:1], own_next[:, 1:2]
+    # Components (M, N): the positions of r[k] that the agent knows, its own where unheard.
+    px = np.where(plan.heard, plan.heard_position[..., 0], plan.position[:, 0:1])
+    py = np.where(plan.heard, plan.heard_position[..., 1], plan.position[:, 1:2])
+    to_known = np.hypot(nx - px, ny - py)
+    b = np.where(plan.heard, to_known, plan.distance + (T * norm2(plan.control))[:, None])
+    certified = (np.count_nonzero(plan.heard, axis=-1) == n - 1) & (T * (n - 1) <= 1.0)
+    diameter = np.hypot(px.max(axis=-1) - px.min(axis=-1), py.max(axis=-1) - py.min(axis=-1))
+    g = np.where(certified, np.minimum(gamma, (n - 1) * diameter), gamma)
+    worst = np.max(np.where(plan.reached, b, 0.0), axis=-1) + (2 * delta - 1) * g * T
+    triangle = np.where(np.any(plan.reached, axis=-1), worst, 0.0)
+    far = np.max(to_known, axis=-1) + (delta - 1) * g * T
+    hull = np.where(certified, np.minimum(diameter, far), np.inf)
+    scale = 1.0 + np.max(np.abs(plan.position), axis=-1)
+    out: FloatArray = np.minimum(triangle, hull) + SAFE_SLACK * scale
+    return out
+
+
+BUILTIN: dict[str, Policy] = {"fixed": fixed, "lemma": lemma, "alg1": alg1, "safe": safe}
 
 
 class PolicyError(ValueError):

@@ -1,0 +1,165 @@
+"""``python -m viz``: listen to a run's telemetry on Zenoh and record it with Rerun.
+
+    python -m viz --connect tcp/127.0.0.1:PORT --run RUN [--record FILE.rrd] [--live]
+                  [--viewer URL]
+
+Subscribes (Zenoh client) to ``swarm/<run>/telemetry``, then declares the liveliness token
+``swarm/<run>/ready/viz`` so that the channel may start. Logs the StartRecord, every
+StepRecord and the EndRecord, then exits. SIGINT or SIGTERM, or the death of the parent
+process, end the recording early: what was received is flushed to the .rrd.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import signal
+import sys
+import threading
+import tomllib
+from collections.abc import Sequence
+from pathlib import Path
+from types import FrameType
+
+import zenoh
+
+from rangeswarm.scenario import ScenarioError, parse
+from rangeswarm.telemetry import EndRecord, StartRecord, StepRecord, TelemetryError, decode
+from viz.options import add_record_options, record_path, wants_recording
+from viz.recorder import Recorder
+from viz.sinks import open_sinks
+
+POLL = 0.2  # seconds between checks for a stop request
+
+
+def telemetry_key(run: str) -> str:
+    return f"swarm/{run}/telemetry"
+
+
+def ready_key(run: str) -> str:
+    return f"swarm/{run}/ready/viz"
+
+
+def client_config(endpoint: str) -> zenoh.Config:
+    """A Zenoh client of the router at ``endpoint``, loopback only (no multicast scouting)."""
+    cfg = zenoh.Config()
+    cfg.insert_json5("mode", '"client"')
+    cfg.insert_json5("connect/endpoints", json.dumps([endpoint]))
+    cfg.insert_json5("scouting/multicast/enabled", "false")
+    return cfg
+
+
+def build_parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(prog="python -m viz",
+                                description="Record a run's telemetry (Zenoh) with Rerun.")
+    p.add_argument("--connect", required=True, metavar="ENDPOINT",
+                   help="the channel's Zenoh router, e.g. tcp/127.0.0.1:7447")
+    p.add_argument("--run", required=True, help="the run's key: swarm/<run>/...")
+    p.add_argument("--nice", type=int, default=10,
+                   help="lower this process's CPU priority by this much (default 10): the "
+                   "recording yields the CPU to the run it observes")
+    add_record_options(p)
+    return p
+
+
+class Listener:
+    """Feeds decoded telemetry to a Recorder, in Zenoh's subscriber thread.
+
+    Handling a record in the callback itself (under a lock) costs far less CPU than handing
+    it to another thread; while it runs, Zenoh holds back further samples, and BLOCK
+    publishers with them. The main thread only waits for the end, flushes the Recorder's
+    buffered steps every POLL seconds (so a live viewer stays current) and handles signals.
+    """
+
+    def __init__(self, args: argparse.Namespace) -> None:
+        self.args = args
+        self.lock = threading.Lock()
+        self.done = threading.Event()  # set by the EndRecord or a stop request
+        self.sinks = open_sinks(args.run, record_path(args, Path.cwd()), args.live, args.viewer)
+        self.recorder: Recorder | None = None
+        self.early: list[StepRecord] = []  # steps that arrived before the StartRecord
+        self.ended = False
+
+    def on_sample(self, sample: zenoh.Sample) -> None:
+        with self.lock:
+            if not self.done.is_set():
+                self.handle(sample.payload.to_bytes())
+
+    def handle(self, payload: bytes) -> None:
+        try:
+            record = decode(payload)
+        except TelemetryError as exc:
+            print(f"viz: ignored: {exc}", file=sys.stderr)
+            return
+        match record:
+            case StartRecord(run=run, scenario_toml=text) if self.recorder is None:
+                try:
+                    scenario = parse(tomllib.loads(text))
+                except (ScenarioError, tomllib.TOMLDecodeError) as exc:
+                    print(f"viz: bad scenario in the start record: {exc}", file=sys.stderr)
+                    return
+                recorder = Recorder(self.sinks.stream, scenario, run or self.args.run)
+                self.recorder = recorder
+                for step in self.early:
+                    recorder.log(step)
+                self.early.clear()
+            case StartRecord():
+                pass  # a repeated start record
+            case StepRecord() if self.recorder is not None:
+                self.recorder.log(record)
+            case StepRecord():
+                self.early.append(record)
+            case EndRecord():
+                if self.recorder is not None:
+                    self.recorder.finish(record)
+                self.ended = True
+                self.done.set()
+
+    def run(self, session: zenoh.Session) -> int:
+        parent = os.getppid()
+        with session.declare_subscriber(telemetry_key(self.args.run), self.on_sample):
+            token = session.liveliness().declare_token(ready_key(self.args.run))
+            try:
+                while not self.done.wait(POLL):
+                    if os.getppid() != parent:
+                        print("viz: parent process gone; stopping", file=sys.stderr)
+                        break
+                    with self.lock:
+                        if self.recorder is not None:
+                            self.recorder.flush()
+            finally:
+                self.done.set()
+                token.undeclare()  # type: ignore[no-untyped-call]
+        return 0
+
+    def close(self) -> None:
+        with self.lock:
+            if not self.ended and self.recorder is not None:
+                self.recorder.finish(None)
+            self.sinks.close()
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    args = build_parser().parse_args(argv)
+    if not wants_recording(args):
+        print("viz: nothing to record to (--no-record without --live or --viewer)",
+              file=sys.stderr)
+        return 2
+    if args.nice > 0:
+        os.nice(args.nice)
+    listener = Listener(args)
+
+    def on_signal(signum: int, frame: FrameType | None) -> None:
+        listener.done.set()
+
+    signal.signal(signal.SIGTERM, on_signal)
+    signal.signal(signal.SIGINT, on_signal)
+    try:
+        with zenoh.open(client_config(args.connect)) as session:
+            return listener.run(session)
+    except zenoh.ZError as exc:
+        print(f"viz: cannot reach the router at {args.connect}: {exc}", file=sys.stderr)
+        return 1
+    finally:
+        listener.close()
