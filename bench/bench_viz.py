@@ -23,6 +23,7 @@ import tempfile
 import time
 from dataclasses import replace
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
@@ -81,7 +82,7 @@ def emulator_step(scenario: Scenario, record: bool) -> float | None:
     except ImportError:
         return None
     with tempfile.TemporaryDirectory() as tmp:
-        def run(steps: int, **kw: object) -> float:
+        def run(steps: int, **kw: Any) -> float:
             out = Path(tmp) / f"{steps}-{record}"
             observer = ["--record", str(out / "session.rrd")] if record else None
             t = time.perf_counter()
