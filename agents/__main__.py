@@ -1,10 +1,12 @@
-"""One agent process: ``python -m agents --connect EP --run RUN --agent I --scenario FILE``.
+"""One agent process: ``python -m agents --connect EP --scenario FILE --id N [--run RUN]
+[--zenoh-config CFG]`` (the command-line contract of docs/deploy.md).
 
 A thin shell around ``AgentState``: a Zenoh client session, and under one asyncio
 TaskGroup the step loop (delivery in, law, report out) and a watch on the channel's
 liveliness (the agent leaves when the channel goes). SIGINT/SIGTERM end it cleanly; the
 session is always closed. Malformed or out-of-step deliveries are counted, logged on
-stderr and ignored.
+stderr and ignored. Without ``--run`` the agent takes the run key from the liveliness token
+``swarm/<run>/alive/channel`` of the channel it connects to.
 """
 
 from __future__ import annotations
@@ -20,7 +22,7 @@ import zenoh
 
 from agents.state import AgentState, ProtocolError
 from channel.bridge import Inbox, Liveliness, client_config, key, publisher
-from rangeswarm.scenario import load
+from rangeswarm.scenario import ScenarioError, load
 from rangeswarm.wire import Delivery, decode_delivery
 
 log = logging.getLogger("agents")
@@ -52,15 +54,43 @@ async def watch_channel(alive: Liveliness, channel_key: str) -> None:
     raise ChannelGone
 
 
-async def run_agent(connect: str, run: str, agent: int, scenario_path: str,
-                    express: bool) -> int:
-    state = AgentState(load(scenario_path), agent)
+class NoChannel(Exception):
+    """A start-up failure told in one line: no channel (or several) on the router, or an
+    id outside the scenario's team."""
+
+
+async def discover_run(session: zenoh.Session, timeout: float) -> str:
+    """The run key of the one channel on this router, from its liveliness token."""
+    found = Liveliness(asyncio.get_running_loop())
+    sub = session.liveliness().declare_subscriber(key("*", "alive", "channel"),
+                                                  found.callback, history=True)
+    try:
+        async with asyncio.timeout(timeout):
+            while not found.alive:
+                await found.wait_change()
+    except TimeoutError:
+        raise NoChannel(f"no channel announced a run within {timeout:g} s") from None
+    finally:
+        sub.undeclare()  # type: ignore[no-untyped-call]
+    if len(found.alive) > 1:
+        raise NoChannel(f"several runs on this router: {sorted(found.alive)}; give --run")
+    return next(iter(found.alive)).split("/")[1]
+
+
+async def run_agent(connect: str, run: str | None, agent: int, scenario_path: str,
+                    express: bool, zenoh_config: str | None = None) -> int:
+    scenario = load(scenario_path)
+    if not 0 <= agent < scenario.n:
+        raise NoChannel(f"--id {agent}: the scenario has agents 0..{scenario.n - 1}")
+    state = AgentState(scenario, agent)
     loop = asyncio.get_running_loop()
     inbox: Inbox[Delivery] = Inbox(loop, lambda b: decode_delivery(b, state.n), 64,
                                    f"agent {agent}")
     alive = Liveliness(loop)
-    channel_key = key(run, "alive", "channel")
-    with zenoh.open(client_config(connect)) as session:
+    with zenoh.open(client_config(connect, config_file=zenoh_config)) as session:
+        if run is None:
+            run = await discover_run(session, 60.0)
+        channel_key = key(run, "alive", "channel")
         # keep every declaration referenced: a dropped token or subscriber is undeclared
         declared = (
             session.liveliness().declare_subscriber(channel_key, alive.callback, history=True),
@@ -90,9 +120,11 @@ async def run_agent(connect: str, run: str, agent: int, scenario_path: str,
 def main(argv: Sequence[str] | None = None) -> int:
     p = argparse.ArgumentParser(prog="python -m agents", description=__doc__)
     p.add_argument("--connect", required=True, help="router endpoint, tcp/127.0.0.1:PORT")
-    p.add_argument("--run", required=True, help="run key")
-    p.add_argument("--agent", type=int, required=True, help="agent id (0-based)")
-    p.add_argument("--scenario", required=True, help="the run's scenario.toml")
+    p.add_argument("--scenario", required=True, help="the run's scenario TOML file")
+    p.add_argument("--id", "--agent", dest="agent", type=int, required=True,
+                   help="agent id, 0-based")
+    p.add_argument("--run", help="run key swarm/<run>/... (default: the channel's)")
+    p.add_argument("--zenoh-config", help="Zenoh JSON5 config file merged into the session's")
     p.add_argument("--express", action=argparse.BooleanOptionalAction, default=True,
                    help="Zenoh express publication of reports (default on)")
     args = p.parse_args(argv)
@@ -107,9 +139,12 @@ def main(argv: Sequence[str] | None = None) -> int:
             loop.add_signal_handler(sig, task.cancel)
         try:
             return await run_agent(args.connect, args.run, args.agent, args.scenario,
-                                   args.express)
+                                   args.express, args.zenoh_config)
         except asyncio.CancelledError:
             return 143
+        except (ScenarioError, NoChannel, zenoh.ZError) as exc:
+            print(f"agents: error: agent {args.agent}: {exc}", file=sys.stderr)
+            return 2
 
     return asyncio.run(guarded())
 

@@ -38,7 +38,7 @@ import numpy as np
 
 from agents.state import AgentState
 from channel import emulate
-from channel.bridge import Inbox, publisher, router_config
+from channel.bridge import Inbox, loopback, publisher, router_config
 from channel.emulator import free_port
 from channel.world import World
 from rangeswarm.generate import random_scenario
@@ -59,7 +59,7 @@ with zenoh.open(client_config(sys.argv[1])) as s:
 def ping_pong(pings: int) -> tuple[float, float]:
     """Median round trip (s): raw callback + threading.Event, and via the asyncio Inbox."""
     port = free_port()
-    with zenoh.open(router_config(port)) as s:
+    with zenoh.open(router_config(loopback(port))) as s:
         ready = threading.Event()
         lv = s.liveliness().declare_subscriber("bench/ready", lambda _: ready.set(),
                                                history=True)

@@ -30,18 +30,29 @@ def key(run: str, *parts: str | int) -> str:
     return "/".join(["swarm", run, *(str(p) for p in parts)])
 
 
-def router_config(port: int) -> zenoh.Config:
-    """The channel's session: a router on loopback, no multicast scouting."""
-    cfg = zenoh.Config()
+def _base(config_file: str | None) -> zenoh.Config:
+    """An empty config, or the JSON5 file given with --zenoh-config (TLS, credentials,
+    access control, lease times...); the settings below are applied on top of it."""
+    return zenoh.Config() if config_file is None else zenoh.Config.from_file(config_file)
+
+
+def router_config(listen: str, config_file: str | None = None) -> zenoh.Config:
+    """The channel's session: a router listening on ``listen``, no multicast scouting."""
+    cfg = _base(config_file)
     cfg.insert_json5("mode", json.dumps("router"))
-    cfg.insert_json5("listen/endpoints", json.dumps([f"tcp/127.0.0.1:{port}"]))
+    cfg.insert_json5("listen/endpoints", json.dumps([listen]))
     cfg.insert_json5("scouting/multicast/enabled", "false")
     return cfg
 
 
-def client_config(connect: str, timeout_ms: int = 10_000) -> zenoh.Config:
+def loopback(port: int) -> str:
+    return f"tcp/127.0.0.1:{port}"
+
+
+def client_config(connect: str, timeout_ms: int = 30_000,
+                  config_file: str | None = None) -> zenoh.Config:
     """A client session that waits (retrying) up to ``timeout_ms`` for a late router."""
-    cfg = zenoh.Config()
+    cfg = _base(config_file)
     cfg.insert_json5("mode", json.dumps("client"))
     cfg.insert_json5("connect/endpoints", json.dumps([connect]))
     cfg.insert_json5("connect/timeout_ms", str(timeout_ms))

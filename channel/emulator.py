@@ -13,6 +13,7 @@ from __future__ import annotations
 import asyncio
 import contextlib
 import logging
+import re
 import signal
 import socket
 import sys
@@ -24,9 +25,9 @@ from typing import Any
 
 import zenoh
 
-from channel.bridge import router_config
+from channel.bridge import loopback, router_config
 from channel.procs import ChildFailed, Children
-from channel.shell import ChannelShell, StartTimeout, StepTimeout
+from channel.shell import AgentLost, ChannelShell, StartTimeout, StepTimeout
 from channel.steplog import StepLog, finish
 from channel.world import World
 from rangeswarm.progress import ProgressBar
@@ -72,6 +73,13 @@ def free_port() -> int:
         return int(s.getsockname()[1])
 
 
+def run_key(name: str) -> str:
+    """A key-safe run name (letters, digits, '-', '_', '.'): the run directory's name by
+    default, so that ``python -m viz --run <dir name>`` finds a served run."""
+    cleaned = re.sub(r"[^A-Za-z0-9_.-]", "_", name).strip(".")
+    return cleaned or "run"
+
+
 def emulate(
     scenario: Scenario,
     out: Path,
@@ -87,17 +95,63 @@ def emulate(
 ) -> Trace:
     """Run ``scenario`` on real processes; write ``out`` and return its Trace.
 
-    observer: extra arguments of an observer to start before the clock (None: no
-    observer); it is run as ``observer_cmd --connect EP --run RUN *observer`` and must
-    declare the liveliness token ``swarm/<run>/ready/viz``. ``progress(done, total)`` is
-    called after each completed step (default: a ProgressBar unless quiet). ``express``:
-    Zenoh express publication of reports and deliveries (see bench/bench_emulator.py).
-    Raises Interrupted on SIGINT/SIGTERM (when called from the main thread) and
-    EmulationError when a child fails; the run directory holds the completed steps in
-    both cases.
+    The channel (this process) listens on tcp/127.0.0.1:``port`` (a free port by default)
+    and spawns the N agent processes. observer: extra arguments of an observer to start
+    before the clock (None: no observer); it is run as ``observer_cmd --connect EP --run
+    RUN *observer`` and must declare the liveliness token ``swarm/<run>/ready/viz``.
+    ``progress(done, total)`` is called after each completed step (default: a
+    ProgressBar unless quiet). ``express``: Zenoh express publication of reports and
+    deliveries (see bench/bench_emulator.py). Raises Interrupted on SIGINT/SIGTERM (when
+    called from the main thread) and EmulationError when a child fails; the run
+    directory holds the completed steps in both cases.
     """
-    job = _Run(scenario, Path(out), observer, observer_cmd, port, run, timeouts,
-               progress or ProgressBar("emulate", enabled=not quiet), express)
+    setup = _Setup(loopback(port or free_port()), run or "r" + uuid.uuid4().hex[:12],
+                   spawn=True, observer=observer, observer_cmd=observer_cmd,
+                   express=express, timeouts=timeouts)
+    return _execute(scenario, Path(out), setup, progress, quiet)
+
+
+def serve(
+    scenario: Scenario,
+    out: Path,
+    listen: str,
+    quiet: bool = True,
+    *,
+    run: str | None = None,
+    zenoh_config: str | None = None,
+    wait_viz: bool = False,
+    timeouts: Timeouts = Timeouts(ready=600.0),
+    progress: Callable[[int, int], None] | None = None,
+) -> Trace:
+    """The channel alone (docs/deploy.md: ``python -m channel``): listen on ``listen``,
+    wait for the N agents started elsewhere (``python -m agents --connect ...``), run the
+    clock and write ``out``. The run key defaults to ``run_key(out.name)``; agents
+    without ``--run`` find it from the channel's liveliness token. An agent whose
+    liveliness token goes before its final report ends the run with EmulationError.
+    ``wait_viz``: also wait for ``swarm/<run>/ready/viz`` before the clock starts.
+    """
+    out = Path(out)
+    setup = _Setup(listen, run or run_key(out.resolve().name), spawn=False,
+                   wait_viz=wait_viz, zenoh_config=zenoh_config, timeouts=timeouts)
+    return _execute(scenario, out, setup, progress, quiet)
+
+
+@dataclass(frozen=True)
+class _Setup:
+    listen: str
+    run: str
+    spawn: bool  # start the agents here (emulate) or wait for external ones (serve)
+    observer: Sequence[str] | None = None
+    observer_cmd: Sequence[str] = VIZ
+    wait_viz: bool = False
+    zenoh_config: str | None = None
+    express: bool = True
+    timeouts: Timeouts = Timeouts()
+
+
+def _execute(scenario: Scenario, out: Path, setup: _Setup,
+             progress: Callable[[int, int], None] | None, quiet: bool) -> Trace:
+    job = _Run(scenario, out, setup, progress or ProgressBar("emulate", enabled=not quiet))
     trace = asyncio.run(job.main())
     if job.signum is not None:
         raise Interrupted(job.signum, trace)
@@ -107,16 +161,10 @@ def emulate(
 
 
 class _Run:
-    def __init__(self, scenario: Scenario, out: Path,
-                 observer: Sequence[str] | None, observer_cmd: Sequence[str],
-                 port: int | None, run: str | None, timeouts: Timeouts,
-                 progress: Callable[[int, int], None], express: bool) -> None:
-        self.scenario, self.out, self.progress = scenario, out, progress
-        self.express = express
-        self.observer, self.observer_cmd = observer, observer_cmd
-        self.port = port or free_port()
-        self.run = run or "r" + uuid.uuid4().hex[:12]
-        self.timeouts = timeouts
+    def __init__(self, scenario: Scenario, out: Path, setup: _Setup,
+                 progress: Callable[[int, int], None]) -> None:
+        self.scenario, self.out, self.setup, self.progress = scenario, out, setup, progress
+        self.run, self.timeouts = setup.run, setup.timeouts
         self.signum: int | None = None
         self.error: Exception | None = None
         self.reason = "completed"
@@ -149,13 +197,14 @@ class _Run:
         children = Children(self.out / "logs")
         shell: ChannelShell | None = None
         try:
-            with self._signals(), zenoh.open(router_config(self.port)) as session:
+            config = router_config(self.setup.listen, self.setup.zenoh_config)
+            with self._signals(), zenoh.open(config) as session:
                 shell = ChannelShell(session, self.run, self.scenario.n,
-                                     asyncio.get_running_loop(), self.express)
+                                     asyncio.get_running_loop(), self.setup.express)
                 try:
                     await self._drive(shell, steplog, children)
                     await self._wind_down(shell, children)
-                except* (ChildFailed, StartTimeout, StepTimeout) as group:
+                except* (ChildFailed, AgentLost, StartTimeout, StepTimeout) as group:
                     self.error = group.exceptions[0]
                     self.reason = "failed"
                 finally:
@@ -175,14 +224,19 @@ class _Run:
         return trace
 
     async def _drive(self, shell: ChannelShell, steplog: StepLog, children: Children) -> None:
-        connect = f"tcp/127.0.0.1:{self.port}"
-        children.start_agents(self.scenario.n, connect, self.run, self.out / "scenario.toml",
-                              self.express)
-        if self.observer is not None:
-            children.start_observer(self.observer_cmd, connect, self.run, self.observer)
+        setup = self.setup
+        if setup.spawn:
+            children.start_agents(self.scenario.n, setup.listen, self.run,
+                                  self.out / "scenario.toml", setup.express)
+        if setup.observer is not None:
+            children.start_observer(setup.observer_cmd, setup.listen, self.run,
+                                    setup.observer)
         async with asyncio.TaskGroup() as tg:
-            watch = tg.create_task(children.watch(lambda i: bool(shell.finished[i])))
-            await shell.wait_ready(self.observer is not None, self.timeouts.ready)
+            # spawned agents: their exit codes and stderr; external ones: their tokens
+            watch = tg.create_task(children.watch(lambda i: bool(shell.finished[i]))
+                                   if setup.spawn else shell.watch_agents())
+            await shell.wait_ready(setup.observer is not None or setup.wait_viz,
+                                   self.timeouts.ready)
             await shell.run_clock(World(self.scenario), steplog, self.progress,
                                   self.timeouts.step)
             watch.cancel()

@@ -68,7 +68,7 @@ class Children:
         for i in range(n):
             self.agents.append(self._spawn(f"agent {i}", [
                 sys.executable, "-m", "agents", "--connect", connect, "--run", run,
-                "--agent", str(i), "--scenario", str(scenario_path),
+                "--id", str(i), "--scenario", str(scenario_path),
                 "--express" if express else "--no-express",
             ]))
 

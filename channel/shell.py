@@ -33,6 +33,10 @@ class StartTimeout(RuntimeError):
     """Not every process declared its ready token in time."""
 
 
+class AgentLost(RuntimeError):
+    """An agent's liveliness token went before its final report (it died or hung up)."""
+
+
 class StepTimeout(RuntimeError):
     """Some agents, alive, sent no report for a round in time (a hung agent)."""
 
@@ -91,6 +95,22 @@ class ChannelShell:
         except TimeoutError:
             missing = sorted(want - self.ready.alive)
             raise StartTimeout(f"not ready after {timeout:g} s: {', '.join(missing)}") from None
+
+    async def watch_agents(self, grace: float = 2.0) -> None:
+        """Raise AgentLost when a ready agent's token goes before its final report (after
+        ``grace`` seconds: its final report may still be on its way)."""
+        tokens = [key(self.run, "ready", "agent", i) for i in range(self.n)]
+        while True:
+            lost = [i for i, t in enumerate(tokens) if t in self.ready.gone
+                    and not self.finished[i]]
+            if lost:
+                await asyncio.sleep(grace)
+                lost = [i for i in lost if not self.finished[i]]
+                if lost:
+                    raise AgentLost(f"agents {lost} left before their final report (liveliness "
+                                    "token gone: the process died or lost the router)")
+                continue
+            await self.ready.wait_change()
 
     async def collect(self, k: int, final: bool, timeout: float) -> Round:
         rnd = Round.empty(self.n)
