@@ -61,6 +61,7 @@ class TrialResult:
 @dataclass
 class StressResult:
     config: StressConfig
+    scenarios: list[Scenario]  # trial t's scenario, with the first policy listed
     trials: list[TrialResult] = field(default_factory=list)
     traces: dict[tuple[int, str], Trace] = field(default_factory=dict)  # kept for --emulate
 
@@ -99,7 +100,7 @@ def run_stress(cfg: StressConfig, progress: Progress | None = None, keep: int = 
     scenarios = trial_scenarios(cfg)
     chunks = [scenarios[i:i + CHUNK] for i in range(0, len(scenarios), CHUNK)]
     total = len(cfg.policies) * len(chunks) * cfg.steps
-    result = StressResult(cfg)
+    result = StressResult(cfg, scenarios)
     done = 0
     for policy in cfg.policies:
         start = 0
@@ -133,11 +134,10 @@ def reproducer_text(scenario: Scenario, edge: Edge, lost: int) -> str:
 
 def write_reproducers(result: StressResult, out: Path) -> None:
     """Save every lossy (trial, policy) as out/reproducers/<name>.toml and note the path."""
-    scenarios = trial_scenarios(result.config)
     for idx, row in enumerate(result.trials):
         if row.first_lost is None:
             continue
-        s = scenarios[row.trial].with_policy(row.policy)
+        s = result.scenarios[row.trial].with_policy(row.policy)
         name = f"{s.name}-{row.policy}"
         s = replace(s, name=name)
         path = out / "reproducers" / f"{name}.toml"
@@ -233,12 +233,11 @@ def emulate_trials(result: StressResult, out: Path, count: int, emulate: Emulate
                    atol: float = 1e-9) -> list[dict[str, Any]]:
     """Replay the first ``count`` trials, every policy, through ``emulate`` and compare each
     trace with the simulator's (``compare_traces``); one record per run, ``ok`` or not."""
-    scenarios = trial_scenarios(result.config)
     records = []
-    for t in range(min(count, len(scenarios))):
+    for t in range(min(count, len(result.scenarios))):
         for policy in result.config.policies:
             run_dir = out / "emulate" / f"t{t}-{policy}"
-            emulated = emulate(scenarios[t].with_policy(policy), run_dir, quiet=True)
+            emulated = emulate(result.scenarios[t].with_policy(policy), run_dir, quiet=True)
             diffs = compare_traces(result.traces[(t, policy)], emulated, atol=atol)
             records.append({"trial": t, "policy": policy, "run_dir": str(run_dir),
                             "ok": not diffs, "differences": diffs})
