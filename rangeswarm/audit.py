@@ -7,7 +7,8 @@ from typing import NamedTuple
 
 import numpy as np
 
-from rangeswarm.laws import BoolArray, FloatArray, IntArray, pairwise_distances
+from rangeswarm.faults import alive_table
+from rangeswarm.laws import BoolArray, FloatArray, IntArray, delivery, pairwise_distances
 from rangeswarm.trace import Trace
 
 
@@ -28,24 +29,38 @@ def previous_send(sent: BoolArray) -> IntArray:
     return out
 
 
+def in_range(trace: Trace) -> BoolArray:
+    """(K, N, N): [k, i, j] j was within i's range at i's step-k transmission and up.
+
+    The edges of DESIGN §2.6: with delivery loss this includes the dropped deliveries
+    (``delivered`` does not), exactly as the simulator counts lost edges.
+    """
+    dist = pairwise_distances(trace.positions[:-1])
+    ranges = np.where(trace.sent, trace.ranges, 0.0)
+    alive = alive_table(trace.sent.shape[1], trace.steps, trace.scenario.faults.crash_triples())
+    out: BoolArray = delivery(dist, ranges, trace.sent) & alive[:, None, :]
+    return out
+
+
 def previous_receivers(trace: Trace) -> BoolArray:
-    """(K, N, N): [k, i, j] is True when i transmits at k and reached j at its previous one."""
+    """(K, N, N): [k, i, j] is True when i transmits at k and had j in range at its previous
+    transmission."""
     prev = previous_send(trace.sent)
     n = trace.sent.shape[1]
-    rows = trace.delivered[np.maximum(prev, 0), np.arange(n)[None, :]]  # (K, N, N)
+    rows = in_range(trace)[np.maximum(prev, 0), np.arange(n)[None, :]]  # (K, N, N)
     out: BoolArray = rows & ((prev >= 0) & trace.sent)[..., None]
     return out
 
 
 def lost_edges(trace: Trace) -> list[Edge]:
     """Every lost edge in order of step, sender, receiver (DESIGN §2.6)."""
-    lost = previous_receivers(trace) & ~trace.delivered
+    lost = previous_receivers(trace) & ~in_range(trace)
     return [Edge(int(k), int(i), int(j)) for k, i, j in np.argwhere(lost)]
 
 
 def first_lost_edge(trace: Trace) -> Edge | None:
     """The first lost edge (smallest step, then sender, then receiver), or None."""
-    lost = previous_receivers(trace) & ~trace.delivered
+    lost = previous_receivers(trace) & ~in_range(trace)
     hits = np.argwhere(lost)
     return Edge(*(int(v) for v in hits[0])) if hits.size else None
 

@@ -33,7 +33,8 @@ def heard_positions(pos: np.ndarray, batch_rows: np.ndarray) -> np.ndarray:
     scenario's r[k] (only the entries it heard are meaningful). A view for one scenario."""
     if pos.shape[0] == 1:
         return np.broadcast_to(pos[0], (batch_rows.size, *pos.shape[1:]))
-    return pos[batch_rows]
+    rows: np.ndarray = pos[batch_rows]
+    return rows
 
 
 def simulate(scenario: Scenario, progress: Progress | None = None) -> Trace:
@@ -90,14 +91,15 @@ def simulate_batch(scenarios: Sequence[Scenario], progress: Progress | None = No
         pos = positions[k]
         sent, next_k = sent_all[k], next_all[k]
         dist = pairwise_distances(pos)
-        in_range = delivery(dist, plan, sent)  # [sender i, receiver j]
         if crashes:
             up = alive[k]
             restarted = up & ~alive[k - 1] if k else np.zeros_like(up)
             sent = sent_all[k] = sent & up
-            in_range &= sent[..., :, None] & up[..., None, :]
             held_until[restarted] = -1  # a restarted agent has lost its memory
-            plan[restarted] = initial[restarted]
+            plan[restarted] = initial[restarted]  # before delivery: it transmits with it
+        in_range = delivery(dist, plan, sent)  # [sender i, receiver j]
+        if crashes:
+            in_range &= up[..., None, :]
         heard = in_range
         if lossy:
             heard = in_range.copy()

@@ -3,6 +3,8 @@ is a lower bound of every lossless run."""
 
 from __future__ import annotations
 
+from dataclasses import replace
+
 import numpy as np
 from hypothesis import given, settings
 from hypothesis import strategies as st
@@ -11,12 +13,13 @@ from rangeswarm.audit import (
     Edge,
     clairvoyant_energy,
     first_lost_edge,
+    in_range,
     lost_edges,
     needed_ranges,
     previous_send,
 )
 from rangeswarm.generate import random_scenario
-from rangeswarm.scenario import PAPER, AgentSpec, Scenario
+from rangeswarm.scenario import PAPER, AgentSpec, Crash, Faults, Scenario
 from rangeswarm.schedules import At, Every
 from rangeswarm.sim import simulate
 
@@ -79,3 +82,33 @@ def test_paper_alg1_is_lossless_and_above_its_bound() -> None:
     t = simulate(PAPER)
     assert lost_edges(t) == []
     assert 0 < clairvoyant_energy(t) < t.energy.sum()
+
+
+@settings(max_examples=25, deadline=None)
+@given(st.integers(2, 8), st.integers(0, 10**6), st.sampled_from(KINDS),
+       st.sampled_from(["fixed", "lemma", "alg1", "safe"]), st.floats(0.0, 0.5),
+       st.integers(0, 40))
+def test_lost_edges_match_the_simulator_under_faults(
+    n: int, seed: int, kind: str, policy: str, loss: float, crash: int
+) -> None:
+    base = random_scenario(n, seed=seed, schedule=kind, policy=policy, steps=60)
+    faults = Faults(loss=loss, crashes=(Crash(n - 1, crash, crash + 7),))
+    t = simulate(replace(base, faults=faults))
+    edges = lost_edges(t)
+    assert len(edges) == t.lost.sum()
+    per = np.zeros_like(t.lost)
+    for e in edges:
+        per[e.step, e.sender] += 1
+    np.testing.assert_array_equal(per, t.lost)
+    # in range = delivered plus dropped
+    np.testing.assert_array_equal(in_range(t).sum(axis=-1), t.delivered.sum(axis=-1) + t.dropped)
+
+
+def test_a_restarted_agent_transmits_with_its_initial_range() -> None:
+    # Regression (found by the test above): at the restart step the simulator delivered with
+    # the range planned before the crash while charging and recording the initial range.
+    base = random_scenario(2, seed=0, schedule="sync", policy="lemma", steps=20)
+    t = simulate(replace(base, faults=Faults(crashes=(Crash(1, 5, 12),))))
+    assert t.ranges[12, 1] == base.agents[1].range
+    np.testing.assert_array_equal(in_range(t), t.delivered)  # no loss: delivered = in range
+    assert len(lost_edges(t)) == t.lost.sum()

@@ -41,5 +41,5 @@ def test_nan_only_matches_nan_and_bools_must_be_equal() -> None:
 
 
 def test_shape_mismatch_is_reported() -> None:
-    (line,) = compare_traces(BASE, replace(BASE, lost=BASE.lost[:-1]))
-    assert line.startswith("lost: shape")
+    (line,) = compare_traces(BASE, replace(BASE, positions=BASE.positions[:-1]))
+    assert line.startswith("positions: shape")
