@@ -7,16 +7,18 @@ by the reproducers in tests/reproducers/ (test_reproducers.py).
 
 from __future__ import annotations
 
+from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from rangeswarm.audit import lost_edges
+from rangeswarm.audit import lost_edges, previous_send
+from rangeswarm.faults import alive_table
 from rangeswarm.generate import random_scenario
 from rangeswarm.policies import PlanInput, safe
-from rangeswarm.scenario import AgentSpec, Allow, Scenario, load
+from rangeswarm.scenario import AgentSpec, Allow, Crash, Faults, Scenario, load
 from rangeswarm.schedules import At, Every, Random, Schedule
 from rangeswarm.sim import simulate, simulate_batch
 
@@ -127,3 +129,25 @@ def test_safe_margin_is_attained_by_the_lemma_counterexample() -> None:
     gap = float(np.hypot(*(t.positions[2, 0] - t.positions[2, 1])))
     assert t.delivered[2, 0, 1]
     assert abs(t.ranges[2, 0] - 1.3) < 1e-9 and abs(gap - 1.3) < 1e-12
+
+
+@settings(max_examples=25, deadline=None)
+@given(st.integers(2, 8), st.integers(0, 10**6), st.sampled_from(KINDS), st.floats(0.0, 0.5),
+       st.integers(0, 50), st.one_of(st.none(), st.integers(1, 20)))
+def test_safe_under_faults_loses_only_what_no_policy_can_keep(
+    n: int, seed: int, kind: str, loss: float, crash: int, down: int | None
+) -> None:
+    # docs/policies.md 4.2: with faults, safe's losses are edges to receivers whose previous
+    # delivery was dropped (never acked), to receivers that are down, or of a sender that
+    # restarted with its initial range.
+    restart = None if down is None else crash + down
+    faults = Faults(loss=loss, crashes=(Crash(n - 1, crash, restart),))
+    s = replace(random_scenario(n, seed=seed, schedule=kind, policy="safe", steps=80),
+                faults=faults)
+    t = simulate(s)
+    alive = alive_table(n, s.steps, faults.crash_triples())
+    prev = previous_send(t.sent)
+    for e in lost_edges(t):
+        acked = t.delivered[prev[e.step, e.sender], e.sender, e.receiver]
+        restarted = not alive[prev[e.step, e.sender]:e.step, e.sender].all()
+        assert not acked or not alive[e.step, e.receiver] or restarted, e
