@@ -1,0 +1,274 @@
+"""Log a run to a Rerun RecordingStream, one StepRecord at a time.
+
+The same ``Recorder`` serves the simulator (``records(trace)``) and the live telemetry of the
+emulator. Per step k it logs, on timelines ``step`` (k) and ``sim_time`` (k T):
+
+- ``world/agents``: one batched Points2D of r[k] with the scenario's names;
+- ``world/ranges``: Ellipses2D of the ranges transmitted at k (empty when nobody sends);
+- ``world/links``: Arrows2D i -> j for every delivery, shortened so the heads show;
+- ``world/trails``: the segments r[k] -> r[k+1] (the blueprint shows them from the start);
+- ``world/lost`` and ``events``: lost edges, as red marks and WARN text lines;
+- ``series/range`` (each agent's latest transmitted range, held between transmissions),
+  ``series/energy``, ``series/spread``: the curves of the paper's figures;
+- ``data/step``: exact copies of what ``swarm review`` reads back (AnyValues).
+
+The scenario TOML is logged once as the static TextDocument ``scenario``.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import pyarrow as pa
+import rerun as rr
+import rerun.blueprint as rrb
+
+from rangeswarm.laws import BoolArray, FloatArray, spread
+from rangeswarm.scenario import Scenario, to_toml
+from rangeswarm.telemetry import EndRecord, StepRecord
+
+TIMELINES = ("step", "sim_time")
+WORLD = ("world/agents", "world/ranges", "world/links", "world/trails", "world/lost")
+# Rerun's 2D views draw y downwards; the paper's plots have y upwards. Mirroring each world
+# entity keeps the logged (and hovered) coordinates true while the picture matches the paper.
+Y_UP = rr.Transform3D(scale=[1.0, -1.0, 1.0])
+LOST_COLOR = (230, 30, 30)
+INFO_COLOR = (200, 200, 200)
+WARN_COLOR = (255, 170, 40)
+TEAM_COLOR = (235, 235, 235)
+FIXED_COLOR = (150, 150, 150)
+# matplotlib's tab10: the same colours as the PNG figures.
+PALETTE = np.array([
+    (31, 119, 180), (255, 127, 14), (44, 160, 44), (214, 39, 40), (148, 103, 189),
+    (140, 86, 75), (227, 119, 194), (127, 127, 127), (188, 189, 34), (23, 190, 207),
+], dtype=np.uint8)
+
+
+def agent_colors(n: int) -> np.ndarray:
+    """(n, 3) uint8 RGB colours, one per agent, cycling through tab10."""
+    return PALETTE[np.arange(n) % len(PALETTE)]
+
+
+def shorten(origins: FloatArray, targets: FloatArray, gap: float) -> FloatArray:
+    """Vectors origin -> target shortened by ``gap`` at the head (never reversed)."""
+    vectors = targets - origins
+    length = np.hypot(vectors[:, 0], vectors[:, 1])
+    keep = np.clip(length - gap, 0.0, None) / np.where(length > 0.0, length, 1.0)
+    return vectors * keep[:, None]
+
+
+def world_bounds(scenario: Scenario) -> rrb.VisualBounds2D:
+    """The initial team's bounding box, padded, as the world view's initial bounds."""
+    pos = scenario.positions()
+    low, high = pos.min(axis=0), pos.max(axis=0)
+    pad = 0.15 * float(np.max(high - low)) + 0.5
+    return rrb.VisualBounds2D(x_range=[low[0] - pad, high[0] + pad],
+                              y_range=[-high[1] - pad, -low[1] + pad])  # y up: see Y_UP
+
+
+def blueprint(scenario: Scenario) -> rrb.Blueprint:
+    """World on the left; ranges, energy and spread curves and the event log on the right."""
+    since_start = [
+        rrb.VisibleTimeRange(t, start=rrb.TimeRangeBoundary.infinite(),
+                             end=rrb.TimeRangeBoundary.cursor_relative())
+        for t in TIMELINES
+    ]
+    world = rrb.Spatial2DView(
+        origin="world", name="swarm", visual_bounds=world_bounds(scenario),
+        overrides={"world/trails": rrb.VisibleTimeRanges(since_start),
+                   "world/lost": rrb.VisibleTimeRanges(since_start)},
+    )
+    return rrb.Blueprint(
+        rrb.Horizontal(
+            world,
+            rrb.Vertical(
+                rrb.TimeSeriesView(origin="series/range", name="transmit ranges",
+                                   plot_legend=rrb.PlotLegend("RightTop")),
+                rrb.TimeSeriesView(origin="series/energy", name="cumulative energy",
+                                   plot_legend=rrb.PlotLegend("LeftTop")),
+                rrb.TimeSeriesView(origin="series/spread", name="spread (max distance)",
+                                   plot_legend=rrb.PlotLegend(visible=False)),
+                rrb.TextLogView(origin="events", name="events"),
+                row_shares=[3, 3, 2, 2],
+            ),
+            column_shares=[3, 2],
+        ),
+        collapse_panels=True,
+    )
+
+
+class Recorder:
+    """Logs one run of ``scenario`` to ``stream`` (never the global recording).
+
+    Steps are buffered and sent as columns (``send_columns``, one call per entity) every
+    ``batch`` steps, on ``flush()`` and on ``finish()``: one ``rr.log`` per entity and step
+    would cost about a millisecond per step. Lost edges are logged at once.
+    """
+
+    def __init__(self, stream: rr.RecordingStream, scenario: Scenario, run: str = "",
+                 batch: int = 256) -> None:
+        self.stream = stream
+        self.scenario = scenario
+        self.run = run
+        self.batch = batch
+        n = scenario.n
+        self.names = scenario.names()
+        self.colors = agent_colors(n)
+        self.steps = 0
+        self.cumulative = np.zeros(n + 2)  # agents, team, team with fixed initial ranges
+        e = scenario.energy
+        self.fixed_cost = e.epsilon * scenario.initial_ranges() ** e.alpha
+        self.last_reached = np.zeros((n, n), dtype=np.bool_)
+        self.last: StepRecord | None = None
+        self.pending: list[tuple[StepRecord, np.ndarray]] = []  # with cumulative energy
+        self.held = np.full(n, np.nan)  # range of each agent's latest transmission
+        self.radius = 0.02 * max(1.0, float(spread(scenario.positions())))
+        stream.send_blueprint(blueprint(scenario), make_active=True, make_default=True)
+        self._static()
+
+    def _static(self) -> None:
+        s, log, r = self.scenario, self.stream.log, self.radius
+        log("scenario", rr.TextDocument(to_toml(s)), static=True)
+        for entity in WORLD:
+            log(entity, Y_UP, static=True)
+        log("run", rr.AnyValues(run=self.run, planned_steps=s.steps, T=s.T), static=True)
+        # what does not change from step to step is logged once
+        log("world/agents", rr.Points2D.from_fields(
+            labels=self.names, colors=self.colors, radii=r, show_labels=True,
+            draw_order=30.0), static=True)
+        log("world/trails", rr.LineStrips2D.from_fields(
+            colors=self.colors, radii=0.3 * r, draw_order=5.0), static=True)
+        log("world/ranges", rr.Ellipses2D.from_fields(line_radii=0.4 * r, draw_order=10.0),
+            static=True)
+        log("world/links", rr.Arrows2D.from_fields(radii=0.25 * r, draw_order=20.0),
+            static=True)
+        log("series/range", rr.SeriesLines(colors=self.colors, names=self.names, widths=1.5,
+                                           interpolation_mode="StepAfter"), static=True)
+        log("series/energy", rr.SeriesLines(
+            colors=[*self.colors, TEAM_COLOR, FIXED_COLOR],
+            names=[*self.names, "team", "team, fixed initial ranges"],
+            widths=[1.5] * s.n + [2.5, 2.5]), static=True)
+        log("series/spread", rr.SeriesLines(colors=[TEAM_COLOR], names=["spread"], widths=2.0),
+            static=True)
+        self._time(0)
+        log("events", rr.TextLog(
+            f"run {self.run or '?'}: scenario {s.name}, {s.n} agents, {s.steps} steps planned, "
+            f"policy {s.policy}", level=rr.TextLogLevel.INFO, color=INFO_COLOR))
+
+    def _time(self, k: int) -> None:
+        self.stream.set_time("step", sequence=k)
+        self.stream.set_time("sim_time", duration=k * self.scenario.T)
+
+    def log(self, r: StepRecord) -> None:
+        """Log step ``r.k`` (records arrive in step order)."""
+        if r.n != self.scenario.n:
+            raise ValueError(f"step {r.k} has {r.n} agents, the scenario {self.scenario.n}")
+        self._lost(r)
+        e = r.energy
+        self.cumulative += np.concatenate([e, [e.sum(), self.fixed_cost[r.sent].sum()]])
+        self.pending.append((r, self.cumulative.copy()))
+        self.steps, self.last = r.k + 1, r
+        if len(self.pending) >= self.batch:
+            self.flush()
+
+    def flush(self) -> None:
+        """Send the buffered steps."""
+        if not self.pending:
+            return
+        rs = [r for r, _ in self.pending]
+        ks = np.array([r.k for r in rs])
+        b, n = len(rs), self.scenario.n
+        cumulative = np.stack([c for _, c in self.pending])
+        self.pending = []
+        pos = np.stack([r.positions for r in rs])  # (B, N, 2)
+        nxt = np.stack([r.next_positions for r in rs])
+        ranges = np.stack([r.ranges for r in rs])
+        sent = np.stack([r.sent for r in rs])
+        delivered = np.stack([r.delivered for r in rs])
+        index = [rr.TimeColumn("step", sequence=ks),
+                 rr.TimeColumn("sim_time", duration=ks * self.scenario.T)]
+
+        def send(entity: str, *columns: rr.ComponentColumnList) -> None:
+            self.stream.send_columns(entity, indexes=index,
+                                     columns=[c for group in columns for c in group])
+
+        def rows(width: int | np.ndarray) -> list[int]:
+            return [int(w) for w in np.broadcast_to(width, (b,))]
+
+        def flat(a: np.ndarray) -> pa.Array:  # a numpy array would be converted row by row
+            return pa.array(a.ravel())
+
+        send("data/step",
+             rr.AnyValues.columns(positions=flat(pos), next_positions=flat(nxt),
+                                  controls=flat(np.stack([r.controls for r in rs]))
+                                  ).partition(rows(2 * n)),
+             rr.AnyValues.columns(ranges=flat(ranges), sent=flat(sent),
+                                  energy=flat(np.stack([r.energy for r in rs])),
+                                  lost=flat(np.stack([r.lost for r in rs])),
+                                  dropped=flat(np.stack([r.dropped_or_zeros() for r in rs]))
+                                  ).partition(rows(n)),
+             rr.AnyValues.columns(delivered=flat(delivered)).partition(rows(n * n)))
+        send("world/agents", rr.Points2D.columns(positions=pos.reshape(-1, 2)).partition(rows(n)))
+        send("world/trails", rr.LineStrips2D.columns(
+            strips=np.stack([pos, nxt], axis=2).reshape(-1, 2, 2).astype(np.float32)
+        ).partition(rows(n)))
+        who = np.nonzero(sent)  # (step row, agent) of every transmission
+        send("world/ranges", rr.Ellipses2D.columns(
+            centers=pos[who], half_sizes=np.repeat(ranges[who][:, None], 2, axis=1),
+            colors=self.colors[who[1]]).partition(sent.sum(axis=1)))
+        row, src, dst = np.nonzero(delivered)
+        origins = pos[row, src]
+        send("world/links", rr.Arrows2D.columns(
+            origins=origins, vectors=shorten(origins, pos[row, dst], 1.6 * self.radius),
+            colors=self.colors[src]).partition(delivered.sum(axis=(1, 2))))
+        held = np.empty_like(ranges)  # the range of each agent's latest transmission
+        for i, row in enumerate(ranges):
+            self.held = np.where(np.isnan(row), self.held, row)
+            held[i] = self.held
+        send("series/range", rr.Scalars.columns(scalars=held.ravel()).partition(rows(n)))
+        send("series/energy", rr.Scalars.columns(scalars=cumulative.ravel()).partition(
+            rows(n + 2)))
+        send("series/spread", rr.Scalars.columns(scalars=spread(pos)))
+
+    def _lost(self, r: StepRecord) -> None:
+        """Edges i -> j that i reached at its previous transmission and misses now."""
+        sent: BoolArray = r.sent
+        lost = self.last_reached & ~r.delivered & sent[:, None]
+        self.last_reached[sent] = r.delivered[sent]
+        src, dst = np.nonzero(lost)
+        if src.size == 0:
+            return
+        self._time(r.k)
+        a, b = r.positions[src], r.positions[dst]
+        self.stream.log("world/lost", rr.LineStrips2D(
+            np.stack([a, b], axis=1), colors=LOST_COLOR, radii=0.6 * self.radius,
+            labels=[f"lost {self.names[i]}->{self.names[j]} @ {r.k}"
+                    for i, j in zip(src, dst, strict=True)], draw_order=40.0))
+        for i, j in zip(src, dst, strict=True):
+            gap = float(np.hypot(*(r.positions[i] - r.positions[j])))
+            self.stream.log("events", rr.TextLog(
+                f"step {r.k}: edge {self.names[i]} -> {self.names[j]} lost "
+                f"(distance {gap:.4g} > range {r.ranges[i]:.4g})",
+                level=rr.TextLogLevel.WARN, color=LOST_COLOR))
+
+    def finish(self, end: EndRecord | None = None) -> None:
+        """Send what is buffered, show r[K] at step K, and log why the run ended (None: the
+        stream was cut)."""
+        self.flush()
+        self._time(self.steps)
+        if self.last is not None:
+            self.stream.log("world/agents", rr.Points2D.from_fields(
+                positions=self.last.next_positions))
+            self.stream.log("world/ranges", rr.Ellipses2D.from_fields(
+                centers=np.zeros((0, 2)), half_sizes=np.zeros((0, 2))))
+            self.stream.log("world/links", rr.Arrows2D.from_fields(
+                origins=np.zeros((0, 2)), vectors=np.zeros((0, 2))))
+        if end is None:
+            text, level = f"stream ended after {self.steps} steps (interrupted)", "WARN"
+        else:
+            text = f"run ended after {end.steps} steps: {end.reason}"
+            level = "INFO" if end.reason == "completed" else "WARN"
+            if end.steps != self.steps:
+                text += f" (recorded {self.steps} steps)"
+                level = "WARN"
+        self.stream.log("events", rr.TextLog(
+            text, level=level, color=INFO_COLOR if level == "INFO" else WARN_COLOR))
