@@ -41,13 +41,12 @@ def consensus_control(
     (finite; entries where ``valid`` is False are ignored); valid: (..., N) which held
     values count. Returns u: (..., 2).
 
-    The sum is evaluated as count * r - valid @ h (one matrix product per row, 20x faster
-    than summing the differences at N = 1024). Each row's result does not depend on how
-    many rows are passed, so agents (one row) and the simulator (all rows) agree bitwise.
+    The differences are added one neighbour at a time in increasing id order (numpy reduces
+    a non-innermost axis sequentially), so coincident agents give exactly zero and each
+    row's result does not depend on how many rows are passed: agents (one row) and the
+    simulator (all rows) agree bitwise.
     """
-    weights = valid.astype(np.float64)
-    pulled = (weights[..., None, :] @ held)[..., 0, :]
-    total = np.sum(weights, axis=-1)[..., None] * position - pulled
+    total = np.sum(position[..., None, :] - held, axis=-2, where=valid[..., None])
     return -saturate(total, gamma)
 
 

@@ -49,11 +49,3 @@ def test_swarm_simulate_replays_it(path: Path, tmp_path: Path,
 @pytest.mark.parametrize("path", FILES, ids=[p.stem for p in FILES])
 def test_safe_keeps_every_edge_of_the_reproducers(path: Path) -> None:
     assert simulate(load(path).with_policy("safe")).lost.sum() == 0
-
-
-def test_the_synchronous_alg1_loss_is_a_rounding_artefact() -> None:
-    from tests.test_sync_properties import assert_losses_are_rounding_only
-
-    t = simulate(load(HERE / "stress-s1-t531-alg1.toml"))
-    assert t.lost.sum() == 24
-    assert_losses_are_rounding_only(t)

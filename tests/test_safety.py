@@ -21,7 +21,6 @@ from rangeswarm.policies import PlanInput, safe
 from rangeswarm.scenario import AgentSpec, Allow, Crash, Faults, Scenario, load
 from rangeswarm.schedules import At, Every, Random, Schedule
 from rangeswarm.sim import simulate, simulate_batch
-from tests.test_sync_properties import assert_losses_are_rounding_only
 
 STEPS = 60
 KINDS = ["sync", "periodic:1-6", "random:1-6", "at:1-4", "bursty:2-8"]
@@ -76,11 +75,7 @@ def test_safe_never_loses_an_edge_on_random_scenarios(seed: int, kind: str, n: i
 @given(st.sampled_from(["lemma", "alg1", "safe"]).flatmap(
     lambda p: arbitrary_scenarios(p, sync=True)))
 def test_paper_policies_never_lose_an_edge_when_synchronous(s: Scenario) -> None:
-    t = simulate(s)
-    if s.policy == "safe":
-        assert lost_edges(t) == []
-    else:
-        assert_losses_are_rounding_only(t)
+    assert lost_edges(simulate(s)) == []
 
 
 def row(reached: list[bool], distance: list[float], heard: list[bool],

@@ -1,6 +1,6 @@
 """Core properties of the synchronous case (everyone transmits every step): bounded control,
 the team stays in the convex hull of its previous positions, the spread never grows, and
-the paper's range laws lose no edge beyond rounding (ours none at all)."""
+the paper's range laws and ours lose no edge."""
 
 from __future__ import annotations
 
@@ -55,15 +55,6 @@ def assert_inside_previous_hull(trace: Trace) -> None:
         assert np.all((after @ dirs.T).max(axis=0) <= (before @ dirs.T).max(axis=0) + scale), k
 
 
-def assert_losses_are_rounding_only(trace: Trace) -> None:
-    """Lemma and Algorithm 1 lose no edge in exact arithmetic when synchronous; in float64 a
-    collapsed team can miss a zero range by an ulp (tests/reproducers/stress-s1-t531-alg1)."""
-    scale = 1e-12 * (1.0 + np.abs(trace.positions).max())
-    for e in lost_edges(trace):
-        gap = np.hypot(*(trace.positions[e.step, e.sender] - trace.positions[e.step, e.receiver]))
-        assert gap - trace.ranges[e.step, e.sender] <= scale, e
-
-
 @settings(max_examples=20, deadline=None)
 @given(st.integers(2, 10), st.integers(0, 10**6), st.floats(0.2, 3.0),
        st.sampled_from(["fixed", "lemma", "alg1", "safe"]))
@@ -76,7 +67,7 @@ def test_synchronous_properties(n: int, seed: int, gamma: float, policy: str) ->
         spread = t.spread()
         assert np.all(np.diff(spread) <= TOL * (1.0 + spread[:-1]))
         if policy != "fixed":
-            assert_losses_are_rounding_only(t)
+            assert lost_edges(t) == []
 
 
 def test_hull_check_detects_an_escape() -> None:
