@@ -92,14 +92,15 @@ def simulate_batch(scenarios: Sequence[Scenario], progress: Progress | None = No
         pos = positions[k]
         sent, next_k = sent_all[k], next_all[k]
         dist = pairwise_distances(pos)
-        in_range = delivery(dist, plan, sent)  # [sender i, receiver j]
         if crashes:
             up = alive[k]
             restarted = up & ~alive[k - 1] if k else np.zeros_like(up)
             sent = sent_all[k] = sent & up
-            in_range &= sent[..., :, None] & up[..., None, :]
             held_until[restarted] = -1  # a restarted agent has lost its memory
-            plan[restarted] = initial[restarted]
+            plan[restarted] = initial[restarted]  # before delivery: it transmits with it
+        in_range = delivery(dist, plan, sent)  # [sender i, receiver j]
+        if crashes:
+            in_range &= up[..., None, :]
         heard = in_range
         if lossy:
             heard = in_range.copy()

@@ -1,6 +1,6 @@
 """Core properties of the synchronous case (everyone transmits every step): bounded control,
 the team stays in the convex hull of its previous positions, the spread never grows, and
-the paper's range laws (and ours) lose no edge."""
+the paper's range laws and ours lose no edge."""
 
 from __future__ import annotations
 
@@ -11,6 +11,7 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
+from rangeswarm.audit import lost_edges
 from rangeswarm.generate import random_scenario
 from rangeswarm.laws import FloatArray
 from rangeswarm.sim import simulate_batch
@@ -66,7 +67,7 @@ def test_synchronous_properties(n: int, seed: int, gamma: float, policy: str) ->
         spread = t.spread()
         assert np.all(np.diff(spread) <= TOL * (1.0 + spread[:-1]))
         if policy != "fixed":
-            assert t.lost.sum() == 0
+            assert lost_edges(t) == []
 
 
 def test_hull_check_detects_an_escape() -> None:
