@@ -53,9 +53,9 @@ class Children:
         self.log_dir = log_dir
         self.agents: list[Child] = []
         self.observer: Child | None = None
-        log_dir.mkdir(parents=True, exist_ok=True)
 
     def _spawn(self, name: str, args: Sequence[str]) -> Child:
+        self.log_dir.mkdir(parents=True, exist_ok=True)
         log_path = self.log_dir / f"{name.replace(' ', '-')}.log"
         with open(log_path, "wb") as err:
             proc = subprocess.Popen(list(args), stdin=subprocess.DEVNULL,
