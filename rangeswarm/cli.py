@@ -14,7 +14,7 @@ from rangeswarm.progress import ProgressBar
 from rangeswarm.scenario import BUILTIN, ScenarioError, load, to_toml
 from rangeswarm.trace import format_summary, save_run
 from viz.commands import add_commands, record_trace
-from viz.options import VizError, add_record_options
+from viz.options import VizError, add_record_options, viz_args, wants_recording
 
 USER_ERRORS = (ScenarioError, PolicyError, ScheduleKindError, FileNotFoundError,
                NotADirectoryError, PermissionError, VizError)
@@ -54,7 +54,7 @@ def cmd_run(args: argparse.Namespace) -> int:
         resolve(args.policy)
         scenario = scenario.with_policy(args.policy)
     out = Path(args.out) if args.out else default_run_dir(scenario.name, "emu")
-    observer = args.viz_arg if args.viz or args.viz_arg else None
+    observer = viz_args(args, out) if wants_recording(args) else None
     try:
         trace = emulate(scenario, out, quiet=args.quiet, observer=observer)
     except Interrupted as exc:
@@ -66,7 +66,9 @@ def cmd_run(args: argparse.Namespace) -> int:
     except EmulationError as exc:
         raise CommandError(f"{exc}\n(completed steps kept in {out})") from exc
     print(format_summary(trace.summary()))
-    print(f"run directory: {out}")
+    recording = " (recording " + observer[1] + ")" if observer and observer[0] == "--record" \
+        else ""
+    print(f"run directory: {out}{recording}")
     return 0
 
 
@@ -183,11 +185,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--out", help="run directory (default runs/<name>-emu-<time>)")
     p.add_argument("--policy", help="override the scenario's range policy")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
-    p.add_argument("--viz", action="store_true",
-                   help="start the observer `python -m viz` before the clock")
-    p.add_argument("--viz-arg", action="append", default=[], metavar="ARG",
-                   help="extra argument for the observer (repeatable; implies --viz; "
-                   "write --viz-arg=--flag for dashed arguments)")
+    add_record_options(p)
     p.set_defaults(func=cmd_run)
 
     p = sub.add_parser("scenario", help="generate or show scenarios",

@@ -56,3 +56,15 @@ def test_swarm_run_reports_dead_agent(tmp_path: Path, monkeypatch: pytest.Monkey
     assert "swarm: error: agent " in err and "exited with code 5" in err
     assert "dying on purpose" in err and "completed steps kept in" in err
     assert json.loads((tmp_path / "run" / "summary.json").read_text())["steps"] == 0
+
+
+def test_swarm_run_records_session_rrd_by_default(tmp_path: Path) -> None:
+    from viz.review import review_summary
+
+    path = tmp_path / "short.toml"
+    path.write_text(to_toml(replace(PAPER, steps=30)))
+    assert main(["run", str(path), "--out", str(tmp_path / "run"), "--quiet"]) == 0
+    summary = json.loads((tmp_path / "run" / "summary.json").read_text())
+    reviewed = review_summary(tmp_path / "run" / "session.rrd")
+    for key in ("steps", "total_energy", "energy_per_agent", "lost_edges", "consensus_step"):
+        assert reviewed[key] == summary[key], key

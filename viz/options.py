@@ -11,8 +11,11 @@ from pathlib import Path
 RECORDING = "session.rrd"
 
 
-def add_record_options(parser: argparse.ArgumentParser) -> None:
-    """--record FILE.rrd, --no-record, --live, --viewer URL."""
+def add_record_options(
+    parser: argparse.ArgumentParser, viewer_flags: tuple[str, ...] = ("--connect", "--viewer")
+) -> None:
+    """--record FILE.rrd, --no-record, --live, and the viewer URL (``--connect`` on the
+    swarm commands; ``python -m viz`` uses --connect for the Zenoh router)."""
     g = parser.add_argument_group("recording (Rerun)")
     g.add_argument("--record", metavar="FILE.rrd",
                    help=f"recording file (default: {RECORDING} in the run directory)")
@@ -20,7 +23,7 @@ def add_record_options(parser: argparse.ArgumentParser) -> None:
     g.add_argument("--live", action="store_true",
                    help="show the run in a new viewer (native if DISPLAY is set, else the "
                    "web viewer on 127.0.0.1, its address printed)")
-    g.add_argument("--viewer", metavar="URL",
+    g.add_argument(*viewer_flags, dest="viewer", metavar="URL",
                    help="also stream to a running viewer, e.g. rerun+http://127.0.0.1:9876/proxy")
 
 

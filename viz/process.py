@@ -59,7 +59,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--nice", type=int, default=10,
                    help="lower this process's CPU priority by this much (default 10): the "
                    "recording yields the CPU to the run it observes")
-    add_record_options(p)
+    add_record_options(p, viewer_flags=("--viewer",))
     return p
 
 
