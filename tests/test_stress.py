@@ -144,3 +144,17 @@ def test_cli_user_errors_are_one_line_exit_2(
                  "--out", str(tmp_path), *args])
     err = capsys.readouterr().err
     assert code == 2 and err.startswith("swarm: error:") and err.count("\n") == 1
+
+
+@pytest.mark.integration
+@pytest.mark.timeout(240)
+def test_emulate_with_the_real_emulator(tmp_path: Path,
+                                        capsys: pytest.CaptureFixture[str]) -> None:
+    out = tmp_path / "real"
+    code = main(["stress", "--agents", "5", "--trials", "6", "--schedule", "bursty:2-6",
+                 "--steps", "40", "--seed", "4", "--quiet", "--out", str(out), "--emulate", "1",
+                 "--policies", "lemma,safe"])
+    assert code == 0
+    assert "2 of 2 runs agree" in capsys.readouterr().out
+    records = json.loads((out / "stress.json").read_text())["emulate"]
+    assert len(records) == 2 and all(r["ok"] for r in records)
