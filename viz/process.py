@@ -100,6 +100,7 @@ class Listener:
                     print(f"viz: bad scenario in the start record: {exc}", file=sys.stderr)
                     return
                 recorder = Recorder(self.sinks.stream, scenario, run or self.args.run)
+                self.sinks.stream.flush(timeout_sec=2.0)  # the scenario on disk at once
                 self.recorder = recorder
                 for step in self.early:
                     recorder.log(step)
@@ -128,6 +129,7 @@ class Listener:
                     with self.lock:
                         if self.recorder is not None:
                             self.recorder.flush()
+                            self.sinks.stream.flush(timeout_sec=1.0)  # survive a SIGKILL
             finally:
                 self.done.set()
                 token.undeclare()  # type: ignore[no-untyped-call]
