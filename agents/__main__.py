@@ -18,6 +18,7 @@ import signal
 import sys
 from collections.abc import Sequence
 
+import numpy as np
 import zenoh
 
 from agents.state import AgentState, ProtocolError
@@ -78,11 +79,14 @@ async def discover_run(session: zenoh.Session, timeout: float) -> str:
 
 
 async def run_agent(connect: str, run: str | None, agent: int, scenario_path: str,
-                    express: bool, zenoh_config: str | None = None) -> int:
+                    express: bool, zenoh_config: str | None = None,
+                    resume: tuple[int, list[float]] | None = None) -> int:
     scenario = load(scenario_path)
     if not 0 <= agent < scenario.n:
         raise NoChannel(f"--id {agent}: the scenario has agents 0..{scenario.n - 1}")
     state = AgentState(scenario, agent)
+    if resume is not None:
+        state.resume(resume[0], np.array(resume[1]))
     loop = asyncio.get_running_loop()
     inbox: Inbox[Delivery] = Inbox(loop, lambda b: decode_delivery(b, state.n), 64,
                                    f"agent {agent}")
@@ -117,6 +121,17 @@ async def run_agent(connect: str, run: str | None, agent: int, scenario_path: st
     return 0
 
 
+def hex_pair(text: str) -> list[float]:
+    """'X,Y' of float.hex() values (exact positions on the command line)."""
+    parts = text.split(",")
+    if len(parts) != 2:
+        raise argparse.ArgumentTypeError(f"expected X,Y, got {text!r}")
+    try:
+        return [float.fromhex(x) for x in parts]
+    except ValueError as exc:
+        raise argparse.ArgumentTypeError(str(exc)) from None
+
+
 def main(argv: Sequence[str] | None = None) -> int:
     p = argparse.ArgumentParser(prog="python -m agents", description=__doc__)
     p.add_argument("--connect", required=True, help="router endpoint, tcp/127.0.0.1:PORT")
@@ -127,7 +142,16 @@ def main(argv: Sequence[str] | None = None) -> int:
     p.add_argument("--zenoh-config", help="Zenoh JSON5 config file merged into the session's")
     p.add_argument("--express", action=argparse.BooleanOptionalAction, default=True,
                    help="Zenoh express publication of reports (default on)")
+    p.add_argument("--resume-step", type=int,
+                   help="restart after a crash: resume at this step (set by the launcher)")
+    p.add_argument("--resume-position", type=hex_pair, metavar="X,Y",
+                   help="restart after a crash: true position (hex floats, exact)")
     args = p.parse_args(argv)
+    resume = None
+    if args.resume_step is not None:
+        if args.resume_position is None:
+            p.error("--resume-step needs --resume-position")
+        resume = (args.resume_step, args.resume_position)
     logging.basicConfig(level=logging.WARNING, stream=sys.stderr,
                         format="%(name)s: %(message)s")
 
@@ -139,7 +163,7 @@ def main(argv: Sequence[str] | None = None) -> int:
             loop.add_signal_handler(sig, task.cancel)
         try:
             return await run_agent(args.connect, args.run, args.agent, args.scenario,
-                                   args.express, args.zenoh_config)
+                                   args.express, args.zenoh_config, resume)
         except asyncio.CancelledError:
             return 143
         except (ScenarioError, NoChannel, zenoh.ZError) as exc:

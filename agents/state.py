@@ -42,6 +42,13 @@ class AgentState:
         self._T = np.array([self.T])
         self._d0 = np.array([self.initial_range])
 
+    def resume(self, k: int, position: np.ndarray) -> None:
+        """A fresh process restarting after a crash (rangeswarm.faults): at step k at its
+        true position, with no memory; it was still while down (u[k-1] = 0) and its next
+        transmission uses its initial range."""
+        self.k, self.position = k, np.array(position, dtype=np.float64)
+        self.control = np.zeros(2)
+
     @property
     def done(self) -> bool:
         return self.k >= self.steps

@@ -140,11 +140,13 @@ class Inbox(Generic[T]):
 class Liveliness:
     """Liveliness tokens under a key expression -> the set of live keys and a change event."""
 
-    def __init__(self, loop: asyncio.AbstractEventLoop) -> None:
+    def __init__(self, loop: asyncio.AbstractEventLoop,
+                 on_gone: Callable[[str], None] | None = None) -> None:
         self.loop = loop
         self.alive: set[str] = set()
         self.gone: set[str] = set()
         self.changed = asyncio.Event()
+        self.on_gone = on_gone  # called on the loop when a token goes
 
     def callback(self, sample: zenoh.Sample) -> None:
         name, put = str(sample.key_expr), sample.kind == zenoh.SampleKind.PUT
@@ -157,6 +159,8 @@ class Liveliness:
         else:
             self.alive.discard(name)
             self.gone.add(name)
+            if self.on_gone is not None:
+                self.on_gone(name)
         self.changed.set()
 
     async def wait_change(self) -> None:

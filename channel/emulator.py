@@ -25,7 +25,8 @@ from typing import Any
 
 import zenoh
 
-from channel.bridge import loopback, router_config
+from channel.bridge import key, loopback, router_config
+from channel.faults import FaultDriver, wait_until
 from channel.procs import ChildFailed, Children
 from channel.shell import AgentLost, ChannelShell, StartTimeout, StepTimeout
 from channel.steplog import StepLog, finish
@@ -131,6 +132,9 @@ def serve(
     ``wait_viz``: also wait for ``swarm/<run>/ready/viz`` before the clock starts.
     """
     out = Path(out)
+    if scenario.faults.crashes:
+        raise EmulationError("scheduled crashes need `emulate` (the launcher kills and "
+                             "restarts the agent processes); serve cannot")
     setup = _Setup(listen, run or run_key(out.resolve().name), spawn=False,
                    wait_viz=wait_viz, zenoh_config=zenoh_config, timeouts=timeouts)
     return _execute(scenario, out, setup, progress, quiet)
@@ -169,6 +173,7 @@ class _Run:
         self.error: Exception | None = None
         self.reason = "completed"
         self.ended = False
+        self.faults: FaultDriver | None = None
 
     def _on_signal(self, signum: int, task: asyncio.Task[Any]) -> None:
         if self.signum is None:
@@ -219,7 +224,8 @@ class _Run:
             children.stop()
             steplog.close()
             extra = {"engine": "emulator", "run": self.run, "reason": self.reason,
-                     "malformed_reports": shell.malformed if shell else 0}
+                     "malformed_reports": shell.malformed if shell else 0,
+                     "events": self.faults.events if self.faults else []}
             trace = finish(self.out, extra)
         return trace
 
@@ -231,15 +237,32 @@ class _Run:
         if setup.observer is not None:
             children.start_observer(setup.observer_cmd, setup.listen, self.run,
                                     setup.observer)
+        faults = self.faults = self._fault_driver(shell, children)
+        shell.tolerate_deaths = setup.spawn
         async with asyncio.TaskGroup() as tg:
             # spawned agents: their exit codes and stderr; external ones: their tokens
-            watch = tg.create_task(children.watch(lambda i: bool(shell.finished[i]))
-                                   if setup.spawn else shell.watch_agents())
+            watch = tg.create_task(
+                children.watch(lambda i: bool(shell.finished[i] or faults.down[i]))
+                if setup.spawn else shell.watch_agents())
             await shell.wait_ready(setup.observer is not None or setup.wait_viz,
                                    self.timeouts.ready)
             await shell.run_clock(World(self.scenario), steplog, self.progress,
-                                  self.timeouts.step)
+                                  self.timeouts.step, faults)
             watch.cancel()
+
+    def _fault_driver(self, shell: ChannelShell, children: Children) -> FaultDriver:
+        """Crashes kill and restart the spawned agent processes (not possible in serve)."""
+        if not self.setup.spawn:
+            return FaultDriver(self.scenario)
+
+        async def respawn(i: int, k: int, position: Any) -> None:
+            token = key(self.run, "ready", "agent", i)
+            if not await wait_until(lambda: token not in shell.ready.alive,
+                                    shell.ready.wait_change, self.timeouts.ready):
+                raise StartTimeout(f"agent {i}: the crashed process's token is still alive")
+            children.restart_agent(i, k, position)
+
+        return FaultDriver(self.scenario, children.kill_agent, respawn)
 
     async def _wind_down(self, shell: ChannelShell, children: Children) -> None:
         """After a complete clock: let agents leave, end the telemetry, wait for the

@@ -65,12 +65,27 @@ class Children:
 
     def start_agents(self, n: int, connect: str, run: str, scenario_path: Path,
                      express: bool) -> None:
+        self._agent_args = (connect, run, scenario_path, express)
         for i in range(n):
-            self.agents.append(self._spawn(f"agent {i}", [
-                sys.executable, "-m", "agents", "--connect", connect, "--run", run,
+            self.agents.append(self._spawn(f"agent {i}", self._agent_cmd(i)))
+
+    def _agent_cmd(self, i: int) -> list[str]:
+        connect, run, scenario_path, express = self._agent_args
+        return [sys.executable, "-m", "agents", "--connect", connect, "--run", run,
                 "--id", str(i), "--scenario", str(scenario_path),
-                "--express" if express else "--no-express",
-            ]))
+                "--express" if express else "--no-express"]
+
+    def kill_agent(self, i: int) -> None:
+        """SIGKILL agent i (a scheduled crash) and reap it."""
+        proc = self.agents[i].proc
+        _signal(proc, signal.SIGKILL)
+        proc.wait()
+
+    def restart_agent(self, i: int, k: int, position: Sequence[float]) -> None:
+        """A fresh agent i resuming at step k at the given true position (exact: hex)."""
+        self.agents[i] = self._spawn(f"agent {i} restart {k}", [
+            *self._agent_cmd(i), "--resume-step", str(k),
+            "--resume-position=" + ",".join(float(x).hex() for x in position)])
 
     def start_observer(self, cmd: Sequence[str], connect: str, run: str,
                        extra: Sequence[str]) -> None:
@@ -80,8 +95,10 @@ class Children:
     async def watch(self, finished: Callable[[int], bool], grace: float = 2.0) -> None:
         """Raise ChildFailed as soon as an agent dies before its final report.
 
-        An agent that exits 0 believes it is done; its final report may still be in flight,
-        so it fails only if that report has not arrived ``grace`` seconds later.
+        ``finished(i)``: agent i is done or known to be down (crashed). An agent that exits
+        0 believes it is done; its final report may still be in flight, so it fails only if
+        that report has not arrived ``grace`` seconds later. An agent killed by a signal
+        gets the same grace: its liveliness token's DELETE tells the clock it is down.
         """
         while True:
             now = time.monotonic()
@@ -89,11 +106,11 @@ class Children:
                 rc = child.proc.poll()
                 if rc is None or finished(i):
                     continue
-                if rc != 0:
+                if rc > 0:
                     raise child.failure(f"exited with code {rc}")
                 child.exited_at = child.exited_at or now
                 if now - child.exited_at > grace:
-                    raise child.failure("exited (code 0) before its final report")
+                    raise child.failure(f"exited (code {rc}) before its final report")
             if self.observer is not None and self.observer.exited_at is None:
                 rc = self.observer.proc.poll()
                 if rc is not None:

@@ -10,6 +10,7 @@ counted and logged, and the clock goes on.
 from __future__ import annotations
 
 import asyncio
+import contextlib
 import logging
 from collections.abc import Callable
 from dataclasses import dataclass
@@ -19,6 +20,7 @@ import numpy as np
 import zenoh
 
 from channel.bridge import Inbox, Liveliness, key, publisher
+from channel.faults import FaultDriver
 from channel.steplog import StepLog
 from channel.world import StepRow, World
 from rangeswarm.scenario import to_toml
@@ -41,6 +43,15 @@ class StepTimeout(RuntimeError):
     """Some agents, alive, sent no report for a round in time (a hung agent)."""
 
 
+@dataclass(frozen=True)
+class AgentGone:
+    """Queued with the reports when agent ``agent``'s liveliness token goes (``late``:
+    queued again after a grace, in the final round, where agents leave after reporting)."""
+
+    agent: int
+    late: bool = False
+
+
 @dataclass
 class Round:
     """The reports of one round, as arrays over agents."""
@@ -50,11 +61,13 @@ class Round:
     sent: np.ndarray  # (N,)
     ranges: np.ndarray  # (N,)
     next_k: np.ndarray  # (N,)
+    got: np.ndarray  # (N,) whose report arrived
 
     @staticmethod
     def empty(n: int) -> Round:
         return Round(np.zeros((n, 2)), np.zeros((n, 2)), np.zeros(n, dtype=np.bool_),
-                     np.zeros(n), np.full(n, NO_NEXT, dtype=np.int64))
+                     np.zeros(n), np.full(n, NO_NEXT, dtype=np.int64),
+                     np.zeros(n, dtype=np.bool_))
 
 
 class ChannelShell:
@@ -63,9 +76,11 @@ class ChannelShell:
     def __init__(self, session: zenoh.Session, run: str, n: int,
                  loop: asyncio.AbstractEventLoop, express: bool = True) -> None:
         self.run, self.n = run, n
-        self.reports: Inbox[Report] = Inbox(loop, lambda b: decode_report(b, n), 4 * n + 256,
-                                            "channel")
-        self.ready = Liveliness(loop)
+        self.reports: Inbox[Report | AgentGone] = Inbox(
+            loop, lambda b: decode_report(b, n), 4 * n + 256, "channel")
+        self.ready = Liveliness(loop, self._token_gone)
+        self.faults: FaultDriver | None = None  # set by run_clock
+        self.tolerate_deaths = False  # a dead agent is down, the run goes on (emulate)
         self.ignored = 0  # well-formed reports that did not fit the round
         self.finished = np.zeros(n, dtype=np.bool_)  # sent its final (round K) report
         self.step = 0  # completed steps
@@ -77,6 +92,15 @@ class ChannelShell:
         ]
         self.deliver = [publisher(session, key(run, "deliver", j), express) for j in range(n)]
         self.telemetry = publisher(session, key(run, "telemetry"), express)
+
+    def _token_gone(self, name: str) -> None:
+        """An agent's ready token went: queue the news for the clock (liveness)."""
+        prefix = key(self.run, "ready", "agent", "")
+        if name.startswith(prefix) and name[len(prefix):].isdigit():
+            i = int(name[len(prefix):])
+            if self.tolerate_deaths and i < self.n and not self.finished[i]:
+                with contextlib.suppress(asyncio.QueueFull):
+                    self.reports.queue.put_nowait(AgentGone(i))
 
     @property
     def malformed(self) -> int:
@@ -112,24 +136,44 @@ class ChannelShell:
                 continue
             await self.ready.wait_change()
 
-    async def collect(self, k: int, final: bool, timeout: float) -> Round:
+    async def collect(self, k: int, final: bool, timeout: float,
+                      down: np.ndarray | None = None) -> Round:
+        """Round k's reports from every agent not ``down`` (an agent that dies meanwhile
+        is told to the fault driver and no longer waited for)."""
         rnd = Round.empty(self.n)
-        got = np.zeros(self.n, dtype=np.bool_)
-        taken = 0
+        got = rnd.got
+        down = np.zeros(self.n, dtype=np.bool_) if down is None else down
         try:
             async with asyncio.timeout(timeout):
-                while taken < self.n:
-                    taken += self._take(await self.reports.get(), k, final, rnd, got)
+                while not (got | down).all():
+                    item = await self.reports.get()
+                    if isinstance(item, AgentGone):
+                        self._gone(item, k, final)
+                        continue
+                    self._take(item, k, final, rnd, down)
         except TimeoutError:
-            missing = np.flatnonzero(~got).tolist()
+            missing = np.flatnonzero(~(got | down)).tolist()
             raise StepTimeout(f"round {k}: no report after {timeout:g} s from agents "
                               f"{missing}") from None
         return rnd
 
-    def _take(self, r: Report, k: int, final: bool, rnd: Round, got: np.ndarray) -> bool:
+    def _gone(self, item: AgentGone, k: int, final: bool, grace: float = 0.2) -> None:
+        """An agent's token went in round k: it died, unless (final round) its final report
+        is still on its way: the token and the report travel on different subscribers."""
+        if self.finished[item.agent] or self.faults is None:
+            return
+        if final and not item.late:
+            asyncio.get_running_loop().call_later(
+                grace, self.reports.queue.put_nowait, AgentGone(item.agent, late=True))
+            return
+        self.faults.died(item.agent, k)
+
+    def _take(self, r: Report, k: int, final: bool, rnd: Round, down: np.ndarray) -> bool:
         """Store a report in the round; False (counted, logged) if it does not fit."""
+        got = rnd.got
         problem = (f"step {r.k}, expected {k}" if r.k != k
                    else "duplicate" if got[r.agent]
+                   else "from an agent that is down" if down[r.agent]
                    else "transmission after the last step" if final and r.sends
                    else "")
         if problem:
@@ -152,8 +196,8 @@ class ChannelShell:
     def publish_end(self, reason: str) -> None:
         self.telemetry.put(EndRecord(self.step, reason).to_wire())
 
-    def _check_positions(self, k: int, reported: np.ndarray, truth: np.ndarray) -> None:
-        bad = np.flatnonzero(np.any(reported != truth, axis=1))
+    def _check_positions(self, k: int, rnd: Round, truth: np.ndarray) -> None:
+        bad = np.flatnonzero(np.any(rnd.positions != truth, axis=1) & rnd.got)
         if bad.size:
             self.ignored += int(bad.size)
             log.warning("channel: step %d: agents %s report positions off the truth", k,
@@ -173,20 +217,24 @@ class ChannelShell:
             self.telemetry.put(StepRecord(
                 k=a.k, T=T, positions=a.positions, next_positions=row.next_positions,
                 controls=row.controls, sent=a.sent, ranges=a.ranges, energy=a.energy,
-                delivered=a.heard, lost=a.lost,
+                delivered=a.heard, lost=a.lost, dropped=a.dropped,
             ).to_wire())
 
     async def run_clock(self, world: World, steplog: StepLog,
-                        progress: Callable[[int, int], None], step_timeout: float) -> None:
+                        progress: Callable[[int, int], None], step_timeout: float,
+                        faults: FaultDriver | None = None) -> None:
         """Rounds 0..K; returns when step K-1 is on disk."""
         s = world.scenario
+        self.faults = faults = faults or FaultDriver(s)
         self.publish_start(to_toml(s))
         for k in range(s.steps + 1):
-            rnd = await self.collect(k, k == s.steps, step_timeout)
+            await faults.begin_round(k, world)
+            rnd = await self.collect(k, k == s.steps, step_timeout, faults.down)
             if k > 0:
                 self._complete(world.advance(rnd.controls), steplog, s.T)
                 progress(k, s.steps)
-            self._check_positions(k, rnd.positions, world.positions)
+            self._check_positions(k, rnd, world.positions)
+            faults.apply(k, world)
             if k < s.steps:
                 air = world.transmit(rnd.sent, rnd.ranges, rnd.next_k)
                 for pub, payload in zip(self.deliver, air.wire(), strict=True):

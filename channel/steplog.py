@@ -18,12 +18,14 @@ from channel.world import StepRow
 from rangeswarm.scenario import Scenario, load, to_toml
 from rangeswarm.trace import Trace, save_run
 
-MAGIC = b"RSWSTEP1"
+MAGIC = b"RSWSTEP2"  # records with "dropped"; RSWSTEP1 logs (without it) are still read
+OLD_MAGIC = b"RSWSTEP1"
 LOG_NAME = "steps.bin"
 
 
-def record_dtype(n: int) -> np.dtype[Any]:
-    """The on-disk layout of one step of an N-agent run."""
+def record_dtype(n: int, dropped: bool = True) -> np.dtype[Any]:
+    """The on-disk layout of one step of an N-agent run (``dropped``: the current layout;
+    False: the RSWSTEP1 layout)."""
     return np.dtype([
         ("k", "<i8"),
         ("positions", "<f8", (n, 2)),
@@ -34,11 +36,12 @@ def record_dtype(n: int) -> np.dtype[Any]:
         ("energy", "<f8", (n,)),
         ("delivered", "?", (n, n)),
         ("lost", "<i8", (n,)),
+        *([("dropped", "<i8", (n,))] if dropped else []),
     ])
 
 
-def _header(n: int) -> bytes:
-    return MAGIC + np.int64(n).tobytes()
+def _header(n: int, magic: bytes = MAGIC) -> bytes:
+    return magic + np.int64(n).tobytes()
 
 
 class StepLog:
@@ -67,6 +70,8 @@ class StepLog:
         rec["energy"] = row.air.energy
         rec["delivered"] = row.air.heard
         rec["lost"] = row.air.lost
+        if row.air.dropped is not None:
+            rec["dropped"] = row.air.dropped
         self._file.write(rec.tobytes())
         self._file.flush()
         self.steps += 1
@@ -81,9 +86,10 @@ def recover(run_dir: Path) -> Trace:
     n = scenario.n
     raw = (run_dir / LOG_NAME).read_bytes()
     head = _header(n)
-    if raw[: len(head)] != head:
+    old = raw[: len(head)] == _header(n, OLD_MAGIC)
+    if raw[: len(head)] != head and not old:
         raise ValueError(f"{run_dir / LOG_NAME}: not a step log of {n} agents")
-    dtype = record_dtype(n)
+    dtype = record_dtype(n, dropped=not old)
     count = (len(raw) - len(head)) // dtype.itemsize
     recs = np.frombuffer(raw, dtype=dtype, count=count, offset=len(head))
     if not np.array_equal(recs["k"], np.arange(count)):
@@ -98,6 +104,7 @@ def recover(run_dir: Path) -> Trace:
         energy=recs["energy"].copy(),
         delivered=recs["delivered"].copy(),
         lost=recs["lost"].copy(),
+        **({} if old else {"dropped": recs["dropped"].copy()}),
     )
 
 

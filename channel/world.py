@@ -12,6 +12,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from rangeswarm.faults import dropped_deliveries
 from rangeswarm.laws import (
     BoolArray,
     FloatArray,
@@ -37,6 +38,7 @@ class Transmissions:
     heard: BoolArray  # (N, N) [i, j]: j received i's step-k transmission
     energy: FloatArray  # (N,) charged at k
     lost: IntArray  # (N,) edges i lost at its step-k transmission
+    dropped: IntArray | None = None  # (N,) deliveries of i dropped by a loss fault
 
     def wire(self) -> list[bytes]:
         """Every agent's delivery message, encoded (vectorized; equals delivery_for)."""
@@ -77,25 +79,36 @@ class World:
         self.energy_total = np.zeros(self.n)  # the ledger: energy charged so far, per agent
         self._last_reached = np.zeros((self.n, self.n), dtype=np.bool_)
         self._air: Transmissions | None = None
+        # faults (rangeswarm.faults): who is up (the shell crashes and restarts agents)
+        self.up = np.ones(self.n, dtype=np.bool_)
+        self._loss = scenario.faults.loss
 
     def transmit(self, sent: BoolArray, ranges: FloatArray, next_k: IntArray) -> Transmissions:
         """Step k on the air: deliver every transmission on the true positions r[k].
 
         sent (N,), ranges (N,) the planned ranges (ignored where silent), next_k (N,).
+        Agents that are down (``up`` False) neither transmit nor receive; a loss fault
+        drops deliveries exactly as ``rangeswarm.sim`` does (still paid, not acked).
         """
         if self._air is not None:
             raise RuntimeError(f"step {self.k}: transmit called twice")
+        sent = sent & self.up
         rng = np.where(sent, ranges, 0.0)
         dist = pairwise_distances(self.positions)
-        heard = delivery(dist, rng, sent)
+        in_range = delivery(dist, rng, sent) & self.up[None, :]
+        heard, dropped = in_range, None
+        if self._loss > 0.0:
+            heard = in_range & ~dropped_deliveries(self.scenario.seed, self.k, self.n,
+                                                   self._loss)
+            dropped = np.sum(in_range & ~heard, axis=-1).astype(np.int64)
         energy = transmit_energy(rng, sent, self._epsilon, self._alpha)
-        lost = (np.sum(self._last_reached & ~heard, axis=-1) * sent).astype(np.int64)
-        np.copyto(self._last_reached, heard, where=sent[:, None])
+        lost = (np.sum(self._last_reached & ~in_range, axis=-1) * sent).astype(np.int64)
+        np.copyto(self._last_reached, in_range, where=sent[:, None])
         self.energy_total += energy
         self._air = Transmissions(
             k=self.k, positions=self.positions.copy(), sent=sent.copy(),
             ranges=np.where(sent, ranges, np.nan), next_k=next_k.copy(),
-            distance=dist, heard=heard, energy=energy, lost=lost,
+            distance=dist, heard=heard, energy=energy, lost=lost, dropped=dropped,
         )
         return self._air
 
@@ -103,8 +116,9 @@ class World:
         """Close step k with every agent's control u[k]: move to r[k+1] and return the row."""
         if self._air is None:
             raise RuntimeError(f"step {self.k}: advance before transmit")
+        controls = np.where(self.up[:, None], controls, 0.0)  # a down agent is still
         nxt = self.positions + self.scenario.T * controls
-        row = StepRow(self._air, controls.copy(), nxt)
+        row = StepRow(self._air, controls, nxt)
         self.positions = nxt
         self.k += 1
         self._air = None
