@@ -30,10 +30,21 @@ def key(run: str, *parts: str | int) -> str:
     return "/".join(["swarm", run, *(str(p) for p in parts)])
 
 
+LEASE_MS = 1000  # a hung peer is noticed in about 1 s (Zenoh's default lease is 10 s)
+
+
 def _base(config_file: str | None) -> zenoh.Config:
     """An empty config, or the JSON5 file given with --zenoh-config (TLS, credentials,
-    access control, lease times...); the settings below are applied on top of it."""
-    return zenoh.Config() if config_file is None else zenoh.Config.from_file(config_file)
+    access control, lease times...); the settings below are applied on top of it, and the
+    lease is shortened to LEASE_MS unless the file sets its own."""
+    if config_file is None:
+        cfg = zenoh.Config()
+    else:
+        cfg = zenoh.Config.from_file(config_file)
+        if json.loads(cfg.get_json("transport/link/tx/lease")) != 10_000:
+            return cfg
+    cfg.insert_json5("transport/link/tx/lease", str(LEASE_MS))
+    return cfg
 
 
 def router_config(listen: str, config_file: str | None = None) -> zenoh.Config:

@@ -239,6 +239,8 @@ class _Run:
                                     setup.observer)
         faults = self.faults = self._fault_driver(shell, children)
         shell.tolerate_deaths = setup.spawn
+        if setup.spawn:
+            shell.confirm_death = children.died
         async with asyncio.TaskGroup() as tg:
             # spawned agents: their exit codes and stderr; external ones: their tokens
             watch = tg.create_task(

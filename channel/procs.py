@@ -81,6 +81,18 @@ class Children:
         _signal(proc, signal.SIGKILL)
         proc.wait()
 
+    async def died(self, i: int, wait: float = 1.0) -> bool:
+        """Agent i's token went: True if it was killed by a signal or hangs without its
+        link (then it is SIGKILLed, to be surely silent); False if it exited by itself
+        (code 0: done; else a failure that ``watch`` reports)."""
+        proc = self.agents[i].proc
+        deadline = time.monotonic() + wait
+        while proc.poll() is None and time.monotonic() < deadline:
+            await asyncio.sleep(0.005)
+        if proc.returncode is None:
+            self.kill_agent(i)
+        return proc.returncode < 0
+
     def restart_agent(self, i: int, k: int, position: Sequence[float]) -> None:
         """A fresh agent i resuming at step k at the given true position (exact: hex)."""
         self.agents[i] = self._spawn(f"agent {i} restart {k}", [

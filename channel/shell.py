@@ -12,7 +12,7 @@ from __future__ import annotations
 import asyncio
 import contextlib
 import logging
-from collections.abc import Callable
+from collections.abc import Awaitable, Callable
 from dataclasses import dataclass
 from typing import Any
 
@@ -46,7 +46,7 @@ class StepTimeout(RuntimeError):
 @dataclass(frozen=True)
 class AgentGone:
     """Queued with the reports when agent ``agent``'s liveliness token goes (``late``:
-    queued again after a grace, in the final round, where agents leave after reporting)."""
+    queued again once its death is confirmed)."""
 
     agent: int
     late: bool = False
@@ -81,6 +81,9 @@ class ChannelShell:
         self.ready = Liveliness(loop, self._token_gone)
         self.faults: FaultDriver | None = None  # set by run_clock
         self.tolerate_deaths = False  # a dead agent is down, the run goes on (emulate)
+        # whether agent i, whose token went, is dead (and not finished or failed)
+        self.confirm_death: Callable[[int], Awaitable[bool]] = self._after_grace
+        self._checks: set[asyncio.Task[None]] = set()
         self.ignored = 0  # well-formed reports that did not fit the round
         self.finished = np.zeros(n, dtype=np.bool_)  # sent its final (round K) report
         self.step = 0  # completed steps
@@ -148,7 +151,7 @@ class ChannelShell:
                 while not (got | down).all():
                     item = await self.reports.get()
                     if isinstance(item, AgentGone):
-                        self._gone(item, k, final)
+                        self._gone(item, k)
                         continue
                     self._take(item, k, final, rnd, down)
         except TimeoutError:
@@ -157,16 +160,28 @@ class ChannelShell:
                               f"{missing}") from None
         return rnd
 
-    def _gone(self, item: AgentGone, k: int, final: bool, grace: float = 0.2) -> None:
-        """An agent's token went in round k: it died, unless (final round) its final report
-        is still on its way: the token and the report travel on different subscribers."""
+    def _gone(self, item: AgentGone, k: int) -> None:
+        """An agent's token went in round k: ask ``confirm_death`` (in a task: it may wait
+        a little) and, if it is a death, tell the fault driver when the answer comes back."""
         if self.finished[item.agent] or self.faults is None:
             return
-        if final and not item.late:
-            asyncio.get_running_loop().call_later(
-                grace, self.reports.queue.put_nowait, AgentGone(item.agent, late=True))
+        if item.late:
+            self.faults.died(item.agent, k)
             return
-        self.faults.died(item.agent, k)
+
+        async def confirm() -> None:
+            if await self.confirm_death(item.agent):
+                self.reports.queue.put_nowait(AgentGone(item.agent, late=True))
+
+        task = asyncio.get_running_loop().create_task(confirm())
+        self._checks.add(task)
+        task.add_done_callback(self._checks.discard)
+
+    async def _after_grace(self, agent: int, grace: float = 0.2) -> bool:
+        """Default ``confirm_death``: dead unless its final report arrives within ``grace``
+        (the token and the report travel on different subscribers)."""
+        await asyncio.sleep(grace)
+        return not self.finished[agent]
 
     def _take(self, r: Report, k: int, final: bool, rnd: Round, down: np.ndarray) -> bool:
         """Store a report in the round; False (counted, logged) if it does not fit."""
