@@ -5,13 +5,19 @@ every fault is an event in summary.json."""
 from __future__ import annotations
 
 import json
+import signal
+import threading
+import time
 from dataclasses import replace
 from pathlib import Path
 
+import numpy as np
+import psutil
 import pytest
 from emu_helpers import assert_traces_equal
 
 from channel import emulate
+from channel.steplog import LOG_NAME, record_dtype
 from rangeswarm.compare import compare_traces
 from rangeswarm.generate import random_scenario
 from rangeswarm.scenario import PAPER, Crash, Faults, Scenario
@@ -63,3 +69,45 @@ def test_crashed_agent_is_really_killed_and_restarted(tmp_path: Path) -> None:
     emulate(scenario, tmp_path / "run")
     logs = sorted(p.name for p in (tmp_path / "run" / "logs").iterdir())
     assert "agent-0.log" in logs and "agent-0-restart-30.log" in logs
+
+
+def agent_process(run: str, agent: int) -> psutil.Process:
+    for p in psutil.Process().children(recursive=True):
+        cmd = p.cmdline()
+        if "agents" in cmd and run in cmd and cmd[cmd.index("--id") + 1] == str(agent):
+            return p
+    raise LookupError(f"no process of agent {agent}")
+
+
+@pytest.mark.parametrize(("sig", "within"), [(signal.SIGKILL, 1.0), (signal.SIGSTOP, 3.0)],
+                         ids=["SIGKILL", "SIGSTOP-hung"])
+def test_agent_killed_from_outside_is_detected_and_the_run_goes_on(
+        sig: signal.Signals, within: float, tmp_path: Path) -> None:
+    """Liveness: a killed (or hung: lease 1 s) agent is down from the step whose report
+    was due; the others finish the run; summary.json names it."""
+    scenario = replace(PAPER, steps=600)
+    run, out, result = "rtestliveness", tmp_path / "run", {}
+    job = threading.Thread(target=lambda: result.update(trace=emulate(scenario, out, run=run)))
+    job.start()
+    record = record_dtype(scenario.n).itemsize
+    deadline = time.monotonic() + 60
+    while not ((out / LOG_NAME).exists() and (out / LOG_NAME).stat().st_size > 16 + 50 * record):
+        assert job.is_alive() and time.monotonic() < deadline
+        time.sleep(0.01)
+    victim = agent_process(run, 2)
+    t_kill = time.time()
+    victim.send_signal(sig)
+    job.join(90)
+    assert not job.is_alive()
+    trace = result["trace"]
+    summary = summary_of(out)
+    assert summary["reason"] == "completed" and summary["steps"] == scenario.steps
+    died = [e for e in summary["events"] if e["kind"] == "died"]  # type: ignore[union-attr]
+    assert [e["agent"] for e in died] == [2]
+    k = died[0]["step"]
+    assert 0 < died[0]["time"] - t_kill < within
+    assert 50 <= k < scenario.steps
+    assert not trace.sent[k:, 2].any() and not trace.delivered[k:, :, 2].any()
+    np.testing.assert_array_equal(trace.positions[k:, 2], trace.positions[k, 2][None].repeat(
+        scenario.steps + 1 - k, 0))
+    assert not victim.is_running() or victim.status() == psutil.STATUS_ZOMBIE
