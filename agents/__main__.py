@@ -14,6 +14,7 @@ from __future__ import annotations
 import argparse
 import asyncio
 import logging
+import os
 import signal
 import sys
 from collections.abc import Sequence
@@ -85,10 +86,12 @@ async def run_agent(connect: str, run: str | None, agent: int, scenario_path: st
     if not 0 <= agent < scenario.n:
         raise NoChannel(f"--id {agent}: the scenario has agents 0..{scenario.n - 1}")
     state = AgentState(scenario, agent)
+    secret = os.environ.pop("RANGESWARM_SECRET", None)  # set by the launcher (channel.procs)
+    state.secret = bytes.fromhex(secret) if secret else None
     if resume is not None:
         state.resume(resume[0], np.array(resume[1]))
     loop = asyncio.get_running_loop()
-    inbox: Inbox[Delivery] = Inbox(loop, lambda b: decode_delivery(b, state.n), 64,
+    inbox: Inbox[Delivery] = Inbox(loop, lambda b, _: decode_delivery(b, state.n), 64,
                                    f"agent {agent}")
     alive = Liveliness(loop)
     with zenoh.open(client_config(connect, config_file=zenoh_config)) as session:

@@ -89,7 +89,7 @@ def ping_pong(pings: int) -> tuple[float, float]:
 
 
 async def _ping_async(s: zenoh.Session, pub: zenoh.Publisher, pings: int) -> list[float]:
-    inbox: Inbox[bytes] = Inbox(asyncio.get_running_loop(), bytes, 16, "bench")
+    inbox: Inbox[bytes] = Inbox(asyncio.get_running_loop(), lambda b, _: bytes(b), 16, "bench")
     sub = s.declare_subscriber("bench/pong", inbox.callback)
     out = []
     for _ in range(pings):

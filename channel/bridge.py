@@ -17,6 +17,7 @@ import contextlib
 import json
 import logging
 import threading
+from collections import Counter
 from collections.abc import Callable
 from typing import Generic, TypeVar
 
@@ -89,20 +90,22 @@ class Inbox(Generic[T]):
     ``callback`` runs on a Zenoh thread and does as little as possible under the GIL: it
     appends the payload to a pending list and, if the event loop has not been woken yet,
     wakes it once (one wake-up for a burst of samples). On the loop, ``decode`` validates
-    each payload (a ValueError is counted in ``rejected`` and logged, never raised) and the
+    each payload with its key (a ValueError is counted in ``rejected`` and, by its
+    ``kind``, in ``kinds``, and logged, never raised) and the
     item goes to the queue. At most ``maxsize`` payloads wait and ``maxsize`` items are
     queued; beyond that a message is dropped and counted in ``dropped`` (the lockstep
     protocol keeps only a few in flight).
     """
 
-    def __init__(self, loop: asyncio.AbstractEventLoop, decode: Callable[[bytes], T],
+    def __init__(self, loop: asyncio.AbstractEventLoop, decode: Callable[[bytes, str], T],
                  maxsize: int, what: str) -> None:
         self.loop = loop
-        self.decode = decode
+        self.decode = decode  # (payload, key expression) -> item
         self.maxsize = maxsize
         self.queue: asyncio.Queue[T] = asyncio.Queue(maxsize)
         self.what = what
         self.rejected = 0
+        self.kinds: Counter[str] = Counter()  # rejected, by WireError.kind
         self.dropped = 0
         self._pending: list[tuple[bytes, str]] = []
         self._lock = threading.Lock()
@@ -126,9 +129,10 @@ class Inbox(Generic[T]):
             pending, self._pending, self._woken = self._pending, [], False
         for payload, key_expr in pending:
             try:
-                item = self.decode(payload)
-            except ValueError as exc:
+                item = self.decode(payload, key_expr)
+            except (ValueError, TypeError, OverflowError, RecursionError) as exc:
                 self.rejected += 1
+                self.kinds[getattr(exc, "kind", "garbage")] += 1
                 log.warning("%s: rejected malformed message on %s: %s", self.what, key_expr,
                             exc)
                 continue

@@ -199,13 +199,15 @@ class _Run:
 
     async def main(self) -> Trace:
         steplog = StepLog(self.out, self.scenario)
-        children = Children(self.out / "logs")
+        children = Children(self.out / "logs", self.scenario.n if self.setup.spawn else 0)
         shell: ChannelShell | None = None
         try:
             config = router_config(self.setup.listen, self.setup.zenoh_config)
             with self._signals(), zenoh.open(config) as session:
                 shell = ChannelShell(session, self.run, self.scenario.n,
-                                     asyncio.get_running_loop(), self.setup.express)
+                                     asyncio.get_running_loop(), self.setup.express,
+                                     children.secrets if self.setup.spawn else None,
+                                     self.scenario.gamma)
                 try:
                     await self._drive(shell, steplog, children)
                     await self._wind_down(shell, children)
@@ -225,6 +227,7 @@ class _Run:
             steplog.close()
             extra = {"engine": "emulator", "run": self.run, "reason": self.reason,
                      "malformed_reports": shell.malformed if shell else 0,
+                     "rejected": shell.rejected if shell else {},
                      "events": self.faults.events if self.faults else []}
             trace = finish(self.out, extra)
         return trace

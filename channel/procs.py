@@ -12,6 +12,7 @@ from __future__ import annotations
 import asyncio
 import contextlib
 import os
+import secrets
 import signal
 import subprocess
 import sys
@@ -20,6 +21,7 @@ from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 
+SECRET_ENV = "RANGESWARM_SECRET"  # hex of the agent's per-run secret (agents/__main__.py)
 POLL = 0.05  # seconds between liveness checks of the children (off the step path)
 
 
@@ -49,25 +51,35 @@ class Child:
 class Children:
     """Starts, watches and stops the run's child processes."""
 
-    def __init__(self, log_dir: Path) -> None:
+    def __init__(self, log_dir: Path, agents: int = 0) -> None:
         self.log_dir = log_dir
+        # one random secret per agent and run, handed over in the child's environment
+        # (never on the command line); the agent puts it in its reports
+        self.secrets = [secrets.token_bytes(16) for _ in range(agents)]
         self.agents: list[Child] = []
         self.observer: Child | None = None
 
-    def _spawn(self, name: str, args: Sequence[str]) -> Child:
+    def _spawn(self, name: str, args: Sequence[str], secret: bytes | None = None) -> Child:
         self.log_dir.mkdir(parents=True, exist_ok=True)
         log_path = self.log_dir / f"{name.replace(' ', '-')}.log"
+        env = os.environ.copy()
+        env.pop(SECRET_ENV, None)
+        if secret is not None:
+            env[SECRET_ENV] = secret.hex()
         with open(log_path, "wb") as err:
             proc = subprocess.Popen(list(args), stdin=subprocess.DEVNULL,
                                     stdout=subprocess.DEVNULL, stderr=err,
-                                    start_new_session=True, env=os.environ.copy())
+                                    start_new_session=True, env=env)
         return Child(name, proc, log_path)
 
     def start_agents(self, n: int, connect: str, run: str, scenario_path: Path,
                      express: bool) -> None:
         self._agent_args = (connect, run, scenario_path, express)
         for i in range(n):
-            self.agents.append(self._spawn(f"agent {i}", self._agent_cmd(i)))
+            self.agents.append(self._spawn(f"agent {i}", self._agent_cmd(i), self._secret(i)))
+
+    def _secret(self, i: int) -> bytes | None:
+        return self.secrets[i] if i < len(self.secrets) else None
 
     def _agent_cmd(self, i: int) -> list[str]:
         connect, run, scenario_path, express = self._agent_args
@@ -97,7 +109,8 @@ class Children:
         """A fresh agent i resuming at step k at the given true position (exact: hex)."""
         self.agents[i] = self._spawn(f"agent {i} restart {k}", [
             *self._agent_cmd(i), "--resume-step", str(k),
-            "--resume-position=" + ",".join(float(x).hex() for x in position)])
+            "--resume-position=" + ",".join(float(x).hex() for x in position)],
+            self._secret(i))
 
     def start_observer(self, cmd: Sequence[str], connect: str, run: str,
                        extra: Sequence[str]) -> None:

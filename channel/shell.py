@@ -11,8 +11,11 @@ from __future__ import annotations
 
 import asyncio
 import contextlib
+import hmac
 import logging
-from collections.abc import Awaitable, Callable
+import math
+from collections import Counter
+from collections.abc import Awaitable, Callable, Sequence
 from dataclasses import dataclass
 from typing import Any
 
@@ -26,9 +29,10 @@ from channel.world import StepRow, World
 from rangeswarm.scenario import to_toml
 from rangeswarm.schedules import NO_NEXT
 from rangeswarm.telemetry import EndRecord, StartRecord, StepRecord
-from rangeswarm.wire import Report, decode_report
+from rangeswarm.wire import Report, WireError, decode_report
 
 log = logging.getLogger("channel")
+MOVE_TOLERANCE = 1e-9  # relative tolerance of the actuator bound ||u|| <= gamma
 
 
 class StartTimeout(RuntimeError):
@@ -74,10 +78,15 @@ class ChannelShell:
     """Declarations of the channel's session and the clock that uses them."""
 
     def __init__(self, session: zenoh.Session, run: str, n: int,
-                 loop: asyncio.AbstractEventLoop, express: bool = True) -> None:
+                 loop: asyncio.AbstractEventLoop, express: bool = True,
+                 secrets: Sequence[bytes] | None = None, gamma: float = math.inf) -> None:
         self.run, self.n = run, n
-        self.reports: Inbox[Report | AgentGone] = Inbox(
-            loop, lambda b: decode_report(b, n), 4 * n + 256, "channel")
+        self.secrets, self.max_control = secrets, gamma * (1.0 + MOVE_TOLERANCE)
+        # room for floods: without --auth anyone may publish on the report keys, and an
+        # honest report dropped here would stall its round until the step timeout
+        self.reports: Inbox[Report | AgentGone] = Inbox(loop, self._decode, 64 * n + 8192,
+                                                        "channel")
+        self.unfit: Counter[str] = Counter()  # well-formed reports that did not fit, by kind
         self.ready = Liveliness(loop, self._token_gone)
         self.faults: FaultDriver | None = None  # set by run_clock
         self.tolerate_deaths = False  # a dead agent is down, the run goes on (emulate)
@@ -104,6 +113,33 @@ class ChannelShell:
             if self.tolerate_deaths and i < self.n and not self.finished[i]:
                 with contextlib.suppress(asyncio.QueueFull):
                     self.reports.queue.put_nowait(AgentGone(i))
+
+    def _decode(self, payload: bytes, key_expr: str) -> Report:
+        """A report, checked in this order (a rejected one is counted under the first check
+        it fails): the wire schema (garbage, wrong_type, non_finite, bad_id), the actuator
+        bound (too_far: ||u|| > gamma, i.e. a move longer than gamma T), the key (bad_id),
+        the identity (impersonation: another agent's key, or a wrong secret)."""
+        r = decode_report(payload, self.n)
+        if r.control is not None and math.hypot(*r.control) > self.max_control:
+            raise WireError(f"u: a move longer than gamma T: |u| = {math.hypot(*r.control)}",
+                            "too_far")
+        tail = key_expr.rsplit("/", 1)[-1]
+        if not (tail.isdigit() and int(tail) < self.n):
+            raise WireError(f"key {key_expr}: no such agent", "bad_id")
+        if int(tail) != r.agent:
+            raise WireError(f"report of agent {r.agent} on agent {tail}'s key", "impersonation")
+        if self.secrets is not None and (r.secret is None or not hmac.compare_digest(
+                r.secret, self.secrets[r.agent])):
+            raise WireError(f"report of agent {r.agent}: wrong secret", "impersonation")
+        return r
+
+    @property
+    def rejected(self) -> dict[str, int]:
+        """Rejected and ignored reports by kind (summary.json "rejected")."""
+        counts = self.reports.kinds + self.unfit
+        if self.reports.dropped:
+            counts["queue_full"] = self.reports.dropped
+        return dict(sorted(counts.items()))
 
     @property
     def malformed(self) -> int:
@@ -186,13 +222,15 @@ class ChannelShell:
     def _take(self, r: Report, k: int, final: bool, rnd: Round, down: np.ndarray) -> bool:
         """Store a report in the round; False (counted, logged) if it does not fit."""
         got = rnd.got
-        problem = (f"step {r.k}, expected {k}" if r.k != k
-                   else "duplicate" if got[r.agent]
-                   else "from an agent that is down" if down[r.agent]
-                   else "transmission after the last step" if final and r.sends
-                   else "")
+        kind, problem = (("wrong_step", f"step {r.k}, expected {k}") if r.k != k
+                         else ("duplicate", "duplicate") if got[r.agent]
+                         else ("down", "from an agent that is down") if down[r.agent]
+                         else ("late_transmission", "transmission after the last step")
+                         if final and r.sends
+                         else ("", ""))
         if problem:
             self.ignored += 1
+            self.unfit[kind] += 1
             log.warning("channel: ignored report of agent %d: %s", r.agent, problem)
             return False
         got[r.agent] = True
@@ -215,6 +253,7 @@ class ChannelShell:
         bad = np.flatnonzero(np.any(rnd.positions != truth, axis=1) & rnd.got)
         if bad.size:
             self.ignored += int(bad.size)
+            self.unfit["off_truth"] += int(bad.size)
             log.warning("channel: step %d: agents %s report positions off the truth", k,
                         bad.tolist())
 

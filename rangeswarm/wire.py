@@ -29,7 +29,15 @@ from rangeswarm.schedules import NO_NEXT
 
 
 class WireError(ValueError):
-    """A payload that is not a valid message of the expected kind."""
+    """A payload that is not a valid message of the expected kind.
+
+    ``kind`` classifies it for the receivers' counts: garbage (not a msgpack map of a known
+    message kind), wrong_type, non_finite, bad_id (agent id out of range) or invalid.
+    """
+
+    def __init__(self, message: str, kind: str = "invalid") -> None:
+        super().__init__(message)
+        self.kind = kind
 
 
 def _pack(m: dict[str, Any]) -> bytes:
@@ -40,18 +48,18 @@ def _pack(m: dict[str, Any]) -> bytes:
 def _int(m: dict[str, Any], key: str, low: int = 0, high: int | None = None) -> int:
     v = m.get(key)
     if isinstance(v, bool) or not isinstance(v, int):
-        raise WireError(f"{key}: must be an integer, got {type(v).__name__}")
+        raise WireError(f"{key}: must be an integer, got {type(v).__name__}", "wrong_type")
     if v < low or (high is not None and v >= high):
-        raise WireError(f"{key}: out of range: {v}")
+        raise WireError(f"{key}: out of range: {v}", "bad_id" if key == "i" else "invalid")
     return v
 
 
 def _float(v: Any, key: str) -> float:
     if isinstance(v, bool) or not isinstance(v, int | float):
-        raise WireError(f"{key}: must be a number, got {type(v).__name__}")
+        raise WireError(f"{key}: must be a number, got {type(v).__name__}", "wrong_type")
     x = float(v)
     if not math.isfinite(x):
-        raise WireError(f"{key}: must be finite, got {x!r}")
+        raise WireError(f"{key}: must be finite, got {x!r}", "non_finite")
     return x
 
 
@@ -60,14 +68,14 @@ Vec = tuple[float, float]
 
 def _vec(v: Any, key: str) -> Vec:
     if not isinstance(v, list) or len(v) != 2:
-        raise WireError(f"{key}: must be [x, y]")
+        raise WireError(f"{key}: must be [x, y]", "wrong_type")
     return _float(v[0], f"{key}[0]"), _float(v[1], f"{key}[1]")
 
 
 def _array(m: dict[str, Any], key: str, dtype: str, width: int = 1) -> np.ndarray:
     v = m.get(key)
     if not isinstance(v, bytes):
-        raise WireError(f"{key}: must be binary, got {type(v).__name__}")
+        raise WireError(f"{key}: must be binary, got {type(v).__name__}", "wrong_type")
     item = np.dtype(dtype).itemsize * width
     if len(v) % item:
         raise WireError(f"{key}: length {len(v)} is not a multiple of {item}")
@@ -79,7 +87,7 @@ def _ids(m: dict[str, Any], key: str, n: int | None) -> IntArray:
     """Agent ids, strictly increasing (hence distinct), in 0..n-1."""
     ids = _array(m, key, "<i4")
     if ids.size and (ids[0] < 0 or (n is not None and ids[-1] >= n)):
-        raise WireError(f"{key}: agent id out of range")
+        raise WireError(f"{key}: agent id out of range", "bad_id")
     if ids.size > 1 and not (ids[1:] > ids[:-1]).all():
         raise WireError(f"{key}: agent ids must be strictly increasing")
     return ids
@@ -100,6 +108,7 @@ class Report:
     control: Vec | FloatArray | None = None
     range: float | None = None
     next_k: int = NO_NEXT
+    secret: bytes | None = None  # the agent's per-run secret (launcher's env), if any
 
     @property
     def sends(self) -> bool:
@@ -113,7 +122,7 @@ class Report:
             else [float(self.control[0]), float(self.control[1])],
             "d": self.range,
             "n": None if self.next_k == NO_NEXT else self.next_k,
-        })
+        } | ({} if self.secret is None else {"s": self.secret}))
 
     @staticmethod
     def from_map(m: dict[str, Any], n: int | None = None) -> Report:
@@ -127,7 +136,10 @@ class Report:
         next_k = NO_NEXT if m.get("n") is None else _int(m, "n", k + 1)
         if rng is None and next_k != NO_NEXT:
             raise WireError("n: given without a transmission (d)")
-        return Report(agent, k, _vec(m.get("r"), "r"), control, rng, next_k)
+        secret = m.get("s")
+        if secret is not None and not isinstance(secret, bytes):
+            raise WireError(f"s: must be binary, got {type(secret).__name__}", "wrong_type")
+        return Report(agent, k, _vec(m.get("r"), "r"), control, rng, next_k, secret)
 
 
 @dataclass(frozen=True)
@@ -169,7 +181,7 @@ class Delivery:
         if positions.shape[0] != senders.size or next_k.size != senders.size:
             raise WireError("r, n: lengths differ from 'from'")
         if senders.size and not np.isfinite(positions).all():
-            raise WireError("r: non-finite position")
+            raise WireError("r: non-finite position", "non_finite")
         if senders.size and not (next_k > k).all():
             raise WireError("n: next transmission step must be > k")
         ack = m.get("ack")
@@ -224,23 +236,23 @@ def decode(payload: bytes, n: int | None = None) -> Message:
     try:
         m = msgpack.unpackb(payload, raw=False, strict_map_key=True)
     except (ValueError, TypeError, msgpack.UnpackException) as exc:
-        raise WireError(f"not msgpack: {exc}") from exc
+        raise WireError(f"not msgpack: {exc}", "garbage") from exc
     if not isinstance(m, dict):
-        raise WireError(f"not a map: {type(m).__name__}")
+        raise WireError(f"not a map: {type(m).__name__}", "garbage")
     match m.get("t"):
         case "report":
             return Report.from_map(m, n)
         case "deliver":
             return Delivery.from_map(m, n)
         case kind:
-            raise WireError(f"t: unknown message kind {kind!r}")
+            raise WireError(f"t: unknown message kind {kind!r}", "garbage")
 
 
 def decode_report(payload: bytes, n: int | None = None) -> Report:
     """A Report or WireError (another kind is an error too)."""
     msg = decode(payload, n)
     if not isinstance(msg, Report):
-        raise WireError(f"expected a report, got {type(msg).__name__}")
+        raise WireError(f"expected a report, got {type(msg).__name__}", "wrong_type")
     return msg
 
 
@@ -248,5 +260,5 @@ def decode_delivery(payload: bytes, n: int | None = None) -> Delivery:
     """A Delivery or WireError (another kind is an error too)."""
     msg = decode(payload, n)
     if not isinstance(msg, Delivery):
-        raise WireError(f"expected a delivery, got {type(msg).__name__}")
+        raise WireError(f"expected a delivery, got {type(msg).__name__}", "wrong_type")
     return msg

@@ -166,7 +166,7 @@ class FakeSample:
 def test_inbox_counts_malformed_and_keeps_going() -> None:
     async def scenario() -> tuple[list[Report], int, int]:
         inbox: Inbox[Report] = Inbox(asyncio.get_running_loop(),
-                                     lambda b: decode_report(b, 6), 64, "test")
+                                     lambda b, _: decode_report(b, 6), 64, "test")
         good = [Report(0, 0, np.array([1.0, 2.0])), Report(1, 0, np.array([3.0, 4.0]), None,
                                                            2.0, 5)]
         payloads = [*BAD_REPORTS.values(), good[0].to_wire(), *BAD_REPORTS.values(),
@@ -184,7 +184,8 @@ def test_inbox_counts_malformed_and_keeps_going() -> None:
 
 def test_inbox_bounded_drops_and_counts() -> None:
     async def scenario() -> tuple[int, int]:
-        inbox: Inbox[Report] = Inbox(asyncio.get_running_loop(), decode_report, 3, "test")
+        inbox: Inbox[Report] = Inbox(asyncio.get_running_loop(),
+                                     lambda b, _: decode_report(b), 3, "test")
         for i in range(5):
             inbox.callback(FakeSample(FakePayload(Report(i, 0, np.zeros(2)).to_wire())))  # type: ignore[arg-type]
         await asyncio.sleep(0.01)

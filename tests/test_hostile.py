@@ -1,0 +1,47 @@
+"""Hostile input during a lockstep run: a fuzzer process floods the report keys with
+garbage and well-formed but wrong reports; the channel rejects and counts each kind, and
+the honest agents' trace still equals the simulator's."""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+from dataclasses import replace
+from pathlib import Path
+
+import pytest
+from emu_helpers import assert_traces_equal
+
+from channel import emulate
+from channel.bridge import loopback
+from channel.emulator import free_port
+from rangeswarm.generate import random_scenario
+from rangeswarm.sim import simulate
+
+pytestmark = [pytest.mark.integration, pytest.mark.timeout(120)]
+FUZZER = Path(__file__).with_name("fuzz_reports.py")
+
+
+def test_fuzzer_is_rejected_counted_and_harmless(tmp_path: Path) -> None:
+    scenario = replace(random_scenario(5, seed=31, schedule="random:1-3", policy="lemma",
+                                       steps=300))
+    port, run = free_port(), "rtesthostile"
+    fuzzer = subprocess.Popen([sys.executable, str(FUZZER), loopback(port), run,
+                               str(scenario.n), "5", "60"],
+                              stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    try:
+        trace = emulate(scenario, tmp_path / "run", port=port, run=run)
+        out, err = fuzzer.communicate(timeout=30)
+    finally:
+        fuzzer.kill()
+        fuzzer.wait()
+    assert fuzzer.returncode == 0, err
+    assert int(out) > 0
+    assert_traces_equal(trace, simulate(scenario))
+    summary = json.loads((tmp_path / "run" / "summary.json").read_text())
+    assert summary["reason"] == "completed"
+    rejected = summary["rejected"]
+    for kind in ("garbage", "wrong_type", "non_finite", "bad_id", "impersonation", "too_far"):
+        assert rejected.get(kind, 0) > 0, (kind, rejected)
+    assert summary["malformed_reports"] >= sum(rejected.values()) - rejected.get("off_truth", 0)
