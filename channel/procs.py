@@ -151,16 +151,18 @@ class Children:
     async def wait_observer(self, timeout: float) -> bool:
         return await _wait_all([self.observer] if self.observer else [], timeout)
 
-    def stop(self, term_timeout: float = 1.0) -> None:
-        """SIGTERM every child still running, SIGKILL what is left after ``term_timeout``."""
+    def stop(self, term_timeout: float = 1.0, observer_timeout: float = 10.0) -> None:
+        """SIGTERM every child still running, SIGKILL what is left after ``term_timeout``
+        (the observer gets ``observer_timeout``: it flushes the recording's last steps)."""
         children = [*self.agents, *([self.observer] if self.observer else [])]
         running = [c for c in children if c.proc.poll() is None]
         for c in running:
             _signal(c.proc, signal.SIGTERM)
-        deadline = time.monotonic() + term_timeout
+        start = time.monotonic()
         for c in running:
+            wait = observer_timeout if c is self.observer else term_timeout
             try:
-                c.proc.wait(max(0.0, deadline - time.monotonic()))
+                c.proc.wait(max(0.0, start + wait - time.monotonic()))
             except subprocess.TimeoutExpired:
                 _signal(c.proc, signal.SIGKILL)
         for c in running:

@@ -42,7 +42,7 @@ def test_signal_stops_everything_and_keeps_completed_steps(
     path, out = tmp_path / "long.toml", tmp_path / "run"
     path.write_text(to_toml(scenario))
     launcher = subprocess.Popen([sys.executable, "-m", "rangeswarm.cli", "run", str(path),
-                                 "--out", str(out), "--quiet"],
+                                 "--out", str(out), "--quiet", "--no-record"],
                                 stdout=subprocess.PIPE, stderr=subprocess.PIPE)
     record = record_dtype(scenario.n).itemsize
     deadline = time.monotonic() + 60

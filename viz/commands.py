@@ -37,14 +37,21 @@ def record_trace(trace: Trace, run: str, args: argparse.Namespace, run_dir: Path
 
 def cmd_review(args: argparse.Namespace) -> int:
     from rangeswarm.trace import format_summary
-    from viz.review import open_in_viewer, read_recording
+    from viz.figures import load_trace
+    from viz.review import Recording, open_in_viewer, read_recording
 
-    recording = read_recording(Path(args.path))
+    path = Path(args.path)
+    if path.is_dir() and not (path / "session.rrd").is_file():
+        # no recording (--no-record): the run directory's trace.npz or steps.bin
+        recording = Recording(path=path, trace=load_trace(path), run="", beyond_gap=())
+    else:
+        recording = read_recording(path)
     summary = recording.trace.summary()
     if args.json:
         print(json.dumps(summary, indent=2))
     else:
-        print(f"recording {recording.path} (run {recording.run or '?'})")
+        print(f"{'run directory' if recording.path.is_dir() else 'recording'} "
+              f"{recording.path} (run {recording.run or '?'})")
         print(format_summary(summary))
         names = recording.trace.scenario.names()
         per_agent = ", ".join(f"{n}: {e:.6g}" for n, e in

@@ -25,9 +25,14 @@ FIGURES = ("trajectories", "topology", "x", "y", "ranges", "energy")
 
 
 def load_trace(run_dir: Path) -> Trace:
-    """The run's trace: trace.npz, or else rebuilt from the run's recording."""
+    """The run's trace: trace.npz, else the emulator's step log steps.bin (a launcher
+    killed by SIGKILL writes no trace.npz), else rebuilt from the run's recording."""
     if (run_dir / "trace.npz").is_file():
         return load_run(run_dir)
+    if (run_dir / "steps.bin").is_file() and (run_dir / "scenario.toml").is_file():
+        from channel.steplog import recover
+
+        return recover(run_dir)
     from viz.review import read_recording
 
     return read_recording(run_dir).trace
