@@ -25,6 +25,7 @@ from typing import Any
 
 import zenoh
 
+from channel.auth import Credentials
 from channel.bridge import key, loopback, router_config
 from channel.faults import FaultDriver, wait_until
 from channel.procs import ChildFailed, Children
@@ -93,6 +94,7 @@ def emulate(
     timeouts: Timeouts = Timeouts(),
     progress: Callable[[int, int], None] | None = None,
     express: bool = True,
+    auth: bool = False,
 ) -> Trace:
     """Run ``scenario`` on real processes; write ``out`` and return its Trace.
 
@@ -104,11 +106,12 @@ def emulate(
     ProgressBar unless quiet). ``express``: Zenoh express publication of reports and
     deliveries (see bench/bench_emulator.py). Raises Interrupted on SIGINT/SIGTERM (when
     called from the main thread) and EmulationError when a child fails; the run
-    directory holds the completed steps in both cases.
+    directory holds the completed steps in both cases. ``auth``: per-run Zenoh credentials
+    for every child and access control on the router (channel.auth).
     """
     setup = _Setup(loopback(port or free_port()), run or "r" + uuid.uuid4().hex[:12],
                    spawn=True, observer=observer, observer_cmd=observer_cmd,
-                   express=express, timeouts=timeouts)
+                   express=express, timeouts=timeouts, auth=auth)
     return _execute(scenario, Path(out), setup, progress, quiet)
 
 
@@ -151,6 +154,7 @@ class _Setup:
     zenoh_config: str | None = None
     express: bool = True
     timeouts: Timeouts = Timeouts()
+    auth: bool = False
 
 
 def _execute(scenario: Scenario, out: Path, setup: _Setup,
@@ -162,6 +166,18 @@ def _execute(scenario: Scenario, out: Path, setup: _Setup,
     if job.error is not None:
         raise EmulationError(str(job.error), trace) from job.error
     return trace
+
+
+@contextlib.contextmanager
+def _open_router(config: zenoh.Config, creds: Credentials | None) -> Iterator[zenoh.Session]:
+    if creds is None:
+        with zenoh.open(config) as session:
+            yield session
+        return
+    with creds.router(config) as secured:
+        session = zenoh.open(secured)
+    with session:
+        yield session
 
 
 class _Run:
@@ -199,11 +215,13 @@ class _Run:
 
     async def main(self) -> Trace:
         steplog = StepLog(self.out, self.scenario)
-        children = Children(self.out / "logs", self.scenario.n if self.setup.spawn else 0)
+        creds = Credentials.generate(self.run, self.scenario.n) if self.setup.auth else None
+        children = Children(self.out / "logs", self.scenario.n if self.setup.spawn else 0,
+                            creds.env if creds else None)
         shell: ChannelShell | None = None
         try:
             config = router_config(self.setup.listen, self.setup.zenoh_config)
-            with self._signals(), zenoh.open(config) as session:
+            with self._signals(), _open_router(config, creds) as session:
                 shell = ChannelShell(session, self.run, self.scenario.n,
                                      asyncio.get_running_loop(), self.setup.express,
                                      children.secrets if self.setup.spawn else None,

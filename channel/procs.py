@@ -51,21 +51,26 @@ class Child:
 class Children:
     """Starts, watches and stops the run's child processes."""
 
-    def __init__(self, log_dir: Path, agents: int = 0) -> None:
+    def __init__(self, log_dir: Path, agents: int = 0,
+                 env: Callable[[str], dict[str, str]] | None = None) -> None:
         self.log_dir = log_dir
+        self.env = env  # extra environment of a child by Zenoh user (auth credentials)
         # one random secret per agent and run, handed over in the child's environment
         # (never on the command line); the agent puts it in its reports
         self.secrets = [secrets.token_bytes(16) for _ in range(agents)]
         self.agents: list[Child] = []
         self.observer: Child | None = None
 
-    def _spawn(self, name: str, args: Sequence[str], secret: bytes | None = None) -> Child:
+    def _spawn(self, name: str, args: Sequence[str], secret: bytes | None = None,
+               user: str | None = None) -> Child:
         self.log_dir.mkdir(parents=True, exist_ok=True)
         log_path = self.log_dir / f"{name.replace(' ', '-')}.log"
         env = os.environ.copy()
         env.pop(SECRET_ENV, None)
         if secret is not None:
             env[SECRET_ENV] = secret.hex()
+        if self.env is not None and user is not None:
+            env |= self.env(user)
         with open(log_path, "wb") as err:
             proc = subprocess.Popen(list(args), stdin=subprocess.DEVNULL,
                                     stdout=subprocess.DEVNULL, stderr=err,
@@ -76,7 +81,8 @@ class Children:
                      express: bool) -> None:
         self._agent_args = (connect, run, scenario_path, express)
         for i in range(n):
-            self.agents.append(self._spawn(f"agent {i}", self._agent_cmd(i), self._secret(i)))
+            self.agents.append(self._spawn(f"agent {i}", self._agent_cmd(i), self._secret(i),
+                                           f"agent-{i}"))
 
     def _secret(self, i: int) -> bytes | None:
         return self.secrets[i] if i < len(self.secrets) else None
@@ -110,12 +116,12 @@ class Children:
         self.agents[i] = self._spawn(f"agent {i} restart {k}", [
             *self._agent_cmd(i), "--resume-step", str(k),
             "--resume-position=" + ",".join(float(x).hex() for x in position)],
-            self._secret(i))
+            self._secret(i), f"agent-{i}")
 
     def start_observer(self, cmd: Sequence[str], connect: str, run: str,
                        extra: Sequence[str]) -> None:
         self.observer = self._spawn("observer", [*cmd, "--connect", connect, "--run", run,
-                                                 *extra])
+                                                 *extra], user="viz")
 
     async def watch(self, finished: Callable[[int], bool], grace: float = 2.0) -> None:
         """Raise ChildFailed as soon as an agent dies before its final report.

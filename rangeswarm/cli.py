@@ -56,7 +56,7 @@ def cmd_run(args: argparse.Namespace) -> int:
     out = Path(args.out) if args.out else default_run_dir(scenario.name, "emu")
     observer = viz_args(args, out) if wants_recording(args) else None
     try:
-        trace = emulate(scenario, out, quiet=args.quiet, observer=observer)
+        trace = emulate(scenario, out, quiet=args.quiet, observer=observer, auth=args.auth)
     except Interrupted as exc:
         if exc.trace is not None:
             print(format_summary(exc.trace.summary()))
@@ -185,6 +185,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--out", help="run directory (default runs/<name>-emu-<time>)")
     p.add_argument("--policy", help="override the scenario's range policy")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
+    p.add_argument("--auth", action="store_true",
+                   help="Zenoh username/password per process (generated per run) and access "
+                   "control: each agent may publish only under its own report key")
     add_record_options(p)
     p.set_defaults(func=cmd_run)
 

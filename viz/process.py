@@ -47,6 +47,9 @@ def client_config(endpoint: str) -> zenoh.Config:
     cfg.insert_json5("mode", '"client"')
     cfg.insert_json5("connect/endpoints", json.dumps([endpoint]))
     cfg.insert_json5("scouting/multicast/enabled", "false")
+    from channel.auth import apply_client_auth
+
+    apply_client_auth(cfg)  # swarm run --auth: the observer's credentials (environment)
     return cfg
 
 

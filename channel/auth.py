@@ -1,0 +1,100 @@
+"""``swarm run --auth``: Zenoh username/password authentication and access control.
+
+Per run, every process gets its own random credentials (user ``agent-<i>``, ``viz``),
+handed to the child in its environment (``RANGESWARM_ZENOH_USER`` and
+``RANGESWARM_ZENOH_PASSWORD``, never on the command line). The router (the channel's
+session) reads them from a dictionary file that exists only while the session opens, and
+applies access-control rules on what comes in from each user: agent i may publish (put,
+delete) only on its own report key ``swarm/<run>/report/<i>`` and declare only its own ready
+token; the observer may publish nothing under ``swarm/<run>``. The router refuses the rest
+(dropped at ingress), and a client with wrong or no credentials cannot join.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import secrets
+import tempfile
+from collections.abc import Iterator
+from contextlib import contextmanager
+from dataclasses import dataclass
+
+import zenoh
+
+from channel.bridge import key
+
+USER_ENV, PASSWORD_ENV = "RANGESWARM_ZENOH_USER", "RANGESWARM_ZENOH_PASSWORD"
+VIZ_USER = "viz"
+
+
+def agent_user(i: int) -> str:
+    return f"agent-{i}"
+
+
+def apply_client_auth(cfg: zenoh.Config, env: dict[str, str] | None = None) -> None:
+    """Add the usrpwd credentials found in the environment (if any) to a client config."""
+    env = dict(os.environ) if env is None else env
+    user, password = env.get(USER_ENV), env.get(PASSWORD_ENV)
+    if user and password:
+        cfg.insert_json5("transport/auth/usrpwd", json.dumps({"user": user,
+                                                              "password": password}))
+
+
+@dataclass(frozen=True)
+class Credentials:
+    """One run's users and passwords, and the router's rules."""
+
+    run: str
+    n: int
+    passwords: dict[str, str]
+
+    @staticmethod
+    def generate(run: str, n: int) -> Credentials:
+        users = [agent_user(i) for i in range(n)] + [VIZ_USER, "channel"]
+        return Credentials(run, n, {u: secrets.token_urlsafe(18) for u in users})
+
+    def env(self, user: str) -> dict[str, str]:
+        """The child's environment entries for ``user``."""
+        return {USER_ENV: user, PASSWORD_ENV: self.passwords[user]}
+
+    def acl(self) -> dict[str, object]:
+        """access_control: default allow, and per user a deny of everything it must not
+        publish or declare (Zenoh key expressions cannot say "all but one")."""
+        run, n = self.run, self.n
+        rules, subjects, policies = [], [], []
+        shared = [key(run, "deliver", "**"), key(run, "telemetry"),
+                  key(run, "alive", "**"), key(run, "ready", "viz")]
+        for user in [*(agent_user(i) for i in range(n)), VIZ_USER]:
+            others = [j for j in range(n) if user != agent_user(j)]
+            keys = [*shared, *(key(run, "report", j) for j in others)]
+            tokens = [key(run, "ready", "agent", j) for j in others]
+            if user == VIZ_USER:
+                keys, tokens = [key(run, "**")], [key(run, "ready", "agent", "**")]
+            rules += [
+                {"id": f"{user}-put", "permission": "deny", "flows": ["ingress"],
+                 "messages": ["put", "delete"], "key_exprs": keys},
+                {"id": f"{user}-token", "permission": "deny", "flows": ["ingress"],
+                 "messages": ["liveliness_token"], "key_exprs": tokens},
+            ]
+            subjects.append({"id": user, "usernames": [user]})
+            policies.append({"rules": [f"{user}-put", f"{user}-token"], "subjects": [user]})
+        return {"enabled": True, "default_permission": "allow", "rules": rules,
+                "subjects": subjects, "policies": policies}
+
+    @contextmanager
+    def router(self, cfg: zenoh.Config) -> Iterator[zenoh.Config]:
+        """``cfg`` with usrpwd and access control; the dictionary file lives (mode 0600)
+        only until the caller has opened the session."""
+        fd, path = tempfile.mkstemp(prefix="swarm-users-", suffix=".txt")
+        try:
+            with os.fdopen(fd, "w") as f:
+                for user, password in self.passwords.items():
+                    f.write(f"{user}:{password}\n")
+            cfg.insert_json5("transport/auth/usrpwd", json.dumps({
+                "user": "channel", "password": self.passwords["channel"],
+                "dictionary_file": path}))
+            cfg.insert_json5("access_control", json.dumps(self.acl()))
+            yield cfg
+        finally:
+            os.unlink(path)

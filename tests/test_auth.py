@@ -1,0 +1,86 @@
+"""`swarm run --auth`: per-run Zenoh credentials and access control (loopback). A client
+with wrong or no credentials cannot join; an agent publishing under another agent's key
+(or declaring its ready token) is refused by the router; an authenticated run, observer
+included, still equals the simulator."""
+
+from __future__ import annotations
+
+import json
+import time
+from dataclasses import replace
+from pathlib import Path
+
+import pytest
+import zenoh
+from emu_helpers import assert_traces_equal
+
+from channel import emulate
+from channel.auth import Credentials, agent_user, apply_client_auth
+from channel.bridge import key, loopback, router_config
+from channel.emulator import free_port
+from rangeswarm.cli import main
+from rangeswarm.scenario import PAPER, to_toml
+from rangeswarm.sim import simulate
+from rangeswarm.trace import load_run
+
+pytestmark = [pytest.mark.integration, pytest.mark.timeout(120)]
+RUN = "rtestauth"
+
+
+def client(ep: str, user: str | None, password: str | None) -> zenoh.Config:
+    cfg = zenoh.Config()
+    cfg.insert_json5("mode", '"client"')
+    cfg.insert_json5("connect/endpoints", json.dumps([ep]))
+    cfg.insert_json5("scouting/multicast/enabled", "false")
+    if user is not None and password is not None:
+        apply_client_auth(cfg, {"RANGESWARM_ZENOH_USER": user,
+                                "RANGESWARM_ZENOH_PASSWORD": password})
+    return cfg
+
+
+def test_wrong_credentials_cannot_join_and_other_keys_are_refused() -> None:
+    creds = Credentials.generate(RUN, 3)
+    ep = loopback(free_port())
+    got: list[str] = []
+    tokens: list[str] = []
+    with creds.router(router_config(ep)) as cfg:
+        router = zenoh.open(cfg)
+    with router:
+        sub = router.declare_subscriber(key(RUN, "**"), lambda s: got.append(str(s.key_expr)))
+        live = router.liveliness().declare_subscriber(
+            key(RUN, "ready", "**"), lambda s: tokens.append(str(s.key_expr)))
+        for user, password in [(agent_user(0), "wrong"), ("intruder", "x"), (None, None)]:
+            with pytest.raises(zenoh.ZError):
+                zenoh.open(client(ep, user, password))
+        user = agent_user(0)
+        with zenoh.open(client(ep, user, creds.passwords[user])) as s:
+            s.put(key(RUN, "report", 0), b"own")
+            s.put(key(RUN, "report", 1), b"someone else's")
+            s.put(key(RUN, "deliver", 1), b"forged delivery")
+            own = s.liveliness().declare_token(key(RUN, "ready", "agent", 0))
+            forged = s.liveliness().declare_token(key(RUN, "ready", "agent", 2))
+            time.sleep(0.5)
+            own.undeclare()  # type: ignore[no-untyped-call]
+            forged.undeclare()  # type: ignore[no-untyped-call]
+        sub.undeclare()  # type: ignore[no-untyped-call]
+        live.undeclare()  # type: ignore[no-untyped-call]
+    assert got == [key(RUN, "report", 0)]
+    assert set(tokens) == {key(RUN, "ready", "agent", 0)}
+
+
+def test_authenticated_run_equals_simulator(tmp_path: Path) -> None:
+    scenario = replace(PAPER, steps=60)
+    trace = emulate(scenario, tmp_path / "run", auth=True)
+    assert_traces_equal(trace, simulate(scenario))
+    logs = " ".join(p.read_text() for p in (tmp_path / "run" / "logs").iterdir())
+    assert "password" not in logs.lower()
+
+
+def test_swarm_run_auth_with_observer(tmp_path: Path) -> None:
+    path = tmp_path / "short.toml"
+    path.write_text(to_toml(replace(PAPER, steps=30)))
+    assert main(["run", str(path), "--out", str(tmp_path / "run"), "--quiet", "--auth"]) == 0
+    assert (tmp_path / "run" / "session.rrd").is_file()
+    assert_traces_equal(load_run(tmp_path / "run"), simulate(replace(PAPER, steps=30)))
+    summary = json.loads((tmp_path / "run" / "summary.json").read_text())
+    assert summary["reason"] == "completed"
