@@ -1,4 +1,5 @@
-"""``swarm run --auth``: Zenoh username/password authentication and access control.
+"""``swarm run --auth [--tls]``: Zenoh username/password authentication, access control
+and TLS.
 
 Per run, every process gets its own random credentials (user ``agent-<i>``, ``viz``),
 handed to the child in its environment (``RANGESWARM_ZENOH_USER`` and
@@ -7,7 +8,9 @@ session) reads them from a dictionary file that exists only while the session op
 applies access-control rules on what comes in from each user: agent i may publish (put,
 delete) only on its own report key ``swarm/<run>/report/<i>`` and declare only its own ready
 token; the observer may publish nothing under ``swarm/<run>``. The router refuses the rest
-(dropped at ingress), and a client with wrong or no credentials cannot join.
+(dropped at ingress), and a client with wrong or no credentials cannot join. ``--tls``
+makes the router listen on ``tls/127.0.0.1:PORT`` with a certificate signed by a CA made
+for the run; clients trust that CA only.
 """
 
 from __future__ import annotations
@@ -15,16 +18,19 @@ from __future__ import annotations
 import json
 import os
 import secrets
+import subprocess
 import tempfile
 from collections.abc import Iterator
 from contextlib import contextmanager
 from dataclasses import dataclass
+from pathlib import Path
 
 import zenoh
 
 from channel.bridge import key
 
 USER_ENV, PASSWORD_ENV = "RANGESWARM_ZENOH_USER", "RANGESWARM_ZENOH_PASSWORD"
+CA_ENV = "RANGESWARM_ZENOH_CA"  # --tls: the run's CA certificate, trusted by the clients
 VIZ_USER = "viz"
 
 
@@ -33,12 +39,15 @@ def agent_user(i: int) -> str:
 
 
 def apply_client_auth(cfg: zenoh.Config, env: dict[str, str] | None = None) -> None:
-    """Add the usrpwd credentials found in the environment (if any) to a client config."""
+    """Add the usrpwd credentials and the TLS root CA found in the environment (if any)
+    to a client config."""
     env = dict(os.environ) if env is None else env
     user, password = env.get(USER_ENV), env.get(PASSWORD_ENV)
     if user and password:
         cfg.insert_json5("transport/auth/usrpwd", json.dumps({"user": user,
                                                               "password": password}))
+    if env.get(CA_ENV):
+        cfg.insert_json5("transport/link/tls/root_ca_certificate", json.dumps(env[CA_ENV]))
 
 
 @dataclass(frozen=True)
@@ -98,3 +107,35 @@ class Credentials:
             yield cfg
         finally:
             os.unlink(path)
+
+
+@dataclass(frozen=True)
+class Tls:
+    """A per-run certificate authority and a certificate for 127.0.0.1 (openssl), for
+    ``tls/127.0.0.1:PORT`` endpoints; clients trust the CA named in ``RANGESWARM_ZENOH_CA``."""
+
+    ca: Path
+    cert: Path
+    key: Path
+
+    @staticmethod
+    def generate(directory: Path) -> Tls:
+        def openssl(*args: str) -> None:
+            subprocess.run(["openssl", *args], check=True, capture_output=True, cwd=directory)
+
+        ec = ("-newkey", "ec", "-pkeyopt", "ec_paramgen_curve:prime256v1", "-nodes")
+        openssl("req", "-x509", *ec, "-keyout", "ca-key.pem", "-out", "ca.pem", "-days", "2",
+                "-subj", "/CN=rangeswarm run CA")
+        openssl("req", *ec, "-keyout", "key.pem", "-out", "req.pem", "-subj", "/CN=localhost")
+        (directory / "ext.cnf").write_text("subjectAltName=IP:127.0.0.1,DNS:localhost\n"
+                                           "basicConstraints=CA:FALSE\n")
+        openssl("x509", "-req", "-in", "req.pem", "-CA", "ca.pem", "-CAkey", "ca-key.pem",
+                "-CAcreateserial", "-out", "cert.pem", "-days", "2", "-extfile", "ext.cnf")
+        return Tls(directory / "ca.pem", directory / "cert.pem", directory / "key.pem")
+
+    def router(self, cfg: zenoh.Config) -> None:
+        cfg.insert_json5("transport/link/tls", json.dumps({
+            "listen_certificate": str(self.cert), "listen_private_key": str(self.key)}))
+
+    def env(self) -> dict[str, str]:
+        return {CA_ENV: str(self.ca)}

@@ -17,6 +17,7 @@ import re
 import signal
 import socket
 import sys
+import tempfile
 import uuid
 from collections.abc import Callable, Iterator, Sequence
 from dataclasses import dataclass
@@ -25,7 +26,7 @@ from typing import Any
 
 import zenoh
 
-from channel.auth import Credentials
+from channel.auth import Credentials, Tls
 from channel.bridge import key, loopback, router_config
 from channel.faults import FaultDriver, wait_until
 from channel.procs import ChildFailed, Children
@@ -95,6 +96,7 @@ def emulate(
     progress: Callable[[int, int], None] | None = None,
     express: bool = True,
     auth: bool = False,
+    tls: bool = False,
 ) -> Trace:
     """Run ``scenario`` on real processes; write ``out`` and return its Trace.
 
@@ -107,11 +109,13 @@ def emulate(
     deliveries (see bench/bench_emulator.py). Raises Interrupted on SIGINT/SIGTERM (when
     called from the main thread) and EmulationError when a child fails; the run
     directory holds the completed steps in both cases. ``auth``: per-run Zenoh credentials
-    for every child and access control on the router (channel.auth).
+    for every child and access control on the router; ``tls``: a TLS endpoint with a
+    certificate made for the run (channel.auth).
     """
-    setup = _Setup(loopback(port or free_port()), run or "r" + uuid.uuid4().hex[:12],
-                   spawn=True, observer=observer, observer_cmd=observer_cmd,
-                   express=express, timeouts=timeouts, auth=auth)
+    listen = loopback(port or free_port())
+    setup = _Setup(listen.replace("tcp/", "tls/", 1) if tls else listen,
+                   run or "r" + uuid.uuid4().hex[:12], spawn=True, observer=observer,
+                   observer_cmd=observer_cmd, express=express, timeouts=timeouts, auth=auth)
     return _execute(scenario, Path(out), setup, progress, quiet)
 
 
@@ -216,11 +220,20 @@ class _Run:
     async def main(self) -> Trace:
         steplog = StepLog(self.out, self.scenario)
         creds = Credentials.generate(self.run, self.scenario.n) if self.setup.auth else None
+        tls_dir = tempfile.TemporaryDirectory(prefix="swarm-tls-")
+        tls = Tls.generate(Path(tls_dir.name)) if self.setup.listen.startswith("tls/") \
+            and self.setup.spawn else None
+
+        def child_env(user: str) -> dict[str, str]:
+            return (creds.env(user) if creds else {}) | (tls.env() if tls else {})
+
         children = Children(self.out / "logs", self.scenario.n if self.setup.spawn else 0,
-                            creds.env if creds else None)
+                            child_env)
         shell: ChannelShell | None = None
         try:
             config = router_config(self.setup.listen, self.setup.zenoh_config)
+            if tls is not None:
+                tls.router(config)
             with self._signals(), _open_router(config, creds) as session:
                 shell = ChannelShell(session, self.run, self.scenario.n,
                                      asyncio.get_running_loop(), self.setup.express,
@@ -248,6 +261,7 @@ class _Run:
                      "rejected": shell.rejected if shell else {},
                      "events": self.faults.events if self.faults else []}
             trace = finish(self.out, extra)
+            tls_dir.cleanup()
         return trace
 
     async def _drive(self, shell: ChannelShell, steplog: StepLog, children: Children) -> None:

@@ -56,7 +56,8 @@ def cmd_run(args: argparse.Namespace) -> int:
     out = Path(args.out) if args.out else default_run_dir(scenario.name, "emu")
     observer = viz_args(args, out) if wants_recording(args) else None
     try:
-        trace = emulate(scenario, out, quiet=args.quiet, observer=observer, auth=args.auth)
+        trace = emulate(scenario, out, quiet=args.quiet, observer=observer, auth=args.auth,
+                        tls=args.tls)
     except Interrupted as exc:
         if exc.trace is not None:
             print(format_summary(exc.trace.summary()))
@@ -188,6 +189,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--auth", action="store_true",
                    help="Zenoh username/password per process (generated per run) and access "
                    "control: each agent may publish only under its own report key")
+    p.add_argument("--tls", action="store_true",
+                   help="TLS on the loopback endpoint, with a certificate made for the run")
     add_record_options(p)
     p.set_defaults(func=cmd_run)
 

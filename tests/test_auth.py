@@ -15,7 +15,7 @@ import zenoh
 from emu_helpers import assert_traces_equal
 
 from channel import emulate
-from channel.auth import Credentials, agent_user, apply_client_auth
+from channel.auth import Credentials, Tls, agent_user, apply_client_auth
 from channel.bridge import key, loopback, router_config
 from channel.emulator import free_port
 from rangeswarm.cli import main
@@ -84,3 +84,28 @@ def test_swarm_run_auth_with_observer(tmp_path: Path) -> None:
     assert_traces_equal(load_run(tmp_path / "run"), simulate(replace(PAPER, steps=30)))
     summary = json.loads((tmp_path / "run" / "summary.json").read_text())
     assert summary["reason"] == "completed"
+
+
+def test_tls_endpoint_trusts_only_the_run_ca(tmp_path: Path) -> None:
+    tls = Tls.generate(tmp_path)
+    ep = f"tls/127.0.0.1:{free_port()}"
+    cfg = router_config(ep)
+    tls.router(cfg)
+    got: list[bytes] = []
+    with zenoh.open(cfg) as router:
+        sub = router.declare_subscriber("t/**", lambda s: got.append(s.payload.to_bytes()))
+        with pytest.raises(zenoh.ZError):
+            zenoh.open(client(ep, None, None))  # no CA: the certificate is not trusted
+        trusted = client(ep, None, None)
+        apply_client_auth(trusted, tls.env())
+        with zenoh.open(trusted) as s:
+            s.put("t/x", b"over tls")
+            time.sleep(0.3)
+        sub.undeclare()  # type: ignore[no-untyped-call]
+    assert got == [b"over tls"]
+
+
+def test_authenticated_tls_run_equals_simulator(tmp_path: Path) -> None:
+    scenario = replace(PAPER, steps=40)
+    trace = emulate(scenario, tmp_path / "run", auth=True, tls=True)
+    assert_traces_equal(trace, simulate(scenario))
