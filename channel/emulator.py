@@ -194,6 +194,7 @@ class _Run:
         self.reason = "completed"
         self.ended = False
         self.faults: FaultDriver | None = None
+        self.waited_observer = False  # the observer already had its time after the end
 
     def _on_signal(self, signum: int, task: asyncio.Task[Any]) -> None:
         if self.signum is None:
@@ -247,7 +248,8 @@ class _Run:
                     self.reason = "failed"
                 finally:
                     self._end(shell)
-                    children.stop()
+                    # an observer interrupted mid-run gets a moment to record its queue
+                    children.stop(observer_drain=0.0 if self.waited_observer else 2.0)
                     shell.close()
         except asyncio.CancelledError:
             if self.signum is None:
@@ -306,6 +308,7 @@ class _Run:
         observer (asynchronously, so that a signal still stops everything at once)."""
         await children.wait_agents(self.timeouts.agents_exit)
         self._end(shell)
+        self.waited_observer = True
         if not await children.wait_observer(self.timeouts.observer_exit):
             log.warning("channel: observer still running %g s after the end; stopping it",
                         self.timeouts.observer_exit)

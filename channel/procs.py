@@ -157,16 +157,25 @@ class Children:
     async def wait_observer(self, timeout: float) -> bool:
         return await _wait_all([self.observer] if self.observer else [], timeout)
 
-    def stop(self, term_timeout: float = 1.0, observer_timeout: float = 10.0) -> None:
-        """SIGTERM every child still running, SIGKILL what is left after ``term_timeout``
-        (the observer gets ``observer_timeout``: it flushes the recording's last steps)."""
-        children = [*self.agents, *([self.observer] if self.observer else [])]
-        running = [c for c in children if c.proc.poll() is None]
+    def stop(self, term_timeout: float = 1.0, observer_timeout: float = 10.0,
+             observer_drain: float = 2.0) -> None:
+        """SIGTERM every agent still running, SIGKILL what is left after ``term_timeout``.
+        The observer, which has the EndRecord by now, first gets ``observer_drain`` seconds
+        to record what it still has queued and exit by itself, then SIGTERM and
+        ``observer_timeout`` seconds to flush the recording."""
+        running = [c for c in self.agents if c.proc.poll() is None]
         for c in running:
             _signal(c.proc, signal.SIGTERM)
         start = time.monotonic()
+        observer = self.observer if self.observer and self.observer.proc.poll() is None \
+            else None
+        if observer is not None:
+            with contextlib.suppress(subprocess.TimeoutExpired):
+                observer.proc.wait(observer_drain)
+            _signal(observer.proc, signal.SIGTERM)
+            running.append(observer)
         for c in running:
-            wait = observer_timeout if c is self.observer else term_timeout
+            wait = observer_timeout if c is observer else term_timeout
             try:
                 c.proc.wait(max(0.0, start + wait - time.monotonic()))
             except subprocess.TimeoutExpired:
