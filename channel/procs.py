@@ -105,7 +105,7 @@ class Children:
         (code 0: done; else a failure that ``watch`` reports)."""
         proc = self.agents[i].proc
         deadline = time.monotonic() + wait
-        while proc.poll() is None and time.monotonic() < deadline:
+        while proc.poll() is None and time.monotonic() < deadline and not _stopped(proc.pid):
             await asyncio.sleep(0.005)
         if proc.returncode is None:
             self.kill_agent(i)
@@ -192,6 +192,15 @@ async def _wait_all(children: list[Child], timeout: float) -> bool:
             return False
         await asyncio.sleep(POLL)
     return True
+
+
+def _stopped(pid: int) -> bool:
+    """Whether the process is stopped (SIGSTOP, a debugger): hung, not about to exit."""
+    try:
+        stat = Path(f"/proc/{pid}/stat").read_text()
+    except OSError:
+        return False
+    return stat.rpartition(")")[2].split()[:1] in (["T"], ["t"])
 
 
 def _signal(proc: subprocess.Popen[bytes], sig: int) -> None:

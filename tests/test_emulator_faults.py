@@ -79,7 +79,7 @@ def agent_process(run: str, agent: int) -> psutil.Process:
     raise LookupError(f"no process of agent {agent}")
 
 
-@pytest.mark.parametrize(("sig", "within"), [(signal.SIGKILL, 1.0), (signal.SIGSTOP, 3.0)],
+@pytest.mark.parametrize(("sig", "within"), [(signal.SIGKILL, 1.0), (signal.SIGSTOP, 2.0)],
                          ids=["SIGKILL", "SIGSTOP-hung"])
 def test_agent_killed_from_outside_is_detected_and_the_run_goes_on(
         sig: signal.Signals, within: float, tmp_path: Path) -> None:
