@@ -20,7 +20,7 @@ from channel import emulate
 from channel.steplog import LOG_NAME, record_dtype
 from rangeswarm.compare import compare_traces
 from rangeswarm.generate import random_scenario
-from rangeswarm.scenario import PAPER, Crash, Faults, Scenario
+from rangeswarm.scenario import PAPER, Crash, Faults, Scenario, to_toml
 from rangeswarm.sim import simulate
 from rangeswarm.trace import load_run
 
@@ -111,3 +111,21 @@ def test_agent_killed_from_outside_is_detected_and_the_run_goes_on(
     np.testing.assert_array_equal(trace.positions[k:, 2], trace.positions[k, 2][None].repeat(
         scenario.steps + 1 - k, 0))
     assert not victim.is_running() or victim.status() == psutil.STATUS_ZOMBIE
+
+
+def test_old_step_logs_without_dropped_are_still_read(tmp_path: Path) -> None:
+    """RSWSTEP1 logs (before faults) recover with zero drops."""
+
+    from channel.steplog import OLD_MAGIC, recover
+
+    scenario = replace(PAPER, steps=3)
+    ref = simulate(scenario)
+    (tmp_path / "scenario.toml").write_text(to_toml(scenario))
+    recs = np.zeros(3, dtype=record_dtype(scenario.n, dropped=False))
+    recs["k"] = np.arange(3)
+    for name in ("controls", "sent", "ranges", "energy", "delivered", "lost"):
+        recs[name] = getattr(ref, name)
+    recs["positions"], recs["next_positions"] = ref.positions[:-1], ref.positions[1:]
+    (tmp_path / LOG_NAME).write_bytes(OLD_MAGIC + np.int64(scenario.n).tobytes()
+                                      + recs.tobytes())
+    assert_traces_equal(recover(tmp_path), ref)

@@ -10,6 +10,7 @@ import sys
 from dataclasses import replace
 from pathlib import Path
 
+import msgpack
 import pytest
 from emu_helpers import assert_traces_equal
 
@@ -18,6 +19,7 @@ from channel.bridge import loopback
 from channel.emulator import free_port
 from rangeswarm.generate import random_scenario
 from rangeswarm.sim import simulate
+from rangeswarm.wire import Report, WireError, decode_report
 
 pytestmark = [pytest.mark.integration, pytest.mark.timeout(120)]
 FUZZER = Path(__file__).with_name("fuzz_reports.py")
@@ -45,3 +47,24 @@ def test_fuzzer_is_rejected_counted_and_harmless(tmp_path: Path) -> None:
     for kind in ("garbage", "wrong_type", "non_finite", "bad_id", "impersonation", "too_far"):
         assert rejected.get(kind, 0) > 0, (kind, rejected)
     assert summary["malformed_reports"] >= sum(rejected.values()) - rejected.get("off_truth", 0)
+
+
+@pytest.mark.parametrize(("payload", "kind"), [
+    (b"\xc1 not msgpack", "garbage"),
+    (msgpack.packb([1, 2]), "garbage"),
+    (msgpack.packb({"t": "nope"}), "garbage"),
+    (msgpack.packb({"t": "report", "i": "zero", "k": 0, "r": [0.0, 0.0]}), "wrong_type"),
+    (msgpack.packb({"t": "report", "i": 0, "k": 0, "r": [float("nan"), 0.0]}), "non_finite"),
+    (msgpack.packb({"t": "report", "i": 9, "k": 0, "r": [0.0, 0.0]}), "bad_id"),
+    (msgpack.packb({"t": "report", "i": 0, "k": 0, "r": [0.0, 0.0], "s": 5}), "wrong_type"),
+])
+def test_wire_errors_are_classified(payload: bytes, kind: str) -> None:
+    with pytest.raises(WireError) as err:
+        decode_report(payload, 4)
+    assert err.value.kind == kind
+
+
+def test_secret_travels_in_reports() -> None:
+    r = Report(1, 3, (0.5, 1.0), (0.0, 0.1), secret=b"\x01" * 16)
+    assert decode_report(r.to_wire(), 4).secret == b"\x01" * 16
+    assert "s" not in msgpack.unpackb(Report(1, 3, (0.5, 1.0), (0.0, 0.1)).to_wire())
