@@ -17,6 +17,7 @@ import contextlib
 import json
 import logging
 import threading
+from collections import Counter
 from collections.abc import Callable
 from typing import Generic, TypeVar
 
@@ -30,10 +31,21 @@ def key(run: str, *parts: str | int) -> str:
     return "/".join(["swarm", run, *(str(p) for p in parts)])
 
 
+LEASE_MS = 1000  # a hung peer is noticed in about 1 s (Zenoh's default lease is 10 s)
+
+
 def _base(config_file: str | None) -> zenoh.Config:
     """An empty config, or the JSON5 file given with --zenoh-config (TLS, credentials,
-    access control, lease times...); the settings below are applied on top of it."""
-    return zenoh.Config() if config_file is None else zenoh.Config.from_file(config_file)
+    access control, lease times...); the settings below are applied on top of it, and the
+    lease is shortened to LEASE_MS unless the file sets its own."""
+    if config_file is None:
+        cfg = zenoh.Config()
+    else:
+        cfg = zenoh.Config.from_file(config_file)
+        if json.loads(cfg.get_json("transport/link/tx/lease")) != 10_000:
+            return cfg
+    cfg.insert_json5("transport/link/tx/lease", str(LEASE_MS))
+    return cfg
 
 
 def router_config(listen: str, config_file: str | None = None) -> zenoh.Config:
@@ -59,6 +71,9 @@ def client_config(connect: str, timeout_ms: int = 30_000,
     cfg.insert_json5("connect/exit_on_failure", "true")
     cfg.insert_json5("connect/retry", json.dumps({"period_init_ms": 50, "period_max_ms": 500}))
     cfg.insert_json5("scouting/multicast/enabled", "false")
+    from channel.auth import apply_client_auth
+
+    apply_client_auth(cfg)  # --auth: this process's credentials, from its environment
     return cfg
 
 
@@ -78,20 +93,22 @@ class Inbox(Generic[T]):
     ``callback`` runs on a Zenoh thread and does as little as possible under the GIL: it
     appends the payload to a pending list and, if the event loop has not been woken yet,
     wakes it once (one wake-up for a burst of samples). On the loop, ``decode`` validates
-    each payload (a ValueError is counted in ``rejected`` and logged, never raised) and the
+    each payload with its key (a ValueError is counted in ``rejected`` and, by its
+    ``kind``, in ``kinds``, and logged, never raised) and the
     item goes to the queue. At most ``maxsize`` payloads wait and ``maxsize`` items are
     queued; beyond that a message is dropped and counted in ``dropped`` (the lockstep
     protocol keeps only a few in flight).
     """
 
-    def __init__(self, loop: asyncio.AbstractEventLoop, decode: Callable[[bytes], T],
+    def __init__(self, loop: asyncio.AbstractEventLoop, decode: Callable[[bytes, str], T],
                  maxsize: int, what: str) -> None:
         self.loop = loop
-        self.decode = decode
+        self.decode = decode  # (payload, key expression) -> item
         self.maxsize = maxsize
         self.queue: asyncio.Queue[T] = asyncio.Queue(maxsize)
         self.what = what
         self.rejected = 0
+        self.kinds: Counter[str] = Counter()  # rejected, by WireError.kind
         self.dropped = 0
         self._pending: list[tuple[bytes, str]] = []
         self._lock = threading.Lock()
@@ -115,9 +132,10 @@ class Inbox(Generic[T]):
             pending, self._pending, self._woken = self._pending, [], False
         for payload, key_expr in pending:
             try:
-                item = self.decode(payload)
-            except ValueError as exc:
+                item = self.decode(payload, key_expr)
+            except (ValueError, TypeError, OverflowError, RecursionError) as exc:
                 self.rejected += 1
+                self.kinds[getattr(exc, "kind", "garbage")] += 1
                 log.warning("%s: rejected malformed message on %s: %s", self.what, key_expr,
                             exc)
                 continue
@@ -140,11 +158,13 @@ class Inbox(Generic[T]):
 class Liveliness:
     """Liveliness tokens under a key expression -> the set of live keys and a change event."""
 
-    def __init__(self, loop: asyncio.AbstractEventLoop) -> None:
+    def __init__(self, loop: asyncio.AbstractEventLoop,
+                 on_gone: Callable[[str], None] | None = None) -> None:
         self.loop = loop
         self.alive: set[str] = set()
         self.gone: set[str] = set()
         self.changed = asyncio.Event()
+        self.on_gone = on_gone  # called on the loop when a token goes
 
     def callback(self, sample: zenoh.Sample) -> None:
         name, put = str(sample.key_expr), sample.kind == zenoh.SampleKind.PUT
@@ -157,6 +177,8 @@ class Liveliness:
         else:
             self.alive.discard(name)
             self.gone.add(name)
+            if self.on_gone is not None:
+                self.on_gone(name)
         self.changed.set()
 
     async def wait_change(self) -> None:

@@ -17,6 +17,7 @@ import re
 import signal
 import socket
 import sys
+import tempfile
 import uuid
 from collections.abc import Callable, Iterator, Sequence
 from dataclasses import dataclass
@@ -25,7 +26,9 @@ from typing import Any
 
 import zenoh
 
-from channel.bridge import loopback, router_config
+from channel.auth import Credentials, Tls
+from channel.bridge import key, loopback, router_config
+from channel.faults import FaultDriver, wait_until
 from channel.procs import ChildFailed, Children
 from channel.shell import AgentLost, ChannelShell, StartTimeout, StepTimeout
 from channel.steplog import StepLog, finish
@@ -92,6 +95,8 @@ def emulate(
     timeouts: Timeouts = Timeouts(),
     progress: Callable[[int, int], None] | None = None,
     express: bool = True,
+    auth: bool = False,
+    tls: bool = False,
 ) -> Trace:
     """Run ``scenario`` on real processes; write ``out`` and return its Trace.
 
@@ -103,11 +108,14 @@ def emulate(
     ProgressBar unless quiet). ``express``: Zenoh express publication of reports and
     deliveries (see bench/bench_emulator.py). Raises Interrupted on SIGINT/SIGTERM (when
     called from the main thread) and EmulationError when a child fails; the run
-    directory holds the completed steps in both cases.
+    directory holds the completed steps in both cases. ``auth``: per-run Zenoh credentials
+    for every child and access control on the router; ``tls``: a TLS endpoint with a
+    certificate made for the run (channel.auth).
     """
-    setup = _Setup(loopback(port or free_port()), run or "r" + uuid.uuid4().hex[:12],
-                   spawn=True, observer=observer, observer_cmd=observer_cmd,
-                   express=express, timeouts=timeouts)
+    listen = loopback(port or free_port())
+    setup = _Setup(listen.replace("tcp/", "tls/", 1) if tls else listen,
+                   run or "r" + uuid.uuid4().hex[:12], spawn=True, observer=observer,
+                   observer_cmd=observer_cmd, express=express, timeouts=timeouts, auth=auth)
     return _execute(scenario, Path(out), setup, progress, quiet)
 
 
@@ -131,6 +139,9 @@ def serve(
     ``wait_viz``: also wait for ``swarm/<run>/ready/viz`` before the clock starts.
     """
     out = Path(out)
+    if scenario.faults.crashes:
+        raise EmulationError("scheduled crashes need `emulate` (the launcher kills and "
+                             "restarts the agent processes); serve cannot")
     setup = _Setup(listen, run or run_key(out.resolve().name), spawn=False,
                    wait_viz=wait_viz, zenoh_config=zenoh_config, timeouts=timeouts)
     return _execute(scenario, out, setup, progress, quiet)
@@ -147,6 +158,7 @@ class _Setup:
     zenoh_config: str | None = None
     express: bool = True
     timeouts: Timeouts = Timeouts()
+    auth: bool = False
 
 
 def _execute(scenario: Scenario, out: Path, setup: _Setup,
@@ -160,6 +172,18 @@ def _execute(scenario: Scenario, out: Path, setup: _Setup,
     return trace
 
 
+@contextlib.contextmanager
+def _open_router(config: zenoh.Config, creds: Credentials | None) -> Iterator[zenoh.Session]:
+    if creds is None:
+        with zenoh.open(config) as session:
+            yield session
+        return
+    with creds.router(config) as secured:
+        session = zenoh.open(secured)
+    with session:
+        yield session
+
+
 class _Run:
     def __init__(self, scenario: Scenario, out: Path, setup: _Setup,
                  progress: Callable[[int, int], None]) -> None:
@@ -169,6 +193,8 @@ class _Run:
         self.error: Exception | None = None
         self.reason = "completed"
         self.ended = False
+        self.faults: FaultDriver | None = None
+        self.waited_observer = False  # the observer already had its time after the end
 
     def _on_signal(self, signum: int, task: asyncio.Task[Any]) -> None:
         if self.signum is None:
@@ -194,13 +220,26 @@ class _Run:
 
     async def main(self) -> Trace:
         steplog = StepLog(self.out, self.scenario)
-        children = Children(self.out / "logs")
+        creds = Credentials.generate(self.run, self.scenario.n) if self.setup.auth else None
+        tls_dir = tempfile.TemporaryDirectory(prefix="swarm-tls-")
+        tls = Tls.generate(Path(tls_dir.name)) if self.setup.listen.startswith("tls/") \
+            and self.setup.spawn else None
+
+        def child_env(user: str) -> dict[str, str]:
+            return (creds.env(user) if creds else {}) | (tls.env() if tls else {})
+
+        children = Children(self.out / "logs", self.scenario.n if self.setup.spawn else 0,
+                            child_env)
         shell: ChannelShell | None = None
         try:
             config = router_config(self.setup.listen, self.setup.zenoh_config)
-            with self._signals(), zenoh.open(config) as session:
+            if tls is not None:
+                tls.router(config)
+            with self._signals(), _open_router(config, creds) as session:
                 shell = ChannelShell(session, self.run, self.scenario.n,
-                                     asyncio.get_running_loop(), self.setup.express)
+                                     asyncio.get_running_loop(), self.setup.express,
+                                     children.secrets if self.setup.spawn else None,
+                                     self.scenario.gamma)
                 try:
                     await self._drive(shell, steplog, children)
                     await self._wind_down(shell, children)
@@ -209,7 +248,8 @@ class _Run:
                     self.reason = "failed"
                 finally:
                     self._end(shell)
-                    children.stop()
+                    # an observer interrupted mid-run gets a moment to record its queue
+                    children.stop(observer_drain=0.0 if self.waited_observer else 0.5)
                     shell.close()
         except asyncio.CancelledError:
             if self.signum is None:
@@ -219,8 +259,11 @@ class _Run:
             children.stop()
             steplog.close()
             extra = {"engine": "emulator", "run": self.run, "reason": self.reason,
-                     "malformed_reports": shell.malformed if shell else 0}
+                     "malformed_reports": shell.malformed if shell else 0,
+                     "rejected": shell.rejected if shell else {},
+                     "events": self.faults.events if self.faults else []}
             trace = finish(self.out, extra)
+            tls_dir.cleanup()
         return trace
 
     async def _drive(self, shell: ChannelShell, steplog: StepLog, children: Children) -> None:
@@ -231,21 +274,41 @@ class _Run:
         if setup.observer is not None:
             children.start_observer(setup.observer_cmd, setup.listen, self.run,
                                     setup.observer)
+        faults = self.faults = self._fault_driver(shell, children)
+        shell.tolerate_deaths = setup.spawn
+        if setup.spawn:
+            shell.confirm_death = children.died
         async with asyncio.TaskGroup() as tg:
             # spawned agents: their exit codes and stderr; external ones: their tokens
-            watch = tg.create_task(children.watch(lambda i: bool(shell.finished[i]))
-                                   if setup.spawn else shell.watch_agents())
+            watch = tg.create_task(
+                children.watch(lambda i: bool(shell.finished[i] or faults.down[i]))
+                if setup.spawn else shell.watch_agents())
             await shell.wait_ready(setup.observer is not None or setup.wait_viz,
                                    self.timeouts.ready)
             await shell.run_clock(World(self.scenario), steplog, self.progress,
-                                  self.timeouts.step)
+                                  self.timeouts.step, faults)
             watch.cancel()
+
+    def _fault_driver(self, shell: ChannelShell, children: Children) -> FaultDriver:
+        """Crashes kill and restart the spawned agent processes (not possible in serve)."""
+        if not self.setup.spawn:
+            return FaultDriver(self.scenario)
+
+        async def respawn(i: int, k: int, position: Any) -> None:
+            token = key(self.run, "ready", "agent", i)
+            if not await wait_until(lambda: token not in shell.ready.alive,
+                                    shell.ready.wait_change, self.timeouts.ready):
+                raise StartTimeout(f"agent {i}: the crashed process's token is still alive")
+            children.restart_agent(i, k, position)
+
+        return FaultDriver(self.scenario, children.kill_agent, respawn)
 
     async def _wind_down(self, shell: ChannelShell, children: Children) -> None:
         """After a complete clock: let agents leave, end the telemetry, wait for the
         observer (asynchronously, so that a signal still stops everything at once)."""
         await children.wait_agents(self.timeouts.agents_exit)
         self._end(shell)
+        self.waited_observer = True
         if not await children.wait_observer(self.timeouts.observer_exit):
             log.warning("channel: observer still running %g s after the end; stopping it",
                         self.timeouts.observer_exit)

@@ -12,6 +12,7 @@ from __future__ import annotations
 import asyncio
 import contextlib
 import os
+import secrets
 import signal
 import subprocess
 import sys
@@ -20,6 +21,7 @@ from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 
+SECRET_ENV = "RANGESWARM_SECRET"  # hex of the agent's per-run secret (agents/__main__.py)
 POLL = 0.05  # seconds between liveness checks of the children (off the step path)
 
 
@@ -49,39 +51,85 @@ class Child:
 class Children:
     """Starts, watches and stops the run's child processes."""
 
-    def __init__(self, log_dir: Path) -> None:
+    def __init__(self, log_dir: Path, agents: int = 0,
+                 env: Callable[[str], dict[str, str]] | None = None) -> None:
         self.log_dir = log_dir
+        self.env = env  # extra environment of a child by Zenoh user (auth credentials)
+        # one random secret per agent and run, handed over in the child's environment
+        # (never on the command line); the agent puts it in its reports
+        self.secrets = [secrets.token_bytes(16) for _ in range(agents)]
         self.agents: list[Child] = []
         self.observer: Child | None = None
 
-    def _spawn(self, name: str, args: Sequence[str]) -> Child:
+    def _spawn(self, name: str, args: Sequence[str], secret: bytes | None = None,
+               user: str | None = None) -> Child:
         self.log_dir.mkdir(parents=True, exist_ok=True)
         log_path = self.log_dir / f"{name.replace(' ', '-')}.log"
+        env = os.environ.copy()
+        env.pop(SECRET_ENV, None)
+        if secret is not None:
+            env[SECRET_ENV] = secret.hex()
+        if self.env is not None and user is not None:
+            env |= self.env(user)
         with open(log_path, "wb") as err:
             proc = subprocess.Popen(list(args), stdin=subprocess.DEVNULL,
                                     stdout=subprocess.DEVNULL, stderr=err,
-                                    start_new_session=True, env=os.environ.copy())
+                                    start_new_session=True, env=env)
         return Child(name, proc, log_path)
 
     def start_agents(self, n: int, connect: str, run: str, scenario_path: Path,
                      express: bool) -> None:
+        self._agent_args = (connect, run, scenario_path, express)
         for i in range(n):
-            self.agents.append(self._spawn(f"agent {i}", [
-                sys.executable, "-m", "agents", "--connect", connect, "--run", run,
+            self.agents.append(self._spawn(f"agent {i}", self._agent_cmd(i), self._secret(i),
+                                           f"agent-{i}"))
+
+    def _secret(self, i: int) -> bytes | None:
+        return self.secrets[i] if i < len(self.secrets) else None
+
+    def _agent_cmd(self, i: int) -> list[str]:
+        connect, run, scenario_path, express = self._agent_args
+        return [sys.executable, "-m", "agents", "--connect", connect, "--run", run,
                 "--id", str(i), "--scenario", str(scenario_path),
-                "--express" if express else "--no-express",
-            ]))
+                "--express" if express else "--no-express"]
+
+    def kill_agent(self, i: int) -> None:
+        """SIGKILL agent i (a scheduled crash) and reap it."""
+        proc = self.agents[i].proc
+        _signal(proc, signal.SIGKILL)
+        proc.wait()
+
+    async def died(self, i: int, wait: float = 1.0) -> bool:
+        """Agent i's token went: True if it was killed by a signal or hangs without its
+        link (then it is SIGKILLed, to be surely silent); False if it exited by itself
+        (code 0: done; else a failure that ``watch`` reports)."""
+        proc = self.agents[i].proc
+        deadline = time.monotonic() + wait
+        while proc.poll() is None and time.monotonic() < deadline and not _stopped(proc.pid):
+            await asyncio.sleep(0.005)
+        if proc.returncode is None:
+            self.kill_agent(i)
+        return proc.returncode < 0
+
+    def restart_agent(self, i: int, k: int, position: Sequence[float]) -> None:
+        """A fresh agent i resuming at step k at the given true position (exact: hex)."""
+        self.agents[i] = self._spawn(f"agent {i} restart {k}", [
+            *self._agent_cmd(i), "--resume-step", str(k),
+            "--resume-position=" + ",".join(float(x).hex() for x in position)],
+            self._secret(i), f"agent-{i}")
 
     def start_observer(self, cmd: Sequence[str], connect: str, run: str,
                        extra: Sequence[str]) -> None:
         self.observer = self._spawn("observer", [*cmd, "--connect", connect, "--run", run,
-                                                 *extra])
+                                                 *extra], user="viz")
 
     async def watch(self, finished: Callable[[int], bool], grace: float = 2.0) -> None:
         """Raise ChildFailed as soon as an agent dies before its final report.
 
-        An agent that exits 0 believes it is done; its final report may still be in flight,
-        so it fails only if that report has not arrived ``grace`` seconds later.
+        ``finished(i)``: agent i is done or known to be down (crashed). An agent that exits
+        0 believes it is done; its final report may still be in flight, so it fails only if
+        that report has not arrived ``grace`` seconds later. An agent killed by a signal
+        gets the same grace: its liveliness token's DELETE tells the clock it is down.
         """
         while True:
             now = time.monotonic()
@@ -89,11 +137,11 @@ class Children:
                 rc = child.proc.poll()
                 if rc is None or finished(i):
                     continue
-                if rc != 0:
+                if rc > 0:
                     raise child.failure(f"exited with code {rc}")
                 child.exited_at = child.exited_at or now
                 if now - child.exited_at > grace:
-                    raise child.failure("exited (code 0) before its final report")
+                    raise child.failure(f"exited (code {rc}) before its final report")
             if self.observer is not None and self.observer.exited_at is None:
                 rc = self.observer.proc.poll()
                 if rc is not None:
@@ -109,16 +157,28 @@ class Children:
     async def wait_observer(self, timeout: float) -> bool:
         return await _wait_all([self.observer] if self.observer else [], timeout)
 
-    def stop(self, term_timeout: float = 1.0) -> None:
-        """SIGTERM every child still running, SIGKILL what is left after ``term_timeout``."""
-        children = [*self.agents, *([self.observer] if self.observer else [])]
-        running = [c for c in children if c.proc.poll() is None]
+    def stop(self, term_timeout: float = 1.0, observer_timeout: float = 1.6,
+             observer_drain: float = 0.5) -> None:
+        """SIGTERM every agent still running, SIGKILL what is left after ``term_timeout``.
+        The observer, which has the EndRecord by now, first gets ``observer_drain`` seconds
+        to record what it still has queued and exit by itself, then SIGTERM, and is killed
+        ``observer_timeout`` seconds after the start of the stop: everything is gone within
+        2 s (the observer flushes its file every 0.2 s, so a kill loses little)."""
+        running = [c for c in self.agents if c.proc.poll() is None]
         for c in running:
             _signal(c.proc, signal.SIGTERM)
-        deadline = time.monotonic() + term_timeout
+        start = time.monotonic()
+        observer = self.observer if self.observer and self.observer.proc.poll() is None \
+            else None
+        if observer is not None:
+            with contextlib.suppress(subprocess.TimeoutExpired):
+                observer.proc.wait(observer_drain)
+            _signal(observer.proc, signal.SIGTERM)
+            running.append(observer)
         for c in running:
+            wait = observer_timeout if c is observer else term_timeout
             try:
-                c.proc.wait(max(0.0, deadline - time.monotonic()))
+                c.proc.wait(max(0.0, start + wait - time.monotonic()))
             except subprocess.TimeoutExpired:
                 _signal(c.proc, signal.SIGKILL)
         for c in running:
@@ -133,6 +193,15 @@ async def _wait_all(children: list[Child], timeout: float) -> bool:
             return False
         await asyncio.sleep(POLL)
     return True
+
+
+def _stopped(pid: int) -> bool:
+    """Whether the process is stopped (SIGSTOP, a debugger): hung, not about to exit."""
+    try:
+        stat = Path(f"/proc/{pid}/stat").read_text()
+    except OSError:
+        return False
+    return stat.rpartition(")")[2].split()[:1] in (["T"], ["t"])
 
 
 def _signal(proc: subprocess.Popen[bytes], sig: int) -> None:

@@ -10,8 +10,12 @@ counted and logged, and the clock goes on.
 from __future__ import annotations
 
 import asyncio
+import contextlib
+import hmac
 import logging
-from collections.abc import Callable
+import math
+from collections import Counter
+from collections.abc import Awaitable, Callable, Sequence
 from dataclasses import dataclass
 from typing import Any
 
@@ -19,14 +23,16 @@ import numpy as np
 import zenoh
 
 from channel.bridge import Inbox, Liveliness, key, publisher
+from channel.faults import FaultDriver
 from channel.steplog import StepLog
 from channel.world import StepRow, World
 from rangeswarm.scenario import to_toml
 from rangeswarm.schedules import NO_NEXT
 from rangeswarm.telemetry import EndRecord, StartRecord, StepRecord
-from rangeswarm.wire import Report, decode_report
+from rangeswarm.wire import Report, WireError, decode_report
 
 log = logging.getLogger("channel")
+MOVE_TOLERANCE = 1e-9  # relative tolerance of the actuator bound ||u|| <= gamma
 
 
 class StartTimeout(RuntimeError):
@@ -41,6 +47,15 @@ class StepTimeout(RuntimeError):
     """Some agents, alive, sent no report for a round in time (a hung agent)."""
 
 
+@dataclass(frozen=True)
+class AgentGone:
+    """Queued with the reports when agent ``agent``'s liveliness token goes (``late``:
+    queued again once its death is confirmed)."""
+
+    agent: int
+    late: bool = False
+
+
 @dataclass
 class Round:
     """The reports of one round, as arrays over agents."""
@@ -50,22 +65,34 @@ class Round:
     sent: np.ndarray  # (N,)
     ranges: np.ndarray  # (N,)
     next_k: np.ndarray  # (N,)
+    got: np.ndarray  # (N,) whose report arrived
 
     @staticmethod
     def empty(n: int) -> Round:
         return Round(np.zeros((n, 2)), np.zeros((n, 2)), np.zeros(n, dtype=np.bool_),
-                     np.zeros(n), np.full(n, NO_NEXT, dtype=np.int64))
+                     np.zeros(n), np.full(n, NO_NEXT, dtype=np.int64),
+                     np.zeros(n, dtype=np.bool_))
 
 
 class ChannelShell:
     """Declarations of the channel's session and the clock that uses them."""
 
     def __init__(self, session: zenoh.Session, run: str, n: int,
-                 loop: asyncio.AbstractEventLoop, express: bool = True) -> None:
+                 loop: asyncio.AbstractEventLoop, express: bool = True,
+                 secrets: Sequence[bytes] | None = None, gamma: float = math.inf) -> None:
         self.run, self.n = run, n
-        self.reports: Inbox[Report] = Inbox(loop, lambda b: decode_report(b, n), 4 * n + 256,
-                                            "channel")
-        self.ready = Liveliness(loop)
+        self.secrets, self.max_control = secrets, gamma * (1.0 + MOVE_TOLERANCE)
+        # room for floods: without --auth anyone may publish on the report keys, and an
+        # honest report dropped here would stall its round until the step timeout
+        self.reports: Inbox[Report | AgentGone] = Inbox(loop, self._decode, 64 * n + 8192,
+                                                        "channel")
+        self.unfit: Counter[str] = Counter()  # well-formed reports that did not fit, by kind
+        self.ready = Liveliness(loop, self._token_gone)
+        self.faults: FaultDriver | None = None  # set by run_clock
+        self.tolerate_deaths = False  # a dead agent is down, the run goes on (emulate)
+        # whether agent i, whose token went, is dead (and not finished or failed)
+        self.confirm_death: Callable[[int], Awaitable[bool]] = self._after_grace
+        self._checks: set[asyncio.Task[None]] = set()
         self.ignored = 0  # well-formed reports that did not fit the round
         self.finished = np.zeros(n, dtype=np.bool_)  # sent its final (round K) report
         self.step = 0  # completed steps
@@ -77,6 +104,42 @@ class ChannelShell:
         ]
         self.deliver = [publisher(session, key(run, "deliver", j), express) for j in range(n)]
         self.telemetry = publisher(session, key(run, "telemetry"), express)
+
+    def _token_gone(self, name: str) -> None:
+        """An agent's ready token went: queue the news for the clock (liveness)."""
+        prefix = key(self.run, "ready", "agent", "")
+        if name.startswith(prefix) and name[len(prefix):].isdigit():
+            i = int(name[len(prefix):])
+            if self.tolerate_deaths and i < self.n and not self.finished[i]:
+                with contextlib.suppress(asyncio.QueueFull):
+                    self.reports.queue.put_nowait(AgentGone(i))
+
+    def _decode(self, payload: bytes, key_expr: str) -> Report:
+        """A report, checked in this order (a rejected one is counted under the first check
+        it fails): the wire schema (garbage, wrong_type, non_finite, bad_id), the actuator
+        bound (too_far: ||u|| > gamma, i.e. a move longer than gamma T), the key (bad_id),
+        the identity (impersonation: another agent's key, or a wrong secret)."""
+        r = decode_report(payload, self.n)
+        if r.control is not None and math.hypot(*r.control) > self.max_control:
+            raise WireError(f"u: a move longer than gamma T: |u| = {math.hypot(*r.control)}",
+                            "too_far")
+        tail = key_expr.rsplit("/", 1)[-1]
+        if not (tail.isdigit() and int(tail) < self.n):
+            raise WireError(f"key {key_expr}: no such agent", "bad_id")
+        if int(tail) != r.agent:
+            raise WireError(f"report of agent {r.agent} on agent {tail}'s key", "impersonation")
+        if self.secrets is not None and (r.secret is None or not hmac.compare_digest(
+                r.secret, self.secrets[r.agent])):
+            raise WireError(f"report of agent {r.agent}: wrong secret", "impersonation")
+        return r
+
+    @property
+    def rejected(self) -> dict[str, int]:
+        """Rejected and ignored reports by kind (summary.json "rejected")."""
+        counts = self.reports.kinds + self.unfit
+        if self.reports.dropped:
+            counts["queue_full"] = self.reports.dropped
+        return dict(sorted(counts.items()))
 
     @property
     def malformed(self) -> int:
@@ -112,28 +175,62 @@ class ChannelShell:
                 continue
             await self.ready.wait_change()
 
-    async def collect(self, k: int, final: bool, timeout: float) -> Round:
+    async def collect(self, k: int, final: bool, timeout: float,
+                      down: np.ndarray | None = None) -> Round:
+        """Round k's reports from every agent not ``down`` (an agent that dies meanwhile
+        is told to the fault driver and no longer waited for)."""
         rnd = Round.empty(self.n)
-        got = np.zeros(self.n, dtype=np.bool_)
-        taken = 0
+        got = rnd.got
+        down = np.zeros(self.n, dtype=np.bool_) if down is None else down
         try:
             async with asyncio.timeout(timeout):
-                while taken < self.n:
-                    taken += self._take(await self.reports.get(), k, final, rnd, got)
+                while not (got | down).all():
+                    item = await self.reports.get()
+                    if isinstance(item, AgentGone):
+                        self._gone(item, k)
+                        continue
+                    self._take(item, k, final, rnd, down)
         except TimeoutError:
-            missing = np.flatnonzero(~got).tolist()
+            missing = np.flatnonzero(~(got | down)).tolist()
             raise StepTimeout(f"round {k}: no report after {timeout:g} s from agents "
                               f"{missing}") from None
         return rnd
 
-    def _take(self, r: Report, k: int, final: bool, rnd: Round, got: np.ndarray) -> bool:
+    def _gone(self, item: AgentGone, k: int) -> None:
+        """An agent's token went in round k: ask ``confirm_death`` (in a task: it may wait
+        a little) and, if it is a death, tell the fault driver when the answer comes back."""
+        if self.finished[item.agent] or self.faults is None:
+            return
+        if item.late:
+            self.faults.died(item.agent, k)
+            return
+
+        async def confirm() -> None:
+            if await self.confirm_death(item.agent):
+                self.reports.queue.put_nowait(AgentGone(item.agent, late=True))
+
+        task = asyncio.get_running_loop().create_task(confirm())
+        self._checks.add(task)
+        task.add_done_callback(self._checks.discard)
+
+    async def _after_grace(self, agent: int, grace: float = 0.2) -> bool:
+        """Default ``confirm_death``: dead unless its final report arrives within ``grace``
+        (the token and the report travel on different subscribers)."""
+        await asyncio.sleep(grace)
+        return not self.finished[agent]
+
+    def _take(self, r: Report, k: int, final: bool, rnd: Round, down: np.ndarray) -> bool:
         """Store a report in the round; False (counted, logged) if it does not fit."""
-        problem = (f"step {r.k}, expected {k}" if r.k != k
-                   else "duplicate" if got[r.agent]
-                   else "transmission after the last step" if final and r.sends
-                   else "")
+        got = rnd.got
+        kind, problem = (("wrong_step", f"step {r.k}, expected {k}") if r.k != k
+                         else ("duplicate", "duplicate") if got[r.agent]
+                         else ("down", "from an agent that is down") if down[r.agent]
+                         else ("late_transmission", "transmission after the last step")
+                         if final and r.sends
+                         else ("", ""))
         if problem:
             self.ignored += 1
+            self.unfit[kind] += 1
             log.warning("channel: ignored report of agent %d: %s", r.agent, problem)
             return False
         got[r.agent] = True
@@ -152,10 +249,11 @@ class ChannelShell:
     def publish_end(self, reason: str) -> None:
         self.telemetry.put(EndRecord(self.step, reason).to_wire())
 
-    def _check_positions(self, k: int, reported: np.ndarray, truth: np.ndarray) -> None:
-        bad = np.flatnonzero(np.any(reported != truth, axis=1))
+    def _check_positions(self, k: int, rnd: Round, truth: np.ndarray) -> None:
+        bad = np.flatnonzero(np.any(rnd.positions != truth, axis=1) & rnd.got)
         if bad.size:
             self.ignored += int(bad.size)
+            self.unfit["off_truth"] += int(bad.size)
             log.warning("channel: step %d: agents %s report positions off the truth", k,
                         bad.tolist())
 
@@ -173,20 +271,24 @@ class ChannelShell:
             self.telemetry.put(StepRecord(
                 k=a.k, T=T, positions=a.positions, next_positions=row.next_positions,
                 controls=row.controls, sent=a.sent, ranges=a.ranges, energy=a.energy,
-                delivered=a.heard, lost=a.lost,
+                delivered=a.heard, lost=a.lost, dropped=a.dropped,
             ).to_wire())
 
     async def run_clock(self, world: World, steplog: StepLog,
-                        progress: Callable[[int, int], None], step_timeout: float) -> None:
+                        progress: Callable[[int, int], None], step_timeout: float,
+                        faults: FaultDriver | None = None) -> None:
         """Rounds 0..K; returns when step K-1 is on disk."""
         s = world.scenario
+        self.faults = faults = faults or FaultDriver(s)
         self.publish_start(to_toml(s))
         for k in range(s.steps + 1):
-            rnd = await self.collect(k, k == s.steps, step_timeout)
+            await faults.begin_round(k, world)
+            rnd = await self.collect(k, k == s.steps, step_timeout, faults.down)
             if k > 0:
                 self._complete(world.advance(rnd.controls), steplog, s.T)
                 progress(k, s.steps)
-            self._check_positions(k, rnd.positions, world.positions)
+            self._check_positions(k, rnd, world.positions)
+            faults.apply(k, world)
             if k < s.steps:
                 air = world.transmit(rnd.sent, rnd.ranges, rnd.next_k)
                 for pub, payload in zip(self.deliver, air.wire(), strict=True):

@@ -1,0 +1,131 @@
+"""Faults in the lockstep emulator (real processes, loopback): seeded delivery loss and
+scheduled crashes (a real SIGKILL, a fresh process on restart) give the simulator's trace;
+every fault is an event in summary.json."""
+
+from __future__ import annotations
+
+import json
+import signal
+import threading
+import time
+from dataclasses import replace
+from pathlib import Path
+
+import numpy as np
+import psutil
+import pytest
+from emu_helpers import assert_traces_equal
+
+from channel import emulate
+from channel.steplog import LOG_NAME, record_dtype
+from rangeswarm.compare import compare_traces
+from rangeswarm.generate import random_scenario
+from rangeswarm.scenario import PAPER, Crash, Faults, Scenario, to_toml
+from rangeswarm.sim import simulate
+from rangeswarm.trace import load_run
+
+pytestmark = [pytest.mark.integration, pytest.mark.timeout(120)]
+
+CASES = {
+    "loss": replace(random_scenario(6, seed=4, schedule="random:1-3", policy="lemma",
+                                    steps=80), faults=Faults(loss=0.3)),
+    "crash-restart": replace(PAPER.with_policy("lemma"), steps=60,
+                             faults=Faults(crashes=(Crash(agent=0, step=10, restart=30),))),
+    "crash-for-good": replace(PAPER, steps=50, faults=Faults(crashes=(Crash(agent=3, step=5),))),
+    "everything": replace(random_scenario(5, seed=7, schedule="periodic:1-3", steps=60),
+                          faults=Faults(loss=0.2, crashes=(Crash(1, 0, 4), Crash(2, 20, 21),
+                                                           Crash(1, 30)))),
+}
+
+
+def summary_of(run: Path) -> dict[str, object]:
+    out: dict[str, object] = json.loads((run / "summary.json").read_text())
+    return out
+
+
+@pytest.mark.parametrize("scenario", CASES.values(), ids=CASES.keys())
+def test_emulator_with_faults_equals_simulator(scenario: Scenario, tmp_path: Path) -> None:
+    ref = simulate(scenario)
+    trace = emulate(scenario, tmp_path / "run")
+    assert compare_traces(trace, ref) == []
+    assert_traces_equal(trace, ref)
+    assert_traces_equal(load_run(tmp_path / "run"), ref)
+    summary = summary_of(tmp_path / "run")
+    assert summary["reason"] == "completed" and summary["malformed_reports"] == 0
+    assert summary["dropped_deliveries"] == int(ref.dropped.sum())
+    if scenario.faults.loss:
+        assert summary["dropped_deliveries"] > 0
+    events = summary["events"]
+    assert isinstance(events, list)
+    want = sorted([(c.step, "crash", c.agent) for c in scenario.faults.crashes]
+                  + [(c.restart, "restart", c.agent) for c in scenario.faults.crashes
+                     if c.restart is not None and c.restart < scenario.steps])
+    assert sorted((e["step"], e["kind"], e["agent"]) for e in events) == want
+
+
+def test_crashed_agent_is_really_killed_and_restarted(tmp_path: Path) -> None:
+    """The restart is a new process with its own log; the crashed one was SIGKILLed."""
+    scenario = CASES["crash-restart"]
+    emulate(scenario, tmp_path / "run")
+    logs = sorted(p.name for p in (tmp_path / "run" / "logs").iterdir())
+    assert "agent-0.log" in logs and "agent-0-restart-30.log" in logs
+
+
+def agent_process(run: str, agent: int) -> psutil.Process:
+    for p in psutil.Process().children(recursive=True):
+        cmd = p.cmdline()
+        if "agents" in cmd and run in cmd and cmd[cmd.index("--id") + 1] == str(agent):
+            return p
+    raise LookupError(f"no process of agent {agent}")
+
+
+@pytest.mark.parametrize(("sig", "within"), [(signal.SIGKILL, 1.0), (signal.SIGSTOP, 2.0)],
+                         ids=["SIGKILL", "SIGSTOP-hung"])
+def test_agent_killed_from_outside_is_detected_and_the_run_goes_on(
+        sig: signal.Signals, within: float, tmp_path: Path) -> None:
+    """Liveness: a killed (or hung: lease 1 s) agent is down from the step whose report
+    was due; the others finish the run; summary.json names it."""
+    scenario = replace(PAPER, steps=600)
+    run, out, result = "rtestliveness", tmp_path / "run", {}
+    job = threading.Thread(target=lambda: result.update(trace=emulate(scenario, out, run=run)))
+    job.start()
+    record = record_dtype(scenario.n).itemsize
+    deadline = time.monotonic() + 60
+    while not ((out / LOG_NAME).exists() and (out / LOG_NAME).stat().st_size > 16 + 50 * record):
+        assert job.is_alive() and time.monotonic() < deadline
+        time.sleep(0.01)
+    victim = agent_process(run, 2)
+    t_kill = time.time()
+    victim.send_signal(sig)
+    job.join(90)
+    assert not job.is_alive()
+    trace = result["trace"]
+    summary = summary_of(out)
+    assert summary["reason"] == "completed" and summary["steps"] == scenario.steps
+    died = [e for e in summary["events"] if e["kind"] == "died"]  # type: ignore[union-attr]
+    assert [e["agent"] for e in died] == [2]
+    k = died[0]["step"]
+    assert 0 < died[0]["time"] - t_kill < within
+    assert 50 <= k < scenario.steps
+    assert not trace.sent[k:, 2].any() and not trace.delivered[k:, :, 2].any()
+    np.testing.assert_array_equal(trace.positions[k:, 2], trace.positions[k, 2][None].repeat(
+        scenario.steps + 1 - k, 0))
+    assert not victim.is_running() or victim.status() == psutil.STATUS_ZOMBIE
+
+
+def test_old_step_logs_without_dropped_are_still_read(tmp_path: Path) -> None:
+    """RSWSTEP1 logs (before faults) recover with zero drops."""
+
+    from channel.steplog import OLD_MAGIC, recover
+
+    scenario = replace(PAPER, steps=3)
+    ref = simulate(scenario)
+    (tmp_path / "scenario.toml").write_text(to_toml(scenario))
+    recs = np.zeros(3, dtype=record_dtype(scenario.n, dropped=False))
+    recs["k"] = np.arange(3)
+    for name in ("controls", "sent", "ranges", "energy", "delivered", "lost"):
+        recs[name] = getattr(ref, name)
+    recs["positions"], recs["next_positions"] = ref.positions[:-1], ref.positions[1:]
+    (tmp_path / LOG_NAME).write_bytes(OLD_MAGIC + np.int64(scenario.n).tobytes()
+                                      + recs.tobytes())
+    assert_traces_equal(recover(tmp_path), ref)
