@@ -1,10 +1,14 @@
 """Completed steps on disk as they happen, and the run directory built from them.
 
-``steps.bin`` in the run directory is append-only: a short header, then one fixed-size
-binary record per completed step (numpy structured dtype), flushed to the OS after every
-step. A run that is interrupted, or whose channel is killed, keeps every completed step:
-``recover`` reads the whole records (a torn last record is ignored) back into a Trace, and
-``finish`` writes trace.npz and summary.json from it (DESIGN §5).
+``steps.bin`` in the run directory is append-only: a short header, then one record per
+completed step, flushed to the OS after every step. A record is a fixed-size part (numpy
+structured dtype ``record_dtype(N)``: positions, controls, sent, ranges, energy, lost and
+the number D of deliveries) followed by D little-endian int64 keys ``i * N + j`` (j heard
+i), sorted: about 73 N + 8 D bytes per step, never N x N. A run that is interrupted, or
+whose channel is killed, keeps every completed step: ``recover`` reads the whole records (a
+torn last record is ignored) back into a Trace, densifying ``delivered`` to (K, N, N) bool
+(K N^2 bytes in memory, e.g. 250 MB for 10 steps of 5000 agents), and ``finish`` writes
+trace.npz and summary.json from it (DESIGN §5).
 """
 
 from __future__ import annotations
@@ -15,15 +19,16 @@ from typing import Any, BinaryIO
 import numpy as np
 
 from channel.world import StepRow
+from rangeswarm.laws import IntArray
 from rangeswarm.scenario import Scenario, load, to_toml
 from rangeswarm.trace import Trace, save_run
 
-MAGIC = b"RSWSTEP1"
+MAGIC = b"RSWSTEP2"
 LOG_NAME = "steps.bin"
 
 
 def record_dtype(n: int) -> np.dtype[Any]:
-    """The on-disk layout of one step of an N-agent run."""
+    """The on-disk layout of the fixed-size part of one step of an N-agent run."""
     return np.dtype([
         ("k", "<i8"),
         ("positions", "<f8", (n, 2)),
@@ -32,8 +37,8 @@ def record_dtype(n: int) -> np.dtype[Any]:
         ("sent", "?", (n,)),
         ("ranges", "<f8", (n,)),
         ("energy", "<f8", (n,)),
-        ("delivered", "?", (n, n)),
         ("lost", "<i8", (n,)),
+        ("deliveries", "<i8"),
     ])
 
 
@@ -65,9 +70,11 @@ class StepLog:
         rec["sent"] = row.air.sent
         rec["ranges"] = row.air.ranges
         rec["energy"] = row.air.energy
-        rec["delivered"] = row.air.heard
         rec["lost"] = row.air.lost
-        self._file.write(rec.tobytes())
+        pairs = row.air.pairs
+        keys = pairs.sender.astype("<i8") * pairs.n + pairs.receiver
+        rec["deliveries"] = keys.size
+        self._file.write(rec.tobytes() + keys.tobytes())
         self._file.flush()
         self.steps += 1
 
@@ -75,19 +82,47 @@ class StepLog:
         self._file.close()
 
 
+def _records(raw: bytes, n: int) -> tuple[list[np.void], list[IntArray]]:
+    """The complete records of a step log's bytes (after the header): fixed parts, keys."""
+    dtype = record_dtype(n)
+    fixed: list[np.void] = []
+    keys: list[IntArray] = []
+    at = len(_header(n))
+    while at + dtype.itemsize <= len(raw):
+        rec = np.frombuffer(raw, dtype=dtype, count=1, offset=at)[0]
+        d = int(rec["deliveries"])
+        end = at + dtype.itemsize + 8 * d
+        if d < 0 or end > len(raw):
+            break  # a torn last record
+        step_keys = np.frombuffer(raw, dtype="<i8", count=d, offset=at + dtype.itemsize)
+        if d and not (0 <= step_keys[0] and step_keys[-1] < n * n):
+            raise ValueError(f"step {len(fixed)}: delivery key out of range")
+        fixed.append(rec)
+        keys.append(step_keys.astype(np.int64))
+        at = end
+    return fixed, keys
+
+
+def _read(run_dir: Path) -> tuple[Scenario, bytes]:
+    scenario = load(run_dir / "scenario.toml")
+    raw = (run_dir / LOG_NAME).read_bytes()
+    if raw[: len(_header(scenario.n))] != _header(scenario.n):
+        raise ValueError(f"{run_dir / LOG_NAME}: not a step log of {scenario.n} agents")
+    return scenario, raw
+
+
 def recover(run_dir: Path) -> Trace:
     """The Trace of every complete step recorded in ``run_dir/steps.bin``."""
-    scenario = load(run_dir / "scenario.toml")
+    scenario, raw = _read(run_dir)
     n = scenario.n
-    raw = (run_dir / LOG_NAME).read_bytes()
-    head = _header(n)
-    if raw[: len(head)] != head:
-        raise ValueError(f"{run_dir / LOG_NAME}: not a step log of {n} agents")
-    dtype = record_dtype(n)
-    count = (len(raw) - len(head)) // dtype.itemsize
-    recs = np.frombuffer(raw, dtype=dtype, count=count, offset=len(head))
+    fixed, keys = _records(raw, n)
+    count = len(fixed)
+    recs = np.array(fixed, dtype=record_dtype(n)).reshape(count)
     if not np.array_equal(recs["k"], np.arange(count)):
         raise ValueError(f"{run_dir / LOG_NAME}: steps out of order")
+    delivered = np.zeros((count, n, n), dtype=np.bool_)
+    for k, step_keys in enumerate(keys):
+        delivered[k].flat[step_keys] = True
     positions = np.concatenate([scenario.positions()[None], recs["next_positions"]])
     return Trace(
         scenario=scenario,
@@ -96,9 +131,18 @@ def recover(run_dir: Path) -> Trace:
         sent=recs["sent"].copy(),
         ranges=recs["ranges"].copy(),
         energy=recs["energy"].copy(),
-        delivered=recs["delivered"].copy(),
+        delivered=delivered,
         lost=recs["lost"].copy(),
     )
+
+
+def steps_on_disk(run_dir: Path) -> int:
+    """How many complete steps ``run_dir/steps.bin`` holds (0 if it is missing)."""
+    try:
+        scenario, raw = _read(run_dir)
+        return len(_records(raw, scenario.n)[0])
+    except (OSError, ValueError):
+        return 0
 
 
 def finish(run_dir: Path, extra: dict[str, Any] | None = None) -> Trace:

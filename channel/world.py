@@ -2,8 +2,11 @@
 
 ``World`` is pure state and numpy, no zenoh: the shell feeds it one round of agent
 reports at a time. Per step it applies the shared laws to the whole team at once
-(``pairwise_distances``, ``delivery``, ``transmit_energy``), keeps the energy ledger and
-the lost-edge bookkeeping, and integrates the true positions r[k+1] = r[k] + T u[k].
+(``transmit_energy``, and ``rangeswarm.spatial.sparse_delivery``, bitwise equal to
+``laws.delivery``), keeps the energy ledger and the lost-edge bookkeeping on sparse reach
+sets, and integrates the true positions r[k+1] = r[k] + T u[k]. Nothing per step is
+N x N: a step costs about O(N log N + deliveries); ``Transmissions.heard`` builds the dense
+matrix only when asked for (telemetry, tests).
 """
 
 from __future__ import annotations
@@ -12,16 +15,10 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from rangeswarm.laws import (
-    BoolArray,
-    FloatArray,
-    IntArray,
-    delivery,
-    pairwise_distances,
-    transmit_energy,
-)
+from rangeswarm.laws import BoolArray, FloatArray, IntArray, transmit_energy
 from rangeswarm.scenario import Scenario
-from rangeswarm.wire import Delivery, encode_deliveries
+from rangeswarm.spatial import Deliveries, lost_edges, sparse_delivery
+from rangeswarm.wire import Delivery, encode_sparse_deliveries
 
 
 @dataclass(frozen=True)
@@ -33,23 +30,29 @@ class Transmissions:
     sent: BoolArray  # (N,)
     ranges: FloatArray  # (N,) range transmitted with, NaN where silent
     next_k: IntArray  # (N,) next transmission step of each sender
-    distance: FloatArray  # (N, N) true distances at k
-    heard: BoolArray  # (N, N) [i, j]: j received i's step-k transmission
+    pairs: Deliveries  # who heard whom at k (sender, receiver, true distance), sparse
     energy: FloatArray  # (N,) charged at k
     lost: IntArray  # (N,) edges i lost at its step-k transmission
 
+    @property
+    def heard(self) -> BoolArray:
+        """(N, N) [i, j]: j received i's step-k transmission (built on demand)."""
+        return self.pairs.dense()
+
     def wire(self) -> list[bytes]:
         """Every agent's delivery message, encoded (vectorized; equals delivery_for)."""
-        return encode_deliveries(self.k, self.heard, self.positions, self.next_k, self.sent,
-                                 self.distance)
+        p = self.pairs
+        return encode_sparse_deliveries(self.k, p.sender, p.receiver, p.distance,
+                                        self.positions, self.next_k, self.sent)
 
     def delivery_for(self, j: int) -> Delivery:
         """Agent j's delivery message: the messages it received, and its ack if it sent."""
-        senders = np.flatnonzero(self.heard[:, j])
+        p = self.pairs
+        senders = p.sender[p.receiver == j]  # increasing: pairs are sorted by sender
         acked = distance = None
         if self.sent[j]:
-            acked = np.flatnonzero(self.heard[j])
-            distance = self.distance[j, acked]
+            a, b = np.searchsorted(p.sender, [j, j + 1])
+            acked, distance = p.receiver[a:b], p.distance[a:b]
         return Delivery(self.k, senders, self.positions[senders], self.next_k[senders],
                         acked, distance)
 
@@ -75,7 +78,7 @@ class World:
         self._epsilon = np.full(self.n, scenario.energy.epsilon)
         self._alpha = np.full(self.n, scenario.energy.alpha)
         self.energy_total = np.zeros(self.n)  # the ledger: energy charged so far, per agent
-        self._last_reached = np.zeros((self.n, self.n), dtype=np.bool_)
+        self._reached = np.zeros(0, dtype=np.int64)  # sorted keys i * N + j, last reach of i
         self._air: Transmissions | None = None
 
     def transmit(self, sent: BoolArray, ranges: FloatArray, next_k: IntArray) -> Transmissions:
@@ -86,16 +89,14 @@ class World:
         if self._air is not None:
             raise RuntimeError(f"step {self.k}: transmit called twice")
         rng = np.where(sent, ranges, 0.0)
-        dist = pairwise_distances(self.positions)
-        heard = delivery(dist, rng, sent)
+        pairs = sparse_delivery(self.positions, rng, sent)
         energy = transmit_energy(rng, sent, self._epsilon, self._alpha)
-        lost = (np.sum(self._last_reached & ~heard, axis=-1) * sent).astype(np.int64)
-        np.copyto(self._last_reached, heard, where=sent[:, None])
+        lost, self._reached = lost_edges(self._reached, pairs, sent)
         self.energy_total += energy
         self._air = Transmissions(
             k=self.k, positions=self.positions.copy(), sent=sent.copy(),
             ranges=np.where(sent, ranges, np.nan), next_k=next_k.copy(),
-            distance=dist, heard=heard, energy=energy, lost=lost,
+            pairs=pairs, energy=energy, lost=lost,
         )
         return self._air
 

@@ -191,22 +191,32 @@ Message = Report | Delivery
 
 def encode_deliveries(k: int, heard: BoolArray, positions: FloatArray, next_k: IntArray,
                       sent: BoolArray, distance: FloatArray) -> list[bytes]:
-    """Every agent's Delivery of step k at once, vectorized over the team.
+    """``encode_sparse_deliveries`` from the dense form: heard (N, N) [i, j] j received i,
+    distance (N, N)."""
+    src, dst = np.nonzero(heard)
+    return encode_sparse_deliveries(k, src, dst, distance[src, dst], positions, next_k, sent)
 
-    heard (N, N) [i, j]: j received i; positions (N, 2) r[k]; next_k (N,); sent (N,);
-    distance (N, N). Entry j equals ``Delivery(...).to_wire()`` of agent j's delivery
-    (same bytes), with only O(1) numpy calls per agent.
+
+def encode_sparse_deliveries(k: int, sender: IntArray, receiver: IntArray,
+                             distance: FloatArray, positions: FloatArray, next_k: IntArray,
+                             sent: BoolArray) -> list[bytes]:
+    """Every agent's Delivery of step k at once, vectorized over the team, from D pairs.
+
+    sender, receiver, distance (D,): sender i was heard by receiver j at that distance,
+    sorted by sender then receiver (as ``rangeswarm.spatial.Deliveries``); positions
+    (N, 2) r[k]; next_k (N,); sent (N,). Entry j equals ``Delivery(...).to_wire()`` of agent
+    j's delivery (same bytes), with O(N + D) numpy work and one msgpack call per agent.
     """
-    n = heard.shape[0]
-    recv, send = np.nonzero(heard.T)  # pairs sorted by receiver, then sender
+    n = sent.shape[0]
+    by_recv = np.argsort(receiver, kind="stable")  # by receiver, then increasing sender
+    recv, send = receiver[by_recv], sender[by_recv]
     rbounds = np.searchsorted(recv, np.arange(n + 1)).tolist()
     ids = send.astype("<i4").tobytes()
     pos = positions[send].astype("<f8", copy=False).tobytes()
     nxt = next_k[send].astype("<i8", copy=False).tobytes()
-    src, dst = np.nonzero(heard)  # pairs sorted by sender: the acks
-    abounds = np.searchsorted(src, np.arange(n + 1)).tolist()
-    to = dst.astype("<i4").tobytes()
-    dd = distance[src, dst].astype("<f8", copy=False).tobytes()
+    abounds = np.searchsorted(sender, np.arange(n + 1)).tolist()  # the acks, by sender
+    to = receiver.astype("<i4").tobytes()
+    dd = distance.astype("<f8", copy=False).tobytes()
     out = []
     for j, transmitted in enumerate(sent.tolist()):
         a, b = rbounds[j], rbounds[j + 1]

@@ -15,7 +15,7 @@ import psutil
 import pytest
 from emu_helpers import assert_traces_equal
 
-from channel.steplog import LOG_NAME, record_dtype
+from channel.steplog import steps_on_disk
 from rangeswarm.generate import random_scenario
 from rangeswarm.scenario import to_toml
 from rangeswarm.sim import simulate
@@ -44,11 +44,9 @@ def test_signal_stops_everything_and_keeps_completed_steps(
     launcher = subprocess.Popen([sys.executable, "-m", "rangeswarm.cli", "run", str(path),
                                  "--out", str(out), "--quiet"],
                                 stdout=subprocess.PIPE, stderr=subprocess.PIPE)
-    record = record_dtype(scenario.n).itemsize
     deadline = time.monotonic() + 60
     while time.monotonic() < deadline:  # wait until the clock runs: 20 steps on disk
-        log = out / LOG_NAME
-        if log.exists() and log.stat().st_size > 16 + 20 * record:
+        if steps_on_disk(out) >= 20:
             break
         assert launcher.poll() is None, launcher.communicate()
         time.sleep(0.05)
@@ -84,9 +82,8 @@ def test_killed_launcher_leaves_no_orphans_and_log_recovers(tmp_path: Path) -> N
     launcher = subprocess.Popen([sys.executable, "-m", "rangeswarm.cli", "run", str(path),
                                  "--out", str(out), "--quiet"],
                                 stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
-    record = record_dtype(scenario.n).itemsize
     deadline = time.monotonic() + 60
-    while not ((out / LOG_NAME).exists() and (out / LOG_NAME).stat().st_size > 16 + 20 * record):
+    while steps_on_disk(out) < 20:
         assert time.monotonic() < deadline and launcher.poll() is None
         time.sleep(0.05)
     children = psutil.Process(launcher.pid).children(recursive=True)
