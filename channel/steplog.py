@@ -95,7 +95,7 @@ def _records(raw: bytes, n: int) -> tuple[list[np.void], list[IntArray]]:
         if d < 0 or end > len(raw):
             break  # a torn last record
         step_keys = np.frombuffer(raw, dtype="<i8", count=d, offset=at + dtype.itemsize)
-        if d and not (0 <= step_keys[0] and step_keys[-1] < n * n):
+        if d and not (step_keys[0] >= 0 and step_keys[-1] < n * n):
             raise ValueError(f"step {len(fixed)}: delivery key out of range")
         fixed.append(rec)
         keys.append(step_keys.astype(np.int64))
