@@ -1,9 +1,11 @@
-"""One agent process: ``python -m agents --connect EP --scenario FILE --id N [--run RUN]
-[--zenoh-config CFG]`` (the command-line contract of docs/deploy.md).
+"""Agent processes: ``python -m agents --connect EP --scenario FILE --id N [N ...]
+[--run RUN] [--zenoh-config CFG]`` (the command-line contract of docs/deploy.md).
 
 A thin shell around ``AgentState``: a Zenoh client session, and under one asyncio
-TaskGroup the step loop (delivery in, law, report out) and a watch on the channel's
-liveliness (the agent leaves when the channel goes). SIGINT/SIGTERM end it cleanly; the
+TaskGroup one step loop per agent id (delivery in, law, report out) and a watch on the
+channel's liveliness (the agents leave when the channel goes). Several ids pack that many
+independent agents into one process: each has its own state, schedule, held messages,
+subscriber, publisher, ready token and task; they share only the session. SIGINT/SIGTERM end it cleanly; the
 session is always closed. Malformed or out-of-step deliveries are counted, logged on
 stderr and ignored. Without ``--run`` the agent takes the run key from the liveliness token
 ``swarm/<run>/alive/channel`` of the channel it connects to.
@@ -77,43 +79,52 @@ async def discover_run(session: zenoh.Session, timeout: float) -> str:
     return next(iter(found.alive)).split("/")[1]
 
 
-async def run_agent(connect: str, run: str | None, agent: int, scenario_path: str,
-                    express: bool, zenoh_config: str | None = None) -> int:
+async def run_agent(connect: str, run: str | None, agent: int | Sequence[int],
+                    scenario_path: str, express: bool, zenoh_config: str | None = None) -> int:
+    """Run one agent, or several (a sequence of ids) in this process; 0 when all are
+    done, 3 when the channel went first."""
+    ids = [agent] if isinstance(agent, int) else list(agent)
     scenario = load(scenario_path)
-    if not 0 <= agent < scenario.n:
-        raise NoChannel(f"--id {agent}: the scenario has agents 0..{scenario.n - 1}")
-    state = AgentState(scenario, agent)
+    bad_ids = [i for i in ids if not 0 <= i < scenario.n]
+    if bad_ids or len(set(ids)) != len(ids):
+        raise NoChannel(f"--id {' '.join(map(str, ids))}: expected distinct ids in "
+                        f"0..{scenario.n - 1}")
     loop = asyncio.get_running_loop()
-    inbox: Inbox[Delivery] = Inbox(loop, lambda b: decode_delivery(b, state.n), 64,
-                                   f"agent {agent}")
+    states = [AgentState(scenario, i) for i in ids]
+    inboxes: list[Inbox[Delivery]] = [
+        Inbox(loop, lambda b: decode_delivery(b, scenario.n), 64, f"agent {i}") for i in ids]
     alive = Liveliness(loop)
     with zenoh.open(client_config(connect, config_file=zenoh_config)) as session:
         if run is None:
             run = await discover_run(session, 60.0)
         channel_key = key(run, "alive", "channel")
         # keep every declaration referenced: a dropped token or subscriber is undeclared
-        declared = (
+        declared = [
             session.liveliness().declare_subscriber(channel_key, alive.callback, history=True),
-            session.declare_subscriber(key(run, "deliver", agent), inbox.handler()),
-        )
-        pub = publisher(session, key(run, "report", agent), express)
-        token = session.liveliness().declare_token(key(run, "ready", "agent", agent))
+            *(session.declare_subscriber(key(run, "deliver", i), inbox.handler())
+              for i, inbox in zip(ids, inboxes, strict=True)),
+        ]
+        pubs = [publisher(session, key(run, "report", i), express) for i in ids]
+        tokens = [session.liveliness().declare_token(key(run, "ready", "agent", i))
+                  for i in ids]
         gone = False
         try:
             async with asyncio.TaskGroup() as tg:
                 watcher = tg.create_task(watch_channel(alive, channel_key))
-                steps = tg.create_task(step_loop(state, inbox, pub))
-                await steps
+                loops = [tg.create_task(step_loop(st, inbox, pub))
+                         for st, inbox, pub in zip(states, inboxes, pubs, strict=True)]
+                await asyncio.gather(*loops)
                 watcher.cancel()
         except* ChannelGone:
             gone = True
         if gone:
-            log.warning("agent %d: channel gone at step %d", agent, state.k)
+            log.warning("agents %s: channel gone at step %d", ids, min(st.k for st in states))
             return 3
-        bad = inbox.rejected + steps.result()
-        if bad:
-            log.warning("agent %d: %d malformed or out-of-step deliveries ignored", agent, bad)
-        del declared, token
+        for i, inbox, steps in zip(ids, inboxes, loops, strict=True):
+            bad = inbox.rejected + steps.result()
+            if bad:
+                log.warning("agent %d: %d malformed or out-of-step deliveries ignored", i, bad)
+        del declared, tokens
     return 0
 
 
@@ -121,8 +132,9 @@ def main(argv: Sequence[str] | None = None) -> int:
     p = argparse.ArgumentParser(prog="python -m agents", description=__doc__)
     p.add_argument("--connect", required=True, help="router endpoint, tcp/127.0.0.1:PORT")
     p.add_argument("--scenario", required=True, help="the run's scenario TOML file")
-    p.add_argument("--id", "--agent", dest="agent", type=int, required=True,
-                   help="agent id, 0-based")
+    p.add_argument("--id", "--agent", dest="agent", type=int, nargs="+", required=True,
+                   help="agent id(s), 0-based: several ids run that many agents in this "
+                   "process")
     p.add_argument("--run", help="run key swarm/<run>/... (default: the channel's)")
     p.add_argument("--zenoh-config", help="Zenoh JSON5 config file merged into the session's")
     p.add_argument("--express", action=argparse.BooleanOptionalAction, default=True,
@@ -143,7 +155,8 @@ def main(argv: Sequence[str] | None = None) -> int:
         except asyncio.CancelledError:
             return 143
         except (ScenarioError, NoChannel, zenoh.ZError) as exc:
-            print(f"agents: error: agent {args.agent}: {exc}", file=sys.stderr)
+            who = " ".join(map(str, args.agent))
+            print(f"agents: error: agent {who}: {exc}", file=sys.stderr)
             return 2
 
     return asyncio.run(guarded())

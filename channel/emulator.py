@@ -92,11 +92,13 @@ def emulate(
     timeouts: Timeouts = Timeouts(),
     progress: Callable[[int, int], None] | None = None,
     express: bool = True,
+    agents_per_process: int = 1,
 ) -> Trace:
     """Run ``scenario`` on real processes; write ``out`` and return its Trace.
 
     The channel (this process) listens on tcp/127.0.0.1:``port`` (a free port by default)
-    and spawns the N agent processes. observer: extra arguments of an observer to start
+    and spawns the agent processes, ``agents_per_process`` agents in each (ceil(N / M)
+    processes). observer: extra arguments of an observer to start
     before the clock (None: no observer); it is run as ``observer_cmd --connect EP --run
     RUN *observer`` and must declare the liveliness token ``swarm/<run>/ready/viz``.
     ``progress(done, total)`` is called after each completed step (default: a
@@ -107,7 +109,7 @@ def emulate(
     """
     setup = _Setup(loopback(port or free_port()), run or "r" + uuid.uuid4().hex[:12],
                    spawn=True, observer=observer, observer_cmd=observer_cmd,
-                   express=express, timeouts=timeouts)
+                   express=express, timeouts=timeouts, per_process=agents_per_process)
     return _execute(scenario, Path(out), setup, progress, quiet)
 
 
@@ -147,6 +149,7 @@ class _Setup:
     zenoh_config: str | None = None
     express: bool = True
     timeouts: Timeouts = Timeouts()
+    per_process: int = 1  # agents per spawned process
 
 
 def _execute(scenario: Scenario, out: Path, setup: _Setup,
@@ -227,7 +230,8 @@ class _Run:
         setup = self.setup
         if setup.spawn:
             children.start_agents(self.scenario.n, setup.listen, self.run,
-                                  self.out / "scenario.toml", setup.express)
+                                  self.out / "scenario.toml", setup.express,
+                                  setup.per_process)
         if setup.observer is not None:
             children.start_observer(setup.observer_cmd, setup.listen, self.run,
                                     setup.observer)

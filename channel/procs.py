@@ -1,4 +1,5 @@
-"""The emulator's child processes: N agents and an optional observer.
+"""The emulator's child processes: the agents (one or several per process) and an
+optional observer.
 
 Children are started with ``subprocess`` (fork + exec, nothing of this interpreter runs in
 the child, so the Zenoh session of the channel is never forked) in a new session, so that
@@ -33,6 +34,7 @@ class Child:
     proc: subprocess.Popen[bytes]
     log_path: Path
     exited_at: float | None = None
+    ids: tuple[int, ...] = ()  # the agents this process runs
 
     def tail(self, lines: int = 8) -> str:
         try:
@@ -64,13 +66,21 @@ class Children:
         return Child(name, proc, log_path)
 
     def start_agents(self, n: int, connect: str, run: str, scenario_path: Path,
-                     express: bool) -> None:
-        for i in range(n):
-            self.agents.append(self._spawn(f"agent {i}", [
+                     express: bool, per_process: int = 1) -> None:
+        """Agents 0..n-1, ``per_process`` consecutive ids in each process (the last one
+        may hold fewer)."""
+        if per_process < 1:
+            raise ValueError(f"agents per process: must be >= 1, got {per_process}")
+        for first in range(0, n, per_process):
+            ids = tuple(range(first, min(n, first + per_process)))
+            name = f"agent {ids[0]}" if len(ids) == 1 else f"agents {ids[0]}-{ids[-1]}"
+            child = self._spawn(name, [
                 sys.executable, "-m", "agents", "--connect", connect, "--run", run,
-                "--id", str(i), "--scenario", str(scenario_path),
+                "--id", *map(str, ids), "--scenario", str(scenario_path),
                 "--express" if express else "--no-express",
-            ]))
+            ])
+            child.ids = ids
+            self.agents.append(child)
 
     def start_observer(self, cmd: Sequence[str], connect: str, run: str,
                        extra: Sequence[str]) -> None:
@@ -78,16 +88,17 @@ class Children:
                                                  *extra])
 
     async def watch(self, finished: Callable[[int], bool], grace: float = 2.0) -> None:
-        """Raise ChildFailed as soon as an agent dies before its final report.
+        """Raise ChildFailed as soon as an agent process dies before the final reports of
+        its agents.
 
-        An agent that exits 0 believes it is done; its final report may still be in flight,
-        so it fails only if that report has not arrived ``grace`` seconds later.
+        A process that exits 0 believes its agents are done; their final reports may still
+        be in flight, so it fails only if they have not arrived ``grace`` seconds later.
         """
         while True:
             now = time.monotonic()
-            for i, child in enumerate(self.agents):
+            for child in self.agents:
                 rc = child.proc.poll()
-                if rc is None or finished(i):
+                if rc is None or all(finished(i) for i in child.ids):
                     continue
                 if rc != 0:
                     raise child.failure(f"exited with code {rc}")

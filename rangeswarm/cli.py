@@ -56,7 +56,8 @@ def cmd_run(args: argparse.Namespace) -> int:
     out = Path(args.out) if args.out else default_run_dir(scenario.name, "emu")
     observer = viz_args(args, out) if wants_recording(args) else None
     try:
-        trace = emulate(scenario, out, quiet=args.quiet, observer=observer)
+        trace = emulate(scenario, out, quiet=args.quiet, observer=observer,
+                        agents_per_process=args.agents_per_process)
     except Interrupted as exc:
         if exc.trace is not None:
             print(format_summary(exc.trace.summary()))
@@ -177,7 +178,7 @@ def build_parser() -> argparse.ArgumentParser:
     add_record_options(p)
     p.set_defaults(func=cmd_simulate)
 
-    p = sub.add_parser("run", help="run the Zenoh emulator (one process per agent)",
+    p = sub.add_parser("run", help="run the Zenoh emulator (one process per agent, or M per process)",
                        description="Run SCENARIO on real processes: a channel process hosting "
                        "the Zenoh router on loopback and one process per agent. Writes the run "
                        "directory as steps complete; Ctrl-C keeps what was done.")
@@ -185,6 +186,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--out", help="run directory (default runs/<name>-emu-<time>)")
     p.add_argument("--policy", help="override the scenario's range policy")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
+    p.add_argument("--agents-per-process", type=positive_int, default=1, metavar="M",
+                   help="pack M agents into each agent process (default 1: one process per "
+                   "agent)")
     add_record_options(p)
     p.set_defaults(func=cmd_run)
 
