@@ -5,10 +5,11 @@ A thin shell around ``AgentState``: a Zenoh client session, and under one asynci
 TaskGroup one step loop per agent id (delivery in, law, report out) and a watch on the
 channel's liveliness (the agents leave when the channel goes). Several ids pack that many
 independent agents into one process: each has its own state, schedule, held messages,
-subscriber, publisher, ready token and task; they share only the session. SIGINT/SIGTERM end it cleanly; the
-session is always closed. Malformed or out-of-step deliveries are counted, logged on
-stderr and ignored. Without ``--run`` the agent takes the run key from the liveliness token
-``swarm/<run>/alive/channel`` of the channel it connects to.
+subscriber, publisher, ready token and task; they share only the session.
+SIGINT/SIGTERM end it cleanly; the session is always closed. Malformed or out-of-step
+deliveries are counted, logged on stderr and ignored. Without ``--run`` the agents take the
+run key from the liveliness token ``swarm/<run>/alive/channel`` of the channel they connect
+to.
 """
 
 from __future__ import annotations

@@ -178,7 +178,7 @@ def build_parser() -> argparse.ArgumentParser:
     add_record_options(p)
     p.set_defaults(func=cmd_simulate)
 
-    p = sub.add_parser("run", help="run the Zenoh emulator (one process per agent, or M per process)",
+    p = sub.add_parser("run", help="run the Zenoh emulator (processes of 1 or M agents)",
                        description="Run SCENARIO on real processes: a channel process hosting "
                        "the Zenoh router on loopback and one process per agent. Writes the run "
                        "directory as steps complete; Ctrl-C keeps what was done.")
