@@ -86,10 +86,11 @@ async def run_agent(connect: str, run: str | None, agent: int | Sequence[int],
     done, 3 when the channel went first."""
     ids = [agent] if isinstance(agent, int) else list(agent)
     scenario = load(scenario_path)
-    bad_ids = [i for i in ids if not 0 <= i < scenario.n]
-    if bad_ids or len(set(ids)) != len(ids):
-        raise NoChannel(f"--id {' '.join(map(str, ids))}: expected distinct ids in "
-                        f"0..{scenario.n - 1}")
+    for i in ids:
+        if not 0 <= i < scenario.n:
+            raise NoChannel(f"--id {i}: the scenario has agents 0..{scenario.n - 1}")
+    if len(set(ids)) != len(ids):
+        raise NoChannel(f"--id {' '.join(map(str, ids))}: ids must be distinct")
     loop = asyncio.get_running_loop()
     states = [AgentState(scenario, i) for i in ids]
     inboxes: list[Inbox[Delivery]] = [

@@ -42,7 +42,7 @@ def test_signal_stops_everything_and_keeps_completed_steps(
     path, out = tmp_path / "long.toml", tmp_path / "run"
     path.write_text(to_toml(scenario))
     launcher = subprocess.Popen([sys.executable, "-m", "rangeswarm.cli", "run", str(path),
-                                 "--out", str(out), "--quiet"],
+                                 "--out", str(out), "--quiet", "--no-record"],
                                 stdout=subprocess.PIPE, stderr=subprocess.PIPE)
     deadline = time.monotonic() + 60
     while time.monotonic() < deadline:  # wait until the clock runs: 20 steps on disk
@@ -80,7 +80,7 @@ def test_killed_launcher_leaves_no_orphans_and_log_recovers(tmp_path: Path) -> N
     path, out = tmp_path / "long.toml", tmp_path / "run"
     path.write_text(to_toml(scenario))
     launcher = subprocess.Popen([sys.executable, "-m", "rangeswarm.cli", "run", str(path),
-                                 "--out", str(out), "--quiet"],
+                                 "--out", str(out), "--quiet", "--no-record"],
                                 stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
     deadline = time.monotonic() + 60
     while steps_on_disk(out) < 20:
