@@ -68,8 +68,11 @@ class AgentState:
             raise ProtocolError(f"step {k}: own id among senders or receivers")
         self.held[d.senders] = d.positions
         self.held_until[d.senders] = d.next_k
-        pos = self.position[None, :]
-        u = consensus_control(pos, self.held[None], self.held_until[None] > k, self._gamma)
+        # the law on the held messages only (ids increasing, as the full-width call sums
+        # them): O(held) instead of O(N), the same bits (tests/test_scale.py)
+        held = np.flatnonzero(self.held_until > k)
+        u = consensus_control(self.position[None, :], self.held[None, held],
+                              np.ones((1, held.size), dtype=np.bool_), self._gamma)
         next_k = self.next_of[k] if sent else NO_NEXT
         if sent and next_k != NO_NEXT:
             self.plan = float(self._plan(d, u, next_k - k)[0])

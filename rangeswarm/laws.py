@@ -87,9 +87,31 @@ def spread(position: FloatArray) -> FloatArray:
 
 def has_spanning_tree(adjacency: BoolArray) -> bool:
     """Whether the directed graph adjacency[i, j] (i -> j: j hears i) has a directed spanning
-    tree, i.e. some root reaches every agent."""
-    n = adjacency.shape[0]
-    reach = adjacency | np.eye(n, dtype=np.bool_)
-    for _ in range(max(1, int(np.ceil(np.log2(max(n, 2)))))):
-        reach = reach | ((reach.astype(np.int64) @ reach.astype(np.int64)) > 0)
-    return bool(np.any(np.all(reach, axis=1)))
+    tree, i.e. some root reaches every agent.
+
+    O(N^2) (breadth-first searches over the rows): the last agent from which a new search
+    had to start reaches everyone if anyone does (the "mother vertex" argument); one more
+    search from it decides.
+    """
+    adj = np.asarray(adjacency, dtype=np.bool_)
+    n = adj.shape[0]
+    if n == 0:
+        return False
+
+    def search(start: int, seen: BoolArray) -> None:
+        seen[start] = True
+        frontier = np.array([start])
+        while frontier.size:
+            new = adj[frontier].any(axis=0) & ~seen
+            seen |= new
+            frontier = np.flatnonzero(new)
+
+    seen = np.zeros(n, dtype=np.bool_)
+    root = 0
+    for v in range(n):
+        if not seen[v]:
+            search(v, seen)
+            root = v
+    seen[:] = False
+    search(root, seen)
+    return bool(seen.all())

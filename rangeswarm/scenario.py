@@ -15,9 +15,10 @@ from typing import Any
 
 import numpy as np
 
-from rangeswarm.laws import delivery, has_spanning_tree, pairwise_distances
+from rangeswarm.laws import has_spanning_tree
 from rangeswarm.policies import PolicyError, resolve
 from rangeswarm.schedules import At, Every, Random, Schedule
+from rangeswarm.spatial import sparse_delivery
 
 
 class ScenarioError(ValueError):
@@ -308,11 +309,10 @@ def validate(s: Scenario) -> None:
 
 
 def initial_graph_ok(s: Scenario) -> bool:
-    """Whether the initial communication graph has a directed spanning tree."""
-    adjacency = delivery(
-        pairwise_distances(s.positions()), s.initial_ranges(), np.ones(s.n, dtype=np.bool_)
-    )
-    return has_spanning_tree(adjacency)
+    """Whether the initial communication graph has a directed spanning tree (the graph of
+    ``laws.delivery``, found with the spatial index: no N x N distance matrix)."""
+    pairs = sparse_delivery(s.positions(), s.initial_ranges(), np.ones(s.n, dtype=np.bool_))
+    return has_spanning_tree(pairs.dense())
 
 
 def load(source: str | Path) -> Scenario:

@@ -12,7 +12,7 @@ from emu_helpers import assert_traces_equal
 from channel import emulate
 from channel.world import World
 from rangeswarm.generate import random_scenario
-from rangeswarm.laws import delivery, pairwise_distances
+from rangeswarm.laws import consensus_control, delivery, has_spanning_tree, pairwise_distances
 from rangeswarm.sim import simulate
 from rangeswarm.wire import encode_deliveries
 
@@ -55,3 +55,37 @@ def test_packed_agents_reproduce_the_simulator(per_process: int, tmp_path: Path)
     assert_traces_equal(trace, simulate(SCENARIO))
     logs = sorted(p.name for p in (tmp_path / "run" / "logs").iterdir())
     assert len(logs) == -(-SCENARIO.n // per_process)  # ceil(N / M) agent processes
+
+
+def spanning_tree_by_matrix_powers(adjacency: np.ndarray) -> bool:
+    """The previous definition of laws.has_spanning_tree (transitive closure by squaring)."""
+    n = adjacency.shape[0]
+    reach = adjacency | np.eye(n, dtype=np.bool_)
+    for _ in range(max(1, int(np.ceil(np.log2(max(n, 2)))))):
+        reach = reach | ((reach.astype(np.int64) @ reach.astype(np.int64)) > 0)
+    return bool(np.any(np.all(reach, axis=1)))
+
+
+@pytest.mark.parametrize("seed", range(40))
+def test_spanning_tree_search_equals_the_closure(seed: int) -> None:
+    rng = np.random.default_rng(seed)
+    n = int(rng.integers(1, 30))
+    adjacency = rng.random((n, n)) < rng.uniform(0.0, 0.25)
+    assert has_spanning_tree(adjacency) is spanning_tree_by_matrix_powers(adjacency)
+
+
+@pytest.mark.parametrize("seed", range(20))
+def test_consensus_on_held_messages_only_is_bitwise_the_full_width_law(seed: int) -> None:
+    """What AgentState computes (held messages only) equals the law over all N columns,
+    including coincident agents (exact zeros) and saturation."""
+    rng = np.random.default_rng(seed)
+    n = 60
+    held = np.round(rng.normal(size=(1, n, 2)), 1)  # many coincident values
+    valid = rng.random((1, n)) < rng.uniform(0.0, 0.5)
+    own = held[:, int(rng.integers(n))].copy()
+    gamma = np.array([rng.choice([0.1, 1.0, 100.0])])
+    ids = np.flatnonzero(valid[0])
+    full = consensus_control(own, held, valid, gamma)
+    compact = consensus_control(own, held[:, ids], np.ones((1, ids.size), dtype=np.bool_),
+                                gamma)
+    assert full.tobytes() == compact.tobytes()
