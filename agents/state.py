@@ -41,6 +41,11 @@ class AgentState:
         self._gamma = np.array([self.gamma])
         self._T = np.array([self.T])
         self._d0 = np.array([self.initial_range])
+        self._all = np.ones((1, self.n), dtype=np.bool_)
+        # PlanInput rows, zero (False) except at the entries of the step being planned
+        self._reached = np.zeros((1, self.n), dtype=np.bool_)
+        self._distance = np.zeros((1, self.n))
+        self._heard = np.zeros((1, self.n), dtype=np.bool_)
 
     @property
     def done(self) -> bool:
@@ -72,7 +77,7 @@ class AgentState:
         # them): O(held) instead of O(N), the same bits (tests/test_scale.py)
         held = np.flatnonzero(self.held_until > k)
         u = consensus_control(self.position[None, :], self.held[None, held],
-                              np.ones((1, held.size), dtype=np.bool_), self._gamma)
+                              self._all[:, :held.size], self._gamma)
         next_k = self.next_of[k] if sent else NO_NEXT
         if sent and next_k != NO_NEXT:
             self.plan = float(self._plan(d, u, next_k - k)[0])
@@ -82,19 +87,22 @@ class AgentState:
         return self.report()
 
     def _plan(self, d: Delivery, u: np.ndarray, delta: int) -> np.ndarray:
+        """The policy's range for this row; the PlanInput buffers are reset afterwards."""
         assert d.acked is not None and d.distance is not None
-        reached = np.zeros((1, self.n), dtype=np.bool_)
-        reached[0, d.acked] = True
-        distance = np.zeros((1, self.n))
-        distance[0, d.acked] = d.distance
-        heard = np.zeros((1, self.n), dtype=np.bool_)
-        heard[0, d.senders] = True
-        heard_position = np.zeros((1, self.n, 2))
-        heard_position[0, d.senders] = d.positions
+        heard_position = self.held[None]  # r_j[k] at every heard entry (just stored)
+        heard_position.flags.writeable = False
         plan = PlanInput(
-            reached=reached, distance=distance, control=u,
+            reached=self._reached, distance=self._distance, control=u,
             delta=np.array([delta], dtype=np.int64),
             range=np.array([self.plan]), initial_range=self._d0, T=self._T, gamma=self._gamma,
-            position=self.position[None, :], heard=heard, heard_position=heard_position,
+            position=self.position[None, :], heard=self._heard, heard_position=heard_position,
         )
-        return plan_ranges(self.policy, plan, self.policy_name)
+        self._reached[0, d.acked] = True
+        self._distance[0, d.acked] = d.distance
+        self._heard[0, d.senders] = True
+        try:
+            return plan_ranges(self.policy, plan, self.policy_name)
+        finally:
+            self._reached[0, d.acked] = False
+            self._distance[0, d.acked] = 0.0
+            self._heard[0, d.senders] = False
