@@ -2,6 +2,8 @@
 #
 #   SWARM_RUN=demo docker compose up                    # all on one host, 4 agents
 #   SWARM_AGENTS=10 SWARM_SCENARIO=/scenarios/mine.toml docker compose up
+#   SWARM_AGENTS=4 SWARM_AGENTS_PER_CONTAINER=250 SWARM_SCENARIO=/scenarios/n1000.toml \
+#     docker compose up                                 # 1000 agents in 4 containers
 #
 # Other hosts run only agents against the channel host's published port:
 #   SWARM_CONNECT=tcp/<channel-host>:7447 SWARM_AGENT_ID_OFFSET=4 SWARM_AGENTS=4 \
@@ -30,6 +32,8 @@ services:
     environment:
       <<: *env
       SWARM_LISTEN: ${SWARM_LISTEN:-tcp/0.0.0.0:7447}
+      # this file runs a viz service: the clock waits for its ready token (0 without viz)
+      SWARM_WAIT_VIZ: ${SWARM_WAIT_VIZ:-1}
     ports:
       - "${SWARM_ROUTER_PORT:-7447}:7447"
 
@@ -40,6 +44,7 @@ services:
       <<: *env
       SWARM_AGENT_ID: ${SWARM_AGENT_ID:-}
       SWARM_AGENT_ID_OFFSET: ${SWARM_AGENT_ID_OFFSET:-0}
+      SWARM_AGENTS_PER_CONTAINER: ${SWARM_AGENTS_PER_CONTAINER:-1}
     deploy:
       replicas: ${SWARM_AGENTS:-4}
     depends_on:

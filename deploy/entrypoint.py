@@ -5,7 +5,10 @@ so that one image and one compose file serve every host; this file is the only p
 maps them onto the command lines of ``python -m channel``, ``python -m agents`` and
 ``python -m viz``. The agent id is ``SWARM_AGENT_ID`` when set, else the compose replica
 index (1-based, read from the container's DNS name ``<project>-agents-<index>``) minus 1
-plus ``SWARM_AGENT_ID_OFFSET``.
+plus ``SWARM_AGENT_ID_OFFSET``. With ``SWARM_AGENTS_PER_CONTAINER=M`` an agent container
+runs M agents in one process: ids ``M * (index - 1) + offset`` onwards (or
+``SWARM_AGENT_ID`` onwards). The channel waits for the viz service's ready token
+(``--wait-viz``) when ``SWARM_WAIT_VIZ`` is 1, as compose.yaml sets it when it runs viz.
 """
 
 from __future__ import annotations
@@ -24,6 +27,8 @@ DEFAULTS = {
     "SWARM_LISTEN": "tcp/0.0.0.0:7447",
     "SWARM_CONNECT": "tcp/channel:7447",
     "SWARM_AGENT_ID_OFFSET": "0",
+    "SWARM_AGENTS_PER_CONTAINER": "1",
+    "SWARM_WAIT_VIZ": "0",
 }
 ROLES = ("channel", "agent", "viz")
 
@@ -122,7 +127,24 @@ def agent_id(env: Mapping[str, str], dns_name: Callable[[], str] = own_dns_name)
     if env.get("SWARM_AGENT_ID", "") != "":
         return integer("SWARM_AGENT_ID", env["SWARM_AGENT_ID"])
     offset = integer("SWARM_AGENT_ID_OFFSET", env["SWARM_AGENT_ID_OFFSET"])
-    return replica_index(dns_name()) - 1 + offset
+    per = integer("SWARM_AGENTS_PER_CONTAINER", env.get("SWARM_AGENTS_PER_CONTAINER", "1"))
+    return (replica_index(dns_name()) - 1) * per + offset
+
+
+def agent_ids(env: Mapping[str, str], dns_name: Callable[[], str] = own_dns_name) -> list[int]:
+    """The ids of an agent container: SWARM_AGENTS_PER_CONTAINER consecutive ids."""
+    per = env.get("SWARM_AGENTS_PER_CONTAINER", "1")
+    if not per.isdigit() or int(per) < 1:
+        raise EntrypointError(f"SWARM_AGENTS_PER_CONTAINER: must be an integer >= 1, got {per!r}")
+    first = agent_id(env, dns_name)
+    return list(range(first, first + int(per)))
+
+
+def flag(env: Mapping[str, str], var: str) -> bool:
+    value = env[var].strip().lower()
+    if value not in ("0", "1", "true", "false", "yes", "no", ""):
+        raise EntrypointError(f"{var}: expected 0 or 1, got {env[var]!r}")
+    return value in ("1", "true", "yes")
 
 
 def command(role: str, environ: Mapping[str, str],
@@ -133,12 +155,13 @@ def command(role: str, environ: Mapping[str, str],
     extra = ["--zenoh-config", env["SWARM_ZENOH_CONFIG"]] if env.get("SWARM_ZENOH_CONFIG") else []
     py = [sys.executable, "-m"]
     if role == "channel":
+        wait = ["--wait-viz"] if flag(env, "SWARM_WAIT_VIZ") else []
         return [*py, "channel", "--scenario", env["SWARM_SCENARIO"],
-                "--listen", env["SWARM_LISTEN"], "--out", run_dir, *extra]
+                "--listen", env["SWARM_LISTEN"], "--out", run_dir, *wait, *extra]
     if role == "agent":
         return [*py, "agents", "--connect", env["SWARM_CONNECT"],
-                "--scenario", env["SWARM_SCENARIO"], "--id", str(agent_id(env, dns_name)),
-                *extra]
+                "--scenario", env["SWARM_SCENARIO"], "--id",
+                *map(str, agent_ids(env, dns_name)), *extra]
     if role == "viz":
         return [*py, "viz", "--connect", env["SWARM_CONNECT"], "--run", env["SWARM_RUN"],
                 "--record", f"{run_dir}/session.rrd", *extra]

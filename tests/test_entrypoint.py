@@ -152,3 +152,16 @@ def test_ptr_lookup_rejects_a_truncated_answer() -> None:
     with pytest.raises(EntrypointError, match="SWARM_AGENT_ID"):
         ptr_lookup("10.0.0.9", "127.0.0.1", dns.port)
     dns.thread.join(5)
+
+
+def test_packed_agent_containers_and_waiting_for_viz() -> None:
+    env = {"SWARM_AGENTS_PER_CONTAINER": "3", "SWARM_AGENT_ID_OFFSET": "10"}
+    argv = command("agent", env, lambda: "proj-agents-2")
+    assert argv[argv.index("--id") + 1:] == ["13", "14", "15"]  # replica 2: 3 * 1 + 10
+    assert command("agent", {**env, "SWARM_AGENT_ID": "0"}, no_dns)[-3:] == ["0", "1", "2"]
+    with pytest.raises(EntrypointError, match="SWARM_AGENTS_PER_CONTAINER"):
+        command("agent", {"SWARM_AGENTS_PER_CONTAINER": "0"}, lambda: "p-agents-1")
+    assert command("channel", {"SWARM_WAIT_VIZ": "1"})[-1] == "--wait-viz"
+    assert "--wait-viz" not in command("channel", {"SWARM_WAIT_VIZ": "0"})
+    with pytest.raises(EntrypointError, match="SWARM_WAIT_VIZ"):
+        command("channel", {"SWARM_WAIT_VIZ": "maybe"})
