@@ -5,8 +5,10 @@
 
 1. Lockstep steps/s of ``channel.emulate`` with packed agents: for each N:M:K, a generated
    synchronous scenario of N agents (T = 0.5 / N < 1/N), M agents per process (ceil(N/M)
-   processes), K steps; median time between completed steps (the first two dropped) and
-   the run's total time including start-up.
+   processes), K steps; median time between completed steps (steps 2..K) and the run's
+   total time including start-up; CPU seconds per step of the channel process and of all
+   agent processes together (``cpu/core ms`` = max(channel, agents / cores)): a bound on
+   the step time of an idle machine, less sensitive than wall time to other load.
 2. The channel's own per-step work (World.transmit + encoding every delivery), sparse (what
    the channel runs) against the dense N x N laws (laws.delivery, dense lost edges and
    wire.encode_deliveries), medians over the same positions, and their ratio.
@@ -46,16 +48,45 @@ from rangeswarm.wire import decode_delivery, decode_report, encode_deliveries
 ROOT = Path(__file__).resolve().parent.parent
 
 
-def lockstep(n: int, per_process: int, steps: int) -> tuple[float, float]:
-    """Median s between completed steps (first two dropped) and total s incl. start-up."""
+def _cpu(p: psutil.Process) -> float:
+    try:
+        t = p.cpu_times()
+    except psutil.Error:
+        return 0.0
+    return float(t.user + t.system)
+
+
+def _agent_procs(me: psutil.Process) -> list[psutil.Process]:
+    out = []
+    for c in me.children():
+        try:
+            if "agents" in c.cmdline():
+                out.append(c)
+        except psutil.Error:
+            pass
+    return out
+
+
+def lockstep(n: int, per_process: int, steps: int) -> tuple[float, float, float, float]:
+    """Median s between completed steps (first two dropped), total s incl. start-up, and
+    CPU s per step (same steps) of the channel and of all agent processes together."""
     scenario = random_scenario(n, seed=1, schedule="sync", steps=steps)
     stamps: list[float] = []
+    cpu: dict[int, tuple[float, float]] = {}
+    me = psutil.Process()
+
+    def progress(done: int, total: int) -> None:
+        stamps.append(time.perf_counter())
+        if done in (2, total):
+            cpu[done] = (_cpu(me), sum(_cpu(c) for c in _agent_procs(me)))
+
     t0 = time.perf_counter()
     with tempfile.TemporaryDirectory() as tmp:
-        emulate(scenario, Path(tmp) / "run", agents_per_process=per_process,
-                progress=lambda done, total: stamps.append(time.perf_counter()))
+        emulate(scenario, Path(tmp) / "run", agents_per_process=per_process, progress=progress)
     total = time.perf_counter() - t0
-    return statistics.median(b - a for a, b in itertools.pairwise(stamps[2:])), total
+    span = steps - 2
+    return (statistics.median(b - a for a, b in itertools.pairwise(stamps[1:])), total,
+            (cpu[steps][0] - cpu[2][0]) / span, (cpu[steps][1] - cpu[2][1]) / span)
 
 
 def channel_work(n: int, reps: int = 5) -> tuple[float, float, int]:
@@ -150,18 +181,25 @@ def main() -> None:
     p.add_argument("--skip-procs", action="store_true")
     args = p.parse_args()
     os.environ["PYTHONPATH"] = os.pathsep.join([str(ROOT), os.environ.get("PYTHONPATH", "")])
+    cores = os.cpu_count() or 1
+    print(f"load average {os.getloadavg()[0]:.1f} on {cores} cores")
     print(f"{'N':>5} {'M':>5} {'procs':>5} {'steps':>5} {'ms/step':>8} {'steps/s':>8} "
-          f"{'total s':>8} {'chan ms':>8} {'dense ms':>9} {'ratio':>6} {'pairs':>6} "
-          f"{'agent us':>8}", flush=True)
+          f"{'total s':>8} {'ch cpu':>7} {'ag cpu':>7} {'cpu/core':>8} {'chan ms':>8} "
+          f"{'dense ms':>9} {'ratio':>6} {'pairs':>6} {'agent us':>8}", flush=True)
     for size in args.sizes:
         n, m, k = (int(v) for v in size.split(":"))
-        step, total = lockstep(n, m, k)
+        step, total, ch, ag = lockstep(n, m, k)
         sparse, dense, pairs = channel_work(n)
         floor = agent_floor(n)
+        bound = max(ch, ag / cores)
         print(f"{n:>5} {m:>5} {-(-n // m):>5} {k:>5} {step * 1e3:>8.1f} {1 / step:>8.1f} "
-              f"{total:>8.1f} {sparse * 1e3:>8.2f} {dense * 1e3:>9.2f} {dense / sparse:>6.1f} "
+              f"{total:>8.1f} {ch * 1e3:>7.0f} {ag * 1e3:>7.0f} {bound * 1e3:>8.0f} "
+              f"{sparse * 1e3:>8.2f} {dense * 1e3:>9.2f} {dense / sparse:>6.1f} "
               f"{pairs:>6} {floor * 1e6:>8.0f}", flush=True)
-    print("chan ms / dense ms: the channel's transmit + delivery encoding per step, sparse "
+        print(f"load average {os.getloadavg()[0]:.1f}", flush=True)
+    print("ch cpu / ag cpu: CPU ms per step of the channel / of all agent processes; "
+          "cpu/core = max(ch, ag / cores).\n"
+          "chan ms / dense ms: the channel's transmit + delivery encoding per step, sparse "
           "(as run) and with the dense N x N laws; ratio = dense / sparse.\n"
           "agent us: decode + AgentState.on_delivery + encode, per agent per step (no Zenoh).")
     if not args.skip_procs:
