@@ -77,16 +77,16 @@ def lockstep(n: int, per_process: int, steps: int) -> tuple[float, float, float,
 
     def progress(done: int, total: int) -> None:
         stamps.append(time.perf_counter())
-        if done in (2, total):
+        if done in (2, total - 1):
             cpu[done] = (_cpu(me), sum(_cpu(c) for c in _agent_procs(me)))
 
     t0 = time.perf_counter()
     with tempfile.TemporaryDirectory() as tmp:
         emulate(scenario, Path(tmp) / "run", agents_per_process=per_process, progress=progress)
     total = time.perf_counter() - t0
-    span = steps - 2
+    span = steps - 3
     return (statistics.median(b - a for a, b in itertools.pairwise(stamps[1:])), total,
-            (cpu[steps][0] - cpu[2][0]) / span, (cpu[steps][1] - cpu[2][1]) / span)
+            (cpu[steps - 1][0] - cpu[2][0]) / span, (cpu[steps - 1][1] - cpu[2][1]) / span)
 
 
 def channel_work(n: int, reps: int = 5) -> tuple[float, float, int]:
