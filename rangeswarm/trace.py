@@ -50,7 +50,7 @@ class Trace:
 
     def spread(self) -> FloatArray:
         """Maximal pairwise distance at each recorded step: (K+1,)."""
-        return spread(self.positions)
+        return spreads(self.positions)
 
     def fixed_range_energy(self) -> FloatArray:
         """Energy per step and agent had every agent kept its initial range (K, N)."""
@@ -63,6 +63,14 @@ class Trace:
                          self.steps) | {"dropped_deliveries": int(self.dropped.sum())}
 
 
+def spreads(positions: FloatArray, budget: int = 1 << 22) -> FloatArray:
+    """``laws.spread`` of each recorded step, (K+1, N, 2) -> (K+1,), a few steps at a time
+    so that the (steps, N, N) distances stay within about ``budget`` floats."""
+    chunk = max(1, budget // max(1, positions.shape[-2] ** 2))
+    return np.concatenate([spread(positions[a:a + chunk])
+                           for a in range(0, positions.shape[0], chunk)])
+
+
 def summarize(
     scenario: Scenario,
     positions: FloatArray,
@@ -72,8 +80,8 @@ def summarize(
     steps: int,
 ) -> dict[str, Any]:
     """summary.json of a run (possibly partial: ``steps`` completed steps)."""
-    spreads = spread(positions[: steps + 1])
-    hits = np.flatnonzero(spreads <= scenario.tolerance)
+    spread_k = spreads(positions[: steps + 1])
+    hits = np.flatnonzero(spread_k <= scenario.tolerance)
     per_agent = energy[:steps].sum(axis=0)
     e = scenario.energy
     baseline = (sent[:steps] * (e.epsilon * scenario.initial_ranges() ** e.alpha)).sum()
@@ -88,7 +96,7 @@ def summarize(
         "fixed_range_energy": float(baseline),
         "transmissions": int(sent[:steps].sum()),
         "lost_edges": int(lost[:steps].sum()),
-        "final_spread": float(spreads[-1]),
+        "final_spread": float(spread_k[-1]),
         "tolerance": scenario.tolerance,
         "consensus_step": int(hits[0]) if hits.size else None,
     }

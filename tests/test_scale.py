@@ -12,8 +12,15 @@ from emu_helpers import assert_traces_equal
 from channel import emulate
 from channel.world import World
 from rangeswarm.generate import random_scenario
-from rangeswarm.laws import consensus_control, delivery, has_spanning_tree, pairwise_distances
+from rangeswarm.laws import (
+    consensus_control,
+    delivery,
+    has_spanning_tree,
+    pairwise_distances,
+    spread,
+)
 from rangeswarm.sim import simulate
+from rangeswarm.trace import spreads
 from rangeswarm.wire import encode_deliveries
 
 
@@ -89,3 +96,8 @@ def test_consensus_on_held_messages_only_is_bitwise_the_full_width_law(seed: int
     compact = consensus_control(own, held[:, ids], np.ones((1, ids.size), dtype=np.bool_),
                                 gamma)
     assert full.tobytes() == compact.tobytes()
+
+
+def test_spreads_in_chunks_equal_the_batched_law() -> None:
+    positions = np.random.default_rng(0).normal(size=(23, 9, 2))
+    assert spreads(positions, budget=3 * 81).tobytes() == spread(positions).tobytes()
