@@ -3,6 +3,8 @@ packed several per process still reproduce the simulator."""
 
 from __future__ import annotations
 
+import subprocess
+import sys
 from pathlib import Path
 
 import numpy as np
@@ -10,6 +12,7 @@ import pytest
 from emu_helpers import assert_traces_equal
 
 from channel import emulate
+from channel.emulator import free_port
 from channel.world import World
 from rangeswarm.generate import random_scenario
 from rangeswarm.laws import (
@@ -19,8 +22,9 @@ from rangeswarm.laws import (
     pairwise_distances,
     spread,
 )
+from rangeswarm.scenario import to_toml
 from rangeswarm.sim import simulate
-from rangeswarm.trace import spreads
+from rangeswarm.trace import load_run, spreads
 from rangeswarm.wire import encode_deliveries
 
 
@@ -101,3 +105,30 @@ def test_consensus_on_held_messages_only_is_bitwise_the_full_width_law(seed: int
 def test_spreads_in_chunks_equal_the_batched_law() -> None:
     positions = np.random.default_rng(0).normal(size=(23, 9, 2))
     assert spreads(positions, budget=3 * 81).tobytes() == spread(positions).tobytes()
+
+
+@pytest.mark.integration
+@pytest.mark.timeout(120)
+def test_packed_external_agents_serve_the_channel(tmp_path: Path) -> None:
+    """docs/deploy.md with packing: ``python -m channel`` and two ``python -m agents`` with
+    several ids each (ids 0 2 4 and 1 3 5 6: any split of 0..N-1 works)."""
+    path = tmp_path / "scenario.toml"
+    path.write_text(to_toml(SCENARIO))
+    endpoint = f"tcp/127.0.0.1:{free_port()}"
+    ch = subprocess.Popen([sys.executable, "-m", "channel", "--scenario", str(path),
+                           "--listen", endpoint, "--out", str(tmp_path / "run"), "--quiet"],
+                          stdout=subprocess.PIPE, stderr=subprocess.PIPE)
+    agents = [subprocess.Popen([sys.executable, "-m", "agents", "--connect", endpoint,
+                                "--scenario", str(path), "--id", *ids],
+                               stderr=subprocess.DEVNULL)
+              for ids in (["0", "2", "4"], ["1", "3", "5", "6"])]
+    try:
+        _, err = ch.communicate(timeout=90)
+        assert ch.returncode == 0, err.decode()
+        assert [a.wait(30) for a in agents] == [0, 0]
+    finally:
+        for proc in [ch, *agents]:
+            if proc.poll() is None:
+                proc.kill()
+                proc.wait()
+    assert_traces_equal(load_run(tmp_path / "run"), simulate(SCENARIO))
