@@ -29,6 +29,7 @@ from rangeswarm.scenario import ScenarioError, load
 from rangeswarm.wire import Delivery, decode_delivery
 
 log = logging.getLogger("agents")
+LINGER = 10.0  # s to wait after the final report for the channel to retire its token
 
 
 class ChannelGone(Exception):
@@ -116,10 +117,13 @@ async def run_agent(connect: str, run: str | None, agent: int | Sequence[int],
                 loops = [tg.create_task(step_loop(st, inbox, pub))
                          for st, inbox, pub in zip(states, inboxes, pubs, strict=True)]
                 await asyncio.gather(*loops)
+                # Linger until the channel retires its token, which it does once it holds
+                # every final report: closing the session at once could lose the last one.
+                await asyncio.wait({watcher}, timeout=LINGER)
                 watcher.cancel()
         except* ChannelGone:
             gone = True
-        if gone:
+        if gone and not all(st.done for st in states):
             log.warning("agents %s: channel gone at step %d", ids, min(st.k for st in states))
             return 3
         for i, inbox, steps in zip(ids, inboxes, loops, strict=True):

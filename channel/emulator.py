@@ -243,6 +243,7 @@ class _Run:
                                    self.timeouts.ready)
             await shell.run_clock(World(self.scenario), steplog, self.progress,
                                   self.timeouts.step)
+            shell.retire()  # every final report is in: the agents may leave
             watch.cancel()
 
     async def _wind_down(self, shell: ChannelShell, children: Children) -> None:

@@ -73,8 +73,8 @@ class ChannelShell:
             session.liveliness().declare_subscriber(key(run, "ready", "**"),
                                                     self.ready.callback, history=True),
             session.declare_subscriber(key(run, "report", "*"), self.reports.handler()),
-            session.liveliness().declare_token(key(run, "alive", "channel")),
         ]
+        self._alive: Any = session.liveliness().declare_token(key(run, "alive", "channel"))
         self.deliver = [publisher(session, key(run, "deliver", j), express) for j in range(n)]
         self.telemetry = publisher(session, key(run, "telemetry"), express)
 
@@ -192,7 +192,15 @@ class ChannelShell:
                 for pub, payload in zip(self.deliver, air.wire(), strict=True):
                     pub.put(payload)
 
+    def retire(self) -> None:
+        """Undeclare ``swarm/<run>/alive/channel``: called once every final report is in,
+        it tells the agents (which linger until then) that their last report arrived."""
+        if self._alive is not None:
+            self._alive.undeclare()
+            self._alive = None
+
     def close(self) -> None:
+        self.retire()
         for d in self._decl:
             d.undeclare()
         for p in [*self.deliver, self.telemetry]:
