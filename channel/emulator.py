@@ -97,11 +97,13 @@ def emulate(
     express: bool = True,
     auth: bool = False,
     tls: bool = False,
+    agents_per_process: int = 1,
 ) -> Trace:
     """Run ``scenario`` on real processes; write ``out`` and return its Trace.
 
     The channel (this process) listens on tcp/127.0.0.1:``port`` (a free port by default)
-    and spawns the N agent processes. observer: extra arguments of an observer to start
+    and spawns the agent processes, ``agents_per_process`` agents in each (ceil(N / M)
+    processes). observer: extra arguments of an observer to start
     before the clock (None: no observer); it is run as ``observer_cmd --connect EP --run
     RUN *observer`` and must declare the liveliness token ``swarm/<run>/ready/viz``.
     ``progress(done, total)`` is called after each completed step (default: a
@@ -112,10 +114,14 @@ def emulate(
     for every child and access control on the router; ``tls``: a TLS endpoint with a
     certificate made for the run (channel.auth).
     """
+    if agents_per_process > 1 and (auth or scenario.faults.crashes):
+        raise ValueError("agents per process > 1 works without --auth and without crash "
+                         "faults (both act on one agent's process)")
     listen = loopback(port or free_port())
     setup = _Setup(listen.replace("tcp/", "tls/", 1) if tls else listen,
                    run or "r" + uuid.uuid4().hex[:12], spawn=True, observer=observer,
-                   observer_cmd=observer_cmd, express=express, timeouts=timeouts, auth=auth)
+                   observer_cmd=observer_cmd, express=express, timeouts=timeouts, auth=auth,
+                   per_process=agents_per_process)
     return _execute(scenario, Path(out), setup, progress, quiet)
 
 
@@ -159,6 +165,7 @@ class _Setup:
     express: bool = True
     timeouts: Timeouts = Timeouts()
     auth: bool = False
+    per_process: int = 1  # agents per spawned process
 
 
 def _execute(scenario: Scenario, out: Path, setup: _Setup,
@@ -270,7 +277,8 @@ class _Run:
         setup = self.setup
         if setup.spawn:
             children.start_agents(self.scenario.n, setup.listen, self.run,
-                                  self.out / "scenario.toml", setup.express)
+                                  self.out / "scenario.toml", setup.express,
+                                  setup.per_process)
         if setup.observer is not None:
             children.start_observer(setup.observer_cmd, setup.listen, self.run,
                                     setup.observer)
@@ -287,6 +295,7 @@ class _Run:
                                    self.timeouts.ready)
             await shell.run_clock(World(self.scenario), steplog, self.progress,
                                   self.timeouts.step, faults)
+            shell.retire()  # every final report is in: the agents may leave
             watch.cancel()
 
     def _fault_driver(self, shell: ChannelShell, children: Children) -> FaultDriver:

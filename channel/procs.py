@@ -1,4 +1,5 @@
-"""The emulator's child processes: N agents and an optional observer.
+"""The emulator's child processes: the agents (one or several per process) and an
+optional observer.
 
 Children are started with ``subprocess`` (fork + exec, nothing of this interpreter runs in
 the child, so the Zenoh session of the channel is never forked) in a new session, so that
@@ -21,7 +22,7 @@ from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 
-SECRET_ENV = "RANGESWARM_SECRET"  # hex of the agent's per-run secret (agents/__main__.py)
+SECRET_ENV = "RANGESWARM_SECRET"  # per-run secrets in hex, one per agent id of the process
 POLL = 0.05  # seconds between liveness checks of the children (off the step path)
 
 
@@ -35,6 +36,7 @@ class Child:
     proc: subprocess.Popen[bytes]
     log_path: Path
     exited_at: float | None = None
+    ids: tuple[int, ...] = ()  # the agents this process runs
 
     def tail(self, lines: int = 8) -> str:
         try:
@@ -61,14 +63,14 @@ class Children:
         self.agents: list[Child] = []
         self.observer: Child | None = None
 
-    def _spawn(self, name: str, args: Sequence[str], secret: bytes | None = None,
+    def _spawn(self, name: str, args: Sequence[str], secret: str | None = None,
                user: str | None = None) -> Child:
         self.log_dir.mkdir(parents=True, exist_ok=True)
         log_path = self.log_dir / f"{name.replace(' ', '-')}.log"
         env = os.environ.copy()
         env.pop(SECRET_ENV, None)
         if secret is not None:
-            env[SECRET_ENV] = secret.hex()
+            env[SECRET_ENV] = secret
         if self.env is not None and user is not None:
             env |= self.env(user)
         with open(log_path, "wb") as err:
@@ -78,32 +80,48 @@ class Children:
         return Child(name, proc, log_path)
 
     def start_agents(self, n: int, connect: str, run: str, scenario_path: Path,
-                     express: bool) -> None:
+                     express: bool, per_process: int = 1) -> None:
+        """Agents 0..n-1, ``per_process`` consecutive ids in each process (the last one
+        may hold fewer)."""
+        if per_process < 1:
+            raise ValueError(f"agents per process: must be >= 1, got {per_process}")
         self._agent_args = (connect, run, scenario_path, express)
-        for i in range(n):
-            self.agents.append(self._spawn(f"agent {i}", self._agent_cmd(i), self._secret(i),
-                                           f"agent-{i}"))
+        for first in range(0, n, per_process):
+            ids = tuple(range(first, min(n, first + per_process)))
+            name = f"agent {ids[0]}" if len(ids) == 1 else f"agents {ids[0]}-{ids[-1]}"
+            user = f"agent-{ids[0]}" if len(ids) == 1 else None  # --auth: one agent each
+            child = self._spawn(name, self._agent_cmd(ids), self._secrets(ids), user)
+            child.ids = ids
+            self.agents.append(child)
 
-    def _secret(self, i: int) -> bytes | None:
-        return self.secrets[i] if i < len(self.secrets) else None
+    def _secrets(self, ids: Sequence[int]) -> str | None:
+        """SECRET_ENV for a process running ``ids``: their secrets in hex, comma-separated."""
+        if not self.secrets:
+            return None
+        return ",".join(self.secrets[i].hex() for i in ids)
 
-    def _agent_cmd(self, i: int) -> list[str]:
+    def _agent_cmd(self, ids: Sequence[int]) -> list[str]:
         connect, run, scenario_path, express = self._agent_args
         return [sys.executable, "-m", "agents", "--connect", connect, "--run", run,
-                "--id", str(i), "--scenario", str(scenario_path),
+                "--id", *map(str, ids), "--scenario", str(scenario_path),
                 "--express" if express else "--no-express"]
 
+    def _process_of(self, i: int) -> int:
+        """Index in ``agents`` of the process that runs agent i."""
+        return next(p for p, child in enumerate(self.agents) if i in child.ids)
+
     def kill_agent(self, i: int) -> None:
-        """SIGKILL agent i (a scheduled crash) and reap it."""
-        proc = self.agents[i].proc
+        """SIGKILL the process of agent i (a scheduled crash: one agent per process) and
+        reap it."""
+        proc = self.agents[self._process_of(i)].proc
         _signal(proc, signal.SIGKILL)
         proc.wait()
 
     async def died(self, i: int, wait: float = 1.0) -> bool:
-        """Agent i's token went: True if it was killed by a signal or hangs without its
-        link (then it is SIGKILLed, to be surely silent); False if it exited by itself
-        (code 0: done; else a failure that ``watch`` reports)."""
-        proc = self.agents[i].proc
+        """Agent i's token went: True if its process was killed by a signal or hangs
+        without its link (then it is SIGKILLed, to be surely silent); False if it exited by
+        itself (code 0: done; else a failure that ``watch`` reports)."""
+        proc = self.agents[self._process_of(i)].proc
         deadline = time.monotonic() + wait
         while proc.poll() is None and time.monotonic() < deadline and not _stopped(proc.pid):
             await asyncio.sleep(0.005)
@@ -113,10 +131,12 @@ class Children:
 
     def restart_agent(self, i: int, k: int, position: Sequence[float]) -> None:
         """A fresh agent i resuming at step k at the given true position (exact: hex)."""
-        self.agents[i] = self._spawn(f"agent {i} restart {k}", [
-            *self._agent_cmd(i), "--resume-step", str(k),
+        child = self._spawn(f"agent {i} restart {k}", [
+            *self._agent_cmd((i,)), "--resume-step", str(k),
             "--resume-position=" + ",".join(float(x).hex() for x in position)],
-            self._secret(i), f"agent-{i}")
+            self._secrets((i,)), f"agent-{i}")
+        child.ids = (i,)
+        self.agents[self._process_of(i)] = child
 
     def start_observer(self, cmd: Sequence[str], connect: str, run: str,
                        extra: Sequence[str]) -> None:
@@ -124,18 +144,19 @@ class Children:
                                                  *extra], user="viz")
 
     async def watch(self, finished: Callable[[int], bool], grace: float = 2.0) -> None:
-        """Raise ChildFailed as soon as an agent dies before its final report.
+        """Raise ChildFailed as soon as an agent process dies before the final reports of
+        its agents.
 
-        ``finished(i)``: agent i is done or known to be down (crashed). An agent that exits
-        0 believes it is done; its final report may still be in flight, so it fails only if
-        that report has not arrived ``grace`` seconds later. An agent killed by a signal
-        gets the same grace: its liveliness token's DELETE tells the clock it is down.
+        ``finished(i)``: agent i is done or known to be down (crashed). A process that exits
+        0 believes its agents are done; their final reports may still be in flight, so it
+        fails only if they have not arrived ``grace`` seconds later. A process killed by a
+        signal gets the same grace: its liveliness tokens' DELETE tells the clock it is down.
         """
         while True:
             now = time.monotonic()
-            for i, child in enumerate(self.agents):
+            for child in self.agents:
                 rc = child.proc.poll()
-                if rc is None or finished(i):
+                if rc is None or all(finished(i) for i in child.ids):
                     continue
                 if rc > 0:
                     raise child.failure(f"exited with code {rc}")

@@ -55,9 +55,12 @@ def cmd_run(args: argparse.Namespace) -> int:
         scenario = scenario.with_policy(args.policy)
     out = Path(args.out) if args.out else default_run_dir(scenario.name, "emu")
     observer = viz_args(args, out) if wants_recording(args) else None
+    if args.agents_per_process > 1 and (args.auth or scenario.faults.crashes):
+        raise CommandError("--agents-per-process > 1 works without --auth and without crash "
+                           "faults (both act on one agent's process)")
     try:
         trace = emulate(scenario, out, quiet=args.quiet, observer=observer, auth=args.auth,
-                        tls=args.tls)
+                        tls=args.tls, agents_per_process=args.agents_per_process)
     except Interrupted as exc:
         if exc.trace is not None:
             print(format_summary(exc.trace.summary()))
@@ -178,7 +181,7 @@ def build_parser() -> argparse.ArgumentParser:
     add_record_options(p)
     p.set_defaults(func=cmd_simulate)
 
-    p = sub.add_parser("run", help="run the Zenoh emulator (one process per agent)",
+    p = sub.add_parser("run", help="run the Zenoh emulator (processes of 1 or M agents)",
                        description="Run SCENARIO on real processes: a channel process hosting "
                        "the Zenoh router on loopback and one process per agent. Writes the run "
                        "directory as steps complete; Ctrl-C keeps what was done.")
@@ -191,6 +194,9 @@ def build_parser() -> argparse.ArgumentParser:
                    "control: each agent may publish only under its own report key")
     p.add_argument("--tls", action="store_true",
                    help="TLS on the loopback endpoint, with a certificate made for the run")
+    p.add_argument("--agents-per-process", type=positive_int, default=1, metavar="M",
+                   help="pack M agents into each agent process (default 1: one process per "
+                   "agent)")
     add_record_options(p)
     p.set_defaults(func=cmd_run)
 

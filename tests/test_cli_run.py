@@ -68,3 +68,10 @@ def test_swarm_run_records_session_rrd_by_default(tmp_path: Path) -> None:
     reviewed = review_summary(tmp_path / "run" / "session.rrd")
     for key in ("steps", "total_energy", "energy_per_agent", "lost_edges", "consensus_step"):
         assert reviewed[key] == summary[key], key
+
+
+def test_packing_refuses_auth_and_crashes(tmp_path: Path,
+                                          capsys: pytest.CaptureFixture[str]) -> None:
+    assert main(["run", "paper", "--agents-per-process", "2", "--auth",
+                 "--out", str(tmp_path / "a")]) == 2
+    assert "--agents-per-process > 1" in capsys.readouterr().err

@@ -18,7 +18,7 @@ import psutil
 import pytest
 from emu_helpers import assert_traces_equal
 
-from channel.steplog import LOG_NAME, record_dtype
+from channel.steplog import steps_on_disk
 from rangeswarm.generate import random_scenario
 from rangeswarm.scenario import to_toml
 from rangeswarm.sim import simulate
@@ -63,11 +63,9 @@ def test_signal_stops_everything_and_keeps_completed_steps(
     path.write_text(to_toml(scenario))
     args = [str(path), "--out", str(out), "--quiet", *([] if recorded else ["--no-record"])]
     with launched(args, stdout=subprocess.PIPE, stderr=subprocess.PIPE) as launcher:
-        record = record_dtype(scenario.n).itemsize
         deadline = time.monotonic() + 60
         while time.monotonic() < deadline:  # wait until the clock runs: 20 steps on disk
-            log = out / LOG_NAME
-            if log.exists() and log.stat().st_size > 16 + 20 * record:
+            if steps_on_disk(out) > 20:
                 break
             assert launcher.poll() is None, launcher.communicate()
             time.sleep(0.05)
@@ -108,10 +106,8 @@ def test_killed_launcher_leaves_no_orphans_and_log_recovers(tmp_path: Path) -> N
     path.write_text(to_toml(scenario))
     args = [str(path), "--out", str(out), "--quiet", "--no-record"]
     with launched(args, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL) as launcher:
-        record = record_dtype(scenario.n).itemsize
         deadline = time.monotonic() + 60
-        while not ((out / LOG_NAME).exists()
-                   and (out / LOG_NAME).stat().st_size > 16 + 20 * record):
+        while steps_on_disk(out) <= 20:
             assert time.monotonic() < deadline and launcher.poll() is None
             time.sleep(0.05)
         children = psutil.Process(launcher.pid).children(recursive=True)

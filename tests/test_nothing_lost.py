@@ -16,7 +16,7 @@ import psutil
 import pytest
 from emu_helpers import assert_traces_equal
 
-from channel.steplog import LOG_NAME, record_dtype, recover
+from channel.steplog import recover, steps_on_disk
 from rangeswarm.generate import random_scenario
 from rangeswarm.scenario import to_toml
 from rangeswarm.sim import simulate
@@ -36,9 +36,8 @@ def test_partial_run_survives_and_can_be_reviewed(sig: signal.Signals, record: b
     launcher = subprocess.Popen([*SWARM, "run", str(path), "--out", str(out), "--quiet",
                                  *([] if record else ["--no-record"])],
                                 stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
-    size = 16 + 30 * record_dtype(scenario.n).itemsize
     deadline = time.monotonic() + 60
-    while not ((out / LOG_NAME).exists() and (out / LOG_NAME).stat().st_size > size):
+    while steps_on_disk(out) <= 30:
         assert time.monotonic() < deadline and launcher.poll() is None
         time.sleep(0.05)
     children = psutil.Process(launcher.pid).children(recursive=True)
