@@ -11,7 +11,7 @@ from pathlib import Path
 from rangeswarm.generate import SCHEDULE_KINDS, ScheduleKindError, random_scenario
 from rangeswarm.policies import PolicyError, resolve
 from rangeswarm.progress import ProgressBar
-from rangeswarm.scenario import BUILTIN, ScenarioError, load, to_toml
+from rangeswarm.scenario import BUILTIN, Scenario, ScenarioError, load, to_toml
 from rangeswarm.trace import format_summary, save_run
 from viz.commands import add_commands, record_trace
 from viz.options import VizError, add_record_options, viz_args, wants_recording
@@ -30,14 +30,28 @@ def default_run_dir(name: str, kind: str) -> Path:
     return Path("runs") / f"{name}-{kind}-{stamp}"
 
 
-def cmd_simulate(args: argparse.Namespace) -> int:
-    from rangeswarm.sim import simulate
-
+def scenario_and_run_dir(args: argparse.Namespace, kind: str) -> tuple[Scenario, Path]:
+    """The scenario of a run command (with --policy applied) and its run directory."""
     scenario = load(args.scenario)
     if args.policy:
         resolve(args.policy)
         scenario = scenario.with_policy(args.policy)
-    out = Path(args.out) if args.out else default_run_dir(scenario.name, "sim")
+    return scenario, Path(args.out) if args.out else default_run_dir(scenario.name, kind)
+
+
+def add_run_arguments(p: argparse.ArgumentParser, kind: str, scenario_help: str) -> None:
+    """SCENARIO, --out, --policy, --quiet and the recording options of a run command."""
+    p.add_argument("scenario", help=scenario_help)
+    p.add_argument("--out", help=f"run directory (default runs/<name>-{kind}-<time>)")
+    p.add_argument("--policy", help="override the scenario's range policy")
+    p.add_argument("--quiet", action="store_true", help="no progress bar")
+    add_record_options(p)
+
+
+def cmd_simulate(args: argparse.Namespace) -> int:
+    from rangeswarm.sim import simulate
+
+    scenario, out = scenario_and_run_dir(args, "sim")
     trace = simulate(scenario, ProgressBar("simulate", enabled=not args.quiet))
     save_run(trace, out, {"engine": "simulator"})
     recording = record_trace(trace, out.name, args, out)
@@ -49,11 +63,7 @@ def cmd_simulate(args: argparse.Namespace) -> int:
 def cmd_run(args: argparse.Namespace) -> int:
     from channel.emulator import EmulationError, Interrupted, emulate
 
-    scenario = load(args.scenario)
-    if args.policy:
-        resolve(args.policy)
-        scenario = scenario.with_policy(args.policy)
-    out = Path(args.out) if args.out else default_run_dir(scenario.name, "emu")
+    scenario, out = scenario_and_run_dir(args, "emu")
     observer = viz_args(args, out) if wants_recording(args) else None
     if args.agents_per_process > 1 and (args.auth or scenario.faults.crashes):
         raise CommandError("--agents-per-process > 1 works without --auth and without crash "
@@ -174,21 +184,14 @@ def build_parser() -> argparse.ArgumentParser:
     p = sub.add_parser("simulate", help="run the vectorized reference simulator",
                        description="Run SCENARIO in the reference simulator and write its run "
                        "directory (scenario.toml, trace.npz, summary.json, session.rrd).")
-    p.add_argument("scenario", help=scenario_help)
-    p.add_argument("--out", help="run directory (default runs/<name>-sim-<time>)")
-    p.add_argument("--policy", help="override the scenario's range policy")
-    p.add_argument("--quiet", action="store_true", help="no progress bar")
-    add_record_options(p)
+    add_run_arguments(p, "sim", scenario_help)
     p.set_defaults(func=cmd_simulate)
 
     p = sub.add_parser("run", help="run the Zenoh emulator (processes of 1 or M agents)",
                        description="Run SCENARIO on real processes: a channel process hosting "
                        "the Zenoh router on loopback and one process per agent. Writes the run "
                        "directory as steps complete; Ctrl-C keeps what was done.")
-    p.add_argument("scenario", help=scenario_help)
-    p.add_argument("--out", help="run directory (default runs/<name>-emu-<time>)")
-    p.add_argument("--policy", help="override the scenario's range policy")
-    p.add_argument("--quiet", action="store_true", help="no progress bar")
+    add_run_arguments(p, "emu", scenario_help)
     p.add_argument("--auth", action="store_true",
                    help="Zenoh username/password per process (generated per run) and access "
                    "control: each agent may publish only under its own report key")
@@ -197,7 +200,6 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--agents-per-process", type=positive_int, default=1, metavar="M",
                    help="pack M agents into each agent process (default 1: one process per "
                    "agent)")
-    add_record_options(p)
     p.set_defaults(func=cmd_run)
 
     p = sub.add_parser("scenario", help="generate or show scenarios",
