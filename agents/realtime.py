@@ -1,0 +1,199 @@
+"""One agent on its own wall-clock timer (``swarm run --clock realtime``; docs/emulator.md).
+
+``python -m agents.realtime --connect EP --run RUN --id I --scenario FILE``. After the
+channel's ``RtStart`` (epoch t0, speed X), tick k is due at ``t0 + k * (T / X) * (1 +
+drift)`` on this process's clock, with no barrier. At tick k the agent publishes its
+``RtReport`` (r_i[k], u_i[k-1], and the range and next_k if its schedule transmits at
+its own step k), waits half a period for what is on the air (the ack of its transmission,
+the others' messages), then computes u_i[k] from the messages it holds (valid while its own
+step < next_k of the message), moves and plans its next range from the ack (the range
+stays as it was if the ack of this step did not come within the half period). After its
+step-K report it waits for the channel to retire its liveliness token, and leaves.
+"""
+
+from __future__ import annotations
+
+import argparse
+import asyncio
+import logging
+import signal
+import sys
+import time
+from collections.abc import Sequence
+
+import numpy as np
+import zenoh
+
+from agents.state import AgentState
+from channel.bridge import Inbox, Liveliness, client_config, key, publisher
+from rangeswarm.laws import consensus_control
+from rangeswarm.policies import PlanInput, plan_ranges
+from rangeswarm.rtwire import RtAck, RtMessage, RtReport, RtStart, decode_incoming, decode_start
+from rangeswarm.scenario import ScenarioError, load
+from rangeswarm.schedules import NO_NEXT
+
+log = logging.getLogger("agents.realtime")
+LINGER = 10.0
+SETTLE = 0.5  # fraction of a period between transmitting and acting
+
+
+class RtAgent(AgentState):
+    """AgentState driven by its own ticks instead of lockstep deliveries (no networking)."""
+
+    def __init__(self, scenario: object, agent: int) -> None:
+        super().__init__(scenario, agent)  # type: ignore[arg-type]
+        self.held_step = np.full(self.n, -1, dtype=np.int64)  # sender step of each held msg
+        self.heard_now = np.zeros(self.n, dtype=np.bool_)  # messages since the last act
+        self.ack: RtAck | None = None
+        self.ignored = 0
+
+    def transmit(self, t: float) -> RtReport:
+        """The report of the current own step k (the transmission, if scheduled)."""
+        k = self.k
+        if self.sends(k):
+            nxt = self.next_of[k]
+            return RtReport(self.agent, k, t, self.position, self.control, self.plan,
+                            -1 if nxt == NO_NEXT else nxt)
+        return RtReport(self.agent, k, t, self.position, self.control)
+
+    def on_message(self, m: RtMessage | RtAck) -> None:
+        if isinstance(m, RtAck):
+            if m.k == self.k and self.sends(m.k) and self.agent not in m.receivers:
+                self.ack = m
+            else:
+                self.ignored += 1
+            return
+        if m.sender == self.agent or m.k <= self.held_step[m.sender]:
+            self.ignored += 1  # own id, or older than what is held (reordering)
+            return
+        self.held[m.sender] = m.position
+        self.held_until[m.sender] = NO_NEXT if m.next_k < 0 else m.next_k
+        self.held_step[m.sender] = m.k
+        self.heard_now[m.sender] = True
+
+    def act(self) -> None:
+        """u_i[k] from the held messages valid at the own step k, move, plan; k += 1."""
+        k = self.k
+        held = np.flatnonzero(self.held_until > k)
+        u = consensus_control(self.position[None, :], self.held[None, held],
+                              self._all[:, :held.size], self._gamma)
+        if self.sends(k) and self.next_of[k] != NO_NEXT and self.ack is not None \
+                and self.ack.k == k:
+            self.plan = float(self._plan_rt(self.ack, u, self.next_of[k] - k)[0])
+        self.ack = None
+        self.heard_now[:] = False
+        self.control = u[0]
+        self.position = self.position + self.T * u[0]
+        self.k = k + 1
+
+    def _plan_rt(self, ack: RtAck, u: np.ndarray, delta: int) -> np.ndarray:
+        heard_position = self.held[None]
+        reached = np.zeros((1, self.n), dtype=np.bool_)
+        distance = np.zeros((1, self.n))
+        reached[0, ack.receivers] = True
+        distance[0, ack.receivers] = ack.distance
+        plan = PlanInput(
+            reached=reached, distance=distance, control=u,
+            delta=np.array([delta], dtype=np.int64), range=np.array([self.plan]),
+            initial_range=self._d0, T=self._T, gamma=self._gamma,
+            position=self.position[None, :], heard=self.heard_now[None].copy(),
+            heard_position=heard_position)
+        return plan_ranges(self.policy, plan, self.policy_name)
+
+
+async def tick_loop(agent: RtAgent, inbox: Inbox[RtMessage | RtAck], start: RtStart,
+                    pub: zenoh.Publisher, drift: float) -> None:
+    period = agent.T / start.speed * (1.0 + drift)
+
+    async def drain() -> None:
+        while True:
+            agent.on_message(await inbox.get())
+
+    drainer = asyncio.create_task(drain())
+    try:
+        while True:
+            due = start.t0 + agent.k * period
+            await asyncio.sleep(max(0.0, due - time.time()))
+            pub.put(agent.transmit(time.time()).to_wire())
+            if agent.done:
+                return
+            await asyncio.sleep(max(0.0, due + SETTLE * period - time.time()))
+            agent.act()
+    finally:
+        drainer.cancel()
+
+
+async def run(connect: str, run_name: str, i: int, scenario_path: str, drift: float) -> int:
+    scenario = load(scenario_path)
+    if not 0 <= i < scenario.n:
+        print(f"agents.realtime: error: --id {i} outside 0..{scenario.n - 1}", file=sys.stderr)
+        return 2
+    agent = RtAgent(scenario, i)
+    loop = asyncio.get_running_loop()
+    inbox: Inbox[RtMessage | RtAck] = Inbox(
+        loop, lambda b, _: decode_incoming(b, scenario.n, scenario.steps), 4096, f"agent {i}")
+    starts: Inbox[RtStart] = Inbox(loop, lambda b, _: decode_start(b), 4, f"agent {i}")
+    alive = Liveliness(loop)
+    with zenoh.open(client_config(connect)) as session:
+        channel_key = key(run_name, "alive", "channel")
+        declared = [
+            session.liveliness().declare_subscriber(channel_key, alive.callback, history=True),
+            session.declare_subscriber(key(run_name, "rt", "deliver", i), inbox.handler()),
+            session.declare_subscriber(key(run_name, "rt", "start"), starts.handler()),
+        ]
+        pub = publisher(session, key(run_name, "rt", "report", i))
+        token = session.liveliness().declare_token(key(run_name, "ready", "agent", i))
+        start = await starts.get()
+        ticks = asyncio.create_task(tick_loop(agent, inbox, start, pub, drift))
+        gone = asyncio.create_task(_gone(alive, channel_key))
+        await asyncio.wait({ticks, gone}, return_when=asyncio.FIRST_COMPLETED)
+        if not ticks.done():
+            ticks.cancel()
+            log.warning("agent %d: channel gone at step %d", i, agent.k)
+            return 3
+        ticks.result()
+        await asyncio.wait({gone}, timeout=LINGER)
+        gone.cancel()
+        bad = inbox.rejected + agent.ignored
+        if bad:
+            log.warning("agent %d: %d malformed or stale messages ignored", i, bad)
+        del declared, token
+    return 0
+
+
+async def _gone(alive: Liveliness, channel_key: str) -> None:
+    while channel_key not in alive.gone:
+        await alive.wait_change()
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    p = argparse.ArgumentParser(prog="python -m agents.realtime", description=__doc__)
+    p.add_argument("--connect", required=True)
+    p.add_argument("--run", required=True)
+    p.add_argument("--id", type=int, required=True)
+    p.add_argument("--scenario", required=True)
+    p.add_argument("--drift", type=float, default=0.0,
+                   help="relative clock drift: the period is (T / speed) * (1 + drift)")
+    args = p.parse_args(argv)
+    logging.basicConfig(level=logging.WARNING, stream=sys.stderr,
+                        format="%(name)s: %(message)s")
+
+    async def guarded() -> int:
+        task = asyncio.current_task()
+        assert task is not None
+        loop = asyncio.get_running_loop()
+        for sig in (signal.SIGINT, signal.SIGTERM):
+            loop.add_signal_handler(sig, task.cancel)
+        try:
+            return await run(args.connect, args.run, args.id, args.scenario, args.drift)
+        except asyncio.CancelledError:
+            return 143
+        except (ScenarioError, zenoh.ZError) as exc:
+            print(f"agents.realtime: error: agent {args.id}: {exc}", file=sys.stderr)
+            return 2
+
+    return asyncio.run(guarded())
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
