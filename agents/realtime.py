@@ -4,9 +4,10 @@
 channel's ``RtStart`` (epoch t0, speed X), tick k is due at ``t0 + k * (T / X) * (1 +
 drift)`` on this process's clock, with no barrier. At tick k the agent publishes its
 ``RtReport`` (r_i[k], u_i[k-1], and the range and next_k if its schedule transmits at
-its own step k), waits half a period for what is on the air (the ack of its transmission,
-the others' messages), then computes u_i[k] from the messages it holds (valid while its own
-step < next_k of the message), moves and plans its next range from the ack (the range
+its own step k), waits half a period for what is on the air (the ack of its
+transmission, the others' messages), then computes u_i[k] from the messages it holds (a
+message of the sender's step k with next_k, arriving at the own step k', is valid while
+the own step < k' + next_k - k), moves and plans its next range from the ack (the range
 stays as it was if the ack of this step did not come within the half period). After its
 step-K report it waits for the channel to retire its liveliness token, and leaves.
 """
@@ -67,7 +68,9 @@ class RtAgent(AgentState):
             self.ignored += 1  # own id, or older than what is held (reordering)
             return
         self.held[m.sender] = m.position
-        self.held_until[m.sender] = NO_NEXT if m.next_k < 0 else m.next_k
+        # validity in the receiver's own steps: the sender's interval next_k - k counted
+        # from the own step at arrival (equal to next_k without drift; robust with it)
+        self.held_until[m.sender] = NO_NEXT if m.next_k < 0 else self.k + m.next_k - m.k
         self.held_step[m.sender] = m.k
         self.heard_now[m.sender] = True
 

@@ -181,8 +181,8 @@ async def _either(aw: Any, watch: asyncio.Task[None]) -> Any:
 def _write(world: RtWorld, out: Path, speed: float, drift: list[float], t0: float,
            started: float, reason: str, codes: list[int | None], malformed: int) -> Trace:
     trace = world.trace()
-    np.savez_compressed(out / "trace.npz", **trace.arrays(),  # type: ignore[arg-type]
-                        **world.extra_arrays())
+    arrays = trace.arrays() | world.extra_arrays()
+    np.savez_compressed(out / "trace.npz", **arrays)  # type: ignore[arg-type]
     summary: dict[str, Any] = trace.summary() | world.latency_summary() | {
         "engine": "emulator", "clock": "realtime", "speed": speed, "drift": drift,
         "period_s": world.scenario.T / speed, "reason": reason,

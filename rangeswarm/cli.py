@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import argparse
+import json
 import sys
 import time
 from collections.abc import Sequence
@@ -63,6 +64,10 @@ def cmd_simulate(args: argparse.Namespace) -> int:
 def cmd_run(args: argparse.Namespace) -> int:
     from channel.emulator import EmulationError, Interrupted, emulate
 
+    if args.clock == "realtime":
+        return cmd_run_realtime(args)
+    if args.speed is not None or args.drift is not None:
+        raise CommandError("--speed and --drift need --clock realtime")
     scenario, out = scenario_and_run_dir(args, "emu")
     observer = viz_args(args, out) if wants_recording(args) else None
     if args.agents_per_process > 1 and (args.auth or scenario.faults.crashes):
@@ -84,6 +89,58 @@ def cmd_run(args: argparse.Namespace) -> int:
         else ""
     print(f"run directory: {out}{recording}")
     return 0
+
+
+def cmd_run_realtime(args: argparse.Namespace) -> int:
+    """`swarm run --clock realtime`: channel.realtime (docs/emulator.md, "Real-time clock")."""
+    from channel.emulator import EmulationError, Interrupted
+    from channel.realtime import check_drift, emulate_realtime
+
+    scenario, out = scenario_and_run_dir(args, "rt")
+    if args.live or args.viewer or args.auth or args.tls or args.agents_per_process > 1:
+        raise CommandError("--clock realtime works without --live, --viewer, --auth, --tls "
+                           "and --agents-per-process (not implemented yet); it records no "
+                           "session.rrd")
+    if scenario.faults.crashes or scenario.faults.loss:
+        raise CommandError("--clock realtime: the scenario's [faults] are not supported yet")
+    speed = 1.0 if args.speed is None else args.speed
+    try:
+        drift = check_drift(args.drift, scenario.n)
+    except ValueError as exc:
+        raise CommandError(f"--{exc}") from None
+    try:
+        trace = emulate_realtime(scenario, out, speed=speed, drift=drift, quiet=args.quiet)
+    except Interrupted as exc:
+        print(f"run directory: {out} (partial)")
+        print(f"swarm: {exc}", file=sys.stderr)
+        return 128 + exc.signum
+    except EmulationError as exc:
+        raise CommandError(f"{exc}\n(completed steps kept in {out})") from exc
+    summary = json.loads((out / "summary.json").read_text())
+    print(format_summary(trace.summary()))
+    lat = summary["latency_ms"]
+    if lat["count"]:
+        print(f"report latency ms: p50 {lat['p50']:.3f}  p90 {lat['p90']:.3f}  "
+              f"p99 {lat['p99']:.3f}  ({lat['count']} reports)")
+    print(f"run directory: {out}")
+    return 0
+
+
+def drift_list(text: str) -> list[float]:
+    try:
+        return [float(x) for x in text.split(",")]
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected D or D0,D1,..., got {text!r}") from None
+
+
+def positive_float(text: str) -> float:
+    try:
+        x = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected a number, got {text!r}") from None
+    if not 0 < x < float("inf"):
+        raise argparse.ArgumentTypeError(f"must be positive, got {text!r}")
+    return x
 
 
 def cmd_scenario_random(args: argparse.Namespace) -> int:
@@ -200,6 +257,14 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--agents-per-process", type=positive_int, default=1, metavar="M",
                    help="pack M agents into each agent process (default 1: one process per "
                    "agent)")
+    p.add_argument("--clock", choices=("lockstep", "realtime"), default="lockstep",
+                   help="lockstep (default: equals `simulate`) or realtime: every agent on "
+                   "its own wall-clock timer, no barrier (docs/emulator.md)")
+    p.add_argument("--speed", type=positive_float, default=None, metavar="X",
+                   help="realtime: step period T / X seconds (default 1)")
+    p.add_argument("--drift", type=drift_list, default=None, metavar="D[,D...]",
+                   help="realtime: relative clock drift, one value or one per agent, each in "
+                   "(-0.5, 0.5): agent i's period is (T / X) * (1 + D_i)")
     p.set_defaults(func=cmd_run)
 
     p = sub.add_parser("scenario", help="generate or show scenarios",

@@ -8,12 +8,18 @@ msgpack maps, validated on decode (``RtWireError`` names the field). Kinds:
 
 from __future__ import annotations
 
+import itertools
 import math
 from dataclasses import dataclass
 from typing import Any
 
 import msgpack
 import numpy as np
+
+
+def _pack(m: dict[str, Any]) -> bytes:
+    out: bytes = msgpack.packb(m)
+    return out
 
 
 class RtWireError(ValueError):
@@ -74,7 +80,7 @@ class RtReport:
     next_k: int = -1
 
     def to_wire(self) -> bytes:
-        return msgpack.packb({
+        return _pack({
             "kind": "rt-report", "i": self.agent, "k": self.k, "t": self.t,
             "r": [float(x) for x in self.position],
             "u": None if self.control is None else [float(x) for x in self.control],
@@ -104,7 +110,7 @@ class RtMessage:
     next_k: int
 
     def to_wire(self) -> bytes:
-        return msgpack.packb({"kind": "rt-msg", "i": self.sender, "k": self.k,
+        return _pack({"kind": "rt-msg", "i": self.sender, "k": self.k,
                               "r": [float(x) for x in self.position], "next": self.next_k})
 
 
@@ -117,7 +123,7 @@ class RtAck:
     distance: np.ndarray
 
     def to_wire(self) -> bytes:
-        return msgpack.packb({"kind": "rt-ack", "k": self.k,
+        return _pack({"kind": "rt-ack", "k": self.k,
                               "to": [int(x) for x in self.receivers],
                               "dist": [float(x) for x in self.distance]})
 
@@ -139,7 +145,7 @@ def decode_incoming(payload: bytes, n: int, steps: int) -> RtMessage | RtAck:
     if not isinstance(to, list) or not isinstance(dist, list) or len(to) != len(dist):
         raise RtWireError("fields 'to'/'dist': lists of equal length", "to")
     ids = [_int({"j": j}, "j", 0, n) for j in to]
-    if any(a >= b for a, b in zip(ids, ids[1:], strict=False)):
+    if any(a >= b for a, b in itertools.pairwise(ids)):
         raise RtWireError("field 'to': ids must be strictly increasing", "to")
     return RtAck(_int(m, "k", 0, steps), np.array(ids, dtype=np.int64),
                  np.array([_float({"d": x}, "d") for x in dist], dtype=np.float64))
@@ -153,7 +159,7 @@ class RtStart:
     speed: float
 
     def to_wire(self) -> bytes:
-        return msgpack.packb({"kind": "rt-start", "t0": self.t0, "speed": self.speed})
+        return _pack({"kind": "rt-start", "t0": self.t0, "speed": self.speed})
 
 
 def decode_start(payload: bytes) -> RtStart:
