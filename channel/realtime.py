@@ -29,6 +29,7 @@ from channel.bridge import Inbox, Liveliness, key, loopback, publisher, router_c
 from channel.emulator import EmulationError, Interrupted, free_port
 from channel.procs import Children
 from channel.rtworld import RtWorld
+from rangeswarm.progress import ProgressBar
 from rangeswarm.rtwire import RtReport, RtStart, RtWireError, decode_report
 from rangeswarm.scenario import Scenario, to_toml
 from rangeswarm.trace import Trace
@@ -111,11 +112,11 @@ async def _main(scenario: Scenario, out: Path, speed: float, drift: list[float],
             raise RtWireError(f"report of agent {rep.agent} on {key_expr}", "i")
         return rep
 
+    inbox: Inbox[RtReport] = Inbox(loop, decode, 1 << 16, "channel")
     try:
         with zenoh.open(router_config(listen)) as session:
             token = session.liveliness().declare_token(key(run, "alive", "channel"))
             ready = Liveliness(loop)
-            inbox: Inbox[RtReport] = Inbox(loop, decode, 1 << 16, "channel")
             decl = [session.liveliness().declare_subscriber(
                         key(run, "ready", "agent", "*"), ready.callback, history=True),
                     session.declare_subscriber(key(run, "rt", "report", "*"), inbox.handler())]
@@ -133,6 +134,7 @@ async def _main(scenario: Scenario, out: Path, speed: float, drift: list[float],
             t0 = time.time() + LEAD
             start_pub.put(RtStart(t0, speed).to_wire())
             quiet_limit = max(5.0, 50 * scenario.T / speed)
+            bar, shown = ProgressBar("realtime", enabled=not quiet), 0
             while not world.final:
                 try:
                     async with asyncio.timeout(quiet_limit):
@@ -142,6 +144,9 @@ async def _main(scenario: Scenario, out: Path, speed: float, drift: list[float],
                                          f"{world.last_k.tolist()}") from None
                 for j, msg in world.on_report(rep, time.time(), t0):
                     pubs[j].put(msg.to_wire())
+                if world.completed != shown:
+                    shown = world.completed
+                    bar(shown, K)
             token.undeclare()  # type: ignore[no-untyped-call]
             await children.wait_agents(5.0)
             watch.cancel()
@@ -157,8 +162,7 @@ async def _main(scenario: Scenario, out: Path, speed: float, drift: list[float],
     finally:
         children.stop()
         codes = [c.proc.returncode for c in children.agents]
-        trace = _write(world, out, speed, drift, t0, started, reason, codes,
-                       inbox.rejected if "inbox" in locals() else 0)
+        trace = _write(world, out, speed, drift, t0, started, reason, codes, inbox.rejected)
     if signals:
         raise Interrupted(signals[0], trace)
     if error is not None:
