@@ -30,7 +30,7 @@ from channel.bridge import Inbox, Liveliness, client_config, key, publisher
 from rangeswarm.laws import consensus_control
 from rangeswarm.policies import PlanInput, plan_ranges
 from rangeswarm.rtwire import RtAck, RtMessage, RtReport, RtStart, decode_incoming, decode_start
-from rangeswarm.scenario import ScenarioError, load
+from rangeswarm.scenario import Scenario, ScenarioError, load
 from rangeswarm.schedules import NO_NEXT
 
 log = logging.getLogger("agents.realtime")
@@ -41,8 +41,8 @@ SETTLE = 0.5  # fraction of a period between transmitting and acting
 class RtAgent(AgentState):
     """AgentState driven by its own ticks instead of lockstep deliveries (no networking)."""
 
-    def __init__(self, scenario: object, agent: int) -> None:
-        super().__init__(scenario, agent)  # type: ignore[arg-type]
+    def __init__(self, scenario: Scenario, agent: int) -> None:
+        super().__init__(scenario, agent)
         self.held_step = np.full(self.n, -1, dtype=np.int64)  # sender step of each held msg
         self.heard_now = np.zeros(self.n, dtype=np.bool_)  # messages since the last act
         self.ack: RtAck | None = None

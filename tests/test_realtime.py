@@ -28,10 +28,10 @@ from rangeswarm.rtwire import (
     decode_incoming,
     decode_report,
 )
-from rangeswarm.scenario import load, to_toml
+from rangeswarm.scenario import Scenario, load, to_toml
 
 
-def paper(steps: int) -> object:
+def paper(steps: int) -> Scenario:
     return dataclasses.replace(load("paper"), steps=steps)
 
 
@@ -60,7 +60,7 @@ def check_run(out: Path, steps: int) -> dict[str, Any]:
 @pytest.mark.integration
 @pytest.mark.timeout(40)
 def test_speed_1_short_run_reaches_consensus(tmp_path: Path) -> None:
-    t = emulate_realtime(paper(60), tmp_path / "run", speed=1.0)  # type: ignore[arg-type]
+    t = emulate_realtime(paper(60), tmp_path / "run", speed=1.0)
     summary = check_run(tmp_path / "run", 60)
     assert t.steps == 60
     assert 6.0 <= float(summary["elapsed_s"]) < 25.0  # 60 ticks of 0.1 s, wall clock
@@ -69,7 +69,7 @@ def test_speed_1_short_run_reaches_consensus(tmp_path: Path) -> None:
 @pytest.mark.integration
 @pytest.mark.timeout(40)
 def test_speed_10_full_paper(tmp_path: Path) -> None:
-    emulate_realtime(paper(400), tmp_path / "run", speed=10.0)  # type: ignore[arg-type]
+    emulate_realtime(paper(400), tmp_path / "run", speed=10.0)
     summary = check_run(tmp_path / "run", 400)
     assert summary["drift"] == [0.0] * 4
 
@@ -77,7 +77,7 @@ def test_speed_10_full_paper(tmp_path: Path) -> None:
 @pytest.mark.integration
 @pytest.mark.timeout(40)
 def test_speed_10_full_paper_with_drift(tmp_path: Path) -> None:
-    emulate_realtime(paper(400), tmp_path / "run", speed=10.0,  # type: ignore[arg-type]
+    emulate_realtime(paper(400), tmp_path / "run", speed=10.0,
                      drift=[0.0, 0.01, -0.01, 0.02])
     summary = check_run(tmp_path / "run", 400)
     assert summary["drift"] == [0.0, 0.01, -0.01, 0.02]
