@@ -18,13 +18,13 @@ import argparse
 import asyncio
 import logging
 import os
-import signal
 import sys
 from collections.abc import Sequence
 
 import numpy as np
 import zenoh
 
+from agents.guard import run_guarded
 from agents.state import AgentState, ProtocolError
 from channel.bridge import Inbox, Liveliness, client_config, key, publisher
 from rangeswarm.scenario import ScenarioError, load
@@ -185,23 +185,11 @@ def main(argv: Sequence[str] | None = None) -> int:
     logging.basicConfig(level=logging.WARNING, stream=sys.stderr,
                         format="%(name)s: %(message)s")
 
-    async def guarded() -> int:
-        task = asyncio.current_task()
-        assert task is not None
-        loop = asyncio.get_running_loop()
-        for sig in (signal.SIGINT, signal.SIGTERM):
-            loop.add_signal_handler(sig, task.cancel)
-        try:
-            return await run_agent(args.connect, args.run, args.agent, args.scenario,
-                                   args.express, args.zenoh_config, resume)
-        except asyncio.CancelledError:
-            return 143
-        except (ScenarioError, NoChannel, zenoh.ZError) as exc:
-            who = " ".join(map(str, args.agent))
-            print(f"agents: error: agent {who}: {exc}", file=sys.stderr)
-            return 2
-
-    return asyncio.run(guarded())
+    who = " ".join(map(str, args.agent))
+    return run_guarded(
+        lambda: run_agent(args.connect, args.run, args.agent, args.scenario, args.express,
+                          args.zenoh_config, resume),
+        (ScenarioError, NoChannel, zenoh.ZError), f"agents: error: agent {who}")
 
 
 if __name__ == "__main__":

@@ -17,7 +17,6 @@ from __future__ import annotations
 import argparse
 import asyncio
 import logging
-import signal
 import sys
 import time
 from collections.abc import Sequence
@@ -25,6 +24,7 @@ from collections.abc import Sequence
 import numpy as np
 import zenoh
 
+from agents.guard import run_guarded
 from agents.state import AgentState
 from channel.bridge import Inbox, Liveliness, client_config, key, publisher
 from rangeswarm.laws import consensus_control
@@ -181,21 +181,9 @@ def main(argv: Sequence[str] | None = None) -> int:
     logging.basicConfig(level=logging.WARNING, stream=sys.stderr,
                         format="%(name)s: %(message)s")
 
-    async def guarded() -> int:
-        task = asyncio.current_task()
-        assert task is not None
-        loop = asyncio.get_running_loop()
-        for sig in (signal.SIGINT, signal.SIGTERM):
-            loop.add_signal_handler(sig, task.cancel)
-        try:
-            return await run(args.connect, args.run, args.id, args.scenario, args.drift)
-        except asyncio.CancelledError:
-            return 143
-        except (ScenarioError, zenoh.ZError) as exc:
-            print(f"agents.realtime: error: agent {args.id}: {exc}", file=sys.stderr)
-            return 2
-
-    return asyncio.run(guarded())
+    return run_guarded(
+        lambda: run(args.connect, args.run, args.id, args.scenario, args.drift),
+        (ScenarioError, zenoh.ZError), f"agents.realtime: error: agent {args.id}")
 
 
 if __name__ == "__main__":

@@ -14,7 +14,7 @@ from typing import Any
 
 import numpy as np
 
-from rangeswarm.laws import transmit_energy
+from rangeswarm.laws import delivery, pairwise_distances, transmit_energy
 from rangeswarm.rtwire import RtAck, RtMessage, RtReport
 from rangeswarm.scenario import Scenario
 from rangeswarm.trace import Trace
@@ -63,9 +63,10 @@ class RtWorld:
         if rep.range is None or k >= self.K:
             return []
         d = rep.range
-        dist = np.hypot(self.latest[:, 0] - rep.position[0], self.latest[:, 1] - rep.position[1])
-        reach = dist <= d
-        reach[i] = False
+        only = np.arange(self.latest.shape[0]) == i
+        distances = pairwise_distances(self.latest)  # the shared laws, on the latest positions
+        reach = delivery(distances, np.where(only, d, 0.0), only)[i]
+        dist = distances[i]
         e = self.scenario.energy
         self.sent[k, i] = True
         self.ranges[k, i] = d
