@@ -27,8 +27,6 @@ import zenoh
 from agents.guard import run_guarded
 from agents.state import AgentState
 from channel.bridge import Inbox, Liveliness, client_config, key, publisher
-from rangeswarm.laws import consensus_control
-from rangeswarm.policies import PlanInput, plan_ranges
 from rangeswarm.rtwire import RtAck, RtMessage, RtReport, RtStart, decode_incoming, decode_start
 from rangeswarm.scenario import Scenario, ScenarioError, load
 from rangeswarm.schedules import NO_NEXT
@@ -77,31 +75,14 @@ class RtAgent(AgentState):
     def act(self) -> None:
         """u_i[k] from the held messages valid at the own step k, move, plan; k += 1."""
         k = self.k
-        held = np.flatnonzero(self.held_until > k)
-        u = consensus_control(self.position[None, :], self.held[None, held],
-                              self._all[:, :held.size], self._gamma)
+        u = self.control_at(k)
         if self.sends(k) and self.next_of[k] != NO_NEXT and self.ack is not None \
                 and self.ack.k == k:
-            self.plan = float(self._plan_rt(self.ack, u, self.next_of[k] - k)[0])
+            self.plan_next(self.ack.receivers, self.ack.distance,
+                           np.flatnonzero(self.heard_now), u, self.next_of[k] - k)
         self.ack = None
         self.heard_now[:] = False
-        self.control = u[0]
-        self.position = self.position + self.T * u[0]
-        self.k = k + 1
-
-    def _plan_rt(self, ack: RtAck, u: np.ndarray, delta: int) -> np.ndarray:
-        heard_position = self.held[None]
-        reached = np.zeros((1, self.n), dtype=np.bool_)
-        distance = np.zeros((1, self.n))
-        reached[0, ack.receivers] = True
-        distance[0, ack.receivers] = ack.distance
-        plan = PlanInput(
-            reached=reached, distance=distance, control=u,
-            delta=np.array([delta], dtype=np.int64), range=np.array([self.plan]),
-            initial_range=self._d0, T=self._T, gamma=self._gamma,
-            position=self.position[None, :], heard=self.heard_now[None].copy(),
-            heard_position=heard_position)
-        return plan_ranges(self.policy, plan, self.policy_name)
+        self.advance(u)
 
 
 async def tick_loop(agent: RtAgent, inbox: Inbox[RtMessage | RtAck], start: RtStart,

@@ -81,23 +81,35 @@ class AgentState:
             raise ProtocolError(f"step {k}: own id among senders or receivers")
         self.held[d.senders] = d.positions
         self.held_until[d.senders] = d.next_k
-        # the law on the held messages only (ids increasing, as the full-width call sums
-        # them): O(held) instead of O(N), the same bits (tests/test_scale.py)
-        held = np.flatnonzero(self.held_until > k)
-        u = consensus_control(self.position[None, :], self.held[None, held],
-                              self._all[:, :held.size], self._gamma)
+        u = self.control_at(k)
         next_k = self.next_of[k] if sent else NO_NEXT
         if sent and next_k != NO_NEXT:
-            self.plan = float(self._plan(d, u, next_k - k)[0])
-        self.control = u[0]
-        self.position = self.position + self.T * u[0]
-        self.k = k + 1
+            assert d.acked is not None and d.distance is not None
+            self.plan_next(d.acked, d.distance, d.senders, u, next_k - k)
+        self.advance(u)
         return self.report()
 
-    def _plan(self, d: Delivery, u: np.ndarray, delta: int) -> np.ndarray:
-        """The policy's range for this row; the PlanInput buffers are reset afterwards."""
-        assert d.acked is not None and d.distance is not None
-        heard_position = self.held[None]  # r_j[k] at every heard entry (just stored)
+    def control_at(self, k: int) -> np.ndarray:
+        """u_i[k] as a (1, 2) row, from the held messages still valid at step k.
+
+        The law runs on the held messages only (ids increasing, as the full-width call sums
+        them): O(held) instead of O(N), the same bits (tests/test_scale.py)."""
+        held = np.flatnonzero(self.held_until > k)
+        return consensus_control(self.position[None, :], self.held[None, held],
+                                 self._all[:, :held.size], self._gamma)
+
+    def advance(self, u: np.ndarray) -> None:
+        """Apply the control row u: move and go to the next step."""
+        self.control = u[0]
+        self.position = self.position + self.T * u[0]
+        self.k += 1
+
+    def plan_next(self, acked: np.ndarray, distance: np.ndarray, heard: np.ndarray,
+                  u: np.ndarray, delta: int) -> None:
+        """Plan the next range with the policy: ``acked`` receivers at ``distance``, the
+        messages ``heard`` this step (their positions just stored in ``held``). The
+        PlanInput buffers are reset afterwards."""
+        heard_position = self.held[None]  # r_j[k] at every heard entry
         heard_position.flags.writeable = False
         plan = PlanInput(
             reached=self._reached, distance=self._distance, control=u,
@@ -105,12 +117,12 @@ class AgentState:
             range=np.array([self.plan]), initial_range=self._d0, T=self._T, gamma=self._gamma,
             position=self.position[None, :], heard=self._heard, heard_position=heard_position,
         )
-        self._reached[0, d.acked] = True
-        self._distance[0, d.acked] = d.distance
-        self._heard[0, d.senders] = True
+        self._reached[0, acked] = True
+        self._distance[0, acked] = distance
+        self._heard[0, heard] = True
         try:
-            return plan_ranges(self.policy, plan, self.policy_name)
+            self.plan = float(plan_ranges(self.policy, plan, self.policy_name)[0])
         finally:
-            self._reached[0, d.acked] = False
-            self._distance[0, d.acked] = 0.0
-            self._heard[0, d.senders] = False
+            self._reached[0, acked] = False
+            self._distance[0, acked] = 0.0
+            self._heard[0, heard] = False
