@@ -120,24 +120,38 @@ def compute_floor(n: int, steps: int) -> float:
     return statistics.median(times)
 
 
-def _cpu(p: psutil.Process) -> float:
-    t = p.cpu_times()
-    return float(t.user + t.system)
+def _cpu(p: psutil.Process) -> tuple[float, float]:
+    """CPU seconds of the process: (its main thread, which runs Python, asyncio and the
+    laws; all threads, i.e. plus Zenoh's rx/tx/runtime threads)."""
+    try:
+        main = sum(t.user_time + t.system_time for t in p.threads() if t.id == p.pid)
+        t = p.cpu_times()
+    except psutil.Error:
+        return 0.0, 0.0
+    return float(main), float(t.user + t.system)
 
 
-def lockstep(n: int, steps: int, express: bool) -> tuple[float, float, float, float, float, float]:
+def _sum(pairs: list[tuple[float, float]]) -> tuple[float, float]:
+    return sum(a for a, _ in pairs), sum(b for _, b in pairs)
+
+
+Cpu = tuple[tuple[float, float], tuple[float, float]]  # (channel, all agents): (main, all)
+
+
+def lockstep(n: int, steps: int, express: bool) -> tuple[float, float, float, float, Cpu]:
     """Median s per step, total s incl. startup, median agent RSS and USS (MB), and CPU
-    seconds per step of the channel and of one agent (mean), between steps 20 and K-1."""
+    seconds per step of the channel and of one agent (mean), each as (main thread, all
+    threads), between steps 20 and K-1."""
     scenario = random_scenario(n, seed=1, schedule="sync", steps=steps)
     stamps: list[float] = []
     mem: list[tuple[float, float]] = []
-    cpu: dict[int, tuple[float, float]] = {}  # done -> (channel, sum over agents)
+    cpu: dict[int, Cpu] = {}  # done -> (channel, sum over agents)
     me = psutil.Process()
 
     def progress(done: int, total: int) -> None:
         stamps.append(time.perf_counter())
         if done in (20, total - 1):
-            cpu[done] = (_cpu(me), sum(_cpu(c) for c in me.children()))
+            cpu[done] = (_cpu(me), _sum([_cpu(c) for c in me.children()]))
         if done == total // 2:
             for child in me.children():
                 try:
@@ -152,10 +166,11 @@ def lockstep(n: int, steps: int, express: bool) -> tuple[float, float, float, fl
     total = time.perf_counter() - t0
     gaps = [b - a for a, b in itertools.pairwise(stamps[20:])]
     span = steps - 1 - 20
-    ch = (cpu[steps - 1][0] - cpu[20][0]) / span
-    ag = (cpu[steps - 1][1] - cpu[20][1]) / span / n
+    (c0, a0), (c1, a1) = cpu[20], cpu[steps - 1]
+    ch = ((c1[0] - c0[0]) / span, (c1[1] - c0[1]) / span)
+    ag = ((a1[0] - a0[0]) / span / n, (a1[1] - a0[1]) / span / n)
     return (statistics.median(gaps), total, statistics.median(m[0] for m in mem),
-            statistics.median(m[1] for m in mem), ch, ag)
+            statistics.median(m[1] for m in mem), (ch, ag))
 
 
 def main() -> None:
@@ -174,20 +189,22 @@ def main() -> None:
     print(f"zenoh round trip through a Python router (median of {args.pings}): "
           f"raw {raw * 1e3:.3f} ms, via asyncio bridge {bridged * 1e3:.3f} ms")
     print(f"{'N':>4} {'express':>7} {'steps':>6} {'ms/step':>8} {'steps/s':>8} {'step/rtt':>8} "
-          f"{'total s':>8} {'RSS MB':>7} {'USS MB':>7} {'chan us':>8} {'agent us':>8} "
-          f"{'floor ms':>8}")
+          f"{'total s':>8} {'RSS MB':>7} {'USS MB':>7} {'chan us':>8} {'(py)':>6} "
+          f"{'agent us':>8} {'(py)':>6} {'floor ms':>8}")
     for (n, steps), express in itertools.product(zip(args.agents, args.steps, strict=True),
                                                  (True, False) if args.compare_express
                                                  else (True,)):
-        step, total, rss, uss, ch, ag = lockstep(n, steps, express)
+        step, total, rss, uss, (ch, ag) = lockstep(n, steps, express)
         floor = compute_floor(n, min(steps, 300))
         print(f"{n:>4} {'yes' if express else 'no':>7} {steps:>6} {step * 1e3:>8.3f} "
               f"{1 / step:>8.1f} {step / raw:>8.2f} "
-              f"{total:>8.1f} {rss:>7.1f} {uss:>7.1f} {ch * 1e6:>8.0f} {ag * 1e6:>8.0f} "
-              f"{floor * 1e3:>8.3f}", flush=True)
+              f"{total:>8.1f} {rss:>7.1f} {uss:>7.1f} {ch[1] * 1e6:>8.0f} {ch[0] * 1e6:>6.0f} "
+              f"{ag[1] * 1e6:>8.0f} {ag[0] * 1e6:>6.0f} {floor * 1e3:>8.3f}", flush=True)
     print("step/rtt: median lockstep step over the raw round-trip median (target <= 2 at "
           "N = 4); targets: >= 100 steps/s at N = 64, RSS <= 60 MB per agent.\n"
-          "chan us / agent us: CPU time per step of the channel process and of one agent.\n"
+          "chan us / agent us: CPU time per step of the channel process and of one agent, all "
+          "threads; (py): of its main thread alone (Python, asyncio, the laws), the rest "
+          "being Zenoh's own threads.\n"
           "floor ms: the same protocol computed in one process without Zenoh (per step).")
 
 

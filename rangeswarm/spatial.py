@@ -14,9 +14,10 @@ and the float cell index ``floor((v - x0) / h)`` is monotone in v, so the receiv
 inside the scanned window. Cost: O(N log N) for the grid plus O(candidates) for the scan,
 where candidates are about (2d + 2h)^2 / (pi d^2) times the deliveries for cell side h.
 
-``lost_edges`` counts lost edges (DESIGN §2.6) on sparse reach sets. Together they are
-what a channel needs per step without any N x N array. Nothing here imports
-zenoh, rerun or asyncio.
+Teams of at most ``DENSE_UP_TO`` agents take the dense law itself (faster there, the same
+pairs by construction). ``lost_edges`` counts lost edges (DESIGN §2.6) on sparse reach
+sets. Together they are what a channel needs per step without any N x N array. Nothing
+here imports zenoh, rerun or asyncio.
 """
 
 from __future__ import annotations
@@ -26,10 +27,11 @@ from dataclasses import dataclass
 import numpy as np
 from numpy.typing import ArrayLike
 
-from rangeswarm.laws import BoolArray, FloatArray, IntArray
+from rangeswarm.laws import BoolArray, FloatArray, IntArray, delivery, pairwise_distances
 
 PAD = 2.0**-40  # relative widening of each scan window (rounding errors are ~2**-53)
 CHUNK = 1 << 21  # candidate pairs tested at once (bounds the scan's memory)
+DENSE_UP_TO = 128  # teams this small are faster with the N x N law (bench/bench_spatial.py)
 
 
 @dataclass(frozen=True)
@@ -101,11 +103,7 @@ def _cell(v: FloatArray, origin: float, h: float, size: int) -> IntArray:
 
 def _grid(x: FloatArray, y: FloatArray, typical: float, cell: float | None) -> _Grid:
     n = x.shape[0]
-    x0, y0 = float(x.min()), float(y.min())
-    with np.errstate(over="ignore"):
-        spans = (float(x.max()) - x0, float(y.max()) - y0)
-    if not np.all(np.isfinite(spans)):
-        raise ValueError("position: coordinate span overflows float64")
+    x0, y0 = float(x.min()), float(y.min())  # the span is finite (_check_span)
     g = max(1.0, float(np.ceil(np.sqrt(n))))  # at most about N cells in all
     span_h = max(float(x.max()) / g - x0 / g, float(y.max()) / g - y0 / g)
     h = max(typical if cell is None else cell, span_h)
@@ -120,6 +118,13 @@ def _grid(x: FloatArray, y: FloatArray, typical: float, cell: float | None) -> _
     return _Grid(x0, y0, h, gx, gy, order, start)
 
 
+def _check_span(x: FloatArray, y: FloatArray) -> None:
+    with np.errstate(over="ignore"):
+        spans = (float(x.max()) - float(x.min()), float(y.max()) - float(y.min()))
+    if not np.all(np.isfinite(spans)):
+        raise ValueError("position: coordinate span overflows float64")
+
+
 def _ranks(counts: IntArray) -> IntArray:
     """0..c-1 for each c in counts, concatenated."""
     total = int(counts.sum())
@@ -127,14 +132,17 @@ def _ranks(counts: IntArray) -> IntArray:
 
 
 def sparse_delivery(
-    position: ArrayLike, ranges: ArrayLike, sent: ArrayLike, cell: float | None = None
+    position: ArrayLike, ranges: ArrayLike, sent: ArrayLike, cell: float | None = None,
+    index: bool | None = None,
 ) -> Deliveries:
     """The pairs of ``laws.delivery(laws.pairwise_distances(position), ranges, sent)``.
 
     position: (N, 2) finite coordinates; ranges: (N,) transmit ranges (negative or NaN
     ranges reach nobody, inf reaches everyone, as in the dense law); sent: (N,) bool.
     cell: grid cell side (default: the median finite range of the transmitters, at least
-    span / ceil(sqrt(N)) so that the grid has about N cells or fewer).
+    span / ceil(sqrt(N)) so that the grid has about N cells or fewer). index: use the grid
+    index (True) or the dense law (False); default: the grid above DENSE_UP_TO agents or
+    when ``cell`` is given. Both give the same pairs and bits.
     """
     pos = np.asarray(position, dtype=np.float64)
     d_all = np.asarray(ranges, dtype=np.float64)
@@ -146,6 +154,11 @@ def sparse_delivery(
         raise ValueError(f"ranges and sent: expected shape ({n},)")
     if not np.all(np.isfinite(pos)):
         raise ValueError("position: coordinates must be finite")
+    if n:
+        _check_span(pos[:, 0], pos[:, 1])
+    use_grid = (n > DENSE_UP_TO or cell is not None) if index is None else index
+    if not use_grid:
+        return _dense(pos, d_all, on)
     active = np.flatnonzero(on & (d_all >= 0.0))  # NaN and negative ranges reach nobody
     if active.size == 0:
         return _empty(n)
@@ -198,6 +211,13 @@ def sparse_delivery(
     return Deliveries(
         np.concatenate(senders), np.concatenate(receivers), np.concatenate(distances), n
     )
+
+
+def _dense(pos: FloatArray, ranges: FloatArray, sent: BoolArray) -> Deliveries:
+    """The dense law's pairs, already sorted by sender then receiver (np.nonzero order)."""
+    dist = pairwise_distances(pos)
+    i, j = np.nonzero(delivery(dist, ranges, sent))
+    return Deliveries(i.astype(np.int64), j.astype(np.int64), dist[i, j], pos.shape[0])
 
 
 def lost_edges(

@@ -51,10 +51,10 @@ def teams(draw: st.DrawFn) -> Team:
 
 
 def check_equal(pos: np.ndarray, ranges: np.ndarray, sent: np.ndarray,
-                cell: float | None = None) -> spatial.Deliveries:
+                cell: float | None = None, grid: bool = True) -> spatial.Deliveries:
     dist = pairwise_distances(pos)
     dense = delivery(dist, ranges, sent)
-    sparse = sparse_delivery(pos, ranges, sent, cell=cell)
+    sparse = sparse_delivery(pos, ranges, sent, cell=cell, index=grid)
     np.testing.assert_array_equal(sparse.dense(), dense)
     # Bitwise: the same float64 distances, not merely close ones.
     assert sparse.distance.tobytes() == dist[sparse.sender, sparse.receiver].tobytes()
@@ -68,6 +68,19 @@ def check_equal(pos: np.ndarray, ranges: np.ndarray, sent: np.ndarray,
 @given(teams())
 def test_sparse_delivery_equals_dense_law(team: Team) -> None:
     check_equal(*team)
+
+
+@settings(max_examples=150, deadline=None, suppress_health_check=SLOW_OK)
+@given(teams())
+def test_small_teams_take_the_dense_law_with_the_same_pairs(team: Team) -> None:
+    """The default for N <= DENSE_UP_TO is the dense path: same pairs, bits and order."""
+    grid = check_equal(*team)
+    dense = check_equal(*team, grid=False)
+    default = sparse_delivery(*team)
+    for got in (dense, default):
+        for a, b in ((got.sender, grid.sender), (got.receiver, grid.receiver),
+                     (got.distance, grid.distance)):
+            assert a.dtype == b.dtype and a.tobytes() == b.tobytes()
 
 
 @settings(max_examples=150, deadline=None, suppress_health_check=SLOW_OK)
