@@ -271,7 +271,7 @@ class ChannelShell:
             self.telemetry.put(StepRecord(
                 k=a.k, T=T, positions=a.positions, next_positions=row.next_positions,
                 controls=row.controls, sent=a.sent, ranges=a.ranges, energy=a.energy,
-                delivered=a.heard, lost=a.lost, dropped=a.dropped,
+                delivered=a.heard, lost=a.lost, dropped=a.dropped, up=a.up,
             ).to_wire())
 
     async def run_clock(self, world: World, steplog: StepLog,

@@ -2,13 +2,13 @@
 
 ``steps.bin`` in the run directory is append-only: a short header, then one record per
 completed step, flushed to the OS after every step. A record is a fixed-size part (numpy
-structured dtype ``record_dtype(N)``: positions, controls, sent, ranges, energy, lost and
-the number D of deliveries) followed by D little-endian int64 keys ``i * N + j`` (j heard
-i), sorted: about 73 N + 8 D bytes per step, never N x N. A run that is interrupted, or
-whose channel is killed, keeps every completed step: ``recover`` reads the whole records (a
-torn last record is ignored) back into a Trace, densifying ``delivered`` to (K, N, N) bool
-(K N^2 bytes in memory, e.g. 250 MB for 10 steps of 5000 agents), and ``finish`` writes
-trace.npz and summary.json from it (DESIGN §5).
+structured dtype ``record_dtype(N)``: positions, controls, sent, ranges, energy, lost,
+dropped, up and the number D of deliveries) followed by D little-endian int64 keys
+``i * N + j`` (j heard i), sorted: about 82 N + 8 D bytes per step, never N x N. A run
+that is interrupted, or whose channel is killed, keeps every completed step: ``recover``
+reads the whole records (a torn last record is ignored) back into a Trace, densifying
+``delivered`` to (K, N, N) bool (K N^2 bytes in memory, e.g. 250 MB for 10 steps of 5000
+agents), and ``finish`` writes trace.npz and summary.json from it (DESIGN §5).
 """
 
 from __future__ import annotations
@@ -23,7 +23,7 @@ from rangeswarm.laws import IntArray
 from rangeswarm.scenario import Scenario, load, to_toml
 from rangeswarm.trace import Trace, save_run
 
-MAGIC = b"RSWSTEP3"  # fixed part with "dropped", then the step's sorted delivery keys
+MAGIC = b"RSWSTEP4"  # fixed part with "dropped" and "up", then the sorted delivery keys
 LOG_NAME = "steps.bin"
 
 
@@ -39,6 +39,7 @@ def record_dtype(n: int) -> np.dtype[Any]:
         ("energy", "<f8", (n,)),
         ("lost", "<i8", (n,)),
         ("dropped", "<i8", (n,)),
+        ("up", "?", (n,)),
         ("deliveries", "<i8"),
     ])
 
@@ -74,6 +75,7 @@ class StepLog:
         rec["lost"] = row.air.lost
         if row.air.dropped is not None:
             rec["dropped"] = row.air.dropped
+        rec["up"] = True if row.air.up is None else row.air.up
         pairs = row.air.pairs
         keys = pairs.sender.astype("<i8") * pairs.n + pairs.receiver
         rec["deliveries"] = keys.size
@@ -137,6 +139,7 @@ def recover(run_dir: Path) -> Trace:
         delivered=delivered,
         lost=recs["lost"].copy(),
         dropped=recs["dropped"].copy(),
+        up=recs["up"].copy(),
     )
 
 

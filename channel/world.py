@@ -35,6 +35,7 @@ class Transmissions:
     energy: FloatArray  # (N,) charged at k
     lost: IntArray  # (N,) edges i lost at its step-k transmission
     dropped: IntArray | None = None  # (N,) deliveries of i dropped by a loss fault
+    up: BoolArray | None = None  # (N,) who is up at k (None: everyone)
 
     @property
     def heard(self) -> BoolArray:
@@ -113,6 +114,7 @@ class World:
             k=self.k, positions=self.positions.copy(), sent=sent.copy(),
             ranges=np.where(sent, ranges, np.nan), next_k=next_k.copy(),
             pairs=pairs, energy=energy, lost=lost, dropped=dropped,
+            up=None if self.up.all() else self.up.copy(),
         )
         return self._air
 

@@ -154,6 +154,7 @@ def simulate_batch(scenarios: Sequence[Scenario], progress: Progress | None = No
             delivered=delivered[:, i],
             lost=lost[:, i],
             dropped=dropped[:, i],
+            up=alive[:, i].copy(),
         )
         for i, s in enumerate(scenarios)
     ]

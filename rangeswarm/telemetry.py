@@ -30,7 +30,8 @@ class StepRecord:
     positions (N, 2): r[k]; next_positions (N, 2): r[k+1]; controls (N, 2): u[k];
     sent (N,); ranges (N,) range transmitted with (NaN if silent); energy (N,) charged at k;
     delivered (N, N) [i, j] j heard i; lost (N,) edges lost by i at k; T: sampling period;
-    dropped (N,) deliveries of i's transmission dropped by a loss fault (None: zeros).
+    dropped (N,) deliveries of i's transmission dropped by a loss fault (None: zeros);
+    up (N,) who is up at k, False while crashed or dead (None: everyone).
     """
 
     k: int
@@ -44,6 +45,7 @@ class StepRecord:
     delivered: BoolArray
     lost: IntArray
     dropped: IntArray | None = None
+    up: BoolArray | None = None
 
     @property
     def n(self) -> int:
@@ -51,6 +53,9 @@ class StepRecord:
 
     def dropped_or_zeros(self) -> IntArray:
         return np.zeros(self.n, dtype=np.int64) if self.dropped is None else self.dropped
+
+    def up_or_ones(self) -> BoolArray:
+        return np.ones(self.n, dtype=np.bool_) if self.up is None else self.up
 
     def to_wire(self) -> bytes:
         n = self.n
@@ -64,7 +69,8 @@ class StepRecord:
             "energy": self.energy.tolist(),
             "delivered": np.packbits(self.delivered.ravel()).tobytes(),
             "lost": self.lost.tolist(),
-        } | ({} if self.dropped is None else {"dropped": self.dropped.tolist()})))
+        } | ({} if self.dropped is None else {"dropped": self.dropped.tolist()})
+          | ({} if self.up is None else {"up": self.up.tolist()})))
 
     @staticmethod
     def from_wire(payload: bytes) -> StepRecord:
@@ -84,6 +90,7 @@ class StepRecord:
                 lost=np.asarray(m["lost"], dtype=np.int64).reshape(n),
                 dropped=np.asarray(m["dropped"], dtype=np.int64).reshape(n)
                 if "dropped" in m else None,
+                up=np.asarray(m["up"], dtype=np.bool_).reshape(n) if "up" in m else None,
             )
         except (ValueError, KeyError, TypeError, msgpack.UnpackException) as exc:
             raise TelemetryError(f"bad telemetry message: {exc}") from exc
@@ -98,7 +105,7 @@ def records(trace: Trace) -> Iterator[StepRecord]:
             positions=trace.positions[k], next_positions=trace.positions[k + 1],
             controls=trace.controls[k], sent=trace.sent[k], ranges=trace.ranges[k],
             energy=trace.energy[k], delivered=trace.delivered[k], lost=trace.lost[k],
-            dropped=trace.dropped[k],
+            dropped=trace.dropped[k], up=trace.up[k],
         )
 
 

@@ -12,7 +12,8 @@ import numpy as np
 from rangeswarm.laws import BoolArray, FloatArray, IntArray, spread
 from rangeswarm.scenario import Scenario, load, to_toml
 
-ARRAYS = ("positions", "controls", "sent", "ranges", "energy", "delivered", "lost", "dropped")
+ARRAYS = ("positions", "controls", "sent", "ranges", "energy", "delivered", "lost", "dropped",
+          "up")
 
 
 @dataclass(frozen=True)
@@ -24,7 +25,8 @@ class Trace:
     energy (K, N): energy charged at k. delivered (K, N, N): [k, i, j] j received i's step-k
     transmission. lost (K, N): edges i lost at its step-k transmission. dropped (K, N):
     deliveries of i's step-k transmission that the channel dropped (fault injection; zeros
-    when absent).
+    when absent). up (K, N): whether agent i was up at step k, False while crashed or dead
+    (fault injection; all True when absent).
     """
 
     scenario: Scenario
@@ -36,10 +38,13 @@ class Trace:
     delivered: BoolArray
     lost: IntArray
     dropped: IntArray = field(default_factory=lambda: np.zeros((0, 0), dtype=np.int64))
+    up: BoolArray = field(default_factory=lambda: np.zeros((0, 0), dtype=np.bool_))
 
     def __post_init__(self) -> None:
         if self.dropped.shape != self.lost.shape:
             object.__setattr__(self, "dropped", np.zeros_like(self.lost))
+        if self.up.shape != self.sent.shape:
+            object.__setattr__(self, "up", np.ones_like(self.sent))
 
     @property
     def steps(self) -> int:
@@ -60,7 +65,8 @@ class Trace:
 
     def summary(self) -> dict[str, Any]:
         return summarize(self.scenario, self.positions, self.energy, self.lost, self.sent,
-                         self.steps) | {"dropped_deliveries": int(self.dropped.sum())}
+                         self.steps) | {"dropped_deliveries": int(self.dropped.sum()),
+                                        "down_agent_steps": int(np.count_nonzero(~self.up))}
 
 
 def spreads(positions: FloatArray, budget: int = 1 << 22) -> FloatArray:

@@ -61,6 +61,11 @@ def test_emulator_with_faults_equals_simulator(scenario: Scenario, tmp_path: Pat
                   + [(c.restart, "restart", c.agent) for c in scenario.faults.crashes
                      if c.restart is not None and c.restart < scenario.steps])
     assert sorted((e["step"], e["kind"], e["agent"]) for e in events) == want
+    down = np.zeros_like(ref.sent)  # the trace shows every crash window as up = False
+    for c in scenario.faults.crashes:
+        down[c.step:c.restart, c.agent] = True
+    np.testing.assert_array_equal(trace.up, ~down)
+    assert summary["down_agent_steps"] == int(down.sum())
 
 
 def test_crashed_agent_is_really_killed_and_restarted(tmp_path: Path) -> None:
@@ -107,6 +112,7 @@ def test_agent_killed_from_outside_is_detected_and_the_run_goes_on(
     assert 0 < died[0]["time"] - t_kill < within
     assert 50 <= k < scenario.steps
     assert not trace.sent[k:, 2].any() and not trace.delivered[k:, :, 2].any()
+    assert trace.up[:k].all() and not trace.up[k:, 2].any() and trace.up[k:, [0, 1, 3]].all()
     np.testing.assert_array_equal(trace.positions[k:, 2], trace.positions[k, 2][None].repeat(
         scenario.steps + 1 - k, 0))
     assert not victim.is_running() or victim.status() == psutil.STATUS_ZOMBIE

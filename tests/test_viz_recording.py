@@ -194,3 +194,37 @@ def test_step_records_carry_dropped_deliveries_on_the_wire() -> None:
     older = replace(record, dropped=None)  # what an emulator without loss faults sends
     assert StepRecord.from_wire(older.to_wire()).dropped is None
     assert StepRecord.from_wire(older.to_wire()).dropped_or_zeros().tolist() == [0, 0, 0, 0]
+
+
+def test_faults_are_events_of_the_recording(tmp_path: Path) -> None:
+    """A crash, a restart and dropped deliveries each give a WARN line at their step, and
+    the recording reads back ``up`` and ``dropped`` as the trace has them."""
+    from rangeswarm.scenario import Crash, Faults
+
+    scenario = replace(load_scenario("paper"), steps=40,
+                       faults=Faults(loss=0.2, crashes=(Crash(agent=1, step=5, restart=12),)))
+    trace = simulate(scenario)
+    rrd = record_trace(trace, "faults", record_options(), tmp_path)
+    assert rrd is not None
+    events = [(k, str(text)) for k, texts in entity_rows(rrd, "/events", "TextLog:text")
+              for text in texts]
+    assert (5, "step 5: agent 2 down (scheduled crash)") in events
+    assert (12, "step 12: agent 2 restarted, with no memory") in events
+    drops = [(k, text) for k, text in events if "loss fault dropped" in text]
+    want = [(int(k), int(i)) for k, i in zip(*np.nonzero(trace.dropped), strict=True)]
+    assert len(drops) == len(want) > 0
+    assert [k for k, _ in drops] == [k for k, _ in want]
+    got = read_recording(rrd).trace
+    np.testing.assert_array_equal(got.up, trace.up)
+    np.testing.assert_array_equal(got.dropped, trace.dropped)
+    assert not trace.up[5:12, 1].any() and trace.up[12:, 1].all()
+
+
+def test_step_records_carry_up_on_the_wire() -> None:
+    from rangeswarm.telemetry import StepRecord, records
+
+    record = next(records(simulate(replace(load_scenario("paper"), steps=2))))
+    down = replace(record, up=np.array([True, False, True, True]))
+    assert StepRecord.from_wire(down.to_wire()).up_or_ones().tolist() == [True, False, True,
+                                                                          True]
+    assert StepRecord.from_wire(replace(record, up=None).to_wire()).up is None

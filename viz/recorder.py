@@ -7,7 +7,8 @@ emulator. Per step k it logs, on timelines ``step`` (k) and ``sim_time`` (k T):
 - ``world/ranges``: Ellipses2D of the ranges transmitted at k (empty when nobody sends);
 - ``world/links``: Arrows2D i -> j for every delivery, shortened so the heads show;
 - ``world/trails``: the segments r[k] -> r[k+1] (the blueprint shows them from the start);
-- ``world/lost`` and ``events``: lost edges, as red marks and WARN text lines;
+- ``world/lost`` and ``events``: lost edges, as red marks and WARN text lines; every fault
+  (an agent going down or coming back, deliveries dropped by a loss fault) as a WARN line;
 - ``series/range`` (each agent's latest transmitted range, held between transmissions),
   ``series/energy``, ``series/spread``: the curves of the paper's figures;
 - ``data/step``: exact copies of what ``swarm review`` reads back (AnyValues).
@@ -118,6 +119,8 @@ class Recorder:
         e = scenario.energy
         self.fixed_cost = e.epsilon * scenario.initial_ranges() ** e.alpha
         self.last_reached = np.zeros((n, n), dtype=np.bool_)
+        self.was_up = np.ones(n, dtype=np.bool_)
+        self.scheduled = {(c.agent, c.step) for c in scenario.faults.crashes}
         self.last: StepRecord | None = None
         self.pending: list[tuple[StepRecord, np.ndarray]] = []  # with cumulative energy
         self.held = np.full(n, np.nan)  # range of each agent's latest transmission
@@ -163,6 +166,7 @@ class Recorder:
         if r.n != self.scenario.n:
             raise ValueError(f"step {r.k} has {r.n} agents, the scenario {self.scenario.n}")
         self._lost(r)
+        self._faults(r)
         e = r.energy
         self.cumulative += np.concatenate([e, [e.sum(), self.fixed_cost[r.sent].sum()]])
         self.pending.append((r, self.cumulative.copy()))
@@ -204,7 +208,8 @@ class Recorder:
              rr.AnyValues.columns(ranges=flat(ranges), sent=flat(sent),
                                   energy=flat(np.stack([r.energy for r in rs])),
                                   lost=flat(np.stack([r.lost for r in rs])),
-                                  dropped=flat(np.stack([r.dropped_or_zeros() for r in rs]))
+                                  dropped=flat(np.stack([r.dropped_or_zeros() for r in rs])),
+                                  up=flat(np.stack([r.up_or_ones() for r in rs]))
                                   ).partition(rows(n)),
              rr.AnyValues.columns(delivered=flat(delivered)).partition(rows(n * n)))
         send("world/agents", rr.Points2D.columns(positions=pos.reshape(-1, 2)).partition(rows(n)))
@@ -228,6 +233,26 @@ class Recorder:
         send("series/energy", rr.Scalars.columns(scalars=cumulative.ravel()).partition(
             rows(n + 2)))
         send("series/spread", rr.Scalars.columns(scalars=spread(pos)))
+
+    def _faults(self, r: StepRecord) -> None:
+        """Fault events of step k: agents down or back (``up``), dropped deliveries."""
+        up = r.up_or_ones()
+        lines = []
+        for i in np.flatnonzero(self.was_up & ~up).tolist():
+            why = ("scheduled crash" if (i, r.k) in self.scheduled
+                   else "its process died")
+            lines.append(f"step {r.k}: agent {self.names[i]} down ({why})")
+        lines += [f"step {r.k}: agent {self.names[i]} restarted, with no memory"
+                  for i in np.flatnonzero(~self.was_up & up).tolist()]
+        dropped = r.dropped_or_zeros()
+        lines += [f"step {r.k}: loss fault dropped {dropped[i]} deliveries of "
+                  f"{self.names[i]}'s transmission" for i in np.flatnonzero(dropped).tolist()]
+        self.was_up = up
+        if lines:
+            self._time(r.k)
+        for line in lines:
+            self.stream.log("events", rr.TextLog(line, level=rr.TextLogLevel.WARN,
+                                                 color=WARN_COLOR))
 
     def _lost(self, r: StepRecord) -> None:
         """Edges i -> j that i reached at its previous transmission and misses now."""

@@ -25,8 +25,9 @@ from viz.options import RECORDING, VizError
 
 STEP_ENTITY = "/data/step"
 FIELDS = ("positions", "next_positions", "controls", "ranges", "energy", "sent", "lost",
-          "delivered", "dropped")
-OPTIONAL = {"dropped"}  # absent from recordings made before loss faults existed
+          "delivered", "dropped", "up")
+# absent from recordings made before faults existed: their value then
+OPTIONAL = {"dropped": 0, "up": True}
 
 
 class RecordingError(VizError, ValueError):
@@ -105,7 +106,7 @@ def _column(batch: pa.RecordBatch, name: str) -> pa.Array:
 
 def _field(batch: pa.RecordBatch, name: str, dtype: type, width: int) -> np.ndarray:
     if name in OPTIONAL and batch.schema.get_field_index(name) < 0:
-        return np.zeros((batch.num_rows, width), dtype=dtype)
+        return np.full((batch.num_rows, width), OPTIONAL[name], dtype=dtype)
     return _rows(_column(batch, name), dtype, width)
 
 
@@ -137,7 +138,7 @@ def read_recording(path: Path) -> Recording:
     widths = {"positions": 2 * n, "next_positions": 2 * n, "controls": 2 * n,
               "delivered": n * n}
     dtypes: dict[str, type] = {"sent": np.bool_, "lost": np.int64, "delivered": np.bool_,
-                               "dropped": np.int64}
+                               "dropped": np.int64, "up": np.bool_}
     ks = np.concatenate([_column(b, "step").to_numpy() for b in steps]) if steps else \
         np.zeros(0, dtype=np.int64)
     data = {
@@ -166,6 +167,7 @@ def read_recording(path: Path) -> Recording:
         delivered=data["delivered"][take].reshape(count, n, n),
         lost=data["lost"][take],
         dropped=data["dropped"][take],
+        up=data["up"][take],
     )
     return Recording(path=path, trace=trace, run=run, beyond_gap=beyond, salvaged=salvaged)
 
