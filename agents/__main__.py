@@ -5,7 +5,9 @@ A thin shell around ``AgentState``: a Zenoh client session, and under one asynci
 TaskGroup one step loop per agent id (delivery in, law, report out) and a watch on the
 channel's liveliness (the agents leave when the channel goes). Several ids pack that many
 independent agents into one process: each has its own state, schedule, held messages,
-subscriber, publisher, ready token and task; they share only the session.
+ready token and task; they share the session and, per block of consecutive ids a..b, one
+bundled report and one bundled delivery per step (agents/packed.py, rangeswarm.bundle;
+``--no-bundle``: one subscriber and publisher per agent, as a process with one agent has).
 SIGINT/SIGTERM end it cleanly; the session is always closed. Malformed or out-of-step
 deliveries are counted, logged on stderr and ignored. Without ``--run`` the agents take the
 run key from the liveliness token ``swarm/<run>/alive/channel`` of the channel they connect
@@ -19,16 +21,19 @@ import asyncio
 import logging
 import os
 import sys
-from collections.abc import Sequence
+from collections.abc import Awaitable, Callable, Sequence
+from dataclasses import dataclass, field
 
 import numpy as np
 import zenoh
 
 from agents.guard import run_guarded
+from agents.packed import Outbox, Splitter
 from agents.state import AgentState, ProtocolError
 from channel.bridge import Inbox, Liveliness, client_config, key, publisher
+from rangeswarm.bundle import block_name, id_blocks
 from rangeswarm.scenario import ScenarioError, load
-from rangeswarm.wire import Delivery, decode_delivery
+from rangeswarm.wire import Delivery, Report, decode_delivery
 
 log = logging.getLogger("agents")
 LINGER = 10.0  # s to wait after the final report for the channel to retire its token
@@ -38,20 +43,65 @@ class ChannelGone(Exception):
     """The channel's liveliness token disappeared: the run is over for this agent."""
 
 
-async def step_loop(state: AgentState, inbox: Inbox[Delivery], pub: zenoh.Publisher) -> int:
-    """Publish the round-0 report, then one report per delivery; return rejected count."""
+async def step_loop(state: AgentState, get: Callable[[], Awaitable[Delivery]],
+                    send: Callable[[Report], None]) -> int:
+    """Send the round-0 report, then one report per delivery; return rejected count."""
     ignored = 0
-    pub.put(state.report().to_wire())
+    send(state.report())
     while not state.done:
-        d = await inbox.get()
+        d = await get()
         try:
             report = state.on_delivery(d)
         except ProtocolError as exc:
             ignored += 1
             log.warning("agent %d: ignored delivery: %s", state.agent, exc)
             continue
-        pub.put(report.to_wire())
+        send(report)
     return ignored
+
+
+@dataclass
+class Wiring:
+    """How each agent of the process gets its deliveries and sends its reports."""
+
+    get: dict[int, Callable[[], Awaitable[Delivery]]] = field(default_factory=dict)
+    send: dict[int, Callable[[Report], None]] = field(default_factory=dict)
+    declared: list[object] = field(default_factory=list)  # keep referenced
+    splitters: list[Splitter] = field(default_factory=list)
+    inboxes: dict[int, Inbox[Delivery]] = field(default_factory=dict)
+
+    def rejected(self, i: int) -> int:
+        if i in self.inboxes:
+            return self.inboxes[i].rejected
+        sp = next(sp for sp in self.splitters if i in sp.queues)
+        return sp.inbox.rejected + sp.ignored
+
+
+def wire_agents(session: zenoh.Session, run: str, ids: Sequence[int], n: int,
+                express: bool, bundle: bool) -> Wiring:
+    """Per-agent subscribers and publishers, or (``bundle``) one pair per id block."""
+    loop, w = asyncio.get_running_loop(), Wiring()
+    if not bundle:
+        for i in ids:
+            inbox = w.inboxes[i] = Inbox(loop, lambda b, _: decode_delivery(b, n), 64,
+                                         f"agent {i}")
+            pub = publisher(session, key(run, "report", i), express)
+            w.declared += [session.declare_subscriber(key(run, "deliver", i),
+                                                      inbox.handler()), pub]
+            w.get[i] = inbox.get
+            w.send[i] = lambda r, pub=pub: pub.put(r.to_wire())  # type: ignore[misc]
+        return w
+    for first, last in id_blocks(ids):
+        sp = Splitter(loop, first, last, n)
+        pub = publisher(session, key(run, "report", block_name(first, last)), express)
+        w.declared += [session.declare_subscriber(key(run, "deliver", block_name(first, last)),
+                                                  sp.inbox.handler()), pub]
+        w.splitters.append(sp)
+        outbox = Outbox(range(first, last + 1), pub.put)
+        for i in range(first, last + 1):
+            w.get[i] = sp.queues[i].get
+            w.send[i] = outbox.put
+    return w
 
 
 async def watch_channel(alive: Liveliness, channel_key: str) -> None:
@@ -85,10 +135,11 @@ async def discover_run(session: zenoh.Session, timeout: float) -> str:
 
 async def run_agent(connect: str, run: str | None, agent: int | Sequence[int],
                     scenario_path: str, express: bool, zenoh_config: str | None = None,
-                    resume: tuple[int, list[float]] | None = None) -> int:
+                    resume: tuple[int, list[float]] | None = None,
+                    bundle: bool = True) -> int:
     """Run one agent, or several (a sequence of ids) in this process; 0 when all are
     done, 3 when the channel went first. ``resume``: (step, true position) of a restart
-    after a crash (one agent only)."""
+    after a crash (one agent only). ``bundle``: several agents use the bundled wire."""
     ids = [agent] if isinstance(agent, int) else list(agent)
     scenario = load(scenario_path)
     for i in ids:
@@ -108,31 +159,27 @@ async def run_agent(connect: str, run: str | None, agent: int | Sequence[int],
             state.secret = bytes.fromhex(part)
     if resume is not None:
         states[0].resume(resume[0], np.array(resume[1]))
-    loop = asyncio.get_running_loop()
-    inboxes: list[Inbox[Delivery]] = [
-        Inbox(loop, lambda b, _: decode_delivery(b, scenario.n), 64, f"agent {i}")
-        for i in ids]
-    alive = Liveliness(loop)
+    alive = Liveliness(asyncio.get_running_loop())
     with zenoh.open(client_config(connect, config_file=zenoh_config)) as session:
         if run is None:
             run = await discover_run(session, 60.0)
         channel_key = key(run, "alive", "channel")
         # keep every declaration referenced: a dropped token or subscriber is undeclared
         declared = [
-            session.liveliness().declare_subscriber(channel_key, alive.callback, history=True),
-            *(session.declare_subscriber(key(run, "deliver", i), inbox.handler())
-              for i, inbox in zip(ids, inboxes, strict=True)),
-        ]
-        pubs = [publisher(session, key(run, "report", i), express) for i in ids]
+            session.liveliness().declare_subscriber(channel_key, alive.callback, history=True)]
+        w = wire_agents(session, run, ids, scenario.n, express, bundle and len(ids) > 1)
         tokens = [session.liveliness().declare_token(key(run, "ready", "agent", i))
                   for i in ids]
         gone = False
         try:
             async with asyncio.TaskGroup() as tg:
                 watcher = tg.create_task(watch_channel(alive, channel_key))
-                loops = [tg.create_task(step_loop(st, inbox, pub))
-                         for st, inbox, pub in zip(states, inboxes, pubs, strict=True)]
+                splitters = [tg.create_task(sp.run()) for sp in w.splitters]
+                loops = [tg.create_task(step_loop(st, w.get[st.agent], w.send[st.agent]))
+                         for st in states]
                 await asyncio.gather(*loops)
+                for task in splitters:
+                    task.cancel()
                 # Linger until the channel retires its token, which it does once it holds
                 # every final report: closing the session at once could lose the last one.
                 await asyncio.wait({watcher}, timeout=LINGER)
@@ -142,11 +189,11 @@ async def run_agent(connect: str, run: str | None, agent: int | Sequence[int],
         if gone and not all(st.done for st in states):
             log.warning("agents %s: channel gone at step %d", ids, min(st.k for st in states))
             return 3
-        for i, inbox, steps in zip(ids, inboxes, loops, strict=True):
-            bad = inbox.rejected + steps.result()
+        for i, steps in zip(ids, loops, strict=True):
+            bad = w.rejected(i) + steps.result()
             if bad:
                 log.warning("agent %d: %d malformed or out-of-step deliveries ignored", i, bad)
-        del declared, tokens
+        del declared, tokens, w
     return 0
 
 
@@ -172,6 +219,9 @@ def main(argv: Sequence[str] | None = None) -> int:
     p.add_argument("--zenoh-config", help="Zenoh JSON5 config file merged into the session's")
     p.add_argument("--express", action=argparse.BooleanOptionalAction, default=True,
                    help="Zenoh express publication of reports (default on)")
+    p.add_argument("--bundle", action=argparse.BooleanOptionalAction, default=True,
+                   help="several ids: one bundled report and delivery per step for each "
+                   "block of consecutive ids (default on)")
     p.add_argument("--resume-step", type=int,
                    help="restart after a crash: resume at this step (set by the launcher)")
     p.add_argument("--resume-position", type=hex_pair, metavar="X,Y",
@@ -188,7 +238,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     who = " ".join(map(str, args.agent))
     return run_guarded(
         lambda: run_agent(args.connect, args.run, args.agent, args.scenario, args.express,
-                          args.zenoh_config, resume),
+                          args.zenoh_config, resume, args.bundle),
         (ScenarioError, NoChannel, zenoh.ZError), f"agents: error: agent {who}")
 
 

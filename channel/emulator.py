@@ -98,6 +98,7 @@ def emulate(
     auth: bool = False,
     tls: bool = False,
     agents_per_process: int = 1,
+    bundle: bool = True,
 ) -> Trace:
     """Run ``scenario`` on real processes; write ``out`` and return its Trace.
 
@@ -112,7 +113,9 @@ def emulate(
     called from the main thread) and EmulationError when a child fails; the run
     directory holds the completed steps in both cases. ``auth``: per-run Zenoh credentials
     for every child and access control on the router; ``tls``: a TLS endpoint with a
-    certificate made for the run (channel.auth).
+    certificate made for the run (channel.auth). ``bundle``: processes of several agents
+    send one bundled report and get one bundled delivery per step (rangeswarm.bundle);
+    False: one message per agent each way, as with one agent per process.
     """
     if agents_per_process > 1 and (auth or scenario.faults.crashes):
         raise ValueError("agents per process > 1 works without --auth and without crash "
@@ -121,7 +124,7 @@ def emulate(
     setup = _Setup(listen.replace("tcp/", "tls/", 1) if tls else listen,
                    run or "r" + uuid.uuid4().hex[:12], spawn=True, observer=observer,
                    observer_cmd=observer_cmd, express=express, timeouts=timeouts, auth=auth,
-                   per_process=agents_per_process)
+                   per_process=agents_per_process, bundle=bundle)
     return _execute(scenario, Path(out), setup, progress, quiet)
 
 
@@ -166,6 +169,7 @@ class _Setup:
     timeouts: Timeouts = Timeouts()
     auth: bool = False
     per_process: int = 1  # agents per spawned process
+    bundle: bool = True  # packed processes use the bundled wire
 
 
 def _execute(scenario: Scenario, out: Path, setup: _Setup,
@@ -278,7 +282,7 @@ class _Run:
         if setup.spawn:
             children.start_agents(self.scenario.n, setup.listen, self.run,
                                   self.out / "scenario.toml", setup.express,
-                                  setup.per_process)
+                                  setup.per_process, setup.bundle)
         if setup.observer is not None:
             children.start_observer(setup.observer_cmd, setup.listen, self.run,
                                     setup.observer)

@@ -80,12 +80,13 @@ class Children:
         return Child(name, proc, log_path)
 
     def start_agents(self, n: int, connect: str, run: str, scenario_path: Path,
-                     express: bool, per_process: int = 1) -> None:
+                     express: bool, per_process: int = 1, bundle: bool = True) -> None:
         """Agents 0..n-1, ``per_process`` consecutive ids in each process (the last one
-        may hold fewer)."""
+        may hold fewer); ``bundle``: packed processes use the bundled wire."""
         if per_process < 1:
             raise ValueError(f"agents per process: must be >= 1, got {per_process}")
         self._agent_args = (connect, run, scenario_path, express)
+        self._bundle = bundle
         for first in range(0, n, per_process):
             ids = tuple(range(first, min(n, first + per_process)))
             name = f"agent {ids[0]}" if len(ids) == 1 else f"agents {ids[0]}-{ids[-1]}"
@@ -104,7 +105,8 @@ class Children:
         connect, run, scenario_path, express = self._agent_args
         return [sys.executable, "-m", "agents", "--connect", connect, "--run", run,
                 "--id", *map(str, ids), "--scenario", str(scenario_path),
-                "--express" if express else "--no-express"]
+                "--express" if express else "--no-express",
+                *([] if self._bundle else ["--no-bundle"])]
 
     def _process_of(self, i: int) -> int:
         """Index in ``agents`` of the process that runs agent i."""

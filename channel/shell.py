@@ -2,8 +2,11 @@
 
 Round k (k = 0..K): collect one Report from every agent (r[k], u[k-1], step-k
 transmissions), close step k-1 (world.advance, step log, telemetry), then put step k on
-the air (world.transmit) and send every agent its Delivery. Malformed reports (rejected by
-the Inbox) and well-formed but unexpected ones (wrong step, duplicate, wrong position) are
+the air (world.transmit) and send every agent its Delivery. A packed process's agents
+report in one ReportBundle on ``report/<a>-<b>`` (rangeswarm.bundle) and get one
+DeliveryBundle on ``deliver/<a>-<b>``: the round remembers which agents came in which
+bundle, and a bundle is taken or refused as a whole. Malformed reports (rejected by the
+Inbox) and well-formed but unexpected ones (wrong step, duplicate, wrong position) are
 counted and logged, and the clock goes on.
 """
 
@@ -25,7 +28,8 @@ import zenoh
 from channel.bridge import Inbox, Liveliness, key, publisher
 from channel.faults import FaultDriver
 from channel.steplog import StepLog
-from channel.world import StepRow, World
+from channel.world import StepRow, Transmissions, World
+from rangeswarm.bundle import ReportBundle, decode_report_bundle, parse_block
 from rangeswarm.scenario import to_toml
 from rangeswarm.schedules import NO_NEXT
 from rangeswarm.telemetry import EndRecord, StartRecord, StepRecord
@@ -56,6 +60,14 @@ class AgentGone:
     late: bool = False
 
 
+@dataclass(frozen=True)
+class BlockReports:
+    """A ReportBundle that came on ``swarm/<run>/report/<block>``."""
+
+    block: str
+    bundle: ReportBundle
+
+
 @dataclass
 class Round:
     """The reports of one round, as arrays over agents."""
@@ -66,12 +78,14 @@ class Round:
     ranges: np.ndarray  # (N,)
     next_k: np.ndarray  # (N,)
     got: np.ndarray  # (N,) whose report arrived
+    bundled: np.ndarray  # (N,) whose report came in a bundle
+    bundles: list[tuple[str, np.ndarray]]  # (block, ids) of the bundles taken
 
     @staticmethod
     def empty(n: int) -> Round:
         return Round(np.zeros((n, 2)), np.zeros((n, 2)), np.zeros(n, dtype=np.bool_),
                      np.zeros(n), np.full(n, NO_NEXT, dtype=np.int64),
-                     np.zeros(n, dtype=np.bool_))
+                     np.zeros(n, dtype=np.bool_), np.zeros(n, dtype=np.bool_), [])
 
 
 class ChannelShell:
@@ -82,10 +96,12 @@ class ChannelShell:
                  secrets: Sequence[bytes] | None = None, gamma: float = math.inf) -> None:
         self.run, self.n = run, n
         self.secrets, self.max_control = secrets, gamma * (1.0 + MOVE_TOLERANCE)
+        self._secret_rows = None if not secrets or len({len(x) for x in secrets}) != 1 \
+            else np.frombuffer(b"".join(secrets), dtype=np.uint8).reshape(n, -1)
         # room for floods: without --auth anyone may publish on the report keys, and an
         # honest report dropped here would stall its round until the step timeout
-        self.reports: Inbox[Report | AgentGone] = Inbox(loop, self._decode, 64 * n + 8192,
-                                                        "channel")
+        self.reports: Inbox[Report | BlockReports | AgentGone] = Inbox(
+            loop, self._decode, 64 * n + 8192, "channel")
         self.unfit: Counter[str] = Counter()  # well-formed reports that did not fit, by kind
         self.ready = Liveliness(loop, self._token_gone)
         self.faults: FaultDriver | None = None  # set by run_clock
@@ -103,6 +119,8 @@ class ChannelShell:
         ]
         self._alive: Any = session.liveliness().declare_token(key(run, "alive", "channel"))
         self.deliver = [publisher(session, key(run, "deliver", j), express) for j in range(n)]
+        self._session, self._express = session, express
+        self.deliver_block: dict[str, zenoh.Publisher] = {}  # bundled deliveries, by block
         self.telemetry = publisher(session, key(run, "telemetry"), express)
 
     def _token_gone(self, name: str) -> None:
@@ -114,16 +132,20 @@ class ChannelShell:
                 with contextlib.suppress(asyncio.QueueFull):
                     self.reports.queue.put_nowait(AgentGone(i))
 
-    def _decode(self, payload: bytes, key_expr: str) -> Report:
-        """A report, checked in this order (a rejected one is counted under the first check
-        it fails): the wire schema (garbage, wrong_type, non_finite, bad_id), the actuator
-        bound (too_far: ||u|| > gamma, i.e. a move longer than gamma T), the key (bad_id),
-        the identity (impersonation: another agent's key, or a wrong secret)."""
+    def _decode(self, payload: bytes, key_expr: str) -> Report | BlockReports:
+        """A report (on ``report/<i>``) or a bundle (on ``report/<a>-<b>``), checked in this
+        order (a rejected one is counted under the first check it fails): the wire schema
+        (garbage, wrong_type, non_finite, bad_id, duplicate: an id twice in a bundle), the
+        actuator bound (too_far: ||u|| > gamma, i.e. a move longer than gamma T), the key
+        (bad_id), the identity (impersonation: another agent's key or an id outside the
+        key's block, or a wrong secret)."""
+        tail = key_expr.rsplit("/", 1)[-1]
+        if "-" in tail:
+            return self._decode_bundle(payload, key_expr, tail)
         r = decode_report(payload, self.n)
         if r.control is not None and math.hypot(*r.control) > self.max_control:
             raise WireError(f"u: a move longer than gamma T: |u| = {math.hypot(*r.control)}",
                             "too_far")
-        tail = key_expr.rsplit("/", 1)[-1]
         if not (tail.isdigit() and int(tail) < self.n):
             raise WireError(f"key {key_expr}: no such agent", "bad_id")
         if int(tail) != r.agent:
@@ -132,6 +154,26 @@ class ChannelShell:
                 r.secret, self.secrets[r.agent])):
             raise WireError(f"report of agent {r.agent}: wrong secret", "impersonation")
         return r
+
+    def _decode_bundle(self, payload: bytes, key_expr: str, tail: str) -> BlockReports:
+        """``_decode`` of a bundle: the same checks, vectorized over its agents."""
+        b = decode_report_bundle(payload, self.n)
+        if b.controls is not None:
+            move = np.hypot(b.controls[:, 0], b.controls[:, 1])
+            if (move > self.max_control).any():
+                raise WireError(f"u: a move longer than gamma T: |u| = {move.max()}",
+                                "too_far")
+        block = parse_block(tail, self.n)
+        if block is None:
+            raise WireError(f"key {key_expr}: no such block of agents", "bad_id")
+        if b.ids[0] < block[0] or b.ids[-1] > block[1]:
+            raise WireError(f"reports of agents outside block {tail} on its key",
+                            "impersonation")
+        if self.secrets is not None and (
+                b.secrets is None or self._secret_rows is None or not hmac.compare_digest(
+                    b.secrets, self._secret_rows[b.ids].tobytes())):
+            raise WireError(f"bundle {tail}: wrong secrets", "impersonation")
+        return BlockReports(tail, b)
 
     @property
     def rejected(self) -> dict[str, int]:
@@ -188,8 +230,10 @@ class ChannelShell:
                     item = await self.reports.get()
                     if isinstance(item, AgentGone):
                         self._gone(item, k)
-                        continue
-                    self._take(item, k, final, rnd, down)
+                    elif isinstance(item, BlockReports):
+                        self._take_bundle(item, k, final, rnd, down)
+                    else:
+                        self._take(item, k, final, rnd, down)
         except TimeoutError:
             missing = np.flatnonzero(~(got | down)).tolist()
             raise StepTimeout(f"round {k}: no report after {timeout:g} s from agents "
@@ -243,6 +287,46 @@ class ChannelShell:
             rnd.next_k[r.agent] = r.next_k
         return True
 
+    def _take_bundle(self, item: BlockReports, k: int, final: bool, rnd: Round,
+                     down: np.ndarray) -> bool:
+        """Store a whole bundle in the round; False (counted once, logged) if any of its
+        reports does not fit (same kinds as ``_take``)."""
+        b, ids = item.bundle, item.bundle.ids
+        kind, problem = (("wrong_step", f"step {b.k}, expected {k}") if b.k != k
+                         else ("duplicate", "duplicate") if rnd.got[ids].any()
+                         else ("down", "from agents that are down") if down[ids].any()
+                         else ("late_transmission", "transmission after the last step")
+                         if final and b.sends.any()
+                         else ("", ""))
+        if problem:
+            self.ignored += 1
+            self.unfit[kind] += 1
+            log.warning("channel: ignored bundle %s: %s", item.block, problem)
+            return False
+        rnd.got[ids] = rnd.bundled[ids] = True
+        rnd.bundles.append((item.block, ids))
+        self.finished[ids] = final
+        rnd.positions[ids] = b.positions
+        if b.controls is not None:
+            rnd.controls[ids] = b.controls
+        rnd.sent[ids], rnd.ranges[ids] = b.sends, b.ranges
+        rnd.next_k[ids] = b.next_k
+        return True
+
+    def _publish(self, air: Transmissions, rnd: Round) -> None:
+        """Step k's deliveries: one per agent that did not report in a bundle, one bundle
+        per bundle taken."""
+        single = np.flatnonzero(~rnd.bundled)
+        for j, payload in zip(single.tolist(), air.wire(single), strict=True):
+            self.deliver[j].put(payload)
+        blocks = [block for block, _ in rnd.bundles]
+        for block, payload in zip(blocks, air.bundles([ids for _, ids in rnd.bundles]),
+                                  strict=True):
+            if block not in self.deliver_block:
+                self.deliver_block[block] = publisher(
+                    self._session, key(self.run, "deliver", block), self._express)
+            self.deliver_block[block].put(payload)
+
     def publish_start(self, scenario_toml: str) -> None:
         self.telemetry.put(StartRecord(self.run, scenario_toml).to_wire())
 
@@ -290,9 +374,7 @@ class ChannelShell:
             self._check_positions(k, rnd, world.positions)
             faults.apply(k, world)
             if k < s.steps:
-                air = world.transmit(rnd.sent, rnd.ranges, rnd.next_k)
-                for pub, payload in zip(self.deliver, air.wire(), strict=True):
-                    pub.put(payload)
+                self._publish(world.transmit(rnd.sent, rnd.ranges, rnd.next_k), rnd)
 
     def retire(self) -> None:
         """Undeclare ``swarm/<run>/alive/channel``: called once every final report is in,
@@ -305,5 +387,5 @@ class ChannelShell:
         self.retire()
         for d in self._decl:
             d.undeclare()
-        for p in [*self.deliver, self.telemetry]:
+        for p in [*self.deliver, *self.deliver_block.values(), self.telemetry]:
             p.undeclare()  # type: ignore[no-untyped-call]

@@ -11,10 +11,12 @@ matrix only when asked for (telemetry, tests).
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from dataclasses import dataclass
 
 import numpy as np
 
+from rangeswarm.bundle import encode_delivery_bundles
 from rangeswarm.faults import dropped_deliveries
 from rangeswarm.laws import BoolArray, FloatArray, IntArray, transmit_energy
 from rangeswarm.scenario import Scenario
@@ -41,11 +43,18 @@ class Transmissions:
         """(N, N) [i, j]: j received i's step-k transmission (built on demand)."""
         return self.pairs.dense()
 
-    def wire(self) -> list[bytes]:
-        """Every agent's delivery message, encoded (vectorized; equals delivery_for)."""
+    def wire(self, receivers: IntArray | None = None) -> list[bytes]:
+        """The per-agent delivery messages of ``receivers`` (default: every agent), encoded
+        (vectorized; equal to delivery_for)."""
         p = self.pairs
         return encode_sparse_deliveries(self.k, p.sender, p.receiver, p.distance,
-                                        self.positions, self.next_k, self.sent)
+                                        self.positions, self.next_k, self.sent, receivers)
+
+    def bundles(self, groups: Sequence[IntArray]) -> list[bytes]:
+        """One encoded DeliveryBundle per group of receivers (rangeswarm.bundle)."""
+        p = self.pairs
+        return encode_delivery_bundles(self.k, p.sender, p.receiver, p.distance,
+                                       self.positions, self.next_k, self.sent, groups)
 
     def delivery_for(self, j: int) -> Delivery:
         """Agent j's delivery message: the messages it received, and its ack if it sent."""

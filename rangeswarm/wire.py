@@ -211,13 +211,15 @@ def encode_deliveries(k: int, heard: BoolArray, positions: FloatArray, next_k: I
 
 def encode_sparse_deliveries(k: int, sender: IntArray, receiver: IntArray,
                              distance: FloatArray, positions: FloatArray, next_k: IntArray,
-                             sent: BoolArray) -> list[bytes]:
+                             sent: BoolArray,
+                             receivers: IntArray | None = None) -> list[bytes]:
     """Every agent's Delivery of step k at once, vectorized over the team, from D pairs.
 
     sender, receiver, distance (D,): sender i was heard by receiver j at that distance,
     sorted by sender then receiver (as ``rangeswarm.spatial.Deliveries``); positions
     (N, 2) r[k]; next_k (N,); sent (N,). Entry j equals ``Delivery(...).to_wire()`` of agent
-    j's delivery (same bytes), with O(N + D) numpy work and one msgpack call per agent.
+    j's delivery (same bytes), with O(N + D) numpy work and one msgpack call per agent;
+    ``receivers``: only these agents' deliveries, in that order (default: all N).
     """
     n = sent.shape[0]
     by_recv = np.argsort(receiver, kind="stable")  # by receiver, then increasing sender
@@ -230,25 +232,33 @@ def encode_sparse_deliveries(k: int, sender: IntArray, receiver: IntArray,
     to = receiver.astype("<i4").tobytes()
     dd = distance.astype("<f8", copy=False).tobytes()
     out = []
-    for j, transmitted in enumerate(sent.tolist()):
+    agents = range(n) if receivers is None else receivers.tolist()
+    transmitted = sent.tolist()
+    for j in agents:
         a, b = rbounds[j], rbounds[j + 1]
         m: dict[str, Any] = {"t": "deliver", "k": k, "from": ids[4 * a:4 * b],
                              "r": pos[16 * a:16 * b], "n": nxt[8 * a:8 * b], "ack": None}
-        if transmitted:
+        if transmitted[j]:
             c, e = abounds[j], abounds[j + 1]
             m["ack"] = {"to": to[4 * c:4 * e], "d": dd[8 * c:8 * e]}
         out.append(_pack(m))
     return out
 
 
-def decode(payload: bytes, n: int | None = None) -> Message:
-    """Decode and validate any message; ``n`` bounds agent ids. Raises WireError."""
+def unpack(payload: bytes) -> dict[str, Any]:
+    """The msgpack map of a payload, or WireError("garbage")."""
     try:
         m = msgpack.unpackb(payload, raw=False, strict_map_key=True)
     except (ValueError, TypeError, msgpack.UnpackException) as exc:
         raise WireError(f"not msgpack: {exc}", "garbage") from exc
     if not isinstance(m, dict):
         raise WireError(f"not a map: {type(m).__name__}", "garbage")
+    return m
+
+
+def decode(payload: bytes, n: int | None = None) -> Message:
+    """Decode and validate any message; ``n`` bounds agent ids. Raises WireError."""
+    m = unpack(payload)
     match m.get("t"):
         case "report":
             return Report.from_map(m, n)
