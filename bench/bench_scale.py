@@ -40,6 +40,7 @@ from agents.state import AgentState
 from channel import emulate
 from channel.steplog import steps_on_disk
 from channel.world import World
+from rangeswarm.bundle import ReportBundle, decode_delivery_bundle, decode_report_bundle
 from rangeswarm.generate import random_scenario
 from rangeswarm.laws import delivery, pairwise_distances
 from rangeswarm.scenario import to_toml
@@ -114,24 +115,41 @@ def channel_work(n: int, reps: int = 5) -> tuple[float, float, int]:
     return statistics.median(sparse), statistics.median(dense), pairs
 
 
-def agent_floor(n: int, steps: int = 5) -> float:
-    """Median s per agent per step of decode + AgentState.on_delivery + encode."""
+def agent_floor(n: int, steps: int = 5, bundled: bool = False) -> float:
+    """Median s per agent per step of decode + AgentState.on_delivery + encode: per-agent
+    messages, or (``bundled``) one DeliveryBundle split for all n agents and one
+    ReportBundle gathered from their reports."""
     s = random_scenario(n, seed=1, schedule="sync", steps=steps + 1)
     world = World(s)
     agents = [AgentState(s, i) for i in range(n)]
     reports = [decode_report(a.report().to_wire(), n) for a in agents]
+    everyone = [np.arange(n)]
     times = []
     for _ in range(steps):
         air = world.transmit(np.array([r.sends for r in reports]),
                              np.array([r.range or 0.0 for r in reports]),
                              np.array([r.next_k for r in reports]))
-        wire = air.wire()
-        t0 = time.perf_counter()
-        out = [a.on_delivery(decode_delivery(w, n)).to_wire()
-               for a, w in zip(agents, wire, strict=True)]
-        times.append((time.perf_counter() - t0) / n)
-        reports = [decode_report(b, n) for b in out]
-        world.advance(np.array([r.control for r in reports]))
+        if bundled:
+            (wire,) = air.bundles(everyone)
+            t0 = time.perf_counter()
+            split = decode_delivery_bundle(wire, n).split()
+            gathered = ReportBundle.gather([a.on_delivery(d) for a, d in zip(agents, split,
+                                                                             strict=True)])
+            encoded = gathered.to_wire()
+            times.append((time.perf_counter() - t0) / n)
+            b = decode_report_bundle(encoded, n)
+            assert b.controls is not None
+            controls = b.controls
+            reports = [a.report() for a in agents]
+        else:
+            per_agent = air.wire()
+            t0 = time.perf_counter()
+            out = [a.on_delivery(decode_delivery(w, n)).to_wire()
+                   for a, w in zip(agents, per_agent, strict=True)]
+            times.append((time.perf_counter() - t0) / n)
+            reports = [decode_report(r, n) for r in out]
+            controls = np.array([r.control for r in reports])
+        world.advance(controls)
     return statistics.median(times)
 
 

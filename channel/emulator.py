@@ -272,6 +272,7 @@ class _Run:
             extra = {"engine": "emulator", "run": self.run, "reason": self.reason,
                      "malformed_reports": shell.malformed if shell else 0,
                      "rejected": shell.rejected if shell else {},
+                     "taken": dict(sorted(shell.taken.items())) if shell else {},
                      "events": self.faults.events if self.faults else []}
             trace = finish(self.out, extra)
             tls_dir.cleanup()

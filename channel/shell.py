@@ -110,6 +110,7 @@ class ChannelShell:
         self.confirm_death: Callable[[int], Awaitable[bool]] = self._after_grace
         self._checks: set[asyncio.Task[None]] = set()
         self.ignored = 0  # well-formed reports that did not fit the round
+        self.taken: Counter[str] = Counter()  # reports and bundles used, by kind
         self.finished = np.zeros(n, dtype=np.bool_)  # sent its final (round K) report
         self.step = 0  # completed steps
         self._decl: list[Any] = [
@@ -278,6 +279,7 @@ class ChannelShell:
             log.warning("channel: ignored report of agent %d: %s", r.agent, problem)
             return False
         got[r.agent] = True
+        self.taken["report"] += 1
         self.finished[r.agent] = final
         rnd.positions[r.agent] = r.position
         if r.control is not None:
@@ -304,6 +306,7 @@ class ChannelShell:
             log.warning("channel: ignored bundle %s: %s", item.block, problem)
             return False
         rnd.got[ids] = rnd.bundled[ids] = True
+        self.taken["bundle"] += 1
         rnd.bundles.append((item.block, ids))
         self.finished[ids] = final
         rnd.positions[ids] = b.positions

@@ -16,6 +16,7 @@ from __future__ import annotations
 import importlib
 from collections.abc import Callable
 from dataclasses import dataclass
+from functools import cached_property
 
 import numpy as np
 
@@ -51,16 +52,16 @@ class PlanInput:
     heard: BoolArray
     heard_position: FloatArray
 
-    @property
+    @cached_property
     def farthest(self) -> FloatArray:
-        """Largest acked distance per row (0 when nobody was reached)."""
+        """Largest acked distance per row (0 when nobody was reached); computed once."""
         out: FloatArray = np.max(np.where(self.reached, self.distance, 0.0), axis=-1)
         return out
 
-    @property
+    @cached_property
     def reached_all(self) -> BoolArray:
         """Whether each row's transmission reached all N-1 other agents."""
-        out: BoolArray = np.sum(self.reached, axis=-1) == self.reached.shape[-1] - 1
+        out: BoolArray = np.count_nonzero(self.reached, axis=-1) == self.reached.shape[-1] - 1
         return out
 
 
@@ -157,6 +158,6 @@ def plan_ranges(policy: Policy, plan: PlanInput, name: str = "policy") -> FloatA
     rows = plan.reached.shape[0]
     if out.shape != (rows,):
         raise PolicyError(f"range policy {name!r} returned shape {out.shape}, expected ({rows},)")
-    if not np.all(np.isfinite(out)) or np.any(out < 0.0):
+    if not (np.isfinite(out).all() and (out >= 0.0).all()):
         raise PolicyError(f"range policy {name!r} returned a negative or non-finite range")
     return out
