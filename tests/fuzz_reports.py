@@ -1,9 +1,10 @@
 """A hostile client (run as its own process by tests/test_hostile.py): floods the report
 keys of run RUN on router EP with random bytes and well-formed but wrong reports (wrong
 secret, wrong step, other agents' ids or keys, NaN, huge moves, ids out of range) until
-the channel's liveliness token goes or DURATION seconds pass.
+the channel's liveliness token goes or DURATION seconds pass. With BLOCK > 1 it also sends
+bad bundles (rangeswarm.bundle) on the keys of the id blocks 0..BLOCK-1, BLOCK..2 BLOCK-1...
 
-    python tests/fuzz_reports.py EP RUN N SEED DURATION
+    python tests/fuzz_reports.py EP RUN N SEED DURATION [BLOCK]
 """
 
 from __future__ import annotations
@@ -17,6 +18,7 @@ import numpy as np
 import zenoh
 
 from channel.bridge import client_config, key, publisher
+from rangeswarm.bundle import ReportBundle, block_name
 from rangeswarm.wire import Report
 
 
@@ -42,7 +44,35 @@ def payloads(rng: np.random.Generator, n: int) -> list[tuple[int | str, bytes]]:
     ]
 
 
-def main(ep: str, run: str, n: int, seed: int, duration: float) -> int:
+def bundle_payloads(rng: np.random.Generator, n: int, m: int) -> list[tuple[int | str, bytes]]:
+    """One burst of bad bundles on the key of a random block of m ids."""
+    first = int(rng.integers(0, -(-n // m))) * m
+    ids = range(first, min(n, first + m))
+    block = block_name(ids[0], ids[-1])
+    k = int(rng.integers(0, 50))
+    wrong = os.urandom(16)
+
+    def bundle(ids: range | list[int], step: int = k, u: float = 0.1, pos: float = 0.0,
+               ) -> bytes:
+        return ReportBundle.gather([Report(i, step, (pos, 0.0), (u, 0.0), secret=wrong)
+                                    for i in ids]).to_wire()
+
+    good = msgpack.unpackb(bundle(ids))
+    dup = np.array([ids[0], *ids], dtype="<i4").tobytes()
+    return [
+        (block, os.urandom(int(rng.integers(0, 64)))),  # garbage
+        (block, msgpack.packb(good | {"i": list(ids)})),  # wrong type
+        (block, bundle(ids, pos=float("nan"))),  # non-finite
+        (block, msgpack.packb(good | {"i": dup, "r": b"\0" * 16 * (len(ids) + 1)})),  # dup
+        (block, bundle([*ids, (ids[-1] + 1) % n])),  # an id outside the key's block
+        (block, bundle(ids, step=k + 1000)),  # wrong step (and wrong secrets)
+        (block, bundle(ids, u=1e6)),  # over-long move
+        (f"{first}-{n + 5}", bundle(ids)),  # no such block
+        (ids[0], bundle(ids)),  # a bundle on a per-agent key
+    ]
+
+
+def main(ep: str, run: str, n: int, seed: int, duration: float, block: int = 1) -> int:
     rng = np.random.default_rng(seed)
     sent = 0
     with zenoh.open(client_config(ep)) as session:
@@ -54,7 +84,8 @@ def main(ep: str, run: str, n: int, seed: int, duration: float) -> int:
             history=True)
         deadline = time.monotonic() + duration
         while time.monotonic() < deadline and not channel_gone:
-            for suffix, payload in payloads(rng, n):
+            burst = payloads(rng, n) + (bundle_payloads(rng, n, block) if block > 1 else [])
+            for suffix, payload in burst:
                 if suffix not in pubs:
                     pubs[suffix] = publisher(session, key(run, "report", suffix))
                 pubs[suffix].put(payload)
@@ -68,5 +99,5 @@ def main(ep: str, run: str, n: int, seed: int, duration: float) -> int:
 
 
 if __name__ == "__main__":
-    ep, run, n, seed, duration = sys.argv[1:]
-    raise SystemExit(main(ep, run, int(n), int(seed), float(duration)))
+    ep, run, n, seed, duration, *rest = sys.argv[1:]
+    raise SystemExit(main(ep, run, int(n), int(seed), float(duration), *map(int, rest)))

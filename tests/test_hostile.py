@@ -25,15 +25,19 @@ pytestmark = [pytest.mark.integration, pytest.mark.timeout(120)]
 FUZZER = Path(__file__).with_name("fuzz_reports.py")
 
 
-def test_fuzzer_is_rejected_counted_and_harmless(tmp_path: Path) -> None:
-    scenario = replace(random_scenario(5, seed=31, schedule="random:1-3", policy="lemma",
-                                       steps=300))
+@pytest.mark.parametrize("per_process", [1, 3], ids=["per-agent", "bundled"])
+def test_fuzzer_is_rejected_counted_and_harmless(per_process: int, tmp_path: Path) -> None:
+    """One agent per process (per-agent reports), or three (bundles: the fuzzer then sends
+    bad bundles on the block keys too)."""
+    scenario = replace(random_scenario(5 if per_process == 1 else 7, seed=31,
+                                       schedule="random:1-3", policy="lemma", steps=300))
     port, run = free_port(), "rtesthostile"
     fuzzer = subprocess.Popen([sys.executable, str(FUZZER), loopback(port), run,
-                               str(scenario.n), "5", "60"],
+                               str(scenario.n), "5", "60", str(per_process)],
                               stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     try:
-        trace = emulate(scenario, tmp_path / "run", port=port, run=run)
+        trace = emulate(scenario, tmp_path / "run", port=port, run=run,
+                        agents_per_process=per_process)
         out, err = fuzzer.communicate(timeout=30)
     finally:
         fuzzer.kill()
@@ -44,8 +48,11 @@ def test_fuzzer_is_rejected_counted_and_harmless(tmp_path: Path) -> None:
     summary = json.loads((tmp_path / "run" / "summary.json").read_text())
     assert summary["reason"] == "completed"
     rejected = summary["rejected"]
-    for kind in ("garbage", "wrong_type", "non_finite", "bad_id", "impersonation", "too_far"):
+    kinds = ["garbage", "wrong_type", "non_finite", "bad_id", "impersonation", "too_far"]
+    for kind in kinds + (["duplicate"] if per_process > 1 else []):
         assert rejected.get(kind, 0) > 0, (kind, rejected)
+    if per_process > 1:  # blocks 0-2 and 3-5 bundled, agent 6 alone
+        assert summary["taken"] == {"bundle": 2 * 301, "report": 301}
     assert summary["malformed_reports"] >= sum(rejected.values()) - rejected.get("off_truth", 0)
 
 

@@ -3,8 +3,10 @@ packed several per process still reproduce the simulator."""
 
 from __future__ import annotations
 
+import json
 import subprocess
 import sys
+from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
@@ -22,7 +24,7 @@ from rangeswarm.laws import (
     pairwise_distances,
     spread,
 )
-from rangeswarm.scenario import to_toml
+from rangeswarm.scenario import Faults, Scenario, to_toml
 from rangeswarm.sim import simulate
 from rangeswarm.trace import load_run, spreads
 from rangeswarm.wire import encode_deliveries
@@ -66,6 +68,33 @@ def test_packed_agents_reproduce_the_simulator(per_process: int, tmp_path: Path)
     assert_traces_equal(trace, simulate(SCENARIO))
     logs = sorted(p.name for p in (tmp_path / "run" / "logs").iterdir())
     assert len(logs) == -(-SCENARIO.n // per_process)  # ceil(N / M) agent processes
+
+
+UNEVEN = random_scenario(11, seed=5, schedule="random:1-4", policy="safe", steps=30)
+LOSSY = replace(random_scenario(7, seed=4, schedule="random:1-3", policy="lemma", steps=40),
+                faults=Faults(loss=0.3))
+
+
+@pytest.mark.integration
+@pytest.mark.timeout(120)
+@pytest.mark.parametrize(("scenario", "per_process", "bundle", "taken"), [
+    (UNEVEN, 4, True, {"bundle": 3 * 31}),  # blocks 0-3, 4-7, 8-10
+    (UNEVEN, 4, False, {"report": 11 * 31}),  # packed, one message per agent
+    (LOSSY, 3, True, {"bundle": 2 * 41, "report": 41}),  # 0-2, 3-5 bundled; 6 alone
+], ids=["uneven", "uneven-no-bundle", "lossy-mixed"])
+def test_bundled_wire_reproduces_the_simulator(scenario: Scenario, per_process: int,
+                                               bundle: bool, taken: dict[str, int],
+                                               tmp_path: Path) -> None:
+    """Bundles with an uneven last block, random schedules and seeded loss: the trace is
+    the simulator's, and summary.json shows which wire carried the reports."""
+    trace = emulate(scenario, tmp_path / "run", agents_per_process=per_process,
+                    bundle=bundle)
+    assert_traces_equal(trace, simulate(scenario))
+    summary = json.loads((tmp_path / "run" / "summary.json").read_text())
+    assert summary["taken"] == taken
+    assert summary["malformed_reports"] == 0
+    if scenario.faults.loss:
+        assert trace.dropped.sum() > 0
 
 
 def spanning_tree_by_matrix_powers(adjacency: np.ndarray) -> bool:
