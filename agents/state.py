@@ -47,6 +47,10 @@ class AgentState:
         self._reached = np.zeros((1, self.n), dtype=np.bool_)
         self._distance = np.zeros((1, self.n))
         self._heard = np.zeros((1, self.n), dtype=np.bool_)
+        self._delta = np.zeros(1, dtype=np.int64)
+        self._range = np.zeros(1)
+        self._heard_position = self.held[None]  # r_j[k] at every heard entry (a view)
+        self._heard_position.flags.writeable = False
 
     def resume(self, k: int, position: np.ndarray) -> None:
         """A fresh process restarting after a crash (rangeswarm.faults): at step k at its
@@ -109,13 +113,12 @@ class AgentState:
         """Plan the next range with the policy: ``acked`` receivers at ``distance``, the
         messages ``heard`` this step (their positions just stored in ``held``). The
         PlanInput buffers are reset afterwards."""
-        heard_position = self.held[None]  # r_j[k] at every heard entry
-        heard_position.flags.writeable = False
+        self._delta[0], self._range[0] = delta, self.plan
         plan = PlanInput(
-            reached=self._reached, distance=self._distance, control=u,
-            delta=np.array([delta], dtype=np.int64),
-            range=np.array([self.plan]), initial_range=self._d0, T=self._T, gamma=self._gamma,
-            position=self.position[None, :], heard=self._heard, heard_position=heard_position,
+            reached=self._reached, distance=self._distance, control=u, delta=self._delta,
+            range=self._range, initial_range=self._d0, T=self._T, gamma=self._gamma,
+            position=self.position[None, :], heard=self._heard,
+            heard_position=self._heard_position,
         )
         self._reached[0, acked] = True
         self._distance[0, acked] = distance
