@@ -1,19 +1,24 @@
 """Scale-out figures, measured side by side in one run (docs/deploy.md, "Large runs").
 
-``python bench/bench_scale.py [--sizes 100:50:100 1000:500:30 5000:2500:6] [--procs 200]
-[--proc-steps 40] [--skip-procs]``
+``python bench/bench_scale.py [--sizes 100:50:100 1000:500:30 5000:2500:6] [--per-agent]
+[--procs 200] [--proc-steps 40] [--skip-procs]``
 
 1. Lockstep steps/s of ``channel.emulate`` with packed agents: for each N:M:K, a generated
    synchronous scenario of N agents (T = 0.5 / N < 1/N), M agents per process (ceil(N/M)
-   processes), K steps; median time between completed steps (steps 2..K) and the run's
-   total time including start-up; CPU seconds per step of the channel process and of all
-   agent processes together (``cpu/core ms`` = max(channel, agents / cores)): a bound on
-   the step time of an idle machine, less sensitive than wall time to other load.
-2. The channel's own per-step work (World.transmit + encoding every delivery), sparse (what
-   the channel runs) against the dense N x N laws (laws.delivery, dense lost edges and
-   wire.encode_deliveries), medians over the same positions, and their ratio.
-3. The compute floor of one packed agent process: AgentState.on_delivery with decode and
-   encode, per agent per step, no Zenoh.
+   processes), K steps, on the bundled wire (and with ``--per-agent`` also on one message
+   per agent each way, ``emulate(bundle=False)``, in the next row); median time between
+   completed steps (steps 2..K) and the run's total time including start-up; CPU seconds
+   per step of the channel process and of all agent processes together (``cpu/core ms`` =
+   max(channel, agents / cores)): a bound on the step time of an idle machine, less
+   sensitive than wall time to other load.
+2. The channel's own per-step work (World.transmit + encoding the deliveries in one bundle
+   per process), sparse (what the channel runs) against the dense N x N laws
+   (laws.delivery, dense lost edges and wire.encode_deliveries), medians over the same
+   positions, and their ratio.
+3. The compute floor of one packed agent process, per agent per step, no Zenoh:
+   AgentState.on_delivery with decoding its Delivery and encoding its Report (per-agent
+   wire), and with its share of decoding and splitting one DeliveryBundle and gathering
+   and encoding one ReportBundle (bundled wire).
 4. ``swarm run`` of a generated 200-agent scenario (T = 0.002) with 200 separate agent
    processes: wall time to completion, and memory of the agent processes sampled once
    the clock runs (RSS total and per process, USS per process).
@@ -68,7 +73,8 @@ def _agent_procs(me: psutil.Process) -> list[psutil.Process]:
     return out
 
 
-def lockstep(n: int, per_process: int, steps: int) -> tuple[float, float, float, float]:
+def lockstep(n: int, per_process: int, steps: int,
+             bundle: bool = True) -> tuple[float, float, float, float]:
     """Median s between completed steps (first two dropped), total s incl. start-up, and
     CPU s per step (same steps) of the channel and of all agent processes together."""
     scenario = random_scenario(n, seed=1, schedule="sync", steps=steps)
@@ -83,25 +89,28 @@ def lockstep(n: int, per_process: int, steps: int) -> tuple[float, float, float,
 
     t0 = time.perf_counter()
     with tempfile.TemporaryDirectory() as tmp:
-        emulate(scenario, Path(tmp) / "run", agents_per_process=per_process, progress=progress)
+        emulate(scenario, Path(tmp) / "run", agents_per_process=per_process, progress=progress,
+                bundle=bundle)
     total = time.perf_counter() - t0
     span = steps - 3
     return (statistics.median(b - a for a, b in itertools.pairwise(stamps[1:])), total,
             (cpu[steps - 1][0] - cpu[2][0]) / span, (cpu[steps - 1][1] - cpu[2][1]) / span)
 
 
-def channel_work(n: int, reps: int = 5) -> tuple[float, float, int]:
-    """Median s per step of the channel's transmit + encode: sparse, dense; deliveries."""
+def channel_work(n: int, per_process: int, reps: int = 5) -> tuple[float, float, int]:
+    """Median s per step of the channel's transmit + encode (one bundle per process, as
+    run): sparse, dense; deliveries."""
     s = random_scenario(n, seed=1, schedule="sync", steps=10)
     sent, ranges = np.ones(n, dtype=np.bool_), s.initial_ranges()
     nxt = np.ones(n, dtype=np.int64)
     sparse, dense = [], []
     pairs = 0
+    groups = [np.arange(a, min(n, a + per_process)) for a in range(0, n, per_process)]
     for _ in range(reps):
         world = World(s)
         t0 = time.perf_counter()
         air = world.transmit(sent, ranges, nxt)
-        air.wire()
+        air.bundles(groups)
         sparse.append(time.perf_counter() - t0)
         pairs = air.pairs.sender.size
         last = np.zeros((n, n), dtype=np.bool_)
@@ -197,29 +206,35 @@ def main() -> None:
     p.add_argument("--procs", type=int, default=200)
     p.add_argument("--proc-steps", type=int, default=40)
     p.add_argument("--skip-procs", action="store_true")
+    p.add_argument("--per-agent", action="store_true",
+                   help="also run each size on the per-agent wire (bundle=False)")
     args = p.parse_args()
     os.environ["PYTHONPATH"] = os.pathsep.join([str(ROOT), os.environ.get("PYTHONPATH", "")])
     cores = os.cpu_count() or 1
     print(f"load average {os.getloadavg()[0]:.1f} on {cores} cores")
-    print(f"{'N':>5} {'M':>5} {'procs':>5} {'steps':>5} {'ms/step':>8} {'steps/s':>8} "
-          f"{'total s':>8} {'ch cpu':>7} {'ag cpu':>7} {'cpu/core':>8} {'chan ms':>8} "
-          f"{'dense ms':>9} {'ratio':>6} {'pairs':>6} {'agent us':>8}", flush=True)
+    print(f"{'N':>5} {'M':>5} {'procs':>5} {'wire':>9} {'steps':>5} {'ms/step':>8} "
+          f"{'steps/s':>8} {'total s':>8} {'ch cpu':>7} {'ag cpu':>7} {'cpu/core':>8} "
+          f"{'chan ms':>8} {'dense ms':>9} {'ratio':>6} {'pairs':>6} {'agent us':>8} "
+          f"{'bundle us':>9}", flush=True)
     for size in args.sizes:
         n, m, k = (int(v) for v in size.split(":"))
-        step, total, ch, ag = lockstep(n, m, k)
-        sparse, dense, pairs = channel_work(n)
-        floor = agent_floor(n)
-        bound = max(ch, ag / cores)
-        print(f"{n:>5} {m:>5} {-(-n // m):>5} {k:>5} {step * 1e3:>8.1f} {1 / step:>8.1f} "
-              f"{total:>8.1f} {ch * 1e3:>7.0f} {ag * 1e3:>7.0f} {bound * 1e3:>8.0f} "
-              f"{sparse * 1e3:>8.2f} {dense * 1e3:>9.2f} {dense / sparse:>6.1f} "
-              f"{pairs:>6} {floor * 1e6:>8.0f}", flush=True)
-        print(f"load average {os.getloadavg()[0]:.1f}", flush=True)
+        sparse, dense, pairs = channel_work(n, m)
+        floor, bundled = agent_floor(n), agent_floor(n, bundled=True)
+        for wire in ("bundle", "per-agent") if args.per_agent else ("bundle",):
+            step, total, ch, ag = lockstep(n, m, k, bundle=wire == "bundle")
+            bound = max(ch, ag / cores)
+            print(f"{n:>5} {m:>5} {-(-n // m):>5} {wire:>9} {k:>5} {step * 1e3:>8.1f} "
+                  f"{1 / step:>8.1f} {total:>8.1f} {ch * 1e3:>7.0f} {ag * 1e3:>7.0f} "
+                  f"{bound * 1e3:>8.0f} {sparse * 1e3:>8.2f} {dense * 1e3:>9.2f} "
+                  f"{dense / sparse:>6.1f} {pairs:>6} {floor * 1e6:>8.0f} "
+                  f"{bundled * 1e6:>9.0f}", flush=True)
+            print(f"load average {os.getloadavg()[0]:.1f}", flush=True)
     print("ch cpu / ag cpu: CPU ms per step of the channel / of all agent processes; "
           "cpu/core = max(ch, ag / cores).\n"
           "chan ms / dense ms: the channel's transmit + delivery encoding per step, sparse "
           "(as run) and with the dense N x N laws; ratio = dense / sparse.\n"
-          "agent us: decode + AgentState.on_delivery + encode, per agent per step (no Zenoh).")
+          "agent us / bundle us: decode + AgentState.on_delivery + encode, per agent per step "
+          "(no Zenoh), per-agent wire / bundled wire.")
     if not args.skip_procs:
         wall, rc, total_rss, rss, uss = separate_processes(args.procs, args.proc_steps)
         print(f"swarm run, {args.procs} agent processes, {args.proc_steps} steps, T = 0.002: "

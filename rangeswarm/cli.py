@@ -75,7 +75,8 @@ def cmd_run(args: argparse.Namespace) -> int:
                            "faults (both act on one agent's process)")
     try:
         trace = emulate(scenario, out, quiet=args.quiet, observer=observer, auth=args.auth,
-                        tls=args.tls, agents_per_process=args.agents_per_process)
+                        tls=args.tls, agents_per_process=args.agents_per_process,
+                        bundle=args.bundle)
     except Interrupted as exc:
         if exc.trace is not None:
             print(format_summary(exc.trace.summary()))
@@ -257,6 +258,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--agents-per-process", type=positive_int, default=1, metavar="M",
                    help="pack M agents into each agent process (default 1: one process per "
                    "agent)")
+    p.add_argument("--bundle", action=argparse.BooleanOptionalAction, default=True,
+                   help="packed processes send one bundled report and get one bundled "
+                   "delivery per step (default on; --no-bundle: one message per agent)")
     p.add_argument("--clock", choices=("lockstep", "realtime"), default="lockstep",
                    help="lockstep (default: equals `simulate`) or realtime: every agent on "
                    "its own wall-clock timer, no barrier (docs/emulator.md)")
