@@ -5,6 +5,8 @@ Key space of run ``<run>`` (DESIGN §6), one round trip per step:
 
 - ``swarm/<run>/report/<i>``   agent i -> channel (Report)
 - ``swarm/<run>/deliver/<i>``  channel -> agent i (Delivery)
+- ``swarm/<run>/report/<a>-<b>``, ``swarm/<run>/deliver/<a>-<b>``  the same for a packed
+  process's block of agents a..b, one bundle each way (rangeswarm.bundle)
 - ``swarm/<run>/telemetry``    channel -> observers (rangeswarm.telemetry records)
 - ``swarm/<run>/ready/agent/<i>``, ``swarm/<run>/ready/viz``  liveliness: subscribed, ready
 - ``swarm/<run>/alive/channel``  liveliness of the channel; agents leave when it goes
