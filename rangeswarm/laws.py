@@ -46,7 +46,7 @@ def consensus_control(
     row's result does not depend on how many rows are passed: agents (one row) and the
     simulator (all rows) agree bitwise.
     """
-    total = np.sum(position[..., None, :] - held, axis=-2, where=valid[..., None])
+    total = np.add.reduce(position[..., None, :] - held, axis=-2, where=valid[..., None])
     return -saturate(total, gamma)
 
 

@@ -16,7 +16,6 @@ from __future__ import annotations
 import importlib
 from collections.abc import Callable
 from dataclasses import dataclass
-from functools import cached_property
 
 import numpy as np
 
@@ -52,13 +51,14 @@ class PlanInput:
     heard: BoolArray
     heard_position: FloatArray
 
-    @cached_property
+    @property
     def farthest(self) -> FloatArray:
-        """Largest acked distance per row (0 when nobody was reached); computed once."""
-        out: FloatArray = np.max(np.where(self.reached, self.distance, 0.0), axis=-1)
+        """Largest acked distance per row (0 when nobody was reached)."""
+        out: FloatArray = np.maximum.reduce(np.where(self.reached, self.distance, 0.0),
+                                            axis=-1)
         return out
 
-    @cached_property
+    @property
     def reached_all(self) -> BoolArray:
         """Whether each row's transmission reached all N-1 other agents."""
         out: BoolArray = np.count_nonzero(self.reached, axis=-1) == self.reached.shape[-1] - 1
@@ -75,7 +75,11 @@ def fixed(plan: PlanInput) -> FloatArray:
 
 def lemma(plan: PlanInput) -> FloatArray:
     """Lemma 4.3/4.4 of the paper: max acked distance + delta (||u_i|| + gamma) T."""
-    return plan.farthest + plan.delta * (norm2(plan.control) + plan.gamma) * plan.T
+    return _lemma(plan, plan.farthest)
+
+
+def _lemma(plan: PlanInput, farthest: FloatArray) -> FloatArray:
+    return farthest + plan.delta * (norm2(plan.control) + plan.gamma) * plan.T
 
 
 def alg1(plan: PlanInput) -> FloatArray:
@@ -84,7 +88,8 @@ def alg1(plan: PlanInput) -> FloatArray:
     Line 4 of the printed algorithm reads ``+ ||u_i[k]|| + T gamma``; we use the Lemma's
     dimensionally consistent ``(||u_i[k]|| + gamma) T`` (times delta when intermittent).
     """
-    return np.where(plan.reached_all, 2.0 * plan.farthest, lemma(plan))
+    farthest = plan.farthest
+    return np.where(plan.reached_all, 2.0 * farthest, _lemma(plan, farthest))
 
 
 SAFE_SLACK = 1e-10  # relative rounding allowance of ``safe`` (docs/policies.md, section 4)
