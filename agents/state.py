@@ -22,6 +22,12 @@ class ProtocolError(ValueError):
     """A well-formed message that does not fit the agent's state (wrong step, own id...)."""
 
 
+def _has(ids: np.ndarray, i: int) -> bool:
+    """Whether the strictly increasing ``ids`` (as every decoded message has) contain i."""
+    at = int(ids.searchsorted(i))
+    return at < ids.size and int(ids[at]) == i
+
+
 class AgentState:
     def __init__(self, scenario: Scenario, agent: int) -> None:
         spec = scenario.agents[agent]
@@ -81,7 +87,7 @@ class AgentState:
         sent = self.sends(k)
         if (d.acked is not None) != sent:
             raise ProtocolError(f"step {k}: ack {'missing' if sent else 'for a silent step'}")
-        if self.agent in d.senders or (d.acked is not None and self.agent in d.acked):
+        if _has(d.senders, self.agent) or (d.acked is not None and _has(d.acked, self.agent)):
             raise ProtocolError(f"step {k}: own id among senders or receivers")
         self.held[d.senders] = d.positions
         self.held_until[d.senders] = d.next_k
@@ -98,7 +104,7 @@ class AgentState:
 
         The law runs on the held messages only (ids increasing, as the full-width call sums
         them): O(held) instead of O(N), the same bits (tests/test_scale.py)."""
-        held = np.flatnonzero(self.held_until > k)
+        held = (self.held_until > k).nonzero()[0]
         return consensus_control(self.position[None, :], self.held[None, held],
                                  self._all[:, :held.size], self._gamma)
 

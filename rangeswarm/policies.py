@@ -61,7 +61,8 @@ class PlanInput:
     @property
     def reached_all(self) -> BoolArray:
         """Whether each row's transmission reached all N-1 other agents."""
-        out: BoolArray = np.count_nonzero(self.reached, axis=-1) == self.reached.shape[-1] - 1
+        count = np.add.reduce(self.reached, axis=-1, dtype=np.intp)
+        out: BoolArray = count == self.reached.shape[-1] - 1
         return out
 
 

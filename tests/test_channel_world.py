@@ -91,6 +91,13 @@ def test_agent_rejects_out_of_step_delivery() -> None:
     no_ack = replace(d, acked=None, distance=None)
     with pytest.raises(ProtocolError):
         agent.on_delivery(no_ack)
+    for ids in ([0, 2], [0]):
+        own = np.array(ids, dtype=np.int64)  # the agent's own id among the senders, acked
+        with pytest.raises(ProtocolError, match="own id"):
+            agent.on_delivery(replace(d, senders=own, positions=np.zeros((own.size, 2)),
+                                      next_k=np.ones(own.size, np.int64)))
+        with pytest.raises(ProtocolError, match="own id"):
+            agent.on_delivery(replace(d, acked=own, distance=np.ones(own.size)))
     assert agent.k == 0  # rejected deliveries leave the state untouched
     agent.on_delivery(d)
     assert agent.k == 1
