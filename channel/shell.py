@@ -320,8 +320,9 @@ class ChannelShell:
         """Step k's deliveries: one per agent that did not report in a bundle, one bundle
         per bundle taken."""
         single = np.flatnonzero(~rnd.bundled)
-        for j, payload in zip(single.tolist(), air.wire(single), strict=True):
-            self.deliver[j].put(payload)
+        if single.size:
+            for j, payload in zip(single.tolist(), air.wire(single), strict=True):
+                self.deliver[j].put(payload)
         blocks = [block for block, _ in rnd.bundles]
         for block, payload in zip(blocks, air.bundles([ids for _, ids in rnd.bundles]),
                                   strict=True):
