@@ -13,8 +13,6 @@ import asyncio
 import logging
 from collections.abc import Callable, Sequence
 
-import numpy as np
-
 from channel.bridge import Inbox
 from rangeswarm.bundle import DeliveryBundle, ReportBundle, decode_delivery_bundle
 from rangeswarm.wire import Delivery, Report, WireError
@@ -69,8 +67,3 @@ class Splitter:
                     self.ignored += 1
                     log.error("agent %d: delivery queue full, dropped a delivery", i)
 
-
-def contiguous(ids: Sequence[int]) -> bool:
-    """Whether ``ids`` are distinct consecutive integers."""
-    a = np.sort(np.asarray(ids))
-    return bool(a.size and (np.diff(a) == 1).all())
