@@ -187,7 +187,8 @@ async def run_agent(connect: str, run: str | None, agent: int | Sequence[int],
         except* ChannelGone:
             gone = True
         if gone and not all(st.done for st in states):
-            log.warning("agents %s: channel gone at step %d", ids, min(st.k for st in states))
+            who = " ".join(block_name(a, b) if a < b else str(a) for a, b in id_blocks(ids))
+            log.warning("agents %s: channel gone at step %d", who, min(st.k for st in states))
             return 3
         for i, steps in zip(ids, loops, strict=True):
             bad = w.rejected(i) + steps.result()
