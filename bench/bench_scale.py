@@ -178,7 +178,11 @@ def separate_processes(n: int, steps: int) -> tuple[float, int, float, float, fl
         try:
             while launcher.poll() is None and steps_on_disk(out) < 1:
                 time.sleep(0.2)
-            for child in psutil.Process(launcher.pid).children():
+            try:
+                children = psutil.Process(launcher.pid).children()
+            except psutil.Error:  # the launcher is gone already (a failed run)
+                children = []
+            for child in children:
                 try:
                     info = child.memory_full_info()
                     rss.append(info.rss / 2**20)
