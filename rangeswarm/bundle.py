@@ -199,15 +199,14 @@ class DeliveryBundle:
     def split(self) -> list[Delivery]:
         """Each row's ``Delivery`` (views into the bundle's arrays), in ``ids`` order."""
         s, a = self.start.tolist(), self.ack_start.tolist()
+        k, senders, positions, next_k = self.k, self.senders, self.positions, self.next_k
+        acked, distance = self.acked, self.distance
         out = []
         for r, sent in enumerate(self.sent.tolist()):
-            x, y = s[r], s[r + 1]
-            d = Delivery(self.k, self.senders[x:y], self.positions[x:y], self.next_k[x:y])
-            if sent:
-                c, e = a[r], a[r + 1]
-                d = Delivery(d.k, d.senders, d.positions, d.next_k, self.acked[c:e],
-                             self.distance[c:e])
-            out.append(d)
+            x, y, c, e = s[r], s[r + 1], a[r], a[r + 1]
+            out.append(Delivery(k, senders[x:y], positions[x:y], next_k[x:y],
+                                acked[c:e] if sent else None,
+                                distance[c:e] if sent else None))
         return out
 
     def to_wire(self) -> bytes:

@@ -161,3 +161,6 @@ def test_packed_external_agents_serve_the_channel(tmp_path: Path) -> None:
                 proc.kill()
                 proc.wait()
     assert_traces_equal(load_run(tmp_path / "run"), simulate(SCENARIO))
+    # blocks 0-0 2-2 4-4 and 1-1 3-3 5-6: six bundles a round, rounds 0..K
+    summary = json.loads((tmp_path / "run" / "summary.json").read_text())
+    assert summary["taken"] == {"bundle": 6 * (SCENARIO.steps + 1)}
