@@ -22,6 +22,12 @@ class ProtocolError(ValueError):
     """A well-formed message that does not fit the agent's state (wrong step, own id...)."""
 
 
+def _has(ids: np.ndarray, i: int) -> bool:
+    """Whether the strictly increasing ``ids`` (as every decoded message has) contain i."""
+    at = int(ids.searchsorted(i))
+    return at < ids.size and int(ids[at]) == i
+
+
 class AgentState:
     def __init__(self, scenario: Scenario, agent: int) -> None:
         spec = scenario.agents[agent]
@@ -47,6 +53,10 @@ class AgentState:
         self._reached = np.zeros((1, self.n), dtype=np.bool_)
         self._distance = np.zeros((1, self.n))
         self._heard = np.zeros((1, self.n), dtype=np.bool_)
+        self._delta = np.zeros(1, dtype=np.int64)
+        self._range = np.zeros(1)
+        self._heard_position = self.held[None]  # r_j[k] at every heard entry (a view)
+        self._heard_position.flags.writeable = False
 
     def resume(self, k: int, position: np.ndarray) -> None:
         """A fresh process restarting after a crash (rangeswarm.faults): at step k at its
@@ -77,7 +87,7 @@ class AgentState:
         sent = self.sends(k)
         if (d.acked is not None) != sent:
             raise ProtocolError(f"step {k}: ack {'missing' if sent else 'for a silent step'}")
-        if self.agent in d.senders or (d.acked is not None and self.agent in d.acked):
+        if _has(d.senders, self.agent) or (d.acked is not None and _has(d.acked, self.agent)):
             raise ProtocolError(f"step {k}: own id among senders or receivers")
         self.held[d.senders] = d.positions
         self.held_until[d.senders] = d.next_k
@@ -94,7 +104,7 @@ class AgentState:
 
         The law runs on the held messages only (ids increasing, as the full-width call sums
         them): O(held) instead of O(N), the same bits (tests/test_scale.py)."""
-        held = np.flatnonzero(self.held_until > k)
+        held = (self.held_until > k).nonzero()[0]
         return consensus_control(self.position[None, :], self.held[None, held],
                                  self._all[:, :held.size], self._gamma)
 
@@ -109,13 +119,12 @@ class AgentState:
         """Plan the next range with the policy: ``acked`` receivers at ``distance``, the
         messages ``heard`` this step (their positions just stored in ``held``). The
         PlanInput buffers are reset afterwards."""
-        heard_position = self.held[None]  # r_j[k] at every heard entry
-        heard_position.flags.writeable = False
+        self._delta[0], self._range[0] = delta, self.plan
         plan = PlanInput(
-            reached=self._reached, distance=self._distance, control=u,
-            delta=np.array([delta], dtype=np.int64),
-            range=np.array([self.plan]), initial_range=self._d0, T=self._T, gamma=self._gamma,
-            position=self.position[None, :], heard=self._heard, heard_position=heard_position,
+            reached=self._reached, distance=self._distance, control=u, delta=self._delta,
+            range=self._range, initial_range=self._d0, T=self._T, gamma=self._gamma,
+            position=self.position[None, :], heard=self._heard,
+            heard_position=self._heard_position,
         )
         self._reached[0, acked] = True
         self._distance[0, acked] = distance
