@@ -13,6 +13,7 @@ from __future__ import annotations
 import asyncio
 import contextlib
 import logging
+import os
 import re
 import signal
 import socket
@@ -39,6 +40,7 @@ from rangeswarm.trace import Trace
 
 log = logging.getLogger("channel")
 VIZ = (sys.executable, "-m", "viz")
+START_WINDOW = max(8, 4 * (os.cpu_count() or 1))  # agent processes starting at once
 
 
 class EmulationError(RuntimeError):
@@ -280,10 +282,6 @@ class _Run:
 
     async def _drive(self, shell: ChannelShell, steplog: StepLog, children: Children) -> None:
         setup = self.setup
-        if setup.spawn:
-            children.start_agents(self.scenario.n, setup.listen, self.run,
-                                  self.out / "scenario.toml", setup.express,
-                                  setup.per_process, setup.bundle)
         if setup.observer is not None:
             children.start_observer(setup.observer_cmd, setup.listen, self.run,
                                     setup.observer)
@@ -296,6 +294,13 @@ class _Run:
             watch = tg.create_task(
                 children.watch(lambda i: bool(shell.finished[i] or faults.down[i]))
                 if setup.spawn else shell.watch_agents())
+            if setup.spawn:
+                await children.start_agents_gradually(
+                    self.scenario.n, setup.listen, self.run, self.out / "scenario.toml",
+                    setup.express, setup.per_process, setup.bundle,
+                    lambda ids: all(key(self.run, "ready", "agent", i) in shell.ready.alive
+                                    for i in ids),
+                    shell.ready.wait_change, START_WINDOW, self.timeouts.ready)
             await shell.wait_ready(setup.observer is not None or setup.wait_viz,
                                    self.timeouts.ready)
             await shell.run_clock(World(self.scenario), steplog, self.progress,

@@ -18,7 +18,7 @@ import signal
 import subprocess
 import sys
 import time
-from collections.abc import Callable, Sequence
+from collections.abc import Awaitable, Callable, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -82,18 +82,49 @@ class Children:
     def start_agents(self, n: int, connect: str, run: str, scenario_path: Path,
                      express: bool, per_process: int = 1, bundle: bool = True) -> None:
         """Agents 0..n-1, ``per_process`` consecutive ids in each process (the last one
-        may hold fewer); ``bundle``: packed processes use the bundled wire."""
+        may hold fewer), all at once; ``bundle``: packed processes use the bundled wire."""
+        for ids in self._blocks(n, connect, run, scenario_path, express, per_process, bundle):
+            self._start_block(ids)
+
+    async def start_agents_gradually(
+            self, n: int, connect: str, run: str, scenario_path: Path, express: bool,
+            per_process: int, bundle: bool, ready: Callable[[Sequence[int]], bool],
+            change: Callable[[], Awaitable[None]], window: int, timeout: float) -> None:
+        """``start_agents`` with at most ``window`` processes starting at a time: the next
+        one is spawned when one of them is ``ready`` (re-checked after each ``change()``).
+        Hundreds of Python processes importing at once on a few cores starve the router's
+        1 s liveliness lease (a run of 200 failed that way at step 0); a window keeps the
+        cores as busy and the lease safe. Raises ChildFailed for a process not ready
+        ``timeout`` seconds after its start; one that dies is ``watch``'s business."""
+        starting: list[tuple[Child, float]] = []
+        for ids in self._blocks(n, connect, run, scenario_path, express, per_process, bundle):
+            while True:
+                starting = [(c, t) for c, t in starting if not ready(c.ids)]
+                if len(starting) < window:
+                    break
+                child, since = starting[0]
+                if time.monotonic() - since > timeout:
+                    raise child.failure(f"not ready {timeout:g} s after its start")
+                with contextlib.suppress(TimeoutError):
+                    await asyncio.wait_for(change(), POLL)
+            starting.append((self._start_block(ids), time.monotonic()))
+
+    def _blocks(self, n: int, connect: str, run: str, scenario_path: Path, express: bool,
+                per_process: int, bundle: bool) -> list[tuple[int, ...]]:
         if per_process < 1:
             raise ValueError(f"agents per process: must be >= 1, got {per_process}")
         self._agent_args = (connect, run, scenario_path, express)
         self._bundle = bundle
-        for first in range(0, n, per_process):
-            ids = tuple(range(first, min(n, first + per_process)))
-            name = f"agent {ids[0]}" if len(ids) == 1 else f"agents {ids[0]}-{ids[-1]}"
-            user = f"agent-{ids[0]}" if len(ids) == 1 else None  # --auth: one agent each
-            child = self._spawn(name, self._agent_cmd(ids), self._secrets(ids), user)
-            child.ids = ids
-            self.agents.append(child)
+        return [tuple(range(first, min(n, first + per_process)))
+                for first in range(0, n, per_process)]
+
+    def _start_block(self, ids: tuple[int, ...]) -> Child:
+        name = f"agent {ids[0]}" if len(ids) == 1 else f"agents {ids[0]}-{ids[-1]}"
+        user = f"agent-{ids[0]}" if len(ids) == 1 else None  # --auth: one agent each
+        child = self._spawn(name, self._agent_cmd(ids), self._secrets(ids), user)
+        child.ids = ids
+        self.agents.append(child)
+        return child
 
     def _secrets(self, ids: Sequence[int]) -> str | None:
         """SECRET_ENV for a process running ``ids``: their secrets in hex, comma-separated."""
