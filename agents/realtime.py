@@ -17,6 +17,7 @@ from __future__ import annotations
 import argparse
 import asyncio
 import logging
+import math
 import sys
 import time
 from collections.abc import Sequence
@@ -33,6 +34,7 @@ from rangeswarm.schedules import NO_NEXT
 
 log = logging.getLogger("agents.realtime")
 LINGER = 10.0
+REJOIN = 10.0  # s to wait for a channel whose token went before the final report
 SETTLE = 0.5  # fraction of a period between transmitting and acting
 
 
@@ -107,7 +109,17 @@ async def tick_loop(agent: RtAgent, inbox: Inbox[RtMessage | RtAck], start: RtSt
         drainer.cancel()
 
 
-async def run(connect: str, run_name: str, i: int, scenario_path: str, drift: float) -> int:
+def join_step(start: RtStart, T: float, drift: float, resume_step: int, steps: int,
+              now: float) -> int:
+    """The own step a restarted agent joins at: the next tick of its clock at or after
+    ``now``, not before ``resume_step``, at most K."""
+    period = T / start.speed * (1.0 + drift)
+    return min(steps, max(resume_step, math.ceil((now - start.t0) / period)))
+
+
+async def run(connect: str, run_name: str, i: int, scenario_path: str, drift: float,
+              start_given: RtStart | None = None,
+              resume: tuple[int, np.ndarray] | None = None) -> int:
     scenario = load(scenario_path)
     if not 0 <= i < scenario.n:
         print(f"agents.realtime: error: --id {i} outside 0..{scenario.n - 1}", file=sys.stderr)
@@ -127,9 +139,12 @@ async def run(connect: str, run_name: str, i: int, scenario_path: str, drift: fl
         ]
         pub = publisher(session, key(run_name, "rt", "report", i))
         token = session.liveliness().declare_token(key(run_name, "ready", "agent", i))
-        start = await starts.get()
+        start = start_given or await starts.get()
+        if resume is not None:  # a fresh process after a crash: no memory, true position
+            agent.resume(join_step(start, scenario.T, drift, resume[0], scenario.steps,
+                                   time.time()), resume[1])
         ticks = asyncio.create_task(tick_loop(agent, inbox, start, pub, drift))
-        gone = asyncio.create_task(_gone(alive, channel_key))
+        gone = asyncio.create_task(_gone(alive, channel_key, agent))
         await asyncio.wait({ticks, gone}, return_when=asyncio.FIRST_COMPLETED)
         if not ticks.done():
             ticks.cancel()
@@ -145,9 +160,31 @@ async def run(connect: str, run_name: str, i: int, scenario_path: str, drift: fl
     return 0
 
 
-async def _gone(alive: Liveliness, channel_key: str) -> None:
-    while channel_key not in alive.gone:
-        await alive.wait_change()
+async def _gone(alive: Liveliness, channel_key: str, agent: RtAgent) -> None:
+    """Return once the channel is gone: its token went after this agent's final report,
+    or went and did not come back within REJOIN s (a channel restart brings it back)."""
+    while True:
+        while channel_key not in alive.gone or channel_key in alive.alive:
+            await alive.wait_change()
+        if agent.done:
+            return
+        log.warning("agent %d: channel token gone at step %d; waiting for it", agent.agent,
+                    agent.k)
+        try:
+            async with asyncio.timeout(REJOIN):
+                while channel_key not in alive.alive:
+                    await alive.wait_change()
+        except TimeoutError:
+            return
+
+
+def hex_pair(text: str) -> np.ndarray:
+    """X,Y as two floats, each decimal or float.hex (exact)."""
+    try:
+        x, y = (float.fromhex(v) if "0x" in v.lower() else float(v) for v in text.split(","))
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected X,Y, got {text!r}") from None
+    return np.array([x, y])
 
 
 def main(argv: Sequence[str] | None = None) -> int:
@@ -158,12 +195,26 @@ def main(argv: Sequence[str] | None = None) -> int:
     p.add_argument("--scenario", required=True)
     p.add_argument("--drift", type=float, default=0.0,
                    help="relative clock drift: the period is (T / speed) * (1 + drift)")
+    p.add_argument("--epoch", type=float, help="a restart: the run's epoch t0 (no RtStart)")
+    p.add_argument("--speed", type=float, help="a restart: the run's speed")
+    p.add_argument("--resume-step", type=int, help="a restart: join at this own step or later")
+    p.add_argument("--resume-position", type=hex_pair, metavar="X,Y",
+                   help="a restart: the true position (float.hex pair)")
     args = p.parse_args(argv)
+    start = resume = None
+    if args.epoch is not None or args.speed is not None:
+        if args.epoch is None or args.speed is None or not args.speed > 0:
+            p.error("--epoch and --speed (> 0) go together")
+        start = RtStart(args.epoch, args.speed)
+    if args.resume_step is not None:
+        if args.resume_position is None or start is None:
+            p.error("--resume-step needs --resume-position, --epoch and --speed")
+        resume = (args.resume_step, args.resume_position)
     logging.basicConfig(level=logging.WARNING, stream=sys.stderr,
                         format="%(name)s: %(message)s")
 
     return run_guarded(
-        lambda: run(args.connect, args.run, args.id, args.scenario, args.drift),
+        lambda: run(args.connect, args.run, args.id, args.scenario, args.drift, start, resume),
         (ScenarioError, zenoh.ZError), f"agents.realtime: error: agent {args.id}")
 
 

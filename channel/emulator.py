@@ -34,6 +34,7 @@ from channel.shell import AgentLost, ChannelShell, StartTimeout, StepTimeout
 from channel.steplog import StepLog, finish
 from channel.world import World
 from rangeswarm.progress import ProgressBar
+from rangeswarm.rtfaults import require_lockstep
 from rangeswarm.scenario import Scenario
 from rangeswarm.trace import Trace
 
@@ -114,6 +115,7 @@ def emulate(
     for every child and access control on the router; ``tls``: a TLS endpoint with a
     certificate made for the run (channel.auth).
     """
+    require_lockstep(scenario, "the lockstep clock")
     if agents_per_process > 1 and (auth or scenario.faults.crashes):
         raise ValueError("agents per process > 1 works without --auth and without crash "
                          "faults (both act on one agent's process)")
@@ -145,6 +147,7 @@ def serve(
     ``wait_viz``: also wait for ``swarm/<run>/ready/viz`` before the clock starts.
     """
     out = Path(out)
+    require_lockstep(scenario, "the lockstep clock")
     if scenario.faults.crashes:
         raise EmulationError("scheduled crashes need `emulate` (the launcher kills and "
                              "restarts the agent processes); serve cannot")

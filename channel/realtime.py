@@ -12,7 +12,9 @@ SIGINT/SIGTERM or a failed child it stops every child and writes the completed s
 from __future__ import annotations
 
 import asyncio
+import contextlib
 import json
+import logging
 import signal
 import sys
 import threading
@@ -28,28 +30,78 @@ import zenoh
 from channel.bridge import Inbox, Liveliness, key, loopback, publisher, router_config
 from channel.emulator import EmulationError, Interrupted, free_port
 from channel.procs import Children
-from channel.rtworld import RtWorld
+from channel.rtfaults import RtFaults
+from channel.rtworld import Outgoing, RtWorld
 from rangeswarm.progress import ProgressBar
 from rangeswarm.rtwire import RtReport, RtStart, RtWireError, decode_report
 from rangeswarm.scenario import Scenario, to_toml
 from rangeswarm.trace import Trace
 
+log = logging.getLogger("channel")
 LEAD = 0.3  # s between RtStart and the epoch t0 (every agent has it by then)
 
 
 class _RtChildren(Children):
-    """Children whose agents are ``python -m agents.realtime`` processes."""
+    """Children whose agents are ``python -m agents.realtime`` processes; once the epoch is
+    set (``start``), a (re)spawned agent is told it on its command line."""
 
     def __init__(self, log_dir: Path, drift: Sequence[float]) -> None:
         super().__init__(log_dir)
         self.drift = drift
+        self.start: RtStart | None = None
 
     def _agent_cmd(self, ids: Sequence[int]) -> list[str]:
         connect, run, scenario_path, _ = self._agent_args
         (i,) = ids
+        epoch = [] if self.start is None else [
+            f"--epoch={self.start.t0!r}", f"--speed={self.start.speed!r}"]
         return [sys.executable, "-m", "agents.realtime", "--connect", connect, "--run", run,
                 "--id", str(i), "--scenario", str(scenario_path),
-                f"--drift={self.drift[i]!r}"]
+                f"--drift={self.drift[i]!r}", *epoch]
+
+
+class _Router:
+    """The channel's router session and everything declared on it. ``restart`` closes the
+    session and opens a new one on the same endpoint (a channel restart fault): the agents'
+    client sessions reconnect by themselves; what is published meanwhile is lost."""
+
+    def __init__(self, listen: str, run: str, n: int, ready: Liveliness,
+                 inbox: Inbox[RtReport]) -> None:
+        self.listen, self.run, self.n, self.ready, self.inbox = listen, run, n, ready, inbox
+        self.session: zenoh.Session | None = None
+        self.pubs: list[zenoh.Publisher] = []
+        self._decl: list[Any] = []
+        self._token: Any = None
+
+    def open(self) -> None:
+        s = self.session = zenoh.open(router_config(self.listen))
+        run = self.run
+        self._token = s.liveliness().declare_token(key(run, "alive", "channel"))
+        self._decl = [s.liveliness().declare_subscriber(key(run, "ready", "agent", "*"),
+                                                        self.ready.callback, history=True),
+                      s.declare_subscriber(key(run, "rt", "report", "*"), self.inbox.handler())]
+        self.pubs = [publisher(s, key(run, "rt", "deliver", i)) for i in range(self.n)]
+        self.start_pub = publisher(s, key(run, "rt", "start"))
+
+    def retire(self) -> None:
+        """Undeclare the channel's liveliness token: the agents leave."""
+        if self._token is not None:
+            self._token.undeclare()
+            self._token = None
+
+    def close(self) -> None:
+        if self.session is None:
+            return
+        for d in self._decl:
+            with contextlib.suppress(zenoh.ZError):
+                d.undeclare()
+        self._decl, self.pubs, self._token = [], [], None
+        self.session.close()  # type: ignore[no-untyped-call]
+        self.session = None
+
+    def restart(self) -> None:
+        self.close()
+        self.open()
 
 
 def check_drift(drift: Sequence[float] | None, n: int) -> list[float]:
@@ -71,104 +123,238 @@ def emulate_realtime(scenario: Scenario, out: Path, *, speed: float = 1.0,
                      ready_timeout: float = 60.0, quiet: bool = True) -> Trace:
     """Run ``scenario`` in real time at ``speed`` (period T / speed s); write ``out``.
 
-    Raises Interrupted on SIGINT/SIGTERM (main thread) and EmulationError when a child
-    fails or nothing arrives for a while; the run directory holds the completed steps."""
+    ``drift``: per-agent clock drift overriding the scenario's ``agents[i].drift``. Raises
+    Interrupted on SIGINT/SIGTERM (main thread) and EmulationError when a child fails or
+    nothing arrives for a while; the run directory holds the completed steps."""
     if not speed > 0 or not np.isfinite(speed):
         raise ValueError(f"speed: must be positive, got {speed!r}")
-    drifts = check_drift(drift, scenario.n)
+    drifts = check_drift(drift or [a.drift for a in scenario.agents], scenario.n)
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     (out / "scenario.toml").write_text(to_toml(scenario))
-    return asyncio.run(_main(scenario, out, speed, drifts, port or free_port(),
-                             ready_timeout, quiet))
+    return asyncio.run(_Run(scenario, out, speed, drifts, port or free_port(),
+                            ready_timeout, quiet).main())
 
 
-async def _main(scenario: Scenario, out: Path, speed: float, drift: list[float], port: int,
-                ready_timeout: float, quiet: bool) -> Trace:
-    loop = asyncio.get_running_loop()
-    task = asyncio.current_task()
-    assert task is not None
-    signals: list[int] = []
+class _Run:
+    """One real-time run: the router, the children, the world, the faults."""
 
-    def on_signal(signum: int) -> None:
-        signals.append(signum)
-        task.cancel()
+    def __init__(self, scenario: Scenario, out: Path, speed: float, drift: list[float],
+                 port: int, ready_timeout: float, quiet: bool) -> None:
+        self.scenario, self.out, self.speed, self.drift = scenario, out, speed, drift
+        self.ready_timeout, self.quiet = ready_timeout, quiet
+        self.world = RtWorld(scenario)
+        self.faults = RtFaults(scenario, drift, speed)
+        self.run, self.listen = "rt" + uuid.uuid4().hex[:12], loopback(port)
+        self.children = _RtChildren(out / "logs", drift)
+        self.t0 = float("nan")
+        self.held: dict[int, asyncio.TimerHandle] = {}  # deliveries held by a latency fault
+        self._hid = 0
+        self.tasks: set[asyncio.Task[None]] = set()  # restarts on their way
+        self.window: dict[str, Any] | None = None  # the channel restart being recovered
+        self.arrived = np.zeros(scenario.n)  # wall time of each agent's last report
 
-    main_thread = threading.current_thread() is threading.main_thread()
-    if main_thread:
-        for sig in (signal.SIGINT, signal.SIGTERM):
-            loop.add_signal_handler(sig, on_signal, sig)
-    world = RtWorld(scenario)
-    run, listen = "rt" + uuid.uuid4().hex[:12], loopback(port)
-    children = _RtChildren(out / "logs", drift)
-    started = time.time()
-    t0 = float("nan")
-    reason, error = "completed", None
-    n, K = scenario.n, scenario.steps
+    async def main(self) -> Trace:
+        loop = asyncio.get_running_loop()
+        task = asyncio.current_task()
+        assert task is not None
+        signals: list[int] = []
 
-    def decode(b: bytes, key_expr: str) -> RtReport:
-        rep = decode_report(b, n, K)
-        if not key_expr.endswith(f"/{rep.agent}"):
-            raise RtWireError(f"report of agent {rep.agent} on {key_expr}", "i")
-        return rep
+        def on_signal(signum: int) -> None:
+            signals.append(signum)
+            task.cancel()
 
-    inbox: Inbox[RtReport] = Inbox(loop, decode, 1 << 16, "channel")
-    try:
-        with zenoh.open(router_config(listen)) as session:
-            token = session.liveliness().declare_token(key(run, "alive", "channel"))
-            ready = Liveliness(loop)
-            decl = [session.liveliness().declare_subscriber(
-                        key(run, "ready", "agent", "*"), ready.callback, history=True),
-                    session.declare_subscriber(key(run, "rt", "report", "*"), inbox.handler())]
-            pubs = [publisher(session, key(run, "rt", "deliver", i)) for i in range(n)]
-            start_pub = publisher(session, key(run, "rt", "start"))
-            children.start_agents(n, listen, run, out / "scenario.toml", True)
-            watch = asyncio.create_task(children.watch(lambda i: world.last_k[i] >= K))
+        if threading.current_thread() is threading.main_thread():
+            for sig in (signal.SIGINT, signal.SIGTERM):
+                loop.add_signal_handler(sig, on_signal, sig)
+        started = time.time()
+        reason, error = "completed", None
+        n, K = self.scenario.n, self.scenario.steps
+
+        def decode(b: bytes, key_expr: str) -> RtReport:
+            rep = decode_report(b, n, K)
+            if not key_expr.endswith(f"/{rep.agent}"):
+                raise RtWireError(f"report of agent {rep.agent} on {key_expr}", "i")
+            return rep
+
+        inbox: Inbox[RtReport] = Inbox(loop, decode, 1 << 16, "channel")
+        ready = Liveliness(loop, self._token_gone)
+        router = self.router = _Router(self.listen, self.run, n, ready, inbox)
+        try:
+            router.open()
+            await self._drive(inbox, ready)
+        except asyncio.CancelledError:
+            if not signals:
+                raise
+            reason = "interrupted"
+        except EmulationError as exc:
+            reason, error = "failed", exc
+        except Exception as exc:  # a child failed (ChildFailed) or Zenoh
+            reason, error = "failed", EmulationError(str(exc))
+        finally:
+            for h in self.held.values():
+                h.cancel()
+            for t in self.tasks:
+                t.cancel()
+            self.children.stop()
+            router.close()
+            codes = [c.proc.returncode for c in self.children.agents]
+            trace = self._write(started, reason, codes, inbox.rejected)
+        if signals:
+            raise Interrupted(signals[0], trace)
+        if error is not None:
+            error.trace = trace
+            raise error
+        return trace
+
+    async def _drive(self, inbox: Inbox[RtReport], ready: Liveliness) -> None:
+        world, children, n, K = self.world, self.children, self.scenario.n, self.scenario.steps
+        children.start_agents(n, self.listen, self.run, self.out / "scenario.toml", True)
+        watch = asyncio.create_task(children.watch(
+            lambda i: bool(world.last_k[i] >= K or not world.up[i])))
+        try:
+            async with asyncio.timeout(self.ready_timeout):
+                while len(ready.alive) < n:
+                    await _either(ready.wait_change(), watch)
+        except TimeoutError:
+            raise EmulationError(f"only {len(ready.alive)} of {n} agents ready within "
+                                 f"{self.ready_timeout:g} s") from None
+        self.t0 = self.faults.t0 = time.time() + LEAD
+        start = children.start = RtStart(self.t0, self.speed)
+        self.router.start_pub.put(start.to_wire())
+        if self.faults.channel_restarts:
+            self._spawn(self._channel_restarts())
+        quiet_limit = max(5.0, 50 * self.scenario.T / self.speed)
+        bar, shown = ProgressBar("realtime", enabled=not self.quiet), 0
+        while not world.final:
             try:
-                async with asyncio.timeout(ready_timeout):
-                    while len(ready.alive) < n:
-                        await _either(ready.wait_change(), watch)
+                async with asyncio.timeout(quiet_limit):
+                    rep = await _either(inbox.get(), watch)
             except TimeoutError:
-                raise EmulationError(f"only {len(ready.alive)} of {n} agents ready within "
-                                     f"{ready_timeout:g} s") from None
-            t0 = time.time() + LEAD
-            start_pub.put(RtStart(t0, speed).to_wire())
-            quiet_limit = max(5.0, 50 * scenario.T / speed)
-            bar, shown = ProgressBar("realtime", enabled=not quiet), 0
-            while not world.final:
-                try:
-                    async with asyncio.timeout(quiet_limit):
-                        rep = await _either(inbox.get(), watch)
-                except TimeoutError:
-                    raise EmulationError(f"no report for {quiet_limit:g} s; agents at steps "
-                                         f"{world.last_k.tolist()}") from None
-                for j, msg in world.on_report(rep, time.time(), t0):
-                    pubs[j].put(msg.to_wire())
-                if world.completed != shown:
-                    shown = world.completed
-                    bar(shown, K)
-            token.undeclare()  # type: ignore[no-untyped-call]
-            await children.wait_agents(5.0)
-            watch.cancel()
-            del decl
-    except asyncio.CancelledError:
-        if not signals:
-            raise
-        reason = "interrupted"
-    except EmulationError as exc:
-        reason, error = "failed", exc
-    except Exception as exc:  # a child failed (ChildFailed) or Zenoh
-        reason, error = "failed", EmulationError(str(exc))
-    finally:
-        children.stop()
-        codes = [c.proc.returncode for c in children.agents]
-        trace = _write(world, out, speed, drift, t0, started, reason, codes, inbox.rejected)
-    if signals:
-        raise Interrupted(signals[0], trace)
-    if error is not None:
-        error.trace = trace
-        raise error
-    return trace
+                raise EmulationError(f"no report for {quiet_limit:g} s; agents at steps "
+                                     f"{world.last_k.tolist()}") from None
+            self._on_report(rep, time.time())
+            if world.completed != shown:
+                shown = world.completed
+                bar(shown, K)
+        self.router.retire()
+        await children.wait_agents(5.0)
+        watch.cancel()
+
+    def _on_report(self, rep: RtReport, now: float) -> None:
+        world, faults, i, k = self.world, self.faults, rep.agent, rep.k
+        fresh = k > world.last_k[i] and bool(world.up[i] or world.resuming[i])
+        rejoin = fresh and bool(world.resuming[i])
+        restart = faults.crash_due(i, k) if fresh else None
+        outs = world.on_report(rep, now, self.t0, crash=restart is not None)
+        if fresh:
+            self.arrived[i] = now
+        if rejoin:
+            faults.event("rejoin", i, k, now, position=rep.position.tolist())
+        if restart is not None:
+            self.children.kill_agent(i)
+            faults.killed_at[i] = time.time()
+            faults.event("crash", i, k, now, restart=None if restart < 0 else restart)
+            if restart < 0:
+                world.gone[i] = True
+            else:
+                self._spawn(self._respawn(i, restart, world.latest[i].copy()))
+        loop = asyncio.get_running_loop()
+        for out in outs:
+            if out.delay > 0.0:
+                self._hid += 1
+                self.held[self._hid] = loop.call_later(out.delay / self.speed, self._release,
+                                                       self._hid, out)
+            else:
+                self._send(out)
+        if self.window is not None:
+            self._recovered(now)
+
+    def _release(self, hid: int, out: Outgoing) -> None:
+        del self.held[hid]
+        self._send(out)
+
+    def _send(self, out: Outgoing) -> None:
+        pub = self.router.pubs[out.to]
+        status: Any = pub.matching_status  # a MatchingStatus (the stub says bool)
+        if self.window is not None and not status.matching:
+            self.window["unmatched_deliveries"] += 1  # nobody subscribed yet: lost
+        pub.put(out.message.to_wire())
+        self.world.published(out, time.time())
+
+    def _spawn(self, coro: Any) -> None:
+        t = asyncio.create_task(coro)
+        self.tasks.add(t)
+        t.add_done_callback(self._done)
+
+    def _done(self, t: asyncio.Task[None]) -> None:
+        self.tasks.discard(t)
+        if not t.cancelled() and t.exception() is not None:
+            log.error("channel: fault task failed: %r", t.exception())
+
+    async def _respawn(self, i: int, r: int, position: np.ndarray) -> None:
+        """A fresh process of agent i at the due time of its own step r (no memory)."""
+        await asyncio.sleep(max(0.0, self.faults.due_time(i, r) - time.time()))
+        self.children.restart_agent(i, r, position.tolist())
+        self.world.resuming[i] = True
+        self.faults.event("restart", i, r, time.time(), position=position.tolist())
+
+    async def _channel_restarts(self) -> None:
+        for step, due in self.faults.channel_restart_times():
+            await asyncio.sleep(max(0.0, due - time.time()))
+            if self.world.final:
+                return
+            if self.window is not None:
+                self._recovered(time.time(), force=True)
+            t = time.time()
+            self.router.restart()
+            self.window = self.faults.event(
+                "channel_restart", None, step, t, reopen_ms=round((time.time() - t) * 1e3, 3),
+                unmatched_deliveries=0, lost_reports=-int(self.world.skipped.sum()),
+                recovered_s=None)
+            self.window["_t"] = t
+
+    def _recovered(self, now: float, force: bool = False) -> None:
+        """Close the channel restart's window once every live, unfinished agent reported
+        again: how long it took and what was lost (reports never received)."""
+        w, world = self.window, self.world
+        assert w is not None
+        waiting = world.up & (world.last_k < world.K) & (self.arrived <= w["_t"])
+        if waiting.any() and not force:
+            return
+        w["lost_reports"] += int(world.skipped.sum())
+        w["recovered_s"] = None if waiting.any() else round(now - w.pop("_t"), 6)
+        w.pop("_t", None)
+        self.window = None
+
+    def _token_gone(self, name: str) -> None:
+        """Liveliness shows a death: the token of a killed agent went (an event)."""
+        i = int(name.rsplit("/", 1)[1])
+        killed = self.faults.killed_at.pop(i, None)
+        if killed is not None:
+            now = time.time()
+            self.faults.event("token_gone", i, int(self.world.last_k[i]), now,
+                              after_kill_ms=round((now - killed) * 1e3, 3))
+
+    def _write(self, started: float, reason: str, codes: list[int | None],
+               malformed: int) -> Trace:
+        world, out = self.world, self.out
+        if self.window is not None:
+            self._recovered(time.time(), force=True)
+        trace = world.trace()
+        arrays = trace.arrays() | world.extra_arrays()
+        np.savez_compressed(out / "trace.npz", **arrays)  # type: ignore[arg-type]
+        self.faults.write(out, world)
+        summary: dict[str, Any] = trace.summary() | world.latency_summary() | {
+            "engine": "emulator", "clock": "realtime", "speed": self.speed,
+            "drift": self.drift, "period_s": self.scenario.T / self.speed, "reason": reason,
+            "stale_reports": world.ignored, "skipped_steps": int(world.skipped.sum()),
+            "malformed_reports": malformed, "agent_exit_codes": codes,
+            "elapsed_s": time.time() - started,
+            "epoch": None if not np.isfinite(self.t0) else self.t0,
+        } | self.faults.summary(world)
+        (out / "summary.json").write_text(json.dumps(summary, indent=2) + "\n")
+        return trace
 
 
 async def _either(aw: Any, watch: asyncio.Task[None]) -> Any:
@@ -180,19 +366,3 @@ async def _either(aw: Any, watch: asyncio.Task[None]) -> Any:
         watch.result()
         raise EmulationError("children watch ended")
     return fut.result()
-
-
-def _write(world: RtWorld, out: Path, speed: float, drift: list[float], t0: float,
-           started: float, reason: str, codes: list[int | None], malformed: int) -> Trace:
-    trace = world.trace()
-    arrays = trace.arrays() | world.extra_arrays()
-    np.savez_compressed(out / "trace.npz", **arrays)  # type: ignore[arg-type]
-    summary: dict[str, Any] = trace.summary() | world.latency_summary() | {
-        "engine": "emulator", "clock": "realtime", "speed": speed, "drift": drift,
-        "period_s": world.scenario.T / speed, "reason": reason,
-        "stale_reports": world.ignored, "skipped_steps": world.skipped,
-        "malformed_reports": malformed, "agent_exit_codes": codes,
-        "elapsed_s": time.time() - started,
-        "epoch": None if not np.isfinite(t0) else t0}
-    (out / "summary.json").write_text(json.dumps(summary, indent=2) + "\n")
-    return trace

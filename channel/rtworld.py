@@ -2,22 +2,42 @@
 
 ``RtWorld.on_report`` takes one agent's report of its own step k as it arrives: the
 reported position becomes that agent's latest true position, and a transmission is
-delivered to every j != i whose latest known position lies within d_i (inclusive, the
-distance as ``hypot``), charged epsilon d_i^alpha and acknowledged. Lost edges: agents
-reached at i's previous transmission and not now. Arrays are indexed by each agent's own
-step, so they have the shapes of a lockstep Trace; latencies are kept per report.
+delivered to every j != i that is up and whose latest known position lies within d_i
+(inclusive, the distance as ``hypot``), charged epsilon d_i^alpha and acknowledged. Lost
+edges: agents reached at i's previous transmission and not now (geometric, as in
+lockstep). Faults (rangeswarm.rtfaults): a seeded loss drops deliveries (still paid, not
+acked, counted in ``dropped``); a seeded delay holds each delivery (``Outgoing.delay``,
+model seconds) and the ack until its last delivery; a crashed agent is down (silent,
+deaf, still) until a fresh process of it reports again. Arrays are indexed by each agent's
+own step, so they have the shapes of a lockstep Trace; latencies are kept per report and
+per delivery.
 """
 
 from __future__ import annotations
 
+from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
 
-from rangeswarm.laws import delivery, pairwise_distances, transmit_energy
+from rangeswarm.faults import dropped_deliveries
+from rangeswarm.laws import BoolArray, delivery, pairwise_distances, transmit_energy
+from rangeswarm.rtfaults import delivery_delays
 from rangeswarm.rtwire import RtAck, RtMessage, RtReport
 from rangeswarm.scenario import Scenario
 from rangeswarm.trace import Trace
+
+
+@dataclass(frozen=True)
+class Outgoing:
+    """A message to publish to agent ``to`` after ``delay`` model seconds: a delivery of
+    ``sender``'s own-step-``k`` transmission, or its ack (``to == sender``)."""
+
+    to: int
+    message: RtMessage | RtAck
+    delay: float
+    sender: int
+    k: int
 
 
 class RtWorld:
@@ -34,69 +54,131 @@ class RtWorld:
         self.energy = np.zeros((K, n))
         self.delivered = np.zeros((K, n, n), dtype=np.bool_)
         self.lost = np.zeros((K, n), dtype=np.int64)
+        self.dropped = np.zeros((K, n), dtype=np.int64)
+        self.dropped_to = np.zeros((K, n, n), dtype=np.bool_)  # [k, i, j] dropped by loss
+        self.down = np.zeros((K + 1, n), dtype=np.bool_)  # own steps without a process
         self.send_time = np.full((K + 1, n), np.nan)  # agent's stamp, s since the epoch
         self.latency = np.full((K + 1, n), np.nan)  # arrival - send stamp, s
+        # [k, i, j]: publication of i's own-step-k delivery to j - i's stamp, s (NaN: none)
+        self.delivery_latency = np.full((K, n, n), np.nan)
         self.last_k = np.full(n, -1, dtype=np.int64)
         self.prev_reach: list[np.ndarray | None] = [None] * n
+        self.up = np.ones(n, dtype=np.bool_)  # has a process that reports
+        # set by the fault driver: down for good (no restart to come); a fresh process of
+        # a crashed agent is on its way (its first report is awaited)
+        self.gone = np.zeros(n, dtype=np.bool_)
+        self.resuming = np.zeros(n, dtype=np.bool_)
         self.ignored = 0  # stale or duplicate reports
-        self.skipped = 0  # own steps never reported (a report overtaken or lost)
+        self.skipped = np.zeros(n, dtype=np.int64)  # own steps never reported (lost)
+        self.t0 = 0.0
+        f = scenario.faults
+        self._loss, self._latency, self._jitter = f.loss, f.latency, f.jitter
+        self._drops: dict[int, BoolArray] = {}  # loss decisions by own step (a few kept)
 
     @property
     def final(self) -> bool:
-        return bool((self.last_k >= self.K).all())
+        return bool(((self.last_k >= self.K) | self.gone).all())
 
-    def on_report(self, rep: RtReport, arrival: float, t0: float
-                  ) -> list[tuple[int, RtMessage | RtAck]]:
-        """Record the report; return what to publish: (agent, message) pairs."""
+    def on_report(self, rep: RtReport, arrival: float, t0: float, crash: bool = False
+                  ) -> list[Outgoing]:
+        """Record the report; return what to publish. ``crash``: the agent is killed right
+        after this report (it carries its last control; its transmission is discarded)."""
         i, k = rep.agent, rep.k
-        if k <= self.last_k[i]:
-            self.ignored += 1
+        self.t0 = t0
+        if k <= self.last_k[i] or not (self.up[i] or self.resuming[i]):
+            self.ignored += 1  # a duplicate, reordered, or from a killed process
             return []
-        self.skipped += int(k - self.last_k[i] - 1)
+        if self.up[i]:
+            self.skipped[i] += int(k - self.last_k[i] - 1)
+        else:  # a fresh process after a crash, joining at its own step k: still meanwhile
+            self.up[i], self.resuming[i] = True, False
+            self.down[k:, i] = False
         self.last_k[i] = k
         self.latest[i] = rep.position
         self.positions[k, i] = rep.position
-        if rep.control is not None and k > 0:
+        if rep.control is not None and k > 0 and not self.down[k - 1, i]:
             self.controls[k - 1, i] = rep.control
         self.send_time[k, i] = rep.t - t0
         self.latency[k, i] = arrival - rep.t
+        if crash:
+            self.up[i] = False
+            self.down[k:, i] = True
+            self.positions[k + 1:, i] = rep.position
+            return []
         if rep.range is None or k >= self.K:
             return []
+        return self._transmit(rep, i, k)
+
+    def _transmit(self, rep: RtReport, i: int, k: int) -> list[Outgoing]:
+        assert rep.range is not None
         d = rep.range
-        only = np.arange(self.latest.shape[0]) == i
+        only = np.arange(self.n) == i
         distances = pairwise_distances(self.latest)  # the shared laws, on the latest positions
-        reach = delivery(distances, np.where(only, d, 0.0), only)[i]
+        reach = delivery(distances, np.where(only, d, 0.0), only)[i] & self.up
         dist = distances[i]
         e = self.scenario.energy
         self.sent[k, i] = True
         self.ranges[k, i] = d
         self.energy[k, i] = transmit_energy(np.array(d), np.array(True), e.epsilon, e.alpha)
-        self.delivered[k, i] = reach
         prev = self.prev_reach[i]
         if prev is not None:
             self.lost[k, i] = int((prev & ~reach).sum())
         self.prev_reach[i] = reach
-        to = np.flatnonzero(reach)
+        got = reach
+        if self._loss > 0.0:
+            drop = reach & self._drop_row(i, k)
+            got = reach & ~drop
+            self.dropped[k, i] = int(drop.sum())
+            self.dropped_to[k, i] = drop
+        self.delivered[k, i] = got
+        to = np.flatnonzero(got)
+        delay = np.zeros(self.n)
+        if self._latency > 0.0 or self._jitter > 0.0:
+            delay = delivery_delays(self.scenario.seed, i, k, self.n, self._latency,
+                                    self._jitter)
         msg = RtMessage(i, k, rep.position, rep.next_k)
-        return [(int(j), msg) for j in to] + [(i, RtAck(k, to, dist[to]))]
+        ack = RtAck(k, to, dist[to])
+        return [Outgoing(int(j), msg, float(delay[j]), i, k) for j in to] + [
+            Outgoing(i, ack, float(delay[to].max()) if to.size else 0.0, i, k)]
+
+    def _drop_row(self, i: int, k: int) -> BoolArray:
+        """Row i of the lockstep loss law at step k (computed once per own step)."""
+        if k not in self._drops:
+            for old in [s for s in self._drops if s < self.completed]:
+                del self._drops[old]
+            self._drops[k] = dropped_deliveries(self.scenario.seed, k, self.n, self._loss)
+        row: BoolArray = self._drops[k][i]
+        return row
+
+    def published(self, out: Outgoing, now: float) -> None:
+        """Record the publication time of a delivery (wall clock ``now``)."""
+        if out.to != out.sender:
+            self.delivery_latency[out.k, out.sender, out.to] = (
+                now - self.t0 - self.send_time[out.k, out.sender])
 
     @property
     def completed(self) -> int:
-        """Own steps every agent has completed (the trace's K when partial)."""
-        return int(max(0, min(self.K, int(self.last_k.min()))))
+        """Own steps every live agent has completed (the trace's K when partial); an agent
+        that is down counts as complete (it is still)."""
+        done = np.where(self.up | self.resuming, self.last_k, self.K)
+        return int(max(0, min(self.K, int(done.min()))))
 
     def trace(self) -> Trace:
         s = self.completed
         return Trace(self.scenario, self.positions[:s + 1].copy(), self.controls[:s].copy(),
                      self.sent[:s].copy(), self.ranges[:s].copy(), self.energy[:s].copy(),
-                     self.delivered[:s].copy(), self.lost[:s].copy())
+                     self.delivered[:s].copy(), self.lost[:s].copy(), self.dropped[:s].copy())
 
     def extra_arrays(self) -> dict[str, np.ndarray]:
         s = self.completed
-        return {"send_time": self.send_time[:s + 1].copy(), "latency": self.latency[:s + 1].copy()}
+        return {"send_time": self.send_time[:s + 1].copy(),
+                "latency": self.latency[:s + 1].copy(),
+                "delivery_latency": self.delivery_latency[:s].copy(),
+                "dropped_to": self.dropped_to[:s].copy(), "down": self.down[:s + 1].copy()}
 
     def latency_summary(self) -> dict[str, Any]:
-        """Percentiles (ms) of the report latency, of all reports and of transmissions."""
+        """Percentiles (ms) of the report latency (all reports, transmissions) and of the
+        delivery latency (sender's stamp to the channel's publication, holds included)."""
         def pct(x: np.ndarray) -> dict[str, Any]:
             x = x[np.isfinite(x)] * 1e3
             if not x.size:
@@ -107,4 +189,5 @@ class RtWorld:
         sent = np.zeros_like(self.latency, dtype=np.bool_)
         sent[:self.K] = self.sent
         return {"latency_ms": pct(self.latency),
-                "transmission_latency_ms": pct(self.latency[sent])}
+                "transmission_latency_ms": pct(self.latency[sent]),
+                "delivery_latency_ms": pct(self.delivery_latency)}

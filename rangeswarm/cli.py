@@ -101,11 +101,9 @@ def cmd_run_realtime(args: argparse.Namespace) -> int:
         raise CommandError("--clock realtime works without --live, --viewer, --auth, --tls "
                            "and --agents-per-process (not implemented yet); it records no "
                            "session.rrd")
-    if scenario.faults.crashes or scenario.faults.loss:
-        raise CommandError("--clock realtime: the scenario's [faults] are not supported yet")
     speed = 1.0 if args.speed is None else args.speed
-    try:
-        drift = check_drift(args.drift, scenario.n)
+    try:  # --drift overrides the scenario's agents[i].drift
+        drift = check_drift(args.drift, scenario.n) if args.drift else None
     except ValueError as exc:
         raise CommandError(f"--{exc}") from None
     try:
@@ -122,6 +120,14 @@ def cmd_run_realtime(args: argparse.Namespace) -> int:
     if lat["count"]:
         print(f"report latency ms: p50 {lat['p50']:.3f}  p90 {lat['p90']:.3f}  "
               f"p99 {lat['p99']:.3f}  ({lat['count']} reports)")
+    lat = summary["delivery_latency_ms"]
+    if lat["count"] and (scenario.faults.latency or scenario.faults.jitter):
+        print(f"delivery latency ms (held by the latency fault): p50 {lat['p50']:.3f}  "
+              f"p90 {lat['p90']:.3f}  p99 {lat['p99']:.3f}  ({lat['count']} deliveries)")
+    counts = {k: v for k, v in summary["fault_counts"].items() if v}
+    if counts:
+        print("faults: " + ", ".join(f"{k} {v}" for k, v in counts.items())
+              + f" (events in {out / 'events.jsonl'})")
     print(f"run directory: {out}")
     return 0
 
@@ -264,7 +270,8 @@ def build_parser() -> argparse.ArgumentParser:
                    help="realtime: step period T / X seconds (default 1)")
     p.add_argument("--drift", type=drift_list, default=None, metavar="D[,D...]",
                    help="realtime: relative clock drift, one value or one per agent, each in "
-                   "(-0.5, 0.5): agent i's period is (T / X) * (1 + D_i)")
+                   "(-0.5, 0.5): agent i's period is (T / X) * (1 + D_i) (overrides the "
+                   "scenario's agents[i].drift)")
     p.set_defaults(func=cmd_run)
 
     p = sub.add_parser("scenario", help="generate or show scenarios",

@@ -50,10 +50,15 @@ class Crash:
 
 @dataclass(frozen=True)
 class Faults:
-    """Injected faults (rangeswarm.faults): delivery loss probability and agent crashes."""
+    """Injected faults (rangeswarm.faults): delivery loss probability and agent crashes;
+    real-time clock only (rangeswarm.rtfaults): delivery latency and jitter (model
+    seconds, the unit of T) and channel (router) restarts at nominal steps."""
 
     loss: float = 0.0
     crashes: tuple[Crash, ...] = ()
+    latency: float = 0.0
+    jitter: float = 0.0
+    channel_restarts: tuple[int, ...] = ()
 
     def crash_triples(self) -> tuple[tuple[int, int, int | None], ...]:
         return tuple((c.agent, c.step, c.restart) for c in self.crashes)
@@ -65,6 +70,7 @@ class AgentSpec:
     range: float
     send: Schedule = field(default_factory=Every)
     name: str = ""
+    drift: float = 0.0  # relative clock drift (real-time clock only), in (-0.5, 0.5)
 
 
 @dataclass(frozen=True)
@@ -190,10 +196,14 @@ def _schedule(value: Any, key: str) -> Schedule:
 
 def _faults(value: Any, n: int, steps: int) -> Faults:
     table = _table(value, "faults")
-    _check_keys(table, {"loss", "crash"}, "faults")
+    _check_keys(table, {"loss", "crash", "latency", "jitter", "channel_restart"}, "faults")
     loss = _number(table.get("loss", 0.0), "faults.loss")
     if not 0.0 <= loss < 1.0:
         raise ScenarioError(f"faults.loss: must lie in [0, 1), got {loss!r}")
+    latency, jitter = (_number(table.get(k, 0.0), f"faults.{k}") for k in ("latency", "jitter"))
+    for k, v in (("latency", latency), ("jitter", jitter)):
+        if v < 0.0:
+            raise ScenarioError(f"faults.{k}: must be >= 0 (model seconds), got {v!r}")
     crashes_v = table.get("crash", [])
     if not isinstance(crashes_v, list):
         raise ScenarioError("faults.crash: must be an array of tables ([[faults.crash]])")
@@ -217,12 +227,34 @@ def _faults(value: Any, n: int, steps: int) -> Faults:
     for a, b in itertools.pairwise(by_agent):
         if a.agent == b.agent and (a.restart is None or b.step < a.restart):
             raise ScenarioError(f"faults.crash: crashes of agent {a.agent} overlap")
-    return Faults(loss=loss, crashes=tuple(crashes))
+    return Faults(loss=loss, crashes=tuple(crashes), latency=latency, jitter=jitter,
+                  channel_restarts=_channel_restarts(table.get("channel_restart", []), steps))
+
+
+def _channel_restarts(value: Any, steps: int) -> tuple[int, ...]:
+    """[[faults.channel_restart]] tables with ``step``: strictly increasing, in 1..K-1."""
+    if not isinstance(value, list):
+        raise ScenarioError("faults.channel_restart: must be an array of tables "
+                            "([[faults.channel_restart]])")
+    out: list[int] = []
+    for c, entry in enumerate(value):
+        key = f"faults.channel_restart[{c}]"
+        t = _table(entry, key)
+        _check_keys(t, {"step"}, key)
+        if "step" not in t:
+            raise ScenarioError(f"{key}.step: missing")
+        step = _integer(t["step"], f"{key}.step", 1)
+        if step >= steps:
+            raise ScenarioError(f"{key}.step: must be < steps = {steps}, got {step}")
+        if out and step <= out[-1]:
+            raise ScenarioError(f"{key}.step: steps must be strictly increasing")
+        out.append(step)
+    return tuple(out)
 
 
 def _agent(value: Any, key: str) -> AgentSpec:
     table = _table(value, key)
-    _check_keys(table, {"position", "range", "send", "name"}, key)
+    _check_keys(table, {"position", "range", "send", "name", "drift"}, key)
     for required in ("position", "range"):
         if required not in table:
             raise ScenarioError(f"{key}.{required}: missing")
@@ -232,11 +264,15 @@ def _agent(value: Any, key: str) -> AgentSpec:
     name = table.get("name", "")
     if not isinstance(name, str):
         raise ScenarioError(f"{key}.name: must be a string")
+    drift = _number(table.get("drift", 0.0), f"{key}.drift")
+    if not -0.5 < drift < 0.5:
+        raise ScenarioError(f"{key}.drift: must lie in (-0.5, 0.5), got {drift!r}")
     return AgentSpec(
         position=(_number(pos[0], f"{key}.position[0]"), _number(pos[1], f"{key}.position[1]")),
         range=_positive(table["range"], f"{key}.range"),
         send=_schedule(table.get("send", {"every": 1}), f"{key}.send"),
         name=name,
+        drift=drift,
     )
 
 
@@ -366,10 +402,14 @@ def to_toml(s: Scenario) -> str:
                   f"no_spanning_tree = {str(s.allow.no_spanning_tree).lower()}"]
     if s.faults != Faults():
         lines += ["", "[faults]", f"loss = {s.faults.loss!r}"]
+        if s.faults.latency or s.faults.jitter:
+            lines += [f"latency = {s.faults.latency!r}", f"jitter = {s.faults.jitter!r}"]
         for c in s.faults.crashes:
             lines += ["", "[[faults.crash]]", f"agent = {c.agent}", f"step = {c.step}"]
             if c.restart is not None:
                 lines.append(f"restart = {c.restart}")
+        for step in s.faults.channel_restarts:
+            lines += ["", "[[faults.channel_restart]]", f"step = {step}"]
     for a in s.agents:
         lines += ["", "[[agents]]"]
         if a.name:
@@ -379,6 +419,8 @@ def to_toml(s: Scenario) -> str:
             f"range = {a.range!r}",
             f"send = {_schedule_toml(a.send)}",
         ]
+        if a.drift:
+            lines.append(f"drift = {a.drift!r}")
     return "\n".join(lines) + "\n"
 
 

@@ -21,6 +21,7 @@ from rangeswarm.laws import (
     transmit_energy,
 )
 from rangeswarm.policies import PlanInput, plan_ranges, resolve
+from rangeswarm.rtfaults import require_lockstep
 from rangeswarm.scenario import Scenario
 from rangeswarm.schedules import NO_NEXT, schedule_table
 from rangeswarm.trace import Trace
@@ -55,6 +56,7 @@ def simulate_batch(scenarios: Sequence[Scenario], progress: Progress | None = No
     for s in scenarios:
         if (s.n, s.steps, s.policy) != (n, steps, policy_name):
             raise ValueError("a batch needs equal agents, steps and policy in every scenario")
+        require_lockstep(s, "the simulator")
     policy = resolve(policy_name)
     b = len(scenarios)
 

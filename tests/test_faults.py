@@ -73,7 +73,7 @@ def test_faults_round_trip_through_toml() -> None:
     ("faults", "message"),
     [
         ({"loss": 1.0}, r"^faults\.loss: must lie in \[0, 1\)"),
-        ({"jitter": 1.0}, r"^faults\.jitter: unknown key"),
+        ({"delay": 1.0}, r"^faults\.delay: unknown key"),
         ({"crash": [{"agent": 9, "step": 1}]}, r"^faults\.crash\[0\]\.agent: no agent 9"),
         ({"crash": [{"agent": 1}]}, r"^faults\.crash\[0\]\.step: missing"),
         ({"crash": [{"agent": 1, "step": 5, "restart": 5}]}, r"restart: must be >= 6"),

@@ -119,8 +119,8 @@ def test_world_delivers_against_latest_positions() -> None:
     s = load("paper")  # r = (2,2), (1.4,3.2), (3.7,5.2), (4.5,4.3)
     w = RtWorld(s)
     out = w.on_report(RtReport(0, 0, 1.0, np.array([2.0, 2.0]), None, 3.5, 1), 1.002, 0.0)
-    receivers = [j for j, m in out if isinstance(m, RtMessage)]
-    ack = [m for j, m in out if isinstance(m, RtAck)]
+    receivers = [o.to for o in out if isinstance(o.message, RtMessage)]
+    ack = [o.message for o in out if isinstance(o.message, RtAck)]
     d = np.hypot(np.array([1.4, 3.7, 4.5]) - 2.0, np.array([3.2, 5.2, 4.3]) - 2.0)
     assert receivers == [j for j, dj in zip([1, 2, 3], d, strict=True) if dj <= 3.5]
     assert len(ack) == 1 and ack[0].receivers.tolist() == receivers
@@ -129,7 +129,7 @@ def test_world_delivers_against_latest_positions() -> None:
     # it, which is a lost edge, judged on the latest position
     w.on_report(RtReport(1, 0, 1.0, np.array([9.0, 9.0])), 1.0, 0.0)
     out = w.on_report(RtReport(0, 1, 1.1, np.array([2.0, 2.0]), None, 3.5, 2), 1.1, 0.0)
-    assert 1 not in [j for j, m in out if isinstance(m, RtMessage)]
+    assert 1 not in [o.to for o in out if isinstance(o.message, RtMessage)]
     assert w.lost[1, 0] == 1
     assert w.on_report(RtReport(0, 1, 1.2, np.array([2.0, 2.0])), 1.2, 0.0) == []
     assert w.ignored == 1  # a duplicate own step
