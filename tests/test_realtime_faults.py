@@ -94,3 +94,58 @@ def test_delays_are_seeded_and_within_latency_plus_jitter() -> None:
     assert (d >= 0.01).all() and (d < 0.03).all() and abs(d.mean() - 0.02) < 0.002
     assert not np.array_equal(d, delivery_delays(7, 2, 12, 1000, 0.01, 0.02))
     np.testing.assert_array_equal(delivery_delays(7, 2, 11, 3, 0.01, 0.0), [0.01] * 3)
+
+
+def test_world_holds_each_delivery_for_its_seeded_delay_and_the_ack_for_the_last() -> None:
+    s = paper(3, latency=0.01, jitter=0.05)
+    w = RtWorld(s)
+    out = w.on_report(RtReport(0, 0, 1.0, s.positions()[0], None, 3.5, 1), 1.0, 0.0)
+    delays = delivery_delays(s.seed, 0, 0, s.n, 0.01, 0.05)
+    msgs = [o for o in out if not isinstance(o.message, RtAck)]
+    (ack,) = [o for o in out if isinstance(o.message, RtAck)]
+    assert msgs and all(o.delay == delays[o.to] for o in msgs)
+    assert ack.to == 0 and ack.delay == max(o.delay for o in msgs)
+
+
+@pytest.mark.integration
+@pytest.mark.timeout(60)
+def test_realtime_run_with_latency_and_jitter(tmp_path: Path) -> None:
+    lat, jit, speed = 0.03, 0.04, 10.0  # model s: deliveries held 3 to 7 ms of wall time
+    s = paper(60, latency=lat, jitter=jit)
+    emulate_realtime(s, tmp_path / "run", speed=speed)
+    summary = json.loads((tmp_path / "run" / "summary.json").read_text())
+    assert summary["reason"] == "completed" and summary["agent_exit_codes"] == [0] * 4
+    with np.load(tmp_path / "run" / "trace.npz") as data:
+        report, deliv, delivered = data["latency"], data["delivery_latency"], data["delivered"]
+    assert np.isfinite(deliv[delivered]).all() and np.isnan(deliv[~delivered]).all()
+    k, i, j = np.nonzero(delivered)
+    want = np.array([delivery_delays(s.seed, a, b, s.n, lat, jit)[c]
+                     for a, b, c in zip(i, k, j, strict=True)]) / speed
+    held = deliv[k, i, j] - report[k, i]  # channel arrival -> publication
+    assert (held >= want - 1e-4).all()
+    assert np.median(held - want) < 0.005  # the timer's lag, a loaded machine
+    assert summary["delivery_latency_ms"]["p50"] > 1e3 * (lat + jit / 2) / speed * 0.8
+
+
+def test_lockstep_engines_refuse_realtime_faults(tmp_path: Path,
+                                                 capsys: pytest.CaptureFixture[str]) -> None:
+    from channel.emulator import emulate
+    from rangeswarm.cli import main
+    from rangeswarm.scenario import ScenarioError, to_toml
+    from rangeswarm.sim import simulate
+
+    for faults in ({"latency": 0.01}, {"jitter": 0.01}, {"channel_restarts": (5,)}):
+        s = paper(10, **faults)
+        with pytest.raises(ScenarioError, match=r"^faults\.\w+: the simulator has no notion"):
+            simulate(s)
+        with pytest.raises(ScenarioError, match=r"^faults\.\w+: the lockstep clock has no"):
+            emulate(s, tmp_path / "never")
+    path = tmp_path / "lat.toml"
+    path.write_text(to_toml(paper(10, latency=0.01)))
+    for cmd in (["simulate", str(path)], ["run", str(path), "--out", str(tmp_path / "x")]):
+        assert main(cmd) == 2
+        err = capsys.readouterr().err.strip().splitlines()
+        assert err == ["swarm: error: faults.latency: the " + ("simulator" if cmd[0] ==
+                       "simulate" else "lockstep clock") + " has no notion of it (a real-time "
+                       "fault: use swarm run --clock realtime)"]
+    assert not (tmp_path / "never").exists() and not (tmp_path / "x").exists()
