@@ -149,3 +149,69 @@ def test_lockstep_engines_refuse_realtime_faults(tmp_path: Path,
                        "simulate" else "lockstep clock") + " has no notion of it (a real-time "
                        "fault: use swarm run --clock realtime)"]
     assert not (tmp_path / "never").exists() and not (tmp_path / "x").exists()
+
+
+def test_world_crash_keeps_the_agent_still_silent_and_deaf_until_it_rejoins() -> None:
+    from rangeswarm.rtwire import RtMessage
+
+    s = paper(10)
+    w = RtWorld(s)
+    pos = s.positions()
+
+    def report(i: int, k: int, crash: bool = False) -> list[Any]:
+        return w.on_report(RtReport(i, k, 1.0 + k, pos[i], np.zeros(2) if k else None,
+                                    s.agents[i].range, k + 1), 1.0 + k, 0.0, crash=crash)
+
+    assert report(0, 0, crash=True) == []  # killed at its own step 0: nothing goes out
+    assert not w.up[0] and w.down[0:, 0].all() and w.completed == 0
+    out = report(1, 0)
+    assert 0 not in [o.to for o in out if isinstance(o.message, RtMessage)]  # deaf
+    assert report(0, 1) == [] and w.ignored == 1  # a report of the killed process
+    for i in (1, 2, 3):
+        for k in range(1 if i == 1 else 0, 4):
+            report(i, k)
+    assert w.completed == 3  # the down agent does not hold the others back
+    w.resuming[0] = True
+    report(0, 4)  # a fresh process joins at its own step 4
+    assert w.up[0] and w.down[:4, 0].all() and not w.down[4:, 0].any()
+    np.testing.assert_array_equal(w.positions[:5, 0], np.repeat(pos[None, 0], 5, axis=0))
+    assert not w.sent[:4, 0].any() and w.sent[4, 0] and w.skipped.sum() == 0
+    assert w.completed == 3 and not w.final
+
+
+@pytest.mark.integration
+@pytest.mark.timeout(90)
+def test_realtime_crash_restart_and_crash_for_good(tmp_path: Path) -> None:
+    from rangeswarm.scenario import Crash
+
+    K = 150
+    s = paper(K, crashes=(Crash(1, 20, 40), Crash(3, 30)))
+    emulate_realtime(s, tmp_path / "run", speed=5.0)
+    out = tmp_path / "run"
+    summary = json.loads((out / "summary.json").read_text())
+    assert summary["reason"] == "completed" and summary["steps"] == K
+    assert summary["agent_exit_codes"][3] == -9  # SIGKILLed, never restarted
+    assert summary["agent_exit_codes"][:3] == [0, 0, 0]  # agent 1: its fresh process
+    assert [(c["agent"], c["step"], c["restart"]) for c in summary["crashed"]] == [
+        (1, 20, 40), (3, 30, None)]
+    events = [json.loads(line) for line in (out / "events.jsonl").read_text().splitlines()]
+    kinds = [(e["kind"], e["agent"]) for e in events]
+    for want in (("crash", 1), ("token_gone", 1), ("restart", 1), ("rejoin", 1),
+                 ("crash", 3), ("token_gone", 3)):
+        assert kinds.count(want) == 1, kinds
+    assert summary["fault_counts"] | {"dropped": 0} == {
+        "crash": 2, "token_gone": 2, "restart": 1, "rejoin": 1, "dropped": 0}
+    by = {(e["kind"], e["agent"]): e for e in events}
+    assert all(0 < by[("token_gone", a)]["after_kill_ms"] < 1000 for a in (1, 3))
+    join = by[("rejoin", 1)]["step"]
+    assert 40 <= join <= K and by[("restart", 1)]["time"] < by[("rejoin", 1)]["time"]
+    with np.load(out / "trace.npz") as data:
+        pos, down, sent, ranges = data["positions"], data["down"], data["sent"], data["ranges"]
+        controls = data["controls"]
+    assert down[20:join, 1].all() and not down[join:, 1].any() and not down[:20, 1].any()
+    assert down[30:, 3].all() and not sent[30:, 3].any() and not sent[20:join, 1].any()
+    np.testing.assert_array_equal(pos[20:join + 1, 1], np.repeat(pos[20:21, 1], join - 19, 0))
+    np.testing.assert_array_equal(by[("restart", 1)]["position"], pos[20, 1])
+    assert (controls[20:join, 1] == 0).all() and (controls[30:, 3] == 0).all()
+    if join < K:  # no memory: its first transmission uses its initial range
+        assert sent[join, 1] and ranges[join, 1] == s.agents[1].range
