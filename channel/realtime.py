@@ -152,7 +152,7 @@ class _Run:
         self._hid = 0
         self.tasks: set[asyncio.Task[None]] = set()  # restarts on their way
         self.window: dict[str, Any] | None = None  # the channel restart being recovered
-        self.arrived = np.zeros(scenario.n)  # wall time of each agent's last report
+        self.stamped = np.zeros(scenario.n)  # send stamp of each agent's last report
 
     async def main(self) -> Trace:
         loop = asyncio.get_running_loop()
@@ -248,7 +248,7 @@ class _Run:
         restart = faults.crash_due(i, k) if fresh else None
         outs = world.on_report(rep, now, self.t0, crash=restart is not None)
         if fresh:
-            self.arrived[i] = now
+            self.stamped[i] = rep.t
         if rejoin:
             faults.event("rejoin", i, k, now, position=rep.position.tolist())
         if restart is not None:
@@ -313,18 +313,20 @@ class _Run:
                 unmatched_deliveries=0, lost_reports=-int(self.world.skipped.sum()),
                 recovered_s=None)
             self.window["_t"] = t
+            self.window["_open"] = time.time()
 
     def _recovered(self, now: float, force: bool = False) -> None:
-        """Close the channel restart's window once every live, unfinished agent reported
-        again: how long it took and what was lost (reports never received)."""
+        """Close the channel restart's window once every live, unfinished agent's report
+        sent after the router reopened is in: how long it took and what was lost (reports
+        never received)."""
         w, world = self.window, self.world
         assert w is not None
-        waiting = world.up & (world.last_k < world.K) & (self.arrived <= w["_t"])
+        waiting = world.up & (world.last_k < world.K) & (self.stamped <= w["_open"])
         if waiting.any() and not force:
             return
         w["lost_reports"] += int(world.skipped.sum())
-        w["recovered_s"] = None if waiting.any() else round(now - w.pop("_t"), 6)
-        w.pop("_t", None)
+        w["recovered_s"] = None if waiting.any() else round(now - w["_t"], 6)
+        del w["_t"], w["_open"]
         self.window = None
 
     def _token_gone(self, name: str) -> None:

@@ -215,3 +215,30 @@ def test_realtime_crash_restart_and_crash_for_good(tmp_path: Path) -> None:
     assert (controls[20:join, 1] == 0).all() and (controls[30:, 3] == 0).all()
     if join < K:  # no memory: its first transmission uses its initial range
         assert sent[join, 1] and ranges[join, 1] == s.agents[1].range
+
+
+@pytest.mark.integration
+@pytest.mark.timeout(90)
+def test_realtime_channel_restart_agents_keep_ticking_and_losses_are_counted(
+        tmp_path: Path) -> None:
+    K, speed = 200, 10.0
+    emulate_realtime(paper(K, channel_restarts=(60,)), tmp_path / "run", speed=speed)
+    out = tmp_path / "run"
+    summary = json.loads((out / "summary.json").read_text())
+    assert summary["reason"] == "completed" and summary["steps"] == K
+    assert summary["agent_exit_codes"] == [0] * 4  # nobody left when the token went
+    (ev,) = [e for e in summary["events"] if e["kind"] == "channel_restart"]
+    assert ev["step"] == 60 and abs(ev["time"] - 60 * 0.1 / speed) < 0.5
+    assert ev["recovered_s"] is not None and 0 < ev["recovered_s"] < 10
+    assert ev["lost_reports"] == summary["skipped_steps"] > 0  # published while it was down
+    assert summary["fault_counts"]["channel_restart"] == 1
+    with np.load(out / "trace.npz") as data:
+        stamps, latency = data["send_time"], data["latency"]
+    ticks = np.arange(K + 1)[:, None] * 0.1 / speed
+    ok = np.isfinite(stamps)
+    assert (~ok).sum() == ev["lost_reports"] and ok[-1].all()
+    assert np.median(np.abs(stamps[ok] - ticks.repeat(4, 1)[ok])) < 0.005  # on their clocks
+    # the reports that never arrived were due while the router was away
+    due = np.nonzero(~ok)[0] * 0.1 / speed
+    assert (due >= ev["time"] - 0.05).all() and (due <= ev["time"] + ev["recovered_s"]).all()
+    assert summary["final_spread"] < 1e-3 and np.isfinite(latency[ok]).all()
