@@ -118,6 +118,11 @@ def check_drift(drift: Sequence[float] | None, n: int) -> list[float]:
     return values
 
 
+def run_drift(scenario: Scenario, drift: Sequence[float] | None) -> list[float]:
+    """The drifts of a run: ``drift`` (validated) if given, else the scenario's."""
+    return check_drift(drift or [a.drift for a in scenario.agents], scenario.n)
+
+
 def emulate_realtime(scenario: Scenario, out: Path, *, speed: float = 1.0,
                      drift: Sequence[float] | None = None, port: int | None = None,
                      ready_timeout: float = 60.0, quiet: bool = True) -> Trace:
@@ -128,7 +133,7 @@ def emulate_realtime(scenario: Scenario, out: Path, *, speed: float = 1.0,
     nothing arrives for a while; the run directory holds the completed steps."""
     if not speed > 0 or not np.isfinite(speed):
         raise ValueError(f"speed: must be positive, got {speed!r}")
-    drifts = check_drift(drift or [a.drift for a in scenario.agents], scenario.n)
+    drifts = run_drift(scenario, drift)
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     (out / "scenario.toml").write_text(to_toml(scenario))

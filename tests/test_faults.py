@@ -86,3 +86,42 @@ def test_invalid_faults_name_the_key(faults: dict[str, Any], message: str) -> No
     data["faults"] = faults
     with pytest.raises(ScenarioError, match=message):
         parse(data)
+
+
+def test_realtime_faults_and_drift_round_trip_through_toml() -> None:
+    agents = (replace(PAPER.agents[0], drift=0.01), *PAPER.agents[1:3],
+              replace(PAPER.agents[3], drift=-0.02))
+    s = replace(PAPER, agents=agents, faults=Faults(
+        loss=0.1, crashes=(Crash(1, 5, 9),), latency=0.02, jitter=0.005,
+        channel_restarts=(50, 120)))
+    text = to_toml(s)
+    assert "drift = 0.01" in text and "[[faults.channel_restart]]" in text
+    assert parse(tomllib.loads(text)) == s
+    assert "drift" not in to_toml(PAPER) and "latency" not in to_toml(PAPER)
+
+
+@pytest.mark.parametrize(
+    ("faults", "message"),
+    [
+        ({"latency": -0.1}, r"^faults\.latency: must be >= 0"),
+        ({"jitter": "x"}, r"^faults\.jitter: must be a number"),
+        ({"channel_restart": [{"step": 0}]}, r"^faults\.channel_restart\[0\]\.step: must be >= 1"),
+        ({"channel_restart": [{"step": 400}]}, r"channel_restart\[0\]\.step: must be < steps"),
+        ({"channel_restart": [{"step": 9}, {"step": 9}]}, r"\[1\]\.step: .* strictly increasing"),
+        ({"channel_restart": [{"at": 9}]}, r"^faults\.channel_restart\[0\]\.at: unknown key"),
+        ({"channel_restart": {"step": 9}}, r"^faults\.channel_restart: must be an array"),
+    ],
+)
+def test_invalid_realtime_faults_name_the_key(faults: dict[str, Any], message: str) -> None:
+    data = tomllib.loads(to_toml(PAPER))
+    data["faults"] = faults
+    with pytest.raises(ScenarioError, match=message):
+        parse(data)
+
+
+@pytest.mark.parametrize("drift", [0.5, -0.5, "fast"])
+def test_invalid_drift_names_the_key(drift: Any) -> None:
+    data = tomllib.loads(to_toml(PAPER))
+    data["agents"][2]["drift"] = drift
+    with pytest.raises(ScenarioError, match=r"^agents\[2\]\.drift: must"):
+        parse(data)

@@ -18,7 +18,7 @@ import numpy as np
 import psutil
 import pytest
 
-from channel.realtime import check_drift, emulate_realtime
+from channel.realtime import check_drift, emulate_realtime, run_drift
 from channel.rtworld import RtWorld
 from rangeswarm.rtwire import (
     RtAck,
@@ -77,8 +77,11 @@ def test_speed_10_full_paper(tmp_path: Path) -> None:
 @pytest.mark.integration
 @pytest.mark.timeout(40)
 def test_speed_10_full_paper_with_drift(tmp_path: Path) -> None:
-    emulate_realtime(paper(400), tmp_path / "run", speed=10.0,
-                     drift=[0.0, 0.01, -0.01, 0.02])
+    drifts = (0.0, 0.01, -0.01, 0.02)  # the scenario's agents[i].drift
+    s = paper(400)
+    s = dataclasses.replace(s, agents=tuple(dataclasses.replace(a, drift=d)
+                                            for a, d in zip(s.agents, drifts, strict=True)))
+    emulate_realtime(s, tmp_path / "run", speed=10.0)
     summary = check_run(tmp_path / "run", 400)
     assert summary["drift"] == [0.0, 0.01, -0.01, 0.02]
     with np.load(tmp_path / "run" / "trace.npz") as data:
@@ -154,6 +157,11 @@ def test_wire_rejects_malformed() -> None:
 
 def test_drift_validation() -> None:
     assert check_drift(None, 3) == [0.0] * 3 and check_drift([0.1], 2) == [0.1, 0.1]
+    s = load("paper")
+    s = dataclasses.replace(s, agents=(dataclasses.replace(s.agents[0], drift=0.2),
+                                       *s.agents[1:]))
+    assert run_drift(s, None) == [0.2, 0.0, 0.0, 0.0]  # the scenario's
+    assert run_drift(s, [0.1]) == [0.1] * 4  # --drift overrides it
     for bad in ([0.5], [0.1, 0.2]):
         with pytest.raises(ValueError):
             check_drift(bad, 3)
