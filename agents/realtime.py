@@ -9,7 +9,11 @@ transmission, the others' messages), then computes u_i[k] from the messages it h
 message of the sender's step k with next_k, arriving at the own step k', is valid while
 the own step < k' + next_k - k), moves and plans its next range from the ack (the range
 stays as it was if the ack of this step did not come within the half period). After its
-step-K report it waits for the channel to retire its liveliness token, and leaves.
+step-K report it repeats that report every REPEAT s until the channel's ``RtEnd``, and
+leaves. If the channel's liveliness token goes (a channel restart), it keeps ticking and
+waits REJOIN s for the token to come back (the client session reconnects by itself).
+A restart after a crash (``--epoch --speed --resume-step --resume-position``): a fresh
+process with no memory, at its true position, joining at the current own step of its clock.
 """
 
 from __future__ import annotations
@@ -28,13 +32,23 @@ import zenoh
 from agents.guard import run_guarded
 from agents.state import AgentState
 from channel.bridge import Inbox, Liveliness, client_config, key, publisher
-from rangeswarm.rtwire import RtAck, RtMessage, RtReport, RtStart, decode_incoming, decode_start
+from rangeswarm.rtwire import (
+    RtAck,
+    RtEnd,
+    RtMessage,
+    RtReport,
+    RtStart,
+    decode_end,
+    decode_incoming,
+    decode_start,
+)
 from rangeswarm.scenario import Scenario, ScenarioError, load
 from rangeswarm.schedules import NO_NEXT
 
 log = logging.getLogger("agents.realtime")
 LINGER = 10.0
-REJOIN = 10.0  # s to wait for a channel whose token went before the final report
+REJOIN = 10.0  # s to wait for a channel whose token went (a channel restart)
+REPEAT = 0.5  # s between copies of the final report until the channel's RtEnd
 SETTLE = 0.5  # fraction of a period between transmitting and acting
 
 
@@ -47,6 +61,7 @@ class RtAgent(AgentState):
         self.heard_now = np.zeros(self.n, dtype=np.bool_)  # messages since the last act
         self.ack: RtAck | None = None
         self.ignored = 0
+        self.final: bytes | None = None  # the step-K report, as published
 
     def transmit(self, t: float) -> RtReport:
         """The report of the current own step k (the transmission, if scheduled)."""
@@ -100,8 +115,10 @@ async def tick_loop(agent: RtAgent, inbox: Inbox[RtMessage | RtAck], start: RtSt
         while True:
             due = start.t0 + agent.k * period
             await asyncio.sleep(max(0.0, due - time.time()))
-            pub.put(agent.transmit(time.time()).to_wire())
+            wire = agent.transmit(time.time()).to_wire()
+            pub.put(wire)
             if agent.done:
+                agent.final = wire
                 return
             await asyncio.sleep(max(0.0, due + SETTLE * period - time.time()))
             agent.act()
@@ -129,6 +146,7 @@ async def run(connect: str, run_name: str, i: int, scenario_path: str, drift: fl
     inbox: Inbox[RtMessage | RtAck] = Inbox(
         loop, lambda b, _: decode_incoming(b, scenario.n, scenario.steps), 4096, f"agent {i}")
     starts: Inbox[RtStart] = Inbox(loop, lambda b, _: decode_start(b), 4, f"agent {i}")
+    ends: Inbox[RtEnd] = Inbox(loop, lambda b, _: decode_end(b), 4, f"agent {i}")
     alive = Liveliness(loop)
     with zenoh.open(client_config(connect)) as session:
         channel_key = key(run_name, "alive", "channel")
@@ -136,6 +154,7 @@ async def run(connect: str, run_name: str, i: int, scenario_path: str, drift: fl
             session.liveliness().declare_subscriber(channel_key, alive.callback, history=True),
             session.declare_subscriber(key(run_name, "rt", "deliver", i), inbox.handler()),
             session.declare_subscriber(key(run_name, "rt", "start"), starts.handler()),
+            session.declare_subscriber(key(run_name, "rt", "end"), ends.handler()),
         ]
         pub = publisher(session, key(run_name, "rt", "report", i))
         token = session.liveliness().declare_token(key(run_name, "ready", "agent", i))
@@ -144,15 +163,19 @@ async def run(connect: str, run_name: str, i: int, scenario_path: str, drift: fl
             agent.resume(join_step(start, scenario.T, drift, resume[0], scenario.steps,
                                    time.time()), resume[1])
         ticks = asyncio.create_task(tick_loop(agent, inbox, start, pub, drift))
-        gone = asyncio.create_task(_gone(alive, channel_key, agent))
-        await asyncio.wait({ticks, gone}, return_when=asyncio.FIRST_COMPLETED)
+        gone = asyncio.create_task(_watch_channel(alive, channel_key, agent))
+        end = asyncio.create_task(ends.get())
+        await asyncio.wait({ticks, gone, end}, return_when=asyncio.FIRST_COMPLETED)
         if not ticks.done():
             ticks.cancel()
-            log.warning("agent %d: channel gone at step %d", i, agent.k)
+            log.warning("agent %d: channel %s at step %d", i,
+                        "ended the run" if end.done() else "gone", agent.k)
             return 3
         ticks.result()
-        await asyncio.wait({gone}, timeout=LINGER)
-        gone.cancel()
+        repeat = asyncio.create_task(_repeat_final(agent, pub))
+        await asyncio.wait({gone, end}, timeout=LINGER, return_when=asyncio.FIRST_COMPLETED)
+        for t in (gone, end, repeat):
+            t.cancel()
         bad = inbox.rejected + agent.ignored
         if bad:
             log.warning("agent %d: %d malformed or stale messages ignored", i, bad)
@@ -160,14 +183,22 @@ async def run(connect: str, run_name: str, i: int, scenario_path: str, drift: fl
     return 0
 
 
-async def _gone(alive: Liveliness, channel_key: str, agent: RtAgent) -> None:
-    """Return once the channel is gone: its token went after this agent's final report,
-    or went and did not come back within REJOIN s (a channel restart brings it back)."""
+async def _repeat_final(agent: RtAgent, pub: zenoh.Publisher) -> None:
+    """Publish the final report again every REPEAT s until the channel ends the run: it
+    is lost if it went out while the router was away (a channel restart); the channel
+    counts the copies it did not need."""
+    assert agent.final is not None
+    while True:
+        await asyncio.sleep(REPEAT)
+        pub.put(agent.final)
+
+
+async def _watch_channel(alive: Liveliness, channel_key: str, agent: RtAgent) -> None:
+    """Return once the channel's token went and did not come back within REJOIN s (a
+    channel restart brings it back)."""
     while True:
         while channel_key not in alive.gone or channel_key in alive.alive:
             await alive.wait_change()
-        if agent.done:
-            return
         log.warning("agent %d: channel token gone at step %d; waiting for it", agent.agent,
                     agent.k)
         try:

@@ -33,7 +33,7 @@ from channel.procs import Children
 from channel.rtfaults import RtFaults
 from channel.rtworld import Outgoing, RtWorld
 from rangeswarm.progress import ProgressBar
-from rangeswarm.rtwire import RtReport, RtStart, RtWireError, decode_report
+from rangeswarm.rtwire import RtEnd, RtReport, RtStart, RtWireError, decode_report
 from rangeswarm.scenario import Scenario, to_toml
 from rangeswarm.trace import Trace
 
@@ -76,15 +76,18 @@ class _Router:
     def open(self) -> None:
         s = self.session = zenoh.open(router_config(self.listen))
         run = self.run
-        self._token = s.liveliness().declare_token(key(run, "alive", "channel"))
         self._decl = [s.liveliness().declare_subscriber(key(run, "ready", "agent", "*"),
                                                         self.ready.callback, history=True),
                       s.declare_subscriber(key(run, "rt", "report", "*"), self.inbox.handler())]
         self.pubs = [publisher(s, key(run, "rt", "deliver", i)) for i in range(self.n)]
         self.start_pub = publisher(s, key(run, "rt", "start"))
+        self.end_pub = publisher(s, key(run, "rt", "end"))
+        # last: an agent that sees the token finds the report subscriber declared
+        self._token = s.liveliness().declare_token(key(run, "alive", "channel"))
 
-    def retire(self) -> None:
-        """Undeclare the channel's liveliness token: the agents leave."""
+    def retire(self, steps: int) -> None:
+        """Tell the agents to leave (RtEnd), and undeclare the channel's liveliness token."""
+        self.end_pub.put(RtEnd(steps).to_wire())
         if self._token is not None:
             self._token.undeclare()
             self._token = None
@@ -242,7 +245,7 @@ class _Run:
             if world.completed != shown:
                 shown = world.completed
                 bar(shown, K)
-        self.router.retire()
+        self.router.retire(K)
         await children.wait_agents(5.0)
         watch.cancel()
 
@@ -356,6 +359,7 @@ class _Run:
             "engine": "emulator", "clock": "realtime", "speed": self.speed,
             "drift": self.drift, "period_s": self.scenario.T / self.speed, "reason": reason,
             "stale_reports": world.ignored, "skipped_steps": int(world.skipped.sum()),
+            "final_report_copies": world.final_copies,
             "malformed_reports": malformed, "agent_exit_codes": codes,
             "elapsed_s": time.time() - started,
             "epoch": None if not np.isfinite(self.t0) else self.t0,

@@ -65,6 +65,7 @@ class RtFaults:
     def summary(self, world: RtWorld) -> dict[str, Any]:
         counts = Counter(e["kind"] for e in self.events)
         counts["dropped"] = int(world.dropped.sum())
+        counts["delayed"] = world.delayed
         down = [{"agent": e["agent"], "step": e["step"], "time": e["time"],
                  "restart": e.get("restart")} for e in self.events if e["kind"] == "crash"]
         return {"fault_counts": dict(sorted(counts.items())), "crashed": down,

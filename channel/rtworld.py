@@ -69,7 +69,9 @@ class RtWorld:
         self.gone = np.zeros(n, dtype=np.bool_)
         self.resuming = np.zeros(n, dtype=np.bool_)
         self.ignored = 0  # stale or duplicate reports
+        self.final_copies = 0  # copies of final reports already received
         self.skipped = np.zeros(n, dtype=np.int64)  # own steps never reported (lost)
+        self.delayed = 0  # deliveries held by the latency fault
         self.t0 = 0.0
         f = scenario.faults
         self._loss, self._latency, self._jitter = f.loss, f.latency, f.jitter
@@ -85,6 +87,9 @@ class RtWorld:
         after this report (it carries its last control; its transmission is discarded)."""
         i, k = rep.agent, rep.k
         self.t0 = t0
+        if k == self.last_k[i] == self.K:
+            self.final_copies += 1  # a copy of the final report (agents.realtime repeats it)
+            return []
         if k <= self.last_k[i] or not (self.up[i] or self.resuming[i]):
             self.ignored += 1  # a duplicate, reordered, or from a killed process
             return []
@@ -136,6 +141,7 @@ class RtWorld:
         if self._latency > 0.0 or self._jitter > 0.0:
             delay = delivery_delays(self.scenario.seed, i, k, self.n, self._latency,
                                     self._jitter)
+            self.delayed += int(to.size)
         msg = RtMessage(i, k, rep.position, rep.next_k)
         ack = RtAck(k, to, dist[to])
         return [Outgoing(int(j), msg, float(delay[j]), i, k) for j in to] + [

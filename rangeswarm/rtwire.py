@@ -3,7 +3,8 @@
 msgpack maps, validated on decode (``RtWireError`` names the field). Kinds:
 ``RtReport`` agent -> channel at each of its own ticks; ``RtMessage`` channel -> receiver
 (one delivered transmission); ``RtAck`` channel -> sender (receivers and distances);
-``RtStart`` channel -> agents (the common wall-clock epoch and the speed).
+``RtStart`` channel -> agents (the common wall-clock epoch and the speed); ``RtEnd``
+channel -> agents (every final report is in: leave).
 """
 
 from __future__ import annotations
@@ -169,3 +170,17 @@ def decode_start(payload: bytes) -> RtStart:
     if speed <= 0:
         raise RtWireError("field 'speed': must be positive", "speed")
     return RtStart(float(_float(m, "t0") or 0.0), speed)
+
+
+@dataclass(frozen=True)
+class RtEnd:
+    """Channel -> agents: every final report is in; the agents may leave."""
+
+    steps: int
+
+    def to_wire(self) -> bytes:
+        return _pack({"kind": "rt-end", "steps": self.steps})
+
+
+def decode_end(payload: bytes) -> RtEnd:
+    return RtEnd(_int(_map(payload, "rt-end"), "steps", 0, 1 << 62))

@@ -199,8 +199,8 @@ def test_realtime_crash_restart_and_crash_for_good(tmp_path: Path) -> None:
     for want in (("crash", 1), ("token_gone", 1), ("restart", 1), ("rejoin", 1),
                  ("crash", 3), ("token_gone", 3)):
         assert kinds.count(want) == 1, kinds
-    assert summary["fault_counts"] | {"dropped": 0} == {
-        "crash": 2, "token_gone": 2, "restart": 1, "rejoin": 1, "dropped": 0}
+    assert summary["fault_counts"] == {
+        "crash": 2, "token_gone": 2, "restart": 1, "rejoin": 1, "dropped": 0, "delayed": 0}
     by = {(e["kind"], e["agent"]): e for e in events}
     assert all(0 < by[("token_gone", a)]["after_kill_ms"] < 1000 for a in (1, 3))
     join = by[("rejoin", 1)]["step"]
@@ -242,3 +242,35 @@ def test_realtime_channel_restart_agents_keep_ticking_and_losses_are_counted(
     due = np.nonzero(~ok)[0] * 0.1 / speed
     assert (due >= ev["time"] - 0.05).all() and (due <= ev["time"] + ev["recovered_s"]).all()
     assert summary["final_spread"] < 1e-3 and np.isfinite(latency[ok]).all()
+
+
+@pytest.mark.integration
+@pytest.mark.timeout(90)
+def test_swarm_run_realtime_lists_every_fault_as_an_event(tmp_path: Path) -> None:
+    import os
+    import subprocess
+    import sys
+    from collections import Counter
+
+    from rangeswarm.scenario import Crash, to_toml
+
+    s = paper(150, loss=0.1, latency=0.01, jitter=0.01, crashes=(Crash(2, 30, 60),),
+              channel_restarts=(100,))
+    path, out = tmp_path / "faults.toml", tmp_path / "run"
+    path.write_text(to_toml(s))
+    env = os.environ | {"PYTHONPATH": str(Path(__file__).resolve().parents[1])}
+    done = subprocess.run([sys.executable, "-m", "rangeswarm.cli", "run", str(path), "--clock",
+                           "realtime", "--speed", "10", "--out", str(out), "--quiet"],
+                          env=env, capture_output=True, text=True, timeout=80)
+    assert done.returncode == 0, done.stderr
+    assert "faults: channel_restart 1, crash 1, delayed " in done.stdout
+    summary = json.loads((out / "summary.json").read_text())
+    events = [json.loads(line) for line in (out / "events.jsonl").read_text().splitlines()]
+    assert [e["time"] for e in events] == sorted(e["time"] for e in events)
+    assert all(isinstance(e["step"], int) and e["time"] >= 0 for e in events)
+    counts = Counter(e["kind"] for e in events if e["kind"] != "dropped")
+    counts["dropped"] = sum(len(e["receivers"]) for e in events if e["kind"] == "dropped")
+    assert {k: v for k, v in summary["fault_counts"].items() if k != "delayed"} == counts
+    assert counts["crash"] == counts["restart"] == counts["channel_restart"] == 1
+    assert summary["fault_counts"]["delayed"] > 0 and counts["dropped"] > 0
+    assert summary["reason"] == "completed" and summary["agent_exit_codes"] == [0] * 4
