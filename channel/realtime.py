@@ -28,9 +28,10 @@ import numpy as np
 import zenoh
 
 from channel.bridge import Inbox, Liveliness, key, loopback, publisher, router_config
-from channel.emulator import EmulationError, Interrupted, free_port
+from channel.emulator import VIZ, EmulationError, Interrupted, free_port
 from channel.procs import Children
 from channel.rtfaults import RtFaults
+from channel.rtobserver import RtTelemetry
 from channel.rtworld import Outgoing, RtWorld
 from rangeswarm.progress import ProgressBar
 from rangeswarm.rtwire import RtEnd, RtReport, RtStart, RtWireError, decode_report
@@ -66,8 +67,10 @@ class _Router:
     client sessions reconnect by themselves; what is published meanwhile is lost."""
 
     def __init__(self, listen: str, run: str, n: int, ready: Liveliness,
-                 inbox: Inbox[RtReport]) -> None:
+                 inbox: Inbox[RtReport], telemetry: RtTelemetry | None) -> None:
         self.listen, self.run, self.n, self.ready, self.inbox = listen, run, n, ready, inbox
+        self.telemetry = telemetry
+        self.viz = Liveliness(ready.loop)  # the observer's ready token
         self.session: zenoh.Session | None = None
         self.pubs: list[zenoh.Publisher] = []
         self._decl: list[Any] = []
@@ -82,6 +85,10 @@ class _Router:
         self.pubs = [publisher(s, key(run, "rt", "deliver", i)) for i in range(self.n)]
         self.start_pub = publisher(s, key(run, "rt", "start"))
         self.end_pub = publisher(s, key(run, "rt", "end"))
+        if self.telemetry is not None:
+            self._decl.append(s.liveliness().declare_subscriber(
+                key(run, "ready", "viz"), self.viz.callback, history=True))
+            self.telemetry.pub = publisher(s, key(run, "telemetry"))
         # last: an agent that sees the token finds the report subscriber declared
         self._token = s.liveliness().declare_token(key(run, "alive", "channel"))
 
@@ -99,6 +106,8 @@ class _Router:
             with contextlib.suppress(zenoh.ZError):
                 d.undeclare()
         self._decl, self.pubs, self._token = [], [], None
+        if self.telemetry is not None:
+            self.telemetry.pub = None
         self.session.close()  # type: ignore[no-untyped-call]
         self.session = None
 
@@ -128,10 +137,15 @@ def run_drift(scenario: Scenario, drift: Sequence[float] | None) -> list[float]:
 
 def emulate_realtime(scenario: Scenario, out: Path, *, speed: float = 1.0,
                      drift: Sequence[float] | None = None, port: int | None = None,
-                     ready_timeout: float = 60.0, quiet: bool = True) -> Trace:
+                     ready_timeout: float = 60.0, quiet: bool = True,
+                     observer: Sequence[str] | None = None,
+                     observer_cmd: Sequence[str] = VIZ) -> Trace:
     """Run ``scenario`` in real time at ``speed`` (period T / speed s); write ``out``.
 
-    ``drift``: per-agent clock drift overriding the scenario's ``agents[i].drift``. Raises
+    ``drift``: per-agent clock drift overriding the scenario's ``agents[i].drift``.
+    ``observer``: arguments of an observer (``observer_cmd --connect EP --run RUN
+    *observer``, by default ``python -m viz``) started before the clock, which gets the
+    run's telemetry (channel.rtobserver) and records it. Raises
     Interrupted on SIGINT/SIGTERM (main thread) and EmulationError when a child fails or
     nothing arrives for a while; the run directory holds the completed steps."""
     if not speed > 0 or not np.isfinite(speed):
@@ -140,8 +154,9 @@ def emulate_realtime(scenario: Scenario, out: Path, *, speed: float = 1.0,
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     (out / "scenario.toml").write_text(to_toml(scenario))
-    return asyncio.run(_Run(scenario, out, speed, drifts, port or free_port(),
-                            ready_timeout, quiet).main())
+    job = _Run(scenario, out, speed, drifts, port or free_port(), ready_timeout, quiet)
+    job.observer, job.observer_cmd = observer, observer_cmd
+    return asyncio.run(job.main())
 
 
 class _Run:
@@ -161,6 +176,11 @@ class _Run:
         self.tasks: set[asyncio.Task[None]] = set()  # restarts on their way
         self.window: dict[str, Any] | None = None  # the channel restart being recovered
         self.stamped = np.zeros(scenario.n)  # send stamp of each agent's last report
+        self.observer: Sequence[str] | None = None
+        self.observer_cmd: Sequence[str] = VIZ
+        self.telemetry: RtTelemetry | None = None
+        self.ended = False
+        self.ended_waited = False  # the observer had its time after the end
 
     async def main(self) -> Trace:
         loop = asyncio.get_running_loop()
@@ -187,7 +207,10 @@ class _Run:
 
         inbox: Inbox[RtReport] = Inbox(loop, decode, 1 << 16, "channel")
         ready = Liveliness(loop, self._token_gone)
-        router = self.router = _Router(self.listen, self.run, n, ready, inbox)
+        if self.observer is not None:
+            self.telemetry = RtTelemetry(self.world)
+            self.faults.on_event = self.telemetry.event
+        router = self.router = _Router(self.listen, self.run, n, ready, inbox, self.telemetry)
         try:
             router.open()
             await self._drive(inbox, ready)
@@ -204,7 +227,8 @@ class _Run:
                 h.cancel()
             for t in self.tasks:
                 t.cancel()
-            self.children.stop()
+            self._end("interrupted" if signals else reason)
+            self.children.stop(observer_drain=0.0 if self.ended_waited else 0.5)
             router.close()
             codes = [c.proc.returncode for c in self.children.agents]
             trace = self._write(started, reason, codes, inbox.rejected)
@@ -218,15 +242,23 @@ class _Run:
     async def _drive(self, inbox: Inbox[RtReport], ready: Liveliness) -> None:
         world, children, n, K = self.world, self.children, self.scenario.n, self.scenario.steps
         children.start_agents(n, self.listen, self.run, self.out / "scenario.toml", True)
+        if self.observer is not None:
+            children.start_observer(self.observer_cmd, self.listen, self.run, self.observer)
         watch = asyncio.create_task(children.watch(
             lambda i: bool(world.last_k[i] >= K or not world.up[i])))
         try:
             async with asyncio.timeout(self.ready_timeout):
                 while len(ready.alive) < n:
                     await _either(ready.wait_change(), watch)
+                viz = self.router.viz
+                while self.telemetry is not None and not viz.alive:
+                    await _either(viz.wait_change(), watch)
         except TimeoutError:
-            raise EmulationError(f"only {len(ready.alive)} of {n} agents ready within "
+            raise EmulationError(f"only {len(ready.alive)} of {n} agents (and the observer: "
+                                 f"{bool(self.router.viz.alive)}) ready within "
                                  f"{self.ready_timeout:g} s") from None
+        if self.telemetry is not None:
+            self.telemetry.start(self.run, to_toml(self.scenario))
         self.t0 = self.faults.t0 = time.time() + LEAD
         start = children.start = RtStart(self.t0, self.speed)
         self.router.start_pub.put(start.to_wire())
@@ -245,9 +277,23 @@ class _Run:
             if world.completed != shown:
                 shown = world.completed
                 bar(shown, K)
+        self._end("completed")
         self.router.retire(K)
         await children.wait_agents(5.0)
+        if self.telemetry is not None and not await self.telemetry.drain(10.0):
+            log.warning("channel: %d telemetry records never reached the observer",
+                        len(self.telemetry.queue))
+        self.ended_waited = True
+        if self.observer is not None and not await children.wait_observer(30.0):
+            log.warning("channel: observer still running 30 s after the end; stopping it")
         watch.cancel()
+
+    def _end(self, reason: str) -> None:
+        """The EndRecord for the observer, once."""
+        if self.telemetry is not None and not self.ended:
+            self.ended = True
+            with contextlib.suppress(zenoh.ZError):
+                self.telemetry.end(reason)
 
     def _on_report(self, rep: RtReport, now: float) -> None:
         world, faults, i, k = self.world, self.faults, rep.agent, rep.k
@@ -277,6 +323,9 @@ class _Run:
                 self._send(out)
         if self.window is not None:
             self._recovered(now)
+        if self.telemetry is not None:
+            self.telemetry.advance()
+            self.telemetry.flush()
 
     def _release(self, hid: int, out: Outgoing) -> None:
         del self.held[hid]
@@ -319,7 +368,7 @@ class _Run:
             self.window = self.faults.event(
                 "channel_restart", None, step, t, reopen_ms=round((time.time() - t) * 1e3, 3),
                 unmatched_deliveries=0, lost_reports=-int(self.world.skipped.sum()),
-                recovered_s=None)
+                recovered_s=None, publish=False)
             self.window["_t"] = t
             self.window["_open"] = time.time()
 
@@ -336,6 +385,8 @@ class _Run:
         w["recovered_s"] = None if waiting.any() else round(now - w["_t"], 6)
         del w["_t"], w["_open"]
         self.window = None
+        if self.telemetry is not None:  # with what it cost, now known
+            self.telemetry.event(w)
 
     def _token_gone(self, name: str) -> None:
         """Liveliness shows a death: the token of a killed agent went (an event)."""

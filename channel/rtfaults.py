@@ -16,6 +16,7 @@ from __future__ import annotations
 
 import json
 from collections import Counter
+from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
@@ -38,12 +39,17 @@ class RtFaults:
         self.events: list[dict[str, Any]] = []
         self.killed_at: dict[int, float] = {}  # agent -> wall time of its kill (token pending)
         self.t0 = float("nan")
+        self.on_event: Callable[[dict[str, Any]], None] | None = None
 
-    def event(self, kind: str, agent: int | None, step: int, now: float,
+    def event(self, kind: str, agent: int | None, step: int, now: float, publish: bool = True,
               **extra: Any) -> dict[str, Any]:
+        """Record an event (and hand it to ``on_event``, the telemetry, unless told not to:
+        a channel restart goes out once what it cost is known)."""
         e = {"kind": kind, "agent": agent, "step": step, "time": round(now - self.t0, 6),
              **extra}
         self.events.append(e)
+        if publish and self.on_event is not None:
+            self.on_event(e)
         return e
 
     def crash_due(self, i: int, k: int) -> int | None:

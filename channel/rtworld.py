@@ -165,8 +165,17 @@ class RtWorld:
     @property
     def completed(self) -> int:
         """Own steps every live agent has completed (the trace's K when partial); an agent
-        that is down counts as complete (it is still)."""
-        done = np.where(self.up | self.resuming, self.last_k, self.K)
+        that is down counts as complete (it is still: its rows are filled)."""
+        return self._min_step(self.up)
+
+    @property
+    def settled(self) -> int:
+        """Like ``completed``, but an agent whose fresh process is on its way holds it at
+        its crash step: its rows after the step it joins at are not known yet."""
+        return self._min_step(self.up | self.resuming)
+
+    def _min_step(self, counted: BoolArray) -> int:
+        done = np.where(counted, self.last_k, self.K)
         return int(max(0, min(self.K, int(done.min()))))
 
     def trace(self) -> Trace:

@@ -97,17 +97,18 @@ def cmd_run_realtime(args: argparse.Namespace) -> int:
     from channel.realtime import check_drift, emulate_realtime
 
     scenario, out = scenario_and_run_dir(args, "rt")
-    if args.live or args.viewer or args.auth or args.tls or args.agents_per_process > 1:
-        raise CommandError("--clock realtime works without --live, --viewer, --auth, --tls "
-                           "and --agents-per-process (not implemented yet); it records no "
-                           "session.rrd")
+    if args.auth or args.tls or args.agents_per_process > 1:
+        raise CommandError("--clock realtime works without --auth, --tls and "
+                           "--agents-per-process (not implemented)")
+    observer = viz_args(args, out) if wants_recording(args) else None
     speed = 1.0 if args.speed is None else args.speed
     try:  # --drift overrides the scenario's agents[i].drift
         drift = check_drift(args.drift, scenario.n) if args.drift else None
     except ValueError as exc:
         raise CommandError(f"--{exc}") from None
     try:
-        trace = emulate_realtime(scenario, out, speed=speed, drift=drift, quiet=args.quiet)
+        trace = emulate_realtime(scenario, out, speed=speed, drift=drift, quiet=args.quiet,
+                                 observer=observer)
     except Interrupted as exc:
         print(f"run directory: {out} (partial)")
         print(f"swarm: {exc}", file=sys.stderr)
@@ -128,7 +129,9 @@ def cmd_run_realtime(args: argparse.Namespace) -> int:
     if counts:
         print("faults: " + ", ".join(f"{k} {v}" for k, v in counts.items())
               + f" (events in {out / 'events.jsonl'})")
-    print(f"run directory: {out}")
+    recording = " (recording " + observer[1] + ")" if observer and observer[0] == "--record" \
+        else ""
+    print(f"run directory: {out}{recording}")
     return 0
 
 

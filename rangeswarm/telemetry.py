@@ -125,7 +125,22 @@ class EndRecord:
         return bytes(msgpack.packb({"kind": "end", "steps": self.steps, "reason": self.reason}))
 
 
-def decode(payload: bytes) -> StartRecord | StepRecord | EndRecord:
+@dataclass(frozen=True)
+class EventRecord:
+    """A fault event (real-time clock): its kind, the step (the agent's own step; for a
+    channel restart the nominal step), the agent (None: the channel) and a line of text."""
+
+    kind: str
+    step: int
+    agent: int | None
+    text: str
+
+    def to_wire(self) -> bytes:
+        return bytes(msgpack.packb({"kind": "event", "event": self.kind, "step": self.step,
+                                    "agent": self.agent, "text": self.text}))
+
+
+def decode(payload: bytes) -> StartRecord | StepRecord | EndRecord | EventRecord:
     """Decode any telemetry message; raises TelemetryError on anything malformed."""
     try:
         m = msgpack.unpackb(payload)
@@ -139,4 +154,8 @@ def decode(payload: bytes) -> StartRecord | StepRecord | EndRecord:
             return StartRecord(m["run"], m["scenario"])
         case "end" if isinstance(m.get("steps"), int) and isinstance(m.get("reason"), str):
             return EndRecord(m["steps"], m["reason"])
+        case "event" if (isinstance(m.get("event"), str) and isinstance(m.get("step"), int)
+                         and isinstance(m.get("text"), str)
+                         and (m.get("agent") is None or isinstance(m.get("agent"), int))):
+            return EventRecord(m["event"], m["step"], m["agent"], m["text"])
     raise TelemetryError(f"bad telemetry message of kind {kind!r}")

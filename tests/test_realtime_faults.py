@@ -274,3 +274,21 @@ def test_swarm_run_realtime_lists_every_fault_as_an_event(tmp_path: Path) -> Non
     assert counts["crash"] == counts["restart"] == counts["channel_restart"] == 1
     assert summary["fault_counts"]["delayed"] > 0 and counts["dropped"] > 0
     assert summary["reason"] == "completed" and summary["agent_exit_codes"] == [0] * 4
+    # the observer (python -m viz) recorded every own step and every fault event
+    assert f"(recording {out / 'session.rrd'})" in done.stdout
+    from tests.test_viz_recording import entity_rows
+    from tests.viz_support import assert_same_trace
+    from viz.review import read_recording
+
+    rec = read_recording(out)
+    with np.load(out / "trace.npz") as data:
+        arrays = {k: data[k] for k in ("positions", "controls", "sent", "ranges", "energy",
+                                       "delivered", "lost", "dropped")}
+    assert_same_trace(rec.trace, dataclasses.replace(rec.trace, **arrays))
+    assert rec.trace.steps == 150
+    texts = [str(t) for _, rows in entity_rows(out / "session.rrd", "/events", "TextLog:text")
+             for t in rows]
+    for kind in ("crash (agent 2)", "token_gone (agent 2)", "restart (agent 2)",
+                 "rejoin (agent 2)", "channel_restart (channel)"):
+        assert sum(kind in t for t in texts) == 1, (kind, texts)
+    assert any("lost_reports" in t for t in texts if "channel_restart" in t)

@@ -5,8 +5,9 @@
 
 Subscribes (Zenoh client) to ``swarm/<run>/telemetry``, then declares the liveliness token
 ``swarm/<run>/ready/viz`` so that the channel may start. Logs the StartRecord, every
-StepRecord and the EndRecord, then exits. SIGINT or SIGTERM, or the death of the parent
-process, end the recording early: what was received is flushed to the .rrd.
+StepRecord, every EventRecord (the real-time clock's faults) and the EndRecord, then
+exits. SIGINT or SIGTERM, or the death of the parent process, end the recording early:
+what was received is flushed to the .rrd.
 """
 
 from __future__ import annotations
@@ -25,7 +26,14 @@ from types import FrameType
 import zenoh
 
 from rangeswarm.scenario import ScenarioError, parse
-from rangeswarm.telemetry import EndRecord, StartRecord, StepRecord, TelemetryError, decode
+from rangeswarm.telemetry import (
+    EndRecord,
+    EventRecord,
+    StartRecord,
+    StepRecord,
+    TelemetryError,
+    decode,
+)
 from viz.options import add_record_options, record_path, wants_recording
 from viz.recorder import Recorder
 from viz.sinks import open_sinks
@@ -47,6 +55,8 @@ def client_config(endpoint: str) -> zenoh.Config:
     cfg.insert_json5("mode", '"client"')
     cfg.insert_json5("connect/endpoints", json.dumps([endpoint]))
     cfg.insert_json5("scouting/multicast/enabled", "false")
+    # reconnect within about 0.5 s after a router restart (a real-time channel fault)
+    cfg.insert_json5("connect/retry", json.dumps({"period_init_ms": 50, "period_max_ms": 500}))
     from channel.auth import apply_client_auth
 
     apply_client_auth(cfg)  # swarm run --auth: the observer's credentials (environment)
@@ -81,7 +91,7 @@ class Listener:
         self.done = threading.Event()  # set by the EndRecord or a stop request
         self.sinks = open_sinks(args.run, record_path(args, Path.cwd()), args.live, args.viewer)
         self.recorder: Recorder | None = None
-        self.early: list[StepRecord] = []  # steps that arrived before the StartRecord
+        self.early: list[StepRecord | EventRecord] = []  # arrived before the StartRecord
         self.ended = False
 
     def on_sample(self, sample: zenoh.Sample) -> None:
@@ -105,15 +115,21 @@ class Listener:
                 recorder = Recorder(self.sinks.stream, scenario, run or self.args.run)
                 self.sinks.stream.flush(timeout_sec=2.0)  # the scenario on disk at once
                 self.recorder = recorder
-                for step in self.early:
-                    recorder.log(step)
+                for early in self.early:
+                    if isinstance(early, EventRecord):
+                        recorder.log_event(early)
+                    else:
+                        recorder.log(early)
                 self.early.clear()
             case StartRecord():
                 pass  # a repeated start record
             case StepRecord() if self.recorder is not None:
                 self.recorder.log(record)
-            case StepRecord():
+            case StepRecord() | EventRecord() if self.recorder is None:
                 self.early.append(record)
+            case EventRecord():
+                assert self.recorder is not None
+                self.recorder.log_event(record)
             case EndRecord():
                 if self.recorder is not None:
                     self.recorder.finish(record)

@@ -7,7 +7,8 @@ emulator. Per step k it logs, on timelines ``step`` (k) and ``sim_time`` (k T):
 - ``world/ranges``: Ellipses2D of the ranges transmitted at k (empty when nobody sends);
 - ``world/links``: Arrows2D i -> j for every delivery, shortened so the heads show;
 - ``world/trails``: the segments r[k] -> r[k+1] (the blueprint shows them from the start);
-- ``world/lost`` and ``events``: lost edges, as red marks and WARN text lines;
+- ``world/lost`` and ``events``: lost edges, as red marks and WARN text lines; fault
+  events of the real-time clock (``EventRecord``) as WARN text lines at their step;
 - ``series/range`` (each agent's latest transmitted range, held between transmissions),
   ``series/energy``, ``series/spread``: the curves of the paper's figures;
 - ``data/step``: exact copies of what ``swarm review`` reads back (AnyValues).
@@ -24,7 +25,7 @@ import rerun.blueprint as rrb
 
 from rangeswarm.laws import BoolArray, FloatArray, spread
 from rangeswarm.scenario import Scenario, to_toml
-from rangeswarm.telemetry import EndRecord, StepRecord
+from rangeswarm.telemetry import EndRecord, EventRecord, StepRecord
 
 TIMELINES = ("step", "sim_time")
 WORLD = ("world/agents", "world/ranges", "world/links", "world/trails", "world/lost")
@@ -249,6 +250,12 @@ class Recorder:
                 f"step {r.k}: edge {self.names[i]} -> {self.names[j]} lost "
                 f"(distance {gap:.4g} > range {r.ranges[i]:.4g})",
                 level=rr.TextLogLevel.WARN, color=LOST_COLOR))
+
+    def log_event(self, e: EventRecord) -> None:
+        """A fault event as a WARN line of ``events`` at its step."""
+        self._time(e.step)
+        self.stream.log("events", rr.TextLog(f"step {e.step}: {e.text}",
+                                             level=rr.TextLogLevel.WARN, color=WARN_COLOR))
 
     def finish(self, end: EndRecord | None = None) -> None:
         """Send what is buffered, show r[K] at step K, and log why the run ended (None: the
