@@ -292,3 +292,22 @@ def test_swarm_run_realtime_lists_every_fault_as_an_event(tmp_path: Path) -> Non
                  "rejoin (agent 2)", "channel_restart (channel)"):
         assert sum(kind in t for t in texts) == 1, (kind, texts)
     assert any("lost_reports" in t for t in texts if "channel_restart" in t)
+
+
+def test_event_record_round_trip_and_realtime_refusals(
+        tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    from rangeswarm.cli import main
+    from rangeswarm.telemetry import EventRecord, TelemetryError, decode
+
+    e = EventRecord("crash", 12, 3, "crash (agent 3) time 0.12, restart 40")
+    assert decode(e.to_wire()) == e
+    assert decode(EventRecord("channel_restart", 5, None, "x").to_wire()).agent is None
+    with pytest.raises(TelemetryError):
+        decode(b"\x84\xa4kind\xa5event\xa5event\xa1x\xa4step\xa1y\xa4text\xa1z")
+    for flags in (["--auth"], ["--tls"], ["--agents-per-process", "2"]):
+        assert main(["run", "paper", "--clock", "realtime", "--out", str(tmp_path / "r"),
+                     *flags]) == 2
+        err = capsys.readouterr().err.strip().splitlines()
+        assert err == ["swarm: error: --clock realtime works without --auth, --tls and "
+                       "--agents-per-process (not implemented)"]
+    assert not (tmp_path / "r").exists()
