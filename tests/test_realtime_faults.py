@@ -51,7 +51,7 @@ def test_loss_drops_the_seeded_deliveries_whatever_the_arrival_order() -> None:
     np.testing.assert_array_equal(a.dropped, a.dropped_to.sum(axis=2))
     assert not (a.delivered & a.dropped_to).any()
     rate = a.dropped.sum() / in_range.sum()
-    assert abs(rate - 0.3) < 0.03, rate  # about 7000 in-range deliveries
+    assert abs(rate - 0.3) < 0.03, rate  # 5000 in-range deliveries
     for o in outs:  # a dropped delivery is neither published nor acknowledged
         if isinstance(o.message, RtAck):
             assert not a.dropped_to[o.k, o.sender, o.message.receivers].any()
