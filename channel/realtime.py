@@ -1,12 +1,15 @@
 """``emulate_realtime``: the emulator under a wall-clock (``swarm run --clock realtime``).
 
-The channel hosts the router, spawns one ``python -m agents.realtime`` process per agent,
-waits for their ready tokens and publishes ``RtStart`` (a common epoch a little ahead, the
-speed). From then on there is no barrier: each agent ticks on its own timer and the channel
-handles each report on arrival (``RtWorld``): deliveries judged against the latest known
-positions, acks, energy, latency. When every agent's step-K report is in, the channel
-retires its liveliness token (the agents leave) and writes the run directory; on
-SIGINT/SIGTERM or a failed child it stops every child and writes the completed steps.
+The channel hosts the router, spawns one ``python -m agents.realtime`` process per agent
+(and the observer, if any), waits for their ready tokens and publishes ``RtStart`` (a
+common epoch a little ahead, the speed). From then on there is no barrier: each agent ticks
+on its own timer and the channel handles each report on arrival (``RtWorld``): deliveries
+judged against the latest known positions, acks, energy, latency, and the scenario's
+faults (``RtFaults``: loss and held deliveries in the world, crashes as SIGKILLs and
+fresh processes, channel restarts as a new router session). When every agent's step-K
+report is in, the channel publishes ``RtEnd`` and retires its liveliness token (the agents
+leave) and writes the run directory (events.jsonl included); on SIGINT/SIGTERM or a failed
+child it stops every child and writes the completed steps.
 """
 
 from __future__ import annotations
