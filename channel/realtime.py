@@ -251,8 +251,10 @@ class _Run:
             lambda i: bool(world.last_k[i] >= K or not world.up[i])))
         try:
             async with asyncio.timeout(self.ready_timeout):
-                while len(ready.alive) < n:
-                    await _either(ready.wait_change(), watch)
+                while len(ready.alive) + int(world.gone.sum()) < n:  # died meanwhile: gone
+                    with contextlib.suppress(TimeoutError):
+                        async with asyncio.timeout(0.1):
+                            await _either(ready.wait_change(), watch)
                 viz = self.router.viz
                 while self.telemetry is not None and not viz.alive:
                     await _either(viz.wait_change(), watch)
@@ -392,13 +394,26 @@ class _Run:
             self.telemetry.event(w)
 
     def _token_gone(self, name: str) -> None:
-        """Liveliness shows a death: the token of a killed agent went (an event)."""
+        """Liveliness shows a death: the token of a killed agent went (an event); the token
+        of an agent that is up and not done went: it may have died (``_confirm``)."""
         i = int(name.rsplit("/", 1)[1])
         killed = self.faults.killed_at.pop(i, None)
+        now = time.time()
         if killed is not None:
-            now = time.time()
             self.faults.event("token_gone", i, int(self.world.last_k[i]), now,
                               after_kill_ms=round((now - killed) * 1e3, 3))
+        elif self.world.up[i] and self.world.last_k[i] < self.world.K:
+            self._spawn(self._confirm(i, now))
+
+    async def _confirm(self, i: int, gone: float) -> None:
+        """An unexpected death (killed by a signal, or hung without its link: then it is
+        SIGKILLed, as in lockstep): agent i is down for good from its next own step, and
+        the run goes on. An agent that exited by itself is left to the children's watch."""
+        if await self.children.died(i) and self.world.up[i]:
+            self.world.lose(i)
+            self.faults.event("died", i, int(self.world.last_k[i]) + 1, gone)
+            log.warning("channel: agent %d died (liveliness token gone) at its own step %d; "
+                        "down for good", i, int(self.world.last_k[i]) + 1)
 
     def _write(self, started: float, reason: str, codes: list[int | None],
                malformed: int) -> Trace:

@@ -5,11 +5,11 @@
 A crash at own step s: the channel SIGKILLs agent i's process right after its own-step-s
 report arrived (``crash_due``; the report carries its last control, its transmission is
 discarded); a restart at own step r spawns a fresh process at the due time of i's own step
-r (``restart_due``), which joins at the current own step of its clock (its first report:
-a ``rejoin`` event). Every fault is an event ``{"kind", "agent", "step", "time"}``
-(``time``: s after the epoch t0; ``step``: the agent's own step, or the nominal step of a
-channel restart), written to ``events.jsonl`` with the dropped deliveries, and counted in
-summary.json.
+r (``due_time``), which joins at the current own step of its clock (its first report:
+a ``rejoin`` event). An unexpected death is a ``died`` event. Every fault is an event
+``{"kind", "agent", "step", "time"}`` (``time``: s after the epoch t0; ``step``: the
+agent's own step, or the nominal step of a channel restart), written to ``events.jsonl``
+with the dropped deliveries, and counted in summary.json.
 """
 
 from __future__ import annotations
@@ -72,8 +72,9 @@ class RtFaults:
         counts = Counter(e["kind"] for e in self.events)
         counts["dropped"] = int(world.dropped.sum())
         counts["delayed"] = world.delayed
-        down = [{"agent": e["agent"], "step": e["step"], "time": e["time"],
-                 "restart": e.get("restart")} for e in self.events if e["kind"] == "crash"]
+        down = [{"kind": e["kind"], "agent": e["agent"], "step": e["step"], "time": e["time"],
+                 "restart": e.get("restart")} for e in self.events
+                if e["kind"] in ("crash", "died")]
         return {"fault_counts": dict(sorted(counts.items())), "crashed": down,
                 "events": [e for e in self.events if e["kind"] != "dropped"]}
 

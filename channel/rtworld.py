@@ -156,6 +156,14 @@ class RtWorld:
         row: BoolArray = self._drops[k][i]
         return row
 
+    def lose(self, i: int) -> None:
+        """Agent i died unexpectedly: down for good from the own step after its last report
+        (silent, deaf, still)."""
+        k = int(self.last_k[i]) + 1
+        self.up[i], self.gone[i], self.resuming[i] = False, True, False
+        self.down[k:, i] = True
+        self.positions[k:, i] = self.latest[i]
+
     def published(self, out: Outgoing, now: float) -> None:
         """Record the publication time of a delivery (wall clock ``now``)."""
         if out.to != out.sender:

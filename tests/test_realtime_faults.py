@@ -312,3 +312,55 @@ def test_event_record_round_trip_and_realtime_refusals(
         assert err == ["swarm: error: --clock realtime works without --auth, --tls and "
                        "--agents-per-process (not implemented)"]
     assert not (tmp_path / "r").exists()
+
+
+@pytest.mark.integration
+@pytest.mark.timeout(90)
+def test_realtime_agent_killed_from_outside_is_down_for_good_and_the_run_goes_on(
+        tmp_path: Path) -> None:
+    import os
+    import signal
+    import threading
+    import time
+
+    import psutil
+
+    out = tmp_path / "run"
+    done: list[BaseException | None] = []
+
+    def target() -> None:
+        try:
+            emulate_realtime(paper(300), out, speed=10.0)  # 3 s of ticks
+            done.append(None)
+        except BaseException as exc:
+            done.append(exc)
+
+    def connected(p: psutil.Process) -> bool:
+        return any(c.status == psutil.CONN_ESTABLISHED for c in p.net_connections())
+
+    runner = threading.Thread(target=target)
+    runner.start()
+    agents: dict[int, psutil.Process] = {}
+    deadline = time.monotonic() + 40
+    while time.monotonic() < deadline and not (
+            len(agents) == 4 and all(connected(p) for p in agents.values())):
+        for p in psutil.process_iter(["cmdline"]):
+            cmd = p.info["cmdline"] or []
+            if str(out / "scenario.toml") in cmd:
+                agents[int(cmd[cmd.index("--id") + 1])] = p
+        time.sleep(0.05)
+    time.sleep(1.0)  # every session is open: ready, and ticking for 3 s from about 0.3 s on
+    os.kill(agents[2].pid, signal.SIGKILL)
+    runner.join(60)
+    assert done == [None]
+    summary = json.loads((out / "summary.json").read_text())
+    assert summary["reason"] == "completed" and summary["steps"] == 300
+    (died,) = [e for e in summary["events"] if e["kind"] == "died"]
+    assert died["agent"] == 2 and 0 <= died["step"] < 300
+    assert summary["crashed"] == [{"kind": "died", "agent": 2, "step": died["step"],
+                                   "time": died["time"], "restart": None}]
+    assert summary["agent_exit_codes"] == [0, 0, -9, 0]
+    with np.load(out / "trace.npz") as data:
+        down, sent = data["down"], data["sent"]
+    assert down[died["step"]:, 2].all() and not down[:died["step"], 2].any()
+    assert not sent[died["step"]:, 2].any()
