@@ -45,7 +45,7 @@ class RtTelemetry:
                 k=k, T=w.scenario.T, positions=w.positions[k], next_positions=w.positions[k + 1],
                 controls=w.controls[k], sent=w.sent[k], ranges=w.ranges[k],
                 energy=w.energy[k], delivered=w.delivered[k], lost=w.lost[k],
-                dropped=w.dropped[k]).to_wire())
+                dropped=w.dropped[k], up=~w.down[k]).to_wire())
             self.steps = k + 1
 
     def end(self, reason: str) -> None:

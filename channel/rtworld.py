@@ -57,6 +57,7 @@ class RtWorld:
         self.dropped = np.zeros((K, n), dtype=np.int64)
         self.dropped_to = np.zeros((K, n, n), dtype=np.bool_)  # [k, i, j] dropped by loss
         self.down = np.zeros((K + 1, n), dtype=np.bool_)  # own steps without a process
+        # (the trace's ``up`` is its complement)
         self.send_time = np.full((K + 1, n), np.nan)  # agent's stamp, s since the epoch
         self.latency = np.full((K + 1, n), np.nan)  # arrival - send stamp, s
         # [k, i, j]: publication of i's own-step-k delivery to j - i's stamp, s (NaN: none)
@@ -190,14 +191,15 @@ class RtWorld:
         s = self.completed
         return Trace(self.scenario, self.positions[:s + 1].copy(), self.controls[:s].copy(),
                      self.sent[:s].copy(), self.ranges[:s].copy(), self.energy[:s].copy(),
-                     self.delivered[:s].copy(), self.lost[:s].copy(), self.dropped[:s].copy())
+                     self.delivered[:s].copy(), self.lost[:s].copy(), self.dropped[:s].copy(),
+                     ~self.down[:s])
 
     def extra_arrays(self) -> dict[str, np.ndarray]:
         s = self.completed
         return {"send_time": self.send_time[:s + 1].copy(),
                 "latency": self.latency[:s + 1].copy(),
                 "delivery_latency": self.delivery_latency[:s].copy(),
-                "dropped_to": self.dropped_to[:s].copy(), "down": self.down[:s + 1].copy()}
+                "dropped_to": self.dropped_to[:s].copy()}
 
     def latency_summary(self) -> dict[str, Any]:
         """Percentiles (ms) of the report latency (all reports, transmissions) and of the

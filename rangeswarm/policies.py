@@ -54,13 +54,15 @@ class PlanInput:
     @property
     def farthest(self) -> FloatArray:
         """Largest acked distance per row (0 when nobody was reached)."""
-        out: FloatArray = np.max(np.where(self.reached, self.distance, 0.0), axis=-1)
+        out: FloatArray = np.maximum.reduce(np.where(self.reached, self.distance, 0.0),
+                                            axis=-1)
         return out
 
     @property
     def reached_all(self) -> BoolArray:
         """Whether each row's transmission reached all N-1 other agents."""
-        out: BoolArray = np.sum(self.reached, axis=-1) == self.reached.shape[-1] - 1
+        count = np.add.reduce(self.reached, axis=-1, dtype=np.intp)
+        out: BoolArray = count == self.reached.shape[-1] - 1
         return out
 
 
@@ -74,7 +76,11 @@ def fixed(plan: PlanInput) -> FloatArray:
 
 def lemma(plan: PlanInput) -> FloatArray:
     """Lemma 4.3/4.4 of the paper: max acked distance + delta (||u_i|| + gamma) T."""
-    return plan.farthest + plan.delta * (norm2(plan.control) + plan.gamma) * plan.T
+    return _lemma(plan, plan.farthest)
+
+
+def _lemma(plan: PlanInput, farthest: FloatArray) -> FloatArray:
+    return farthest + plan.delta * (norm2(plan.control) + plan.gamma) * plan.T
 
 
 def alg1(plan: PlanInput) -> FloatArray:
@@ -83,7 +89,8 @@ def alg1(plan: PlanInput) -> FloatArray:
     Line 4 of the printed algorithm reads ``+ ||u_i[k]|| + T gamma``; we use the Lemma's
     dimensionally consistent ``(||u_i[k]|| + gamma) T`` (times delta when intermittent).
     """
-    return np.where(plan.reached_all, 2.0 * plan.farthest, lemma(plan))
+    farthest = plan.farthest
+    return np.where(plan.reached_all, 2.0 * farthest, _lemma(plan, farthest))
 
 
 SAFE_SLACK = 1e-10  # relative rounding allowance of ``safe`` (docs/policies.md, section 4)
@@ -157,6 +164,6 @@ def plan_ranges(policy: Policy, plan: PlanInput, name: str = "policy") -> FloatA
     rows = plan.reached.shape[0]
     if out.shape != (rows,):
         raise PolicyError(f"range policy {name!r} returned shape {out.shape}, expected ({rows},)")
-    if not np.all(np.isfinite(out)) or np.any(out < 0.0):
+    if not (np.isfinite(out).all() and (out >= 0.0).all()):
         raise PolicyError(f"range policy {name!r} returned a negative or non-finite range")
     return out

@@ -206,7 +206,7 @@ def test_realtime_crash_restart_and_crash_for_good(tmp_path: Path) -> None:
     join = by[("rejoin", 1)]["step"]
     assert 40 <= join <= K and by[("restart", 1)]["time"] < by[("rejoin", 1)]["time"]
     with np.load(out / "trace.npz") as data:
-        pos, down, sent, ranges = data["positions"], data["down"], data["sent"], data["ranges"]
+        pos, down, sent, ranges = data["positions"], ~data["up"], data["sent"], data["ranges"]
         controls = data["controls"]
     assert down[20:join, 1].all() and not down[join:, 1].any() and not down[:20, 1].any()
     assert down[30:, 3].all() and not sent[30:, 3].any() and not sent[20:join, 1].any()
@@ -284,7 +284,7 @@ def test_swarm_run_realtime_lists_every_fault_as_an_event(tmp_path: Path) -> Non
     rec = read_recording(out)
     with np.load(out / "trace.npz") as data:
         arrays = {k: data[k] for k in ("positions", "controls", "sent", "ranges", "energy",
-                                       "delivered", "lost", "dropped")}
+                                       "delivered", "lost", "dropped", "up")}
     assert_same_trace(rec.trace, dataclasses.replace(rec.trace, **arrays))
     assert rec.trace.steps == 150
     texts = [str(t) for _, rows in entity_rows(out / "session.rrd", "/events", "TextLog:text")
@@ -361,6 +361,6 @@ def test_realtime_agent_killed_from_outside_is_down_for_good_and_the_run_goes_on
                                    "time": died["time"], "restart": None}]
     assert summary["agent_exit_codes"] == [0, 0, -9, 0]
     with np.load(out / "trace.npz") as data:
-        down, sent = data["down"], data["sent"]
+        down, sent = ~data["up"], data["sent"]
     assert down[died["step"]:, 2].all() and not down[:died["step"], 2].any()
     assert not sent[died["step"]:, 2].any()
