@@ -18,7 +18,7 @@ import numpy as np
 import psutil
 import pytest
 
-from channel.realtime import check_drift, emulate_realtime
+from channel.realtime import check_drift, emulate_realtime, run_drift
 from channel.rtworld import RtWorld
 from rangeswarm.rtwire import (
     RtAck,
@@ -77,8 +77,11 @@ def test_speed_10_full_paper(tmp_path: Path) -> None:
 @pytest.mark.integration
 @pytest.mark.timeout(40)
 def test_speed_10_full_paper_with_drift(tmp_path: Path) -> None:
-    emulate_realtime(paper(400), tmp_path / "run", speed=10.0,
-                     drift=[0.0, 0.01, -0.01, 0.02])
+    drifts = (0.0, 0.01, -0.01, 0.02)  # the scenario's agents[i].drift
+    s = paper(400)
+    s = dataclasses.replace(s, agents=tuple(dataclasses.replace(a, drift=d)
+                                            for a, d in zip(s.agents, drifts, strict=True)))
+    emulate_realtime(s, tmp_path / "run", speed=10.0)
     summary = check_run(tmp_path / "run", 400)
     assert summary["drift"] == [0.0, 0.01, -0.01, 0.02]
     with np.load(tmp_path / "run" / "trace.npz") as data:
@@ -119,8 +122,8 @@ def test_world_delivers_against_latest_positions() -> None:
     s = load("paper")  # r = (2,2), (1.4,3.2), (3.7,5.2), (4.5,4.3)
     w = RtWorld(s)
     out = w.on_report(RtReport(0, 0, 1.0, np.array([2.0, 2.0]), None, 3.5, 1), 1.002, 0.0)
-    receivers = [j for j, m in out if isinstance(m, RtMessage)]
-    ack = [m for j, m in out if isinstance(m, RtAck)]
+    receivers = [o.to for o in out if isinstance(o.message, RtMessage)]
+    ack = [o.message for o in out if isinstance(o.message, RtAck)]
     d = np.hypot(np.array([1.4, 3.7, 4.5]) - 2.0, np.array([3.2, 5.2, 4.3]) - 2.0)
     assert receivers == [j for j, dj in zip([1, 2, 3], d, strict=True) if dj <= 3.5]
     assert len(ack) == 1 and ack[0].receivers.tolist() == receivers
@@ -129,7 +132,7 @@ def test_world_delivers_against_latest_positions() -> None:
     # it, which is a lost edge, judged on the latest position
     w.on_report(RtReport(1, 0, 1.0, np.array([9.0, 9.0])), 1.0, 0.0)
     out = w.on_report(RtReport(0, 1, 1.1, np.array([2.0, 2.0]), None, 3.5, 2), 1.1, 0.0)
-    assert 1 not in [j for j, m in out if isinstance(m, RtMessage)]
+    assert 1 not in [o.to for o in out if isinstance(o.message, RtMessage)]
     assert w.lost[1, 0] == 1
     assert w.on_report(RtReport(0, 1, 1.2, np.array([2.0, 2.0])), 1.2, 0.0) == []
     assert w.ignored == 1  # a duplicate own step
@@ -154,6 +157,11 @@ def test_wire_rejects_malformed() -> None:
 
 def test_drift_validation() -> None:
     assert check_drift(None, 3) == [0.0] * 3 and check_drift([0.1], 2) == [0.1, 0.1]
+    s = load("paper")
+    s = dataclasses.replace(s, agents=(dataclasses.replace(s.agents[0], drift=0.2),
+                                       *s.agents[1:]))
+    assert run_drift(s, None) == [0.2, 0.0, 0.0, 0.0]  # the scenario's
+    assert run_drift(s, [0.1]) == [0.1] * 4  # --drift overrides it
     for bad in ([0.5], [0.1, 0.2]):
         with pytest.raises(ValueError):
             check_drift(bad, 3)
