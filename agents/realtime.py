@@ -22,6 +22,7 @@ import argparse
 import asyncio
 import logging
 import math
+import os
 import sys
 import time
 from collections.abc import Sequence
@@ -32,6 +33,7 @@ import zenoh
 from agents.guard import run_guarded
 from agents.state import AgentState
 from channel.bridge import Inbox, Liveliness, client_config, key, publisher
+from channel.procs import SECRET_ENV
 from rangeswarm.rtwire import (
     RtAck,
     RtEnd,
@@ -69,8 +71,8 @@ class RtAgent(AgentState):
         if self.sends(k):
             nxt = self.next_of[k]
             return RtReport(self.agent, k, t, self.position, self.control, self.plan,
-                            -1 if nxt == NO_NEXT else nxt)
-        return RtReport(self.agent, k, t, self.position, self.control)
+                            -1 if nxt == NO_NEXT else nxt, self.secret)
+        return RtReport(self.agent, k, t, self.position, self.control, secret=self.secret)
 
     def on_message(self, m: RtMessage | RtAck) -> None:
         if isinstance(m, RtAck):
@@ -142,6 +144,8 @@ async def run(connect: str, run_name: str, i: int, scenario_path: str, drift: fl
         print(f"agents.realtime: error: --id {i} outside 0..{scenario.n - 1}", file=sys.stderr)
         return 2
     agent = RtAgent(scenario, i)
+    secret = os.environ.pop(SECRET_ENV, None)  # set by the launcher (channel.procs)
+    agent.secret = bytes.fromhex(secret) if secret else None
     loop = asyncio.get_running_loop()
     inbox: Inbox[RtMessage | RtAck] = Inbox(
         loop, lambda b, _: decode_incoming(b, scenario.n, scenario.steps), 4096, f"agent {i}")

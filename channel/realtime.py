@@ -16,6 +16,7 @@ from __future__ import annotations
 
 import asyncio
 import contextlib
+import hmac
 import json
 import logging
 import signal
@@ -36,6 +37,7 @@ from channel.procs import Children
 from channel.rtfaults import RtFaults
 from channel.rtobserver import RtTelemetry
 from channel.rtworld import Outgoing, RtWorld
+from channel.shell import MOVE_TOLERANCE
 from rangeswarm.progress import ProgressBar
 from rangeswarm.rtwire import RtEnd, RtReport, RtStart, RtWireError, decode_report
 from rangeswarm.scenario import Scenario, to_toml
@@ -50,7 +52,7 @@ class _RtChildren(Children):
     set (``start``), a (re)spawned agent is told it on its command line."""
 
     def __init__(self, log_dir: Path, drift: Sequence[float]) -> None:
-        super().__init__(log_dir)
+        super().__init__(log_dir, len(drift))  # with one secret per agent
         self.drift = drift
         self.start: RtStart | None = None
 
@@ -205,7 +207,12 @@ class _Run:
         def decode(b: bytes, key_expr: str) -> RtReport:
             rep = decode_report(b, n, K)
             if not key_expr.endswith(f"/{rep.agent}"):
-                raise RtWireError(f"report of agent {rep.agent} on {key_expr}", "i")
+                raise RtWireError(f"report of agent {rep.agent} on {key_expr}",
+                                  "impersonation")
+            self._check_move(rep)
+            want = self.children.secrets[rep.agent]
+            if rep.secret is None or not hmac.compare_digest(rep.secret, want):
+                raise RtWireError(f"report of agent {rep.agent}: wrong secret", "impersonation")
             return rep
 
         inbox: Inbox[RtReport] = Inbox(loop, decode, 1 << 16, "channel")
@@ -234,7 +241,7 @@ class _Run:
             self.children.stop(observer_drain=0.0 if self.ended_waited else 0.5)
             router.close()
             codes = [c.proc.returncode for c in self.children.agents]
-            trace = self._write(started, reason, codes, inbox.rejected)
+            trace = self._write(started, reason, codes, inbox.rejected, dict(inbox.kinds))
         if signals:
             raise Interrupted(signals[0], trace)
         if error is not None:
@@ -415,8 +422,22 @@ class _Run:
             log.warning("channel: agent %d died (liveliness token gone) at its own step %d; "
                         "down for good", i, int(self.world.last_k[i]) + 1)
 
+    def _check_move(self, rep: RtReport) -> None:
+        """The actuator bound: since its last accepted report an agent moved at most
+        gamma T per own step (relative tolerance MOVE_TOLERANCE, as lockstep)."""
+        w, s = self.world, self.scenario
+        last = int(w.last_k[rep.agent])
+        if last < 0 or rep.k <= last:
+            return  # the first report, or a stale one (the world counts those)
+        gap = float(np.hypot(*(rep.position - w.latest[rep.agent])))
+        bound = s.gamma * s.T * (rep.k - last)
+        scale = 1.0 + float(np.max(np.abs(w.latest[rep.agent])))
+        if gap > bound * (1.0 + MOVE_TOLERANCE) + MOVE_TOLERANCE * scale:
+            raise RtWireError(f"agent {rep.agent}: moved {gap:.6g} in {rep.k - last} own "
+                              f"steps, more than gamma T per step", "too_far")
+
     def _write(self, started: float, reason: str, codes: list[int | None],
-               malformed: int) -> Trace:
+               malformed: int, rejected: dict[str, int]) -> Trace:
         world, out = self.world, self.out
         if self.window is not None:
             self._recovered(time.time(), force=True)
@@ -429,7 +450,8 @@ class _Run:
             "drift": self.drift, "period_s": self.scenario.T / self.speed, "reason": reason,
             "stale_reports": world.ignored, "skipped_steps": int(world.skipped.sum()),
             "final_report_copies": world.final_copies,
-            "malformed_reports": malformed, "agent_exit_codes": codes,
+            "malformed_reports": malformed, "rejected": dict(sorted(rejected.items())),
+            "agent_exit_codes": codes,
             "elapsed_s": time.time() - started,
             "epoch": None if not np.isfinite(self.t0) else self.t0,
         } | self.faults.summary(world)

@@ -1,0 +1,79 @@
+"""Hostile input under the real-time clock: a client floods the report keys during a run
+with garbage, wrong types, reports on another agent's key, forged reports without the
+agent's per-run secret and impossible moves; the channel rejects and counts them by kind,
+and none of them reaches the trace."""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import os
+import threading
+import time
+from pathlib import Path
+
+import msgpack
+import numpy as np
+import pytest
+import zenoh
+
+from channel.bridge import client_config, key, loopback, publisher
+from channel.emulator import free_port
+from channel.realtime import emulate_realtime
+from rangeswarm.rtwire import RtReport
+from rangeswarm.scenario import load
+
+pytestmark = [pytest.mark.integration, pytest.mark.timeout(90)]
+
+
+def flood(port: int, n: int, steps: int, stop: threading.Event, sent: list[int]) -> None:
+    """Publish bad reports on every agent's report key until ``stop``."""
+    with zenoh.open(client_config(loopback(port))) as s:
+        run = None
+        while run is None and not stop.is_set():
+            for reply in s.liveliness().get("swarm/*/alive/channel", timeout=0.5):
+                if reply.ok is not None:
+                    run = str(reply.ok.key_expr).split("/")[1]
+        if run is None:
+            return
+        pubs = [publisher(s, key(run, "rt", "report", i)) for i in range(n)]
+        paper = load("paper")
+        while not stop.is_set():
+            for i, pub in enumerate(pubs):
+                j = (i + 1) % n
+                here = np.array(paper.agents[i].position)
+                for payload in (
+                    os.urandom(24),  # garbage
+                    msgpack.packb({"kind": "rt-report", "i": "one", "k": 1}),  # wrong type
+                    RtReport(j, steps, time.time(), here).to_wire(),  # j's report, i's key
+                    RtReport(i, steps, time.time(), here).to_wire(),  # no secret
+                    RtReport(i, steps, time.time(), here, secret=b"x" * 16).to_wire(),
+                    RtReport(i, steps, time.time(), here + 1e3).to_wire(),  # too far
+                ):
+                    pub.put(payload)
+                    sent[0] += 1
+            time.sleep(0.05)
+
+
+def test_forged_and_malformed_reports_are_rejected_and_never_reach_the_trace(
+        tmp_path: Path) -> None:
+    scenario = dataclasses.replace(load("paper"), steps=200)
+    port, stop, sent = free_port(), threading.Event(), [0]
+    fuzzer = threading.Thread(target=flood, args=(port, scenario.n, scenario.steps, stop, sent))
+    fuzzer.start()
+    try:
+        trace = emulate_realtime(scenario, tmp_path / "run", speed=10.0, port=port)
+    finally:
+        stop.set()
+        fuzzer.join(10)
+    assert sent[0] > 100  # bursts of 6 bad reports per agent, 20 per second
+    summary = json.loads((tmp_path / "run" / "summary.json").read_text())
+    assert summary["reason"] == "completed" and summary["agent_exit_codes"] == [0] * 4
+    rejected = summary["rejected"]
+    for kind in ("garbage", "impersonation", "too_far"):
+        assert rejected.get(kind, 0) > 0, (kind, rejected)
+    assert summary["malformed_reports"] == sum(rejected.values())
+    # every recorded move is an honest one: at most gamma T per own step
+    moves = np.hypot(*np.moveaxis(np.diff(trace.positions, axis=0), -1, 0))
+    assert moves.max() <= scenario.gamma * scenario.T * (1 + 1e-9)
+    assert summary["final_spread"] < 1e-3  # the honest team still reaches consensus
