@@ -11,6 +11,7 @@ import sys
 import time
 from dataclasses import replace
 from pathlib import Path
+from typing import Any
 
 import psutil
 import pytest
@@ -66,3 +67,39 @@ def test_partial_run_survives_and_can_be_reviewed(sig: signal.Signals, record: b
     assert figures.returncode == 0, figures.stderr
     pngs = [Path(line) for line in figures.stdout.split()]
     assert pngs and all(p.is_file() and p.stat().st_size > 1000 for p in pngs)
+
+
+def test_realtime_run_killed_keeps_its_last_checkpoint(tmp_path: Path) -> None:
+    """The real-time channel writes its completed own steps every CHECKPOINT_S: a SIGKILLed
+    launcher leaves them (at most about a second old) for review and figures."""
+    from rangeswarm.scenario import load
+    from rangeswarm.trace import load_run
+
+    path, out = tmp_path / "paper.toml", tmp_path / "run"
+    path.write_text(to_toml(load("paper")))  # 400 steps at speed 1: 40 s
+    launcher = subprocess.Popen([*SWARM, "run", str(path), "--out", str(out), "--quiet",
+                                 "--no-record", "--clock", "realtime"],
+                                stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    deadline = time.monotonic() + 60
+    summary: dict[str, Any] = {}
+    while int(summary.get("steps", 0)) < 15:
+        assert time.monotonic() < deadline and launcher.poll() is None
+        time.sleep(0.2)
+        if (out / "summary.json").is_file():
+            summary = json.loads((out / "summary.json").read_text())
+    children = psutil.Process(launcher.pid).children(recursive=True)
+    launcher.kill()
+    launcher.wait(15)
+    _, alive = psutil.wait_procs(children, timeout=20)  # agents wait 10 s for a channel
+    assert not alive, f"left running: {alive}"
+    summary = json.loads((out / "summary.json").read_text())
+    assert summary["reason"] == "checkpoint" and summary["clock"] == "realtime"
+    trace = load_run(out)
+    assert 15 <= trace.steps == summary["steps"] < 400
+    review = subprocess.run([*SWARM, "review", str(out), "--json"], capture_output=True,
+                            text=True, timeout=60)
+    assert review.returncode == 0, review.stderr
+    assert json.loads(review.stdout)["steps"] == trace.steps
+    figures = subprocess.run([*SWARM, "figures", str(out)], capture_output=True, text=True,
+                             timeout=120)
+    assert figures.returncode == 0, figures.stderr
