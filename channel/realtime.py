@@ -21,7 +21,6 @@ import json
 import logging
 import os
 import signal
-import sys
 import threading
 import time
 import uuid
@@ -32,95 +31,21 @@ from typing import Any
 import numpy as np
 import zenoh
 
-from channel.bridge import Inbox, Liveliness, key, loopback, publisher, router_config
+from channel.bridge import Inbox, Liveliness, loopback
 from channel.emulator import VIZ, EmulationError, Interrupted, free_port
-from channel.procs import Children
 from channel.rtfaults import RtFaults
 from channel.rtobserver import RtTelemetry
+from channel.rtprocs import RtChildren, RtRouter
 from channel.rtworld import Outgoing, RtWorld
 from channel.shell import MOVE_TOLERANCE
 from rangeswarm.progress import ProgressBar
-from rangeswarm.rtwire import RtEnd, RtReport, RtStart, RtWireError, decode_report
+from rangeswarm.rtwire import RtReport, RtStart, RtWireError, decode_report
 from rangeswarm.scenario import Scenario, to_toml
 from rangeswarm.trace import Trace
 
 log = logging.getLogger("channel")
 LEAD = 0.3  # s between RtStart and the epoch t0 (every agent has it by then)
 CHECKPOINT_S = 1.0  # s between checkpoints of the completed own steps (a SIGKILL loses less)
-
-
-class _RtChildren(Children):
-    """Children whose agents are ``python -m agents.realtime`` processes; once the epoch is
-    set (``start``), a (re)spawned agent is told it on its command line."""
-
-    def __init__(self, log_dir: Path, drift: Sequence[float]) -> None:
-        super().__init__(log_dir, len(drift))  # with one secret per agent
-        self.drift = drift
-        self.start: RtStart | None = None
-
-    def _agent_cmd(self, ids: Sequence[int]) -> list[str]:
-        connect, run, scenario_path, _ = self._agent_args
-        (i,) = ids
-        epoch = [] if self.start is None else [
-            f"--epoch={self.start.t0!r}", f"--speed={self.start.speed!r}"]
-        return [sys.executable, "-m", "agents.realtime", "--connect", connect, "--run", run,
-                "--id", str(i), "--scenario", str(scenario_path),
-                f"--drift={self.drift[i]!r}", *epoch]
-
-
-class _Router:
-    """The channel's router session and everything declared on it. ``restart`` closes the
-    session and opens a new one on the same endpoint (a channel restart fault): the agents'
-    client sessions reconnect by themselves; what is published meanwhile is lost."""
-
-    def __init__(self, listen: str, run: str, n: int, ready: Liveliness,
-                 inbox: Inbox[RtReport], telemetry: RtTelemetry | None) -> None:
-        self.listen, self.run, self.n, self.ready, self.inbox = listen, run, n, ready, inbox
-        self.telemetry = telemetry
-        self.viz = Liveliness(ready.loop)  # the observer's ready token
-        self.session: zenoh.Session | None = None
-        self.pubs: list[zenoh.Publisher] = []
-        self._decl: list[Any] = []
-        self._token: Any = None
-
-    def open(self) -> None:
-        s = self.session = zenoh.open(router_config(self.listen))
-        run = self.run
-        self._decl = [s.liveliness().declare_subscriber(key(run, "ready", "agent", "*"),
-                                                        self.ready.callback, history=True),
-                      s.declare_subscriber(key(run, "rt", "report", "*"), self.inbox.handler())]
-        self.pubs = [publisher(s, key(run, "rt", "deliver", i)) for i in range(self.n)]
-        self.start_pub = publisher(s, key(run, "rt", "start"))
-        self.end_pub = publisher(s, key(run, "rt", "end"))
-        if self.telemetry is not None:
-            self._decl.append(s.liveliness().declare_subscriber(
-                key(run, "ready", "viz"), self.viz.callback, history=True))
-            self.telemetry.pub = publisher(s, key(run, "telemetry"))
-        # last: an agent that sees the token finds the report subscriber declared
-        self._token = s.liveliness().declare_token(key(run, "alive", "channel"))
-
-    def retire(self, steps: int) -> None:
-        """Tell the agents to leave (RtEnd), and undeclare the channel's liveliness token."""
-        self.end_pub.put(RtEnd(steps).to_wire())
-        if self._token is not None:
-            self._token.undeclare()
-            self._token = None
-
-    def close(self) -> None:
-        if self.session is None:
-            return
-        for d in self._decl:
-            with contextlib.suppress(zenoh.ZError):
-                d.undeclare()
-        self._decl, self.pubs, self._token = [], [], None
-        if self.telemetry is not None:
-            self.telemetry.pub = None
-        self.session.close()  # type: ignore[no-untyped-call]
-        self.session = None
-
-    def restart(self) -> None:
-        self.close()
-        self.open()
 
 
 def check_drift(drift: Sequence[float] | None, n: int) -> list[float]:
@@ -176,7 +101,7 @@ class _Run:
         self.world = RtWorld(scenario)
         self.faults = RtFaults(scenario, drift, speed)
         self.run, self.listen = "rt" + uuid.uuid4().hex[:12], loopback(port)
-        self.children = _RtChildren(out / "logs", drift)
+        self.children = RtChildren(out / "logs", drift)
         self.t0 = float("nan")
         self.held: dict[int, asyncio.TimerHandle] = {}  # deliveries held by a latency fault
         self._hid = 0
@@ -231,7 +156,7 @@ class _Run:
         if self.observer is not None:
             self.telemetry = RtTelemetry(self.world)
             self.faults.on_event = self.telemetry.event
-        router = self.router = _Router(self.listen, self.run, n, ready, inbox, self.telemetry)
+        router = self.router = RtRouter(self.listen, self.run, n, ready, inbox, self.telemetry)
         try:
             router.open()
             await self._drive(inbox, ready)

@@ -1,0 +1,91 @@
+"""The real-time channel's processes and router session (channel.realtime): the agent
+processes it spawns, and the router session it can close and reopen (a channel restart)."""
+
+from __future__ import annotations
+
+import contextlib
+import sys
+from collections.abc import Sequence
+from pathlib import Path
+from typing import Any
+
+import zenoh
+
+from channel.bridge import Inbox, Liveliness, key, publisher, router_config
+from channel.procs import Children
+from channel.rtobserver import RtTelemetry
+from rangeswarm.rtwire import RtEnd, RtReport, RtStart
+
+
+class RtChildren(Children):
+    """Children whose agents are ``python -m agents.realtime`` processes; once the epoch is
+    set (``start``), a (re)spawned agent is told it on its command line."""
+
+    def __init__(self, log_dir: Path, drift: Sequence[float]) -> None:
+        super().__init__(log_dir, len(drift))  # with one secret per agent
+        self.drift = drift
+        self.start: RtStart | None = None
+
+    def _agent_cmd(self, ids: Sequence[int]) -> list[str]:
+        connect, run, scenario_path, _ = self._agent_args
+        (i,) = ids
+        epoch = [] if self.start is None else [
+            f"--epoch={self.start.t0!r}", f"--speed={self.start.speed!r}"]
+        return [sys.executable, "-m", "agents.realtime", "--connect", connect, "--run", run,
+                "--id", str(i), "--scenario", str(scenario_path),
+                f"--drift={self.drift[i]!r}", *epoch]
+
+
+class RtRouter:
+    """The channel's router session and everything declared on it. ``restart`` closes the
+    session and opens a new one on the same endpoint (a channel restart fault): the agents'
+    client sessions reconnect by themselves; what is published meanwhile is lost."""
+
+    def __init__(self, listen: str, run: str, n: int, ready: Liveliness,
+                 inbox: Inbox[RtReport], telemetry: RtTelemetry | None) -> None:
+        self.listen, self.run, self.n, self.ready, self.inbox = listen, run, n, ready, inbox
+        self.telemetry = telemetry
+        self.viz = Liveliness(ready.loop)  # the observer's ready token
+        self.session: zenoh.Session | None = None
+        self.pubs: list[zenoh.Publisher] = []
+        self._decl: list[Any] = []
+        self._token: Any = None
+
+    def open(self) -> None:
+        s = self.session = zenoh.open(router_config(self.listen))
+        run = self.run
+        self._decl = [s.liveliness().declare_subscriber(key(run, "ready", "agent", "*"),
+                                                        self.ready.callback, history=True),
+                      s.declare_subscriber(key(run, "rt", "report", "*"), self.inbox.handler())]
+        self.pubs = [publisher(s, key(run, "rt", "deliver", i)) for i in range(self.n)]
+        self.start_pub = publisher(s, key(run, "rt", "start"))
+        self.end_pub = publisher(s, key(run, "rt", "end"))
+        if self.telemetry is not None:
+            self._decl.append(s.liveliness().declare_subscriber(
+                key(run, "ready", "viz"), self.viz.callback, history=True))
+            self.telemetry.pub = publisher(s, key(run, "telemetry"))
+        # last: an agent that sees the token finds the report subscriber declared
+        self._token = s.liveliness().declare_token(key(run, "alive", "channel"))
+
+    def retire(self, steps: int) -> None:
+        """Tell the agents to leave (RtEnd), and undeclare the channel's liveliness token."""
+        self.end_pub.put(RtEnd(steps).to_wire())
+        if self._token is not None:
+            self._token.undeclare()
+            self._token = None
+
+    def close(self) -> None:
+        if self.session is None:
+            return
+        for d in self._decl:
+            with contextlib.suppress(zenoh.ZError):
+                d.undeclare()
+        self._decl, self.pubs, self._token = [], [], None
+        if self.telemetry is not None:
+            self.telemetry.pub = None
+        self.session.close()  # type: ignore[no-untyped-call]
+        self.session = None
+
+    def restart(self) -> None:
+        self.close()
+        self.open()
