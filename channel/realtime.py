@@ -21,6 +21,7 @@ import json
 import logging
 import os
 import signal
+import tempfile
 import threading
 import time
 import uuid
@@ -31,6 +32,7 @@ from typing import Any
 import numpy as np
 import zenoh
 
+from channel.auth import Tls
 from channel.bridge import Inbox, Liveliness, loopback
 from channel.emulator import VIZ, EmulationError, Interrupted, free_port
 from channel.rtfaults import RtFaults
@@ -71,13 +73,14 @@ def emulate_realtime(scenario: Scenario, out: Path, *, speed: float = 1.0,
                      drift: Sequence[float] | None = None, port: int | None = None,
                      ready_timeout: float = 60.0, quiet: bool = True,
                      observer: Sequence[str] | None = None,
-                     observer_cmd: Sequence[str] = VIZ) -> Trace:
+                     observer_cmd: Sequence[str] = VIZ, tls: bool = False) -> Trace:
     """Run ``scenario`` in real time at ``speed`` (period T / speed s); write ``out``.
 
     ``drift``: per-agent clock drift overriding the scenario's ``agents[i].drift``.
     ``observer``: arguments of an observer (``observer_cmd --connect EP --run RUN
     *observer``, by default ``python -m viz``) started before the clock, which gets the
-    run's telemetry (channel.rtobserver) and records it. Raises
+    run's telemetry (channel.rtobserver) and records it. ``tls``: a TLS endpoint with a
+    certificate made for the run (channel.auth.Tls), trusted by every child. Raises
     Interrupted on SIGINT/SIGTERM (main thread) and EmulationError when a child fails or
     nothing arrives for a while; the run directory holds the completed steps."""
     if not speed > 0 or not np.isfinite(speed):
@@ -86,22 +89,27 @@ def emulate_realtime(scenario: Scenario, out: Path, *, speed: float = 1.0,
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     (out / "scenario.toml").write_text(to_toml(scenario))
-    job = _Run(scenario, out, speed, drifts, port or free_port(), ready_timeout, quiet)
-    job.observer, job.observer_cmd = observer, observer_cmd
-    return asyncio.run(job.main())
+    with tempfile.TemporaryDirectory(prefix="swarm-tls-") as tls_dir:
+        job = _Run(scenario, out, speed, drifts, port or free_port(), ready_timeout, quiet,
+                   Tls.generate(Path(tls_dir)) if tls else None)
+        job.observer, job.observer_cmd = observer, observer_cmd
+        return asyncio.run(job.main())
 
 
 class _Run:
     """One real-time run: the router, the children, the world, the faults."""
 
     def __init__(self, scenario: Scenario, out: Path, speed: float, drift: list[float],
-                 port: int, ready_timeout: float, quiet: bool) -> None:
+                 port: int, ready_timeout: float, quiet: bool, tls: Tls | None) -> None:
         self.scenario, self.out, self.speed, self.drift = scenario, out, speed, drift
-        self.ready_timeout, self.quiet = ready_timeout, quiet
+        self.ready_timeout, self.quiet, self.tls = ready_timeout, quiet, tls
         self.world = RtWorld(scenario)
         self.faults = RtFaults(scenario, drift, speed)
         self.run, self.listen = "rt" + uuid.uuid4().hex[:12], loopback(port)
-        self.children = RtChildren(out / "logs", drift)
+        if tls is not None:
+            self.listen = self.listen.replace("tcp/", "tls/", 1)
+        self.children = RtChildren(out / "logs", drift,
+                                   None if tls is None else lambda _user: tls.env())
         self.t0 = float("nan")
         self.held: dict[int, asyncio.TimerHandle] = {}  # deliveries held by a latency fault
         self._hid = 0
@@ -156,7 +164,8 @@ class _Run:
         if self.observer is not None:
             self.telemetry = RtTelemetry(self.world)
             self.faults.on_event = self.telemetry.event
-        router = self.router = RtRouter(self.listen, self.run, n, ready, inbox, self.telemetry)
+        router = self.router = RtRouter(self.listen, self.run, n, ready, inbox, self.telemetry,
+                                        self.tls)
         try:
             router.open()
             await self._drive(inbox, ready)

@@ -5,12 +5,13 @@ from __future__ import annotations
 
 import contextlib
 import sys
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from pathlib import Path
 from typing import Any
 
 import zenoh
 
+from channel.auth import Tls
 from channel.bridge import Inbox, Liveliness, key, publisher, router_config
 from channel.procs import Children
 from channel.rtobserver import RtTelemetry
@@ -21,8 +22,9 @@ class RtChildren(Children):
     """Children whose agents are ``python -m agents.realtime`` processes; once the epoch is
     set (``start``), a (re)spawned agent is told it on its command line."""
 
-    def __init__(self, log_dir: Path, drift: Sequence[float]) -> None:
-        super().__init__(log_dir, len(drift))  # with one secret per agent
+    def __init__(self, log_dir: Path, drift: Sequence[float],
+                 env: Callable[[str], dict[str, str]] | None = None) -> None:
+        super().__init__(log_dir, len(drift), env)  # with one secret per agent
         self.drift = drift
         self.start: RtStart | None = None
 
@@ -42,9 +44,10 @@ class RtRouter:
     client sessions reconnect by themselves; what is published meanwhile is lost."""
 
     def __init__(self, listen: str, run: str, n: int, ready: Liveliness,
-                 inbox: Inbox[RtReport], telemetry: RtTelemetry | None) -> None:
+                 inbox: Inbox[RtReport], telemetry: RtTelemetry | None,
+                 tls: Tls | None = None) -> None:
         self.listen, self.run, self.n, self.ready, self.inbox = listen, run, n, ready, inbox
-        self.telemetry = telemetry
+        self.telemetry, self.tls = telemetry, tls
         self.viz = Liveliness(ready.loop)  # the observer's ready token
         self.session: zenoh.Session | None = None
         self.pubs: list[zenoh.Publisher] = []
@@ -52,7 +55,10 @@ class RtRouter:
         self._token: Any = None
 
     def open(self) -> None:
-        s = self.session = zenoh.open(router_config(self.listen))
+        config = router_config(self.listen)
+        if self.tls is not None:
+            self.tls.router(config)
+        s = self.session = zenoh.open(config)
         run = self.run
         self._decl = [s.liveliness().declare_subscriber(key(run, "ready", "agent", "*"),
                                                         self.ready.callback, history=True),

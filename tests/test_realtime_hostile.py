@@ -1,7 +1,7 @@
 """Hostile input under the real-time clock: a client floods the report keys during a run
 with garbage, wrong types, reports on another agent's key, forged reports without the
 agent's per-run secret and impossible moves; the channel rejects and counts them by kind,
-and none of them reaches the trace."""
+and none of them reaches the trace. And a real-time run over TLS."""
 
 from __future__ import annotations
 
@@ -77,3 +77,16 @@ def test_forged_and_malformed_reports_are_rejected_and_never_reach_the_trace(
     moves = np.hypot(*np.moveaxis(np.diff(trace.positions, axis=0), -1, 0))
     assert moves.max() <= scenario.gamma * scenario.T * (1 + 1e-9)
     assert summary["final_spread"] < 1e-3  # the honest team still reaches consensus
+
+
+def test_realtime_run_over_tls(tmp_path: Path) -> None:
+    """--tls under the real-time clock: the router listens on a TLS endpoint only, the
+    agents trust the run's CA, and the run completes."""
+    scenario = dataclasses.replace(load("paper"), steps=200)
+    port = free_port()
+    emulate_realtime(scenario, tmp_path / "run", speed=10.0, port=port, tls=True)
+    summary = json.loads((tmp_path / "run" / "summary.json").read_text())
+    assert summary["reason"] == "completed" and summary["agent_exit_codes"] == [0] * 4
+    assert summary["steps"] == 200 and summary["final_spread"] < 1e-3
+    with pytest.raises(zenoh.ZError):  # nothing listens on plain TCP
+        zenoh.open(client_config(loopback(port), timeout_ms=300)).close()
