@@ -6,10 +6,11 @@ handed to the child in its environment (``RANGESWARM_ZENOH_USER`` and
 ``RANGESWARM_ZENOH_PASSWORD``, never on the command line). The router (the channel's
 session) reads them from a dictionary file that exists only while the session opens, and
 applies access-control rules on what comes in from each user: agent i may publish (put,
-delete) only on its own report key ``swarm/<run>/report/<i>`` and declare only its own ready
-token; the observer may publish nothing under ``swarm/<run>``. The router refuses the rest
-(dropped at ingress), and a client with wrong or no credentials cannot join. ``--tls``
-makes the router listen on ``tls/127.0.0.1:PORT`` with a certificate signed by a CA made
+delete) only on its own report key ``swarm/<run>/report/<i>`` (``swarm/<run>/rt/report/<i>``
+under the real-time clock) and declare only its own ready token; the observer may publish
+nothing under ``swarm/<run>``. The router refuses the rest (dropped at ingress), and a
+client with wrong or no credentials cannot join. ``--tls`` makes the router listen on
+``tls/127.0.0.1:PORT`` with a certificate signed by a CA made
 for the run; clients trust that CA only.
 """
 
@@ -57,11 +58,12 @@ class Credentials:
     run: str
     n: int
     passwords: dict[str, str]
+    realtime: bool = False  # the real-time clock's keys (swarm/<run>/rt/...)
 
     @staticmethod
-    def generate(run: str, n: int) -> Credentials:
+    def generate(run: str, n: int, realtime: bool = False) -> Credentials:
         users = [agent_user(i) for i in range(n)] + [VIZ_USER, "channel"]
-        return Credentials(run, n, {u: secrets.token_urlsafe(18) for u in users})
+        return Credentials(run, n, {u: secrets.token_urlsafe(18) for u in users}, realtime)
 
     def env(self, user: str) -> dict[str, str]:
         """The child's environment entries for ``user``."""
@@ -72,11 +74,14 @@ class Credentials:
         publish or declare (Zenoh key expressions cannot say "all but one")."""
         run, n = self.run, self.n
         rules, subjects, policies = [], [], []
-        shared = [key(run, "deliver", "**"), key(run, "telemetry"),
+        rt = ("rt",) if self.realtime else ()  # the real-time clock's key space
+        shared = [key(run, *rt, "deliver", "**"), key(run, "telemetry"),
                   key(run, "alive", "**"), key(run, "ready", "viz")]
+        if self.realtime:
+            shared += [key(run, "rt", "start"), key(run, "rt", "end")]
         for user in [*(agent_user(i) for i in range(n)), VIZ_USER]:
             others = [j for j in range(n) if user != agent_user(j)]
-            keys = [*shared, *(key(run, "report", j) for j in others)]
+            keys = [*shared, *(key(run, *rt, "report", j) for j in others)]
             tokens = [key(run, "ready", "agent", j) for j in others]
             if user == VIZ_USER:
                 keys, tokens = [key(run, "**")], [key(run, "ready", "agent", "**")]

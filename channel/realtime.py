@@ -32,7 +32,7 @@ from typing import Any
 import numpy as np
 import zenoh
 
-from channel.auth import Tls
+from channel.auth import Credentials, Tls
 from channel.bridge import Inbox, Liveliness, loopback
 from channel.emulator import VIZ, EmulationError, Interrupted, free_port
 from channel.rtfaults import RtFaults
@@ -73,14 +73,17 @@ def emulate_realtime(scenario: Scenario, out: Path, *, speed: float = 1.0,
                      drift: Sequence[float] | None = None, port: int | None = None,
                      ready_timeout: float = 60.0, quiet: bool = True,
                      observer: Sequence[str] | None = None,
-                     observer_cmd: Sequence[str] = VIZ, tls: bool = False) -> Trace:
+                     observer_cmd: Sequence[str] = VIZ, tls: bool = False,
+                     auth: bool = False) -> Trace:
     """Run ``scenario`` in real time at ``speed`` (period T / speed s); write ``out``.
 
     ``drift``: per-agent clock drift overriding the scenario's ``agents[i].drift``.
     ``observer``: arguments of an observer (``observer_cmd --connect EP --run RUN
     *observer``, by default ``python -m viz``) started before the clock, which gets the
     run's telemetry (channel.rtobserver) and records it. ``tls``: a TLS endpoint with a
-    certificate made for the run (channel.auth.Tls), trusted by every child. Raises
+    certificate made for the run (channel.auth.Tls), trusted by every child; ``auth``:
+    per-run Zenoh credentials for every child and access control on the router, under
+    which each agent may publish only its own reports (channel.auth.Credentials). Raises
     Interrupted on SIGINT/SIGTERM (main thread) and EmulationError when a child fails or
     nothing arrives for a while; the run directory holds the completed steps."""
     if not speed > 0 or not np.isfinite(speed):
@@ -91,7 +94,7 @@ def emulate_realtime(scenario: Scenario, out: Path, *, speed: float = 1.0,
     (out / "scenario.toml").write_text(to_toml(scenario))
     with tempfile.TemporaryDirectory(prefix="swarm-tls-") as tls_dir:
         job = _Run(scenario, out, speed, drifts, port or free_port(), ready_timeout, quiet,
-                   Tls.generate(Path(tls_dir)) if tls else None)
+                   Tls.generate(Path(tls_dir)) if tls else None, auth)
         job.observer, job.observer_cmd = observer, observer_cmd
         return asyncio.run(job.main())
 
@@ -100,7 +103,8 @@ class _Run:
     """One real-time run: the router, the children, the world, the faults."""
 
     def __init__(self, scenario: Scenario, out: Path, speed: float, drift: list[float],
-                 port: int, ready_timeout: float, quiet: bool, tls: Tls | None) -> None:
+                 port: int, ready_timeout: float, quiet: bool, tls: Tls | None,
+                 auth: bool) -> None:
         self.scenario, self.out, self.speed, self.drift = scenario, out, speed, drift
         self.ready_timeout, self.quiet, self.tls = ready_timeout, quiet, tls
         self.world = RtWorld(scenario)
@@ -108,8 +112,13 @@ class _Run:
         self.run, self.listen = "rt" + uuid.uuid4().hex[:12], loopback(port)
         if tls is not None:
             self.listen = self.listen.replace("tcp/", "tls/", 1)
-        self.children = RtChildren(out / "logs", drift,
-                                   None if tls is None else lambda _user: tls.env())
+        creds = self.creds = Credentials.generate(self.run, scenario.n, realtime=True) \
+            if auth else None
+
+        def child_env(user: str) -> dict[str, str]:
+            return (creds.env(user) if creds else {}) | (tls.env() if tls else {})
+
+        self.children = RtChildren(out / "logs", drift, child_env)
         self.t0 = float("nan")
         self.held: dict[int, asyncio.TimerHandle] = {}  # deliveries held by a latency fault
         self._hid = 0
@@ -165,7 +174,7 @@ class _Run:
             self.telemetry = RtTelemetry(self.world)
             self.faults.on_event = self.telemetry.event
         router = self.router = RtRouter(self.listen, self.run, n, ready, inbox, self.telemetry,
-                                        self.tls)
+                                        self.tls, self.creds)
         try:
             router.open()
             await self._drive(inbox, ready)

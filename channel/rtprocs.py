@@ -11,7 +11,7 @@ from typing import Any
 
 import zenoh
 
-from channel.auth import Tls
+from channel.auth import Credentials, Tls
 from channel.bridge import Inbox, Liveliness, key, publisher, router_config
 from channel.procs import Children
 from channel.rtobserver import RtTelemetry
@@ -45,9 +45,9 @@ class RtRouter:
 
     def __init__(self, listen: str, run: str, n: int, ready: Liveliness,
                  inbox: Inbox[RtReport], telemetry: RtTelemetry | None,
-                 tls: Tls | None = None) -> None:
+                 tls: Tls | None = None, creds: Credentials | None = None) -> None:
         self.listen, self.run, self.n, self.ready, self.inbox = listen, run, n, ready, inbox
-        self.telemetry, self.tls = telemetry, tls
+        self.telemetry, self.tls, self.creds = telemetry, tls, creds
         self.viz = Liveliness(ready.loop)  # the observer's ready token
         self.session: zenoh.Session | None = None
         self.pubs: list[zenoh.Publisher] = []
@@ -58,7 +58,11 @@ class RtRouter:
         config = router_config(self.listen)
         if self.tls is not None:
             self.tls.router(config)
-        s = self.session = zenoh.open(config)
+        if self.creds is None:
+            s = self.session = zenoh.open(config)
+        else:
+            with self.creds.router(config) as secured:  # usrpwd and access control
+                s = self.session = zenoh.open(secured)
         run = self.run
         self._decl = [s.liveliness().declare_subscriber(key(run, "ready", "agent", "*"),
                                                         self.ready.callback, history=True),

@@ -98,8 +98,8 @@ def cmd_run_realtime(args: argparse.Namespace) -> int:
     from channel.realtime import check_drift, emulate_realtime
 
     scenario, out = scenario_and_run_dir(args, "rt")
-    if args.auth or args.agents_per_process > 1:
-        raise CommandError("--clock realtime works without --auth and --agents-per-process "
+    if args.agents_per_process > 1:
+        raise CommandError("--clock realtime works without --agents-per-process "
                            "(not implemented)")
     observer = viz_args(args, out) if wants_recording(args) else None
     speed = 1.0 if args.speed is None else args.speed
@@ -109,7 +109,7 @@ def cmd_run_realtime(args: argparse.Namespace) -> int:
         raise CommandError(f"--{exc}") from None
     try:
         trace = emulate_realtime(scenario, out, speed=speed, drift=drift, quiet=args.quiet,
-                                 observer=observer, tls=args.tls)
+                                 observer=observer, tls=args.tls, auth=args.auth)
     except Interrupted as exc:
         print(f"run directory: {out} (partial)")
         print(f"swarm: {exc}", file=sys.stderr)

@@ -305,12 +305,11 @@ def test_event_record_round_trip_and_realtime_refusals(
     assert decode(EventRecord("channel_restart", 5, None, "x").to_wire()).agent is None
     with pytest.raises(TelemetryError):
         decode(b"\x84\xa4kind\xa5event\xa5event\xa1x\xa4step\xa1y\xa4text\xa1z")
-    for flags in (["--auth"], ["--agents-per-process", "2"]):
-        assert main(["run", "paper", "--clock", "realtime", "--out", str(tmp_path / "r"),
-                     *flags]) == 2
-        err = capsys.readouterr().err.strip().splitlines()
-        assert err == ["swarm: error: --clock realtime works without --auth and "
-                       "--agents-per-process (not implemented)"]
+    assert main(["run", "paper", "--clock", "realtime", "--out", str(tmp_path / "r"),
+                 "--agents-per-process", "2"]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert err == ["swarm: error: --clock realtime works without --agents-per-process "
+                   "(not implemented)"]
     assert not (tmp_path / "r").exists()
 
 

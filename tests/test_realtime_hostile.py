@@ -1,7 +1,7 @@
 """Hostile input under the real-time clock: a client floods the report keys during a run
 with garbage, wrong types, reports on another agent's key, forged reports without the
 agent's per-run secret and impossible moves; the channel rejects and counts them by kind,
-and none of them reaches the trace. And a real-time run over TLS."""
+and none of them reaches the trace. And --auth / --tls under the real-time clock."""
 
 from __future__ import annotations
 
@@ -17,7 +17,8 @@ import numpy as np
 import pytest
 import zenoh
 
-from channel.bridge import client_config, key, loopback, publisher
+from channel.auth import Credentials, agent_user, apply_client_auth
+from channel.bridge import client_config, key, loopback, publisher, router_config
 from channel.emulator import free_port
 from channel.realtime import emulate_realtime
 from rangeswarm.rtwire import RtReport
@@ -79,14 +80,38 @@ def test_forged_and_malformed_reports_are_rejected_and_never_reach_the_trace(
     assert summary["final_spread"] < 1e-3  # the honest team still reaches consensus
 
 
-def test_realtime_run_over_tls(tmp_path: Path) -> None:
-    """--tls under the real-time clock: the router listens on a TLS endpoint only, the
-    agents trust the run's CA, and the run completes."""
+def test_authenticated_realtime_run_over_tls(tmp_path: Path) -> None:
+    """--auth --tls under the real-time clock: the router listens on a TLS endpoint only,
+    every child has its own credentials and trusts the run's CA, and the run completes."""
     scenario = dataclasses.replace(load("paper"), steps=200)
     port = free_port()
-    emulate_realtime(scenario, tmp_path / "run", speed=10.0, port=port, tls=True)
+    emulate_realtime(scenario, tmp_path / "run", speed=10.0, port=port, tls=True, auth=True)
     summary = json.loads((tmp_path / "run" / "summary.json").read_text())
     assert summary["reason"] == "completed" and summary["agent_exit_codes"] == [0] * 4
     assert summary["steps"] == 200 and summary["final_spread"] < 1e-3
     with pytest.raises(zenoh.ZError):  # nothing listens on plain TCP
         zenoh.open(client_config(loopback(port), timeout_ms=300)).close()
+    logs = " ".join(p.read_text() for p in (tmp_path / "run" / "logs").iterdir())
+    assert "password" not in logs.lower()
+
+
+def test_realtime_access_control_refuses_other_agents_keys() -> None:
+    run = "rtestrtacl"
+    creds = Credentials.generate(run, 3, realtime=True)
+    ep = loopback(free_port())
+    got: list[str] = []
+    with creds.router(router_config(ep)) as cfg:
+        router = zenoh.open(cfg)
+    with router:
+        sub = router.declare_subscriber(key(run, "**"), lambda s: got.append(str(s.key_expr)))
+        user = agent_user(0)
+        cfg = client_config(ep, timeout_ms=5000)
+        apply_client_auth(cfg, creds.env(user))
+        with zenoh.open(cfg) as s:
+            for forged in (key(run, "rt", "report", 0), key(run, "rt", "report", 1),
+                           key(run, "rt", "deliver", 1), key(run, "rt", "start"),
+                           key(run, "rt", "end")):
+                s.put(forged, b"x")
+            time.sleep(0.5)
+        sub.undeclare()  # type: ignore[no-untyped-call]
+    assert got == [key(run, "rt", "report", 0)]
