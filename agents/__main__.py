@@ -70,11 +70,13 @@ class Wiring:
     splitters: list[Splitter] = field(default_factory=list)
     inboxes: dict[int, Inbox[Delivery]] = field(default_factory=dict)
 
-    def rejected(self, i: int) -> int:
-        if i in self.inboxes:
-            return self.inboxes[i].rejected
-        sp = next(sp for sp in self.splitters if i in sp.queues)
-        return sp.inbox.rejected + sp.ignored
+    def rejected(self) -> list[tuple[str, int]]:
+        """Malformed or dropped deliveries, per agent or (bundled) per id block."""
+        out = [(f"agent {i}", inbox.rejected + inbox.dropped)
+               for i, inbox in self.inboxes.items()]
+        return out + [(f"agents {block_name(sp.first, sp.last)}",
+                       sp.inbox.rejected + sp.inbox.dropped + sp.ignored)
+                      for sp in self.splitters]
 
 
 def wire_agents(session: zenoh.Session, run: str, ids: Sequence[int], n: int,
@@ -190,10 +192,12 @@ async def run_agent(connect: str, run: str | None, agent: int | Sequence[int],
             who = " ".join(block_name(a, b) if a < b else str(a) for a, b in id_blocks(ids))
             log.warning("agents %s: channel gone at step %d", who, min(st.k for st in states))
             return 3
-        for i, steps in zip(ids, loops, strict=True):
-            bad = w.rejected(i) + steps.result()
+        for who, bad in w.rejected():
             if bad:
-                log.warning("agent %d: %d malformed or out-of-step deliveries ignored", i, bad)
+                log.warning("%s: %d malformed or dropped deliveries ignored", who, bad)
+        for i, steps in zip(ids, loops, strict=True):
+            if steps.result():
+                log.warning("agent %d: %d out-of-step deliveries ignored", i, steps.result())
         del declared, tokens, w
     return 0
 

@@ -298,7 +298,7 @@ class _Run:
                 children.watch(lambda i: bool(shell.finished[i] or faults.down[i]))
                 if setup.spawn else shell.watch_agents())
             if setup.spawn:
-                await children.start_agents_gradually(
+                await children.start_agents(
                     self.scenario.n, setup.listen, self.run, self.out / "scenario.toml",
                     setup.express, setup.per_process, setup.bundle,
                     lambda ids: all(key(self.run, "ready", "agent", i) in shell.ready.alive

@@ -79,19 +79,14 @@ class Children:
                                     start_new_session=True, env=env)
         return Child(name, proc, log_path)
 
-    def start_agents(self, n: int, connect: str, run: str, scenario_path: Path,
-                     express: bool, per_process: int = 1, bundle: bool = True) -> None:
-        """Agents 0..n-1, ``per_process`` consecutive ids in each process (the last one
-        may hold fewer), all at once; ``bundle``: packed processes use the bundled wire."""
-        for ids in self._blocks(n, connect, run, scenario_path, express, per_process, bundle):
-            self._start_block(ids)
-
-    async def start_agents_gradually(
+    async def start_agents(
             self, n: int, connect: str, run: str, scenario_path: Path, express: bool,
             per_process: int, bundle: bool, ready: Callable[[Sequence[int]], bool],
             change: Callable[[], Awaitable[None]], window: int, timeout: float) -> None:
-        """``start_agents`` with at most ``window`` processes starting at a time: the next
-        one is spawned when one of them is ``ready`` (re-checked after each ``change()``).
+        """Agents 0..n-1, ``per_process`` consecutive ids in each process (the last one may
+        hold fewer; ``bundle``: packed processes use the bundled wire), with at most
+        ``window`` processes starting at a time: the next one is spawned when one of them
+        is ``ready`` (re-checked after each ``change()``).
         Hundreds of Python processes importing at once on a few cores starve the router's
         1 s liveliness lease (a run of 200 failed that way at step 0); a window keeps the
         cores as busy and the lease safe. Raises ChildFailed for a process not ready

@@ -33,8 +33,8 @@ import numpy as np
 import zenoh
 
 from channel.auth import Credentials, Tls
-from channel.bridge import Inbox, Liveliness, loopback
-from channel.emulator import VIZ, EmulationError, Interrupted, free_port
+from channel.bridge import Inbox, Liveliness, key, loopback
+from channel.emulator import START_WINDOW, VIZ, EmulationError, Interrupted, free_port
 from channel.rtfaults import RtFaults
 from channel.rtobserver import RtTelemetry
 from channel.rtprocs import RtChildren, RtRouter
@@ -205,11 +205,15 @@ class _Run:
 
     async def _drive(self, inbox: Inbox[RtReport], ready: Liveliness) -> None:
         world, children, n, K = self.world, self.children, self.scenario.n, self.scenario.steps
-        children.start_agents(n, self.listen, self.run, self.out / "scenario.toml", True)
         if self.observer is not None:
             children.start_observer(self.observer_cmd, self.listen, self.run, self.observer)
         watch = asyncio.create_task(children.watch(
             lambda i: bool(world.last_k[i] >= K or not world.up[i])))
+        tokens = [key(self.run, "ready", "agent", i) for i in range(n)]
+        await _either(children.start_agents(  # a window, as in lockstep
+            n, self.listen, self.run, self.out / "scenario.toml", True, 1, True,
+            lambda ids: all(tokens[i] in ready.alive or world.gone[i] for i in ids),
+            ready.wait_change, START_WINDOW, self.ready_timeout), watch)
         try:
             async with asyncio.timeout(self.ready_timeout):
                 while len(ready.alive) + int(world.gone.sum()) < n:  # died meanwhile: gone

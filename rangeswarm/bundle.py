@@ -31,11 +31,14 @@ def block_name(first: int, last: int) -> str:
 
 
 def parse_block(chunk: str, n: int) -> tuple[int, int] | None:
-    """(first, last) of a key chunk ``"a-b"`` with 0 <= a <= b < n, else None."""
+    """(first, last) of a key chunk ``block_name(a, b)`` with 0 <= a <= b < n, else None
+    (also for other spellings of the same block, such as "00-3": one key per block)."""
     a, sep, b = chunk.partition("-")
-    if not (sep and a.isdigit() and b.isdigit()):
+    if not (sep and a.isdecimal() and b.isdecimal()):
         return None
     first, last = int(a), int(b)
+    if chunk != block_name(first, last):
+        return None
     return (first, last) if first <= last < n else None
 
 

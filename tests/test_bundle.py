@@ -97,7 +97,7 @@ def test_split_bundles_equal_the_per_agent_deliveries(seed: int) -> None:
 def test_id_blocks_and_keys() -> None:
     assert id_blocks([5, 1, 2, 3, 9, 8]) == [(1, 3), (5, 5), (8, 9)]
     assert parse_block("2-4", 5) == (2, 4) and parse_block("0-0", 1) == (0, 0)
-    for bad in ("4-2", "2-5", "-1-2", "a-b", "3", "2-"):
+    for bad in ("4-2", "2-5", "-1-2", "a-b", "3", "2-", "02-4", "2-04", "²-4"):
         assert parse_block(bad, 5) is None
 
 

@@ -48,7 +48,7 @@ def run_window(tmp: Path, n: int, window: int, ready: set[int], timeout: float,
             ready.add(waiting[0])
 
     async def go() -> None:
-        await children.start_agents_gradually(
+        await children.start_agents(
             n, "tcp/127.0.0.1:1", "r", tmp / "s.toml", True, 1, True,
             lambda ids: all(i in ready for i in ids), change, window, timeout)
 
