@@ -19,13 +19,12 @@ import contextlib
 import hmac
 import json
 import logging
-import os
 import signal
 import tempfile
 import threading
 import time
 import uuid
-from collections.abc import Callable, Sequence
+from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
@@ -40,14 +39,16 @@ from channel.rtobserver import RtTelemetry
 from channel.rtprocs import RtChildren, RtRouter
 from channel.rtworld import Outgoing, RtWorld
 from channel.shell import MOVE_TOLERANCE
+from channel.steplog import StepLog
+from channel.world import StepRow, Transmissions
 from rangeswarm.progress import ProgressBar
 from rangeswarm.rtwire import RtReport, RtStart, RtWireError, decode_report
 from rangeswarm.scenario import Scenario, to_toml
+from rangeswarm.spatial import Deliveries
 from rangeswarm.trace import Trace
 
 log = logging.getLogger("channel")
 LEAD = 0.3  # s between RtStart and the epoch t0 (every agent has it by then)
-CHECKPOINT_S = 1.0  # s between checkpoints of the completed own steps (a SIGKILL loses less)
 
 
 def check_drift(drift: Sequence[float] | None, n: int) -> list[float]:
@@ -130,14 +131,7 @@ class _Run:
         self.telemetry: RtTelemetry | None = None
         self.ended = False
         self.ended_waited = False  # the observer had its time after the end
-        self.started = time.time()
-        # the inbox's counts (malformed, by kind), once it exists
-        self.rejected: tuple[Callable[[], int], Callable[[], dict[str, int]]] = (
-            lambda: 0, dict)
-        self._saving: asyncio.Future[None] | None = None  # a checkpoint being written
-        self._save_lock = threading.Lock()
-        self._final = False  # the final trace is written: no checkpoint may overwrite it
-        self._last_checkpoint = 0.0
+        self.steplog: StepLog | None = None  # steps.bin: own steps every agent is past
 
     async def main(self) -> Trace:
         loop = asyncio.get_running_loop()
@@ -152,7 +146,7 @@ class _Run:
         if threading.current_thread() is threading.main_thread():
             for sig in (signal.SIGINT, signal.SIGTERM):
                 loop.add_signal_handler(sig, on_signal, sig)
-        started = self.started = time.time()
+        started = time.time()
         reason, error = "completed", None
         n, K = self.scenario.n, self.scenario.steps
 
@@ -168,13 +162,13 @@ class _Run:
             return rep
 
         inbox: Inbox[RtReport] = Inbox(loop, decode, 1 << 16, "channel")
-        self.rejected = (lambda: inbox.rejected, lambda: dict(inbox.kinds))
         ready = Liveliness(loop, self._token_gone)
         if self.observer is not None:
             self.telemetry = RtTelemetry(self.world)
             self.faults.on_event = self.telemetry.event
         router = self.router = RtRouter(self.listen, self.run, n, ready, inbox, self.telemetry,
                                         self.tls, self.creds)
+        self.steplog = StepLog(self.out, self.scenario)
         try:
             router.open()
             await self._drive(inbox, ready)
@@ -195,6 +189,8 @@ class _Run:
             self.children.stop(observer_drain=0.0 if self.ended_waited else 0.5)
             router.close()
             codes = [c.proc.returncode for c in self.children.agents]
+            self._log_steps(self.world.completed)
+            self.steplog.close()
             trace = self._write(started, reason, codes, inbox.rejected, dict(inbox.kinds))
         if signals:
             raise Interrupted(signals[0], trace)
@@ -247,7 +243,7 @@ class _Run:
             if world.completed != shown:
                 shown = world.completed
                 bar(shown, K)
-                self._checkpoint()
+                self._log_steps(world.settled)
         self._end("completed")
         self.router.retire(K)
         await children.wait_agents(5.0)
@@ -395,44 +391,29 @@ class _Run:
             raise RtWireError(f"agent {rep.agent}: moved {gap:.6g} in {rep.k - last} own "
                               f"steps, more than gamma T per step", "too_far")
 
+    def _log_steps(self, upto: int) -> None:
+        """Append the own steps below ``upto`` to steps.bin (flushed each step), as the
+        lockstep channel does: their rows are final (every agent is past them), and a
+        launcher killed without a chance to write (SIGKILL) leaves them on disk."""
+        w, steplog = self.world, self.steplog
+        assert steplog is not None
+        for k in range(steplog.steps, upto):
+            i, j = np.nonzero(w.delivered[k])
+            pairs = Deliveries(i.astype(np.int64), j.astype(np.int64), np.zeros(i.size), w.n)
+            air = Transmissions(k, w.positions[k], w.sent[k], w.ranges[k],
+                                np.zeros(w.n, dtype=np.int64),  # next_k: not logged
+                                pairs, w.energy[k], w.lost[k], w.dropped[k], ~w.down[k])
+            steplog.append(StepRow(air, w.controls[k], w.positions[k + 1]))
+
     def _write(self, started: float, reason: str, codes: list[int | None],
                malformed: int, rejected: dict[str, int]) -> Trace:
+        world, out = self.world, self.out
         if self.window is not None:
             self._recovered(time.time(), force=True)
-        trace, arrays, summary = self._snapshot(started, reason, codes, malformed, rejected)
-        self.faults.write(self.out, self.world)
-        with self._save_lock:
-            self._final = True
-            _save(self.out, arrays, summary)
-        return trace
-
-    def _checkpoint(self) -> None:
-        """At most every CHECKPOINT_S: write the own steps completed so far (trace.npz and
-        summary.json with reason "checkpoint", atomically, in a thread), so that a launcher
-        killed without a chance to write (SIGKILL) leaves them on disk."""
-        now = time.time()
-        if now - self._last_checkpoint < CHECKPOINT_S or (
-                self._saving is not None and not self._saving.done()):
-            return
-        self._last_checkpoint = now
-        malformed, kinds = self.rejected
-        _, arrays, summary = self._snapshot(
-            self.started, "checkpoint", [c.proc.returncode for c in self.children.agents],
-            malformed(), kinds())
-
-        def save() -> None:
-            with self._save_lock:
-                if not self._final:
-                    _save(self.out, arrays, summary)
-
-        self._saving = asyncio.ensure_future(asyncio.to_thread(save))
-
-    def _snapshot(self, started: float, reason: str, codes: list[int | None],
-                  malformed: int, rejected: dict[str, int]
-                  ) -> tuple[Trace, dict[str, np.ndarray], dict[str, Any]]:
-        world = self.world
         trace = world.trace()
         arrays = trace.arrays() | world.extra_arrays()
+        np.savez_compressed(out / "trace.npz", **arrays)  # type: ignore[arg-type]
+        self.faults.write(out, world)
         summary: dict[str, Any] = trace.summary() | world.latency_summary() | {
             "engine": "emulator", "clock": "realtime", "speed": self.speed,
             "drift": self.drift, "period_s": self.scenario.T / self.speed, "reason": reason,
@@ -443,18 +424,8 @@ class _Run:
             "elapsed_s": time.time() - started,
             "epoch": None if not np.isfinite(self.t0) else self.t0,
         } | self.faults.summary(world)
-        return trace, arrays, summary
-
-
-def _save(out: Path, arrays: dict[str, np.ndarray], summary: dict[str, Any]) -> None:
-    """trace.npz and summary.json, each replaced atomically (a reader never sees half)."""
-    tmp = out / "trace.npz.part"
-    with open(tmp, "wb") as f:
-        np.savez_compressed(f, **arrays)  # type: ignore[arg-type]
-    os.replace(tmp, out / "trace.npz")
-    tmp = out / "summary.json.part"
-    tmp.write_text(json.dumps(summary, indent=2) + "\n")
-    os.replace(tmp, out / "summary.json")
+        (out / "summary.json").write_text(json.dumps(summary, indent=2) + "\n")
+        return trace
 
 
 async def _either(aw: Any, watch: asyncio.Task[None]) -> Any:

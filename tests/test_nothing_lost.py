@@ -11,7 +11,6 @@ import sys
 import time
 from dataclasses import replace
 from pathlib import Path
-from typing import Any
 
 import psutil
 import pytest
@@ -69,9 +68,10 @@ def test_partial_run_survives_and_can_be_reviewed(sig: signal.Signals, record: b
     assert pngs and all(p.is_file() and p.stat().st_size > 1000 for p in pngs)
 
 
-def test_realtime_run_killed_keeps_its_last_checkpoint(tmp_path: Path) -> None:
-    """The real-time channel writes its completed own steps every CHECKPOINT_S: a SIGKILLed
-    launcher leaves them (at most about a second old) for review and figures."""
+def test_realtime_run_killed_keeps_every_settled_step(tmp_path: Path) -> None:
+    """The real-time channel appends each own step every agent is past to steps.bin: a
+    SIGKILLed launcher leaves them for review and figures, and a finished run's steps.bin
+    equals its trace.npz."""
     from rangeswarm.scenario import load
     from rangeswarm.trace import load_run
 
@@ -81,25 +81,28 @@ def test_realtime_run_killed_keeps_its_last_checkpoint(tmp_path: Path) -> None:
                                  "--no-record", "--clock", "realtime"],
                                 stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
     deadline = time.monotonic() + 60
-    summary: dict[str, Any] = {}
-    while int(summary.get("steps", 0)) < 15:
+    while steps_on_disk(out) < 15:
         assert time.monotonic() < deadline and launcher.poll() is None
-        time.sleep(0.2)
-        if (out / "summary.json").is_file():
-            summary = json.loads((out / "summary.json").read_text())
+        time.sleep(0.1)
     children = psutil.Process(launcher.pid).children(recursive=True)
     launcher.kill()
     launcher.wait(15)
     _, alive = psutil.wait_procs(children, timeout=20)  # agents wait 10 s for a channel
     assert not alive, f"left running: {alive}"
-    summary = json.loads((out / "summary.json").read_text())
-    assert summary["reason"] == "checkpoint" and summary["clock"] == "realtime"
-    trace = load_run(out)
-    assert 15 <= trace.steps == summary["steps"] < 400
+    assert not (out / "trace.npz").exists()
+    on_disk = recover(out)
+    assert 15 <= on_disk.steps < 400
     review = subprocess.run([*SWARM, "review", str(out), "--json"], capture_output=True,
                             text=True, timeout=60)
     assert review.returncode == 0, review.stderr
-    assert json.loads(review.stdout)["steps"] == trace.steps
+    assert json.loads(review.stdout)["steps"] == on_disk.steps
     figures = subprocess.run([*SWARM, "figures", str(out)], capture_output=True, text=True,
                              timeout=120)
     assert figures.returncode == 0, figures.stderr
+
+    done = tmp_path / "done"
+    from channel.realtime import emulate_realtime
+    from rangeswarm.compare import compare_traces
+
+    emulate_realtime(replace(load("paper"), steps=80), done, speed=10.0)
+    assert compare_traces(recover(done), load_run(done), atol=0.0) == []
