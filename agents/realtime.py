@@ -59,7 +59,6 @@ class RtAgent(AgentState):
 
     def __init__(self, scenario: Scenario, agent: int) -> None:
         super().__init__(scenario, agent)
-        self.held_step = np.full(self.n, -1, dtype=np.int64)  # sender step of each held msg
         self.heard_now = np.zeros(self.n, dtype=np.bool_)  # messages since the last act
         self.ack: RtAck | None = None
         self.ignored = 0

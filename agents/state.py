@@ -44,6 +44,7 @@ class AgentState:
         self.secret: bytes | None = None  # per-run secret from the launcher, in reports
         self.held = np.zeros((self.n, 2))  # held position of each sender
         self.held_until = np.full(self.n, -1, dtype=np.int64)  # valid while step < this
+        self.held_step = np.full(self.n, -1, dtype=np.int64)  # the step each was sent at
         # one-row arrays handed to the laws, allocated once
         self._gamma = np.array([self.gamma])
         self._T = np.array([self.T])
@@ -57,6 +58,8 @@ class AgentState:
         self._range = np.zeros(1)
         self._heard_position = self.held[None]  # r_j[k] at every heard entry (a view)
         self._heard_position.flags.writeable = False
+        self._held = np.zeros((1, self.n), dtype=np.bool_)
+        self._held_age = np.zeros((1, self.n), dtype=np.int64)
 
     def resume(self, k: int, position: np.ndarray) -> None:
         """A fresh process restarting after a crash (rangeswarm.faults): at step k at its
@@ -91,6 +94,7 @@ class AgentState:
             raise ProtocolError(f"step {k}: own id among senders or receivers")
         self.held[d.senders] = d.positions
         self.held_until[d.senders] = d.next_k
+        self.held_step[d.senders] = k
         u = self.control_at(k)
         next_k = self.next_of[k] if sent else NO_NEXT
         if sent and next_k != NO_NEXT:
@@ -118,13 +122,18 @@ class AgentState:
                   u: np.ndarray, delta: int) -> None:
         """Plan the next range with the policy: ``acked`` receivers at ``distance``, the
         messages ``heard`` this step (their positions just stored in ``held``). The
-        PlanInput buffers are reset afterwards."""
+        PlanInput buffers are reset afterwards; ``held`` and ``held_age`` are filled from the
+        held messages valid at the current step."""
         self._delta[0], self._range[0] = delta, self.plan
+        np.greater(self.held_until, self.k, out=self._held[0])
+        np.subtract(self.k, self.held_step, out=self._held_age[0])
+        np.maximum(self._held_age, 0, out=self._held_age)  # a drifting sender may be ahead
         plan = PlanInput(
             reached=self._reached, distance=self._distance, control=u, delta=self._delta,
             range=self._range, initial_range=self._d0, T=self._T, gamma=self._gamma,
             position=self.position[None, :], heard=self._heard,
-            heard_position=self._heard_position,
+            heard_position=self._heard_position, held=self._held,
+            held_position=self._heard_position, held_age=self._held_age,
         )
         self._reached[0, acked] = True
         self._distance[0, acked] = distance

@@ -37,6 +37,11 @@ class PlanInput:
     heard: (M, N) bool, whose step-k transmissions the agent itself received at k.
     heard_position: (M, N, 2) float, the positions r_j[k] in those messages; entries where
         ``heard`` is False are unspecified (possibly a read-only view): mask with ``heard``.
+    held: (M, N) bool, the messages the agent holds that are still valid at this step (after
+        this step's deliveries, so ``heard`` implies ``held``).
+    held_position: (M, N, 2) float, the position in each held message; unspecified where
+        ``held`` is False (possibly a read-only view).
+    held_age: (M, N) int, steps since each held message was sent (0 where heard).
     """
 
     reached: BoolArray
@@ -50,6 +55,9 @@ class PlanInput:
     position: FloatArray
     heard: BoolArray
     heard_position: FloatArray
+    held: BoolArray
+    held_position: FloatArray
+    held_age: IntArray
 
     @property
     def farthest(self) -> FloatArray:
@@ -102,11 +110,13 @@ def safe(plan: PlanInput) -> FloatArray:
 
     Per receiver j of this transmission at k, for the next one at k' = k + delta:
     ``b_j + (2 delta - 1) g T`` where ``b_j = ||r_i[k+1] - r_j[k]||`` exactly if j's step-k
-    message was heard, else ``dist_j + T ||u_i[k]||``, and g = gamma bounds every agent's
-    speed. If the agent heard all N-1 others at k (so everyone transmitted at k and every held
-    value is a step-k position), the hull of r[k] contains all future positions: the range is
-    also capped by D, the diagonal of r[k]'s bounding box (>= the hull's diameter), and by
-    ``max_l ||r_i[k+1] - r_l[k]|| + (delta - 1) g T``, and speeds are bounded by
+    message was heard, else the smaller of ``dist_j + T ||u_i[k]||`` and, if a message of j
+    sent a steps ago is held, ``||r_i[k+1] - h_j|| + a gamma T``; g = gamma bounds every
+    agent's speed. Certificate: if the agent holds a valid message of all N-1 others, every
+    value anyone holds is one of them, so the convex set C spanned by r_i[k] and the disks
+    of radius ``a gamma T`` around the held positions contains every position and held value
+    from k on. The range is then also capped by D, the diagonal of C's bounding box, and by
+    ``max_{x in C} ||r_i[k+1] - x|| + (delta - 1) g T``, and speeds are bounded by
     g = min(gamma, (N-1) D). An empty ack gives 0. A relative slack SAFE_SLACK covers
     floating-point rounding. Cost O(N) per row.
     """
@@ -114,17 +124,37 @@ def safe(plan: PlanInput) -> FloatArray:
     T, gamma, delta = plan.T, plan.gamma, plan.delta
     own_next = plan.position + T[:, None] * plan.control  # r_i[k+1], as the simulator moves it
     nx, ny = own_next[:, 0:1], own_next[:, 1:2]
-    # Components (M, N): the positions of r[k] that the agent knows, its own where unheard.
-    px = np.where(plan.heard, plan.heard_position[..., 0], plan.position[:, 0:1])
-    py = np.where(plan.heard, plan.heard_position[..., 1], plan.position[:, 1:2])
-    to_known = np.hypot(nx - px, ny - py)
-    b = np.where(plan.heard, to_known, plan.distance + (T * norm2(plan.control))[:, None])
-    certified = (np.count_nonzero(plan.heard, axis=-1) == n - 1) & (T * (n - 1) <= 1.0)
-    diameter = np.hypot(px.max(axis=-1) - px.min(axis=-1), py.max(axis=-1) - py.min(axis=-1))
+    ox, oy = plan.position[:, 0:1], plan.position[:, 1:2]
+    held = plan.held
+    # Components (M, N): the held positions, the agent's own where nothing is held.
+    hx = np.where(held, plan.held_position[..., 0], ox)
+    hy = np.where(held, plan.held_position[..., 1], oy)
+    radius = np.where(held, plan.held_age, 0) * (gamma * T)[:, None]  # r_j[k] within it
+    to_held = np.hypot(nx - hx, ny - hy) + radius
+    to_heard = np.hypot(nx - np.where(plan.heard, plan.heard_position[..., 0], ox),
+                        ny - np.where(plan.heard, plan.heard_position[..., 1], oy))
+    by_ack = plan.distance + (T * norm2(plan.control))[:, None]
+    b = np.where(plan.heard, to_heard, np.where(held, np.minimum(by_ack, to_held), by_ack))
+    certified = (np.count_nonzero(held, axis=-1) == n - 1) & (T * (n - 1) <= 1.0)
+    # Bounding box of C: each r_l[k] in its held disk's box, cut by the ack's disk around
+    # r_i[k] when l was reached; the held values themselves; r_i[k] (the non-held entry).
+    xlo, xhi, ylo, yhi = hx - radius, hx + radius, hy - radius, hy + radius
+    d = plan.distance
+    xlo = np.where(plan.reached, np.maximum(xlo, ox - d), xlo)
+    xhi = np.where(plan.reached, np.minimum(xhi, ox + d), xhi)
+    ylo = np.where(plan.reached, np.maximum(ylo, oy - d), ylo)
+    yhi = np.where(plan.reached, np.minimum(yhi, oy + d), yhi)
+    lo_x = np.minimum(np.min(xlo, axis=-1), np.min(hx, axis=-1))[:, None]
+    hi_x = np.maximum(np.max(xhi, axis=-1), np.max(hx, axis=-1))[:, None]
+    lo_y = np.minimum(np.min(ylo, axis=-1), np.min(hy, axis=-1))[:, None]
+    hi_y = np.maximum(np.max(yhi, axis=-1), np.max(hy, axis=-1))[:, None]
+    diameter = np.hypot(hi_x - lo_x, hi_y - lo_y)[:, 0]
+    corner = np.hypot(np.maximum(np.abs(nx - lo_x), np.abs(nx - hi_x)),
+                      np.maximum(np.abs(ny - lo_y), np.abs(ny - hi_y)))[:, 0]
     g = np.where(certified, np.minimum(gamma, (n - 1) * diameter), gamma)
     worst = np.max(np.where(plan.reached, b, 0.0), axis=-1) + (2 * delta - 1) * g * T
     triangle = np.where(np.any(plan.reached, axis=-1), worst, 0.0)
-    far = np.max(to_known, axis=-1) + (delta - 1) * g * T
+    far = np.minimum(np.max(to_held, axis=-1), corner) + (delta - 1) * g * T
     hull = np.where(certified, np.minimum(diameter, far), np.inf)
     scale = 1.0 + np.max(np.abs(plan.position), axis=-1)
     out: FloatArray = np.minimum(triangle, hull) + SAFE_SLACK * scale

@@ -39,6 +39,18 @@ def heard_positions(pos: np.ndarray, batch_rows: np.ndarray) -> np.ndarray:
     return rows
 
 
+def planner_rows(table: np.ndarray, bi: np.ndarray, ii: np.ndarray) -> np.ndarray:
+    """The planners' (bi, ii) rows of a (B, N, ...) table of what each agent holds: a
+    read-only view when the planners are one whole scenario in id order (every agent
+    plans), else a copy."""
+    if table.shape[0] == 1 and ii.size == table.shape[1]:  # bi == 0, ii == 0..N-1
+        view: np.ndarray = table[0].view()
+        view.flags.writeable = False
+        return view
+    rows: np.ndarray = table[bi, ii]
+    return rows
+
+
 def simulate(scenario: Scenario, progress: Progress | None = None) -> Trace:
     """Run one scenario; see ``simulate_batch``."""
     return simulate_batch([scenario], progress)[0]
@@ -88,6 +100,7 @@ def simulate_batch(scenarios: Sequence[Scenario], progress: Progress | None = No
     plan = initial.copy()  # range of each agent's next transmission
     held = np.zeros((b, n, n, 2))  # [receiver j, sender i]: held position of i
     held_until = np.full((b, n, n), -1, dtype=np.int64)  # valid while step < held_until
+    held_step = np.zeros((b, n, n), dtype=np.int64)  # the step each held message was sent
     last_reached = np.zeros((b, n, n), dtype=np.bool_)  # [sender, receiver] at its last send
 
     for k in range(steps):
@@ -119,7 +132,9 @@ def simulate_batch(scenarios: Sequence[Scenario], progress: Progress | None = No
         np.copyto(held, pos[:, None, :, :], where=received[..., None])
         np.copyto(held_until, np.broadcast_to(next_k[:, None, :], held_until.shape),
                   where=received)
-        u = consensus_control(pos, held, held_until > k, gamma)
+        np.copyto(held_step, k, where=received)
+        valid = held_until > k
+        u = consensus_control(pos, held, valid, gamma)
         if crashes:
             u[~alive[k]] = 0.0  # a crashed agent does not move
         controls[k] = u
@@ -141,6 +156,9 @@ def simulate_batch(scenarios: Sequence[Scenario], progress: Progress | None = No
                 position=pos[bi, ii],
                 heard=hears,
                 heard_position=heard_positions(pos, bi),
+                held=planner_rows(valid, bi, ii),
+                held_position=planner_rows(held, bi, ii),
+                held_age=k - planner_rows(held_step, bi, ii),
             ), policy_name)
         if progress is not None:
             progress(k + 1, steps)

@@ -48,6 +48,11 @@ SCENARIOS = {
     "at": random_scenario(5, seed=4, schedule="at:1-3", policy="lemma", steps=120),
     "random": random_scenario(6, seed=5, schedule="random:1-5", steps=120),
     "bursty": random_scenario(5, seed=6, schedule="bursty:2-6", steps=120),
+    # safe reads the held messages and their ages (its certificate), as the simulator does
+    "random-safe": random_scenario(6, seed=13, schedule="random:1-5", policy="safe",
+                                   steps=150),
+    "bursty-safe": random_scenario(5, seed=6, schedule="bursty:2-6", policy="safe",
+                                   steps=150),
 }
 
 

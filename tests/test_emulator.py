@@ -36,6 +36,9 @@ CASES = {
     "periodic": random_scenario(6, seed=11, schedule="periodic:1-4", steps=80),
     "at": random_scenario(5, seed=12, schedule="at:1-3", policy="lemma", steps=80),
     "random": random_scenario(6, seed=13, schedule="random:1-5", steps=80),
+    # safe's held-message certificate takes its ranges to the rounding floor by step ~110
+    "random-safe": random_scenario(6, seed=13, schedule="random:1-5", policy="safe",
+                                   steps=130),
 }
 
 

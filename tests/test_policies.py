@@ -16,7 +16,8 @@ def plan(reached: list[bool], distance: list[float], u: tuple[float, float] = (0
         control=np.array([u]), delta=np.array([delta]), range=np.array([9.0]),
         initial_range=np.array([3.5]), T=np.array([0.1]), gamma=np.array([1.0]),
         position=np.zeros((1, 2)), heard=np.zeros((1, n), dtype=bool),
-        heard_position=np.zeros((1, n, 2)),
+        heard_position=np.zeros((1, n, 2)), held=np.zeros((1, n), dtype=bool),
+        held_position=np.zeros((1, n, 2)), held_age=np.zeros((1, n), dtype=np.int64),
     )
 
 

@@ -17,7 +17,7 @@ from hypothesis import strategies as st
 from rangeswarm.audit import lost_edges, previous_send
 from rangeswarm.faults import alive_table
 from rangeswarm.generate import random_scenario
-from rangeswarm.policies import PlanInput, safe
+from rangeswarm.policies import PlanInput, lemma, safe
 from rangeswarm.scenario import AgentSpec, Allow, Crash, Faults, Scenario, load
 from rangeswarm.schedules import At, Every, Random, Schedule
 from rangeswarm.sim import simulate, simulate_batch
@@ -81,13 +81,18 @@ def test_paper_policies_never_lose_an_edge_when_synchronous(s: Scenario) -> None
 def row(reached: list[bool], distance: list[float], heard: list[bool],
         heard_position: list[tuple[float, float]], position: tuple[float, float] = (0.0, 0.0),
         u: tuple[float, float] = (0.0, 0.0), delta: int = 1, gamma: float = 1.0,
-        T: float = 0.1) -> PlanInput:
+        T: float = 0.1, held: list[bool] | None = None,
+        held_age: list[int] | None = None) -> PlanInput:
+    """One planning row; by default the agent holds exactly what it heard (age 0)."""
     n = len(reached)
+    positions = np.array([heard_position], dtype=np.float64).reshape(1, n, 2)
     return PlanInput(
         reached=np.array([reached]), distance=np.array([distance]), control=np.array([u]),
         delta=np.array([delta]), range=np.array([1.0]), initial_range=np.array([1.0]),
         T=np.array([T]), gamma=np.array([gamma]), position=np.array([position]),
-        heard=np.array([heard]), heard_position=np.array([heard_position]).reshape(1, n, 2),
+        heard=np.array([heard]), heard_position=positions,
+        held=np.array([heard if held is None else held]), held_position=positions,
+        held_age=np.array([[0] * n if held_age is None else held_age], dtype=np.int64),
     )
 
 
@@ -114,6 +119,36 @@ def test_safe_certified_hull_caps_the_range() -> None:
     assert abs(safe(row(reached, dist, heard, pts, delta=5))[0] - np.hypot(0.2, 0.1)) < 1e-9
     # delta = 1: the farthest known point from r_i[k+1] = r_i[k] binds (0.2 < D).
     assert abs(safe(row(reached, dist, heard, pts, delta=1))[0] - 0.2) < 1e-9
+
+
+def test_safe_certificate_from_stale_held_messages() -> None:
+    # docs/policies.md F7: holding a valid message of every other agent certifies the box B
+    # of r_i[k], the held positions, and each r_l[k] (within a_l gamma T of its held
+    # position, and at the acked distance from r_i[k]). Agent 1 sent 2 steps ago, agent 2
+    # one step ago; both acked. B: x in [0, 0.25], y in [-0.2, 0.2].
+    pts = [(0.0, 0.0), (0.2, 0.0), (0.1, 0.1)]
+    reached, dist = [False, True, True], [0.0, 0.25, 0.15]
+    p = row(reached, dist, [False] * 3, pts, held=[False, True, True], held_age=[0, 2, 1])
+    # triangle: max b = 0.25, g = min(1, 2 D) with D = hypot(0.25, 0.4); the hull term:
+    # farthest corner of B from r_i[k+1] = (0, 0) is hypot(0.25, 0.2), below D.
+    g = min(1.0, 2 * float(np.hypot(0.25, 0.4)))
+    assert 0.25 + g * 0.1 > float(np.hypot(0.25, 0.2))
+    assert abs(safe(p)[0] - np.hypot(0.25, 0.2)) < 1e-9
+    # Without a message of agent 2 nothing is certified: the triangle bound with g = gamma.
+    q = row(reached, dist, [False] * 3, pts, held=[False, True, False], held_age=[0, 2, 0])
+    assert abs(safe(q)[0] - (0.25 + 0.1)) < 1e-9
+
+
+def test_safe_collapses_in_a_converged_team_despite_old_messages() -> None:
+    # Everyone within 1e-3 of the agent and acked, every message 5 steps old: the ack's
+    # distances cut the disks of radius 5 gamma T = 0.5, so the range is of the team's size,
+    # not of gamma T (where lemma stays).
+    pts = [(0.0, 0.0), (1e-3, 0.0), (0.0, 1e-3), (-1e-3, 0.0)]
+    dist = [0.0, 1e-3, 1e-3, 1e-3]
+    p = row([False, True, True, True], dist, [False] * 4, pts, delta=3,
+            held=[False, True, True, True], held_age=[0, 5, 5, 5])
+    assert safe(p)[0] < 5e-3
+    assert lemma(p)[0] > 0.3
 
 
 def test_safe_with_empty_ack_is_only_the_rounding_slack() -> None:

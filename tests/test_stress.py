@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import csv
 import json
+import statistics
 import sys
 import types
 from dataclasses import replace
@@ -37,6 +38,10 @@ def test_safety_claims_hold_in_a_stress_run(kind: str) -> None:
         assert r.bound > 0 and r.fixed_energy > 0
         if r.lost_edges == 0:
             assert r.bound <= r.energy * (1 + 1e-12)
+    # issue 5: safe spends less than lemma on the stress averages (median per-trial ratio;
+    # 0.88 to 0.94 here, docs/stress.md has the 1000-trial figures)
+    energy = {p: {r.trial: r.energy for r in result.rows(p)} for p in ("lemma", "safe")}
+    assert statistics.median(energy["safe"][t] / energy["lemma"][t] for t in energy["safe"]) < 1
 
 
 def run_cli(tmp_path: Path, *extra: str, seed: int = 0) -> tuple[int, Path]:
