@@ -106,17 +106,16 @@ SAFE_SLACK = 1e-10  # relative rounding allowance of ``safe`` (docs/policies.md,
 
 def safe(plan: PlanInput) -> FloatArray:
     """Ours: the smallest range that a worst-case argument proves keeps every acked receiver,
-    under any send schedule and stale held messages (docs/policies.md).
+    under any send schedule and stale held messages (docs/policies.md, sections 2-4).
 
     Per receiver j of this transmission at k, for the next one at k' = k + delta:
     ``b_j + (2 delta - 1) g T`` where ``b_j = ||r_i[k+1] - r_j[k]||`` exactly if j's step-k
     message was heard, else the smaller of ``dist_j + T ||u_i[k]||`` and, if a message of j
     sent a steps ago is held, ``||r_i[k+1] - h_j|| + a gamma T``; g = gamma bounds every
     agent's speed. Certificate: if the agent holds a valid message of all N-1 others, every
-    value anyone holds is one of them, so the convex set C spanned by r_i[k] and the disks
-    of radius ``a gamma T`` around the held positions contains every position and held value
-    from k on. The range is then also capped by D, the diagonal of C's bounding box, and by
-    ``max_{x in C} ||r_i[k+1] - x|| + (delta - 1) g T``, and speeds are bounded by
+    value anyone holds is one of them, so a box B (``_certified_box``) contains every
+    position and held value from k on. The range is then also capped by D, B's diagonal,
+    and by ``max_{x in B} ||r_i[k+1] - x|| + (delta - 1) g T``, and speeds are bounded by
     g = min(gamma, (N-1) D). An empty ack gives 0. A relative slack SAFE_SLACK covers
     floating-point rounding. Cost O(N) per row.
     """
@@ -136,21 +135,7 @@ def safe(plan: PlanInput) -> FloatArray:
     by_ack = plan.distance + (T * norm2(plan.control))[:, None]
     b = np.where(plan.heard, to_heard, np.where(held, np.minimum(by_ack, to_held), by_ack))
     certified = (np.count_nonzero(held, axis=-1) == n - 1) & (T * (n - 1) <= 1.0)
-    # Bounding box of C: each r_l[k] in its held disk's box, cut by the ack's disk around
-    # r_i[k] when l was reached; the held values themselves; r_i[k] (the non-held entry).
-    xlo, xhi, ylo, yhi = hx - radius, hx + radius, hy - radius, hy + radius
-    d = plan.distance
-    xlo = np.where(plan.reached, np.maximum(xlo, ox - d), xlo)
-    xhi = np.where(plan.reached, np.minimum(xhi, ox + d), xhi)
-    ylo = np.where(plan.reached, np.maximum(ylo, oy - d), ylo)
-    yhi = np.where(plan.reached, np.minimum(yhi, oy + d), yhi)
-    lo_x = np.minimum(np.min(xlo, axis=-1), np.min(hx, axis=-1))[:, None]
-    hi_x = np.maximum(np.max(xhi, axis=-1), np.max(hx, axis=-1))[:, None]
-    lo_y = np.minimum(np.min(ylo, axis=-1), np.min(hy, axis=-1))[:, None]
-    hi_y = np.maximum(np.max(yhi, axis=-1), np.max(hy, axis=-1))[:, None]
-    diameter = np.hypot(hi_x - lo_x, hi_y - lo_y)[:, 0]
-    corner = np.hypot(np.maximum(np.abs(nx - lo_x), np.abs(nx - hi_x)),
-                      np.maximum(np.abs(ny - lo_y), np.abs(ny - hi_y)))[:, 0]
+    diameter, corner = _certified_box(plan, hx, hy, radius, nx, ny)
     g = np.where(certified, np.minimum(gamma, (n - 1) * diameter), gamma)
     worst = np.max(np.where(plan.reached, b, 0.0), axis=-1) + (2 * delta - 1) * g * T
     triangle = np.where(np.any(plan.reached, axis=-1), worst, 0.0)
@@ -159,6 +144,29 @@ def safe(plan: PlanInput) -> FloatArray:
     scale = 1.0 + np.max(np.abs(plan.position), axis=-1)
     out: FloatArray = np.minimum(triangle, hull) + SAFE_SLACK * scale
     return out
+
+
+def _certified_box(plan: PlanInput, hx: FloatArray, hy: FloatArray, radius: FloatArray,
+                   nx: FloatArray, ny: FloatArray) -> tuple[FloatArray, FloatArray]:
+    """Per row, the diagonal of the box B and the distance from r_i[k+1] = (nx, ny) to B's
+    farthest corner. B spans r_i[k] (the entries not held: (hx, hy) is the own position
+    there, radius 0), the held positions h_l, and for each l the box of the disk of
+    ``radius`` around h_l (where r_l[k] is), cut by the box of the ack's disk of radius
+    dist_l around r_i[k] when l was reached. Meaningful for certified rows only."""
+    ox, oy, d = plan.position[:, 0:1], plan.position[:, 1:2], plan.distance
+    reached = plan.reached
+    xlo = np.where(reached, np.maximum(hx - radius, ox - d), hx - radius)
+    xhi = np.where(reached, np.minimum(hx + radius, ox + d), hx + radius)
+    ylo = np.where(reached, np.maximum(hy - radius, oy - d), hy - radius)
+    yhi = np.where(reached, np.minimum(hy + radius, oy + d), hy + radius)
+    lo_x = np.minimum(np.min(xlo, axis=-1), np.min(hx, axis=-1))[:, None]
+    hi_x = np.maximum(np.max(xhi, axis=-1), np.max(hx, axis=-1))[:, None]
+    lo_y = np.minimum(np.min(ylo, axis=-1), np.min(hy, axis=-1))[:, None]
+    hi_y = np.maximum(np.max(yhi, axis=-1), np.max(hy, axis=-1))[:, None]
+    diameter: FloatArray = np.hypot(hi_x - lo_x, hi_y - lo_y)[:, 0]
+    corner: FloatArray = np.hypot(np.maximum(np.abs(nx - lo_x), np.abs(nx - hi_x)),
+                                  np.maximum(np.abs(ny - lo_y), np.abs(ny - hi_y)))[:, 0]
+    return diameter, corner
 
 
 BUILTIN: dict[str, Policy] = {"fixed": fixed, "lemma": lemma, "alg1": alg1, "safe": safe}
