@@ -1,12 +1,13 @@
 """Agent processes: ``python -m agents --connect EP --scenario FILE --id N [N ...]
 [--run RUN] [--zenoh-config CFG]`` (the command-line contract of docs/deploy.md).
 
-A thin shell around ``AgentState``: a Zenoh client session, and under one asyncio
-TaskGroup one step loop per agent id (delivery in, law, report out) and a watch on the
+A thin shell around ``AgentState``: a Zenoh client session; each delivery is handled on the
+Zenoh thread that brings it (``Relay``: validate, law, encode, publish, no hop into the event
+loop), and asyncio, under one TaskGroup, waits for the agents to finish and watches the
 channel's liveliness (the agents leave when the channel goes). Several ids pack that many
-independent agents into one process: each has its own state, schedule, held messages,
-ready token and task; they share the session and, per block of consecutive ids a..b, one
-bundled report and one bundled delivery per step (agents/packed.py, rangeswarm.bundle;
+independent agents into one process: each has its own state, schedule, held messages and
+ready token; they share the session and, per block of consecutive ids a..b, one bundled
+report and one bundled delivery per step (agents/packed.py, rangeswarm.bundle;
 ``--no-bundle``: one subscriber and publisher per agent, as a process with one agent has).
 SIGINT/SIGTERM end it cleanly; the session is always closed. Malformed or out-of-step
 deliveries are counted, logged on stderr and ignored. Without ``--run`` the agents take the
@@ -21,17 +22,19 @@ import asyncio
 import logging
 import os
 import sys
-from collections.abc import Awaitable, Callable, Sequence
-from dataclasses import dataclass, field
+import threading
+from collections.abc import Callable, Sequence
+from functools import partial
+from typing import Any
 
 import numpy as np
 import zenoh
 
 from agents.guard import run_guarded
-from agents.packed import Outbox, Splitter
+from agents.packed import Outbox, block_decoder
 from agents.state import AgentState, ProtocolError
-from channel.bridge import Inbox, Liveliness, client_config, key, publisher
-from rangeswarm.bundle import block_name, id_blocks
+from channel.bridge import Direct, Liveliness, client_config, key, publisher
+from rangeswarm.bundle import DeliveryBundle, block_name, id_blocks
 from rangeswarm.scenario import ScenarioError, load
 from rangeswarm.wire import Delivery, Report, decode_delivery
 
@@ -43,67 +46,92 @@ class ChannelGone(Exception):
     """The channel's liveliness token disappeared: the run is over for this agent."""
 
 
-async def step_loop(state: AgentState, get: Callable[[], Awaitable[Delivery]],
-                    send: Callable[[Report], None]) -> int:
-    """Send the round-0 report, then one report per delivery; return rejected count."""
-    ignored = 0
-    send(state.report())
-    while not state.done:
-        d = await get()
+class Relay:
+    """The process's agents on the wire. Each delivery is handled on the Zenoh thread that
+    brings it (``channel.bridge.Direct``: validate, ``AgentState.on_delivery``, encode,
+    publish), with no hop into the event loop; the loop learns only that every agent is
+    done (``finished``) or that handling failed (the exception, on ``finished``). One
+    subscriber and publisher per agent, or (``bundle``) one pair per block of consecutive
+    ids, whose reports an Outbox gathers into one ReportBundle per round."""
+
+    def __init__(self, session: zenoh.Session, run: str, states: Sequence[AgentState],
+                 express: bool, bundle: bool) -> None:
+        loop = asyncio.get_running_loop()
+        self.states = {st.agent: st for st in states}
+        self.lock = threading.Lock()  # one agent step at a time, whichever thread runs it
+        self.finished: asyncio.Future[None] = loop.create_future()
+        self.ignored = dict.fromkeys(self.states, 0)  # out-of-step deliveries, per agent
+        self._left = sum(not st.done for st in states)
+        self._first: list[tuple[AgentState, Callable[[Report], None]]] = []
+        self.handlers: dict[str, Direct[Any]] = {}
+        self.declared: list[object] = []  # keep referenced: a dropped one is undeclared
+        n = states[0].n
+        if not bundle:
+            for st in states:
+                pub = publisher(session, key(run, "report", st.agent), express)
+                send = self._sender(pub)
+                self._wire(session, key(run, "deliver", st.agent), f"agent {st.agent}",
+                           lambda b, _: decode_delivery(b, n), partial(self._step, st, send),
+                           pub)
+                self._first.append((st, send))
+            return
+        for first, last in id_blocks(list(self.states)):
+            name = block_name(first, last)
+            pub = publisher(session, key(run, "report", name), express)
+            outbox = Outbox(range(first, last + 1), pub.put)
+            self._wire(session, key(run, "deliver", name), f"agents {name}",
+                       block_decoder(first, last, n), partial(self._split, outbox.put), pub)
+            self._first += [(self.states[i], outbox.put) for i in range(first, last + 1)]
+
+    @staticmethod
+    def _sender(pub: zenoh.Publisher) -> Callable[[Report], None]:
+        return lambda r: pub.put(r.to_wire())
+
+    def _wire(self, session: zenoh.Session, key_expr: str, what: str,
+              decode: Callable[[bytes, str], Any], handle: Callable[[Any], None],
+              pub: zenoh.Publisher) -> None:
+        loop = self.finished.get_loop()
+        h = self.handlers[what] = Direct(loop, decode, handle, self.lock, what, self._fail)
+        self.declared += [session.declare_subscriber(key_expr, h.handler()), pub]
+
+    def start(self) -> None:
+        """Send every agent's first report (round 0, or the round it resumes at)."""
+        with self.lock:
+            for st, send in self._first:
+                send(st.report())
+
+    def _split(self, send: Callable[[Report], None], bundle: DeliveryBundle) -> None:
+        for i, d in zip(bundle.ids.tolist(), bundle.split(), strict=True):
+            self._step(self.states[i], send, d)
+
+    def _step(self, st: AgentState, send: Callable[[Report], None], d: Delivery) -> None:
+        """One lockstep step of agent ``st`` (on a Zenoh thread, under the lock)."""
         try:
-            report = state.on_delivery(d)
+            report = st.on_delivery(d)
         except ProtocolError as exc:
-            ignored += 1
-            log.warning("agent %d: ignored delivery: %s", state.agent, exc)
-            continue
+            self.ignored[st.agent] += 1
+            log.warning("agent %d: ignored delivery: %s", st.agent, exc)
+            return
         send(report)
-    return ignored
+        if st.done:
+            self._left -= 1
+            if not self._left:
+                self.finished.get_loop().call_soon_threadsafe(self._settle, None)
 
+    def _fail(self, exc: BaseException) -> None:
+        self._settle(exc)
 
-@dataclass
-class Wiring:
-    """How each agent of the process gets its deliveries and sends its reports."""
-
-    get: dict[int, Callable[[], Awaitable[Delivery]]] = field(default_factory=dict)
-    send: dict[int, Callable[[Report], None]] = field(default_factory=dict)
-    declared: list[object] = field(default_factory=list)  # keep referenced
-    splitters: list[Splitter] = field(default_factory=list)
-    inboxes: dict[int, Inbox[Delivery]] = field(default_factory=dict)
+    def _settle(self, exc: BaseException | None) -> None:
+        if self.finished.done():
+            return
+        if exc is None:
+            self.finished.set_result(None)
+        else:
+            self.finished.set_exception(exc)
 
     def rejected(self) -> list[tuple[str, int]]:
-        """Malformed or dropped deliveries, per agent or (bundled) per id block."""
-        out = [(f"agent {i}", inbox.rejected + inbox.dropped)
-               for i, inbox in self.inboxes.items()]
-        return out + [(f"agents {block_name(sp.first, sp.last)}",
-                       sp.inbox.rejected + sp.inbox.dropped + sp.ignored)
-                      for sp in self.splitters]
-
-
-def wire_agents(session: zenoh.Session, run: str, ids: Sequence[int], n: int,
-                express: bool, bundle: bool) -> Wiring:
-    """Per-agent subscribers and publishers, or (``bundle``) one pair per id block."""
-    loop, w = asyncio.get_running_loop(), Wiring()
-    if not bundle:
-        for i in ids:
-            inbox = w.inboxes[i] = Inbox(loop, lambda b, _: decode_delivery(b, n), 64,
-                                         f"agent {i}")
-            pub = publisher(session, key(run, "report", i), express)
-            w.declared += [session.declare_subscriber(key(run, "deliver", i),
-                                                      inbox.handler()), pub]
-            w.get[i] = inbox.get
-            w.send[i] = lambda r, pub=pub: pub.put(r.to_wire())  # type: ignore[misc]
-        return w
-    for first, last in id_blocks(ids):
-        sp = Splitter(loop, first, last, n)
-        pub = publisher(session, key(run, "report", block_name(first, last)), express)
-        w.declared += [session.declare_subscriber(key(run, "deliver", block_name(first, last)),
-                                                  sp.inbox.handler()), pub]
-        w.splitters.append(sp)
-        outbox = Outbox(range(first, last + 1), pub.put)
-        for i in range(first, last + 1):
-            w.get[i] = sp.queues[i].get
-            w.send[i] = outbox.put
-    return w
+        """Malformed deliveries, per agent or (bundled) per id block."""
+        return [(what, h.rejected) for what, h in self.handlers.items()]
 
 
 async def watch_channel(alive: Liveliness, channel_key: str) -> None:
@@ -169,19 +197,15 @@ async def run_agent(connect: str, run: str | None, agent: int | Sequence[int],
         # keep every declaration referenced: a dropped token or subscriber is undeclared
         declared = [
             session.liveliness().declare_subscriber(channel_key, alive.callback, history=True)]
-        w = wire_agents(session, run, ids, scenario.n, express, bundle and len(ids) > 1)
+        relay = Relay(session, run, states, express, bundle and len(ids) > 1)
         tokens = [session.liveliness().declare_token(key(run, "ready", "agent", i))
                   for i in ids]
         gone = False
         try:
             async with asyncio.TaskGroup() as tg:
                 watcher = tg.create_task(watch_channel(alive, channel_key))
-                splitters = [tg.create_task(sp.run()) for sp in w.splitters]
-                loops = [tg.create_task(step_loop(st, w.get[st.agent], w.send[st.agent]))
-                         for st in states]
-                await asyncio.gather(*loops)
-                for task in splitters:
-                    task.cancel()
+                relay.start()
+                await relay.finished
                 # Linger until the channel retires its token, which it does once it holds
                 # every final report: closing the session at once could lose the last one.
                 await asyncio.wait({watcher}, timeout=LINGER)
@@ -192,13 +216,13 @@ async def run_agent(connect: str, run: str | None, agent: int | Sequence[int],
             who = " ".join(block_name(a, b) if a < b else str(a) for a, b in id_blocks(ids))
             log.warning("agents %s: channel gone at step %d", who, min(st.k for st in states))
             return 3
-        for who, bad in w.rejected():
+        for who, bad in relay.rejected():
             if bad:
-                log.warning("%s: %d malformed or dropped deliveries ignored", who, bad)
-        for i, steps in zip(ids, loops, strict=True):
-            if steps.result():
-                log.warning("agent %d: %d out-of-step deliveries ignored", i, steps.result())
-        del declared, tokens, w
+                log.warning("%s: %d malformed deliveries ignored", who, bad)
+        for i, bad in relay.ignored.items():
+            if bad:
+                log.warning("agent %d: %d out-of-step deliveries ignored", i, bad)
+        del declared, tokens, relay
     return 0
 
 

@@ -21,7 +21,7 @@ import logging
 import threading
 from collections import Counter
 from collections.abc import Callable
-from typing import Generic, TypeVar
+from typing import Any, Generic, TypeVar
 
 import zenoh
 
@@ -92,54 +92,75 @@ def publisher(session: zenoh.Session, key_expr: str, express: bool = True) -> ze
 class Inbox(Generic[T]):
     """Zenoh samples -> a bounded asyncio queue of decoded, validated items.
 
-    ``callback`` runs on a Zenoh thread and does as little as possible under the GIL: it
-    appends the payload to a pending list and, if the event loop has not been woken yet,
-    wakes it once (one wake-up for a burst of samples). On the loop, ``decode`` validates
-    each payload with its key (a ValueError is counted in ``rejected`` and, by its
-    ``kind``, in ``kinds``, and logged, never raised) and the
-    item goes to the queue. At most ``maxsize`` payloads wait and ``maxsize`` items are
-    queued; beyond that a message is dropped and counted in ``dropped`` (the lockstep
-    protocol keeps only a few in flight).
+    ``callback`` runs on a Zenoh thread and appends the payload to a pending list; once
+    ``want`` payloads are pending (1 unless the consumer asks for more with ``want``) it
+    wakes the event loop once, which moves them to the queue: one wake-up for a burst, or
+    for a whole lockstep round. ``decode`` validates each payload with its key (a
+    ValueError is counted in ``rejected`` and, by its ``kind``, in ``kinds``, and logged,
+    never raised): on the loop, or with ``early`` already in the callback, so that the
+    items of a round are checked while the loop waits for its last one (``decode`` must
+    then touch no state of the loop). At most ``maxsize`` payloads wait and ``maxsize``
+    items are queued; beyond that a message is dropped and counted in ``dropped`` (the
+    lockstep protocol keeps only a few in flight).
     """
 
     def __init__(self, loop: asyncio.AbstractEventLoop, decode: Callable[[bytes, str], T],
-                 maxsize: int, what: str) -> None:
+                 maxsize: int, what: str, early: bool = False) -> None:
         self.loop = loop
         self.decode = decode  # (payload, key expression) -> item
         self.maxsize = maxsize
         self.queue: asyncio.Queue[T] = asyncio.Queue(maxsize)
         self.what = what
+        self.early = early
         self.rejected = 0
         self.kinds: Counter[str] = Counter()  # rejected, by WireError.kind
         self.dropped = 0
-        self._pending: list[tuple[bytes, str]] = []
+        self._pending: list[Any] = []  # items (early) or (payload, key) pairs
         self._lock = threading.Lock()
         self._woken = False
+        self._want = 1
 
     def callback(self, sample: zenoh.Sample) -> None:
-        item = (sample.payload.to_bytes(), str(sample.key_expr))
+        item: Any = (sample.payload.to_bytes(), str(sample.key_expr))
+        if self.early and (item := self._decode(*item)) is None:
+            return
         with self._lock:
             if len(self._pending) >= self.maxsize:
                 self.dropped += 1
                 return
             self._pending.append(item)
-            if self._woken:
+            if self._woken or len(self._pending) < self._want:
                 return
             self._woken = True
         with contextlib.suppress(RuntimeError):  # a closed loop: the process is leaving
             self.loop.call_soon_threadsafe(self._drain)
 
-    def _drain(self) -> None:
+    def want(self, count: int) -> None:
+        """On the loop, before awaiting ``get`` on an empty queue: wake up only once
+        ``count`` payloads are pending (at least 1; back to 1 at the next wake-up)."""
         with self._lock:
-            pending, self._pending, self._woken = self._pending, [], False
-        for payload, key_expr in pending:
-            try:
-                item = self.decode(payload, key_expr)
-            except (ValueError, TypeError, OverflowError, RecursionError) as exc:
+            self._want = max(1, count)
+            if self._woken or len(self._pending) < self._want:
+                return
+            self._woken = True
+        self.loop.call_soon(self._drain)
+
+    def _decode(self, payload: bytes, key_expr: str) -> T | None:
+        try:
+            return self.decode(payload, key_expr)
+        except (ValueError, TypeError, OverflowError, RecursionError) as exc:
+            with self._lock:
                 self.rejected += 1
                 self.kinds[getattr(exc, "kind", "garbage")] += 1
-                log.warning("%s: rejected malformed message on %s: %s", self.what, key_expr,
-                            exc)
+            log.warning("%s: rejected malformed message on %s: %s", self.what, key_expr, exc)
+            return None
+
+    def _drain(self) -> None:
+        with self._lock:
+            pending, self._pending, self._woken, self._want = self._pending, [], False, 1
+        for entry in pending:
+            item = entry if self.early else self._decode(*entry)
+            if item is None:
                 continue
             try:
                 self.queue.put_nowait(item)
@@ -153,7 +174,54 @@ class Inbox(Generic[T]):
     def handler(self) -> zenoh.handlers.Callback[zenoh.Sample]:
         """The subscriber handler: ``callback`` run directly on Zenoh's network thread
         (``indirect=False``, unstable in zenoh 1.10), which saves one thread hop per
-        message over a plain Python callback; ``callback`` holds the GIL only briefly."""
+        message over a plain Python callback."""
+        return zenoh.handlers.Callback(self.callback, indirect=False)
+
+
+class Direct(Generic[T]):
+    """Zenoh samples handled on the Zenoh thread that brings them, with no hop into the
+    event loop: for a lockstep agent the hop (self-pipe write, loop wake-up, queue, task
+    switch) costs more CPU than the law itself (bench/bench_emulator.py).
+
+    ``decode`` validates each payload with its key exactly as in ``Inbox`` (a ValueError
+    is counted in ``rejected`` and ``kinds``, logged, never raised); ``handle`` then gets
+    the item. Both run under ``lock``, which the process shares among its handlers and
+    takes itself for anything else touching the same state. An exception escaping
+    ``handle`` (a bug, not a malformed message) stops this handler and is passed to
+    ``on_error`` on the event loop, so that the process fails loudly instead of hanging.
+    """
+
+    def __init__(self, loop: asyncio.AbstractEventLoop, decode: Callable[[bytes, str], T],
+                 handle: Callable[[T], None], lock: threading.Lock, what: str,
+                 on_error: Callable[[BaseException], None]) -> None:
+        self.loop, self.decode, self.handle, self.lock = loop, decode, handle, lock
+        self.what, self.on_error = what, on_error
+        self.rejected = 0
+        self.kinds: Counter[str] = Counter()
+        self.failed = False
+
+    def callback(self, sample: zenoh.Sample) -> None:
+        payload, key_expr = sample.payload.to_bytes(), str(sample.key_expr)
+        with self.lock:
+            if self.failed:
+                return
+            try:
+                item = self.decode(payload, key_expr)
+            except (ValueError, TypeError, OverflowError, RecursionError) as exc:
+                self.rejected += 1
+                self.kinds[getattr(exc, "kind", "garbage")] += 1
+                log.warning("%s: rejected malformed message on %s: %s", self.what, key_expr,
+                            exc)
+                return
+            try:
+                self.handle(item)
+            except BaseException as exc:  # handed to the loop, raised there
+                self.failed = True
+                with contextlib.suppress(RuntimeError):
+                    self.loop.call_soon_threadsafe(self.on_error, exc)
+
+    def handler(self) -> zenoh.handlers.Callback[zenoh.Sample]:
+        """``callback`` on Zenoh's network thread (``indirect=False``, as ``Inbox``)."""
         return zenoh.handlers.Callback(self.callback, indirect=False)
 
 

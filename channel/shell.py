@@ -101,7 +101,8 @@ class ChannelShell:
         # room for floods: without --auth anyone may publish on the report keys, and an
         # honest report dropped here would stall its round until the step timeout
         self.reports: Inbox[Report | BlockReports | AgentGone] = Inbox(
-            loop, self._decode, 64 * n + 8192, "channel")
+            loop, self._decode, 64 * n + 8192, "channel", early=True)
+        self.bundles_seen = False  # a bundle came: one message may hold several reports
         self.unfit: Counter[str] = Counter()  # well-formed reports that did not fit, by kind
         self.ready = Liveliness(loop, self._token_gone)
         self.faults: FaultDriver | None = None  # set by run_clock
@@ -227,7 +228,9 @@ class ChannelShell:
         down = np.zeros(self.n, dtype=np.bool_) if down is None else down
         try:
             async with asyncio.timeout(timeout):
-                while not (got | down).all():
+                while (missing := self.n - int(np.count_nonzero(got | down))) > 0:
+                    if self.reports.queue.empty():  # wake up once the round may be in
+                        self.reports.want(1 if self.bundles_seen else missing)
                     item = await self.reports.get()
                     if isinstance(item, AgentGone):
                         self._gone(item, k)
@@ -236,9 +239,9 @@ class ChannelShell:
                     else:
                         self._take(item, k, final, rnd, down)
         except TimeoutError:
-            missing = np.flatnonzero(~(got | down)).tolist()
+            absent = np.flatnonzero(~(got | down)).tolist()
             raise StepTimeout(f"round {k}: no report after {timeout:g} s from agents "
-                              f"{missing}") from None
+                              f"{absent}") from None
         return rnd
 
     def _gone(self, item: AgentGone, k: int) -> None:
@@ -307,6 +310,7 @@ class ChannelShell:
             return False
         rnd.got[ids] = rnd.bundled[ids] = True
         self.taken["bundle"] += 1
+        self.bundles_seen = True
         rnd.bundles.append((item.block, ids))
         self.finished[ids] = final
         rnd.positions[ids] = b.positions
@@ -323,6 +327,8 @@ class ChannelShell:
         if single.size:
             for j, payload in zip(single.tolist(), air.wire(single), strict=True):
                 self.deliver[j].put(payload)
+        if not rnd.bundles:
+            return
         blocks = [block for block, _ in rnd.bundles]
         for block, payload in zip(blocks, air.bundles([ids for _, ids in rnd.bundles]),
                                   strict=True):

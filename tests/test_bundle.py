@@ -6,6 +6,7 @@ from __future__ import annotations
 import asyncio
 import math
 from collections.abc import Iterator
+from types import SimpleNamespace
 from typing import Any
 
 import msgpack
@@ -182,7 +183,9 @@ def shell() -> Iterator[ChannelShell]:
 
 def feed(shell: ChannelShell, key: str, payload: bytes) -> None:
     """Through the channel's inbox exactly as a sample on ``key`` would go."""
-    shell.reports._pending.append((payload, f"swarm/rtestbundle/report/{key}"))
+    sample = SimpleNamespace(payload=SimpleNamespace(to_bytes=lambda: payload),
+                             key_expr=f"swarm/rtestbundle/report/{key}")
+    shell.reports.callback(sample)  # type: ignore[arg-type]
     shell.reports._drain()
 
 
