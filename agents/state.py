@@ -23,9 +23,8 @@ class ProtocolError(ValueError):
 
 
 def _has(ids: np.ndarray, i: int) -> bool:
-    """Whether the strictly increasing ``ids`` (as every decoded message has) contain i."""
-    at = int(ids.searchsorted(i))
-    return at < ids.size and int(ids[at]) == i
+    """Whether ``ids`` contain i (a list search: cheaper than numpy on a few ids)."""
+    return i in ids.tolist()
 
 
 class AgentState:

@@ -93,25 +93,27 @@ class Inbox(Generic[T]):
     """Zenoh samples -> a bounded asyncio queue of decoded, validated items.
 
     ``callback`` runs on a Zenoh thread and appends the payload to a pending list; once
-    ``want`` payloads are pending (1 unless the consumer asks for more with ``want``) it
-    wakes the event loop once, which moves them to the queue: one wake-up for a burst, or
-    for a whole lockstep round. ``decode`` validates each payload with its key (a
-    ValueError is counted in ``rejected`` and, by its ``kind``, in ``kinds``, and logged,
-    never raised): on the loop, or with ``early`` already in the callback, so that the
-    items of a round are checked while the loop waits for its last one (``decode`` must
-    then touch no state of the loop). At most ``maxsize`` payloads wait and ``maxsize``
-    items are queued; beyond that a message is dropped and counted in ``dropped`` (the
-    lockstep protocol keeps only a few in flight).
+    the pending weight reaches ``want`` (1 unless the consumer asks for more with
+    ``want``) it wakes the event loop once, which moves them to the queue: one wake-up
+    for a burst, or for a whole lockstep round. ``decode`` validates each payload with its
+    key (a ValueError is counted in ``rejected`` and, by its ``kind``, in ``kinds``, and
+    logged, never raised): on the loop, or with ``early`` already in the callback, so that
+    the items of a round are checked while the loop waits for its last one (``decode``
+    must then touch no state of the loop); a rejected item then weighs nothing. An item
+    weighs ``weight(item)`` (early) or 1. At most ``maxsize`` payloads wait and
+    ``maxsize`` items are queued; beyond that a message is dropped and counted in
+    ``dropped`` (the lockstep protocol keeps only a few in flight).
     """
 
     def __init__(self, loop: asyncio.AbstractEventLoop, decode: Callable[[bytes, str], T],
-                 maxsize: int, what: str, early: bool = False) -> None:
+                 maxsize: int, what: str, early: bool = False,
+                 weight: Callable[[T], int] | None = None) -> None:
         self.loop = loop
         self.decode = decode  # (payload, key expression) -> item
         self.maxsize = maxsize
         self.queue: asyncio.Queue[T] = asyncio.Queue(maxsize)
         self.what = what
-        self.early = early
+        self.early, self.weight = early, weight
         self.rejected = 0
         self.kinds: Counter[str] = Counter()  # rejected, by WireError.kind
         self.dropped = 0
@@ -119,6 +121,7 @@ class Inbox(Generic[T]):
         self._lock = threading.Lock()
         self._woken = False
         self._want = 1
+        self._load = 0  # weight pending
 
     def callback(self, sample: zenoh.Sample) -> None:
         item: Any = (sample.payload.to_bytes(), str(sample.key_expr))
@@ -129,18 +132,19 @@ class Inbox(Generic[T]):
                 self.dropped += 1
                 return
             self._pending.append(item)
-            if self._woken or len(self._pending) < self._want:
+            self._load += self.weight(item) if self.early and self.weight else 1
+            if self._woken or self._load < self._want:
                 return
             self._woken = True
         with contextlib.suppress(RuntimeError):  # a closed loop: the process is leaving
             self.loop.call_soon_threadsafe(self._drain)
 
     def want(self, count: int) -> None:
-        """On the loop, before awaiting ``get`` on an empty queue: wake up only once
-        ``count`` payloads are pending (at least 1; back to 1 at the next wake-up)."""
+        """On the loop, before awaiting ``get`` on an empty queue: wake up only once the
+        pending weight reaches ``count`` (at least 1; back to 1 at the next wake-up)."""
         with self._lock:
             self._want = max(1, count)
-            if self._woken or len(self._pending) < self._want:
+            if self._woken or self._load < self._want:
                 return
             self._woken = True
         self.loop.call_soon(self._drain)
@@ -158,6 +162,7 @@ class Inbox(Generic[T]):
     def _drain(self) -> None:
         with self._lock:
             pending, self._pending, self._woken, self._want = self._pending, [], False, 1
+            self._load = 0
         for entry in pending:
             item = entry if self.early else self._decode(*entry)
             if item is None:

@@ -88,6 +88,11 @@ class Round:
                      np.zeros(n, dtype=np.bool_), np.zeros(n, dtype=np.bool_), [])
 
 
+def _agents_in(item: Report | BlockReports | AgentGone) -> int:
+    """How many agents' reports a decoded message holds (the Inbox's wake-up weight)."""
+    return item.bundle.ids.size if isinstance(item, BlockReports) else 1
+
+
 class ChannelShell:
     """Declarations of the channel's session and the clock that uses them."""
 
@@ -101,8 +106,7 @@ class ChannelShell:
         # room for floods: without --auth anyone may publish on the report keys, and an
         # honest report dropped here would stall its round until the step timeout
         self.reports: Inbox[Report | BlockReports | AgentGone] = Inbox(
-            loop, self._decode, 64 * n + 8192, "channel", early=True)
-        self.bundles_seen = False  # a bundle came: one message may hold several reports
+            loop, self._decode, 64 * n + 8192, "channel", early=True, weight=_agents_in)
         self.unfit: Counter[str] = Counter()  # well-formed reports that did not fit, by kind
         self.ready = Liveliness(loop, self._token_gone)
         self.faults: FaultDriver | None = None  # set by run_clock
@@ -226,18 +230,24 @@ class ChannelShell:
         rnd = Round.empty(self.n)
         got = rnd.got
         down = np.zeros(self.n, dtype=np.bool_) if down is None else down
+        queue = self.reports.queue
+        missing = self.n - int(np.count_nonzero(down))
         try:
             async with asyncio.timeout(timeout):
-                while (missing := self.n - int(np.count_nonzero(got | down))) > 0:
-                    if self.reports.queue.empty():  # wake up once the round may be in
-                        self.reports.want(1 if self.bundles_seen else missing)
-                    item = await self.reports.get()
-                    if isinstance(item, AgentGone):
-                        self._gone(item, k)
-                    elif isinstance(item, BlockReports):
-                        self._take_bundle(item, k, final, rnd, down)
+                while missing > 0:
+                    if queue.empty():  # wake up once the round may be in
+                        self.reports.want(missing)
+                        item = await queue.get()
                     else:
-                        self._take(item, k, final, rnd, down)
+                        item = queue.get_nowait()
+                    if isinstance(item, Report):
+                        missing -= self._take(item, k, final, rnd, down)
+                    elif isinstance(item, BlockReports):
+                        if self._take_bundle(item, k, final, rnd, down):
+                            missing -= item.bundle.ids.size
+                    else:  # AgentGone: ``down`` may change
+                        self._gone(item, k)
+                        missing = self.n - int(np.count_nonzero(got | down))
         except TimeoutError:
             absent = np.flatnonzero(~(got | down)).tolist()
             raise StepTimeout(f"round {k}: no report after {timeout:g} s from agents "
@@ -310,7 +320,6 @@ class ChannelShell:
             return False
         rnd.got[ids] = rnd.bundled[ids] = True
         self.taken["bundle"] += 1
-        self.bundles_seen = True
         rnd.bundles.append((item.block, ids))
         self.finished[ids] = final
         rnd.positions[ids] = b.positions

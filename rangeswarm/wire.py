@@ -18,6 +18,7 @@ Arrays travel as little-endian binary fields; they become numpy arrays only here
 from __future__ import annotations
 
 import math
+import operator
 from dataclasses import dataclass
 from typing import Any
 
@@ -45,9 +46,15 @@ def _pack(m: dict[str, Any]) -> bytes:
     return out
 
 
+# The checks below run on every message: plain Python on the decoded values (``type(v) is
+# int`` and friends, lists from ``tolist``) rather than numpy calls on arrays of a few
+# elements, which cost several times more (bench/bench_emulator.py).
+_INF = math.inf
+
+
 def _int(m: dict[str, Any], key: str, low: int = 0, high: int | None = None) -> int:
     v = m.get(key)
-    if isinstance(v, bool) or not isinstance(v, int):
+    if type(v) is not int:  # msgpack decodes integers to int; bool (True) is refused
         raise WireError(f"{key}: must be an integer, got {type(v).__name__}", "wrong_type")
     if v < low or (high is not None and v >= high):
         raise WireError(f"{key}: out of range: {v}", "bad_id" if key == "i" else "invalid")
@@ -55,10 +62,11 @@ def _int(m: dict[str, Any], key: str, low: int = 0, high: int | None = None) -> 
 
 
 def _float(v: Any, key: str) -> float:
-    if isinstance(v, bool) or not isinstance(v, int | float):
-        raise WireError(f"{key}: must be a number, got {type(v).__name__}", "wrong_type")
+    t = type(v)
+    if t is not float and t is not int:
+        raise WireError(f"{key}: must be a number, got {t.__name__}", "wrong_type")
     x = float(v)
-    if not math.isfinite(x):
+    if not -_INF < x < _INF:
         raise WireError(f"{key}: must be finite, got {x!r}", "non_finite")
     return x
 
@@ -67,14 +75,22 @@ Vec = tuple[float, float]
 
 
 def _vec(v: Any, key: str) -> Vec:
-    if not isinstance(v, list) or len(v) != 2:
+    if type(v) is not list or len(v) != 2:
         raise WireError(f"{key}: must be [x, y]", "wrong_type")
     return _float(v[0], f"{key}[0]"), _float(v[1], f"{key}[1]")
 
 
+def _pair(v: Vec | FloatArray) -> list[float]:
+    """An (x, y) pair as two Python floats (the same float64 values)."""
+    if isinstance(v, np.ndarray):
+        out: list[float] = v.tolist()
+        return out
+    return [float(v[0]), float(v[1])]
+
+
 def _array(m: dict[str, Any], key: str, dtype: str, width: int = 1) -> np.ndarray:
     v = m.get(key)
-    if not isinstance(v, bytes):
+    if type(v) is not bytes:
         raise WireError(f"{key}: must be binary, got {type(v).__name__}", "wrong_type")
     item = np.dtype(dtype).itemsize * width
     if len(v) % item:
@@ -86,11 +102,18 @@ def _array(m: dict[str, Any], key: str, dtype: str, width: int = 1) -> np.ndarra
 def _ids(m: dict[str, Any], key: str, n: int | None) -> IntArray:
     """Agent ids, strictly increasing (hence distinct), in 0..n-1."""
     ids = _array(m, key, "<i4")
-    if ids.size and (ids[0] < 0 or (n is not None and ids[-1] >= n)):
-        raise WireError(f"{key}: agent id out of range", "bad_id")
-    if ids.size > 1 and not (ids[1:] > ids[:-1]).all():
-        raise WireError(f"{key}: agent ids must be strictly increasing")
+    if ids.size:
+        v = ids.tolist()
+        if v[0] < 0 or (n is not None and v[-1] >= n):
+            raise WireError(f"{key}: agent id out of range", "bad_id")
+        if not all(map(operator.lt, v, v[1:])):
+            raise WireError(f"{key}: agent ids must be strictly increasing")
     return ids
+
+
+def _finite(a: np.ndarray) -> bool:
+    """Whether every value is finite (NaN fails both comparisons)."""
+    return all(-_INF < x < _INF for x in a.ravel().tolist())
 
 
 @dataclass(frozen=True)
@@ -117,9 +140,8 @@ class Report:
     def to_wire(self) -> bytes:
         return _pack({
             "t": "report", "i": self.agent, "k": self.k,
-            "r": [float(self.position[0]), float(self.position[1])],
-            "u": None if self.control is None
-            else [float(self.control[0]), float(self.control[1])],
+            "r": _pair(self.position),
+            "u": None if self.control is None else _pair(self.control),
             "d": self.range,
             "n": None if self.next_k == NO_NEXT else self.next_k,
         } | ({} if self.secret is None else {"s": self.secret}))
@@ -137,7 +159,7 @@ class Report:
         if rng is None and next_k != NO_NEXT:
             raise WireError("n: given without a transmission (d)")
         secret = m.get("s")
-        if secret is not None and not isinstance(secret, bytes):
+        if secret is not None and type(secret) is not bytes:
             raise WireError(f"s: must be binary, got {type(secret).__name__}", "wrong_type")
         return Report(agent, k, _vec(m.get("r"), "r"), control, rng, next_k, secret)
 
@@ -180,20 +202,21 @@ class Delivery:
         next_k = _array(m, "n", "<i8")
         if positions.shape[0] != senders.size or next_k.size != senders.size:
             raise WireError("r, n: lengths differ from 'from'")
-        if senders.size and not np.isfinite(positions).all():
-            raise WireError("r: non-finite position", "non_finite")
-        if senders.size and not (next_k > k).all():
-            raise WireError("n: next transmission step must be > k")
+        if senders.size:
+            if not _finite(positions):
+                raise WireError("r: non-finite position", "non_finite")
+            if min(next_k.tolist()) <= k:
+                raise WireError("n: next transmission step must be > k")
         ack = m.get("ack")
         if ack is None:
             return Delivery(k, senders, positions, next_k)
-        if not isinstance(ack, dict):
+        if type(ack) is not dict:
             raise WireError(f"ack: must be a map or nil, got {type(ack).__name__}")
         acked = _ids(ack, "to", n)
         distance = _array(ack, "d", "<f8")
         if distance.size != acked.size:
             raise WireError("ack.d: length differs from ack.to")
-        if distance.size and not (np.isfinite(distance).all() and (distance >= 0.0).all()):
+        if not all(0.0 <= x < _INF for x in distance.tolist()):
             raise WireError("ack.d: distances must be finite and >= 0")
         return Delivery(k, senders, positions, next_k, acked, distance)
 

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import asyncio
 import math
+import threading
 from dataclasses import dataclass
 
 import msgpack
@@ -12,7 +13,7 @@ import pytest
 from hypothesis import given
 from hypothesis import strategies as st
 
-from channel.bridge import Inbox
+from channel.bridge import Direct, Inbox
 from rangeswarm.schedules import NO_NEXT
 from rangeswarm.wire import (
     Delivery,
@@ -127,6 +128,16 @@ BAD_DELIVERIES = {
     "ack lengths": delivery_map(ack={"to": np.array([1, 3], "<i4").tobytes(),
                                      "d": np.array([1.0]).tobytes()}),
     "a report": report_map(),
+    "negative sender": delivery_map(**{"from": np.array([-1, 2, 5], "<i4").tobytes()}),
+    "inf position": delivery_map(r=np.array([[0, 0], [0, -math.inf], [0, 0]]).tobytes()),
+    "NaN distance": delivery_map(ack={"to": np.array([1], "<i4").tobytes(),
+                                      "d": np.array([math.nan]).tobytes()}),
+    "inf distance": delivery_map(ack={"to": np.array([1], "<i4").tobytes(),
+                                      "d": np.array([math.inf]).tobytes()}),
+    "acked not increasing": delivery_map(ack={"to": np.array([3, 1], "<i4").tobytes(),
+                                              "d": np.array([1.0, 1.0]).tobytes()}),
+    "acked out of range": delivery_map(ack={"to": np.array([1, 6], "<i4").tobytes(),
+                                            "d": np.array([1.0, 1.0]).tobytes()}),
 }
 
 
@@ -192,3 +203,53 @@ def test_inbox_bounded_drops_and_counts() -> None:
         return inbox.queue.qsize(), inbox.dropped
 
     assert asyncio.run(scenario()) == (3, 2)
+
+
+def test_inbox_wakes_once_the_wanted_weight_is_pending() -> None:
+    """``early``: payloads are decoded on arrival and a rejected one weighs nothing; the
+    loop is woken (items queued) only once the pending weight reaches ``want``."""
+
+    async def scenario() -> list[tuple[int, int]]:
+        inbox: Inbox[Report] = Inbox(asyncio.get_running_loop(),
+                                     lambda b, _: decode_report(b, 6), 64, "test",
+                                     early=True, weight=lambda r: r.agent)
+        inbox.want(5)
+        seen = []
+        for p in [Report(2, 0, np.zeros(2)).to_wire(), BAD_REPORTS["NaN position"],
+                  Report(1, 0, np.zeros(2)).to_wire(), Report(2, 0, np.zeros(2)).to_wire()]:
+            inbox.callback(FakeSample(FakePayload(p)))  # type: ignore[arg-type]
+            await asyncio.sleep(0.01)
+            seen.append((inbox.queue.qsize(), inbox.rejected))
+        return seen
+
+    # weights 2, 0 (rejected), 1: 3 < 5, nothing queued; then 2 more: all three queued
+    assert asyncio.run(scenario()) == [(0, 0), (0, 1), (0, 1), (3, 1)]
+
+
+def test_direct_handles_on_arrival_counts_malformed_and_fails_loudly() -> None:
+    """Direct (the agents' handler): items handled in the callback itself, malformed ones
+    counted; an exception in the handler reaches the loop and stops the handler."""
+
+    async def scenario() -> tuple[list[int], int, list[BaseException]]:
+        handled: list[int] = []
+        errors: list[BaseException] = []
+
+        def handle(r: Report) -> None:
+            if r.agent == 3:
+                raise RuntimeError("a bug in the step")
+            handled.append(r.agent)
+
+        direct: Direct[Report] = Direct(asyncio.get_running_loop(),
+                                        lambda b, _: decode_report(b, 6), handle,
+                                        threading.Lock(), "test", errors.append)
+        for p in [Report(0, 0, np.zeros(2)).to_wire(), *BAD_REPORTS.values(),
+                  Report(3, 0, np.zeros(2)).to_wire(), Report(1, 0, np.zeros(2)).to_wire()]:
+            direct.callback(FakeSample(FakePayload(p)))  # type: ignore[arg-type]
+            if not errors:
+                assert handled == [0] or not handled  # handled at once, no loop needed
+        await asyncio.sleep(0.01)
+        return handled, direct.rejected, errors
+
+    handled, rejected, errors = asyncio.run(scenario())
+    assert handled == [0] and rejected == len(BAD_REPORTS)
+    assert len(errors) == 1 and isinstance(errors[0], RuntimeError)
