@@ -99,6 +99,8 @@ class Relay:
         with self.lock:
             for st, send in self._first:
                 send(st.report())
+        if not self._left:  # resumed after the last step: nothing more to do
+            self._settle(None)
 
     def _split(self, send: Callable[[Report], None], bundle: DeliveryBundle) -> None:
         for i, d in zip(bundle.ids.tolist(), bundle.split(), strict=True):
