@@ -121,8 +121,9 @@ def compute_floor(n: int, steps: int) -> float:
 
 
 def _cpu(p: psutil.Process) -> tuple[float, float]:
-    """CPU seconds of the process: (its main thread, which runs Python, asyncio and the
-    laws; all threads, i.e. plus Zenoh's rx/tx/runtime threads)."""
+    """CPU seconds of the process: (its main thread, which runs asyncio (the channel: and
+    its laws); all threads, i.e. plus Zenoh's rx/tx/runtime threads, where an agent's step
+    runs)."""
     try:
         main = sum(t.user_time + t.system_time for t in p.threads() if t.id == p.pid)
         t = p.cpu_times()
@@ -203,8 +204,9 @@ def main() -> None:
     print("step/rtt: median lockstep step over the raw round-trip median (target <= 2 at "
           "N = 4); targets: >= 100 steps/s at N = 64, RSS <= 60 MB per agent.\n"
           "chan us / agent us: CPU time per step of the channel process and of one agent, all "
-          "threads; (py): of its main thread alone (Python, asyncio, the laws), the rest "
-          "being Zenoh's own threads.\n"
+          "threads; (py): of its main thread alone (the channel: Python, asyncio, the laws; "
+          "an agent runs its step on the Zenoh thread that brings the delivery, so its main "
+          "thread only waits), the rest being Zenoh's own threads.\n"
           "floor ms: the same protocol computed in one process without Zenoh (per step).")
 
 
