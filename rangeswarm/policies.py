@@ -101,7 +101,7 @@ def alg1(plan: PlanInput) -> FloatArray:
     return np.where(plan.reached_all, 2.0 * farthest, _lemma(plan, farthest))
 
 
-SAFE_SLACK = 1e-10  # relative rounding allowance of ``safe`` (docs/policies.md, section 4)
+SAFE_SLACK = 1e-10  # relative rounding allowance of ``safe`` (docs/policies.md, section 4.1)
 
 
 def safe(plan: PlanInput) -> FloatArray:
@@ -116,7 +116,8 @@ def safe(plan: PlanInput) -> FloatArray:
     value anyone holds is one of them, so a box B (``_certified_box``) contains every
     position and held value from k on. The range is then also capped by D, B's diagonal,
     and by ``max_{x in B} ||r_i[k+1] - x|| + (delta - 1) g T``, and speeds are bounded by
-    g = min(gamma, (N-1) D). An empty ack gives 0. A relative slack SAFE_SLACK covers
+    g = min(gamma, (N-1) D). An empty ack gives 0. A slack SAFE_SLACK relative to the
+    coordinates of the agent and of its receivers (at most ``|r_i| + bound``) covers
     floating-point rounding. Cost O(N) per row.
     """
     n = plan.reached.shape[-1]
@@ -141,8 +142,10 @@ def safe(plan: PlanInput) -> FloatArray:
     triangle = np.where(np.any(plan.reached, axis=-1), worst, 0.0)
     far = np.minimum(np.max(to_held, axis=-1), corner) + (delta - 1) * g * T
     hull = np.where(certified, np.minimum(diameter, far), np.inf)
-    scale = 1.0 + np.max(np.abs(plan.position), axis=-1)
-    out: FloatArray = np.minimum(triangle, hull) + SAFE_SLACK * scale
+    bound = np.minimum(triangle, hull)
+    # Rounding scales with the coordinates of i and of its receivers (|r_j| <= |r_i| + bound).
+    scale = 1.0 + np.max(np.abs(plan.position), axis=-1) + bound
+    out: FloatArray = bound + SAFE_SLACK * scale
     return out
 
 

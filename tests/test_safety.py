@@ -11,6 +11,7 @@ from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
+import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
@@ -186,3 +187,70 @@ def test_safe_under_faults_loses_only_what_no_policy_can_keep(
         acked = t.delivered[prev[e.step, e.sender], e.sender, e.receiver]
         restarted = not alive[prev[e.step, e.sender]:e.step, e.sender].all()
         assert not acked or not alive[e.step, e.receiver] or restarted, e
+
+
+def pull_apart(p0: tuple[float, float], x: float, theta: float, gamma: float, T: float,
+               delta: int) -> Scenario:
+    """docs/policies.md section 5's worst case at any scale and place: agent 0 at p0 with
+    u = 0 transmits at 0 and delta to agent 1, x away along theta; from step 1 on agent 0 is
+    pulled away by agent 2's message (held for ever), and agent 1 from step 0 on by agent 3's.
+    Both move apart at full speed: the distance at delta is safe's exact bound."""
+    e = np.array([np.cos(theta), np.sin(theta)])
+    o = np.asarray(p0)
+    at = [o, o + x * e, o - 0.5 * x * e, o + 3.0 * x * e]
+    ranges = [x * (1 + 1e-9), 0.1 * x, 0.5 * x, 2.002 * x]
+    sends = [At((0, delta)), At((10**6,)), At((1,)), At((0,))]
+    agents = tuple(AgentSpec((float(p[0]), float(p[1])), r, s)
+                   for p, r, s in zip(at, ranges, sends, strict=True))
+    return Scenario(name="pull-apart", steps=delta + 1, T=T, gamma=gamma, seed=0,
+                    policy="safe", agents=agents, allow=Allow(no_spanning_tree=True))
+
+
+@settings(max_examples=150, deadline=None)
+@given(st.floats(-6, 9), st.tuples(st.floats(-3, 3), st.floats(-3, 3)),
+       st.sampled_from([0.0, np.pi / 2, 2.0]), st.floats(-6, -1),
+       st.sampled_from([0.05, 0.1, 0.2, 0.249]), st.integers(2, 8))
+def test_safe_keeps_the_worst_case_edge_at_every_scale(
+    log_x: float, p0: tuple[float, float], theta: float, log_g: float, T: float, delta: int
+) -> None:
+    # docs/policies.md 4.1: the distance reaches the bound up to rounding, so the rounding
+    # allowance decides; it must scale with the receiver's coordinates, not only the
+    # planner's (tests/reproducers/safe-far-rounding.toml: 2e6 away from the origin).
+    x = 10.0**log_x
+    gamma = x * 10.0**log_g
+    t = simulate(pull_apart((p0[0] * x, p0[1] * x), x, theta, gamma, T, delta))
+    assert t.delivered[0, 0, 1]
+    gap = float(np.hypot(*(t.positions[delta, 0] - t.positions[delta, 1])))
+    assert gap >= (x + (2 * delta - 1) * gamma * T) * (1 - 1e-12)  # the bound is attained
+    assert lost_edges(t) == []
+
+
+def silent_team(n: int, seed: int, steps: int, faults: Faults) -> Scenario:
+    """Everyone reaches everyone, transmits every step for a while, then falls silent after
+    one last transmission (held for ever, from step 60 at the latest for n <= 7); agent 0
+    keeps transmitting every 3 steps, its certificate built on ever older messages."""
+    base = random_scenario(n, seed=seed, schedule="sync", policy="safe", steps=steps)
+    sends = [Every(3, 0)] + [At((*range(20 + 5 * m), 30 + 5 * m)) for m in range(1, n)]
+    agents = tuple(replace(a, send=s, range=50.0)
+                   for a, s in zip(base.agents, sends, strict=True))
+    return replace(base, agents=agents, faults=faults)
+
+
+@pytest.mark.parametrize("crash", [None, 5, 40, 70])
+@pytest.mark.parametrize("n", [3, 5, 7])
+def test_safe_certificate_on_messages_held_for_ever(n: int, crash: int | None) -> None:
+    # F6/F7 with messages that never expire: agent 0 holds a stale message of every other
+    # agent from step 61 on; its ranges fall below gamma T (uncertified, safe cannot plan
+    # less than (2 delta - 1) gamma T = 5 gamma T, lemma less than 3 gamma T). A crash and
+    # restart of agent 1 (its memory lost) costs no edge of a sender that kept its memory.
+    faults = Faults(crashes=() if crash is None else (Crash(1, crash, crash + 10),))
+    for seed in range(4):
+        t = simulate(silent_team(n, seed, 120, faults))
+        alive = alive_table(n, t.steps, faults.crash_triples())
+        prev = previous_send(t.sent)
+        for e in lost_edges(t):
+            restarted = not alive[prev[e.step, e.sender]:e.step, e.sender].all()
+            assert not alive[e.step, e.receiver] or restarted, e
+        if crash is None:
+            assert lost_edges(t) == []
+            assert np.nanmax(t.ranges[100:, 0]) < t.scenario.gamma * t.scenario.T
