@@ -33,6 +33,12 @@ class Every:
 class At:
     steps: tuple[int, ...]
 
+    def __post_init__(self) -> None:
+        if any(k < 0 for k in self.steps) or any(
+                b <= a for a, b in zip(self.steps, self.steps[1:], strict=False)):
+            raise ValueError(f"At.steps must be non-negative and strictly increasing: "
+                             f"{self.steps}")
+
 
 @dataclass(frozen=True)
 class Random:

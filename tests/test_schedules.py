@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import numpy as np
+import pytest
 from hypothesis import given
 from hypothesis import strategies as st
 
@@ -45,3 +46,12 @@ def test_schedule_table_next_k() -> None:
     assert nxt[0, 0] == 2 and nxt[4, 0] == 6
     assert sent[:, 1].tolist() == [False, True, False, False, True, False]
     assert nxt[1, 1] == 4 and nxt[4, 1] == NO_NEXT
+
+
+def test_explicit_steps_must_increase() -> None:
+    # the TOML loader says so with the key's name; a schedule built in Python says so too
+    # (an unordered list would give negative deltas to the range policies)
+    with pytest.raises(ValueError, match="strictly increasing"):
+        At((3, 1))
+    with pytest.raises(ValueError, match="non-negative"):
+        At((-1, 2))
