@@ -28,7 +28,7 @@ class RtTelemetry:
         self.steps = 0  # StepRecords queued so far
 
     def start(self, run: str, scenario_toml: str) -> None:
-        self._put(StartRecord(run, scenario_toml).to_wire())
+        self._put(StartRecord(run, scenario_toml, "realtime").to_wire())
 
     def event(self, e: dict[str, Any]) -> None:
         """A fault event of ``channel.rtfaults`` (kind, agent, step, time, extra fields)."""

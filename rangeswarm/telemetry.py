@@ -109,16 +109,21 @@ def records(trace: Trace) -> Iterator[StepRecord]:
         )
 
 
+CLOCKS = ("lockstep", "realtime")
+
+
 @dataclass(frozen=True)
 class StartRecord:
-    """First message of a run: the exact scenario (TOML text) and the run's key."""
+    """First message of a run: the exact scenario (TOML text), the run's key and its clock
+    (``realtime``: every crash, restart and death also comes as an EventRecord)."""
 
     run: str
     scenario_toml: str
+    clock: str = "lockstep"
 
     def to_wire(self) -> bytes:
-        return bytes(msgpack.packb(
-            {"kind": "start", "run": self.run, "scenario": self.scenario_toml}))
+        return bytes(msgpack.packb({"kind": "start", "run": self.run,
+                                    "scenario": self.scenario_toml, "clock": self.clock}))
 
 
 @dataclass(frozen=True)
@@ -157,8 +162,9 @@ def decode(payload: bytes) -> StartRecord | StepRecord | EndRecord | EventRecord
     match kind:
         case "step":
             return StepRecord.from_wire(payload)
-        case "start" if isinstance(m.get("run"), str) and isinstance(m.get("scenario"), str):
-            return StartRecord(m["run"], m["scenario"])
+        case "start" if (isinstance(m.get("run"), str) and isinstance(m.get("scenario"), str)
+                         and m.get("clock", "lockstep") in CLOCKS):
+            return StartRecord(m["run"], m["scenario"], m.get("clock", "lockstep"))
         case "end" if isinstance(m.get("steps"), int) and isinstance(m.get("reason"), str):
             return EndRecord(m["steps"], m["reason"])
         case "event" if (isinstance(m.get("event"), str) and isinstance(m.get("step"), int)

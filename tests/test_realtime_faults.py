@@ -293,6 +293,8 @@ def test_swarm_run_realtime_lists_every_fault_as_an_event(tmp_path: Path) -> Non
                  "rejoin (agent 2)", "channel_restart (channel)"):
         assert sum(kind in t for t in texts) == 1, (kind, texts)
     assert any("lost_reports" in t for t in texts if "channel_restart" in t)
+    # the crash and the restart are the events' lines only, not again from the steps' up
+    assert not any(" down (" in t or "restarted, with no memory" in t for t in texts), texts
 
 
 def test_event_record_round_trip_and_realtime_refusals(

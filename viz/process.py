@@ -106,13 +106,14 @@ class Listener:
             print(f"viz: ignored: {exc}", file=sys.stderr)
             return
         match record:
-            case StartRecord(run=run, scenario_toml=text) if self.recorder is None:
+            case StartRecord(run=run, scenario_toml=text, clock=clock) if self.recorder is None:
                 try:
                     scenario = parse(tomllib.loads(text))
                 except (ScenarioError, tomllib.TOMLDecodeError) as exc:
                     print(f"viz: bad scenario in the start record: {exc}", file=sys.stderr)
                     return
-                recorder = Recorder(self.sinks.stream, scenario, run or self.args.run)
+                recorder = Recorder(self.sinks.stream, scenario, run or self.args.run,
+                                    up_events=clock == "realtime")
                 self.sinks.stream.flush(timeout_sec=2.0)  # the scenario on disk at once
                 self.recorder = recorder
                 for early in self.early:

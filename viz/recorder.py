@@ -103,12 +103,15 @@ class Recorder:
 
     Steps are buffered and sent as columns (``send_columns``, one call per entity) every
     ``batch`` steps, on ``flush()`` and on ``finish()``: one ``rr.log`` per entity and step
-    would cost about a millisecond per step. Lost edges are logged at once.
+    would cost about a millisecond per step. Lost edges are logged at once. With
+    ``up_events`` (the real-time clock) agents going down or coming back are logged from
+    their EventRecords only, not again from the steps' ``up``.
     """
 
     def __init__(self, stream: rr.RecordingStream, scenario: Scenario, run: str = "",
-                 batch: int = 256) -> None:
+                 batch: int = 256, up_events: bool = False) -> None:
         self.stream = stream
+        self.up_events = up_events
         self.scenario = scenario
         self.run = run
         self.batch = batch
@@ -239,6 +242,8 @@ class Recorder:
         """Fault events of step k: agents down or back (``up``), dropped deliveries."""
         up = r.up_or_ones()
         lines = []
+        if self.up_events:  # the EventRecords say it (crash, died, restart, rejoin)
+            self.was_up = up
         for i in np.flatnonzero(self.was_up & ~up).tolist():
             why = ("scheduled crash" if (i, r.k) in self.scheduled
                    else "its process died")
