@@ -89,6 +89,33 @@ def publisher(session: zenoh.Session, key_expr: str, express: bool = True) -> ze
     )
 
 
+MALFORMED = (ValueError, TypeError, OverflowError, RecursionError)  # what a decoder raises
+
+
+class Rejections:
+    """Counts and logs the messages a decoder rejects: ``rejected`` in all and ``kinds``
+    by ``WireError.kind`` (``garbage`` for other errors); never raises. Safe to call from
+    several Zenoh threads at once."""
+
+    def __init__(self, what: str) -> None:
+        self.what = what
+        self.rejected = 0
+        self.kinds: Counter[str] = Counter()
+        self._lock = threading.Lock()
+
+    def decode(self, decode: Callable[[bytes, str], T], payload: bytes,
+               key_expr: str) -> T | None:
+        """``decode(payload, key_expr)``, or None (counted, logged) if it is malformed."""
+        try:
+            return decode(payload, key_expr)
+        except MALFORMED as exc:
+            with self._lock:
+                self.rejected += 1
+                self.kinds[getattr(exc, "kind", "garbage")] += 1
+            log.warning("%s: rejected malformed message on %s: %s", self.what, key_expr, exc)
+            return None
+
+
 class Inbox(Generic[T]):
     """Zenoh samples -> a bounded asyncio queue of decoded, validated items.
 
@@ -114,8 +141,7 @@ class Inbox(Generic[T]):
         self.queue: asyncio.Queue[T] = asyncio.Queue(maxsize)
         self.what = what
         self.early, self.weight = early, weight
-        self.rejected = 0
-        self.kinds: Counter[str] = Counter()  # rejected, by WireError.kind
+        self.rejections = Rejections(what)
         self.dropped = 0
         self._pending: list[Any] = []  # items (early) or (payload, key) pairs
         self._lock = threading.Lock()
@@ -149,15 +175,17 @@ class Inbox(Generic[T]):
             self._woken = True
         self.loop.call_soon(self._drain)
 
+    @property
+    def rejected(self) -> int:
+        return self.rejections.rejected
+
+    @property
+    def kinds(self) -> Counter[str]:
+        """Rejected messages by WireError.kind."""
+        return self.rejections.kinds
+
     def _decode(self, payload: bytes, key_expr: str) -> T | None:
-        try:
-            return self.decode(payload, key_expr)
-        except (ValueError, TypeError, OverflowError, RecursionError) as exc:
-            with self._lock:
-                self.rejected += 1
-                self.kinds[getattr(exc, "kind", "garbage")] += 1
-            log.warning("%s: rejected malformed message on %s: %s", self.what, key_expr, exc)
-            return None
+        return self.rejections.decode(self.decode, payload, key_expr)
 
     def _drain(self) -> None:
         with self._lock:
@@ -201,22 +229,20 @@ class Direct(Generic[T]):
                  on_error: Callable[[BaseException], None]) -> None:
         self.loop, self.decode, self.handle, self.lock = loop, decode, handle, lock
         self.what, self.on_error = what, on_error
-        self.rejected = 0
-        self.kinds: Counter[str] = Counter()
+        self.rejections = Rejections(what)
         self.failed = False
+
+    @property
+    def rejected(self) -> int:
+        return self.rejections.rejected
 
     def callback(self, sample: zenoh.Sample) -> None:
         payload, key_expr = sample.payload.to_bytes(), str(sample.key_expr)
         with self.lock:
             if self.failed:
                 return
-            try:
-                item = self.decode(payload, key_expr)
-            except (ValueError, TypeError, OverflowError, RecursionError) as exc:
-                self.rejected += 1
-                self.kinds[getattr(exc, "kind", "garbage")] += 1
-                log.warning("%s: rejected malformed message on %s: %s", self.what, key_expr,
-                            exc)
+            item = self.rejections.decode(self.decode, payload, key_expr)
+            if item is None:
                 return
             try:
                 self.handle(item)
