@@ -88,6 +88,17 @@ class Round:
                      np.zeros(n, dtype=np.bool_), np.zeros(n, dtype=np.bool_), [])
 
 
+def _unfit(at: int, k: int, duplicate: bool, down: bool, late: bool) -> tuple[str, str]:
+    """Why a well-formed report (or bundle) of step ``at`` does not fit round k, as
+    (kind, reason), or ("", "") if it fits: the first of wrong step, already reported,
+    from a down agent, a transmission after the last step."""
+    return (("wrong_step", f"step {at}, expected {k}") if at != k
+            else ("duplicate", "duplicate") if duplicate
+            else ("down", "from an agent that is down") if down
+            else ("late_transmission", "transmission after the last step") if late
+            else ("", ""))
+
+
 def _agents_in(item: Report | BlockReports | AgentGone) -> int:
     """How many agents' reports a decoded message holds (the Inbox's wake-up weight)."""
     return item.bundle.ids.size if isinstance(item, BlockReports) else 1
@@ -280,12 +291,8 @@ class ChannelShell:
     def _take(self, r: Report, k: int, final: bool, rnd: Round, down: np.ndarray) -> bool:
         """Store a report in the round; False (counted, logged) if it does not fit."""
         got = rnd.got
-        kind, problem = (("wrong_step", f"step {r.k}, expected {k}") if r.k != k
-                         else ("duplicate", "duplicate") if got[r.agent]
-                         else ("down", "from an agent that is down") if down[r.agent]
-                         else ("late_transmission", "transmission after the last step")
-                         if final and r.sends
-                         else ("", ""))
+        kind, problem = _unfit(r.k, k, bool(got[r.agent]), bool(down[r.agent]),
+                               final and r.sends)
         if problem:
             self.ignored += 1
             self.unfit[kind] += 1
@@ -307,12 +314,8 @@ class ChannelShell:
         """Store a whole bundle in the round; False (counted once, logged) if any of its
         reports does not fit (same kinds as ``_take``)."""
         b, ids = item.bundle, item.bundle.ids
-        kind, problem = (("wrong_step", f"step {b.k}, expected {k}") if b.k != k
-                         else ("duplicate", "duplicate") if rnd.got[ids].any()
-                         else ("down", "from agents that are down") if down[ids].any()
-                         else ("late_transmission", "transmission after the last step")
-                         if final and b.sends.any()
-                         else ("", ""))
+        kind, problem = _unfit(b.k, k, bool(rnd.got[ids].any()), bool(down[ids].any()),
+                               final and bool(b.sends.any()))
         if problem:
             self.ignored += 1
             self.unfit[kind] += 1
