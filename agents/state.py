@@ -1,4 +1,4 @@
-"""What one agent knows and does, without any networking (DESIGN §2, one row).
+"""What one agent knows and does, without any networking (docs/semantics.md §2, one row).
 
 ``AgentState`` holds only the agent's own position, its schedule, its held messages and
 its planned range. ``on_delivery`` is one lockstep step seen from the agent: store the

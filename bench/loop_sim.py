@@ -1,4 +1,5 @@
-"""A plain per-agent Python loop of DESIGN §2: the benchmark's baseline and the tests' oracle.
+"""A plain per-agent Python loop of docs/semantics.md §2: the benchmark's baseline and the
+tests' oracle.
 
 Written independently of rangeswarm.laws (math.hypot, explicit loops over agents and pairs)
 so that agreement with the vectorized simulator means something. Built-in policies only.

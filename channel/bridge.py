@@ -1,7 +1,7 @@
 """Zenoh plumbing shared by the channel and the agents: key space, configs, and the one
 bridge from Zenoh's callback threads into asyncio.
 
-Key space of run ``<run>`` (DESIGN §6), one round trip per step:
+Key space of run ``<run>`` (docs/semantics.md §9), one round trip per step:
 
 - ``swarm/<run>/report/<i>``   agent i -> channel (Report)
 - ``swarm/<run>/deliver/<i>``  channel -> agent i (Delivery)

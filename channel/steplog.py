@@ -8,7 +8,7 @@ dropped, up and the number D of deliveries) followed by D little-endian int64 ke
 that is interrupted, or whose channel is killed, keeps every completed step: ``recover``
 reads the whole records (a torn last record is ignored) back into a Trace, densifying
 ``delivered`` to (K, N, N) bool (K N^2 bytes in memory, e.g. 250 MB for 10 steps of 5000
-agents), and ``finish`` writes trace.npz and summary.json from it (DESIGN §5).
+agents), and ``finish`` writes trace.npz and summary.json from it (docs/semantics.md §8).
 """
 
 from __future__ import annotations

@@ -1,4 +1,4 @@
-"""The channel's model of the world (DESIGN §2): true positions, who hears whom, energy.
+"""The channel's model of the world (docs/semantics.md §2): true positions, who hears whom, energy.
 
 ``World`` is pure state and numpy, no zenoh: the shell feeds it one round of agent
 reports at a time. Per step it applies the shared laws to the whole team at once

@@ -32,7 +32,7 @@ def previous_send(sent: BoolArray) -> IntArray:
 def in_range(trace: Trace) -> BoolArray:
     """(K, N, N): [k, i, j] j was within i's range at i's step-k transmission and up.
 
-    The edges of DESIGN §2.6: with delivery loss this includes the dropped deliveries
+    The lost edges of docs/semantics.md §4: with delivery loss this includes the dropped deliveries
     (``delivered`` does not), exactly as the simulator counts lost edges.
     """
     dist = pairwise_distances(trace.positions[:-1])
@@ -53,7 +53,7 @@ def previous_receivers(trace: Trace) -> BoolArray:
 
 
 def lost_edges(trace: Trace) -> list[Edge]:
-    """Every lost edge in order of step, sender, receiver (DESIGN §2.6)."""
+    """Every lost edge in order of step, sender, receiver (docs/semantics.md §4)."""
     lost = previous_receivers(trace) & ~in_range(trace)
     return [Edge(int(k), int(i), int(j)) for k, i, j in np.argwhere(lost)]
 

@@ -1,4 +1,4 @@
-"""Compare two runs array by array (DESIGN §2: engines agree to 1e-9 on every array)."""
+"""Compare two runs array by array (docs/semantics.md §10: engines agree to 1e-9 on every array)."""
 
 from __future__ import annotations
 

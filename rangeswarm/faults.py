@@ -1,4 +1,4 @@
-"""Channel faults that both engines reproduce from the seed (DESIGN §2 extended).
+"""Channel faults that both engines reproduce from the seed (docs/semantics.md §6).
 
 - Delivery loss: each delivery i -> j of step k is dropped independently with probability
   ``loss``, decided by the channel's own stream ``SeedSequence(seed, spawn_key=(LOSS_STREAM,

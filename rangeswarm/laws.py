@@ -1,4 +1,4 @@
-"""The pure laws of the model (DESIGN §1-2): numpy arrays in, numpy arrays out.
+"""The pure laws of the model (docs/semantics.md §1-2): numpy arrays in, numpy arrays out.
 
 Every function accepts any number of leading batch axes ("...") so that the reference
 simulator (all agents, many scenarios at once) and an agent process (one row) call the very

@@ -1,4 +1,4 @@
-"""Range policies (DESIGN §2.5): how an agent plans the range of its next transmission.
+"""Range policies (docs/semantics.md §3): how an agent plans the range of its next transmission.
 
 A policy is a pure function ``policy(plan: PlanInput) -> ranges`` vectorized over rows:
 each row is one agent that has just transmitted and knows only its own acks, its own
@@ -83,7 +83,7 @@ def fixed(plan: PlanInput) -> FloatArray:
 
 
 def lemma(plan: PlanInput) -> FloatArray:
-    """Lemma 4.3/4.4 of the paper: max acked distance + delta (||u_i|| + gamma) T."""
+    """Lemmas 4.3 and 4.5 of the paper: max acked distance + delta (||u_i|| + gamma) T."""
     return _lemma(plan, plan.farthest)
 
 

@@ -1,4 +1,5 @@
-"""Scenario files (DESIGN §4): TOML decoded into frozen dataclasses, validated once, here.
+"""Scenario files (docs/semantics.md §7): TOML decoded into frozen dataclasses, validated
+once, here.
 
 Errors name the key and the reason (``agents[2].range: must be > 0, got -1.0``). The
 paper's example of Section V is built in as ``paper``.

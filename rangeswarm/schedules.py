@@ -1,4 +1,5 @@
-"""Send schedules (DESIGN §3): the steps kappa_1 < kappa_2 < ... at which an agent transmits.
+"""Send schedules (docs/semantics.md §5): the steps kappa_1 < kappa_2 < ... at which an agent
+transmits.
 
 Three kinds, as in the scenario file:
 - ``Every(every=p, offset=o)``: steps o, o+p, o+2p, ...

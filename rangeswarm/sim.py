@@ -1,4 +1,4 @@
-"""The vectorized reference simulator: DESIGN §2 step by step, no loop over agents.
+"""The vectorized reference simulator: docs/semantics.md §2 step by step, no loop over agents.
 
 ``simulate_batch`` advances B independent scenarios of the same team size, step count and
 policy in one pass (a leading batch axis); ``simulate`` is the batch of one. Per step it

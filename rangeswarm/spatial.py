@@ -15,7 +15,7 @@ inside the scanned window. Cost: O(N log N) for the grid plus O(candidates) for 
 where candidates are about (2d + 2h)^2 / (pi d^2) times the deliveries for cell side h.
 
 Teams of at most ``DENSE_UP_TO`` agents take the dense law itself (faster there, the same
-pairs by construction). ``lost_edges`` counts lost edges (DESIGN §2.6) on sparse reach
+pairs by construction). ``lost_edges`` counts lost edges (docs/semantics.md §4) on sparse reach
 sets. Together they are what a channel needs per step without any N x N array. Nothing
 here imports zenoh, rerun or asyncio.
 """
@@ -223,7 +223,7 @@ def _dense(pos: FloatArray, ranges: FloatArray, sent: BoolArray) -> Deliveries:
 def lost_edges(
     reached: IntArray, now: Deliveries, sent: ArrayLike
 ) -> tuple[IntArray, IntArray]:
-    """DESIGN §2.6 on sparse sets: edges lost at this step, and the updated reach.
+    """docs/semantics.md §4 on sparse sets: edges lost at this step, and the updated reach.
 
     reached: sorted keys ``i * N + j`` of the pairs each agent i reached at its previous
     transmission (start with an empty array); now: this step's deliveries; sent: (N,) bool.

@@ -1,4 +1,5 @@
-"""A run's result (DESIGN §5): the trace arrays, its summary, and the run directory on disk."""
+"""A run's result (docs/semantics.md §8): the trace arrays, its summary, and the run
+directory on disk."""
 
 from __future__ import annotations
 

@@ -1,6 +1,6 @@
 """The emulator's wire schema: every message between agents and the channel (msgpack).
 
-One round trip per lockstep step (DESIGN §2, §6):
+One round trip per lockstep step (docs/semantics.md §2, §9):
 
 - ``Report`` (agent i -> channel, key ``swarm/<run>/report/<i>``) opens round k: the agent's
   position r_i[k], its control u_i[k-1] of the previous step (none at k = 0) and, if it

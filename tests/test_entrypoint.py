@@ -165,3 +165,16 @@ def test_packed_agent_containers_and_waiting_for_viz() -> None:
     assert "--wait-viz" not in command("channel", {"SWARM_WAIT_VIZ": "0"})
     with pytest.raises(EntrypointError, match="SWARM_WAIT_VIZ"):
         command("channel", {"SWARM_WAIT_VIZ": "maybe"})
+
+
+def test_viz_accepts_the_zenoh_config_the_entrypoint_passes(tmp_path: Path) -> None:
+    from viz.process import build_parser, client_config
+
+    cfg_file = tmp_path / "zenoh.json5"
+    cfg_file.write_text('{ transport: { link: { tx: { lease: 2345 } } } }\n')
+    argv = command("viz", {"SWARM_RUN": "r9", "SWARM_ZENOH_CONFIG": str(cfg_file)})
+    args = build_parser().parse_args(argv[3:])  # after: python -m viz
+    assert args.zenoh_config == str(cfg_file)
+    cfg = client_config(args.connect, args.zenoh_config)
+    assert cfg.get_json("transport/link/tx/lease") == "2345"
+    assert cfg.get_json("mode") == '"client"'

@@ -1,6 +1,6 @@
 """The emulator across network namespaces: the channel (router) in one namespace, the agents
 spread over two others, talking over veths and a bridge; the trace equals the reference
-simulator's (DESIGN §2: 1e-9 on every float array, exact on the others).
+simulator's (docs/semantics.md §10: 1e-9 on every float array, exact on the others).
 
 Uses the deployment contract of docs/deploy.md:
 ``python -m channel --scenario FILE --listen EP --out DIR`` and

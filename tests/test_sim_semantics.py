@@ -1,4 +1,4 @@
-"""The reference simulator against DESIGN §2: an independent loop oracle, held messages,
+"""The reference simulator against docs/semantics.md §2: an independent loop oracle, held messages,
 lost edges, determinism and batching."""
 
 from __future__ import annotations

@@ -49,9 +49,10 @@ def ready_key(run: str) -> str:
     return f"swarm/{run}/ready/viz"
 
 
-def client_config(endpoint: str) -> zenoh.Config:
-    """A Zenoh client of the router at ``endpoint``, loopback only (no multicast scouting)."""
-    cfg = zenoh.Config()
+def client_config(endpoint: str, config_file: str | None = None) -> zenoh.Config:
+    """A Zenoh client of the router at ``endpoint``, loopback only (no multicast scouting),
+    on top of the JSON5 file given with --zenoh-config (TLS, credentials...), if any."""
+    cfg = zenoh.Config() if config_file is None else zenoh.Config.from_file(config_file)
     cfg.insert_json5("mode", '"client"')
     cfg.insert_json5("connect/endpoints", json.dumps([endpoint]))
     cfg.insert_json5("scouting/multicast/enabled", "false")
@@ -69,6 +70,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--connect", required=True, metavar="ENDPOINT",
                    help="the channel's Zenoh router, e.g. tcp/127.0.0.1:7447")
     p.add_argument("--run", required=True, help="the run's key: swarm/<run>/...")
+    p.add_argument("--zenoh-config", help="Zenoh JSON5 config file merged into the session's")
     p.add_argument("--nice", type=int, default=10,
                    help="lower this process's CPU priority by this much (default 10): the "
                    "recording yields the CPU to the run it observes")
@@ -178,7 +180,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     signal.signal(signal.SIGTERM, on_signal)
     signal.signal(signal.SIGINT, on_signal)
     try:
-        with zenoh.open(client_config(args.connect)) as session:
+        with zenoh.open(client_config(args.connect, args.zenoh_config)) as session:
             return listener.run(session)
     except zenoh.ZError as exc:
         print(f"viz: cannot reach the router at {args.connect}: {exc}", file=sys.stderr)
