@@ -12,12 +12,16 @@ ROOT = Path(__file__).resolve().parent.parent
 README = (ROOT / "README.md").read_text()
 
 
+VENV = "python3 -m venv .venv && . .venv/bin/activate && "  # Debian's Python refuses a bare pip
+
+
 def test_readme_has_exactly_two_shell_commands() -> None:
     blocks = re.findall(r"```sh\n(.*?)```", README, flags=re.S)
     assert len(blocks) == 2
     run, test = (b.strip() for b in blocks)
-    assert run.startswith("pip install") and "swarm run paper" in run
-    assert test.startswith("pip install") and "pytest" in test
+    assert "\n" not in run and "\n" not in test  # each one line, pasted as it is
+    assert run.startswith(VENV + "pip install -e . && ") and run.endswith("swarm run paper")
+    assert test.startswith(VENV + 'pip install -e ".[test]" && ') and "python -m pytest" in test
 
 
 def test_ci_runs_the_readme_test_command() -> None:
