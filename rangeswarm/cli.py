@@ -177,45 +177,59 @@ def cmd_scenario_show(args: argparse.Namespace) -> int:
 def cmd_stress(args: argparse.Namespace) -> int:
     import importlib
 
-    from rangeswarm.generate import parse_kind
     from rangeswarm.stress import (
-        StressConfig,
+        CHUNK,
         emulate_trials,
         format_table,
-        run_stress,
+        run_points,
         write_outputs,
         write_reproducers,
     )
+    from rangeswarm.sweep import SweepError, from_options
 
-    parse_kind(args.schedule)
-    policies = tuple(p.strip() for p in args.policies.split(",") if p.strip())
-    if not policies:
-        raise CommandError("--policies: give at least one policy")
-    for p in policies:
-        resolve(p)
+    options = {k: getattr(args, k) for k in ("agents", "trials", "schedule", "steps", "seed")}
+    try:
+        sweep = from_options(options, args.policies, args.param, args.sweep)
+    except SweepError as exc:
+        raise CommandError(str(exc)) from None
+    if args.workers and args.scheduler:
+        raise CommandError("--workers and --scheduler: give one of them")
     emulate = None
     if args.emulate:
+        if len(sweep.points) > 1:
+            raise CommandError("--emulate takes one configuration, not a grid of "
+                               f"{len(sweep.points)} points")
         try:
             emulate = importlib.import_module("channel").emulate
         except (ImportError, AttributeError) as exc:
             raise CommandError(f"--emulate needs the Zenoh emulator (channel.emulate), which "
                                f"is not available here: {exc}") from exc
-    cfg = StressConfig(agents=args.agents, trials=args.trials, schedule=args.schedule,
-                       policies=policies, steps=args.steps, seed=args.seed)
-    out = Path(args.out) if args.out else default_run_dir(f"stress-n{args.agents}", "stress")
-    result = run_stress(cfg, ProgressBar("stress", enabled=not args.quiet),
-                        keep=args.emulate or 0)
-    write_reproducers(result, out)
-    write_outputs(result, out)
-    print(format_table(result))
+    first = sweep.points[0]
+    out = Path(args.out) if args.out else default_run_dir(f"stress-n{first.agents}", "stress")
+    progress = ProgressBar("stress trials", enabled=not args.quiet)
+    if args.workers or args.scheduler:
+        from rangeswarm.cluster import ClusterError, run_on_cluster
+
+        try:
+            results = run_on_cluster(sweep.points, progress, args.workers, args.scheduler,
+                                     args.batch)
+        except ClusterError as exc:
+            raise CommandError(str(exc)) from None
+    else:
+        results = run_points(sweep.points, progress, batch=args.batch or CHUNK)
+    for r in results:
+        write_reproducers(r, out)
+    write_outputs(results, out, axes=sweep.axes)
+    print(format_table(results, sweep.axes))
+    result = results[0]
     extra = {}
     if emulate is not None:
         try:
             extra["emulate"] = emulate_trials(result, out, args.emulate, emulate)
         except RuntimeError as exc:  # channel.EmulationError: a child failed
             raise CommandError(f"the emulator failed: {exc}") from exc
-        write_outputs(result, out, extra)
-    lossy = sum(r.reproducer is not None for r in result.trials)
+        write_outputs(results, out, extra, axes=sweep.axes)
+    lossy = sum(t.reproducer is not None for r in results for t in r.trials)
     if lossy:
         print(f"{lossy} lossy run(s) saved as reproducers in {out / 'reproducers'}")
     print(f"results: {out / 'stress.json'}, {out / 'summary.csv'}, {out / 'trials.csv'}")
@@ -224,10 +238,10 @@ def cmd_stress(args: argparse.Namespace) -> int:
         print(f"emulator: {len(extra['emulate']) - len(bad)} of {len(extra['emulate'])} runs "
               "agree with the simulator to 1e-9")
         if bad:
-            first = bad[0]
+            first_bad = bad[0]
             raise CommandError(f"emulator disagrees with the simulator on trial "
-                               f"{first['trial']} policy {first['policy']}: "
-                               f"{first['differences'][0]}")
+                               f"{first_bad['trial']} policy {first_bad['policy']}: "
+                               f"{first_bad['differences'][0]}")
     return 0
 
 
@@ -308,14 +322,30 @@ def build_parser() -> argparse.ArgumentParser:
                        "graph, run every policy on each (batched simulator), report lost "
                        "edges, consensus and energy per policy, and save every lossy trial as a "
                        "replayable scenario file (docs/stress.md).")
-    p.add_argument("--agents", type=positive_int, required=True, help="team size N")
-    p.add_argument("--trials", type=positive_int, required=True, help="number of scenarios B")
-    p.add_argument("--schedule", default="random:1-5",
+    p.add_argument("--agents", type=positive_int, default=None,
+                   help="team size N (required unless swept or in the sweep file)")
+    p.add_argument("--trials", type=positive_int, default=None,
+                   help="number of scenarios B per point (required unless in the sweep file)")
+    p.add_argument("--schedule", default=None,
                    help=f"send schedule kind: {', '.join(SCHEDULE_KINDS)} (default random:1-5)")
-    p.add_argument("--policies", default="fixed,lemma,alg1,safe",
+    p.add_argument("--policies", default=None,
                    help="comma-separated range policies (default fixed,lemma,alg1,safe)")
-    p.add_argument("--steps", type=positive_int, default=300, help="steps K (default 300)")
-    p.add_argument("--seed", type=int, default=0, help="root seed (default 0)")
+    p.add_argument("--steps", type=positive_int, default=None, help="steps K (default 300)")
+    p.add_argument("--seed", type=int, default=None, help="root seed (default 0)")
+    p.add_argument("--param", action="append", default=[], metavar="NAME=V1,V2,...",
+                   help="sweep a parameter (repeatable; the grid is the product): agents, "
+                   "steps, schedule, T, gamma, alpha, epsilon, loss, crashes, down, spacing, "
+                   "policy (docs/stress.md)")
+    p.add_argument("--sweep", default=None, metavar="FILE",
+                   help="a sweep TOML file: settings, base values and a [grid] table")
+    p.add_argument("--workers", type=positive_int, default=None, metavar="N",
+                   help="run on a private local Dask cluster of N processes "
+                   "(rangeswarm[cluster])")
+    p.add_argument("--scheduler", default=None, metavar="ADDRESS",
+                   help="run on the Dask scheduler at ADDRESS (e.g. tcp://10.0.0.5:8786)")
+    p.add_argument("--batch", type=positive_int, default=None, metavar="B",
+                   help="trials per simulator batch (default 250; on Dask about 4 tasks "
+                   "per worker thread); results do not depend on it")
     p.add_argument("--emulate", type=positive_int, default=None, metavar="M",
                    help="also run the first M trials (every policy) through the Zenoh "
                    "emulator and require agreement to 1e-9")

@@ -12,10 +12,11 @@ from __future__ import annotations
 import numpy as np
 
 from rangeswarm.laws import pairwise_distances
-from rangeswarm.scenario import AgentSpec, Scenario
+from rangeswarm.scenario import AgentSpec, Crash, Scenario
 from rangeswarm.schedules import At, Every, Random, Schedule
 
 SCHEDULE_KINDS = ("sync", "periodic:A-B", "random:A-B", "at:A-B", "bursty:A-B")
+CRASH_STREAM = 2**32 + 2  # spawn-key word of the crash draws (faults.LOSS_STREAM is + 1)
 
 
 class ScheduleKindError(ValueError):
@@ -80,7 +81,7 @@ def random_scenario(
     spacing: float = 1.5,
     name: str | None = None,
 ) -> Scenario:
-    """A valid random scenario; T defaults to min(0.1, 0.5 / N) (the paper needs T < 1/N)."""
+    """A valid random scenario; T defaults to ``default_T(N)`` (the paper needs T < 1/N)."""
     if agents < 1:
         raise ValueError("agents: need at least 1")
     rng = np.random.default_rng(np.random.SeedSequence(seed))
@@ -110,9 +111,34 @@ def random_scenario(
     return Scenario(
         name=name or f"random-n{agents}-s{seed}",
         steps=steps,
-        T=T if T is not None else min(0.1, 0.5 / agents),
+        T=T if T is not None else default_T(agents),
         gamma=gamma,
         seed=seed,
         policy=policy,
         agents=specs,
+    )
+
+
+def default_T(agents: int) -> float:
+    """The sampling period of a random scenario unless given: min(0.1, 0.5 / N)."""
+    return min(0.1, 0.5 / agents)
+
+
+def draw_crashes(agents: int, steps: int, count: int, down: int, seed: int) -> tuple[Crash, ...]:
+    """``count`` distinct agents, each down from a step drawn from 0..K-1 for ``down`` steps
+    (0: for good; also for good when the restart would fall after step K), drawn from
+    ``SeedSequence(seed, spawn_key=(CRASH_STREAM,))``: the scenario's own draws stay as
+    they are without crashes."""
+    if not 0 <= count <= agents:
+        raise ValueError(f"crashes: need 0 <= crashes <= N = {agents}, got {count}")
+    if down < 0:
+        raise ValueError(f"down: must be >= 0, got {down}")
+    if count == 0:
+        return ()
+    rng = np.random.default_rng(np.random.SeedSequence(seed, spawn_key=(CRASH_STREAM,)))
+    who = np.sort(rng.choice(agents, size=count, replace=False))
+    at = rng.integers(0, steps, size=count)
+    return tuple(
+        Crash(int(a), int(k), int(k) + down if down and int(k) + down <= steps else None)
+        for a, k in zip(who, at, strict=True)
     )

@@ -70,7 +70,7 @@ def test_cli_writes_table_json_csv_and_replayable_reproducers(
     assert not any(t["reproducer"] for t in doc["trials"] if not t["lost_edges"])
     for t in lossy[:5]:
         path = Path(t["reproducer"])
-        edge = Edge(**t["first_lost"])
+        edge = Edge(t["first_lost_step"], t["first_lost_sender"], t["first_lost_receiver"])
         text = path.read_text()
         assert text.splitlines()[1].startswith(
             f"# first lost edge: step {edge.step}, sender {edge.sender}, "
