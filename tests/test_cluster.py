@@ -1,0 +1,155 @@
+"""swarm stress on Dask: a real scheduler and two workers started here on 127.0.0.1, and a
+private --workers cluster; both give the local run's rows, row for row."""
+
+from __future__ import annotations
+
+import csv
+import importlib.util
+import json
+import os
+import subprocess
+import sys
+import time
+from collections.abc import Iterator
+from pathlib import Path
+
+import pytest
+
+from rangeswarm.cli import main
+
+pytestmark = [pytest.mark.integration, pytest.mark.timeout(280)]
+
+if importlib.util.find_spec("distributed") is None:
+    if os.environ.get("RANGESWARM_REQUIRE_SYSTEM"):
+        raise RuntimeError("RANGESWARM_REQUIRE_SYSTEM is set but dask.distributed is not "
+                           "installed (pip install -e '.[cluster]')")
+    pytest.skip("dask.distributed not installed (pip install -e '.[cluster]')",
+                allow_module_level=True)
+
+GRID = ["stress", "--agents", "5", "--trials", "14", "--steps", "50", "--seed", "11",
+        "--policies", "fixed,lemma,safe", "--param", "gamma=0.6,1.4",
+        "--param", "schedule=sync,bursty:2-6", "--quiet"]
+
+
+def stop(procs: list[subprocess.Popen[bytes]]) -> None:
+    for p in procs:
+        if p.poll() is None:
+            p.terminate()
+    for p in procs:
+        try:
+            p.wait(timeout=20)
+        except subprocess.TimeoutExpired:
+            p.kill()
+            p.wait()
+
+
+@pytest.fixture
+def scheduler(tmp_path: Path) -> Iterator[str]:
+    """`dask scheduler` and two `dask worker` processes on loopback; the scheduler address."""
+    file = tmp_path / "scheduler.json"
+    log = (tmp_path / "cluster.log").open("wb")
+    cmd = [sys.executable, "-m", "distributed.cli.dask_scheduler", "--host", "127.0.0.1",
+           "--port", "0", "--no-dashboard", "--scheduler-file", str(file)]
+    procs = [subprocess.Popen(cmd, stdout=log, stderr=log)]
+    try:
+        deadline = time.monotonic() + 120
+        while not file.is_file() or not file.read_text().strip():
+            assert procs[0].poll() is None, "the scheduler exited"
+            assert time.monotonic() < deadline, "no scheduler file"
+            time.sleep(0.2)
+        address = json.loads(file.read_text())["address"]
+        assert address.startswith("tcp://127.0.0.1:")
+        for _ in range(2):
+            procs.append(subprocess.Popen(
+                [sys.executable, "-m", "distributed.cli.dask_worker", address, "--host",
+                 "127.0.0.1", "--nworkers", "1", "--nthreads", "1", "--no-dashboard"],
+                stdout=log, stderr=log))
+        from distributed import Client
+
+        with Client(address, timeout=60) as client:
+            client.wait_for_workers(2, timeout=120)
+        yield address
+    finally:
+        stop(procs)
+        log.close()
+
+
+def rows(out: Path, name: str) -> list[dict[str, str]]:
+    with (out / name).open() as f:
+        table = list(csv.DictReader(f))
+    for r in table:
+        if "reproducer" in r:  # a path under the run's own directory
+            r["reproducer"] = Path(r["reproducer"]).name
+    return table
+
+
+def assert_same_results(a: Path, b: Path) -> None:
+    assert rows(a, "trials.csv") == rows(b, "trials.csv")
+    assert rows(a, "summary.csv") == rows(b, "summary.csv")
+    assert sorted(p.name for p in (a / "reproducers").iterdir()) == \
+        sorted(p.name for p in (b / "reproducers").iterdir())
+
+
+@pytest.fixture(scope="module")
+def local(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    out = tmp_path_factory.mktemp("local") / "run"
+    assert main([*GRID, "--out", str(out)]) == 0
+    assert len(rows(out, "trials.csv")) == 4 * 3 * 14
+    return out
+
+
+def test_existing_scheduler_gives_the_local_rows(
+    scheduler: str, local: Path, tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    out = tmp_path / "dask"
+    grid = [a for a in GRID if a != "--quiet"]
+    assert main([*grid, "--out", str(out), "--scheduler", scheduler, "--batch", "3"]) == 0
+    assert_same_results(local, out)
+    err = capsys.readouterr().err
+    assert f"{4 * 3 * 14}/{4 * 3 * 14}" in err  # progress in completed trials
+
+
+def test_private_local_cluster_gives_the_local_rows(local: Path, tmp_path: Path) -> None:
+    out = tmp_path / "workers"
+    assert main([*GRID, "--out", str(out), "--workers", "2"]) == 0
+    assert_same_results(local, out)
+
+
+def test_unreachable_scheduler_is_one_line_exit_2(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch, capsys: pytest.CaptureFixture[str]
+) -> None:
+    import socket
+
+    import rangeswarm.cluster
+
+    monkeypatch.setattr(rangeswarm.cluster, "CONNECT_TIMEOUT", 2)
+    with socket.socket() as s:  # a port that nobody listens on while the test runs
+        s.bind(("127.0.0.1", 0))
+        port = s.getsockname()[1]
+        code = main([*GRID, "--out", str(tmp_path / "x"), "--scheduler",
+                     f"tcp://127.0.0.1:{port}"])
+    err = capsys.readouterr().err
+    assert code == 2 and err.startswith("swarm: error: --scheduler") and err.count("\n") == 1
+
+
+class FakeClient:
+    def __init__(self, digests: dict[str, str]) -> None:
+        self.digests = digests
+
+    def wait_for_workers(self, n: int, timeout: float) -> None:
+        pass
+
+    def run(self, fn: object) -> dict[str, str]:
+        return self.digests
+
+    def nthreads(self) -> dict[str, int]:
+        return dict.fromkeys(self.digests, 1)
+
+
+def test_workers_running_other_code_are_refused() -> None:
+    from rangeswarm.cluster import ClusterError, check_workers, code_digest
+
+    mine = code_digest()
+    assert check_workers(FakeClient({"tcp://a:1": mine, "tcp://b:1": mine})) == 2
+    with pytest.raises(ClusterError, match="tcp://b:1 runs other rangeswarm code"):
+        check_workers(FakeClient({"tcp://a:1": mine, "tcp://b:1": "0" * 64}))
