@@ -16,6 +16,7 @@ from rangeswarm.scenario import BUILTIN, Scenario, ScenarioError, load, to_toml
 from rangeswarm.trace import format_summary, save_run
 from viz.commands import add_commands, record_trace
 from viz.options import VizError, add_record_options, viz_args, wants_recording
+from viz.stressplot import add_plot_command
 
 USER_ERRORS = (ScenarioError, PolicyError, ScheduleKindError, FileNotFoundError,
                NotADirectoryError, PermissionError, VizError)
@@ -353,6 +354,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--quiet", action="store_true", help="no progress bar")
     p.set_defaults(func=cmd_stress)
     add_commands(sub)
+    add_plot_command(sub)
     return parser
 
 

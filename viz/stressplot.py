@@ -1,0 +1,193 @@
+"""`swarm plot DIR`: figures of a stress run (its stress.json), matplotlib with Agg.
+
+One group per point of the grid (labelled by its swept values), one colour per policy:
+- energy: the spread of the total transmit energy over the trials (box: quartiles and
+  median; whiskers: 1.5 IQR; outliers as dots), log scale when the medians span > 20x;
+- lossy: the share of trials that lost at least one edge;
+- consensus: the share of trials that reached consensus within K steps;
+- stress: the three panels stacked.
+Each is written as PNG and, by default, PDF (``--format png,svg`` etc.).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+from collections.abc import Sequence
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+from viz.options import VizError
+
+FORMATS = ("png", "pdf", "svg")
+PANELS = ("energy", "lossy", "consensus")
+
+
+@dataclass(frozen=True)
+class Cell:
+    """The trials of one (point, policy)."""
+
+    point: int
+    policy: str
+    energy: list[float]
+    lossy: float
+    consensus: float
+
+
+@dataclass(frozen=True)
+class StressData:
+    title: str
+    labels: list[str]  # per point
+    policies: list[str]
+    cells: dict[tuple[int, str], Cell]
+
+
+def load_stress(run_dir: Path) -> StressData:
+    """The cells of a stress directory's stress.json (older files without a grid: one
+    point)."""
+    path = run_dir / "stress.json"
+    if not run_dir.is_dir():
+        raise NotADirectoryError(f"{run_dir}: not a directory")
+    if not path.is_file():
+        raise FileNotFoundError(f"{run_dir}: no stress.json (not a `swarm stress` directory)")
+    try:
+        doc = json.loads(path.read_text())
+        trials: list[dict[str, Any]] = doc["trials"]
+        sweep = doc.get("sweep") or {"axes": [], "points": [{"point": 0, **doc["config"]}]}
+        axes, points = list(sweep["axes"]), sweep["points"]
+        policies = list(dict.fromkeys(str(t["policy"]) for t in trials))
+        groups: dict[tuple[int, str], list[dict[str, Any]]] = {}
+        for t in trials:
+            groups.setdefault((int(t.get("point", 0)), str(t["policy"])), []).append(t)
+        cells = {key: Cell(key[0], key[1], [float(t["energy"]) for t in rows],
+                           sum(int(t["lost_edges"]) > 0 for t in rows) / len(rows),
+                           sum(t["consensus_step"] is not None for t in rows) / len(rows))
+                 for key, rows in groups.items()}
+        labels = ["\n".join(f"{a}={_show(p[a])}" for a in axes) or "all" for p in points]
+        first = points[0]
+        fixed = ", ".join(f"{k} {_show(first[k])}" for k in ("agents", "steps", "schedule")
+                          if k not in axes)
+        title = f"stress: {first['trials']} trials per point, {fixed}, seed {first['seed']}"
+    except (ValueError, KeyError, TypeError, IndexError) as exc:
+        raise VizError(f"{path}: not a stress.json this version reads ({exc!r})") from None
+    if not cells:
+        raise VizError(f"{path}: no trials")
+    return StressData(title, labels, policies, cells)
+
+
+def _show(x: Any) -> str:
+    return f"{x:g}" if isinstance(x, float) else str(x)
+
+
+def _positions(data: StressData) -> tuple[list[int], float]:
+    return list(range(len(data.labels))), 0.8 / len(data.policies)
+
+
+def _offset(data: StressData, j: int, width: float) -> float:
+    return (j - (len(data.policies) - 1) / 2) * width
+
+
+def draw(ax: Any, data: StressData, panel: str) -> None:
+    """One panel on a matplotlib Axes."""
+    import matplotlib.pyplot as plt
+
+    xs, width = _positions(data)
+    cmap = plt.get_cmap("tab10")
+    medians = []
+    for j, policy in enumerate(data.policies):
+        color = cmap(j % 10)
+        here = [(x, data.cells[(x, policy)]) for x in xs if (x, policy) in data.cells]
+        pos = [x + _offset(data, j, width) for x, _ in here]
+        if panel == "energy":
+            box = ax.boxplot([c.energy for _, c in here], positions=pos, widths=width * 0.85,
+                             patch_artist=True, manage_ticks=False,
+                             flierprops={"marker": ".", "markersize": 3, "alpha": 0.5})
+            for patch in box["boxes"]:
+                patch.set(facecolor=color, alpha=0.55, edgecolor=color)
+            for line in box["medians"]:
+                line.set(color="black")
+            ax.plot([], [], "s", color=color, alpha=0.55, label=policy)
+            medians += [sorted(c.energy)[len(c.energy) // 2] for _, c in here]
+        else:
+            share = [c.lossy if panel == "lossy" else c.consensus for _, c in here]
+            ax.bar(pos, share, width=width * 0.9, color=color, label=policy)
+    if panel == "energy":
+        low = min((m for m in medians if m > 0), default=1.0)
+        if max(medians, default=1.0) / low > 20:
+            ax.set_yscale("log")
+        ax.set_ylabel("total transmit energy")
+    else:
+        ax.set_ylim(0, 1.05)
+        ax.set_ylabel("share of trials lossy" if panel == "lossy" else "share reaching consensus")
+    ax.set_xticks(xs, data.labels, fontsize=8)
+    ax.set_xlim(-0.6, len(xs) - 0.4)
+    ax.grid(axis="y", alpha=0.3)
+    ax.legend(fontsize=8, ncols=min(4, len(data.policies)))
+
+
+def write_plots(run_dir: Path, out: Path | None = None,
+                formats: Sequence[str] = ("png", "pdf")) -> list[Path]:
+    """Write energy, lossy, consensus and stress (all three) figures; their paths."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    data = load_stress(run_dir)
+    out = out or run_dir / "plots"
+    out.mkdir(parents=True, exist_ok=True)
+    chars = max(len(line) for label in data.labels for line in label.split("\n"))
+    wide = min(40.0, max(6.0, len(data.labels) * max(1.0, 0.35 * len(data.policies),
+                                                      0.08 * chars) + 1.5))
+    titles = {"energy": "Energy by policy and point (box: quartiles, whiskers: 1.5 IQR)",
+              "lossy": "Trials that lost an edge", "consensus": "Trials reaching consensus"}
+    figures = {}
+    for panel in PANELS:
+        fig, ax = plt.subplots(figsize=(wide, 4.2))
+        draw(ax, data, panel)
+        ax.set_title(f"{titles[panel]}\n{data.title}", fontsize=9)
+        figures[panel] = fig
+    fig, axs = plt.subplots(3, 1, figsize=(wide, 10.5), sharex=True)
+    for ax, panel in zip(axs, PANELS, strict=True):
+        draw(ax, data, panel)
+        ax.set_title(titles[panel], fontsize=9)
+    fig.suptitle(data.title, fontsize=10)
+    figures["stress"] = fig
+    paths = []
+    for name, figure in figures.items():
+        figure.tight_layout()
+        for fmt in formats:
+            path = out / f"{name}.{fmt}"
+            figure.savefig(path, dpi=130)
+            paths.append(path)
+        plt.close(figure)
+    return paths
+
+
+def formats(text: str) -> list[str]:
+    chosen = [f.strip().lower() for f in text.split(",") if f.strip()]
+    bad = [f for f in chosen if f not in FORMATS]
+    if bad or not chosen:
+        raise argparse.ArgumentTypeError(f"formats from {', '.join(FORMATS)}, got {text!r}")
+    return chosen
+
+
+def cmd_plot(args: argparse.Namespace) -> int:
+    for path in write_plots(Path(args.run_dir), Path(args.out) if args.out else None,
+                            args.format):
+        print(path)
+    return 0
+
+
+def add_plot_command(sub: argparse._SubParsersAction) -> None:  # type: ignore[type-arg]
+    """Register ``plot`` on the ``swarm`` subcommand parser."""
+    p = sub.add_parser("plot", help="plot a stress run: energy, lossy and consensus shares",
+                       description="Plot a `swarm stress` directory (its stress.json): the "
+                       "energy spread, the share of lossy trials and the share reaching "
+                       "consensus, per policy and point of the grid (docs/stress.md).")
+    p.add_argument("run_dir", help="a stress directory (with stress.json)")
+    p.add_argument("--out", help="output directory (default RUN_DIR/plots)")
+    p.add_argument("--format", type=formats, default=["png", "pdf"], metavar="F[,F]",
+                   help="png, pdf, svg (default png,pdf)")
+    p.set_defaults(func=cmd_plot)
