@@ -67,7 +67,8 @@ def connect(workers: int | None = None, scheduler: str | None = None) -> Iterato
     if scheduler is not None:
         try:
             client = Client(scheduler, timeout=CONNECT_TIMEOUT)
-        except (OSError, TimeoutError, ValueError) as exc:
+        except (OSError, TimeoutError, ValueError, TypeError) as exc:  # TypeError: tls://
+            # without TLS credentials in Dask's configuration
             raise ClusterError(f"--scheduler {scheduler}: cannot connect: {exc}") from None
         with client:
             yield client

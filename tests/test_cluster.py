@@ -153,3 +153,11 @@ def test_workers_running_other_code_are_refused() -> None:
     assert check_workers(FakeClient({"tcp://a:1": mine, "tcp://b:1": mine})) == 2
     with pytest.raises(ClusterError, match="tcp://b:1 runs other rangeswarm code"):
         check_workers(FakeClient({"tcp://a:1": mine, "tcp://b:1": "0" * 64}))
+
+
+def test_tls_scheduler_without_credentials_is_one_line_exit_2(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    code = main([*GRID, "--out", str(tmp_path / "x"), "--scheduler", "tls://127.0.0.1:1"])
+    err = capsys.readouterr().err
+    assert code == 2 and err.count("\n") == 1 and "TLS" in err, err

@@ -123,7 +123,8 @@ def draw(ax: Any, data: StressData, panel: str) -> None:
     ax.set_xticks(xs, data.labels, fontsize=8)
     ax.set_xlim(-0.6, len(xs) - 0.4)
     ax.grid(axis="y", alpha=0.3)
-    ax.legend(fontsize=8, ncols=min(4, len(data.policies)))
+    ax.legend(fontsize=8, loc="upper left", bbox_to_anchor=(1.01, 1.0), title="policy",
+              title_fontsize=8)
 
 
 def write_plots(run_dir: Path, out: Path | None = None,
