@@ -161,3 +161,30 @@ def test_tls_scheduler_without_credentials_is_one_line_exit_2(
     code = main([*GRID, "--out", str(tmp_path / "x"), "--scheduler", "tls://127.0.0.1:1"])
     err = capsys.readouterr().err
     assert code == 2 and err.count("\n") == 1 and "TLS" in err, err
+
+
+def test_private_cluster_listens_on_loopback_with_tls_and_serves_no_http() -> None:
+    import urllib.error
+    import urllib.request
+
+    import psutil
+
+    from rangeswarm.cluster import connect
+
+    with connect(workers=1) as client:
+        assert client.scheduler.address.startswith("tls://127.0.0.1:")
+        me = psutil.Process()
+        listening = [c.laddr for p in [me, *me.children(recursive=True)]
+                     for c in p.net_connections(kind="inet") if c.status == psutil.CONN_LISTEN]
+        assert listening and all(a.ip == "127.0.0.1" for a in listening), listening
+        assert all(a.port != 8787 for a in listening)  # no dashboard on its usual port
+        for a in listening:  # TLS comms reset a plain request; HTTP servers have no routes
+            for route in ("/json/identity.json", "/status", "/metrics", "/info/main/workers.html"):
+                try:
+                    urllib.request.urlopen(f"http://127.0.0.1:{a.port}{route}", timeout=5)
+                except urllib.error.HTTPError as exc:
+                    assert exc.code == 404, (a, route)
+                except OSError:
+                    pass  # not HTTP (a TLS listener)
+                else:
+                    raise AssertionError(f"port {a.port} served {route}")
