@@ -168,3 +168,25 @@ def test_options_override_the_sweep_file_and_param_overrides_its_axis(tmp_path: 
                           "seed": None}, "safe", ["gamma=3"], str(f))
     assert [(p.agents, p.gamma, p.trials, p.policies) for p in sweep.points] == \
         [(6, 3.0, 3, ("safe",))]
+
+
+def test_reproducers_of_faulty_points_replay_their_first_lost_edge(tmp_path: Path) -> None:
+    from rangeswarm.audit import Edge, first_lost_edge
+    from rangeswarm.scenario import load
+    from rangeswarm.trace import load_run
+
+    code, out = stress(tmp_path, "faults", "--agents", "5", "--policies", "lemma",
+                       "--param", "loss=0.1,0.3", "--param", "crashes=1")
+    assert code == 0
+    lossy = [r for r in read_csv(out / "trials.csv") if r["reproducer"]]
+    assert lossy, "delivery loss makes lemma lose edges here"
+    for r in lossy[:3]:
+        path = Path(r["reproducer"])
+        assert f"-p{r['point']}-t{r['trial']}-lemma" in path.name
+        s = load(path)
+        assert s.faults.loss == float(r["loss"]) and len(s.faults.crashes) == 1
+        run = tmp_path / f"replay-{path.stem}"
+        assert main(["simulate", str(path), "--out", str(run), "--quiet", "--no-record"]) == 0
+        edge = Edge(int(r["first_lost_step"]), int(r["first_lost_sender"]),
+                    int(r["first_lost_receiver"]))
+        assert first_lost_edge(load_run(run)) == edge
