@@ -320,8 +320,9 @@ def build_parser() -> argparse.ArgumentParser:
 
     p = sub.add_parser("stress", help="run random scenarios through every policy",
                        description="Generate TRIALS random scenarios with a connected initial "
-                       "graph, run every policy on each (batched simulator), report lost "
-                       "edges, consensus and energy per policy, and save every lossy trial as a "
+                       "graph, run every policy on each (batched simulator, locally or on Dask), "
+                       "report lost edges, consensus and energy per policy and point of the "
+                       "parameter grid (--param, --sweep), and save every lossy trial as a "
                        "replayable scenario file (docs/stress.md).")
     p.add_argument("--agents", type=positive_int, default=None,
                    help="team size N (required unless swept or in the sweep file)")

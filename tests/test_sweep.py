@@ -190,3 +190,15 @@ def test_reproducers_of_faulty_points_replay_their_first_lost_edge(tmp_path: Pat
         edge = Edge(int(r["first_lost_step"]), int(r["first_lost_sender"]),
                     int(r["first_lost_receiver"]))
         assert first_lost_edge(load_run(run)) == edge
+
+
+def test_workers_without_dask_is_one_line_exit_2(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch, capsys: pytest.CaptureFixture[str]
+) -> None:
+    import sys
+
+    monkeypatch.setitem(sys.modules, "distributed", None)  # import distributed -> ImportError
+    code, out = stress(tmp_path, "w", "--agents", "3", "--workers", "2")
+    err = capsys.readouterr().err
+    assert code == 2 and err.count("\n") == 1 and "rangeswarm[cluster]" in err, err
+    assert not out.exists()
