@@ -281,8 +281,9 @@ def format_table(results: StressResult | Sequence[StressResult],
     """The printed table: one row per (point, policy), a column per swept parameter."""
     points = _points(results)
     cfg = points[0].config
-    fixed = [c for c in ("agents", "steps", "schedule") if c not in axes]
-    head = ", ".join(f"{cfg.columns()[c]} {c}" for c in fixed)
+    words = {"agents": f"{cfg.agents} agents", "steps": f"{cfg.steps} steps",
+             "schedule": f"schedule {cfg.schedule}"}
+    head = ", ".join(w for c, w in words.items() if c not in axes)
     lines = [f"stress: {cfg.trials} trials, {head}, seed {cfg.seed}"
              + (f"; swept: {', '.join(axes)}" if axes else "")]
     width = {a: max(len(a), *(len(_cell(r.config.columns()[a])) for r in points)) for a in axes}
