@@ -120,7 +120,7 @@ def trial_seeds(seed: int, trials: int) -> list[int]:
 
 def trial_scenario(cfg: StressConfig, t: int, seed: int | None = None) -> Scenario:
     """Trial t's random scenario (policy: the first one listed)."""
-    seed = trial_seeds(cfg.seed, cfg.trials)[t] if seed is None else seed
+    seed = trial_seeds(cfg.seed, t + 1)[t] if seed is None else seed  # a prefix of B seeds
     s = random_scenario(cfg.agents, seed=seed, schedule=cfg.schedule, policy=cfg.policies[0],
                         steps=cfg.steps, T=cfg.T, gamma=cfg.gamma, spacing=cfg.spacing,
                         name=f"{cfg.name or f'stress-s{cfg.seed}'}-t{t}")

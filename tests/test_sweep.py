@@ -202,3 +202,13 @@ def test_workers_without_dask_is_one_line_exit_2(
     err = capsys.readouterr().err
     assert code == 2 and err.count("\n") == 1 and "rangeswarm[cluster]" in err, err
     assert not out.exists()
+
+
+def test_trial_seeds_of_a_smaller_run_are_a_prefix() -> None:
+    from rangeswarm.stress import trial_seeds
+
+    for seed in (0, 1, 12345):
+        full = trial_seeds(seed, 1000)
+        assert [trial_seeds(seed, n) for n in (1, 7, 250)] == [full[:1], full[:7], full[:250]]
+    cfg = StressConfig(4, 30, "sync", ("safe",), 10, 3)
+    assert trial_scenario(cfg, 17) == trial_scenario(replace(cfg, trials=18), 17)
