@@ -35,6 +35,7 @@ from agents.packed import Outbox, block_decoder
 from agents.state import AgentState, ProtocolError
 from channel.bridge import Direct, Liveliness, client_config, key, publisher
 from rangeswarm.bundle import DeliveryBundle, block_name, id_blocks
+from rangeswarm.policies import PolicyError
 from rangeswarm.scenario import ScenarioError, load
 from rangeswarm.wire import Delivery, Report, decode_delivery
 
@@ -270,7 +271,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     return run_guarded(
         lambda: run_agent(args.connect, args.run, args.agent, args.scenario, args.express,
                           args.zenoh_config, resume, args.bundle),
-        (ScenarioError, NoChannel, zenoh.ZError), f"agents: error: agent {who}")
+        (ScenarioError, PolicyError, NoChannel, zenoh.ZError), f"agents: error: agent {who}")
 
 
 if __name__ == "__main__":

@@ -44,6 +44,7 @@ from rangeswarm.rtwire import (
     decode_incoming,
     decode_start,
 )
+from rangeswarm.policies import PolicyError
 from rangeswarm.scenario import Scenario, ScenarioError, load
 from rangeswarm.schedules import NO_NEXT
 
@@ -249,7 +250,7 @@ def main(argv: Sequence[str] | None = None) -> int:
 
     return run_guarded(
         lambda: run(args.connect, args.run, args.id, args.scenario, args.drift, start, resume),
-        (ScenarioError, zenoh.ZError), f"agents.realtime: error: agent {args.id}")
+        (ScenarioError, PolicyError, zenoh.ZError), f"agents.realtime: error: agent {args.id}")
 
 
 if __name__ == "__main__":

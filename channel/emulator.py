@@ -34,6 +34,7 @@ from channel.procs import ChildFailed, Children
 from channel.shell import AgentLost, ChannelShell, StartTimeout, StepTimeout
 from channel.steplog import StepLog, finish
 from channel.world import World
+from rangeswarm.policies import resolve
 from rangeswarm.progress import ProgressBar
 from rangeswarm.rtfaults import require_lockstep
 from rangeswarm.scenario import Scenario
@@ -121,6 +122,7 @@ def emulate(
     False: one message per agent each way, as with one agent per process.
     """
     require_lockstep(scenario, "the lockstep clock")
+    resolve(scenario.policy)  # a policy that cannot be imported fails here, before any child
     if agents_per_process > 1 and (auth or scenario.faults.crashes):
         raise ValueError("agents per process > 1 works without --auth and without crash "
                          "faults (both act on one agent's process)")

@@ -41,6 +41,7 @@ from channel.rtworld import Outgoing, RtWorld
 from channel.shell import MOVE_TOLERANCE
 from channel.steplog import StepLog
 from channel.world import StepRow, Transmissions
+from rangeswarm.policies import resolve
 from rangeswarm.progress import ProgressBar
 from rangeswarm.rtwire import RtReport, RtStart, RtWireError, decode_report
 from rangeswarm.scenario import Scenario, to_toml
@@ -90,6 +91,7 @@ def emulate_realtime(scenario: Scenario, out: Path, *, speed: float = 1.0,
     if not speed > 0 or not np.isfinite(speed):
         raise ValueError(f"speed: must be positive, got {speed!r}")
     drifts = run_drift(scenario, drift)
+    resolve(scenario.policy)  # a policy that cannot be imported fails here, before any child
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     (out / "scenario.toml").write_text(to_toml(scenario))

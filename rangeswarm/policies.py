@@ -14,8 +14,11 @@ own policy as a dotted path ``package.module:function``.
 from __future__ import annotations
 
 import importlib
+import os
+import sys
 from collections.abc import Callable
 from dataclasses import dataclass
+from pathlib import Path
 
 import numpy as np
 
@@ -179,20 +182,51 @@ class PolicyError(ValueError):
     """A policy name that cannot be resolved, or a policy that returned bad ranges."""
 
 
-def resolve(name: str) -> Policy:
-    """A built-in policy by name, or a user function given as ``package.module:function``."""
+POLICY_ROOT_ENV = "RANGESWARM_POLICY_ROOT"
+
+
+def policy_root() -> Path:
+    """Where dotted-path policies are looked for besides ``sys.path``: the directory in
+    RANGESWARM_POLICY_ROOT (the launcher sets it for its children, which may start
+    isolated, without the current directory on their path), else the current directory."""
+    return Path(os.environ.get(POLICY_ROOT_ENV) or os.getcwd()).absolute()
+
+
+def check_name(name: str) -> None:
+    """Raise PolicyError unless ``name`` is a built-in or has the form
+    ``package.module:function`` (without importing anything)."""
     if name in BUILTIN:
-        return BUILTIN[name]
-    if ":" not in name:
+        return
+    module_name, colon, attr = name.partition(":")
+    if not colon:
         known = ", ".join(sorted(BUILTIN))
         raise PolicyError(
             f"unknown range policy {name!r} (built-in: {known}; or package.module:function)"
         )
+    if not (all(part.isidentifier() for part in module_name.split(".")) and attr.isidentifier()):
+        raise PolicyError(f"range policy {name!r}: expected package.module:function")
+
+
+def resolve(name: str, root: Path | None = None) -> Policy:
+    """A built-in policy by name, or a user function given as ``package.module:function``.
+
+    The module is imported from ``sys.path`` and, after it, from ``root`` (default
+    ``policy_root()``, the current directory): ``mypolicies:wide`` finds
+    ./mypolicies.py without PYTHONPATH, and installed modules are never shadowed by a
+    file of the same name in the current directory.
+    """
+    check_name(name)
+    if name in BUILTIN:
+        return BUILTIN[name]
     module_name, _, attr = name.partition(":")
+    where = str(root or policy_root())
+    if where not in sys.path:
+        sys.path.append(where)
     try:
         module = importlib.import_module(module_name)
-    except ImportError as exc:
-        raise PolicyError(f"range policy {name!r}: cannot import {module_name!r}: {exc}") from exc
+    except Exception as exc:  # not found, or the module itself failed: say which
+        raise PolicyError(f"range policy {name!r}: cannot import {module_name!r} (looked in "
+                          f"{where} and sys.path): {exc}") from exc
     func = getattr(module, attr, None)
     if not callable(func):
         raise PolicyError(f"range policy {name!r}: {module_name} has no function {attr!r}")

@@ -1,34 +1,52 @@
-"""Scenario files (DESIGN §4): TOML decoded into frozen dataclasses, validated once, here.
+"""Scenarios (DESIGN §4): frozen dataclasses that validate themselves, and their TOML form.
 
-Errors name the key and the reason (``agents[2].range: must be > 0, got -1.0``). The
-paper's example of Section V is built in as ``paper``.
+Every dataclass checks its values in ``__post_init__`` (rangeswarm.checks) and
+``Scenario`` adds the cross-field rules (``validate``), so a scenario built or changed in
+Python (``dataclasses.replace(load("paper"), T=5.0)``) is refused exactly like the same
+TOML file. Errors name the key and the reason (``agents[2].range: must be > 0, got
+-1.0``). The paper's example of Section V is built in as ``paper``.
 """
 
 from __future__ import annotations
 
 import itertools
-import math
 import tomllib
+from collections.abc import Sequence
 from dataclasses import dataclass, field, replace
+from functools import lru_cache
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
+from rangeswarm.checks import ScenarioError as ScenarioError
+from rangeswarm.checks import (
+    boolean,
+    integer,
+    number,
+    positive,
+    string,
+    within,
+)
 from rangeswarm.laws import has_spanning_tree
-from rangeswarm.policies import PolicyError, resolve
+from rangeswarm.policies import PolicyError, check_name
 from rangeswarm.schedules import At, Every, Random, Schedule
 from rangeswarm.spatial import sparse_delivery
 
 
-class ScenarioError(ValueError):
-    """An invalid scenario; the message names the offending key."""
+def _set(obj: object, name: str, value: Any) -> None:
+    """Store a field's canonical value in a frozen dataclass (in ``__post_init__``)."""
+    object.__setattr__(obj, name, value)
 
 
 @dataclass(frozen=True)
 class Energy:
     epsilon: float = 1.0
     alpha: float = 2.0
+
+    def __post_init__(self) -> None:
+        _set(self, "epsilon", positive(self.epsilon, "epsilon"))
+        _set(self, "alpha", positive(self.alpha, "alpha"))
 
 
 @dataclass(frozen=True)
@@ -38,6 +56,10 @@ class Allow:
     any_alpha: bool = False  # alpha outside [2, 4]
     no_spanning_tree: bool = False  # initial graph without a directed spanning tree
 
+    def __post_init__(self) -> None:
+        boolean(self.any_alpha, "any_alpha")
+        boolean(self.no_spanning_tree, "no_spanning_tree")
+
 
 @dataclass(frozen=True)
 class Crash:
@@ -46,6 +68,12 @@ class Crash:
     agent: int
     step: int
     restart: int | None = None
+
+    def __post_init__(self) -> None:
+        _set(self, "agent", integer(self.agent, "agent", 0))
+        _set(self, "step", integer(self.step, "step", 0))
+        if self.restart is not None:
+            _set(self, "restart", integer(self.restart, "restart", self.step + 1))
 
 
 @dataclass(frozen=True)
@@ -60,6 +88,33 @@ class Faults:
     jitter: float = 0.0
     channel_restarts: tuple[int, ...] = ()
 
+    def __post_init__(self) -> None:
+        loss = number(self.loss, "loss")
+        if not 0.0 <= loss < 1.0:
+            raise ScenarioError(f"loss: must lie in [0, 1), got {loss!r}")
+        _set(self, "loss", loss)
+        for k in ("latency", "jitter"):
+            v = number(getattr(self, k), k)
+            if v < 0.0:
+                raise ScenarioError(f"{k}: must be >= 0 (model seconds), got {v!r}")
+            _set(self, k, v)
+        crashes = tuple(self.crashes)
+        for c, crash in enumerate(crashes):
+            if not isinstance(crash, Crash):
+                raise ScenarioError(f"crash[{c}]: must be a Crash, got {crash!r}")
+        by_agent = sorted(crashes, key=lambda c: (c.agent, c.step))
+        for a, b in itertools.pairwise(by_agent):
+            if a.agent == b.agent and (a.restart is None or b.step < a.restart):
+                raise ScenarioError(f"crash: crashes of agent {a.agent} overlap")
+        _set(self, "crashes", crashes)
+        restarts = tuple(integer(k, f"channel_restart[{c}].step", 1)
+                         for c, k in enumerate(self.channel_restarts))
+        for c in range(1, len(restarts)):
+            if restarts[c] <= restarts[c - 1]:
+                raise ScenarioError(f"channel_restart[{c}].step: steps must be strictly "
+                                    "increasing")
+        _set(self, "channel_restarts", restarts)
+
     def crash_triples(self) -> tuple[tuple[int, int, int | None], ...]:
         return tuple((c.agent, c.step, c.restart) for c in self.crashes)
 
@@ -72,9 +127,27 @@ class AgentSpec:
     name: str = ""
     drift: float = 0.0  # relative clock drift (real-time clock only), in (-0.5, 0.5)
 
+    def __post_init__(self) -> None:
+        pos = self.position
+        if isinstance(pos, str) or not isinstance(pos, Sequence | np.ndarray) or len(pos) != 2:
+            raise ScenarioError("position: must be [x, y]")
+        _set(self, "position", (number(pos[0], "position[0]"), number(pos[1], "position[1]")))
+        _set(self, "range", positive(self.range, "range"))
+        if not isinstance(self.send, Every | At | Random):
+            raise ScenarioError(f"send: must be a schedule (Every, At, Random), got "
+                                f"{self.send!r}")
+        string(self.name, "name")
+        drift = number(self.drift, "drift")
+        if not -0.5 < drift < 0.5:
+            raise ScenarioError(f"drift: must lie in (-0.5, 0.5), got {drift!r}")
+        _set(self, "drift", drift)
+
 
 @dataclass(frozen=True)
 class Scenario:
+    """A validated scenario (DESIGN §4): built from TOML by ``parse``/``load`` or in Python
+    (``Scenario(...)``, ``dataclasses.replace``), checked by the same rules either way."""
+
     name: str
     steps: int
     T: float
@@ -86,6 +159,32 @@ class Scenario:
     energy: Energy = field(default_factory=Energy)
     allow: Allow = field(default_factory=Allow)
     faults: Faults = field(default_factory=Faults)
+
+    def __post_init__(self) -> None:
+        string(self.name, "name")
+        _set(self, "steps", integer(self.steps, "steps", 1))
+        _set(self, "T", positive(self.T, "T"))
+        _set(self, "gamma", positive(self.gamma, "gamma"))
+        _set(self, "seed", integer(self.seed, "seed", 0))
+        _set(self, "tolerance", positive(self.tolerance, "tolerance"))
+        string(self.policy, "policy.range")
+        try:
+            check_name(self.policy)
+        except PolicyError as exc:
+            raise ScenarioError(f"policy.range: {exc}") from None
+        if isinstance(self.agents, str | bytes) or not isinstance(self.agents, Sequence):
+            raise ScenarioError("agents: must be a non-empty sequence of AgentSpec")
+        agents = tuple(self.agents)
+        if not agents:
+            raise ScenarioError("agents: must be a non-empty array of tables ([[agents]])")
+        for i, a in enumerate(agents):
+            if not isinstance(a, AgentSpec):
+                raise ScenarioError(f"agents[{i}]: must be an AgentSpec, got {a!r}")
+        _set(self, "agents", agents)
+        for key, kind in (("energy", Energy), ("allow", Allow), ("faults", Faults)):
+            if not isinstance(getattr(self, key), kind):
+                raise ScenarioError(f"{key}: must be a {kind.__name__}")
+        validate(self)
 
     @property
     def n(self) -> int:
@@ -105,21 +204,6 @@ class Scenario:
         return replace(self, policy=policy)
 
 
-PAPER = Scenario(
-    name="paper",
-    steps=400,
-    T=0.1,
-    gamma=1.0,
-    seed=0,
-    agents=(
-        AgentSpec((2.0, 2.0), 3.5),
-        AgentSpec((1.4, 3.2), 2.5),
-        AgentSpec((3.7, 5.2), 1.5),
-        AgentSpec((4.5, 4.3), 1.4),
-    ),
-)
-BUILTIN = {"paper": PAPER}
-
 # ----------------------------------------------------------------------------- decoding
 
 _TOP_KEYS = {"name", "steps", "T", "gamma", "seed", "tolerance", "energy", "policy", "agents",
@@ -135,32 +219,15 @@ def _check_keys(table: dict[str, Any], allowed: set[str], where: str) -> None:
         )
 
 
-def _number(value: Any, key: str) -> float:
-    if isinstance(value, bool) or not isinstance(value, int | float):
-        raise ScenarioError(f"{key}: must be a number, got {type(value).__name__} {value!r}")
-    if not math.isfinite(value):
-        raise ScenarioError(f"{key}: must be finite, got {value!r}")
-    return float(value)
-
-
-def _integer(value: Any, key: str, minimum: int | None = None) -> int:
-    if isinstance(value, bool) or not isinstance(value, int):
-        raise ScenarioError(f"{key}: must be an integer, got {type(value).__name__} {value!r}")
-    if minimum is not None and value < minimum:
-        raise ScenarioError(f"{key}: must be >= {minimum}, got {value}")
-    return value
-
-
-def _positive(value: Any, key: str) -> float:
-    x = _number(value, key)
-    if x <= 0.0:
-        raise ScenarioError(f"{key}: must be > 0, got {x!r}")
-    return x
-
-
 def _table(value: Any, key: str) -> dict[str, Any]:
     if not isinstance(value, dict):
         raise ScenarioError(f"{key}: must be a table, got {type(value).__name__}")
+    return value
+
+
+def _list(value: Any, key: str, what: str) -> list[Any]:
+    if not isinstance(value, list):
+        raise ScenarioError(f"{key}: must be {what}")
     return value
 
 
@@ -170,86 +237,48 @@ def _schedule(value: Any, key: str) -> Schedule:
     if len(kinds) != 1:
         raise ScenarioError(f"{key}: give exactly one of every, at, random")
     kind = kinds[0]
-    if kind == "every":
-        _check_keys(table, {"every", "offset"}, key)
-        return Every(_integer(table["every"], f"{key}.every", 1),
-                     _integer(table.get("offset", 0), f"{key}.offset", 0))
-    if kind == "at":
-        _check_keys(table, {"at"}, key)
-        steps = table["at"]
-        if not isinstance(steps, list):
-            raise ScenarioError(f"{key}.at: must be a list of steps")
-        ints = [_integer(s, f"{key}.at[{j}]", 0) for j, s in enumerate(steps)]
-        if any(b <= a for a, b in itertools.pairwise(ints)):
-            raise ScenarioError(f"{key}.at: steps must be strictly increasing")
-        return At(tuple(ints))
-    _check_keys(table, {"random", "offset"}, key)
-    bounds = table["random"]
-    if not isinstance(bounds, list) or len(bounds) != 2:
-        raise ScenarioError(f"{key}.random: must be [a, b], the bounds of the interval")
-    low = _integer(bounds[0], f"{key}.random[0]", 1)
-    high = _integer(bounds[1], f"{key}.random[1]", 1)
-    if high < low:
-        raise ScenarioError(f"{key}.random: need a <= b, got [{low}, {high}]")
-    return Random(low, high, _integer(table.get("offset", 0), f"{key}.offset", 0))
+    with within(key):
+        if kind == "every":
+            _check_keys(table, {"every", "offset"}, "")
+            return Every(table["every"], table.get("offset", 0))
+        if kind == "at":
+            _check_keys(table, {"at"}, "")
+            return At(tuple(_list(table["at"], "at", "a list of steps")))
+        _check_keys(table, {"random", "offset"}, "")
+        bounds = table["random"]
+        if not isinstance(bounds, list) or len(bounds) != 2:
+            raise ScenarioError("random: must be [a, b], the bounds of the interval")
+        return Random(bounds[0], bounds[1], table.get("offset", 0))
 
 
-def _faults(value: Any, n: int, steps: int) -> Faults:
+def _entries(value: Any, key: str, allowed: set[str], required: tuple[str, ...]) \
+        -> list[dict[str, Any]]:
+    """An array of tables ([[key]]), each checked for unknown and missing keys."""
+    out = []
+    for c, entry in enumerate(_list(value, key, f"an array of tables ([[{key}]])")):
+        t = _table(entry, f"{key}[{c}]")
+        _check_keys(t, allowed, f"{key}[{c}]")
+        for name in required:
+            if name not in t:
+                raise ScenarioError(f"{key}[{c}].{name}: missing")
+        out.append(t)
+    return out
+
+
+def _faults(value: Any) -> Faults:
     table = _table(value, "faults")
     _check_keys(table, {"loss", "crash", "latency", "jitter", "channel_restart"}, "faults")
-    loss = _number(table.get("loss", 0.0), "faults.loss")
-    if not 0.0 <= loss < 1.0:
-        raise ScenarioError(f"faults.loss: must lie in [0, 1), got {loss!r}")
-    latency, jitter = (_number(table.get(k, 0.0), f"faults.{k}") for k in ("latency", "jitter"))
-    for k, v in (("latency", latency), ("jitter", jitter)):
-        if v < 0.0:
-            raise ScenarioError(f"faults.{k}: must be >= 0 (model seconds), got {v!r}")
-    crashes_v = table.get("crash", [])
-    if not isinstance(crashes_v, list):
-        raise ScenarioError("faults.crash: must be an array of tables ([[faults.crash]])")
     crashes = []
-    for c, entry in enumerate(crashes_v):
-        key = f"faults.crash[{c}]"
-        t = _table(entry, key)
-        _check_keys(t, {"agent", "step", "restart"}, key)
-        for required in ("agent", "step"):
-            if required not in t:
-                raise ScenarioError(f"{key}.{required}: missing")
-        agent = _integer(t["agent"], f"{key}.agent", 0)
-        if agent >= n:
-            raise ScenarioError(f"{key}.agent: no agent {agent} (ids are 0..{n - 1})")
-        step = _integer(t["step"], f"{key}.step", 0)
-        restart = t.get("restart")
-        if restart is not None and _integer(restart, f"{key}.restart", step + 1) > steps:
-            raise ScenarioError(f"{key}.restart: after the last step {steps}")
-        crashes.append(Crash(agent, step, restart))
-    by_agent = sorted(crashes, key=lambda c: (c.agent, c.step))
-    for a, b in itertools.pairwise(by_agent):
-        if a.agent == b.agent and (a.restart is None or b.step < a.restart):
-            raise ScenarioError(f"faults.crash: crashes of agent {a.agent} overlap")
-    return Faults(loss=loss, crashes=tuple(crashes), latency=latency, jitter=jitter,
-                  channel_restarts=_channel_restarts(table.get("channel_restart", []), steps))
-
-
-def _channel_restarts(value: Any, steps: int) -> tuple[int, ...]:
-    """[[faults.channel_restart]] tables with ``step``: strictly increasing, in 1..K-1."""
-    if not isinstance(value, list):
-        raise ScenarioError("faults.channel_restart: must be an array of tables "
-                            "([[faults.channel_restart]])")
-    out: list[int] = []
-    for c, entry in enumerate(value):
-        key = f"faults.channel_restart[{c}]"
-        t = _table(entry, key)
-        _check_keys(t, {"step"}, key)
-        if "step" not in t:
-            raise ScenarioError(f"{key}.step: missing")
-        step = _integer(t["step"], f"{key}.step", 1)
-        if step >= steps:
-            raise ScenarioError(f"{key}.step: must be < steps = {steps}, got {step}")
-        if out and step <= out[-1]:
-            raise ScenarioError(f"{key}.step: steps must be strictly increasing")
-        out.append(step)
-    return tuple(out)
+    for c, t in enumerate(_entries(table.get("crash", []), "faults.crash",
+                                   {"agent", "step", "restart"}, ("agent", "step"))):
+        with within(f"faults.crash[{c}]"):
+            crashes.append(Crash(t["agent"], t["step"], t.get("restart")))
+    restarts = [t["step"] for t in _entries(table.get("channel_restart", []),
+                                             "faults.channel_restart", {"step"}, ("step",))]
+    with within("faults"):
+        return Faults(loss=table.get("loss", 0.0), crashes=tuple(crashes),
+                      latency=table.get("latency", 0.0), jitter=table.get("jitter", 0.0),
+                      channel_restarts=tuple(restarts))
 
 
 def _agent(value: Any, key: str) -> AgentSpec:
@@ -258,78 +287,58 @@ def _agent(value: Any, key: str) -> AgentSpec:
     for required in ("position", "range"):
         if required not in table:
             raise ScenarioError(f"{key}.{required}: missing")
-    pos = table["position"]
-    if not isinstance(pos, list) or len(pos) != 2:
-        raise ScenarioError(f"{key}.position: must be [x, y]")
-    name = table.get("name", "")
-    if not isinstance(name, str):
-        raise ScenarioError(f"{key}.name: must be a string")
-    drift = _number(table.get("drift", 0.0), f"{key}.drift")
-    if not -0.5 < drift < 0.5:
-        raise ScenarioError(f"{key}.drift: must lie in (-0.5, 0.5), got {drift!r}")
-    return AgentSpec(
-        position=(_number(pos[0], f"{key}.position[0]"), _number(pos[1], f"{key}.position[1]")),
-        range=_positive(table["range"], f"{key}.range"),
-        send=_schedule(table.get("send", {"every": 1}), f"{key}.send"),
-        name=name,
-        drift=drift,
-    )
+    send = _schedule(table.get("send", {"every": 1}), f"{key}.send")
+    with within(key):
+        pos = table["position"]
+        return AgentSpec(position=tuple(pos) if isinstance(pos, list) else pos,
+                         range=table["range"], send=send, name=table.get("name", ""),
+                         drift=table.get("drift", 0.0))
 
 
 def parse(data: dict[str, Any]) -> Scenario:
-    """Validate a decoded TOML document and build its Scenario."""
+    """Validate a decoded TOML document and build its Scenario.
+
+    This checks the document's structure (tables, unknown and missing keys); the values
+    are checked by the dataclasses themselves, as for a scenario built in Python. The
+    policy is not imported (``policies.resolve`` does that where a run starts), so that
+    reading a run's scenario never runs a user's code.
+    """
     _check_keys(data, _TOP_KEYS, "")
     for required in ("steps", "T", "agents"):
         if required not in data:
             raise ScenarioError(f"{required}: missing")
-    name = data.get("name", "scenario")
-    if not isinstance(name, str):
-        raise ScenarioError("name: must be a string")
     energy_t = _table(data.get("energy", {}), "energy")
     _check_keys(energy_t, {"epsilon", "alpha"}, "energy")
     allow_t = _table(data.get("allow", {}), "allow")
     _check_keys(allow_t, {"any_alpha", "no_spanning_tree"}, "allow")
-    for k, v in allow_t.items():
-        if not isinstance(v, bool):
-            raise ScenarioError(f"allow.{k}: must be true or false")
-    allow = Allow(**allow_t)
     policy_t = _table(data.get("policy", {}), "policy")
     _check_keys(policy_t, {"range"}, "policy")
-    policy = policy_t.get("range", "alg1")
-    if not isinstance(policy, str):
-        raise ScenarioError("policy.range: must be a string")
-    try:
-        resolve(policy)
-    except PolicyError as exc:
-        raise ScenarioError(f"policy.range: {exc}") from exc
     agents_v = data["agents"]
     if not isinstance(agents_v, list) or not agents_v:
         raise ScenarioError("agents: must be a non-empty array of tables ([[agents]])")
     agents = tuple(_agent(a, f"agents[{i}]") for i, a in enumerate(agents_v))
-    steps = _integer(data["steps"], "steps", 1)
-    energy = Energy(
-        epsilon=_positive(energy_t.get("epsilon", 1.0), "energy.epsilon"),
-        alpha=_positive(energy_t.get("alpha", 2.0), "energy.alpha"),
-    )
-    scenario = Scenario(
-        name=name,
-        steps=steps,
-        T=_positive(data["T"], "T"),
-        gamma=_positive(data.get("gamma", 1.0), "gamma"),
-        seed=_integer(data.get("seed", 0), "seed", 0),
-        tolerance=_positive(data.get("tolerance", 1e-6), "tolerance"),
-        policy=policy,
+    with within("energy"):
+        energy = Energy(**energy_t)
+    with within("allow"):
+        allow = Allow(**allow_t)
+    return Scenario(
+        name=data.get("name", "scenario"),
+        steps=data["steps"],
+        T=data["T"],
+        gamma=data.get("gamma", 1.0),
+        seed=data.get("seed", 0),
+        tolerance=data.get("tolerance", 1e-6),
+        policy=policy_t.get("range", "alg1"),
         energy=energy,
         allow=allow,
         agents=agents,
-        faults=_faults(data.get("faults", {}), len(agents), steps),
+        faults=_faults(data.get("faults", {})),
     )
-    validate(scenario)
-    return scenario
 
 
 def validate(s: Scenario) -> None:
-    """The cross-field rules of the paper: T < 1/N, alpha in [2, 4], a spanning tree."""
+    """The cross-field rules: T < 1/N (the paper), alpha in [2, 4], faults that fit the
+    team and the run, and an initial graph with a directed spanning tree."""
     if s.n * s.T >= 1.0:
         raise ScenarioError(f"T: the paper requires T < 1/N = {1.0 / s.n:.6g}, got {s.T!r}")
     if not (2.0 <= s.energy.alpha <= 4.0) and not s.allow.any_alpha:
@@ -337,6 +346,16 @@ def validate(s: Scenario) -> None:
             f"energy.alpha: must lie in [2, 4], got {s.energy.alpha!r} "
             "(set allow.any_alpha = true to override)"
         )
+    for c, crash in enumerate(s.faults.crashes):
+        if crash.agent >= s.n:
+            raise ScenarioError(f"faults.crash[{c}].agent: no agent {crash.agent} "
+                                f"(ids are 0..{s.n - 1})")
+        if crash.restart is not None and crash.restart > s.steps:
+            raise ScenarioError(f"faults.crash[{c}].restart: after the last step {s.steps}")
+    for c, step in enumerate(s.faults.channel_restarts):
+        if step >= s.steps:
+            raise ScenarioError(f"faults.channel_restart[{c}].step: must be < steps = "
+                                f"{s.steps}, got {step}")
     if not s.allow.no_spanning_tree and not initial_graph_ok(s):
         raise ScenarioError(
             "agents: the initial graph (ranges and positions) has no directed spanning tree "
@@ -347,8 +366,33 @@ def validate(s: Scenario) -> None:
 def initial_graph_ok(s: Scenario) -> bool:
     """Whether the initial communication graph has a directed spanning tree (the graph of
     ``laws.delivery``, found with the spatial index: no N x N distance matrix)."""
-    pairs = sparse_delivery(s.positions(), s.initial_ranges(), np.ones(s.n, dtype=np.bool_))
+    return _graph_ok(tuple((a.position, a.range) for a in s.agents))
+
+
+@lru_cache(maxsize=64)
+def _graph_ok(agents: tuple[tuple[tuple[float, float], float], ...]) -> bool:
+    """``initial_graph_ok`` by positions and ranges, remembered: a ``replace`` of another
+    field (policy, T, ...) checks the same graph again."""
+    pos = np.array([p for p, _ in agents], dtype=np.float64)
+    ranges = np.array([d for _, d in agents], dtype=np.float64)
+    pairs = sparse_delivery(pos, ranges, np.ones(len(agents), dtype=np.bool_))
     return has_spanning_tree(pairs.dense())
+
+
+PAPER = Scenario(
+    name="paper",
+    steps=400,
+    T=0.1,
+    gamma=1.0,
+    seed=0,
+    agents=(
+        AgentSpec((2.0, 2.0), 3.5),
+        AgentSpec((1.4, 3.2), 2.5),
+        AgentSpec((3.7, 5.2), 1.5),
+        AgentSpec((4.5, 4.3), 1.4),
+    ),
+)
+BUILTIN = {"paper": PAPER}
 
 
 def load(source: str | Path) -> Scenario:

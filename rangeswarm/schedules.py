@@ -14,10 +14,13 @@ first one at or beyond it, so that the last transmission inside the run knows it
 
 from __future__ import annotations
 
+import itertools
+from collections.abc import Sequence
 from dataclasses import dataclass
 
 import numpy as np
 
+from rangeswarm.checks import ScenarioError, integer
 from rangeswarm.laws import BoolArray, IntArray
 
 NO_NEXT = np.iinfo(np.int64).max  # ``next_k`` of a transmission that is the agent's last
@@ -28,16 +31,23 @@ class Every:
     every: int = 1
     offset: int = 0
 
+    def __post_init__(self) -> None:
+        object.__setattr__(self, "every", integer(self.every, "every", 1))
+        object.__setattr__(self, "offset", integer(self.offset, "offset", 0))
+
 
 @dataclass(frozen=True)
 class At:
     steps: tuple[int, ...]
 
     def __post_init__(self) -> None:
-        if any(k < 0 for k in self.steps) or any(
-                b <= a for a, b in zip(self.steps, self.steps[1:], strict=False)):
-            raise ValueError(f"At.steps must be non-negative and strictly increasing: "
-                             f"{self.steps}")
+        if isinstance(self.steps, str | bytes) or not isinstance(self.steps, Sequence):
+            raise ScenarioError("at: must be a list of steps")
+        steps = tuple(integer(k, f"at[{j}]") for j, k in enumerate(self.steps))
+        if any(k < 0 for k in steps) or any(b <= a for a, b in itertools.pairwise(steps)):
+            raise ScenarioError(f"at: steps must be non-negative and strictly increasing: "
+                                f"{steps}")
+        object.__setattr__(self, "steps", steps)
 
 
 @dataclass(frozen=True)
@@ -45,6 +55,15 @@ class Random:
     low: int
     high: int
     offset: int = 0
+
+    def __post_init__(self) -> None:
+        low = integer(self.low, "random[0]", 1)
+        high = integer(self.high, "random[1]", 1)
+        if high < low:
+            raise ScenarioError(f"random: need a <= b, got [{low}, {high}]")
+        object.__setattr__(self, "low", low)
+        object.__setattr__(self, "high", high)
+        object.__setattr__(self, "offset", integer(self.offset, "offset", 0))
 
 
 Schedule = Every | At | Random
