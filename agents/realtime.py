@@ -34,6 +34,7 @@ from agents.guard import run_guarded
 from agents.state import AgentState
 from channel.bridge import Inbox, Liveliness, client_config, key, publisher
 from channel.procs import SECRET_ENV
+from rangeswarm.policies import PolicyError
 from rangeswarm.rtwire import (
     RtAck,
     RtEnd,
@@ -44,7 +45,6 @@ from rangeswarm.rtwire import (
     decode_incoming,
     decode_start,
 )
-from rangeswarm.policies import PolicyError
 from rangeswarm.scenario import Scenario, ScenarioError, load
 from rangeswarm.schedules import NO_NEXT
 
