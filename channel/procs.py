@@ -22,6 +22,8 @@ from collections.abc import Awaitable, Callable, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 
+from rangeswarm.policies import POLICY_ROOT_ENV, policy_root
+
 SECRET_ENV = "RANGESWARM_SECRET"  # per-run secrets in hex, one per agent id of the process
 POLL = 0.05  # seconds between liveness checks of the children (off the step path)
 
@@ -69,6 +71,9 @@ class Children:
         log_path = self.log_dir / f"{name.replace(' ', '-')}.log"
         env = os.environ.copy()
         env.pop(SECRET_ENV, None)
+        # dotted-path policies resolve against the launcher's directory (or its own
+        # RANGESWARM_POLICY_ROOT), also in children started isolated
+        env[POLICY_ROOT_ENV] = str(policy_root())
         if secret is not None:
             env[SECRET_ENV] = secret
         if self.env is not None and user is not None:
