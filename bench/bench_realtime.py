@@ -22,6 +22,7 @@ import numpy as np
 
 from channel.realtime import emulate_realtime
 from rangeswarm.scenario import load
+from rangeswarm.tracefile import load_arrays
 
 
 def one(speed: float, steps: int) -> dict[str, float]:
@@ -30,9 +31,9 @@ def one(speed: float, steps: int) -> dict[str, float]:
         out = Path(tmp) / "run"
         emulate_realtime(scenario, out, speed=speed)
         s = json.loads((out / "summary.json").read_text())
-        with np.load(out / "trace.npz") as data:
-            due = np.arange(steps + 1)[:, None] * s["period_s"]
-            lag = (data["send_time"] - due) * 1e3
+        data = load_arrays(out / "trace.npz")
+        due = np.arange(steps + 1)[:, None] * s["period_s"]
+        lag = (data["send_time"] - due) * 1e3
     return {"p50": s["latency_ms"]["p50"], "p99": s["latency_ms"]["p99"],
             "lag50": float(np.median(lag)), "lag99": float(np.percentile(lag, 99)),
             "spread": s["final_spread"], "lost": s["lost_edges"],

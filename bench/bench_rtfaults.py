@@ -30,6 +30,7 @@ import numpy as np
 from channel.realtime import emulate_realtime
 from rangeswarm.rtfaults import delivery_delays
 from rangeswarm.scenario import Crash, Faults, Scenario, load
+from rangeswarm.tracefile import load_arrays
 
 
 def run(scenario: Scenario, speed: float) -> tuple[dict[str, Any], dict[str, np.ndarray]]:
@@ -37,8 +38,7 @@ def run(scenario: Scenario, speed: float) -> tuple[dict[str, Any], dict[str, np.
         out = Path(tmp) / "run"
         emulate_realtime(scenario, out, speed=speed)
         summary = json.loads((out / "summary.json").read_text())
-        with np.load(out / "trace.npz") as data:
-            arrays = {k: data[k] for k in data.files}
+        arrays = load_arrays(out / "trace.npz")
     return summary, arrays
 
 

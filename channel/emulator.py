@@ -36,6 +36,7 @@ from channel.steplog import StepLog, finish
 from channel.world import World
 from rangeswarm.policies import resolve
 from rangeswarm.progress import ProgressBar
+from rangeswarm.provenance import provenance
 from rangeswarm.rtfaults import require_lockstep
 from rangeswarm.scenario import Scenario
 from rangeswarm.trace import Trace
@@ -213,6 +214,7 @@ class _Run:
         self.ended = False
         self.faults: FaultDriver | None = None
         self.waited_observer = False  # the observer already had its time after the end
+        self.origin = provenance("emulator", "lockstep")  # summary.json: who ran, from when
 
     def _on_signal(self, signum: int, task: asyncio.Task[Any]) -> None:
         if self.signum is None:
@@ -276,7 +278,8 @@ class _Run:
         finally:
             children.stop()
             steplog.close()
-            extra = {"engine": "emulator", "run": self.run, "reason": self.reason,
+            extra = {"engine": "emulator", "provenance": self.origin, "run": self.run,
+                     "reason": self.reason,
                      "malformed_reports": shell.malformed if shell else 0,
                      "rejected": shell.rejected if shell else {},
                      "taken": dict(sorted(shell.taken.items())) if shell else {},

@@ -17,7 +17,6 @@ from __future__ import annotations
 import asyncio
 import contextlib
 import hmac
-import json
 import logging
 import signal
 import tempfile
@@ -43,10 +42,12 @@ from channel.steplog import StepLog
 from channel.world import StepRow, Transmissions
 from rangeswarm.policies import resolve
 from rangeswarm.progress import ProgressBar
+from rangeswarm.provenance import now, provenance, write_json
 from rangeswarm.rtwire import RtReport, RtStart, RtWireError, decode_report
 from rangeswarm.scenario import Scenario, to_toml
 from rangeswarm.spatial import Deliveries
 from rangeswarm.trace import Trace
+from rangeswarm.tracefile import write_trace
 
 log = logging.getLogger("channel")
 LEAD = 0.3  # s between RtStart and the epoch t0 (every agent has it by then)
@@ -413,8 +414,7 @@ class _Run:
         if self.window is not None:
             self._recovered(time.time(), force=True)
         trace = world.trace()
-        arrays = trace.arrays() | world.extra_arrays()
-        np.savez_compressed(out / "trace.npz", **arrays)  # type: ignore[arg-type]
+        write_trace(out / "trace.npz", trace.arrays() | world.extra_arrays(), world.n)
         self.faults.write(out, world)
         summary: dict[str, Any] = trace.summary() | world.latency_summary() | {
             "engine": "emulator", "clock": "realtime", "speed": self.speed,
@@ -426,7 +426,8 @@ class _Run:
             "elapsed_s": time.time() - started,
             "epoch": None if not np.isfinite(self.t0) else self.t0,
         } | self.faults.summary(world)
-        (out / "summary.json").write_text(json.dumps(summary, indent=2) + "\n")
+        summary["provenance"] = provenance("emulator", "realtime", now(started))
+        write_json(out / "summary.json", summary)
         return trace
 
 

@@ -6,9 +6,10 @@ structured dtype ``record_dtype(N)``: positions, controls, sent, ranges, energy,
 dropped, up and the number D of deliveries) followed by D little-endian int64 keys
 ``i * N + j`` (j heard i), sorted: about 82 N + 8 D bytes per step, never N x N. A run
 that is interrupted, or whose channel is killed, keeps every completed step: ``recover``
-reads the whole records (a torn last record is ignored) back into a Trace, densifying
-``delivered`` to (K, N, N) bool (K N^2 bytes in memory, e.g. 250 MB for 10 steps of 5000
-agents), and ``finish`` writes trace.npz and summary.json from it (DESIGN §5).
+reads the whole records (a torn last record is ignored) back into a Trace whose
+``delivered`` stays sparse (rangeswarm.tracefile.SparseDelivered) until it is read (then
+K N^2 bytes in memory, e.g. 250 MB for 10 steps of 5000 agents), and ``finish`` writes
+trace.npz and summary.json from it (DESIGN §5), ``delivered`` sparse for teams above 256.
 """
 
 from __future__ import annotations
@@ -22,6 +23,7 @@ from channel.world import StepRow
 from rangeswarm.laws import IntArray
 from rangeswarm.scenario import Scenario, load, to_toml
 from rangeswarm.trace import Trace, save_run
+from rangeswarm.tracefile import SparseDelivered
 
 MAGIC = b"RSWSTEP4"  # fixed part with "dropped" and "up", then the sorted delivery keys
 LOG_NAME = "steps.bin"
@@ -125,9 +127,7 @@ def recover(run_dir: Path) -> Trace:
     recs = np.array(fixed, dtype=record_dtype(n)).reshape(count)
     if not np.array_equal(recs["k"], np.arange(count)):
         raise ValueError(f"{run_dir / LOG_NAME}: steps out of order")
-    delivered = np.zeros((count, n, n), dtype=np.bool_)
-    for k, step_keys in enumerate(keys):
-        delivered[k].flat[step_keys] = True
+    delivered = SparseDelivered.from_steps(n, keys)  # dense only when read
     positions = np.concatenate([scenario.positions()[None], recs["next_positions"]])
     return Trace(
         scenario=scenario,
@@ -136,7 +136,7 @@ def recover(run_dir: Path) -> Trace:
         sent=recs["sent"].copy(),
         ranges=recs["ranges"].copy(),
         energy=recs["energy"].copy(),
-        delivered=delivered,
+        delivered=delivered,  # type: ignore[arg-type]  # Trace densifies it when read
         lost=recs["lost"].copy(),
         dropped=recs["dropped"].copy(),
         up=recs["up"].copy(),

@@ -12,6 +12,7 @@ from pathlib import Path
 from rangeswarm.generate import SCHEDULE_KINDS, ScheduleKindError, random_scenario
 from rangeswarm.policies import PolicyError, resolve
 from rangeswarm.progress import ProgressBar
+from rangeswarm.provenance import provenance, version
 from rangeswarm.scenario import BUILTIN, Scenario, ScenarioError, load, to_toml
 from rangeswarm.trace import format_summary, save_run
 from viz.commands import add_commands, record_trace
@@ -53,8 +54,9 @@ def cmd_simulate(args: argparse.Namespace) -> int:
     from rangeswarm.sim import simulate
 
     scenario, out = scenario_and_run_dir(args, "sim")
+    origin = provenance("simulator", "lockstep")
     trace = simulate(scenario, ProgressBar("simulate", enabled=not args.quiet))
-    save_run(trace, out, {"engine": "simulator"})
+    save_run(trace, out, {"engine": "simulator", "provenance": origin})
     recording = record_trace(trace, out.name, args, out)
     print(format_summary(trace.summary()))
     print(f"run directory: {out}" + (f" (recording {recording})" if recording else ""))
@@ -244,6 +246,8 @@ def build_parser() -> argparse.ArgumentParser:
         description="rangeswarm: consensus with variable communication ranges, simulated "
         "and emulated over Zenoh.",
     )
+    parser.add_argument("--version", action="version",
+                        version=f"%(prog)s {version()} (rangeswarm)")
     sub = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
     builtins = ", ".join(sorted(BUILTIN))
     scenario_help = f"a scenario TOML file or a built-in name ({builtins})"

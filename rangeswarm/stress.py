@@ -10,7 +10,6 @@ written as scenario TOML files that replay them exactly.
 from __future__ import annotations
 
 import csv
-import json
 import statistics
 from collections.abc import Callable, Sequence
 from dataclasses import asdict, dataclass, field, replace
@@ -22,6 +21,7 @@ import numpy as np
 from rangeswarm.audit import Edge, clairvoyant_energy, first_lost_edge
 from rangeswarm.compare import compare_traces
 from rangeswarm.generate import random_scenario
+from rangeswarm.provenance import now, provenance, write_json
 from rangeswarm.scenario import Scenario, to_toml
 from rangeswarm.sim import simulate_batch
 from rangeswarm.trace import Trace
@@ -64,6 +64,7 @@ class StressResult:
     scenarios: list[Scenario]  # trial t's scenario, with the first policy listed
     trials: list[TrialResult] = field(default_factory=list)
     traces: dict[tuple[int, str], Trace] = field(default_factory=dict)  # kept for --emulate
+    started: str = field(default_factory=now)  # UTC start time, for the provenance
 
     def rows(self, policy: str) -> list[TrialResult]:
         return [r for r in self.trials if r.policy == policy]
@@ -206,7 +207,8 @@ def write_outputs(result: StressResult, out: Path, extra: dict[str, Any] | None 
     summaries = [policy_summary(result, p) for p in result.config.policies]
     doc = {"config": asdict(result.config), "policies": summaries,
            "trials": [_row(r) for r in result.trials]} | (extra or {})
-    (out / "stress.json").write_text(json.dumps(doc, indent=2) + "\n")
+    doc["provenance"] = provenance("simulator", "lockstep", result.started)
+    write_json(out / "stress.json", doc)
     with (out / "summary.csv").open("w", newline="") as f:
         w = csv.DictWriter(f, fieldnames=list(summaries[0]))
         w.writeheader()

@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import json
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -10,7 +9,9 @@ from typing import Any
 import numpy as np
 
 from rangeswarm.laws import BoolArray, FloatArray, IntArray, spread
+from rangeswarm.provenance import provenance, write_json
 from rangeswarm.scenario import Scenario, load, to_toml
+from rangeswarm.tracefile import SparseDelivered, read_trace, write_trace
 
 ARRAYS = ("positions", "controls", "sent", "ranges", "energy", "delivered", "lost", "dropped",
           "up")
@@ -41,6 +42,9 @@ class Trace:
     up: BoolArray = field(default_factory=lambda: np.zeros((0, 0), dtype=np.bool_))
 
     def __post_init__(self) -> None:
+        if self.lost.shape[0] != self.sent.shape[0] or \
+                _Delivered.raw(self).shape != (self.sent.shape[0], *self.sent.shape[1:2] * 2):
+            raise ValueError("Trace: delivered must be (K, N, N) and lost (K, N)")
         if self.dropped.shape != self.lost.shape:
             object.__setattr__(self, "dropped", np.zeros_like(self.lost))
         if self.up.shape != self.sent.shape:
@@ -52,6 +56,16 @@ class Trace:
 
     def arrays(self) -> dict[str, np.ndarray]:
         return {name: getattr(self, name) for name in ARRAYS}
+
+    def delivered_sparse(self) -> SparseDelivered:
+        """``delivered`` as per-step sorted keys i*N+j and counts, without densifying a
+        trace that holds it sparse (one loaded from a large team's trace.npz)."""
+        raw = _Delivered.raw(self)
+        return raw if isinstance(raw, SparseDelivered) else SparseDelivered.from_dense(raw)
+
+    def save(self, out: Path, extra: dict[str, Any] | None = None) -> Path:
+        """``save_run``: write this trace's run directory."""
+        return save_run(self, out, extra)
 
     def spread(self) -> FloatArray:
         """Maximal pairwise distance at each recorded step: (K+1,)."""
@@ -67,6 +81,32 @@ class Trace:
         return summarize(self.scenario, self.positions, self.energy, self.lost, self.sent,
                          self.steps) | {"dropped_deliveries": int(self.dropped.sum()),
                                         "down_agent_steps": int(np.count_nonzero(~self.up))}
+
+
+class _Delivered:
+    """The descriptor behind ``Trace.delivered``: a trace may be built with a
+    SparseDelivered (``load_run`` of a large team), kept as such until ``delivered`` is
+    read, then densified once to (K, N, N) bool."""
+
+    @staticmethod
+    def raw(trace: Trace) -> BoolArray | SparseDelivered:
+        value: BoolArray | SparseDelivered = trace.__dict__["_delivered"]
+        return value
+
+    def __get__(self, obj: Trace | None, owner: type) -> BoolArray:
+        if obj is None:
+            raise AttributeError("delivered")  # dataclasses: the field has no default
+        value = _Delivered.raw(obj)
+        if isinstance(value, SparseDelivered):
+            value = obj.__dict__["_delivered"] = value.dense()
+        return value
+
+    def __set__(self, obj: Trace, value: BoolArray | SparseDelivered) -> None:
+        obj.__dict__["_delivered"] = value
+
+
+# after @dataclass made __init__: its assignment of ``delivered`` goes through __set__
+setattr(Trace, "delivered", _Delivered())  # noqa: B010
 
 
 def spreads(positions: FloatArray, budget: int = 1 << 22) -> FloatArray:
@@ -109,21 +149,32 @@ def summarize(
 
 
 def save_run(trace: Trace, out: Path, extra: dict[str, Any] | None = None) -> Path:
-    """Write scenario.toml, trace.npz and summary.json into ``out``; return ``out``."""
+    """Write scenario.toml, trace.npz and summary.json into ``out``; return ``out``.
+
+    ``extra`` joins the summary; its ``provenance`` (rangeswarm.provenance, made when the
+    run started) defaults to one made now for ``extra["engine"]`` (default simulator).
+    """
     out.mkdir(parents=True, exist_ok=True)
     (out / "scenario.toml").write_text(to_toml(trace.scenario))
-    np.savez_compressed(out / "trace.npz", **trace.arrays())  # type: ignore[arg-type]
-    summary = trace.summary() | (extra or {})
-    (out / "summary.json").write_text(json.dumps(summary, indent=2) + "\n")
+    write_trace(out / "trace.npz", trace_arrays(trace), trace.scenario.n)
+    extra = extra or {}
+    origin = extra.get("provenance") or provenance(extra.get("engine", "simulator"),
+                                                   extra.get("clock", "lockstep"))
+    write_json(out / "summary.json", trace.summary() | extra | {"provenance": origin})
     return out
 
 
+def trace_arrays(trace: Trace) -> dict[str, np.ndarray | SparseDelivered]:
+    """The arrays of trace.npz, ``delivered`` in the form the trace holds it."""
+    return {name: _Delivered.raw(trace) if name == "delivered" else getattr(trace, name)
+            for name in ARRAYS}
+
+
 def load_run(run_dir: Path) -> Trace:
-    """Read a run directory back into a Trace."""
+    """Read a run directory back into a Trace (``delivered`` densified when first read)."""
     scenario = load(run_dir / "scenario.toml")
-    with np.load(run_dir / "trace.npz") as data:
-        arrays = {name: data[name] for name in ARRAYS if name in data.files}
-    return Trace(scenario=scenario, **arrays)
+    arrays = read_trace(run_dir / "trace.npz", ARRAYS)
+    return Trace(scenario=scenario, **arrays)  # type: ignore[arg-type]
 
 
 def format_summary(summary: dict[str, Any]) -> str:

@@ -14,6 +14,7 @@ from rangeswarm.cli import main
 from rangeswarm.scenario import PAPER, load
 from rangeswarm.sim import simulate
 from rangeswarm.trace import ARRAYS, load_run
+from rangeswarm.tracefile import load_arrays
 
 
 def swarm(*args: str) -> subprocess.CompletedProcess[str]:
@@ -32,12 +33,13 @@ def test_simulate_writes_run_directory(tmp_path: Path, capsys: pytest.CaptureFix
     assert summary["steps"] == 400 and summary["agents"] == 4 and summary["policy"] == "alg1"
     assert load(out / "scenario.toml") == PAPER
     trace = load_run(out)
-    with np.load(out / "trace.npz") as data:
-        assert set(data.files) == set(ARRAYS)
-        assert data["positions"].shape == (401, 4, 2) and data["delivered"].shape == (400, 4, 4)
-        assert data["positions"].dtype == np.float64 and data["sent"].dtype == bool
+    data = load_arrays(out / "trace.npz")
+    assert set(data) == set(ARRAYS)
+    assert data["positions"].shape == (401, 4, 2) and data["delivered"].shape == (400, 4, 4)
+    assert data["positions"].dtype == np.float64 and data["sent"].dtype == bool
     expected = simulate(PAPER)
     np.testing.assert_array_equal(trace.positions, expected.positions)
+    assert summary.pop("provenance")["engine"] == "simulator"
     assert summary == json.loads(json.dumps(expected.summary() | {"engine": "simulator"}))
 
 

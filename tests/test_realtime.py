@@ -29,6 +29,7 @@ from rangeswarm.rtwire import (
     decode_report,
 )
 from rangeswarm.scenario import Scenario, load, to_toml
+from rangeswarm.tracefile import load_arrays
 
 
 def paper(steps: int) -> Scenario:
@@ -46,14 +47,14 @@ def check_run(out: Path, steps: int) -> dict[str, Any]:
         assert lat["count"] >= 4 * steps  # paper: everyone transmits every step
         assert 0 < lat["p50"] <= lat["p90"] <= lat["p99"] <= lat["max"]
     assert summary["stale_reports"] == 0 and summary["skipped_steps"] == 0
-    with np.load(out / "trace.npz") as data:
-        assert data["positions"].shape == (steps + 1, 4, 2)
-        assert np.isfinite(data["positions"]).all()
-        assert data["sent"].all() and data["delivered"].shape == (steps, 4, 4)
-        assert np.isfinite(data["latency"][:steps]).all()
-        assert (np.diff(data["send_time"], axis=0) > 0).all()  # own ticks in order
-        # lost edges can happen without a barrier (stale acks); the count is the trace's
-        assert summary["lost_edges"] == int(data["lost"].sum())
+    data = load_arrays(out / "trace.npz")
+    assert data["positions"].shape == (steps + 1, 4, 2)
+    assert np.isfinite(data["positions"]).all()
+    assert data["sent"].all() and data["delivered"].shape == (steps, 4, 4)
+    assert np.isfinite(data["latency"][:steps]).all()
+    assert (np.diff(data["send_time"], axis=0) > 0).all()  # own ticks in order
+    # lost edges can happen without a barrier (stale acks); the count is the trace's
+    assert summary["lost_edges"] == int(data["lost"].sum())
     return summary
 
 
@@ -84,8 +85,8 @@ def test_speed_10_full_paper_with_drift(tmp_path: Path) -> None:
     emulate_realtime(s, tmp_path / "run", speed=10.0)
     summary = check_run(tmp_path / "run", 400)
     assert summary["drift"] == [0.0, 0.01, -0.01, 0.02]
-    with np.load(tmp_path / "run" / "trace.npz") as data:
-        ticks = data["send_time"][-1]  # own step K of each agent, s after the epoch
+    data = load_arrays(tmp_path / "run" / "trace.npz")
+    ticks = data["send_time"][-1]  # own step K of each agent, s after the epoch
     # agent 3's clock runs 2 % slow: its last tick is about 0.08 s after agent 0's
     assert ticks[3] - ticks[0] > 0.04 and ticks[2] < ticks[0]
 

@@ -17,6 +17,7 @@ from rangeswarm.faults import dropped_deliveries
 from rangeswarm.rtfaults import delivery_delays
 from rangeswarm.rtwire import RtAck, RtReport
 from rangeswarm.scenario import Faults, Scenario, load
+from rangeswarm.tracefile import load_arrays
 
 
 def paper(steps: int, **faults: Any) -> Scenario:
@@ -74,8 +75,8 @@ def test_realtime_run_with_loss(tmp_path: Path) -> None:
     summary = json.loads((tmp_path / "run" / "summary.json").read_text())
     assert summary["reason"] == "completed" and summary["steps"] == 100
     assert summary["agent_exit_codes"] == [0, 0, 0, 0]
-    with np.load(tmp_path / "run" / "trace.npz") as data:
-        dropped, to, delivered = data["dropped"], data["dropped_to"], data["delivered"]
+    data = load_arrays(tmp_path / "run" / "trace.npz")
+    dropped, to, delivered = data["dropped"], data["dropped_to"], data["delivered"]
     assert dropped.sum() > 0 and summary["dropped_deliveries"] == int(dropped.sum())
     assert summary["fault_counts"]["dropped"] == int(dropped.sum())
     np.testing.assert_array_equal(dropped, to.sum(axis=2))
@@ -115,8 +116,8 @@ def test_realtime_run_with_latency_and_jitter(tmp_path: Path) -> None:
     emulate_realtime(s, tmp_path / "run", speed=speed)
     summary = json.loads((tmp_path / "run" / "summary.json").read_text())
     assert summary["reason"] == "completed" and summary["agent_exit_codes"] == [0] * 4
-    with np.load(tmp_path / "run" / "trace.npz") as data:
-        report, deliv, delivered = data["latency"], data["delivery_latency"], data["delivered"]
+    data = load_arrays(tmp_path / "run" / "trace.npz")
+    report, deliv, delivered = data["latency"], data["delivery_latency"], data["delivered"]
     assert np.isfinite(deliv[delivered]).all() and np.isnan(deliv[~delivered]).all()
     k, i, j = np.nonzero(delivered)
     want = np.array([delivery_delays(s.seed, a, b, s.n, lat, jit)[c]
@@ -205,9 +206,9 @@ def test_realtime_crash_restart_and_crash_for_good(tmp_path: Path) -> None:
     assert all(0 < by[("token_gone", a)]["after_kill_ms"] < 1000 for a in (1, 3))
     join = by[("rejoin", 1)]["step"]
     assert 40 <= join <= K and by[("restart", 1)]["time"] < by[("rejoin", 1)]["time"]
-    with np.load(out / "trace.npz") as data:
-        pos, down, sent, ranges = data["positions"], ~data["up"], data["sent"], data["ranges"]
-        controls = data["controls"]
+    data = load_arrays(out / "trace.npz")
+    pos, down, sent, ranges = data["positions"], ~data["up"], data["sent"], data["ranges"]
+    controls = data["controls"]
     assert down[20:join, 1].all() and not down[join:, 1].any() and not down[:20, 1].any()
     assert down[30:, 3].all() and not sent[30:, 3].any() and not sent[20:join, 1].any()
     np.testing.assert_array_equal(pos[20:join + 1, 1], np.repeat(pos[20:21, 1], join - 19, 0))
@@ -232,8 +233,8 @@ def test_realtime_channel_restart_agents_keep_ticking_and_losses_are_counted(
     assert ev["recovered_s"] is not None and 0 < ev["recovered_s"] < 10
     assert ev["lost_reports"] == summary["skipped_steps"] > 0  # published while it was down
     assert summary["fault_counts"]["channel_restart"] == 1
-    with np.load(out / "trace.npz") as data:
-        stamps, latency = data["send_time"], data["latency"]
+    data = load_arrays(out / "trace.npz")
+    stamps, latency = data["send_time"], data["latency"]
     ticks = np.arange(K + 1)[:, None] * 0.1 / speed
     ok = np.isfinite(stamps)
     assert (~ok).sum() == ev["lost_reports"] and ok[-1].all()
@@ -282,9 +283,9 @@ def test_swarm_run_realtime_lists_every_fault_as_an_event(tmp_path: Path) -> Non
     from viz.review import read_recording
 
     rec = read_recording(out)
-    with np.load(out / "trace.npz") as data:
-        arrays = {k: data[k] for k in ("positions", "controls", "sent", "ranges", "energy",
-                                       "delivered", "lost", "dropped", "up")}
+    data = load_arrays(out / "trace.npz")
+    arrays = {k: data[k] for k in ("positions", "controls", "sent", "ranges", "energy",
+                                   "delivered", "lost", "dropped", "up")}
     assert_same_trace(rec.trace, dataclasses.replace(rec.trace, **arrays))
     assert rec.trace.steps == 150
     texts = [str(t) for _, rows in entity_rows(out / "session.rrd", "/events", "TextLog:text")
@@ -361,7 +362,7 @@ def test_realtime_agent_killed_from_outside_is_down_for_good_and_the_run_goes_on
     assert summary["crashed"] == [{"kind": "died", "agent": 2, "step": died["step"],
                                    "time": died["time"], "restart": None}]
     assert summary["agent_exit_codes"] == [0, 0, -9, 0]
-    with np.load(out / "trace.npz") as data:
-        down, sent = ~data["up"], data["sent"]
+    data = load_arrays(out / "trace.npz")
+    down, sent = ~data["up"], data["sent"]
     assert down[died["step"]:, 2].all() and not down[:died["step"], 2].any()
     assert not sent[died["step"]:, 2].any()

@@ -86,7 +86,8 @@ def test_review_equals_summary_json(tmp_path: Path, capsys: pytest.CaptureFixtur
     assert main(["review", str(run), "--json"]) == 0
     reviewed = json.loads(capsys.readouterr().out)
     written = json.loads((run / "summary.json").read_text())
-    assert set(written) - set(reviewed) == {"engine"}  # how it ran is not in the arrays
+    # how it ran is not in the arrays
+    assert set(written) - set(reviewed) == {"engine", "provenance"}
     assert reviewed == {k: written[k] for k in reviewed}
     assert reviewed["consensus_step"] is not None and reviewed["lost_edges"] == 0
     assert main(["review", str(run / "session.rrd")]) == 0
