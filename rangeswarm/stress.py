@@ -69,6 +69,12 @@ class StressResult:
     def rows(self, policy: str) -> list[TrialResult]:
         return [r for r in self.trials if r.policy == policy]
 
+    def to_frame(self) -> Any:
+        """A pandas DataFrame, one row per (trial, policy) (rangeswarm.tables.stress_table)."""
+        from rangeswarm.tables import stress_table
+
+        return stress_table(self)
+
 
 def trial_seeds(seed: int, trials: int) -> list[int]:
     """The scenario seed of each trial: children of the root seed (reproducible)."""

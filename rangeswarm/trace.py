@@ -8,6 +8,7 @@ from typing import Any
 
 import numpy as np
 
+from rangeswarm import tables
 from rangeswarm.laws import BoolArray, FloatArray, IntArray, spread
 from rangeswarm.provenance import provenance, write_json
 from rangeswarm.scenario import Scenario, load, to_toml
@@ -62,6 +63,18 @@ class Trace:
         trace that holds it sparse (one loaded from a large team's trace.npz)."""
         raw = _Delivered.raw(self)
         return raw if isinstance(raw, SparseDelivered) else SparseDelivered.from_dense(raw)
+
+    def to_frame(self) -> Any:
+        """A pandas DataFrame, one row per step and agent (rangeswarm.tables.agent_table)."""
+        return tables.agent_table(self)
+
+    def steps_frame(self) -> Any:
+        """A pandas DataFrame, one row per step (rangeswarm.tables.step_table)."""
+        return tables.step_table(self)
+
+    def deliveries_frame(self) -> Any:
+        """A pandas DataFrame, one row per delivery (rangeswarm.tables.delivery_table)."""
+        return tables.delivery_table(self)
 
     def save(self, out: Path, extra: dict[str, Any] | None = None) -> Path:
         """``save_run``: write this trace's run directory."""

@@ -1,0 +1,136 @@
+"""Tidy tables (pandas DataFrames) of traces and stress results; columns in docs/api.md.
+
+pandas is an optional dependency (``pip install 'rangeswarm[analysis]'``), imported only
+when a table is asked for. One row per observation, one column per variable:
+
+- ``agent_table(trace)``: one row per step k = 0..K-1 and agent i.
+- ``step_table(trace)``: one row per step k = 0..K-1 (team totals and the spread).
+- ``delivery_table(trace)``: one row per delivery (k, sender i, receiver j), read from the
+  sparse form of ``delivered`` (no K N^2 array).
+- ``stress_table(result)``: one row per (trial, policy), with the run's configuration in
+  columns so that several runs concatenate without hand-tagging.
+"""
+
+from __future__ import annotations
+
+import importlib
+from dataclasses import asdict, fields, is_dataclass
+from typing import TYPE_CHECKING, Any
+
+import numpy as np
+
+if TYPE_CHECKING:
+    from rangeswarm.stress import StressResult
+    from rangeswarm.trace import Trace
+
+
+class MissingPandas(ImportError):
+    """pandas is needed for tables and is not installed."""
+
+
+def pandas() -> Any:
+    """The pandas module, or MissingPandas saying how to install it."""
+    try:
+        return importlib.import_module("pandas")
+    except ImportError:
+        raise MissingPandas("tables need pandas, an optional dependency: "
+                            "pip install 'rangeswarm[analysis]' (or pip install pandas)") \
+            from None
+
+
+def agent_table(trace: Trace) -> Any:
+    """Columns: step, time (k T), agent (0-based id), name, x, y (r_i[k]), ux, uy
+    (u_i[k]), sent, range (NaN if silent), energy, reached (receivers of i's step-k
+    transmission), heard (step-k messages i received), lost, dropped, up."""
+    pd = pandas()
+    k, n = trace.sent.shape
+    sparse = trace.delivered_sparse()
+    step = np.repeat(np.arange(k), sparse.counts)
+    sender, receiver = np.divmod(sparse.keys, n)
+    reached = np.zeros((k, n), dtype=np.int64)
+    heard = np.zeros((k, n), dtype=np.int64)
+    np.add.at(reached, (step, sender), 1)
+    np.add.at(heard, (step, receiver), 1)
+    names = np.array(trace.scenario.names(), dtype=object)
+    return pd.DataFrame({
+        "step": np.repeat(np.arange(k), n),
+        "time": np.repeat(np.arange(k) * trace.scenario.T, n),
+        "agent": np.tile(np.arange(n), k),
+        "name": np.tile(names, k),
+        "x": trace.positions[:k, :, 0].ravel(),
+        "y": trace.positions[:k, :, 1].ravel(),
+        "ux": trace.controls[:, :, 0].ravel(),
+        "uy": trace.controls[:, :, 1].ravel(),
+        "sent": trace.sent.ravel(),
+        "range": trace.ranges.ravel(),
+        "energy": trace.energy.ravel(),
+        "reached": reached.ravel(),
+        "heard": heard.ravel(),
+        "lost": trace.lost.ravel(),
+        "dropped": trace.dropped.ravel(),
+        "up": trace.up.ravel(),
+    })
+
+
+def step_table(trace: Trace) -> Any:
+    """Columns: step, time, spread (max pairwise distance at k), transmissions, deliveries,
+    energy (team, at k), cumulative_energy (through k), lost."""
+    pd = pandas()
+    k = trace.steps
+    energy = trace.energy.sum(axis=1)
+    return pd.DataFrame({
+        "step": np.arange(k),
+        "time": np.arange(k) * trace.scenario.T,
+        "spread": trace.spread()[:k],
+        "transmissions": trace.sent.sum(axis=1),
+        "deliveries": trace.delivered_sparse().counts,
+        "energy": energy,
+        "cumulative_energy": np.cumsum(energy),
+        "lost": trace.lost.sum(axis=1),
+    })
+
+
+def delivery_table(trace: Trace) -> Any:
+    """Columns: step, sender, receiver (0-based ids: receiver heard sender's step-k
+    transmission), distance (between them at k)."""
+    pd = pandas()
+    sparse = trace.delivered_sparse()
+    n = trace.scenario.n
+    step = np.repeat(np.arange(trace.steps), sparse.counts)
+    sender, receiver = np.divmod(sparse.keys, n)
+    gap = trace.positions[step, sender] - trace.positions[step, receiver]
+    return pd.DataFrame({"step": step, "sender": sender, "receiver": receiver,
+                         "distance": np.hypot(gap[:, 0], gap[:, 1])})
+
+
+EDGE = ("step", "sender", "receiver")
+
+
+def _flat(row: dict[str, Any]) -> dict[str, Any]:
+    """A trial row with nested records (first_lost) as prefixed columns."""
+    out: dict[str, Any] = {}
+    for key, value in row.items():
+        if key == "first_lost":  # an audit.Edge or None
+            out |= {f"{key}_{k}": getattr(value, k, None) for k in EDGE}
+        elif isinstance(value, dict):
+            out |= {f"{key}_{k}": v for k, v in value.items()}
+        else:
+            out[key] = value
+    return out
+
+
+def stress_table(result: StressResult) -> Any:
+    """One row per (trial, policy): every scalar field of the run's configuration (a name
+    that a trial also has gets the prefix ``config_``, e.g. ``config_seed``, the root seed,
+    beside ``seed``, the trial's scenario seed), then the trial's fields (trial, policy,
+    seed, energy, fixed_energy, bound, lost_edges, first_lost_step, first_lost_sender,
+    first_lost_receiver, consensus_step, final_spread, reproducer). A missing first lost
+    edge or consensus step is NaN."""
+    pd = pandas()
+    cfg = asdict(result.config) if is_dataclass(result.config) else {}
+    config = {k: v for k, v in cfg.items() if not isinstance(v, list | tuple | dict)}
+    rows = []
+    for trial in result.trials:
+        row = _flat({f.name: getattr(trial, f.name) for f in fields(trial)})
+        rows.append({(f"config_{k}" if k in row else k): v for k, v in config.items()} | row)
+    return pd.DataFrame(rows)

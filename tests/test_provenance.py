@@ -1,0 +1,133 @@
+"""Provenance in every summary.json and stress.json, as strict JSON."""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+import time
+from dataclasses import replace
+from importlib import metadata
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import pytest
+
+import rangeswarm
+from rangeswarm.provenance import command_line, dumps, git_commit, provenance, version
+from rangeswarm.scenario import PAPER, to_toml
+
+ROOT = Path(__file__).resolve().parent.parent
+FIELDS = {"rangeswarm", "commit", "command", "python", "numpy", "zenoh", "rerun", "engine",
+          "clock", "started"}
+
+
+def strict(text: str) -> Any:
+    """json.loads that refuses NaN, Infinity and -Infinity tokens."""
+    def refuse(token: str) -> None:
+        raise AssertionError(f"non-standard JSON token {token}")
+    return json.loads(text, parse_constant=refuse)
+
+
+def head_commit() -> str | None:
+    done = subprocess.run(["git", "-C", str(ROOT), "rev-parse", "HEAD"], capture_output=True,
+                          text=True, timeout=30)
+    return done.stdout.strip() if done.returncode == 0 else None
+
+
+def check(origin: dict[str, Any], engine: str, clock: str, command: str) -> None:
+    assert set(origin) == FIELDS
+    assert origin["rangeswarm"] == rangeswarm.__version__ == metadata.version("rangeswarm")
+    assert origin["commit"] == head_commit()
+    assert origin["numpy"] == np.__version__
+    assert origin["zenoh"] == metadata.version("eclipse-zenoh")
+    assert origin["rerun"] == metadata.version("rerun-sdk")
+    assert (origin["engine"], origin["clock"]) == (engine, clock)
+    assert command in origin["command"]
+    started = time.mktime(time.strptime(origin["started"][:19], "%Y-%m-%dT%H:%M:%S"))
+    assert abs(started - time.mktime(time.gmtime())) < 3600
+    assert origin["started"].endswith("Z")
+
+
+def swarm(*args: str, cwd: Path) -> subprocess.CompletedProcess[str]:
+    return subprocess.run([sys.executable, "-m", "rangeswarm.cli", *args], cwd=cwd,
+                          capture_output=True, text=True, timeout=300)
+
+
+def test_simulate_summary_has_provenance(tmp_path: Path) -> None:
+    done = swarm("simulate", "paper", "--out", "run", "--quiet", "--no-record", cwd=tmp_path)
+    assert done.returncode == 0, done.stderr
+    summary = strict((tmp_path / "run" / "summary.json").read_text())
+    check(summary["provenance"], "simulator", "lockstep",
+          "simulate paper --out run --quiet --no-record")
+
+
+def test_stress_json_has_provenance_and_is_strict(tmp_path: Path) -> None:
+    done = swarm("stress", "--agents", "4", "--trials", "3", "--steps", "30", "--out", "st",
+                 "--quiet", cwd=tmp_path)
+    assert done.returncode == 0, done.stderr
+    doc = strict((tmp_path / "st" / "stress.json").read_text())
+    check(doc["provenance"], "simulator", "lockstep", "stress --agents 4 --trials 3")
+
+
+@pytest.mark.integration
+@pytest.mark.timeout(240)
+def test_emulator_summaries_have_provenance(tmp_path: Path) -> None:
+    (tmp_path / "s.toml").write_text(to_toml(replace(PAPER, steps=15)))
+    done = swarm("run", "s.toml", "--out", "emu", "--quiet", "--no-record", cwd=tmp_path)
+    assert done.returncode == 0, done.stderr
+    check(strict((tmp_path / "emu" / "summary.json").read_text())["provenance"],
+          "emulator", "lockstep", "run s.toml --out emu")
+    done = swarm("run", "s.toml", "--out", "rt", "--quiet", "--no-record", "--clock",
+                 "realtime", "--speed", "5", cwd=tmp_path)
+    assert done.returncode == 0, done.stderr
+    check(strict((tmp_path / "rt" / "summary.json").read_text())["provenance"],
+          "emulator", "realtime", "--clock realtime --speed 5")
+
+
+def test_non_finite_floats_become_null() -> None:
+    text = dumps({"a": float("nan"), "b": [1.0, float("inf")], "c": {"d": -float("inf")},
+                  "e": np.float64("nan"), "f": 2.5})
+    assert strict(text) == {"a": None, "b": [1.0, None], "c": {"d": None}, "e": None,
+                            "f": 2.5}
+
+
+def test_version_everywhere() -> None:
+    assert rangeswarm.__version__ == version()
+    done = subprocess.run([sys.executable, "-m", "rangeswarm.cli", "--version"],
+                          capture_output=True, text=True, timeout=60)
+    assert done.returncode == 0 and done.stdout.strip().endswith(f"{version()} (rangeswarm)")
+
+
+def test_command_line_names_the_entry_point() -> None:
+    assert command_line(["/usr/local/bin/swarm", "simulate", "my file.toml"]) == \
+        "swarm simulate 'my file.toml'"
+    assert provenance("simulator", "lockstep", "2026-01-01T00:00:00.000Z")["started"] == \
+        "2026-01-01T00:00:00.000Z"
+
+
+def test_git_commit_of_repositories_worktrees_and_none(tmp_path: Path) -> None:
+    assert git_commit(tmp_path) is None  # not a checkout: no error
+    sha = "0123456789abcdef0123456789abcdef01234567"
+    repo = tmp_path / "repo"
+    (repo / ".git" / "refs" / "heads").mkdir(parents=True)
+    (repo / ".git" / "HEAD").write_text("ref: refs/heads/main\n")
+    assert git_commit(repo) is None  # a branch without commits
+    (repo / ".git" / "packed-refs").write_text(f"# pack-refs\n{sha} refs/heads/main\n")
+    assert git_commit(repo) == sha
+    other = "f" * 40
+    (repo / ".git" / "refs" / "heads" / "main").write_text(other + "\n")
+    assert git_commit(repo) == other  # a loose ref wins over packed-refs
+    wt_git = repo / ".git" / "worktrees" / "wt"
+    wt_git.mkdir(parents=True)
+    (wt_git / "HEAD").write_text("ref: refs/heads/main\n")
+    (wt_git / "commondir").write_text("../..\n")
+    wt = tmp_path / "wt"
+    wt.mkdir()
+    (wt / ".git").write_text(f"gitdir: {wt_git}\n")
+    assert git_commit(wt) == other
+    (wt_git / "HEAD").write_text(sha + "\n")  # detached
+    assert git_commit(wt) == sha
+    (wt / ".git").write_text("garbage")
+    assert git_commit(wt) is None
