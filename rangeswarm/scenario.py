@@ -9,11 +9,11 @@ TOML file. Errors name the key and the reason (``agents[2].range: must be > 0, g
 
 from __future__ import annotations
 
+import hashlib
 import itertools
 import tomllib
 from collections.abc import Sequence
 from dataclasses import dataclass, field, replace
-from functools import lru_cache
 from pathlib import Path
 from typing import Any
 
@@ -365,18 +365,24 @@ def validate(s: Scenario) -> None:
 
 def initial_graph_ok(s: Scenario) -> bool:
     """Whether the initial communication graph has a directed spanning tree (the graph of
-    ``laws.delivery``, found with the spatial index: no N x N distance matrix)."""
-    return _graph_ok(tuple((a.position, a.range) for a in s.agents))
+    ``laws.delivery``, found with the spatial index: no N x N distance matrix).
+
+    Remembered by a digest of positions and ranges: ``replace`` of another field (policy,
+    T, ...), as a stress run does for every trial and policy, checks the same graph again.
+    """
+    pos, ranges = s.positions(), s.initial_ranges()
+    key = hashlib.blake2b(pos.tobytes() + ranges.tobytes(), digest_size=16).digest()
+    ok = _GRAPH_OK.get(key)
+    if ok is None:
+        pairs = sparse_delivery(pos, ranges, np.ones(s.n, dtype=np.bool_))
+        ok = has_spanning_tree(pairs.dense())
+        if len(_GRAPH_OK) >= 4096:
+            _GRAPH_OK.clear()
+        _GRAPH_OK[key] = ok
+    return ok
 
 
-@lru_cache(maxsize=64)
-def _graph_ok(agents: tuple[tuple[tuple[float, float], float], ...]) -> bool:
-    """``initial_graph_ok`` by positions and ranges, remembered: a ``replace`` of another
-    field (policy, T, ...) checks the same graph again."""
-    pos = np.array([p for p, _ in agents], dtype=np.float64)
-    ranges = np.array([d for _, d in agents], dtype=np.float64)
-    pairs = sparse_delivery(pos, ranges, np.ones(len(agents), dtype=np.bool_))
-    return has_spanning_tree(pairs.dense())
+_GRAPH_OK: dict[bytes, bool] = {}
 
 
 PAPER = Scenario(
