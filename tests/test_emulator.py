@@ -140,8 +140,10 @@ def test_agent_failing_to_start_is_reported(
         tmp_path: Path, failing_policy: str, monkeypatch: pytest.MonkeyPatch) -> None:
     monkeypatch.setenv("FAIL_AT_START", "1")
     scenario = replace(PAPER, steps=50).with_policy(failing_policy)
-    with pytest.raises(EmulationError, match="exited with code 1") as err:
+    # the policy module fails to import in the agent: one line, exit 2 (no traceback)
+    with pytest.raises(EmulationError, match="exited with code 2") as err:
         emulate(scenario, tmp_path / "run", timeouts=Timeouts(ready=30))
+    assert "cannot import 'failing_policy'" in str(err.value)
     assert "this agent cannot start" in str(err.value)
     assert err.value.trace is not None and err.value.trace.steps == 0
 
