@@ -28,7 +28,11 @@ class Trace:
     transmission. lost (K, N): edges i lost at its step-k transmission. dropped (K, N):
     deliveries of i's step-k transmission that the channel dropped (fault injection; zeros
     when absent). up (K, N): whether agent i was up at step k, False while crashed or dead
-    (fault injection; all True when absent).
+    (fault injection; all True when absent). Units and the file form: docs/formats.md.
+
+    ``delivered`` may be given as a rangeswarm.tracefile.SparseDelivered (``load_run`` of
+    a large team, the step log): it is densified when first read, and
+    ``delivered_sparse()`` never densifies.
     """
 
     scenario: Scenario
@@ -76,7 +80,7 @@ class Trace:
         """A pandas DataFrame, one row per delivery (rangeswarm.tables.delivery_table)."""
         return tables.delivery_table(self)
 
-    def save(self, out: Path, extra: dict[str, Any] | None = None) -> Path:
+    def save(self, out: str | Path, extra: dict[str, Any] | None = None) -> Path:
         """``save_run``: write this trace's run directory."""
         return save_run(self, out, extra)
 
@@ -161,12 +165,13 @@ def summarize(
     }
 
 
-def save_run(trace: Trace, out: Path, extra: dict[str, Any] | None = None) -> Path:
+def save_run(trace: Trace, out: str | Path, extra: dict[str, Any] | None = None) -> Path:
     """Write scenario.toml, trace.npz and summary.json into ``out``; return ``out``.
 
     ``extra`` joins the summary; its ``provenance`` (rangeswarm.provenance, made when the
     run started) defaults to one made now for ``extra["engine"]`` (default simulator).
     """
+    out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     (out / "scenario.toml").write_text(to_toml(trace.scenario))
     write_trace(out / "trace.npz", trace_arrays(trace), trace.scenario.n)
@@ -183,8 +188,9 @@ def trace_arrays(trace: Trace) -> dict[str, np.ndarray | SparseDelivered]:
             for name in ARRAYS}
 
 
-def load_run(run_dir: Path) -> Trace:
+def load_run(run_dir: str | Path) -> Trace:
     """Read a run directory back into a Trace (``delivered`` densified when first read)."""
+    run_dir = Path(run_dir)
     scenario = load(run_dir / "scenario.toml")
     arrays = read_trace(run_dir / "trace.npz", ARRAYS)
     return Trace(scenario=scenario, **arrays)  # type: ignore[arg-type]

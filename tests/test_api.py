@@ -111,3 +111,10 @@ def test_emulate_equals_simulate(tmp_path: Path) -> None:
     emulated = rs.emulate(s, tmp_path / "emu")
     assert rs.compare_traces(emulated, rs.simulate(s)) == []
     assert rs.compare_traces(rs.load_run(tmp_path / "emu"), emulated, atol=0.0) == []
+
+
+def test_save_and_load_take_strings(tmp_path: Path) -> None:
+    trace = rs.simulate(dataclasses.replace(rs.PAPER, steps=10))
+    out = trace.save(str(tmp_path / "run"))
+    assert out == tmp_path / "run"
+    assert rs.compare_traces(rs.load_run(str(out)), trace, atol=0.0) == []
