@@ -21,7 +21,7 @@ POLICIES = ["fixed", "lemma", "alg1", "safe"]
     policy=st.sampled_from(POLICIES),
     members=st.lists(
         st.tuples(st.integers(0, 10**6), st.sampled_from(KINDS), st.floats(0.3, 3.0),
-                  st.floats(0.2, 1.0)),
+                  st.floats(0.2, 0.99)),  # T = frac / N < 1 / N
         min_size=1, max_size=6,
     ),
 )

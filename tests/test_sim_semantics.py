@@ -10,7 +10,7 @@ from hypothesis import strategies as st
 
 from bench.loop_sim import loop_simulate
 from rangeswarm.generate import random_scenario
-from rangeswarm.scenario import PAPER, AgentSpec, Scenario
+from rangeswarm.scenario import PAPER, AgentSpec, Allow, Scenario
 from rangeswarm.schedules import At, Every
 from rangeswarm.sim import simulate, simulate_batch
 from rangeswarm.trace import ARRAYS, Trace
@@ -81,7 +81,9 @@ def test_last_message_is_held_forever() -> None:
 
 
 def test_lost_edge_counted_at_next_transmission() -> None:
-    pull = Scenario(name="pull", steps=3, T=0.2, gamma=10.0, policy="fixed", agents=(
+    # agents 0 and 2 each reach only agent 1: no spanning tree, allowed on purpose
+    pull = Scenario(name="pull", steps=3, T=0.2, gamma=10.0, policy="fixed",
+                    allow=Allow(no_spanning_tree=True), agents=(
         AgentSpec((0.0, 0.0), 1.0, Every(1)),
         AgentSpec((1.0, 0.0), 0.5, At((5,))),
         AgentSpec((4.0, 0.0), 3.0, Every(1)),
