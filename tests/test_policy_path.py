@@ -126,3 +126,14 @@ def _short_paper(policy: str) -> str:
     from rangeswarm.scenario import PAPER, to_toml
 
     return to_toml(replace(PAPER, steps=30, policy=policy))
+
+
+@pytest.mark.parametrize("command", ["simulate", "run"])
+def test_a_policy_that_cannot_be_imported_is_one_line(tmp_path: Path, command: str) -> None:
+    """The scenario loads (no import); the run refuses it before any process starts."""
+    (tmp_path / "s.toml").write_text(_short_paper("nowhere_to_be_found:wide"))
+    done = swarm(command, "s.toml", "--out", "run", "--quiet", "--no-record", cwd=tmp_path)
+    assert done.returncode == 2
+    assert done.stderr.count("\n") == 1 and "Traceback" not in done.stderr
+    assert "range policy 'nowhere_to_be_found:wide': cannot import" in done.stderr
+    assert not (tmp_path / "run").exists()
