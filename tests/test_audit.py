@@ -19,7 +19,7 @@ from rangeswarm.audit import (
     previous_send,
 )
 from rangeswarm.generate import random_scenario
-from rangeswarm.scenario import PAPER, AgentSpec, Crash, Faults, Scenario
+from rangeswarm.scenario import PAPER, AgentSpec, Allow, Crash, Faults, Scenario
 from rangeswarm.schedules import At, Every
 from rangeswarm.sim import simulate
 
@@ -70,7 +70,9 @@ def test_bound_by_hand() -> None:
 
 
 def test_first_lost_edge_of_a_pull() -> None:
-    pull = Scenario(name="pull", steps=3, T=0.2, gamma=10.0, policy="fixed", agents=(
+    # agents 0 and 2 each reach only agent 1: no spanning tree, allowed on purpose
+    pull = Scenario(name="pull", steps=3, T=0.2, gamma=10.0, policy="fixed",
+                    allow=Allow(no_spanning_tree=True), agents=(
         AgentSpec((0.0, 0.0), 1.0, Every(1)),
         AgentSpec((1.0, 0.0), 0.5, At((5,))),
         AgentSpec((4.0, 0.0), 3.0, Every(1)),
