@@ -192,11 +192,12 @@ def policy_root() -> Path:
     return Path(os.environ.get(POLICY_ROOT_ENV) or os.getcwd()).absolute()
 
 
-def check_name(name: str) -> None:
-    """Raise PolicyError unless ``name`` is a built-in or has the form
-    ``package.module:function`` (without importing anything)."""
+def check_name(name: str) -> tuple[str, str]:
+    """The (module, function) of a dotted policy path ``package.module:function``, checked
+    for its form only: nothing is imported (a scenario that is only loaded, shown or
+    reviewed never runs its policy's code). Built-in names give ("", name)."""
     if name in BUILTIN:
-        return
+        return "", name
     module_name, colon, attr = name.partition(":")
     if not colon:
         known = ", ".join(sorted(BUILTIN))
@@ -205,6 +206,7 @@ def check_name(name: str) -> None:
         )
     if not (all(part.isidentifier() for part in module_name.split(".")) and attr.isidentifier()):
         raise PolicyError(f"range policy {name!r}: expected package.module:function")
+    return module_name, attr
 
 
 def resolve(name: str, root: Path | None = None) -> Policy:
@@ -215,10 +217,9 @@ def resolve(name: str, root: Path | None = None) -> Policy:
     ./mypolicies.py without PYTHONPATH, and installed modules are never shadowed by a
     file of the same name in the current directory.
     """
-    check_name(name)
-    if name in BUILTIN:
+    module_name, attr = check_name(name)
+    if not module_name:
         return BUILTIN[name]
-    module_name, _, attr = name.partition(":")
     where = str(root or policy_root())
     if where not in sys.path:
         sys.path.append(where)

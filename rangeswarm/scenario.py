@@ -29,7 +29,7 @@ from rangeswarm.checks import (
     within,
 )
 from rangeswarm.laws import has_spanning_tree
-from rangeswarm.policies import PolicyError, check_name
+from rangeswarm.policies import PolicyError, check_name, resolve
 from rangeswarm.schedules import At, Every, Random, Schedule
 from rangeswarm.spatial import sparse_delivery
 
@@ -295,13 +295,14 @@ def _agent(value: Any, key: str) -> AgentSpec:
                          drift=table.get("drift", 0.0))
 
 
-def parse(data: dict[str, Any]) -> Scenario:
+def parse(data: dict[str, Any], import_policy: bool = False) -> Scenario:
     """Validate a decoded TOML document and build its Scenario.
 
     This checks the document's structure (tables, unknown and missing keys); the values
-    are checked by the dataclasses themselves, as for a scenario built in Python. The
-    policy is not imported (``policies.resolve`` does that where a run starts), so that
-    reading a run's scenario never runs a user's code.
+    are checked by the dataclasses themselves, as for a scenario built in Python. A dotted
+    policy path is checked for its form only, not imported (``policies.resolve`` does that
+    where a run starts), so reading a run's scenario never runs a user's code;
+    ``import_policy=True`` imports it here too (a ScenarioError if that fails).
     """
     _check_keys(data, _TOP_KEYS, "")
     for required in ("steps", "T", "agents"):
@@ -321,7 +322,7 @@ def parse(data: dict[str, Any]) -> Scenario:
         energy = Energy(**energy_t)
     with within("allow"):
         allow = Allow(**allow_t)
-    return Scenario(
+    scenario = Scenario(
         name=data.get("name", "scenario"),
         steps=data["steps"],
         T=data["T"],
@@ -334,6 +335,12 @@ def parse(data: dict[str, Any]) -> Scenario:
         agents=agents,
         faults=_faults(data.get("faults", {})),
     )
+    if import_policy:
+        try:
+            resolve(scenario.policy)
+        except PolicyError as exc:
+            raise ScenarioError(f"policy.range: {exc}") from None
+    return scenario
 
 
 def validate(s: Scenario) -> None:
@@ -401,8 +408,9 @@ PAPER = Scenario(
 BUILTIN = {"paper": PAPER}
 
 
-def load(source: str | Path) -> Scenario:
-    """A built-in scenario by name, or a TOML file by path."""
+def load(source: str | Path, import_policy: bool = False) -> Scenario:
+    """A built-in scenario by name, or a TOML file by path (``import_policy``: see
+    ``parse``)."""
     if isinstance(source, str) and source in BUILTIN:
         return BUILTIN[source]
     path = Path(source)
@@ -413,7 +421,7 @@ def load(source: str | Path) -> Scenario:
         data = tomllib.loads(path.read_text())
     except tomllib.TOMLDecodeError as exc:
         raise ScenarioError(f"{path}: not valid TOML: {exc}") from exc
-    return parse(data)
+    return parse(data, import_policy)
 
 
 # ----------------------------------------------------------------------------- encoding

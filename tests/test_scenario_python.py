@@ -124,3 +124,11 @@ def test_a_dotted_policy_is_not_imported_by_the_scenario() -> None:
     # checked for its form only; importing is the engines' job (policies.resolve)
     s = PAPER.with_policy("no_such_module_anywhere:policy")
     assert parse(tomllib.loads(to_toml(s))) == s
+
+
+def test_parse_imports_the_policy_only_when_asked() -> None:
+    data = tomllib.loads(to_toml(PAPER.with_policy("no_such_module_anywhere:policy")))
+    assert parse(data).policy == "no_such_module_anywhere:policy"
+    with pytest.raises(ScenarioError, match=r"^policy\.range: range policy .* cannot import"):
+        parse(data, import_policy=True)
+    assert parse(tomllib.loads(to_toml(PAPER)), import_policy=True) == PAPER
