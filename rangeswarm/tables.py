@@ -120,17 +120,19 @@ def _flat(row: dict[str, Any]) -> dict[str, Any]:
 
 
 def stress_table(result: StressResult) -> Any:
-    """One row per (trial, policy): every scalar field of the run's configuration (a name
-    that a trial also has gets the prefix ``config_``, e.g. ``config_seed``, the root seed,
-    beside ``seed``, the trial's scenario seed), then the trial's fields (trial, policy,
-    seed, energy, fixed_energy, bound, lost_edges, first_lost_step, first_lost_sender,
-    first_lost_receiver, consensus_step, final_spread, reproducer). A missing first lost
-    edge or consensus step is NaN."""
+    """One row per (trial, policy), as trials.csv: every scalar field of the run's
+    configuration (agents, trials, schedule, steps, seed: the root seed, ...), then policy,
+    trial, trial_seed (the trial scenario's seed), energy, fixed_energy, bound, lost_edges,
+    first_lost_step, first_lost_sender, first_lost_receiver, consensus_step, final_spread,
+    reproducer. A missing first lost edge or consensus step is None (NaN in float
+    columns)."""
     pd = pandas()
     cfg = asdict(result.config) if is_dataclass(result.config) else {}
     config = {k: v for k, v in cfg.items() if not isinstance(v, list | tuple | dict)}
     rows = []
     for trial in result.trials:
         row = _flat({f.name: getattr(trial, f.name) for f in fields(trial)})
-        rows.append({(f"config_{k}" if k in row else k): v for k, v in config.items()} | row)
+        row["trial_seed"] = row.pop("seed")
+        first = {k: row.pop(k) for k in ("policy", "trial", "trial_seed")}
+        rows.append(config | first | row)
     return pd.DataFrame(rows)

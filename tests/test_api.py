@@ -82,13 +82,14 @@ def test_stress_table_concatenates_runs() -> None:
     b = rs.stress_trials(agents=5, trials=2, steps=30, policies=("safe",), seed=2)
     df = pd.concat([a.to_frame(), b.to_frame()], ignore_index=True)
     assert len(df) == 3 * 2 + 2
-    assert {"agents", "trials", "schedule", "steps", "config_seed", "trial", "policy", "seed",
-            "energy", "lost_edges", "first_lost_step", "consensus_step"} <= set(df.columns)
+    assert list(df.columns[:9]) == ["agents", "trials", "schedule", "steps", "seed", "policy",
+                                    "trial", "trial_seed", "energy"]
+    assert {"lost_edges", "first_lost_step", "consensus_step"} <= set(df.columns)
     assert df.groupby("agents").size().to_dict() == {4: 6, 5: 2}
-    assert df.config_seed.tolist() == [1] * 6 + [2] * 2
+    assert df.seed.tolist() == [1] * 6 + [2] * 2
     first = a.trials[0]
     row = df.iloc[0]
-    assert (row.trial, row.policy, row.seed, row.energy) == \
+    assert (row.trial, row.policy, row.trial_seed, row.energy) == \
         (first.trial, first.policy, first.seed, first.energy)
 
 
