@@ -34,6 +34,7 @@ from agents.guard import run_guarded
 from agents.state import AgentState
 from channel.bridge import Inbox, Liveliness, client_config, key, publisher
 from channel.procs import SECRET_ENV
+from rangeswarm.policies import PolicyError
 from rangeswarm.rtwire import (
     RtAck,
     RtEnd,
@@ -249,7 +250,7 @@ def main(argv: Sequence[str] | None = None) -> int:
 
     return run_guarded(
         lambda: run(args.connect, args.run, args.id, args.scenario, args.drift, start, resume),
-        (ScenarioError, zenoh.ZError), f"agents.realtime: error: agent {args.id}")
+        (ScenarioError, PolicyError, zenoh.ZError), f"agents.realtime: error: agent {args.id}")
 
 
 if __name__ == "__main__":

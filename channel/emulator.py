@@ -34,7 +34,9 @@ from channel.procs import ChildFailed, Children
 from channel.shell import AgentLost, ChannelShell, StartTimeout, StepTimeout
 from channel.steplog import StepLog, finish
 from channel.world import World
+from rangeswarm.policies import resolve
 from rangeswarm.progress import ProgressBar
+from rangeswarm.provenance import provenance
 from rangeswarm.rtfaults import require_lockstep
 from rangeswarm.scenario import Scenario
 from rangeswarm.trace import Trace
@@ -121,6 +123,7 @@ def emulate(
     False: one message per agent each way, as with one agent per process.
     """
     require_lockstep(scenario, "the lockstep clock")
+    resolve(scenario.policy)  # a policy that cannot be imported fails here, before any child
     if agents_per_process > 1 and (auth or scenario.faults.crashes):
         raise ValueError("agents per process > 1 works without --auth and without crash "
                          "faults (both act on one agent's process)")
@@ -211,6 +214,7 @@ class _Run:
         self.ended = False
         self.faults: FaultDriver | None = None
         self.waited_observer = False  # the observer already had its time after the end
+        self.origin = provenance("emulator", "lockstep")  # summary.json: who ran, from when
 
     def _on_signal(self, signum: int, task: asyncio.Task[Any]) -> None:
         if self.signum is None:
@@ -274,7 +278,8 @@ class _Run:
         finally:
             children.stop()
             steplog.close()
-            extra = {"engine": "emulator", "run": self.run, "reason": self.reason,
+            extra = {"engine": "emulator", "provenance": self.origin, "run": self.run,
+                     "reason": self.reason,
                      "malformed_reports": shell.malformed if shell else 0,
                      "rejected": shell.rejected if shell else {},
                      "taken": dict(sorted(shell.taken.items())) if shell else {},

@@ -12,7 +12,6 @@ files that replay them exactly.
 from __future__ import annotations
 
 import csv
-import json
 import statistics
 from collections.abc import Callable, Sequence
 from dataclasses import asdict, dataclass, field, replace
@@ -24,6 +23,7 @@ import numpy as np
 from rangeswarm.audit import Edge, clairvoyant_energy, first_lost_edge
 from rangeswarm.compare import compare_traces
 from rangeswarm.generate import default_T, draw_crashes, random_scenario
+from rangeswarm.provenance import now, provenance, write_json
 from rangeswarm.scenario import Energy, Faults, Scenario, to_toml
 from rangeswarm.sim import simulate_batch
 from rangeswarm.trace import Trace
@@ -94,12 +94,19 @@ class StressResult:
     trials: list[TrialResult] = field(default_factory=list)
     traces: dict[tuple[int, str], Trace] = field(default_factory=dict)  # kept for --emulate
     point: int = 0
+    started: str = field(default_factory=now)  # UTC start time, for the provenance
 
     def rows(self, policy: str) -> list[TrialResult]:
         return [r for r in self.trials if r.policy == policy]
 
     def scenario(self, trial: int) -> Scenario:
         return trial_scenario(self.config, trial)
+
+    def to_frame(self) -> Any:
+        """A pandas DataFrame of ``tidy_rows``: trials.csv's rows and columns."""
+        from rangeswarm.tables import stress_table
+
+        return stress_table(self)
 
 
 @dataclass(frozen=True)
@@ -355,7 +362,8 @@ def write_outputs(results: StressResult | Sequence[StressResult], out: Path,
     per point, policy and trial, the configuration in columns)."""
     out.mkdir(parents=True, exist_ok=True)
     doc = stress_document(results, axes) | (extra or {})
-    (out / "stress.json").write_text(json.dumps(doc, indent=2, allow_nan=False) + "\n")
+    doc["provenance"] = provenance("simulator", "lockstep", _points(results)[0].started)
+    write_json(out / "stress.json", doc)
     _write_csv(out / "summary.csv", doc["policies"])
     _write_csv(out / "trials.csv", doc["trials"], TRIAL_COLUMNS)
 

@@ -3,15 +3,17 @@ directory on disk."""
 
 from __future__ import annotations
 
-import json
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
+from rangeswarm import tables
 from rangeswarm.laws import BoolArray, FloatArray, IntArray, spread
+from rangeswarm.provenance import provenance, write_json
 from rangeswarm.scenario import Scenario, load, to_toml
+from rangeswarm.tracefile import SparseDelivered, read_trace, write_trace
 
 ARRAYS = ("positions", "controls", "sent", "ranges", "energy", "delivered", "lost", "dropped",
           "up")
@@ -27,7 +29,11 @@ class Trace:
     transmission. lost (K, N): edges i lost at its step-k transmission. dropped (K, N):
     deliveries of i's step-k transmission that the channel dropped (fault injection; zeros
     when absent). up (K, N): whether agent i was up at step k, False while crashed or dead
-    (fault injection; all True when absent).
+    (fault injection; all True when absent). Units and the file form: docs/formats.md.
+
+    ``delivered`` may be given as a rangeswarm.tracefile.SparseDelivered (``load_run`` of
+    a large team, the step log): it is densified when first read, and
+    ``delivered_sparse()`` never densifies.
     """
 
     scenario: Scenario
@@ -42,6 +48,9 @@ class Trace:
     up: BoolArray = field(default_factory=lambda: np.zeros((0, 0), dtype=np.bool_))
 
     def __post_init__(self) -> None:
+        if self.lost.shape[0] != self.sent.shape[0] or \
+                _Delivered.raw(self).shape != (self.sent.shape[0], *self.sent.shape[1:2] * 2):
+            raise ValueError("Trace: delivered must be (K, N, N) and lost (K, N)")
         if self.dropped.shape != self.lost.shape:
             object.__setattr__(self, "dropped", np.zeros_like(self.lost))
         if self.up.shape != self.sent.shape:
@@ -53,6 +62,28 @@ class Trace:
 
     def arrays(self) -> dict[str, np.ndarray]:
         return {name: getattr(self, name) for name in ARRAYS}
+
+    def delivered_sparse(self) -> SparseDelivered:
+        """``delivered`` as per-step sorted keys i*N+j and counts, without densifying a
+        trace that holds it sparse (one loaded from a large team's trace.npz)."""
+        raw = _Delivered.raw(self)
+        return raw if isinstance(raw, SparseDelivered) else SparseDelivered.from_dense(raw)
+
+    def to_frame(self) -> Any:
+        """A pandas DataFrame, one row per step and agent (rangeswarm.tables.agent_table)."""
+        return tables.agent_table(self)
+
+    def steps_frame(self) -> Any:
+        """A pandas DataFrame, one row per step (rangeswarm.tables.step_table)."""
+        return tables.step_table(self)
+
+    def deliveries_frame(self) -> Any:
+        """A pandas DataFrame, one row per delivery (rangeswarm.tables.delivery_table)."""
+        return tables.delivery_table(self)
+
+    def save(self, out: str | Path, extra: dict[str, Any] | None = None) -> Path:
+        """``save_run``: write this trace's run directory."""
+        return save_run(self, out, extra)
 
     def spread(self) -> FloatArray:
         """Maximal pairwise distance at each recorded step: (K+1,)."""
@@ -68,6 +99,32 @@ class Trace:
         return summarize(self.scenario, self.positions, self.energy, self.lost, self.sent,
                          self.steps) | {"dropped_deliveries": int(self.dropped.sum()),
                                         "down_agent_steps": int(np.count_nonzero(~self.up))}
+
+
+class _Delivered:
+    """The descriptor behind ``Trace.delivered``: a trace may be built with a
+    SparseDelivered (``load_run`` of a large team), kept as such until ``delivered`` is
+    read, then densified once to (K, N, N) bool."""
+
+    @staticmethod
+    def raw(trace: Trace) -> BoolArray | SparseDelivered:
+        value: BoolArray | SparseDelivered = trace.__dict__["_delivered"]
+        return value
+
+    def __get__(self, obj: Trace | None, owner: type) -> BoolArray:
+        if obj is None:
+            raise AttributeError("delivered")  # dataclasses: the field has no default
+        value = _Delivered.raw(obj)
+        if isinstance(value, SparseDelivered):
+            value = obj.__dict__["_delivered"] = value.dense()
+        return value
+
+    def __set__(self, obj: Trace, value: BoolArray | SparseDelivered) -> None:
+        obj.__dict__["_delivered"] = value
+
+
+# after @dataclass made __init__: its assignment of ``delivered`` goes through __set__
+setattr(Trace, "delivered", _Delivered())  # noqa: B010
 
 
 def spreads(positions: FloatArray, budget: int = 1 << 22) -> FloatArray:
@@ -109,22 +166,35 @@ def summarize(
     }
 
 
-def save_run(trace: Trace, out: Path, extra: dict[str, Any] | None = None) -> Path:
-    """Write scenario.toml, trace.npz and summary.json into ``out``; return ``out``."""
+def save_run(trace: Trace, out: str | Path, extra: dict[str, Any] | None = None) -> Path:
+    """Write scenario.toml, trace.npz and summary.json into ``out``; return ``out``.
+
+    ``extra`` joins the summary; its ``provenance`` (rangeswarm.provenance, made when the
+    run started) defaults to one made now for ``extra["engine"]`` (default simulator).
+    """
+    out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     (out / "scenario.toml").write_text(to_toml(trace.scenario))
-    np.savez_compressed(out / "trace.npz", **trace.arrays())  # type: ignore[arg-type]
-    summary = trace.summary() | (extra or {})
-    (out / "summary.json").write_text(json.dumps(summary, indent=2) + "\n")
+    write_trace(out / "trace.npz", trace_arrays(trace), trace.scenario.n)
+    extra = extra or {}
+    origin = extra.get("provenance") or provenance(extra.get("engine", "simulator"),
+                                                   extra.get("clock", "lockstep"))
+    write_json(out / "summary.json", trace.summary() | extra | {"provenance": origin})
     return out
 
 
-def load_run(run_dir: Path) -> Trace:
-    """Read a run directory back into a Trace."""
+def trace_arrays(trace: Trace) -> dict[str, np.ndarray | SparseDelivered]:
+    """The arrays of trace.npz, ``delivered`` in the form the trace holds it."""
+    return {name: _Delivered.raw(trace) if name == "delivered" else getattr(trace, name)
+            for name in ARRAYS}
+
+
+def load_run(run_dir: str | Path) -> Trace:
+    """Read a run directory back into a Trace (``delivered`` densified when first read)."""
+    run_dir = Path(run_dir)
     scenario = load(run_dir / "scenario.toml")
-    with np.load(run_dir / "trace.npz") as data:
-        arrays = {name: data[name] for name in ARRAYS if name in data.files}
-    return Trace(scenario=scenario, **arrays)
+    arrays = read_trace(run_dir / "trace.npz", ARRAYS)
+    return Trace(scenario=scenario, **arrays)  # type: ignore[arg-type]
 
 
 def format_summary(summary: dict[str, Any]) -> str:
