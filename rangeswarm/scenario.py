@@ -146,8 +146,9 @@ class AgentSpec:
 
 @dataclass(frozen=True)
 class Scenario:
-    """A validated scenario (docs/semantics.md §7): built from TOML by ``parse``/``load`` or in Python
-    (``Scenario(...)``, ``dataclasses.replace``), checked by the same rules either way."""
+    """A validated scenario (docs/semantics.md §7): built from TOML by ``parse``/``load``
+    or in Python (``Scenario(...)``, ``dataclasses.replace``), checked by the same rules
+    either way."""
 
     name: str
     steps: int
