@@ -21,6 +21,7 @@ from typing import Any
 import numpy as np
 
 from rangeswarm.audit import Edge, clairvoyant_energy, first_lost_edge
+from rangeswarm.checks import within
 from rangeswarm.compare import compare_traces
 from rangeswarm.generate import default_T, draw_crashes, random_scenario
 from rangeswarm.provenance import now, provenance, write_json
@@ -132,8 +133,11 @@ def trial_scenario(cfg: StressConfig, t: int, seed: int | None = None) -> Scenar
                         steps=cfg.steps, T=cfg.T, gamma=cfg.gamma, spacing=cfg.spacing,
                         name=f"{cfg.name or f'stress-s{cfg.seed}'}-t{t}")
     crashes = draw_crashes(cfg.agents, cfg.steps, cfg.crashes, cfg.down, seed)
-    return replace(s, energy=Energy(epsilon=cfg.epsilon, alpha=cfg.alpha),
-                   faults=Faults(loss=cfg.loss, crashes=crashes))
+    with within("energy"):  # errors name the key as in a scenario file
+        energy = Energy(epsilon=cfg.epsilon, alpha=cfg.alpha)
+    with within("faults"):
+        faults = Faults(loss=cfg.loss, crashes=crashes)
+    return replace(s, energy=energy, faults=faults)
 
 
 def trial_scenarios(cfg: StressConfig, start: int = 0, stop: int | None = None) -> list[Scenario]:

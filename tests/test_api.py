@@ -11,6 +11,7 @@ import numpy as np
 import pytest
 
 import rangeswarm as rs
+from rangeswarm.stress import TRIAL_COLUMNS
 
 AGENT_COLUMNS = ["step", "time", "agent", "name", "x", "y", "ux", "uy", "sent", "range",
                  "energy", "reached", "heard", "lost", "dropped", "up"]
@@ -82,8 +83,8 @@ def test_stress_table_concatenates_runs() -> None:
     b = rs.stress_trials(agents=5, trials=2, steps=30, policies=("safe",), seed=2)
     df = pd.concat([a.to_frame(), b.to_frame()], ignore_index=True)
     assert len(df) == 3 * 2 + 2
-    assert list(df.columns[:9]) == ["agents", "trials", "schedule", "steps", "seed", "policy",
-                                    "trial", "trial_seed", "energy"]
+    assert list(df.columns) == list(TRIAL_COLUMNS)  # exactly trials.csv
+    assert list(df.columns[:6]) == ["point", "agents", "steps", "schedule", "seed", "trials"]
     assert {"lost_edges", "first_lost_step", "consensus_step"} <= set(df.columns)
     assert df.groupby("agents").size().to_dict() == {4: 6, 5: 2}
     assert df.seed.tolist() == [1] * 6 + [2] * 2
