@@ -7,11 +7,12 @@ drift)`` on this process's clock, with no barrier. At tick k the agent publishes
 its own step k), waits half a period for what is on the air (the ack of its
 transmission, the others' messages), then computes u_i[k] from the messages it holds (a
 message of the sender's step k with next_k, arriving at the own step k', is valid while
-the own step < k' + next_k - k), moves and plans its next range from the ack (the range
-stays as it was if the ack of this step did not come within the half period). After its
-step-K report it repeats that report every REPEAT s until the channel's ``RtEnd``, and
-leaves. If the channel's liveliness token goes (a channel restart), it keeps ticking and
-waits REJOIN s for the token to come back (the client session reconnects by itself).
+the own step < k' + next_k - k), moves and plans its next range from the ack (if the ack
+of this step did not come within the half period, the policy is told so: ``safe_rt``
+plans without it, the others keep the range as it was). After its step-K report it
+repeats that report every REPEAT s until the channel's ``RtEnd``, and leaves. If the
+channel's liveliness token goes (a channel restart), it keeps ticking and waits REJOIN s
+for the token to come back (the client session reconnects by itself).
 A restart after a crash (``--epoch --speed --resume-step --resume-position``): a fresh
 process with no memory, at its true position, joining at the current own step of its clock.
 """
@@ -52,6 +53,7 @@ LINGER = 10.0
 REJOIN = 10.0  # s to wait for a channel whose token went (a channel restart)
 REPEAT = 0.5  # s between copies of the final report until the channel's RtEnd
 SETTLE = 0.5  # fraction of a period between transmitting and acting
+_EMPTY = RtAck(-1, np.zeros(0, dtype=np.int64), np.zeros(0))  # no ack received yet
 
 
 class RtAgent(AgentState):
@@ -63,6 +65,15 @@ class RtAgent(AgentState):
         self.ack: RtAck | None = None
         self.ignored = 0
         self.final: bytes | None = None  # the step-K report, as published
+        # the real-time model (docs/policies.md, section 8) for the policy
+        drifts = np.array([a.drift for a in scenario.agents], dtype=np.float64)
+        self._age = np.zeros(1, dtype=np.int64)
+        self._ack_position = np.zeros((1, 2))
+        self.plan_extra = {"ack_age": self._age, "ack_position": self._ack_position,
+                           "latency": np.array([scenario.latency_bound]),
+                           "drift": drifts[agent:agent + 1], "team_drift": drifts[None, :]}
+        # the latest ack received in time: its own step, the position then, the ack
+        self.last_ack: tuple[int, np.ndarray, RtAck] | None = None
 
     def transmit(self, t: float) -> RtReport:
         """The report of the current own step k (the transmission, if scheduled)."""
@@ -94,10 +105,14 @@ class RtAgent(AgentState):
         """u_i[k] from the held messages valid at the own step k, move, plan; k += 1."""
         k = self.k
         u = self.control_at(k)
-        if self.sends(k) and self.next_of[k] != NO_NEXT and self.ack is not None \
-                and self.ack.k == k:
-            self.plan_next(self.ack.receivers, self.ack.distance,
-                           np.flatnonzero(self.heard_now), u, self.next_of[k] - k)
+        if self.sends(k) and self.next_of[k] != NO_NEXT:
+            if self.ack is not None and self.ack.k == k:
+                self.last_ack = (k, self.position, self.ack)
+            # without this step's ack: the latest one received, its age and position
+            k_a, self._ack_position[0], ack = self.last_ack or (k + 1, self.position, _EMPTY)
+            self._age[0] = k - k_a
+            self.plan_next(ack.receivers, ack.distance, np.flatnonzero(self.heard_now), u,
+                           self.next_of[k] - k)
         self.ack = None
         self.heard_now[:] = False
         self.advance(u)

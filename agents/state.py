@@ -59,6 +59,8 @@ class AgentState:
         self._heard_position.flags.writeable = False
         self._held = np.zeros((1, self.n), dtype=np.bool_)
         self._held_age = np.zeros((1, self.n), dtype=np.int64)
+        # extra PlanInput fields of the real-time clock (acked, latency, drifts): none here
+        self.plan_extra: dict[str, np.ndarray] = {}
 
     def resume(self, k: int, position: np.ndarray) -> None:
         """A fresh process restarting after a crash (rangeswarm.faults): at step k at its
@@ -133,6 +135,7 @@ class AgentState:
             position=self.position[None, :], heard=self._heard,
             heard_position=self._heard_position, held=self._held,
             held_position=self._heard_position, held_age=self._held_age,
+            **self.plan_extra,
         )
         self._reached[0, acked] = True
         self._distance[0, acked] = distance

@@ -108,7 +108,7 @@ class _Run:
                  auth: bool) -> None:
         self.scenario, self.out, self.speed, self.drift = scenario, out, speed, drift
         self.ready_timeout, self.quiet, self.tls = ready_timeout, quiet, tls
-        self.world = RtWorld(scenario)
+        self.world = RtWorld(scenario, speed)
         self.faults = RtFaults(scenario, drift, speed)
         self.run, self.listen = "rt" + uuid.uuid4().hex[:12], loopback(port)
         if tls is not None:
@@ -423,7 +423,7 @@ class _Run:
             "agent_exit_codes": codes,
             "elapsed_s": time.time() - started,
             "epoch": None if not np.isfinite(self.t0) else self.t0,
-        } | self.faults.summary(world)
+        } | self.faults.summary(world) | world.assume.summary()
         (out / "summary.json").write_text(json.dumps(summary, indent=2) + "\n")
         return trace
 

@@ -10,7 +10,8 @@ acked, counted in ``dropped``); a seeded delay holds each delivery (``Outgoing.d
 model seconds) and the ack until its last delivery; a crashed agent is down (silent,
 deaf, still) until a fresh process of it reports again. Arrays are indexed by each agent's
 own step, so they have the shapes of a lockstep Trace; latencies are kept per report and
-per delivery.
+per delivery. ``assume`` (channel.rtassume) counts what breaks the real-time model's
+assumptions and classifies every lost edge.
 """
 
 from __future__ import annotations
@@ -20,6 +21,7 @@ from typing import Any
 
 import numpy as np
 
+from channel.rtassume import RtAssumptions, percentiles_ms
 from rangeswarm.faults import dropped_deliveries
 from rangeswarm.laws import BoolArray, delivery, pairwise_distances, transmit_energy
 from rangeswarm.rtfaults import delivery_delays
@@ -41,8 +43,9 @@ class Outgoing:
 
 
 class RtWorld:
-    def __init__(self, scenario: Scenario) -> None:
+    def __init__(self, scenario: Scenario, speed: float = 1.0) -> None:
         self.scenario = scenario
+        self.assume = RtAssumptions(scenario, speed)
         n, K = scenario.n, scenario.steps
         self.n, self.K = n, K
         self.latest = np.array([a.position for a in scenario.agents], dtype=np.float64)
@@ -93,9 +96,12 @@ class RtWorld:
             return []
         if k <= self.last_k[i] or not (self.up[i] or self.resuming[i]):
             self.ignored += 1  # a duplicate, reordered, or from a killed process
+            if k < self.last_k[i] and self.up[i]:
+                self.assume.stale(i, k)
             return []
         if self.up[i]:
             self.skipped[i] += int(k - self.last_k[i] - 1)
+            self.assume.skipped(i, int(self.last_k[i]) + 1, k)
         else:  # a fresh process after a crash, joining at its own step k: still meanwhile
             self.up[i], self.resuming[i] = True, False
             self.down[k:, i] = False
@@ -106,6 +112,7 @@ class RtWorld:
             self.controls[k - 1, i] = rep.control
         self.send_time[k, i] = rep.t - t0
         self.latency[k, i] = arrival - rep.t
+        self.assume.report(i, k, rep.t, arrival, t0)
         if crash:
             self.up[i] = False
             self.down[k:, i] = True
@@ -129,6 +136,8 @@ class RtWorld:
         prev = self.prev_reach[i]
         if prev is not None:
             self.lost[k, i] = int((prev & ~reach).sum())
+        self.assume.transmitted(i, k, rep.next_k, reach, prev, self.last_k, self.up, self.down,
+                                self.dropped_to)
         self.prev_reach[i] = reach
         got = reach
         if self._loss > 0.0:
@@ -204,13 +213,7 @@ class RtWorld:
     def latency_summary(self) -> dict[str, Any]:
         """Percentiles (ms) of the report latency (all reports, transmissions) and of the
         delivery latency (sender's stamp to the channel's publication, holds included)."""
-        def pct(x: np.ndarray) -> dict[str, Any]:
-            x = x[np.isfinite(x)] * 1e3
-            if not x.size:
-                return {"count": 0}
-            p50, p90, p99 = np.percentile(x, [50, 90, 99])
-            return {"count": int(x.size), "p50": float(p50), "p90": float(p90),
-                    "p99": float(p99), "max": float(x.max()), "mean": float(x.mean())}
+        pct = percentiles_ms
         sent = np.zeros_like(self.latency, dtype=np.bool_)
         sent[:self.K] = self.sent
         return {"latency_ms": pct(self.latency),

@@ -6,9 +6,10 @@ control and its own schedule. It returns one non-negative finite range per row. 
 simulator calls it with every transmitting agent of every scenario at once, an agent
 process with its single row; both get the same numbers.
 
-Built-in names: ``fixed``, ``lemma``, ``alg1`` (the paper's) and ``safe`` (ours, provably
-lossless under every send schedule; proof in docs/policies.md). A scenario may also name its
-own policy as a dotted path ``package.module:function``.
+Built-in names: ``fixed``, ``lemma``, ``alg1`` (the paper's), ``safe`` (ours, provably
+lossless under every send schedule; proof in docs/policies.md) and ``safe_rt`` (``safe``
+under the real-time clock's model: latency bound, drifts, missing acks; section 8 there). A
+scenario may also name its own policy as a dotted path ``package.module:function``.
 """
 
 from __future__ import annotations
@@ -16,10 +17,12 @@ from __future__ import annotations
 import importlib
 from collections.abc import Callable
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 
 from rangeswarm.laws import BoolArray, FloatArray, IntArray, norm2
+from rangeswarm.rtmodel import window_steps
 
 
 @dataclass(frozen=True)
@@ -42,6 +45,17 @@ class PlanInput:
     held_position: (M, N, 2) float, the position in each held message; unspecified where
         ``held`` is False (possibly a read-only view).
     held_age: (M, N) int, steps since each held message was sent (0 where heard).
+
+    Real-time clock only (None means the lockstep values, which the simulator and the
+    lockstep agents leave in place):
+    ack_age: (M,) int, own steps since the transmission whose ack ``reached`` and
+        ``distance`` hold: 0 when this transmission's ack came back before the agent acted
+        (None: 0 everywhere), k - k_a when it did not and the latest ack received is the one
+        of the transmission at k_a, -1 when none was ever received (then they are empty).
+    ack_position: (M, 2) float, the agent's position r_i[k_a] at that transmission.
+    latency: (M,) float, the report latency bound L, model seconds (None: 0).
+    drift: (M,) float, the agent's own declared clock drift D_i (None: 0).
+    team_drift: (M, N) float, every agent's declared drift D_j (None: 0).
     """
 
     reached: BoolArray
@@ -58,6 +72,18 @@ class PlanInput:
     held: BoolArray
     held_position: FloatArray
     held_age: IntArray
+    ack_age: IntArray | None = None
+    ack_position: FloatArray | None = None
+    latency: FloatArray | None = None
+    drift: FloatArray | None = None
+    team_drift: FloatArray | None = None
+
+    @property
+    def acked(self) -> BoolArray:
+        """Whether each row's transmission was acknowledged in time (always in lockstep)."""
+        out: BoolArray = np.ones(self.reached.shape[0], dtype=np.bool_) \
+            if self.ack_age is None else self.ack_age == 0
+        return out
 
     @property
     def farthest(self) -> FloatArray:
@@ -172,7 +198,79 @@ def _certified_box(plan: PlanInput, hx: FloatArray, hy: FloatArray, radius: Floa
     return diameter, corner
 
 
-BUILTIN: dict[str, Policy] = {"fixed": fixed, "lemma": lemma, "alg1": alg1, "safe": safe}
+def safe_rt(plan: PlanInput) -> FloatArray:
+    """``safe`` with the real-time margin of docs/policies.md, section 8 (F8-F10).
+
+    Rows with latency L = 0, every declared drift equal to the agent's own and an ack in
+    time (the simulator and the lockstep clock) get ``safe`` itself, bit for bit. Otherwise,
+    with ``w_j(s) = window_steps(s, D_i, D_j, L, T)`` (the most own steps of j between two
+    judgements of i's transmissions s own steps apart) and ``m = T ||u_i[k]|| + (delta - 1)
+    gamma T`` (i's own move to k'): per acked receiver j, ``dist_j + m + w_j(delta) gamma T``
+    (max over the ack; 0 for an empty ack). Without the ack, every receiver of this
+    transmission was within its range d_k: ``A_j = d_k + m + w_j(delta) gamma T``; if the
+    latest ack received (a own steps earlier, from r_i[k_a]) reached all N-1 others, each j
+    is also within ``B_j = dist_j + ||r_i[k+1] - r_i[k_a]|| + (delta - 1 + w_j(delta + a))
+    gamma T`` and the bound is ``max_j min(A_j, B_j)``, else ``max_j A_j``. Same rounding
+    allowance as ``safe``. Cost O(N) per row.
+    """
+    m, n = plan.reached.shape
+    latency = np.zeros(m) if plan.latency is None else plan.latency
+    own = np.zeros(m) if plan.drift is None else plan.drift
+    team = np.zeros((m, n)) if plan.team_drift is None else plan.team_drift
+    acked = plan.acked
+    lockstep = (latency == 0.0) & np.all(team == own[:, None], axis=-1) & acked
+    out = np.empty(m)
+    if lockstep.any():
+        out[lockstep] = safe(plan) if lockstep.all() else safe(_rows(plan, lockstep))
+    rt = ~lockstep
+    if rt.any():
+        out[rt] = _safe_rt_bound(_rows(plan, rt) if not rt.all() else plan, latency[rt],
+                                 own[rt], team[rt])
+    return out
+
+
+def _safe_rt_bound(plan: PlanInput, latency: FloatArray, own: FloatArray,
+                   team: FloatArray) -> FloatArray:
+    """``safe_rt`` on real-time rows (see there)."""
+    n = plan.reached.shape[-1]
+    T, gamma, delta = plan.T, plan.gamma, plan.delta
+    age = np.zeros_like(delta) if plan.ack_age is None else plan.ack_age
+    step = (gamma * T)[:, None]
+    w = window_steps(delta[:, None], own[:, None], team, latency[:, None], T[:, None])
+    own_move = (T * norm2(plan.control) + (delta - 1) * gamma * T)[:, None]
+    reached, dist = plan.reached, plan.distance
+    # acked in time: the ack's distances
+    per_j = np.where(reached, dist + own_move + w * step, -np.inf)
+    by_ack = np.where(reached.any(axis=-1), np.max(per_j, axis=-1), 0.0)
+    # no ack: within d_k at k (A), or tracked from the latest ack that reached everyone (B)
+    a_j = plan.range[:, None] + own_move + w * step
+    ack_pos = plan.position if plan.ack_position is None else plan.ack_position
+    own_next = plan.position + T[:, None] * plan.control
+    since = norm2(own_next - ack_pos)[:, None]
+    w_old = window_steps((delta + age)[:, None], own[:, None], team, latency[:, None],
+                         T[:, None])
+    b_j = dist + since + ((delta - 1)[:, None] + w_old) * step
+    everyone = (age > 0) & (np.count_nonzero(reached, axis=-1) == n - 1)
+    tracked = np.max(np.where(reached, np.minimum(a_j, b_j), -np.inf), axis=-1)
+    no_ack = np.where(everyone, tracked, np.max(a_j, axis=-1))
+    bound = np.where(age == 0, by_ack, no_ack)
+    scale = 1.0 + np.max(np.abs(plan.position), axis=-1) + bound
+    out: FloatArray = bound + SAFE_SLACK * scale
+    return out
+
+
+safe_rt.plans_without_ack = True  # type: ignore[attr-defined]
+
+
+def _rows(plan: PlanInput, rows: BoolArray) -> PlanInput:
+    """The PlanInput of the selected rows."""
+    fields: dict[str, Any] = {f: getattr(plan, f) for f in plan.__dataclass_fields__}
+    picked: dict[str, Any] = {f: None if v is None else v[rows] for f, v in fields.items()}
+    return PlanInput(**picked)
+
+
+BUILTIN: dict[str, Policy] = {"fixed": fixed, "lemma": lemma, "alg1": alg1, "safe": safe,
+                              "safe_rt": safe_rt}
 
 
 class PolicyError(ValueError):
@@ -200,9 +298,16 @@ def resolve(name: str) -> Policy:
 
 
 def plan_ranges(policy: Policy, plan: PlanInput, name: str = "policy") -> FloatArray:
-    """Call a policy and check its answer: one finite, non-negative range per row."""
+    """Call a policy and check its answer: one finite, non-negative range per row.
+
+    Rows whose ack did not come back in time (``plan.ack_age`` not 0, real-time clock) keep
+    their range (``plan.range``) unless the policy plans without an ack itself (a function
+    attribute ``plans_without_ack = True``, as ``safe_rt``)."""
     out = np.asarray(policy(plan), dtype=np.float64)
     rows = plan.reached.shape[0]
+    if plan.ack_age is not None and not getattr(policy, "plans_without_ack", False) \
+            and out.shape == (rows,):
+        out = np.where(plan.acked, out, plan.range)
     if out.shape != (rows,):
         raise PolicyError(f"range policy {name!r} returned shape {out.shape}, expected ({rows},)")
     if not (np.isfinite(out).all() and (out >= 0.0).all()):

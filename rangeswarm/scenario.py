@@ -65,6 +65,15 @@ class Faults:
 
 
 @dataclass(frozen=True)
+class Realtime:
+    """The real-time clock's model (``[realtime]``; docs/policies.md, section 8): ``latency``
+    is the bound L (model seconds) on a report's arrival after its due time; None means the
+    default, one period T. The simulator and the lockstep clock ignore it (L = 0 there)."""
+
+    latency: float | None = None
+
+
+@dataclass(frozen=True)
 class AgentSpec:
     position: tuple[float, float]
     range: float
@@ -86,10 +95,16 @@ class Scenario:
     energy: Energy = field(default_factory=Energy)
     allow: Allow = field(default_factory=Allow)
     faults: Faults = field(default_factory=Faults)
+    realtime: Realtime = field(default_factory=Realtime)
 
     @property
     def n(self) -> int:
         return len(self.agents)
+
+    @property
+    def latency_bound(self) -> float:
+        """L of the real-time model, model seconds: ``[realtime] latency``, by default T."""
+        return self.T if self.realtime.latency is None else self.realtime.latency
 
     def names(self) -> list[str]:
         """Display names: the agent's own, else 1-based as in the paper."""
@@ -123,7 +138,7 @@ BUILTIN = {"paper": PAPER}
 # ----------------------------------------------------------------------------- decoding
 
 _TOP_KEYS = {"name", "steps", "T", "gamma", "seed", "tolerance", "energy", "policy", "agents",
-             "allow", "faults"}
+             "allow", "faults", "realtime"}
 
 
 def _check_keys(table: dict[str, Any], allowed: set[str], where: str) -> None:
@@ -252,6 +267,17 @@ def _channel_restarts(value: Any, steps: int) -> tuple[int, ...]:
     return tuple(out)
 
 
+def _realtime(value: Any) -> Realtime:
+    table = _table(value, "realtime")
+    _check_keys(table, {"latency"}, "realtime")
+    if "latency" not in table:
+        return Realtime()
+    latency = _number(table["latency"], "realtime.latency")
+    if latency < 0.0:
+        raise ScenarioError(f"realtime.latency: must be >= 0 (model seconds), got {latency!r}")
+    return Realtime(latency)
+
+
 def _agent(value: Any, key: str) -> AgentSpec:
     table = _table(value, key)
     _check_keys(table, {"position", "range", "send", "name", "drift"}, key)
@@ -323,6 +349,7 @@ def parse(data: dict[str, Any]) -> Scenario:
         allow=allow,
         agents=agents,
         faults=_faults(data.get("faults", {}), len(agents), steps),
+        realtime=_realtime(data.get("realtime", {})),
     )
     validate(scenario)
     return scenario
@@ -410,6 +437,8 @@ def to_toml(s: Scenario) -> str:
                 lines.append(f"restart = {c.restart}")
         for step in s.faults.channel_restarts:
             lines += ["", "[[faults.channel_restart]]", f"step = {step}"]
+    if s.realtime.latency is not None:
+        lines += ["", "[realtime]", f"latency = {s.realtime.latency!r}"]
     for a in s.agents:
         lines += ["", "[[agents]]"]
         if a.name:
