@@ -16,6 +16,8 @@ import numpy as np
 
 from rangeswarm.laws import FloatArray, IntArray
 
+ROUND_UP = 1e-12  # relative, see window_steps
+
 
 def window_steps(delta: IntArray | int, drift_i: FloatArray | float,
                  drift_j: FloatArray | float, latency: FloatArray | float,
@@ -26,11 +28,14 @@ def window_steps(delta: IntArray | int, drift_i: FloatArray | float,
     ``floor(c) + 1`` with ``c = delta (1 + D_i) / (1 + D_j) + 2 L / (T (1 + D_j))``: the
     reports of j due before ``due_i(k) - L`` are in when i's step-k report arrives (at or
     after ``due_i(k)``), and none due after ``due_i(k + delta) + L`` is in when i's step
-    k + delta report arrives (by that time at the latest). Proof: docs/policies.md, F8."""
+    k + delta report arrives (by that time at the latest). Proof: docs/policies.md, F8.
+    c is rounded up by a relative 1e-12 first, so that an exact integer computed one ulp
+    low (``2 * (1.2 / 0.8)`` is 2.9999999999999996) still counts: found by the property
+    test, the bound is exact arithmetic's or one step more."""
     d_j = 1.0 + np.asarray(drift_j, dtype=np.float64)
     c = np.asarray(delta) * ((1.0 + np.asarray(drift_i, dtype=np.float64)) / d_j) \
         + (2.0 * np.asarray(latency, dtype=np.float64)) / (np.asarray(T, dtype=np.float64) * d_j)
-    out: IntArray = np.floor(c).astype(np.int64) + 1
+    out: IntArray = np.floor(c * (1.0 + ROUND_UP)).astype(np.int64) + 1
     return out
 
 
