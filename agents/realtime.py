@@ -32,6 +32,7 @@ import numpy as np
 import zenoh
 
 from agents.guard import run_guarded
+from agents.rtplan import Pending, replan
 from agents.state import AgentState
 from channel.bridge import Inbox, Liveliness, client_config, key, publisher
 from channel.procs import SECRET_ENV
@@ -72,14 +73,17 @@ class RtAgent(AgentState):
         self.plan_extra = {"ack_age": self._age, "ack_position": self._ack_position,
                            "latency": np.array([scenario.latency_bound]),
                            "drift": drifts[agent:agent + 1], "team_drift": drifts[None, :]}
-        # the latest ack received in time: its own step, the position then, the ack
+        # the latest ack received: its own step, the position then, the ack
         self.last_ack: tuple[int, np.ndarray, RtAck] | None = None
+        self.pending: Pending | None = None  # a plan made without its ack (agents.rtplan)
+        self.replans = 0  # plans made again from a late ack
 
     def transmit(self, t: float) -> RtReport:
         """The report of the current own step k (the transmission, if scheduled)."""
         k = self.k
         if self.sends(k):
             nxt = self.next_of[k]
+            self.pending = None  # too late now: this transmission uses the plan it has
             return RtReport(self.agent, k, t, self.position, self.control, self.plan,
                             -1 if nxt == NO_NEXT else nxt, self.secret)
         return RtReport(self.agent, k, t, self.position, self.control, secret=self.secret)
@@ -88,6 +92,9 @@ class RtAgent(AgentState):
         if isinstance(m, RtAck):
             if m.k == self.k and self.sends(m.k) and self.agent not in m.receivers:
                 self.ack = m
+            elif self.pending is not None and m.k == self.pending.k \
+                    and self.agent not in m.receivers:
+                self._late_ack(m)
             else:
                 self.ignored += 1
             return
@@ -101,6 +108,16 @@ class RtAgent(AgentState):
         self.held_step[m.sender] = m.k
         self.heard_now[m.sender] = True
 
+    def _late_ack(self, m: RtAck) -> None:
+        """The ack of the transmission planned without it: plan again from it."""
+        p = self.pending
+        assert p is not None
+        self.pending = None
+        self.last_ack = (p.k, p.position, m)
+        self.plan = replan(self.policy, self.policy_name, p, m, self.n, self.initial_range,
+                           self.T, self.gamma, self.plan_extra)
+        self.replans += 1
+
     def act(self) -> None:
         """u_i[k] from the held messages valid at the own step k, move, plan; k += 1."""
         k = self.k
@@ -111,8 +128,11 @@ class RtAgent(AgentState):
             # without this step's ack: the latest one received, its age and position
             k_a, self._ack_position[0], ack = self.last_ack or (k + 1, self.position, _EMPTY)
             self._age[0] = k - k_a
+            d_k = self.plan
             self.plan_next(ack.receivers, ack.distance, np.flatnonzero(self.heard_now), u,
                            self.next_of[k] - k)
+            if k_a != k and getattr(self.policy, "plans_without_ack", False):
+                self.pending = Pending(k, self.position, u, self.next_of[k] - k, d_k)
         self.ack = None
         self.heard_now[:] = False
         self.advance(u)

@@ -1,84 +1,108 @@
-"""How often real-time runs lose edges, against lockstep runs of the same scenarios.
+"""How often real-time runs lose edges, per range policy, and whether the model explains it.
 
-``python bench/realtime_edge_loss.py [--runs 8] [--speeds 10 50] [--steps 200]``
+``python bench/realtime_edge_loss.py [--runs 8] [--speeds 10 50] [--steps 200]
+[--latency-ms 20] [--policies fixed,lemma,alg1,safe,safe_rt] [--cases paper,team]``
 
-For each case (``paper`` with ``alg1`` and with ``safe``, and a generated 8-agent team on
-``random:1-3`` schedules with ``safe``) and each speed, ``--runs`` real-time runs
-(``channel.emulate_realtime``: own timers, no barrier, delivery on arrival) and one lockstep
-run of the real emulator (``channel.emulate``; deterministic, and checked equal to
-``swarm simulate``). Prints per case and speed: real-time runs with at least one lost edge,
-lost edges in all, lost edges per 1000 transmissions, consensus rate, and the lockstep
-figures. Wall-clock timing decides real-time losses, so they depend on the machine's load:
-quote the figures with the load they were measured under (printed at the end).
+Cases: ``paper`` (4 agents, every step, no drift) and ``team`` (a generated 8-agent team on
+``random:1-3`` schedules with declared drifts of +2 % and -2 %, alternating). For each case,
+policy and speed, ``--runs`` real-time runs (``channel.emulate_realtime``: own timers, no
+barrier, delivery on arrival) with the real-time model's bound L set to ``--latency-ms``
+wall milliseconds (``[realtime] latency`` = latency_ms / 1000 * speed model seconds), and
+the lockstep figures (``simulate``, which the lockstep emulator equals). Prints per row:
+runs whose assumptions held (no report late, early, skipped or stale:
+``summary.json`` ``realtime_model``), the edges lost in those runs (the target is 0 for
+``safe_rt``), all lost edges split into fault / assumption / law, the median energy over
+the runs against lockstep ``safe`` on the same scenario, and how many runs reached
+consensus with the median consensus step. Wall-clock timing decides which assumptions hold,
+so the figures depend on the machine's load: the load averages are printed with them.
 """
 
 from __future__ import annotations
 
 import argparse
 import dataclasses
+import json
 import os
+import statistics
 import sys
 import tempfile
 from pathlib import Path
+from typing import Any
 
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 
-from channel import emulate
 from channel.realtime import emulate_realtime
-from rangeswarm.compare import compare_traces
 from rangeswarm.generate import random_scenario
-from rangeswarm.scenario import Scenario, load
+from rangeswarm.scenario import Realtime, Scenario, load
 from rangeswarm.sim import simulate
-from rangeswarm.trace import Trace
 
 
 def cases(steps: int) -> dict[str, Scenario]:
     paper = dataclasses.replace(load("paper"), steps=steps)
     team = random_scenario(8, seed=2, schedule="random:1-3", policy="safe", steps=steps)
-    return {"paper alg1": paper.with_policy("alg1"), "paper safe": paper.with_policy("safe"),
-            "8 agents random:1-3 safe": team}
+    drifted = tuple(dataclasses.replace(a, drift=0.02 if i % 2 == 0 else -0.02)
+                    for i, a in enumerate(team.agents))
+    return {"paper": paper, "team": dataclasses.replace(team, agents=drifted)}
 
 
-def figures(traces: list[Trace]) -> tuple[int, int, float, float]:
-    """Runs with a lost edge, lost edges, per 1000 transmissions, consensus rate."""
-    lossy = sum(int(t.lost.sum() > 0) for t in traces)
-    lost = sum(int(t.lost.sum()) for t in traces)
-    sent = sum(int(t.sent.sum()) for t in traces)
-    consensus = sum(t.summary()["consensus_step"] is not None for t in traces) / len(traces)
-    return lossy, lost, 1000.0 * lost / max(sent, 1), consensus
+def row(summaries: list[dict[str, Any]], safe_energy: float) -> str:
+    models = [s["realtime_model"] for s in summaries]
+    held = [s for s, m in zip(summaries, models, strict=True) if m["assumptions_held"]]
+    kinds = {k: sum(m["lost_edges"][k] for m in models) for k in ("fault", "assumption", "law")}
+    ratio = statistics.median(s["total_energy"] for s in summaries) / safe_energy
+    steps = [s["consensus_step"] for s in summaries if s["consensus_step"] is not None]
+    med = f"{statistics.median(steps):.0f}" if steps else "-"
+    return (f"{len(held):>2}/{len(summaries):<2} {sum(s['lost_edges'] for s in held):>5} "
+            f"{kinds['fault']:>3}/{kinds['assumption']:>3}/{kinds['law']:>3} {ratio:>7.3f} "
+            f"{len(steps):>2} {med:>5}")
 
 
 def main() -> None:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    p.add_argument("--runs", type=int, default=8, help="real-time runs per case and speed")
+    p.add_argument("--runs", type=int, default=8, help="real-time runs per row and speed")
     p.add_argument("--speeds", type=float, nargs="+", default=[10.0, 50.0])
     p.add_argument("--steps", type=int, default=200)
+    p.add_argument("--latency-ms", type=float, default=20.0,
+                   help="the model's report latency bound L in wall milliseconds")
+    p.add_argument("--policies", default="fixed,lemma,alg1,safe,safe_rt")
+    p.add_argument("--cases", default="paper,team")
     args = p.parse_args()
     os.environ["PYTHONPATH"] = os.pathsep.join(
         [str(Path(__file__).resolve().parent.parent), os.environ.get("PYTHONPATH", "")])
-    print(f"{'case':<26} {'clock':<13} {'runs':>4} {'lossy runs':>10} {'lost':>5} "
-          f"{'per 1000 tx':>11} {'consensus':>9}")
+    policies = args.policies.split(",")
+    print(f"L = {args.latency_ms:g} ms wall; per row: runs whose assumptions held / runs, "
+          f"edges lost in those, all lost edges fault/assumption/law, median energy / "
+          f"lockstep safe, runs reaching consensus and the median step", flush=True)
+    print(f"{'case':<6} {'policy':<8} {'clock':<12} {'held':>5} {'lost':>5} "
+          f"{'f/a/law':>11} {'E/safe':>7} {'consensus':>8}")
+    loads = [os.getloadavg()]
     with tempfile.TemporaryDirectory() as tmp:
-        for name, scenario in cases(args.steps).items():
-            lock = emulate(scenario, Path(tmp) / f"{name}-lockstep".replace(" ", "_"))
-            if compare_traces(lock, simulate(scenario)):
-                raise SystemExit(f"{name}: the lockstep emulator disagrees with simulate")
-            lossy, lost, rate, cons = figures([lock])
-            print(f"{name:<26} {'lockstep':<13} {1:>4} {lossy:>10} {lost:>5} {rate:>11.3f} "
-                  f"{cons:>9.0%}", flush=True)
-            for speed in args.speeds:
-                runs = []
-                for r in range(args.runs):
-                    out = Path(tmp) / f"{name}-{speed:g}-{r}".replace(" ", "_")
-                    runs.append(emulate_realtime(scenario, out, speed=speed))
-                    print(f"  {name}, speed {speed:g}: run {r + 1}/{args.runs}",
-                          end="\r", file=sys.stderr, flush=True)
-                lossy, lost, rate, cons = figures(runs)
-                print(f"{name:<26} {f'realtime x{speed:g}':<13} {args.runs:>4} {lossy:>10} "
-                      f"{lost:>5} {rate:>11.3f} {cons:>9.0%}", flush=True)
-    load1, load5, _ = os.getloadavg()
-    print(f"load average at the end: {load1:.2f} (1 min), {load5:.2f} (5 min) on "
-          f"{os.cpu_count()} cores")
+        for cname, base in cases(args.steps).items():
+            if cname not in args.cases.split(","):
+                continue
+            safe_energy = float(simulate(base.with_policy("safe")).energy.sum())
+            for policy in policies:
+                lock = simulate(base.with_policy(policy)).summary()
+                lock["realtime_model"] = {"assumptions_held": True, "lost_edges": {
+                    "fault": 0, "assumption": 0, "law": lock["lost_edges"]}}
+                print(f"{cname:<6} {policy:<8} {'lockstep':<12} {row([lock], safe_energy)}",
+                      flush=True)
+                for speed in args.speeds:
+                    s = dataclasses.replace(base.with_policy(policy), realtime=Realtime(
+                        args.latency_ms / 1e3 * speed))
+                    summaries = []
+                    for r in range(args.runs):
+                        out = Path(tmp) / f"{cname}-{policy}-{speed:g}-{r}"
+                        emulate_realtime(s, out, speed=speed)
+                        summaries.append(json.loads((out / "summary.json").read_text()))
+                        print(f"  {cname} {policy} x{speed:g}: run {r + 1}/{args.runs}",
+                              end="\r", file=sys.stderr, flush=True)
+                    print(f"{cname:<6} {policy:<8} {f'realtime x{speed:g}':<12} "
+                          f"{row(summaries, safe_energy)}", flush=True)
+                    loads.append(os.getloadavg())
+    one = [x[0] for x in loads]
+    print(f"load average (1 min) during the run: {min(one):.1f} to {max(one):.1f} on "
+          f"{os.cpu_count()} cores; 5 min at the end: {loads[-1][1]:.1f}")
 
 
 if __name__ == "__main__":

@@ -196,12 +196,12 @@ def test_replay_beyond_the_model_explains_every_loss(seed: int, n: int, kind: st
 
 
 def test_replay_with_late_reports_loses_and_explains() -> None:
-    """Deterministic: 30 % of the reports up to 40 L late lose edges under safe_rt, and each
-    loss is explained by a counted violation."""
+    """Deterministic: half of the reports up to 40 L late lose edges under safe_rt, and
+    each loss is explained by a counted violation."""
     losses = 0
     for seed in range(10):
-        s = team(seed, 8, "random:1-3", "safe_rt", 60, 0.1, 0.02)
-        world = replay(s, seed, 0.3, 0.3, 40.0)
+        s = team(seed, 8, "sync", "safe_rt", 60, 0.1, 0.02)
+        world = replay(s, seed, 0.3, 0.5, 40.0)
         model = world.assume.summary()["realtime_model"]
         assert model["violations"]["late_reports"] > 0
         assert model["lost_edges"]["law"] == 0 and model["lost_without_violation"] == 0
@@ -245,3 +245,26 @@ def test_crash_fault_losses_are_faults() -> None:
     model = world.assume.summary()["realtime_model"]
     assert model["lost_edges"]["fault"] > 0
     assert model["lost_edges"]["law"] == 0 and model["lost_edges"]["assumption"] == 0
+
+
+def test_a_late_ack_replans_as_if_it_had_come_in_time() -> None:
+    """An agent that acted without its ack plans again when it arrives before the next
+    transmission: the same range as with the ack in time (nothing held: the same here)."""
+    from agents.realtime import RtAgent
+    from rangeswarm.rtwire import RtAck
+
+    s = dataclasses.replace(team(0, 3, "sync", "safe_rt", 10, 1.0, 0.0))
+    ack = RtAck(0, np.array([1, 2]), np.array([0.7, 1.1]))
+    on_time, late = RtAgent(s, 0), RtAgent(s, 0)
+    for a in (on_time, late):
+        a.transmit(0.0)
+    on_time.on_message(ack)
+    on_time.act()
+    late.act()
+    assert late.pending is not None and late.plan != on_time.plan  # the missing-ack rule
+    late.on_message(ack)
+    assert late.replans == 1 and late.pending is None
+    assert late.plan == on_time.plan
+    late.transmit(0.1)
+    late.on_message(RtAck(0, np.array([1]), np.array([0.1])))  # too late: ignored
+    assert late.plan == on_time.plan and late.ignored == 1

@@ -1,0 +1,48 @@
+"""Planning from an ack that came back after the agent acted (real-time clock only).
+
+Under the real-time clock an agent acts half a period after its tick, and the ack of its
+transmission may come later. A policy that plans without an ack (``safe_rt``) has then
+planned from its missing-ack rule; ``Pending`` keeps what that plan was made of (the own
+step k, r_i[k], u_i[k], delta, d_k), and when the ack of step k arrives before the next
+transmission, ``replan`` plans again from it (the ack's bound holds whenever it is computed:
+docs/policies.md, section 8) with nothing held or heard, which only widens ``safe``'s
+bounds. The smaller of a valid bound and nothing: the new plan replaces the old one.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from rangeswarm.policies import PlanInput, Policy, plan_ranges
+from rangeswarm.rtwire import RtAck
+
+
+@dataclass(frozen=True)
+class Pending:
+    """A plan made without the ack of the own step ``k``."""
+
+    k: int
+    position: np.ndarray  # r_i[k]
+    control: np.ndarray  # u_i[k], a (1, 2) row
+    delta: int
+    range: float  # d_k, the range transmitted with at k
+
+
+def replan(policy: Policy, name: str, p: Pending, ack: RtAck, n: int, initial_range: float,
+           T: float, gamma: float, extra: dict[str, np.ndarray]) -> float:
+    """The policy's range from the ack of ``p.k`` (one row, ack_age 0)."""
+    reached = np.zeros((1, n), dtype=np.bool_)
+    distance = np.zeros((1, n))
+    reached[0, ack.receivers] = True
+    distance[0, ack.receivers] = ack.distance
+    nothing = np.zeros((1, n), dtype=np.bool_)
+    plan = PlanInput(
+        reached=reached, distance=distance, control=p.control, delta=np.array([p.delta]),
+        range=np.array([p.range]), initial_range=np.array([initial_range]),
+        T=np.array([T]), gamma=np.array([gamma]), position=p.position[None, :],
+        heard=nothing, heard_position=np.zeros((1, n, 2)), held=nothing,
+        held_position=np.zeros((1, n, 2)), held_age=np.zeros((1, n), dtype=np.int64),
+        **(extra | {"ack_age": np.zeros(1, dtype=np.int64), "ack_position": p.position[None, :]}))
+    return float(plan_ranges(policy, plan, name)[0])

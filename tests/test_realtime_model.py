@@ -1,0 +1,49 @@
+"""Real-time runs (real processes, loopback) under the model of docs/policies.md, section 8:
+the channel's accounting in summary.json. Only what holds whatever the machine's load is
+asserted: every lost edge is classified, none of safe_rt's as a law loss, and a run whose
+assumptions held lost nothing."""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+from pathlib import Path
+from typing import Any
+
+from channel.realtime import emulate_realtime
+from rangeswarm.scenario import Faults, Realtime, Scenario, load
+
+
+def run(s: Scenario, out: Path, speed: float) -> dict[str, Any]:
+    trace = emulate_realtime(s, out, speed=speed)
+    summary: dict[str, Any] = json.loads((out / "summary.json").read_text())
+    model = summary["realtime_model"]
+    assert summary["reason"] == "completed"
+    assert sum(model["lost_edges"].values()) == int(trace.lost.sum()) == summary["lost_edges"]
+    assert model["lost_without_violation"] == 0
+    return model
+
+
+def test_delivery_latency_inside_the_bound_loses_nothing(tmp_path: Path) -> None:
+    """safe_rt, held deliveries and acks (0.2 T to 0.8 T: many acks miss the half period,
+    the missing-ack rule plans), a generous bound L = 3 T (30 ms at speed 10): no law loss;
+    if the machine kept every report within L, no loss at all."""
+    s = dataclasses.replace(load("paper"), steps=80, policy="safe_rt",
+                            faults=Faults(latency=0.02, jitter=0.06),
+                            realtime=Realtime(0.3))
+    model = run(s, tmp_path / "run", 10.0)
+    assert model["latency_bound_ms"] == 30.0
+    assert model["lost_edges"]["law"] == 0, model["lost"]
+    if model["assumptions_held"]:
+        assert model["lost_edges"] == {"fault": 0, "assumption": 0, "law": 0}
+
+
+def test_latency_beyond_the_bound_is_counted(tmp_path: Path) -> None:
+    """L = 1e-4 T (10 us at speed 10): every report is later than that, so every one is a
+    counted violation, and whatever safe_rt lost is explained by them."""
+    s = dataclasses.replace(load("paper"), steps=60, policy="safe_rt",
+                            realtime=Realtime(1e-5))
+    model = run(s, tmp_path / "run", 10.0)
+    assert not model["assumptions_held"]
+    assert model["violations"]["late_reports"] == 4 * 61  # every report of every agent
+    assert model["lost_edges"]["law"] == 0, model["lost"]
