@@ -109,13 +109,15 @@ class RtAgent(AgentState):
         self.heard_now[m.sender] = True
 
     def _late_ack(self, m: RtAck) -> None:
-        """The ack of the transmission planned without it: plan again from it."""
+        """The ack of the transmission planned without it: plan again from it (both plans
+        bound every receiver of that transmission: the smaller one)."""
         p = self.pending
         assert p is not None
         self.pending = None
         self.last_ack = (p.k, p.position, m)
-        self.plan = replan(self.policy, self.policy_name, p, m, self.n, self.initial_range,
-                           self.T, self.gamma, self.plan_extra)
+        self.plan = min(self.plan, replan(self.policy, self.policy_name, p, m, self.n,
+                                          self.initial_range, self.T, self.gamma,
+                                          self.plan_extra))
         self.replans += 1
 
     def act(self) -> None:

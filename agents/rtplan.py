@@ -6,7 +6,7 @@ planned from its missing-ack rule; ``Pending`` keeps what that plan was made of 
 step k, r_i[k], u_i[k], delta, d_k), and when the ack of step k arrives before the next
 transmission, ``replan`` plans again from it (the ack's bound holds whenever it is computed:
 docs/policies.md, section 8) with nothing held or heard, which only widens ``safe``'s
-bounds. The smaller of a valid bound and nothing: the new plan replaces the old one.
+bounds. Both plans bound every receiver of that transmission; the agent keeps the smaller.
 """
 
 from __future__ import annotations

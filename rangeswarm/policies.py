@@ -17,7 +17,6 @@ from __future__ import annotations
 import importlib
 from collections.abc import Callable
 from dataclasses import dataclass
-from typing import Any
 
 import numpy as np
 
@@ -201,8 +200,8 @@ def _certified_box(plan: PlanInput, hx: FloatArray, hy: FloatArray, radius: Floa
 def safe_rt(plan: PlanInput) -> FloatArray:
     """``safe`` with the real-time margin of docs/policies.md, section 8 (F8-F10).
 
-    Rows with latency L = 0, every declared drift equal to the agent's own and an ack in
-    time (the simulator and the lockstep clock) get ``safe`` itself, bit for bit. Otherwise,
+    Without the real-time fields (``latency`` None: the simulator and the lockstep clock)
+    this is ``safe`` itself, bit for bit. Otherwise (the real-time agents, even with L = 0),
     with ``w_j(s) = window_steps(s, D_i, D_j, L, T)`` (the most own steps of j between two
     judgements of i's transmissions s own steps apart) and ``m = T ||u_i[k]|| + (delta - 1)
     gamma T`` (i's own move to k'): per acked receiver j, ``dist_j + m + w_j(delta) gamma T``
@@ -213,26 +212,12 @@ def safe_rt(plan: PlanInput) -> FloatArray:
     gamma T`` and the bound is ``max_j min(A_j, B_j)``, else ``max_j A_j``. Same rounding
     allowance as ``safe``. Cost O(N) per row.
     """
+    if plan.latency is None:
+        return safe(plan)
     m, n = plan.reached.shape
-    latency = np.zeros(m) if plan.latency is None else plan.latency
+    latency = plan.latency
     own = np.zeros(m) if plan.drift is None else plan.drift
     team = np.zeros((m, n)) if plan.team_drift is None else plan.team_drift
-    acked = plan.acked
-    lockstep = (latency == 0.0) & np.all(team == own[:, None], axis=-1) & acked
-    out = np.empty(m)
-    if lockstep.any():
-        out[lockstep] = safe(plan) if lockstep.all() else safe(_rows(plan, lockstep))
-    rt = ~lockstep
-    if rt.any():
-        out[rt] = _safe_rt_bound(_rows(plan, rt) if not rt.all() else plan, latency[rt],
-                                 own[rt], team[rt])
-    return out
-
-
-def _safe_rt_bound(plan: PlanInput, latency: FloatArray, own: FloatArray,
-                   team: FloatArray) -> FloatArray:
-    """``safe_rt`` on real-time rows (see there)."""
-    n = plan.reached.shape[-1]
     T, gamma, delta = plan.T, plan.gamma, plan.delta
     age = np.zeros_like(delta) if plan.ack_age is None else plan.ack_age
     step = (gamma * T)[:, None]
@@ -260,13 +245,6 @@ def _safe_rt_bound(plan: PlanInput, latency: FloatArray, own: FloatArray,
 
 
 safe_rt.plans_without_ack = True  # type: ignore[attr-defined]
-
-
-def _rows(plan: PlanInput, rows: BoolArray) -> PlanInput:
-    """The PlanInput of the selected rows."""
-    fields: dict[str, Any] = {f: getattr(plan, f) for f in plan.__dataclass_fields__}
-    picked: dict[str, Any] = {f: None if v is None else v[rows] for f, v in fields.items()}
-    return PlanInput(**picked)
 
 
 BUILTIN: dict[str, Policy] = {"fixed": fixed, "lemma": lemma, "alg1": alg1, "safe": safe,

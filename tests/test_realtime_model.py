@@ -47,3 +47,17 @@ def test_latency_beyond_the_bound_is_counted(tmp_path: Path) -> None:
     assert not model["assumptions_held"]
     assert model["violations"]["late_reports"] == 4 * 61  # every report of every agent
     assert model["lost_edges"]["law"] == 0, model["lost"]
+
+
+def test_clocks_beyond_their_declared_drift_are_counted(tmp_path: Path) -> None:
+    """Declared drift 0, real clocks 30 % slow and 30 % fast (--drift): the slow agent's own
+    stamps fall behind by 0.3 periods per step, beyond L = T after step 4 whatever the load;
+    the fast one reports before its declared due times. Losses, if any, are explained."""
+    s = dataclasses.replace(load("paper"), steps=60, policy="safe_rt")
+    trace = emulate_realtime(s, tmp_path / "run", speed=10.0, drift=[0.3, -0.3, 0.0, 0.0])
+    model = json.loads((tmp_path / "run" / "summary.json").read_text())["realtime_model"]
+    assert model["declared_drift"] == [0.0] * 4
+    assert model["violations"]["clock_behind"] >= 56  # own steps 4..60 of agent 0 at least
+    assert model["violations"]["early_reports"] > 0
+    assert sum(model["lost_edges"].values()) == int(trace.lost.sum())
+    assert model["lost_edges"]["law"] == 0 and model["lost_without_violation"] == 0

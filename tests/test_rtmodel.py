@@ -74,7 +74,9 @@ def plan(n: int = 3, *, reached: list[int] | None = None, dist: float = 1.0,
 def test_safe_rt_is_safe_in_lockstep_bit_for_bit() -> None:
     p = plan()
     assert safe_rt(p)[0] == safe(p)[0]
-    assert safe_rt(plan(latency=0.0, team=[0.0, 0.0, 0.0]))[0] == safe(p)[0]
+    # a real-time row with L = 0 is not lockstep: the window still counts one step more
+    got = safe_rt(plan(latency=0.0, team=[0.0, 0.0, 0.0], age=0))[0]
+    assert got == pytest.approx(1.0 + 0.05 + 0.2, rel=1e-9)
 
 
 def test_safe_rt_margin_with_latency() -> None:
