@@ -76,6 +76,7 @@ class RtAgent(AgentState):
         # the latest ack received: its own step, the position then, the ack
         self.last_ack: tuple[int, np.ndarray, RtAck] | None = None
         self.pending: Pending | None = None  # a plan made without its ack (agents.rtplan)
+        self.unacked: dict[int, np.ndarray] = {}  # own transmissions after last_ack: r_i[k]
         self.replans = 0  # plans made again from a late ack
 
     def transmit(self, t: float) -> RtReport:
@@ -95,6 +96,8 @@ class RtAgent(AgentState):
             elif self.pending is not None and m.k == self.pending.k \
                     and self.agent not in m.receivers:
                 self._late_ack(m)
+            elif m.k in self.unacked and self.agent not in m.receivers:
+                self._newer_ack(m.k, self.unacked[m.k], m)  # too late to plan, newer to track
             else:
                 self.ignored += 1
             return
@@ -114,11 +117,17 @@ class RtAgent(AgentState):
         p = self.pending
         assert p is not None
         self.pending = None
-        self.last_ack = (p.k, p.position, m)
+        self._newer_ack(p.k, p.position, m)
         self.plan = min(self.plan, replan(self.policy, self.policy_name, p, m, self.n,
                                           self.initial_range, self.T, self.gamma,
                                           self.plan_extra))
         self.replans += 1
+
+    def _newer_ack(self, k: int, position: np.ndarray, m: RtAck) -> None:
+        """The latest ack received is now the one of the own step k (r_i[k] = position)."""
+        self.last_ack = (k, position, m)
+        for old in [x for x in self.unacked if x <= k]:
+            del self.unacked[old]
 
     def act(self) -> None:
         """u_i[k] from the held messages valid at the own step k, move, plan; k += 1."""
@@ -126,7 +135,9 @@ class RtAgent(AgentState):
         u = self.control_at(k)
         if self.sends(k) and self.next_of[k] != NO_NEXT:
             if self.ack is not None and self.ack.k == k:
-                self.last_ack = (k, self.position, self.ack)
+                self._newer_ack(k, self.position, self.ack)
+            elif len(self.unacked) < 1024:
+                self.unacked[k] = self.position
             # without this step's ack: the latest one received, its age and position
             k_a, self._ack_position[0], ack = self.last_ack or (k + 1, self.position, _EMPTY)
             self._age[0] = k - k_a

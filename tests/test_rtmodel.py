@@ -270,3 +270,25 @@ def test_a_late_ack_replans_as_if_it_had_come_in_time() -> None:
     late.transmit(0.1)
     late.on_message(RtAck(0, np.array([1]), np.array([0.1])))  # too late: ignored
     assert late.plan == on_time.plan and late.ignored == 1
+
+
+def test_an_ack_too_late_to_plan_still_becomes_the_latest_ack() -> None:
+    """After the next transmission an ack cannot change that plan, but it is the freshest
+    information for the missing-ack rule (B_j, tracked from it)."""
+    from agents.realtime import RtAgent
+    from rangeswarm.rtwire import RtAck
+
+    s = team(0, 3, "sync", "safe_rt", 10, 1.0, 0.0)
+    a, never = RtAgent(s, 0), RtAgent(s, 0)
+    for x in (a, never):
+        x.transmit(0.0)
+        x.act()  # no ack: planned by the missing-ack rule
+        x.transmit(0.1)  # the next transmission: too late to replan
+    planned = a.plan
+    a.on_message(RtAck(0, np.array([1, 2]), np.array([0.7, 1.1])))
+    assert a.plan == planned and a.replans == 0 and a.ignored == 0
+    assert a.last_ack is not None and a.last_ack[0] == 0
+    for x in (a, never):
+        x.act()  # own step 1, its ack missing too
+    assert int(a.plan_extra["ack_age"][0]) == 1  # tracked from the step-0 ack (B_j)
+    assert a.plan < never.plan  # the other grew from its range (A_j) twice
