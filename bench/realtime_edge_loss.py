@@ -12,8 +12,9 @@ the lockstep figures (``simulate``, which the lockstep emulator equals). Prints 
 runs whose assumptions held (no report late, early, skipped or stale:
 ``summary.json`` ``realtime_model``), the edges lost in those runs (the target is 0 for
 ``safe_rt``), all lost edges split into fault / assumption / law, the median energy over
-the runs against lockstep ``safe`` on the same scenario, and how many runs reached
-consensus with the median consensus step. Wall-clock timing decides which assumptions hold,
+the runs against lockstep ``safe`` on the same scenario, how many runs reached consensus
+with the median consensus step, and the median over the runs of the p99 of a report's
+arrival after its due time (``lateness_ms``). Wall-clock timing decides which assumptions hold,
 so the figures depend on the machine's load: the load averages are printed with them.
 """
 
@@ -52,9 +53,11 @@ def row(summaries: list[dict[str, Any]], safe_energy: float) -> str:
     ratio = statistics.median(s["total_energy"] for s in summaries) / safe_energy
     steps = [s["consensus_step"] for s in summaries if s["consensus_step"] is not None]
     med = f"{statistics.median(steps):.0f}" if steps else "-"
+    late = [m["lateness_ms"]["p99"] for m in models if m.get("lateness_ms", {}).get("count")]
+    p99 = f"{statistics.median(late):.1f}" if late else "-"
     return (f"{len(held):>2}/{len(summaries):<2} {sum(s['lost_edges'] for s in held):>5} "
             f"{kinds['fault']:>3}/{kinds['assumption']:>3}/{kinds['law']:>3} {ratio:>7.3f} "
-            f"{len(steps):>2} {med:>5}")
+            f"{len(steps):>2} {med:>5} {p99:>7}")
 
 
 def main() -> None:
@@ -72,9 +75,10 @@ def main() -> None:
     policies = args.policies.split(",")
     print(f"L = {args.latency_ms:g} ms wall; per row: runs whose assumptions held / runs, "
           f"edges lost in those, all lost edges fault/assumption/law, median energy / "
-          f"lockstep safe, runs reaching consensus and the median step", flush=True)
+          f"lockstep safe, runs reaching consensus and the median step, median over runs of "
+          f"the p99 of arrival - due (ms)", flush=True)
     print(f"{'case':<6} {'policy':<8} {'clock':<12} {'held':>5} {'lost':>5} "
-          f"{'f/a/law':>11} {'E/safe':>7} {'consensus':>8}")
+          f"{'f/a/law':>11} {'E/safe':>7} {'consensus':>8} {'late p99':>7}")
     loads = [os.getloadavg()]
     with tempfile.TemporaryDirectory() as tmp:
         for cname, base in cases(args.steps).items():
