@@ -131,3 +131,14 @@ class RtAssumptions:
                 percentiles_ms(self.tick_lag),
             "window_exceeded": self.window_exceeded, "lost_edges": dict(self.lost),
             "lost_without_violation": self.lost_without_violation, "lost": self.listed}}
+
+
+def model_line(model: dict[str, Any]) -> str:
+    """One line for ``swarm run --clock realtime``: the bound, the violations, the losses."""
+    v = {k: n for k, n in model["violations"].items() if n}
+    held = "every assumption held" if model["assumptions_held"] else \
+        "violations: " + ", ".join(f"{k} {n}" for k, n in v.items())
+    lost = model["lost_edges"]
+    return (f"real-time model (L = {model['latency_bound']:g} model s = "
+            f"{model['latency_bound_ms']:.3g} ms): {held}; lost edges: fault {lost['fault']}, "
+            f"assumption {lost['assumption']}, law {lost['law']}")

@@ -96,6 +96,7 @@ def cmd_run_realtime(args: argparse.Namespace) -> int:
     """`swarm run --clock realtime`: channel.realtime (docs/emulator.md, "Real-time clock")."""
     from channel.emulator import EmulationError, Interrupted
     from channel.realtime import check_drift, emulate_realtime
+    from channel.rtassume import model_line
 
     scenario, out = scenario_and_run_dir(args, "rt")
     if args.agents_per_process > 1:
@@ -130,6 +131,7 @@ def cmd_run_realtime(args: argparse.Namespace) -> int:
     if counts:
         print("faults: " + ", ".join(f"{k} {v}" for k, v in counts.items())
               + f" (events in {out / 'events.jsonl'})")
+    print(model_line(summary["realtime_model"]))
     recording = " (recording " + observer[1] + ")" if observer and observer[0] == "--record" \
         else ""
     print(f"run directory: {out}{recording}")
