@@ -70,9 +70,12 @@ class RtAgent(AgentState):
         drifts = np.array([a.drift for a in scenario.agents], dtype=np.float64)
         self._age = np.zeros(1, dtype=np.int64)
         self._ack_position = np.zeros((1, 2))
+        self._step = np.zeros(1, dtype=np.int64)
+        self._seen = np.full((1, self.n), -1, dtype=np.int64)  # held_step when it transmitted
         self.plan_extra = {"ack_age": self._age, "ack_position": self._ack_position,
                            "latency": np.array([scenario.latency_bound]),
-                           "drift": drifts[agent:agent + 1], "team_drift": drifts[None, :]}
+                           "drift": drifts[agent:agent + 1], "team_drift": drifts[None, :],
+                           "step": self._step, "seen_step": self._seen}
         # the latest ack received: its own step, the position then, the ack
         self.last_ack: tuple[int, np.ndarray, RtAck] | None = None
         self.pending: Pending | None = None  # a plan made without its ack (agents.rtplan)
@@ -85,6 +88,7 @@ class RtAgent(AgentState):
         if self.sends(k):
             nxt = self.next_of[k]
             self.pending = None  # too late now: this transmission uses the plan it has
+            self._seen[0] = self.held_step  # what the channel had surely handled (F8')
             return RtReport(self.agent, k, t, self.position, self.control, self.plan,
                             -1 if nxt == NO_NEXT else nxt, self.secret)
         return RtReport(self.agent, k, t, self.position, self.control, secret=self.secret)
@@ -140,7 +144,7 @@ class RtAgent(AgentState):
                 self.unacked[k] = self.position
             # without this step's ack: the latest one received, its age and position
             k_a, self._ack_position[0], ack = self.last_ack or (k + 1, self.position, _EMPTY)
-            self._age[0] = k - k_a
+            self._age[0], self._step[0] = k - k_a, k
             d_k = self.plan
             self.plan_next(ack.receivers, ack.distance, np.flatnonzero(self.heard_now), u,
                            self.next_of[k] - k)

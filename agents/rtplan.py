@@ -44,5 +44,6 @@ def replan(policy: Policy, name: str, p: Pending, ack: RtAck, n: int, initial_ra
         T=np.array([T]), gamma=np.array([gamma]), position=p.position[None, :],
         heard=nothing, heard_position=np.zeros((1, n, 2)), held=nothing,
         held_position=np.zeros((1, n, 2)), held_age=np.zeros((1, n), dtype=np.int64),
-        **(extra | {"ack_age": np.zeros(1, dtype=np.int64), "ack_position": p.position[None, :]}))
+        **(extra | {"ack_age": np.zeros(1, dtype=np.int64), "ack_position": p.position[None, :],
+                    "step": np.array([p.k])}))
     return float(plan_ranges(policy, plan, name)[0])

@@ -11,8 +11,10 @@ i at own step k' after one at k, for each receiver j of the one at k: ``window_e
 the channel's latest step of j advanced by more than ``window_steps`` (the bound the proof
 derives from those assumptions). Each lost edge is put in the first class that fits:
 ``fault`` (an injected fault: its delivery at k dropped, i or j down in between), then
-``assumption`` (the window exceeded, or i's planned transmission at k' never judged), else
-``law`` (nothing the model excludes happened: the range policy lost it). An ``assumption``
+``assumption`` (the window exceeded, i's planned transmission at k' never judged, or a
+counted violation among the reports the proof reads: i's of own steps k..k', j's of the
+steps its latest position advanced through), else ``law`` (nothing the model excludes
+happened: the range policy lost it). An ``assumption``
 loss without any counted report violation of i at k..k' or of j in the window would refute
 the derivation: it is counted in ``lost_without_violation`` (0 in every test).
 """
@@ -103,15 +105,19 @@ class RtAssumptions:
     def _classify(self, i: int, j: int, k0: int, k: int, m1: int, m2: int, exceeded: bool,
                   skipped_tx: bool, up: BoolArray, down: BoolArray, dropped_to: BoolArray
                   ) -> None:
+        relevant = bool(self.violated[k0:k + 1, i].any()
+                        or self.violated[m1 + 1:m2 + 1, j].any())
         if dropped_to[k0, i, j]:
             kind, why = "fault", "its delivery at the previous transmission was dropped"
         elif down[k0:k + 1, i].any() or down[m1:m2 + 1, j].any() or not up[j]:
             kind, why = "fault", "sender or receiver down in between"
-        elif exceeded or skipped_tx:
+        elif exceeded or skipped_tx or relevant:
             kind = "assumption"
             why = (f"receiver advanced {m2 - m1} own steps (window exceeded)" if exceeded
-                   else "the planned transmission was never judged (report lost)")
-            if not (self.violated[k0:k + 1, i].any() or self.violated[m1 + 1:m2 + 1, j].any()):
+                   else "the planned transmission was never judged (report lost)" if skipped_tx
+                   else "a report of the sender (k..k') or of the receiver in the window "
+                        "broke the model")
+            if not relevant:
                 self.lost_without_violation += 1
         else:
             kind, why = "law", "every assumption held: the range policy lost it"

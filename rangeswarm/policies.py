@@ -21,7 +21,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from rangeswarm.laws import BoolArray, FloatArray, IntArray, norm2
-from rangeswarm.rtmodel import window_steps
+from rangeswarm.rtmodel import window_steps, window_steps_seen
 
 
 @dataclass(frozen=True)
@@ -55,6 +55,9 @@ class PlanInput:
     latency: (M,) float, the report latency bound L, model seconds (None: 0).
     drift: (M,) float, the agent's own declared clock drift D_i (None: 0).
     team_drift: (M, N) float, every agent's declared drift D_j (None: 0).
+    step: (M,) int, the agent's own step k (None: the window is bounded without it).
+    seen_step: (M, N) int, per agent j the highest own step of j among the messages received
+        before this transmission was sent (-1: none; None: not used).
     """
 
     reached: BoolArray
@@ -76,6 +79,8 @@ class PlanInput:
     latency: FloatArray | None = None
     drift: FloatArray | None = None
     team_drift: FloatArray | None = None
+    step: IntArray | None = None
+    seen_step: IntArray | None = None
 
     @property
     def acked(self) -> BoolArray:
@@ -221,7 +226,11 @@ def safe_rt(plan: PlanInput) -> FloatArray:
     T, gamma, delta = plan.T, plan.gamma, plan.delta
     age = np.zeros_like(delta) if plan.ack_age is None else plan.ack_age
     step = (gamma * T)[:, None]
-    w = window_steps(delta[:, None], own[:, None], team, latency[:, None], T[:, None])
+    if plan.step is None or plan.seen_step is None:
+        w = window_steps(delta[:, None], own[:, None], team, latency[:, None], T[:, None])
+    else:  # F8': fewer steps of j where a message of j was in before this transmission
+        w = window_steps_seen(plan.step[:, None], delta[:, None], own[:, None], team,
+                              latency[:, None], T[:, None], plan.seen_step)
     own_move = (T * norm2(plan.control) + (delta - 1) * gamma * T)[:, None]
     reached, dist = plan.reached, plan.distance
     # acked in time: the ack's distances

@@ -16,7 +16,7 @@ from hypothesis import strategies as st
 from channel.rtworld import RtWorld
 from rangeswarm.generate import random_scenario
 from rangeswarm.policies import PlanInput, plan_ranges, safe, safe_rt
-from rangeswarm.rtmodel import window_steps
+from rangeswarm.rtmodel import window_steps, window_steps_seen
 from rangeswarm.scenario import Realtime, Scenario, ScenarioError, parse, to_toml
 from rangeswarm.sim import simulate
 from tests.rtdes import Replay
@@ -42,6 +42,12 @@ def test_window_bounds_the_receivers_advance(seed: int, d_i: float, d_j: float,
     m1 = int(m[arrival_j <= a1].max(initial=0))
     m2 = int(m[arrival_j <= a2].max(initial=0))
     assert m2 - m1 <= int(window_steps(delta, d_i, d_j, L, T))
+    # F8': i sent its report k at some time in [due_i(k), a1] after receiving j's messages
+    # delivered some time after the channel handled them
+    sent = k * T * (1 + d_i) + float(rng.uniform(0.0, 1.0)) * (a1 - k * T * (1 + d_i))
+    delivered = arrival_j + rng.exponential(0.5 * T, m.size)
+    seen = int(m[delivered < sent].max(initial=-1))
+    assert m2 - m1 <= int(window_steps_seen(k, delta, d_i, d_j, L, T, seen))
 
 
 def test_window_values() -> None:
@@ -292,3 +298,11 @@ def test_an_ack_too_late_to_plan_still_becomes_the_latest_ack() -> None:
         x.act()  # own step 1, its ack missing too
     assert int(a.plan_extra["ack_age"][0]) == 1  # tracked from the step-0 ack (B_j)
     assert a.plan < never.plan  # the other grew from its range (A_j) twice
+
+
+def test_window_seen_is_never_negative() -> None:
+    """A message of j from a step beyond what j's declared clock allows (a clock ahead of
+    its drift, an early report) gives no negative window (a negative range)."""
+    assert int(window_steps_seen(10, 1, 0.0, 0.0, 0.1, 0.1, 40)) == 0
+    assert int(window_steps_seen(10, 1, 0.0, 0.0, 0.1, 0.1, 9)) == 3  # floor(11 + 1) - 9
+    assert int(window_steps_seen(10, 1, 0.0, 0.0, 0.1, 0.1, -1)) == 4  # unknown: F8's w
