@@ -7,11 +7,12 @@ drift)`` on this process's clock, with no barrier. At tick k the agent publishes
 its own step k), waits half a period for what is on the air (the ack of its
 transmission, the others' messages), then computes u_i[k] from the messages it holds (a
 message of the sender's step k with next_k, arriving at the own step k', is valid while
-the own step < k' + next_k - k), moves and plans its next range from the ack (the range
-stays as it was if the ack of this step did not come within the half period). After its
-step-K report it repeats that report every REPEAT s until the channel's ``RtEnd``, and
-leaves. If the channel's liveliness token goes (a channel restart), it keeps ticking and
-waits REJOIN s for the token to come back (the client session reconnects by itself).
+the own step < k' + next_k - k), moves and plans its next range from the ack (if the ack
+of this step did not come within the half period, the policy is told so: ``safe_rt``
+plans without it, the others keep the range as it was). After its step-K report it
+repeats that report every REPEAT s until the channel's ``RtEnd``, and leaves. If the
+channel's liveliness token goes (a channel restart), it keeps ticking and waits REJOIN s
+for the token to come back (the client session reconnects by itself).
 A restart after a crash (``--epoch --speed --resume-step --resume-position``): a fresh
 process with no memory, at its true position, joining at the current own step of its clock.
 """
@@ -31,6 +32,7 @@ import numpy as np
 import zenoh
 
 from agents.guard import run_guarded
+from agents.rtplan import Pending, replan
 from agents.state import AgentState
 from channel.bridge import Inbox, Liveliness, client_config, key, publisher
 from channel.procs import SECRET_ENV
@@ -53,6 +55,7 @@ LINGER = 10.0
 REJOIN = 10.0  # s to wait for a channel whose token went (a channel restart)
 REPEAT = 0.5  # s between copies of the final report until the channel's RtEnd
 SETTLE = 0.5  # fraction of a period between transmitting and acting
+_EMPTY = RtAck(-1, np.zeros(0, dtype=np.int64), np.zeros(0))  # no ack received yet
 
 
 class RtAgent(AgentState):
@@ -64,12 +67,29 @@ class RtAgent(AgentState):
         self.ack: RtAck | None = None
         self.ignored = 0
         self.final: bytes | None = None  # the step-K report, as published
+        # the real-time model (docs/policies.md, section 8) for the policy
+        drifts = np.array([a.drift for a in scenario.agents], dtype=np.float64)
+        self._age = np.zeros(1, dtype=np.int64)
+        self._ack_position = np.zeros((1, 2))
+        self._step = np.zeros(1, dtype=np.int64)
+        self._seen = np.full((1, self.n), -1, dtype=np.int64)  # held_step when it transmitted
+        self.plan_extra = {"ack_age": self._age, "ack_position": self._ack_position,
+                           "latency": np.array([scenario.latency_bound]),
+                           "drift": drifts[agent:agent + 1], "team_drift": drifts[None, :],
+                           "step": self._step, "seen_step": self._seen}
+        # the latest ack received: its own step, the position then, the ack
+        self.last_ack: tuple[int, np.ndarray, RtAck] | None = None
+        self.pending: Pending | None = None  # a plan made without its ack (agents.rtplan)
+        self.unacked: dict[int, np.ndarray] = {}  # own transmissions after last_ack: r_i[k]
+        self.replans = 0  # plans made again from a late ack
 
     def transmit(self, t: float) -> RtReport:
         """The report of the current own step k (the transmission, if scheduled)."""
         k = self.k
         if self.sends(k):
             nxt = self.next_of[k]
+            self.pending = None  # too late now: this transmission uses the plan it has
+            self._seen[0] = self.held_step  # what the channel had surely handled (F8')
             return RtReport(self.agent, k, t, self.position, self.control, self.plan,
                             -1 if nxt == NO_NEXT else nxt, self.secret)
         return RtReport(self.agent, k, t, self.position, self.control, secret=self.secret)
@@ -78,6 +98,11 @@ class RtAgent(AgentState):
         if isinstance(m, RtAck):
             if m.k == self.k and self.sends(m.k) and self.agent not in m.receivers:
                 self.ack = m
+            elif self.pending is not None and m.k == self.pending.k \
+                    and self.agent not in m.receivers:
+                self._late_ack(m)
+            elif m.k in self.unacked and self.agent not in m.receivers:
+                self._newer_ack(m.k, self.unacked[m.k], m)  # too late to plan, newer to track
             else:
                 self.ignored += 1
             return
@@ -91,14 +116,41 @@ class RtAgent(AgentState):
         self.held_step[m.sender] = m.k
         self.heard_now[m.sender] = True
 
+    def _late_ack(self, m: RtAck) -> None:
+        """The ack of the transmission planned without it: plan again from it (both plans
+        bound every receiver of that transmission: the smaller one)."""
+        p = self.pending
+        assert p is not None
+        self.pending = None
+        self._newer_ack(p.k, p.position, m)
+        self.plan = min(self.plan, replan(self.policy, self.policy_name, p, m, self.n,
+                                          self.initial_range, self.T, self.gamma,
+                                          self.plan_extra))
+        self.replans += 1
+
+    def _newer_ack(self, k: int, position: np.ndarray, m: RtAck) -> None:
+        """The latest ack received is now the one of the own step k (r_i[k] = position)."""
+        self.last_ack = (k, position, m)
+        for old in [x for x in self.unacked if x <= k]:
+            del self.unacked[old]
+
     def act(self) -> None:
         """u_i[k] from the held messages valid at the own step k, move, plan; k += 1."""
         k = self.k
         u = self.control_at(k)
-        if self.sends(k) and self.next_of[k] != NO_NEXT and self.ack is not None \
-                and self.ack.k == k:
-            self.plan_next(self.ack.receivers, self.ack.distance,
-                           np.flatnonzero(self.heard_now), u, self.next_of[k] - k)
+        if self.sends(k) and self.next_of[k] != NO_NEXT:
+            if self.ack is not None and self.ack.k == k:
+                self._newer_ack(k, self.position, self.ack)
+            elif len(self.unacked) < 1024:
+                self.unacked[k] = self.position
+            # without this step's ack: the latest one received, its age and position
+            k_a, self._ack_position[0], ack = self.last_ack or (k + 1, self.position, _EMPTY)
+            self._age[0], self._step[0] = k - k_a, k
+            d_k = self.plan
+            self.plan_next(ack.receivers, ack.distance, np.flatnonzero(self.heard_now), u,
+                           self.next_of[k] - k)
+            if k_a != k and getattr(self.policy, "plans_without_ack", False):
+                self.pending = Pending(k, self.position, u, self.next_of[k] - k, d_k)
         self.ack = None
         self.heard_now[:] = False
         self.advance(u)

@@ -121,6 +121,22 @@ class Faults:
 
 
 @dataclass(frozen=True)
+class Realtime:
+    """The real-time clock's model (``[realtime]``; docs/policies.md, section 8): ``latency``
+    is the bound L (model seconds) on a report's arrival after its due time; None means the
+    default, one period T. The simulator and the lockstep clock ignore it (L = 0 there)."""
+
+    latency: float | None = None
+
+    def __post_init__(self) -> None:
+        if self.latency is not None:
+            latency = number(self.latency, "latency")
+            if latency < 0.0:
+                raise ScenarioError(f"latency: must be >= 0 (model seconds), got {latency!r}")
+            _set(self, "latency", latency)
+
+
+@dataclass(frozen=True)
 class AgentSpec:
     position: tuple[float, float]
     range: float
@@ -161,6 +177,7 @@ class Scenario:
     energy: Energy = field(default_factory=Energy)
     allow: Allow = field(default_factory=Allow)
     faults: Faults = field(default_factory=Faults)
+    realtime: Realtime = field(default_factory=Realtime)
 
     def __post_init__(self) -> None:
         string(self.name, "name")
@@ -183,7 +200,8 @@ class Scenario:
             if not isinstance(a, AgentSpec):
                 raise ScenarioError(f"agents[{i}]: must be an AgentSpec, got {a!r}")
         _set(self, "agents", agents)
-        for key, kind in (("energy", Energy), ("allow", Allow), ("faults", Faults)):
+        for key, kind in (("energy", Energy), ("allow", Allow), ("faults", Faults),
+                          ("realtime", Realtime)):
             if not isinstance(getattr(self, key), kind):
                 raise ScenarioError(f"{key}: must be a {kind.__name__}")
         validate(self)
@@ -191,6 +209,11 @@ class Scenario:
     @property
     def n(self) -> int:
         return len(self.agents)
+
+    @property
+    def latency_bound(self) -> float:
+        """L of the real-time model, model seconds: ``[realtime] latency``, by default T."""
+        return self.T if self.realtime.latency is None else self.realtime.latency
 
     def names(self) -> list[str]:
         """Display names: the agent's own, else 1-based as in the paper."""
@@ -209,7 +232,7 @@ class Scenario:
 # ----------------------------------------------------------------------------- decoding
 
 _TOP_KEYS = {"name", "steps", "T", "gamma", "seed", "tolerance", "energy", "policy", "agents",
-             "allow", "faults"}
+             "allow", "faults", "realtime"}
 
 
 def _check_keys(table: dict[str, Any], allowed: set[str], where: str) -> None:
@@ -283,6 +306,13 @@ def _faults(value: Any) -> Faults:
                       channel_restarts=tuple(restarts))
 
 
+def _realtime(value: Any) -> Realtime:
+    table = _table(value, "realtime")
+    _check_keys(table, {"latency"}, "realtime")
+    with within("realtime"):
+        return Realtime(table.get("latency"))
+
+
 def _agent(value: Any, key: str) -> AgentSpec:
     table = _table(value, key)
     _check_keys(table, {"position", "range", "send", "name", "drift"}, key)
@@ -336,6 +366,7 @@ def parse(data: dict[str, Any], import_policy: bool = False) -> Scenario:
         allow=allow,
         agents=agents,
         faults=_faults(data.get("faults", {})),
+        realtime=_realtime(data.get("realtime", {})),
     )
     if import_policy:
         try:
@@ -470,6 +501,8 @@ def to_toml(s: Scenario) -> str:
                 lines.append(f"restart = {c.restart}")
         for step in s.faults.channel_restarts:
             lines += ["", "[[faults.channel_restart]]", f"step = {step}"]
+    if s.realtime.latency is not None:
+        lines += ["", "[realtime]", f"latency = {s.realtime.latency!r}"]
     for a in s.agents:
         lines += ["", "[[agents]]"]
         if a.name:
