@@ -20,10 +20,11 @@ from __future__ import annotations
 import argparse
 import asyncio
 import logging
-import os
 import sys
 import threading
+from collections import Counter
 from collections.abc import Callable, Sequence
+from dataclasses import replace
 from functools import partial
 from typing import Any
 
@@ -35,6 +36,7 @@ from agents.packed import Outbox, block_decoder
 from agents.state import AgentState, ProtocolError
 from channel.bridge import Direct, Liveliness, client_config, key, publisher
 from rangeswarm.bundle import DeliveryBundle, block_name, id_blocks
+from rangeswarm.mac import Keys, Sealer, sealer
 from rangeswarm.scenario import ScenarioError, load
 from rangeswarm.wire import Delivery, Report, decode_delivery
 
@@ -55,7 +57,7 @@ class Relay:
     ids, whose reports an Outbox gathers into one ReportBundle per round."""
 
     def __init__(self, session: zenoh.Session, run: str, states: Sequence[AgentState],
-                 express: bool, bundle: bool) -> None:
+                 express: bool, bundle: bool, keys: Keys | None = None) -> None:
         loop = asyncio.get_running_loop()
         self.states = {st.agent: st for st in states}
         self.lock = threading.Lock()  # one agent step at a time, whichever thread runs it
@@ -65,27 +67,49 @@ class Relay:
         self._first: list[tuple[AgentState, Callable[[Report], None]]] = []
         self.handlers: dict[str, Direct[Any]] = {}
         self.declared: list[object] = []  # keep referenced: a dropped one is undeclared
-        n = states[0].n
+        n, steps = states[0].n, states[0].steps
         if not bundle:
             for st in states:
-                pub = publisher(session, key(run, "report", st.agent), express)
-                send = self._sender(pub)
+                label, report_key = str(st.agent), key(run, "report", st.agent)
+                pub = publisher(session, report_key, express)
+                send = self._sender(pub, sealer(keys, label, report_key))
+                opener = sealer(keys, label, key(run, "deliver", st.agent))
                 self._wire(session, key(run, "deliver", st.agent), f"agent {st.agent}",
-                           lambda b, _: decode_delivery(b, n), partial(self._step, st, send),
+                           partial(_open_delivery, opener, n), partial(self._step, st, send),
                            pub)
                 self._first.append((st, send))
             return
         for first, last in id_blocks(list(self.states)):
             name = block_name(first, last)
-            pub = publisher(session, key(run, "report", name), express)
-            outbox = Outbox(range(first, last + 1), pub.put)
+            report_key = key(run, "report", name)
+            pub = publisher(session, report_key, express)
+            seal = sealer(keys, name, report_key)
+            outbox = Outbox(range(first, last + 1), partial(_put_sealed, pub, seal), steps,
+                            self.refused)
             self._wire(session, key(run, "deliver", name), f"agents {name}",
-                       block_decoder(first, last, n), partial(self._split, outbox.put), pub)
+                       block_decoder(first, last, n, sealer(keys, name, key(run, "deliver", name))),
+                       partial(self._split, outbox.put), pub)
             self._first += [(self.states[i], outbox.put) for i in range(first, last + 1)]
 
-    @staticmethod
-    def _sender(pub: zenoh.Publisher) -> Callable[[Report], None]:
-        return lambda r: pub.put(r.to_wire())
+    def _sender(self, pub: zenoh.Publisher, seal: Sealer) -> Callable[[Report], None]:
+        """Publish a report (the final one with the process's refusal counts), sealed."""
+        steps = next(iter(self.states.values())).steps
+
+        def send(r: Report) -> None:
+            if r.k >= steps:
+                r = replace(r, refused=self.refused())
+            pub.put(seal.seal(r.to_wire()))
+
+        return send
+
+    def refused(self) -> tuple[tuple[str, int], ...]:
+        """The deliveries this process refused so far, by kind (``out_of_step`` for the
+        well-formed ones that did not fit an agent's step)."""
+        counts: Counter[str] = Counter()
+        for h in self.handlers.values():
+            counts.update(h.rejections.kinds)
+        counts["out_of_step"] += sum(self.ignored.values())
+        return tuple(sorted((k, v) for k, v in counts.items() if v))
 
     def _wire(self, session: zenoh.Session, key_expr: str, what: str,
               decode: Callable[[bytes, str], Any], handle: Callable[[Any], None],
@@ -136,6 +160,14 @@ class Relay:
         return [(what, h.rejected) for what, h in self.handlers.items()]
 
 
+def _open_delivery(opener: Sealer, n: int, payload: bytes, _key: str) -> Delivery:
+    return decode_delivery(opener.open(payload), n)
+
+
+def _put_sealed(pub: zenoh.Publisher, seal: Sealer, body: bytes) -> None:
+    pub.put(seal.seal(body))
+
+
 async def watch_channel(alive: Liveliness, channel_key: str) -> None:
     while channel_key not in alive.gone:
         await alive.wait_change()
@@ -182,13 +214,10 @@ async def run_agent(connect: str, run: str | None, agent: int | Sequence[int],
     if resume is not None and len(ids) != 1:
         raise NoChannel("--resume-step: a restart runs one agent")
     states = [AgentState(scenario, i) for i in ids]
-    secrets = os.environ.pop("RANGESWARM_SECRET", None)  # set by the launcher (channel.procs)
-    if secrets:
-        parts = secrets.split(",")
-        if len(parts) != len(ids):
-            raise NoChannel("RANGESWARM_SECRET: expected one secret per agent id")
-        for state, part in zip(states, parts, strict=True):
-            state.secret = bytes.fromhex(part)
+    try:  # the message keys, set by the launcher (channel.procs) or the deployment
+        keys = Keys.from_env()
+    except ValueError as exc:
+        raise NoChannel(str(exc)) from None
     if resume is not None:
         states[0].resume(resume[0], np.array(resume[1]))
     alive = Liveliness(asyncio.get_running_loop())
@@ -199,7 +228,7 @@ async def run_agent(connect: str, run: str | None, agent: int | Sequence[int],
         # keep every declaration referenced: a dropped token or subscriber is undeclared
         declared = [
             session.liveliness().declare_subscriber(channel_key, alive.callback, history=True)]
-        relay = Relay(session, run, states, express, bundle and len(ids) > 1)
+        relay = Relay(session, run, states, express, bundle and len(ids) > 1, keys)
         tokens = [session.liveliness().declare_token(key(run, "ready", "agent", i))
                   for i in ids]
         gone = False
@@ -220,7 +249,7 @@ async def run_agent(connect: str, run: str | None, agent: int | Sequence[int],
             return 3
         for who, bad in relay.rejected():
             if bad:
-                log.warning("%s: %d malformed deliveries ignored", who, bad)
+                log.warning("%s: %d malformed or forged deliveries ignored", who, bad)
         for i, bad in relay.ignored.items():
             if bad:
                 log.warning("agent %d: %d out-of-step deliveries ignored", i, bad)

@@ -22,7 +22,6 @@ import argparse
 import asyncio
 import logging
 import math
-import os
 import sys
 import time
 from collections.abc import Sequence
@@ -33,7 +32,7 @@ import zenoh
 from agents.guard import run_guarded
 from agents.state import AgentState
 from channel.bridge import Inbox, Liveliness, client_config, key, publisher
-from channel.procs import SECRET_ENV
+from rangeswarm.mac import NO_MAC, Keys, Sealer, sealer
 from rangeswarm.rtwire import (
     RtAck,
     RtEnd,
@@ -70,8 +69,8 @@ class RtAgent(AgentState):
         if self.sends(k):
             nxt = self.next_of[k]
             return RtReport(self.agent, k, t, self.position, self.control, self.plan,
-                            -1 if nxt == NO_NEXT else nxt, self.secret)
-        return RtReport(self.agent, k, t, self.position, self.control, secret=self.secret)
+                            -1 if nxt == NO_NEXT else nxt)
+        return RtReport(self.agent, k, t, self.position, self.control)
 
     def on_message(self, m: RtMessage | RtAck) -> None:
         if isinstance(m, RtAck):
@@ -104,7 +103,7 @@ class RtAgent(AgentState):
 
 
 async def tick_loop(agent: RtAgent, inbox: Inbox[RtMessage | RtAck], start: RtStart,
-                    pub: zenoh.Publisher, drift: float) -> None:
+                    pub: zenoh.Publisher, drift: float, seal: Sealer = NO_MAC) -> None:
     period = agent.T / start.speed * (1.0 + drift)
 
     async def drain() -> None:
@@ -116,7 +115,7 @@ async def tick_loop(agent: RtAgent, inbox: Inbox[RtMessage | RtAck], start: RtSt
         while True:
             due = start.t0 + agent.k * period
             await asyncio.sleep(max(0.0, due - time.time()))
-            wire = agent.transmit(time.time()).to_wire()
+            wire = seal.seal(agent.transmit(time.time()).to_wire())
             pub.put(wire)
             if agent.done:
                 agent.final = wire
@@ -143,13 +142,21 @@ async def run(connect: str, run_name: str, i: int, scenario_path: str, drift: fl
         print(f"agents.realtime: error: --id {i} outside 0..{scenario.n - 1}", file=sys.stderr)
         return 2
     agent = RtAgent(scenario, i)
-    secret = os.environ.pop(SECRET_ENV, None)  # set by the launcher (channel.procs)
-    agent.secret = bytes.fromhex(secret) if secret else None
+    try:  # the message keys, set by the launcher (channel.procs)
+        keys = Keys.from_env()
+    except ValueError as exc:
+        print(f"agents.realtime: error: {exc}", file=sys.stderr)
+        return 2
+    own = sealer(keys, str(i), key(run_name, "rt", "deliver", i))
+    first = sealer(keys, "all", key(run_name, "rt", "start"))
+    last = sealer(keys, "all", key(run_name, "rt", "end"))
     loop = asyncio.get_running_loop()
     inbox: Inbox[RtMessage | RtAck] = Inbox(
-        loop, lambda b, _: decode_incoming(b, scenario.n, scenario.steps), 4096, f"agent {i}")
-    starts: Inbox[RtStart] = Inbox(loop, lambda b, _: decode_start(b), 4, f"agent {i}")
-    ends: Inbox[RtEnd] = Inbox(loop, lambda b, _: decode_end(b), 4, f"agent {i}")
+        loop, lambda b, _: decode_incoming(own.open(b), scenario.n, scenario.steps), 4096,
+        f"agent {i}")
+    starts: Inbox[RtStart] = Inbox(loop, lambda b, _: decode_start(first.open(b)), 4,
+                                   f"agent {i}")
+    ends: Inbox[RtEnd] = Inbox(loop, lambda b, _: decode_end(last.open(b)), 4, f"agent {i}")
     alive = Liveliness(loop)
     with zenoh.open(client_config(connect)) as session:
         channel_key = key(run_name, "alive", "channel")
@@ -165,7 +172,9 @@ async def run(connect: str, run_name: str, i: int, scenario_path: str, drift: fl
         if resume is not None:  # a fresh process after a crash: no memory, true position
             agent.resume(join_step(start, scenario.T, drift, resume[0], scenario.steps,
                                    time.time()), resume[1])
-        ticks = asyncio.create_task(tick_loop(agent, inbox, start, pub, drift))
+        ticks = asyncio.create_task(tick_loop(
+            agent, inbox, start, pub, drift, sealer(keys, str(i), key(run_name, "rt", "report",
+                                                                          i))))
         gone = asyncio.create_task(_watch_channel(alive, channel_key, agent))
         end = asyncio.create_task(ends.get())
         await asyncio.wait({ticks, gone, end}, return_when=asyncio.FIRST_COMPLETED)

@@ -40,7 +40,6 @@ class AgentState:
         self.position = np.array(spec.position, dtype=np.float64)
         self.control: np.ndarray | None = None  # u_i[k-1]
         self.plan = spec.range  # range of the next transmission
-        self.secret: bytes | None = None  # per-run secret from the launcher, in reports
         self.held = np.zeros((self.n, 2))  # held position of each sender
         self.held_until = np.full(self.n, -1, dtype=np.int64)  # valid while step < this
         self.held_step = np.full(self.n, -1, dtype=np.int64)  # the step each was sent at
@@ -78,8 +77,8 @@ class AgentState:
         """The report opening round k: r_i[k], u_i[k-1], and the step-k transmission."""
         if self.sends(self.k):
             return Report(self.agent, self.k, self.position, self.control, self.plan,
-                          self.next_of[self.k], self.secret)
-        return Report(self.agent, self.k, self.position, self.control, secret=self.secret)
+                          self.next_of[self.k])
+        return Report(self.agent, self.k, self.position, self.control)
 
     def on_delivery(self, d: Delivery) -> Report:
         """Step k: received messages and ack in; the report of round k+1 out."""

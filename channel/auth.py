@@ -1,15 +1,17 @@
-"""``swarm run --auth [--tls]``: Zenoh username/password authentication, access control
-and TLS.
+"""``swarm run`` (unless ``--insecure``): Zenoh username/password authentication, an
+allow-list access control, and ``--tls``.
 
-Per run, every process gets its own random credentials (user ``agent-<i>``, ``viz``),
-handed to the child in its environment (``RANGESWARM_ZENOH_USER`` and
-``RANGESWARM_ZENOH_PASSWORD``, never on the command line). The router (the channel's
-session) reads them from a dictionary file that exists only while the session opens, and
-applies access-control rules on what comes in from each user: agent i may publish (put,
-delete) only on its own report key ``swarm/<run>/report/<i>`` (``swarm/<run>/rt/report/<i>``
-under the real-time clock) and declare only its own ready token; the observer may publish
-nothing under ``swarm/<run>``. The router refuses the rest (dropped at ingress), and a
-client with wrong or no credentials cannot join. ``--tls`` makes the router listen on
+Per run, every process gets its own random credentials (user ``agent-<i>``, or
+``agents-<a>-<b>`` for a packed process, and ``viz``), handed to the child in its
+environment (``RANGESWARM_ZENOH_USER`` and ``RANGESWARM_ZENOH_PASSWORD``, never on the
+command line). The router (the channel's session) reads them from a dictionary file that
+exists only while the session opens, and applies an allow-list, default deny: an agent
+process may publish only on its own report keys (``swarm/<run>/report/<i>``, its block's
+``report/<a>-<b>``; ``rt/report/<i>`` under the real-time clock), subscribe only to its own
+delivery keys (and the real-time start and end), declare only its own ready tokens and
+watch the channel's liveliness; the observer may only subscribe to the telemetry and
+declare its ready token. Anything else is dropped by the router, and a client with wrong
+or no credentials cannot join. ``--tls`` makes the router listen on
 ``tls/127.0.0.1:PORT`` with a certificate signed by a CA made
 for the run; clients trust that CA only.
 """
@@ -21,7 +23,7 @@ import os
 import secrets
 import subprocess
 import tempfile
-from collections.abc import Iterator
+from collections.abc import Iterator, Sequence
 from contextlib import contextmanager
 from dataclasses import dataclass
 from pathlib import Path
@@ -29,6 +31,8 @@ from pathlib import Path
 import zenoh
 
 from channel.bridge import key
+from channel.procs import process_user
+from rangeswarm.bundle import block_name
 
 USER_ENV, PASSWORD_ENV = "RANGESWARM_ZENOH_USER", "RANGESWARM_ZENOH_PASSWORD"
 CA_ENV = "RANGESWARM_ZENOH_CA"  # --tls: the run's CA certificate, trusted by the clients
@@ -36,7 +40,7 @@ VIZ_USER = "viz"
 
 
 def agent_user(i: int) -> str:
-    return f"agent-{i}"
+    return process_user((i,))
 
 
 def apply_client_auth(cfg: zenoh.Config, env: dict[str, str] | None = None) -> None:
@@ -51,49 +55,76 @@ def apply_client_auth(cfg: zenoh.Config, env: dict[str, str] | None = None) -> N
         cfg.insert_json5("transport/link/tls/root_ca_certificate", json.dumps(env[CA_ENV]))
 
 
+def _allow(rule: str, flows: list[str], messages: list[str],
+           keys: list[str]) -> dict[str, object]:
+    return {"id": rule, "permission": "allow", "flows": flows, "messages": messages,
+            "key_exprs": keys}
+
+
 @dataclass(frozen=True)
 class Credentials:
-    """One run's users and passwords, and the router's rules."""
+    """One run's users and passwords, and the router's rules: a user per process
+    (``channel.procs.process_user``) and one for the observer."""
 
     run: str
-    n: int
+    blocks: tuple[tuple[int, ...], ...]  # the agent ids of each process
     passwords: dict[str, str]
     realtime: bool = False  # the real-time clock's keys (swarm/<run>/rt/...)
 
     @staticmethod
-    def generate(run: str, n: int, realtime: bool = False) -> Credentials:
-        users = [agent_user(i) for i in range(n)] + [VIZ_USER, "channel"]
-        return Credentials(run, n, {u: secrets.token_urlsafe(18) for u in users}, realtime)
+    def generate(run: str, blocks: int | Sequence[Sequence[int]],
+                 realtime: bool = False) -> Credentials:
+        """``blocks``: the ids of each agent process, or N for one agent per process."""
+        ids = tuple((i,) for i in range(blocks)) if isinstance(blocks, int) \
+            else tuple(tuple(b) for b in blocks)
+        users = [process_user(b) for b in ids] + [VIZ_USER, "channel"]
+        return Credentials(run, ids, {u: secrets.token_urlsafe(18) for u in users}, realtime)
 
     def env(self, user: str) -> dict[str, str]:
         """The child's environment entries for ``user``."""
         return {USER_ENV: user, PASSWORD_ENV: self.passwords[user]}
 
-    def acl(self) -> dict[str, object]:
-        """access_control: default allow, and per user a deny of everything it must not
-        publish or declare (Zenoh key expressions cannot say "all but one")."""
-        run, n = self.run, self.n
-        rules, subjects, policies = [], [], []
-        rt = ("rt",) if self.realtime else ()  # the real-time clock's key space
-        shared = [key(run, *rt, "deliver", "**"), key(run, "telemetry"),
-                  key(run, "alive", "**"), key(run, "ready", "viz")]
+    def _agent_rules(self, user: str, ids: tuple[int, ...]) -> list[dict[str, object]]:
+        """What the process of ``ids`` may do: publish its agents' reports (and its
+        block's bundle), subscribe to their deliveries (and the real-time start and end),
+        declare their ready tokens, and watch the channel's liveliness token."""
+        run, rt = self.run, ("rt",) if self.realtime else ()
+        block = [block_name(ids[0], ids[-1])] if len(ids) > 1 and not self.realtime else []
+        names: list[str | int] = [*ids, *block]
+        pub = [key(run, *rt, "report", x) for x in names]
+        sub = [key(run, *rt, "deliver", x) for x in names]
         if self.realtime:
-            shared += [key(run, "rt", "start"), key(run, "rt", "end")]
-        for user in [*(agent_user(i) for i in range(n)), VIZ_USER]:
-            others = [j for j in range(n) if user != agent_user(j)]
-            keys = [*shared, *(key(run, *rt, "report", j) for j in others)]
-            tokens = [key(run, "ready", "agent", j) for j in others]
-            if user == VIZ_USER:
-                keys, tokens = [key(run, "**")], [key(run, "ready", "agent", "**")]
-            rules += [
-                {"id": f"{user}-put", "permission": "deny", "flows": ["ingress"],
-                 "messages": ["put", "delete"], "key_exprs": keys},
-                {"id": f"{user}-token", "permission": "deny", "flows": ["ingress"],
-                 "messages": ["liveliness_token"], "key_exprs": tokens},
-            ]
-            subjects.append({"id": user, "usernames": [user]})
-            policies.append({"rules": [f"{user}-put", f"{user}-token"], "subjects": [user]})
-        return {"enabled": True, "default_permission": "allow", "rules": rules,
+            sub += [key(run, "rt", "start"), key(run, "rt", "end")]
+        alive = [key(run, "alive", "channel")]
+        return [
+            _allow(f"{user}-pub", ["ingress"], ["put"], pub),
+            # the channel's subscriber on the report keys (report/*): without it the
+            # client's publisher would believe nobody listens and drop its reports
+            _allow(f"{user}-match", ["egress"], ["declare_subscriber"],
+                   [key(run, *rt, "report", "*")]),
+            _allow(f"{user}-sub", ["ingress"], ["declare_subscriber"], sub),
+            _allow(f"{user}-get", ["egress"], ["put"], sub),
+            _allow(f"{user}-token", ["ingress"], ["liveliness_token"],
+                   [key(run, "ready", "agent", i) for i in ids]),
+            _allow(f"{user}-watch", ["ingress"],
+                   ["declare_liveliness_subscriber", "liveliness_query"], alive),
+            _allow(f"{user}-alive", ["egress"], ["liveliness_token", "reply"], alive),
+        ]
+
+    def acl(self) -> dict[str, object]:
+        """access_control: an allow-list, everything else denied (both directions). The
+        observer may subscribe to the telemetry and declare its ready token, nothing else."""
+        run = self.run
+        users = {process_user(b): self._agent_rules(process_user(b), b) for b in self.blocks}
+        users[VIZ_USER] = [
+            _allow("viz-sub", ["ingress"], ["declare_subscriber"], [key(run, "telemetry")]),
+            _allow("viz-get", ["egress"], ["put"], [key(run, "telemetry")]),
+            _allow("viz-token", ["ingress"], ["liveliness_token"], [key(run, "ready", "viz")]),
+        ]
+        rules = [r for rs in users.values() for r in rs]
+        subjects = [{"id": u, "usernames": [u]} for u in users]
+        policies = [{"rules": [r["id"] for r in rs], "subjects": [u]} for u, rs in users.items()]
+        return {"enabled": True, "default_permission": "deny", "rules": rules,
                 "subjects": subjects, "policies": policies}
 
     @contextmanager

@@ -30,10 +30,12 @@ import zenoh
 from channel.auth import Credentials, Tls
 from channel.bridge import key, loopback, router_config
 from channel.faults import FaultDriver, wait_until
-from channel.procs import ChildFailed, Children
+from channel.procs import ChildFailed, Children, process_blocks
 from channel.shell import AgentLost, ChannelShell, StartTimeout, StepTimeout
 from channel.steplog import StepLog, finish
 from channel.world import World
+from rangeswarm.bundle import block_name
+from rangeswarm.mac import Keys
 from rangeswarm.progress import ProgressBar
 from rangeswarm.rtfaults import require_lockstep
 from rangeswarm.scenario import Scenario
@@ -98,10 +100,11 @@ def emulate(
     timeouts: Timeouts = Timeouts(),
     progress: Callable[[int, int], None] | None = None,
     express: bool = True,
-    auth: bool = False,
+    auth: bool = True,
     tls: bool = False,
     agents_per_process: int = 1,
     bundle: bool = True,
+    macs: bool | None = None,
 ) -> Trace:
     """Run ``scenario`` on real processes; write ``out`` and return its Trace.
 
@@ -114,21 +117,24 @@ def emulate(
     ProgressBar unless quiet). ``express``: Zenoh express publication of reports and
     deliveries (see bench/bench_emulator.py). Raises Interrupted on SIGINT/SIGTERM (when
     called from the main thread) and EmulationError when a child fails; the run
-    directory holds the completed steps in both cases. ``auth``: per-run Zenoh credentials
-    for every child and access control on the router; ``tls``: a TLS endpoint with a
-    certificate made for the run (channel.auth). ``bundle``: processes of several agents
+    directory holds the completed steps in both cases. ``auth`` (default; False is
+    ``swarm run --insecure``): per-run Zenoh credentials for every child and an allow-list
+    access control on the router (channel.auth); ``macs`` (default: as ``auth``): every
+    message authenticated with per-run keys (rangeswarm.mac); ``tls``: a TLS endpoint with
+    a certificate made for the run (channel.auth). ``bundle``: processes of several agents
     send one bundled report and get one bundled delivery per step (rangeswarm.bundle);
     False: one message per agent each way, as with one agent per process.
     """
     require_lockstep(scenario, "the lockstep clock")
-    if agents_per_process > 1 and (auth or scenario.faults.crashes):
-        raise ValueError("agents per process > 1 works without --auth and without crash "
-                         "faults (both act on one agent's process)")
+    if agents_per_process > 1 and scenario.faults.crashes:
+        raise ValueError("agents per process > 1 works without crash faults (they act on "
+                         "one agent's process)")
     listen = loopback(port or free_port())
     setup = _Setup(listen.replace("tcp/", "tls/", 1) if tls else listen,
                    run or "r" + uuid.uuid4().hex[:12], spawn=True, observer=observer,
                    observer_cmd=observer_cmd, express=express, timeouts=timeouts, auth=auth,
-                   per_process=agents_per_process, bundle=bundle)
+                   per_process=agents_per_process, bundle=bundle,
+                   keys=Keys.generate() if (auth if macs is None else macs) else None)
     return _execute(scenario, Path(out), setup, progress, quiet)
 
 
@@ -143,6 +149,7 @@ def serve(
     wait_viz: bool = False,
     timeouts: Timeouts = Timeouts(ready=600.0),
     progress: Callable[[int, int], None] | None = None,
+    keys: Keys | None = None,
 ) -> Trace:
     """The channel alone (docs/deploy.md: ``python -m channel``): listen on ``listen``,
     wait for the N agents started elsewhere (``python -m agents --connect ...``), run the
@@ -150,6 +157,8 @@ def serve(
     without ``--run`` find it from the channel's liveliness token. An agent whose
     liveliness token goes before its final report ends the run with EmulationError.
     ``wait_viz``: also wait for ``swarm/<run>/ready/viz`` before the clock starts.
+    ``keys``: the run's message keys (a master key shared by the deployment, e.g.
+    ``rangeswarm.mac.Keys.from_env()``), or None: messages without tags.
     """
     out = Path(out)
     require_lockstep(scenario, "the lockstep clock")
@@ -157,7 +166,8 @@ def serve(
         raise EmulationError("scheduled crashes need `emulate` (the launcher kills and "
                              "restarts the agent processes); serve cannot")
     setup = _Setup(listen, run or run_key(out.resolve().name), spawn=False,
-                   wait_viz=wait_viz, zenoh_config=zenoh_config, timeouts=timeouts)
+                   wait_viz=wait_viz, zenoh_config=zenoh_config, timeouts=timeouts,
+                   keys=keys, auth=False)
     return _execute(scenario, out, setup, progress, quiet)
 
 
@@ -172,9 +182,20 @@ class _Setup:
     zenoh_config: str | None = None
     express: bool = True
     timeouts: Timeouts = Timeouts()
-    auth: bool = False
+    auth: bool = True  # spawned children: per-run credentials and the allow-list
     per_process: int = 1  # agents per spawned process
     bundle: bool = True  # packed processes use the bundled wire
+    keys: Keys | None = None  # the run's message keys (None: no tags)
+
+    def blocks(self, n: int) -> list[tuple[int, ...]]:
+        return process_blocks(n, self.per_process)
+
+    def bundle_blocks(self, n: int) -> list[str] | None:
+        """The blocks whose bundles the channel takes: the packed processes' (none with one
+        agent per process); None (any) for agents started elsewhere."""
+        if not self.spawn:
+            return None
+        return [block_name(b[0], b[-1]) for b in self.blocks(n) if len(b) > 1 and self.bundle]
 
 
 def _execute(scenario: Scenario, out: Path, setup: _Setup,
@@ -236,7 +257,9 @@ class _Run:
 
     async def main(self) -> Trace:
         steplog = StepLog(self.out, self.scenario)
-        creds = Credentials.generate(self.run, self.scenario.n) if self.setup.auth else None
+        setup, n = self.setup, self.scenario.n
+        creds = Credentials.generate(self.run, setup.blocks(n)) \
+            if setup.auth and setup.spawn else None
         tls_dir = tempfile.TemporaryDirectory(prefix="swarm-tls-")
         tls = Tls.generate(Path(tls_dir.name)) if self.setup.listen.startswith("tls/") \
             and self.setup.spawn else None
@@ -244,18 +267,16 @@ class _Run:
         def child_env(user: str) -> dict[str, str]:
             return (creds.env(user) if creds else {}) | (tls.env() if tls else {})
 
-        children = Children(self.out / "logs", self.scenario.n if self.setup.spawn else 0,
-                            child_env)
+        children = Children(self.out / "logs", setup.keys, child_env)
         shell: ChannelShell | None = None
         try:
             config = router_config(self.setup.listen, self.setup.zenoh_config)
             if tls is not None:
                 tls.router(config)
             with self._signals(), _open_router(config, creds) as session:
-                shell = ChannelShell(session, self.run, self.scenario.n,
-                                     asyncio.get_running_loop(), self.setup.express,
-                                     children.secrets if self.setup.spawn else None,
-                                     self.scenario.gamma)
+                shell = ChannelShell(session, self.run, n, asyncio.get_running_loop(),
+                                     setup.express, setup.keys, self.scenario.gamma,
+                                     setup.bundle_blocks(n))
                 try:
                     await self._drive(shell, steplog, children)
                     await self._wind_down(shell, children)
@@ -277,6 +298,10 @@ class _Run:
             extra = {"engine": "emulator", "run": self.run, "reason": self.reason,
                      "malformed_reports": shell.malformed if shell else 0,
                      "rejected": shell.rejected if shell else {},
+                     "rejected_by_agents": dict(sorted(shell.refused_by_agents.items()))
+                     if shell else {},
+                     "authenticated": {"credentials": creds is not None,
+                                       "messages": setup.keys is not None},
                      "taken": dict(sorted(shell.taken.items())) if shell else {},
                      "events": self.faults.events if self.faults else []}
             trace = finish(self.out, extra)

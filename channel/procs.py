@@ -13,7 +13,6 @@ from __future__ import annotations
 import asyncio
 import contextlib
 import os
-import secrets
 import signal
 import subprocess
 import sys
@@ -22,7 +21,9 @@ from collections.abc import Awaitable, Callable, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 
-SECRET_ENV = "RANGESWARM_SECRET"  # per-run secrets in hex, one per agent id of the process
+from rangeswarm.bundle import block_name
+from rangeswarm.mac import KEYS_ENV, RUN_KEY_ENV, Keys
+
 POLL = 0.05  # seconds between liveness checks of the children (off the step path)
 
 
@@ -50,27 +51,47 @@ class Child:
                            f"{self.tail()}")
 
 
-class Children:
-    """Starts, watches and stops the run's child processes."""
+def process_blocks(n: int, per_process: int) -> list[tuple[int, ...]]:
+    """The agent ids of each process: ``per_process`` consecutive ids (the last one may
+    hold fewer)."""
+    if per_process < 1:
+        raise ValueError(f"agents per process: must be >= 1, got {per_process}")
+    return [tuple(range(first, min(n, first + per_process)))
+            for first in range(0, n, per_process)]
 
-    def __init__(self, log_dir: Path, agents: int = 0,
+
+def process_user(ids: Sequence[int]) -> str:
+    """The Zenoh user of the process running ``ids``: ``agent-<i>`` for one agent,
+    ``agents-<a>-<b>`` for a packed block."""
+    return f"agent-{ids[0]}" if len(ids) == 1 else f"agents-{block_name(ids[0], ids[-1])}"
+
+
+class Children:
+    """Starts, watches and stops the run's child processes. ``keys``: the run's message
+    keys (rangeswarm.mac); each child gets those of its own labels in its environment."""
+
+    def __init__(self, log_dir: Path, keys: Keys | None = None,
                  env: Callable[[str], dict[str, str]] | None = None) -> None:
         self.log_dir = log_dir
         self.env = env  # extra environment of a child by Zenoh user (auth credentials)
-        # one random secret per agent and run, handed over in the child's environment
-        # (never on the command line); the agent puts it in its reports
-        self.secrets = [secrets.token_bytes(16) for _ in range(agents)]
+        self.keys = keys
         self.agents: list[Child] = []
         self.observer: Child | None = None
 
-    def _spawn(self, name: str, args: Sequence[str], secret: str | None = None,
+    def labels(self, ids: Sequence[int]) -> list[str]:
+        """The key labels of the process running ``ids``: each agent's, and its block's."""
+        block = [block_name(ids[0], ids[-1])] if len(ids) > 1 else []
+        return [*map(str, ids), *block]
+
+    def _spawn(self, name: str, args: Sequence[str], labels: Sequence[str] = (),
                user: str | None = None) -> Child:
         self.log_dir.mkdir(parents=True, exist_ok=True)
         log_path = self.log_dir / f"{name.replace(' ', '-')}.log"
         env = os.environ.copy()
-        env.pop(SECRET_ENV, None)
-        if secret is not None:
-            env[SECRET_ENV] = secret
+        env.pop(KEYS_ENV, None)
+        env.pop(RUN_KEY_ENV, None)  # never the master key: each child gets its own keys
+        if self.keys is not None and labels:
+            env |= self.keys.env(labels)
         if self.env is not None and user is not None:
             env |= self.env(user)
         with open(log_path, "wb") as err:
@@ -106,26 +127,16 @@ class Children:
 
     def _blocks(self, n: int, connect: str, run: str, scenario_path: Path, express: bool,
                 per_process: int, bundle: bool) -> list[tuple[int, ...]]:
-        if per_process < 1:
-            raise ValueError(f"agents per process: must be >= 1, got {per_process}")
         self._agent_args = (connect, run, scenario_path, express)
         self._bundle = bundle
-        return [tuple(range(first, min(n, first + per_process)))
-                for first in range(0, n, per_process)]
+        return process_blocks(n, per_process)
 
     def _start_block(self, ids: tuple[int, ...]) -> Child:
         name = f"agent {ids[0]}" if len(ids) == 1 else f"agents {ids[0]}-{ids[-1]}"
-        user = f"agent-{ids[0]}" if len(ids) == 1 else None  # --auth: one agent each
-        child = self._spawn(name, self._agent_cmd(ids), self._secrets(ids), user)
+        child = self._spawn(name, self._agent_cmd(ids), self.labels(ids), process_user(ids))
         child.ids = ids
         self.agents.append(child)
         return child
-
-    def _secrets(self, ids: Sequence[int]) -> str | None:
-        """SECRET_ENV for a process running ``ids``: their secrets in hex, comma-separated."""
-        if not self.secrets:
-            return None
-        return ",".join(self.secrets[i].hex() for i in ids)
 
     def _agent_cmd(self, ids: Sequence[int]) -> list[str]:
         connect, run, scenario_path, express = self._agent_args
@@ -162,14 +173,14 @@ class Children:
         child = self._spawn(f"agent {i} restart {k}", [
             *self._agent_cmd((i,)), "--resume-step", str(k),
             "--resume-position=" + ",".join(float(x).hex() for x in position)],
-            self._secrets((i,)), f"agent-{i}")
+            self.labels((i,)), process_user((i,)))
         child.ids = (i,)
         self.agents[self._process_of(i)] = child
 
     def start_observer(self, cmd: Sequence[str], connect: str, run: str,
                        extra: Sequence[str]) -> None:
         self.observer = self._spawn("observer", [*cmd, "--connect", connect, "--run", run,
-                                                 *extra], user="viz")
+                                                 *extra], ["telemetry"], user="viz")
 
     async def watch(self, finished: Callable[[int], bool], grace: float = 2.0) -> None:
         """Raise ChildFailed as soon as an agent process dies before the final reports of

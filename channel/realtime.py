@@ -16,7 +16,6 @@ from __future__ import annotations
 
 import asyncio
 import contextlib
-import hmac
 import json
 import logging
 import signal
@@ -41,6 +40,7 @@ from channel.rtworld import Outgoing, RtWorld
 from channel.shell import MOVE_TOLERANCE
 from channel.steplog import StepLog
 from channel.world import StepRow, Transmissions
+from rangeswarm.mac import Keys, sealer
 from rangeswarm.progress import ProgressBar
 from rangeswarm.rtwire import RtReport, RtStart, RtWireError, decode_report
 from rangeswarm.scenario import Scenario, to_toml
@@ -75,16 +75,17 @@ def emulate_realtime(scenario: Scenario, out: Path, *, speed: float = 1.0,
                      ready_timeout: float = 60.0, quiet: bool = True,
                      observer: Sequence[str] | None = None,
                      observer_cmd: Sequence[str] = VIZ, tls: bool = False,
-                     auth: bool = False) -> Trace:
+                     auth: bool = True, macs: bool | None = None) -> Trace:
     """Run ``scenario`` in real time at ``speed`` (period T / speed s); write ``out``.
 
     ``drift``: per-agent clock drift overriding the scenario's ``agents[i].drift``.
     ``observer``: arguments of an observer (``observer_cmd --connect EP --run RUN
     *observer``, by default ``python -m viz``) started before the clock, which gets the
     run's telemetry (channel.rtobserver) and records it. ``tls``: a TLS endpoint with a
-    certificate made for the run (channel.auth.Tls), trusted by every child; ``auth``:
-    per-run Zenoh credentials for every child and access control on the router, under
-    which each agent may publish only its own reports (channel.auth.Credentials). Raises
+    certificate made for the run (channel.auth.Tls), trusted by every child; ``auth``
+    (default; False is ``--insecure``): per-run Zenoh credentials for every child and the
+    allow-list access control on the router (channel.auth.Credentials); ``macs`` (default:
+    as ``auth``): every message authenticated with per-run keys (rangeswarm.mac). Raises
     Interrupted on SIGINT/SIGTERM (main thread) and EmulationError when a child fails or
     nothing arrives for a while; the run directory holds the completed steps."""
     if not speed > 0 or not np.isfinite(speed):
@@ -95,7 +96,8 @@ def emulate_realtime(scenario: Scenario, out: Path, *, speed: float = 1.0,
     (out / "scenario.toml").write_text(to_toml(scenario))
     with tempfile.TemporaryDirectory(prefix="swarm-tls-") as tls_dir:
         job = _Run(scenario, out, speed, drifts, port or free_port(), ready_timeout, quiet,
-                   Tls.generate(Path(tls_dir)) if tls else None, auth)
+                   Tls.generate(Path(tls_dir)) if tls else None, auth,
+                   Keys.generate() if (auth if macs is None else macs) else None)
         job.observer, job.observer_cmd = observer, observer_cmd
         return asyncio.run(job.main())
 
@@ -105,7 +107,7 @@ class _Run:
 
     def __init__(self, scenario: Scenario, out: Path, speed: float, drift: list[float],
                  port: int, ready_timeout: float, quiet: bool, tls: Tls | None,
-                 auth: bool) -> None:
+                 auth: bool, keys: Keys | None = None) -> None:
         self.scenario, self.out, self.speed, self.drift = scenario, out, speed, drift
         self.ready_timeout, self.quiet, self.tls = ready_timeout, quiet, tls
         self.world = RtWorld(scenario)
@@ -119,7 +121,8 @@ class _Run:
         def child_env(user: str) -> dict[str, str]:
             return (creds.env(user) if creds else {}) | (tls.env() if tls else {})
 
-        self.children = RtChildren(out / "logs", drift, child_env)
+        self.keys = keys
+        self.children = RtChildren(out / "logs", drift, child_env, keys)
         self.t0 = float("nan")
         self.held: dict[int, asyncio.TimerHandle] = {}  # deliveries held by a latency fault
         self._hid = 0
@@ -151,14 +154,14 @@ class _Run:
         n, K = self.scenario.n, self.scenario.steps
 
         def decode(b: bytes, key_expr: str) -> RtReport:
-            rep = decode_report(b, n, K)
-            if not key_expr.endswith(f"/{rep.agent}"):
+            tail = key_expr.rsplit("/", 1)[-1]
+            if not (tail.isdecimal() and int(tail) < n and tail == str(int(tail))):
+                raise RtWireError(f"key {key_expr}: no such agent", "bad_id")
+            rep = decode_report(sealer(self.keys, tail, key_expr).open(b), n, K)
+            if rep.agent != int(tail):
                 raise RtWireError(f"report of agent {rep.agent} on {key_expr}",
                                   "impersonation")
             self._check_move(rep)
-            want = self.children.secrets[rep.agent]
-            if rep.secret is None or not hmac.compare_digest(rep.secret, want):
-                raise RtWireError(f"report of agent {rep.agent}: wrong secret", "impersonation")
             return rep
 
         inbox: Inbox[RtReport] = Inbox(loop, decode, 1 << 16, "channel")
@@ -167,7 +170,7 @@ class _Run:
             self.telemetry = RtTelemetry(self.world)
             self.faults.on_event = self.telemetry.event
         router = self.router = RtRouter(self.listen, self.run, n, ready, inbox, self.telemetry,
-                                        self.tls, self.creds)
+                                        self.tls, self.creds, self.keys)
         self.steplog = StepLog(self.out, self.scenario)
         try:
             router.open()
@@ -227,7 +230,7 @@ class _Run:
             self.telemetry.start(self.run, to_toml(self.scenario))
         self.t0 = self.faults.t0 = time.time() + LEAD
         start = children.start = RtStart(self.t0, self.speed)
-        self.router.start_pub.put(start.to_wire())
+        self.router.put_start(start)
         if self.faults.channel_restarts:
             self._spawn(self._channel_restarts())
         quiet_limit = max(5.0, 50 * self.scenario.T / self.speed)
@@ -303,7 +306,7 @@ class _Run:
         status: Any = pub.matching_status  # a MatchingStatus (the stub says bool)
         if self.window is not None and not status.matching:
             self.window["unmatched_deliveries"] += 1  # nobody subscribed yet: lost
-        pub.put(out.message.to_wire())
+        pub.put(self.router.seals[out.to].seal(out.message.to_wire()))
         self.world.published(out, time.time())
 
     def _spawn(self, coro: Any) -> None:

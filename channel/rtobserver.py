@@ -17,6 +17,7 @@ from typing import Any
 import zenoh
 
 from channel.rtworld import RtWorld
+from rangeswarm.mac import NO_MAC, Sealer
 from rangeswarm.telemetry import EndRecord, EventRecord, StartRecord, StepRecord
 
 
@@ -24,6 +25,7 @@ class RtTelemetry:
     def __init__(self, world: RtWorld) -> None:
         self.world = world
         self.pub: zenoh.Publisher | None = None
+        self.seal: Sealer = NO_MAC  # set by the router: the telemetry key's tag
         self.queue: deque[bytes] = deque()
         self.steps = 0  # StepRecords queued so far
 
@@ -53,7 +55,7 @@ class RtTelemetry:
         self._put(EndRecord(self.world.completed, reason).to_wire())
 
     def _put(self, payload: bytes) -> None:
-        self.queue.append(payload)
+        self.queue.append(self.seal.seal(payload))
         self.flush()
 
     async def drain(self, timeout: float) -> bool:

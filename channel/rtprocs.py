@@ -15,6 +15,7 @@ from channel.auth import Credentials, Tls
 from channel.bridge import Inbox, Liveliness, key, publisher, router_config
 from channel.procs import Children
 from channel.rtobserver import RtTelemetry
+from rangeswarm.mac import Keys, sealer
 from rangeswarm.rtwire import RtEnd, RtReport, RtStart
 
 
@@ -23,10 +24,15 @@ class RtChildren(Children):
     set (``start``), a (re)spawned agent is told it on its command line."""
 
     def __init__(self, log_dir: Path, drift: Sequence[float],
-                 env: Callable[[str], dict[str, str]] | None = None) -> None:
-        super().__init__(log_dir, len(drift), env)  # with one secret per agent
+                 env: Callable[[str], dict[str, str]] | None = None,
+                 keys: Keys | None = None) -> None:
+        super().__init__(log_dir, keys, env)
         self.drift = drift
         self.start: RtStart | None = None
+
+    def labels(self, ids: Sequence[int]) -> list[str]:
+        """Its own key, and the one of what the channel sends every agent (start, end)."""
+        return [*map(str, ids), "all"]
 
     def _agent_cmd(self, ids: Sequence[int]) -> list[str]:
         connect, run, scenario_path, _ = self._agent_args
@@ -45,9 +51,15 @@ class RtRouter:
 
     def __init__(self, listen: str, run: str, n: int, ready: Liveliness,
                  inbox: Inbox[RtReport], telemetry: RtTelemetry | None,
-                 tls: Tls | None = None, creds: Credentials | None = None) -> None:
+                 tls: Tls | None = None, creds: Credentials | None = None,
+                 keys: Keys | None = None) -> None:
         self.listen, self.run, self.n, self.ready, self.inbox = listen, run, n, ready, inbox
         self.telemetry, self.tls, self.creds = telemetry, tls, creds
+        self.seals = [sealer(keys, str(i), key(run, "rt", "deliver", i)) for i in range(n)]
+        self._seal_start = sealer(keys, "all", key(run, "rt", "start"))
+        self._seal_end = sealer(keys, "all", key(run, "rt", "end"))
+        if telemetry is not None:
+            telemetry.seal = sealer(keys, "telemetry", key(run, "telemetry"))
         self.viz = Liveliness(ready.loop)  # the observer's ready token
         self.session: zenoh.Session | None = None
         self.pubs: list[zenoh.Publisher] = []
@@ -77,9 +89,12 @@ class RtRouter:
         # last: an agent that sees the token finds the report subscriber declared
         self._token = s.liveliness().declare_token(key(run, "alive", "channel"))
 
+    def put_start(self, start: RtStart) -> None:
+        self.start_pub.put(self._seal_start.seal(start.to_wire()))
+
     def retire(self, steps: int) -> None:
         """Tell the agents to leave (RtEnd), and undeclare the channel's liveliness token."""
-        self.end_pub.put(RtEnd(steps).to_wire())
+        self.end_pub.put(self._seal_end.seal(RtEnd(steps).to_wire()))
         if self._token is not None:
             self._token.undeclare()
             self._token = None

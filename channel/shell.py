@@ -7,14 +7,16 @@ report in one ReportBundle on ``report/<a>-<b>`` (rangeswarm.bundle) and get one
 DeliveryBundle on ``deliver/<a>-<b>``: the round remembers which agents came in which
 bundle, and a bundle is taken or refused as a whole. Malformed reports (rejected by the
 Inbox) and well-formed but unexpected ones (wrong step, duplicate, wrong position) are
-counted and logged, and the clock goes on.
+counted and logged, and the clock goes on. With ``keys`` (rangeswarm.mac, the default of
+``swarm run``) every report must carry the tag of its agent's (or block's) key, and every
+delivery and telemetry record goes out sealed; bundles are taken only on the blocks the
+launcher made (none in a run of one agent per process).
 """
 
 from __future__ import annotations
 
 import asyncio
 import contextlib
-import hmac
 import logging
 import math
 from collections import Counter
@@ -30,6 +32,7 @@ from channel.faults import FaultDriver
 from channel.steplog import StepLog
 from channel.world import StepRow, Transmissions, World
 from rangeswarm.bundle import ReportBundle, decode_report_bundle, parse_block
+from rangeswarm.mac import Keys, sealer
 from rangeswarm.scenario import to_toml
 from rangeswarm.schedules import NO_NEXT
 from rangeswarm.telemetry import EndRecord, StartRecord, StepRecord
@@ -109,11 +112,16 @@ class ChannelShell:
 
     def __init__(self, session: zenoh.Session, run: str, n: int,
                  loop: asyncio.AbstractEventLoop, express: bool = True,
-                 secrets: Sequence[bytes] | None = None, gamma: float = math.inf) -> None:
+                 keys: Keys | None = None, gamma: float = math.inf,
+                 blocks: Sequence[str] | None = None) -> None:
         self.run, self.n = run, n
-        self.secrets, self.max_control = secrets, gamma * (1.0 + MOVE_TOLERANCE)
-        self._secret_rows = None if not secrets or len({len(x) for x in secrets}) != 1 \
-            else np.frombuffer(b"".join(secrets), dtype=np.uint8).reshape(n, -1)
+        self.keys, self.max_control = keys, gamma * (1.0 + MOVE_TOLERANCE)
+        self.blocks = None if blocks is None else frozenset(blocks)  # bundles allowed
+        self._bundled = np.zeros(n, dtype=np.bool_)  # agents that report in bundles only
+        for b in self.blocks or ():
+            first, last = parse_block(b, n) or (0, -1)
+            self._bundled[first:last + 1] = True
+        self.refused_by_agents: Counter[str] = Counter()  # from the final reports
         # room for floods: without --auth anyone may publish on the report keys, and an
         # honest report dropped here would stall its round until the step timeout
         self.reports: Inbox[Report | BlockReports | AgentGone] = Inbox(
@@ -136,9 +144,11 @@ class ChannelShell:
         ]
         self._alive: Any = session.liveliness().declare_token(key(run, "alive", "channel"))
         self.deliver = [publisher(session, key(run, "deliver", j), express) for j in range(n)]
+        self._seal = [sealer(keys, str(j), key(run, "deliver", j)) for j in range(n)]
         self._session, self._express = session, express
         self.deliver_block: dict[str, zenoh.Publisher] = {}  # bundled deliveries, by block
         self.telemetry = publisher(session, key(run, "telemetry"), express)
+        self._seal_telemetry = sealer(keys, "telemetry", key(run, "telemetry"))
 
     def _token_gone(self, name: str) -> None:
         """An agent's ready token went: queue the news for the clock (liveness)."""
@@ -151,45 +161,46 @@ class ChannelShell:
 
     def _decode(self, payload: bytes, key_expr: str) -> Report | BlockReports:
         """A report (on ``report/<i>``) or a bundle (on ``report/<a>-<b>``), checked in this
-        order (a rejected one is counted under the first check it fails): the wire schema
-        (garbage, wrong_type, non_finite, bad_id, duplicate: an id twice in a bundle), the
-        actuator bound (too_far: ||u|| > gamma, i.e. a move longer than gamma T), the key
-        (bad_id), the identity (impersonation: another agent's key or an id outside the
-        key's block, or a wrong secret)."""
+        order (a rejected one is counted under the first check it fails): the key (bad_id:
+        no such agent or block; unexpected_bundle: a block the launcher did not make;
+        unexpected_report: an agent of a bundled block on its own key), the
+        tag (forged), the wire schema (garbage, wrong_type, non_finite, bad_id, duplicate: an
+        id twice in a bundle), the actuator bound (too_far: ||u|| > gamma, i.e. a move longer
+        than gamma T), the identity (impersonation: another agent's key or an id outside the
+        key's block)."""
         tail = key_expr.rsplit("/", 1)[-1]
         if "-" in tail:
             return self._decode_bundle(payload, key_expr, tail)
-        r = decode_report(payload, self.n)
+        if not (tail.isdecimal() and int(tail) < self.n and tail == str(int(tail))):
+            raise WireError(f"key {key_expr}: no such agent", "bad_id")
+        if self._bundled[int(tail)]:
+            raise WireError(f"report on {tail}: agent {tail} reports in its block's bundle",
+                            "unexpected_report")
+        r = decode_report(sealer(self.keys, tail, key_expr).open(payload), self.n)
         if r.control is not None and math.hypot(*r.control) > self.max_control:
             raise WireError(f"u: a move longer than gamma T: |u| = {math.hypot(*r.control)}",
                             "too_far")
-        if not (tail.isdigit() and int(tail) < self.n):
-            raise WireError(f"key {key_expr}: no such agent", "bad_id")
         if int(tail) != r.agent:
             raise WireError(f"report of agent {r.agent} on agent {tail}'s key", "impersonation")
-        if self.secrets is not None and (r.secret is None or not hmac.compare_digest(
-                r.secret, self.secrets[r.agent])):
-            raise WireError(f"report of agent {r.agent}: wrong secret", "impersonation")
         return r
 
     def _decode_bundle(self, payload: bytes, key_expr: str, tail: str) -> BlockReports:
         """``_decode`` of a bundle: the same checks, vectorized over its agents."""
-        b = decode_report_bundle(payload, self.n)
+        block = parse_block(tail, self.n)
+        if block is None:
+            raise WireError(f"key {key_expr}: no such block of agents", "bad_id")
+        if self.blocks is not None and tail not in self.blocks:
+            raise WireError(f"bundle on {tail}: no process runs that block",
+                            "unexpected_bundle")
+        b = decode_report_bundle(sealer(self.keys, tail, key_expr).open(payload), self.n)
         if b.controls is not None:
             move = np.hypot(b.controls[:, 0], b.controls[:, 1])
             if (move > self.max_control).any():
                 raise WireError(f"u: a move longer than gamma T: |u| = {move.max()}",
                                 "too_far")
-        block = parse_block(tail, self.n)
-        if block is None:
-            raise WireError(f"key {key_expr}: no such block of agents", "bad_id")
         if b.ids[0] < block[0] or b.ids[-1] > block[1]:
             raise WireError(f"reports of agents outside block {tail} on its key",
                             "impersonation")
-        if self.secrets is not None and (
-                b.secrets is None or self._secret_rows is None or not hmac.compare_digest(
-                    b.secrets, self._secret_rows[b.ids].tobytes())):
-            raise WireError(f"bundle {tail}: wrong secrets", "impersonation")
         return BlockReports(tail, b)
 
     @property
@@ -301,6 +312,8 @@ class ChannelShell:
         got[r.agent] = True
         self.taken["report"] += 1
         self.finished[r.agent] = final
+        if final:
+            self.refused_by_agents.update(dict(r.refused))
         rnd.positions[r.agent] = r.position
         if r.control is not None:
             rnd.controls[r.agent] = r.control
@@ -325,6 +338,8 @@ class ChannelShell:
         self.taken["bundle"] += 1
         rnd.bundles.append((item.block, ids))
         self.finished[ids] = final
+        if final:
+            self.refused_by_agents.update(dict(b.refused))
         rnd.positions[ids] = b.positions
         if b.controls is not None:
             rnd.controls[ids] = b.controls
@@ -338,7 +353,7 @@ class ChannelShell:
         single = np.flatnonzero(~rnd.bundled)
         if single.size:
             for j, payload in zip(single.tolist(), air.wire(single), strict=True):
-                self.deliver[j].put(payload)
+                self.deliver[j].put(self._seal[j].seal(payload))
         if not rnd.bundles:
             return
         blocks = [block for block, _ in rnd.bundles]
@@ -347,13 +362,15 @@ class ChannelShell:
             if block not in self.deliver_block:
                 self.deliver_block[block] = publisher(
                     self._session, key(self.run, "deliver", block), self._express)
-            self.deliver_block[block].put(payload)
+            self.deliver_block[block].put(
+                sealer(self.keys, block, key(self.run, "deliver", block)).seal(payload))
 
     def publish_start(self, scenario_toml: str) -> None:
-        self.telemetry.put(StartRecord(self.run, scenario_toml).to_wire())
+        self.telemetry.put(self._seal_telemetry.seal(
+            StartRecord(self.run, scenario_toml).to_wire()))
 
     def publish_end(self, reason: str) -> None:
-        self.telemetry.put(EndRecord(self.step, reason).to_wire())
+        self.telemetry.put(self._seal_telemetry.seal(EndRecord(self.step, reason).to_wire()))
 
     def _check_positions(self, k: int, rnd: Round, truth: np.ndarray) -> None:
         bad = np.flatnonzero(np.any(rnd.positions != truth, axis=1) & rnd.got)
@@ -374,11 +391,11 @@ class ChannelShell:
         self.step += 1
         if self._observed():
             a = row.air
-            self.telemetry.put(StepRecord(
+            self.telemetry.put(self._seal_telemetry.seal(StepRecord(
                 k=a.k, T=T, positions=a.positions, next_positions=row.next_positions,
                 controls=row.controls, sent=a.sent, ranges=a.ranges, energy=a.energy,
                 delivered=a.heard, lost=a.lost, dropped=a.dropped, up=a.up,
-            ).to_wire())
+            ).to_wire()))
 
     async def run_clock(self, world: World, steplog: StepLog,
                         progress: Callable[[int, int], None], step_timeout: float,

@@ -22,7 +22,16 @@ import numpy as np
 
 from rangeswarm.laws import BoolArray, FloatArray, IntArray
 from rangeswarm.schedules import NO_NEXT
-from rangeswarm.wire import Delivery, Report, WireError, _array, _int, _pack, unpack
+from rangeswarm.wire import (
+    Delivery,
+    Report,
+    WireError,
+    _array,
+    _int,
+    _pack,
+    refused_counts,
+    unpack,
+)
 
 
 def block_name(first: int, last: int) -> str:
@@ -104,8 +113,8 @@ class ReportBundle:
 
     ids (M,) increasing; positions (M, 2) r[k]; controls (M, 2) u[k-1] or None at k = 0;
     sends (M,) who transmits at k; ranges (M,) planned range (0 where silent); next_k (M,)
-    (NO_NEXT where silent or last); secrets: the agents' secrets concatenated (equal
-    lengths), or None.
+    (NO_NEXT where silent or last); refused: in the final round, the deliveries the
+    process refused, by kind (``rangeswarm.wire.refused_counts``).
     """
 
     k: int
@@ -115,23 +124,23 @@ class ReportBundle:
     sends: BoolArray
     ranges: FloatArray
     next_k: IntArray
-    secrets: bytes | None = None
+    refused: tuple[tuple[str, int], ...] = ()
 
     @staticmethod
-    def gather(reports: Sequence[Report]) -> ReportBundle:
+    def gather(reports: Sequence[Report],
+               refused: tuple[tuple[str, int], ...] = ()) -> ReportBundle:
         """The bundle of per-agent reports of one round (sorted by id here)."""
         rs = sorted(reports, key=lambda r: r.agent)
         k = rs[0].k
         if any(r.k != k for r in rs):
             raise ValueError(f"reports of different rounds: {sorted({r.k for r in rs})}")
         controls = None if k == 0 else np.array([r.control for r in rs], dtype=np.float64)
-        secrets = None if rs[0].secret is None else b"".join(r.secret or b"" for r in rs)
         return ReportBundle(
             k, np.array([r.agent for r in rs], dtype=np.int64),
             np.array([r.position for r in rs], dtype=np.float64), controls,
             np.array([r.range is not None for r in rs]),
             np.array([r.range or 0.0 for r in rs]),
-            np.array([r.next_k for r in rs], dtype=np.int64), secrets)
+            np.array([r.next_k for r in rs], dtype=np.int64), refused)
 
     def to_wire(self) -> bytes:
         return _pack({
@@ -142,8 +151,7 @@ class ReportBundle:
             "x": self.sends.astype("|u1").tobytes(),
             "d": self.ranges.astype("<f8", copy=False).tobytes(),
             "n": self.next_k.astype("<i8", copy=False).tobytes(),
-            "s": self.secrets,
-        })
+        } | ({"f": dict(self.refused)} if self.refused else {}))
 
     @staticmethod
     def from_map(m: dict[str, Any], n: int | None = None) -> ReportBundle:
@@ -171,12 +179,8 @@ class ReportBundle:
             raise WireError("n: next transmission step must be > k")
         if (next_k[~sends] != NO_NEXT).any():
             raise WireError("n: given without a transmission (x)")
-        secrets = m.get("s")
-        if secrets is not None and not isinstance(secrets, bytes):
-            raise WireError(f"s: must be binary, got {type(secrets).__name__}", "wrong_type")
-        if secrets is not None and len(secrets) % rows:
-            raise WireError(f"s: length {len(secrets)} is not a multiple of {rows}")
-        return ReportBundle(k, ids, positions, controls, sends, ranges, next_k, secrets)
+        return ReportBundle(k, ids, positions, controls, sends, ranges, next_k,
+                            refused_counts(m.get("f")))
 
 
 @dataclass(frozen=True)

@@ -64,17 +64,20 @@ def cmd_simulate(args: argparse.Namespace) -> int:
 def cmd_run(args: argparse.Namespace) -> int:
     from channel.emulator import EmulationError, Interrupted, emulate
 
+    if args.insecure and args.auth:
+        raise CommandError("--insecure turns off what --auth asks for: give one of them")
     if args.clock == "realtime":
         return cmd_run_realtime(args)
     if args.speed is not None or args.drift is not None:
         raise CommandError("--speed and --drift need --clock realtime")
     scenario, out = scenario_and_run_dir(args, "emu")
     observer = viz_args(args, out) if wants_recording(args) else None
-    if args.agents_per_process > 1 and (args.auth or scenario.faults.crashes):
-        raise CommandError("--agents-per-process > 1 works without --auth and without crash "
-                           "faults (both act on one agent's process)")
+    if args.agents_per_process > 1 and scenario.faults.crashes:
+        raise CommandError("--agents-per-process > 1 works without crash faults (they act "
+                           "on one agent's process)")
     try:
-        trace = emulate(scenario, out, quiet=args.quiet, observer=observer, auth=args.auth,
+        trace = emulate(scenario, out, quiet=args.quiet, observer=observer,
+                        auth=not args.insecure,
                         tls=args.tls, agents_per_process=args.agents_per_process,
                         bundle=args.bundle)
     except Interrupted as exc:
@@ -109,7 +112,7 @@ def cmd_run_realtime(args: argparse.Namespace) -> int:
         raise CommandError(f"--{exc}") from None
     try:
         trace = emulate_realtime(scenario, out, speed=speed, drift=drift, quiet=args.quiet,
-                                 observer=observer, tls=args.tls, auth=args.auth)
+                                 observer=observer, tls=args.tls, auth=not args.insecure)
     except Interrupted as exc:
         print(f"run directory: {out} (partial)")
         print(f"swarm: {exc}", file=sys.stderr)
@@ -260,8 +263,12 @@ def build_parser() -> argparse.ArgumentParser:
                        "directory as steps complete; Ctrl-C keeps what was done.")
     add_run_arguments(p, "emu", scenario_help)
     p.add_argument("--auth", action="store_true",
-                   help="Zenoh username/password per process (generated per run) and access "
-                   "control: each agent may publish only under its own report key")
+                   help="the default, kept for old command lines: Zenoh username/password per "
+                   "process (made per run), an allow-list access control and authenticated "
+                   "messages (docs/emulator.md, Security)")
+    p.add_argument("--insecure", action="store_true",
+                   help="turn that off (no credentials, no access control, no message tags): "
+                   "for deployments that bring their own security")
     p.add_argument("--tls", action="store_true",
                    help="TLS on the loopback endpoint, with a certificate made for the run")
     p.add_argument("--agents-per-process", type=positive_int, default=1, metavar="M",

@@ -70,8 +70,7 @@ def _map(payload: bytes, kind: str) -> dict[Any, Any]:
 @dataclass(frozen=True)
 class RtReport:
     """Agent i at its own step k: r_i[k], u_i[k-1] (None at k = 0), and, if it transmits at
-    k, the range d and next_k (-1: none). ``t``: wall-clock send time (time.time()).
-    ``secret``: the agent's per-run secret (from the launcher's environment), if any."""
+    k, the range d and next_k (-1: none). ``t``: wall-clock send time (time.time())."""
 
     agent: int
     k: int
@@ -80,15 +79,13 @@ class RtReport:
     control: np.ndarray | None = None
     range: float | None = None
     next_k: int = -1
-    secret: bytes | None = None
 
     def to_wire(self) -> bytes:
         return _pack({
             "kind": "rt-report", "i": self.agent, "k": self.k, "t": self.t,
             "r": [float(x) for x in self.position],
             "u": None if self.control is None else [float(x) for x in self.control],
-            "d": self.range, "next": self.next_k}
-            | ({} if self.secret is None else {"s": self.secret}))
+            "d": self.range, "next": self.next_k})
 
 
 def decode_report(payload: bytes, n: int, steps: int) -> RtReport:
@@ -100,11 +97,8 @@ def decode_report(payload: bytes, n: int, steps: int) -> RtReport:
     nxt = _int(m, "next", -1, steps + 1 << 20)
     pos = _pair(m, "r")
     assert pos is not None
-    secret = m.get("s")
-    if secret is not None and not isinstance(secret, bytes):
-        raise RtWireError(f"field 's': expected binary, got {type(secret).__name__}", "s")
     return RtReport(_int(m, "i", 0, n), k, float(_float(m, "t") or 0.0), pos,
-                    _pair(m, "u", optional=True), d, nxt, secret)
+                    _pair(m, "u", optional=True), d, nxt)
 
 
 @dataclass(frozen=True)

@@ -111,6 +111,23 @@ def _ids(m: dict[str, Any], key: str, n: int | None) -> IntArray:
     return ids
 
 
+def refused_counts(v: Any) -> tuple[tuple[str, int], ...]:
+    """The optional ``f`` field of a final report: the messages its agents refused, by
+    kind (a map of at most 16 short names to counts), sorted by kind."""
+    if v is None:
+        return ()
+    if type(v) is not dict or len(v) > 16:
+        raise WireError("f: must be a map of at most 16 counts", "wrong_type")
+    out = []
+    for kind, count in v.items():
+        if type(kind) is not str or len(kind) > 32 or type(count) is not int:
+            raise WireError("f: kinds must be short strings, counts integers", "wrong_type")
+        if not 0 <= count < 1 << 62:
+            raise WireError(f"f: count out of range: {count}")
+        out.append((kind, count))
+    return tuple(sorted(out))
+
+
 def _finite(a: np.ndarray) -> bool:
     """Whether every value is finite (NaN fails both comparisons)."""
     return all(-_INF < x < _INF for x in a.ravel().tolist())
@@ -131,7 +148,7 @@ class Report:
     control: Vec | FloatArray | None = None
     range: float | None = None
     next_k: int = NO_NEXT
-    secret: bytes | None = None  # the agent's per-run secret (launcher's env), if any
+    refused: tuple[tuple[str, int], ...] = ()  # final report: deliveries refused, by kind
 
     @property
     def sends(self) -> bool:
@@ -144,7 +161,7 @@ class Report:
             "u": None if self.control is None else _pair(self.control),
             "d": self.range,
             "n": None if self.next_k == NO_NEXT else self.next_k,
-        } | ({} if self.secret is None else {"s": self.secret}))
+        } | ({"f": dict(self.refused)} if self.refused else {}))
 
     @staticmethod
     def from_map(m: dict[str, Any], n: int | None = None) -> Report:
@@ -158,10 +175,8 @@ class Report:
         next_k = NO_NEXT if m.get("n") is None else _int(m, "n", k + 1)
         if rng is None and next_k != NO_NEXT:
             raise WireError("n: given without a transmission (d)")
-        secret = m.get("s")
-        if secret is not None and type(secret) is not bytes:
-            raise WireError(f"s: must be binary, got {type(secret).__name__}", "wrong_type")
-        return Report(agent, k, _vec(m.get("r"), "r"), control, rng, next_k, secret)
+        return Report(agent, k, _vec(m.get("r"), "r"), control, rng, next_k,
+                      refused_counts(m.get("f")))
 
 
 @dataclass(frozen=True)

@@ -1,6 +1,7 @@
 """A hostile client (run as its own process by tests/test_hostile.py): floods the report
 keys of run RUN on router EP with random bytes and well-formed but wrong reports (wrong
-secret, wrong step, other agents' ids or keys, NaN, huge moves, ids out of range) until
+step, other agents' ids or keys, NaN, huge moves, ids out of range; none carries a tag)
+until
 the channel's liveliness token goes or DURATION seconds pass. With BLOCK > 1 it also sends
 bad bundles (rangeswarm.bundle) on the keys of the id blocks 0..BLOCK-1, BLOCK..2 BLOCK-1...
 
@@ -27,20 +28,18 @@ def payloads(rng: np.random.Generator, n: int) -> list[tuple[int | str, bytes]]:
     i, j = int(rng.integers(n)), int(rng.integers(n))
     k = int(rng.integers(0, 50))
     pos, u = rng.normal(size=2), rng.normal(size=2) * 0.1
-    wrong = os.urandom(16)
     return [
         (i, os.urandom(int(rng.integers(0, 64)))),  # garbage
         (i, msgpack.packb([1, 2, 3])),  # garbage: not a map
         (i, msgpack.packb({"t": "report", "i": "zero", "k": k, "r": [0.0, 0.0]})),  # type
         (i, msgpack.packb({"t": "report", "i": i, "k": k, "r": "here"})),  # wrong type
-        (i, Report(i, k, (float("nan"), 0.0), u, secret=wrong).to_wire()),  # non-finite
-        (i, Report(i, k, pos, (float("inf"), 0.0), secret=wrong).to_wire()),  # non-finite
+        (i, Report(i, k, (float("nan"), 0.0), u).to_wire()),  # non-finite
+        (i, Report(i, k, pos, (float("inf"), 0.0)).to_wire()),  # non-finite
         (i, msgpack.packb({"t": "report", "i": n + 3, "k": k, "r": [0.0, 0.0]})),  # bad id
         (n + 7, Report(i, k, pos, u).to_wire()),  # bad id: no such key
         (i, Report(j if j != i else (i + 1) % n, k, pos, u).to_wire()),  # another's id
-        (i, Report(i, k, pos, u, 1.0, k + 1, secret=wrong).to_wire()),  # wrong secret
-        (i, Report(i, k + 1000, pos, u, secret=wrong).to_wire()),  # wrong step too
-        (i, Report(i, k, pos, (1e6, -3.0), secret=wrong).to_wire()),  # huge move
+        (i, Report(i, k + 1000, pos, u).to_wire()),  # wrong step too
+        (i, Report(i, k, pos, (1e6, -3.0)).to_wire()),  # huge move
     ]
 
 
@@ -50,11 +49,10 @@ def bundle_payloads(rng: np.random.Generator, n: int, m: int) -> list[tuple[int 
     ids = range(first, min(n, first + m))
     block = block_name(ids[0], ids[-1])
     k = int(rng.integers(0, 50))
-    wrong = os.urandom(16)
 
     def bundle(ids: range | list[int], step: int = k, u: float = 0.1, pos: float = 0.0,
                ) -> bytes:
-        return ReportBundle.gather([Report(i, step, (pos, 0.0), (u, 0.0), secret=wrong)
+        return ReportBundle.gather([Report(i, step, (pos, 0.0), (u, 0.0))
                                     for i in ids]).to_wire()
 
     good = msgpack.unpackb(bundle(ids))
@@ -65,8 +63,8 @@ def bundle_payloads(rng: np.random.Generator, n: int, m: int) -> list[tuple[int 
         (block, bundle(ids, pos=float("nan"))),  # non-finite
         (block, msgpack.packb(good | {"i": dup, "r": b"\0" * 16 * (len(ids) + 1)})),  # dup
         (block, bundle([*ids, (ids[-1] + 1) % n])),  # an id outside the key's block
-        (block, bundle(ids, step=k + 1000)),  # wrong step (and wrong secrets)
-        (block, bundle(ids, u=1e6)),  # over-long move
+        (block, bundle(ids, step=k + 1000)),  # wrong step
+        (block, bundle(ids, step=k + 1, u=1e6)),  # over-long move (controls: k > 0)
         (f"{first}-{n + 5}", bundle(ids)),  # no such block
         (ids[0], bundle(ids)),  # a bundle on a per-agent key
     ]

@@ -35,23 +35,23 @@ from rangeswarm.wire import Report, WireError, decode_delivery
 N = 9
 
 
-def reports(k: int, ids: range, secret: bytes | None = None) -> list[Report]:
+def reports(k: int, ids: range) -> list[Report]:
     rng = np.random.default_rng(k)
     out = []
     for i in ids:
         sends = i % 3 != 0
         out.append(Report(i, k, rng.normal(size=2), None if k == 0 else rng.normal(size=2) * 0.1,
                           float(rng.uniform(0.5, 2.0)) if sends else None,
-                          k + 1 + i % 2 if sends else NO_NEXT, secret))
+                          k + 1 + i % 2 if sends else NO_NEXT))
     return out
 
 
 @pytest.mark.parametrize("k", [0, 5])
 def test_report_bundle_round_trip(k: int) -> None:
-    rs = reports(k, range(3, 7), b"\x07" * 16)
-    b = decode_report_bundle(ReportBundle.gather(rs[::-1]).to_wire(), N)
+    rs = reports(k, range(3, 7))
+    b = decode_report_bundle(ReportBundle.gather(rs[::-1], (("forged", 3),)).to_wire(), N)
     assert b.k == k and b.ids.tolist() == [3, 4, 5, 6]
-    assert b.secrets == b"\x07" * 64
+    assert b.refused == (("forged", 3),)
     for row, r in enumerate(rs):
         assert b.positions[row].tolist() == list(r.position)
         assert (b.controls is None) if r.control is None else \
@@ -104,7 +104,7 @@ def test_id_blocks_and_keys() -> None:
 
 def bundle_map(**change: Any) -> dict[str, Any]:
     """A valid round-3 report bundle of agents 3..5 as a msgpack map, with changes."""
-    m = msgpack.unpackb(ReportBundle.gather(reports(3, range(3, 6), b"s" * 16)).to_wire())
+    m = msgpack.unpackb(ReportBundle.gather(reports(3, range(3, 6))).to_wire())
     m.update(change)
     return dict(m)
 
@@ -130,7 +130,7 @@ BAD_BUNDLES = [
     (msgpack.packb(bundle_map(r=f8(0, 0, 1, 1))), "invalid"),  # 2 rows for 3 agents
     (msgpack.packb(bundle_map(u=None)), "invalid"),  # no controls at k > 0
     (msgpack.packb(bundle_map(d=f8(1, -1, 1))), "invalid"),
-    (msgpack.packb(bundle_map(s=5)), "wrong_type"),
+    (msgpack.packb(bundle_map(f=5)), "wrong_type"),
     (Report(3, 3, (0.0, 0.0), (0.0, 0.0)).to_wire(), "wrong_type"),  # a per-agent report
 ]
 
@@ -170,10 +170,11 @@ def test_malformed_delivery_bundles_are_rejected() -> None:
 
 @pytest.fixture
 def shell() -> Iterator[ChannelShell]:
-    """A ChannelShell on a real router session (loopback), for N agents with secrets."""
+    """A ChannelShell on a real router session (loopback), for N agents, without message
+    tags (the schema and the channel's own checks)."""
     loop = asyncio.new_event_loop()
     with zenoh.open(router_config(loopback(free_port()))) as session:
-        sh = ChannelShell(session, "rtestbundle", N, loop, secrets=[b"s" * 16] * N, gamma=1.0)
+        sh = ChannelShell(session, "rtestbundle", N, loop, gamma=1.0)
         try:
             yield sh
         finally:
@@ -190,23 +191,21 @@ def feed(shell: ChannelShell, key: str, payload: bytes) -> None:
 
 
 def test_channel_rejects_and_counts_hostile_bundles(shell: ChannelShell) -> None:
-    """Schema kinds, and the channel's own checks: the move bound, the key's block, the
-    secrets; a valid bundle passes."""
+    """Schema kinds, and the channel's own checks: the move bound, the key's block; a valid
+    bundle passes."""
     for payload, _ in BAD_BUNDLES:
         feed(shell, "3-5", payload)
-    far = reports(3, range(3, 6), b"s" * 16)
-    far[1] = Report(4, 3, (0.0, 0.0), (0.9, 0.9), secret=b"s" * 16)  # |u| > gamma
+    far = reports(3, range(3, 6))
+    far[1] = Report(4, 3, (0.0, 0.0), (0.9, 0.9))  # |u| > gamma
     feed(shell, "3-5", ReportBundle.gather(far).to_wire())
-    good = ReportBundle.gather(reports(3, range(3, 6), b"s" * 16)).to_wire()
+    good = ReportBundle.gather(reports(3, range(3, 6))).to_wire()
     feed(shell, "4-6", good)  # agent 3 is outside the key's block
     feed(shell, "3-99", good)  # no such block
-    feed(shell, "3-5", ReportBundle.gather(reports(3, range(3, 6), b"x" * 16)).to_wire())
-    feed(shell, "3-5", ReportBundle.gather(reports(3, range(3, 6))).to_wire())  # no secrets
     expected: dict[str, int] = {}
     for _, kind in BAD_BUNDLES:
         expected[kind] = expected.get(kind, 0) + 1
     expected["too_far"] = 1
-    expected["impersonation"] = 3
+    expected["impersonation"] = 1
     expected["bad_id"] += 1
     assert shell.rejected == dict(sorted(expected.items()))
     assert shell.reports.queue.qsize() == 0
@@ -218,7 +217,7 @@ def test_unfit_bundles_are_refused_whole_and_counted(shell: ChannelShell) -> Non
     def take(k: int, ids: range, rnd: Round, down: np.ndarray | None = None,
              final: bool = False) -> bool:
         feed(shell, f"{ids[0]}-{ids[-1]}",
-             ReportBundle.gather(reports(k, ids, b"s" * 16)).to_wire())
+             ReportBundle.gather(reports(k, ids)).to_wire())
         item = shell.reports.queue.get_nowait()
         assert not isinstance(item, Report)
         return shell._take_bundle(item, 3, final, rnd,  # type: ignore[arg-type]

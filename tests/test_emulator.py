@@ -63,7 +63,8 @@ def garbage_payloads() -> Iterator[bytes]:
 
 
 def test_malformed_traffic_counted_and_harmless(tmp_path: Path) -> None:
-    """A rogue client floods agent 0's and the channel's keys during a run."""
+    """A rogue client floods agent 0's and the channel's keys during a run (a router
+    without access control, so that it can connect: none of its messages has a tag)."""
     scenario = replace(PAPER, steps=300)
     port, run = free_port(), "rtestmalformed"
     stop, sent = threading.Event(), [0]
@@ -81,7 +82,8 @@ def test_malformed_traffic_counted_and_harmless(tmp_path: Path) -> None:
     thread = threading.Thread(target=flood)
     thread.start()
     try:
-        trace = emulate(scenario, tmp_path / "run", port=port, run=run)
+        trace = emulate(scenario, tmp_path / "run", port=port, run=run, auth=False,
+                        macs=True)
     finally:
         stop.set()
         thread.join(10)
@@ -89,6 +91,8 @@ def test_malformed_traffic_counted_and_harmless(tmp_path: Path) -> None:
     assert_traces_equal(trace, simulate(scenario))
     summary = json.loads((tmp_path / "run" / "summary.json").read_text())
     assert summary["malformed_reports"] > 0
+    assert set(summary["rejected"]) == {"forged"}
+    assert summary["rejected_by_agents"]["forged"] > 0
     agent_log = (tmp_path / "run" / "logs" / "agent-0.log").read_text()
     assert "rejected malformed message" in agent_log
 

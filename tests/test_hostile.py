@@ -1,6 +1,9 @@
-"""Hostile input during a lockstep run: a fuzzer process floods the report keys with
-garbage and well-formed but wrong reports; the channel rejects and counts each kind, and
-the honest agents' trace still equals the simulator's."""
+"""Hostile input during a lockstep run: a fuzzer process (no credentials, no keys) floods
+the report keys with garbage and well-formed but wrong reports; the channel rejects and
+counts each kind, and the honest agents' trace still equals the simulator's. The router
+has no access control here (``auth=False``) so that the fuzzer can connect: with message
+tags every one of its messages is ``forged``; without them (``--insecure``) the schema and
+the channel's checks name each kind."""
 
 from __future__ import annotations
 
@@ -25,8 +28,10 @@ pytestmark = [pytest.mark.integration, pytest.mark.timeout(120)]
 FUZZER = Path(__file__).with_name("fuzz_reports.py")
 
 
+@pytest.mark.parametrize("macs", [False, True], ids=["insecure", "tagged"])
 @pytest.mark.parametrize("per_process", [1, 3], ids=["per-agent", "bundled"])
-def test_fuzzer_is_rejected_counted_and_harmless(per_process: int, tmp_path: Path) -> None:
+def test_fuzzer_is_rejected_counted_and_harmless(per_process: int, macs: bool,
+                                                 tmp_path: Path) -> None:
     """One agent per process (per-agent reports), or three (bundles: the fuzzer then sends
     bad bundles on the block keys too)."""
     scenario = replace(random_scenario(5 if per_process == 1 else 7, seed=31,
@@ -37,7 +42,7 @@ def test_fuzzer_is_rejected_counted_and_harmless(per_process: int, tmp_path: Pat
                               stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     try:
         trace = emulate(scenario, tmp_path / "run", port=port, run=run,
-                        agents_per_process=per_process)
+                        agents_per_process=per_process, auth=False, macs=macs)
         out, err = fuzzer.communicate(timeout=30)
     finally:
         fuzzer.kill()
@@ -49,7 +54,12 @@ def test_fuzzer_is_rejected_counted_and_harmless(per_process: int, tmp_path: Pat
     assert summary["reason"] == "completed"
     rejected = summary["rejected"]
     kinds = ["garbage", "wrong_type", "non_finite", "bad_id", "impersonation", "too_far"]
-    for kind in kinds + (["duplicate"] if per_process > 1 else []):
+    kinds += ["duplicate"] if per_process > 1 else []
+    if macs:  # every message with a valid key is refused for its tag, before parsing
+        kinds = ["bad_id", "forged"]
+        assert set(rejected) <= {"bad_id", "forged", "unexpected_bundle", "unexpected_report"}, \
+            rejected
+    for kind in kinds:
         assert rejected.get(kind, 0) > 0, (kind, rejected)
     if per_process > 1:  # blocks 0-2 and 3-5 bundled, agent 6 alone
         assert summary["taken"] == {"bundle": 2 * 301, "report": 301}
@@ -63,7 +73,9 @@ def test_fuzzer_is_rejected_counted_and_harmless(per_process: int, tmp_path: Pat
     (msgpack.packb({"t": "report", "i": "zero", "k": 0, "r": [0.0, 0.0]}), "wrong_type"),
     (msgpack.packb({"t": "report", "i": 0, "k": 0, "r": [float("nan"), 0.0]}), "non_finite"),
     (msgpack.packb({"t": "report", "i": 9, "k": 0, "r": [0.0, 0.0]}), "bad_id"),
-    (msgpack.packb({"t": "report", "i": 0, "k": 0, "r": [0.0, 0.0], "s": 5}), "wrong_type"),
+    (msgpack.packb({"t": "report", "i": 0, "k": 0, "r": [0.0, 0.0], "f": 5}), "wrong_type"),
+    (msgpack.packb({"t": "report", "i": 0, "k": 0, "r": [0.0, 0.0], "f": {"x": -1}}),
+     "invalid"),
 ])
 def test_wire_errors_are_classified(payload: bytes, kind: str) -> None:
     with pytest.raises(WireError) as err:
@@ -71,7 +83,7 @@ def test_wire_errors_are_classified(payload: bytes, kind: str) -> None:
     assert err.value.kind == kind
 
 
-def test_secret_travels_in_reports() -> None:
-    r = Report(1, 3, (0.5, 1.0), (0.0, 0.1), secret=b"\x01" * 16)
-    assert decode_report(r.to_wire(), 4).secret == b"\x01" * 16
-    assert "s" not in msgpack.unpackb(Report(1, 3, (0.5, 1.0), (0.0, 0.1)).to_wire())
+def test_refusal_counts_travel_in_final_reports() -> None:
+    r = Report(1, 3, (0.5, 1.0), (0.0, 0.1), refused=(("forged", 2), ("garbage", 1)))
+    assert decode_report(r.to_wire(), 4).refused == (("forged", 2), ("garbage", 1))
+    assert "f" not in msgpack.unpackb(Report(1, 3, (0.5, 1.0), (0.0, 0.1)).to_wire())

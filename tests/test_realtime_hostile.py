@@ -1,7 +1,8 @@
-"""Hostile input under the real-time clock: a client floods the report keys during a run
-with garbage, wrong types, reports on another agent's key, forged reports without the
-agent's per-run secret and impossible moves; the channel rejects and counts them by kind,
-and none of them reaches the trace. And --auth / --tls under the real-time clock."""
+"""Hostile input under the real-time clock: a client (no credentials, no keys: the router
+runs without access control here) floods the report keys during a run with garbage, wrong
+types, reports on another agent's key and impossible moves; the channel rejects and counts
+them by kind (with message tags: every one is ``forged``), and none of them reaches the
+trace. And the default credentials / --tls under the real-time clock."""
 
 from __future__ import annotations
 
@@ -39,7 +40,13 @@ def flood(port: int, n: int, steps: int, stop: threading.Event, sent: list[int])
             return
         pubs = [publisher(s, key(run, "rt", "report", i)) for i in range(n)]
         paper = load("paper")
+        started: list[float] = []  # no access control here: the fuzzer sees the start
+        watch = s.declare_subscriber(key(run, "rt", "start"),
+                                     lambda _: started.append(time.monotonic()))
         while not stop.is_set():
+            # an impossible move is refused only once the agent's first report is in
+            # (without tags a forged first report would be taken: --insecure)
+            far = bool(started) and time.monotonic() > started[0] + 1.0
             for i, pub in enumerate(pubs):
                 j = (i + 1) % n
                 here = np.array(paper.agents[i].position)
@@ -47,32 +54,35 @@ def flood(port: int, n: int, steps: int, stop: threading.Event, sent: list[int])
                     os.urandom(24),  # garbage
                     msgpack.packb({"kind": "rt-report", "i": "one", "k": 1}),  # wrong type
                     RtReport(j, steps, time.time(), here).to_wire(),  # j's report, i's key
-                    RtReport(i, steps, time.time(), here).to_wire(),  # no secret
-                    RtReport(i, steps, time.time(), here, secret=b"x" * 16).to_wire(),
-                    RtReport(i, steps, time.time(), here + 1e3).to_wire(),  # too far
+                    *[RtReport(i, steps, time.time(), here + 1e3).to_wire()] * far,  # too far
                 ):
                     pub.put(payload)
                     sent[0] += 1
             time.sleep(0.05)
+        watch.undeclare()  # type: ignore[no-untyped-call]
 
 
+@pytest.mark.parametrize("macs", [False, True], ids=["insecure", "tagged"])
 def test_forged_and_malformed_reports_are_rejected_and_never_reach_the_trace(
-        tmp_path: Path) -> None:
+        macs: bool, tmp_path: Path) -> None:
     scenario = dataclasses.replace(load("paper"), steps=200)
     port, stop, sent = free_port(), threading.Event(), [0]
     fuzzer = threading.Thread(target=flood, args=(port, scenario.n, scenario.steps, stop, sent))
     fuzzer.start()
     try:
-        trace = emulate_realtime(scenario, tmp_path / "run", speed=10.0, port=port)
+        trace = emulate_realtime(scenario, tmp_path / "run", speed=10.0, port=port,
+                                 auth=False, macs=macs)
     finally:
         stop.set()
         fuzzer.join(10)
-    assert sent[0] > 100  # bursts of 6 bad reports per agent, 20 per second
+    assert sent[0] > 100  # bursts of 3 or 4 bad reports per agent, 20 per second
     summary = json.loads((tmp_path / "run" / "summary.json").read_text())
     assert summary["reason"] == "completed" and summary["agent_exit_codes"] == [0] * 4
     rejected = summary["rejected"]
-    for kind in ("garbage", "impersonation", "too_far"):
+    for kind in ("forged",) if macs else ("garbage", "impersonation", "too_far"):
         assert rejected.get(kind, 0) > 0, (kind, rejected)
+    if macs:
+        assert set(rejected) == {"forged"}, rejected
     assert summary["malformed_reports"] == sum(rejected.values())
     # every recorded move is an honest one: at most gamma T per own step
     moves = np.hypot(*np.moveaxis(np.diff(trace.positions, axis=0), -1, 0))
@@ -85,7 +95,7 @@ def test_authenticated_realtime_run_over_tls(tmp_path: Path) -> None:
     every child has its own credentials and trusts the run's CA, and the run completes."""
     scenario = dataclasses.replace(load("paper"), steps=200)
     port = free_port()
-    emulate_realtime(scenario, tmp_path / "run", speed=10.0, port=port, tls=True, auth=True)
+    emulate_realtime(scenario, tmp_path / "run", speed=10.0, port=port, tls=True)
     summary = json.loads((tmp_path / "run" / "summary.json").read_text())
     assert summary["reason"] == "completed" and summary["agent_exit_codes"] == [0] * 4
     assert summary["steps"] == 200 and summary["final_spread"] < 1e-3

@@ -19,12 +19,14 @@ import signal
 import sys
 import threading
 import tomllib
+from collections import Counter
 from collections.abc import Sequence
 from pathlib import Path
 from types import FrameType
 
 import zenoh
 
+from rangeswarm.mac import Keys, MacError, sealer
 from rangeswarm.scenario import ScenarioError, parse
 from rangeswarm.telemetry import (
     EndRecord,
@@ -93,6 +95,10 @@ class Listener:
         self.recorder: Recorder | None = None
         self.early: list[StepRecord | EventRecord] = []  # arrived before the StartRecord
         self.ended = False
+        # telemetry is taken from the channel only: with the run's telemetry key (from the
+        # launcher, in the environment) every record must carry the channel's tag
+        self.mac = sealer(Keys.from_env(), "telemetry", telemetry_key(args.run))
+        self.refused: Counter[str] = Counter()
 
     def on_sample(self, sample: zenoh.Sample) -> None:
         with self.lock:
@@ -101,9 +107,12 @@ class Listener:
 
     def handle(self, payload: bytes) -> None:
         try:
-            record = decode(payload)
-        except TelemetryError as exc:
-            print(f"viz: ignored: {exc}", file=sys.stderr)
+            record = decode(self.mac.open(payload))
+        except (TelemetryError, MacError) as exc:
+            kind = "forged" if isinstance(exc, MacError) else "garbage"
+            if not self.refused[kind]:
+                print(f"viz: ignored: {exc}", file=sys.stderr)
+            self.refused[kind] += 1
             return
         match record:
             case StartRecord(run=run, scenario_toml=text, clock=clock) if self.recorder is None:
@@ -156,6 +165,10 @@ class Listener:
         return 0
 
     def close(self) -> None:
+        if self.refused:
+            print("viz: refused telemetry messages: " + ", ".join(
+                f"{kind} {count}" for kind, count in sorted(self.refused.items())),
+                file=sys.stderr)
         with self.lock:
             if not self.ended and self.recorder is not None:
                 self.recorder.finish(None)
