@@ -86,7 +86,7 @@ class Keys:
 
     def __init__(self, keys: Mapping[str, bytes], master: bytes | None = None) -> None:
         self._keys, self.master = dict(keys), master
-        self._macs: dict[str, Mac] = {}
+        self._macs: dict[tuple[str, str], Mac] = {}
 
     @staticmethod
     def generate() -> Keys:
@@ -101,9 +101,9 @@ class Keys:
 
     def mac(self, label: str, key_expr: str) -> Mac:
         """The (cached) Mac of ``key_expr`` under ``label``'s key."""
-        mac = self._macs.get(key_expr)
+        mac = self._macs.get((label, key_expr))
         if mac is None:
-            mac = self._macs[key_expr] = Mac(self.key(label), key_expr)
+            mac = self._macs[label, key_expr] = Mac(self.key(label), key_expr)
         return mac
 
     def env(self, labels: Iterable[str]) -> dict[str, str]:
