@@ -31,7 +31,9 @@ from channel import emulate
 from channel.auth import apply_client_auth
 from channel.bridge import client_config, key, loopback
 from channel.emulator import free_port
+from channel.realtime import emulate_realtime
 from rangeswarm.bundle import ReportBundle
+from rangeswarm.rtwire import RtAck, RtEnd, RtMessage, RtReport
 from rangeswarm.scenario import PAPER
 from rangeswarm.sim import simulate
 from rangeswarm.telemetry import EndRecord
@@ -56,21 +58,23 @@ def body(payload: bytes) -> dict[str, Any] | None:
     return None
 
 
-def process_env(run: str, agent: int, timeout: float = 60.0) -> dict[str, str]:
-    """The environment of agent ``agent``'s process of ``run``, from /proc."""
+def process_env(port: int, agent: int, timeout: float = 60.0) -> tuple[str, dict[str, str]]:
+    """The run key and the environment of agent ``agent``'s process connected to ``port``,
+    from /proc (its command line and its environment)."""
     deadline = time.monotonic() + timeout
     while time.monotonic() < deadline:
         for proc in Path("/proc").iterdir():
             try:
-                argv = (proc / "cmdline").read_bytes().split(b"\0")
-                if b"agents" in argv and run.encode() in argv and \
-                        argv[argv.index(b"--id") + 1] == str(agent).encode():
-                    env = (proc / "environ").read_bytes().split(b"\0")
-                    return dict(e.decode().partition("=")[::2] for e in env if b"=" in e)
+                argv = (proc / "cmdline").read_bytes().decode().split("\0")
+                if argv[argv.index("--connect") + 1] == loopback(port) and \
+                        argv[argv.index("--id") + 1] == str(agent):
+                    env = (proc / "environ").read_bytes().decode().split("\0")
+                    return argv[argv.index("--run") + 1], dict(
+                        e.partition("=")[::2] for e in env if "=" in e)
             except (OSError, ValueError, IndexError):
                 continue
         time.sleep(0.01)
-    raise TimeoutError(f"no process of agent {agent} in run {run}")
+    raise TimeoutError(f"no process of agent {agent} on port {port}")
 
 
 class Rogue:
@@ -110,7 +114,7 @@ class Rogue:
     def _attack(self) -> None:
         env = None
         if self.steal is not None:
-            env = process_env(self.run, self.steal)
+            _, env = process_env(self.port, self.steal)
             try:  # first without credentials
                 zenoh.open(client_config(loopback(self.port), timeout_ms=2000)).close()
             except zenoh.ZError:
@@ -203,3 +207,72 @@ def test_only_message_tags_stand_in_the_way(tmp_path: Path) -> None:
     assert by_agents["out_of_step"] > 0  # replayed deliveries
     log = (tmp_path / "run" / "logs" / "observer.log").read_text()
     assert "refused telemetry messages: forged" in log  # the EndRecords
+
+
+class RtRogue(Rogue):
+    """The attacker of a real-time run: agent 3's credentials and keys if ``steal``, else
+    none (then the router has no access control). It forges the end of the run, messages
+    and acks to every agent, reports of agent 0, and telemetry."""
+
+    def _attack(self) -> None:
+        env = None
+        if self.steal is not None:
+            self.run, env = process_env(self.port, self.steal)
+        with zenoh.open(self._config(env)) as s:
+            while self.steal is None and not self.stop.is_set():  # find the run's key
+                for reply in s.liveliness().get("swarm/*/alive/channel", timeout=0.5):
+                    if reply.ok is not None:
+                        self.run = str(reply.ok.key_expr).split("/")[1]
+                        break
+                else:
+                    continue
+                break
+            run, far = self.run, np.array([50.0, 50.0])
+            watch = s.liveliness().declare_subscriber(
+                key(run, "alive", "channel"),
+                lambda sample: setattr(self, "alive", sample.kind == zenoh.SampleKind.PUT),
+                history=True)
+            k = 0
+            while not self.stop.is_set():
+                k += 1
+                forged = [(key(run, "rt", "end"), RtEnd(0).to_wire()),
+                          (key(run, "rt", "report", 0), RtReport(0, k, time.time(), far).to_wire()),
+                          (key(run, "telemetry"), EndRecord(5, "completed").to_wire())]
+                for j in range(self.n):
+                    forged += [(key(run, "rt", "deliver", j),
+                                RtMessage((j + 1) % self.n, k, far, -1).to_wire()),
+                               (key(run, "rt", "deliver", j),
+                                RtAck(k, np.zeros(0, dtype=np.int64), np.zeros(0)).to_wire())]
+                for name, payload in forged:
+                    s.put(name, payload)
+                    self.sent += 1
+                    self.sent_while_alive += self.alive
+                time.sleep(0.002)
+            watch.undeclare()  # type: ignore[no-untyped-call]
+
+
+@pytest.mark.parametrize("steal", [3, None], ids=["defaults-agent-3", "tags-only"])
+def test_realtime_run_under_attack(steal: int | None, tmp_path: Path) -> None:
+    """Real time: nothing forged reaches the trace (every move is an honest one, the team
+    reaches consensus), no agent is ended early, the recording is whole; what reached the
+    channel is counted as forged."""
+    scenario = replace(PAPER, steps=300)
+    port, out = free_port(), tmp_path / "run"
+    kw: dict[str, Any] = {} if steal is not None else {"auth": False, "macs": True}
+    with RtRogue(port, "", scenario.n, steal) as rogue:
+        trace = emulate_realtime(scenario, out, speed=5.0, port=port,
+                                 observer=["--record", str(out / "session.rrd")], **kw)
+    assert rogue.error is None, rogue.error
+    assert rogue.sent_while_alive > 0
+    summary = json.loads((out / "summary.json").read_text())
+    assert summary["reason"] == "completed" and summary["agent_exit_codes"] == [0] * 4
+    moves = np.hypot(*np.moveaxis(np.diff(trace.positions, axis=0), -1, 0))
+    assert moves.max() <= scenario.gamma * scenario.T * (1 + 1e-9)
+    assert summary["final_spread"] < 1e-3
+    assert read_recording(out / "session.rrd").trace.steps == scenario.steps
+    if steal is None:
+        assert set(summary["rejected"]) == {"forged"}
+        logs = (out / "logs" / "agent-1.log").read_text()
+        assert "message authentication failed" in logs
+    else:
+        assert summary["rejected"] == {}

@@ -109,3 +109,42 @@ def test_authenticated_tls_run_equals_simulator(tmp_path: Path) -> None:
     scenario = replace(PAPER, steps=40)
     trace = emulate(scenario, tmp_path / "run", auth=True, tls=True)
     assert_traces_equal(trace, simulate(scenario))
+
+
+def test_packed_processes_are_secured_by_default_over_tls(tmp_path: Path) -> None:
+    """--tls with --agents-per-process: every packed process has its own user (and the
+    run's CA), the allow-list covers its block, and the run equals the simulator."""
+    scenario = replace(PAPER, steps=40)
+    trace = emulate(scenario, tmp_path / "run", tls=True, agents_per_process=2)
+    assert_traces_equal(trace, simulate(scenario))
+    summary = json.loads((tmp_path / "run" / "summary.json").read_text())
+    assert summary["authenticated"] == {"credentials": True, "messages": True}
+    assert summary["taken"] == {"bundle": 2 * 41}
+
+
+def test_packed_process_may_use_only_its_own_block() -> None:
+    creds = Credentials.generate(RUN, [(0, 1), (2, 3)])
+    ep = loopback(free_port())
+    got: list[str] = []
+    with creds.router(router_config(ep)) as cfg:
+        router = zenoh.open(cfg)
+    with router:
+        sub = router.declare_subscriber(key(RUN, "report", "*"),
+                                        lambda s: got.append(str(s.key_expr)))
+        heard: list[str] = []
+        user = "agents-0-1"
+        with zenoh.open(client(ep, user, creds.passwords[user])) as s:
+            subs = [s.declare_subscriber(key(RUN, "deliver", x),
+                                         lambda smp: heard.append(str(smp.key_expr)))
+                    for x in ("0-1", "2-3", 2)]
+            time.sleep(0.3)
+            for x in ("0-1", "2-3", 2):
+                router.put(key(RUN, "deliver", x), b"d")
+            for x in ("0-1", 0, 1, 2, "2-3", "0-3"):
+                s.put(key(RUN, "report", x), b"r")
+            time.sleep(0.5)
+            for d in subs:
+                d.undeclare()  # type: ignore[no-untyped-call]
+        sub.undeclare()  # type: ignore[no-untyped-call]
+    assert sorted(got) == sorted(key(RUN, "report", x) for x in ("0-1", 0, 1))
+    assert heard == [key(RUN, "deliver", "0-1")]
