@@ -24,6 +24,9 @@ x-env: &env
   SWARM_SCENARIO: ${SWARM_SCENARIO:-/scenarios/paper.toml}
   SWARM_CONNECT: ${SWARM_CONNECT:-tcp/channel:7447}
   SWARM_ZENOH_CONFIG: ${SWARM_ZENOH_CONFIG:-}
+  # the run's master key, shared by the services: every message carries a tag made with
+  # it (SWARM_RUN_KEY=$(openssl rand -hex 32); unset: messages are not authenticated)
+  RANGESWARM_RUN_KEY: ${SWARM_RUN_KEY:-}
 
 services:
   channel:

@@ -5,7 +5,8 @@ docs/deploy.md). Agents are started elsewhere with ``python -m agents --connect 
 
 Exit status: 0 after a complete run, 2 on a user error or a failed run (an agent lost, a
 timeout), 128 + signal after SIGINT/SIGTERM. The run directory holds the completed steps
-in every case.
+in every case. With ``RANGESWARM_RUN_KEY`` (a hex master key every service of the
+deployment shares) every message is authenticated (docs/deploy.md).
 """
 
 from __future__ import annotations
@@ -19,6 +20,7 @@ from pathlib import Path
 import zenoh
 
 from channel.emulator import EmulationError, Interrupted, Timeouts, serve
+from rangeswarm.mac import RUN_KEY_ENV, Keys
 from rangeswarm.policies import PolicyError
 from rangeswarm.scenario import ScenarioError, load
 from rangeswarm.trace import format_summary
@@ -39,10 +41,14 @@ def main(argv: Sequence[str] | None = None) -> int:
     p.add_argument("--quiet", action="store_true", help="no progress bar")
     args = p.parse_args(argv)
     try:
+        keys = Keys.from_env()  # the deployment's master key (docs/deploy.md, Security)
+        if keys is None:
+            print(f"channel: warning: no {RUN_KEY_ENV}: messages are not authenticated",
+                  file=sys.stderr)
         scenario = load(args.scenario)
         trace = serve(scenario, Path(args.out), args.listen, args.quiet, run=args.run,
                       zenoh_config=args.zenoh_config, wait_viz=args.wait_viz,
-                      timeouts=replace(Timeouts(), ready=args.ready_timeout))
+                      timeouts=replace(Timeouts(), ready=args.ready_timeout), keys=keys)
     except Interrupted as exc:
         if exc.trace is not None:
             print(format_summary(exc.trace.summary()))
@@ -51,7 +57,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     except EmulationError as exc:
         print(f"channel: error: {exc}\n(completed steps kept in {args.out})", file=sys.stderr)
         return 2
-    except (ScenarioError, PolicyError, OSError, zenoh.ZError) as exc:
+    except (ScenarioError, PolicyError, OSError, zenoh.ZError, ValueError) as exc:
         print(f"channel: error: {exc}", file=sys.stderr)
         return 2
     print(format_summary(trace.summary()))

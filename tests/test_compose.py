@@ -147,3 +147,12 @@ def test_broken_copies_are_rejected(tool: list[str], case: str, tmp_path: Path) 
 
 def test_an_unusable_replica_count_from_the_environment_is_rejected(tool: list[str]) -> None:
     assert config(tool, COMPOSE, SWARM_AGENTS="lots").returncode != 0
+
+
+def test_the_run_key_reaches_every_service(tool: list[str]) -> None:
+    """SWARM_RUN_KEY (docs/deploy.md, Security) becomes RANGESWARM_RUN_KEY everywhere."""
+    doc = resolved(tool, SWARM_RUN_KEY="ab" * 32)
+    for service in doc["services"].values():
+        assert environment(service)["RANGESWARM_RUN_KEY"] == "ab" * 32
+    for service in resolved(tool)["services"].values():  # unset: empty, no tags
+        assert environment(service).get("RANGESWARM_RUN_KEY", "") == ""

@@ -90,3 +90,21 @@ def test_agent_id_outside_the_team_is_a_clear_error(tmp_path: Path) -> None:
     _, _, agents = start(PAPER, tmp_path, ids=range(4, 5))
     assert agents[0].wait(30) == 2
     assert "--id 4: the scenario has agents 0..3" in (tmp_path / "agent-4.err").read_text()
+
+
+def test_a_shared_run_key_authenticates_a_deployment(tmp_path: Path,
+                                                    monkeypatch: pytest.MonkeyPatch) -> None:
+    """RANGESWARM_RUN_KEY in every service's environment (compose.yaml's SWARM_RUN_KEY):
+    the channel and the agents tag and check every message, and the run is the same."""
+    scenario = replace(PAPER, steps=40)
+    monkeypatch.setenv("RANGESWARM_RUN_KEY", "5a" * 32)  # inherited by the processes
+    endpoint, path, agents = start(scenario, tmp_path)
+    ch = channel(endpoint, path, tmp_path / "keyed")
+    _, err = ch.communicate(timeout=90)
+    assert ch.returncode == 0, err.decode()
+    assert b"not authenticated" not in err
+    for a in agents:
+        assert a.wait(10) == 0
+    assert_traces_equal(load_run(tmp_path / "keyed"), simulate(scenario))
+    summary = json.loads((tmp_path / "keyed" / "summary.json").read_text())
+    assert summary["authenticated"] == {"credentials": False, "messages": True}

@@ -89,16 +89,16 @@ class Listener:
 
     def __init__(self, args: argparse.Namespace) -> None:
         self.args = args
+        # telemetry is taken from the channel only: with the run's telemetry key (from the
+        # launcher, in the environment) every record must carry the channel's tag
+        self.mac = sealer(Keys.from_env(), "telemetry", telemetry_key(args.run))
+        self.refused: Counter[str] = Counter()
         self.lock = threading.Lock()
         self.done = threading.Event()  # set by the EndRecord or a stop request
         self.sinks = open_sinks(args.run, record_path(args, Path.cwd()), args.live, args.viewer)
         self.recorder: Recorder | None = None
         self.early: list[StepRecord | EventRecord] = []  # arrived before the StartRecord
         self.ended = False
-        # telemetry is taken from the channel only: with the run's telemetry key (from the
-        # launcher, in the environment) every record must carry the channel's tag
-        self.mac = sealer(Keys.from_env(), "telemetry", telemetry_key(args.run))
-        self.refused: Counter[str] = Counter()
 
     def on_sample(self, sample: zenoh.Sample) -> None:
         with self.lock:
@@ -183,7 +183,11 @@ def main(argv: Sequence[str] | None = None) -> int:
         return 2
     if args.nice > 0:
         os.nice(args.nice)
-    listener = Listener(args)
+    try:
+        listener = Listener(args)
+    except ValueError as exc:  # a malformed key in the environment
+        print(f"viz: {exc}", file=sys.stderr)
+        return 2
 
     def on_signal(signum: int, frame: FrameType | None) -> None:
         listener.done.set()
