@@ -1,7 +1,7 @@
 """Emulator speed and memory, measured side by side in one run.
 
 ``python bench/bench_emulator.py [--agents 4 16 64] [--steps 1500 600 300] [--pings 2000]
-[--compare-express]``
+[--compare-express] [--compare-security [--repeat R]]``
 
 1. The Zenoh round-trip floor: this process opens a router session exactly like the
    channel (``channel.bridge.router_config``), a client process (``client_config``) echoes
@@ -13,6 +13,9 @@
 3. Memory of each agent process (RSS and USS, psutil) sampled mid-run.
 4. The compute floor: the same protocol in one process without Zenoh (World + one
    AgentState per agent, every message through its wire encoding), median per step.
+5. ``--compare-security``: every N with the defaults (credentials, allow-list, message
+   tags) and with ``--insecure``, alternating, ``--repeat`` times, and the median ratio;
+   and the CPU cost of one tag (seal and open a report and a delivery, rangeswarm.mac).
 """
 
 from __future__ import annotations
@@ -42,6 +45,7 @@ from channel.bridge import Inbox, loopback, publisher, router_config
 from channel.emulator import free_port
 from channel.world import World
 from rangeswarm.generate import random_scenario
+from rangeswarm.mac import Keys
 from rangeswarm.wire import decode_delivery, decode_report
 
 ROOT = Path(__file__).resolve().parent.parent
@@ -139,7 +143,29 @@ def _sum(pairs: list[tuple[float, float]]) -> tuple[float, float]:
 Cpu = tuple[tuple[float, float], tuple[float, float]]  # (channel, all agents): (main, all)
 
 
-def lockstep(n: int, steps: int, express: bool) -> tuple[float, float, float, float, Cpu]:
+def mac_cost(n: int, rounds: int = 20000) -> float:
+    """Median CPU seconds to seal and open one report and one delivery of a team of n
+    (synchronous: a delivery from every other agent), the tags' share of a step."""
+    scenario = random_scenario(n, seed=1, schedule="sync", steps=2)
+    world, agent = World(scenario), AgentState(scenario, 0)
+    report = agent.report().to_wire()
+    air = world.transmit(np.ones(n, dtype=np.bool_), np.full(n, 1e3),
+                         np.full(n, 1, dtype=np.int64))
+    delivery = air.wire()[0]
+    keys = Keys.generate()
+    seal_r, seal_d = keys.mac("0", "swarm/r/report/0"), keys.mac("0", "swarm/r/deliver/0")
+    times = []
+    for _ in range(rounds // 100):
+        t0 = time.process_time()
+        for _ in range(100):
+            seal_r.open(seal_r.seal(report))
+            seal_d.open(seal_d.seal(delivery))
+        times.append((time.process_time() - t0) / 100)
+    return statistics.median(times)
+
+
+def lockstep(n: int, steps: int, express: bool,
+             secure: bool = True) -> tuple[float, float, float, float, Cpu]:
     """Median s per step, total s incl. startup, median agent RSS and USS (MB), and CPU
     seconds per step of the channel and of one agent (mean), each as (main thread, all
     threads), between steps 20 and K-1."""
@@ -163,7 +189,8 @@ def lockstep(n: int, steps: int, express: bool) -> tuple[float, float, float, fl
 
     t0 = time.perf_counter()
     with tempfile.TemporaryDirectory() as tmp:
-        emulate(scenario, Path(tmp) / "run", progress=progress, express=express)
+        emulate(scenario, Path(tmp) / "run", progress=progress, express=express,
+                auth=secure)
     total = time.perf_counter() - t0
     gaps = [b - a for a, b in itertools.pairwise(stamps[20:])]
     span = steps - 1 - 20
@@ -181,6 +208,10 @@ def main() -> None:
     p.add_argument("--pings", type=int, default=2000)
     p.add_argument("--compare-express", action="store_true",
                    help="also run every N with express=False publications")
+    p.add_argument("--compare-security", action="store_true",
+                   help="also run every N with --insecure (alternating with the defaults)")
+    p.add_argument("--repeat", type=int, default=1,
+                   help="--compare-security: pairs of runs per N (median ratio)")
     args = p.parse_args()
     # child processes (agents, echo) import this checkout too
     os.environ["PYTHONPATH"] = os.pathsep.join([str(ROOT), os.environ.get("PYTHONPATH", "")])
@@ -189,18 +220,28 @@ def main() -> None:
     raw, bridged = ping_pong(args.pings)
     print(f"zenoh round trip through a Python router (median of {args.pings}): "
           f"raw {raw * 1e3:.3f} ms, via asyncio bridge {bridged * 1e3:.3f} ms")
-    print(f"{'N':>4} {'express':>7} {'steps':>6} {'ms/step':>8} {'steps/s':>8} {'step/rtt':>8} "
-          f"{'total s':>8} {'RSS MB':>7} {'USS MB':>7} {'chan us':>8} {'(py)':>6} "
-          f"{'agent us':>8} {'(py)':>6} {'floor ms':>8}")
-    for (n, steps), express in itertools.product(zip(args.agents, args.steps, strict=True),
-                                                 (True, False) if args.compare_express
-                                                 else (True,)):
-        step, total, rss, uss, (ch, ag) = lockstep(n, steps, express)
-        floor = compute_floor(n, min(steps, 300))
-        print(f"{n:>4} {'yes' if express else 'no':>7} {steps:>6} {step * 1e3:>8.3f} "
-              f"{1 / step:>8.1f} {step / raw:>8.2f} "
-              f"{total:>8.1f} {rss:>7.1f} {uss:>7.1f} {ch[1] * 1e6:>8.0f} {ch[0] * 1e6:>6.0f} "
-              f"{ag[1] * 1e6:>8.0f} {ag[0] * 1e6:>6.0f} {floor * 1e3:>8.3f}", flush=True)
+    print(f"{'N':>4} {'express':>7} {'secure':>6} {'steps':>6} {'ms/step':>8} {'steps/s':>8} "
+          f"{'step/rtt':>8} {'total s':>8} {'RSS MB':>7} {'USS MB':>7} {'chan us':>8} "
+          f"{'(py)':>6} {'agent us':>8} {'(py)':>6} {'floor ms':>8}")
+    security = (True, False) if args.compare_security else (True,)
+    for n, steps in zip(args.agents, args.steps, strict=True):
+        per: dict[tuple[bool, bool], list[float]] = {}
+        for _, express, secure in itertools.product(
+                range(args.repeat if args.compare_security else 1),
+                (True, False) if args.compare_express else (True,), security):
+            step, total, rss, uss, (ch, ag) = lockstep(n, steps, express, secure)
+            per.setdefault((express, secure), []).append(step)
+            floor = compute_floor(n, min(steps, 300))
+            print(f"{n:>4} {'yes' if express else 'no':>7} {'yes' if secure else 'no':>6} "
+                  f"{steps:>6} {step * 1e3:>8.3f} {1 / step:>8.1f} {step / raw:>8.2f} "
+                  f"{total:>8.1f} {rss:>7.1f} {uss:>7.1f} {ch[1] * 1e6:>8.0f} "
+                  f"{ch[0] * 1e6:>6.0f} {ag[1] * 1e6:>8.0f} {ag[0] * 1e6:>6.0f} "
+                  f"{floor * 1e3:>8.3f}", flush=True)
+        if args.compare_security:
+            on, off = statistics.median(per[True, True]), statistics.median(per[True, False])
+            print(f"N = {n}: median ms/step secure {on * 1e3:.3f}, insecure {off * 1e3:.3f}, "
+                  f"ratio {on / off:.3f}; tags (seal + open of a report and a delivery) "
+                  f"{mac_cost(n) * 1e6:.2f} us of CPU per agent and step", flush=True)
     print("step/rtt: median lockstep step over the raw round-trip median (target <= 2 at "
           "N = 4); targets: >= 100 steps/s at N = 64, RSS <= 60 MB per agent.\n"
           "chan us / agent us: CPU time per step of the channel process and of one agent, all "

@@ -15,6 +15,7 @@ import numpy as np
 import zenoh
 
 from channel.bridge import client_config, key
+from rangeswarm.mac import Keys, sealer
 from rangeswarm.telemetry import EndRecord, StartRecord, StepRecord, decode
 
 
@@ -28,8 +29,10 @@ def main() -> None:
     got: list[StartRecord | StepRecord | EndRecord] = []
     done = threading.Event()
 
+    mac = sealer(Keys.from_env(), "telemetry", key(args.run, "telemetry"))
+
     def on_sample(sample: zenoh.Sample) -> None:
-        record = decode(sample.payload.to_bytes())
+        record = decode(mac.open(sample.payload.to_bytes()))
         got.append(record)
         if isinstance(record, EndRecord):
             done.set()

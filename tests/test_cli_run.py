@@ -70,8 +70,10 @@ def test_swarm_run_records_session_rrd_by_default(tmp_path: Path) -> None:
         assert reviewed[key] == summary[key], key
 
 
-def test_packing_refuses_auth_and_crashes(tmp_path: Path,
-                                          capsys: pytest.CaptureFixture[str]) -> None:
-    assert main(["run", "paper", "--agents-per-process", "2", "--auth",
-                 "--out", str(tmp_path / "a")]) == 2
-    assert "--agents-per-process > 1" in capsys.readouterr().err
+def test_insecure_and_auth_together_are_refused(tmp_path: Path,
+                                                capsys: pytest.CaptureFixture[str]) -> None:
+    """--auth is the default (packed processes included); --insecure turns it off, so the
+    two together are a contradiction, said in one line."""
+    assert main(["run", "paper", "--insecure", "--auth", "--out", str(tmp_path / "a")]) == 2
+    err = capsys.readouterr().err
+    assert "--insecure" in err and len(err.strip().splitlines()) == 1
