@@ -12,7 +12,10 @@ report and one bundled delivery per step (agents/packed.py, rangeswarm.bundle;
 SIGINT/SIGTERM end it cleanly; the session is always closed. Malformed or out-of-step
 deliveries are counted, logged on stderr and ignored. Without ``--run`` the agents take the
 run key from the liveliness token ``swarm/<run>/alive/channel`` of the channel they connect
-to.
+to. Every report goes out with its tag and every delivery is checked for the channel's
+(rangeswarm.mac), with the keys found in the environment (``RANGESWARM_KEYS`` from the
+launcher, or a deployment's ``RANGESWARM_RUN_KEY``); the final report carries the count of
+refused deliveries by kind.
 """
 
 from __future__ import annotations

@@ -24,7 +24,8 @@ import logging
 import math
 import sys
 import time
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
+from dataclasses import replace
 
 import numpy as np
 import zenoh
@@ -103,7 +104,9 @@ class RtAgent(AgentState):
 
 
 async def tick_loop(agent: RtAgent, inbox: Inbox[RtMessage | RtAck], start: RtStart,
-                    pub: zenoh.Publisher, drift: float, seal: Sealer = NO_MAC) -> None:
+                    pub: zenoh.Publisher, drift: float, seal: Sealer = NO_MAC,
+                    refused: Callable[[], tuple[tuple[str, int], ...]] = tuple) -> None:
+    """Tick until the own step K; the step-K report carries ``refused()``."""
     period = agent.T / start.speed * (1.0 + drift)
 
     async def drain() -> None:
@@ -115,7 +118,10 @@ async def tick_loop(agent: RtAgent, inbox: Inbox[RtMessage | RtAck], start: RtSt
         while True:
             due = start.t0 + agent.k * period
             await asyncio.sleep(max(0.0, due - time.time()))
-            wire = seal.seal(agent.transmit(time.time()).to_wire())
+            report = agent.transmit(time.time())
+            if agent.done:
+                report = replace(report, refused=refused())
+            wire = seal.seal(report.to_wire())
             pub.put(wire)
             if agent.done:
                 agent.final = wire
@@ -151,12 +157,14 @@ async def run(connect: str, run_name: str, i: int, scenario_path: str, drift: fl
     first = sealer(keys, "all", key(run_name, "rt", "start"))
     last = sealer(keys, "all", key(run_name, "rt", "end"))
     loop = asyncio.get_running_loop()
+    # checked on arrival (``early``): a flood of forged messages takes no room in the queues
     inbox: Inbox[RtMessage | RtAck] = Inbox(
         loop, lambda b, _: decode_incoming(own.open(b), scenario.n, scenario.steps), 4096,
-        f"agent {i}")
+        f"agent {i}", early=True)
     starts: Inbox[RtStart] = Inbox(loop, lambda b, _: decode_start(first.open(b)), 4,
-                                   f"agent {i}")
-    ends: Inbox[RtEnd] = Inbox(loop, lambda b, _: decode_end(last.open(b)), 4, f"agent {i}")
+                                   f"agent {i}", early=True)
+    ends: Inbox[RtEnd] = Inbox(loop, lambda b, _: decode_end(last.open(b)), 4, f"agent {i}",
+                               early=True)
     alive = Liveliness(loop)
     with zenoh.open(client_config(connect)) as session:
         channel_key = key(run_name, "alive", "channel")
@@ -172,9 +180,14 @@ async def run(connect: str, run_name: str, i: int, scenario_path: str, drift: fl
         if resume is not None:  # a fresh process after a crash: no memory, true position
             agent.resume(join_step(start, scenario.T, drift, resume[0], scenario.steps,
                                    time.time()), resume[1])
+        def refused() -> tuple[tuple[str, int], ...]:
+            counts = inbox.kinds + starts.kinds + ends.kinds
+            counts["out_of_step"] += agent.ignored
+            return tuple(sorted((k, v) for k, v in counts.items() if v))
+
         ticks = asyncio.create_task(tick_loop(
-            agent, inbox, start, pub, drift, sealer(keys, str(i), key(run_name, "rt", "report",
-                                                                          i))))
+            agent, inbox, start, pub, drift,
+            sealer(keys, str(i), key(run_name, "rt", "report", i)), refused))
         gone = asyncio.create_task(_watch_channel(alive, channel_key, agent))
         end = asyncio.create_task(ends.get())
         await asyncio.wait({ticks, gone, end}, return_when=asyncio.FIRST_COMPLETED)

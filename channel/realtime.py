@@ -23,6 +23,7 @@ import tempfile
 import threading
 import time
 import uuid
+from collections import Counter
 from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
@@ -135,6 +136,7 @@ class _Run:
         self.ended = False
         self.ended_waited = False  # the observer had its time after the end
         self.steplog: StepLog | None = None  # steps.bin: own steps every agent is past
+        self.refused_by_agents: Counter[str] = Counter()  # from the step-K reports
 
     async def main(self) -> Trace:
         loop = asyncio.get_running_loop()
@@ -273,6 +275,8 @@ class _Run:
         outs = world.on_report(rep, now, self.t0, crash=restart is not None)
         if fresh:
             self.stamped[i] = rep.t
+            if k == world.K:
+                self.refused_by_agents.update(dict(rep.refused))
         if rejoin:
             faults.event("rejoin", i, k, now, position=rep.position.tolist())
         if restart is not None:
@@ -423,6 +427,9 @@ class _Run:
             "stale_reports": world.ignored, "skipped_steps": int(world.skipped.sum()),
             "final_report_copies": world.final_copies,
             "malformed_reports": malformed, "rejected": dict(sorted(rejected.items())),
+            "rejected_by_agents": dict(sorted(self.refused_by_agents.items())),
+            "authenticated": {"credentials": self.creds is not None,
+                              "messages": self.keys is not None},
             "agent_exit_codes": codes,
             "elapsed_s": time.time() - started,
             "epoch": None if not np.isfinite(self.t0) else self.t0,

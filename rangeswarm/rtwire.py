@@ -17,6 +17,8 @@ from typing import Any
 import msgpack
 import numpy as np
 
+from rangeswarm.wire import WireError, refused_counts
+
 
 def _pack(m: dict[str, Any]) -> bytes:
     out: bytes = msgpack.packb(m)
@@ -70,7 +72,8 @@ def _map(payload: bytes, kind: str) -> dict[Any, Any]:
 @dataclass(frozen=True)
 class RtReport:
     """Agent i at its own step k: r_i[k], u_i[k-1] (None at k = 0), and, if it transmits at
-    k, the range d and next_k (-1: none). ``t``: wall-clock send time (time.time())."""
+    k, the range d and next_k (-1: none). ``t``: wall-clock send time (time.time()).
+    ``refused``: in the step-K report, the messages the agent refused, by kind."""
 
     agent: int
     k: int
@@ -79,13 +82,15 @@ class RtReport:
     control: np.ndarray | None = None
     range: float | None = None
     next_k: int = -1
+    refused: tuple[tuple[str, int], ...] = ()
 
     def to_wire(self) -> bytes:
         return _pack({
             "kind": "rt-report", "i": self.agent, "k": self.k, "t": self.t,
             "r": [float(x) for x in self.position],
             "u": None if self.control is None else [float(x) for x in self.control],
-            "d": self.range, "next": self.next_k})
+            "d": self.range, "next": self.next_k}
+            | ({"f": dict(self.refused)} if self.refused else {}))
 
 
 def decode_report(payload: bytes, n: int, steps: int) -> RtReport:
@@ -98,7 +103,14 @@ def decode_report(payload: bytes, n: int, steps: int) -> RtReport:
     pos = _pair(m, "r")
     assert pos is not None
     return RtReport(_int(m, "i", 0, n), k, float(_float(m, "t") or 0.0), pos,
-                    _pair(m, "u", optional=True), d, nxt)
+                    _pair(m, "u", optional=True), d, nxt, _refused(m))
+
+
+def _refused(m: dict[Any, Any]) -> tuple[tuple[str, int], ...]:
+    try:
+        return refused_counts(m.get("f"))
+    except WireError as exc:
+        raise RtWireError(str(exc), "f") from None
 
 
 @dataclass(frozen=True)

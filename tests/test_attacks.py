@@ -272,7 +272,7 @@ def test_realtime_run_under_attack(steal: int | None, tmp_path: Path) -> None:
     assert read_recording(out / "session.rrd").trace.steps == scenario.steps
     if steal is None:
         assert set(summary["rejected"]) == {"forged"}
-        logs = (out / "logs" / "agent-1.log").read_text()
-        assert "message authentication failed" in logs
-    else:
+        assert summary["rejected_by_agents"]["forged"] > 0  # messages, acks, ends
+    else:  # nothing reached anyone (late honest messages are out of step in real time)
         assert summary["rejected"] == {}
+        assert set(summary["rejected_by_agents"]) <= {"out_of_step"}

@@ -31,7 +31,7 @@ def run_window(tmp: Path, n: int, window: int, ready: set[int], timeout: float,
                make_ready: bool) -> list[int]:
     """Start n sleepers through the window; return the number of unready processes seen
     at each spawn. ``make_ready``: the test marks the oldest one ready while waiting."""
-    children = Sleepers(tmp / "logs", n)
+    children = Sleepers(tmp / "logs")
     unready_at_spawn: list[int] = []
     original = children._start_block
 
