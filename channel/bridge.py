@@ -90,11 +90,13 @@ def publisher(session: zenoh.Session, key_expr: str, express: bool = True) -> ze
 
 
 MALFORMED = (ValueError, TypeError, OverflowError, RecursionError)  # what a decoder raises
+LOGGED = 20  # rejected messages logged per kind and receiver (all are counted)
 
 
 class Rejections:
     """Counts and logs the messages a decoder rejects: ``rejected`` in all and ``kinds``
-    by ``WireError.kind`` (``garbage`` for other errors); never raises. Safe to call from
+    by ``WireError.kind`` (``garbage`` for other errors; the first LOGGED of each kind
+    are logged); never raises. Safe to call from
     several Zenoh threads at once."""
 
     def __init__(self, what: str) -> None:
@@ -109,10 +111,15 @@ class Rejections:
         try:
             return decode(payload, key_expr)
         except MALFORMED as exc:
+            kind = getattr(exc, "kind", "garbage")
             with self._lock:
                 self.rejected += 1
-                self.kinds[getattr(exc, "kind", "garbage")] += 1
-            log.warning("%s: rejected malformed message on %s: %s", self.what, key_expr, exc)
+                self.kinds[kind] += 1
+                seen = self.kinds[kind]
+            if seen <= LOGGED:  # a flood must not flood the log too: the counts say the rest
+                log.warning("%s: rejected malformed message on %s: %s%s", self.what,
+                            key_expr, exc, f" (further {kind} ones are only counted)"
+                            if seen == LOGGED else "")
             return None
 
 

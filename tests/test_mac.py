@@ -115,3 +115,14 @@ def test_one_agent_per_process_refuses_every_bundle() -> None:
         finally:
             shell.close()
     loop.close()
+
+
+def test_a_flood_is_counted_whole_and_logged_briefly(caplog: pytest.LogCaptureFixture) -> None:
+    from channel.bridge import LOGGED, Rejections
+
+    rejections, mac = Rejections("agent 0"), Mac(KEY, KE)
+    for _ in range(10 * LOGGED):
+        assert rejections.decode(lambda b, _: mac.open(b), b"forged", KE) is None
+    assert rejections.rejected == 10 * LOGGED and rejections.kinds == {"forged": 10 * LOGGED}
+    assert len(caplog.records) == LOGGED
+    assert "further forged ones are only counted" in caplog.records[-1].getMessage()
