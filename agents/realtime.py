@@ -23,10 +23,10 @@ import argparse
 import asyncio
 import logging
 import math
-import os
 import sys
 import time
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
+from dataclasses import replace
 
 import numpy as np
 import zenoh
@@ -35,7 +35,7 @@ from agents.guard import run_guarded
 from agents.rtplan import Pending, replan
 from agents.state import AgentState
 from channel.bridge import Inbox, Liveliness, client_config, key, publisher
-from channel.procs import SECRET_ENV
+from rangeswarm.mac import NO_MAC, Keys, Sealer, sealer
 from rangeswarm.policies import PolicyError
 from rangeswarm.rtwire import (
     RtAck,
@@ -91,8 +91,8 @@ class RtAgent(AgentState):
             self.pending = None  # too late now: this transmission uses the plan it has
             self._seen[0] = self.held_step  # what the channel had surely handled (F8')
             return RtReport(self.agent, k, t, self.position, self.control, self.plan,
-                            -1 if nxt == NO_NEXT else nxt, self.secret)
-        return RtReport(self.agent, k, t, self.position, self.control, secret=self.secret)
+                            -1 if nxt == NO_NEXT else nxt)
+        return RtReport(self.agent, k, t, self.position, self.control)
 
     def on_message(self, m: RtMessage | RtAck) -> None:
         if isinstance(m, RtAck):
@@ -157,7 +157,9 @@ class RtAgent(AgentState):
 
 
 async def tick_loop(agent: RtAgent, inbox: Inbox[RtMessage | RtAck], start: RtStart,
-                    pub: zenoh.Publisher, drift: float) -> None:
+                    pub: zenoh.Publisher, drift: float, seal: Sealer = NO_MAC,
+                    refused: Callable[[], tuple[tuple[str, int], ...]] = tuple) -> None:
+    """Tick until the own step K; the step-K report carries ``refused()``."""
     period = agent.T / start.speed * (1.0 + drift)
 
     async def drain() -> None:
@@ -169,7 +171,10 @@ async def tick_loop(agent: RtAgent, inbox: Inbox[RtMessage | RtAck], start: RtSt
         while True:
             due = start.t0 + agent.k * period
             await asyncio.sleep(max(0.0, due - time.time()))
-            wire = agent.transmit(time.time()).to_wire()
+            report = agent.transmit(time.time())
+            if agent.done:
+                report = replace(report, refused=refused())
+            wire = seal.seal(report.to_wire())
             pub.put(wire)
             if agent.done:
                 agent.final = wire
@@ -196,13 +201,23 @@ async def run(connect: str, run_name: str, i: int, scenario_path: str, drift: fl
         print(f"agents.realtime: error: --id {i} outside 0..{scenario.n - 1}", file=sys.stderr)
         return 2
     agent = RtAgent(scenario, i)
-    secret = os.environ.pop(SECRET_ENV, None)  # set by the launcher (channel.procs)
-    agent.secret = bytes.fromhex(secret) if secret else None
+    try:  # the message keys, set by the launcher (channel.procs)
+        keys = Keys.from_env()
+    except ValueError as exc:
+        print(f"agents.realtime: error: {exc}", file=sys.stderr)
+        return 2
+    own = sealer(keys, str(i), key(run_name, "rt", "deliver", i))
+    first = sealer(keys, "all", key(run_name, "rt", "start"))
+    last = sealer(keys, "all", key(run_name, "rt", "end"))
     loop = asyncio.get_running_loop()
+    # checked on arrival (``early``): a flood of forged messages takes no room in the queues
     inbox: Inbox[RtMessage | RtAck] = Inbox(
-        loop, lambda b, _: decode_incoming(b, scenario.n, scenario.steps), 4096, f"agent {i}")
-    starts: Inbox[RtStart] = Inbox(loop, lambda b, _: decode_start(b), 4, f"agent {i}")
-    ends: Inbox[RtEnd] = Inbox(loop, lambda b, _: decode_end(b), 4, f"agent {i}")
+        loop, lambda b, _: decode_incoming(own.open(b), scenario.n, scenario.steps), 4096,
+        f"agent {i}", early=True)
+    starts: Inbox[RtStart] = Inbox(loop, lambda b, _: decode_start(first.open(b)), 4,
+                                   f"agent {i}", early=True)
+    ends: Inbox[RtEnd] = Inbox(loop, lambda b, _: decode_end(last.open(b)), 4, f"agent {i}",
+                               early=True)
     alive = Liveliness(loop)
     with zenoh.open(client_config(connect)) as session:
         channel_key = key(run_name, "alive", "channel")
@@ -218,7 +233,14 @@ async def run(connect: str, run_name: str, i: int, scenario_path: str, drift: fl
         if resume is not None:  # a fresh process after a crash: no memory, true position
             agent.resume(join_step(start, scenario.T, drift, resume[0], scenario.steps,
                                    time.time()), resume[1])
-        ticks = asyncio.create_task(tick_loop(agent, inbox, start, pub, drift))
+        def refused() -> tuple[tuple[str, int], ...]:
+            counts = inbox.kinds + starts.kinds + ends.kinds
+            counts["out_of_step"] += agent.ignored
+            return tuple(sorted((k, v) for k, v in counts.items() if v))
+
+        ticks = asyncio.create_task(tick_loop(
+            agent, inbox, start, pub, drift,
+            sealer(keys, str(i), key(run_name, "rt", "report", i)), refused))
         gone = asyncio.create_task(_watch_channel(alive, channel_key, agent))
         end = asyncio.create_task(ends.get())
         await asyncio.wait({ticks, gone, end}, return_when=asyncio.FIRST_COMPLETED)

@@ -17,6 +17,8 @@ from typing import Any
 import msgpack
 import numpy as np
 
+from rangeswarm.wire import WireError, refused_counts
+
 
 def _pack(m: dict[str, Any]) -> bytes:
     out: bytes = msgpack.packb(m)
@@ -71,7 +73,7 @@ def _map(payload: bytes, kind: str) -> dict[Any, Any]:
 class RtReport:
     """Agent i at its own step k: r_i[k], u_i[k-1] (None at k = 0), and, if it transmits at
     k, the range d and next_k (-1: none). ``t``: wall-clock send time (time.time()).
-    ``secret``: the agent's per-run secret (from the launcher's environment), if any."""
+    ``refused``: in the step-K report, the messages the agent refused, by kind."""
 
     agent: int
     k: int
@@ -80,7 +82,7 @@ class RtReport:
     control: np.ndarray | None = None
     range: float | None = None
     next_k: int = -1
-    secret: bytes | None = None
+    refused: tuple[tuple[str, int], ...] = ()
 
     def to_wire(self) -> bytes:
         return _pack({
@@ -88,7 +90,7 @@ class RtReport:
             "r": [float(x) for x in self.position],
             "u": None if self.control is None else [float(x) for x in self.control],
             "d": self.range, "next": self.next_k}
-            | ({} if self.secret is None else {"s": self.secret}))
+            | ({"f": dict(self.refused)} if self.refused else {}))
 
 
 def decode_report(payload: bytes, n: int, steps: int) -> RtReport:
@@ -100,11 +102,15 @@ def decode_report(payload: bytes, n: int, steps: int) -> RtReport:
     nxt = _int(m, "next", -1, steps + 1 << 20)
     pos = _pair(m, "r")
     assert pos is not None
-    secret = m.get("s")
-    if secret is not None and not isinstance(secret, bytes):
-        raise RtWireError(f"field 's': expected binary, got {type(secret).__name__}", "s")
     return RtReport(_int(m, "i", 0, n), k, float(_float(m, "t") or 0.0), pos,
-                    _pair(m, "u", optional=True), d, nxt, secret)
+                    _pair(m, "u", optional=True), d, nxt, _refused(m))
+
+
+def _refused(m: dict[Any, Any]) -> tuple[tuple[str, int], ...]:
+    try:
+        return refused_counts(m.get("f"))
+    except WireError as exc:
+        raise RtWireError(str(exc), "f") from None
 
 
 @dataclass(frozen=True)
