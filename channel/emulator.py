@@ -86,6 +86,26 @@ def run_key(name: str) -> str:
     return cleaned or "run"
 
 
+def recording_status(children: Children, steps: int) -> dict[str, Any]:
+    """summary.json's ``recording``: whether the recorder (the observer) got every step,
+    else what the recording lacks. It is complete only if the recorder exited by itself,
+    with code 0, after the end of the run."""
+    obs = children.observer
+    rc = obs.proc.returncode if obs is not None else None
+    if children.observer_lost is not None:
+        rc, done = children.observer_lost
+        lacks = (f"at least steps {done}..{steps - 1} (the recorder exited with code {rc} "
+                 f"after {done} of {steps} steps)") if done < steps else \
+            f"its end (the recorder exited with code {rc} before the end record)"
+    elif children.observer_stopped:
+        lacks = "possibly its last steps (the recorder was stopped before it had finished)"
+    elif rc != 0:
+        lacks = f"possibly its last steps (the recorder exited with code {rc})"
+    else:
+        return {"complete": True, "recorder_exit": 0}
+    return {"complete": False, "recorder_exit": rc, "lacks": lacks}
+
+
 def emulate(
     scenario: Scenario,
     out: Path,
@@ -211,6 +231,7 @@ class _Run:
         self.ended = False
         self.faults: FaultDriver | None = None
         self.waited_observer = False  # the observer already had its time after the end
+        self.steplog: StepLog | None = None
 
     def _on_signal(self, signum: int, task: asyncio.Task[Any]) -> None:
         if self.signum is None:
@@ -237,15 +258,17 @@ class _Run:
     async def main(self) -> Trace:
         steplog = StepLog(self.out, self.scenario)
         creds = Credentials.generate(self.run, self.scenario.n) if self.setup.auth else None
-        tls_dir = tempfile.TemporaryDirectory(prefix="swarm-tls-")
-        tls = Tls.generate(Path(tls_dir.name)) if self.setup.listen.startswith("tls/") \
-            and self.setup.spawn else None
+        tls_dir = tempfile.TemporaryDirectory(prefix="swarm-tls-") \
+            if self.setup.listen.startswith("tls/") and self.setup.spawn else None
+        tls = Tls.generate(Path(tls_dir.name)) if tls_dir is not None else None
 
         def child_env(user: str) -> dict[str, str]:
             return (creds.env(user) if creds else {}) | (tls.env() if tls else {})
 
         children = Children(self.out / "logs", self.scenario.n if self.setup.spawn else 0,
                             child_env)
+        children.steps_done = lambda: steplog.steps
+        self.steplog = steplog
         shell: ChannelShell | None = None
         try:
             config = router_config(self.setup.listen, self.setup.zenoh_config)
@@ -274,14 +297,22 @@ class _Run:
         finally:
             children.stop()
             steplog.close()
+            if self.reason == "interrupted" and self._clock_done():
+                self.reason = "completed"  # the signal came after the last step
             extra = {"engine": "emulator", "run": self.run, "reason": self.reason,
                      "malformed_reports": shell.malformed if shell else 0,
                      "rejected": shell.rejected if shell else {},
                      "taken": dict(sorted(shell.taken.items())) if shell else {},
                      "events": self.faults.events if self.faults else []}
+            if self.setup.observer is not None:
+                extra["recording"] = recording_status(children, self.scenario.steps)
             trace = finish(self.out, extra)
-            tls_dir.cleanup()
+            if tls_dir is not None:
+                tls_dir.cleanup()
         return trace
+
+    def _clock_done(self) -> bool:
+        return self.steplog is not None and self.steplog.steps == self.scenario.steps
 
     async def _drive(self, shell: ChannelShell, steplog: StepLog, children: Children) -> None:
         setup = self.setup
@@ -306,6 +337,7 @@ class _Run:
                     shell.ready.wait_change, START_WINDOW, self.timeouts.ready)
             await shell.wait_ready(setup.observer is not None or setup.wait_viz,
                                    self.timeouts.ready)
+            children.clock_started = True  # from now on the recorder may die: no abort
             await shell.run_clock(World(self.scenario), steplog, self.progress,
                                   self.timeouts.step, faults)
             shell.retire()  # every final report is in: the agents may leave
@@ -340,6 +372,7 @@ class _Run:
         if self.ended:
             return
         self.ended = True
-        reason = "interrupted" if self.signum is not None else self.reason
+        reason = "interrupted" if self.signum is not None and not self._clock_done() \
+            else self.reason
         with contextlib.suppress(zenoh.ZError):
             shell.publish_end(reason)

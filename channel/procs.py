@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import asyncio
 import contextlib
+import logging
 import os
 import secrets
 import signal
@@ -22,6 +23,7 @@ from collections.abc import Awaitable, Callable, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 
+log = logging.getLogger("channel")
 SECRET_ENV = "RANGESWARM_SECRET"  # per-run secrets in hex, one per agent id of the process
 POLL = 0.05  # seconds between liveness checks of the children (off the step path)
 
@@ -62,6 +64,11 @@ class Children:
         self.secrets = [secrets.token_bytes(16) for _ in range(agents)]
         self.agents: list[Child] = []
         self.observer: Child | None = None
+        # the recorder (observer) may die once the clock runs: the run goes on without it
+        self.clock_started = False
+        self.steps_done: Callable[[], int] = lambda: 0
+        self.observer_lost: tuple[int, int] | None = None  # (exit code, steps done then)
+        self.observer_stopped = False  # still running at stop(): signalled
 
     def _spawn(self, name: str, args: Sequence[str], secret: str | None = None,
                user: str | None = None) -> Child:
@@ -195,8 +202,13 @@ class Children:
                 rc = self.observer.proc.poll()
                 if rc is not None:
                     self.observer.exited_at = now
-                    if rc != 0:
-                        raise self.observer.failure(f"exited with code {rc}")
+                    if not self.clock_started:
+                        raise self.observer.failure(f"exited with code {rc} before the run "
+                                                    "started")
+                    self.observer_lost = (rc, self.steps_done())
+                    log.warning("channel: the recorder (observer) exited with code %d after "
+                                "%d steps; the run goes on without it", rc,
+                                self.observer_lost[1])
             await asyncio.sleep(POLL)
 
     async def wait_agents(self, timeout: float) -> bool:
@@ -222,6 +234,8 @@ class Children:
         if observer is not None:
             with contextlib.suppress(subprocess.TimeoutExpired):
                 observer.proc.wait(observer_drain)
+            if observer.proc.poll() is None:
+                self.observer_stopped = True
             _signal(observer.proc, signal.SIGTERM)
             running.append(observer)
         for c in running:

@@ -93,7 +93,8 @@ def emulate_realtime(scenario: Scenario, out: Path, *, speed: float = 1.0,
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     (out / "scenario.toml").write_text(to_toml(scenario))
-    with tempfile.TemporaryDirectory(prefix="swarm-tls-") as tls_dir:
+    with tempfile.TemporaryDirectory(prefix="swarm-tls-") if tls else \
+            contextlib.nullcontext("") as tls_dir:
         job = _Run(scenario, out, speed, drifts, port or free_port(), ready_timeout, quiet,
                    Tls.generate(Path(tls_dir)) if tls else None, auth)
         job.observer, job.observer_cmd = observer, observer_cmd

@@ -20,8 +20,8 @@ import numpy as np
 
 from channel.world import StepRow
 from rangeswarm.laws import IntArray
-from rangeswarm.scenario import Scenario, load, to_toml
-from rangeswarm.trace import Trace, save_run
+from rangeswarm.scenario import Scenario, ScenarioError, load, to_toml
+from rangeswarm.trace import RunDirError, Trace, save_run
 
 MAGIC = b"RSWSTEP4"  # fixed part with "dropped" and "up", then the sorted delivery keys
 LOG_NAME = "steps.bin"
@@ -101,7 +101,7 @@ def _records(raw: bytes, n: int) -> tuple[list[np.void], list[IntArray]]:
             break  # a torn last record
         step_keys = np.frombuffer(raw, dtype="<i8", count=d, offset=at + dtype.itemsize)
         if d and not (step_keys[0] >= 0 and step_keys[-1] < n * n):
-            raise ValueError(f"step {len(fixed)}: delivery key out of range")
+            raise RunDirError(f"{LOG_NAME}: step {len(fixed)}: delivery key out of range")
         fixed.append(rec)
         keys.append(step_keys.astype(np.int64))
         at = end
@@ -109,10 +109,17 @@ def _records(raw: bytes, n: int) -> tuple[list[np.void], list[IntArray]]:
 
 
 def _read(run_dir: Path) -> tuple[Scenario, bytes]:
-    scenario = load(run_dir / "scenario.toml")
-    raw = (run_dir / LOG_NAME).read_bytes()
+    """The run's scenario (its policy not imported) and the bytes of its step log;
+    RunDirError if either is missing or not what it should be."""
+    try:
+        scenario = load(run_dir / "scenario.toml", import_policy=False)
+        raw = (run_dir / LOG_NAME).read_bytes()
+    except ScenarioError as exc:
+        raise RunDirError(f"{run_dir}: {exc}") from None
+    except OSError as exc:
+        raise RunDirError(f"{run_dir / LOG_NAME}: cannot read: {exc.strerror}") from None
     if raw[: len(_header(scenario.n))] != _header(scenario.n):
-        raise ValueError(f"{run_dir / LOG_NAME}: not a step log of {scenario.n} agents")
+        raise RunDirError(f"{run_dir / LOG_NAME}: not a step log of {scenario.n} agents")
     return scenario, raw
 
 
@@ -123,8 +130,8 @@ def recover(run_dir: Path) -> Trace:
     fixed, keys = _records(raw, n)
     count = len(fixed)
     recs = np.array(fixed, dtype=record_dtype(n)).reshape(count)
-    if not np.array_equal(recs["k"], np.arange(count)):
-        raise ValueError(f"{run_dir / LOG_NAME}: steps out of order")
+    if not np.array_equal(recs["k"], np.arange(count)) or count > scenario.steps:
+        raise RunDirError(f"{run_dir / LOG_NAME}: steps out of order")
     delivered = np.zeros((count, n, n), dtype=np.bool_)
     for k, step_keys in enumerate(keys):
         delivered[k].flat[step_keys] = True

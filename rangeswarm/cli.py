@@ -2,48 +2,148 @@
 
 from __future__ import annotations
 
-import argparse
-import json
-import sys
-import time
-from collections.abc import Sequence
-from pathlib import Path
+import os
+import signal
+import threading
 
-from rangeswarm.generate import SCHEDULE_KINDS, ScheduleKindError, random_scenario
-from rangeswarm.policies import PolicyError, resolve
-from rangeswarm.progress import ProgressBar
-from rangeswarm.scenario import BUILTIN, Scenario, ScenarioError, load, to_toml
-from rangeswarm.trace import format_summary, save_run
-from viz.commands import add_commands, record_trace
-from viz.options import VizError, add_record_options, viz_args, wants_recording
+
+def _interrupted_early(signum: int, frame: object) -> None:
+    """Ctrl-C while the modules below load: one line, not a traceback of an import."""
+    os.write(2, b"swarm: interrupted\n")
+    os._exit(130)
+
+
+_MAIN = threading.current_thread() is threading.main_thread()
+_previous = signal.signal(signal.SIGINT, _interrupted_early) if _MAIN else None
+
+import argparse  # noqa: E402
+import json  # noqa: E402
+import re  # noqa: E402
+import shutil  # noqa: E402
+import sys  # noqa: E402
+import time  # noqa: E402
+import tomllib  # noqa: E402
+from collections.abc import Sequence  # noqa: E402
+from pathlib import Path  # noqa: E402
+from typing import NoReturn  # noqa: E402
+
+from rangeswarm.generate import (  # noqa: E402
+    SCHEDULE_KINDS,
+    ScheduleKindError,
+    parse_kind,
+    random_scenario,
+)
+from rangeswarm.limits import (  # noqa: E402
+    TooLarge,
+    require_memory,
+    require_trace_fits,
+    trace_bytes,
+)
+from rangeswarm.policies import PolicyError, resolve  # noqa: E402
+from rangeswarm.progress import ProgressBar  # noqa: E402
+from rangeswarm.scenario import (  # noqa: E402
+    BUILTIN,
+    MAX_INT,
+    Scenario,
+    ScenarioError,
+    load,
+    parse,
+    to_toml,
+)
+from rangeswarm.trace import RunDirError, format_summary, save_run  # noqa: E402
+from viz.commands import add_commands, record_trace  # noqa: E402
+from viz.options import (  # noqa: E402
+    VizError,
+    add_record_options,
+    check_record,
+    viz_args,
+    wants_recording,
+)
+
+if _MAIN:
+    signal.signal(signal.SIGINT, _previous)
 
 USER_ERRORS = (ScenarioError, PolicyError, ScheduleKindError, FileNotFoundError,
-               NotADirectoryError, PermissionError, VizError)
+               NotADirectoryError, PermissionError, VizError, RunDirError, TooLarge)
+GENERATE_BYTES = 40  # per agent pair: the distance matrices of random_scenario
+RUN_FILES = ("scenario.toml", "summary.json", "steps.bin", "trace.npz", "stress.json")
 
 
 class CommandError(Exception):
     """A user-facing failure of a command: printed as one line, exit status 2."""
 
 
+def safe_name(name: str) -> str:
+    """A scenario name usable as one path component: letters, digits, '_', '.', '-' (others
+    become '_'), no leading or trailing dots or dashes, at most 64 characters."""
+    cleaned = re.sub(r"[^A-Za-z0-9_.-]", "_", name).strip("._-")[:64].strip("._-")
+    return cleaned or "scenario"
+
+
 def default_run_dir(name: str, kind: str) -> Path:
-    """runs/<scenario>-<kind>-<UTC timestamp> (unique per second)."""
+    """A new, empty runs/<name>-<kind>-<UTC timestamp>[-2, -3, ...], created exclusively:
+    two runs started in the same second never share one."""
     stamp = time.strftime("%Y%m%d-%H%M%S", time.gmtime())
-    return Path("runs") / f"{name}-{kind}-{stamp}"
+    base = Path("runs") / f"{safe_name(name)}-{kind}-{stamp}"
+    base.parent.mkdir(parents=True, exist_ok=True)
+    for attempt in range(1, 10_000):
+        path = base if attempt == 1 else base.with_name(f"{base.name}-{attempt}")
+        try:
+            path.mkdir()
+        except FileExistsError:
+            continue
+        return path
+    raise CommandError(f"{base}: no free run directory name")
+
+
+def run_dir(args: argparse.Namespace, name: str, kind: str) -> Path:
+    """The run directory of a command: ``--out`` (refused if it is a file, or a non-empty
+    directory unless ``--force``, which replaces a previous run directory whole), else a
+    new default one."""
+    if not args.out:
+        return default_run_dir(name, kind)
+    out = Path(args.out)
+    if out.exists() and not out.is_dir():
+        raise CommandError(f"--out {out}: exists and is not a directory")
+    if out.is_dir() and any(out.iterdir()):
+        if not getattr(args, "force", False):
+            raise CommandError(f"--out {out}: not empty (a previous run?); give --force to "
+                               "replace it whole")
+        resolved, cwd = out.resolve(), Path.cwd().resolve()
+        if out.is_symlink() or resolved in (cwd, *cwd.parents) \
+                or not any((out / f).exists() for f in RUN_FILES):
+            raise CommandError(f"--out {out}: --force replaces only a run directory (one "
+                               f"with {' or '.join(RUN_FILES[:2])}), not this one")
+        try:
+            shutil.rmtree(out)
+        except OSError as exc:
+            raise CommandError(f"--out {out}: cannot remove it: {exc}") from None
+    try:
+        out.mkdir(parents=True, exist_ok=True)
+    except OSError as exc:
+        raise CommandError(f"--out {out}: cannot create it: {exc.strerror}") from None
+    return out
 
 
 def scenario_and_run_dir(args: argparse.Namespace, kind: str) -> tuple[Scenario, Path]:
-    """The scenario of a run command (with --policy applied) and its run directory."""
+    """The scenario of a run command (with --policy applied, its trace known to fit in
+    memory) and its run directory, created."""
     scenario = load(args.scenario)
     if args.policy:
         resolve(args.policy)
         scenario = scenario.with_policy(args.policy)
-    return scenario, Path(args.out) if args.out else default_run_dir(scenario.name, kind)
+    require_trace_fits(scenario.n, scenario.steps)
+    check_record(args)
+    return scenario, run_dir(args, scenario.name, kind)
 
 
 def add_run_arguments(p: argparse.ArgumentParser, kind: str, scenario_help: str) -> None:
     """SCENARIO, --out, --policy, --quiet and the recording options of a run command."""
     p.add_argument("scenario", help=scenario_help)
-    p.add_argument("--out", help=f"run directory (default runs/<name>-{kind}-<time>)")
+    p.add_argument("--out", help=f"run directory (default runs/<name>-{kind}-<time>); "
+                   "refused if not empty, unless --force")
+    p.add_argument("--force", action="store_true",
+                   help="--out names a previous run directory: replace it whole")
     p.add_argument("--policy", help="override the scenario's range policy")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
     add_record_options(p)
@@ -78,14 +178,19 @@ def cmd_run(args: argparse.Namespace) -> int:
                         tls=args.tls, agents_per_process=args.agents_per_process,
                         bundle=args.bundle)
     except Interrupted as exc:
-        if exc.trace is not None:
-            print(format_summary(exc.trace.summary()))
-        print(f"run directory: {out} (partial)")
-        print(f"swarm: {exc}", file=sys.stderr)
-        return 128 + exc.signum
+        if exc.trace is None or exc.trace.steps < scenario.steps:
+            if exc.trace is not None:
+                print(format_summary(exc.trace.summary()))
+            print(f"run directory: {out} (partial)")
+            print(f"swarm: {exc}", file=sys.stderr)
+            return 128 + exc.signum
+        trace = exc.trace  # every step done: the signal came while the processes left
+        print(f"swarm: warning: {exc} after the last step; the run is complete",
+              file=sys.stderr)
     except EmulationError as exc:
         raise CommandError(f"{exc}\n(completed steps kept in {out})") from exc
     print(format_summary(trace.summary()))
+    recording_warning(out)
     recording = " (recording " + observer[1] + ")" if observer and observer[0] == "--record" \
         else ""
     print(f"run directory: {out}{recording}")
@@ -111,13 +216,18 @@ def cmd_run_realtime(args: argparse.Namespace) -> int:
         trace = emulate_realtime(scenario, out, speed=speed, drift=drift, quiet=args.quiet,
                                  observer=observer, tls=args.tls, auth=args.auth)
     except Interrupted as exc:
-        print(f"run directory: {out} (partial)")
-        print(f"swarm: {exc}", file=sys.stderr)
-        return 128 + exc.signum
+        if exc.trace is None or exc.trace.steps < scenario.steps:
+            print(f"run directory: {out} (partial)")
+            print(f"swarm: {exc}", file=sys.stderr)
+            return 128 + exc.signum
+        trace = exc.trace  # every step done: the signal came while the processes left
+        print(f"swarm: warning: {exc} after the last step; the run is complete",
+              file=sys.stderr)
     except EmulationError as exc:
         raise CommandError(f"{exc}\n(completed steps kept in {out})") from exc
     summary = json.loads((out / "summary.json").read_text())
     print(format_summary(trace.summary()))
+    recording_warning(out)
     lat = summary["latency_ms"]
     if lat["count"]:
         print(f"report latency ms: p50 {lat['p50']:.3f}  p90 {lat['p90']:.3f}  "
@@ -134,6 +244,18 @@ def cmd_run_realtime(args: argparse.Namespace) -> int:
         else ""
     print(f"run directory: {out}{recording}")
     return 0
+
+
+def recording_warning(out: Path) -> None:
+    """One line on stderr when summary.json says the recording lacks steps (its recorder
+    died or was stopped before the end: the run went on, its steps are in trace.npz)."""
+    try:
+        rec = json.loads((out / "summary.json").read_text()).get("recording")
+    except (OSError, ValueError):
+        return
+    if isinstance(rec, dict) and rec.get("complete") is False:
+        print(f"swarm: warning: the recording is incomplete: {rec.get('lacks', '?')} "
+              f"(every step is in {out / 'trace.npz'})", file=sys.stderr)
 
 
 def drift_list(text: str) -> list[float]:
@@ -155,11 +277,16 @@ def positive_float(text: str) -> float:
 
 def cmd_scenario_random(args: argparse.Namespace) -> int:
     resolve(args.policy)
+    parse_kind(args.schedule)
+    require_memory(GENERATE_BYTES * args.agents ** 2, f"a random scenario of {args.agents} "
+                   "agents")
+    require_trace_fits(args.agents, args.steps, "a run of this scenario")
     scenario = random_scenario(
         agents=args.agents, seed=args.seed, schedule=args.schedule, policy=args.policy,
         steps=args.steps, T=args.T, gamma=args.gamma, name=args.name,
     )
     text = to_toml(scenario)
+    parse(tomllib.loads(text))  # valid as `load` will read it, before anything is written
     if args.out in (None, "-"):
         sys.stdout.write(text)
     else:
@@ -170,14 +297,13 @@ def cmd_scenario_random(args: argparse.Namespace) -> int:
 
 
 def cmd_scenario_show(args: argparse.Namespace) -> int:
-    sys.stdout.write(to_toml(load(args.scenario)))
+    sys.stdout.write(to_toml(load(args.scenario, import_policy=False)))  # not run
     return 0
 
 
 def cmd_stress(args: argparse.Namespace) -> int:
     import importlib
 
-    from rangeswarm.generate import parse_kind
     from rangeswarm.stress import (
         StressConfig,
         emulate_trials,
@@ -188,6 +314,9 @@ def cmd_stress(args: argparse.Namespace) -> int:
     )
 
     parse_kind(args.schedule)
+    require_memory(GENERATE_BYTES * args.agents ** 2
+                   + min(args.trials, 250) * trace_bytes(args.agents, args.steps),
+                   f"a stress run of {args.agents} agents and {args.steps} steps")
     policies = tuple(p.strip() for p in args.policies.split(",") if p.strip())
     if not policies:
         raise CommandError("--policies: give at least one policy")
@@ -202,7 +331,7 @@ def cmd_stress(args: argparse.Namespace) -> int:
                                f"is not available here: {exc}") from exc
     cfg = StressConfig(agents=args.agents, trials=args.trials, schedule=args.schedule,
                        policies=policies, steps=args.steps, seed=args.seed)
-    out = Path(args.out) if args.out else default_run_dir(f"stress-n{args.agents}", "stress")
+    out = run_dir(args, f"stress-n{args.agents}", "stress")
     result = run_stress(cfg, ProgressBar("stress", enabled=not args.quiet),
                         keep=args.emulate or 0)
     write_reproducers(result, out)
@@ -232,14 +361,34 @@ def cmd_stress(args: argparse.Namespace) -> int:
 
 
 def positive_int(text: str) -> int:
-    value = int(text)
-    if value < 1:
-        raise argparse.ArgumentTypeError(f"must be >= 1, got {value}")
+    return bounded_int(text, 1)
+
+
+def seed_int(text: str) -> int:
+    return bounded_int(text, 0)
+
+
+def bounded_int(text: str, low: int) -> int:
+    try:
+        value = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected an integer, got {text!r}") from None
+    if value < low:
+        raise argparse.ArgumentTypeError(f"must be >= {low}, got {value}")
+    if value > MAX_INT:
+        raise argparse.ArgumentTypeError(f"must be <= 2**62, got {value}")
     return value
 
 
+class OneLineParser(argparse.ArgumentParser):
+    """Usage errors as one line on stderr (exit 2), pointing to --help."""
+
+    def error(self, message: str) -> NoReturn:
+        self.exit(2, f"{self.prog}: error: {message} (see {self.prog} --help)\n")
+
+
 def build_parser() -> argparse.ArgumentParser:
-    parser = argparse.ArgumentParser(
+    parser = OneLineParser(
         prog="swarm",
         description="rangeswarm: consensus with variable communication ranges, simulated "
         "and emulated over Zenoh.",
@@ -288,7 +437,7 @@ def build_parser() -> argparse.ArgumentParser:
                         description="Write a random valid scenario whose initial graph has a "
                         "directed spanning tree.")
     r.add_argument("--agents", type=positive_int, required=True, help="team size N")
-    r.add_argument("--seed", type=int, default=0, help="root seed (default 0)")
+    r.add_argument("--seed", type=seed_int, default=0, help="root seed (default 0)")
     r.add_argument("--schedule", default="sync",
                    help=f"send schedule kind: {', '.join(SCHEDULE_KINDS)} (default sync)")
     r.add_argument("--policy", default="alg1", help="range policy (default alg1)")
@@ -315,11 +464,14 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--policies", default="fixed,lemma,alg1,safe",
                    help="comma-separated range policies (default fixed,lemma,alg1,safe)")
     p.add_argument("--steps", type=positive_int, default=300, help="steps K (default 300)")
-    p.add_argument("--seed", type=int, default=0, help="root seed (default 0)")
+    p.add_argument("--seed", type=seed_int, default=0, help="root seed (default 0)")
     p.add_argument("--emulate", type=positive_int, default=None, metavar="M",
                    help="also run the first M trials (every policy) through the Zenoh "
                    "emulator and require agreement to 1e-9")
-    p.add_argument("--out", help="output directory (default runs/stress-n<N>-stress-<time>)")
+    p.add_argument("--out", help="output directory (default runs/stress-n<N>-stress-<time>); "
+                   "refused if not empty, unless --force")
+    p.add_argument("--force", action="store_true",
+                   help="--out names a previous stress directory: replace it whole")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
     p.set_defaults(func=cmd_stress)
     add_commands(sub)
@@ -327,11 +479,17 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def main(argv: Sequence[str] | None = None) -> int:
-    args = build_parser().parse_args(argv)
     try:
-        return int(args.func(args))
+        args = build_parser().parse_args(argv)
+        status = int(args.func(args))
+        sys.stdout.flush()  # a closed pipe is noticed here, not at interpreter exit
+        return status
     except (*USER_ERRORS, CommandError) as exc:
         print(f"swarm: error: {exc}", file=sys.stderr)
+        return 2
+    except BrokenPipeError:  # `swarm review D | head`: the reader left
+        os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())
+        print("swarm: error: standard output closed (broken pipe)", file=sys.stderr)
         return 2
     except KeyboardInterrupt:
         print("swarm: interrupted", file=sys.stderr)

@@ -12,7 +12,7 @@ from __future__ import annotations
 import numpy as np
 
 from rangeswarm.laws import pairwise_distances
-from rangeswarm.scenario import AgentSpec, Scenario
+from rangeswarm.scenario import MAX_INT, AgentSpec, Scenario
 from rangeswarm.schedules import At, Every, Random, Schedule
 
 SCHEDULE_KINDS = ("sync", "periodic:A-B", "random:A-B", "at:A-B", "bursty:A-B")
@@ -35,8 +35,8 @@ def parse_kind(kind: str) -> tuple[str, int, int]:
         low, high = int(low_s), int(high_s or low_s)
     except ValueError:
         raise ScheduleKindError(f"schedule kind {kind!r}: bounds must be integers A-B") from None
-    if not 1 <= low <= high:
-        raise ScheduleKindError(f"schedule kind {kind!r}: need 1 <= A <= B")
+    if not 1 <= low <= high <= MAX_INT:
+        raise ScheduleKindError(f"schedule kind {kind!r}: need 1 <= A <= B <= 2**62")
     return name, low, high
 
 

@@ -14,6 +14,7 @@ own policy as a dotted path ``package.module:function``.
 from __future__ import annotations
 
 import importlib
+import inspect
 from collections.abc import Callable
 from dataclasses import dataclass
 
@@ -183,12 +184,7 @@ def resolve(name: str) -> Policy:
     """A built-in policy by name, or a user function given as ``package.module:function``."""
     if name in BUILTIN:
         return BUILTIN[name]
-    if ":" not in name:
-        known = ", ".join(sorted(BUILTIN))
-        raise PolicyError(
-            f"unknown range policy {name!r} (built-in: {known}; or package.module:function)"
-        )
-    module_name, _, attr = name.partition(":")
+    module_name, attr = check_name(name)
     try:
         module = importlib.import_module(module_name)
     except ImportError as exc:
@@ -196,12 +192,43 @@ def resolve(name: str) -> Policy:
     func = getattr(module, attr, None)
     if not callable(func):
         raise PolicyError(f"range policy {name!r}: {module_name} has no function {attr!r}")
+    if inspect.isclass(func) or inspect.isbuiltin(func) or not _takes_one(func):
+        raise PolicyError(f"range policy {name!r}: not a function of one PlanInput "
+                          "(policy(plan) -> ranges)")
     return func  # type: ignore[no-any-return]
+
+
+def check_name(name: str) -> tuple[str, str]:
+    """The (module, function) of a dotted policy path ``package.module:function``, checked
+    for its form only: nothing is imported (a scenario that is only shown or reviewed never
+    runs its policy's code). Built-in names give ("", name)."""
+    if name in BUILTIN:
+        return "", name
+    module_name, colon, attr = name.partition(":")
+    parts = module_name.split(".")
+    if not colon or not attr.isidentifier() or not all(p.isidentifier() for p in parts):
+        known = ", ".join(sorted(BUILTIN))
+        raise PolicyError(
+            f"unknown range policy {name!r} (built-in: {known}; or package.module:function)"
+        )
+    return module_name, attr
+
+
+def _takes_one(func: Callable[..., object]) -> bool:
+    try:
+        inspect.signature(func).bind(None)
+    except (TypeError, ValueError):
+        return False
+    return True
 
 
 def plan_ranges(policy: Policy, plan: PlanInput, name: str = "policy") -> FloatArray:
     """Call a policy and check its answer: one finite, non-negative range per row."""
-    out = np.asarray(policy(plan), dtype=np.float64)
+    try:
+        out = np.asarray(policy(plan), dtype=np.float64)
+    except Exception as exc:  # a user's policy: its failure is told in one line
+        raise PolicyError(f"range policy {name!r} failed: {type(exc).__name__}: {exc}") \
+            from exc
     rows = plan.reached.shape[0]
     if out.shape != (rows,):
         raise PolicyError(f"range policy {name!r} returned shape {out.shape}, expected ({rows},)")

@@ -16,7 +16,7 @@ from typing import Any
 import numpy as np
 
 from rangeswarm.laws import has_spanning_tree
-from rangeswarm.policies import PolicyError, resolve
+from rangeswarm.policies import PolicyError, check_name, resolve
 from rangeswarm.schedules import At, Every, Random, Schedule
 from rangeswarm.spatial import sparse_delivery
 
@@ -143,11 +143,16 @@ def _number(value: Any, key: str) -> float:
     return float(value)
 
 
+MAX_INT = 2**62  # larger step numbers, periods, seeds overflow the int64 arithmetic
+
+
 def _integer(value: Any, key: str, minimum: int | None = None) -> int:
     if isinstance(value, bool) or not isinstance(value, int):
         raise ScenarioError(f"{key}: must be an integer, got {type(value).__name__} {value!r}")
     if minimum is not None and value < minimum:
         raise ScenarioError(f"{key}: must be >= {minimum}, got {value}")
+    if value > MAX_INT:
+        raise ScenarioError(f"{key}: must be <= 2**62, got {value}")
     return value
 
 
@@ -219,6 +224,8 @@ def _faults(value: Any, n: int, steps: int) -> Faults:
         if agent >= n:
             raise ScenarioError(f"{key}.agent: no agent {agent} (ids are 0..{n - 1})")
         step = _integer(t["step"], f"{key}.step", 0)
+        if step >= steps:
+            raise ScenarioError(f"{key}.step: must be < steps = {steps}, got {step}")
         restart = t.get("restart")
         if restart is not None and _integer(restart, f"{key}.restart", step + 1) > steps:
             raise ScenarioError(f"{key}.restart: after the last step {steps}")
@@ -276,8 +283,10 @@ def _agent(value: Any, key: str) -> AgentSpec:
     )
 
 
-def parse(data: dict[str, Any]) -> Scenario:
-    """Validate a decoded TOML document and build its Scenario."""
+def parse(data: dict[str, Any], import_policy: bool = True) -> Scenario:
+    """Validate a decoded TOML document and build its Scenario. ``import_policy=False``
+    checks a dotted policy path ``package.module:function`` for its form only, without
+    importing (running) it: for scenarios that are only shown or reviewed."""
     _check_keys(data, _TOP_KEYS, "")
     for required in ("steps", "T", "agents"):
         if required not in data:
@@ -299,7 +308,7 @@ def parse(data: dict[str, Any]) -> Scenario:
     if not isinstance(policy, str):
         raise ScenarioError("policy.range: must be a string")
     try:
-        resolve(policy)
+        resolve(policy) if import_policy else check_name(policy)
     except PolicyError as exc:
         raise ScenarioError(f"policy.range: {exc}") from exc
     agents_v = data["agents"]
@@ -351,8 +360,9 @@ def initial_graph_ok(s: Scenario) -> bool:
     return has_spanning_tree(pairs.dense())
 
 
-def load(source: str | Path) -> Scenario:
-    """A built-in scenario by name, or a TOML file by path."""
+def load(source: str | Path, import_policy: bool = True) -> Scenario:
+    """A built-in scenario by name, or a TOML file by path (``import_policy``: see
+    ``parse``)."""
     if isinstance(source, str) and source in BUILTIN:
         return BUILTIN[source]
     path = Path(source)
@@ -360,10 +370,14 @@ def load(source: str | Path) -> Scenario:
         known = ", ".join(sorted(BUILTIN))
         raise ScenarioError(f"{source}: no such scenario file (built-in scenarios: {known})")
     try:
-        data = tomllib.loads(path.read_text())
+        data = tomllib.loads(path.read_bytes().decode("utf-8"))
+    except UnicodeDecodeError as exc:
+        raise ScenarioError(f"{path}: not a UTF-8 text file: {exc}") from None
     except tomllib.TOMLDecodeError as exc:
         raise ScenarioError(f"{path}: not valid TOML: {exc}") from exc
-    return parse(data)
+    except OSError as exc:
+        raise ScenarioError(f"{path}: cannot read: {exc.strerror}") from None
+    return parse(data, import_policy)
 
 
 # ----------------------------------------------------------------------------- encoding

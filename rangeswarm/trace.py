@@ -3,6 +3,8 @@
 from __future__ import annotations
 
 import json
+import math
+import zipfile
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -10,7 +12,12 @@ from typing import Any
 import numpy as np
 
 from rangeswarm.laws import BoolArray, FloatArray, IntArray, spread
-from rangeswarm.scenario import Scenario, load, to_toml
+from rangeswarm.scenario import Scenario, ScenarioError, load, to_toml
+
+
+class RunDirError(ValueError):
+    """A run directory whose files cannot be read back (missing, cut short, corrupt)."""
+
 
 ARRAYS = ("positions", "controls", "sent", "ranges", "energy", "delivered", "lost", "dropped",
           "up")
@@ -114,16 +121,56 @@ def save_run(trace: Trace, out: Path, extra: dict[str, Any] | None = None) -> Pa
     (out / "scenario.toml").write_text(to_toml(trace.scenario))
     np.savez_compressed(out / "trace.npz", **trace.arrays())  # type: ignore[arg-type]
     summary = trace.summary() | (extra or {})
-    (out / "summary.json").write_text(json.dumps(summary, indent=2) + "\n")
+    (out / "summary.json").write_text(summary_json(summary))
     return out
 
 
+def json_safe(value: Any) -> Any:
+    """``value`` with every non-finite float (an energy that overflowed, say) as None: JSON
+    has no Infinity or NaN, so summary.json writes them as null."""
+    if isinstance(value, float) and not math.isfinite(value):
+        return None
+    if isinstance(value, dict):
+        return {k: json_safe(v) for k, v in value.items()}
+    if isinstance(value, list | tuple):
+        return [json_safe(v) for v in value]
+    return value
+
+
+def summary_json(summary: dict[str, Any]) -> str:
+    """summary.json's text: standard JSON (non-finite numbers as null, see json_safe)."""
+    return json.dumps(json_safe(summary), indent=2, allow_nan=False) + "\n"
+
+
 def load_run(run_dir: Path) -> Trace:
-    """Read a run directory back into a Trace."""
-    scenario = load(run_dir / "scenario.toml")
-    with np.load(run_dir / "trace.npz") as data:
-        arrays = {name: data[name] for name in ARRAYS if name in data.files}
+    """Read a run directory back into a Trace (the scenario's policy is not imported);
+    RunDirError if its files are missing or corrupt."""
+    try:
+        scenario = load(run_dir / "scenario.toml", import_policy=False)
+    except ScenarioError as exc:
+        raise RunDirError(f"{run_dir}: {exc}") from None
+    try:
+        with np.load(run_dir / "trace.npz", allow_pickle=False) as data:
+            arrays = {name: data[name] for name in ARRAYS if name in data.files}
+    except (OSError, ValueError, EOFError, zipfile.BadZipFile) as exc:
+        raise RunDirError(f"{run_dir / 'trace.npz'}: not a readable trace: {exc}") from None
+    check_shapes(scenario, arrays, run_dir / "trace.npz")
     return Trace(scenario=scenario, **arrays)
+
+
+def check_shapes(scenario: Scenario, arrays: dict[str, np.ndarray], where: Path) -> None:
+    """RunDirError unless the arrays have the shapes of one run of ``scenario``."""
+    n = scenario.n
+    missing = [a for a in ARRAYS[:7] if a not in arrays]
+    if missing:
+        raise RunDirError(f"{where}: no array {missing[0]!r}")
+    k = arrays["sent"].shape[0] if arrays["sent"].ndim else -1
+    expected = {"positions": (k + 1, n, 2), "controls": (k, n, 2), "delivered": (k, n, n)}
+    for name, a in arrays.items():
+        want = expected.get(name, (k, n))
+        if a.shape != want or k > scenario.steps:
+            raise RunDirError(f"{where}: {name} has shape {a.shape}, expected {want} "
+                              f"(a run of {n} agents, at most {scenario.steps} steps)")
 
 
 def format_summary(summary: dict[str, Any]) -> str:

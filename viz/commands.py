@@ -15,6 +15,7 @@ from viz.options import record_path, wants_recording
 
 if TYPE_CHECKING:
     from rangeswarm.trace import Trace
+    from viz.review import Recording
 
 
 def record_trace(trace: Trace, run: str, args: argparse.Namespace, run_dir: Path) -> Path | None:
@@ -36,7 +37,7 @@ def record_trace(trace: Trace, run: str, args: argparse.Namespace, run_dir: Path
 
 
 def cmd_review(args: argparse.Namespace) -> int:
-    from rangeswarm.trace import format_summary
+    from rangeswarm.trace import format_summary, summary_json
     from viz.figures import load_trace
     from viz.review import Recording, open_in_viewer, read_recording
 
@@ -46,9 +47,11 @@ def cmd_review(args: argparse.Namespace) -> int:
         recording = Recording(path=path, trace=load_trace(path), run="", beyond_gap=())
     else:
         recording = read_recording(path)
+        if path.is_dir():
+            recording = check_against_run(path, recording)
     summary = recording.trace.summary()
     if args.json:
-        print(json.dumps(summary, indent=2))
+        print(summary_json(summary), end="")
     else:
         print(f"{'run directory' if recording.path.is_dir() else 'recording'} "
               f"{recording.path} (run {recording.run or '?'})")
@@ -69,6 +72,37 @@ def cmd_review(args: argparse.Namespace) -> int:
     if args.open:
         print(open_in_viewer(recording.path))
     return 0
+
+
+def check_against_run(run_dir: Path, recording: Recording) -> Recording:
+    """The recording of a run directory if it is that run's and agrees with its trace
+    (trace.npz, else steps.bin); otherwise, with a warning, the directory's own trace: a
+    session.rrd left by another run, or cut short, never passes for the directory's run."""
+    from rangeswarm.compare import compare_traces
+    from rangeswarm.trace import RunDirError
+    from viz.figures import load_trace
+    from viz.review import Recording
+
+    if not any((run_dir / f).is_file() for f in ("trace.npz", "steps.bin")):
+        return recording
+    try:
+        trace = load_trace(run_dir)
+        run = json.loads((run_dir / "summary.json").read_text()).get("run", "") \
+            if (run_dir / "summary.json").is_file() else ""
+    except (RunDirError, ValueError, AttributeError) as exc:
+        print(f"swarm: warning: {run_dir}: {exc}; reviewing the recording alone",
+              file=sys.stderr)
+        return recording
+    if isinstance(run, str) and run and recording.run and run != recording.run:
+        why = f"it is of run {recording.run}, the directory's run is {run}"
+    elif diff := compare_traces(recording.trace, trace, atol=0.0):
+        why = f"it disagrees with the directory's trace ({diff[0]})"
+    else:
+        return recording
+    print(f"swarm: warning: {recording.path}: {why}; reviewing the directory's trace",
+          file=sys.stderr)
+    return Recording(path=run_dir, trace=trace, run=run if isinstance(run, str) else "",
+                     beyond_gap=())
 
 
 def cmd_figures(args: argparse.Namespace) -> int:

@@ -34,6 +34,20 @@ def record_path(args: argparse.Namespace, run_dir: Path) -> Path | None:
     return Path(args.record) if args.record else run_dir / RECORDING
 
 
+def check_record(args: argparse.Namespace) -> None:
+    """VizError unless ``--record`` names a file that can be written (not a directory)."""
+    if args.no_record or not args.record:
+        return
+    path = Path(args.record)
+    if path.is_dir():
+        raise VizError(f"--record {path}: is a directory (give a file, e.g. {path}/run.rrd)")
+    parent = path.parent
+    while not parent.exists() and parent != parent.parent:
+        parent = parent.parent
+    if not parent.is_dir():
+        raise VizError(f"--record {path}: {parent} is not a directory")
+
+
 def wants_recording(args: argparse.Namespace) -> bool:
     """Whether the options ask for any sink at all."""
     return not args.no_record or bool(args.live) or bool(args.viewer)

@@ -108,7 +108,7 @@ class Listener:
         match record:
             case StartRecord(run=run, scenario_toml=text, clock=clock) if self.recorder is None:
                 try:
-                    scenario = parse(tomllib.loads(text))
+                    scenario = parse(tomllib.loads(text), import_policy=False)
                 except (ScenarioError, tomllib.TOMLDecodeError) as exc:
                     print(f"viz: bad scenario in the start record: {exc}", file=sys.stderr)
                     return

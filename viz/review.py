@@ -133,7 +133,10 @@ def read_recording(path: Path) -> Recording:
             steps.append(chunk.to_record_batch())
     if toml_text is None:
         raise RecordingError(f"{path}: no scenario in this recording (not made by rangeswarm?)")
-    scenario = parse(tomllib.loads(toml_text))
+    try:  # only displayed: a dotted policy path is not imported (its code not run)
+        scenario = parse(tomllib.loads(toml_text), import_policy=False)
+    except tomllib.TOMLDecodeError as exc:
+        raise RecordingError(f"{path}: the recorded scenario is not valid TOML: {exc}") from None
     n = scenario.n
     widths = {"positions": 2 * n, "next_positions": 2 * n, "controls": 2 * n,
               "delivered": n * n}
