@@ -17,7 +17,6 @@ import os
 import re
 import signal
 import socket
-import sys
 import tempfile
 import uuid
 from collections.abc import Callable, Iterator, Sequence
@@ -30,7 +29,7 @@ import zenoh
 from channel.auth import Credentials, Tls
 from channel.bridge import key, loopback, router_config
 from channel.faults import FaultDriver, wait_until
-from channel.procs import ChildFailed, Children
+from channel.procs import ChildFailed, Children, python_module
 from channel.shell import AgentLost, ChannelShell, StartTimeout, StepTimeout
 from channel.steplog import StepLog, finish
 from channel.world import World
@@ -40,7 +39,7 @@ from rangeswarm.scenario import Scenario
 from rangeswarm.trace import Trace
 
 log = logging.getLogger("channel")
-VIZ = (sys.executable, "-m", "viz")
+VIZ = tuple(python_module("viz"))
 START_WINDOW = max(8, 4 * (os.cpu_count() or 1))  # agent processes starting at once
 
 

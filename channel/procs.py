@@ -23,7 +23,25 @@ from collections.abc import Awaitable, Callable, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 
+from rangeswarm.lifeline import PARENT_ENV
+
 log = logging.getLogger("channel")
+ROOT = str(Path(__file__).resolve().parents[1])  # where this project's packages are
+
+
+def python_module(module: str) -> list[str]:
+    """``python -P -m MODULE``: the launcher's interpreter, without the working directory
+    (or the script's) on sys.path, so that a ``msgpack.py`` or ``numpy.py`` lying in the
+    directory a run is started from never runs in a child. The project's own packages come
+    from ROOT, put first on PYTHONPATH by ``Children`` (installed or in a checkout)."""
+    return [sys.executable, "-P", "-m", module]
+
+
+def child_pythonpath(current: str | None) -> str:
+    """PYTHONPATH of a child: ROOT first, then what the launcher had."""
+    return ROOT + (os.pathsep + current if current else "")
+
+
 SECRET_ENV = "RANGESWARM_SECRET"  # per-run secrets in hex, one per agent id of the process
 POLL = 0.05  # seconds between liveness checks of the children (off the step path)
 
@@ -76,6 +94,8 @@ class Children:
         log_path = self.log_dir / f"{name.replace(' ', '-')}.log"
         env = os.environ.copy()
         env.pop(SECRET_ENV, None)
+        env["PYTHONPATH"] = child_pythonpath(env.get("PYTHONPATH"))
+        env[PARENT_ENV] = str(os.getpid())  # the child leaves when this process dies
         if secret is not None:
             env[SECRET_ENV] = secret
         if self.env is not None and user is not None:
@@ -136,7 +156,7 @@ class Children:
 
     def _agent_cmd(self, ids: Sequence[int]) -> list[str]:
         connect, run, scenario_path, express = self._agent_args
-        return [sys.executable, "-m", "agents", "--connect", connect, "--run", run,
+        return [*python_module("agents"), "--connect", connect, "--run", run,
                 "--id", *map(str, ids), "--scenario", str(scenario_path),
                 "--express" if express else "--no-express",
                 *([] if self._bundle else ["--no-bundle"])]

@@ -4,7 +4,6 @@ processes it spawns, and the router session it can close and reopen (a channel r
 from __future__ import annotations
 
 import contextlib
-import sys
 from collections.abc import Callable, Sequence
 from pathlib import Path
 from typing import Any
@@ -13,7 +12,7 @@ import zenoh
 
 from channel.auth import Credentials, Tls
 from channel.bridge import Inbox, Liveliness, key, publisher, router_config
-from channel.procs import Children
+from channel.procs import Children, python_module
 from channel.rtobserver import RtTelemetry
 from rangeswarm.rtwire import RtEnd, RtReport, RtStart
 
@@ -33,7 +32,7 @@ class RtChildren(Children):
         (i,) = ids
         epoch = [] if self.start is None else [
             f"--epoch={self.start.t0!r}", f"--speed={self.start.speed!r}"]
-        return [sys.executable, "-m", "agents.realtime", "--connect", connect, "--run", run,
+        return [*python_module("agents.realtime"), "--connect", connect, "--run", run,
                 "--id", str(i), "--scenario", str(scenario_path),
                 f"--drift={self.drift[i]!r}", *epoch]
 

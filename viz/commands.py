@@ -39,16 +39,20 @@ def record_trace(trace: Trace, run: str, args: argparse.Namespace, run_dir: Path
 def cmd_review(args: argparse.Namespace) -> int:
     from rangeswarm.trace import format_summary, summary_json
     from viz.figures import load_trace
-    from viz.review import Recording, open_in_viewer, read_recording
+    from viz.review import Recording, RecordingError, open_in_viewer, read_recording
 
     path = Path(args.path)
     if path.is_dir() and not (path / "session.rrd").is_file():
         # no recording (--no-record): the run directory's trace.npz or steps.bin
         recording = Recording(path=path, trace=load_trace(path), run="", beyond_gap=())
+    elif path.is_dir() and any((path / f).is_file() for f in ("trace.npz", "steps.bin")):
+        try:
+            recording = check_against_run(path, read_recording(path))
+        except RecordingError as exc:  # a recorder killed early: the run's own trace
+            print(f"swarm: warning: {exc}; reviewing the directory's trace", file=sys.stderr)
+            recording = Recording(path=path, trace=load_trace(path), run="", beyond_gap=())
     else:
         recording = read_recording(path)
-        if path.is_dir():
-            recording = check_against_run(path, recording)
     summary = recording.trace.summary()
     if args.json:
         print(summary_json(summary), end="")
@@ -83,8 +87,6 @@ def check_against_run(run_dir: Path, recording: Recording) -> Recording:
     from viz.figures import load_trace
     from viz.review import Recording
 
-    if not any((run_dir / f).is_file() for f in ("trace.npz", "steps.bin")):
-        return recording
     try:
         trace = load_trace(run_dir)
         run = json.loads((run_dir / "summary.json").read_text()).get("run", "") \
