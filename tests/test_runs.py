@@ -188,3 +188,73 @@ def test_complete_recording_is_said_complete(tmp_path: Path) -> None:
     assert json.loads((out / "summary.json").read_text())["recording"] == {
         "complete": True, "recorder_exit": 0}
     assert "warning" not in swarm("review", str(out)).stderr
+
+
+DRIVER = """
+import sys
+import channel.emulator as emulator
+import rangeswarm.cli as cli
+fake, out = sys.argv[1], sys.argv[2]
+emulator.emulate.__kwdefaults__["observer_cmd"] = (sys.executable, fake)
+cli.viz_args = lambda args, run_dir: ["--out", out, "--linger", "60"]
+raise SystemExit(cli.main(sys.argv[3:]))
+"""
+
+
+@pytest.mark.integration
+@pytest.mark.timeout(240)
+def test_interrupted_after_the_last_step_is_not_partial(tmp_path: Path) -> None:
+    """SIGINT while the launcher waits for its (lingering) observer after the last step:
+    the run is complete and says so (exit 0, summary reason completed, never 'partial')."""
+    fake = Path(__file__).parent / "fake_viz.py"
+    got, out = tmp_path / "got.npz", tmp_path / "run"
+    launcher = subprocess.Popen(
+        [sys.executable, "-c", DRIVER, str(fake), str(got), "run", "paper", "--out", str(out),
+         "--quiet"], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    try:
+        deadline = time.monotonic() + 120
+        while not got.exists():  # the observer has the EndRecord: the run is over
+            assert time.monotonic() < deadline and launcher.poll() is None, \
+                launcher.communicate()
+            time.sleep(0.02)
+        launcher.send_signal(signal.SIGINT)
+        stdout, stderr = launcher.communicate(timeout=60)
+    finally:
+        if launcher.poll() is None:
+            launcher.kill()
+            launcher.wait()
+    assert launcher.returncode == 0, stderr
+    assert "partial" not in stdout and "after the last step" in stderr, (stdout, stderr)
+    summary = json.loads((out / "summary.json").read_text())
+    assert summary["steps"] == PAPER.steps and summary["reason"] == "completed"
+    assert_traces_equal(load_run(out), simulate(PAPER))
+
+
+def _seconds(code: str) -> float:
+    t0 = time.monotonic()
+    subprocess.run([sys.executable, "-c", code], check=True)
+    return time.monotonic() - t0
+
+
+@pytest.mark.integration
+@pytest.mark.timeout(240)
+def test_ctrl_c_during_start_up_is_one_line(tmp_path: Path) -> None:
+    """SIGINT at moments spread over the start-up (while the modules load, while the
+    processes start): one line on stderr, never a traceback. The interpreter's own first
+    moments (before any of the project's code runs) are out of reach and not sampled."""
+    bare = min(_seconds("pass") for _ in range(3))  # the interpreter and its site module
+    load = max(min(_seconds("import rangeswarm.cli") for _ in range(2)), bare + 0.1)
+    delays = [bare + 0.05 + (load - bare) * f for f in (0.2, 0.5, 0.8)] + \
+        [load + d for d in (0.1, 0.4, 0.8)]
+    for n, delay in enumerate(delays):
+        launcher = subprocess.Popen(
+            [sys.executable, "-m", "rangeswarm.cli", "run", "paper", "--out",
+             str(tmp_path / f"run{n}"), "--quiet"],
+            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+        time.sleep(delay)
+        launcher.send_signal(signal.SIGINT)
+        _, stderr = launcher.communicate(timeout=60)
+        assert "Traceback" not in stderr, (delay, stderr)
+        if launcher.returncode != 0:  # else it was done before the signal
+            assert len(stderr.strip().splitlines()) == 1, (delay, stderr)
+            assert "interrupted" in stderr, (delay, stderr)
