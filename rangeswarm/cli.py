@@ -290,7 +290,10 @@ def cmd_scenario_random(args: argparse.Namespace) -> int:
     if args.out in (None, "-"):
         sys.stdout.write(text)
     else:
-        Path(args.out).write_text(text)
+        try:
+            Path(args.out).write_text(text)
+        except OSError as exc:
+            raise CommandError(f"--out {args.out}: cannot write: {exc.strerror}") from None
         print(f"wrote {args.out}: {scenario.n} agents, schedule {args.schedule}, "
               f"policy {scenario.policy}, T = {scenario.T:g}")
     return 0

@@ -181,3 +181,8 @@ def test_load_still_reads_utf8_names(tmp_path: Path) -> None:
     path = tmp_path / "utf8.toml"
     path.write_bytes(PAPER_TOML.replace('"paper"', '"caf\xe9"').encode())
     assert load(path).name == "caf\xe9"
+
+
+def test_scenario_random_out_a_directory(tmp_path: Path) -> None:
+    """Found by the fuzz test (tests/test_cli_fuzz.py)."""
+    one_line(swarm("scenario", "random", "--agents", "3", "--out", str(tmp_path)), "--out")
