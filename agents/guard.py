@@ -7,8 +7,6 @@ import signal
 import sys
 from collections.abc import Awaitable, Callable
 
-from rangeswarm.lifeline import watch_parent
-
 CANCELLED = 143  # exit status after SIGINT/SIGTERM (as if terminated)
 
 
@@ -16,8 +14,6 @@ def run_guarded(main: Callable[[], Awaitable[int]], errors: tuple[type[BaseExcep
                 who: str) -> int:
     """``asyncio.run`` of ``main()`` with SIGINT/SIGTERM cancelling it (exit 143) and the
     ``errors`` printed as one line naming ``who`` (exit 2)."""
-
-    watch_parent(who.split(":")[0])  # started by a launcher: leave when it dies
 
     async def guarded() -> int:
         task = asyncio.current_task()

@@ -25,7 +25,6 @@ from types import FrameType
 
 import zenoh
 
-from rangeswarm.lifeline import watch_parent
 from rangeswarm.scenario import ScenarioError, parse
 from rangeswarm.telemetry import (
     EndRecord,
@@ -169,7 +168,6 @@ def main(argv: Sequence[str] | None = None) -> int:
         print("viz: nothing to record to (--no-record without --live or --viewer)",
               file=sys.stderr)
         return 2
-    watch_parent("viz")  # started by a launcher: leave when it dies, also while starting
     if args.nice > 0:
         os.nice(args.nice)
     listener = Listener(args)
