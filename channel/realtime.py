@@ -17,7 +17,6 @@ from __future__ import annotations
 import asyncio
 import contextlib
 import hmac
-import json
 import logging
 import signal
 import tempfile
@@ -33,7 +32,14 @@ import zenoh
 
 from channel.auth import Credentials, Tls
 from channel.bridge import Inbox, Liveliness, key, loopback
-from channel.emulator import START_WINDOW, VIZ, EmulationError, Interrupted, free_port
+from channel.emulator import (
+    START_WINDOW,
+    VIZ,
+    EmulationError,
+    Interrupted,
+    free_port,
+    recording_status,
+)
 from channel.rtfaults import RtFaults
 from channel.rtobserver import RtTelemetry
 from channel.rtprocs import RtChildren, RtRouter
@@ -45,7 +51,7 @@ from rangeswarm.progress import ProgressBar
 from rangeswarm.rtwire import RtReport, RtStart, RtWireError, decode_report
 from rangeswarm.scenario import Scenario, to_toml
 from rangeswarm.spatial import Deliveries
-from rangeswarm.trace import Trace
+from rangeswarm.trace import Trace, summary_json
 
 log = logging.getLogger("channel")
 LEAD = 0.3  # s between RtStart and the epoch t0 (every agent has it by then)
@@ -121,6 +127,7 @@ class _Run:
             return (creds.env(user) if creds else {}) | (tls.env() if tls else {})
 
         self.children = RtChildren(out / "logs", drift, child_env)
+        self.children.steps_done = lambda: self.world.completed
         self.t0 = float("nan")
         self.held: dict[int, asyncio.TimerHandle] = {}  # deliveries held by a latency fault
         self._hid = 0
@@ -229,6 +236,7 @@ class _Run:
         self.t0 = self.faults.t0 = time.time() + LEAD
         start = children.start = RtStart(self.t0, self.speed)
         self.router.start_pub.put(start.to_wire())
+        children.clock_started = True  # from now on the recorder may die: no abort
         if self.faults.channel_restarts:
             self._spawn(self._channel_restarts())
         quiet_limit = max(5.0, 50 * self.scenario.T / self.speed)
@@ -425,7 +433,9 @@ class _Run:
             "elapsed_s": time.time() - started,
             "epoch": None if not np.isfinite(self.t0) else self.t0,
         } | self.faults.summary(world)
-        (out / "summary.json").write_text(json.dumps(summary, indent=2) + "\n")
+        if self.observer is not None:
+            summary["recording"] = recording_status(self.children, self.scenario.steps)
+        (out / "summary.json").write_text(summary_json(summary))
         return trace
 
 

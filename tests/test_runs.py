@@ -258,3 +258,34 @@ def test_ctrl_c_during_start_up_is_one_line(tmp_path: Path) -> None:
         if launcher.returncode != 0:  # else it was done before the signal
             assert len(stderr.strip().splitlines()) == 1, (delay, stderr)
             assert "interrupted" in stderr, (delay, stderr)
+
+
+@pytest.mark.integration
+@pytest.mark.timeout(240)
+def test_dead_recorder_does_not_abort_a_realtime_run(tmp_path: Path) -> None:
+    """The same under the real-time clock: the run goes to its last step without it."""
+    out = tmp_path / "run"
+    launcher = subprocess.Popen([sys.executable, "-m", "rangeswarm.cli", "run", "paper",
+                                 "--clock", "realtime", "--speed", "10", "--out", str(out),
+                                 "--quiet"],
+                                stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    try:
+        deadline = time.monotonic() + 120
+        while not (out / "steps.bin").is_file() or (out / "steps.bin").stat().st_size < 4000:
+            assert time.monotonic() < deadline and launcher.poll() is None, \
+                launcher.communicate()
+            time.sleep(0.01)
+        observer = _observer(launcher)
+        assert observer is not None
+        observer.kill()
+        _, stderr = launcher.communicate(timeout=180)
+    finally:
+        if launcher.poll() is None:
+            launcher.kill()
+            launcher.wait()
+    assert launcher.returncode == 0, stderr
+    assert "recording is incomplete" in stderr, stderr
+    summary = json.loads((out / "summary.json").read_text())
+    assert summary["steps"] == PAPER.steps and summary["reason"] == "completed"
+    assert summary["recording"]["complete"] is False
+    assert summary["recording"]["recorder_exit"] == -signal.SIGKILL
