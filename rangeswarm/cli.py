@@ -23,7 +23,7 @@ import shutil  # noqa: E402
 import sys  # noqa: E402
 import time  # noqa: E402
 import tomllib  # noqa: E402
-from collections.abc import Sequence  # noqa: E402
+from collections.abc import Callable, Sequence  # noqa: E402
 from pathlib import Path  # noqa: E402
 from typing import NoReturn  # noqa: E402
 
@@ -41,6 +41,7 @@ from rangeswarm.limits import (  # noqa: E402
 )
 from rangeswarm.policies import PolicyError, resolve  # noqa: E402
 from rangeswarm.progress import ProgressBar  # noqa: E402
+from rangeswarm.rtfaults import require_lockstep  # noqa: E402
 from rangeswarm.scenario import (  # noqa: E402
     BUILTIN,
     MAX_INT,
@@ -101,8 +102,10 @@ def run_dir(args: argparse.Namespace, name: str, kind: str) -> Path:
     directory unless ``--force``, which replaces a previous run directory whole), else a
     new default one."""
     if not args.out:
-        return default_run_dir(name, kind)
+        args.run_dir_made = default_run_dir(name, kind)
+        return Path(args.run_dir_made)
     out = Path(args.out)
+    args.run_dir_made = None if out.exists() else out
     if out.exists() and not out.is_dir():
         raise CommandError(f"--out {out}: exists and is not a directory")
     if out.is_dir() and any(out.iterdir()):
@@ -125,16 +128,26 @@ def run_dir(args: argparse.Namespace, name: str, kind: str) -> Path:
     return out
 
 
-def scenario_and_run_dir(args: argparse.Namespace, kind: str) -> tuple[Scenario, Path]:
+def scenario_and_run_dir(args: argparse.Namespace, kind: str,
+                         check: Callable[[Scenario], None] | None = None) -> tuple[Scenario, Path]:
     """The scenario of a run command (with --policy applied, its trace known to fit in
-    memory) and its run directory, created."""
+    memory, ``check``ed) and its run directory, created only once all of that passed."""
     scenario = load(args.scenario)
     if args.policy:
         resolve(args.policy)
         scenario = scenario.with_policy(args.policy)
     require_trace_fits(scenario.n, scenario.steps)
     check_record(args)
+    if check is not None:
+        check(scenario)
     return scenario, run_dir(args, scenario.name, kind)
+
+
+def discard_if_empty(args: argparse.Namespace) -> None:
+    """After a failed command: remove the run directory it created if it is still empty."""
+    made = getattr(args, "run_dir_made", None)
+    if isinstance(made, Path) and made.is_dir() and not any(made.iterdir()):
+        made.rmdir()
 
 
 def add_run_arguments(p: argparse.ArgumentParser, kind: str, scenario_help: str) -> None:
@@ -152,7 +165,8 @@ def add_run_arguments(p: argparse.ArgumentParser, kind: str, scenario_help: str)
 def cmd_simulate(args: argparse.Namespace) -> int:
     from rangeswarm.sim import simulate
 
-    scenario, out = scenario_and_run_dir(args, "sim")
+    scenario, out = scenario_and_run_dir(
+        args, "sim", lambda s: require_lockstep(s, "the simulator"))
     trace = simulate(scenario, ProgressBar("simulate", enabled=not args.quiet))
     save_run(trace, out, {"engine": "simulator"})
     recording = record_trace(trace, out.name, args, out)
@@ -168,11 +182,15 @@ def cmd_run(args: argparse.Namespace) -> int:
         return cmd_run_realtime(args)
     if args.speed is not None or args.drift is not None:
         raise CommandError("--speed and --drift need --clock realtime")
-    scenario, out = scenario_and_run_dir(args, "emu")
+
+    def check(scenario: Scenario) -> None:
+        require_lockstep(scenario, "the lockstep clock")
+        if args.agents_per_process > 1 and (args.auth or scenario.faults.crashes):
+            raise CommandError("--agents-per-process > 1 works without --auth and without "
+                               "crash faults (both act on one agent's process)")
+
+    scenario, out = scenario_and_run_dir(args, "emu", check)
     observer = viz_args(args, out) if wants_recording(args) else None
-    if args.agents_per_process > 1 and (args.auth or scenario.faults.crashes):
-        raise CommandError("--agents-per-process > 1 works without --auth and without crash "
-                           "faults (both act on one agent's process)")
     try:
         trace = emulate(scenario, out, quiet=args.quiet, observer=observer, auth=args.auth,
                         tls=args.tls, agents_per_process=args.agents_per_process,
@@ -202,16 +220,21 @@ def cmd_run_realtime(args: argparse.Namespace) -> int:
     from channel.emulator import EmulationError, Interrupted
     from channel.realtime import check_drift, emulate_realtime
 
-    scenario, out = scenario_and_run_dir(args, "rt")
-    if args.agents_per_process > 1:
-        raise CommandError("--clock realtime works without --agents-per-process "
-                           "(not implemented)")
+    drift: list[float] | None = None
+
+    def check(scenario: Scenario) -> None:
+        nonlocal drift
+        if args.agents_per_process > 1:
+            raise CommandError("--clock realtime works without --agents-per-process "
+                               "(not implemented)")
+        try:  # --drift overrides the scenario's agents[i].drift
+            drift = check_drift(args.drift, scenario.n) if args.drift else None
+        except ValueError as exc:
+            raise CommandError(f"--{exc}") from None
+
+    scenario, out = scenario_and_run_dir(args, "rt", check)
     observer = viz_args(args, out) if wants_recording(args) else None
     speed = 1.0 if args.speed is None else args.speed
-    try:  # --drift overrides the scenario's agents[i].drift
-        drift = check_drift(args.drift, scenario.n) if args.drift else None
-    except ValueError as exc:
-        raise CommandError(f"--{exc}") from None
     try:
         trace = emulate_realtime(scenario, out, speed=speed, drift=drift, quiet=args.quiet,
                                  observer=observer, tls=args.tls, auth=args.auth)
@@ -482,6 +505,7 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def main(argv: Sequence[str] | None = None) -> int:
+    args = argparse.Namespace()
     try:
         args = build_parser().parse_args(argv)
         status = int(args.func(args))
@@ -489,6 +513,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         return status
     except (*USER_ERRORS, CommandError) as exc:
         print(f"swarm: error: {exc}", file=sys.stderr)
+        discard_if_empty(args)
         return 2
     except BrokenPipeError:  # `swarm review D | head`: the reader left
         os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())

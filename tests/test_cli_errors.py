@@ -186,3 +186,18 @@ def test_load_still_reads_utf8_names(tmp_path: Path) -> None:
 def test_scenario_random_out_a_directory(tmp_path: Path) -> None:
     """Found by the fuzz test (tests/test_cli_fuzz.py)."""
     one_line(swarm("scenario", "random", "--agents", "3", "--out", str(tmp_path)), "--out")
+
+
+@pytest.mark.parametrize("args", [
+    ["simulate", "paper", "--policy", "nope"],
+    ["run", "paper", "--agents-per-process", "2", "--auth"],
+    ["run", "paper", "--clock", "realtime", "--drift", "0.9"],
+])
+def test_refused_runs_leave_no_directory(args: list[str], tmp_path: Path,
+                                         monkeypatch: pytest.MonkeyPatch) -> None:
+    """Neither --out nor the default runs/<name>-... is left behind by a refused run."""
+    monkeypatch.chdir(tmp_path)
+    assert main([*args, "--out", str(tmp_path / "x")]) == 2
+    assert main(args) == 2
+    assert not (tmp_path / "x").exists()
+    assert not any((tmp_path / "runs").glob("*")) if (tmp_path / "runs").exists() else True
