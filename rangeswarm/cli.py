@@ -18,10 +18,7 @@ _previous = signal.signal(signal.SIGINT, _interrupted_early) if _MAIN else None
 
 import argparse  # noqa: E402
 import json  # noqa: E402
-import re  # noqa: E402
-import shutil  # noqa: E402
 import sys  # noqa: E402
-import time  # noqa: E402
 import tomllib  # noqa: E402
 from collections.abc import Callable, Sequence  # noqa: E402
 from pathlib import Path  # noqa: E402
@@ -42,6 +39,7 @@ from rangeswarm.limits import (  # noqa: E402
 from rangeswarm.policies import PolicyError, resolve  # noqa: E402
 from rangeswarm.progress import ProgressBar  # noqa: E402
 from rangeswarm.rtfaults import require_lockstep  # noqa: E402
+from rangeswarm.rundir import discard_if_empty, run_dir  # noqa: E402
 from rangeswarm.scenario import (  # noqa: E402
     BUILTIN,
     MAX_INT,
@@ -67,65 +65,10 @@ if _MAIN:
 USER_ERRORS = (ScenarioError, PolicyError, ScheduleKindError, FileNotFoundError,
                NotADirectoryError, PermissionError, VizError, RunDirError, TooLarge)
 GENERATE_BYTES = 40  # per agent pair: the distance matrices of random_scenario
-RUN_FILES = ("scenario.toml", "summary.json", "steps.bin", "trace.npz", "stress.json")
 
 
 class CommandError(Exception):
     """A user-facing failure of a command: printed as one line, exit status 2."""
-
-
-def safe_name(name: str) -> str:
-    """A scenario name usable as one path component: letters, digits, '_', '.', '-' (others
-    become '_'), no leading or trailing dots or dashes, at most 64 characters."""
-    cleaned = re.sub(r"[^A-Za-z0-9_.-]", "_", name).strip("._-")[:64].strip("._-")
-    return cleaned or "scenario"
-
-
-def default_run_dir(name: str, kind: str) -> Path:
-    """A new, empty runs/<name>-<kind>-<UTC timestamp>[-2, -3, ...], created exclusively:
-    two runs started in the same second never share one."""
-    stamp = time.strftime("%Y%m%d-%H%M%S", time.gmtime())
-    base = Path("runs") / f"{safe_name(name)}-{kind}-{stamp}"
-    base.parent.mkdir(parents=True, exist_ok=True)
-    for attempt in range(1, 10_000):
-        path = base if attempt == 1 else base.with_name(f"{base.name}-{attempt}")
-        try:
-            path.mkdir()
-        except FileExistsError:
-            continue
-        return path
-    raise CommandError(f"{base}: no free run directory name")
-
-
-def run_dir(args: argparse.Namespace, name: str, kind: str) -> Path:
-    """The run directory of a command: ``--out`` (refused if it is a file, or a non-empty
-    directory unless ``--force``, which replaces a previous run directory whole), else a
-    new default one."""
-    if not args.out:
-        args.run_dir_made = default_run_dir(name, kind)
-        return Path(args.run_dir_made)
-    out = Path(args.out)
-    args.run_dir_made = None if out.exists() else out
-    if out.exists() and not out.is_dir():
-        raise CommandError(f"--out {out}: exists and is not a directory")
-    if out.is_dir() and any(out.iterdir()):
-        if not getattr(args, "force", False):
-            raise CommandError(f"--out {out}: not empty (a previous run?); give --force to "
-                               "replace it whole")
-        resolved, cwd = out.resolve(), Path.cwd().resolve()
-        if out.is_symlink() or resolved in (cwd, *cwd.parents) \
-                or not any((out / f).exists() for f in RUN_FILES):
-            raise CommandError(f"--out {out}: --force replaces only a run directory (one "
-                               f"with {' or '.join(RUN_FILES[:2])}), not this one")
-        try:
-            shutil.rmtree(out)
-        except OSError as exc:
-            raise CommandError(f"--out {out}: cannot remove it: {exc}") from None
-    try:
-        out.mkdir(parents=True, exist_ok=True)
-    except OSError as exc:
-        raise CommandError(f"--out {out}: cannot create it: {exc.strerror}") from None
-    return out
 
 
 def scenario_and_run_dir(args: argparse.Namespace, kind: str,
@@ -141,13 +84,6 @@ def scenario_and_run_dir(args: argparse.Namespace, kind: str,
     if check is not None:
         check(scenario)
     return scenario, run_dir(args, scenario.name, kind)
-
-
-def discard_if_empty(args: argparse.Namespace) -> None:
-    """After a failed command: remove the run directory it created if it is still empty."""
-    made = getattr(args, "run_dir_made", None)
-    if isinstance(made, Path) and made.is_dir() and not any(made.iterdir()):
-        made.rmdir()
 
 
 def add_run_arguments(p: argparse.ArgumentParser, kind: str, scenario_help: str) -> None:

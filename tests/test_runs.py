@@ -16,9 +16,10 @@ import psutil
 import pytest
 from emu_helpers import assert_traces_equal
 
-from rangeswarm import cli
-from rangeswarm.cli import default_run_dir, main, safe_name
+from rangeswarm import rundir
+from rangeswarm.cli import main
 from rangeswarm.generate import random_scenario
+from rangeswarm.rundir import default_run_dir, safe_name
 from rangeswarm.scenario import PAPER, to_toml
 from rangeswarm.sim import simulate
 from rangeswarm.trace import load_run
@@ -31,7 +32,7 @@ def swarm(*args: str, cwd: Path | None = None) -> subprocess.CompletedProcess[st
 
 def test_default_run_dirs_are_exclusive(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
     monkeypatch.chdir(tmp_path)
-    monkeypatch.setattr(cli.time, "strftime", lambda *a: "20260101-000000")
+    monkeypatch.setattr(rundir.time, "strftime", lambda *a: "20260101-000000")
     made = [default_run_dir("paper", "emu") for _ in range(3)]
     assert len(set(made)) == 3 and all(p.is_dir() and not any(p.iterdir()) for p in made)
     assert [p.name for p in made] == ["paper-emu-20260101-000000", "paper-emu-20260101-000000-2",
