@@ -17,7 +17,6 @@ import os
 import re
 import signal
 import socket
-import sys
 import tempfile
 import uuid
 from collections.abc import Callable, Iterator, Sequence
@@ -30,7 +29,7 @@ import zenoh
 from channel.auth import Credentials, Tls
 from channel.bridge import key, loopback, router_config
 from channel.faults import FaultDriver, wait_until
-from channel.procs import ChildFailed, Children, process_blocks
+from channel.procs import ChildFailed, Children, process_blocks, python_module
 from channel.shell import AgentLost, ChannelShell, StartTimeout, StepTimeout
 from channel.steplog import StepLog, finish
 from channel.world import World
@@ -44,7 +43,7 @@ from rangeswarm.scenario import Scenario
 from rangeswarm.trace import Trace
 
 log = logging.getLogger("channel")
-VIZ = (sys.executable, "-m", "viz")
+VIZ = tuple(python_module("viz"))
 START_WINDOW = max(8, 4 * (os.cpu_count() or 1))  # agent processes starting at once
 
 
@@ -88,6 +87,26 @@ def run_key(name: str) -> str:
     default, so that ``python -m viz --run <dir name>`` finds a served run."""
     cleaned = re.sub(r"[^A-Za-z0-9_.-]", "_", name).strip(".")
     return cleaned or "run"
+
+
+def recording_status(children: Children, steps: int) -> dict[str, Any]:
+    """summary.json's ``recording``: whether the recorder (the observer) got every step,
+    else what the recording lacks. It is complete only if the recorder exited by itself,
+    with code 0, after the end of the run."""
+    obs = children.observer
+    rc = obs.proc.returncode if obs is not None else None
+    if children.observer_lost is not None:
+        rc, done = children.observer_lost
+        lacks = (f"at least steps {done}..{steps - 1} (the recorder exited with code {rc} "
+                 f"after {done} of {steps} steps)") if done < steps else \
+            f"its end (the recorder exited with code {rc} before the end record)"
+    elif children.observer_stopped:
+        lacks = "possibly its last steps (the recorder was stopped before it had finished)"
+    elif rc != 0:
+        lacks = f"possibly its last steps (the recorder exited with code {rc})"
+    else:
+        return {"complete": True, "recorder_exit": 0}
+    return {"complete": False, "recorder_exit": rc, "lacks": lacks}
 
 
 def emulate(
@@ -236,6 +255,7 @@ class _Run:
         self.faults: FaultDriver | None = None
         self.waited_observer = False  # the observer already had its time after the end
         self.origin = provenance("emulator", "lockstep")  # summary.json: who ran, from when
+        self.steplog: StepLog | None = None
 
     def _on_signal(self, signum: int, task: asyncio.Task[Any]) -> None:
         if self.signum is None:
@@ -264,14 +284,16 @@ class _Run:
         setup, n = self.setup, self.scenario.n
         creds = Credentials.generate(self.run, setup.blocks(n)) \
             if setup.auth and setup.spawn else None
-        tls_dir = tempfile.TemporaryDirectory(prefix="swarm-tls-")
-        tls = Tls.generate(Path(tls_dir.name)) if self.setup.listen.startswith("tls/") \
-            and self.setup.spawn else None
+        tls_dir = tempfile.TemporaryDirectory(prefix="swarm-tls-") \
+            if setup.listen.startswith("tls/") and setup.spawn else None
+        tls = Tls.generate(Path(tls_dir.name)) if tls_dir is not None else None
 
         def child_env(user: str) -> dict[str, str]:
             return (creds.env(user) if creds else {}) | (tls.env() if tls else {})
 
         children = Children(self.out / "logs", setup.keys, child_env)
+        children.steps_done = lambda: steplog.steps
+        self.steplog = steplog
         shell: ChannelShell | None = None
         try:
             config = router_config(self.setup.listen, self.setup.zenoh_config)
@@ -299,6 +321,8 @@ class _Run:
         finally:
             children.stop()
             steplog.close()
+            if self.reason == "interrupted" and self._clock_done():
+                self.reason = "completed"  # the signal came after the last step
             extra = {"engine": "emulator", "provenance": self.origin, "run": self.run,
                      "reason": self.reason,
                      "malformed_reports": shell.malformed if shell else 0,
@@ -309,9 +333,15 @@ class _Run:
                                        "messages": setup.keys is not None},
                      "taken": dict(sorted(shell.taken.items())) if shell else {},
                      "events": self.faults.events if self.faults else []}
+            if self.setup.observer is not None:
+                extra["recording"] = recording_status(children, self.scenario.steps)
             trace = finish(self.out, extra)
-            tls_dir.cleanup()
+            if tls_dir is not None:
+                tls_dir.cleanup()
         return trace
+
+    def _clock_done(self) -> bool:
+        return self.steplog is not None and self.steplog.steps == self.scenario.steps
 
     async def _drive(self, shell: ChannelShell, steplog: StepLog, children: Children) -> None:
         setup = self.setup
@@ -336,6 +366,7 @@ class _Run:
                     shell.ready.wait_change, START_WINDOW, self.timeouts.ready)
             await shell.wait_ready(setup.observer is not None or setup.wait_viz,
                                    self.timeouts.ready)
+            children.clock_started = True  # from now on the recorder may die: no abort
             await shell.run_clock(World(self.scenario), steplog, self.progress,
                                   self.timeouts.step, faults)
             shell.retire()  # every final report is in: the agents may leave
@@ -370,6 +401,7 @@ class _Run:
         if self.ended:
             return
         self.ended = True
-        reason = "interrupted" if self.signum is not None else self.reason
+        reason = "interrupted" if self.signum is not None and not self._clock_done() \
+            else self.reason
         with contextlib.suppress(zenoh.ZError):
             shell.publish_end(reason)

@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import asyncio
 import contextlib
+import logging
 import os
 import signal
 import subprocess
@@ -22,8 +23,26 @@ from dataclasses import dataclass
 from pathlib import Path
 
 from rangeswarm.bundle import block_name
+from rangeswarm.lifeline import PARENT_ENV
 from rangeswarm.mac import KEYS_ENV, RUN_KEY_ENV, Keys
 from rangeswarm.policies import POLICY_ROOT_ENV, policy_root
+
+log = logging.getLogger("channel")
+ROOT = str(Path(__file__).resolve().parents[1])  # where this project's packages are
+
+
+def python_module(module: str) -> list[str]:
+    """``python -P -m MODULE``: the launcher's interpreter, without the working directory
+    (or the script's) on sys.path, so that a ``msgpack.py`` or ``numpy.py`` lying in the
+    directory a run is started from never runs in a child. The project's own packages come
+    from ROOT, put first on PYTHONPATH by ``Children`` (installed or in a checkout)."""
+    return [sys.executable, "-P", "-m", module]
+
+
+def child_pythonpath(current: str | None) -> str:
+    """PYTHONPATH of a child: ROOT first, then what the launcher had."""
+    return ROOT + (os.pathsep + current if current else "")
+
 
 POLL = 0.05  # seconds between liveness checks of the children (off the step path)
 
@@ -78,6 +97,11 @@ class Children:
         self.keys = keys
         self.agents: list[Child] = []
         self.observer: Child | None = None
+        # the recorder (observer) may die once the clock runs: the run goes on without it
+        self.clock_started = False
+        self.steps_done: Callable[[], int] = lambda: 0
+        self.observer_lost: tuple[int, int] | None = None  # (exit code, steps done then)
+        self.observer_stopped = False  # still running at stop(): signalled
 
     def labels(self, ids: Sequence[int]) -> list[str]:
         """The key labels of the process running ``ids``: each agent's, and its block's."""
@@ -96,6 +120,8 @@ class Children:
         # dotted-path policies resolve against the launcher's directory (or its own
         # RANGESWARM_POLICY_ROOT), also in children started isolated
         env[POLICY_ROOT_ENV] = str(policy_root())
+        env["PYTHONPATH"] = child_pythonpath(env.get("PYTHONPATH"))
+        env[PARENT_ENV] = str(os.getpid())  # the child leaves when this process dies
         if self.env is not None and user is not None:
             env |= self.env(user)
         with open(log_path, "wb") as err:
@@ -144,7 +170,7 @@ class Children:
 
     def _agent_cmd(self, ids: Sequence[int]) -> list[str]:
         connect, run, scenario_path, express = self._agent_args
-        return [sys.executable, "-m", "agents", "--connect", connect, "--run", run,
+        return [*python_module("agents"), "--connect", connect, "--run", run,
                 "--id", *map(str, ids), "--scenario", str(scenario_path),
                 "--express" if express else "--no-express",
                 *([] if self._bundle else ["--no-bundle"])]
@@ -210,8 +236,13 @@ class Children:
                 rc = self.observer.proc.poll()
                 if rc is not None:
                     self.observer.exited_at = now
-                    if rc != 0:
-                        raise self.observer.failure(f"exited with code {rc}")
+                    if not self.clock_started:
+                        raise self.observer.failure(f"exited with code {rc} before the run "
+                                                    "started")
+                    self.observer_lost = (rc, self.steps_done())
+                    log.warning("channel: the recorder (observer) exited with code %d after "
+                                "%d steps; the run goes on without it", rc,
+                                self.observer_lost[1])
             await asyncio.sleep(POLL)
 
     async def wait_agents(self, timeout: float) -> bool:
@@ -237,6 +268,8 @@ class Children:
         if observer is not None:
             with contextlib.suppress(subprocess.TimeoutExpired):
                 observer.proc.wait(observer_drain)
+            if observer.proc.poll() is None:
+                self.observer_stopped = True
             _signal(observer.proc, signal.SIGTERM)
             running.append(observer)
         for c in running:

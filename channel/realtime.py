@@ -32,7 +32,14 @@ import zenoh
 
 from channel.auth import Credentials, Tls
 from channel.bridge import Inbox, Liveliness, key, loopback
-from channel.emulator import START_WINDOW, VIZ, EmulationError, Interrupted, free_port
+from channel.emulator import (
+    START_WINDOW,
+    VIZ,
+    EmulationError,
+    Interrupted,
+    free_port,
+    recording_status,
+)
 from channel.rtfaults import RtFaults
 from channel.rtobserver import RtTelemetry
 from channel.rtprocs import RtChildren, RtRouter
@@ -98,7 +105,8 @@ def emulate_realtime(scenario: Scenario, out: Path, *, speed: float = 1.0,
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     (out / "scenario.toml").write_text(to_toml(scenario))
-    with tempfile.TemporaryDirectory(prefix="swarm-tls-") as tls_dir:
+    with tempfile.TemporaryDirectory(prefix="swarm-tls-") if tls else \
+            contextlib.nullcontext("") as tls_dir:
         job = _Run(scenario, out, speed, drifts, port or free_port(), ready_timeout, quiet,
                    Tls.generate(Path(tls_dir)) if tls else None, auth,
                    Keys.generate() if (auth if macs is None else macs) else None)
@@ -127,6 +135,7 @@ class _Run:
 
         self.keys = keys
         self.children = RtChildren(out / "logs", drift, child_env, keys)
+        self.children.steps_done = lambda: self.world.completed
         self.t0 = float("nan")
         self.held: dict[int, asyncio.TimerHandle] = {}  # deliveries held by a latency fault
         self._hid = 0
@@ -236,6 +245,7 @@ class _Run:
         self.t0 = self.faults.t0 = time.time() + LEAD
         start = children.start = RtStart(self.t0, self.speed)
         self.router.put_start(start)
+        children.clock_started = True  # from now on the recorder may die: no abort
         if self.faults.channel_restarts:
             self._spawn(self._channel_restarts())
         quiet_limit = max(5.0, 50 * self.scenario.T / self.speed)
@@ -436,6 +446,8 @@ class _Run:
             "elapsed_s": time.time() - started,
             "epoch": None if not np.isfinite(self.t0) else self.t0,
         } | self.faults.summary(world) | world.assume.summary()
+        if self.observer is not None:
+            summary["recording"] = recording_status(self.children, self.scenario.steps)
         summary["provenance"] = provenance("emulator", "realtime", now(started))
         write_json(out / "summary.json", summary)
         return trace

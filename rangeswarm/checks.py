@@ -29,13 +29,19 @@ def number(value: Any, key: str) -> float:
     return x
 
 
+MAX_INT = 2**62  # larger step numbers, periods, seeds overflow the int64 arithmetic
+
+
 def integer(value: Any, key: str, minimum: int | None = None) -> int:
-    """An integer (Python or numpy; not bool), at least ``minimum`` if given."""
+    """An integer (Python or numpy; not bool), at least ``minimum`` if given, at most
+    MAX_INT."""
     if isinstance(value, bool) or not isinstance(value, numbers.Integral):
         raise ScenarioError(f"{key}: must be an integer, got {type(value).__name__} {value!r}")
     n = int(value)
     if minimum is not None and n < minimum:
         raise ScenarioError(f"{key}: must be >= {minimum}, got {n}")
+    if n > MAX_INT:
+        raise ScenarioError(f"{key}: must be <= 2**62, got {n}")
     return n
 
 

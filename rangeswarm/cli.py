@@ -2,50 +2,99 @@
 
 from __future__ import annotations
 
-import argparse
-import json
-import sys
-import time
-from collections.abc import Sequence
-from pathlib import Path
+import os
+import signal
+import threading
 
-from rangeswarm.generate import SCHEDULE_KINDS, ScheduleKindError, random_scenario
-from rangeswarm.policies import PolicyError, resolve
-from rangeswarm.progress import ProgressBar
-from rangeswarm.provenance import provenance, version
-from rangeswarm.scenario import BUILTIN, Scenario, ScenarioError, load, to_toml
-from rangeswarm.trace import format_summary, save_run
-from viz.commands import add_commands, record_trace
-from viz.options import VizError, add_record_options, viz_args, wants_recording
-from viz.stressplot import add_plot_command
+
+def _interrupted_early(signum: int, frame: object) -> None:
+    """Ctrl-C while the modules below load: one line, not a traceback of an import."""
+    os.write(2, b"swarm: interrupted\n")
+    os._exit(130)
+
+
+_MAIN = threading.current_thread() is threading.main_thread()
+_previous = signal.signal(signal.SIGINT, _interrupted_early) if _MAIN else None
+
+import argparse  # noqa: E402
+import json  # noqa: E402
+import sys  # noqa: E402
+import tomllib  # noqa: E402
+from collections.abc import Callable, Sequence  # noqa: E402
+from pathlib import Path  # noqa: E402
+from typing import NoReturn  # noqa: E402
+
+from rangeswarm.checks import MAX_INT  # noqa: E402
+from rangeswarm.generate import (  # noqa: E402
+    SCHEDULE_KINDS,
+    ScheduleKindError,
+    parse_kind,
+    random_scenario,
+)
+from rangeswarm.limits import (  # noqa: E402
+    TooLarge,
+    require_memory,
+    require_trace_fits,
+    trace_bytes,
+)
+from rangeswarm.policies import PolicyError, resolve  # noqa: E402
+from rangeswarm.progress import ProgressBar  # noqa: E402
+from rangeswarm.provenance import provenance, version  # noqa: E402
+from rangeswarm.rtfaults import require_lockstep  # noqa: E402
+from rangeswarm.rundir import discard_if_empty, run_dir  # noqa: E402
+from rangeswarm.scenario import (  # noqa: E402
+    BUILTIN,
+    Scenario,
+    ScenarioError,
+    load,
+    parse,
+    to_toml,
+)
+from rangeswarm.trace import RunDirError, format_summary, save_run  # noqa: E402
+from viz.commands import add_commands, record_trace  # noqa: E402
+from viz.options import (  # noqa: E402
+    VizError,
+    add_record_options,
+    check_record,
+    viz_args,
+    wants_recording,
+)
+from viz.stressplot import add_plot_command  # noqa: E402
+
+if _MAIN:
+    signal.signal(signal.SIGINT, _previous)
 
 USER_ERRORS = (ScenarioError, PolicyError, ScheduleKindError, FileNotFoundError,
-               NotADirectoryError, PermissionError, VizError)
+               NotADirectoryError, PermissionError, VizError, RunDirError, TooLarge)
+GENERATE_BYTES = 40  # per agent pair: the distance matrices of random_scenario
 
 
 class CommandError(Exception):
     """A user-facing failure of a command: printed as one line, exit status 2."""
 
 
-def default_run_dir(name: str, kind: str) -> Path:
-    """runs/<scenario>-<kind>-<UTC timestamp> (unique per second)."""
-    stamp = time.strftime("%Y%m%d-%H%M%S", time.gmtime())
-    return Path("runs") / f"{name}-{kind}-{stamp}"
-
-
-def scenario_and_run_dir(args: argparse.Namespace, kind: str) -> tuple[Scenario, Path]:
-    """The scenario of a run command (with --policy applied) and its run directory."""
+def scenario_and_run_dir(args: argparse.Namespace, kind: str,
+                         check: Callable[[Scenario], None] | None = None) -> tuple[Scenario, Path]:
+    """The scenario of a run command (with --policy applied, its trace known to fit in
+    memory, ``check``ed) and its run directory, created only once all of that passed."""
     scenario = load(args.scenario)
     if args.policy:
         resolve(args.policy)
         scenario = scenario.with_policy(args.policy)
-    return scenario, Path(args.out) if args.out else default_run_dir(scenario.name, kind)
+    require_trace_fits(scenario.n, scenario.steps)
+    check_record(args)
+    if check is not None:
+        check(scenario)
+    return scenario, run_dir(args, scenario.name, kind)
 
 
 def add_run_arguments(p: argparse.ArgumentParser, kind: str, scenario_help: str) -> None:
     """SCENARIO, --out, --policy, --quiet and the recording options of a run command."""
     p.add_argument("scenario", help=scenario_help)
-    p.add_argument("--out", help=f"run directory (default runs/<name>-{kind}-<time>)")
+    p.add_argument("--out", help=f"run directory (default runs/<name>-{kind}-<time>); "
+                   "refused if not empty, unless --force")
+    p.add_argument("--force", action="store_true",
+                   help="--out names a previous run directory: replace it whole")
     p.add_argument("--policy", help="override the scenario's range policy")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
     add_record_options(p)
@@ -54,7 +103,8 @@ def add_run_arguments(p: argparse.ArgumentParser, kind: str, scenario_help: str)
 def cmd_simulate(args: argparse.Namespace) -> int:
     from rangeswarm.sim import simulate
 
-    scenario, out = scenario_and_run_dir(args, "sim")
+    scenario, out = scenario_and_run_dir(
+        args, "sim", lambda s: require_lockstep(s, "the simulator"))
     origin = provenance("simulator", "lockstep")
     trace = simulate(scenario, ProgressBar("simulate", enabled=not args.quiet))
     save_run(trace, out, {"engine": "simulator", "provenance": origin})
@@ -73,25 +123,34 @@ def cmd_run(args: argparse.Namespace) -> int:
         return cmd_run_realtime(args)
     if args.speed is not None or args.drift is not None:
         raise CommandError("--speed and --drift need --clock realtime")
-    scenario, out = scenario_and_run_dir(args, "emu")
+
+    def check(scenario: Scenario) -> None:
+        require_lockstep(scenario, "the lockstep clock")
+        if args.agents_per_process > 1 and (args.auth or scenario.faults.crashes):
+            raise CommandError("--agents-per-process > 1 works without --auth and without "
+                               "crash faults (both act on one agent's process)")
+
+    scenario, out = scenario_and_run_dir(args, "emu", check)
     observer = viz_args(args, out) if wants_recording(args) else None
-    if args.agents_per_process > 1 and scenario.faults.crashes:
-        raise CommandError("--agents-per-process > 1 works without crash faults (they act "
-                           "on one agent's process)")
     try:
         trace = emulate(scenario, out, quiet=args.quiet, observer=observer,
                         auth=not args.insecure,
                         tls=args.tls, agents_per_process=args.agents_per_process,
                         bundle=args.bundle)
     except Interrupted as exc:
-        if exc.trace is not None:
-            print(format_summary(exc.trace.summary()))
-        print(f"run directory: {out} (partial)")
-        print(f"swarm: {exc}", file=sys.stderr)
-        return 128 + exc.signum
+        if exc.trace is None or exc.trace.steps < scenario.steps:
+            if exc.trace is not None:
+                print(format_summary(exc.trace.summary()))
+            print(f"run directory: {out} (partial)")
+            print(f"swarm: {exc}", file=sys.stderr)
+            return 128 + exc.signum
+        trace = exc.trace  # every step done: the signal came while the processes left
+        print(f"swarm: warning: {exc} after the last step; the run is complete",
+              file=sys.stderr)
     except EmulationError as exc:
         raise CommandError(f"{exc}\n(completed steps kept in {out})") from exc
     print(format_summary(trace.summary()))
+    recording_warning(out)
     recording = " (recording " + observer[1] + ")" if observer and observer[0] == "--record" \
         else ""
     print(f"run directory: {out}{recording}")
@@ -104,27 +163,37 @@ def cmd_run_realtime(args: argparse.Namespace) -> int:
     from channel.realtime import check_drift, emulate_realtime
     from channel.rtassume import model_line
 
-    scenario, out = scenario_and_run_dir(args, "rt")
-    if args.agents_per_process > 1:
-        raise CommandError("--clock realtime works without --agents-per-process "
-                           "(not implemented)")
+    drift: list[float] | None = None
+
+    def check(scenario: Scenario) -> None:
+        nonlocal drift
+        if args.agents_per_process > 1:
+            raise CommandError("--clock realtime works without --agents-per-process "
+                               "(not implemented)")
+        try:  # --drift overrides the scenario's agents[i].drift
+            drift = check_drift(args.drift, scenario.n) if args.drift else None
+        except ValueError as exc:
+            raise CommandError(f"--{exc}") from None
+
+    scenario, out = scenario_and_run_dir(args, "rt", check)
     observer = viz_args(args, out) if wants_recording(args) else None
     speed = 1.0 if args.speed is None else args.speed
-    try:  # --drift overrides the scenario's agents[i].drift
-        drift = check_drift(args.drift, scenario.n) if args.drift else None
-    except ValueError as exc:
-        raise CommandError(f"--{exc}") from None
     try:
         trace = emulate_realtime(scenario, out, speed=speed, drift=drift, quiet=args.quiet,
                                  observer=observer, tls=args.tls, auth=not args.insecure)
     except Interrupted as exc:
-        print(f"run directory: {out} (partial)")
-        print(f"swarm: {exc}", file=sys.stderr)
-        return 128 + exc.signum
+        if exc.trace is None or exc.trace.steps < scenario.steps:
+            print(f"run directory: {out} (partial)")
+            print(f"swarm: {exc}", file=sys.stderr)
+            return 128 + exc.signum
+        trace = exc.trace  # every step done: the signal came while the processes left
+        print(f"swarm: warning: {exc} after the last step; the run is complete",
+              file=sys.stderr)
     except EmulationError as exc:
         raise CommandError(f"{exc}\n(completed steps kept in {out})") from exc
     summary = json.loads((out / "summary.json").read_text())
     print(format_summary(trace.summary()))
+    recording_warning(out)
     lat = summary["latency_ms"]
     if lat["count"]:
         print(f"report latency ms: p50 {lat['p50']:.3f}  p90 {lat['p90']:.3f}  "
@@ -142,6 +211,18 @@ def cmd_run_realtime(args: argparse.Namespace) -> int:
         else ""
     print(f"run directory: {out}{recording}")
     return 0
+
+
+def recording_warning(out: Path) -> None:
+    """One line on stderr when summary.json says the recording lacks steps (its recorder
+    died or was stopped before the end: the run went on, its steps are in trace.npz)."""
+    try:
+        rec = json.loads((out / "summary.json").read_text()).get("recording")
+    except (OSError, ValueError):
+        return
+    if isinstance(rec, dict) and rec.get("complete") is False:
+        print(f"swarm: warning: the recording is incomplete: {rec.get('lacks', '?')} "
+              f"(every step is in {out / 'trace.npz'})", file=sys.stderr)
 
 
 def drift_list(text: str) -> list[float]:
@@ -163,22 +244,30 @@ def positive_float(text: str) -> float:
 
 def cmd_scenario_random(args: argparse.Namespace) -> int:
     resolve(args.policy)
+    parse_kind(args.schedule)
+    require_memory(GENERATE_BYTES * args.agents ** 2, f"a random scenario of {args.agents} "
+                   "agents")
+    require_trace_fits(args.agents, args.steps, "a run of this scenario")
     scenario = random_scenario(
         agents=args.agents, seed=args.seed, schedule=args.schedule, policy=args.policy,
         steps=args.steps, T=args.T, gamma=args.gamma, name=args.name,
     )
     text = to_toml(scenario)
+    parse(tomllib.loads(text))  # valid as `load` will read it, before anything is written
     if args.out in (None, "-"):
         sys.stdout.write(text)
     else:
-        Path(args.out).write_text(text)
+        try:
+            Path(args.out).write_text(text)
+        except OSError as exc:
+            raise CommandError(f"--out {args.out}: cannot write: {exc.strerror}") from None
         print(f"wrote {args.out}: {scenario.n} agents, schedule {args.schedule}, "
               f"policy {scenario.policy}, T = {scenario.T:g}")
     return 0
 
 
 def cmd_scenario_show(args: argparse.Namespace) -> int:
-    sys.stdout.write(to_toml(load(args.scenario)))
+    sys.stdout.write(to_toml(load(args.scenario, import_policy=False)))  # not run
     return 0
 
 
@@ -202,6 +291,13 @@ def cmd_stress(args: argparse.Namespace) -> int:
         raise CommandError(str(exc)) from None
     if args.workers and args.scheduler:
         raise CommandError("--workers and --scheduler: give one of them")
+    batch = args.batch or CHUNK
+    for point in sweep.points:  # refuse what cannot fit, and unknown policies, before any work
+        require_memory(GENERATE_BYTES * point.agents ** 2
+                       + min(point.trials, batch) * trace_bytes(point.agents, point.steps),
+                       f"a stress run of {point.agents} agents and {point.steps} steps")
+        for policy in point.policies:
+            resolve(policy)
     emulate = None
     if args.emulate:
         if len(sweep.points) > 1:
@@ -213,7 +309,7 @@ def cmd_stress(args: argparse.Namespace) -> int:
             raise CommandError(f"--emulate needs the Zenoh emulator (channel.emulate), which "
                                f"is not available here: {exc}") from exc
     first = sweep.points[0]
-    out = Path(args.out) if args.out else default_run_dir(f"stress-n{first.agents}", "stress")
+    out = run_dir(args, f"stress-n{first.agents}", "stress")
     progress = ProgressBar("stress trials", enabled=not args.quiet)
     if args.workers or args.scheduler:
         from rangeswarm.cluster import ClusterError, run_on_cluster
@@ -224,7 +320,7 @@ def cmd_stress(args: argparse.Namespace) -> int:
         except ClusterError as exc:
             raise CommandError(str(exc)) from None
     else:
-        results = run_points(sweep.points, progress, batch=args.batch or CHUNK)
+        results = run_points(sweep.points, progress, batch=batch)
     for r in results:
         write_reproducers(r, out)
     write_outputs(results, out, axes=sweep.axes)
@@ -254,14 +350,34 @@ def cmd_stress(args: argparse.Namespace) -> int:
 
 
 def positive_int(text: str) -> int:
-    value = int(text)
-    if value < 1:
-        raise argparse.ArgumentTypeError(f"must be >= 1, got {value}")
+    return bounded_int(text, 1)
+
+
+def seed_int(text: str) -> int:
+    return bounded_int(text, 0)
+
+
+def bounded_int(text: str, low: int) -> int:
+    try:
+        value = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected an integer, got {text!r}") from None
+    if value < low:
+        raise argparse.ArgumentTypeError(f"must be >= {low}, got {value}")
+    if value > MAX_INT:
+        raise argparse.ArgumentTypeError(f"must be <= 2**62, got {value}")
     return value
 
 
+class OneLineParser(argparse.ArgumentParser):
+    """Usage errors as one line on stderr (exit 2), pointing to --help."""
+
+    def error(self, message: str) -> NoReturn:
+        self.exit(2, f"{self.prog}: error: {message} (see {self.prog} --help)\n")
+
+
 def build_parser() -> argparse.ArgumentParser:
-    parser = argparse.ArgumentParser(
+    parser = OneLineParser(
         prog="swarm",
         description="rangeswarm: consensus with variable communication ranges, simulated "
         "and emulated over Zenoh.",
@@ -316,7 +432,7 @@ def build_parser() -> argparse.ArgumentParser:
                         description="Write a random valid scenario whose initial graph has a "
                         "directed spanning tree.")
     r.add_argument("--agents", type=positive_int, required=True, help="team size N")
-    r.add_argument("--seed", type=int, default=0, help="root seed (default 0)")
+    r.add_argument("--seed", type=seed_int, default=0, help="root seed (default 0)")
     r.add_argument("--schedule", default="sync",
                    help=f"send schedule kind: {', '.join(SCHEDULE_KINDS)} (default sync)")
     r.add_argument("--policy", default="alg1", help="range policy (default alg1)")
@@ -346,7 +462,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--policies", default=None,
                    help="comma-separated range policies (default fixed,lemma,alg1,safe)")
     p.add_argument("--steps", type=positive_int, default=None, help="steps K (default 300)")
-    p.add_argument("--seed", type=int, default=None, help="root seed (default 0)")
+    p.add_argument("--seed", type=seed_int, default=None, help="root seed (default 0)")
     p.add_argument("--param", action="append", default=[], metavar="NAME=V1,V2,...",
                    help="sweep a parameter (repeatable; the grid is the product): agents, "
                    "steps, schedule, T, gamma, alpha, epsilon, loss, crashes, down, spacing, "
@@ -364,7 +480,10 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--emulate", type=positive_int, default=None, metavar="M",
                    help="also run the first M trials (every policy) through the Zenoh "
                    "emulator and require agreement to 1e-9")
-    p.add_argument("--out", help="output directory (default runs/stress-n<N>-stress-<time>)")
+    p.add_argument("--out", help="output directory (default runs/stress-n<N>-stress-<time>); "
+                   "refused if not empty, unless --force")
+    p.add_argument("--force", action="store_true",
+                   help="--out names a previous stress directory: replace it whole")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
     p.set_defaults(func=cmd_stress)
     add_commands(sub)
@@ -373,11 +492,19 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def main(argv: Sequence[str] | None = None) -> int:
-    args = build_parser().parse_args(argv)
+    args = argparse.Namespace()
     try:
-        return int(args.func(args))
+        args = build_parser().parse_args(argv)
+        status = int(args.func(args))
+        sys.stdout.flush()  # a closed pipe is noticed here, not at interpreter exit
+        return status
     except (*USER_ERRORS, CommandError) as exc:
         print(f"swarm: error: {exc}", file=sys.stderr)
+        discard_if_empty(args)
+        return 2
+    except BrokenPipeError:  # `swarm review D | head`: the reader left
+        os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())
+        print("swarm: error: standard output closed (broken pipe)", file=sys.stderr)
         return 2
     except KeyboardInterrupt:
         print("swarm: interrupted", file=sys.stderr)

@@ -15,6 +15,7 @@ scenario may also name its own policy as a dotted path ``package.module:function
 from __future__ import annotations
 
 import importlib
+import inspect
 import os
 import sys
 from collections.abc import Callable
@@ -316,7 +317,18 @@ def resolve(name: str, root: Path | None = None) -> Policy:
     func = getattr(module, attr, None)
     if not callable(func):
         raise PolicyError(f"range policy {name!r}: {module_name} has no function {attr!r}")
+    if inspect.isclass(func) or inspect.isbuiltin(func) or not _takes_one(func):
+        raise PolicyError(f"range policy {name!r}: not a function of one PlanInput "
+                          "(policy(plan) -> ranges)")
     return func  # type: ignore[no-any-return]
+
+
+def _takes_one(func: Callable[..., object]) -> bool:
+    try:
+        inspect.signature(func).bind(None)
+    except (TypeError, ValueError):
+        return False
+    return True
 
 
 def plan_ranges(policy: Policy, plan: PlanInput, name: str = "policy") -> FloatArray:
@@ -325,7 +337,11 @@ def plan_ranges(policy: Policy, plan: PlanInput, name: str = "policy") -> FloatA
     Rows whose ack did not come back in time (``plan.ack_age`` not 0, real-time clock) keep
     their range (``plan.range``) unless the policy plans without an ack itself (a function
     attribute ``plans_without_ack = True``, as ``safe_rt``)."""
-    out = np.asarray(policy(plan), dtype=np.float64)
+    try:
+        out = np.asarray(policy(plan), dtype=np.float64)
+    except Exception as exc:  # a user's policy: its failure is told in one line
+        raise PolicyError(f"range policy {name!r} failed: {type(exc).__name__}: {exc}") \
+            from exc
     rows = plan.reached.shape[0]
     if plan.ack_age is not None and not getattr(policy, "plans_without_ack", False) \
             and out.shape == (rows,):

@@ -390,6 +390,9 @@ def validate(s: Scenario) -> None:
         if crash.agent >= s.n:
             raise ScenarioError(f"faults.crash[{c}].agent: no agent {crash.agent} "
                                 f"(ids are 0..{s.n - 1})")
+        if crash.step >= s.steps:
+            raise ScenarioError(f"faults.crash[{c}].step: must be < steps = {s.steps}, "
+                                f"got {crash.step}")
         if crash.restart is not None and crash.restart > s.steps:
             raise ScenarioError(f"faults.crash[{c}].restart: after the last step {s.steps}")
     for c, step in enumerate(s.faults.channel_restarts):
@@ -451,9 +454,13 @@ def load(source: str | Path, import_policy: bool = False) -> Scenario:
         known = ", ".join(sorted(BUILTIN))
         raise ScenarioError(f"{source}: no such scenario file (built-in scenarios: {known})")
     try:
-        data = tomllib.loads(path.read_text())
+        data = tomllib.loads(path.read_bytes().decode("utf-8"))
+    except UnicodeDecodeError as exc:
+        raise ScenarioError(f"{path}: not a UTF-8 text file: {exc}") from None
     except tomllib.TOMLDecodeError as exc:
         raise ScenarioError(f"{path}: not valid TOML: {exc}") from exc
+    except OSError as exc:
+        raise ScenarioError(f"{path}: cannot read: {exc.strerror}") from None
     return parse(data, import_policy)
 
 

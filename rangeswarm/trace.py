@@ -12,8 +12,13 @@ import numpy as np
 from rangeswarm import tables
 from rangeswarm.laws import BoolArray, FloatArray, IntArray, spread
 from rangeswarm.provenance import provenance, write_json
-from rangeswarm.scenario import Scenario, load, to_toml
-from rangeswarm.tracefile import SparseDelivered, read_trace, write_trace
+from rangeswarm.scenario import Scenario, ScenarioError, load, to_toml
+from rangeswarm.tracefile import SparseDelivered, TraceFileError, read_trace, write_trace
+
+
+class RunDirError(ValueError):
+    """A run directory whose files cannot be read back (missing, cut short, corrupt)."""
+
 
 ARRAYS = ("positions", "controls", "sent", "ranges", "energy", "delivered", "lost", "dropped",
           "up")
@@ -190,11 +195,37 @@ def trace_arrays(trace: Trace) -> dict[str, np.ndarray | SparseDelivered]:
 
 
 def load_run(run_dir: str | Path) -> Trace:
-    """Read a run directory back into a Trace (``delivered`` densified when first read)."""
+    """Read a run directory back into a Trace (the scenario's policy is not imported;
+    ``delivered`` densified when first read); RunDirError if its files are missing or
+    corrupt."""
     run_dir = Path(run_dir)
-    scenario = load(run_dir / "scenario.toml")
-    arrays = read_trace(run_dir / "trace.npz", ARRAYS)
+    try:
+        scenario = load(run_dir / "scenario.toml", import_policy=False)
+    except ScenarioError as exc:
+        raise RunDirError(f"{run_dir}: {exc}") from None
+    try:
+        arrays = read_trace(run_dir / "trace.npz", ARRAYS)
+    except TraceFileError as exc:
+        raise RunDirError(str(exc)) from None
+    check_shapes(scenario, arrays, run_dir / "trace.npz")
     return Trace(scenario=scenario, **arrays)  # type: ignore[arg-type]
+
+
+def check_shapes(scenario: Scenario, arrays: dict[str, np.ndarray | SparseDelivered],
+                 where: Path) -> None:
+    """RunDirError unless the arrays have the shapes of one run of ``scenario``."""
+    n = scenario.n
+    missing = [a for a in ARRAYS[:7] if a not in arrays]
+    if missing:
+        raise RunDirError(f"{where}: no array {missing[0]!r}")
+    sent = arrays["sent"]
+    k = sent.shape[0] if len(sent.shape) else -1
+    expected = {"positions": (k + 1, n, 2), "controls": (k, n, 2), "delivered": (k, n, n)}
+    for name, a in arrays.items():
+        want = expected.get(name, (k, n))
+        if a.shape != want or k > scenario.steps:
+            raise RunDirError(f"{where}: {name} has shape {a.shape}, expected {want} "
+                              f"(a run of {n} agents, at most {scenario.steps} steps)")
 
 
 def format_summary(summary: dict[str, Any]) -> str:
