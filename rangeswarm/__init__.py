@@ -1,6 +1,6 @@
 """rangeswarm: consensus with variable communication ranges, simulated and emulated.
 
-The public API (docs/api.md)::
+The public API (docs/api.md, defined in rangeswarm.api)::
 
     import dataclasses
     import rangeswarm as rs
@@ -14,44 +14,49 @@ The public API (docs/api.md)::
     rs.emulate(s, "runs/emu")                   # real processes over Zenoh: a Trace
     rs.stress_trials(agents=8, trials=20).to_frame()  # random scenarios x policies
 
-Importing this package loads numpy and the pure core only: no zenoh, rerun, asyncio,
-pandas or matplotlib (``emulate`` imports the emulator when called; tables import pandas).
+The names load on first use, so that importing a submodule (the command line, an agent
+process) does not load the whole core first; the API itself loads numpy and the pure core
+only: no zenoh, rerun, asyncio, pandas or matplotlib.
 """
 
 from __future__ import annotations
 
-from collections.abc import Callable, Sequence
-from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
-from rangeswarm.compare import compare_traces
-from rangeswarm.generate import random_scenario
-from rangeswarm.policies import BUILTIN as POLICIES
-from rangeswarm.policies import PlanInput, Policy, PolicyError
-from rangeswarm.policies import resolve as resolve_policy
-from rangeswarm.provenance import version
-from rangeswarm.scenario import (
-    PAPER,
-    AgentSpec,
-    Allow,
-    Crash,
-    Energy,
-    Faults,
-    Scenario,
-    ScenarioError,
-    load,
-    parse,
-    to_toml,
-)
-from rangeswarm.schedules import At, Every, Random, Schedule
-from rangeswarm.sim import simulate, simulate_batch
-from rangeswarm.tables import MissingPandas
-from rangeswarm.trace import Trace, load_run, save_run
-
 if TYPE_CHECKING:
-    from rangeswarm.stress import StressResult
-
-__version__ = version()
+    from rangeswarm.api import (
+        PAPER,
+        POLICIES,
+        AgentSpec,
+        Allow,
+        At,
+        Crash,
+        Energy,
+        Every,
+        Faults,
+        MissingPandas,
+        PlanInput,
+        Policy,
+        PolicyError,
+        Random,
+        Scenario,
+        ScenarioError,
+        Schedule,
+        Trace,
+        build,
+        compare_traces,
+        emulate,
+        load,
+        load_run,
+        parse,
+        random_scenario,
+        resolve_policy,
+        save_run,
+        simulate,
+        simulate_batch,
+        stress_trials,
+        to_toml,
+    )
 
 __all__ = [
     "PAPER", "POLICIES", "AgentSpec", "Allow", "At", "Crash", "Energy", "Every", "Faults",
@@ -62,66 +67,18 @@ __all__ = [
 ]
 
 
-def build(
-    positions: Sequence[Sequence[float]],
-    ranges: Sequence[float] | float,
-    *,
-    steps: int,
-    T: float,
-    gamma: float = 1.0,
-    send: Schedule | Sequence[Schedule] | None = None,
-    policy: str = "alg1",
-    name: str = "scenario",
-    **fields: Any,
-) -> Scenario:
-    """A scenario from arrays: agent positions (N, 2), initial ranges (N,) or one for all,
-    send schedules (one for all or one per agent; default every step). ``fields`` are the
-    other Scenario fields (seed, tolerance, energy, allow, faults). Validated like TOML."""
-    n = len(positions)
-    d = [float(ranges)] * n if isinstance(ranges, int | float) else list(ranges)
-    if len(d) != n:
-        raise ScenarioError(f"ranges: expected {n} (one per agent), got {len(d)}")
-    sends: list[Schedule] = [Every()] * n if send is None else \
-        [send] * n if isinstance(send, Every | At | Random) else list(send)
-    if len(sends) != n:
-        raise ScenarioError(f"send: expected {n} schedules (one per agent), got {len(sends)}")
-    agents = tuple(AgentSpec(position=(p[0], p[1]), range=r, send=k)
-                   for p, r, k in zip(positions, d, sends, strict=True))
-    return Scenario(name=name, steps=steps, T=T, gamma=gamma, agents=agents, policy=policy,
-                    **fields)
+def __getattr__(name: str) -> Any:
+    """The public names, from rangeswarm.api on first use (PEP 562)."""
+    if name == "__version__":
+        from rangeswarm.provenance import version
+
+        return version()
+    if name in __all__:
+        from rangeswarm import api
+
+        return getattr(api, name)
+    raise AttributeError(f"module 'rangeswarm' has no attribute {name!r}")
 
 
-def emulate(scenario: Scenario, out: str | Path, *, clock: str = "lockstep",
-            quiet: bool = True, **options: Any) -> Trace:
-    """Run ``scenario`` on real processes (a channel and one process per agent, Zenoh on
-    127.0.0.1), write the run directory ``out`` and return its Trace. ``clock``:
-    ``lockstep`` (equal to ``simulate``; options of ``channel.emulator.emulate``, e.g.
-    ``agents_per_process``, ``auth``, ``tls``) or ``realtime`` (options of
-    ``channel.realtime.emulate_realtime``, e.g. ``speed``, ``drift``)."""
-    if clock == "lockstep":
-        from channel.emulator import emulate as lockstep
-
-        return lockstep(scenario, Path(out), quiet, **options)
-    if clock == "realtime":
-        from channel.realtime import emulate_realtime
-
-        return emulate_realtime(scenario, Path(out), quiet=quiet, **options)
-    raise ValueError(f"clock: lockstep or realtime, got {clock!r}")
-
-
-def stress_trials(agents: int, trials: int, *, schedule: str = "random:1-5",
-           policies: Sequence[str] = ("fixed", "lemma", "alg1", "safe"), steps: int = 300,
-           seed: int = 0, progress: Callable[[int, int], None] | None = None) -> StressResult:
-    """``swarm stress`` in Python (not ``stress``: that is the module rangeswarm.stress):
-    ``trials`` random scenarios of ``agents`` agents with a connected initial graph, every
-    policy on each (batched simulator). Returns a StressResult (``.trials``,
-    ``.to_frame()``; ``rangeswarm.stress.write_outputs`` writes its files)."""
-    from rangeswarm.generate import parse_kind
-    from rangeswarm.stress import StressConfig, run_stress
-
-    parse_kind(schedule)
-    for p in policies:
-        resolve_policy(p)
-    cfg = StressConfig(agents=agents, trials=trials, schedule=schedule,
-                       policies=tuple(policies), steps=steps, seed=seed)
-    return run_stress(cfg, progress)
+def __dir__() -> list[str]:
+    return sorted(__all__)

@@ -32,8 +32,10 @@ from rangeswarm.generate import (  # noqa: E402
     random_scenario,
 )
 from rangeswarm.limits import (  # noqa: E402
+    GENERATE_BYTES,
     TooLarge,
     require_memory,
+    require_scenario_fits,
     require_trace_fits,
     trace_bytes,
 )
@@ -66,7 +68,6 @@ if _MAIN:
 
 USER_ERRORS = (ScenarioError, PolicyError, ScheduleKindError, FileNotFoundError,
                NotADirectoryError, PermissionError, VizError, RunDirError, TooLarge)
-GENERATE_BYTES = 40  # per agent pair: the distance matrices of random_scenario
 
 
 class CommandError(Exception):
@@ -245,8 +246,7 @@ def positive_float(text: str) -> float:
 def cmd_scenario_random(args: argparse.Namespace) -> int:
     resolve(args.policy)
     parse_kind(args.schedule)
-    require_memory(GENERATE_BYTES * args.agents ** 2, f"a random scenario of {args.agents} "
-                   "agents")
+    require_scenario_fits(args.agents)
     require_trace_fits(args.agents, args.steps, "a run of this scenario")
     scenario = random_scenario(
         agents=args.agents, seed=args.seed, schedule=args.schedule, policy=args.policy,

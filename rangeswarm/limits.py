@@ -17,6 +17,14 @@ def trace_bytes(agents: int, steps: int) -> int:
     return steps * (66 * agents + agents * agents) + 16 * agents
 
 
+GENERATE_BYTES = 40  # per agent pair: the distance matrices of a random scenario
+
+
+def require_scenario_fits(agents: int) -> None:
+    """Refuse a random scenario of ``agents`` agents that cannot be generated in memory."""
+    require_memory(GENERATE_BYTES * agents ** 2, f"a random scenario of {agents} agents")
+
+
 def available_memory() -> int:
     """Bytes of memory available to a new allocation (MemAvailable on Linux, else the
     physical memory)."""

@@ -17,6 +17,7 @@ from pathlib import Path
 from typing import Any
 
 from rangeswarm.generate import parse_kind
+from rangeswarm.limits import require_scenario_fits
 from rangeswarm.policies import resolve
 from rangeswarm.scenario import ScenarioError, parse, to_toml
 from rangeswarm.stress import StressConfig, trial_scenario
@@ -152,6 +153,7 @@ def check_point(cfg: StressConfig, prefix: str) -> None:
         raise SweepError(f"{prefix}: spacing: must be > 0, got {cfg.spacing!r}")
     try:
         parse_kind(cfg.schedule)
+        require_scenario_fits(cfg.agents)
         parse(tomllib.loads(to_toml(trial_scenario(replace(cfg, trials=1), 0))))
     except (ScenarioError, ValueError) as exc:
         raise SweepError(f"{prefix}: {exc}") from None
