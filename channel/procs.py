@@ -18,9 +18,10 @@ import signal
 import subprocess
 import sys
 import time
-from collections.abc import Awaitable, Callable, Sequence
+from collections.abc import Awaitable, Callable, Coroutine, Sequence
 from dataclasses import dataclass
 from pathlib import Path
+from typing import Any
 
 SECRET_ENV = "RANGESWARM_SECRET"  # per-run secrets in hex, one per agent id of the process
 POLL = 0.05  # seconds between liveness checks of the children (off the step path)
@@ -145,17 +146,14 @@ class Children:
         _signal(proc, signal.SIGKILL)
         proc.wait()
 
-    async def died(self, i: int, wait: float = 1.0) -> bool:
+    def died(self, i: int, wait: float = 1.0) -> Coroutine[Any, Any, bool]:
         """Agent i's token went: True if its process was killed by a signal or hangs
         without its link (then it is SIGKILLed, to be surely silent); False if it exited by
-        itself (code 0: done; else a failure that ``watch`` reports)."""
-        proc = self.agents[self._process_of(i)].proc
-        deadline = time.monotonic() + wait
-        while proc.poll() is None and time.monotonic() < deadline and not _stopped(proc.pid):
-            await asyncio.sleep(0.005)
-        if proc.returncode is None:
-            self.kill_agent(i)
-        return proc.returncode < 0
+        itself (code 0: done; else a failure that ``watch`` reports). The process is the
+        one that runs agent i at the call, i.e. call it when the token goes: by the time
+        the answer is awaited, a restart may have given agent i a fresh process, which the
+        old token's news must not touch."""
+        return _died(self.agents[self._process_of(i)].proc, wait)
 
     def restart_agent(self, i: int, k: int, position: Sequence[float]) -> None:
         """A fresh agent i resuming at step k at the given true position (exact: hex)."""
@@ -232,6 +230,17 @@ class Children:
                 _signal(c.proc, signal.SIGKILL)
         for c in running:
             c.proc.wait()
+
+
+async def _died(proc: subprocess.Popen[bytes], wait: float) -> bool:
+    """``Children.died`` of this process."""
+    deadline = time.monotonic() + wait
+    while proc.poll() is None and time.monotonic() < deadline and not _stopped(proc.pid):
+        await asyncio.sleep(0.005)
+    if proc.returncode is None:
+        _signal(proc, signal.SIGKILL)
+        proc.wait()
+    return proc.returncode < 0
 
 
 async def _wait_all(children: list[Child], timeout: float) -> bool:

@@ -24,7 +24,7 @@ import tempfile
 import threading
 import time
 import uuid
-from collections.abc import Sequence
+from collections.abc import Awaitable, Sequence
 from pathlib import Path
 from typing import Any
 
@@ -365,13 +365,13 @@ class _Run:
             self.faults.event("token_gone", i, int(self.world.last_k[i]), now,
                               after_kill_ms=round((now - killed) * 1e3, 3))
         elif self.world.up[i] and self.world.last_k[i] < self.world.K:
-            self._spawn(self._confirm(i, now))
+            self._spawn(self._confirm(i, now, self.children.died(i)))  # this process
 
-    async def _confirm(self, i: int, gone: float) -> None:
+    async def _confirm(self, i: int, gone: float, died: Awaitable[bool]) -> None:
         """An unexpected death (killed by a signal, or hung without its link: then it is
         SIGKILLed, as in lockstep): agent i is down for good from its next own step, and
         the run goes on. An agent that exited by itself is left to the children's watch."""
-        if await self.children.died(i) and self.world.up[i]:
+        if await died and self.world.up[i]:
             self.world.lose(i)
             self.faults.event("died", i, int(self.world.last_k[i]) + 1, gone)
             log.warning("channel: agent %d died (liveliness token gone) at its own step %d; "

@@ -53,11 +53,10 @@ class StepTimeout(RuntimeError):
 
 @dataclass(frozen=True)
 class AgentGone:
-    """Queued with the reports when agent ``agent``'s liveliness token goes (``late``:
-    queued again once its death is confirmed)."""
+    """Queued with the reports once the death of agent ``agent``, whose liveliness token
+    went, is confirmed (``ChannelShell.confirm_death``)."""
 
     agent: int
-    late: bool = False
 
 
 @dataclass(frozen=True)
@@ -122,7 +121,8 @@ class ChannelShell:
         self.ready = Liveliness(loop, self._token_gone)
         self.faults: FaultDriver | None = None  # set by run_clock
         self.tolerate_deaths = False  # a dead agent is down, the run goes on (emulate)
-        # whether agent i, whose token went, is dead (and not finished or failed)
+        # whether agent i, whose token went, is dead (and not finished or failed); called
+        # when the token goes, awaited in a task
         self.confirm_death: Callable[[int], Awaitable[bool]] = self._after_grace
         self._checks: set[asyncio.Task[None]] = set()
         self.ignored = 0  # well-formed reports that did not fit the round
@@ -146,8 +146,23 @@ class ChannelShell:
         if name.startswith(prefix) and name[len(prefix):].isdigit():
             i = int(name[len(prefix):])
             if self.tolerate_deaths and i < self.n and not self.finished[i]:
+                self._confirm(i)
+
+    def _confirm(self, i: int) -> None:
+        """Ask ``confirm_death`` about agent i now, while the process that held the token
+        is still agent i's (a scheduled restart replaces it once the token is gone, and a
+        question asked later would be about the fresh one), in a task (the answer may take
+        a little); a death is queued for the clock."""
+        check = self.confirm_death(i)
+
+        async def confirm() -> None:
+            if await check:
                 with contextlib.suppress(asyncio.QueueFull):
                     self.reports.queue.put_nowait(AgentGone(i))
+
+        task = asyncio.get_running_loop().create_task(confirm())
+        self._checks.add(task)
+        task.add_done_callback(self._checks.discard)
 
     def _decode(self, payload: bytes, key_expr: str) -> Report | BlockReports:
         """A report (on ``report/<i>``) or a bundle (on ``report/<a>-<b>``), checked in this
@@ -266,21 +281,9 @@ class ChannelShell:
         return rnd
 
     def _gone(self, item: AgentGone, k: int) -> None:
-        """An agent's token went in round k: ask ``confirm_death`` (in a task: it may wait
-        a little) and, if it is a death, tell the fault driver when the answer comes back."""
-        if self.finished[item.agent] or self.faults is None:
-            return
-        if item.late:
+        """Agent i's death, confirmed in round k: tell the fault driver."""
+        if not self.finished[item.agent] and self.faults is not None:
             self.faults.died(item.agent, k)
-            return
-
-        async def confirm() -> None:
-            if await self.confirm_death(item.agent):
-                self.reports.queue.put_nowait(AgentGone(item.agent, late=True))
-
-        task = asyncio.get_running_loop().create_task(confirm())
-        self._checks.add(task)
-        task.add_done_callback(self._checks.discard)
 
     async def _after_grace(self, agent: int, grace: float = 0.2) -> bool:
         """Default ``confirm_death``: dead unless its final report arrives within ``grace``
