@@ -86,6 +86,7 @@ def test_swarm_run_auth_with_observer(tmp_path: Path) -> None:
     assert summary["reason"] == "completed"
 
 
+@pytest.mark.system("openssl")
 def test_tls_endpoint_trusts_only_the_run_ca(tmp_path: Path) -> None:
     tls = Tls.generate(tmp_path)
     ep = f"tls/127.0.0.1:{free_port()}"
@@ -105,6 +106,7 @@ def test_tls_endpoint_trusts_only_the_run_ca(tmp_path: Path) -> None:
     assert got == [b"over tls"]
 
 
+@pytest.mark.system("openssl")
 def test_authenticated_tls_run_equals_simulator(tmp_path: Path) -> None:
     scenario = replace(PAPER, steps=40)
     trace = emulate(scenario, tmp_path / "run", auth=True, tls=True)

@@ -10,18 +10,15 @@ import sys
 from pathlib import Path
 
 import pytest
-from netns import NetnsError, Network, available, existing, ip, reap_stale
+from netns import NetnsError, Network, existing, ip, reap_stale
 
-pytestmark = [pytest.mark.integration, pytest.mark.timeout(90)]
+pytestmark = [pytest.mark.integration, pytest.mark.timeout(90), pytest.mark.system("netns")]
 
 SCRIPT = str(Path(__file__).with_name("netns_zenoh.py"))
 
 
-@pytest.fixture(scope="module", autouse=True)
-def need_netns() -> None:
-    reason = available()
-    if reason is not None:  # a failure, not a skip: CI runs as root with iproute2
-        pytest.fail(f"ip netns does not work here (root and iproute2 needed): {reason}")
+@pytest.fixture(autouse=True)
+def no_stale_namespaces() -> None:
     reap_stale()
 
 

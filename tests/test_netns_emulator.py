@@ -21,14 +21,14 @@ import pytest
 if importlib.util.find_spec("channel") is None or importlib.util.find_spec("agents") is None:
     pytest.skip("channel package not available", allow_module_level=True)
 
-from netns import Network, available
+from netns import Network
 
 from rangeswarm.generate import random_scenario
 from rangeswarm.scenario import PAPER, Scenario, to_toml
 from rangeswarm.sim import simulate
 from rangeswarm.trace import load_run
 
-pytestmark = [pytest.mark.integration, pytest.mark.timeout(180)]
+pytestmark = [pytest.mark.integration, pytest.mark.timeout(180), pytest.mark.system("netns")]
 
 ROOT = Path(__file__).resolve().parents[1]
 CASES = {
@@ -44,8 +44,6 @@ def environment() -> dict[str, str]:
 
 @pytest.mark.parametrize("name", sorted(CASES))
 def test_emulator_across_namespaces_matches_simulator(name: str, tmp_path: Path) -> None:
-    reason = available()
-    assert reason is None, f"ip netns does not work here: {reason}"
     scenario: Scenario = CASES[name]
     path = tmp_path / "scenario.toml"
     path.write_text(to_toml(scenario))

@@ -80,6 +80,7 @@ def test_forged_and_malformed_reports_are_rejected_and_never_reach_the_trace(
     assert summary["final_spread"] < 1e-3  # the honest team still reaches consensus
 
 
+@pytest.mark.system("openssl")
 def test_authenticated_realtime_run_over_tls(tmp_path: Path) -> None:
     """--auth --tls under the real-time clock: the router listens on a TLS endpoint only,
     every child has its own credentials and trusts the run's CA, and the run completes."""

@@ -1,12 +1,15 @@
 """The real Rerun viewer shows the swarm: headless, software Vulkan (mesa-vulkan-drivers).
 
-These tests need the Vulkan driver installed (the lead's .ci/run installs it); without it
-they fail, saying so, rather than skip.
+The native viewer's tests need a Vulkan driver (marked ``system("vulkan")``: skipped without
+one, naming the packages, unless RANGESWARM_REQUIRE_SYSTEM=1 as in .ci/run); the web viewer
+needs none.
 """
 
 from __future__ import annotations
 
 import argparse
+import subprocess
+import sys
 import time
 import urllib.request
 from pathlib import Path
@@ -16,11 +19,12 @@ import numpy as np
 import pytest
 from viz_support import paper_run
 
+import viz.screenshot
 from rangeswarm.cli import main
 from rangeswarm.scenario import load
 from viz.commands import record_trace
 from viz.recorder import Recorder, agent_colors
-from viz.screenshot import capture, headless_viewer, screenshot, wait_loaded
+from viz.screenshot import ViewerFailed, capture, headless_viewer, screenshot, wait_loaded
 from viz.sinks import open_sinks, stop_viewer
 
 pytestmark = pytest.mark.integration
@@ -33,6 +37,7 @@ def colour_counts(png: Path) -> list[int]:
             for rgb in agent_colors(4)]
 
 
+@pytest.mark.system("vulkan")
 def test_viewer_screenshot_shows_the_swarm(tmp_path: Path) -> None:
     trace = paper_run(tmp_path / "run", steps=60)
     options = argparse.Namespace(record=None, no_record=False, live=False, viewer=None)
@@ -53,6 +58,7 @@ def test_viewer_screenshot_shows_the_swarm(tmp_path: Path) -> None:
     assert brightness > 3 * matplotlib.image.imread(blank)[..., :3].std()
 
 
+@pytest.mark.system("vulkan")
 def test_streaming_to_a_running_viewer(tmp_path: Path) -> None:
     with headless_viewer(tmp_path / "viewer.log") as (client, url):
         assert main(["simulate", "paper", "--out", str(tmp_path / "run"), "--quiet",
@@ -83,3 +89,27 @@ def test_live_without_display_serves_the_web_viewer(tmp_path: Path,
         for viewer in sinks.viewers:
             stop_viewer(viewer)
         assert all(v.poll() is not None for v in sinks.viewers)
+
+
+def test_a_viewer_dying_after_it_connected_is_reported_with_the_vulkan_hint(
+        tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    """Without Vulkan the viewer may fall back to GL and panic after it connected: the
+    broken link (ConnectionError) is reported as the viewer's failure, with the hint."""
+    panic = "thread 'main' panicked at 'Failed to get render context'"
+
+    def dying_viewer(*args: str, log: object) -> subprocess.Popen[bytes]:
+        return subprocess.Popen([sys.executable, "-c", f"print({panic!r}); exit(101)"],
+                                stdout=log, start_new_session=True)  # type: ignore[arg-type]
+
+    class Connected:  # the client of a viewer that was up a moment ago
+        def open(self, path: str) -> None:
+            raise ConnectionError("transport error")
+
+    monkeypatch.setattr(viz.screenshot, "start_viewer", dying_viewer)
+    monkeypatch.setattr(viz.screenshot, "_connect", lambda *a: Connected())
+    with pytest.raises(ViewerFailed) as failed:
+        screenshot(tmp_path / "any.rrd", tmp_path / "shot.png")
+    message = str(failed.value)
+    assert "status 101 after it connected" in message and "Failed to get render context" in message
+    assert "no Vulkan driver? apt-get install mesa-vulkan-drivers libvulkan1" in message
+    assert "\n" not in message

@@ -28,17 +28,47 @@ def headless_viewer(log: Path, size: str = "1400x900",
         try:
             url = proxy_url(port)
             yield _connect(url, viewer, time.monotonic() + timeout, log), url
+        except Exception as exc:  # the viewer may have died after it connected
+            if _exited(viewer, EXIT_WAIT):
+                raise ViewerFailed(_failure(viewer, log, "after it connected")) from exc
+            raise
         finally:
             stop_viewer(viewer)
+
+
+class ViewerFailed(RuntimeError):
+    """The headless viewer exited (most often: it found no Vulkan driver)."""
+
+
+NO_VULKAN = "no Vulkan driver? apt-get install mesa-vulkan-drivers libvulkan1"
+EXIT_WAIT = 5.0  # seconds for a viewer whose link broke to be seen exiting
+
+
+def _exited(viewer: subprocess.Popen[bytes], wait: float) -> bool:
+    try:
+        viewer.wait(wait)
+    except subprocess.TimeoutExpired:
+        return False
+    return True
+
+
+def _failure(viewer: subprocess.Popen[bytes], log: Path, when: str = "") -> str:
+    """One line: the viewer's exit status and the likely cause (its render context panic
+    quoted when the log has it)."""
+    try:
+        panic = next((line.strip() for line in log.read_text(errors="replace").splitlines()
+                      if "panicked at" in line), "")
+    except OSError:
+        panic = ""
+    return (f"the viewer exited with status {viewer.returncode}{' ' + when if when else ''}"
+            f"{f' ({panic})' if panic else ''} ({NO_VULKAN}); its output: {log}")
 
 
 def _connect(url: str, viewer: subprocess.Popen[bytes], deadline: float,
              log: Path) -> ViewerClient:
     while True:
         if viewer.poll() is not None:
-            raise RuntimeError(f"the viewer exited with status {viewer.returncode} (no Vulkan "
-                               f"driver? apt-get install mesa-vulkan-drivers libvulkan1); "
-                               f"its output: {log}")
+            raise ViewerFailed(_failure(viewer, log))
         try:
             client = ViewerClient.connect(url)
             client.get_state()
