@@ -18,7 +18,7 @@ import signal
 import subprocess
 import sys
 import time
-from collections.abc import Awaitable, Callable, Coroutine, Sequence
+from collections.abc import Awaitable, Callable, Generator, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -146,14 +146,14 @@ class Children:
         _signal(proc, signal.SIGKILL)
         proc.wait()
 
-    def died(self, i: int, wait: float = 1.0) -> Coroutine[Any, Any, bool]:
+    def died(self, i: int, wait: float = 1.0) -> Awaitable[bool]:
         """Agent i's token went: True if its process was killed by a signal or hangs
         without its link (then it is SIGKILLed, to be surely silent); False if it exited by
         itself (code 0: done; else a failure that ``watch`` reports). The process is the
         one that runs agent i at the call, i.e. call it when the token goes: by the time
         the answer is awaited, a restart may have given agent i a fresh process, which the
         old token's news must not touch."""
-        return _died(self.agents[self._process_of(i)].proc, wait)
+        return _Death(self.agents[self._process_of(i)].proc, wait)
 
     def restart_agent(self, i: int, k: int, position: Sequence[float]) -> None:
         """A fresh agent i resuming at step k at the given true position (exact: hex)."""
@@ -232,8 +232,18 @@ class Children:
             c.proc.wait()
 
 
+@dataclass(frozen=True)
+class _Death:
+    """``Children.died`` of one process, checked when awaited (never awaited: no check)."""
+
+    proc: subprocess.Popen[bytes]
+    wait: float
+
+    def __await__(self) -> Generator[Any, None, bool]:
+        return _died(self.proc, self.wait).__await__()
+
+
 async def _died(proc: subprocess.Popen[bytes], wait: float) -> bool:
-    """``Children.died`` of this process."""
     deadline = time.monotonic() + wait
     while proc.poll() is None and time.monotonic() < deadline and not _stopped(proc.pid):
         await asyncio.sleep(0.005)

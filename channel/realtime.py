@@ -37,7 +37,7 @@ from channel.emulator import START_WINDOW, VIZ, EmulationError, Interrupted, fre
 from channel.rtfaults import RtFaults
 from channel.rtobserver import RtTelemetry
 from channel.rtprocs import RtChildren, RtRouter
-from channel.rtworld import Outgoing, RtWorld
+from channel.rtworld import Outgoing, RtWorld, latency_warning
 from channel.shell import MOVE_TOLERANCE
 from channel.steplog import StepLog
 from channel.world import StepRow, Transmissions
@@ -424,6 +424,9 @@ class _Run:
             "elapsed_s": time.time() - started,
             "epoch": None if not np.isfinite(self.t0) else self.t0,
         } | self.faults.summary(world)
+        summary["latency_warning"] = latency_warning(summary["latency_ms"], summary["period_s"])
+        if summary["latency_warning"]:
+            log.warning("channel: warning: %s", summary["latency_warning"])
         (out / "summary.json").write_text(json.dumps(summary, indent=2) + "\n")
         return trace
 

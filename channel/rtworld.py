@@ -216,3 +216,22 @@ class RtWorld:
         return {"latency_ms": pct(self.latency),
                 "transmission_latency_ms": pct(self.latency[sent]),
                 "delivery_latency_ms": pct(self.delivery_latency)}
+
+
+# An agent acts half a period after it transmits (agents.realtime.SETTLE): a report latency
+# above a quarter period leaves no time for the way back, the run then shows the machine
+# more than the model.
+LATENCY_SHARE = 0.25
+
+
+def latency_warning(latency_ms: dict[str, Any], period_s: float) -> str | None:
+    """Why the run is not representative of the real-time model (None if it is): the
+    report latency's p90 is a large share of the step period."""
+    if not latency_ms.get("count"):
+        return None
+    share = latency_ms["p90"] / (1e3 * period_s)
+    if share <= LATENCY_SHARE:
+        return None
+    return (f"report latency p90 {latency_ms['p90']:.3g} ms is {share:.0%} of the step period "
+            f"{1e3 * period_s:.3g} ms (more than {LATENCY_SHARE:.0%}): the run shows this "
+            f"machine's delays more than the model; use a lower --speed or a quieter machine")

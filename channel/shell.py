@@ -163,6 +163,8 @@ class ChannelShell:
         task = asyncio.get_running_loop().create_task(confirm())
         self._checks.add(task)
         task.add_done_callback(self._checks.discard)
+        # a task cancelled before it ran (the run's end) never awaited the check: close it
+        task.add_done_callback(lambda _: getattr(check, "close", lambda: None)())
 
     def _decode(self, payload: bytes, key_expr: str) -> Report | BlockReports:
         """A report (on ``report/<i>``) or a bundle (on ``report/<a>-<b>``), checked in this

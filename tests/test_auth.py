@@ -6,13 +6,13 @@ included, still equals the simulator."""
 from __future__ import annotations
 
 import json
-import time
 from dataclasses import replace
 from pathlib import Path
 
 import pytest
 import zenoh
 from emu_helpers import assert_traces_equal
+from machine import wait_for
 
 from channel import emulate
 from channel.auth import Credentials, Tls, agent_user, apply_client_auth
@@ -54,12 +54,12 @@ def test_wrong_credentials_cannot_join_and_other_keys_are_refused() -> None:
                 zenoh.open(client(ep, user, password))
         user = agent_user(0)
         with zenoh.open(client(ep, user, creds.passwords[user])) as s:
-            s.put(key(RUN, "report", 0), b"own")
             s.put(key(RUN, "report", 1), b"someone else's")
             s.put(key(RUN, "deliver", 1), b"forged delivery")
-            own = s.liveliness().declare_token(key(RUN, "ready", "agent", 0))
             forged = s.liveliness().declare_token(key(RUN, "ready", "agent", 2))
-            time.sleep(0.5)
+            own = s.liveliness().declare_token(key(RUN, "ready", "agent", 0))
+            s.put(key(RUN, "report", 0), b"own")  # last: what came before is in when it is
+            assert wait_for(lambda: bool(got) and bool(tokens))
             own.undeclare()  # type: ignore[no-untyped-call]
             forged.undeclare()  # type: ignore[no-untyped-call]
         sub.undeclare()  # type: ignore[no-untyped-call]
@@ -101,7 +101,7 @@ def test_tls_endpoint_trusts_only_the_run_ca(tmp_path: Path) -> None:
         apply_client_auth(trusted, tls.env())
         with zenoh.open(trusted) as s:
             s.put("t/x", b"over tls")
-            time.sleep(0.3)
+            assert wait_for(lambda: bool(got))
         sub.undeclare()  # type: ignore[no-untyped-call]
     assert got == [b"over tls"]
 

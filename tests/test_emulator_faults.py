@@ -15,6 +15,7 @@ import numpy as np
 import psutil
 import pytest
 from emu_helpers import assert_traces_equal
+from machine import generous
 
 from channel import emulate
 from channel.steplog import steps_on_disk
@@ -109,7 +110,9 @@ def test_agent_killed_from_outside_is_detected_and_the_run_goes_on(
     died = [e for e in summary["events"] if e["kind"] == "died"]  # type: ignore[union-attr]
     assert [e["agent"] for e in died] == [2]
     k = died[0]["step"]
-    assert 0 < died[0]["time"] - t_kill < within
+    # noticed from its token (a step timeout would have failed the run), in ``within`` s on an
+    # idle machine
+    assert 0 < died[0]["time"] - t_kill < generous(within)
     assert 50 <= k < scenario.steps
     assert not trace.sent[k:, 2].any() and not trace.delivered[k:, :, 2].any()
     assert trace.up[:k].all() and not trace.up[k:, 2].any() and trace.up[k:, [0, 1, 3]].all()

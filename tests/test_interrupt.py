@@ -1,5 +1,6 @@
-"""`swarm run` stopped by SIGINT or SIGTERM: every process gone within 2 s, no hang, and
-the completed steps on disk (equal to the simulator's first steps)."""
+"""`swarm run` stopped by SIGINT or SIGTERM: every process gone (within 2 s on an idle
+machine: a bound scaled by the current load here), no hang, and the completed steps on disk
+(equal to the simulator's first steps)."""
 
 from __future__ import annotations
 
@@ -17,6 +18,7 @@ from typing import Any
 import psutil
 import pytest
 from emu_helpers import assert_traces_equal
+from machine import generous
 
 from channel.steplog import steps_on_disk
 from rangeswarm.generate import random_scenario
@@ -72,13 +74,13 @@ def test_signal_stops_everything_and_keeps_completed_steps(
         children = psutil.Process(launcher.pid).children(recursive=True)
         assert len(children) == scenario.n + recorded  # the agents and the viz observer
 
+        bound = generous(2.0)
         t0 = time.monotonic()
         launcher.send_signal(sig)
-        stdout, stderr = launcher.communicate(timeout=10)
-        _, alive = psutil.wait_procs(children, timeout=max(0.0, 2.0 - (time.monotonic() - t0)))
+        stdout, stderr = launcher.communicate(timeout=bound)
+        _, alive = psutil.wait_procs(children, timeout=max(0.0, bound - (time.monotonic() - t0)))
         elapsed = time.monotonic() - t0
-    assert not alive, f"left running: {alive}"
-    assert elapsed < 2.0, f"took {elapsed:.2f} s"
+    assert not alive, f"left running after {elapsed:.2f} s (bound {bound:.1f} s): {alive}"
     assert not procs_mentioning(str(out)), "a process of the run is still alive"
     assert launcher.returncode == 128 + sig
     assert b"partial" in stdout and b"interrupted" in stderr

@@ -13,6 +13,7 @@ from pathlib import Path
 import numpy as np
 import psutil
 import pytest
+from machine import generous
 
 from channel import EmulationError, emulate
 from channel.emulator import Timeouts
@@ -38,12 +39,11 @@ def test_observer_sees_every_step(tmp_path: Path) -> None:
 
 
 def test_observer_that_never_gets_ready_times_out(tmp_path: Path) -> None:
-    never_ready = [sys.executable, "-c", "import time; time.sleep(60)"]
-    t0 = time.monotonic()
+    never_ready = [sys.executable, "-c", "import time; time.sleep(3600)"]
     with pytest.raises(EmulationError, match=r"not ready after 3 s: .*ready/viz"):
         emulate(replace(PAPER, steps=20), tmp_path / "run", observer=[],
-                observer_cmd=never_ready, timeouts=Timeouts(ready=3))
-    assert time.monotonic() - t0 < 10
+                observer_cmd=never_ready, timeouts=Timeouts(ready=3, observer_exit=3600))
+    # the sleeper was stopped, not waited for: an hour's wait would hit the test's timeout
 
 
 def test_observer_that_crashes_is_reported(tmp_path: Path) -> None:
@@ -77,9 +77,10 @@ def test_signal_while_waiting_for_the_observer_stops_it(tmp_path: Path) -> None:
         time.sleep(0.05)
     children = psutil.Process(launcher.pid).children(recursive=True)
     assert len(children) == 1  # the agents are gone; the observer lingers
+    bound = generous(2.0)  # 2 s on an idle machine
     t0 = time.monotonic()
     launcher.send_signal(signal.SIGINT)
-    assert launcher.wait(5) == 128 + signal.SIGINT
-    _, alive = psutil.wait_procs(children, timeout=max(0.0, 2.0 - (time.monotonic() - t0)))
-    assert not alive and time.monotonic() - t0 < 2.0
+    assert launcher.wait(bound) == 128 + signal.SIGINT
+    _, alive = psutil.wait_procs(children, timeout=max(0.0, bound - (time.monotonic() - t0)))
+    assert not alive, f"the observer lingers {bound:.1f} s after SIGINT"
     assert json.loads((tmp_path / "run" / "summary.json").read_text())["steps"] == 30

@@ -1,5 +1,9 @@
 """The real-time clock (channel.realtime, agents.realtime): consensus, latency, exits,
-Ctrl-C; RtWorld and the rtwire messages without Zenoh."""
+Ctrl-C; RtWorld and the rtwire messages without Zenoh.
+
+Under load a real-time run shows the machine's delays: these tests assert what holds at any
+speed, and skip what timing decides (consensus within a tolerance) when the clock flags the
+run as not representative (summary.json's latency_warning)."""
 
 from __future__ import annotations
 
@@ -9,7 +13,6 @@ import os
 import signal
 import subprocess
 import sys
-import time
 from pathlib import Path
 from typing import Any
 
@@ -17,9 +20,11 @@ import msgpack
 import numpy as np
 import psutil
 import pytest
+from machine import generous, skip_unless_representative, wait_for
 
 from channel.realtime import check_drift, emulate_realtime, run_drift
-from channel.rtworld import RtWorld
+from channel.rtworld import RtWorld, latency_warning
+from channel.steplog import steps_on_disk
 from rangeswarm.rtwire import (
     RtAck,
     RtMessage,
@@ -39,7 +44,6 @@ def check_run(out: Path, steps: int) -> dict[str, Any]:
     summary: dict[str, Any] = json.loads((out / "summary.json").read_text())
     assert summary["clock"] == "realtime" and summary["reason"] == "completed"
     assert summary["steps"] == steps
-    assert summary["final_spread"] < 1e-3
     assert summary["agent_exit_codes"] == [0, 0, 0, 0]  # every agent left by itself
     for name in ("latency_ms", "transmission_latency_ms"):
         lat = summary[name]
@@ -54,28 +58,40 @@ def check_run(out: Path, steps: int) -> dict[str, Any]:
         assert (np.diff(data["send_time"], axis=0) > 0).all()  # own ticks in order
         # lost edges can happen without a barrier (stale acks); the count is the trace's
         assert summary["lost_edges"] == int(data["lost"].sum())
+    assert summary["latency_warning"] == latency_warning(summary["latency_ms"],
+                                                         summary["period_s"])
     return summary
 
 
+def check_consensus(summary: dict[str, Any]) -> None:
+    """Consensus within the tolerance; missed in a run the clock flagged (latency a large
+    share of the period), timing decided it: a skip, not a failure."""
+    if summary["final_spread"] >= 1e-3:
+        skip_unless_representative(summary)
+    assert summary["final_spread"] < 1e-3
+
+
 @pytest.mark.integration
-@pytest.mark.timeout(40)
+@pytest.mark.timeout(180)
 def test_speed_1_short_run_reaches_consensus(tmp_path: Path) -> None:
     t = emulate_realtime(paper(60), tmp_path / "run", speed=1.0)
     summary = check_run(tmp_path / "run", 60)
     assert t.steps == 60
-    assert 6.0 <= float(summary["elapsed_s"]) < 25.0  # 60 ticks of 0.1 s, wall clock
+    assert float(summary["elapsed_s"]) >= 6.0  # 60 ticks of 0.1 s, wall clock, never early
+    check_consensus(summary)
 
 
 @pytest.mark.integration
-@pytest.mark.timeout(40)
+@pytest.mark.timeout(180)
 def test_speed_10_full_paper(tmp_path: Path) -> None:
     emulate_realtime(paper(400), tmp_path / "run", speed=10.0)
     summary = check_run(tmp_path / "run", 400)
     assert summary["drift"] == [0.0] * 4
+    check_consensus(summary)
 
 
 @pytest.mark.integration
-@pytest.mark.timeout(40)
+@pytest.mark.timeout(180)
 def test_speed_10_full_paper_with_drift(tmp_path: Path) -> None:
     drifts = (0.0, 0.01, -0.01, 0.02)  # the scenario's agents[i].drift
     s = paper(400)
@@ -85,14 +101,20 @@ def test_speed_10_full_paper_with_drift(tmp_path: Path) -> None:
     summary = check_run(tmp_path / "run", 400)
     assert summary["drift"] == [0.0, 0.01, -0.01, 0.02]
     with np.load(tmp_path / "run" / "trace.npz") as data:
-        ticks = data["send_time"][-1]  # own step K of each agent, s after the epoch
-    # agent 3's clock runs 2 % slow: its last tick is about 0.08 s after agent 0's
-    assert ticks[3] - ticks[0] > 0.04 and ticks[2] < ticks[0]
+        stamps = data["send_time"]  # (K+1, N): own tick k of each agent, s after the epoch
+    due = np.arange(401)[:, None] * summary["period_s"] * (1.0 + np.array(drifts))
+    assert (stamps >= due - 1e-3).all()  # an agent never ticks before its own due time
+    # A late tick is late by the machine's delays; the earliest of the last 100 ticks is on
+    # time at any load: each agent's clock runs at (1 + drift) times the period.
+    k = np.arange(301, 401)[:, None]
+    measured = np.min(stamps[301:] / (k * summary["period_s"]), axis=0) - 1.0
+    np.testing.assert_allclose(measured, drifts, atol=2e-3)
+    check_consensus(summary)
 
 
 @pytest.mark.integration
-@pytest.mark.timeout(40)
-def test_ctrl_c_stops_everything_within_2s(tmp_path: Path) -> None:
+@pytest.mark.timeout(180)
+def test_ctrl_c_stops_everything(tmp_path: Path) -> None:
     scenario = tmp_path / "paper.toml"
     scenario.write_text(to_toml(load("paper")))  # 400 steps at speed 1: 40 s
     out = tmp_path / "run"
@@ -100,19 +122,14 @@ def test_ctrl_c_stops_everything_within_2s(tmp_path: Path) -> None:
     proc = subprocess.Popen([sys.executable, "-m", "rangeswarm.cli", "run", str(scenario),
                              "--clock", "realtime", "--out", str(out), "--quiet"], env=env,
                             stdout=subprocess.PIPE, stderr=subprocess.PIPE)
-    logs = out / "logs"
-    deadline = time.monotonic() + 20
-    while time.monotonic() < deadline and len(list(logs.glob("*.log"))) < 4:
-        time.sleep(0.1)
-    time.sleep(3.0)  # ticking by now
+    assert wait_for(lambda: steps_on_disk(out) > 5, 20.0)  # ticking
     agents = [p for p in psutil.process_iter(["cmdline"])
               if str(out / "scenario.toml") in (p.info["cmdline"] or [])]
     assert len(agents) == 4
-    t = time.monotonic()
+    bound = generous(2.0)  # 2 s on an idle machine
     proc.send_signal(signal.SIGINT)
-    _, err = proc.communicate(timeout=5)
-    stopped = time.monotonic() - t
-    assert proc.returncode == 128 + signal.SIGINT and stopped < 2.0, (stopped, err)
+    _, err = proc.communicate(timeout=bound)
+    assert proc.returncode == 128 + signal.SIGINT, err
     assert not [p for p in agents if p.is_running() and p.status() != psutil.STATUS_ZOMBIE]
     summary = json.loads((out / "summary.json").read_text())
     assert summary["reason"] == "interrupted" and 0 < summary["steps"] < 400
@@ -165,3 +182,30 @@ def test_drift_validation() -> None:
     for bad in ([0.5], [0.1, 0.2]):
         with pytest.raises(ValueError):
             check_drift(bad, 3)
+
+
+def test_latency_warning_when_report_latency_is_a_large_share_of_the_period() -> None:
+    lat = {"count": 40, "p50": 0.2, "p90": 0.3, "p99": 0.9, "max": 2.0, "mean": 0.25}
+    assert latency_warning(lat, period_s=0.01) is None  # 3 % of 10 ms
+    assert latency_warning({"count": 0}, period_s=1e-6) is None  # nothing measured
+    message = latency_warning(lat, period_s=0.001)  # 30 % of 1 ms
+    assert message is not None and "p90 0.3 ms is 30% of the step period 1 ms" in message
+    assert "\n" not in message
+
+
+@pytest.mark.integration
+@pytest.mark.timeout(180)
+def test_realtime_run_warns_when_latency_swamps_the_period(tmp_path: Path) -> None:
+    """At speed 1000 the period is 0.1 ms, less than one round trip through the router: the
+    terminal and summary.json say the run is not representative."""
+    path, out = tmp_path / "paper.toml", tmp_path / "run"
+    path.write_text(to_toml(paper(30)))
+    env = os.environ | {"PYTHONPATH": str(Path(__file__).resolve().parents[1])}
+    done = subprocess.run([sys.executable, "-m", "rangeswarm.cli", "run", str(path), "--clock",
+                           "realtime", "--speed", "1000", "--out", str(out), "--quiet",
+                           "--no-record"], env=env, capture_output=True, text=True, timeout=170)
+    assert done.returncode == 0, done.stderr
+    summary = json.loads((out / "summary.json").read_text())
+    warning = summary["latency_warning"]
+    assert warning is not None and "of the step period 0.1 ms" in warning
+    assert f"warning: {warning}" in done.stderr

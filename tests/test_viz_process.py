@@ -3,17 +3,25 @@
 from __future__ import annotations
 
 import signal
-import time
 from pathlib import Path
 
 import pytest
 import zenoh
+from machine import wait_for
 from viz_support import assert_same_trace, paper_run, router, start_viz, wait_ready
 
 from rangeswarm.scenario import to_toml
 from rangeswarm.telemetry import EndRecord, StartRecord, records
 from rangeswarm.trace import Trace
 from viz.review import read_recording
+
+
+def recorded_steps(rrd: Path) -> int:
+    """Steps in the recording being written (0 while it has none or cannot be read)."""
+    try:
+        return read_recording(rrd).trace.steps
+    except Exception:  # not written yet, or mid-write
+        return 0
 
 pytestmark = pytest.mark.integration
 
@@ -57,7 +65,7 @@ def test_stopped_mid_stream_leaves_a_readable_recording(tmp_path: Path, signum: 
         try:
             wait_ready(session, "r2", proc)
             publish(session, "r2", trace, 80, end=False)
-            time.sleep(1.0)
+            assert wait_for(lambda: recorded_steps(rrd) > 0, 10.0)
             proc.send_signal(signum)
             _, err = proc.communicate(timeout=30)
         finally:
@@ -77,7 +85,8 @@ def test_sigkilled_recorder_leaves_a_readable_prefix(tmp_path: Path) -> None:
         try:
             wait_ready(session, "r3", proc)
             publish(session, "r3", trace, 120, end=False)
-            time.sleep(1.5)  # the viz process sends what it holds every 0.2 s
+            # the viz process sends what it holds every 0.2 s
+            assert wait_for(lambda: recorded_steps(rrd) > 0, 10.0)
             proc.kill()
             proc.communicate(timeout=30)
         finally:
