@@ -86,9 +86,14 @@ def test_review_equals_summary_json(tmp_path: Path, capsys: pytest.CaptureFixtur
     assert main(["review", str(run), "--json"]) == 0
     reviewed = json.loads(capsys.readouterr().out)
     written = json.loads((run / "summary.json").read_text())
-    assert set(written) - set(reviewed) == {"engine"}  # how it ran is not in the arrays
-    assert reviewed == {k: written[k] for k in reviewed}
+    assert reviewed == written  # the recording agrees with every key the arrays determine
     assert reviewed["consensus_step"] is not None and reviewed["lost_edges"] == 0
+    alone = tmp_path / "alone.rrd"  # a recording without its run directory
+    alone.write_bytes((run / "session.rrd").read_bytes())
+    assert main(["review", str(alone), "--json"]) == 0
+    computed = json.loads(capsys.readouterr().out)
+    assert set(written) - set(computed) == {"engine"}  # how it ran is not in the arrays
+    assert computed == {k: written[k] for k in computed}
     assert main(["review", str(run / "session.rrd")]) == 0
     text = capsys.readouterr().out
     assert "energy per agent" in text and "consensus       at step" in text
@@ -228,3 +233,31 @@ def test_step_records_carry_up_on_the_wire() -> None:
     assert StepRecord.from_wire(down.to_wire()).up_or_ones().tolist() == [True, False, True,
                                                                           True]
     assert StepRecord.from_wire(replace(record, up=None).to_wire()).up is None
+
+
+def test_review_warns_when_the_recording_and_summary_json_differ(
+        tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    run = tmp_path / "run"
+    assert main(["simulate", "paper", "--out", str(run), "--quiet"]) == 0
+    written = json.loads((run / "summary.json").read_text())
+    (run / "summary.json").write_text(json.dumps(written | {"lost_edges": 3}))
+    capsys.readouterr()
+    assert main(["review", str(run), "--json"]) == 0
+    out, err = capsys.readouterr()
+    assert json.loads(out)["lost_edges"] == 0 and "engine" not in json.loads(out)
+    assert err.strip() == ("swarm: warning: the recording and its summary.json differ in "
+                           "lost_edges; shown: what the recording holds")
+
+
+def test_review_of_a_run_without_recording_names_no_unknown_run(
+        tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    run = tmp_path / "bare"
+    assert main(["simulate", "paper", "--out", str(run), "--quiet", "--no-record"]) == 0
+    capsys.readouterr()
+    assert main(["review", str(run)]) == 0
+    first = capsys.readouterr().out.splitlines()[0]
+    assert first == f"run directory {run}"  # a simulation has no run id: none is shown
+    (run / "summary.json").write_text(json.dumps(
+        json.loads((run / "summary.json").read_text()) | {"run": "paper-emu-1"}))
+    assert main(["review", str(run)]) == 0  # an emulator run's id is in its summary.json
+    assert capsys.readouterr().out.splitlines()[0] == f"run directory {run} (run paper-emu-1)"

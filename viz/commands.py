@@ -9,7 +9,7 @@ import argparse
 import json
 import sys
 from pathlib import Path
-from typing import TYPE_CHECKING
+from typing import TYPE_CHECKING, Any
 
 from viz.options import record_path, wants_recording
 
@@ -47,11 +47,14 @@ def cmd_review(args: argparse.Namespace) -> int:
     else:
         recording = read_recording(path)
     summary = recording.trace.summary()
+    stored = stored_summary(recording.path)
+    differ = sorted(k for k in summary if stored is not None and stored.get(k) != summary[k])
+    run = recording.run or str((stored or {}).get("run", ""))
     if args.json:
-        print(json.dumps(summary, indent=2))
+        print(json.dumps(stored if stored is not None and not differ else summary, indent=2))
     else:
         print(f"{'run directory' if recording.path.is_dir() else 'recording'} "
-              f"{recording.path} (run {recording.run or '?'})")
+              f"{recording.path}" + (f" (run {run})" if run else ""))
         print(format_summary(summary))
         names = recording.trace.scenario.names()
         per_agent = ", ".join(f"{n}: {e:.6g}" for n, e in
@@ -59,6 +62,9 @@ def cmd_review(args: argparse.Namespace) -> int:
         print(f"  energy per agent {per_agent}")
         if summary["steps"] < summary["planned_steps"]:
             print(f"  partial run: {summary['steps']} of {summary['planned_steps']} steps")
+    if stored is not None and differ:
+        print(f"swarm: warning: the recording and its summary.json differ in {', '.join(differ)}"
+              f"; shown: what the recording holds", file=sys.stderr)
     if recording.salvaged is not None:
         print(f"swarm: warning: {recording.path} was cut short while being written; read its "
               f"first {recording.salvaged} bytes", file=sys.stderr)
@@ -69,6 +75,16 @@ def cmd_review(args: argparse.Namespace) -> int:
     if args.open:
         print(open_in_viewer(recording.path))
     return 0
+
+
+def stored_summary(path: Path) -> dict[str, Any] | None:
+    """The summary.json of the run directory ``path`` or holding the recording ``path``."""
+    folder = path if path.is_dir() else path.parent
+    try:
+        stored = json.loads((folder / "summary.json").read_text())
+    except (OSError, ValueError):
+        return None
+    return stored if isinstance(stored, dict) else None
 
 
 def cmd_figures(args: argparse.Namespace) -> int:
@@ -86,10 +102,14 @@ def add_commands(sub: argparse._SubParsersAction) -> None:  # type: ignore[type-
     """Register ``review`` and ``figures`` on the ``swarm`` subcommand parser."""
     p = sub.add_parser("review", help="summarize (and open) a recording",
                        description="Print a run's summary computed from its Rerun recording "
-                       "alone (equal to its summary.json), and optionally open it.")
+                       "alone, checked against the summary.json beside it (a difference is "
+                       "warned about), and optionally open it.")
     p.add_argument("path", help="an .rrd recording or a run directory (its session.rrd)")
     p.add_argument("--open", action="store_true", help="open it in the Rerun viewer")
-    p.add_argument("--json", action="store_true", help="print the summary as JSON")
+    p.add_argument("--json", action="store_true",
+                   help="print the run's summary.json, which the recording agrees with; a "
+                   "recording without it (or differing from it): the summary computed from "
+                   "the recording (steps, energy, lost edges, consensus, ...)")
     p.set_defaults(func=cmd_review)
 
     p = sub.add_parser("figures", help="write the paper's figures of a run as PNG",
