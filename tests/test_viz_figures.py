@@ -58,3 +58,26 @@ def test_figures_of_a_partial_run_from_its_recording_alone(tmp_path: Path) -> No
 def test_figures_need_a_run_directory(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
     assert main(["figures", str(tmp_path / "nope")]) == 2
     assert "not a run directory" in capsys.readouterr().err
+
+
+def test_figures_and_review_of_a_stress_directory_say_what_it_is(
+        tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    out = tmp_path / "st"
+    assert main(["stress", "--agents", "4", "--trials", "3", "--steps", "50", "--quiet",
+                 "--out", str(out)]) == 0
+    lossy = sorted((out / "reproducers").glob("*.toml"))
+    capsys.readouterr()
+    for command in ("figures", "review"):
+        assert main([command, str(out)]) == 2
+        err = capsys.readouterr().err.strip()
+        assert err.startswith(f"swarm: error: {out}: a stress directory (stress.json), not a "
+                              f"run directory: plot it with `swarm plot {out}`")
+        assert len(err.splitlines()) == 1
+        if lossy:
+            assert f"`swarm simulate {lossy[0]}`" in err
+    assert not (out / "figures").exists()
+    (tmp_path / "empty").mkdir()
+    assert main(["figures", str(tmp_path / "empty")]) == 2
+    assert capsys.readouterr().err.strip() == (
+        f"swarm: error: {tmp_path / 'empty'}: not a run directory (no trace.npz, steps.bin or "
+        "session.rrd)")

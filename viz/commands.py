@@ -41,6 +41,8 @@ def cmd_review(args: argparse.Namespace) -> int:
     from viz.review import Recording, open_in_viewer, read_recording
 
     path = Path(args.path)
+    if path.is_dir():
+        not_a_run(path)
     if path.is_dir() and not (path / "session.rrd").is_file():
         # no recording (--no-record): the run directory's trace.npz or steps.bin
         recording = Recording(path=path, trace=load_trace(path), run="", beyond_gap=())
@@ -87,12 +89,29 @@ def stored_summary(path: Path) -> dict[str, Any] | None:
     return stored if isinstance(stored, dict) else None
 
 
+def not_a_run(folder: Path) -> None:
+    """Raise VizError saying what ``folder`` is and which command fits, unless it holds a
+    run (trace.npz, steps.bin or session.rrd)."""
+    from viz.options import VizError
+
+    if any((folder / name).is_file() for name in ("trace.npz", "steps.bin", "session.rrd")):
+        return
+    if (folder / "stress.json").is_file():
+        lossy = sorted((folder / "reproducers").glob("*.toml"))
+        replay = (f"; a saved trial replays with `swarm simulate {lossy[0]}`, whose run "
+                  "directory `swarm figures` draws") if lossy else ""
+        raise VizError(f"{folder}: a stress directory (stress.json), not a run directory: "
+                       f"plot it with `swarm plot {folder}`{replay}")
+    raise VizError(f"{folder}: not a run directory (no trace.npz, steps.bin or session.rrd)")
+
+
 def cmd_figures(args: argparse.Namespace) -> int:
     from viz.figures import write_figures
 
     run_dir = Path(args.run_dir)
     if not run_dir.is_dir():
         raise NotADirectoryError(f"{run_dir}: not a run directory")
+    not_a_run(run_dir)
     for path in write_figures(run_dir, Path(args.out) if args.out else None):
         print(path)
     return 0
