@@ -6,6 +6,7 @@ import argparse
 import json
 from dataclasses import replace
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 import pytest
@@ -13,11 +14,13 @@ from rerun.chunk import RrdReader
 from viz_support import assert_same_trace, intermittent_scenario, paper_run
 
 from rangeswarm.cli import main
+from rangeswarm.scenario import Scenario
 from rangeswarm.scenario import load as load_scenario
 from rangeswarm.sim import simulate
 from rangeswarm.trace import Trace, save_run
 from viz.commands import record_trace
 from viz.options import viz_args
+from viz.recorder import blueprint
 from viz.review import RecordingError, read_recording, review_summary
 
 
@@ -261,3 +264,36 @@ def test_review_of_a_run_without_recording_names_no_unknown_run(
         json.loads((run / "summary.json").read_text()) | {"run": "paper-emu-1"}))
     assert main(["review", str(run)]) == 0  # an emulator run's id is in its summary.json
     assert capsys.readouterr().out.splitlines()[0] == f"run directory {run} (run paper-emu-1)"
+
+
+def blueprint_views(scenario: Scenario) -> list[Any]:
+    """Every view of the recording's blueprint (containers walked)."""
+    found, todo = [], [blueprint(scenario).root_container]
+    while todo:
+        item = todo.pop()
+        if hasattr(item, "origin"):
+            found.append(item)
+        else:
+            todo.extend(item.contents)
+    return found
+
+
+def test_the_fixed_range_baseline_has_its_own_energy_view(tmp_path: Path) -> None:
+    """The team keeping its initial ranges spends about 15 times the policy's energy in the
+    paper's example: beside it in one plot the agents' lines would look flat at zero."""
+    trace = paper_run(tmp_path, steps=150)
+    rrd = record_trace(trace, "energy", record_options(), tmp_path)
+    assert rrd is not None
+    n, cumulative = trace.scenario.n, np.cumsum(trace.energy, axis=0)
+    energy = dict(entity_rows(rrd, "/series/energy", "Scalars:scalars"))
+    fixed = dict(entity_rows(rrd, "/series/fixed", "Scalars:scalars"))
+    assert sorted(energy) == sorted(fixed) == list(range(trace.steps))
+    for k in range(trace.steps):  # agents and team; team and the fixed-range team
+        np.testing.assert_allclose(energy[k], [*cumulative[k], cumulative[k].sum()])
+        np.testing.assert_allclose(fixed[k], [cumulative[k].sum(),
+                                              trace.fixed_range_energy()[:k + 1].sum()])
+    assert len(energy[0]) == n + 1 and max(energy[trace.steps - 1]) * 5 < fixed[
+        trace.steps - 1][1]  # the baseline is what flattened the lines
+    views = {(v.origin, v.name) for v in blueprint_views(trace.scenario)}
+    assert ("series/fixed", "team energy against fixed initial ranges") in views
+    assert ("series/energy", "cumulative energy") in views

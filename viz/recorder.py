@@ -11,7 +11,10 @@ emulator. Per step k it logs, on timelines ``step`` (k) and ``sim_time`` (k T):
   (an agent going down or coming back, deliveries dropped by a loss fault) as a WARN line,
   and the fault events of the real-time clock (``EventRecord``) as WARN lines at their step;
 - ``series/range`` (each agent's latest transmitted range, held between transmissions),
-  ``series/energy``, ``series/spread``: the curves of the paper's figures;
+  ``series/energy`` (each agent's and the team's cumulative energy), ``series/fixed`` (the
+  team's beside the same team keeping its initial ranges, in its own view: that baseline is
+  often ten times larger and would flatten the other lines), ``series/spread``: the curves
+  of the paper's figures;
 - ``data/step``: exact copies of what ``swarm review`` reads back (AnyValues).
 
 The scenario TOML is logged once as the static TextDocument ``scenario``.
@@ -87,10 +90,13 @@ def blueprint(scenario: Scenario) -> rrb.Blueprint:
                                    plot_legend=rrb.PlotLegend("RightTop")),
                 rrb.TimeSeriesView(origin="series/energy", name="cumulative energy",
                                    plot_legend=rrb.PlotLegend("LeftTop")),
+                rrb.TimeSeriesView(origin="series/fixed",
+                                   name="team energy against fixed initial ranges",
+                                   plot_legend=rrb.PlotLegend("LeftTop")),
                 rrb.TimeSeriesView(origin="series/spread", name="spread (max distance)",
                                    plot_legend=rrb.PlotLegend(visible=False)),
                 rrb.TextLogView(origin="events", name="events"),
-                row_shares=[3, 3, 2, 2],
+                row_shares=[3, 3, 2, 2, 2],
             ),
             column_shares=[3, 2],
         ),
@@ -151,9 +157,12 @@ class Recorder:
         log("series/range", rr.SeriesLines(colors=self.colors, names=self.names, widths=1.5,
                                            interpolation_mode="StepAfter"), static=True)
         log("series/energy", rr.SeriesLines(
-            colors=[*self.colors, TEAM_COLOR, FIXED_COLOR],
-            names=[*self.names, "team", "team, fixed initial ranges"],
-            widths=[1.5] * s.n + [2.5, 2.5]), static=True)
+            colors=[*self.colors, TEAM_COLOR], names=[*self.names, "team"],
+            widths=[1.5] * s.n + [2.5]), static=True)
+        log("series/fixed", rr.SeriesLines(
+            colors=[TEAM_COLOR, FIXED_COLOR], names=[f"team, {s.policy}",
+                                                     "team, fixed initial ranges"],
+            widths=[2.5, 2.5]), static=True)
         log("series/spread", rr.SeriesLines(colors=[TEAM_COLOR], names=["spread"], widths=2.0),
             static=True)
         self._time(0)
@@ -234,8 +243,10 @@ class Recorder:
             self.held = np.where(np.isnan(row), self.held, row)
             held[i] = self.held
         send("series/range", rr.Scalars.columns(scalars=held.ravel()).partition(rows(n)))
-        send("series/energy", rr.Scalars.columns(scalars=cumulative.ravel()).partition(
-            rows(n + 2)))
+        send("series/energy", rr.Scalars.columns(scalars=cumulative[:, :n + 1].ravel())
+             .partition(rows(n + 1)))
+        send("series/fixed", rr.Scalars.columns(scalars=cumulative[:, n:].ravel())
+             .partition(rows(2)))
         send("series/spread", rr.Scalars.columns(scalars=spread(pos)))
 
     def _faults(self, r: StepRecord) -> None:
