@@ -203,7 +203,7 @@ def cmd_stress(args: argparse.Namespace) -> int:
     cfg = StressConfig(agents=args.agents, trials=args.trials, schedule=args.schedule,
                        policies=policies, steps=args.steps, seed=args.seed)
     out = Path(args.out) if args.out else default_run_dir(f"stress-n{args.agents}", "stress")
-    result = run_stress(cfg, ProgressBar("stress", enabled=not args.quiet),
+    result = run_stress(cfg, ProgressBar("stress", enabled=not args.quiet, unit="trials"),
                         keep=args.emulate or 0)
     write_reproducers(result, out)
     write_outputs(result, out)

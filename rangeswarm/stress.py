@@ -15,7 +15,7 @@ import statistics
 from collections.abc import Callable, Sequence
 from dataclasses import asdict, dataclass, field, replace
 from pathlib import Path
-from typing import Any
+from typing import Any, Protocol
 
 import numpy as np
 
@@ -26,7 +26,13 @@ from rangeswarm.scenario import Scenario, to_toml
 from rangeswarm.sim import simulate_batch
 from rangeswarm.trace import Trace
 
-Progress = Callable[[int, int], None]
+
+class Progress(Protocol):
+    """(completed trials, total trials, what runs now: ``policy NAME``)."""
+
+    def __call__(self, done: int, total: int, note: str = "") -> None: ...
+
+
 Emulate = Callable[..., Trace]  # channel.emulate(scenario, out, quiet=True) -> Trace
 CHUNK = 250  # scenarios per simulate_batch call
 
@@ -99,15 +105,16 @@ def run_stress(cfg: StressConfig, progress: Progress | None = None, keep: int = 
     """Run every policy on every trial; keep the traces of the first ``keep`` trials."""
     scenarios = trial_scenarios(cfg)
     chunks = [scenarios[i:i + CHUNK] for i in range(0, len(scenarios), CHUNK)]
-    total = len(cfg.policies) * len(chunks) * cfg.steps
+    total = len(cfg.policies) * len(scenarios)  # trials, every policy
     result = StressResult(cfg, scenarios)
     done = 0
     for policy in cfg.policies:
         start = 0
         for chunk in chunks:
-            def tick(k: int, _steps: int, base: int = done) -> None:
-                if progress is not None:
-                    progress(base + k, total)
+            def tick(k: int, steps: int, base: int = done, size: int = len(chunk),
+                     policy: str = policy) -> None:
+                if progress is not None:  # trials of the chunk done in proportion
+                    progress(base + size * k // max(1, steps), total, f"policy {policy}")
 
             traces = simulate_batch([s.with_policy(policy) for s in chunk], tick)
             for offset, trace in enumerate(traces):
@@ -116,7 +123,7 @@ def run_stress(cfg: StressConfig, progress: Progress | None = None, keep: int = 
                 if t < keep:
                     result.traces[(t, policy)] = trace
             start += len(chunk)
-            done += cfg.steps
+            done += len(chunk)
     return result
 
 
@@ -176,16 +183,17 @@ def policy_summary(result: StressResult, policy: str) -> dict[str, Any]:
 
 def format_table(result: StressResult) -> str:
     cfg = result.config
+    w = max(8, *map(len, cfg.policies))  # the policy column fits the longest name
     lines = [
         f"stress: {cfg.trials} trials, {cfg.agents} agents, {cfg.steps} steps, "
         f"schedule {cfg.schedule}, seed {cfg.seed}",
-        f"{'policy':<8} {'lossy':>7} {'lost':>6} {'consensus':>9} {'energy med':>11} "
+        f"{'policy':<{w}} {'lossy':>7} {'lost':>6} {'consensus':>9} {'energy med':>11} "
         f"{'IQR':>10} {'/fixed':>7} {'/bound':>7}",
     ]
     for p in cfg.policies:
         s = policy_summary(result, p)
         lines.append(
-            f"{p:<8} {s['trials_with_lost_edge']:>7} {s['lost_edges']:>6} "
+            f"{p:<{w}} {s['trials_with_lost_edge']:>7} {s['lost_edges']:>6} "
             f"{s['consensus_rate']:>9.1%} {s['energy_median']:>11.4g} {s['energy_iqr']:>10.4g} "
             f"{s['vs_fixed_median']:>7.3f} {s['vs_bound_median']:>7.3f}"
         )
