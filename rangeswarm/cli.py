@@ -14,8 +14,8 @@ from rangeswarm.policies import PolicyError, resolve
 from rangeswarm.progress import ProgressBar
 from rangeswarm.scenario import BUILTIN, Scenario, ScenarioError, load, to_toml
 from rangeswarm.trace import format_summary, save_run
-from viz.commands import add_commands, record_trace
-from viz.options import VizError, add_record_options, viz_args, wants_recording
+from viz.commands import add_commands, observer_args, record_trace
+from viz.options import VizError, add_record_options, wants_recording
 
 USER_ERRORS = (ScenarioError, PolicyError, ScheduleKindError, FileNotFoundError,
                NotADirectoryError, PermissionError, VizError)
@@ -69,7 +69,7 @@ def cmd_run(args: argparse.Namespace) -> int:
     if args.speed is not None or args.drift is not None:
         raise CommandError("--speed and --drift need --clock realtime")
     scenario, out = scenario_and_run_dir(args, "emu")
-    observer = viz_args(args, out) if wants_recording(args) else None
+    observer = observer_args(args, out) if wants_recording(args) else None
     if args.agents_per_process > 1 and (args.auth or scenario.faults.crashes):
         raise CommandError("--agents-per-process > 1 works without --auth and without crash "
                            "faults (both act on one agent's process)")
@@ -101,7 +101,7 @@ def cmd_run_realtime(args: argparse.Namespace) -> int:
     if args.agents_per_process > 1:
         raise CommandError("--clock realtime works without --agents-per-process "
                            "(not implemented)")
-    observer = viz_args(args, out) if wants_recording(args) else None
+    observer = observer_args(args, out) if wants_recording(args) else None
     speed = 1.0 if args.speed is None else args.speed
     try:  # --drift overrides the scenario's agents[i].drift
         drift = check_drift(args.drift, scenario.n) if args.drift else None

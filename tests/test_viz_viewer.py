@@ -8,24 +8,30 @@ needs none.
 from __future__ import annotations
 
 import argparse
+import re
+import socket
 import subprocess
 import sys
 import time
 import urllib.request
+from dataclasses import replace
 from pathlib import Path
 
 import matplotlib.image
 import numpy as np
+import psutil
 import pytest
+from machine import wait_for
 from viz_support import paper_run
 
 import viz.screenshot
+import viz.sinks
 from rangeswarm.cli import main
-from rangeswarm.scenario import load
+from rangeswarm.scenario import load, to_toml
 from viz.commands import record_trace
 from viz.recorder import Recorder, agent_colors
 from viz.screenshot import ViewerFailed, capture, headless_viewer, screenshot, wait_loaded
-from viz.sinks import open_sinks, stop_viewer
+from viz.sinks import free_port, open_sinks, stop_viewer
 
 pytestmark = pytest.mark.integration
 
@@ -113,3 +119,64 @@ def test_a_viewer_dying_after_it_connected_is_reported_with_the_vulkan_hint(
     assert "status 101 after it connected" in message and "Failed to get render context" in message
     assert "no Vulkan driver? apt-get install mesa-vulkan-drivers libvulkan1" in message
     assert "\n" not in message
+
+
+def page_answers(url: str, promised: float = 30.0) -> bool:
+    """Whether ``url`` answers HTTP 200 within ``generous(promised)`` seconds."""
+    def ok() -> bool:
+        try:
+            with urllib.request.urlopen(url, timeout=5) as page:
+                return bool(page.status == 200)
+        except OSError:
+            return False
+    return wait_for(ok, promised)
+
+
+def test_run_live_prints_the_viewer_address_on_fixed_ports_and_how_to_stop_it(
+        tmp_path: Path, monkeypatch: pytest.MonkeyPatch,
+        capsys: pytest.CaptureFixture[str]) -> None:
+    """`swarm run --live` without a display: the launcher starts the web viewer on the
+    ports asked for (an SSH tunnel's), prints its address and process on this terminal (not
+    only in the observer's log), and the observer streams to it."""
+    monkeypatch.delenv("DISPLAY", raising=False)
+    web, grpc = free_port(), free_port()
+    path = tmp_path / "short.toml"
+    path.write_text(to_toml(replace(load("paper"), steps=30)))
+    assert main(["run", str(path), "--out", str(tmp_path / "run"), "--quiet", "--no-record",
+                 "--live", "--web-port", str(web), "--viewer-port", str(grpc)]) == 0
+    err = capsys.readouterr().err
+    notice = [line for line in err.splitlines() if line.startswith("viz: web viewer at ")]
+    assert len(notice) == 1, err
+    want = f"http://127.0.0.1:{web}/?url=rerun%2Bhttp%3A%2F%2F127.0.0.1%3A{grpc}%2Fproxy"
+    match = re.fullmatch(rf"viz: web viewer at {re.escape(want)} \(rerun process (\d+) goes "
+                         r"on after the run: kill (\d+) to stop it\)", notice[0])
+    assert match is not None and match.group(1) == match.group(2), notice[0]
+    (viewer,) = [p for p in viz.sinks.LIVE if p.pid == int(match.group(1))]
+    try:
+        assert viewer.poll() is None and page_answers(f"http://127.0.0.1:{web}/")
+        cmdline = " ".join(psutil.Process(viewer.pid).cmdline())
+        assert f"--port {grpc} --web-viewer-port {web}" in cmdline
+        observer = (tmp_path / "run" / "logs" / "observer.log").read_text()
+        assert "Traceback" not in observer
+    finally:
+        stop_viewer(viewer)  # kill PID, as the notice says
+        viz.sinks.LIVE.remove(viewer)
+    assert viewer.returncode is not None
+
+
+def test_a_live_port_in_use_is_one_line_and_exit_2(
+        tmp_path: Path, monkeypatch: pytest.MonkeyPatch,
+        capsys: pytest.CaptureFixture[str]) -> None:
+    monkeypatch.delenv("DISPLAY", raising=False)
+    with socket.socket() as taken:
+        taken.bind(("127.0.0.1", 0))
+        port = taken.getsockname()[1]
+        assert main(["simulate", "paper", "--out", str(tmp_path / "run"), "--quiet",
+                     "--no-record", "--live", "--web-port", str(port)]) == 2
+    err = capsys.readouterr().err.strip()
+    assert err.startswith(f"swarm: error: --web-port {port}: cannot listen there on "
+                          "127.0.0.1") and "\n" not in err
+    with pytest.raises(SystemExit) as bad:  # argparse: out of range
+        main(["simulate", "paper", "--live", "--viewer-port", "70000"])
+    assert bad.value.code == 2
+    assert "--viewer-port: expected a port in 1..65535, got 70000" in capsys.readouterr().err

@@ -11,7 +11,7 @@ import sys
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
-from viz.options import record_path, wants_recording
+from viz.options import live_ports, record_path, viz_args, wants_recording
 
 if TYPE_CHECKING:
     from rangeswarm.trace import Trace
@@ -26,13 +26,29 @@ def record_trace(trace: Trace, run: str, args: argparse.Namespace, run_dir: Path
     from viz.sinks import open_sinks
 
     path = record_path(args, run_dir)
-    with open_sinks(run, path, args.live, args.viewer) as sinks:
+    with open_sinks(run, path, args.live, args.viewer,
+                    live_ports(args)) as sinks:
         recorder = Recorder(sinks.stream, trace.scenario, run)
         for record in records(trace):
             recorder.log(record)
         done = trace.steps == trace.scenario.steps
         recorder.finish(EndRecord(trace.steps, "completed" if done else "partial"))
     return path
+
+
+def observer_args(args: argparse.Namespace, run_dir: Path) -> list[str]:
+    """The arguments of ``swarm run``'s observer (``python -m viz``) for these options.
+    ``--live`` starts the viewer here, in the command's process, and tells this terminal its
+    address and how to stop it (an observer's own output goes to its log); the observer
+    streams to it."""
+    out = viz_args(argparse.Namespace(**(vars(args) | {"live": False})), run_dir)
+    if args.live:
+        from viz.sinks import start_live
+
+        live = start_live(*live_ports(args))
+        print(live.notice(), file=sys.stderr)
+        out += ["--viewer", live.url]
+    return out
 
 
 def cmd_review(args: argparse.Namespace) -> int:

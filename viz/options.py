@@ -11,19 +11,39 @@ from pathlib import Path
 RECORDING = "session.rrd"
 
 
+def port(text: str) -> int:
+    try:
+        value = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected a port number, got {text!r}") from None
+    if not 0 < value < 65536:
+        raise argparse.ArgumentTypeError(f"expected a port in 1..65535, got {value}")
+    return value
+
+
 def add_record_options(
-    parser: argparse.ArgumentParser, viewer_flags: tuple[str, ...] = ("--connect", "--viewer")
+    parser: argparse.ArgumentParser, viewer_flags: tuple[str, ...] = ("--connect", "--viewer"),
+    many_viewers: bool = False,
 ) -> None:
-    """--record FILE.rrd, --no-record, --live, and the viewer URL (``--connect`` on the
-    swarm commands; ``python -m viz`` uses --connect for the Zenoh router)."""
+    """--record FILE.rrd, --no-record, --live (with its ports), and the viewer URL
+    (``--connect`` on the swarm commands; ``python -m viz`` uses --connect for the Zenoh
+    router, and takes ``--viewer`` more than once: ``many_viewers``)."""
     g = parser.add_argument_group("recording (Rerun)")
     g.add_argument("--record", metavar="FILE.rrd",
                    help=f"recording file (default: {RECORDING} in the run directory)")
     g.add_argument("--no-record", action="store_true", help="write no recording")
     g.add_argument("--live", action="store_true",
                    help="show the run in a new viewer (native if DISPLAY is set, else the "
-                   "web viewer on 127.0.0.1, its address printed)")
+                   "web viewer on 127.0.0.1), its address and how to stop it printed; it goes "
+                   "on after the run")
+    g.add_argument("--viewer-port", type=port, metavar="PORT",
+                   help="--live: the viewer's gRPC port (default: a free one)")
+    g.add_argument("--web-port", type=port, metavar="PORT",
+                   help="--live without DISPLAY: the web viewer's port (default: a free one); "
+                   "with both ports fixed an SSH tunnel can forward them: ssh -L WEB:127.0.0.1:"
+                   "WEB -L PORT:127.0.0.1:PORT HOST")
     g.add_argument(*viewer_flags, dest="viewer", metavar="URL",
+                   action="append" if many_viewers else "store",
                    help="also stream to a running viewer, e.g. rerun+http://127.0.0.1:9876/proxy")
 
 
@@ -32,6 +52,11 @@ def record_path(args: argparse.Namespace, run_dir: Path) -> Path | None:
     if args.no_record:
         return None
     return Path(args.record) if args.record else run_dir / RECORDING
+
+
+def live_ports(args: argparse.Namespace) -> tuple[int | None, int | None]:
+    """(--viewer-port, --web-port) of these options (None: a free port)."""
+    return getattr(args, "viewer_port", None), getattr(args, "web_port", None)
 
 
 def wants_recording(args: argparse.Namespace) -> bool:
@@ -47,6 +72,9 @@ def viz_args(args: argparse.Namespace, run_dir: Path) -> list[str]:
         out += ["--record", str(path)]
     if args.live:
         out.append("--live")
+        for flag, value in zip(("--viewer-port", "--web-port"), live_ports(args), strict=True):
+            if value is not None:
+                out += [flag, str(value)]
     if args.viewer:
         out += ["--viewer", str(args.viewer)]
     return out

@@ -34,7 +34,7 @@ from rangeswarm.telemetry import (
     TelemetryError,
     decode,
 )
-from viz.options import add_record_options, record_path, wants_recording
+from viz.options import add_record_options, live_ports, record_path, wants_recording
 from viz.recorder import Recorder
 from viz.sinks import open_sinks
 
@@ -72,7 +72,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--nice", type=int, default=10,
                    help="lower this process's CPU priority by this much (default 10): the "
                    "recording yields the CPU to the run it observes")
-    add_record_options(p, viewer_flags=("--viewer",))
+    add_record_options(p, viewer_flags=("--viewer",), many_viewers=True)
     return p
 
 
@@ -89,7 +89,8 @@ class Listener:
         self.args = args
         self.lock = threading.Lock()
         self.done = threading.Event()  # set by the EndRecord or a stop request
-        self.sinks = open_sinks(args.run, record_path(args, Path.cwd()), args.live, args.viewer)
+        self.sinks = open_sinks(args.run, record_path(args, Path.cwd()), args.live, args.viewer,
+                                live_ports(args))
         self.recorder: Recorder | None = None
         self.early: list[StepRecord | EventRecord] = []  # arrived before the StartRecord
         self.ended = False

@@ -14,6 +14,7 @@ import signal
 import socket
 import subprocess
 import sys
+from collections.abc import Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from types import TracebackType
@@ -96,14 +97,66 @@ class Sinks:
         self.close()
 
 
+@dataclass(frozen=True)
+class LiveViewer:
+    """A viewer started for ``--live``: its process, the proxy URL a recording streams to,
+    and the web viewer's address (None: the native viewer, DISPLAY being set)."""
+
+    process: subprocess.Popen[bytes]
+    url: str
+    web: str | None
+
+    def notice(self) -> str:
+        """What to tell the user: where it is and how to stop it."""
+        where = f"web viewer at {self.web}" if self.web else f"native viewer on {self.url}"
+        pid = self.process.pid
+        return f"viz: {where} (rerun process {pid} goes on after the run: kill {pid} to stop it)"
+
+
+def _port(port: int | None, flag: str) -> int:
+    """``port`` if it is free on 127.0.0.1 (VizError naming ``flag`` if not), else a free
+    one."""
+    if port is None:
+        return free_port()
+    with socket.socket() as s:
+        try:
+            s.bind(("127.0.0.1", port))
+        except OSError as exc:
+            from viz.options import VizError
+
+            raise VizError(f"{flag} {port}: cannot listen there on 127.0.0.1 ({exc.strerror})"
+                           ) from None
+    return port
+
+
+LIVE: list[subprocess.Popen[bytes]] = []  # every viewer start_live started (they outlive us)
+
+
+def start_live(port: int | None = None, web_port: int | None = None) -> LiveViewer:
+    """A new viewer on 127.0.0.1: native if DISPLAY is set, else the web viewer (no GPU
+    needed). Fixed ``port`` (its gRPC proxy) and ``web_port`` (the web viewer's page) let an
+    SSH tunnel forward them; by default free ports. The process is kept in LIVE."""
+    port = _port(port, "--viewer-port")
+    if os.environ.get("DISPLAY"):
+        live = LiveViewer(start_viewer("--port", str(port)), proxy_url(port), None)
+    else:
+        web = _port(web_port, "--web-port")
+        live = LiveViewer(start_viewer("--serve-web", "--port", str(port), "--web-viewer-port",
+                                       str(web)), proxy_url(port), web_url(web, port))
+    LIVE.append(live.process)
+    return live
+
+
 def open_sinks(run: str, record: Path | None = None, live: bool = False,
-               viewer: str | None = None) -> Sinks:
+               viewer: str | Sequence[str] | None = None,
+               ports: tuple[int | None, int | None] = (None, None)) -> Sinks:
     """A stream for run ``run`` writing to ``record`` (.rrd), to a new viewer (``live``:
-    native if DISPLAY is set, else the web viewer, its URL printed) and to the running
-    viewer at ``viewer`` (a rerun+http://.../proxy URL). With none of them, nothing is kept.
-    The Recorder sends the blueprint.
+    ``start_live(*ports)``, its address printed) and to the running viewers at ``viewer``
+    (rerun+http://.../proxy URLs). With none of them, nothing is kept. The Recorder sends
+    the blueprint.
     """
-    enabled = record is not None or live or bool(viewer)
+    viewers = [viewer] if isinstance(viewer, str) else list(viewer or [])
+    enabled = record is not None or live or bool(viewers)
     stream = rr.RecordingStream(APP_ID, recording_id=run or None, default_enabled=enabled)
     stream.send_recording_name(run or APP_ID)
     sinks: list[rr.FileSink | rr.GrpcSink] = []
@@ -112,20 +165,12 @@ def open_sinks(run: str, record: Path | None = None, live: bool = False,
         record.parent.mkdir(parents=True, exist_ok=True)
         sinks.append(rr.FileSink(str(record)))
     if live:
-        port = free_port()
-        if os.environ.get("DISPLAY"):
-            out.viewers.append(start_viewer("--port", str(port)))
-            print(f"viz: native viewer on {proxy_url(port)}", file=sys.stderr)
-        else:
-            web = free_port()
-            out.viewers.append(start_viewer("--serve-web", "--port", str(port),
-                                            "--web-viewer-port", str(web)))
-            out.web = web_url(web, port)
-            print(f"viz: web viewer at {out.web} (rerun process {out.viewers[-1].pid} keeps "
-                  "serving after the run: kill it when done)", file=sys.stderr)
-        out.urls.append(proxy_url(port))
-    if viewer:
-        out.urls.append(viewer)
+        started = start_live(*ports)
+        out.viewers.append(started.process)
+        out.web = started.web
+        out.urls.append(started.url)
+        print(started.notice(), file=sys.stderr)
+    out.urls += viewers
     sinks += [rr.GrpcSink(url) for url in out.urls]
     if sinks:
         stream.set_sinks(*sinks)
