@@ -264,7 +264,7 @@ class _Run:
 
     def _on_report(self, rep: RtReport, now: float) -> None:
         world, faults, i, k = self.world, self.faults, rep.agent, rep.k
-        fresh = k > world.last_k[i] and bool(world.up[i] or world.resuming[i])
+        fresh = world.takes(rep)
         rejoin = fresh and bool(world.resuming[i])
         restart = faults.crash_due(i, k) if fresh else None
         outs = world.on_report(rep, now, self.t0, crash=restart is not None)
@@ -319,8 +319,8 @@ class _Run:
     async def _respawn(self, i: int, r: int, position: np.ndarray) -> None:
         """A fresh process of agent i at the due time of its own step r (no memory)."""
         await asyncio.sleep(max(0.0, self.faults.due_time(i, r) - time.time()))
+        self.world.resume(i, time.time())
         self.children.restart_agent(i, r, position.tolist())
-        self.world.resuming[i] = True
         self.faults.event("restart", i, r, time.time(), position=position.tolist())
 
     async def _channel_restarts(self) -> None:

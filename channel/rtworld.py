@@ -69,6 +69,7 @@ class RtWorld:
         # a crashed agent is on its way (its first report is awaited)
         self.gone = np.zeros(n, dtype=np.bool_)
         self.resuming = np.zeros(n, dtype=np.bool_)
+        self.resumed_at = np.full(n, np.inf)  # wall time the fresh process was started
         self.ignored = 0  # stale or duplicate reports
         self.final_copies = 0  # copies of final reports already received
         self.skipped = np.zeros(n, dtype=np.int64)  # own steps never reported (lost)
@@ -82,6 +83,18 @@ class RtWorld:
     def final(self) -> bool:
         return bool(((self.last_k >= self.K) | self.gone).all())
 
+    def resume(self, i: int, since: float) -> None:
+        """A fresh process of crashed agent i was started at wall time ``since``."""
+        self.resuming[i], self.resumed_at[i] = True, since
+
+    def takes(self, rep: RtReport) -> bool:
+        """Whether a report is news: a later step of an agent that is up, or of the fresh
+        process of a crashed one, sent after that process started (the killed process's
+        reports still queued, under load seconds of them, are not its fresh successor's)."""
+        i = rep.agent
+        return rep.k > self.last_k[i] and bool(
+            self.up[i] or (self.resuming[i] and rep.t >= self.resumed_at[i]))
+
     def on_report(self, rep: RtReport, arrival: float, t0: float, crash: bool = False
                   ) -> list[Outgoing]:
         """Record the report; return what to publish. ``crash``: the agent is killed right
@@ -91,7 +104,7 @@ class RtWorld:
         if k == self.last_k[i] == self.K:
             self.final_copies += 1  # a copy of the final report (agents.realtime repeats it)
             return []
-        if k <= self.last_k[i] or not (self.up[i] or self.resuming[i]):
+        if not self.takes(rep):
             self.ignored += 1  # a duplicate, reordered, or from a killed process
             return []
         if self.up[i]:

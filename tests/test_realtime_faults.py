@@ -173,8 +173,10 @@ def test_world_crash_keeps_the_agent_still_silent_and_deaf_until_it_rejoins() ->
         for k in range(1 if i == 1 else 0, 4):
             report(i, k)
     assert w.completed == 3  # the down agent does not hold the others back
-    w.resuming[0] = True
-    report(0, 4)  # a fresh process joins at its own step 4
+    w.resume(0, since=4.5)  # a fresh process started at 4.5 s
+    report(0, 3)  # a report the killed process sent before (queued under load): not news
+    assert w.ignored == 2 and not w.up[0]
+    report(0, 4)  # the fresh process joins at its own step 4 (stamped 5.0)
     assert w.up[0] and w.down[:4, 0].all() and not w.down[4:, 0].any()
     np.testing.assert_array_equal(w.positions[:5, 0], np.repeat(pos[None, 0], 5, axis=0))
     assert not w.sent[:4, 0].any() and w.sent[4, 0] and w.skipped.sum() == 0

@@ -13,6 +13,7 @@ from pathlib import Path
 
 import numpy as np
 import zenoh
+from machine import generous
 
 from rangeswarm.generate import random_scenario
 from rangeswarm.scenario import Scenario, load
@@ -78,9 +79,10 @@ def start_viz(endpoint: str, run: str, *args: str) -> subprocess.Popen[bytes]:
 
 
 def wait_ready(session: zenoh.Session, run: str, proc: subprocess.Popen[bytes],
-               timeout: float = 30.0) -> None:
-    """Until the viz process declares its liveliness token."""
-    deadline = time.monotonic() + timeout
+               timeout: float = 10.0) -> None:
+    """Until the viz process declares its liveliness token (``timeout`` s on an idle
+    machine, scaled by the load here: it imports rerun and zenoh first)."""
+    deadline = time.monotonic() + generous(timeout)
     while time.monotonic() < deadline:
         assert proc.poll() is None, proc.communicate()
         replies = list(session.liveliness().get(f"swarm/{run}/ready/viz", timeout=1.0))
