@@ -23,7 +23,7 @@ import threading
 import time
 import uuid
 from collections import Counter
-from collections.abc import Sequence
+from collections.abc import Awaitable, Sequence
 from pathlib import Path
 from typing import Any
 
@@ -43,7 +43,7 @@ from channel.emulator import (
 from channel.rtfaults import RtFaults
 from channel.rtobserver import RtTelemetry
 from channel.rtprocs import RtChildren, RtRouter
-from channel.rtworld import Outgoing, RtWorld
+from channel.rtworld import Outgoing, RtWorld, latency_warning
 from channel.shell import MOVE_TOLERANCE
 from channel.steplog import StepLog
 from channel.world import StepRow, Transmissions
@@ -282,7 +282,7 @@ class _Run:
 
     def _on_report(self, rep: RtReport, now: float) -> None:
         world, faults, i, k = self.world, self.faults, rep.agent, rep.k
-        fresh = k > world.last_k[i] and bool(world.up[i] or world.resuming[i])
+        fresh = world.takes(rep)
         rejoin = fresh and bool(world.resuming[i])
         restart = faults.crash_due(i, k) if fresh else None
         outs = world.on_report(rep, now, self.t0, crash=restart is not None)
@@ -339,8 +339,8 @@ class _Run:
     async def _respawn(self, i: int, r: int, position: np.ndarray) -> None:
         """A fresh process of agent i at the due time of its own step r (no memory)."""
         await asyncio.sleep(max(0.0, self.faults.due_time(i, r) - time.time()))
+        self.world.resume(i, time.time())
         self.children.restart_agent(i, r, position.tolist())
-        self.world.resuming[i] = True
         self.faults.event("restart", i, r, time.time(), position=position.tolist())
 
     async def _channel_restarts(self) -> None:
@@ -385,13 +385,13 @@ class _Run:
             self.faults.event("token_gone", i, int(self.world.last_k[i]), now,
                               after_kill_ms=round((now - killed) * 1e3, 3))
         elif self.world.up[i] and self.world.last_k[i] < self.world.K:
-            self._spawn(self._confirm(i, now))
+            self._spawn(self._confirm(i, now, self.children.died(i)))  # this process
 
-    async def _confirm(self, i: int, gone: float) -> None:
+    async def _confirm(self, i: int, gone: float, died: Awaitable[bool]) -> None:
         """An unexpected death (killed by a signal, or hung without its link: then it is
         SIGKILLed, as in lockstep): agent i is down for good from its next own step, and
         the run goes on. An agent that exited by itself is left to the children's watch."""
-        if await self.children.died(i) and self.world.up[i]:
+        if await died and self.world.up[i]:
             self.world.lose(i)
             self.faults.event("died", i, int(self.world.last_k[i]) + 1, gone)
             log.warning("channel: agent %d died (liveliness token gone) at its own step %d; "
@@ -448,6 +448,9 @@ class _Run:
         } | self.faults.summary(world) | world.assume.summary()
         if self.observer is not None:
             summary["recording"] = recording_status(self.children, self.scenario.steps)
+        summary["latency_warning"] = latency_warning(summary["latency_ms"], summary["period_s"])
+        if summary["latency_warning"]:
+            log.warning("channel: warning: %s", summary["latency_warning"])
         summary["provenance"] = provenance("emulator", "realtime", now(started))
         write_json(out / "summary.json", summary)
         return trace

@@ -72,6 +72,7 @@ class RtWorld:
         # a crashed agent is on its way (its first report is awaited)
         self.gone = np.zeros(n, dtype=np.bool_)
         self.resuming = np.zeros(n, dtype=np.bool_)
+        self.resumed_at = np.full(n, np.inf)  # wall time the fresh process was started
         self.ignored = 0  # stale or duplicate reports
         self.final_copies = 0  # copies of final reports already received
         self.skipped = np.zeros(n, dtype=np.int64)  # own steps never reported (lost)
@@ -85,6 +86,18 @@ class RtWorld:
     def final(self) -> bool:
         return bool(((self.last_k >= self.K) | self.gone).all())
 
+    def resume(self, i: int, since: float) -> None:
+        """A fresh process of crashed agent i was started at wall time ``since``."""
+        self.resuming[i], self.resumed_at[i] = True, since
+
+    def takes(self, rep: RtReport) -> bool:
+        """Whether a report is news: a later step of an agent that is up, or of the fresh
+        process of a crashed one, sent after that process started (the killed process's
+        reports still queued, under load seconds of them, are not its fresh successor's)."""
+        i = rep.agent
+        return rep.k > self.last_k[i] and bool(
+            self.up[i] or (self.resuming[i] and rep.t >= self.resumed_at[i]))
+
     def on_report(self, rep: RtReport, arrival: float, t0: float, crash: bool = False
                   ) -> list[Outgoing]:
         """Record the report; return what to publish. ``crash``: the agent is killed right
@@ -94,7 +107,7 @@ class RtWorld:
         if k == self.last_k[i] == self.K:
             self.final_copies += 1  # a copy of the final report (agents.realtime repeats it)
             return []
-        if k <= self.last_k[i] or not (self.up[i] or self.resuming[i]):
+        if not self.takes(rep):
             self.ignored += 1  # a duplicate, reordered, or from a killed process
             if k < self.last_k[i] and self.up[i]:
                 self.assume.stale(i, k)
@@ -219,3 +232,22 @@ class RtWorld:
         return {"latency_ms": pct(self.latency),
                 "transmission_latency_ms": pct(self.latency[sent]),
                 "delivery_latency_ms": pct(self.delivery_latency)}
+
+
+# An agent acts half a period after it transmits (agents.realtime.SETTLE): a report latency
+# above a quarter period leaves no time for the way back, the run then shows the machine
+# more than the model.
+LATENCY_SHARE = 0.25
+
+
+def latency_warning(latency_ms: dict[str, Any], period_s: float) -> str | None:
+    """Why the run is not representative of the real-time model (None if it is): the
+    report latency's p90 is a large share of the step period."""
+    if not latency_ms.get("count"):
+        return None
+    share = latency_ms["p90"] / (1e3 * period_s)
+    if share <= LATENCY_SHARE:
+        return None
+    return (f"report latency p90 {latency_ms['p90']:.3g} ms is {share:.0%} of the step period "
+            f"{1e3 * period_s:.3g} ms (more than {LATENCY_SHARE:.0%}): the run shows this "
+            f"machine's delays more than the model; use a lower --speed or a quieter machine")

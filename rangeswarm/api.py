@@ -18,7 +18,7 @@ matplotlib (``emulate`` imports the emulator when called; tables import pandas).
 
 from __future__ import annotations
 
-from collections.abc import Callable, Sequence
+from collections.abc import Sequence
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
@@ -47,7 +47,7 @@ from rangeswarm.tables import MissingPandas
 from rangeswarm.trace import Trace, load_run, save_run
 
 if TYPE_CHECKING:
-    from rangeswarm.stress import StressResult
+    from rangeswarm.stress import Progress, StressResult
 
 __all__ = [
     "PAPER", "POLICIES", "AgentSpec", "Allow", "At", "Crash", "Energy", "Every", "Faults",
@@ -107,7 +107,7 @@ def emulate(scenario: Scenario, out: str | Path, *, clock: str = "lockstep",
 
 def stress_trials(agents: int, trials: int, *, schedule: str = "random:1-5",
            policies: Sequence[str] = ("fixed", "lemma", "alg1", "safe"), steps: int = 300,
-           seed: int = 0, progress: Callable[[int, int], None] | None = None) -> StressResult:
+           seed: int = 0, progress: Progress | None = None) -> StressResult:
     """``swarm stress`` in Python (not ``stress``: that is the module rangeswarm.stress):
     ``trials`` random scenarios of ``agents`` agents with a connected initial graph, every
     policy on each (batched simulator). Returns a StressResult (``.trials``,

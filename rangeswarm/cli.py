@@ -53,12 +53,11 @@ from rangeswarm.scenario import (  # noqa: E402
     to_toml,
 )
 from rangeswarm.trace import RunDirError, format_summary, save_run  # noqa: E402
-from viz.commands import add_commands, record_trace  # noqa: E402
+from viz.commands import add_commands, observer_args, record_trace  # noqa: E402
 from viz.options import (  # noqa: E402
     VizError,
     add_record_options,
     check_record,
-    viz_args,
     wants_recording,
 )
 from viz.stressplot import add_plot_command  # noqa: E402
@@ -127,12 +126,12 @@ def cmd_run(args: argparse.Namespace) -> int:
 
     def check(scenario: Scenario) -> None:
         require_lockstep(scenario, "the lockstep clock")
-        if args.agents_per_process > 1 and (args.auth or scenario.faults.crashes):
-            raise CommandError("--agents-per-process > 1 works without --auth and without "
-                               "crash faults (both act on one agent's process)")
+        if args.agents_per_process > 1 and scenario.faults.crashes:
+            raise CommandError("--agents-per-process > 1 works without crash faults (they act "
+                               "on one agent's process)")
 
     scenario, out = scenario_and_run_dir(args, "emu", check)
-    observer = viz_args(args, out) if wants_recording(args) else None
+    observer = observer_args(args, out) if wants_recording(args) else None
     try:
         trace = emulate(scenario, out, quiet=args.quiet, observer=observer,
                         auth=not args.insecure,
@@ -177,7 +176,7 @@ def cmd_run_realtime(args: argparse.Namespace) -> int:
             raise CommandError(f"--{exc}") from None
 
     scenario, out = scenario_and_run_dir(args, "rt", check)
-    observer = viz_args(args, out) if wants_recording(args) else None
+    observer = observer_args(args, out) if wants_recording(args) else None
     speed = 1.0 if args.speed is None else args.speed
     try:
         trace = emulate_realtime(scenario, out, speed=speed, drift=drift, quiet=args.quiet,
@@ -310,7 +309,7 @@ def cmd_stress(args: argparse.Namespace) -> int:
                                f"is not available here: {exc}") from exc
     first = sweep.points[0]
     out = run_dir(args, f"stress-n{first.agents}", "stress")
-    progress = ProgressBar("stress trials", enabled=not args.quiet)
+    progress = ProgressBar("stress", enabled=not args.quiet, unit="trials")
     if args.workers or args.scheduler:
         from rangeswarm.cluster import ClusterError, run_on_cluster
 

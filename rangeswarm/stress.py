@@ -16,7 +16,7 @@ import statistics
 from collections.abc import Callable, Sequence
 from dataclasses import asdict, dataclass, field, replace
 from pathlib import Path
-from typing import Any
+from typing import Any, Protocol
 
 import numpy as np
 
@@ -29,7 +29,13 @@ from rangeswarm.scenario import Energy, Faults, Scenario, to_toml
 from rangeswarm.sim import simulate_batch
 from rangeswarm.trace import Trace
 
-Progress = Callable[[int, int], None]  # (completed trials, total trials)
+
+class Progress(Protocol):
+    """(completed trials, total trials, what runs now: ``policy NAME``)."""
+
+    def __call__(self, done: int, total: int, note: str = "") -> None: ...
+
+
 Emulate = Callable[..., Trace]  # channel.emulate(scenario, out, quiet=True) -> Trace
 CHUNK = 250  # trials per simulate_batch call (default)
 
@@ -186,9 +192,10 @@ def run_local(points: Sequence[StressConfig], batches: Sequence[Batch],
     for b in batches:
         size = b.stop - b.start
 
-        def tick(k: int, steps: int, base: int = done, size: int = size) -> None:
+        def tick(k: int, steps: int, base: int = done, size: int = size,
+                 note: str = f"policy {b.policy}") -> None:
             if progress is not None:
-                progress(base + size * k // steps, total)
+                progress(base + size * k // steps, total, note)
 
         out.append(run_batch(points[b.point], b.policy, b.start, b.stop, tick))
         done += size
@@ -298,8 +305,9 @@ def format_table(results: StressResult | Sequence[StressResult],
     lines = [f"stress: {cfg.trials} trials, {head}, seed {cfg.seed}"
              + (f"; swept: {', '.join(axes)}" if axes else "")]
     width = {a: max(len(a), *(len(_cell(r.config.columns()[a])) for r in points)) for a in axes}
+    w = max(8, *(len(p) for r in points for p in r.config.policies))  # the longest name fits
     lines.append("".join(f"{a:<{width[a]}} " for a in axes)
-                 + f"{'policy':<8} {'lossy':>7} {'lost':>6} {'consensus':>9} {'energy med':>11} "
+                 + f"{'policy':<{w}} {'lossy':>7} {'lost':>6} {'consensus':>9} {'energy med':>11} "
                  f"{'IQR':>10} {'/fixed':>7} {'/bound':>7}")
     for r in points:
         cols = r.config.columns()
@@ -307,7 +315,7 @@ def format_table(results: StressResult | Sequence[StressResult],
             s = policy_summary(r, p)
             lines.append(
                 "".join(f"{_cell(cols[a]):<{width[a]}} " for a in axes)
-                + f"{p:<8} {s['trials_with_lost_edge']:>7} {s['lost_edges']:>6} "
+                + f"{p:<{w}} {s['trials_with_lost_edge']:>7} {s['lost_edges']:>6} "
                 f"{s['consensus_rate']:>9.1%} {s['energy_median']:>11.4g} "
                 f"{s['energy_iqr']:>10.4g} {s['vs_fixed_median']:>7.3f} "
                 f"{s['vs_bound_median']:>7.3f}"

@@ -6,6 +6,7 @@ import argparse
 import json
 from dataclasses import replace
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 import pytest
@@ -13,11 +14,13 @@ from rerun.chunk import RrdReader
 from viz_support import assert_same_trace, intermittent_scenario, paper_run
 
 from rangeswarm.cli import main
+from rangeswarm.scenario import Scenario
 from rangeswarm.scenario import load as load_scenario
 from rangeswarm.sim import simulate
 from rangeswarm.trace import Trace, save_run
 from viz.commands import record_trace
 from viz.options import viz_args
+from viz.recorder import blueprint
 from viz.review import RecordingError, read_recording, review_summary
 
 
@@ -86,10 +89,14 @@ def test_review_equals_summary_json(tmp_path: Path, capsys: pytest.CaptureFixtur
     assert main(["review", str(run), "--json"]) == 0
     reviewed = json.loads(capsys.readouterr().out)
     written = json.loads((run / "summary.json").read_text())
-    # how it ran is not in the arrays
-    assert set(written) - set(reviewed) == {"engine", "provenance"}
-    assert reviewed == {k: written[k] for k in reviewed}
+    assert reviewed == written  # the recording agrees with every key the arrays determine
     assert reviewed["consensus_step"] is not None and reviewed["lost_edges"] == 0
+    alone = tmp_path / "alone.rrd"  # a recording without its run directory
+    alone.write_bytes((run / "session.rrd").read_bytes())
+    assert main(["review", str(alone), "--json"]) == 0
+    computed = json.loads(capsys.readouterr().out)
+    assert set(written) - set(computed) == {"engine"}  # how it ran is not in the arrays
+    assert computed == {k: written[k] for k in computed}
     assert main(["review", str(run / "session.rrd")]) == 0
     text = capsys.readouterr().out
     assert "energy per agent" in text and "consensus       at step" in text
@@ -229,3 +236,64 @@ def test_step_records_carry_up_on_the_wire() -> None:
     assert StepRecord.from_wire(down.to_wire()).up_or_ones().tolist() == [True, False, True,
                                                                           True]
     assert StepRecord.from_wire(replace(record, up=None).to_wire()).up is None
+
+
+def test_review_warns_when_the_recording_and_summary_json_differ(
+        tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    run = tmp_path / "run"
+    assert main(["simulate", "paper", "--out", str(run), "--quiet"]) == 0
+    written = json.loads((run / "summary.json").read_text())
+    (run / "summary.json").write_text(json.dumps(written | {"lost_edges": 3}))
+    capsys.readouterr()
+    assert main(["review", str(run), "--json"]) == 0
+    out, err = capsys.readouterr()
+    assert json.loads(out)["lost_edges"] == 0 and "engine" not in json.loads(out)
+    assert err.strip() == ("swarm: warning: the recording and its summary.json differ in "
+                           "lost_edges; shown: what the recording holds")
+
+
+def test_review_of_a_run_without_recording_names_no_unknown_run(
+        tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    run = tmp_path / "bare"
+    assert main(["simulate", "paper", "--out", str(run), "--quiet", "--no-record"]) == 0
+    capsys.readouterr()
+    assert main(["review", str(run)]) == 0
+    first = capsys.readouterr().out.splitlines()[0]
+    assert first == f"run directory {run}"  # a simulation has no run id: none is shown
+    (run / "summary.json").write_text(json.dumps(
+        json.loads((run / "summary.json").read_text()) | {"run": "paper-emu-1"}))
+    assert main(["review", str(run)]) == 0  # an emulator run's id is in its summary.json
+    assert capsys.readouterr().out.splitlines()[0] == f"run directory {run} (run paper-emu-1)"
+
+
+def blueprint_views(scenario: Scenario) -> list[Any]:
+    """Every view of the recording's blueprint (containers walked)."""
+    found, todo = [], [blueprint(scenario).root_container]
+    while todo:
+        item = todo.pop()
+        if hasattr(item, "origin"):
+            found.append(item)
+        else:
+            todo.extend(item.contents)
+    return found
+
+
+def test_the_fixed_range_baseline_has_its_own_energy_view(tmp_path: Path) -> None:
+    """The team keeping its initial ranges spends about 15 times the policy's energy in the
+    paper's example: beside it in one plot the agents' lines would look flat at zero."""
+    trace = paper_run(tmp_path, steps=150)
+    rrd = record_trace(trace, "energy", record_options(), tmp_path)
+    assert rrd is not None
+    n, cumulative = trace.scenario.n, np.cumsum(trace.energy, axis=0)
+    energy = dict(entity_rows(rrd, "/series/energy", "Scalars:scalars"))
+    fixed = dict(entity_rows(rrd, "/series/fixed", "Scalars:scalars"))
+    assert sorted(energy) == sorted(fixed) == list(range(trace.steps))
+    for k in range(trace.steps):  # agents and team; team and the fixed-range team
+        np.testing.assert_allclose(energy[k], [*cumulative[k], cumulative[k].sum()])
+        np.testing.assert_allclose(fixed[k], [cumulative[k].sum(),
+                                              trace.fixed_range_energy()[:k + 1].sum()])
+    assert len(energy[0]) == n + 1 and max(energy[trace.steps - 1]) * 5 < fixed[
+        trace.steps - 1][1]  # the baseline is what flattened the lines
+    views = {(v.origin, v.name) for v in blueprint_views(trace.scenario)}
+    assert ("series/fixed", "team energy against fixed initial ranges") in views
+    assert ("series/energy", "cumulative energy") in views

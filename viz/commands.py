@@ -9,9 +9,9 @@ import argparse
 import json
 import sys
 from pathlib import Path
-from typing import TYPE_CHECKING
+from typing import TYPE_CHECKING, Any
 
-from viz.options import record_path, wants_recording
+from viz.options import live_ports, record_path, viz_args, wants_recording
 
 if TYPE_CHECKING:
     from rangeswarm.trace import Trace
@@ -27,13 +27,29 @@ def record_trace(trace: Trace, run: str, args: argparse.Namespace, run_dir: Path
     from viz.sinks import open_sinks
 
     path = record_path(args, run_dir)
-    with open_sinks(run, path, args.live, args.viewer) as sinks:
+    with open_sinks(run, path, args.live, args.viewer,
+                    live_ports(args)) as sinks:
         recorder = Recorder(sinks.stream, trace.scenario, run)
         for record in records(trace):
             recorder.log(record)
         done = trace.steps == trace.scenario.steps
         recorder.finish(EndRecord(trace.steps, "completed" if done else "partial"))
     return path
+
+
+def observer_args(args: argparse.Namespace, run_dir: Path) -> list[str]:
+    """The arguments of ``swarm run``'s observer (``python -m viz``) for these options.
+    ``--live`` starts the viewer here, in the command's process, and tells this terminal its
+    address and how to stop it (an observer's own output goes to its log); the observer
+    streams to it."""
+    out = viz_args(argparse.Namespace(**(vars(args) | {"live": False})), run_dir)
+    if args.live:
+        from viz.sinks import start_live
+
+        live = start_live(*live_ports(args))
+        print(live.notice(), file=sys.stderr)
+        out += ["--viewer", live.url]
+    return out
 
 
 def cmd_review(args: argparse.Namespace) -> int:
@@ -43,6 +59,8 @@ def cmd_review(args: argparse.Namespace) -> int:
     from viz.review import Recording, RecordingError, open_in_viewer, read_recording
 
     path = Path(args.path)
+    if path.is_dir():
+        not_a_run(path)
     if path.is_dir() and not (path / "session.rrd").is_file():
         # no recording (--no-record): the run directory's trace.npz or steps.bin
         recording = Recording(path=path, trace=load_trace(path), run="", beyond_gap=())
@@ -55,11 +73,14 @@ def cmd_review(args: argparse.Namespace) -> int:
     else:
         recording = read_recording(path)
     summary = recording.trace.summary()
+    stored = stored_summary(recording.path)
+    differ = sorted(k for k in summary if stored is not None and stored.get(k) != summary[k])
+    run = recording.run or str((stored or {}).get("run", ""))
     if args.json:
-        print(dumps(summary), end="")
+        print(dumps(stored if stored is not None and not differ else summary), end="")
     else:
         print(f"{'run directory' if recording.path.is_dir() else 'recording'} "
-              f"{recording.path} (run {recording.run or '?'})")
+              f"{recording.path}" + (f" (run {run})" if run else ""))
         print(format_summary(summary))
         names = recording.trace.scenario.names()
         per_agent = ", ".join(f"{n}: {e:.6g}" for n, e in
@@ -67,6 +88,9 @@ def cmd_review(args: argparse.Namespace) -> int:
         print(f"  energy per agent {per_agent}")
         if summary["steps"] < summary["planned_steps"]:
             print(f"  partial run: {summary['steps']} of {summary['planned_steps']} steps")
+    if stored is not None and differ:
+        print(f"swarm: warning: the recording and its summary.json differ in {', '.join(differ)}"
+              f"; shown: what the recording holds", file=sys.stderr)
     if recording.salvaged is not None:
         print(f"swarm: warning: {recording.path} was cut short while being written; read its "
               f"first {recording.salvaged} bytes", file=sys.stderr)
@@ -108,12 +132,39 @@ def check_against_run(run_dir: Path, recording: Recording) -> Recording:
                      beyond_gap=())
 
 
+def stored_summary(path: Path) -> dict[str, Any] | None:
+    """The summary.json of the run directory ``path`` or holding the recording ``path``."""
+    folder = path if path.is_dir() else path.parent
+    try:
+        stored = json.loads((folder / "summary.json").read_text())
+    except (OSError, ValueError):
+        return None
+    return stored if isinstance(stored, dict) else None
+
+
+def not_a_run(folder: Path) -> None:
+    """Raise VizError saying what ``folder`` is and which command fits, unless it holds a
+    run (trace.npz, steps.bin or session.rrd)."""
+    from viz.options import VizError
+
+    if any((folder / name).is_file() for name in ("trace.npz", "steps.bin", "session.rrd")):
+        return
+    if (folder / "stress.json").is_file():
+        lossy = sorted((folder / "reproducers").glob("*.toml"))
+        replay = (f"; a saved trial replays with `swarm simulate {lossy[0]}`, whose run "
+                  "directory `swarm figures` draws") if lossy else ""
+        raise VizError(f"{folder}: a stress directory (stress.json), not a run directory: "
+                       f"plot it with `swarm plot {folder}`{replay}")
+    raise VizError(f"{folder}: not a run directory (no trace.npz, steps.bin or session.rrd)")
+
+
 def cmd_figures(args: argparse.Namespace) -> int:
     from viz.figures import write_figures
 
     run_dir = Path(args.run_dir)
     if not run_dir.is_dir():
         raise NotADirectoryError(f"{run_dir}: not a run directory")
+    not_a_run(run_dir)
     for path in write_figures(run_dir, Path(args.out) if args.out else None):
         print(path)
     return 0
@@ -123,10 +174,14 @@ def add_commands(sub: argparse._SubParsersAction) -> None:  # type: ignore[type-
     """Register ``review`` and ``figures`` on the ``swarm`` subcommand parser."""
     p = sub.add_parser("review", help="summarize (and open) a recording",
                        description="Print a run's summary computed from its Rerun recording "
-                       "alone (equal to its summary.json), and optionally open it.")
+                       "alone, checked against the summary.json beside it (a difference is "
+                       "warned about), and optionally open it.")
     p.add_argument("path", help="an .rrd recording or a run directory (its session.rrd)")
     p.add_argument("--open", action="store_true", help="open it in the Rerun viewer")
-    p.add_argument("--json", action="store_true", help="print the summary as JSON")
+    p.add_argument("--json", action="store_true",
+                   help="print the run's summary.json, which the recording agrees with; a "
+                   "recording without it (or differing from it): the summary computed from "
+                   "the recording (steps, energy, lost edges, consensus, ...)")
     p.set_defaults(func=cmd_review)
 
     p = sub.add_parser("figures", help="write the paper's figures of a run as PNG",
