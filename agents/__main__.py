@@ -32,7 +32,7 @@ import zenoh
 
 from agents.guard import run_guarded
 from agents.packed import Outbox, block_decoder
-from agents.state import AgentState, ProtocolError
+from agents.state import AgentCore, ProtocolError, make_state
 from channel.bridge import Direct, Liveliness, client_config, key, publisher
 from rangeswarm.bundle import DeliveryBundle, block_name, id_blocks
 from rangeswarm.scenario import ScenarioError, load
@@ -54,7 +54,7 @@ class Relay:
     subscriber and publisher per agent, or (``bundle``) one pair per block of consecutive
     ids, whose reports an Outbox gathers into one ReportBundle per round."""
 
-    def __init__(self, session: zenoh.Session, run: str, states: Sequence[AgentState],
+    def __init__(self, session: zenoh.Session, run: str, states: Sequence[AgentCore],
                  express: bool, bundle: bool) -> None:
         loop = asyncio.get_running_loop()
         self.states = {st.agent: st for st in states}
@@ -62,7 +62,7 @@ class Relay:
         self.finished: asyncio.Future[None] = loop.create_future()
         self.ignored = dict.fromkeys(self.states, 0)  # out-of-step deliveries, per agent
         self._left = sum(not st.done for st in states)
-        self._first: list[tuple[AgentState, Callable[[Report], None]]] = []
+        self._first: list[tuple[AgentCore, Callable[[Report], None]]] = []
         self.handlers: dict[str, Direct[Any]] = {}
         self.declared: list[object] = []  # keep referenced: a dropped one is undeclared
         n = states[0].n
@@ -106,7 +106,7 @@ class Relay:
         for i, d in zip(bundle.ids.tolist(), bundle.split(), strict=True):
             self._step(self.states[i], send, d)
 
-    def _step(self, st: AgentState, send: Callable[[Report], None], d: Delivery) -> None:
+    def _step(self, st: AgentCore, send: Callable[[Report], None], d: Delivery) -> None:
         """One lockstep step of agent ``st`` (on a Zenoh thread, under the lock)."""
         try:
             report = st.on_delivery(d)
@@ -168,10 +168,11 @@ async def discover_run(session: zenoh.Session, timeout: float) -> str:
 async def run_agent(connect: str, run: str | None, agent: int | Sequence[int],
                     scenario_path: str, express: bool, zenoh_config: str | None = None,
                     resume: tuple[int, list[float]] | None = None,
-                    bundle: bool = True) -> int:
+                    bundle: bool = True, fast: bool = True) -> int:
     """Run one agent, or several (a sequence of ids) in this process; 0 when all are
     done, 3 when the channel went first. ``resume``: (step, true position) of a restart
-    after a crash (one agent only). ``bundle``: several agents use the bundled wire."""
+    after a crash (one agent only). ``bundle``: several agents use the bundled wire.
+    ``fast``: built-in policies step on plain floats (``agents.state.make_state``)."""
     ids = [agent] if isinstance(agent, int) else list(agent)
     scenario = load(scenario_path)
     for i in ids:
@@ -181,7 +182,7 @@ async def run_agent(connect: str, run: str | None, agent: int | Sequence[int],
         raise NoChannel(f"--id {' '.join(map(str, ids))}: ids must be distinct")
     if resume is not None and len(ids) != 1:
         raise NoChannel("--resume-step: a restart runs one agent")
-    states = [AgentState(scenario, i) for i in ids]
+    states = [make_state(scenario, i, fast) for i in ids]
     secrets = os.environ.pop("RANGESWARM_SECRET", None)  # set by the launcher (channel.procs)
     if secrets:
         parts = secrets.split(",")
@@ -253,6 +254,9 @@ def main(argv: Sequence[str] | None = None) -> int:
     p.add_argument("--bundle", action=argparse.BooleanOptionalAction, default=True,
                    help="several ids: one bundled report and delivery per step for each "
                    "block of consecutive ids (default on)")
+    p.add_argument("--scalar", action=argparse.BooleanOptionalAction, default=True,
+                   help="built-in policies: step on plain floats, bitwise the numpy laws "
+                   "(default on; --no-scalar: numpy one-row arrays)")
     p.add_argument("--resume-step", type=int,
                    help="restart after a crash: resume at this step (set by the launcher)")
     p.add_argument("--resume-position", type=hex_pair, metavar="X,Y",
@@ -269,7 +273,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     who = " ".join(map(str, args.agent))
     return run_guarded(
         lambda: run_agent(args.connect, args.run, args.agent, args.scenario, args.express,
-                          args.zenoh_config, resume, args.bundle),
+                          args.zenoh_config, resume, args.bundle, args.scalar),
         (ScenarioError, NoChannel, zenoh.ZError), f"agents: error: agent {who}")
 
 

@@ -1,21 +1,30 @@
 """What one agent knows and does, without any networking (DESIGN §2, one row).
 
-``AgentState`` holds only the agent's own position, its schedule, its held messages and
-its planned range. ``on_delivery`` is one lockstep step seen from the agent: store the
-received messages, compute u_i[k] with the same law as the simulator (one row), move,
-plan the next range from the ack with a one-row PlanInput filled exactly like
-``rangeswarm.sim`` fills it, and return the report that opens round k+1.
+An agent holds only its own position, its schedule, its held messages and its planned
+range. ``on_delivery`` is one lockstep step seen from the agent: store the received
+messages, compute u_i[k] with the same law as the simulator (one row), move, plan the next
+range from the ack, and return the report that opens round k+1.
+
+Two implementations of the same step share ``AgentCore`` (identity, schedule, report,
+checks of a delivery): ``AgentState`` calls the numpy laws themselves with a one-row
+PlanInput filled exactly like ``rangeswarm.sim`` fills it (any policy, custom dotted paths
+included), and ``ScalarAgentState`` their bitwise twin on plain floats
+(``rangeswarm.scalar``, built-in policies only), several times cheaper per step.
+``make_state`` picks the scalar one when it can.
 """
 
 from __future__ import annotations
 
+from abc import ABC, abstractmethod
+
 import numpy as np
 
+from rangeswarm import scalar
 from rangeswarm.laws import consensus_control
 from rangeswarm.policies import PlanInput, plan_ranges, resolve
 from rangeswarm.scenario import Scenario
 from rangeswarm.schedules import NO_NEXT, next_after, send_steps
-from rangeswarm.wire import Delivery, Report
+from rangeswarm.wire import Delivery, Report, Vec
 
 
 class ProtocolError(ValueError):
@@ -27,45 +36,25 @@ def _has(ids: np.ndarray, i: int) -> bool:
     return i in ids.tolist()
 
 
-class AgentState:
+class AgentCore(ABC):
+    """Identity, schedule, planned range and the checks of a delivery; the law is the
+    subclass's (``_apply``). ``position`` and ``control`` (u_i[k-1], None before the
+    first step) are whatever (x, y) pair the subclass keeps."""
+
+    position: Vec | np.ndarray
+    control: Vec | np.ndarray | None
+
     def __init__(self, scenario: Scenario, agent: int) -> None:
         spec = scenario.agents[agent]
         self.agent, self.n, self.steps = agent, scenario.n, scenario.steps
         self.T, self.gamma = scenario.T, scenario.gamma
         self.policy_name = scenario.policy
-        self.policy = resolve(scenario.policy)
         self.initial_range = spec.range
         self.next_of = next_after(send_steps(spec.send, scenario.seed, agent, scenario.steps))
         self.k = 0
-        self.position = np.array(spec.position, dtype=np.float64)
-        self.control: np.ndarray | None = None  # u_i[k-1]
+        self.control = None
         self.plan = spec.range  # range of the next transmission
         self.secret: bytes | None = None  # per-run secret from the launcher, in reports
-        self.held = np.zeros((self.n, 2))  # held position of each sender
-        self.held_until = np.full(self.n, -1, dtype=np.int64)  # valid while step < this
-        self.held_step = np.full(self.n, -1, dtype=np.int64)  # the step each was sent at
-        # one-row arrays handed to the laws, allocated once
-        self._gamma = np.array([self.gamma])
-        self._T = np.array([self.T])
-        self._d0 = np.array([self.initial_range])
-        self._all = np.ones((1, self.n), dtype=np.bool_)
-        # PlanInput rows, zero (False) except at the entries of the step being planned
-        self._reached = np.zeros((1, self.n), dtype=np.bool_)
-        self._distance = np.zeros((1, self.n))
-        self._heard = np.zeros((1, self.n), dtype=np.bool_)
-        self._delta = np.zeros(1, dtype=np.int64)
-        self._range = np.zeros(1)
-        self._heard_position = self.held[None]  # r_j[k] at every heard entry (a view)
-        self._heard_position.flags.writeable = False
-        self._held = np.zeros((1, self.n), dtype=np.bool_)
-        self._held_age = np.zeros((1, self.n), dtype=np.int64)
-
-    def resume(self, k: int, position: np.ndarray) -> None:
-        """A fresh process restarting after a crash (rangeswarm.faults): at step k at its
-        true position, with no memory; it was still while down (u[k-1] = 0) and its next
-        transmission uses its initial range."""
-        self.k, self.position = k, np.array(position, dtype=np.float64)
-        self.control = np.zeros(2)
 
     @property
     def done(self) -> bool:
@@ -91,16 +80,64 @@ class AgentState:
             raise ProtocolError(f"step {k}: ack {'missing' if sent else 'for a silent step'}")
         if _has(d.senders, self.agent) or (d.acked is not None and _has(d.acked, self.agent)):
             raise ProtocolError(f"step {k}: own id among senders or receivers")
+        self._apply(d, self.next_of[k] if sent else NO_NEXT)
+        return self.report()
+
+    @abstractmethod
+    def _apply(self, d: Delivery, next_k: int) -> None:
+        """Store the messages, compute u_i[k], plan (if ``next_k`` is a next transmission:
+        not NO_NEXT), move; k += 1."""
+
+    @abstractmethod
+    def resume(self, k: int, position: np.ndarray) -> None:
+        """A fresh process restarting after a crash (rangeswarm.faults): at step k at its
+        true position, with no memory; it was still while down (u[k-1] = 0) and its next
+        transmission uses its initial range."""
+
+
+class AgentState(AgentCore):
+    """The step on the numpy laws themselves, one row (any policy)."""
+
+    position: np.ndarray
+    control: np.ndarray | None
+
+    def __init__(self, scenario: Scenario, agent: int) -> None:
+        super().__init__(scenario, agent)
+        self.policy = resolve(scenario.policy)
+        self.position = np.array(scenario.agents[agent].position, dtype=np.float64)
+        self.held = np.zeros((self.n, 2))  # held position of each sender
+        self.held_until = np.full(self.n, -1, dtype=np.int64)  # valid while step < this
+        self.held_step = np.full(self.n, -1, dtype=np.int64)  # the step each was sent at
+        # one-row arrays handed to the laws, allocated once
+        self._gamma = np.array([self.gamma])
+        self._T = np.array([self.T])
+        self._d0 = np.array([self.initial_range])
+        self._all = np.ones((1, self.n), dtype=np.bool_)
+        # PlanInput rows, zero (False) except at the entries of the step being planned
+        self._reached = np.zeros((1, self.n), dtype=np.bool_)
+        self._distance = np.zeros((1, self.n))
+        self._heard = np.zeros((1, self.n), dtype=np.bool_)
+        self._delta = np.zeros(1, dtype=np.int64)
+        self._range = np.zeros(1)
+        self._heard_position = self.held[None]  # r_j[k] at every heard entry (a view)
+        self._heard_position.flags.writeable = False
+        self._held = np.zeros((1, self.n), dtype=np.bool_)
+        self._held_age = np.zeros((1, self.n), dtype=np.int64)
+
+    def resume(self, k: int, position: np.ndarray) -> None:
+        self.k, self.position = k, np.array(position, dtype=np.float64)
+        self.control = np.zeros(2)
+
+    def _apply(self, d: Delivery, next_k: int) -> None:
+        k = self.k
         self.held[d.senders] = d.positions
         self.held_until[d.senders] = d.next_k
         self.held_step[d.senders] = k
         u = self.control_at(k)
-        next_k = self.next_of[k] if sent else NO_NEXT
-        if sent and next_k != NO_NEXT:
+        if next_k != NO_NEXT:
             assert d.acked is not None and d.distance is not None
             self.plan_next(d.acked, d.distance, d.senders, u, next_k - k)
         self.advance(u)
-        return self.report()
 
     def control_at(self, k: int) -> np.ndarray:
         """u_i[k] as a (1, 2) row, from the held messages still valid at step k.
@@ -143,3 +180,54 @@ class AgentState:
             self._reached[0, acked] = False
             self._distance[0, acked] = 0.0
             self._heard[0, heard] = False
+
+
+class ScalarAgentState(AgentCore):
+    """The same step on plain floats (``rangeswarm.scalar``), for a built-in policy:
+    bitwise the numbers of ``AgentState`` (tests/test_scalar.py). Held messages are a dict
+    sender -> (x, y, valid while step < this, sent at step), kept in increasing sender id
+    and pruned of the expired ones every step."""
+
+    position: Vec
+    control: Vec | None
+
+    def __init__(self, scenario: Scenario, agent: int) -> None:
+        super().__init__(scenario, agent)
+        self.policy_law = scalar.BUILTIN[scenario.policy]  # KeyError: not a built-in
+        x, y = scenario.agents[agent].position
+        self.position = (float(x), float(y))
+        self.held: dict[int, tuple[float, float, int, int]] = {}
+
+    def resume(self, k: int, position: np.ndarray) -> None:
+        self.k, self.position = k, (float(position[0]), float(position[1]))
+        self.control = (0.0, 0.0)
+        self.held = {}
+
+    def _apply(self, d: Delivery, next_k: int) -> None:
+        k = self.k
+        held, fresh = self.held, False
+        for j, (x, y), until in zip(d.senders.tolist(), d.positions.tolist(),
+                                    d.next_k.tolist(), strict=True):
+            fresh = fresh or j not in held
+            held[j] = (x, y, until, k)
+        if fresh or any(h[2] <= k for h in held.values()):
+            # in increasing ids, the messages valid at k only (an expired one stays so)
+            held = self.held = {j: held[j] for j in sorted(held) if held[j][2] > k}
+        u = scalar.control(self.position, [(h[0], h[1]) for h in held.values()], self.gamma)
+        if next_k != NO_NEXT:
+            assert d.acked is not None and d.distance is not None
+            plan = scalar.RowPlan(self.n, k, d.acked.tolist(), d.distance.tolist(), u,
+                                  next_k - k, self.initial_range, self.T, self.gamma,
+                                  self.position, held)
+            self.plan = scalar.plan_range(self.policy_law, plan, self.policy_name)
+        self.control = u
+        self.position = (self.position[0] + self.T * u[0], self.position[1] + self.T * u[1])
+        self.k = k + 1
+
+
+def make_state(scenario: Scenario, agent: int, fast: bool = True) -> AgentCore:
+    """The agent's state: ``ScalarAgentState`` for a built-in policy (unless ``fast`` is
+    False), else ``AgentState`` (a custom policy runs on numpy rows)."""
+    if fast and scenario.policy in scalar.BUILTIN:
+        return ScalarAgentState(scenario, agent)
+    return AgentState(scenario, agent)
