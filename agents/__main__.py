@@ -32,6 +32,8 @@ import zenoh
 
 from agents.guard import run_guarded
 from agents.packed import Outbox, block_decoder
+from agents.runtime import ENV as RUNTIME_ENV
+from agents.runtime import apply as apply_runtime
 from agents.state import AgentCore, ProtocolError, make_state
 from channel.bridge import Direct, Liveliness, client_config, key, publisher
 from rangeswarm.bundle import DeliveryBundle, block_name, id_blocks
@@ -257,6 +259,9 @@ def main(argv: Sequence[str] | None = None) -> int:
     p.add_argument("--scalar", action=argparse.BooleanOptionalAction, default=True,
                    help="built-in policies: step on plain floats, bitwise the numpy laws "
                    "(default on; --no-scalar: numpy one-row arrays)")
+    p.add_argument("--zenoh-runtime", metavar="RON",
+                   help=f"this process's ZENOH_RUNTIME (default: ${RUNTIME_ENV}, else one "
+                   "worker thread; '' for Zenoh's defaults; agents/runtime.py)")
     p.add_argument("--resume-step", type=int,
                    help="restart after a crash: resume at this step (set by the launcher)")
     p.add_argument("--resume-position", type=hex_pair, metavar="X,Y",
@@ -269,6 +274,11 @@ def main(argv: Sequence[str] | None = None) -> int:
         resume = (args.resume_step, args.resume_position)
     logging.basicConfig(level=logging.WARNING, stream=sys.stderr,
                         format="%(name)s: %(message)s")
+    try:
+        apply_runtime(args.zenoh_runtime)  # before Zenoh starts in this process
+    except ValueError as exc:
+        print(f"agents: error: {exc}", file=sys.stderr)
+        return 2
 
     who = " ".join(map(str, args.agent))
     return run_guarded(

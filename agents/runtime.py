@@ -1,0 +1,49 @@
+"""Zenoh's runtime configuration of an agent process (``ZENOH_RUNTIME``).
+
+Zenoh reads ``ZENOH_RUNTIME`` once, when its first session opens in a process; it sizes
+its tokio runtimes (app, acc, tx, rx, net). An agent handles one message at a time, so
+by default it runs them all on one worker thread (``AGENT_RUNTIME``: the other runtimes
+hand their work over to ``app``), which saves a third of Zenoh's CPU per message here
+(bench/bench_emulator.py). The channel, which routes every agent's messages, keeps Zenoh's
+defaults: one thread there made it the bottleneck.
+
+An agent process sets ``ZENOH_RUNTIME`` for itself, whatever it inherited, from (first
+given wins) ``python -m agents --zenoh-runtime VALUE``, the environment variable
+``RANGESWARM_AGENT_ZENOH_RUNTIME``, or ``AGENT_RUNTIME``; an empty value means Zenoh's
+defaults. A value is checked here first (Zenoh panics on a bad one).
+"""
+
+from __future__ import annotations
+
+import os
+import re
+
+AGENT_RUNTIME = ("(app: (worker_threads: 1), rx: (handover: app), tx: (handover: app), "
+                 "net: (handover: app), acc: (handover: app))")
+ENV = "RANGESWARM_AGENT_ZENOH_RUNTIME"
+
+_NAME = r"(?:app|acc|tx|rx|net)"
+_PARAM = rf"(?:worker_threads\s*:\s*[1-9]\d*|max_blocking_threads\s*:\s*[1-9]\d*|" \
+         rf"handover\s*:\s*{_NAME})"
+_ENTRY = rf"{_NAME}\s*:\s*\(\s*{_PARAM}(?:\s*,\s*{_PARAM})*\s*,?\s*\)"
+_VALUE = re.compile(rf"\s*\(\s*{_ENTRY}(?:\s*,\s*{_ENTRY})*\s*,?\s*\)\s*")
+
+
+def check(value: str) -> str:
+    """``value`` if it is a ZENOH_RUNTIME Zenoh accepts (or empty), else ValueError."""
+    if value and not _VALUE.fullmatch(value):
+        raise ValueError(f"zenoh runtime {value!r}: expected e.g. {AGENT_RUNTIME!r} (runtimes "
+                         "app, acc, tx, rx, net; fields worker_threads, max_blocking_threads, "
+                         "handover) or an empty value for Zenoh's defaults")
+    return value
+
+
+def apply(option: str | None = None) -> str:
+    """Set this process's ``ZENOH_RUNTIME`` (before Zenoh starts) as the module docstring
+    says; returns the value in force ("" for Zenoh's defaults)."""
+    value = check(option if option is not None else os.environ.get(ENV, AGENT_RUNTIME))
+    if value:
+        os.environ["ZENOH_RUNTIME"] = value
+    else:
+        os.environ.pop("ZENOH_RUNTIME", None)
+    return value
