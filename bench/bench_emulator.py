@@ -1,18 +1,30 @@
-"""Emulator speed and memory, measured side by side in one run.
+"""Emulator speed and memory beside its floors, measured side by side in one run.
 
-``python bench/bench_emulator.py [--agents 4 16 64] [--steps 1500 600 300] [--pings 2000]
-[--compare-express]``
+``python bench/bench_emulator.py [--agents 4 16 64] [--steps 1000 400 200] [--pings 2000]
+[--ping-gap 0.002] [--repeats 3] [--base PYTHON] [--no-record] [--compare-express]
+[--floor]``
 
-1. The Zenoh round-trip floor: this process opens a router session exactly like the
-   channel (``channel.bridge.router_config``), a client process (``client_config``) echoes
-   every message back; median of ``--pings`` round trips, raw callbacks and through the
-   asyncio bridge (``channel.bridge.Inbox``) that the emulator uses.
-2. Lockstep steps/s of ``channel.emulate`` with N agent processes (synchronous schedules,
-   every agent transmits every step): median time between completed steps, startup
-   excluded (the first 20 steps are dropped).
-3. Memory of each agent process (RSS and USS, psutil) sampled mid-run.
-4. The compute floor: the same protocol in one process without Zenoh (World + one
-   AgentState per agent, every message through its wire encoding), median per step.
+1. Floors (this checkout): the Zenoh round trip through a Python router opened exactly
+   like the channel's (``channel.bridge.router_config``) to a bare echo client process
+   (``client_config``; receive, a one-line callback, publish), median of ``--pings``, raw
+   and through the asyncio bridge (``channel.bridge.Inbox``); and the echo client's CPU
+   per message (all its threads, psutil) over pings ``--ping-gap`` apart (at a lockstep
+   step's pace Zenoh's threads park between messages, which costs several times the CPU
+   of back-to-back pings), with Zenoh's default runtime and with the agents'
+   (``agents.runtime.AGENT_RUNTIME``).
+2. Lockstep runs of ``channel.emulate`` (synchronous schedules, everyone transmits every
+   step, recording on as ``swarm run`` does unless ``--no-record``), each in a fresh
+   worker process: median time between completed steps (the first 20 dropped), CPU per
+   step of one agent process (mean, all threads), of the channel (main thread and all)
+   and of the recorder, agent RSS/USS. ``--base PYTHON``: an interpreter whose
+   ``rangeswarm`` is another checkout (docs/emulator.md, "Performance"); every N then
+   runs ``--repeats`` times on each side, alternating which goes first, and the table
+   gives medians per side. Ratios: ``step/rtt`` (step over the raw round trip),
+   ``ag/echo`` (agent CPU per step over the echo's CPU per message, Zenoh's default
+   runtime) and ``ag/echo1`` (over the echo on the agents' one-worker runtime).
+3. ``--floor``: the same protocol in one process without Zenoh (World + one agent state
+   per agent, every message through its wire encoding), median per step.
+The load averages (1 min) before and after every run are printed: the machine is shared.
 """
 
 from __future__ import annotations
@@ -20,6 +32,7 @@ from __future__ import annotations
 import argparse
 import asyncio
 import itertools
+import json
 import os
 import statistics
 import subprocess
@@ -28,23 +41,13 @@ import tempfile
 import threading
 import time
 from pathlib import Path
+from typing import Any
 
+import numpy as np
 import psutil
 import zenoh
 
-sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
-
-import numpy as np
-
-from agents.state import AgentState
-from channel import emulate
-from channel.bridge import Inbox, loopback, publisher, router_config
-from channel.emulator import free_port
-from channel.world import World
-from rangeswarm.generate import random_scenario
-from rangeswarm.wire import decode_delivery, decode_report
-
-ROOT = Path(__file__).resolve().parent.parent
+HERE = Path(__file__).resolve()
 ECHO = """
 import sys, threading, zenoh
 from channel.bridge import client_config, publisher
@@ -54,30 +57,53 @@ with zenoh.open(client_config(sys.argv[1])) as s:
     token = s.liveliness().declare_token("bench/ready")
     sys.stdin.read()  # until the parent closes our stdin
 """
+Figures = dict[str, Any]
 
 
-def ping_pong(pings: int) -> tuple[float, float]:
-    """Median round trip (s): raw callback + threading.Event, and via the asyncio Inbox."""
+def _cpu_all(p: psutil.Process) -> float:
+    t = p.cpu_times()
+    return float(t.user + t.system)
+
+
+def echo_floor(pings: int, runtime: str | None, gap: float) -> Figures:
+    """Round trips to an echo client (``runtime``: its ZENOH_RUNTIME, None: Zenoh's
+    default): medians of ``pings`` back to back, raw and via the asyncio bridge (s); and
+    the echo's CPU per message over ``pings // 2`` more, ``gap`` seconds apart."""
+    from channel.bridge import loopback, publisher, router_config
+    from channel.emulator import free_port
+
     port = free_port()
+    env = {k: v for k, v in os.environ.items() if k != "ZENOH_RUNTIME"}
+    if runtime:
+        env["ZENOH_RUNTIME"] = runtime
     with zenoh.open(router_config(loopback(port))) as s:
         ready = threading.Event()
         lv = s.liveliness().declare_subscriber("bench/ready", lambda _: ready.set(),
                                                history=True)
         echo = subprocess.Popen([sys.executable, "-c", ECHO, f"tcp/127.0.0.1:{port}"],
-                                stdin=subprocess.PIPE)
+                                stdin=subprocess.PIPE, env=env)
         try:
             if not ready.wait(30):
                 raise RuntimeError("echo process not ready")
             pub = publisher(s, "bench/ping")
             got = threading.Event()
             sub = s.declare_subscriber("bench/pong", lambda _: got.set())
-            raw = []
-            for _ in range(pings):
+            proc = psutil.Process(echo.pid)
+
+            def ping() -> float:
                 got.clear()
                 t0 = time.perf_counter()
                 pub.put(b"x" * 64)
                 got.wait(5)
-                raw.append(time.perf_counter() - t0)
+                return time.perf_counter() - t0
+
+            raw = [ping() for _ in range(pings)]
+            # CPU per message at a lockstep pace: Zenoh's threads park between messages
+            cpu0 = _cpu_all(proc)
+            for _ in range(pings // 2):
+                ping()
+                time.sleep(gap)
+            cpu = (_cpu_all(proc) - cpu0) / (pings // 2)
             sub.undeclare()  # type: ignore[no-untyped-call]
             bridged = asyncio.run(_ping_async(s, pub, pings))
         finally:
@@ -85,10 +111,13 @@ def ping_pong(pings: int) -> tuple[float, float]:
             echo.stdin.close()
             echo.wait(10)
         lv.undeclare()  # type: ignore[no-untyped-call]
-    return statistics.median(raw[20:]), statistics.median(bridged[20:])
+    return {"raw": statistics.median(raw[20:]), "bridged": statistics.median(bridged[20:]),
+            "cpu": cpu}
 
 
 async def _ping_async(s: zenoh.Session, pub: zenoh.Publisher, pings: int) -> list[float]:
+    from channel.bridge import Inbox
+
     inbox: Inbox[bytes] = Inbox(asyncio.get_running_loop(), lambda b, _: bytes(b), 16, "bench")
     sub = s.declare_subscriber("bench/pong", inbox.callback)
     out = []
@@ -103,9 +132,14 @@ async def _ping_async(s: zenoh.Session, pub: zenoh.Publisher, pings: int) -> lis
 
 def compute_floor(n: int, steps: int) -> float:
     """Median seconds per step of the protocol run in-process (no Zenoh, no asyncio)."""
+    from agents.state import make_state
+    from channel.world import World
+    from rangeswarm.generate import random_scenario
+    from rangeswarm.wire import decode_delivery, decode_report
+
     scenario = random_scenario(n, seed=1, schedule="sync", steps=steps)
     world = World(scenario)
-    agents = [AgentState(scenario, i) for i in range(n)]
+    agents = [make_state(scenario, i) for i in range(n)]
     reports = [decode_report(a.report().to_wire(), n) for a in agents]
     times = []
     for _ in range(steps):
@@ -121,93 +155,178 @@ def compute_floor(n: int, steps: int) -> float:
 
 
 def _cpu(p: psutil.Process) -> tuple[float, float]:
-    """CPU seconds of the process: (its main thread, which runs asyncio (the channel: and
-    its laws); all threads, i.e. plus Zenoh's rx/tx/runtime threads, where an agent's step
-    runs)."""
+    """CPU seconds of a process: (its main thread, all threads)."""
     try:
         main = sum(t.user_time + t.system_time for t in p.threads() if t.id == p.pid)
-        t = p.cpu_times()
+        return float(main), _cpu_all(p)
     except psutil.Error:
         return 0.0, 0.0
-    return float(main), float(t.user + t.system)
 
 
-def _sum(pairs: list[tuple[float, float]]) -> tuple[float, float]:
-    return sum(a for a, _ in pairs), sum(b for _, b in pairs)
+def _role(p: psutil.Process) -> str:
+    try:
+        cmd = p.cmdline()
+    except psutil.Error:
+        return "gone"
+    return "agent" if "agents" in cmd else "recorder" if "viz" in cmd else "other"
 
 
-Cpu = tuple[tuple[float, float], tuple[float, float]]  # (channel, all agents): (main, all)
+def lockstep(n: int, steps: int, record: bool, express: bool) -> Figures:
+    """One emulator run (in this process: a worker); figures as a dict (module docstring)."""
+    from channel import emulate
+    from rangeswarm.generate import random_scenario
 
-
-def lockstep(n: int, steps: int, express: bool) -> tuple[float, float, float, float, Cpu]:
-    """Median s per step, total s incl. startup, median agent RSS and USS (MB), and CPU
-    seconds per step of the channel and of one agent (mean), each as (main thread, all
-    threads), between steps 20 and K-1."""
     scenario = random_scenario(n, seed=1, schedule="sync", steps=steps)
     stamps: list[float] = []
     mem: list[tuple[float, float]] = []
-    cpu: dict[int, Cpu] = {}  # done -> (channel, sum over agents)
+    cpu: dict[int, dict[str, tuple[float, float]]] = {}  # step -> role -> (main, all)
     me = psutil.Process()
+
+    def sample() -> dict[str, tuple[float, float]]:
+        out = {"channel": _cpu(me)}
+        for child in me.children():
+            role = _role(child)
+            m, a = out.get(role, (0.0, 0.0))
+            cm, ca = _cpu(child)
+            out[role] = (m + cm, a + ca)
+        return out
 
     def progress(done: int, total: int) -> None:
         stamps.append(time.perf_counter())
         if done in (20, total - 1):
-            cpu[done] = (_cpu(me), _sum([_cpu(c) for c in me.children()]))
+            cpu[done] = sample()
         if done == total // 2:
             for child in me.children():
-                try:
+                if _role(child) == "agent":
                     info = child.memory_full_info()
                     mem.append((info.rss / 2**20, info.uss / 2**20))
-                except psutil.Error:
-                    pass
 
-    t0 = time.perf_counter()
+    load = os.getloadavg()[0]
     with tempfile.TemporaryDirectory() as tmp:
-        emulate(scenario, Path(tmp) / "run", progress=progress, express=express)
-    total = time.perf_counter() - t0
-    gaps = [b - a for a, b in itertools.pairwise(stamps[20:])]
+        out = Path(tmp) / "run"
+        emulate(scenario, out, progress=progress, express=express,
+                observer=["--record", str(out / "session.rrd")] if record else None)
     span = steps - 1 - 20
-    (c0, a0), (c1, a1) = cpu[20], cpu[steps - 1]
-    ch = ((c1[0] - c0[0]) / span, (c1[1] - c0[1]) / span)
-    ag = ((a1[0] - a0[0]) / span / n, (a1[1] - a0[1]) / span / n)
-    return (statistics.median(gaps), total, statistics.median(m[0] for m in mem),
-            statistics.median(m[1] for m in mem), (ch, ag))
+    first, last = cpu[20], cpu[steps - 1]
+
+    def per_step(role: str, which: int, per: int = 1) -> float:
+        a, b = first.get(role, (0.0, 0.0)), last.get(role, (0.0, 0.0))
+        return (b[which] - a[which]) / span / per
+
+    gaps = [b - a for a, b in itertools.pairwise(stamps[20:])]
+    return {"step": statistics.median(gaps), "agent": per_step("agent", 1, n),
+            "chan_py": per_step("channel", 0), "chan": per_step("channel", 1),
+            "rec": per_step("recorder", 1), "rss": statistics.median(m[0] for m in mem),
+            "uss": statistics.median(m[1] for m in mem),
+            "load": (load, os.getloadavg()[0])}
+
+
+def run_worker(python: str, n: int, steps: int, record: bool, express: bool) -> Figures:
+    """``lockstep`` in a fresh process of ``python`` (whose rangeswarm is its checkout's)."""
+    cmd = [python, str(HERE), "--worker", str(n), str(steps),
+           "--record" if record else "--no-record",
+           "--express" if express else "--no-express"]
+    env = {k: v for k, v in os.environ.items() if k != "PYTHONPATH"}
+    out = subprocess.run(cmd, capture_output=True, text=True, env=env, cwd="/", check=False)
+    if out.returncode:
+        raise RuntimeError(f"worker {cmd} failed:\n{out.stderr[-2000:]}")
+    result: Figures = json.loads(out.stdout.strip().splitlines()[-1])
+    return result
+
+
+def _med(runs: list[Figures], key: str) -> float:
+    return float(statistics.median(r[key] for r in runs))
+
+
+def _ratio(a: float, b: float) -> float:
+    return a / b if b > 0 else float("nan")
+
+
+def table(results: dict[tuple[int, bool, str], list[Figures]], floors: dict[str, Figures],
+          sides: list[str]) -> None:
+    rtt, echo, echo1 = floors["default"]["raw"], floors["default"]["cpu"], floors["agent"]["cpu"]
+    print(f"{'N':>4} {'side':>5} {'exp':>3} {'runs':>4} {'ms/step':>8} {'steps/s':>8} "
+          f"{'step/rtt':>8} {'agent us':>8} {'ag/echo':>7} {'ag/echo1':>8} {'chan us':>8} "
+          f"{'(py)':>6} {'rec us':>7} {'RSS MB':>7} {'USS MB':>7} {'load':>11}")
+    for (n, express, side), runs in results.items():
+        step, agent = _med(runs, "step"), _med(runs, "agent")
+        loads = [x for r in runs for x in r["load"]]
+        print(f"{n:>4} {side:>5} {'yes' if express else 'no':>3} {len(runs):>4} "
+              f"{step * 1e3:>8.3f} {1 / step:>8.1f} {step / rtt:>8.2f} {agent * 1e6:>8.0f} "
+              f"{_ratio(agent, echo):>7.2f} {_ratio(agent, echo1):>8.2f} "
+              f"{_med(runs, 'chan') * 1e6:>8.0f} "
+              f"{_med(runs, 'chan_py') * 1e6:>6.0f} {_med(runs, 'rec') * 1e6:>7.0f} "
+              f"{_med(runs, 'rss'):>7.1f} {_med(runs, 'uss'):>7.1f} "
+              f"{min(loads):>5.1f}-{max(loads):<5.1f}", flush=True)
+    if len(sides) == 2:
+        for (n, express, side), runs in results.items():
+            if side == sides[1]:
+                base = results[(n, express, sides[0])]
+                print(f"N = {n:>3}: {sides[1]} / {sides[0]}: step "
+                      f"{_med(runs, 'step') / _med(base, 'step'):.2f}x, agent CPU "
+                      f"{_med(runs, 'agent') / _med(base, 'agent'):.2f}x, channel CPU "
+                      f"{_med(runs, 'chan') / _med(base, 'chan'):.2f}x")
 
 
 def main() -> None:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("--agents", type=int, nargs="+", default=[4, 16, 64])
-    p.add_argument("--steps", type=int, nargs="+", default=[1500, 600, 300])
+    p.add_argument("--steps", type=int, nargs="+", default=[1000, 400, 200])
     p.add_argument("--pings", type=int, default=2000)
+    p.add_argument("--ping-gap", type=float, default=0.002, metavar="S",
+                   help="pause between the pings that measure the echo's CPU (a step's pace)")
+    p.add_argument("--repeats", type=int, default=3)
+    p.add_argument("--base", metavar="PYTHON",
+                   help="also run every N with this interpreter (another checkout)")
+    p.add_argument("--record", action=argparse.BooleanOptionalAction, default=True,
+                   help="record session.rrd as swarm run does (default on)")
+    p.add_argument("--express", action=argparse.BooleanOptionalAction, default=True)
     p.add_argument("--compare-express", action="store_true",
                    help="also run every N with express=False publications")
+    p.add_argument("--floor", action="store_true", help="also the in-process compute floor")
+    p.add_argument("--worker", type=int, nargs=2, metavar=("N", "STEPS"), help=argparse.SUPPRESS)
     args = p.parse_args()
-    # child processes (agents, echo) import this checkout too
-    os.environ["PYTHONPATH"] = os.pathsep.join([str(ROOT), os.environ.get("PYTHONPATH", "")])
+    if args.worker:
+        n, steps = args.worker
+        print(json.dumps(lockstep(n, steps, args.record, args.express)))
+        return
     if len(args.steps) != len(args.agents):
         p.error("give one --steps value per --agents value")
-    raw, bridged = ping_pong(args.pings)
-    print(f"zenoh round trip through a Python router (median of {args.pings}): "
-          f"raw {raw * 1e3:.3f} ms, via asyncio bridge {bridged * 1e3:.3f} ms")
-    print(f"{'N':>4} {'express':>7} {'steps':>6} {'ms/step':>8} {'steps/s':>8} {'step/rtt':>8} "
-          f"{'total s':>8} {'RSS MB':>7} {'USS MB':>7} {'chan us':>8} {'(py)':>6} "
-          f"{'agent us':>8} {'(py)':>6} {'floor ms':>8}")
+    from agents.runtime import AGENT_RUNTIME
+
+    print(f"load average {os.getloadavg()[0]:.1f} at start; {os.cpu_count()} cores")
+    floors = {"default": echo_floor(args.pings, None, args.ping_gap),
+              "agent": echo_floor(args.pings, AGENT_RUNTIME, args.ping_gap)}
+    for name, f in floors.items():
+        print(f"echo client ({name} Zenoh runtime): round trip raw {f['raw'] * 1e3:.3f} ms, "
+              f"via asyncio bridge {f['bridged'] * 1e3:.3f} ms, echo CPU "
+              f"{f['cpu'] * 1e6:.0f} us per message ({args.pings // 2} pings "
+              f"{args.ping_gap * 1e3:g} ms apart)")
+    sides = [("base", args.base)] if args.base else []
+    sides.append(("new", sys.executable))
+    results: dict[tuple[int, bool, str], list[Figures]] = {}
+    expresses = (True, False) if args.compare_express else (args.express,)
     for (n, steps), express in itertools.product(zip(args.agents, args.steps, strict=True),
-                                                 (True, False) if args.compare_express
-                                                 else (True,)):
-        step, total, rss, uss, (ch, ag) = lockstep(n, steps, express)
-        floor = compute_floor(n, min(steps, 300))
-        print(f"{n:>4} {'yes' if express else 'no':>7} {steps:>6} {step * 1e3:>8.3f} "
-              f"{1 / step:>8.1f} {step / raw:>8.2f} "
-              f"{total:>8.1f} {rss:>7.1f} {uss:>7.1f} {ch[1] * 1e6:>8.0f} {ch[0] * 1e6:>6.0f} "
-              f"{ag[1] * 1e6:>8.0f} {ag[0] * 1e6:>6.0f} {floor * 1e3:>8.3f}", flush=True)
-    print("step/rtt: median lockstep step over the raw round-trip median (target <= 2 at "
-          "N = 4); targets: >= 100 steps/s at N = 64, RSS <= 60 MB per agent.\n"
-          "chan us / agent us: CPU time per step of the channel process and of one agent, all "
-          "threads; (py): of its main thread alone (the channel: Python, asyncio, the laws; "
-          "an agent runs its step on the Zenoh thread that brings the delivery, so its main "
-          "thread only waits), the rest being Zenoh's own threads.\n"
-          "floor ms: the same protocol computed in one process without Zenoh (per step).")
+                                                 expresses):
+        for r in range(args.repeats if args.base else 1):
+            order = sides if r % 2 == 0 else sides[::-1]
+            for name, python in order:
+                results.setdefault((n, express, name), []).append(
+                    run_worker(python, n, steps, args.record, express))
+    # printed in a fixed order: N, express, side
+    ordered = {key: results[key] for key in sorted(
+        results, key=lambda t: (t[0], not t[1], [s for s, _ in sides].index(t[2])))}
+    table(ordered, floors, [s for s, _ in sides])
+    print("step/rtt: lockstep step over the raw round trip (default runtime echo). agent us: "
+         "CPU per step of one agent process, all threads; ag/echo, ag/echo1: over the echo "
+         "client's CPU per message with Zenoh's default runtime / the agents' one worker. "
+         "chan us (py): the channel's CPU per step, all threads (main thread). rec us: the "
+         "recorder's. Medians of the runs; load: 1-min load averages around them.")
+    if args.floor:
+        for n, steps in zip(args.agents, args.steps, strict=True):
+            print(f"compute floor N = {n}: {compute_floor(n, min(steps, 300)) * 1e3:.3f} ms "
+                  "per step (one process, no Zenoh)")
+    print(f"load average {os.getloadavg()[0]:.1f} at the end")
 
 
 if __name__ == "__main__":
