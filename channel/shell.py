@@ -139,6 +139,8 @@ class ChannelShell:
         self._session, self._express = session, express
         self.deliver_block: dict[str, zenoh.Publisher] = {}  # bundled deliveries, by block
         self.telemetry = publisher(session, key(run, "telemetry"), express)
+        self._watched = False  # telemetry has subscribers, as told by Zenoh
+        self._decl.append(self.telemetry.declare_matching_listener(self._on_matching))
 
     def _token_gone(self, name: str) -> None:
         """An agent's ready token went: queue the news for the clock (liveness)."""
@@ -363,9 +365,16 @@ class ChannelShell:
             log.warning("channel: step %d: agents %s report positions off the truth", k,
                         bad.tolist())
 
+    def _on_matching(self, status: Any) -> None:
+        self._watched = bool(status.matching)
+
     def _observed(self) -> bool:
-        """Whether anyone subscribes to the telemetry (zenoh 1.10 returns a MatchingStatus
-        object here, typed as bool in its stubs)."""
+        """Whether anyone subscribes to the telemetry: the matching listener's last word
+        when it said yes (a query per step cost about 30 us), else asked again, in case
+        its news is late (zenoh 1.10 returns a MatchingStatus object here, typed as bool
+        in its stubs)."""
+        if self._watched:
+            return True
         status = self.telemetry.matching_status
         return bool(getattr(status, "matching", status))
 

@@ -105,10 +105,11 @@ class World:
         """
         if self._air is not None:
             raise RuntimeError(f"step {self.k}: transmit called twice")
-        sent = sent & self.up
+        everyone = bool(self.up.all())
+        sent = sent & self.up  # a new array, kept in the Transmissions
         rng = np.where(sent, ranges, 0.0)
         in_range = sparse_delivery(self.positions, rng, sent)
-        if not self.up.all():  # a crashed agent hears nothing
+        if not everyone:  # a crashed agent hears nothing
             in_range = _subset(in_range, self.up[in_range.receiver])
         pairs, dropped = in_range, None
         if self._loss > 0.0:
@@ -120,10 +121,10 @@ class World:
         lost, self._reached = lost_edges(self._reached, in_range, sent)  # geometric
         self.energy_total += energy
         self._air = Transmissions(
-            k=self.k, positions=self.positions.copy(), sent=sent.copy(),
+            k=self.k, positions=self.positions.copy(), sent=sent,
             ranges=np.where(sent, ranges, np.nan), next_k=next_k.copy(),
             pairs=pairs, energy=energy, lost=lost, dropped=dropped,
-            up=None if self.up.all() else self.up.copy(),
+            up=None if everyone else self.up.copy(),
         )
         return self._air
 

@@ -22,6 +22,7 @@ here imports zenoh, rerun or asyncio.
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import numpy as np
@@ -119,9 +120,9 @@ def _grid(x: FloatArray, y: FloatArray, typical: float, cell: float | None) -> _
 
 
 def _check_span(x: FloatArray, y: FloatArray) -> None:
-    with np.errstate(over="ignore"):
-        spans = (float(x.max()) - float(x.min()), float(y.max()) - float(y.min()))
-    if not np.all(np.isfinite(spans)):
+    # Python floats: an overflow is inf, without numpy's warning machinery (errstate)
+    spans = (float(x.max()) - float(x.min()), float(y.max()) - float(y.min()))
+    if not (math.isfinite(spans[0]) and math.isfinite(spans[1])):
         raise ValueError("position: coordinate span overflows float64")
 
 
@@ -237,8 +238,12 @@ def lost_edges(
     current = now.sender * n + now.receiver  # sorted: pairs are by sender, then receiver
     owner = keys // n
     renewed = on[owner]
-    previous = keys[renewed]
+    everyone = bool(renewed.all())  # e.g. synchronous schedules: no mask, no merge
+    previous = keys if everyone else keys[renewed]
     at = np.minimum(np.searchsorted(current, previous), max(current.size - 1, 0))
     still = current[at] == previous if current.size else np.zeros(previous.size, np.bool_)
-    lost = np.bincount(owner[renewed][~still], minlength=n).astype(np.int64)
+    gone = previous[~still] // n
+    lost = np.bincount(gone, minlength=n).astype(np.int64)
+    if everyone:
+        return lost, current
     return lost, np.sort(np.concatenate([keys[~renewed], current]), kind="stable")
