@@ -1,8 +1,8 @@
 """Emulator speed and memory beside its floors, measured side by side in one run.
 
 ``python bench/bench_emulator.py [--agents 4 16 64] [--steps 1000 400 200] [--pings 2000]
-[--ping-gap 0.002] [--repeats 3] [--base PYTHON] [--no-record] [--compare-express]
-[--floor]``
+[--ping-gap 0.002] [--repeats 3] [--base PYTHON] [--per-process 1 8] [--no-record]
+[--compare-express] [--floor]``
 
 1. Floors (this checkout): the Zenoh round trip through a Python router opened exactly
    like the channel's (``channel.bridge.router_config``) to a bare echo client process
@@ -171,7 +171,7 @@ def _role(p: psutil.Process) -> str:
     return "agent" if "agents" in cmd else "recorder" if "viz" in cmd else "other"
 
 
-def lockstep(n: int, steps: int, record: bool, express: bool) -> Figures:
+def lockstep(n: int, steps: int, record: bool, express: bool, per_process: int) -> Figures:
     """One emulator run (in this process: a worker); figures as a dict (module docstring)."""
     from channel import emulate
     from rangeswarm.generate import random_scenario
@@ -205,7 +205,8 @@ def lockstep(n: int, steps: int, record: bool, express: bool) -> Figures:
     with tempfile.TemporaryDirectory() as tmp:
         out = Path(tmp) / "run"
         emulate(scenario, out, progress=progress, express=express,
-                observer=["--record", str(out / "session.rrd")] if record else None)
+                observer=["--record", str(out / "session.rrd")] if record else None,
+                agents_per_process=per_process)
     span = steps - 1 - 20
     first, last = cpu[20], cpu[steps - 1]
 
@@ -221,9 +222,10 @@ def lockstep(n: int, steps: int, record: bool, express: bool) -> Figures:
             "load": (load, os.getloadavg()[0])}
 
 
-def run_worker(python: str, n: int, steps: int, record: bool, express: bool) -> Figures:
+def run_worker(python: str, n: int, steps: int, record: bool, express: bool,
+               per_process: int) -> Figures:
     """``lockstep`` in a fresh process of ``python`` (whose rangeswarm is its checkout's)."""
-    cmd = [python, str(HERE), "--worker", str(n), str(steps),
+    cmd = [python, str(HERE), "--worker", str(n), str(steps), str(per_process),
            "--record" if record else "--no-record",
            "--express" if express else "--no-express"]
     env = {k: v for k, v in os.environ.items() if k != "PYTHONPATH"}
@@ -242,16 +244,19 @@ def _ratio(a: float, b: float) -> float:
     return a / b if b > 0 else float("nan")
 
 
-def table(results: dict[tuple[int, bool, str], list[Figures]], floors: dict[str, Figures],
+Key = tuple[int, int, bool, str]  # N, agents per process, express, side
+
+
+def table(results: dict[Key, list[Figures]], floors: dict[str, Figures],
           sides: list[str]) -> None:
     rtt, echo, echo1 = floors["default"]["raw"], floors["default"]["cpu"], floors["agent"]["cpu"]
-    print(f"{'N':>4} {'side':>5} {'exp':>3} {'runs':>4} {'ms/step':>8} {'steps/s':>8} "
+    print(f"{'N':>4} {'M':>3} {'side':>5} {'exp':>3} {'runs':>4} {'ms/step':>8} {'steps/s':>8} "
           f"{'step/rtt':>8} {'agent us':>8} {'ag/echo':>7} {'ag/echo1':>8} {'chan us':>8} "
           f"{'(py)':>6} {'rec us':>7} {'RSS MB':>7} {'USS MB':>7} {'load':>11}")
-    for (n, express, side), runs in results.items():
+    for (n, m, express, side), runs in results.items():
         step, agent = _med(runs, "step"), _med(runs, "agent")
         loads = [x for r in runs for x in r["load"]]
-        print(f"{n:>4} {side:>5} {'yes' if express else 'no':>3} {len(runs):>4} "
+        print(f"{n:>4} {m:>3} {side:>5} {'yes' if express else 'no':>3} {len(runs):>4} "
               f"{step * 1e3:>8.3f} {1 / step:>8.1f} {step / rtt:>8.2f} {agent * 1e6:>8.0f} "
               f"{_ratio(agent, echo):>7.2f} {_ratio(agent, echo1):>8.2f} "
               f"{_med(runs, 'chan') * 1e6:>8.0f} "
@@ -259,10 +264,10 @@ def table(results: dict[tuple[int, bool, str], list[Figures]], floors: dict[str,
               f"{_med(runs, 'rss'):>7.1f} {_med(runs, 'uss'):>7.1f} "
               f"{min(loads):>5.1f}-{max(loads):<5.1f}", flush=True)
     if len(sides) == 2:
-        for (n, express, side), runs in results.items():
+        for (n, m, express, side), runs in results.items():
             if side == sides[1]:
-                base = results[(n, express, sides[0])]
-                print(f"N = {n:>3}: {sides[1]} / {sides[0]}: step "
+                base = results[(n, m, express, sides[0])]
+                print(f"N = {n:>3}, M = {m:>2}: {sides[1]} / {sides[0]}: step "
                       f"{_med(runs, 'step') / _med(base, 'step'):.2f}x, agent CPU "
                       f"{_med(runs, 'agent') / _med(base, 'agent'):.2f}x, channel CPU "
                       f"{_med(runs, 'chan') / _med(base, 'chan'):.2f}x")
@@ -284,11 +289,13 @@ def main() -> None:
     p.add_argument("--compare-express", action="store_true",
                    help="also run every N with express=False publications")
     p.add_argument("--floor", action="store_true", help="also the in-process compute floor")
-    p.add_argument("--worker", type=int, nargs=2, metavar=("N", "STEPS"), help=argparse.SUPPRESS)
+    p.add_argument("--per-process", type=int, nargs="+", default=[1], metavar="M",
+                   help="agents per process (swarm run --agents-per-process), one row each")
+    p.add_argument("--worker", type=int, nargs=3, help=argparse.SUPPRESS)
     args = p.parse_args()
     if args.worker:
-        n, steps = args.worker
-        print(json.dumps(lockstep(n, steps, args.record, args.express)))
+        n, steps, per_process = args.worker
+        print(json.dumps(lockstep(n, steps, args.record, args.express, per_process)))
         return
     if len(args.steps) != len(args.agents):
         p.error("give one --steps value per --agents value")
@@ -304,19 +311,19 @@ def main() -> None:
               f"{args.ping_gap * 1e3:g} ms apart)")
     sides = [("base", args.base)] if args.base else []
     sides.append(("new", sys.executable))
-    results: dict[tuple[int, bool, str], list[Figures]] = {}
+    results: dict[Key, list[Figures]] = {}
     expresses = (True, False) if args.compare_express else (args.express,)
-    for (n, steps), express in itertools.product(zip(args.agents, args.steps, strict=True),
-                                                 expresses):
+    for (n, steps), m, express in itertools.product(
+            zip(args.agents, args.steps, strict=True), args.per_process, expresses):
         for r in range(args.repeats if args.base else 1):
             order = sides if r % 2 == 0 else sides[::-1]
             for name, python in order:
-                results.setdefault((n, express, name), []).append(
-                    run_worker(python, n, steps, args.record, express))
-    # printed in a fixed order: N, express, side
+                results.setdefault((n, m, express, name), []).append(
+                    run_worker(python, n, steps, args.record, express, m))
+    names = [s for s, _ in sides]  # printed in a fixed order: N, M, express, side
     ordered = {key: results[key] for key in sorted(
-        results, key=lambda t: (t[0], not t[1], [s for s, _ in sides].index(t[2])))}
-    table(ordered, floors, [s for s, _ in sides])
+        results, key=lambda t: (t[0], t[1], not t[2], names.index(t[3])))}
+    table(ordered, floors, names)
     print("step/rtt: lockstep step over the raw round trip (default runtime echo). agent us: "
          "CPU per step of one agent process, all threads; ag/echo, ag/echo1: over the echo "
          "client's CPU per message with Zenoh's default runtime / the agents' one worker. "

@@ -6,18 +6,22 @@ from __future__ import annotations
 
 import math
 import struct
+from pathlib import Path
 
 import numpy as np
 import pytest
+from emu_helpers import assert_traces_equal
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
 from agents.state import AgentState, ScalarAgentState, make_state
+from channel import emulate
 from channel.world import World
 from rangeswarm import scalar
 from rangeswarm.generate import random_scenario
 from rangeswarm.laws import consensus_control
 from rangeswarm.policies import BUILTIN, PlanInput, PolicyError, plan_ranges
+from rangeswarm.sim import simulate
 from rangeswarm.wire import decode_delivery, decode_report
 
 POLICIES = sorted(BUILTIN)
@@ -176,3 +180,21 @@ def test_custom_policy_keeps_the_numpy_path() -> None:
     s = random_scenario(3, seed=0, policy="rangeswarm.policies:lemma")
     assert type(make_state(s, 0)) is AgentState
     assert type(make_state(random_scenario(3, seed=0), 0, fast=False)) is AgentState
+
+
+@pytest.mark.integration
+@pytest.mark.timeout(240)
+@pytest.mark.parametrize(("policy", "kind"), [("fixed", "bursty:2-5"), ("lemma", "at:1-4"),
+                                              ("alg1", "periodic:1-3"), ("safe", "random:1-4")])
+def test_packed_scalar_agents_reproduce_the_simulator(policy: str, kind: str,
+                                                      tmp_path: Path) -> None:
+    """The fast path in packed processes (--agents-per-process 4, bundled wire, an uneven
+    last block) and in single ones: the emulator's trace equals the simulator's, bitwise."""
+    s = random_scenario(9, seed=7, schedule=kind, policy=policy, steps=40, gamma=0.3)
+    assert all(isinstance(make_state(s, i), ScalarAgentState) for i in range(s.n))
+    want = simulate(s)
+    for per_process in (4, 1):
+        trace = emulate(s, tmp_path / f"run{per_process}", agents_per_process=per_process)
+        assert_traces_equal(trace, want)
+        for name, a in trace.arrays().items():
+            assert a.tobytes() == want.arrays()[name].tobytes(), (per_process, name)
