@@ -261,7 +261,8 @@ def main(argv: Sequence[str] | None = None) -> int:
                    "(default on; --no-scalar: numpy one-row arrays)")
     p.add_argument("--zenoh-runtime", metavar="RON",
                    help=f"this process's ZENOH_RUNTIME (default: ${RUNTIME_ENV}, else one "
-                   "worker thread; '' for Zenoh's defaults; agents/runtime.py)")
+                   "worker thread for one subscriber; '' for Zenoh's defaults; "
+                   "agents/runtime.py)")
     p.add_argument("--resume-step", type=int,
                    help="restart after a crash: resume at this step (set by the launcher)")
     p.add_argument("--resume-position", type=hex_pair, metavar="X,Y",
@@ -274,8 +275,10 @@ def main(argv: Sequence[str] | None = None) -> int:
         resume = (args.resume_step, args.resume_position)
     logging.basicConfig(level=logging.WARNING, stream=sys.stderr,
                         format="%(name)s: %(message)s")
+    ids = list(dict.fromkeys(args.agent))
+    subscribers = len(id_blocks(ids)) if args.bundle and len(ids) > 1 else len(ids)
     try:
-        apply_runtime(args.zenoh_runtime)  # before Zenoh starts in this process
+        apply_runtime(args.zenoh_runtime, subscribers)  # before Zenoh starts here
     except ValueError as exc:
         print(f"agents: error: {exc}", file=sys.stderr)
         return 2

@@ -9,7 +9,10 @@ defaults: one thread there made it the bottleneck.
 
 An agent process sets ``ZENOH_RUNTIME`` for itself, whatever it inherited, from (first
 given wins) ``python -m agents --zenoh-runtime VALUE``, the environment variable
-``RANGESWARM_AGENT_ZENOH_RUNTIME``, or ``AGENT_RUNTIME``; an empty value means Zenoh's
+``RANGESWARM_AGENT_ZENOH_RUNTIME``, or the default: ``AGENT_RUNTIME`` for a process with
+one subscriber (one agent, or one bundled block of agents), Zenoh's defaults for a process
+with several (several blocks, or ``--no-bundle``): with one worker those hung at the first
+step (their liveliness tokens went, tests/test_scale.py). An empty value means Zenoh's
 defaults. A value is checked here first (Zenoh panics on a bad one).
 """
 
@@ -38,10 +41,12 @@ def check(value: str) -> str:
     return value
 
 
-def apply(option: str | None = None) -> str:
+def apply(option: str | None = None, subscribers: int = 1) -> str:
     """Set this process's ``ZENOH_RUNTIME`` (before Zenoh starts) as the module docstring
-    says; returns the value in force ("" for Zenoh's defaults)."""
-    value = check(option if option is not None else os.environ.get(ENV, AGENT_RUNTIME))
+    says, for a process with that many delivery ``subscribers``; returns the value in
+    force ("" for Zenoh's defaults)."""
+    default = AGENT_RUNTIME if subscribers == 1 else ""
+    value = check(option if option is not None else os.environ.get(ENV, default))
     if value:
         os.environ["ZENOH_RUNTIME"] = value
     else:

@@ -392,20 +392,23 @@ class ChannelShell:
     async def run_clock(self, world: World, steplog: StepLog,
                         progress: Callable[[int, int], None], step_timeout: float,
                         faults: FaultDriver | None = None) -> None:
-        """Rounds 0..K; returns when step K-1 is on disk."""
+        """Rounds 0..K; returns when step K-1 is on disk. Step k-1 is written (step log,
+        telemetry, progress) after step k's deliveries are out, while the agents compute:
+        off the round trip's critical path, in the same loop iteration."""
         s = world.scenario
         self.faults = faults = faults or FaultDriver(s)
         self.publish_start(to_toml(s))
         for k in range(s.steps + 1):
             await faults.begin_round(k, world)
             rnd = await self.collect(k, k == s.steps, step_timeout, faults.down)
-            if k > 0:
-                self._complete(world.advance(rnd.controls), steplog, s.T)
-                progress(k, s.steps)
+            row = world.advance(rnd.controls) if k > 0 else None
             self._check_positions(k, rnd, world.positions)
             faults.apply(k, world)
             if k < s.steps:
                 self._publish(world.transmit(rnd.sent, rnd.ranges, rnd.next_k), rnd)
+            if row is not None:
+                self._complete(row, steplog, s.T)
+                progress(k, s.steps)
 
     def retire(self) -> None:
         """Undeclare ``swarm/<run>/alive/channel``: called once every final report is in,

@@ -39,6 +39,15 @@ def test_apply_precedence_option_env_default(monkeypatch: pytest.MonkeyPatch) ->
     assert runtime.apply("") == "" and "ZENOH_RUNTIME" not in os.environ
 
 
+def test_several_subscribers_keep_zenoh_defaults(monkeypatch: pytest.MonkeyPatch) -> None:
+    """A packed process with several delivery subscribers hung with one worker (test_scale:
+    ids 0 2 4, or --no-bundle): Zenoh's defaults there unless asked explicitly."""
+    monkeypatch.delenv(runtime.ENV, raising=False)
+    assert runtime.apply(subscribers=3) == "" and "ZENOH_RUNTIME" not in os.environ
+    assert runtime.apply(subscribers=1) == runtime.AGENT_RUNTIME
+    assert runtime.apply(runtime.AGENT_RUNTIME, subscribers=3) == runtime.AGENT_RUNTIME
+
+
 def test_bad_runtime_is_one_line_and_exit_2(tmp_path: Path) -> None:
     scenario = tmp_path / "s.toml"
     scenario.write_text("")
