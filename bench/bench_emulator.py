@@ -11,7 +11,7 @@
    per message (all its threads, psutil) over pings ``--ping-gap`` apart (at a lockstep
    step's pace Zenoh's threads park between messages, which costs several times the CPU
    of back-to-back pings), with Zenoh's default runtime and with the agents'
-   (``agents.runtime.AGENT_RUNTIME``).
+   (``agents.runtime.AGENT_RUNTIME``). Measured once per round of runs (below), medians.
 2. Lockstep runs of ``channel.emulate`` (synchronous schedules, everyone transmits every
    step, recording on as ``swarm run`` does unless ``--no-record``), each in a fresh
    worker process: median time between completed steps (the first 20 dropped), CPU per
@@ -21,7 +21,10 @@
    runs ``--repeats`` times on each side, alternating which goes first, and the table
    gives medians per side. Ratios: ``step/rtt`` (step over the raw round trip),
    ``ag/echo`` (agent CPU per step over the echo's CPU per message, Zenoh's default
-   runtime) and ``ag/echo1`` (over the echo on the agents' one-worker runtime).
+   runtime) and ``ag/echo1`` (over the echo on the agents' one-worker runtime). One row
+   per N, agents per process (``--per-process``), variant and side; the variants are the
+   defaults and, with ``--compare-express``, express off: another comparison is one more
+   entry (name, keyword arguments of ``emulate``) in ``main``'s ``variants``.
 3. ``--floor``: the same protocol in one process without Zenoh (World + one agent state
    per agent, every message through its wire encoding), median per step.
 The load averages (1 min) before and after every run are printed: the machine is shared.
@@ -171,8 +174,10 @@ def _role(p: psutil.Process) -> str:
     return "agent" if "agents" in cmd else "recorder" if "viz" in cmd else "other"
 
 
-def lockstep(n: int, steps: int, record: bool, express: bool, per_process: int) -> Figures:
-    """One emulator run (in this process: a worker); figures as a dict (module docstring)."""
+def lockstep(n: int, steps: int, record: bool, per_process: int,
+             options: dict[str, Any]) -> Figures:
+    """One emulator run (in this process: a worker); figures as a dict (module docstring).
+    ``options``: more keyword arguments of ``emulate`` (a variant's)."""
     from channel import emulate
     from rangeswarm.generate import random_scenario
 
@@ -204,9 +209,9 @@ def lockstep(n: int, steps: int, record: bool, express: bool, per_process: int) 
     load = os.getloadavg()[0]
     with tempfile.TemporaryDirectory() as tmp:
         out = Path(tmp) / "run"
-        emulate(scenario, out, progress=progress, express=express,
+        emulate(scenario, out, progress=progress, agents_per_process=per_process,
                 observer=["--record", str(out / "session.rrd")] if record else None,
-                agents_per_process=per_process)
+                **options)
     span = steps - 1 - 20
     first, last = cpu[20], cpu[steps - 1]
 
@@ -222,12 +227,11 @@ def lockstep(n: int, steps: int, record: bool, express: bool, per_process: int) 
             "load": (load, os.getloadavg()[0])}
 
 
-def run_worker(python: str, n: int, steps: int, record: bool, express: bool,
-               per_process: int) -> Figures:
+def run_worker(python: str, n: int, steps: int, record: bool, per_process: int,
+               options: dict[str, Any]) -> Figures:
     """``lockstep`` in a fresh process of ``python`` (whose rangeswarm is its checkout's)."""
     cmd = [python, str(HERE), "--worker", str(n), str(steps), str(per_process),
-           "--record" if record else "--no-record",
-           "--express" if express else "--no-express"]
+           json.dumps(options), "--record" if record else "--no-record"]
     env = {k: v for k, v in os.environ.items() if k != "PYTHONPATH"}
     out = subprocess.run(cmd, capture_output=True, text=True, env=env, cwd="/", check=False)
     if out.returncode:
@@ -244,30 +248,30 @@ def _ratio(a: float, b: float) -> float:
     return a / b if b > 0 else float("nan")
 
 
-Key = tuple[int, int, bool, str]  # N, agents per process, express, side
+Key = tuple[int, int, str, str]  # N, agents per process, variant, side
 
 
-def table(results: dict[Key, list[Figures]], floors: dict[str, Figures],
+def table(results: dict[Key, list[Figures]], floors: dict[str, list[Figures]],
           sides: list[str]) -> None:
-    rtt, echo, echo1 = floors["default"]["raw"], floors["default"]["cpu"], floors["agent"]["cpu"]
-    print(f"{'N':>4} {'M':>3} {'side':>5} {'exp':>3} {'runs':>4} {'ms/step':>8} {'steps/s':>8} "
-          f"{'step/rtt':>8} {'agent us':>8} {'ag/echo':>7} {'ag/echo1':>8} {'chan us':>8} "
-          f"{'(py)':>6} {'rec us':>7} {'RSS MB':>7} {'USS MB':>7} {'load':>11}")
-    for (n, m, express, side), runs in results.items():
+    rtt, echo = _med(floors["default"], "raw"), _med(floors["default"], "cpu")
+    echo1 = _med(floors["agent"], "cpu")
+    print(f"{'N':>4} {'M':>3} {'variant':>10} {'side':>5} {'runs':>4} {'ms/step':>8} "
+          f"{'steps/s':>8} {'step/rtt':>8} {'agent us':>8} {'ag/echo':>7} {'ag/echo1':>8} "
+          f"{'chan us':>8} {'(py)':>6} {'rec us':>7} {'RSS MB':>7} {'USS MB':>7} {'load':>11}")
+    for (n, m, variant, side), runs in results.items():
         step, agent = _med(runs, "step"), _med(runs, "agent")
         loads = [x for r in runs for x in r["load"]]
-        print(f"{n:>4} {m:>3} {side:>5} {'yes' if express else 'no':>3} {len(runs):>4} "
-              f"{step * 1e3:>8.3f} {1 / step:>8.1f} {step / rtt:>8.2f} {agent * 1e6:>8.0f} "
+        print(f"{n:>4} {m:>3} {variant:>10} {side:>5} {len(runs):>4} {step * 1e3:>8.3f} "
+              f"{1 / step:>8.1f} {step / rtt:>8.2f} {agent * 1e6:>8.0f} "
               f"{_ratio(agent, echo):>7.2f} {_ratio(agent, echo1):>8.2f} "
-              f"{_med(runs, 'chan') * 1e6:>8.0f} "
-              f"{_med(runs, 'chan_py') * 1e6:>6.0f} {_med(runs, 'rec') * 1e6:>7.0f} "
-              f"{_med(runs, 'rss'):>7.1f} {_med(runs, 'uss'):>7.1f} "
-              f"{min(loads):>5.1f}-{max(loads):<5.1f}", flush=True)
+              f"{_med(runs, 'chan') * 1e6:>8.0f} {_med(runs, 'chan_py') * 1e6:>6.0f} "
+              f"{_med(runs, 'rec') * 1e6:>7.0f} {_med(runs, 'rss'):>7.1f} "
+              f"{_med(runs, 'uss'):>7.1f} {min(loads):>5.1f}-{max(loads):<5.1f}", flush=True)
     if len(sides) == 2:
-        for (n, m, express, side), runs in results.items():
+        for (n, m, variant, side), runs in results.items():
             if side == sides[1]:
-                base = results[(n, m, express, sides[0])]
-                print(f"N = {n:>3}, M = {m:>2}: {sides[1]} / {sides[0]}: step "
+                base = results[(n, m, variant, sides[0])]
+                print(f"N = {n:>3}, M = {m:>2}, {variant}: {sides[1]} / {sides[0]}: step "
                       f"{_med(runs, 'step') / _med(base, 'step'):.2f}x, agent CPU "
                       f"{_med(runs, 'agent') / _med(base, 'agent'):.2f}x, channel CPU "
                       f"{_med(runs, 'chan') / _med(base, 'chan'):.2f}x")
@@ -285,44 +289,52 @@ def main() -> None:
                    help="also run every N with this interpreter (another checkout)")
     p.add_argument("--record", action=argparse.BooleanOptionalAction, default=True,
                    help="record session.rrd as swarm run does (default on)")
-    p.add_argument("--express", action=argparse.BooleanOptionalAction, default=True)
     p.add_argument("--compare-express", action="store_true",
                    help="also run every N with express=False publications")
     p.add_argument("--floor", action="store_true", help="also the in-process compute floor")
     p.add_argument("--per-process", type=int, nargs="+", default=[1], metavar="M",
                    help="agents per process (swarm run --agents-per-process), one row each")
-    p.add_argument("--worker", type=int, nargs=3, help=argparse.SUPPRESS)
+    p.add_argument("--worker", nargs=4, help=argparse.SUPPRESS)
     args = p.parse_args()
     if args.worker:
-        n, steps, per_process = args.worker
-        print(json.dumps(lockstep(n, steps, args.record, args.express, per_process)))
+        n, steps, per_process, options = args.worker
+        print(json.dumps(lockstep(int(n), int(steps), args.record, int(per_process),
+                                  json.loads(options))))
         return
     if len(args.steps) != len(args.agents):
         p.error("give one --steps value per --agents value")
     from agents.runtime import AGENT_RUNTIME
 
     print(f"load average {os.getloadavg()[0]:.1f} at start; {os.cpu_count()} cores")
-    floors = {"default": echo_floor(args.pings, None, args.ping_gap),
-              "agent": echo_floor(args.pings, AGENT_RUNTIME, args.ping_gap)}
-    for name, f in floors.items():
-        print(f"echo client ({name} Zenoh runtime): round trip raw {f['raw'] * 1e3:.3f} ms, "
-              f"via asyncio bridge {f['bridged'] * 1e3:.3f} ms, echo CPU "
-              f"{f['cpu'] * 1e6:.0f} us per message ({args.pings // 2} pings "
-              f"{args.ping_gap * 1e3:g} ms apart)")
+    # variants: (name, more keyword arguments of emulate), each a row on both sides
+    variants: list[tuple[str, dict[str, Any]]] = [("default", {})]
+    if args.compare_express:
+        variants.append(("no-express", {"express": False}))
     sides = [("base", args.base)] if args.base else []
     sides.append(("new", sys.executable))
+    names = [s for s, _ in sides]
+    repeats = args.repeats if args.base else 1
+    runtimes = {"default": None, "agent": AGENT_RUNTIME}
+    floors: dict[str, list[Figures]] = {}
     results: dict[Key, list[Figures]] = {}
-    expresses = (True, False) if args.compare_express else (args.express,)
-    for (n, steps), m, express in itertools.product(
-            zip(args.agents, args.steps, strict=True), args.per_process, expresses):
-        for r in range(args.repeats if args.base else 1):
-            order = sides if r % 2 == 0 else sides[::-1]
-            for name, python in order:
-                results.setdefault((n, m, express, name), []).append(
-                    run_worker(python, n, steps, args.record, express, m))
-    names = [s for s, _ in sides]  # printed in a fixed order: N, M, express, side
-    ordered = {key: results[key] for key in sorted(
-        results, key=lambda t: (t[0], t[1], not t[2], names.index(t[3])))}
+    for r in range(repeats):  # floors first in each round, then every run, sides alternating
+        for name in sorted(runtimes, reverse=r % 2 == 1):
+            floors.setdefault(name, []).append(
+                echo_floor(args.pings, runtimes[name], args.ping_gap))
+        order = sides if r % 2 == 0 else sides[::-1]
+        for (n, steps), m, (variant, options) in itertools.product(
+                zip(args.agents, args.steps, strict=True), args.per_process, variants):
+            for side, python in order:
+                results.setdefault((n, m, variant, side), []).append(
+                    run_worker(python, n, steps, args.record, m, options))
+    for name, fs in floors.items():
+        print(f"echo client ({name} Zenoh runtime, medians of {len(fs)}): round trip raw "
+              f"{_med(fs, 'raw') * 1e3:.3f} ms, via asyncio bridge "
+              f"{_med(fs, 'bridged') * 1e3:.3f} ms; echo CPU {_med(fs, 'cpu') * 1e6:.0f} us "
+              f"per message ({args.pings // 2} pings {args.ping_gap * 1e3:g} ms apart)")
+    ordered = {key: results[key] for key in sorted(  # N, M, variant, side
+        results, key=lambda t: (t[0], t[1], [v for v, _ in variants].index(t[2]),
+                                names.index(t[3])))}
     table(ordered, floors, names)
     print("step/rtt: lockstep step over the raw round trip (default runtime echo). agent us: "
          "CPU per step of one agent process, all threads; ag/echo, ag/echo1: over the echo "
