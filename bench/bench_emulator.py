@@ -2,7 +2,7 @@
 
 ``python bench/bench_emulator.py [--agents 4 16 64] [--steps 1000 400 200] [--pings 2000]
 [--ping-gap 0.002] [--repeats 3] [--base PYTHON] [--per-process 1 8] [--no-record]
-[--compare-express] [--floor]``
+[--compare-express] [--compare-runtime] [--floor]``
 
 1. Floors (this checkout): the Zenoh round trip through a Python router opened exactly
    like the channel's (``channel.bridge.router_config``) to a bare echo client process
@@ -19,12 +19,15 @@
    and of the recorder, agent RSS/USS. ``--base PYTHON``: an interpreter whose
    ``rangeswarm`` is another checkout (docs/emulator.md, "Performance"); every N then
    runs ``--repeats`` times on each side, alternating which goes first, and the table
-   gives medians per side. Ratios: ``step/rtt`` (step over the raw round trip),
+   gives medians per side (without ``--base``: of ``--repeats`` runs of this checkout).
+   Ratios: ``step/rtt`` (step over the raw round trip),
    ``ag/echo`` (agent CPU per step over the echo's CPU per message, Zenoh's default
    runtime) and ``ag/echo1`` (over the echo on the agents' one-worker runtime). One row
    per N, agents per process (``--per-process``), variant and side; the variants are the
-   defaults and, with ``--compare-express``, express off: another comparison is one more
-   entry (name, keyword arguments of ``emulate``) in ``main``'s ``variants``.
+   defaults and, with ``--compare-express``, express off, with ``--compare-runtime`` the
+   agents on Zenoh's default runtime: another comparison is one more entry (name,
+   keyword arguments of ``emulate``, ``env`` for the children's environment) in
+   ``main``'s ``variants``.
 3. ``--floor``: the same protocol in one process without Zenoh (World + one agent state
    per agent, every message through its wire encoding), median per step.
 The load averages (1 min) before and after every run are printed: the machine is shared.
@@ -181,6 +184,8 @@ def lockstep(n: int, steps: int, record: bool, per_process: int,
     from channel import emulate
     from rangeswarm.generate import random_scenario
 
+    options = dict(options)
+    os.environ.update(options.pop("env", {}))  # the children's environment
     scenario = random_scenario(n, seed=1, schedule="sync", steps=steps)
     stamps: list[float] = []
     mem: list[tuple[float, float]] = []
@@ -291,6 +296,8 @@ def main() -> None:
                    help="record session.rrd as swarm run does (default on)")
     p.add_argument("--compare-express", action="store_true",
                    help="also run every N with express=False publications")
+    p.add_argument("--compare-runtime", action="store_true",
+                   help="also run every N with the agents on Zenoh's default runtime")
     p.add_argument("--floor", action="store_true", help="also the in-process compute floor")
     p.add_argument("--per-process", type=int, nargs="+", default=[1], metavar="M",
                    help="agents per process (swarm run --agents-per-process), one row each")
@@ -310,10 +317,12 @@ def main() -> None:
     variants: list[tuple[str, dict[str, Any]]] = [("default", {})]
     if args.compare_express:
         variants.append(("no-express", {"express": False}))
+    if args.compare_runtime:  # agents on Zenoh's default runtime (a base checkout ignores it)
+        variants.append(("zenoh-rt", {"env": {"RANGESWARM_AGENT_ZENOH_RUNTIME": ""}}))
     sides = [("base", args.base)] if args.base else []
     sides.append(("new", sys.executable))
     names = [s for s, _ in sides]
-    repeats = args.repeats if args.base else 1
+    repeats = args.repeats
     runtimes = {"default": None, "agent": AGENT_RUNTIME}
     floors: dict[str, list[Figures]] = {}
     results: dict[Key, list[Figures]] = {}
