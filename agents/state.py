@@ -1,4 +1,4 @@
-"""What one agent knows and does, without any networking (DESIGN §2, one row).
+"""What one agent knows and does, without any networking (one lockstep step, one row).
 
 An agent holds only its own position, its schedule, its held messages and its planned
 range. ``on_delivery`` is one lockstep step seen from the agent: store the received
