@@ -149,6 +149,8 @@ class ChannelShell:
         self.deliver_block: dict[str, zenoh.Publisher] = {}  # bundled deliveries, by block
         self.telemetry = publisher(session, key(run, "telemetry"), express)
         self._seal_telemetry = sealer(keys, "telemetry", key(run, "telemetry"))
+        self._watched = False  # telemetry has subscribers, as told by Zenoh
+        self._decl.append(self.telemetry.declare_matching_listener(self._on_matching))
 
     def _token_gone(self, name: str) -> None:
         """An agent's ready token went: queue the news for the clock (liveness)."""
@@ -385,9 +387,16 @@ class ChannelShell:
             log.warning("channel: step %d: agents %s report positions off the truth", k,
                         bad.tolist())
 
+    def _on_matching(self, status: Any) -> None:
+        self._watched = bool(status.matching)
+
     def _observed(self) -> bool:
-        """Whether anyone subscribes to the telemetry (zenoh 1.10 returns a MatchingStatus
-        object here, typed as bool in its stubs)."""
+        """Whether anyone subscribes to the telemetry: the matching listener's last word
+        when it said yes (a query per step cost about 30 us), else asked again, in case
+        its news is late (zenoh 1.10 returns a MatchingStatus object here, typed as bool
+        in its stubs)."""
+        if self._watched:
+            return True
         status = self.telemetry.matching_status
         return bool(getattr(status, "matching", status))
 
@@ -405,20 +414,23 @@ class ChannelShell:
     async def run_clock(self, world: World, steplog: StepLog,
                         progress: Callable[[int, int], None], step_timeout: float,
                         faults: FaultDriver | None = None) -> None:
-        """Rounds 0..K; returns when step K-1 is on disk."""
+        """Rounds 0..K; returns when step K-1 is on disk. Step k-1 is written (step log,
+        telemetry, progress) after step k's deliveries are out, while the agents compute:
+        off the round trip's critical path, in the same loop iteration."""
         s = world.scenario
         self.faults = faults = faults or FaultDriver(s)
         self.publish_start(to_toml(s))
         for k in range(s.steps + 1):
             await faults.begin_round(k, world)
             rnd = await self.collect(k, k == s.steps, step_timeout, faults.down)
-            if k > 0:
-                self._complete(world.advance(rnd.controls), steplog, s.T)
-                progress(k, s.steps)
+            row = world.advance(rnd.controls) if k > 0 else None
             self._check_positions(k, rnd, world.positions)
             faults.apply(k, world)
             if k < s.steps:
                 self._publish(world.transmit(rnd.sent, rnd.ranges, rnd.next_k), rnd)
+            if row is not None:
+                self._complete(row, steplog, s.T)
+                progress(k, s.steps)
 
     def retire(self) -> None:
         """Undeclare ``swarm/<run>/alive/channel``: called once every final report is in,
