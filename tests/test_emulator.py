@@ -153,10 +153,28 @@ def test_agent_failing_to_start_is_reported(
 
 def test_hung_agent_is_reported_not_waited_for(
         tmp_path: Path, failing_policy: str, monkeypatch: pytest.MonkeyPatch) -> None:
+    """On Zenoh's default runtime a hung agent's session stays alive: the step timeout
+    names it and the run stops."""
     monkeypatch.setenv("HANG_AT_20", "1")
+    monkeypatch.setenv("RANGESWARM_AGENT_ZENOH_RUNTIME", "")  # Zenoh's default runtime
     scenario = replace(PAPER, steps=100).with_policy(failing_policy)
     step = round(2.0 * slowdown(), 1)  # 2 s, longer on a loaded machine (healthy agents)
     with pytest.raises(EmulationError, match=rf"round 20: no report after {step:g} s from "
                        r"agents \["):
         emulate(scenario, tmp_path / "run", timeouts=Timeouts(step=step))
     assert load_run(tmp_path / "run").steps == 19
+
+
+def test_hung_agent_on_one_worker_counts_as_dead(
+        tmp_path: Path, failing_policy: str, monkeypatch: pytest.MonkeyPatch) -> None:
+    """On the agents' one-worker runtime (the default) a policy that hangs holds the only
+    Zenoh thread: the session's lease lapses, the channel counts the agent dead from that
+    step (as a SIGSTOPped one) and the run completes without waiting for it."""
+    monkeypatch.setenv("HANG_AT_20", "1")
+    scenario = replace(PAPER, steps=60).with_policy(failing_policy)
+    trace = emulate(scenario, tmp_path / "run", timeouts=Timeouts(step=round(30 * slowdown())))
+    summary = json.loads((tmp_path / "run" / "summary.json").read_text())
+    assert summary["reason"] == "completed" and trace.steps == 60
+    died = {e["agent"]: e["step"] for e in summary["events"] if e["kind"] == "died"}
+    assert died == dict.fromkeys(range(4), 20)  # every agent hangs at its 20th plan
+    assert not trace.up[20:].any() and trace.up[:20].all()
