@@ -39,7 +39,8 @@ from agents.packed import Outbox, block_decoder
 from agents.runtime import ENV as RUNTIME_ENV
 from agents.runtime import apply as apply_runtime
 from agents.state import AgentCore, ProtocolError, make_state
-from channel.bridge import Direct, Liveliness, client_config, key, publisher
+from channel.bridge import Direct, Liveliness, client_config, publisher
+from channel.keys import key
 from rangeswarm.bundle import DeliveryBundle, block_name, id_blocks
 from rangeswarm.mac import Keys, Sealer, sealer
 from rangeswarm.policies import PolicyError

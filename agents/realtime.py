@@ -34,7 +34,8 @@ import zenoh
 from agents.guard import run_guarded
 from agents.rtplan import Pending, replan
 from agents.state import AgentState
-from channel.bridge import Inbox, Liveliness, client_config, key, publisher
+from channel.bridge import Inbox, Liveliness, client_config, publisher
+from channel.keys import key
 from rangeswarm.mac import NO_MAC, Keys, Sealer, sealer
 from rangeswarm.policies import PolicyError
 from rangeswarm.rtwire import (

@@ -30,7 +30,7 @@ from pathlib import Path
 
 import zenoh
 
-from channel.bridge import key
+from channel.keys import key
 from channel.procs import process_user
 from rangeswarm.bundle import block_name
 

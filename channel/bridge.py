@@ -29,10 +29,6 @@ T = TypeVar("T")
 log = logging.getLogger(__name__)
 
 
-def key(run: str, *parts: str | int) -> str:
-    return "/".join(["swarm", run, *(str(p) for p in parts)])
-
-
 LEASE_MS = 1000  # a hung peer is noticed in about 1 s (Zenoh's default lease is 10 s)
 
 

@@ -27,8 +27,9 @@ from typing import Any
 import zenoh
 
 from channel.auth import Credentials, Tls
-from channel.bridge import key, loopback, router_config
+from channel.bridge import loopback, router_config
 from channel.faults import FaultDriver, wait_until
+from channel.keys import key
 from channel.procs import ChildFailed, Children, process_blocks, python_module
 from channel.shell import AgentLost, ChannelShell, StartTimeout, StepTimeout
 from channel.steplog import StepLog, finish

@@ -31,7 +31,7 @@ import numpy as np
 import zenoh
 
 from channel.auth import Credentials, Tls
-from channel.bridge import Inbox, Liveliness, key, loopback
+from channel.bridge import Inbox, Liveliness, loopback
 from channel.emulator import (
     START_WINDOW,
     VIZ,
@@ -40,6 +40,7 @@ from channel.emulator import (
     free_port,
     recording_status,
 )
+from channel.keys import key
 from channel.rtfaults import RtFaults
 from channel.rtobserver import RtTelemetry
 from channel.rtprocs import RtChildren, RtRouter

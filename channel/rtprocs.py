@@ -11,7 +11,8 @@ from typing import Any
 import zenoh
 
 from channel.auth import Credentials, Tls
-from channel.bridge import Inbox, Liveliness, key, publisher, router_config
+from channel.bridge import Inbox, Liveliness, publisher, router_config
+from channel.keys import key
 from channel.procs import Children, python_module
 from channel.rtobserver import RtTelemetry
 from rangeswarm.mac import Keys, sealer

@@ -27,8 +27,9 @@ from typing import Any
 import numpy as np
 import zenoh
 
-from channel.bridge import Inbox, Liveliness, key, publisher
+from channel.bridge import Inbox, Liveliness, publisher
 from channel.faults import FaultDriver
+from channel.keys import key
 from channel.steplog import StepLog
 from channel.world import StepRow, Transmissions, World
 from rangeswarm.bundle import ReportBundle, decode_report_bundle, parse_block

@@ -18,7 +18,8 @@ import msgpack
 import numpy as np
 import zenoh
 
-from channel.bridge import client_config, key, publisher
+from channel.bridge import client_config, publisher
+from channel.keys import key
 from rangeswarm.bundle import ReportBundle, block_name
 from rangeswarm.wire import Report
 

@@ -29,8 +29,9 @@ from emu_helpers import assert_traces_equal
 
 from channel import emulate
 from channel.auth import apply_client_auth
-from channel.bridge import client_config, key, loopback
+from channel.bridge import client_config, loopback
 from channel.emulator import free_port
+from channel.keys import key
 from channel.realtime import emulate_realtime
 from rangeswarm.bundle import ReportBundle
 from rangeswarm.rtwire import RtAck, RtEnd, RtMessage, RtReport

@@ -17,8 +17,9 @@ from machine import wait_for
 
 from channel import emulate
 from channel.auth import Credentials, Tls, agent_user, apply_client_auth
-from channel.bridge import key, loopback, router_config
+from channel.bridge import loopback, router_config
 from channel.emulator import free_port
+from channel.keys import key
 from rangeswarm.cli import main
 from rangeswarm.scenario import PAPER, to_toml
 from rangeswarm.sim import simulate

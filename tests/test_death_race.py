@@ -17,9 +17,10 @@ from pathlib import Path
 import numpy as np
 import zenoh
 
-from channel.bridge import key, loopback, router_config
+from channel.bridge import loopback, router_config
 from channel.emulator import free_port
 from channel.faults import FaultDriver
+from channel.keys import key
 from channel.procs import Children
 from channel.shell import ChannelShell
 from channel.world import World

@@ -20,8 +20,9 @@ from emu_helpers import assert_traces_equal
 from machine import slowdown
 
 from channel import EmulationError, emulate
-from channel.bridge import client_config, key, publisher
+from channel.bridge import client_config, publisher
 from channel.emulator import Timeouts, free_port
+from channel.keys import key
 from rangeswarm.generate import random_scenario
 from rangeswarm.scenario import PAPER, Scenario
 from rangeswarm.sim import simulate

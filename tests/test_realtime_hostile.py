@@ -20,8 +20,9 @@ import zenoh
 from machine import skip_unless_representative, wait_for
 
 from channel.auth import Credentials, agent_user, apply_client_auth
-from channel.bridge import client_config, key, loopback, publisher, router_config
+from channel.bridge import client_config, loopback, publisher, router_config
 from channel.emulator import free_port
+from channel.keys import key
 from channel.realtime import emulate_realtime
 from rangeswarm.rtwire import RtReport
 from rangeswarm.scenario import load
