@@ -1,4 +1,4 @@
-"""Agent processes of the emulator: ``python -m agents`` (see agents.__main__).
+"""Agent processes of the emulator: ``python -m rangeswarm.agents`` (see agents.__main__).
 
 Started by a launcher (``RANGESWARM_PARENT`` set), an agent process watches it from here,
 before numpy and Zenoh load, so that it leaves when the launcher dies even while it is

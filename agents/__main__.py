@@ -1,4 +1,4 @@
-"""Agent processes: ``python -m agents --connect EP --scenario FILE --id N [N ...]
+"""Agent processes: ``python -m rangeswarm.agents --connect EP --scenario FILE --id N [N ...]
 [--run RUN] [--zenoh-config CFG]`` (the command-line contract of docs/deploy.md).
 
 A thin shell around ``AgentState``: a Zenoh client session; each delivery is handled on the
@@ -34,14 +34,14 @@ from typing import Any
 import numpy as np
 import zenoh
 
-from agents.guard import run_guarded
-from agents.packed import Outbox, block_decoder
-from agents.runtime import ENV as RUNTIME_ENV
-from agents.runtime import apply as apply_runtime
-from agents.state import AgentCore, ProtocolError, make_state
-from channel.bridge import Direct, Liveliness, client_config, publisher
-from channel.keys import key
+from rangeswarm.agents.guard import run_guarded
+from rangeswarm.agents.packed import Outbox, block_decoder
+from rangeswarm.agents.runtime import ENV as RUNTIME_ENV
+from rangeswarm.agents.runtime import apply as apply_runtime
+from rangeswarm.agents.state import AgentCore, ProtocolError, make_state
 from rangeswarm.bundle import DeliveryBundle, block_name, id_blocks
+from rangeswarm.channel.bridge import Direct, Liveliness, client_config, publisher
+from rangeswarm.channel.keys import key
 from rangeswarm.mac import Keys, Sealer, sealer
 from rangeswarm.policies import PolicyError
 from rangeswarm.scenario import ScenarioError, load
@@ -277,7 +277,7 @@ def hex_pair(text: str) -> list[float]:
 
 
 def main(argv: Sequence[str] | None = None) -> int:
-    p = argparse.ArgumentParser(prog="python -m agents", description=__doc__)
+    p = argparse.ArgumentParser(prog="python -m rangeswarm.agents", description=__doc__)
     p.add_argument("--connect", required=True, help="router endpoint, tcp/127.0.0.1:PORT")
     p.add_argument("--scenario", required=True, help="the run's scenario TOML file")
     p.add_argument("--id", "--agent", dest="agent", type=int, nargs="+", required=True,

@@ -1,6 +1,6 @@
 """One agent on its own wall-clock timer (``swarm run --clock realtime``; docs/emulator.md).
 
-``python -m agents.realtime --connect EP --run RUN --id I --scenario FILE``. After the
+``python -m rangeswarm.agents.realtime --connect EP --run RUN --id I --scenario FILE``. After the
 channel's ``RtStart`` (epoch t0, speed X), tick k is due at ``t0 + k * (T / X) * (1 +
 drift)`` on this process's clock, with no barrier. At tick k the agent publishes its
 ``RtReport`` (r_i[k], u_i[k-1], and the range and next_k if its schedule transmits at
@@ -31,11 +31,11 @@ from dataclasses import replace
 import numpy as np
 import zenoh
 
-from agents.guard import run_guarded
-from agents.rtplan import Pending, replan
-from agents.state import AgentState
-from channel.bridge import Inbox, Liveliness, client_config, publisher
-from channel.keys import key
+from rangeswarm.agents.guard import run_guarded
+from rangeswarm.agents.rtplan import Pending, replan
+from rangeswarm.agents.state import AgentState
+from rangeswarm.channel.bridge import Inbox, Liveliness, client_config, publisher
+from rangeswarm.channel.keys import key
 from rangeswarm.mac import NO_MAC, Keys, Sealer, sealer
 from rangeswarm.policies import PolicyError
 from rangeswarm.rtwire import (
@@ -298,7 +298,7 @@ def hex_pair(text: str) -> np.ndarray:
 
 
 def main(argv: Sequence[str] | None = None) -> int:
-    p = argparse.ArgumentParser(prog="python -m agents.realtime", description=__doc__)
+    p = argparse.ArgumentParser(prog="python -m rangeswarm.agents.realtime", description=__doc__)
     p.add_argument("--connect", required=True)
     p.add_argument("--run", required=True)
     p.add_argument("--id", type=int, required=True)

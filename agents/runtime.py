@@ -8,7 +8,7 @@ hand their work over to ``app``), which saves a third of Zenoh's CPU per message
 defaults: one thread there made it the bottleneck.
 
 An agent process sets ``ZENOH_RUNTIME`` for itself, whatever it inherited, from (first
-given wins) ``python -m agents --zenoh-runtime VALUE``, the environment variable
+given wins) ``python -m rangeswarm.agents --zenoh-runtime VALUE``, the environment variable
 ``RANGESWARM_AGENT_ZENOH_RUNTIME``, or the default: ``AGENT_RUNTIME`` for a process with
 one subscriber (one agent, or one bundled block of agents), Zenoh's defaults for a process
 with several (several blocks, or ``--no-bundle``): with one worker those hung at the first

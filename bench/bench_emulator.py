@@ -58,7 +58,7 @@ import zenoh
 HERE = Path(__file__).resolve()
 ECHO = """
 import sys, threading, zenoh
-from channel.bridge import client_config, publisher
+from rangeswarm.channel.bridge import client_config, publisher
 with zenoh.open(client_config(sys.argv[1])) as s:
     pub = publisher(s, "bench/pong")
     sub = s.declare_subscriber("bench/ping", lambda smp: pub.put(smp.payload.to_bytes()))
@@ -77,8 +77,8 @@ def echo_floor(pings: int, runtime: str | None, gap: float) -> Figures:
     """Round trips to an echo client (``runtime``: its ZENOH_RUNTIME, None: Zenoh's
     default): medians of ``pings`` back to back, raw and via the asyncio bridge (s); and
     the echo's CPU per message over ``pings // 2`` more, ``gap`` seconds apart."""
-    from channel.bridge import loopback, publisher, router_config
-    from channel.emulator import free_port
+    from rangeswarm.channel.bridge import loopback, publisher, router_config
+    from rangeswarm.channel.emulator import free_port
 
     port = free_port()
     env = {k: v for k, v in os.environ.items() if k != "ZENOH_RUNTIME"}
@@ -124,7 +124,7 @@ def echo_floor(pings: int, runtime: str | None, gap: float) -> Figures:
 
 
 async def _ping_async(s: zenoh.Session, pub: zenoh.Publisher, pings: int) -> list[float]:
-    from channel.bridge import Inbox
+    from rangeswarm.channel.bridge import Inbox
 
     inbox: Inbox[bytes] = Inbox(asyncio.get_running_loop(), lambda b, _: bytes(b), 16, "bench")
     sub = s.declare_subscriber("bench/pong", inbox.callback)
@@ -140,8 +140,8 @@ async def _ping_async(s: zenoh.Session, pub: zenoh.Publisher, pings: int) -> lis
 
 def compute_floor(n: int, steps: int) -> float:
     """Median seconds per step of the protocol run in-process (no Zenoh, no asyncio)."""
-    from agents.state import make_state
-    from channel.world import World
+    from rangeswarm.agents.state import make_state
+    from rangeswarm.channel.world import World
     from rangeswarm.generate import random_scenario
     from rangeswarm.wire import decode_delivery, decode_report
 
@@ -165,8 +165,8 @@ def compute_floor(n: int, steps: int) -> float:
 def mac_cost(n: int, rounds: int = 20000) -> float:
     """Median CPU seconds to seal and open one report and one delivery of a team of n
     (synchronous: a delivery from every other agent): the tags' share of an agent's step."""
-    from agents.state import AgentState
-    from channel.world import World
+    from rangeswarm.agents.state import AgentState
+    from rangeswarm.channel.world import World
     from rangeswarm.generate import random_scenario
     from rangeswarm.mac import Keys
 
@@ -209,7 +209,7 @@ def lockstep(n: int, steps: int, record: bool, per_process: int,
              options: dict[str, Any]) -> Figures:
     """One emulator run (in this process: a worker); figures as a dict (module docstring).
     ``options``: more keyword arguments of ``emulate`` (a variant's)."""
-    from channel import emulate
+    from rangeswarm.channel import emulate
     from rangeswarm.generate import random_scenario
 
     options = dict(options)
@@ -340,7 +340,7 @@ def main() -> None:
         return
     if len(args.steps) != len(args.agents):
         p.error("give one --steps value per --agents value")
-    from agents.runtime import AGENT_RUNTIME
+    from rangeswarm.agents.runtime import AGENT_RUNTIME
 
     print(f"load average {os.getloadavg()[0]:.1f} at start; {os.cpu_count()} cores")
     # variants: (name, more keyword arguments of emulate), each a row on both sides

@@ -26,8 +26,8 @@ import psutil
 
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 
-from channel import emulate
-from channel.steplog import LOG_NAME, record_dtype
+from rangeswarm.channel import emulate
+from rangeswarm.channel.steplog import LOG_NAME, record_dtype
 from rangeswarm.scenario import PAPER, Crash, Faults, Scenario
 
 

@@ -20,7 +20,7 @@ from pathlib import Path
 
 import numpy as np
 
-from channel.realtime import emulate_realtime
+from rangeswarm.channel.realtime import emulate_realtime
 from rangeswarm.scenario import load
 from rangeswarm.tracefile import load_arrays
 

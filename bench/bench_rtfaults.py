@@ -27,7 +27,7 @@ from typing import Any
 
 import numpy as np
 
-from channel.realtime import emulate_realtime
+from rangeswarm.channel.realtime import emulate_realtime
 from rangeswarm.rtfaults import delivery_delays
 from rangeswarm.scenario import Crash, Faults, Scenario, load
 from rangeswarm.tracefile import load_arrays

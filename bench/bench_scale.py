@@ -41,11 +41,11 @@ import psutil
 
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 
-from agents.state import AgentState
-from channel import emulate
-from channel.steplog import steps_on_disk
-from channel.world import World
+from rangeswarm.agents.state import AgentState
 from rangeswarm.bundle import ReportBundle, decode_delivery_bundle, decode_report_bundle
+from rangeswarm.channel import emulate
+from rangeswarm.channel.steplog import steps_on_disk
+from rangeswarm.channel.world import World
 from rangeswarm.generate import random_scenario
 from rangeswarm.laws import delivery, pairwise_distances
 from rangeswarm.scenario import to_toml

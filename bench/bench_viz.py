@@ -7,7 +7,7 @@
    over the recording (steps are sent in batches), and with decoding each record from its
    wire form first (what the viz process does); median over the repeats.
 3. If the emulator's ``channel`` package is importable: the lockstep step time of
-   ``channel.emulate`` with and without the viz process recording (``python -m viz
+   ``channel.emulate`` with and without the viz process recording (``python -m rangeswarm.viz
    --record``): the median time between completed steps (or, if ``emulate`` reports no
    progress, the difference of runs of K and 2K steps); bare and recorded runs
    interleaved; medians of the repeats. Target: at most +20 %.
@@ -34,8 +34,8 @@ from rangeswarm.generate import random_scenario  # noqa: E402
 from rangeswarm.scenario import Scenario, load  # noqa: E402
 from rangeswarm.sim import simulate  # noqa: E402
 from rangeswarm.telemetry import StepRecord, records  # noqa: E402
-from viz.recorder import Recorder  # noqa: E402
-from viz.sinks import open_sinks  # noqa: E402
+from rangeswarm.viz.recorder import Recorder  # noqa: E402
+from rangeswarm.viz.sinks import open_sinks  # noqa: E402
 
 
 def team(agents: int, steps: int) -> Scenario:
@@ -78,7 +78,7 @@ def emulator_step(scenario: Scenario, record: bool) -> float | None:
     median time between completed steps (first 20 dropped) where ``emulate`` reports
     progress, else the difference of runs of K and 2K steps (startup removed)."""
     try:
-        from channel import emulate  # type: ignore[import-not-found, unused-ignore]
+        from rangeswarm.channel import emulate  # type: ignore[import-not-found, unused-ignore]
     except ImportError:
         return None
     with tempfile.TemporaryDirectory() as tmp:

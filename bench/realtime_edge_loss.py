@@ -32,7 +32,7 @@ from typing import Any
 
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 
-from channel.realtime import emulate_realtime
+from rangeswarm.channel.realtime import emulate_realtime
 from rangeswarm.generate import random_scenario
 from rangeswarm.scenario import Realtime, Scenario, load
 from rangeswarm.sim import simulate

@@ -10,19 +10,19 @@ from __future__ import annotations
 from typing import TYPE_CHECKING, Any
 
 if TYPE_CHECKING:
-    from channel.emulator import EmulationError, Interrupted, Timeouts, emulate
-    from channel.steplog import finish, recover
+    from rangeswarm.channel.emulator import EmulationError, Interrupted, Timeouts, emulate
+    from rangeswarm.channel.steplog import finish, recover
 
 __all__ = ["EmulationError", "Interrupted", "Timeouts", "emulate", "finish", "recover"]
 
 
 def __getattr__(name: str) -> Any:
     if name in {"EmulationError", "Interrupted", "Timeouts", "emulate"}:
-        from channel import emulator
+        from rangeswarm.channel import emulator
 
         return getattr(emulator, name)
     if name in {"finish", "recover"}:
-        from channel import steplog
+        from rangeswarm.channel import steplog
 
         return getattr(steplog, name)
     raise AttributeError(f"module 'channel' has no attribute {name!r}")

@@ -1,6 +1,6 @@
-"""The channel alone: ``python -m channel --scenario FILE --listen EP --out DIR
+"""The channel alone: ``python -m rangeswarm.channel --scenario FILE --listen EP --out DIR
 [--zenoh-config CFG] [--run RUN] [--wait-viz]`` (the command-line contract of
-docs/deploy.md). Agents are started elsewhere with ``python -m agents --connect EP
+docs/deploy.md). Agents are started elsewhere with ``python -m rangeswarm.agents --connect EP
 --scenario FILE --id N``; ``swarm run`` starts everything on one machine instead.
 
 Exit status: 0 after a complete run, 2 on a user error or a failed run (an agent lost, a
@@ -19,7 +19,7 @@ from pathlib import Path
 
 import zenoh
 
-from channel.emulator import EmulationError, Interrupted, Timeouts, serve
+from rangeswarm.channel.emulator import EmulationError, Interrupted, Timeouts, serve
 from rangeswarm.mac import RUN_KEY_ENV, Keys
 from rangeswarm.policies import PolicyError
 from rangeswarm.scenario import ScenarioError, load
@@ -27,7 +27,8 @@ from rangeswarm.trace import format_summary
 
 
 def main(argv: Sequence[str] | None = None) -> int:
-    p = argparse.ArgumentParser(prog="python -m channel", description=__doc__.split("\n\n")[0])
+    p = argparse.ArgumentParser(prog="python -m rangeswarm.channel",
+                                description=__doc__.split("\n\n")[0])
     p.add_argument("--scenario", required=True, help="scenario TOML file (or a built-in name)")
     p.add_argument("--listen", required=True, metavar="ENDPOINT",
                    help="the router's listen endpoint, e.g. tcp/127.0.0.1:7447")

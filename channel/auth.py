@@ -30,9 +30,9 @@ from pathlib import Path
 
 import zenoh
 
-from channel.keys import key
-from channel.procs import process_user
 from rangeswarm.bundle import block_name
+from rangeswarm.channel.keys import key
+from rangeswarm.channel.procs import process_user
 
 USER_ENV, PASSWORD_ENV = "RANGESWARM_ZENOH_USER", "RANGESWARM_ZENOH_PASSWORD"
 CA_ENV = "RANGESWARM_ZENOH_CA"  # --tls: the run's CA certificate, trusted by the clients

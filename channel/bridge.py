@@ -69,7 +69,7 @@ def client_config(connect: str, timeout_ms: int = 30_000,
     cfg.insert_json5("connect/exit_on_failure", "true")
     cfg.insert_json5("connect/retry", json.dumps({"period_init_ms": 50, "period_max_ms": 500}))
     cfg.insert_json5("scouting/multicast/enabled", "false")
-    from channel.auth import apply_client_auth
+    from rangeswarm.channel.auth import apply_client_auth
 
     apply_client_auth(cfg)  # --auth: this process's credentials, from its environment
     return cfg

@@ -2,7 +2,7 @@
 
 This process is the channel: it hosts the router (a Python Zenoh session in router mode on
 tcp/127.0.0.1:PORT, a free port per run), spawns the N agent processes (and an optional
-observer, ``python -m viz --connect ... --run ...``), waits for their ready tokens, runs
+observer, ``python -m rangeswarm.viz --connect ... --run ...``), waits for their ready tokens, runs
 the lockstep clock and writes the run directory as it goes. Whatever happens (completion,
 SIGINT/SIGTERM, a dead agent), every child is stopped and the completed steps end up in
 trace.npz and summary.json.
@@ -26,15 +26,15 @@ from typing import Any
 
 import zenoh
 
-from channel.auth import Credentials, Tls
-from channel.bridge import loopback, router_config
-from channel.faults import FaultDriver, wait_until
-from channel.keys import key
-from channel.procs import ChildFailed, Children, process_blocks, python_module
-from channel.shell import AgentLost, ChannelShell, StartTimeout, StepTimeout
-from channel.steplog import StepLog, finish
-from channel.world import World
 from rangeswarm.bundle import block_name
+from rangeswarm.channel.auth import Credentials, Tls
+from rangeswarm.channel.bridge import loopback, router_config
+from rangeswarm.channel.faults import FaultDriver, wait_until
+from rangeswarm.channel.keys import key
+from rangeswarm.channel.procs import ChildFailed, Children, process_blocks, python_module
+from rangeswarm.channel.shell import AgentLost, ChannelShell, StartTimeout, StepTimeout
+from rangeswarm.channel.steplog import StepLog, finish
+from rangeswarm.channel.world import World
 from rangeswarm.mac import Keys
 from rangeswarm.policies import resolve
 from rangeswarm.progress import ProgressBar
@@ -44,7 +44,7 @@ from rangeswarm.scenario import Scenario
 from rangeswarm.trace import Trace
 
 log = logging.getLogger("channel")
-VIZ = tuple(python_module("viz"))
+VIZ = tuple(python_module("rangeswarm.viz"))
 START_WINDOW = max(8, 4 * (os.cpu_count() or 1))  # agent processes starting at once
 
 
@@ -85,7 +85,7 @@ def free_port() -> int:
 
 def run_key(name: str) -> str:
     """A key-safe run name (letters, digits, '-', '_', '.'): the run directory's name by
-    default, so that ``python -m viz --run <dir name>`` finds a served run."""
+    default, so that ``python -m rangeswarm.viz --run <dir name>`` finds a served run."""
     cleaned = re.sub(r"[^A-Za-z0-9_.-]", "_", name).strip(".")
     return cleaned or "run"
 
@@ -174,8 +174,8 @@ def serve(
     progress: Callable[[int, int], None] | None = None,
     keys: Keys | None = None,
 ) -> Trace:
-    """The channel alone (docs/deploy.md: ``python -m channel``): listen on ``listen``,
-    wait for the N agents started elsewhere (``python -m agents --connect ...``), run the
+    """The channel alone (docs/deploy.md: ``python -m rangeswarm.channel``): listen on ``listen``,
+    wait for the N agents started elsewhere (``python -m rangeswarm.agents --connect ...``), run the
     clock and write ``out``. The run key defaults to ``run_key(out.name)``; agents
     without ``--run`` find it from the channel's liveliness token. An agent whose
     liveliness token goes before its final report ends the run with EmulationError.

@@ -21,7 +21,7 @@ from typing import Any
 
 import numpy as np
 
-from channel.world import World
+from rangeswarm.channel.world import World
 from rangeswarm.scenario import Scenario
 
 log = logging.getLogger("channel")

@@ -29,7 +29,9 @@ from rangeswarm.mac import KEYS_ENV, RUN_KEY_ENV, Keys
 from rangeswarm.policies import POLICY_ROOT_ENV, policy_root
 
 log = logging.getLogger("channel")
-ROOT = str(Path(__file__).resolve().parents[1])  # where this project's packages are
+# the folder holding the rangeswarm package: this file is rangeswarm/channel/procs.py
+# (installed, or through the checkout's link rangeswarm/channel -> ../channel)
+ROOT = str(Path(__file__).absolute().parents[2])
 
 
 def python_module(module: str) -> list[str]:
@@ -171,7 +173,7 @@ class Children:
 
     def _agent_cmd(self, ids: Sequence[int]) -> list[str]:
         connect, run, scenario_path, express = self._agent_args
-        return [*python_module("agents"), "--connect", connect, "--run", run,
+        return [*python_module("rangeswarm.agents"), "--connect", connect, "--run", run,
                 "--id", *map(str, ids), "--scenario", str(scenario_path),
                 "--express" if express else "--no-express",
                 *([] if self._bundle else ["--no-bundle"])]

@@ -1,6 +1,6 @@
 """``emulate_realtime``: the emulator under a wall-clock (``swarm run --clock realtime``).
 
-The channel hosts the router, spawns one ``python -m agents.realtime`` process per agent
+The channel hosts the router, spawns one ``python -m rangeswarm.agents.realtime`` process per agent
 (and the observer, if any), waits for their ready tokens and publishes ``RtStart`` (a
 common epoch a little ahead, the speed). From then on there is no barrier: each agent ticks
 on its own timer and the channel handles each report on arrival (``RtWorld``): deliveries
@@ -30,9 +30,9 @@ from typing import Any
 import numpy as np
 import zenoh
 
-from channel.auth import Credentials, Tls
-from channel.bridge import Inbox, Liveliness, loopback
-from channel.emulator import (
+from rangeswarm.channel.auth import Credentials, Tls
+from rangeswarm.channel.bridge import Inbox, Liveliness, loopback
+from rangeswarm.channel.emulator import (
     START_WINDOW,
     VIZ,
     EmulationError,
@@ -40,14 +40,14 @@ from channel.emulator import (
     free_port,
     recording_status,
 )
-from channel.keys import key
-from channel.rtfaults import RtFaults
-from channel.rtobserver import RtTelemetry
-from channel.rtprocs import RtChildren, RtRouter
-from channel.rtworld import Outgoing, RtWorld, latency_warning
-from channel.shell import MOVE_TOLERANCE
-from channel.steplog import StepLog
-from channel.world import StepRow, Transmissions
+from rangeswarm.channel.keys import key
+from rangeswarm.channel.rtfaults import RtFaults
+from rangeswarm.channel.rtobserver import RtTelemetry
+from rangeswarm.channel.rtprocs import RtChildren, RtRouter
+from rangeswarm.channel.rtworld import Outgoing, RtWorld, latency_warning
+from rangeswarm.channel.shell import MOVE_TOLERANCE
+from rangeswarm.channel.steplog import StepLog
+from rangeswarm.channel.world import StepRow, Transmissions
 from rangeswarm.mac import Keys, sealer
 from rangeswarm.policies import resolve
 from rangeswarm.progress import ProgressBar
@@ -91,7 +91,7 @@ def emulate_realtime(scenario: Scenario, out: Path, *, speed: float = 1.0,
 
     ``drift``: per-agent clock drift overriding the scenario's ``agents[i].drift``.
     ``observer``: arguments of an observer (``observer_cmd --connect EP --run RUN
-    *observer``, by default ``python -m viz``) started before the clock, which gets the
+    *observer``, by default ``python -m rangeswarm.viz``) started before the clock, which gets the
     run's telemetry (channel.rtobserver) and records it. ``tls``: a TLS endpoint with a
     certificate made for the run (channel.auth.Tls), trusted by every child; ``auth``
     (default; False is ``--insecure``): per-run Zenoh credentials for every child and the

@@ -22,7 +22,7 @@ from typing import Any
 
 import numpy as np
 
-from channel.rtworld import RtWorld
+from rangeswarm.channel.rtworld import RtWorld
 from rangeswarm.scenario import Scenario
 
 

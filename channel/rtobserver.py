@@ -1,4 +1,4 @@
-"""Telemetry of a real-time run for the observer (``python -m viz``), as in lockstep.
+"""Telemetry of a real-time run for the observer (``python -m rangeswarm.viz``), as in lockstep.
 
 ``RtTelemetry`` publishes on ``swarm/<run>/telemetry`` the StartRecord, one StepRecord per
 own step k as soon as every agent is past it (``RtWorld.settled`` > k: rows of the trace
@@ -16,7 +16,7 @@ from typing import Any
 
 import zenoh
 
-from channel.rtworld import RtWorld
+from rangeswarm.channel.rtworld import RtWorld
 from rangeswarm.mac import NO_MAC, Sealer
 from rangeswarm.telemetry import EndRecord, EventRecord, StartRecord, StepRecord
 

@@ -10,18 +10,18 @@ from typing import Any
 
 import zenoh
 
-from channel.auth import Credentials, Tls
-from channel.bridge import Inbox, Liveliness, publisher, router_config
-from channel.keys import key
-from channel.procs import Children, python_module
-from channel.rtobserver import RtTelemetry
+from rangeswarm.channel.auth import Credentials, Tls
+from rangeswarm.channel.bridge import Inbox, Liveliness, publisher, router_config
+from rangeswarm.channel.keys import key
+from rangeswarm.channel.procs import Children, python_module
+from rangeswarm.channel.rtobserver import RtTelemetry
 from rangeswarm.mac import Keys, sealer
 from rangeswarm.rtwire import RtEnd, RtReport, RtStart
 
 
 class RtChildren(Children):
-    """Children whose agents are ``python -m agents.realtime`` processes; once the epoch is
-    set (``start``), a (re)spawned agent is told it on its command line."""
+    """Children whose agents are ``python -m rangeswarm.agents.realtime`` processes; once
+    the epoch is set (``start``), a (re)spawned agent is told it on its command line."""
 
     def __init__(self, log_dir: Path, drift: Sequence[float],
                  env: Callable[[str], dict[str, str]] | None = None,
@@ -39,7 +39,7 @@ class RtChildren(Children):
         (i,) = ids
         epoch = [] if self.start is None else [
             f"--epoch={self.start.t0!r}", f"--speed={self.start.speed!r}"]
-        return [*python_module("agents.realtime"), "--connect", connect, "--run", run,
+        return [*python_module("rangeswarm.agents.realtime"), "--connect", connect, "--run", run,
                 "--id", str(i), "--scenario", str(scenario_path),
                 f"--drift={self.drift[i]!r}", *epoch]
 

@@ -21,7 +21,7 @@ from typing import Any
 
 import numpy as np
 
-from channel.rtassume import RtAssumptions, percentiles_ms
+from rangeswarm.channel.rtassume import RtAssumptions, percentiles_ms
 from rangeswarm.faults import dropped_deliveries
 from rangeswarm.laws import BoolArray, delivery, pairwise_distances, transmit_energy
 from rangeswarm.rtfaults import delivery_delays

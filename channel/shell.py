@@ -27,12 +27,12 @@ from typing import Any
 import numpy as np
 import zenoh
 
-from channel.bridge import Inbox, Liveliness, publisher
-from channel.faults import FaultDriver
-from channel.keys import key
-from channel.steplog import StepLog
-from channel.world import StepRow, Transmissions, World
 from rangeswarm.bundle import ReportBundle, decode_report_bundle, parse_block
+from rangeswarm.channel.bridge import Inbox, Liveliness, publisher
+from rangeswarm.channel.faults import FaultDriver
+from rangeswarm.channel.keys import key
+from rangeswarm.channel.steplog import StepLog
+from rangeswarm.channel.world import StepRow, Transmissions, World
 from rangeswarm.mac import Keys, sealer
 from rangeswarm.scenario import to_toml
 from rangeswarm.schedules import NO_NEXT

@@ -19,7 +19,7 @@ from typing import Any, BinaryIO
 
 import numpy as np
 
-from channel.world import StepRow
+from rangeswarm.channel.world import StepRow
 from rangeswarm.laws import IntArray
 from rangeswarm.scenario import Scenario, ScenarioError, load, to_toml
 from rangeswarm.trace import RunDirError, Trace, save_run

@@ -2,10 +2,11 @@
 
 The whole configuration comes from environment variables (docs/deploy.md has the table),
 so that one image and one compose file serve every host; this file is the only place that
-maps them onto the command lines of ``python -m channel``, ``python -m agents`` and
-``python -m viz``. The agent id is ``SWARM_AGENT_ID`` when set, else the compose replica
-index (1-based, read from the container's DNS name ``<project>-agents-<index>``) minus 1
-plus ``SWARM_AGENT_ID_OFFSET``. With ``SWARM_AGENTS_PER_CONTAINER=M`` an agent container
+maps them onto the command lines of ``python -m rangeswarm.channel``,
+``python -m rangeswarm.agents`` and ``python -m rangeswarm.viz``. The agent id is
+``SWARM_AGENT_ID`` when set, else the compose replica index (1-based, read from the
+container's DNS name ``<project>-agents-<index>``) minus 1 plus ``SWARM_AGENT_ID_OFFSET``.
+With ``SWARM_AGENTS_PER_CONTAINER=M`` an agent container
 runs M agents in one process: ids ``M * (index - 1) + offset`` onwards (or
 ``SWARM_AGENT_ID`` onwards). The channel waits for the viz service's ready token
 (``--wait-viz``) when ``SWARM_WAIT_VIZ`` is 1, as compose.yaml sets it when it runs viz.
@@ -156,14 +157,14 @@ def command(role: str, environ: Mapping[str, str],
     py = [sys.executable, "-m"]
     if role == "channel":
         wait = ["--wait-viz"] if flag(env, "SWARM_WAIT_VIZ") else []
-        return [*py, "channel", "--scenario", env["SWARM_SCENARIO"],
+        return [*py, "rangeswarm.channel", "--scenario", env["SWARM_SCENARIO"],
                 "--listen", env["SWARM_LISTEN"], "--out", run_dir, *wait, *extra]
     if role == "agent":
-        return [*py, "agents", "--connect", env["SWARM_CONNECT"],
+        return [*py, "rangeswarm.agents", "--connect", env["SWARM_CONNECT"],
                 "--scenario", env["SWARM_SCENARIO"], "--id",
                 *map(str, agent_ids(env, dns_name)), *extra]
     if role == "viz":
-        return [*py, "viz", "--connect", env["SWARM_CONNECT"], "--run", env["SWARM_RUN"],
+        return [*py, "rangeswarm.viz", "--connect", env["SWARM_CONNECT"], "--run", env["SWARM_RUN"],
                 "--record", f"{run_dir}/session.rrd", *extra]
     raise EntrypointError(f"role: expected one of {', '.join(ROLES)}, got {role!r}")
 

@@ -95,11 +95,11 @@ def emulate(scenario: Scenario, out: str | Path, *, clock: str = "lockstep",
     ``agents_per_process``, ``auth``, ``tls``) or ``realtime`` (options of
     ``channel.realtime.emulate_realtime``, e.g. ``speed``, ``drift``)."""
     if clock == "lockstep":
-        from channel.emulator import emulate as lockstep
+        from rangeswarm.channel.emulator import emulate as lockstep
 
         return lockstep(scenario, Path(out), quiet, **options)
     if clock == "realtime":
-        from channel.realtime import emulate_realtime
+        from rangeswarm.channel.realtime import emulate_realtime
 
         return emulate_realtime(scenario, Path(out), quiet=quiet, **options)
     raise ValueError(f"clock: lockstep or realtime, got {clock!r}")

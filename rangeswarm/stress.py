@@ -110,10 +110,11 @@ class StressResult:
         return trial_scenario(self.config, trial)
 
     def to_frame(self) -> Any:
-        """A pandas DataFrame of ``tidy_rows``: trials.csv's rows and columns."""
-        from rangeswarm.tables import stress_table
+        """A pandas DataFrame, one row per (policy, trial): exactly trials.csv (``tidy_rows``,
+        columns TRIAL_COLUMNS, docs/stress.md); None (NaN) where a value is absent."""
+        from rangeswarm.tables import pandas
 
-        return stress_table(self)
+        return pandas().DataFrame(tidy_rows(self), columns=list(TRIAL_COLUMNS))
 
 
 @dataclass(frozen=True)

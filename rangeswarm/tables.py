@@ -7,20 +7,17 @@ when a table is asked for. One row per observation, one column per variable:
 - ``step_table(trace)``: one row per step k = 0..K-1 (team totals and the spread).
 - ``delivery_table(trace)``: one row per delivery (k, sender i, receiver j), read from the
   sparse form of ``delivered`` (no K N^2 array).
-- ``stress_table(results)``: one row per (point, policy, trial), trials.csv's rows, with
-  the configuration in columns so that several runs concatenate without hand-tagging.
+- stress results: ``StressResult.to_frame`` (rangeswarm.stress), trials.csv's rows.
 """
 
 from __future__ import annotations
 
 import importlib
-from collections.abc import Sequence
 from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
 if TYPE_CHECKING:
-    from rangeswarm.stress import StressResult
     from rangeswarm.trace import Trace
 
 
@@ -101,12 +98,3 @@ def delivery_table(trace: Trace) -> Any:
     gap = trace.positions[step, sender] - trace.positions[step, receiver]
     return pd.DataFrame({"step": step, "sender": sender, "receiver": receiver,
                          "distance": np.hypot(gap[:, 0], gap[:, 1])})
-
-
-def stress_table(results: StressResult | Sequence[StressResult]) -> Any:
-    """One row per (point, policy, trial): exactly trials.csv (``stress.tidy_rows``,
-    columns ``stress.TRIAL_COLUMNS``, docs/stress.md). A missing first lost edge or
-    consensus step is None (NaN in float columns)."""
-    from rangeswarm.stress import TRIAL_COLUMNS, tidy_rows
-
-    return pandas().DataFrame(tidy_rows(results), columns=list(TRIAL_COLUMNS))

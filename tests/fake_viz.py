@@ -14,8 +14,8 @@ import time
 import numpy as np
 import zenoh
 
-from channel.bridge import client_config
-from channel.keys import key
+from rangeswarm.channel.bridge import client_config
+from rangeswarm.channel.keys import key
 from rangeswarm.mac import Keys, sealer
 from rangeswarm.telemetry import EndRecord, StartRecord, StepRecord, decode
 

@@ -18,9 +18,9 @@ import msgpack
 import numpy as np
 import zenoh
 
-from channel.bridge import client_config, publisher
-from channel.keys import key
 from rangeswarm.bundle import ReportBundle, block_name
+from rangeswarm.channel.bridge import client_config, publisher
+from rangeswarm.channel.keys import key
 from rangeswarm.wire import Report
 
 

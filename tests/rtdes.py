@@ -19,8 +19,8 @@ from collections.abc import Callable
 from dataclasses import dataclass, field
 from typing import Any
 
-from agents.realtime import SETTLE, RtAgent
-from channel.rtworld import Outgoing, RtWorld
+from rangeswarm.agents.realtime import SETTLE, RtAgent
+from rangeswarm.channel.rtworld import Outgoing, RtWorld
 from rangeswarm.rtmodel import due_time
 from rangeswarm.scenario import Scenario
 

@@ -11,8 +11,8 @@ from pathlib import Path
 import psutil
 import pytest
 
-from agents import runtime
-from channel import emulate
+from rangeswarm.agents import runtime
+from rangeswarm.channel import emulate
 from rangeswarm.generate import random_scenario
 
 
@@ -51,7 +51,7 @@ def test_several_subscribers_keep_zenoh_defaults(monkeypatch: pytest.MonkeyPatch
 def test_bad_runtime_is_one_line_and_exit_2(tmp_path: Path) -> None:
     scenario = tmp_path / "s.toml"
     scenario.write_text("")
-    out = subprocess.run([sys.executable, "-m", "agents", "--connect", "tcp/127.0.0.1:1",
+    out = subprocess.run([sys.executable, "-m", "rangeswarm.agents", "--connect", "tcp/127.0.0.1:1",
                           "--scenario", str(scenario), "--id", "0", "--zenoh-runtime",
                           "(app: (bogus: 1))"], capture_output=True, text=True, timeout=60)
     assert out.returncode == 2

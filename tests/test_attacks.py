@@ -27,19 +27,19 @@ import pytest
 import zenoh
 from emu_helpers import assert_traces_equal
 
-from channel import emulate
-from channel.auth import apply_client_auth
-from channel.bridge import client_config, loopback
-from channel.emulator import free_port
-from channel.keys import key
-from channel.realtime import emulate_realtime
 from rangeswarm.bundle import ReportBundle
+from rangeswarm.channel import emulate
+from rangeswarm.channel.auth import apply_client_auth
+from rangeswarm.channel.bridge import client_config, loopback
+from rangeswarm.channel.emulator import free_port
+from rangeswarm.channel.keys import key
+from rangeswarm.channel.realtime import emulate_realtime
 from rangeswarm.rtwire import RtAck, RtEnd, RtMessage, RtReport
 from rangeswarm.scenario import PAPER
 from rangeswarm.sim import simulate
 from rangeswarm.telemetry import EndRecord
+from rangeswarm.viz.review import read_recording
 from rangeswarm.wire import Delivery, Report
-from viz.review import read_recording
 
 pytestmark = [pytest.mark.integration, pytest.mark.timeout(180)]
 SCENARIO = replace(PAPER, steps=1200)

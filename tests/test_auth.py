@@ -15,12 +15,12 @@ import zenoh
 from emu_helpers import assert_traces_equal
 from machine import wait_for
 
-from channel import emulate
-from channel.auth import Credentials, Tls, agent_user, apply_client_auth
-from channel.bridge import loopback, router_config
-from channel.emulator import free_port
-from channel.keys import key
-from rangeswarm.cli import main
+from rangeswarm.channel import emulate
+from rangeswarm.channel.auth import Credentials, Tls, agent_user, apply_client_auth
+from rangeswarm.channel.bridge import loopback, router_config
+from rangeswarm.channel.emulator import free_port
+from rangeswarm.channel.keys import key
+from rangeswarm.cli.main import main
 from rangeswarm.scenario import PAPER, to_toml
 from rangeswarm.sim import simulate
 from rangeswarm.trace import load_run

@@ -14,12 +14,8 @@ import numpy as np
 import pytest
 import zenoh
 
-from agents.packed import Outbox
-from agents.state import AgentState
-from channel.bridge import loopback, router_config
-from channel.emulator import free_port
-from channel.shell import ChannelShell, Round
-from channel.world import World
+from rangeswarm.agents.packed import Outbox
+from rangeswarm.agents.state import AgentState
 from rangeswarm.bundle import (
     DeliveryBundle,
     ReportBundle,
@@ -28,6 +24,10 @@ from rangeswarm.bundle import (
     id_blocks,
     parse_block,
 )
+from rangeswarm.channel.bridge import loopback, router_config
+from rangeswarm.channel.emulator import free_port
+from rangeswarm.channel.shell import ChannelShell, Round
+from rangeswarm.channel.world import World
 from rangeswarm.generate import random_scenario
 from rangeswarm.schedules import NO_NEXT
 from rangeswarm.wire import Report, WireError, decode_delivery

@@ -10,9 +10,9 @@ import numpy as np
 import pytest
 from emu_helpers import assert_traces_equal
 
-from agents.state import AgentState, ProtocolError
-from channel.steplog import LOG_NAME, StepLog, finish, recover
-from channel.world import World
+from rangeswarm.agents.state import AgentState, ProtocolError
+from rangeswarm.channel.steplog import LOG_NAME, StepLog, finish, recover
+from rangeswarm.channel.world import World
 from rangeswarm.generate import random_scenario
 from rangeswarm.scenario import PAPER, Scenario
 from rangeswarm.sim import simulate

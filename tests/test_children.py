@@ -73,7 +73,7 @@ def test_children_do_not_import_from_the_working_directory(tmp_path: Path) -> No
 def test_children_find_the_project_from_a_checkout(tmp_path: Path) -> None:
     """Children started with -P still import this checkout's packages (not only through the
     editable install): their PYTHONPATH starts with the project's root."""
-    from channel.procs import ROOT, child_pythonpath
+    from rangeswarm.channel.procs import ROOT, child_pythonpath
 
     assert Path(ROOT, "rangeswarm", "__init__.py").is_file()
     assert child_pythonpath(None) == ROOT
@@ -223,7 +223,7 @@ def test_review_and_figures_do_not_import_the_policy(tmp_path: Path) -> None:
 def test_viz_start_record_does_not_import_the_policy(tmp_path: Path,
                                                      monkeypatch: pytest.MonkeyPatch) -> None:
     from rangeswarm.telemetry import StartRecord
-    from viz.process import Listener
+    from rangeswarm.viz.process import Listener
 
     env = evil_env(tmp_path)
     monkeypatch.setenv("MARKER_FILE", env["MARKER_FILE"])

@@ -10,7 +10,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from rangeswarm.cli import main
+from rangeswarm.cli.main import main
 from rangeswarm.scenario import PAPER, load
 from rangeswarm.sim import simulate
 from rangeswarm.trace import ARRAYS, load_run

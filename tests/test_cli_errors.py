@@ -11,7 +11,7 @@ from pathlib import Path
 
 import pytest
 
-from rangeswarm.cli import main
+from rangeswarm.cli.main import main
 from rangeswarm.scenario import PAPER, load, to_toml
 
 PAPER_TOML = to_toml(PAPER)
@@ -133,7 +133,7 @@ def _corrupt_run(tmp_path: Path, how: str) -> Path:
 def _fake_record(k: int) -> bytes:
     import numpy as np
 
-    from channel.steplog import record_dtype
+    from rangeswarm.channel.steplog import record_dtype
 
     rec = np.zeros((), dtype=record_dtype(4))
     rec["k"] = k

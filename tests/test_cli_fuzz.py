@@ -23,7 +23,7 @@ import pytest
 from hypothesis import HealthCheck, event, given, settings
 from hypothesis import strategies as st
 
-from rangeswarm.cli import main
+from rangeswarm.cli.main import main
 from rangeswarm.scenario import PAPER
 from rangeswarm.sim import simulate
 from rangeswarm.trace import save_run
@@ -243,11 +243,11 @@ def resolve_args(args: list[str], root: Path, body: bytes) -> list[str]:
 @given(args=COMMAND, body=FILE_BODY)
 def test_cli_exits_0_or_2_with_one_line(args: list[str], body: bytes,
                                         monkeypatch: pytest.MonkeyPatch) -> None:
-    import channel.emulator
-    import channel.realtime
+    import rangeswarm.channel.emulator
+    import rangeswarm.channel.realtime
 
-    monkeypatch.setattr(channel.emulator, "emulate", fake_emulate)
-    monkeypatch.setattr(channel.realtime, "emulate_realtime", fake_emulate)
+    monkeypatch.setattr(rangeswarm.channel.emulator, "emulate", fake_emulate)
+    monkeypatch.setattr(rangeswarm.channel.realtime, "emulate_realtime", fake_emulate)
     with tempfile.TemporaryDirectory() as tmp:
         root = Path(tmp)
         argv = resolve_args(args, root, body)

@@ -10,7 +10,7 @@ from pathlib import Path
 
 import pytest
 
-from rangeswarm.cli import main
+from rangeswarm.cli.main import main
 from rangeswarm.scenario import PAPER, to_toml
 
 pytestmark = [pytest.mark.integration, pytest.mark.timeout(120)]
@@ -59,7 +59,7 @@ def test_swarm_run_reports_dead_agent(tmp_path: Path, monkeypatch: pytest.Monkey
 
 
 def test_swarm_run_records_session_rrd_by_default(tmp_path: Path) -> None:
-    from viz.review import review_summary
+    from rangeswarm.viz.review import review_summary
 
     path = tmp_path / "short.toml"
     path.write_text(to_toml(replace(PAPER, steps=30)))

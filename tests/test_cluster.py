@@ -15,7 +15,7 @@ from pathlib import Path
 
 import pytest
 
-from rangeswarm.cli import main
+from rangeswarm.cli.main import main
 
 pytestmark = [pytest.mark.integration, pytest.mark.timeout(280)]
 

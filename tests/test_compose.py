@@ -106,12 +106,12 @@ def test_compose_file_resolves_to_the_contract(tool: list[str]) -> None:
         role = services[name]["command"][0]
         return command(role, environment(services[name]), lambda: replica)[1:]
 
-    assert argv("channel") == ["-m", "channel", "--scenario", "/scenarios/paper.toml",
+    assert argv("channel") == ["-m", "rangeswarm.channel", "--scenario", "/scenarios/paper.toml",
                                "--listen", "tcp/0.0.0.0:7447", "--out", "/runs/run",
                                "--wait-viz"]  # the file runs a viz service
-    assert argv("agents") == ["-m", "agents", "--connect", "tcp/channel:7447",
+    assert argv("agents") == ["-m", "rangeswarm.agents", "--connect", "tcp/channel:7447",
                               "--scenario", "/scenarios/paper.toml", "--id", "2"]
-    assert argv("viz") == ["-m", "viz", "--connect", "tcp/channel:7447", "--run", "run",
+    assert argv("viz") == ["-m", "rangeswarm.viz", "--connect", "tcp/channel:7447", "--run", "run",
                            "--record", "/runs/run/session.rrd"]
 
 

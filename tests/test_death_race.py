@@ -17,13 +17,13 @@ from pathlib import Path
 import numpy as np
 import zenoh
 
-from channel.bridge import loopback, router_config
-from channel.emulator import free_port
-from channel.faults import FaultDriver
-from channel.keys import key
-from channel.procs import Children
-from channel.shell import ChannelShell
-from channel.world import World
+from rangeswarm.channel.bridge import loopback, router_config
+from rangeswarm.channel.emulator import free_port
+from rangeswarm.channel.faults import FaultDriver
+from rangeswarm.channel.keys import key
+from rangeswarm.channel.procs import Children
+from rangeswarm.channel.shell import ChannelShell
+from rangeswarm.channel.world import World
 from rangeswarm.generate import random_scenario
 from rangeswarm.scenario import Crash, Faults
 from rangeswarm.wire import Report

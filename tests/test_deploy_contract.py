@@ -1,5 +1,5 @@
-"""The command-line contract of docs/deploy.md on loopback: ``python -m channel`` and
-``python -m agents`` started separately (agents first: they wait for a late router),
+"""The command-line contract of docs/deploy.md on loopback: ``python -m rangeswarm.channel`` and
+``python -m rangeswarm.agents`` started separately (agents first: they wait for a late router),
 agents without ``--run`` (they take the channel's), a lost agent reported by the channel."""
 
 from __future__ import annotations
@@ -15,8 +15,8 @@ from pathlib import Path
 import pytest
 from emu_helpers import assert_traces_equal
 
-from channel.emulator import free_port
-from channel.steplog import LOG_NAME
+from rangeswarm.channel.emulator import free_port
+from rangeswarm.channel.steplog import LOG_NAME
 from rangeswarm.generate import random_scenario
 from rangeswarm.scenario import PAPER, Scenario, to_toml
 from rangeswarm.sim import simulate
@@ -33,14 +33,14 @@ def start(scenario: Scenario, tmp_path: Path, ids: range | None = None
     agents = []
     for i in ids if ids is not None else range(scenario.n):
         with open(tmp_path / f"agent-{i}.err", "wb") as err:
-            agents.append(subprocess.Popen([sys.executable, "-m", "agents", "--connect",
+            agents.append(subprocess.Popen([sys.executable, "-m", "rangeswarm.agents", "--connect",
                                             endpoint, "--scenario", str(path), "--id", str(i)],
                                            stderr=err))
     return endpoint, path, agents
 
 
 def channel(endpoint: str, path: Path, out: Path) -> subprocess.Popen[bytes]:
-    return subprocess.Popen([sys.executable, "-m", "channel", "--scenario", str(path),
+    return subprocess.Popen([sys.executable, "-m", "rangeswarm.channel", "--scenario", str(path),
                              "--listen", endpoint, "--out", str(out), "--quiet"],
                             stdout=subprocess.PIPE, stderr=subprocess.PIPE)
 

@@ -19,10 +19,10 @@ import zenoh
 from emu_helpers import assert_traces_equal
 from machine import slowdown
 
-from channel import EmulationError, emulate
-from channel.bridge import client_config, publisher
-from channel.emulator import Timeouts, free_port
-from channel.keys import key
+from rangeswarm.channel import EmulationError, emulate
+from rangeswarm.channel.bridge import client_config, publisher
+from rangeswarm.channel.emulator import Timeouts, free_port
+from rangeswarm.channel.keys import key
 from rangeswarm.generate import random_scenario
 from rangeswarm.scenario import PAPER, Scenario
 from rangeswarm.sim import simulate
@@ -101,7 +101,7 @@ def test_malformed_traffic_counted_and_harmless(tmp_path: Path) -> None:
 
 FAILING_POLICY = '''
 import os, sys
-if os.environ.get("FAIL_AT_START") and "agents.state" in sys.modules:
+if os.environ.get("FAIL_AT_START") and "rangeswarm.agents.state" in sys.modules:
     raise RuntimeError("this agent cannot start")
 calls = 0
 def policy(plan):

@@ -17,8 +17,8 @@ import pytest
 from emu_helpers import assert_traces_equal
 from machine import generous
 
-from channel import emulate
-from channel.steplog import steps_on_disk
+from rangeswarm.channel import emulate
+from rangeswarm.channel.steplog import steps_on_disk
 from rangeswarm.compare import compare_traces
 from rangeswarm.generate import random_scenario
 from rangeswarm.scenario import PAPER, Crash, Faults, Scenario
@@ -80,7 +80,7 @@ def test_crashed_agent_is_really_killed_and_restarted(tmp_path: Path) -> None:
 def agent_process(run: str, agent: int) -> psutil.Process:
     for p in psutil.Process().children(recursive=True):
         cmd = p.cmdline()
-        if "agents" in cmd and run in cmd and cmd[cmd.index("--id") + 1] == str(agent):
+        if "rangeswarm.agents" in cmd and run in cmd and cmd[cmd.index("--id") + 1] == str(agent):
             return p
     raise LookupError(f"no process of agent {agent}")
 

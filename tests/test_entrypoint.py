@@ -31,7 +31,7 @@ def no_dns() -> str:
 
 
 def test_defaults() -> None:
-    assert command("channel", {})[1:] == ["-m", "channel", "--scenario",
+    assert command("channel", {})[1:] == ["-m", "rangeswarm.channel", "--scenario",
                                           "/scenarios/paper.toml", "--listen",
                                           "tcp/0.0.0.0:7447", "--out", "/runs/run"]
     assert command("agent", {}, lambda: "p-agents-1.p_default")[-2:] == ["--id", "0"]
@@ -64,15 +64,16 @@ def test_zenoh_config_and_remote_router_are_passed_through() -> None:
     env = {"SWARM_CONNECT": "tcp/10.1.2.3:7447", "SWARM_ZENOH_CONFIG": "/etc/zenoh.json5",
            "SWARM_AGENT_ID": "1", "SWARM_RUN": "r9", "OTHER": "ignored"}
     argv = command("agent", env, no_dns)
-    assert argv[1:] == ["-m", "agents", "--connect", "tcp/10.1.2.3:7447", "--scenario",
+    assert argv[1:] == ["-m", "rangeswarm.agents", "--connect", "tcp/10.1.2.3:7447", "--scenario",
                         "/scenarios/paper.toml", "--id", "1",
                         "--zenoh-config", "/etc/zenoh.json5"]
     assert command("viz", env)[-3:-2] == ["/runs/r9/session.rrd"]
 
 
 def test_main_execs_the_role_with_its_arguments(tmp_path: Path) -> None:
-    fake = tmp_path / "viz"
-    fake.mkdir()
+    fake = tmp_path / "rangeswarm" / "viz"  # a stand-in package first on PYTHONPATH
+    fake.mkdir(parents=True)
+    (fake.parent / "__init__.py").write_text("")
     (fake / "__main__.py").write_text("import json, sys\nprint(json.dumps(sys.argv[1:]))\n")
     env = {"PATH": os.environ.get("PATH", ""), "PYTHONPATH": str(tmp_path),
            "SWARM_RUN": "r2", "SWARM_CONNECT": "tcp/127.0.0.1:1"}
@@ -168,12 +169,12 @@ def test_packed_agent_containers_and_waiting_for_viz() -> None:
 
 
 def test_viz_accepts_the_zenoh_config_the_entrypoint_passes(tmp_path: Path) -> None:
-    from viz.process import build_parser, client_config
+    from rangeswarm.viz.process import build_parser, client_config
 
     cfg_file = tmp_path / "zenoh.json5"
     cfg_file.write_text('{ transport: { link: { tx: { lease: 2345 } } } }\n')
     argv = command("viz", {"SWARM_RUN": "r9", "SWARM_ZENOH_CONFIG": str(cfg_file)})
-    args = build_parser().parse_args(argv[3:])  # after: python -m viz
+    args = build_parser().parse_args(argv[3:])  # after: python -m rangeswarm.viz
     assert args.zenoh_config == str(cfg_file)
     cfg = client_config(args.connect, args.zenoh_config)
     assert cfg.get_json("transport/link/tx/lease") == "2345"

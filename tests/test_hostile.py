@@ -17,9 +17,9 @@ import msgpack
 import pytest
 from emu_helpers import assert_traces_equal
 
-from channel import emulate
-from channel.bridge import loopback
-from channel.emulator import free_port
+from rangeswarm.channel import emulate
+from rangeswarm.channel.bridge import loopback
+from rangeswarm.channel.emulator import free_port
 from rangeswarm.generate import random_scenario
 from rangeswarm.sim import simulate
 from rangeswarm.wire import Report, WireError, decode_report

@@ -20,7 +20,7 @@ import pytest
 from emu_helpers import assert_traces_equal
 from machine import generous
 
-from channel.steplog import steps_on_disk
+from rangeswarm.channel.steplog import steps_on_disk
 from rangeswarm.generate import random_scenario
 from rangeswarm.scenario import to_toml
 from rangeswarm.sim import simulate
@@ -91,7 +91,7 @@ def test_signal_stops_everything_and_keeps_completed_steps(
     assert summary["steps"] == trace.steps and summary["reason"] == "interrupted"
     assert_traces_equal(trace, simulate(replace(scenario, steps=trace.steps)))
     if recorded:
-        from viz.review import review_summary
+        from rangeswarm.viz.review import review_summary
 
         # readable, and never ahead of the channel (under load the observer may have been
         # stopped before it wrote any step)
@@ -101,7 +101,7 @@ def test_signal_stops_everything_and_keeps_completed_steps(
 def test_killed_launcher_leaves_no_orphans_and_log_recovers(tmp_path: Path) -> None:
     """SIGKILL gives the launcher no chance to clean up: the agents leave on their own when
     the channel's liveliness token goes, and ``finish`` rebuilds the run from steps.bin."""
-    from channel import finish
+    from rangeswarm.channel import finish
 
     scenario = random_scenario(4, seed=22, steps=100_000)
     path, out = tmp_path / "long.toml", tmp_path / "run"

@@ -12,10 +12,10 @@ import numpy as np
 import pytest
 import zenoh
 
-from channel.bridge import loopback, router_config
-from channel.emulator import free_port
-from channel.shell import ChannelShell
 from rangeswarm.bundle import ReportBundle
+from rangeswarm.channel.bridge import loopback, router_config
+from rangeswarm.channel.emulator import free_port
+from rangeswarm.channel.shell import ChannelShell
 from rangeswarm.mac import KEYS_ENV, NO_MAC, RUN_KEY_ENV, TAG, Keys, Mac, MacError, derive
 from rangeswarm.wire import Report
 
@@ -118,7 +118,7 @@ def test_one_agent_per_process_refuses_every_bundle() -> None:
 
 
 def test_a_flood_is_counted_whole_and_logged_briefly(caplog: pytest.LogCaptureFixture) -> None:
-    from channel.bridge import LOGGED, Rejections
+    from rangeswarm.channel.bridge import LOGGED, Rejections
 
     rejections, mac = Rejections("agent 0"), Mac(KEY, KE)
     for _ in range(10 * LOGGED):

@@ -3,8 +3,8 @@ spread over two others, talking over veths and a bridge; the trace equals the re
 simulator's (docs/semantics.md §10: 1e-9 on every float array, exact on the others).
 
 Uses the deployment contract of docs/deploy.md:
-``python -m channel --scenario FILE --listen EP --out DIR`` and
-``python -m agents --connect EP --scenario FILE --id N``.
+``python -m rangeswarm.channel --scenario FILE --listen EP --out DIR`` and
+``python -m rangeswarm.agents --connect EP --scenario FILE --id N``.
 """
 
 from __future__ import annotations
@@ -51,10 +51,10 @@ def test_emulator_across_namespaces_matches_simulator(name: str, tmp_path: Path)
     env = environment()
     with Network(hosts=3) as net:
         endpoint = f"tcp/{net.address(0)}:7447"
-        channel = net.popen(0, [sys.executable, "-m", "channel", "--scenario", str(path),
+        channel = net.popen(0, [sys.executable, "-m", "rangeswarm.channel", "--scenario", str(path),
                                 "--listen", endpoint, "--out", str(out)], cwd=ROOT, env=env)
         agents = [
-            net.popen(1 + i % 2, [sys.executable, "-m", "agents", "--connect", endpoint,
+            net.popen(1 + i % 2, [sys.executable, "-m", "rangeswarm.agents", "--connect", endpoint,
                                   "--scenario", str(path), "--id", str(i)], cwd=ROOT, env=env)
             for i in range(scenario.n)
         ]

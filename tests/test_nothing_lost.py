@@ -16,7 +16,7 @@ import psutil
 import pytest
 from emu_helpers import assert_traces_equal
 
-from channel.steplog import recover, steps_on_disk
+from rangeswarm.channel.steplog import recover, steps_on_disk
 from rangeswarm.generate import random_scenario
 from rangeswarm.scenario import to_toml
 from rangeswarm.sim import simulate
@@ -101,7 +101,7 @@ def test_realtime_run_killed_keeps_every_settled_step(tmp_path: Path) -> None:
     assert figures.returncode == 0, figures.stderr
 
     done = tmp_path / "done"
-    from channel.realtime import emulate_realtime
+    from rangeswarm.channel.realtime import emulate_realtime
     from rangeswarm.compare import compare_traces
 
     emulate_realtime(replace(load("paper"), steps=80), done, speed=10.0)

@@ -15,8 +15,8 @@ import psutil
 import pytest
 from machine import generous
 
-from channel import EmulationError, emulate
-from channel.emulator import Timeouts
+from rangeswarm.channel import EmulationError, emulate
+from rangeswarm.channel.emulator import Timeouts
 from rangeswarm.scenario import PAPER
 
 pytestmark = [pytest.mark.integration, pytest.mark.timeout(120)]
@@ -56,7 +56,7 @@ LAUNCH = """
 import sys
 from dataclasses import replace
 from pathlib import Path
-from channel import Interrupted, emulate
+from rangeswarm.channel import Interrupted, emulate
 from rangeswarm.scenario import PAPER
 try:
     emulate(replace(PAPER, steps=30), Path(sys.argv[1]), observer_cmd=sys.argv[2:4],

@@ -22,9 +22,9 @@ import psutil
 import pytest
 from machine import generous, skip_unless_representative, wait_for
 
-from channel.realtime import check_drift, emulate_realtime, run_drift
-from channel.rtworld import RtWorld, latency_warning
-from channel.steplog import steps_on_disk
+from rangeswarm.channel.realtime import check_drift, emulate_realtime, run_drift
+from rangeswarm.channel.rtworld import RtWorld, latency_warning
+from rangeswarm.channel.steplog import steps_on_disk
 from rangeswarm.rtwire import (
     RtAck,
     RtMessage,

@@ -12,9 +12,9 @@ import numpy as np
 import pytest
 from machine import generous, skip_unless_representative, wait_for
 
-from channel.realtime import emulate_realtime
-from channel.rtworld import RtWorld
-from channel.steplog import steps_on_disk
+from rangeswarm.channel.realtime import emulate_realtime
+from rangeswarm.channel.rtworld import RtWorld
+from rangeswarm.channel.steplog import steps_on_disk
 from rangeswarm.faults import dropped_deliveries
 from rangeswarm.rtfaults import delivery_delays
 from rangeswarm.rtwire import RtAck, RtReport
@@ -132,8 +132,8 @@ def test_realtime_run_with_latency_and_jitter(tmp_path: Path) -> None:
 
 def test_lockstep_engines_refuse_realtime_faults(tmp_path: Path,
                                                  capsys: pytest.CaptureFixture[str]) -> None:
-    from channel.emulator import emulate
-    from rangeswarm.cli import main
+    from rangeswarm.channel.emulator import emulate
+    from rangeswarm.cli.main import main
     from rangeswarm.scenario import ScenarioError, to_toml
     from rangeswarm.sim import simulate
 
@@ -285,11 +285,11 @@ def test_swarm_run_realtime_lists_every_fault_as_an_event(tmp_path: Path) -> Non
     assert counts["crash"] == counts["restart"] == counts["channel_restart"] == 1
     assert summary["fault_counts"]["delayed"] > 0 and counts["dropped"] > 0
     assert summary["reason"] == "completed" and summary["agent_exit_codes"] == [0] * 4
-    # the observer (python -m viz) recorded every own step and every fault event
+    # the observer (python -m rangeswarm.viz) recorded every own step and every fault event
     assert f"(recording {out / 'session.rrd'})" in done.stdout
+    from rangeswarm.viz.review import read_recording
     from tests.test_viz_recording import entity_rows
     from tests.viz_support import assert_same_trace
-    from viz.review import read_recording
 
     rec = read_recording(out)
     data = load_arrays(out / "trace.npz")
@@ -309,7 +309,7 @@ def test_swarm_run_realtime_lists_every_fault_as_an_event(tmp_path: Path) -> Non
 
 def test_event_record_round_trip_and_realtime_refusals(
         tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
-    from rangeswarm.cli import main
+    from rangeswarm.cli.main import main
     from rangeswarm.telemetry import EventRecord, TelemetryError, decode
 
     e = EventRecord("crash", 12, 3, "crash (agent 3) time 0.12, restart 40")

@@ -19,11 +19,11 @@ import pytest
 import zenoh
 from machine import skip_unless_representative, wait_for
 
-from channel.auth import Credentials, agent_user, apply_client_auth
-from channel.bridge import client_config, loopback, publisher, router_config
-from channel.emulator import free_port
-from channel.keys import key
-from channel.realtime import emulate_realtime
+from rangeswarm.channel.auth import Credentials, agent_user, apply_client_auth
+from rangeswarm.channel.bridge import client_config, loopback, publisher, router_config
+from rangeswarm.channel.emulator import free_port
+from rangeswarm.channel.keys import key
+from rangeswarm.channel.realtime import emulate_realtime
 from rangeswarm.rtwire import RtReport
 from rangeswarm.scenario import load
 

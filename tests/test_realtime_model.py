@@ -10,7 +10,7 @@ import json
 from pathlib import Path
 from typing import Any
 
-from channel.realtime import emulate_realtime
+from rangeswarm.channel.realtime import emulate_realtime
 from rangeswarm.scenario import Faults, Realtime, Scenario, load
 
 

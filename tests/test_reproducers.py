@@ -10,7 +10,7 @@ from pathlib import Path
 import pytest
 
 from rangeswarm.audit import Edge, first_lost_edge
-from rangeswarm.cli import main
+from rangeswarm.cli.main import main
 from rangeswarm.scenario import load
 from rangeswarm.sim import simulate
 from rangeswarm.trace import load_run

@@ -13,7 +13,7 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from channel.rtworld import RtWorld
+from rangeswarm.channel.rtworld import RtWorld
 from rangeswarm.generate import random_scenario
 from rangeswarm.policies import PlanInput, plan_ranges, safe, safe_rt
 from rangeswarm.rtmodel import window_steps, window_steps_seen
@@ -258,7 +258,7 @@ def test_crash_fault_losses_are_faults() -> None:
 def test_a_late_ack_replans_as_if_it_had_come_in_time() -> None:
     """An agent that acted without its ack plans again when it arrives before the next
     transmission: the same range as with the ack in time (nothing held: the same here)."""
-    from agents.realtime import RtAgent
+    from rangeswarm.agents.realtime import RtAgent
     from rangeswarm.rtwire import RtAck
 
     s = dataclasses.replace(team(0, 3, "sync", "safe_rt", 10, 1.0, 0.0))
@@ -281,7 +281,7 @@ def test_a_late_ack_replans_as_if_it_had_come_in_time() -> None:
 def test_an_ack_too_late_to_plan_still_becomes_the_latest_ack() -> None:
     """After the next transmission an ack cannot change that plan, but it is the freshest
     information for the missing-ack rule (B_j, tracked from it)."""
-    from agents.realtime import RtAgent
+    from rangeswarm.agents.realtime import RtAgent
     from rangeswarm.rtwire import RtAck
 
     s = team(0, 3, "sync", "safe_rt", 10, 1.0, 0.0)

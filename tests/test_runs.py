@@ -17,7 +17,7 @@ import pytest
 from emu_helpers import assert_traces_equal
 
 from rangeswarm import rundir
-from rangeswarm.cli import main
+from rangeswarm.cli.main import main
 from rangeswarm.generate import random_scenario
 from rangeswarm.rundir import default_run_dir, safe_name
 from rangeswarm.scenario import PAPER, to_toml
@@ -132,7 +132,7 @@ def test_review_refuses_a_recording_of_another_run(tmp_path: Path) -> None:
 def _observer(launcher: subprocess.Popen[bytes]) -> psutil.Process | None:
     for child in psutil.Process(launcher.pid).children(recursive=True):
         try:
-            if "viz" in child.cmdline():
+            if "rangeswarm.viz" in child.cmdline():
                 return child
         except psutil.Error:
             pass
@@ -146,7 +146,7 @@ def test_dead_recorder_does_not_abort_the_run(sig: signal.Signals, tmp_path: Pat
     """The recorder stopped mid-run: the run goes on to the end (exit 0, every step in
     trace.npz), the launcher says the recording is incomplete, summary.json says what it
     lacks, and `swarm review DIR` reports the directory's whole trace."""
-    from channel.steplog import steps_on_disk
+    from rangeswarm.channel.steplog import steps_on_disk
 
     scenario = random_scenario(4, seed=5, steps=3000)
     path, out = tmp_path / "s.toml", tmp_path / "run"
@@ -193,11 +193,11 @@ def test_complete_recording_is_said_complete(tmp_path: Path) -> None:
 
 DRIVER = """
 import sys
-import channel.emulator as emulator
-import rangeswarm.cli as cli
+import rangeswarm.channel.emulator as emulator
+import rangeswarm.cli.main as cli
 fake, out = sys.argv[1], sys.argv[2]
 emulator.emulate.__kwdefaults__["observer_cmd"] = (sys.executable, fake)
-cli.viz_args = lambda args, run_dir: ["--out", out, "--linger", "60"]
+cli.observer_args = lambda args, run_dir: ["--out", out, "--linger", "60"]
 raise SystemExit(cli.main(sys.argv[3:]))
 """
 

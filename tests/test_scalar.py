@@ -14,10 +14,10 @@ from emu_helpers import assert_traces_equal
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
-from agents.state import AgentState, ScalarAgentState, make_state
-from channel import emulate
-from channel.world import World
 from rangeswarm import scalar
+from rangeswarm.agents.state import AgentState, ScalarAgentState, make_state
+from rangeswarm.channel import emulate
+from rangeswarm.channel.world import World
 from rangeswarm.generate import random_scenario
 from rangeswarm.laws import consensus_control
 from rangeswarm.policies import BUILTIN, PlanInput, PolicyError, plan_ranges

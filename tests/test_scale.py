@@ -13,9 +13,9 @@ import numpy as np
 import pytest
 from emu_helpers import assert_traces_equal
 
-from channel import emulate
-from channel.emulator import free_port
-from channel.world import World
+from rangeswarm.channel import emulate
+from rangeswarm.channel.emulator import free_port
+from rangeswarm.channel.world import World
 from rangeswarm.generate import random_scenario
 from rangeswarm.laws import (
     consensus_control,
@@ -139,15 +139,16 @@ def test_spreads_in_chunks_equal_the_batched_law() -> None:
 @pytest.mark.integration
 @pytest.mark.timeout(120)
 def test_packed_external_agents_serve_the_channel(tmp_path: Path) -> None:
-    """docs/deploy.md with packing: ``python -m channel`` and two ``python -m agents`` with
-    several ids each (ids 0 2 4 and 1 3 5 6: any split of 0..N-1 works)."""
+    """docs/deploy.md with packing: ``python -m rangeswarm.channel`` and two
+    ``python -m rangeswarm.agents`` with several ids each (ids 0 2 4 and 1 3 5 6: any
+    split of 0..N-1 works)."""
     path = tmp_path / "scenario.toml"
     path.write_text(to_toml(SCENARIO))
     endpoint = f"tcp/127.0.0.1:{free_port()}"
-    ch = subprocess.Popen([sys.executable, "-m", "channel", "--scenario", str(path),
+    ch = subprocess.Popen([sys.executable, "-m", "rangeswarm.channel", "--scenario", str(path),
                            "--listen", endpoint, "--out", str(tmp_path / "run"), "--quiet"],
                           stdout=subprocess.PIPE, stderr=subprocess.PIPE)
-    agents = [subprocess.Popen([sys.executable, "-m", "agents", "--connect", endpoint,
+    agents = [subprocess.Popen([sys.executable, "-m", "rangeswarm.agents", "--connect", endpoint,
                                 "--scenario", str(path), "--id", *ids],
                                stderr=subprocess.DEVNULL)
               for ids in (["0", "2", "4"], ["1", "3", "5", "6"])]

@@ -15,7 +15,7 @@ from typing import Any
 import pytest
 
 from rangeswarm.audit import Edge, first_lost_edge
-from rangeswarm.cli import main
+from rangeswarm.cli.main import main
 from rangeswarm.scenario import Scenario, load
 from rangeswarm.sim import simulate
 from rangeswarm.stress import StressConfig, emulate_trials, run_stress, trial_scenarios
@@ -94,7 +94,7 @@ def test_same_seed_same_results_other_seed_other_scenarios(tmp_path: Path) -> No
 def test_emulate_without_emulator_is_a_clear_error(
     tmp_path: Path, monkeypatch: pytest.MonkeyPatch, capsys: pytest.CaptureFixture[str]
 ) -> None:
-    monkeypatch.setitem(sys.modules, "channel", None)  # import channel -> ImportError
+    monkeypatch.setitem(sys.modules, "rangeswarm.channel", None)  # its import: ImportError
     code, _ = run_cli(tmp_path, "--emulate", "1")
     assert code == 2
     assert "channel.emulate" in capsys.readouterr().err
@@ -108,9 +108,9 @@ def fake_channel(monkeypatch: pytest.MonkeyPatch, shift: float) -> list[Path]:
         t = simulate(scenario)
         return replace(t, positions=t.positions + shift)
 
-    module: Any = types.ModuleType("channel")
+    module: Any = types.ModuleType("rangeswarm.channel")
     module.emulate = emulate
-    monkeypatch.setitem(sys.modules, "channel", module)
+    monkeypatch.setitem(sys.modules, "rangeswarm.channel", module)
     return calls
 
 

@@ -7,9 +7,9 @@ from pathlib import Path
 
 import pytest
 
-from rangeswarm.cli import main
+from rangeswarm.cli.main import main
 from rangeswarm.stress import StressConfig, run_points, write_outputs
-from viz.stressplot import load_stress
+from rangeswarm.viz.stressplot import load_stress
 
 pytestmark = pytest.mark.stress
 

@@ -10,7 +10,7 @@ from typing import Any
 
 import pytest
 
-from rangeswarm.cli import main
+from rangeswarm.cli.main import main
 from rangeswarm.stress import (
     TRIAL_COLUMNS,
     StressConfig,

@@ -10,7 +10,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from rangeswarm.cli import main
+from rangeswarm.cli.main import main
 from rangeswarm.compare import compare_traces
 from rangeswarm.generate import random_scenario
 from rangeswarm.scenario import PAPER, to_toml
@@ -146,7 +146,7 @@ def test_review_and_figures_load_a_sparse_run(tmp_path: Path,
     reviewed = json.loads(capsys.readouterr().out)
     written = json.loads((run / "summary.json").read_text())
     assert reviewed == {k: written[k] for k in reviewed}
-    from viz.figures import load_trace  # what `swarm figures` draws from
+    from rangeswarm.viz.figures import load_trace  # what `swarm figures` draws from
 
     assert compare_traces(load_trace(run), simulate(s), atol=0.0) == []
 

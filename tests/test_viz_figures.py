@@ -10,11 +10,11 @@ import numpy as np
 import pytest
 from viz_support import paper_run
 
-from rangeswarm.cli import main
+from rangeswarm.cli.main import main
 from rangeswarm.trace import save_run
-from viz.commands import record_trace
-from viz.figures import FIGURES, load_trace
-from viz.recorder import agent_colors
+from rangeswarm.viz.commands import record_trace
+from rangeswarm.viz.figures import FIGURES, load_trace
+from rangeswarm.viz.recorder import agent_colors
 
 
 def colour_pixels(png: Path, rgb: np.ndarray, tol: float = 0.06) -> int:

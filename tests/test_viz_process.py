@@ -13,7 +13,7 @@ from viz_support import assert_same_trace, paper_run, router, start_viz, wait_re
 from rangeswarm.scenario import to_toml
 from rangeswarm.telemetry import EndRecord, StartRecord, records
 from rangeswarm.trace import Trace
-from viz.review import read_recording
+from rangeswarm.viz.review import read_recording
 
 
 def recorded_steps(rrd: Path) -> int:

@@ -13,15 +13,15 @@ import pytest
 from rerun.chunk import RrdReader
 from viz_support import assert_same_trace, intermittent_scenario, paper_run
 
-from rangeswarm.cli import main
+from rangeswarm.cli.main import main
 from rangeswarm.scenario import Scenario
 from rangeswarm.scenario import load as load_scenario
 from rangeswarm.sim import simulate
 from rangeswarm.trace import Trace, save_run
-from viz.commands import record_trace
-from viz.options import viz_args
-from viz.recorder import blueprint
-from viz.review import RecordingError, read_recording, review_summary
+from rangeswarm.viz.commands import record_trace
+from rangeswarm.viz.options import viz_args
+from rangeswarm.viz.recorder import blueprint
+from rangeswarm.viz.review import RecordingError, read_recording, review_summary
 
 
 def record_options(**kw: object) -> argparse.Namespace:
@@ -95,7 +95,8 @@ def test_review_equals_summary_json(tmp_path: Path, capsys: pytest.CaptureFixtur
     alone.write_bytes((run / "session.rrd").read_bytes())
     assert main(["review", str(alone), "--json"]) == 0
     computed = json.loads(capsys.readouterr().out)
-    assert set(written) - set(computed) == {"engine"}  # how it ran is not in the arrays
+    # how and when it ran is not in the arrays
+    assert set(written) - set(computed) == {"engine", "provenance"}
     assert computed == {k: written[k] for k in computed}
     assert main(["review", str(run / "session.rrd")]) == 0
     text = capsys.readouterr().out

@@ -24,14 +24,20 @@ import pytest
 from machine import wait_for
 from viz_support import paper_run
 
-import viz.screenshot
-import viz.sinks
-from rangeswarm.cli import main
+import rangeswarm.viz.screenshot
+import rangeswarm.viz.sinks
+from rangeswarm.cli.main import main
 from rangeswarm.scenario import load, to_toml
-from viz.commands import record_trace
-from viz.recorder import Recorder, agent_colors
-from viz.screenshot import ViewerFailed, capture, headless_viewer, screenshot, wait_loaded
-from viz.sinks import free_port, open_sinks, stop_viewer
+from rangeswarm.viz.commands import record_trace
+from rangeswarm.viz.recorder import Recorder, agent_colors
+from rangeswarm.viz.screenshot import (
+    ViewerFailed,
+    capture,
+    headless_viewer,
+    screenshot,
+    wait_loaded,
+)
+from rangeswarm.viz.sinks import free_port, open_sinks, stop_viewer
 
 pytestmark = pytest.mark.integration
 
@@ -111,8 +117,8 @@ def test_a_viewer_dying_after_it_connected_is_reported_with_the_vulkan_hint(
         def open(self, path: str) -> None:
             raise ConnectionError("transport error")
 
-    monkeypatch.setattr(viz.screenshot, "start_viewer", dying_viewer)
-    monkeypatch.setattr(viz.screenshot, "_connect", lambda *a: Connected())
+    monkeypatch.setattr(rangeswarm.viz.screenshot, "start_viewer", dying_viewer)
+    monkeypatch.setattr(rangeswarm.viz.screenshot, "_connect", lambda *a: Connected())
     with pytest.raises(ViewerFailed) as failed:
         screenshot(tmp_path / "any.rrd", tmp_path / "shot.png")
     message = str(failed.value)
@@ -151,7 +157,7 @@ def test_run_live_prints_the_viewer_address_on_fixed_ports_and_how_to_stop_it(
     match = re.fullmatch(rf"viz: web viewer at {re.escape(want)} \(rerun process (\d+) goes "
                          r"on after the run: kill (\d+) to stop it\)", notice[0])
     assert match is not None and match.group(1) == match.group(2), notice[0]
-    (viewer,) = [p for p in viz.sinks.LIVE if p.pid == int(match.group(1))]
+    (viewer,) = [p for p in rangeswarm.viz.sinks.LIVE if p.pid == int(match.group(1))]
     try:
         assert viewer.poll() is None and page_answers(f"http://127.0.0.1:{web}/")
         cmdline = " ".join(psutil.Process(viewer.pid).cmdline())
@@ -160,7 +166,7 @@ def test_run_live_prints_the_viewer_address_on_fixed_ports_and_how_to_stop_it(
         assert "Traceback" not in observer
     finally:
         stop_viewer(viewer)  # kill PID, as the notice says
-        viz.sinks.LIVE.remove(viewer)
+        rangeswarm.viz.sinks.LIVE.remove(viewer)
     assert viewer.returncode is not None
 
 

@@ -13,7 +13,7 @@ import pytest
 from hypothesis import given
 from hypothesis import strategies as st
 
-from channel.bridge import Direct, Inbox
+from rangeswarm.channel.bridge import Direct, Inbox
 from rangeswarm.schedules import NO_NEXT
 from rangeswarm.wire import (
     Delivery,

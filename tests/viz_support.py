@@ -19,7 +19,7 @@ from rangeswarm.generate import random_scenario
 from rangeswarm.scenario import Scenario, load
 from rangeswarm.sim import simulate
 from rangeswarm.trace import Trace, save_run
-from viz.sinks import free_port
+from rangeswarm.viz.sinks import free_port
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -73,7 +73,7 @@ def router() -> Iterator[tuple[zenoh.Session, str]]:
 
 def start_viz(endpoint: str, run: str, *args: str) -> subprocess.Popen[bytes]:
     return subprocess.Popen(
-        [sys.executable, "-m", "viz", "--connect", endpoint, "--run", run, *args],
+        [sys.executable, "-m", "rangeswarm.viz", "--connect", endpoint, "--run", run, *args],
         cwd=ROOT, env=env(), stdout=subprocess.PIPE, stderr=subprocess.PIPE,
     )
 

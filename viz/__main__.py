@@ -1,9 +1,9 @@
-"""``python -m viz``: see viz.process."""
+"""``python -m rangeswarm.viz``: see viz.process."""
 
 from rangeswarm.lifeline import watch_parent
 
 watch_parent("viz")  # started by a launcher: leave when it dies, even while still loading
 
-from viz.process import main  # noqa: E402
+from rangeswarm.viz.process import main  # noqa: E402
 
 raise SystemExit(main())

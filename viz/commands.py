@@ -11,11 +11,11 @@ import sys
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
-from viz.options import live_ports, record_path, viz_args, wants_recording
+from rangeswarm.viz.options import live_ports, record_path, viz_args, wants_recording
 
 if TYPE_CHECKING:
     from rangeswarm.trace import Trace
-    from viz.review import Recording
+    from rangeswarm.viz.review import Recording
 
 
 def record_trace(trace: Trace, run: str, args: argparse.Namespace, run_dir: Path) -> Path | None:
@@ -23,8 +23,8 @@ def record_trace(trace: Trace, run: str, args: argparse.Namespace, run_dir: Path
     if not wants_recording(args):
         return None
     from rangeswarm.telemetry import EndRecord, records
-    from viz.recorder import Recorder
-    from viz.sinks import open_sinks
+    from rangeswarm.viz.recorder import Recorder
+    from rangeswarm.viz.sinks import open_sinks
 
     path = record_path(args, run_dir)
     with open_sinks(run, path, args.live, args.viewer,
@@ -38,13 +38,13 @@ def record_trace(trace: Trace, run: str, args: argparse.Namespace, run_dir: Path
 
 
 def observer_args(args: argparse.Namespace, run_dir: Path) -> list[str]:
-    """The arguments of ``swarm run``'s observer (``python -m viz``) for these options.
+    """The arguments of ``swarm run``'s observer (``python -m rangeswarm.viz``) for these options.
     ``--live`` starts the viewer here, in the command's process, and tells this terminal its
     address and how to stop it (an observer's own output goes to its log); the observer
     streams to it."""
     out = viz_args(argparse.Namespace(**(vars(args) | {"live": False})), run_dir)
     if args.live:
-        from viz.sinks import start_live
+        from rangeswarm.viz.sinks import start_live
 
         live = start_live(*live_ports(args))
         print(live.notice(), file=sys.stderr)
@@ -55,8 +55,8 @@ def observer_args(args: argparse.Namespace, run_dir: Path) -> list[str]:
 def cmd_review(args: argparse.Namespace) -> int:
     from rangeswarm.provenance import dumps
     from rangeswarm.trace import format_summary
-    from viz.figures import load_trace
-    from viz.review import Recording, RecordingError, open_in_viewer, read_recording
+    from rangeswarm.viz.figures import load_trace
+    from rangeswarm.viz.review import Recording, RecordingError, open_in_viewer, read_recording
 
     path = Path(args.path)
     if path.is_dir():
@@ -109,8 +109,8 @@ def check_against_run(run_dir: Path, recording: Recording) -> Recording:
     session.rrd left by another run, or cut short, never passes for the directory's run."""
     from rangeswarm.compare import compare_traces
     from rangeswarm.trace import RunDirError
-    from viz.figures import load_trace
-    from viz.review import Recording
+    from rangeswarm.viz.figures import load_trace
+    from rangeswarm.viz.review import Recording
 
     try:
         trace = load_trace(run_dir)
@@ -145,7 +145,7 @@ def stored_summary(path: Path) -> dict[str, Any] | None:
 def not_a_run(folder: Path) -> None:
     """Raise VizError saying what ``folder`` is and which command fits, unless it holds a
     run (trace.npz, steps.bin or session.rrd)."""
-    from viz.options import VizError
+    from rangeswarm.viz.options import VizError
 
     if any((folder / name).is_file() for name in ("trace.npz", "steps.bin", "session.rrd")):
         return
@@ -159,7 +159,7 @@ def not_a_run(folder: Path) -> None:
 
 
 def cmd_figures(args: argparse.Namespace) -> int:
-    from viz.figures import write_figures
+    from rangeswarm.viz.figures import write_figures
 
     run_dir = Path(args.run_dir)
     if not run_dir.is_dir():

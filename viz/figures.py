@@ -19,7 +19,7 @@ from matplotlib.patches import Circle
 
 from rangeswarm.laws import delivery, pairwise_distances
 from rangeswarm.trace import Trace, load_run
-from viz.recorder import agent_colors
+from rangeswarm.viz.recorder import agent_colors
 
 FIGURES = ("trajectories", "topology", "x", "y", "ranges", "energy")
 
@@ -30,10 +30,10 @@ def load_trace(run_dir: Path) -> Trace:
     if (run_dir / "trace.npz").is_file():
         return load_run(run_dir)
     if (run_dir / "steps.bin").is_file() and (run_dir / "scenario.toml").is_file():
-        from channel.steplog import recover
+        from rangeswarm.channel.steplog import recover
 
         return recover(run_dir)
-    from viz.review import read_recording
+    from rangeswarm.viz.review import read_recording
 
     return read_recording(run_dir).trace
 

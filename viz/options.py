@@ -1,4 +1,5 @@
-"""The recording options shared by ``swarm simulate``, ``swarm run`` and ``python -m viz``.
+"""The recording options shared by ``swarm simulate``, ``swarm run`` and
+``python -m rangeswarm.viz``.
 
 Pure argparse: importing this module does not import rerun.
 """
@@ -26,7 +27,7 @@ def add_record_options(
     many_viewers: bool = False,
 ) -> None:
     """--record FILE.rrd, --no-record, --live (with its ports), and the viewer URL
-    (``--connect`` on the swarm commands; ``python -m viz`` uses --connect for the Zenoh
+    (``--connect`` on the swarm commands; ``python -m rangeswarm.viz`` uses --connect for the Zenoh
     router, and takes ``--viewer`` more than once: ``many_viewers``)."""
     g = parser.add_argument_group("recording (Rerun)")
     g.add_argument("--record", metavar="FILE.rrd",
@@ -79,7 +80,8 @@ def wants_recording(args: argparse.Namespace) -> bool:
 
 
 def viz_args(args: argparse.Namespace, run_dir: Path) -> list[str]:
-    """The arguments of ``python -m viz`` (after --connect and --run) for these options."""
+    """The arguments of ``python -m rangeswarm.viz`` (after --connect and --run) for these
+    options."""
     out: list[str] = []
     path = record_path(args, run_dir)
     if path is not None:

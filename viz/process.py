@@ -1,6 +1,6 @@
-"""``python -m viz``: listen to a run's telemetry on Zenoh and record it with Rerun.
+"""``python -m rangeswarm.viz``: listen to a run's telemetry on Zenoh and record it with Rerun.
 
-    python -m viz --connect tcp/127.0.0.1:PORT --run RUN [--record FILE.rrd] [--live]
+    python -m rangeswarm.viz --connect tcp/127.0.0.1:PORT --run RUN [--record FILE.rrd] [--live]
                   [--viewer URL]
 
 Subscribes (Zenoh client) to ``swarm/<run>/telemetry``, then declares the liveliness token
@@ -36,9 +36,9 @@ from rangeswarm.telemetry import (
     TelemetryError,
     decode,
 )
-from viz.options import add_record_options, live_ports, record_path, wants_recording
-from viz.recorder import Recorder
-from viz.sinks import open_sinks
+from rangeswarm.viz.options import add_record_options, live_ports, record_path, wants_recording
+from rangeswarm.viz.recorder import Recorder
+from rangeswarm.viz.sinks import open_sinks
 
 POLL = 0.2  # seconds between checks for a stop request
 
@@ -60,14 +60,14 @@ def client_config(endpoint: str, config_file: str | None = None) -> zenoh.Config
     cfg.insert_json5("scouting/multicast/enabled", "false")
     # reconnect within about 0.5 s after a router restart (a real-time channel fault)
     cfg.insert_json5("connect/retry", json.dumps({"period_init_ms": 50, "period_max_ms": 500}))
-    from channel.auth import apply_client_auth
+    from rangeswarm.channel.auth import apply_client_auth
 
     apply_client_auth(cfg)  # swarm run --auth: the observer's credentials (environment)
     return cfg
 
 
 def build_parser() -> argparse.ArgumentParser:
-    p = argparse.ArgumentParser(prog="python -m viz",
+    p = argparse.ArgumentParser(prog="python -m rangeswarm.viz",
                                 description="Record a run's telemetry (Zenoh) with Rerun.")
     p.add_argument("--connect", required=True, metavar="ENDPOINT",
                    help="the channel's Zenoh router, e.g. tcp/127.0.0.1:7447")

@@ -21,7 +21,7 @@ from rerun.chunk import RrdReader
 
 from rangeswarm.scenario import parse
 from rangeswarm.trace import Trace
-from viz.options import RECORDING, VizError
+from rangeswarm.viz.options import RECORDING, VizError
 
 STEP_ENTITY = "/data/step"
 FIELDS = ("positions", "next_positions", "controls", "ranges", "energy", "sent", "lost",
@@ -183,7 +183,7 @@ def review_summary(path: Path) -> dict[str, Any]:
 def open_in_viewer(path: Path) -> str:
     """Open a recording in the Rerun viewer, its own process bound to 127.0.0.1: the native
     viewer if DISPLAY is set, else the web viewer. Returns what to tell the user."""
-    from viz.sinks import free_port, start_viewer, web_url
+    from rangeswarm.viz.sinks import free_port, start_viewer, web_url
 
     rrd = str(recording_path(path))
     if os.environ.get("DISPLAY"):

@@ -14,7 +14,7 @@ from pathlib import Path
 
 from rerun.experimental import ViewerClient
 
-from viz.sinks import free_port, proxy_url, start_viewer, stop_viewer
+from rangeswarm.viz.sinks import free_port, proxy_url, start_viewer, stop_viewer
 
 
 @contextmanager

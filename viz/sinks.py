@@ -122,7 +122,7 @@ def _port(port: int | None, flag: str) -> int:
         try:
             s.bind(("127.0.0.1", port))
         except OSError as exc:
-            from viz.options import VizError
+            from rangeswarm.viz.options import VizError
 
             raise VizError(f"{flag} {port}: cannot listen there on 127.0.0.1 ({exc.strerror})"
                            ) from None

@@ -18,7 +18,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-from viz.options import VizError
+from rangeswarm.viz.options import VizError
 
 FORMATS = ("png", "pdf", "svg")
 PANELS = ("energy", "lossy", "consensus")

@@ -53,14 +53,14 @@ from rangeswarm.scenario import (  # noqa: E402
     to_toml,
 )
 from rangeswarm.trace import RunDirError, format_summary, save_run  # noqa: E402
-from viz.commands import add_commands, observer_args, record_trace  # noqa: E402
-from viz.options import (  # noqa: E402
+from rangeswarm.viz.commands import add_commands, observer_args, record_trace  # noqa: E402
+from rangeswarm.viz.options import (  # noqa: E402
     VizError,
     add_record_options,
     check_record,
     wants_recording,
 )
-from viz.stressplot import add_plot_command  # noqa: E402
+from rangeswarm.viz.stressplot import add_plot_command  # noqa: E402
 
 if _MAIN:
     signal.signal(signal.SIGINT, _previous)
@@ -115,7 +115,7 @@ def cmd_simulate(args: argparse.Namespace) -> int:
 
 
 def cmd_run(args: argparse.Namespace) -> int:
-    from channel.emulator import EmulationError, Interrupted, emulate
+    from rangeswarm.channel.emulator import EmulationError, Interrupted, emulate
 
     if args.insecure and args.auth:
         raise CommandError("--insecure turns off what --auth asks for: give one of them")
@@ -159,9 +159,9 @@ def cmd_run(args: argparse.Namespace) -> int:
 
 def cmd_run_realtime(args: argparse.Namespace) -> int:
     """`swarm run --clock realtime`: channel.realtime (docs/emulator.md, "Real-time clock")."""
-    from channel.emulator import EmulationError, Interrupted
-    from channel.realtime import check_drift, emulate_realtime
-    from channel.rtassume import model_line
+    from rangeswarm.channel.emulator import EmulationError, Interrupted
+    from rangeswarm.channel.realtime import check_drift, emulate_realtime
+    from rangeswarm.channel.rtassume import model_line
 
     drift: list[float] | None = None
 
@@ -303,7 +303,7 @@ def cmd_stress(args: argparse.Namespace) -> int:
             raise CommandError("--emulate takes one configuration, not a grid of "
                                f"{len(sweep.points)} points")
         try:
-            emulate = importlib.import_module("channel").emulate
+            emulate = importlib.import_module("rangeswarm.channel").emulate
         except (ImportError, AttributeError) as exc:
             raise CommandError(f"--emulate needs the Zenoh emulator (channel.emulate), which "
                                f"is not available here: {exc}") from exc
