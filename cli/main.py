@@ -22,7 +22,7 @@ import sys  # noqa: E402
 import tomllib  # noqa: E402
 from collections.abc import Callable, Sequence  # noqa: E402
 from pathlib import Path  # noqa: E402
-from typing import NoReturn  # noqa: E402
+from typing import TYPE_CHECKING, NoReturn  # noqa: E402
 
 from rangeswarm.checks import MAX_INT  # noqa: E402
 from rangeswarm.generate import (  # noqa: E402
@@ -52,7 +52,7 @@ from rangeswarm.scenario import (  # noqa: E402
     parse,
     to_toml,
 )
-from rangeswarm.trace import RunDirError, format_summary, save_run  # noqa: E402
+from rangeswarm.trace import RunDirError, Trace, format_summary, save_run  # noqa: E402
 from rangeswarm.viz.commands import add_commands, observer_args, record_trace  # noqa: E402
 from rangeswarm.viz.options import (  # noqa: E402
     VizError,
@@ -61,6 +61,9 @@ from rangeswarm.viz.options import (  # noqa: E402
     wants_recording,
 )
 from rangeswarm.viz.stressplot import add_plot_command  # noqa: E402
+
+if TYPE_CHECKING:
+    from rangeswarm.channel.emulator import Interrupted
 
 if _MAIN:
     signal.signal(signal.SIGINT, _previous)
@@ -138,15 +141,10 @@ def cmd_run(args: argparse.Namespace) -> int:
                         tls=args.tls, agents_per_process=args.agents_per_process,
                         bundle=args.bundle)
     except Interrupted as exc:
-        if exc.trace is None or exc.trace.steps < scenario.steps:
-            if exc.trace is not None:
-                print(format_summary(exc.trace.summary()))
-            print(f"run directory: {out} (partial)")
-            print(f"swarm: {exc}", file=sys.stderr)
+        done = completed(exc, scenario, out, show_partial=True)
+        if done is None:
             return 128 + exc.signum
-        trace = exc.trace  # every step done: the signal came while the processes left
-        print(f"swarm: warning: {exc} after the last step; the run is complete",
-              file=sys.stderr)
+        trace = done
     except EmulationError as exc:
         raise CommandError(f"{exc}\n(completed steps kept in {out})") from exc
     print(format_summary(trace.summary()))
@@ -155,6 +153,20 @@ def cmd_run(args: argparse.Namespace) -> int:
         else ""
     print(f"run directory: {out}{recording}")
     return 0
+
+
+def completed(exc: Interrupted, scenario: Scenario, out: Path, show_partial: bool
+              ) -> Trace | None:
+    """The trace of a run interrupted after its last step (complete: a warning), or None
+    after telling that the run is partial (its summary first if ``show_partial``)."""
+    if exc.trace is None or exc.trace.steps < scenario.steps:
+        if show_partial and exc.trace is not None:
+            print(format_summary(exc.trace.summary()))
+        print(f"run directory: {out} (partial)")
+        print(f"swarm: {exc}", file=sys.stderr)
+        return None
+    print(f"swarm: warning: {exc} after the last step; the run is complete", file=sys.stderr)
+    return exc.trace  # every step done: the signal came while the processes left
 
 
 def cmd_run_realtime(args: argparse.Namespace) -> int:
@@ -182,13 +194,10 @@ def cmd_run_realtime(args: argparse.Namespace) -> int:
         trace = emulate_realtime(scenario, out, speed=speed, drift=drift, quiet=args.quiet,
                                  observer=observer, tls=args.tls, auth=not args.insecure)
     except Interrupted as exc:
-        if exc.trace is None or exc.trace.steps < scenario.steps:
-            print(f"run directory: {out} (partial)")
-            print(f"swarm: {exc}", file=sys.stderr)
+        done = completed(exc, scenario, out, show_partial=False)
+        if done is None:
             return 128 + exc.signum
-        trace = exc.trace  # every step done: the signal came while the processes left
-        print(f"swarm: warning: {exc} after the last step; the run is complete",
-              file=sys.stderr)
+        trace = done
     except EmulationError as exc:
         raise CommandError(f"{exc}\n(completed steps kept in {out})") from exc
     summary = json.loads((out / "summary.json").read_text())

@@ -1,16 +1,5 @@
-"""The public API, ``import rangeswarm as rs`` (docs/api.md)::
-
-    import dataclasses
-    import rangeswarm as rs
-
-    s = rs.load("paper")                        # a built-in or a TOML file
-    s = dataclasses.replace(s, gamma=0.5)       # validated like a TOML file
-    trace = rs.simulate(s)                      # the reference simulator: a Trace
-    trace.summary()["total_energy"]
-    trace.to_frame()                            # pandas, one row per step and agent
-    trace.save("runs/gamma-0.5")                # a run directory; rs.load_run reads it
-    rs.emulate(s, "runs/emu")                   # real processes over Zenoh: a Trace
-    rs.stress_trials(agents=8, trials=20).to_frame()  # random scenarios x policies
+"""The public API, ``import rangeswarm as rs``: its names, with an example, are in the
+package's docstring (rangeswarm/__init__.py) and docs/api.md.
 
 This module loads numpy and the pure core only: no zenoh, rerun, asyncio, pandas or
 matplotlib (``emulate`` imports the emulator when called; tables import pandas).
