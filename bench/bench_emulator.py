@@ -202,7 +202,9 @@ def _role(p: psutil.Process) -> str:
         cmd = p.cmdline()
     except psutil.Error:
         return "gone"
-    return "agent" if "agents" in cmd else "recorder" if "viz" in cmd else "other"
+    if "rangeswarm.agents" in cmd:
+        return "agent"
+    return "recorder" if "rangeswarm.viz" in cmd else "other"
 
 
 def lockstep(n: int, steps: int, record: bool, per_process: int,

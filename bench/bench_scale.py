@@ -66,7 +66,7 @@ def _agent_procs(me: psutil.Process) -> list[psutil.Process]:
     out = []
     for c in me.children():
         try:
-            if "agents" in c.cmdline():
+            if "rangeswarm.agents" in c.cmdline():
                 out.append(c)
         except psutil.Error:
             pass
