@@ -11,7 +11,9 @@ simulator's; this module is an implementation of them for one row, used by agent
 Rules that make the bits agree:
 - a norm is ``abs(complex(x, y))``, which calls the C library's ``hypot`` as ``np.hypot``
   does (``math.hypot`` has its own algorithm and differs in the last bit on about 0.15 % of
-  inputs); where it raises OverflowError, numpy gives inf;
+  inputs); where it raises OverflowError, numpy gives inf; a NaN is handled before it
+  (with a NaN part and no infinite one, CPython returns NaN without resetting ``errno``, so
+  a stale ERANGE left by an earlier overflow makes it raise);
 - a sum over held neighbours starts from 0.0 and adds in increasing sender id, as
   ``np.add.reduce(..., where=)`` does along a non-innermost axis;
 - ``min``/``max`` propagate NaN as ``np.minimum``/``np.maximum`` do;
@@ -32,6 +34,8 @@ Vec = tuple[float, float]
 
 def norm(x: float, y: float) -> float:
     """||(x, y)||, bitwise ``np.hypot(x, y)``."""
+    if x != x or y != y:  # NaN: inf if the other is infinite, else NaN, as C's hypot does
+        return _INF if _INF in (x, -x, y, -y) else x + y
     try:
         return abs(complex(x, y))
     except OverflowError:

@@ -47,6 +47,16 @@ def test_norm_is_numpy_hypot_bitwise_where_math_hypot_is_not() -> None:
             assert bits(scalar.norm(a, b)) == bits(float(np.hypot(a, b))), (a, b)
 
 
+def test_norm_of_a_nan_ignores_a_stale_errno() -> None:
+    """CPython's abs(complex(x, nan)) raises OverflowError when errno still holds ERANGE
+    from an earlier overflow; the norm must still be np.hypot's NaN (found by hypothesis
+    on a sum that overflowed to -inf + inf)."""
+    for a, b in [(1.0, math.nan), (math.nan, -2.0), (math.nan, math.nan), (math.nan, math.inf)]:
+        with pytest.raises(OverflowError):
+            math.exp(1000)  # leaves errno = ERANGE
+        assert bits(scalar.norm(a, b)) == bits(float(np.hypot(a, b))), (a, b)
+
+
 @st.composite
 def rows(draw: st.DrawFn) -> tuple[np.ndarray, ...] | tuple:  # type: ignore[type-arg]
     """One planner row: the sparse RowPlan and the full-width PlanInput the state builds."""
