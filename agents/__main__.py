@@ -45,7 +45,13 @@ from rangeswarm.channel.keys import key
 from rangeswarm.mac import Keys, Sealer, sealer
 from rangeswarm.policies import PolicyError
 from rangeswarm.scenario import ScenarioError, load
-from rangeswarm.wire import Delivery, Report, decode_delivery
+from rangeswarm.wire import (
+    Delivery,
+    PlainDelivery,
+    Report,
+    decode_delivery,
+    decode_plain_delivery,
+)
 
 log = logging.getLogger("agents")
 LINGER = 10.0  # s to wait after the final report for the channel to retire its token
@@ -82,7 +88,8 @@ class Relay:
                 send = self._sender(pub, sealer(keys, label, report_key))
                 opener = sealer(keys, label, key(run, "deliver", st.agent))
                 self._wire(session, key(run, "deliver", st.agent), f"agent {st.agent}",
-                           partial(_open_delivery, opener, n), partial(self._step, st, send),
+                           partial(_open_delivery, opener, n, st.plain),
+                           partial(self._step, st, send),
                            pub)
                 self._first.append((st, send))
             return
@@ -137,7 +144,8 @@ class Relay:
         for i, d in zip(bundle.ids.tolist(), bundle.split(), strict=True):
             self._step(self.states[i], send, d)
 
-    def _step(self, st: AgentCore, send: Callable[[Report], None], d: Delivery) -> None:
+    def _step(self, st: AgentCore, send: Callable[[Report], None],
+              d: Delivery | PlainDelivery) -> None:
         """One lockstep step of agent ``st`` (on a Zenoh thread, under the lock)."""
         try:
             report = st.on_delivery(d)
@@ -167,8 +175,11 @@ class Relay:
         return [(what, h.rejected) for what, h in self.handlers.items()]
 
 
-def _open_delivery(opener: Sealer, n: int, payload: bytes, _key: str) -> Delivery:
-    return decode_delivery(opener.open(payload), n)
+def _open_delivery(opener: Sealer, n: int, plain: bool, payload: bytes,
+                   _key: str) -> Delivery | PlainDelivery:
+    """A delivery, checked and decoded to the form its agent steps on (``plain``)."""
+    body = opener.open(payload)
+    return decode_plain_delivery(body, n) if plain else decode_delivery(body, n)
 
 
 def _put_sealed(pub: zenoh.Publisher, seal: Sealer, body: bytes) -> None:

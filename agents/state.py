@@ -16,6 +16,7 @@ included), and ``ScalarAgentState`` their bitwise twin on plain floats
 from __future__ import annotations
 
 from abc import ABC, abstractmethod
+from typing import Any
 
 import numpy as np
 
@@ -24,16 +25,16 @@ from rangeswarm.laws import consensus_control
 from rangeswarm.policies import PlanInput, plan_ranges, resolve
 from rangeswarm.scenario import Scenario
 from rangeswarm.schedules import NO_NEXT, next_after, send_steps
-from rangeswarm.wire import Delivery, Report, Vec
+from rangeswarm.wire import Delivery, PlainDelivery, Report, Vec
 
 
 class ProtocolError(ValueError):
     """A well-formed message that does not fit the agent's state (wrong step, own id...)."""
 
 
-def _has(ids: np.ndarray, i: int) -> bool:
+def _has(ids: np.ndarray | tuple[int, ...], i: int) -> bool:
     """Whether ``ids`` contain i (a list search: cheaper than numpy on a few ids)."""
-    return i in ids.tolist()
+    return i in (ids if isinstance(ids, tuple) else ids.tolist())
 
 
 class AgentCore(ABC):
@@ -43,6 +44,7 @@ class AgentCore(ABC):
 
     position: Vec | np.ndarray
     control: Vec | np.ndarray | None
+    plain: bool = False  # the delivery form ``_apply`` works on: PlainDelivery, or Delivery
 
     def __init__(self, scenario: Scenario, agent: int) -> None:
         spec = scenario.agents[agent]
@@ -69,8 +71,9 @@ class AgentCore(ABC):
                           self.next_of[self.k])
         return Report(self.agent, self.k, self.position, self.control)
 
-    def on_delivery(self, d: Delivery) -> Report:
-        """Step k: received messages and ack in; the report of round k+1 out."""
+    def on_delivery(self, d: Delivery | PlainDelivery) -> Report:
+        """Step k: received messages and ack in (either form: converted to the one
+        ``plain`` says); the report of round k+1 out."""
         k = self.k
         if self.done or d.k != k:
             raise ProtocolError(f"delivery for step {d.k}, agent is at step {k}")
@@ -79,11 +82,15 @@ class AgentCore(ABC):
             raise ProtocolError(f"step {k}: ack {'missing' if sent else 'for a silent step'}")
         if _has(d.senders, self.agent) or (d.acked is not None and _has(d.acked, self.agent)):
             raise ProtocolError(f"step {k}: own id among senders or receivers")
+        if self.plain and isinstance(d, Delivery):
+            d = d.plain()
+        elif not self.plain and isinstance(d, PlainDelivery):
+            d = d.arrays()
         self._apply(d, self.next_of[k] if sent else NO_NEXT)
         return self.report()
 
     @abstractmethod
-    def _apply(self, d: Delivery, next_k: int) -> None:
+    def _apply(self, d: Any, next_k: int) -> None:
         """Store the messages, compute u_i[k], plan (if ``next_k`` is a next transmission:
         not NO_NEXT), move; k += 1."""
 
@@ -192,6 +199,7 @@ class ScalarAgentState(AgentCore):
 
     position: Vec
     control: Vec | None
+    plain = True
 
     def __init__(self, scenario: Scenario, agent: int) -> None:
         super().__init__(scenario, agent)
@@ -205,11 +213,11 @@ class ScalarAgentState(AgentCore):
         self.control = (0.0, 0.0)
         self.held = {}
 
-    def _apply(self, d: Delivery, next_k: int) -> None:
+    def _apply(self, d: PlainDelivery, next_k: int) -> None:
         k = self.k
         held, fresh = self.held, False
-        for j, (x, y), until in zip(d.senders.tolist(), d.positions.tolist(),
-                                    d.next_k.tolist(), strict=True):
+        pos = d.positions
+        for j, x, y, until in zip(d.senders, pos[0::2], pos[1::2], d.next_k, strict=True):
             fresh = fresh or j not in held
             held[j] = (x, y, until, k)
         if fresh or any(h[2] <= k for h in held.values()):
@@ -218,7 +226,7 @@ class ScalarAgentState(AgentCore):
         u = scalar.control(self.position, [(h[0], h[1]) for h in held.values()], self.gamma)
         if next_k != NO_NEXT:
             assert d.acked is not None and d.distance is not None
-            plan = scalar.RowPlan(self.n, k, d.acked.tolist(), d.distance.tolist(), u,
+            plan = scalar.RowPlan(self.n, k, d.acked, d.distance, u,
                                   next_k - k, self.initial_range, self.T, self.gamma,
                                   self.position, held)
             self.plan = scalar.plan_range(self.policy_law, plan, self.policy_name)

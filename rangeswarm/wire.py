@@ -21,6 +21,7 @@ from __future__ import annotations
 
 import math
 import operator
+import struct
 from dataclasses import dataclass
 from typing import Any
 
@@ -101,16 +102,30 @@ def _array(m: dict[str, Any], key: str, dtype: str, width: int = 1) -> np.ndarra
     return a.reshape(-1, width) if width > 1 else a
 
 
-def _ids(m: dict[str, Any], key: str, n: int | None) -> IntArray:
+_SIZE = {"i": 4, "q": 8, "d": 8}  # struct codes of the binary fields: int32, int64, float64
+
+
+def _values(m: dict[str, Any], key: str, code: str, width: int = 1) -> tuple[Any, ...]:
+    """A binary field as a tuple of Python numbers (little-endian ``code``: i, q or d),
+    its length a multiple of ``width`` values; ``_array``'s checks and messages."""
+    v = m.get(key)
+    if type(v) is not bytes:
+        raise WireError(f"{key}: must be binary, got {type(v).__name__}", "wrong_type")
+    item = _SIZE[code] * width
+    if len(v) % item:
+        raise WireError(f"{key}: length {len(v)} is not a multiple of {item}")
+    return struct.unpack(f"<{len(v) // _SIZE[code]}{code}", v)
+
+
+def _id_values(m: dict[str, Any], key: str, n: int | None) -> tuple[int, ...]:
     """Agent ids, strictly increasing (hence distinct), in 0..n-1."""
-    ids = _array(m, key, "<i4")
-    if ids.size:
-        v = ids.tolist()
+    v = _values(m, key, "i")
+    if v:
         if v[0] < 0 or (n is not None and v[-1] >= n):
             raise WireError(f"{key}: agent id out of range", "bad_id")
         if not all(map(operator.lt, v, v[1:])):
             raise WireError(f"{key}: agent ids must be strictly increasing")
-    return ids
+    return v
 
 
 def refused_counts(v: Any) -> tuple[tuple[str, int], ...]:
@@ -128,11 +143,6 @@ def refused_counts(v: Any) -> tuple[tuple[str, int], ...]:
             raise WireError(f"f: count out of range: {count}")
         out.append((kind, count))
     return tuple(sorted(out))
-
-
-def _finite(a: np.ndarray) -> bool:
-    """Whether every value is finite (NaN fails both comparisons)."""
-    return all(-_INF < x < _INF for x in a.ravel().tolist())
 
 
 @dataclass(frozen=True)
@@ -211,31 +221,75 @@ class Delivery:
                         "d": self.distance.astype("<f8", copy=False).tobytes()}
         return _pack(m)
 
+    def plain(self) -> PlainDelivery:
+        """The same delivery as plain Python values."""
+        return PlainDelivery(
+            self.k, tuple(self.senders.tolist()), tuple(self.positions.ravel().tolist()),
+            tuple(self.next_k.tolist()),
+            None if self.acked is None else tuple(self.acked.tolist()),
+            None if self.distance is None else tuple(self.distance.tolist()))
+
     @staticmethod
     def from_map(m: dict[str, Any], n: int | None = None) -> Delivery:
+        p = PlainDelivery.from_map(m, n)  # validates every field
+        senders = np.frombuffer(m["from"], dtype="<i4")
+        positions = np.frombuffer(m["r"], dtype="<f8").reshape(-1, 2)
+        next_k = np.frombuffer(m["n"], dtype="<i8")
+        if p.acked is None:
+            return Delivery(p.k, senders, positions, next_k)
+        ack = m["ack"]
+        return Delivery(p.k, senders, positions, next_k, np.frombuffer(ack["to"], dtype="<i4"),
+                        np.frombuffer(ack["d"], dtype="<f8"))
+
+
+@dataclass(frozen=True, slots=True)
+class PlainDelivery:
+    """A Delivery as plain Python values, without numpy (the scalar agents' step):
+    ``positions`` flat (x0, y0, x1, y1, ...); the same fields otherwise."""
+
+    k: int
+    senders: tuple[int, ...]
+    positions: tuple[float, ...]
+    next_k: tuple[int, ...]
+    acked: tuple[int, ...] | None = None
+    distance: tuple[float, ...] | None = None
+
+    def arrays(self) -> Delivery:
+        """The same delivery as numpy arrays."""
+        return Delivery(
+            self.k, np.array(self.senders, dtype=np.int32),
+            np.array(self.positions, dtype=np.float64).reshape(-1, 2),
+            np.array(self.next_k, dtype=np.int64),
+            None if self.acked is None else np.array(self.acked, dtype=np.int32),
+            None if self.distance is None else np.array(self.distance, dtype=np.float64))
+
+    @staticmethod
+    def from_map(m: dict[str, Any], n: int | None = None) -> PlainDelivery:
+        """The validation of a delivery's fields (``Delivery.from_map`` uses it too)."""
         k = _int(m, "k")
-        senders = _ids(m, "from", n)
-        positions = _array(m, "r", "<f8", 2)
-        next_k = _array(m, "n", "<i8")
-        if positions.shape[0] != senders.size or next_k.size != senders.size:
+        senders = _id_values(m, "from", n)
+        positions = _values(m, "r", "d", 2)
+        next_k = _values(m, "n", "q")
+        if len(positions) != 2 * len(senders) or len(next_k) != len(senders):
             raise WireError("r, n: lengths differ from 'from'")
-        if senders.size:
-            if not _finite(positions):
+        if senders:
+            if not all(map(math.isfinite, positions)):
                 raise WireError("r: non-finite position", "non_finite")
-            if min(next_k.tolist()) <= k:
+            if min(next_k) <= k:
                 raise WireError("n: next transmission step must be > k")
         ack = m.get("ack")
         if ack is None:
-            return Delivery(k, senders, positions, next_k)
+            return PlainDelivery(k, senders, positions, next_k)
         if type(ack) is not dict:
             raise WireError(f"ack: must be a map or nil, got {type(ack).__name__}")
-        acked = _ids(ack, "to", n)
-        distance = _array(ack, "d", "<f8")
-        if distance.size != acked.size:
+        acked = _id_values(ack, "to", n)
+        distance = _values(ack, "d", "d")
+        if len(distance) != len(acked):
             raise WireError("ack.d: length differs from ack.to")
-        if not all(0.0 <= x < _INF for x in distance.tolist()):
+        if distance and not (all(map(math.isfinite, distance)) and min(distance) >= 0.0):
             raise WireError("ack.d: distances must be finite and >= 0")
-        return Delivery(k, senders, positions, next_k, acked, distance)
+        return PlainDelivery(k, senders, positions, next_k,
+                             acked, distance)
 
 
 Message = Report | Delivery
@@ -314,6 +368,15 @@ def decode_report(payload: bytes, n: int | None = None) -> Report:
     if not isinstance(msg, Report):
         raise WireError(f"expected a report, got {type(msg).__name__}", "wrong_type")
     return msg
+
+
+def decode_plain_delivery(payload: bytes, n: int | None = None) -> PlainDelivery:
+    """``decode_delivery`` as plain Python values (no numpy): a PlainDelivery or WireError."""
+    m = unpack(payload)
+    if m.get("t") != "deliver":
+        decode(payload, n)  # the same error as decode_delivery: garbage, or wrong_type
+        raise WireError("expected a delivery, got Report", "wrong_type")
+    return PlainDelivery.from_map(m, n)
 
 
 def decode_delivery(payload: bytes, n: int | None = None) -> Delivery:

@@ -17,10 +17,12 @@ from rangeswarm.channel.bridge import Direct, Inbox
 from rangeswarm.schedules import NO_NEXT
 from rangeswarm.wire import (
     Delivery,
+    PlainDelivery,
     Report,
     WireError,
     decode,
     decode_delivery,
+    decode_plain_delivery,
     decode_report,
 )
 
@@ -151,6 +153,58 @@ def test_malformed_report_rejected(payload: bytes) -> None:
 def test_malformed_delivery_rejected(payload: bytes) -> None:
     with pytest.raises(WireError):
         decode_delivery(payload, n=6)
+
+
+@pytest.mark.parametrize("payload", BAD_DELIVERIES.values(), ids=BAD_DELIVERIES.keys())
+def test_plain_decoder_rejects_the_same_way(payload: bytes) -> None:
+    """The scalar agents' decoder (plain values, no numpy) refuses what the numpy one
+    refuses, with the same kind and message."""
+    with pytest.raises(WireError) as ref:
+        decode_delivery(payload, n=6)
+    with pytest.raises(WireError) as ours:
+        decode_plain_delivery(payload, n=6)
+    assert (ours.value.kind, str(ours.value)) == (ref.value.kind, str(ref.value))
+
+
+def plain_values(d: Delivery) -> tuple[object, ...]:
+    return (d.k, d.senders.tolist(), d.positions.tolist(), d.next_k.tolist(),
+            None if d.acked is None else d.acked.tolist(),
+            None if d.distance is None else d.distance.tolist())
+
+
+@given(k=st.integers(0, 2**40), data=st.data(), ack=st.booleans(),
+       mutate=st.none() | st.tuples(st.integers(0, 10**6), st.integers(0, 255)))
+def test_plain_decoder_is_the_numpy_decoder(k: int, data: st.DataObject, ack: bool,
+                                            mutate: tuple[int, int] | None) -> None:
+    """On any delivery, valid or with one byte changed, both decoders agree: the same
+    values (PlainDelivery.arrays and Delivery.plain convert between them exactly) or the
+    same error."""
+    n = 40
+    senders = sorted(data.draw(st.sets(st.integers(0, n - 1), max_size=12)))
+    acked = sorted(data.draw(st.sets(st.integers(0, n - 1), max_size=12)))
+    floats = st.floats(width=64, allow_nan=False, allow_infinity=False)
+    pos = data.draw(st.lists(floats, min_size=2 * len(senders), max_size=2 * len(senders)))
+    dist = data.draw(st.lists(st.floats(0, 1e300), min_size=len(acked), max_size=len(acked)))
+    nxt = data.draw(st.lists(st.integers(k + 1, 2**62), min_size=len(senders),
+                             max_size=len(senders)))
+    d = Delivery(k, np.array(senders, np.int64), np.array(pos).reshape(-1, 2),
+                 np.array(nxt, np.int64), np.array(acked, np.int64) if ack else None,
+                 np.array(dist) if ack else None)
+    payload = bytearray(d.to_wire())
+    if mutate is not None:
+        payload[mutate[0] % len(payload)] = mutate[1]
+    try:
+        ref = decode_delivery(bytes(payload), n)
+    except WireError as exc:
+        with pytest.raises(WireError) as ours:
+            decode_plain_delivery(bytes(payload), n)
+        assert (ours.value.kind, str(ours.value)) == (exc.kind, str(exc))
+        return
+    plain = decode_plain_delivery(bytes(payload), n)
+    assert isinstance(plain, PlainDelivery)
+    assert plain == ref.plain()
+    assert plain_values(plain.arrays()) == plain_values(ref)
+    assert plain.positions == tuple(ref.positions.ravel().tolist())
 
 
 def test_errors_name_the_field() -> None:
