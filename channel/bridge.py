@@ -25,6 +25,8 @@ from typing import Any, Generic, TypeVar
 
 import zenoh
 
+from rangeswarm.threadstate import keep_thread_state
+
 T = TypeVar("T")
 log = logging.getLogger(__name__)
 
@@ -153,6 +155,7 @@ class Inbox(Generic[T]):
         self._load = 0  # weight pending
 
     def callback(self, sample: zenoh.Sample) -> None:
+        keep_thread_state()
         item: Any = (sample.payload.to_bytes(), str(sample.key_expr))
         if self.early and (item := self._decode(*item)) is None:
             return
@@ -240,6 +243,7 @@ class Direct(Generic[T]):
         return self.rejections.rejected
 
     def callback(self, sample: zenoh.Sample) -> None:
+        keep_thread_state()
         payload, key_expr = sample.payload.to_bytes(), str(sample.key_expr)
         with self.lock:
             if self.failed:

@@ -36,6 +36,7 @@ from rangeswarm.telemetry import (
     TelemetryError,
     decode,
 )
+from rangeswarm.threadstate import keep_thread_state
 from rangeswarm.viz.options import add_record_options, live_ports, record_path, wants_recording
 from rangeswarm.viz.recorder import Recorder
 from rangeswarm.viz.sinks import open_sinks
@@ -104,6 +105,7 @@ class Listener:
         self.ended = False
 
     def on_sample(self, sample: zenoh.Sample) -> None:
+        keep_thread_state()
         with self.lock:
             if not self.done.is_set():
                 self.handle(sample.payload.to_bytes())
