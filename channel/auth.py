@@ -18,6 +18,7 @@ for the run; clients trust that CA only.
 
 from __future__ import annotations
 
+import base64
 import json
 import os
 import secrets
@@ -35,7 +36,8 @@ from rangeswarm.channel.keys import key
 from rangeswarm.channel.procs import process_user
 
 USER_ENV, PASSWORD_ENV = "RANGESWARM_ZENOH_USER", "RANGESWARM_ZENOH_PASSWORD"
-CA_ENV = "RANGESWARM_ZENOH_CA"  # --tls: the run's CA certificate, trusted by the clients
+CA_ENV = "RANGESWARM_ZENOH_CA"  # a CA certificate file trusted by the clients (deployments)
+CA_PEM_ENV = "RANGESWARM_ZENOH_CA_PEM"  # --tls: the run's CA certificate itself, base64
 VIZ_USER = "viz"
 
 
@@ -45,13 +47,17 @@ def agent_user(i: int) -> str:
 
 def apply_client_auth(cfg: zenoh.Config, env: dict[str, str] | None = None) -> None:
     """Add the usrpwd credentials and the TLS root CA found in the environment (if any)
-    to a client config."""
+    to a client config: the CA certificate itself (``CA_PEM_ENV``, what the launcher
+    gives) or a file (``CA_ENV``)."""
     env = dict(os.environ) if env is None else env
     user, password = env.get(USER_ENV), env.get(PASSWORD_ENV)
     if user and password:
         cfg.insert_json5("transport/auth/usrpwd", json.dumps({"user": user,
                                                               "password": password}))
-    if env.get(CA_ENV):
+    if env.get(CA_PEM_ENV):
+        cfg.insert_json5("transport/link/tls/root_ca_certificate_base64",
+                         json.dumps(env[CA_PEM_ENV]))
+    elif env.get(CA_ENV):
         cfg.insert_json5("transport/link/tls/root_ca_certificate", json.dumps(env[CA_ENV]))
 
 
@@ -148,30 +154,46 @@ class Credentials:
 @dataclass(frozen=True)
 class Tls:
     """A per-run certificate authority and a certificate for 127.0.0.1 (openssl), for
-    ``tls/127.0.0.1:PORT`` endpoints; clients trust the CA named in ``RANGESWARM_ZENOH_CA``."""
+    ``tls/127.0.0.1:PORT`` endpoints, held in memory only: ``generate`` makes them in a
+    temporary directory that it removes before it returns (the CA's private key is gone
+    with it), the router takes the certificate and its key inline, and the clients the CA
+    certificate, from ``RANGESWARM_ZENOH_CA_PEM`` (base64). Nothing is left on disk, even
+    by a launcher killed with SIGKILL."""
 
-    ca: Path
-    cert: Path
-    key: Path
+    ca: bytes  # PEM: the CA certificate (public)
+    cert: bytes  # PEM: the router's certificate
+    key: bytes  # PEM: its private key
 
     @staticmethod
-    def generate(directory: Path) -> Tls:
-        def openssl(*args: str) -> None:
-            subprocess.run(["openssl", *args], check=True, capture_output=True, cwd=directory)
+    def generate() -> Tls:
+        with tempfile.TemporaryDirectory(prefix="swarm-tls-") as tmp:
+            directory = Path(tmp)
 
-        ec = ("-newkey", "ec", "-pkeyopt", "ec_paramgen_curve:prime256v1", "-nodes")
-        openssl("req", "-x509", *ec, "-keyout", "ca-key.pem", "-out", "ca.pem", "-days", "2",
-                "-subj", "/CN=rangeswarm run CA")
-        openssl("req", *ec, "-keyout", "key.pem", "-out", "req.pem", "-subj", "/CN=localhost")
-        (directory / "ext.cnf").write_text("subjectAltName=IP:127.0.0.1,DNS:localhost\n"
-                                           "basicConstraints=CA:FALSE\n")
-        openssl("x509", "-req", "-in", "req.pem", "-CA", "ca.pem", "-CAkey", "ca-key.pem",
-                "-CAcreateserial", "-out", "cert.pem", "-days", "2", "-extfile", "ext.cnf")
-        return Tls(directory / "ca.pem", directory / "cert.pem", directory / "key.pem")
+            def openssl(*args: str) -> None:
+                subprocess.run(["openssl", *args], check=True, capture_output=True,
+                               cwd=directory)
+
+            ec = ("-newkey", "ec", "-pkeyopt", "ec_paramgen_curve:prime256v1", "-nodes")
+            openssl("req", "-x509", *ec, "-keyout", "ca-key.pem", "-out", "ca.pem", "-days",
+                    "2", "-subj", "/CN=rangeswarm run CA")
+            openssl("req", *ec, "-keyout", "key.pem", "-out", "req.pem", "-subj",
+                    "/CN=localhost")
+            (directory / "ext.cnf").write_text("subjectAltName=IP:127.0.0.1,DNS:localhost\n"
+                                               "basicConstraints=CA:FALSE\n")
+            openssl("x509", "-req", "-in", "req.pem", "-CA", "ca.pem", "-CAkey", "ca-key.pem",
+                    "-CAcreateserial", "-out", "cert.pem", "-days", "2", "-extfile",
+                    "ext.cnf")
+            return Tls(*((directory / f).read_bytes() for f in ("ca.pem", "cert.pem",
+                                                                "key.pem")))
 
     def router(self, cfg: zenoh.Config) -> None:
         cfg.insert_json5("transport/link/tls", json.dumps({
-            "listen_certificate": str(self.cert), "listen_private_key": str(self.key)}))
+            "listen_certificate_base64": _b64(self.cert),
+            "listen_private_key_base64": _b64(self.key)}))
 
     def env(self) -> dict[str, str]:
-        return {CA_ENV: str(self.ca)}
+        return {CA_PEM_ENV: _b64(self.ca)}
+
+
+def _b64(pem: bytes) -> str:
+    return base64.b64encode(pem).decode()

@@ -17,7 +17,6 @@ import os
 import re
 import signal
 import socket
-import tempfile
 import uuid
 from collections.abc import Callable, Iterator, Sequence
 from dataclasses import dataclass
@@ -285,9 +284,7 @@ class _Run:
         setup, n = self.setup, self.scenario.n
         creds = Credentials.generate(self.run, setup.blocks(n)) \
             if setup.auth and setup.spawn else None
-        tls_dir = tempfile.TemporaryDirectory(prefix="swarm-tls-") \
-            if setup.listen.startswith("tls/") and setup.spawn else None
-        tls = Tls.generate(Path(tls_dir.name)) if tls_dir is not None else None
+        tls = Tls.generate() if setup.listen.startswith("tls/") and setup.spawn else None
 
         def child_env(user: str) -> dict[str, str]:
             return (creds.env(user) if creds else {}) | (tls.env() if tls else {})
@@ -337,8 +334,6 @@ class _Run:
             if self.setup.observer is not None:
                 extra["recording"] = recording_status(children, self.scenario.steps)
             trace = finish(self.out, extra)
-            if tls_dir is not None:
-                tls_dir.cleanup()
         return trace
 
     def _clock_done(self) -> bool:

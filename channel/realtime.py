@@ -18,7 +18,6 @@ import asyncio
 import contextlib
 import logging
 import signal
-import tempfile
 import threading
 import time
 import uuid
@@ -106,13 +105,11 @@ def emulate_realtime(scenario: Scenario, out: Path, *, speed: float = 1.0,
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     (out / "scenario.toml").write_text(to_toml(scenario))
-    with tempfile.TemporaryDirectory(prefix="swarm-tls-") if tls else \
-            contextlib.nullcontext("") as tls_dir:
-        job = _Run(scenario, out, speed, drifts, port or free_port(), ready_timeout, quiet,
-                   Tls.generate(Path(tls_dir)) if tls else None, auth,
-                   Keys.generate() if (auth if macs is None else macs) else None)
-        job.observer, job.observer_cmd = observer, observer_cmd
-        return asyncio.run(job.main())
+    job = _Run(scenario, out, speed, drifts, port or free_port(), ready_timeout, quiet,
+               Tls.generate() if tls else None, auth,
+               Keys.generate() if (auth if macs is None else macs) else None)
+    job.observer, job.observer_cmd = observer, observer_cmd
+    return asyncio.run(job.main())
 
 
 class _Run:

@@ -89,8 +89,8 @@ def test_swarm_run_auth_with_observer(tmp_path: Path) -> None:
 
 
 @pytest.mark.system("openssl")
-def test_tls_endpoint_trusts_only_the_run_ca(tmp_path: Path) -> None:
-    tls = Tls.generate(tmp_path)
+def test_tls_endpoint_trusts_only_the_run_ca() -> None:
+    tls = Tls.generate()
     ep = f"tls/127.0.0.1:{free_port()}"
     cfg = router_config(ep)
     tls.router(cfg)

@@ -193,6 +193,42 @@ def test_no_tls_directory_left_behind(tmp_path: Path, monkeypatch: pytest.Monkey
             assert not made, f"a TLS directory was made without --tls: {made}"
 
 
+@pytest.mark.integration
+@pytest.mark.system("openssl")
+def test_launcher_killed_with_tls_leaves_no_key_on_disk(tmp_path: Path) -> None:
+    """SIGKILL of a --tls launcher once its agents run: no TLS directory or key is left in
+    the temporary directory (the material is held in memory from before the first child)."""
+    tmp = tmp_path / "tmp"
+    tmp.mkdir()
+    scenario = tmp_path / "s.toml"
+    scenario.write_text(to_toml(random_scenario(3, seed=3, steps=100_000)))
+    out = tmp_path / "run"
+    launcher = subprocess.Popen(
+        [sys.executable, "-m", "rangeswarm.cli", "run", str(scenario), "--out", str(out),
+         "--quiet", "--no-record", "--tls"], env=os.environ | {"TMPDIR": str(tmp)},
+        stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    children: list[psutil.Process] = []
+    try:
+        deadline = time.monotonic() + 120
+        log = out / "steps.bin"
+        while not (log.is_file() and log.stat().st_size > 4096):  # the clock runs
+            assert launcher.poll() is None, "the launcher ended"
+            assert time.monotonic() < deadline, "the run did not start"
+            time.sleep(0.05)
+        children = _descendants(launcher.pid)
+        launcher.kill()
+        launcher.wait(10)
+        psutil.wait_procs(children, timeout=10)
+    finally:
+        for proc in _descendants(launcher.pid) + children:
+            with contextlib.suppress(psutil.Error):
+                proc.kill()
+        with contextlib.suppress(ProcessLookupError):
+            launcher.kill()
+    left = [str(f) for f in tmp.rglob("*")]
+    assert not left, f"left in the temporary directory: {left}"
+
+
 # ----------------------------------------------------------------- no policy import on display
 
 
