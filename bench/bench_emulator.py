@@ -202,16 +202,19 @@ def _role(p: psutil.Process) -> str:
         cmd = p.cmdline()
     except psutil.Error:
         return "gone"
-    if "rangeswarm.agents" in cmd:
-        return "agent"
-    return "recorder" if "rangeswarm.viz" in cmd else "other"
+    if {"rangeswarm.agents", "agents"} & set(cmd):  # a --base checkout may predate the
+        return "agent"  # packages' move under rangeswarm
+    return "recorder" if {"rangeswarm.viz", "viz"} & set(cmd) else "other"
 
 
 def lockstep(n: int, steps: int, record: bool, per_process: int,
              options: dict[str, Any]) -> Figures:
     """One emulator run (in this process: a worker); figures as a dict (module docstring).
     ``options``: more keyword arguments of ``emulate`` (a variant's)."""
-    from rangeswarm.channel import emulate
+    try:
+        from rangeswarm.channel import emulate
+    except ImportError:  # a --base checkout from before the packages moved under rangeswarm
+        from channel import emulate
     from rangeswarm.generate import random_scenario
 
     options = dict(options)
