@@ -151,6 +151,9 @@ def check_point(cfg: StressConfig, prefix: str) -> None:
                          f"{cfg.crashes}")
     if cfg.spacing <= 0.0:
         raise SweepError(f"{prefix}: spacing: must be > 0, got {cfg.spacing!r}")
+    if not 2.0 <= cfg.alpha <= 4.0:  # trial scenarios have no [allow] table to override it
+        raise SweepError(f"{prefix}: alpha: must lie in [2, 4] (path-loss exponents), got "
+                         f"{cfg.alpha!r}")
     try:
         parse_kind(cfg.schedule)
         require_scenario_fits(cfg.agents)

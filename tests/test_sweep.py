@@ -120,8 +120,10 @@ def test_a_bad_point_is_an_error_before_any_work(monkeypatch: pytest.MonkeyPatch
     base = {"agents": 5, "trials": 2, "steps": 10}
     with pytest.raises(SweepError, match=r"point 2 \(T=0.2\): T: the paper requires T < 1/N"):
         build_sweep(base, {"T": [0.05, 0.1, 0.2]})
-    with pytest.raises(SweepError, match=r"point 1 \(alpha=5\): energy.alpha"):
+    with pytest.raises(SweepError, match=r"point 1 \(alpha=5\): alpha: must lie in \[2, 4\]") \
+            as refused:
         build_sweep(base, {"alpha": [2.0, 5.0]})
+    assert "allow" not in str(refused.value)  # a stress run has no [allow] table to set
     with pytest.raises(SweepError, match=r"faults.loss"):
         build_sweep(base, {"loss": [1.0]})
     with pytest.raises(SweepError, match=r"crashes: at most N = 5"):
