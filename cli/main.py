@@ -22,7 +22,7 @@ import sys  # noqa: E402
 import tomllib  # noqa: E402
 from collections.abc import Callable, Sequence  # noqa: E402
 from pathlib import Path  # noqa: E402
-from typing import TYPE_CHECKING, NoReturn  # noqa: E402
+from typing import TYPE_CHECKING, Any, NoReturn  # noqa: E402
 
 from rangeswarm.checks import MAX_INT  # noqa: E402
 from rangeswarm.generate import (  # noqa: E402
@@ -308,9 +308,6 @@ def cmd_stress(args: argparse.Namespace) -> int:
             resolve(policy)
     emulate = None
     if args.emulate:
-        if len(sweep.points) > 1:
-            raise CommandError("--emulate takes one configuration, not a grid of "
-                               f"{len(sweep.points)} points")
         try:
             emulate = importlib.import_module("rangeswarm.channel").emulate
         except (ImportError, AttributeError) as exc:
@@ -333,11 +330,14 @@ def cmd_stress(args: argparse.Namespace) -> int:
         write_reproducers(r, out)
     write_outputs(results, out, axes=sweep.axes)
     print(format_table(results, sweep.axes))
-    result = results[0]
-    extra = {}
+    extra: dict[str, Any] = {}
     if emulate is not None:
+        grid = len(results) > 1
+        extra["emulate"] = []
         try:
-            extra["emulate"] = emulate_trials(result, out, args.emulate, emulate)
+            for i, r in enumerate(results):
+                extra["emulate"] += emulate_trials(r, out, args.emulate, emulate,
+                                                   point=i if grid else None)
         except RuntimeError as exc:  # channel.EmulationError: a child failed
             raise CommandError(f"the emulator failed: {exc}") from exc
         write_outputs(results, out, extra, axes=sweep.axes)
@@ -351,7 +351,8 @@ def cmd_stress(args: argparse.Namespace) -> int:
               "agree with the simulator to 1e-9")
         if bad:
             first_bad = bad[0]
-            raise CommandError(f"emulator disagrees with the simulator on trial "
+            where = f"point {first_bad['point']} " if "point" in first_bad else ""
+            raise CommandError(f"emulator disagrees with the simulator on {where}trial "
                                f"{first_bad['trial']} policy {first_bad['policy']}: "
                                f"{first_bad['differences'][0]}")
     return 0

@@ -389,18 +389,21 @@ def _write_csv(path: Path, rows: list[dict[str, Any]], columns: Sequence[str] = 
 
 
 def emulate_trials(result: StressResult, out: Path, count: int, emulate: Emulate,
-                   atol: float = 1e-9) -> list[dict[str, Any]]:
+                   atol: float = 1e-9, point: int | None = None) -> list[dict[str, Any]]:
     """Replay the first ``count`` trials, every policy, through ``emulate`` and compare each
-    trace with the simulator's (``compare_traces``); one record per run, ``ok`` or not."""
+    trace with the simulator's (``compare_traces``); one record per run, ``ok`` or not.
+    ``point``: the index of ``result`` in a grid (its runs go to ``emulate/p<point>/``)."""
     if any((t, p) not in result.traces for t in range(min(count, result.config.trials))
            for p in result.config.policies):
         keep_traces(result, count)
+    where = out / "emulate" if point is None else out / "emulate" / f"p{point}"
     records = []
     for t in range(min(count, result.config.trials)):
         for policy in result.config.policies:
-            run_dir = out / "emulate" / f"t{t}-{policy}"
+            run_dir = where / f"t{t}-{policy}"
             emulated = emulate(result.scenario(t).with_policy(policy), run_dir, quiet=True)
             diffs = compare_traces(result.traces[(t, policy)], emulated, atol=atol)
-            records.append({"trial": t, "policy": policy, "run_dir": str(run_dir),
-                            "ok": not diffs, "differences": diffs})
+            records.append(({} if point is None else {"point": point})
+                           | {"trial": t, "policy": policy, "run_dir": str(run_dir),
+                              "ok": not diffs, "differences": diffs})
     return records

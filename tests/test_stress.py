@@ -124,6 +124,22 @@ def test_emulate_agreeing_runs_pass(tmp_path: Path, monkeypatch: pytest.MonkeyPa
     assert all(r["ok"] for r in records)
 
 
+def test_emulate_runs_every_point_of_a_grid(tmp_path: Path, monkeypatch: pytest.MonkeyPatch,
+                                            capsys: pytest.CaptureFixture[str]) -> None:
+    """--emulate on a grid: the first M trials of every point, each point in its own
+    directory, the point in every record; a disagreement names its point."""
+    calls = fake_channel(monkeypatch, shift=1e-12)
+    code, out = run_cli(tmp_path, "--emulate", "1", "--param", "gamma=0.5,1.0")
+    assert code == 0 and len(calls) == 2 * len(POLICIES)
+    assert {c.parent.name for c in calls} == {"p0", "p1"}
+    records = json.loads((out / "stress.json").read_text())["emulate"]
+    assert sorted({r["point"] for r in records}) == [0, 1] and all(r["ok"] for r in records)
+    assert "8 of 8 runs agree" in capsys.readouterr().out
+    fake_channel(monkeypatch, shift=1e-6)
+    code, _ = run_cli(tmp_path / "bad", "--emulate", "1", "--param", "gamma=0.5,1.0")
+    assert code == 2 and "on point 0 trial 0" in capsys.readouterr().err
+
+
 def test_emulate_disagreement_is_an_error(tmp_path: Path, monkeypatch: pytest.MonkeyPatch,
                                           capsys: pytest.CaptureFixture[str]) -> None:
     fake_channel(monkeypatch, shift=1e-6)

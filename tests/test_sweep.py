@@ -145,8 +145,6 @@ def test_a_bad_point_is_an_error_before_any_work(monkeypatch: pytest.MonkeyPatch
     ("", ["--trials", "2", "--param", "gamma=1", "--param", "gamma=2"], "given twice"),
     ("", ["--trials", "2"], "--agents: required"),
     ("", ["--agents", "3", "--trials", "2", "--param", "policy=safe,nonsense"], "nonsense"),
-    ("", ["--agents", "3", "--trials", "2", "--param", "gamma=1,2", "--emulate", "1"],
-     "one configuration"),
 ])
 def test_cli_sweep_errors_are_one_line_exit_2(
     sweep: str, args: list[str], words: str, tmp_path: Path, capsys: pytest.CaptureFixture[str]
