@@ -36,8 +36,6 @@ import zenoh
 
 from rangeswarm.agents.guard import run_guarded
 from rangeswarm.agents.packed import Outbox, block_decoder
-from rangeswarm.agents.runtime import ENV as RUNTIME_ENV
-from rangeswarm.agents.runtime import apply as apply_runtime
 from rangeswarm.agents.state import AgentCore, ProtocolError, make_state
 from rangeswarm.bundle import DeliveryBundle, block_name, id_blocks
 from rangeswarm.channel.bridge import Direct, Liveliness, client_config, publisher
@@ -52,6 +50,8 @@ from rangeswarm.wire import (
     decode_delivery,
     decode_plain_delivery,
 )
+from rangeswarm.zenoh_runtime import AGENT_ENV
+from rangeswarm.zenoh_runtime import apply as apply_runtime
 
 log = logging.getLogger("agents")
 LINGER = 10.0  # s to wait after the final report for the channel to retire its token
@@ -305,9 +305,9 @@ def main(argv: Sequence[str] | None = None) -> int:
                    help="built-in policies: step on plain floats, bitwise the numpy laws "
                    "(default on; --no-scalar: numpy one-row arrays)")
     p.add_argument("--zenoh-runtime", metavar="RON",
-                   help=f"this process's ZENOH_RUNTIME (default: ${RUNTIME_ENV}, else one "
+                   help=f"this process's ZENOH_RUNTIME (default: ${AGENT_ENV}, else one "
                    "worker thread for one subscriber; '' for Zenoh's defaults; "
-                   "agents/runtime.py)")
+                   "rangeswarm/zenoh_runtime.py)")
     p.add_argument("--resume-step", type=int,
                    help="restart after a crash: resume at this step (set by the launcher)")
     p.add_argument("--resume-position", type=hex_pair, metavar="X,Y",

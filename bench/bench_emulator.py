@@ -11,7 +11,7 @@
    per message (all its threads, psutil) over pings ``--ping-gap`` apart (at a lockstep
    step's pace Zenoh's threads park between messages, which costs several times the CPU
    of back-to-back pings), with Zenoh's default runtime and with the agents'
-   (``agents.runtime.AGENT_RUNTIME``). Measured once per round of runs (below), medians.
+   (``rangeswarm.zenoh_runtime.ONE_WORKER``). Measured once per round of runs (below), medians.
 2. Lockstep runs of ``channel.emulate`` (synchronous schedules, everyone transmits every
    step, recording on as ``swarm run`` does unless ``--no-record``), each in a fresh
    worker process: median time between completed steps (the first 20 dropped), CPU per
@@ -345,7 +345,7 @@ def main() -> None:
         return
     if len(args.steps) != len(args.agents):
         p.error("give one --steps value per --agents value")
-    from rangeswarm.agents.runtime import AGENT_RUNTIME
+    from rangeswarm.zenoh_runtime import ONE_WORKER
 
     print(f"load average {os.getloadavg()[0]:.1f} at start; {os.cpu_count()} cores")
     # variants: (name, more keyword arguments of emulate), each a row on both sides
@@ -360,7 +360,7 @@ def main() -> None:
     sides.append(("new", sys.executable))
     names = [s for s, _ in sides]
     repeats = args.repeats
-    runtimes = {"default": None, "agent": AGENT_RUNTIME}
+    runtimes = {"default": None, "agent": ONE_WORKER}
     floors: dict[str, list[Figures]] = {}
     results: dict[Key, list[Figures]] = {}
     for r in range(repeats):  # floors first in each round, then every run, sides alternating

@@ -1,5 +1,5 @@
 """Zenoh's runtime configuration per role: agent processes run Zenoh on one worker thread
-by default (agents/runtime.py), settable, checked; the channel keeps Zenoh's defaults."""
+by default (rangeswarm/zenoh_runtime.py), settable, checked; the channel keeps Zenoh's defaults."""
 
 from __future__ import annotations
 
@@ -11,12 +11,12 @@ from pathlib import Path
 import psutil
 import pytest
 
-from rangeswarm.agents import runtime
+from rangeswarm import zenoh_runtime as runtime
 from rangeswarm.channel import emulate
 from rangeswarm.generate import random_scenario
 
 
-@pytest.mark.parametrize("value", [runtime.AGENT_RUNTIME, "", "(app: (worker_threads: 2))",
+@pytest.mark.parametrize("value", [runtime.ONE_WORKER, "", "(app: (worker_threads: 2))",
                                    " ( rx : ( handover : app , ) , ) "])
 def test_check_accepts_runtime_values(value: str) -> None:
     assert runtime.check(value) == value
@@ -32,9 +32,9 @@ def test_check_rejects_what_zenoh_would_panic_on(value: str) -> None:
 
 def test_apply_precedence_option_env_default(monkeypatch: pytest.MonkeyPatch) -> None:
     monkeypatch.setenv("ZENOH_RUNTIME", "(app: (worker_threads: 7))")  # inherited: ignored
-    monkeypatch.delenv(runtime.ENV, raising=False)
-    assert runtime.apply() == runtime.AGENT_RUNTIME == os.environ["ZENOH_RUNTIME"]
-    monkeypatch.setenv(runtime.ENV, "(app: (worker_threads: 2))")
+    monkeypatch.delenv(runtime.AGENT_ENV, raising=False)
+    assert runtime.apply() == runtime.ONE_WORKER == os.environ["ZENOH_RUNTIME"]
+    monkeypatch.setenv(runtime.AGENT_ENV, "(app: (worker_threads: 2))")
     assert runtime.apply() == "(app: (worker_threads: 2))" == os.environ["ZENOH_RUNTIME"]
     assert runtime.apply("") == "" and "ZENOH_RUNTIME" not in os.environ
 
@@ -42,10 +42,26 @@ def test_apply_precedence_option_env_default(monkeypatch: pytest.MonkeyPatch) ->
 def test_several_subscribers_keep_zenoh_defaults(monkeypatch: pytest.MonkeyPatch) -> None:
     """A packed process with several delivery subscribers hung with one worker (test_scale:
     ids 0 2 4, or --no-bundle): Zenoh's defaults there unless asked explicitly."""
-    monkeypatch.delenv(runtime.ENV, raising=False)
+    monkeypatch.delenv(runtime.AGENT_ENV, raising=False)
     assert runtime.apply(subscribers=3) == "" and "ZENOH_RUNTIME" not in os.environ
-    assert runtime.apply(subscribers=1) == runtime.AGENT_RUNTIME
-    assert runtime.apply(runtime.AGENT_RUNTIME, subscribers=3) == runtime.AGENT_RUNTIME
+    assert runtime.apply(subscribers=1) == runtime.ONE_WORKER
+    assert runtime.apply(runtime.ONE_WORKER, subscribers=3) == runtime.ONE_WORKER
+
+
+def test_recorder_runtime_ignores_the_agents_variable(monkeypatch: pytest.MonkeyPatch) -> None:
+    """The recorder (env=None): one worker unless its own option says otherwise."""
+    monkeypatch.setenv(runtime.AGENT_ENV, "(app: (worker_threads: 2))")
+    assert runtime.apply(env=None) == runtime.ONE_WORKER == os.environ["ZENOH_RUNTIME"]
+    assert runtime.apply("", env=None) == "" and "ZENOH_RUNTIME" not in os.environ
+
+
+def test_bad_recorder_runtime_is_one_line_and_exit_2(tmp_path: Path) -> None:
+    out = subprocess.run([sys.executable, "-m", "rangeswarm.viz", "--connect",
+                          "tcp/127.0.0.1:1", "--run", "r", "--record", str(tmp_path / "x.rrd"),
+                          "--zenoh-runtime", "(app: (bogus: 1))"],
+                         capture_output=True, text=True, timeout=60)
+    assert out.returncode == 2
+    assert out.stderr.count("\n") == 1 and out.stderr.startswith("viz: zenoh runtime")
 
 
 def test_bad_runtime_is_one_line_and_exit_2(tmp_path: Path) -> None:
@@ -62,9 +78,9 @@ def _agent_threads(tmp_path: Path, setting: str | None,
                    monkeypatch: pytest.MonkeyPatch) -> list[int]:
     """Thread counts of the agent processes of a small run, mid-run."""
     if setting is None:
-        monkeypatch.delenv(runtime.ENV, raising=False)
+        monkeypatch.delenv(runtime.AGENT_ENV, raising=False)
     else:
-        monkeypatch.setenv(runtime.ENV, setting)
+        monkeypatch.setenv(runtime.AGENT_ENV, setting)
     me = psutil.Process()
     seen: list[int] = []
 

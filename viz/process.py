@@ -40,6 +40,7 @@ from rangeswarm.threadstate import keep_thread_state
 from rangeswarm.viz.options import add_record_options, live_ports, record_path, wants_recording
 from rangeswarm.viz.recorder import Recorder
 from rangeswarm.viz.sinks import open_sinks
+from rangeswarm.zenoh_runtime import apply as apply_runtime
 
 POLL = 0.2  # seconds between checks for a stop request
 
@@ -77,6 +78,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--nice", type=int, default=10,
                    help="lower this process's CPU priority by this much (default 10): the "
                    "recording yields the CPU to the run it observes")
+    p.add_argument("--zenoh-runtime", metavar="RON",
+                   help="this process's ZENOH_RUNTIME (default: one worker thread; '' for "
+                   "Zenoh's defaults; rangeswarm/zenoh_runtime.py)")
     add_record_options(p, viewer_flags=("--viewer",), many_viewers=True)
     return p
 
@@ -199,6 +203,11 @@ def main(argv: Sequence[str] | None = None) -> int:
 
     signal.signal(signal.SIGTERM, on_signal)
     signal.signal(signal.SIGINT, on_signal)
+    try:
+        apply_runtime(args.zenoh_runtime, env=None)  # before the session: one subscriber
+    except ValueError as exc:
+        print(f"viz: {exc}", file=sys.stderr)
+        return 2
     try:
         with zenoh.open(client_config(args.connect, args.zenoh_config)) as session:
             return listener.run(session)
