@@ -9,7 +9,8 @@ Two implementations of the same step share ``AgentCore`` (identity, schedule, re
 checks of a delivery): ``AgentState`` calls the numpy laws themselves with a one-row
 PlanInput filled exactly like ``rangeswarm.sim`` fills it (any policy, custom dotted paths
 included), and ``ScalarAgentState`` their bitwise twin on plain floats
-(``rangeswarm.scalar``, built-in policies only), several times cheaper per step.
+(``rangeswarm.scalar``, built-in policies only), several times cheaper per step, which
+takes its deliveries without numpy (``wire.PlainDelivery``).
 ``make_state`` picks the scalar one when it can.
 """
 

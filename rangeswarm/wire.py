@@ -10,9 +10,10 @@ One round trip per lockstep step (docs/semantics.md §2, §9):
   step-k messages j received (sender ids, their positions r_i[k] and ``next_k``) and, if j
   transmitted, its acknowledgement (receivers and their distances at k).
 
-Arrays travel as little-endian binary fields; they become numpy arrays only here. On the
-wire every payload is followed by its 16-byte tag (rangeswarm.mac), checked by the
-receiver before ``decode``.
+Arrays travel as little-endian binary fields; they become numpy arrays only here (or, for
+the scalar agents, tuples of Python numbers: ``PlainDelivery``, validated by the same
+function). On the wire every payload is followed by its 16-byte tag (rangeswarm.mac),
+checked by the receiver before ``decode``.
 ``decode`` validates a payload completely (types, shapes, ids, finiteness) and raises
 ``WireError`` naming the field; receivers count and log the error and go on.
 """
