@@ -2,7 +2,7 @@
 
 ``python bench/bench_emulator.py [--agents 4 16 64] [--steps 1000 400 200] [--pings 2000]
 [--ping-gap 0.002] [--repeats 3] [--base PYTHON] [--per-process 1 8] [--no-record]
-[--compare-express] [--compare-runtime] [--compare-security] [--floor]``
+[--compare-express] [--compare-runtime] [--compare-security] [--compare-record] [--floor]``
 
 1. Floors (this checkout): the Zenoh round trip through a Python router opened exactly
    like the channel's (``channel.bridge.router_config``) to a bare echo client process
@@ -27,9 +27,9 @@
    defaults and, with ``--compare-express``, express off, with ``--compare-runtime`` the
    agents on Zenoh's default runtime, with ``--compare-security`` ``--insecure`` (no
    credentials, access control or message tags; the tags' own CPU cost per agent and step
-   is printed too): another comparison is one more entry (name,
-   keyword arguments of ``emulate``, ``env`` for the children's environment) in
-   ``main``'s ``variants``.
+   is printed too), with ``--compare-record`` without the recorder: another comparison
+   is one more entry (name, keyword arguments of ``emulate``, ``env`` for the children's
+   environment, ``record``) in ``main``'s ``variants``.
 3. ``--floor``: the same protocol in one process without Zenoh (World + one agent state
    per agent, every message through its wire encoding), median per step.
 The load averages (1 min) before and after every run are printed: the machine is shared.
@@ -219,6 +219,7 @@ def lockstep(n: int, steps: int, record: bool, per_process: int,
 
     options = dict(options)
     os.environ.update(options.pop("env", {}))  # the children's environment
+    record = options.pop("record", record)  # a variant may turn the recorder off
     scenario = random_scenario(n, seed=1, schedule="sync", steps=steps)
     stamps: list[float] = []
     mem: list[tuple[float, float]] = []
@@ -333,6 +334,8 @@ def main() -> None:
                    help="also run every N with the agents on Zenoh's default runtime")
     p.add_argument("--compare-security", action="store_true",
                    help="also run every N with --insecure (no credentials, ACL or tags)")
+    p.add_argument("--compare-record", action="store_true",
+                   help="also run every N without the recorder (what recording costs)")
     p.add_argument("--floor", action="store_true", help="also the in-process compute floor")
     p.add_argument("--per-process", type=int, nargs="+", default=[1], metavar="M",
                    help="agents per process (swarm run --agents-per-process), one row each")
@@ -356,6 +359,8 @@ def main() -> None:
         variants.append(("zenoh-rt", {"env": {"RANGESWARM_AGENT_ZENOH_RUNTIME": ""}}))
     if args.compare_security:
         variants.append(("insecure", {"auth": False}))
+    if args.compare_record:
+        variants.append(("no-record", {"record": False}))
     sides = [("base", args.base)] if args.base else []
     sides.append(("new", sys.executable))
     names = [s for s, _ in sides]
