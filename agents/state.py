@@ -45,7 +45,7 @@ class AgentCore(ABC):
 
     position: Vec | np.ndarray
     control: Vec | np.ndarray | None
-    plain: bool = False  # the delivery form ``_apply`` works on: PlainDelivery, or Delivery
+    plain: bool = False  # whether ``_apply`` works on a PlainDelivery (else a Delivery)
 
     def __init__(self, scenario: Scenario, agent: int) -> None:
         spec = scenario.agents[agent]
@@ -73,8 +73,8 @@ class AgentCore(ABC):
         return Report(self.agent, self.k, self.position, self.control)
 
     def on_delivery(self, d: Delivery | PlainDelivery) -> Report:
-        """Step k: received messages and ack in (either form: converted to the one
-        ``plain`` says); the report of round k+1 out."""
+        """Step k: received messages and ack in (a scalar state takes either form); the
+        report of round k+1 out."""
         k = self.k
         if self.done or d.k != k:
             raise ProtocolError(f"delivery for step {d.k}, agent is at step {k}")
@@ -83,10 +83,8 @@ class AgentCore(ABC):
             raise ProtocolError(f"step {k}: ack {'missing' if sent else 'for a silent step'}")
         if _has(d.senders, self.agent) or (d.acked is not None and _has(d.acked, self.agent)):
             raise ProtocolError(f"step {k}: own id among senders or receivers")
-        if self.plain and isinstance(d, Delivery):
+        if self.plain and isinstance(d, Delivery):  # a packed process's, from its bundle
             d = d.plain()
-        elif not self.plain and isinstance(d, PlainDelivery):
-            d = d.arrays()
         self._apply(d, self.next_of[k] if sent else NO_NEXT)
         return self.report()
 

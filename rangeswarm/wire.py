@@ -255,15 +255,6 @@ class PlainDelivery:
     acked: tuple[int, ...] | None = None
     distance: tuple[float, ...] | None = None
 
-    def arrays(self) -> Delivery:
-        """The same delivery as numpy arrays."""
-        return Delivery(
-            self.k, np.array(self.senders, dtype=np.int32),
-            np.array(self.positions, dtype=np.float64).reshape(-1, 2),
-            np.array(self.next_k, dtype=np.int64),
-            None if self.acked is None else np.array(self.acked, dtype=np.int32),
-            None if self.distance is None else np.array(self.distance, dtype=np.float64))
-
     @staticmethod
     def from_map(m: dict[str, Any], n: int | None = None) -> PlainDelivery:
         """The validation of a delivery's fields (``Delivery.from_map`` uses it too)."""

@@ -96,6 +96,15 @@ def _descendants(pid: int) -> list[psutil.Process]:
     return []
 
 
+def _kill_tree(launcher: subprocess.Popen[bytes], children: list[psutil.Process]) -> None:
+    """Whatever a test left running: the launcher, its descendants and ``children``."""
+    for proc in _descendants(launcher.pid) + children:
+        with contextlib.suppress(psutil.Error):
+            proc.kill()
+    with contextlib.suppress(ProcessLookupError):
+        launcher.kill()
+
+
 @pytest.mark.integration
 @pytest.mark.parametrize("recorded", [False, True], ids=["bare", "recorded"])
 def test_launcher_killed_during_start_up_leaves_no_children(recorded: bool,
@@ -124,11 +133,7 @@ def test_launcher_killed_during_start_up_leaves_no_children(recorded: bool,
         launcher.wait(10)
         _, alive = psutil.wait_procs(children, timeout=10)
     finally:
-        for proc in _descendants(launcher.pid) + children:
-            with contextlib.suppress(psutil.Error):
-                proc.kill()
-        with contextlib.suppress(ProcessLookupError):
-            launcher.kill()
+        _kill_tree(launcher, children)
     assert not alive, f"children still running 10 s after the launcher died: {alive}"
 
 
@@ -220,11 +225,7 @@ def test_launcher_killed_with_tls_leaves_no_key_on_disk(tmp_path: Path) -> None:
         launcher.wait(10)
         psutil.wait_procs(children, timeout=10)
     finally:
-        for proc in _descendants(launcher.pid) + children:
-            with contextlib.suppress(psutil.Error):
-                proc.kill()
-        with contextlib.suppress(ProcessLookupError):
-            launcher.kill()
+        _kill_tree(launcher, children)
     left = [str(f) for f in tmp.rglob("*")]
     assert not left, f"left in the temporary directory: {left}"
 

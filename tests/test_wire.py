@@ -177,8 +177,7 @@ def plain_values(d: Delivery) -> tuple[object, ...]:
 def test_plain_decoder_is_the_numpy_decoder(k: int, data: st.DataObject, ack: bool,
                                             mutate: tuple[int, int] | None) -> None:
     """On any delivery, valid or with one byte changed, both decoders agree: the same
-    values (PlainDelivery.arrays and Delivery.plain convert between them exactly) or the
-    same error."""
+    values (Delivery.plain converts exactly) or the same error."""
     n = 40
     senders = sorted(data.draw(st.sets(st.integers(0, n - 1), max_size=12)))
     acked = sorted(data.draw(st.sets(st.integers(0, n - 1), max_size=12)))
@@ -203,8 +202,10 @@ def test_plain_decoder_is_the_numpy_decoder(k: int, data: st.DataObject, ack: bo
     plain = decode_plain_delivery(bytes(payload), n)
     assert isinstance(plain, PlainDelivery)
     assert plain == ref.plain()
-    assert plain_values(plain.arrays()) == plain_values(ref)
-    assert plain.positions == tuple(ref.positions.ravel().tolist())
+    assert plain_values(ref) == (plain.k, list(plain.senders), [
+        list(plain.positions[i:i + 2]) for i in range(0, len(plain.positions), 2)],
+        list(plain.next_k), None if plain.acked is None else list(plain.acked),
+        None if plain.distance is None else list(plain.distance))
 
 
 def test_errors_name_the_field() -> None:
