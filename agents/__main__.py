@@ -7,13 +7,13 @@ loop), and asyncio, under one TaskGroup, waits for the agents to finish and watc
 channel's liveliness (the agents leave when the channel goes). Several ids pack that many
 independent agents into one process: each has its own state, schedule, held messages and
 ready token; they share the session and, per block of consecutive ids a..b, one bundled
-report and one bundled delivery per step (agents/packed.py, rangeswarm.bundle;
+report and one bundled delivery per step (agents/packed.py, rangeswarm.wire.bundle;
 ``--no-bundle``: one subscriber and publisher per agent, as a process with one agent has).
 SIGINT/SIGTERM end it cleanly; the session is always closed. Malformed or out-of-step
 deliveries are counted, logged on stderr and ignored. Without ``--run`` the agents take the
 run key from the liveliness token ``swarm/<run>/alive/channel`` of the channel they connect
 to. Every report goes out with its tag and every delivery is checked for the channel's
-(rangeswarm.mac), with the keys found in the environment (``RANGESWARM_KEYS`` from the
+(rangeswarm.wire.mac), with the keys found in the environment (``RANGESWARM_KEYS`` from the
 launcher, or a deployment's ``RANGESWARM_RUN_KEY``); the final report carries the count of
 refused deliveries by kind.
 """
@@ -37,21 +37,21 @@ import zenoh
 from rangeswarm.agents.guard import run_guarded
 from rangeswarm.agents.packed import Outbox, block_decoder
 from rangeswarm.agents.state import AgentCore, ProtocolError, make_state
-from rangeswarm.bundle import DeliveryBundle, block_name, id_blocks
-from rangeswarm.channel.bridge import Direct, Liveliness, client_config, publisher
-from rangeswarm.channel.keys import key
-from rangeswarm.mac import Keys, Sealer, sealer
-from rangeswarm.policies import PolicyError
-from rangeswarm.scenario import ScenarioError, load
-from rangeswarm.wire import (
+from rangeswarm.model.policies import PolicyError
+from rangeswarm.net.bridge import Direct, Liveliness, client_config, publisher
+from rangeswarm.net.keys import key
+from rangeswarm.net.runtime import AGENT_ENV
+from rangeswarm.net.runtime import apply as apply_runtime
+from rangeswarm.spec.scenario import ScenarioError, load
+from rangeswarm.wire.bundle import DeliveryBundle, block_name, id_blocks
+from rangeswarm.wire.mac import Keys, Sealer, sealer
+from rangeswarm.wire.messages import (
     Delivery,
     PlainDelivery,
     Report,
     decode_delivery,
     decode_plain_delivery,
 )
-from rangeswarm.zenoh_runtime import AGENT_ENV
-from rangeswarm.zenoh_runtime import apply as apply_runtime
 
 log = logging.getLogger("agents")
 LINGER = 10.0  # s to wait after the final report for the channel to retire its token
@@ -63,7 +63,7 @@ class ChannelGone(Exception):
 
 class Relay:
     """The process's agents on the wire. Each delivery is handled on the Zenoh thread that
-    brings it (``channel.bridge.Direct``: validate, ``AgentState.on_delivery``, encode,
+    brings it (``rangeswarm.net.bridge.Direct``: validate, ``AgentState.on_delivery``, encode,
     publish), with no hop into the event loop; the loop learns only that every agent is
     done (``finished``) or that handling failed (the exception, on ``finished``). One
     subscriber and publisher per agent, or (``bundle``) one pair per block of consecutive
@@ -307,7 +307,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     p.add_argument("--zenoh-runtime", metavar="RON",
                    help=f"this process's ZENOH_RUNTIME (default: ${AGENT_ENV}, else one "
                    "worker thread for one subscriber; '' for Zenoh's defaults; "
-                   "rangeswarm/zenoh_runtime.py)")
+                   "rangeswarm/net/runtime.py)")
     p.add_argument("--resume-step", type=int,
                    help="restart after a crash: resume at this step (set by the launcher)")
     p.add_argument("--resume-position", type=hex_pair, metavar="X,Y",

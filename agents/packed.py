@@ -1,4 +1,4 @@
-"""The bundled wire of a packed agent process (rangeswarm.bundle), agent side.
+"""The bundled wire of a packed agent process (rangeswarm.wire.bundle), agent side.
 
 Each agent keeps its own AgentState; only the publication is gathered and the delivery
 shared. Per block of consecutive ids a..b: an ``Outbox`` collects the agents'
@@ -12,9 +12,9 @@ from __future__ import annotations
 
 from collections.abc import Callable, Sequence
 
-from rangeswarm.bundle import DeliveryBundle, ReportBundle, decode_delivery_bundle
-from rangeswarm.mac import NO_MAC, Sealer
-from rangeswarm.wire import Report, WireError
+from rangeswarm.wire.bundle import DeliveryBundle, ReportBundle, decode_delivery_bundle
+from rangeswarm.wire.mac import NO_MAC, Sealer
+from rangeswarm.wire.messages import Report, WireError
 
 
 class Outbox:

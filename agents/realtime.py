@@ -34,11 +34,13 @@ import zenoh
 from rangeswarm.agents.guard import run_guarded
 from rangeswarm.agents.rtplan import Pending, replan
 from rangeswarm.agents.state import AgentState
-from rangeswarm.channel.bridge import Inbox, Liveliness, client_config, publisher
-from rangeswarm.channel.keys import key
-from rangeswarm.mac import NO_MAC, Keys, Sealer, sealer
-from rangeswarm.policies import PolicyError
-from rangeswarm.rtwire import (
+from rangeswarm.model.policies import PolicyError
+from rangeswarm.model.schedules import NO_NEXT
+from rangeswarm.net.bridge import Inbox, Liveliness, client_config, publisher
+from rangeswarm.net.keys import key
+from rangeswarm.spec.scenario import Scenario, ScenarioError, load
+from rangeswarm.wire.mac import NO_MAC, Keys, Sealer, sealer
+from rangeswarm.wire.realtime import (
     RtAck,
     RtEnd,
     RtMessage,
@@ -48,8 +50,6 @@ from rangeswarm.rtwire import (
     decode_incoming,
     decode_start,
 )
-from rangeswarm.scenario import Scenario, ScenarioError, load
-from rangeswarm.schedules import NO_NEXT
 
 log = logging.getLogger("agents.realtime")
 LINGER = 10.0

@@ -15,8 +15,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from rangeswarm.policies import PlanInput, Policy, plan_ranges
-from rangeswarm.rtwire import RtAck
+from rangeswarm.model.policies import PlanInput, Policy, plan_ranges
+from rangeswarm.wire.realtime import RtAck
 
 
 @dataclass(frozen=True)

@@ -7,9 +7,9 @@ range from the ack, and return the report that opens round k+1.
 
 Two implementations of the same step share ``AgentCore`` (identity, schedule, report,
 checks of a delivery): ``AgentState`` calls the numpy laws themselves with a one-row
-PlanInput filled exactly like ``rangeswarm.sim`` fills it (any policy, custom dotted paths
+PlanInput filled exactly like ``rangeswarm.engine.sim`` fills it (any policy, custom dotted paths
 included), and ``ScalarAgentState`` their bitwise twin on plain floats
-(``rangeswarm.scalar``, built-in policies only), several times cheaper per step, which
+(``rangeswarm.model.scalar``, built-in policies only), several times cheaper per step, which
 takes its deliveries without numpy (``wire.PlainDelivery``).
 ``make_state`` picks the scalar one when it can.
 """
@@ -21,12 +21,12 @@ from typing import Any
 
 import numpy as np
 
-from rangeswarm import scalar
-from rangeswarm.laws import consensus_control
-from rangeswarm.policies import PlanInput, plan_ranges, resolve
-from rangeswarm.scenario import Scenario
-from rangeswarm.schedules import NO_NEXT, next_after, send_steps
-from rangeswarm.wire import Delivery, PlainDelivery, Report, Vec
+from rangeswarm.model import scalar
+from rangeswarm.model.laws import consensus_control
+from rangeswarm.model.policies import PlanInput, plan_ranges, resolve
+from rangeswarm.model.schedules import NO_NEXT, next_after, send_steps
+from rangeswarm.spec.scenario import Scenario
+from rangeswarm.wire.messages import Delivery, PlainDelivery, Report, Vec
 
 
 class ProtocolError(ValueError):
@@ -95,7 +95,7 @@ class AgentCore(ABC):
 
     @abstractmethod
     def resume(self, k: int, position: np.ndarray) -> None:
-        """A fresh process restarting after a crash (rangeswarm.faults): at step k at its
+        """A fresh process restarting after a crash (rangeswarm.model.faults): at step k at its
         true position, with no memory; it was still while down (u[k-1] = 0) and its next
         transmission uses its initial range."""
 
@@ -191,7 +191,7 @@ class AgentState(AgentCore):
 
 
 class ScalarAgentState(AgentCore):
-    """The same step on plain floats (``rangeswarm.scalar``), for a built-in policy:
+    """The same step on plain floats (``rangeswarm.model.scalar``), for a built-in policy:
     bitwise the numbers of ``AgentState`` (tests/test_scalar.py). Held messages are a dict
     sender -> (x, y, valid while step < this, sent at step), kept in increasing sender id
     and pruned of the expired ones every step."""

@@ -17,8 +17,8 @@ from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 
-from rangeswarm.generate import random_scenario
-from rangeswarm.sim import simulate, simulate_batch
+from rangeswarm.engine.sim import simulate, simulate_batch
+from rangeswarm.study.generate import random_scenario
 
 
 def main() -> None:

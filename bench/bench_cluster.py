@@ -16,8 +16,8 @@ from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 
-from rangeswarm.cluster import run_on_cluster
-from rangeswarm.stress import StressConfig, run_points, tidy_rows
+from rangeswarm.study.cluster import run_on_cluster
+from rangeswarm.study.stress import StressConfig, run_points, tidy_rows
 
 
 def main() -> None:

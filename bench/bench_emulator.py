@@ -5,13 +5,13 @@
 [--compare-express] [--compare-runtime] [--compare-security] [--compare-record] [--floor]``
 
 1. Floors (this checkout): the Zenoh round trip through a Python router opened exactly
-   like the channel's (``channel.bridge.router_config``) to a bare echo client process
+   like the channel's (``rangeswarm.net.bridge.router_config``) to a bare echo client process
    (``client_config``; receive, a one-line callback, publish), median of ``--pings``, raw
-   and through the asyncio bridge (``channel.bridge.Inbox``); and the echo client's CPU
+   and through the asyncio bridge (``rangeswarm.net.bridge.Inbox``); and the echo client's CPU
    per message (all its threads, psutil) over pings ``--ping-gap`` apart (at a lockstep
    step's pace Zenoh's threads park between messages, which costs several times the CPU
    of back-to-back pings), with Zenoh's default runtime and with the agents'
-   (``rangeswarm.zenoh_runtime.ONE_WORKER``). Measured once per round of runs (below), medians.
+   (``rangeswarm.net.runtime.ONE_WORKER``). Measured once per round of runs (below), medians.
 2. Lockstep runs of ``channel.emulate`` (synchronous schedules, everyone transmits every
    step, recording on as ``swarm run`` does unless ``--no-record``), each in a fresh
    worker process: median time between completed steps (the first 20 dropped), CPU per
@@ -58,7 +58,7 @@ import zenoh
 HERE = Path(__file__).resolve()
 ECHO = """
 import sys, threading, zenoh
-from rangeswarm.channel.bridge import client_config, publisher
+from rangeswarm.net.bridge import client_config, publisher
 with zenoh.open(client_config(sys.argv[1])) as s:
     pub = publisher(s, "bench/pong")
     sub = s.declare_subscriber("bench/ping", lambda smp: pub.put(smp.payload.to_bytes()))
@@ -77,8 +77,8 @@ def echo_floor(pings: int, runtime: str | None, gap: float) -> Figures:
     """Round trips to an echo client (``runtime``: its ZENOH_RUNTIME, None: Zenoh's
     default): medians of ``pings`` back to back, raw and via the asyncio bridge (s); and
     the echo's CPU per message over ``pings // 2`` more, ``gap`` seconds apart."""
-    from rangeswarm.channel.bridge import loopback, publisher, router_config
     from rangeswarm.channel.emulator import free_port
+    from rangeswarm.net.bridge import loopback, publisher, router_config
 
     port = free_port()
     env = {k: v for k, v in os.environ.items() if k != "ZENOH_RUNTIME"}
@@ -124,7 +124,7 @@ def echo_floor(pings: int, runtime: str | None, gap: float) -> Figures:
 
 
 async def _ping_async(s: zenoh.Session, pub: zenoh.Publisher, pings: int) -> list[float]:
-    from rangeswarm.channel.bridge import Inbox
+    from rangeswarm.net.bridge import Inbox
 
     inbox: Inbox[bytes] = Inbox(asyncio.get_running_loop(), lambda b, _: bytes(b), 16, "bench")
     sub = s.declare_subscriber("bench/pong", inbox.callback)
@@ -141,9 +141,9 @@ async def _ping_async(s: zenoh.Session, pub: zenoh.Publisher, pings: int) -> lis
 def compute_floor(n: int, steps: int) -> float:
     """Median seconds per step of the protocol run in-process (no Zenoh, no asyncio)."""
     from rangeswarm.agents.state import make_state
-    from rangeswarm.channel.world import World
-    from rangeswarm.generate import random_scenario
-    from rangeswarm.wire import decode_delivery, decode_report
+    from rangeswarm.engine.world import World
+    from rangeswarm.study.generate import random_scenario
+    from rangeswarm.wire.messages import decode_delivery, decode_report
 
     scenario = random_scenario(n, seed=1, schedule="sync", steps=steps)
     world = World(scenario)
@@ -166,9 +166,9 @@ def mac_cost(n: int, rounds: int = 20000) -> float:
     """Median CPU seconds to seal and open one report and one delivery of a team of n
     (synchronous: a delivery from every other agent): the tags' share of an agent's step."""
     from rangeswarm.agents.state import AgentState
-    from rangeswarm.channel.world import World
-    from rangeswarm.generate import random_scenario
-    from rangeswarm.mac import Keys
+    from rangeswarm.engine.world import World
+    from rangeswarm.study.generate import random_scenario
+    from rangeswarm.wire.mac import Keys
 
     scenario = random_scenario(n, seed=1, schedule="sync", steps=2)
     world, agent = World(scenario), AgentState(scenario, 0)
@@ -215,7 +215,7 @@ def lockstep(n: int, steps: int, record: bool, per_process: int,
         from rangeswarm.channel import emulate
     except ImportError:  # a --base checkout from before the packages moved under rangeswarm
         from channel import emulate
-    from rangeswarm.generate import random_scenario
+    from rangeswarm.study.generate import random_scenario
 
     options = dict(options)
     os.environ.update(options.pop("env", {}))  # the children's environment
@@ -348,7 +348,7 @@ def main() -> None:
         return
     if len(args.steps) != len(args.agents):
         p.error("give one --steps value per --agents value")
-    from rangeswarm.zenoh_runtime import ONE_WORKER
+    from rangeswarm.net.runtime import ONE_WORKER
 
     print(f"load average {os.getloadavg()[0]:.1f} at start; {os.cpu_count()} cores")
     # variants: (name, more keyword arguments of emulate), each a row on both sides

@@ -27,8 +27,8 @@ import psutil
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 
 from rangeswarm.channel import emulate
-from rangeswarm.channel.steplog import LOG_NAME, record_dtype
-from rangeswarm.scenario import PAPER, Crash, Faults, Scenario
+from rangeswarm.engine.steplog import LOG_NAME, record_dtype
+from rangeswarm.spec.scenario import PAPER, Crash, Faults, Scenario
 
 
 def steps_on_disk(out: Path, n: int) -> int:

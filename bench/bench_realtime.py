@@ -21,8 +21,8 @@ from pathlib import Path
 import numpy as np
 
 from rangeswarm.channel.realtime import emulate_realtime
-from rangeswarm.scenario import load
-from rangeswarm.tracefile import load_arrays
+from rangeswarm.runs.tracefile import load_arrays
+from rangeswarm.spec.scenario import load
 
 
 def one(speed: float, steps: int) -> dict[str, float]:

@@ -28,9 +28,9 @@ from typing import Any
 import numpy as np
 
 from rangeswarm.channel.realtime import emulate_realtime
-from rangeswarm.rtfaults import delivery_delays
-from rangeswarm.scenario import Crash, Faults, Scenario, load
-from rangeswarm.tracefile import load_arrays
+from rangeswarm.model.faults import delivery_delays
+from rangeswarm.runs.tracefile import load_arrays
+from rangeswarm.spec.scenario import Crash, Faults, Scenario, load
 
 
 def run(scenario: Scenario, speed: float) -> tuple[dict[str, Any], dict[str, np.ndarray]]:

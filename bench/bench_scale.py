@@ -42,14 +42,14 @@ import psutil
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 
 from rangeswarm.agents.state import AgentState
-from rangeswarm.bundle import ReportBundle, decode_delivery_bundle, decode_report_bundle
 from rangeswarm.channel import emulate
-from rangeswarm.channel.steplog import steps_on_disk
-from rangeswarm.channel.world import World
-from rangeswarm.generate import random_scenario
-from rangeswarm.laws import delivery, pairwise_distances
-from rangeswarm.scenario import to_toml
-from rangeswarm.wire import decode_delivery, decode_report, encode_deliveries
+from rangeswarm.engine.steplog import steps_on_disk
+from rangeswarm.engine.world import World
+from rangeswarm.model.laws import delivery, pairwise_distances
+from rangeswarm.spec.scenario import to_toml
+from rangeswarm.study.generate import random_scenario
+from rangeswarm.wire.bundle import ReportBundle, decode_delivery_bundle, decode_report_bundle
+from rangeswarm.wire.messages import decode_delivery, decode_report, encode_deliveries
 
 ROOT = Path(__file__).resolve().parent.parent
 

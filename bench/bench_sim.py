@@ -19,9 +19,9 @@ from pathlib import Path
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 
 from bench.loop_sim import loop_simulate
-from rangeswarm.generate import random_scenario
-from rangeswarm.laws import pairwise_distances
-from rangeswarm.sim import simulate
+from rangeswarm.engine.sim import simulate
+from rangeswarm.model.laws import pairwise_distances
+from rangeswarm.study.generate import random_scenario
 
 
 def median_seconds(fn: Callable[[], object], repeats: int) -> float:

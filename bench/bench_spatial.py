@@ -23,9 +23,9 @@ from collections.abc import Callable
 
 import numpy as np
 
-from rangeswarm.generate import random_scenario
-from rangeswarm.laws import delivery, pairwise_distances
-from rangeswarm.spatial import sparse_delivery
+from rangeswarm.model.laws import delivery, pairwise_distances
+from rangeswarm.model.spatial import sparse_delivery
+from rangeswarm.study.generate import random_scenario
 
 Pairs = tuple[np.ndarray, np.ndarray, np.ndarray]
 

@@ -30,12 +30,12 @@ import numpy as np
 ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT))
 
-from rangeswarm.generate import random_scenario  # noqa: E402
-from rangeswarm.scenario import Scenario, load  # noqa: E402
-from rangeswarm.sim import simulate  # noqa: E402
-from rangeswarm.telemetry import StepRecord, records  # noqa: E402
+from rangeswarm.engine.sim import simulate  # noqa: E402
+from rangeswarm.spec.scenario import Scenario, load  # noqa: E402
+from rangeswarm.study.generate import random_scenario  # noqa: E402
 from rangeswarm.viz.recorder import Recorder  # noqa: E402
 from rangeswarm.viz.sinks import open_sinks  # noqa: E402
+from rangeswarm.wire.telemetry import StepRecord, records  # noqa: E402
 
 
 def team(agents: int, steps: int) -> Scenario:

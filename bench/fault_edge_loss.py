@@ -21,12 +21,12 @@ from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 
-from rangeswarm.audit import lost_edges, previous_send
-from rangeswarm.faults import alive_table
-from rangeswarm.generate import random_scenario
-from rangeswarm.scenario import Crash, Faults, Scenario
-from rangeswarm.sim import simulate_batch
-from rangeswarm.trace import Trace
+from rangeswarm.engine.sim import simulate_batch
+from rangeswarm.model.faults import alive_table
+from rangeswarm.runs.trace import Trace
+from rangeswarm.spec.scenario import Crash, Faults, Scenario
+from rangeswarm.study.audit import lost_edges, previous_send
+from rangeswarm.study.generate import random_scenario
 
 FAULTS = {"loss 0.2": Faults(loss=0.2), "agent 8 down 50..79": Faults(crashes=(Crash(7, 50, 80),))}
 CAUSES = ("to a down receiver", "after own restart", "never acked", "ACKED")

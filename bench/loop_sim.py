@@ -1,7 +1,7 @@
 """A plain per-agent Python loop of docs/semantics.md §2: the benchmark's baseline and the
 tests' oracle.
 
-Written independently of rangeswarm.laws (math.hypot, explicit loops over agents and pairs)
+Written independently of rangeswarm.model.laws (math.hypot, explicit loops over agents and pairs)
 so that agreement with the vectorized simulator means something. Built-in policies only.
 """
 
@@ -11,9 +11,9 @@ import math
 
 import numpy as np
 
-from rangeswarm.scenario import Scenario
-from rangeswarm.schedules import NO_NEXT, send_steps
-from rangeswarm.trace import Trace
+from rangeswarm.model.schedules import NO_NEXT, send_steps
+from rangeswarm.runs.trace import Trace
+from rangeswarm.spec.scenario import Scenario
 
 
 def loop_simulate(s: Scenario) -> Trace:

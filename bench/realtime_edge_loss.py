@@ -33,9 +33,9 @@ from typing import Any
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 
 from rangeswarm.channel.realtime import emulate_realtime
-from rangeswarm.generate import random_scenario
-from rangeswarm.scenario import Realtime, Scenario, load
-from rangeswarm.sim import simulate
+from rangeswarm.engine.sim import simulate
+from rangeswarm.spec.scenario import Realtime, Scenario, load
+from rangeswarm.study.generate import random_scenario
 
 
 def cases(steps: int) -> dict[str, Scenario]:

@@ -16,10 +16,10 @@ from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 
-from rangeswarm.generate import random_scenario
-from rangeswarm.sim import simulate
-from rangeswarm.trace import trace_arrays
-from rangeswarm.tracefile import SparseDelivered, load_arrays, write_trace
+from rangeswarm.engine.sim import simulate
+from rangeswarm.runs.trace import trace_arrays
+from rangeswarm.runs.tracefile import SparseDelivered, load_arrays, write_trace
+from rangeswarm.study.generate import random_scenario
 
 
 def main() -> None:

@@ -2,7 +2,7 @@
 
 ``emulate(scenario, out)`` runs a whole emulation (see ``channel.emulator``); ``recover`` and
 ``finish`` rebuild a run directory from its step log. Imports are lazy so that agent
-processes, which use ``channel.bridge``, do not load the channel's own modules.
+processes, which use ``rangeswarm.net.bridge``, do not load the channel's own modules.
 """
 
 from __future__ import annotations
@@ -11,7 +11,7 @@ from typing import TYPE_CHECKING, Any
 
 if TYPE_CHECKING:
     from rangeswarm.channel.emulator import EmulationError, Interrupted, Timeouts, emulate
-    from rangeswarm.channel.steplog import finish, recover
+    from rangeswarm.engine.steplog import finish, recover
 
 __all__ = ["EmulationError", "Interrupted", "Timeouts", "emulate", "finish", "recover"]
 
@@ -22,7 +22,7 @@ def __getattr__(name: str) -> Any:
 
         return getattr(emulator, name)
     if name in {"finish", "recover"}:
-        from rangeswarm.channel import steplog
+        from rangeswarm.engine import steplog
 
         return getattr(steplog, name)
     raise AttributeError(f"module 'channel' has no attribute {name!r}")

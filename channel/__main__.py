@@ -20,10 +20,10 @@ from pathlib import Path
 import zenoh
 
 from rangeswarm.channel.emulator import EmulationError, Interrupted, Timeouts, serve
-from rangeswarm.mac import RUN_KEY_ENV, Keys
-from rangeswarm.policies import PolicyError
-from rangeswarm.scenario import ScenarioError, load
-from rangeswarm.trace import format_summary
+from rangeswarm.model.policies import PolicyError
+from rangeswarm.runs.trace import format_summary
+from rangeswarm.spec.scenario import ScenarioError, load
+from rangeswarm.wire.mac import RUN_KEY_ENV, Keys
 
 
 def main(argv: Sequence[str] | None = None) -> int:

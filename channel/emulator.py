@@ -25,22 +25,22 @@ from typing import Any
 
 import zenoh
 
-from rangeswarm.bundle import block_name
-from rangeswarm.channel.auth import Credentials, Tls
-from rangeswarm.channel.bridge import loopback, router_config
 from rangeswarm.channel.faults import FaultDriver, wait_until
-from rangeswarm.channel.keys import key
 from rangeswarm.channel.procs import ChildFailed, Children, process_blocks, python_module
 from rangeswarm.channel.shell import AgentLost, ChannelShell, StartTimeout, StepTimeout
-from rangeswarm.channel.steplog import StepLog, finish
-from rangeswarm.channel.world import World
-from rangeswarm.mac import Keys
-from rangeswarm.policies import resolve
-from rangeswarm.progress import ProgressBar
-from rangeswarm.provenance import provenance
-from rangeswarm.rtfaults import require_lockstep
-from rangeswarm.scenario import Scenario
-from rangeswarm.trace import Trace
+from rangeswarm.engine.steplog import StepLog, finish
+from rangeswarm.engine.world import World
+from rangeswarm.model.policies import resolve
+from rangeswarm.net.auth import Credentials, Tls
+from rangeswarm.net.bridge import loopback, router_config
+from rangeswarm.net.keys import key
+from rangeswarm.runs.progress import ProgressBar
+from rangeswarm.runs.provenance import provenance
+from rangeswarm.runs.trace import Trace
+from rangeswarm.spec.engines import require_lockstep
+from rangeswarm.spec.scenario import Scenario
+from rangeswarm.wire.bundle import block_name
+from rangeswarm.wire.mac import Keys
 
 log = logging.getLogger("channel")
 VIZ = tuple(python_module("rangeswarm.viz"))
@@ -140,10 +140,10 @@ def emulate(
     called from the main thread) and EmulationError when a child fails; the run
     directory holds the completed steps in both cases. ``auth`` (default; False is
     ``swarm run --insecure``): per-run Zenoh credentials for every child and an allow-list
-    access control on the router (channel.auth); ``macs`` (default: as ``auth``): every
-    message authenticated with per-run keys (rangeswarm.mac); ``tls``: a TLS endpoint with
-    a certificate made for the run (channel.auth). ``bundle``: processes of several agents
-    send one bundled report and get one bundled delivery per step (rangeswarm.bundle);
+    access control on the router (rangeswarm.net.auth); ``macs`` (default: as ``auth``): every
+    message authenticated with per-run keys (rangeswarm.wire.mac); ``tls``: a TLS endpoint with
+    a certificate made for the run (rangeswarm.net.auth). ``bundle``: processes of several agents
+    send one bundled report and get one bundled delivery per step (rangeswarm.wire.bundle);
     False: one message per agent each way, as with one agent per process.
     """
     require_lockstep(scenario, "the lockstep clock")
@@ -180,7 +180,7 @@ def serve(
     liveliness token goes before its final report ends the run with EmulationError.
     ``wait_viz``: also wait for ``swarm/<run>/ready/viz`` before the clock starts.
     ``keys``: the run's message keys (a master key shared by the deployment, e.g.
-    ``rangeswarm.mac.Keys.from_env()``), or None: messages without tags.
+    ``rangeswarm.wire.mac.Keys.from_env()``), or None: messages without tags.
     """
     out = Path(out)
     require_lockstep(scenario, "the lockstep clock")

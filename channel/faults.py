@@ -1,4 +1,4 @@
-"""Agent crashes in the lockstep emulator, with the simulator's semantics (rangeswarm.faults).
+"""Agent crashes in the lockstep emulator, with the simulator's semantics (rangeswarm.model.faults).
 
 ``FaultDriver`` is the clock's view of who has a process: a scheduled crash at step s
 SIGKILLs the agent right after its round-s report arrived (that report carries u[s-1], its
@@ -21,8 +21,8 @@ from typing import Any
 
 import numpy as np
 
-from rangeswarm.channel.world import World
-from rangeswarm.scenario import Scenario
+from rangeswarm.engine.world import World
+from rangeswarm.spec.scenario import Scenario
 
 log = logging.getLogger("channel")
 

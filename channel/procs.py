@@ -23,10 +23,11 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-from rangeswarm.bundle import block_name
-from rangeswarm.lifeline import PARENT_ENV
-from rangeswarm.mac import KEYS_ENV, RUN_KEY_ENV, Keys
-from rangeswarm.policies import POLICY_ROOT_ENV, policy_root
+from rangeswarm.model.policies import POLICY_ROOT_ENV, policy_root
+from rangeswarm.net.auth import process_user
+from rangeswarm.net.lifeline import PARENT_ENV
+from rangeswarm.wire.bundle import block_name
+from rangeswarm.wire.mac import KEYS_ENV, RUN_KEY_ENV, Keys
 
 log = logging.getLogger("channel")
 # the folder holding the rangeswarm package: this file is rangeswarm/channel/procs.py
@@ -83,15 +84,9 @@ def process_blocks(n: int, per_process: int) -> list[tuple[int, ...]]:
             for first in range(0, n, per_process)]
 
 
-def process_user(ids: Sequence[int]) -> str:
-    """The Zenoh user of the process running ``ids``: ``agent-<i>`` for one agent,
-    ``agents-<a>-<b>`` for a packed block."""
-    return f"agent-{ids[0]}" if len(ids) == 1 else f"agents-{block_name(ids[0], ids[-1])}"
-
-
 class Children:
     """Starts, watches and stops the run's child processes. ``keys``: the run's message
-    keys (rangeswarm.mac); each child gets those of its own labels in its environment."""
+    keys (rangeswarm.wire.mac); each child gets those of its own labels in its environment."""
 
     def __init__(self, log_dir: Path, keys: Keys | None = None,
                  env: Callable[[str], dict[str, str]] | None = None) -> None:

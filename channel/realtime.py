@@ -29,8 +29,6 @@ from typing import Any
 import numpy as np
 import zenoh
 
-from rangeswarm.channel.auth import Credentials, Tls
-from rangeswarm.channel.bridge import Inbox, Liveliness, loopback
 from rangeswarm.channel.emulator import (
     START_WINDOW,
     VIZ,
@@ -39,23 +37,25 @@ from rangeswarm.channel.emulator import (
     free_port,
     recording_status,
 )
-from rangeswarm.channel.keys import key
 from rangeswarm.channel.rtfaults import RtFaults
 from rangeswarm.channel.rtobserver import RtTelemetry
 from rangeswarm.channel.rtprocs import RtChildren, RtRouter
-from rangeswarm.channel.rtworld import Outgoing, RtWorld, latency_warning
 from rangeswarm.channel.shell import MOVE_TOLERANCE
-from rangeswarm.channel.steplog import StepLog
-from rangeswarm.channel.world import StepRow, Transmissions
-from rangeswarm.mac import Keys, sealer
-from rangeswarm.policies import resolve
-from rangeswarm.progress import ProgressBar
-from rangeswarm.provenance import now, provenance, write_json
-from rangeswarm.rtwire import RtReport, RtStart, RtWireError, decode_report
-from rangeswarm.scenario import Scenario, to_toml
-from rangeswarm.spatial import Deliveries
-from rangeswarm.trace import Trace
-from rangeswarm.tracefile import write_trace
+from rangeswarm.engine.rtworld import Outgoing, RtWorld, latency_warning
+from rangeswarm.engine.steplog import StepLog
+from rangeswarm.engine.world import StepRow, Transmissions
+from rangeswarm.model.policies import resolve
+from rangeswarm.model.spatial import Deliveries
+from rangeswarm.net.auth import Credentials, Tls
+from rangeswarm.net.bridge import Inbox, Liveliness, loopback
+from rangeswarm.net.keys import key
+from rangeswarm.runs.progress import ProgressBar
+from rangeswarm.runs.provenance import now, provenance, write_json
+from rangeswarm.runs.trace import Trace
+from rangeswarm.runs.tracefile import write_trace
+from rangeswarm.spec.scenario import Scenario, to_toml
+from rangeswarm.wire.mac import Keys, sealer
+from rangeswarm.wire.realtime import RtReport, RtStart, RtWireError, decode_report
 
 log = logging.getLogger("channel")
 LEAD = 0.3  # s between RtStart and the epoch t0 (every agent has it by then)
@@ -92,10 +92,10 @@ def emulate_realtime(scenario: Scenario, out: Path, *, speed: float = 1.0,
     ``observer``: arguments of an observer (``observer_cmd --connect EP --run RUN
     *observer``, by default ``python -m rangeswarm.viz``) started before the clock, which gets the
     run's telemetry (channel.rtobserver) and records it. ``tls``: a TLS endpoint with a
-    certificate made for the run (channel.auth.Tls), trusted by every child; ``auth``
+    certificate made for the run (rangeswarm.net.auth.Tls), trusted by every child; ``auth``
     (default; False is ``--insecure``): per-run Zenoh credentials for every child and the
-    allow-list access control on the router (channel.auth.Credentials); ``macs`` (default:
-    as ``auth``): every message authenticated with per-run keys (rangeswarm.mac). Raises
+    allow-list access control on the router (rangeswarm.net.auth.Credentials); ``macs`` (default:
+    as ``auth``): every message authenticated with per-run keys (rangeswarm.wire.mac). Raises
     Interrupted on SIGINT/SIGTERM (main thread) and EmulationError when a child fails or
     nothing arrives for a while; the run directory holds the completed steps."""
     if not speed > 0 or not np.isfinite(speed):

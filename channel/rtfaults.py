@@ -22,8 +22,8 @@ from typing import Any
 
 import numpy as np
 
-from rangeswarm.channel.rtworld import RtWorld
-from rangeswarm.scenario import Scenario
+from rangeswarm.engine.rtworld import RtWorld
+from rangeswarm.spec.scenario import Scenario
 
 
 class RtFaults:

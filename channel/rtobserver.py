@@ -16,9 +16,9 @@ from typing import Any
 
 import zenoh
 
-from rangeswarm.channel.rtworld import RtWorld
-from rangeswarm.mac import NO_MAC, Sealer
-from rangeswarm.telemetry import EndRecord, EventRecord, StartRecord, StepRecord
+from rangeswarm.engine.rtworld import RtWorld
+from rangeswarm.wire.mac import NO_MAC, Sealer
+from rangeswarm.wire.telemetry import EndRecord, EventRecord, StartRecord, StepRecord
 
 
 class RtTelemetry:

@@ -10,13 +10,13 @@ from typing import Any
 
 import zenoh
 
-from rangeswarm.channel.auth import Credentials, Tls
-from rangeswarm.channel.bridge import Inbox, Liveliness, publisher, router_config
-from rangeswarm.channel.keys import key
 from rangeswarm.channel.procs import Children, python_module
 from rangeswarm.channel.rtobserver import RtTelemetry
-from rangeswarm.mac import Keys, sealer
-from rangeswarm.rtwire import RtEnd, RtReport, RtStart
+from rangeswarm.net.auth import Credentials, Tls
+from rangeswarm.net.bridge import Inbox, Liveliness, publisher, router_config
+from rangeswarm.net.keys import key
+from rangeswarm.wire.mac import Keys, sealer
+from rangeswarm.wire.realtime import RtEnd, RtReport, RtStart
 
 
 class RtChildren(Children):

@@ -3,11 +3,11 @@
 Round k (k = 0..K): collect one Report from every agent (r[k], u[k-1], step-k
 transmissions), close step k-1 (world.advance, step log, telemetry), then put step k on
 the air (world.transmit) and send every agent its Delivery. A packed process's agents
-report in one ReportBundle on ``report/<a>-<b>`` (rangeswarm.bundle) and get one
+report in one ReportBundle on ``report/<a>-<b>`` (rangeswarm.wire.bundle) and get one
 DeliveryBundle on ``deliver/<a>-<b>``: the round remembers which agents came in which
 bundle, and a bundle is taken or refused as a whole. Malformed reports (rejected by the
 Inbox) and well-formed but unexpected ones (wrong step, duplicate, wrong position) are
-counted and logged, and the clock goes on. With ``keys`` (rangeswarm.mac, the default of
+counted and logged, and the clock goes on. With ``keys`` (rangeswarm.wire.mac, the default of
 ``swarm run``) every report must carry the tag of its agent's (or block's) key, and every
 delivery and telemetry record goes out sealed; bundles are taken only on the blocks the
 launcher made (none in a run of one agent per process).
@@ -27,17 +27,17 @@ from typing import Any
 import numpy as np
 import zenoh
 
-from rangeswarm.bundle import ReportBundle, decode_report_bundle, parse_block
-from rangeswarm.channel.bridge import Inbox, Liveliness, publisher
 from rangeswarm.channel.faults import FaultDriver
-from rangeswarm.channel.keys import key
-from rangeswarm.channel.steplog import StepLog
-from rangeswarm.channel.world import StepRow, Transmissions, World
-from rangeswarm.mac import Keys, sealer
-from rangeswarm.scenario import to_toml
-from rangeswarm.schedules import NO_NEXT
-from rangeswarm.telemetry import EndRecord, StartRecord, StepRecord
-from rangeswarm.wire import Report, WireError, decode_report
+from rangeswarm.engine.steplog import StepLog
+from rangeswarm.engine.world import StepRow, Transmissions, World
+from rangeswarm.model.schedules import NO_NEXT
+from rangeswarm.net.bridge import Inbox, Liveliness, publisher
+from rangeswarm.net.keys import key
+from rangeswarm.spec.scenario import to_toml
+from rangeswarm.wire.bundle import ReportBundle, decode_report_bundle, parse_block
+from rangeswarm.wire.mac import Keys, sealer
+from rangeswarm.wire.messages import Report, WireError, decode_report
+from rangeswarm.wire.telemetry import EndRecord, StartRecord, StepRecord
 
 log = logging.getLogger("channel")
 MOVE_TOLERANCE = 1e-9  # relative tolerance of the actuator bound ||u|| <= gamma

@@ -24,14 +24,14 @@ from collections.abc import Callable, Sequence  # noqa: E402
 from pathlib import Path  # noqa: E402
 from typing import TYPE_CHECKING, Any, NoReturn  # noqa: E402
 
-from rangeswarm.checks import MAX_INT  # noqa: E402
-from rangeswarm.generate import (  # noqa: E402
-    SCHEDULE_KINDS,
-    ScheduleKindError,
-    parse_kind,
-    random_scenario,
-)
-from rangeswarm.limits import (  # noqa: E402
+from rangeswarm.model.checks import MAX_INT  # noqa: E402
+from rangeswarm.model.policies import PolicyError, resolve  # noqa: E402
+from rangeswarm.runs.progress import ProgressBar  # noqa: E402
+from rangeswarm.runs.provenance import provenance, version  # noqa: E402
+from rangeswarm.runs.rundir import discard_if_empty, run_dir  # noqa: E402
+from rangeswarm.runs.trace import RunDirError, Trace, format_summary, save_run  # noqa: E402
+from rangeswarm.spec.engines import require_lockstep  # noqa: E402
+from rangeswarm.spec.limits import (  # noqa: E402
     GENERATE_BYTES,
     TooLarge,
     require_memory,
@@ -39,12 +39,7 @@ from rangeswarm.limits import (  # noqa: E402
     require_trace_fits,
     trace_bytes,
 )
-from rangeswarm.policies import PolicyError, resolve  # noqa: E402
-from rangeswarm.progress import ProgressBar  # noqa: E402
-from rangeswarm.provenance import provenance, version  # noqa: E402
-from rangeswarm.rtfaults import require_lockstep  # noqa: E402
-from rangeswarm.rundir import discard_if_empty, run_dir  # noqa: E402
-from rangeswarm.scenario import (  # noqa: E402
+from rangeswarm.spec.scenario import (  # noqa: E402
     BUILTIN,
     Scenario,
     ScenarioError,
@@ -52,7 +47,12 @@ from rangeswarm.scenario import (  # noqa: E402
     parse,
     to_toml,
 )
-from rangeswarm.trace import RunDirError, Trace, format_summary, save_run  # noqa: E402
+from rangeswarm.study.generate import (  # noqa: E402
+    SCHEDULE_KINDS,
+    ScheduleKindError,
+    parse_kind,
+    random_scenario,
+)
 from rangeswarm.viz.commands import add_commands, observer_args, record_trace  # noqa: E402
 from rangeswarm.viz.options import (  # noqa: E402
     VizError,
@@ -104,7 +104,7 @@ def add_run_arguments(p: argparse.ArgumentParser, kind: str, scenario_help: str)
 
 
 def cmd_simulate(args: argparse.Namespace) -> int:
-    from rangeswarm.sim import simulate
+    from rangeswarm.engine.sim import simulate
 
     scenario, out = scenario_and_run_dir(
         args, "sim", lambda s: require_lockstep(s, "the simulator"))
@@ -173,7 +173,7 @@ def cmd_run_realtime(args: argparse.Namespace) -> int:
     """`swarm run --clock realtime`: channel.realtime (docs/emulator.md, "Real-time clock")."""
     from rangeswarm.channel.emulator import EmulationError, Interrupted
     from rangeswarm.channel.realtime import check_drift, emulate_realtime
-    from rangeswarm.channel.rtassume import model_line
+    from rangeswarm.engine.rtassume import model_line
 
     drift: list[float] | None = None
 
@@ -282,7 +282,7 @@ def cmd_scenario_show(args: argparse.Namespace) -> int:
 def cmd_stress(args: argparse.Namespace) -> int:
     import importlib
 
-    from rangeswarm.stress import (
+    from rangeswarm.study.stress import (
         CHUNK,
         emulate_trials,
         format_table,
@@ -290,7 +290,7 @@ def cmd_stress(args: argparse.Namespace) -> int:
         write_outputs,
         write_reproducers,
     )
-    from rangeswarm.sweep import SweepError, from_options
+    from rangeswarm.study.sweep import SweepError, from_options
 
     options = {k: getattr(args, k) for k in ("agents", "trials", "schedule", "steps", "seed")}
     try:
@@ -317,7 +317,7 @@ def cmd_stress(args: argparse.Namespace) -> int:
     out = run_dir(args, f"stress-n{first.agents}", "stress")
     progress = ProgressBar("stress", enabled=not args.quiet, unit="trials")
     if args.workers or args.scheduler:
-        from rangeswarm.cluster import ClusterError, run_on_cluster
+        from rangeswarm.study.cluster import ClusterError, run_on_cluster
 
         try:
             results = run_on_cluster(sweep.points, progress, args.workers, args.scheduler,

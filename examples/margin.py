@@ -10,8 +10,8 @@ from __future__ import annotations
 
 import numpy as np
 
-from rangeswarm.laws import FloatArray, norm2
-from rangeswarm.policies import PlanInput
+from rangeswarm.model.laws import FloatArray, norm2
+from rangeswarm.model.policies import PlanInput
 
 
 def padded(plan: PlanInput) -> FloatArray:

@@ -70,7 +70,7 @@ __all__ = [
 def __getattr__(name: str) -> Any:
     """The public names, from rangeswarm.api on first use (PEP 562)."""
     if name == "__version__":
-        from rangeswarm.provenance import version
+        from rangeswarm.runs.provenance import version
 
         return version()
     if name in __all__:

@@ -11,13 +11,16 @@ from collections.abc import Sequence
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
-from rangeswarm.compare import compare_traces
-from rangeswarm.generate import random_scenario
-from rangeswarm.policies import BUILTIN as POLICIES
-from rangeswarm.policies import PlanInput, Policy, PolicyError
-from rangeswarm.policies import resolve as resolve_policy
-from rangeswarm.provenance import version
-from rangeswarm.scenario import (
+from rangeswarm.engine.sim import simulate, simulate_batch
+from rangeswarm.model.policies import BUILTIN as POLICIES
+from rangeswarm.model.policies import PlanInput, Policy, PolicyError
+from rangeswarm.model.policies import resolve as resolve_policy
+from rangeswarm.model.schedules import At, Every, Random, Schedule
+from rangeswarm.runs.compare import compare_traces
+from rangeswarm.runs.provenance import version
+from rangeswarm.runs.tables import MissingPandas
+from rangeswarm.runs.trace import Trace, load_run, save_run
+from rangeswarm.spec.scenario import (
     PAPER,
     AgentSpec,
     Allow,
@@ -30,13 +33,10 @@ from rangeswarm.scenario import (
     parse,
     to_toml,
 )
-from rangeswarm.schedules import At, Every, Random, Schedule
-from rangeswarm.sim import simulate, simulate_batch
-from rangeswarm.tables import MissingPandas
-from rangeswarm.trace import Trace, load_run, save_run
+from rangeswarm.study.generate import random_scenario
 
 if TYPE_CHECKING:
-    from rangeswarm.stress import Progress, StressResult
+    from rangeswarm.study.stress import Progress, StressResult
 
 __all__ = [
     "PAPER", "POLICIES", "AgentSpec", "Allow", "At", "Crash", "Energy", "Every", "Faults",
@@ -97,12 +97,12 @@ def emulate(scenario: Scenario, out: str | Path, *, clock: str = "lockstep",
 def stress_trials(agents: int, trials: int, *, schedule: str = "random:1-5",
            policies: Sequence[str] = ("fixed", "lemma", "alg1", "safe"), steps: int = 300,
            seed: int = 0, progress: Progress | None = None) -> StressResult:
-    """``swarm stress`` in Python (not ``stress``: that is the module rangeswarm.stress):
+    """``swarm stress`` in Python (not ``stress``: that is the module rangeswarm.study.stress):
     ``trials`` random scenarios of ``agents`` agents with a connected initial graph, every
     policy on each (batched simulator). Returns a StressResult (``.trials``,
-    ``.to_frame()``; ``rangeswarm.stress.write_outputs`` writes its files)."""
-    from rangeswarm.generate import parse_kind
-    from rangeswarm.stress import StressConfig, run_stress
+    ``.to_frame()``; ``rangeswarm.study.stress.write_outputs`` writes its files)."""
+    from rangeswarm.study.generate import parse_kind
+    from rangeswarm.study.stress import StressConfig, run_stress
 
     parse_kind(schedule)
     for p in policies:

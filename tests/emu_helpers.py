@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from rangeswarm.trace import Trace
+from rangeswarm.runs.trace import Trace
 
 
 def assert_traces_equal(emu: Trace, ref: Trace, steps: int | None = None) -> None:

@@ -14,10 +14,10 @@ import time
 import numpy as np
 import zenoh
 
-from rangeswarm.channel.bridge import client_config
-from rangeswarm.channel.keys import key
-from rangeswarm.mac import Keys, sealer
-from rangeswarm.telemetry import EndRecord, StartRecord, StepRecord, decode
+from rangeswarm.net.bridge import client_config
+from rangeswarm.net.keys import key
+from rangeswarm.wire.mac import Keys, sealer
+from rangeswarm.wire.telemetry import EndRecord, StartRecord, StepRecord, decode
 
 
 def main() -> None:

@@ -3,7 +3,7 @@ keys of run RUN on router EP with random bytes and well-formed but wrong reports
 step, other agents' ids or keys, NaN, huge moves, ids out of range; none carries a tag)
 until
 the channel's liveliness token goes or DURATION seconds pass. With BLOCK > 1 it also sends
-bad bundles (rangeswarm.bundle) on the keys of the id blocks 0..BLOCK-1, BLOCK..2 BLOCK-1...
+bad bundles (rangeswarm.wire.bundle) on the keys of the id blocks 0..BLOCK-1, BLOCK..2 BLOCK-1...
 
     python tests/fuzz_reports.py EP RUN N SEED DURATION [BLOCK]
 """
@@ -18,10 +18,10 @@ import msgpack
 import numpy as np
 import zenoh
 
-from rangeswarm.bundle import ReportBundle, block_name
-from rangeswarm.channel.bridge import client_config, publisher
-from rangeswarm.channel.keys import key
-from rangeswarm.wire import Report
+from rangeswarm.net.bridge import client_config, publisher
+from rangeswarm.net.keys import key
+from rangeswarm.wire.bundle import ReportBundle, block_name
+from rangeswarm.wire.messages import Report
 
 
 def payloads(rng: np.random.Generator, n: int) -> list[tuple[int | str, bytes]]:

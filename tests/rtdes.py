@@ -20,9 +20,9 @@ from dataclasses import dataclass, field
 from typing import Any
 
 from rangeswarm.agents.realtime import SETTLE, RtAgent
-from rangeswarm.channel.rtworld import Outgoing, RtWorld
-from rangeswarm.rtmodel import due_time
-from rangeswarm.scenario import Scenario
+from rangeswarm.engine.rtworld import Outgoing, RtWorld
+from rangeswarm.model.timing import due_time
+from rangeswarm.spec.scenario import Scenario
 
 Delay = Callable[[int, int], float]  # (agent, own step) -> model seconds
 

@@ -1,5 +1,5 @@
 """Zenoh's runtime configuration per role: agent processes run Zenoh on one worker thread
-by default (rangeswarm/zenoh_runtime.py), settable, checked; the channel keeps Zenoh's defaults."""
+by default (rangeswarm/net/runtime.py), settable, checked; the channel keeps Zenoh's defaults."""
 
 from __future__ import annotations
 
@@ -11,9 +11,9 @@ from pathlib import Path
 import psutil
 import pytest
 
-from rangeswarm import zenoh_runtime as runtime
 from rangeswarm.channel import emulate
-from rangeswarm.generate import random_scenario
+from rangeswarm.net import runtime as runtime
+from rangeswarm.study.generate import random_scenario
 
 
 @pytest.mark.parametrize("value", [runtime.ONE_WORKER, "", "(app: (worker_threads: 2))",

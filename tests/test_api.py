@@ -11,7 +11,7 @@ import numpy as np
 import pytest
 
 import rangeswarm as rs
-from rangeswarm.stress import TRIAL_COLUMNS
+from rangeswarm.study.stress import TRIAL_COLUMNS
 
 AGENT_COLUMNS = ["step", "time", "agent", "name", "x", "y", "ux", "uy", "sent", "range",
                  "energy", "reached", "heard", "lost", "dropped", "up"]

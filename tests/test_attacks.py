@@ -27,23 +27,23 @@ import pytest
 import zenoh
 from emu_helpers import assert_traces_equal
 
-from rangeswarm.bundle import ReportBundle
 from rangeswarm.channel import emulate
-from rangeswarm.channel.auth import apply_client_auth
-from rangeswarm.channel.bridge import client_config, loopback
 from rangeswarm.channel.emulator import free_port
-from rangeswarm.channel.keys import key
 from rangeswarm.channel.realtime import emulate_realtime
-from rangeswarm.rtwire import RtAck, RtEnd, RtMessage, RtReport
-from rangeswarm.scenario import PAPER
-from rangeswarm.sim import simulate
-from rangeswarm.telemetry import EndRecord
+from rangeswarm.engine.sim import simulate
+from rangeswarm.net.auth import apply_client_auth
+from rangeswarm.net.bridge import client_config, loopback
+from rangeswarm.net.keys import key
+from rangeswarm.spec.scenario import PAPER
 from rangeswarm.viz.review import read_recording
-from rangeswarm.wire import Delivery, Report
+from rangeswarm.wire.bundle import ReportBundle
+from rangeswarm.wire.messages import Delivery, Report
+from rangeswarm.wire.realtime import RtAck, RtEnd, RtMessage, RtReport
+from rangeswarm.wire.telemetry import EndRecord
 
 pytestmark = [pytest.mark.integration, pytest.mark.timeout(180)]
 SCENARIO = replace(PAPER, steps=1200)
-TAG = 16  # bytes of tag after a tagged payload (rangeswarm.mac)
+TAG = 16  # bytes of tag after a tagged payload (rangeswarm.wire.mac)
 MARK = "rogue"  # an extra field (receivers ignore it) by which the rogue knows its own
 
 

@@ -9,7 +9,10 @@ import numpy as np
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from rangeswarm.audit import (
+from rangeswarm.engine.sim import simulate
+from rangeswarm.model.schedules import At, Every
+from rangeswarm.spec.scenario import PAPER, AgentSpec, Allow, Crash, Faults, Scenario
+from rangeswarm.study.audit import (
     Edge,
     clairvoyant_energy,
     first_lost_edge,
@@ -18,10 +21,7 @@ from rangeswarm.audit import (
     needed_ranges,
     previous_send,
 )
-from rangeswarm.generate import random_scenario
-from rangeswarm.scenario import PAPER, AgentSpec, Allow, Crash, Faults, Scenario
-from rangeswarm.schedules import At, Every
-from rangeswarm.sim import simulate
+from rangeswarm.study.generate import random_scenario
 
 KINDS = ["sync", "periodic:1-4", "random:1-5", "at:1-3", "bursty:2-6"]
 

@@ -16,14 +16,14 @@ from emu_helpers import assert_traces_equal
 from machine import wait_for
 
 from rangeswarm.channel import emulate
-from rangeswarm.channel.auth import Credentials, Tls, agent_user, apply_client_auth
-from rangeswarm.channel.bridge import loopback, router_config
 from rangeswarm.channel.emulator import free_port
-from rangeswarm.channel.keys import key
 from rangeswarm.cli.main import main
-from rangeswarm.scenario import PAPER, to_toml
-from rangeswarm.sim import simulate
-from rangeswarm.trace import load_run
+from rangeswarm.engine.sim import simulate
+from rangeswarm.net.auth import Credentials, Tls, agent_user, apply_client_auth
+from rangeswarm.net.bridge import loopback, router_config
+from rangeswarm.net.keys import key
+from rangeswarm.runs.trace import load_run
+from rangeswarm.spec.scenario import PAPER, to_toml
 
 pytestmark = [pytest.mark.integration, pytest.mark.timeout(120)]
 RUN = "rtestauth"

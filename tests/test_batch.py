@@ -6,10 +6,10 @@ import numpy as np
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from rangeswarm.compare import compare_traces
-from rangeswarm.generate import random_scenario
-from rangeswarm.sim import simulate, simulate_batch
-from rangeswarm.trace import ARRAYS
+from rangeswarm.engine.sim import simulate, simulate_batch
+from rangeswarm.runs.compare import compare_traces
+from rangeswarm.runs.trace import ARRAYS
+from rangeswarm.study.generate import random_scenario
 
 KINDS = ["sync", "periodic:1-4", "random:1-5", "at:1-3", "bursty:2-6"]
 POLICIES = ["fixed", "lemma", "alg1", "safe"]

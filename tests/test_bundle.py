@@ -1,4 +1,4 @@
-"""The bundled wire (rangeswarm/bundle.py): round trips, equality with the per-agent
+"""The bundled wire (rangeswarm/wire/bundle.py): round trips, equality with the per-agent
 messages, and every malformed or unfit bundle rejected and counted by the channel."""
 
 from __future__ import annotations
@@ -16,7 +16,13 @@ import zenoh
 
 from rangeswarm.agents.packed import Outbox
 from rangeswarm.agents.state import AgentState
-from rangeswarm.bundle import (
+from rangeswarm.channel.emulator import free_port
+from rangeswarm.channel.shell import ChannelShell, Round
+from rangeswarm.engine.world import World
+from rangeswarm.model.schedules import NO_NEXT
+from rangeswarm.net.bridge import loopback, router_config
+from rangeswarm.study.generate import random_scenario
+from rangeswarm.wire.bundle import (
     DeliveryBundle,
     ReportBundle,
     decode_delivery_bundle,
@@ -24,13 +30,7 @@ from rangeswarm.bundle import (
     id_blocks,
     parse_block,
 )
-from rangeswarm.channel.bridge import loopback, router_config
-from rangeswarm.channel.emulator import free_port
-from rangeswarm.channel.shell import ChannelShell, Round
-from rangeswarm.channel.world import World
-from rangeswarm.generate import random_scenario
-from rangeswarm.schedules import NO_NEXT
-from rangeswarm.wire import Report, WireError, decode_delivery
+from rangeswarm.wire.messages import Report, WireError, decode_delivery
 
 N = 9
 

@@ -11,13 +11,13 @@ import pytest
 from emu_helpers import assert_traces_equal
 
 from rangeswarm.agents.state import AgentState, ProtocolError
-from rangeswarm.channel.steplog import LOG_NAME, StepLog, finish, recover
-from rangeswarm.channel.world import World
-from rangeswarm.generate import random_scenario
-from rangeswarm.scenario import PAPER, Scenario
-from rangeswarm.sim import simulate
-from rangeswarm.trace import load_run
-from rangeswarm.wire import decode_delivery, decode_report
+from rangeswarm.engine.sim import simulate
+from rangeswarm.engine.steplog import LOG_NAME, StepLog, finish, recover
+from rangeswarm.engine.world import World
+from rangeswarm.runs.trace import load_run
+from rangeswarm.spec.scenario import PAPER, Scenario
+from rangeswarm.study.generate import random_scenario
+from rangeswarm.wire.messages import decode_delivery, decode_report
 
 
 def run_in_process(s: Scenario, out: Path, stop_after: int | None = None) -> None:

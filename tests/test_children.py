@@ -17,8 +17,8 @@ from pathlib import Path
 import psutil
 import pytest
 
-from rangeswarm.generate import random_scenario
-from rangeswarm.scenario import PAPER, to_toml
+from rangeswarm.spec.scenario import PAPER, to_toml
+from rangeswarm.study.generate import random_scenario
 
 pytestmark = [pytest.mark.timeout(180)]
 
@@ -39,7 +39,7 @@ def evil_env(tmp_path: Path) -> dict[str, str]:
     lib = tmp_path / "lib"
     lib.mkdir()
     write_marker_module(lib, "evilpol", tmp_path / "marker",
-                        "from rangeswarm.policies import alg1 as f\n")
+                        "from rangeswarm.model.policies import alg1 as f\n")
     return os.environ | {"PYTHONPATH": str(lib), "MARKER_FILE": str(tmp_path / "marker")}
 
 
@@ -141,7 +141,7 @@ def test_lifeline_stops_a_process_that_ignores_sigterm(tmp_path: Path) -> None:
     """A child blocked where SIGTERM does nothing still exits once its parent is gone."""
     code = ("import os, signal, sys, time\n"
             "signal.signal(signal.SIGTERM, signal.SIG_IGN)\n"
-            "from rangeswarm.lifeline import watch_parent\n"
+            "from rangeswarm.net.lifeline import watch_parent\n"
             "assert watch_parent('probe', poll=0.05, grace=0.2)\n"
             "print('ready', flush=True)\n"
             "time.sleep(60)\n")
@@ -166,7 +166,7 @@ def test_lifeline_stops_a_process_that_ignores_sigterm(tmp_path: Path) -> None:
 
 
 def test_lifeline_needs_the_variable(monkeypatch: pytest.MonkeyPatch) -> None:
-    from rangeswarm.lifeline import PARENT_ENV, watch_parent
+    from rangeswarm.net.lifeline import PARENT_ENV, watch_parent
 
     monkeypatch.delenv(PARENT_ENV, raising=False)
     assert not watch_parent("x")
@@ -259,8 +259,8 @@ def test_review_and_figures_do_not_import_the_policy(tmp_path: Path) -> None:
 
 def test_viz_start_record_does_not_import_the_policy(tmp_path: Path,
                                                      monkeypatch: pytest.MonkeyPatch) -> None:
-    from rangeswarm.telemetry import StartRecord
     from rangeswarm.viz.process import Listener
+    from rangeswarm.wire.telemetry import StartRecord
 
     env = evil_env(tmp_path)
     monkeypatch.setenv("MARKER_FILE", env["MARKER_FILE"])

@@ -11,10 +11,10 @@ import numpy as np
 import pytest
 
 from rangeswarm.cli.main import main
-from rangeswarm.scenario import PAPER, load
-from rangeswarm.sim import simulate
-from rangeswarm.trace import ARRAYS, load_run
-from rangeswarm.tracefile import load_arrays
+from rangeswarm.engine.sim import simulate
+from rangeswarm.runs.trace import ARRAYS, load_run
+from rangeswarm.runs.tracefile import load_arrays
+from rangeswarm.spec.scenario import PAPER, load
 
 
 def swarm(*args: str) -> subprocess.CompletedProcess[str]:

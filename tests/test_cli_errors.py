@@ -12,7 +12,7 @@ from pathlib import Path
 import pytest
 
 from rangeswarm.cli.main import main
-from rangeswarm.scenario import PAPER, load, to_toml
+from rangeswarm.spec.scenario import PAPER, load, to_toml
 
 PAPER_TOML = to_toml(PAPER)
 
@@ -36,7 +36,7 @@ def test_scenario_not_utf8(tmp_path: Path) -> None:
     one_line(swarm("simulate", str(bad), "--no-record"), "not a UTF-8")
 
 
-@pytest.mark.parametrize("policy", ["os:system", ":", "rangeswarm.policies:PlanInput",
+@pytest.mark.parametrize("policy", ["os:system", ":", "rangeswarm.model.policies:PlanInput",
                                     "os.path:join", "a b:c"])
 def test_policy_not_a_function_of_a_plan(policy: str, tmp_path: Path) -> None:
     one_line(swarm("simulate", "paper", "--policy", policy, "--no-record", "--quiet",
@@ -133,7 +133,7 @@ def _corrupt_run(tmp_path: Path, how: str) -> Path:
 def _fake_record(k: int) -> bytes:
     import numpy as np
 
-    from rangeswarm.channel.steplog import record_dtype
+    from rangeswarm.engine.steplog import record_dtype
 
     rec = np.zeros((), dtype=record_dtype(4))
     rec["k"] = k
@@ -172,7 +172,7 @@ def test_scenario_show_of_a_builtin_still_works() -> None:
 def load_text(text: str) -> object:
     import tomllib
 
-    from rangeswarm.scenario import parse
+    from rangeswarm.spec.scenario import parse
 
     return parse(tomllib.loads(text))
 

@@ -24,9 +24,9 @@ from hypothesis import HealthCheck, event, given, settings
 from hypothesis import strategies as st
 
 from rangeswarm.cli.main import main
-from rangeswarm.scenario import PAPER
-from rangeswarm.sim import simulate
-from rangeswarm.trace import save_run
+from rangeswarm.engine.sim import simulate
+from rangeswarm.runs.trace import save_run
+from rangeswarm.spec.scenario import PAPER
 
 SMALL_STEPS = st.integers(-2, 30)
 HUGE = st.sampled_from([10**11, 10**14, 2**62, 2**63, 10**30])
@@ -36,8 +36,8 @@ NUMBER = st.one_of(
     st.integers(-3, 5),
 )
 POLICY = st.sampled_from(["alg1", "lemma", "fixed", "safe", "os:system", ":", "x:", ":y",
-                          "rangeswarm.policies:PlanInput", "rangeswarm.policies:nope",
-                          "os.path:join", "no.such.module:f", "rangeswarm.policies:alg1",
+                          "rangeswarm.model.policies:PlanInput", "rangeswarm.model.policies:nope",
+                          "os.path:join", "no.such.module:f", "rangeswarm.model.policies:alg1",
                           "bogus", "", "a b:c", "json:loads"])
 ODD = st.one_of(st.text(max_size=8), st.booleans(), st.lists(st.integers(-2, 5), max_size=3),
                 st.just({"a": 1}))

@@ -11,7 +11,7 @@ from pathlib import Path
 import pytest
 
 from rangeswarm.cli.main import main
-from rangeswarm.scenario import PAPER, to_toml
+from rangeswarm.spec.scenario import PAPER, to_toml
 
 pytestmark = [pytest.mark.integration, pytest.mark.timeout(120)]
 

@@ -120,9 +120,9 @@ def test_unreachable_scheduler_is_one_line_exit_2(
 ) -> None:
     import socket
 
-    import rangeswarm.cluster
+    import rangeswarm.study.cluster
 
-    monkeypatch.setattr(rangeswarm.cluster, "CONNECT_TIMEOUT", 2)
+    monkeypatch.setattr(rangeswarm.study.cluster, "CONNECT_TIMEOUT", 2)
     with socket.socket() as s:  # a port that nobody listens on while the test runs
         s.bind(("127.0.0.1", 0))
         port = s.getsockname()[1]
@@ -147,7 +147,7 @@ class FakeClient:
 
 
 def test_workers_running_other_code_are_refused() -> None:
-    from rangeswarm.cluster import ClusterError, check_workers, code_digest
+    from rangeswarm.study.cluster import ClusterError, check_workers, code_digest
 
     mine = code_digest()
     assert check_workers(FakeClient({"tcp://a:1": mine, "tcp://b:1": mine})) == 2
@@ -169,7 +169,7 @@ def test_private_cluster_listens_on_loopback_with_tls_and_serves_no_http() -> No
 
     import psutil
 
-    from rangeswarm.cluster import connect
+    from rangeswarm.study.cluster import connect
 
     with connect(workers=1) as client:
         assert client.scheduler.address.startswith("tls://127.0.0.1:")

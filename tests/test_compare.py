@@ -6,9 +6,9 @@ from dataclasses import replace
 
 import numpy as np
 
-from rangeswarm.compare import compare_traces
-from rangeswarm.scenario import PAPER
-from rangeswarm.sim import simulate
+from rangeswarm.engine.sim import simulate
+from rangeswarm.runs.compare import compare_traces
+from rangeswarm.spec.scenario import PAPER
 
 BASE = simulate(replace(PAPER, steps=30))
 

@@ -17,16 +17,16 @@ from pathlib import Path
 import numpy as np
 import zenoh
 
-from rangeswarm.channel.bridge import loopback, router_config
 from rangeswarm.channel.emulator import free_port
 from rangeswarm.channel.faults import FaultDriver
-from rangeswarm.channel.keys import key
 from rangeswarm.channel.procs import Children
 from rangeswarm.channel.shell import ChannelShell
-from rangeswarm.channel.world import World
-from rangeswarm.generate import random_scenario
-from rangeswarm.scenario import Crash, Faults
-from rangeswarm.wire import Report
+from rangeswarm.engine.world import World
+from rangeswarm.net.bridge import loopback, router_config
+from rangeswarm.net.keys import key
+from rangeswarm.spec.scenario import Crash, Faults
+from rangeswarm.study.generate import random_scenario
+from rangeswarm.wire.messages import Report
 
 RUN = "rtestdeathrace"
 

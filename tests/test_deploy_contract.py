@@ -16,11 +16,11 @@ import pytest
 from emu_helpers import assert_traces_equal
 
 from rangeswarm.channel.emulator import free_port
-from rangeswarm.channel.steplog import LOG_NAME
-from rangeswarm.generate import random_scenario
-from rangeswarm.scenario import PAPER, Scenario, to_toml
-from rangeswarm.sim import simulate
-from rangeswarm.trace import load_run
+from rangeswarm.engine.sim import simulate
+from rangeswarm.engine.steplog import LOG_NAME
+from rangeswarm.runs.trace import load_run
+from rangeswarm.spec.scenario import PAPER, Scenario, to_toml
+from rangeswarm.study.generate import random_scenario
 
 pytestmark = [pytest.mark.integration, pytest.mark.timeout(120)]
 

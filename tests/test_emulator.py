@@ -20,14 +20,14 @@ from emu_helpers import assert_traces_equal
 from machine import slowdown
 
 from rangeswarm.channel import EmulationError, emulate
-from rangeswarm.channel.bridge import client_config, publisher
 from rangeswarm.channel.emulator import Timeouts, free_port
-from rangeswarm.channel.keys import key
-from rangeswarm.generate import random_scenario
-from rangeswarm.scenario import PAPER, Scenario
-from rangeswarm.sim import simulate
-from rangeswarm.trace import load_run
-from rangeswarm.wire import Report
+from rangeswarm.engine.sim import simulate
+from rangeswarm.net.bridge import client_config, publisher
+from rangeswarm.net.keys import key
+from rangeswarm.runs.trace import load_run
+from rangeswarm.spec.scenario import PAPER, Scenario
+from rangeswarm.study.generate import random_scenario
+from rangeswarm.wire.messages import Report
 
 pytestmark = [pytest.mark.integration, pytest.mark.timeout(120)]
 

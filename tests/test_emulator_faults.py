@@ -18,12 +18,12 @@ from emu_helpers import assert_traces_equal
 from machine import generous
 
 from rangeswarm.channel import emulate
-from rangeswarm.channel.steplog import steps_on_disk
-from rangeswarm.compare import compare_traces
-from rangeswarm.generate import random_scenario
-from rangeswarm.scenario import PAPER, Crash, Faults, Scenario
-from rangeswarm.sim import simulate
-from rangeswarm.trace import load_run
+from rangeswarm.engine.sim import simulate
+from rangeswarm.engine.steplog import steps_on_disk
+from rangeswarm.runs.compare import compare_traces
+from rangeswarm.runs.trace import load_run
+from rangeswarm.spec.scenario import PAPER, Crash, Faults, Scenario
+from rangeswarm.study.generate import random_scenario
 
 pytestmark = [pytest.mark.integration, pytest.mark.timeout(120)]
 

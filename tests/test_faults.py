@@ -9,10 +9,10 @@ from typing import Any
 import numpy as np
 import pytest
 
-from rangeswarm.generate import random_scenario
-from rangeswarm.laws import delivery, pairwise_distances
-from rangeswarm.scenario import PAPER, Crash, Faults, ScenarioError, parse, to_toml
-from rangeswarm.sim import simulate
+from rangeswarm.engine.sim import simulate
+from rangeswarm.model.laws import delivery, pairwise_distances
+from rangeswarm.spec.scenario import PAPER, Crash, Faults, ScenarioError, parse, to_toml
+from rangeswarm.study.generate import random_scenario
 
 
 def test_no_faults_means_no_drops() -> None:

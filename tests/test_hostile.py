@@ -18,11 +18,11 @@ import pytest
 from emu_helpers import assert_traces_equal
 
 from rangeswarm.channel import emulate
-from rangeswarm.channel.bridge import loopback
 from rangeswarm.channel.emulator import free_port
-from rangeswarm.generate import random_scenario
-from rangeswarm.sim import simulate
-from rangeswarm.wire import Report, WireError, decode_report
+from rangeswarm.engine.sim import simulate
+from rangeswarm.net.bridge import loopback
+from rangeswarm.study.generate import random_scenario
+from rangeswarm.wire.messages import Report, WireError, decode_report
 
 pytestmark = [pytest.mark.integration, pytest.mark.timeout(120)]
 FUZZER = Path(__file__).with_name("fuzz_reports.py")

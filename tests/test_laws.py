@@ -8,7 +8,7 @@ from hypothesis import given
 from hypothesis import strategies as st
 from hypothesis.extra.numpy import arrays
 
-from rangeswarm.laws import (
+from rangeswarm.model.laws import (
     consensus_control,
     delivery,
     has_spanning_tree,

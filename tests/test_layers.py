@@ -1,5 +1,8 @@
-"""The house's floors: the core (rangeswarm/) imports none of the processes, the processes
-(agents, channel, viz) not the command line, no circle of imports, and the installed
+"""The house's floors: inside the core (rangeswarm/) each part imports only the parts below
+it (model -> spec -> runs -> wire, engine -> study; net for the transport), the core
+imports none of the processes, the processes (agents, channel, viz) not the command line
+nor each other (agents and viz take the transport from rangeswarm.net, never from the
+channel), no circle of imports (typing-only imports count), and the installed
 distribution takes one top-level name."""
 
 from __future__ import annotations
@@ -11,6 +14,16 @@ from pathlib import Path
 
 ROOT = Path(__file__).resolve().parent.parent
 FLOORS = ("agents", "channel", "viz", "cli")  # folders beside the core, rangeswarm.<floor>
+# the core's parts, each with the parts it may import (itself included)
+PARTS = {
+    "model": {"model"},
+    "spec": {"model", "spec"},
+    "runs": {"model", "spec", "runs"},
+    "wire": {"model", "spec", "runs", "wire"},
+    "engine": {"model", "spec", "runs", "wire", "engine"},
+    "study": {"model", "spec", "runs", "engine", "study"},
+    "net": {"model", "wire", "net"},
+}
 
 
 def module_name(path: Path) -> str:
@@ -26,22 +39,12 @@ def files(folder: str) -> list[Path]:
     return sorted((ROOT / folder).rglob("*.py"))
 
 
-def _typing_only(tree: ast.Module) -> set[ast.AST]:
-    """The statements under ``if TYPE_CHECKING:`` (never run)."""
-    return {stmt for node in ast.walk(tree) if isinstance(node, ast.If)
-            and isinstance(node.test, ast.Name) and node.test.id == "TYPE_CHECKING"
-            for stmt in node.body}
-
-
 def imports(path: Path) -> set[str]:
-    """Every module a file imports when it runs, at the top or inside functions (absolute
-    names; ``if TYPE_CHECKING:`` imports are left out)."""
+    """Every module a file imports, at the top, inside functions or under ``if
+    TYPE_CHECKING:`` (a typing-only import is still a dependency of the code's meaning)."""
     tree = ast.parse(path.read_text())
-    skip = _typing_only(tree)
     out: set[str] = set()
     for node in ast.walk(tree):
-        if node in skip:
-            continue
         if isinstance(node, ast.Import):
             out |= {a.name for a in node.names}
         elif isinstance(node, ast.ImportFrom) and node.module and node.level == 0:
@@ -55,27 +58,45 @@ def under(name: str, package: str) -> bool:
 
 
 def core_files() -> list[Path]:
-    """rangeswarm/*.py: the core's own files (its links to the floors are folders)."""
-    return sorted((ROOT / "rangeswarm").glob("*.py"))
+    """The core's own files: rangeswarm/*.py and its parts (its links to the floors are
+    folders that ``files`` of the parts do not enter)."""
+    top = sorted((ROOT / "rangeswarm").glob("*.py"))
+    return top + [p for part in PARTS for p in files(f"rangeswarm/{part}")]
 
 
 def test_the_core_imports_no_process_and_no_transport() -> None:
-    """rangeswarm/*.py (the laws, engines, formats) never import agents, channel, viz or
-    the command line, nor zenoh, rerun or asyncio; only the public facade rangeswarm.api
-    starts the emulator, lazily, as the command line does."""
+    """The core (laws, engines, formats) never imports agents, channel, viz or the command
+    line; only its transport part rangeswarm.net imports zenoh or asyncio, and nothing of it
+    rerun; only the public facade rangeswarm.api starts the emulator, lazily, as the
+    command line does."""
     for path in core_files():
         if path.name == "api.py":
             continue
+        transport = ("rerun",) if path.parent.name == "net" else ("zenoh", "rerun", "asyncio")
         bad = {m for m in imports(path)
                if any(under(m, f"rangeswarm.{f}") for f in FLOORS)
-               or any(under(m, x) for x in ("zenoh", "rerun", "asyncio", *FLOORS))}
+               or any(under(m, x) for x in (*transport, *FLOORS))}
         assert not bad, f"{path.relative_to(ROOT)} imports {sorted(bad)}"
 
 
-def test_processes_do_not_import_the_command_line() -> None:
+def test_each_part_of_the_core_imports_only_the_parts_below() -> None:
+    for part, allowed in PARTS.items():
+        for path in files(f"rangeswarm/{part}"):
+            used = {m.split(".")[1] for m in imports(path)
+                    if under(m, "rangeswarm") and m.count(".") >= 1}
+            bad = used - allowed - {"api"}
+            assert not bad, f"{path.relative_to(ROOT)} imports the parts {sorted(bad)}"
+            assert "api" not in used, f"{path.relative_to(ROOT)} imports the facade"
+
+
+def test_processes_import_neither_the_command_line_nor_each_other() -> None:
+    """The channel, the agents and the viewer share only the core: agents and viz take the
+    transport from rangeswarm.net; nothing below the command line imports it."""
     for floor in ("agents", "channel", "viz"):
+        others = [f for f in FLOORS if f != floor]
         for path in files(floor):
-            bad = {m for m in imports(path) if under(m, "rangeswarm.cli") or under(m, "cli")}
+            bad = {m for m in imports(path)
+                   if any(under(m, f"rangeswarm.{o}") or under(m, o) for o in others)}
             assert not bad, f"{path.relative_to(ROOT)} imports {sorted(bad)}"
 
 

@@ -1,4 +1,4 @@
-"""rangeswarm.mac: a tag binds a payload to its key, its key expression and its content;
+"""rangeswarm.wire.mac: a tag binds a payload to its key, its key expression and its content;
 children get only their own labels' keys; the keyed channel shell refuses what is not
 tagged with the right key and bundles no process of the run sends."""
 
@@ -12,12 +12,12 @@ import numpy as np
 import pytest
 import zenoh
 
-from rangeswarm.bundle import ReportBundle
-from rangeswarm.channel.bridge import loopback, router_config
 from rangeswarm.channel.emulator import free_port
 from rangeswarm.channel.shell import ChannelShell
-from rangeswarm.mac import KEYS_ENV, NO_MAC, RUN_KEY_ENV, TAG, Keys, Mac, MacError, derive
-from rangeswarm.wire import Report
+from rangeswarm.net.bridge import loopback, router_config
+from rangeswarm.wire.bundle import ReportBundle
+from rangeswarm.wire.mac import KEYS_ENV, NO_MAC, RUN_KEY_ENV, TAG, Keys, Mac, MacError, derive
+from rangeswarm.wire.messages import Report
 
 KEY, OTHER = b"k" * 32, b"o" * 32
 KE = "swarm/r/report/3"
@@ -118,7 +118,7 @@ def test_one_agent_per_process_refuses_every_bundle() -> None:
 
 
 def test_a_flood_is_counted_whole_and_logged_briefly(caplog: pytest.LogCaptureFixture) -> None:
-    from rangeswarm.channel.bridge import LOGGED, Rejections
+    from rangeswarm.net.bridge import LOGGED, Rejections
 
     rejections, mac = Rejections("agent 0"), Mac(KEY, KE)
     for _ in range(10 * LOGGED):

@@ -23,10 +23,10 @@ if importlib.util.find_spec("channel") is None or importlib.util.find_spec("agen
 
 from netns import Network
 
-from rangeswarm.generate import random_scenario
-from rangeswarm.scenario import PAPER, Scenario, to_toml
-from rangeswarm.sim import simulate
-from rangeswarm.trace import load_run
+from rangeswarm.engine.sim import simulate
+from rangeswarm.runs.trace import load_run
+from rangeswarm.spec.scenario import PAPER, Scenario, to_toml
+from rangeswarm.study.generate import random_scenario
 
 pytestmark = [pytest.mark.integration, pytest.mark.timeout(180), pytest.mark.system("netns")]
 

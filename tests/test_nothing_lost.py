@@ -16,10 +16,10 @@ import psutil
 import pytest
 from emu_helpers import assert_traces_equal
 
-from rangeswarm.channel.steplog import recover, steps_on_disk
-from rangeswarm.generate import random_scenario
-from rangeswarm.scenario import to_toml
-from rangeswarm.sim import simulate
+from rangeswarm.engine.sim import simulate
+from rangeswarm.engine.steplog import recover, steps_on_disk
+from rangeswarm.spec.scenario import to_toml
+from rangeswarm.study.generate import random_scenario
 
 pytestmark = [pytest.mark.integration, pytest.mark.timeout(180)]
 SWARM = [sys.executable, "-m", "rangeswarm.cli"]
@@ -72,8 +72,8 @@ def test_realtime_run_killed_keeps_every_settled_step(tmp_path: Path) -> None:
     """The real-time channel appends each own step every agent is past to steps.bin: a
     SIGKILLed launcher leaves them for review and figures, and a finished run's steps.bin
     equals its trace.npz."""
-    from rangeswarm.scenario import load
-    from rangeswarm.trace import load_run
+    from rangeswarm.runs.trace import load_run
+    from rangeswarm.spec.scenario import load
 
     path, out = tmp_path / "paper.toml", tmp_path / "run"
     path.write_text(to_toml(load("paper")))  # 400 steps at speed 1: 40 s
@@ -102,7 +102,7 @@ def test_realtime_run_killed_keeps_every_settled_step(tmp_path: Path) -> None:
 
     done = tmp_path / "done"
     from rangeswarm.channel.realtime import emulate_realtime
-    from rangeswarm.compare import compare_traces
+    from rangeswarm.runs.compare import compare_traces
 
     emulate_realtime(replace(load("paper"), steps=80), done, speed=10.0)
     assert compare_traces(recover(done), load_run(done), atol=0.0) == []

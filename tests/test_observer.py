@@ -17,7 +17,7 @@ from machine import generous
 
 from rangeswarm.channel import EmulationError, emulate
 from rangeswarm.channel.emulator import Timeouts
-from rangeswarm.scenario import PAPER
+from rangeswarm.spec.scenario import PAPER
 
 pytestmark = [pytest.mark.integration, pytest.mark.timeout(120)]
 FAKE = [sys.executable, str(Path(__file__).with_name("fake_viz.py"))]
@@ -57,7 +57,7 @@ import sys
 from dataclasses import replace
 from pathlib import Path
 from rangeswarm.channel import Interrupted, emulate
-from rangeswarm.scenario import PAPER
+from rangeswarm.spec.scenario import PAPER
 try:
     emulate(replace(PAPER, steps=30), Path(sys.argv[1]), observer_cmd=sys.argv[2:4],
             observer=["--out", sys.argv[4], "--linger", "60"])

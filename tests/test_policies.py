@@ -5,7 +5,15 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from rangeswarm.policies import PlanInput, PolicyError, alg1, fixed, lemma, plan_ranges, resolve
+from rangeswarm.model.policies import (
+    PlanInput,
+    PolicyError,
+    alg1,
+    fixed,
+    lemma,
+    plan_ranges,
+    resolve,
+)
 
 
 def plan(reached: list[bool], distance: list[float], u: tuple[float, float] = (0.3, 0.4),
@@ -43,10 +51,10 @@ def test_alg1_doubles_when_all_reached_else_lemma() -> None:
 
 def test_resolve_builtin_and_dotted_path() -> None:
     assert resolve("lemma") is lemma
-    assert resolve("rangeswarm.policies:alg1") is alg1
+    assert resolve("rangeswarm.model.policies:alg1") is alg1
 
 
-@pytest.mark.parametrize("name", ["nonsense", "no.such.module:f", "rangeswarm.policies:nope"])
+@pytest.mark.parametrize("name", ["nonsense", "no.such.module:f", "rangeswarm.model.policies:nope"])
 def test_resolve_errors_name_the_policy(name: str) -> None:
     with pytest.raises(PolicyError, match="range policy"):
         resolve(name)

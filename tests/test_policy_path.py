@@ -12,12 +12,12 @@ from pathlib import Path
 
 import pytest
 
-from rangeswarm.policies import POLICY_ROOT_ENV, PolicyError, resolve
+from rangeswarm.model.policies import POLICY_ROOT_ENV, PolicyError, resolve
 
 POLICY = """\
 from pathlib import Path
 
-from rangeswarm.policies import lemma
+from rangeswarm.model.policies import lemma
 
 with Path(__file__).with_name("imported.txt").open("a") as marker:
     marker.write("x")
@@ -65,7 +65,8 @@ def test_an_isolated_child_resolves_against_the_given_root(project: Path,
     """``python -I`` has neither the current directory nor PYTHONPATH on its path: the
     launcher's RANGESWARM_POLICY_ROOT is what finds the module."""
     module = (project / "name.txt").read_text()
-    code = f"from rangeswarm.policies import resolve; print(resolve('{module}:wide').__name__)"
+    code = ("from rangeswarm.model.policies import resolve; "
+            f"print(resolve('{module}:wide').__name__)")
     elsewhere = tmp_path / "elsewhere"
     elsewhere.mkdir()
     ok = subprocess.run([sys.executable, "-I", "-c", code], cwd=elsewhere, text=True,
@@ -99,8 +100,8 @@ def test_swarm_run_with_a_local_policy_then_review_without_it(project: Path,
     assert emu.returncode == 0, emu.stderr
     # the launcher imported it once, each of the 4 agent processes once, simulate once
     assert (project / "imported.txt").read_text() == "x" * 6
-    from rangeswarm.compare import compare_traces
-    from rangeswarm.trace import load_run
+    from rangeswarm.runs.compare import compare_traces
+    from rangeswarm.runs.trace import load_run
 
     assert compare_traces(load_run(project / "sim"), load_run(project / "emu")) == []
     sim_summary = json.loads((project / "sim" / "summary.json").read_text())
@@ -123,7 +124,7 @@ def test_swarm_run_with_a_local_policy_then_review_without_it(project: Path,
 def _short_paper(policy: str) -> str:
     from dataclasses import replace
 
-    from rangeswarm.scenario import PAPER, to_toml
+    from rangeswarm.spec.scenario import PAPER, to_toml
 
     return to_toml(replace(PAPER, steps=30, policy=policy))
 

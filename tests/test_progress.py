@@ -9,8 +9,8 @@ from pathlib import Path
 
 import pytest
 
-from rangeswarm.progress import ProgressBar
-from rangeswarm.stress import StressConfig, format_table, run_stress
+from rangeswarm.runs.progress import ProgressBar
+from rangeswarm.study.stress import StressConfig, format_table, run_stress
 
 
 class Clock:

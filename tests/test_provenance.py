@@ -15,8 +15,8 @@ import numpy as np
 import pytest
 
 import rangeswarm
-from rangeswarm.provenance import command_line, dumps, git_commit, provenance, version
-from rangeswarm.scenario import PAPER, to_toml
+from rangeswarm.runs.provenance import command_line, dumps, git_commit, provenance, version
+from rangeswarm.spec.scenario import PAPER, to_toml
 
 ROOT = Path(__file__).resolve().parent.parent
 FIELDS = {"rangeswarm", "commit", "command", "python", "numpy", "zenoh", "rerun", "engine",

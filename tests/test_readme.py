@@ -6,7 +6,7 @@ import re
 import tomllib
 from pathlib import Path
 
-from rangeswarm.scenario import parse
+from rangeswarm.spec.scenario import parse
 
 ROOT = Path(__file__).resolve().parent.parent
 README = (ROOT / "README.md").read_text()

@@ -23,9 +23,11 @@ import pytest
 from machine import generous, skip_unless_representative, wait_for
 
 from rangeswarm.channel.realtime import check_drift, emulate_realtime, run_drift
-from rangeswarm.channel.rtworld import RtWorld, latency_warning
-from rangeswarm.channel.steplog import steps_on_disk
-from rangeswarm.rtwire import (
+from rangeswarm.engine.rtworld import RtWorld, latency_warning
+from rangeswarm.engine.steplog import steps_on_disk
+from rangeswarm.runs.tracefile import load_arrays
+from rangeswarm.spec.scenario import Scenario, load, to_toml
+from rangeswarm.wire.realtime import (
     RtAck,
     RtMessage,
     RtReport,
@@ -33,8 +35,6 @@ from rangeswarm.rtwire import (
     decode_incoming,
     decode_report,
 )
-from rangeswarm.scenario import Scenario, load, to_toml
-from rangeswarm.tracefile import load_arrays
 
 
 def paper(steps: int) -> Scenario:

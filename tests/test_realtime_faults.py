@@ -13,13 +13,12 @@ import pytest
 from machine import generous, skip_unless_representative, wait_for
 
 from rangeswarm.channel.realtime import emulate_realtime
-from rangeswarm.channel.rtworld import RtWorld
-from rangeswarm.channel.steplog import steps_on_disk
-from rangeswarm.faults import dropped_deliveries
-from rangeswarm.rtfaults import delivery_delays
-from rangeswarm.rtwire import RtAck, RtReport
-from rangeswarm.scenario import Faults, Scenario, load
-from rangeswarm.tracefile import load_arrays
+from rangeswarm.engine.rtworld import RtWorld
+from rangeswarm.engine.steplog import steps_on_disk
+from rangeswarm.model.faults import delivery_delays, dropped_deliveries
+from rangeswarm.runs.tracefile import load_arrays
+from rangeswarm.spec.scenario import Faults, Scenario, load
+from rangeswarm.wire.realtime import RtAck, RtReport
 
 
 def paper(steps: int, **faults: Any) -> Scenario:
@@ -134,8 +133,8 @@ def test_lockstep_engines_refuse_realtime_faults(tmp_path: Path,
                                                  capsys: pytest.CaptureFixture[str]) -> None:
     from rangeswarm.channel.emulator import emulate
     from rangeswarm.cli.main import main
-    from rangeswarm.scenario import ScenarioError, to_toml
-    from rangeswarm.sim import simulate
+    from rangeswarm.engine.sim import simulate
+    from rangeswarm.spec.scenario import ScenarioError, to_toml
 
     for faults in ({"latency": 0.01}, {"jitter": 0.01}, {"channel_restarts": (5,)}):
         s = paper(10, **faults)
@@ -155,7 +154,7 @@ def test_lockstep_engines_refuse_realtime_faults(tmp_path: Path,
 
 
 def test_world_crash_keeps_the_agent_still_silent_and_deaf_until_it_rejoins() -> None:
-    from rangeswarm.rtwire import RtMessage
+    from rangeswarm.wire.realtime import RtMessage
 
     s = paper(10)
     w = RtWorld(s)
@@ -187,7 +186,7 @@ def test_world_crash_keeps_the_agent_still_silent_and_deaf_until_it_rejoins() ->
 @pytest.mark.integration
 @pytest.mark.timeout(180)
 def test_realtime_crash_restart_and_crash_for_good(tmp_path: Path) -> None:
-    from rangeswarm.scenario import Crash
+    from rangeswarm.spec.scenario import Crash
 
     K = 150
     s = paper(K, crashes=(Crash(1, 20, 40), Crash(3, 30)))
@@ -263,7 +262,7 @@ def test_swarm_run_realtime_lists_every_fault_as_an_event(tmp_path: Path) -> Non
     import sys
     from collections import Counter
 
-    from rangeswarm.scenario import Crash, to_toml
+    from rangeswarm.spec.scenario import Crash, to_toml
 
     s = paper(150, loss=0.1, latency=0.01, jitter=0.01, crashes=(Crash(2, 30, 60),),
               channel_restarts=(100,))
@@ -310,7 +309,7 @@ def test_swarm_run_realtime_lists_every_fault_as_an_event(tmp_path: Path) -> Non
 def test_event_record_round_trip_and_realtime_refusals(
         tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
     from rangeswarm.cli.main import main
-    from rangeswarm.telemetry import EventRecord, TelemetryError, decode
+    from rangeswarm.wire.telemetry import EventRecord, TelemetryError, decode
 
     e = EventRecord("crash", 12, 3, "crash (agent 3) time 0.12, restart 40")
     assert decode(e.to_wire()) == e

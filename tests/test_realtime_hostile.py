@@ -19,13 +19,13 @@ import pytest
 import zenoh
 from machine import skip_unless_representative, wait_for
 
-from rangeswarm.channel.auth import Credentials, agent_user, apply_client_auth
-from rangeswarm.channel.bridge import client_config, loopback, publisher, router_config
 from rangeswarm.channel.emulator import free_port
-from rangeswarm.channel.keys import key
 from rangeswarm.channel.realtime import emulate_realtime
-from rangeswarm.rtwire import RtReport
-from rangeswarm.scenario import load
+from rangeswarm.net.auth import Credentials, agent_user, apply_client_auth
+from rangeswarm.net.bridge import client_config, loopback, publisher, router_config
+from rangeswarm.net.keys import key
+from rangeswarm.spec.scenario import load
+from rangeswarm.wire.realtime import RtReport
 
 pytestmark = [pytest.mark.integration, pytest.mark.timeout(180)]
 

@@ -13,7 +13,7 @@ from typing import Any
 from machine import skip_unless_representative
 
 from rangeswarm.channel.realtime import emulate_realtime
-from rangeswarm.scenario import Faults, Realtime, Scenario, load
+from rangeswarm.spec.scenario import Faults, Realtime, Scenario, load
 
 
 def run(s: Scenario, out: Path, speed: float) -> dict[str, Any]:

@@ -9,11 +9,11 @@ from pathlib import Path
 
 import pytest
 
-from rangeswarm.audit import Edge, first_lost_edge
 from rangeswarm.cli.main import main
-from rangeswarm.scenario import load
-from rangeswarm.sim import simulate
-from rangeswarm.trace import load_run
+from rangeswarm.engine.sim import simulate
+from rangeswarm.runs.trace import load_run
+from rangeswarm.spec.scenario import load
+from rangeswarm.study.audit import Edge, first_lost_edge
 
 HERE = Path(__file__).parent / "reproducers"
 FILES = sorted(HERE.glob("*.toml"))

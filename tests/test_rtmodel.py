@@ -13,12 +13,12 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from rangeswarm.channel.rtworld import RtWorld
-from rangeswarm.generate import random_scenario
-from rangeswarm.policies import PlanInput, plan_ranges, safe, safe_rt
-from rangeswarm.rtmodel import window_steps, window_steps_seen
-from rangeswarm.scenario import Realtime, Scenario, ScenarioError, parse, to_toml
-from rangeswarm.sim import simulate
+from rangeswarm.engine.rtworld import RtWorld
+from rangeswarm.engine.sim import simulate
+from rangeswarm.model.policies import PlanInput, plan_ranges, safe, safe_rt
+from rangeswarm.model.timing import window_steps, window_steps_seen
+from rangeswarm.spec.scenario import Realtime, Scenario, ScenarioError, parse, to_toml
+from rangeswarm.study.generate import random_scenario
 from tests.rtdes import Replay
 
 # ------------------------------------------------------------------ F8: the window bound
@@ -259,7 +259,7 @@ def test_a_late_ack_replans_as_if_it_had_come_in_time() -> None:
     """An agent that acted without its ack plans again when it arrives before the next
     transmission: the same range as with the ack in time (nothing held: the same here)."""
     from rangeswarm.agents.realtime import RtAgent
-    from rangeswarm.rtwire import RtAck
+    from rangeswarm.wire.realtime import RtAck
 
     s = dataclasses.replace(team(0, 3, "sync", "safe_rt", 10, 1.0, 0.0))
     ack = RtAck(0, np.array([1, 2]), np.array([0.7, 1.1]))
@@ -282,7 +282,7 @@ def test_an_ack_too_late_to_plan_still_becomes_the_latest_ack() -> None:
     """After the next transmission an ack cannot change that plan, but it is the freshest
     information for the missing-ack rule (B_j, tracked from it)."""
     from rangeswarm.agents.realtime import RtAgent
-    from rangeswarm.rtwire import RtAck
+    from rangeswarm.wire.realtime import RtAck
 
     s = team(0, 3, "sync", "safe_rt", 10, 1.0, 0.0)
     a, never = RtAgent(s, 0), RtAgent(s, 0)

@@ -16,13 +16,13 @@ import psutil
 import pytest
 from emu_helpers import assert_traces_equal
 
-from rangeswarm import rundir
 from rangeswarm.cli.main import main
-from rangeswarm.generate import random_scenario
-from rangeswarm.rundir import default_run_dir, safe_name
-from rangeswarm.scenario import PAPER, to_toml
-from rangeswarm.sim import simulate
-from rangeswarm.trace import load_run
+from rangeswarm.engine.sim import simulate
+from rangeswarm.runs import rundir
+from rangeswarm.runs.rundir import default_run_dir, safe_name
+from rangeswarm.runs.trace import load_run
+from rangeswarm.spec.scenario import PAPER, to_toml
+from rangeswarm.study.generate import random_scenario
 
 
 def swarm(*args: str, cwd: Path | None = None) -> subprocess.CompletedProcess[str]:
@@ -146,7 +146,7 @@ def test_dead_recorder_does_not_abort_the_run(sig: signal.Signals, tmp_path: Pat
     """The recorder stopped mid-run: the run goes on to the end (exit 0, every step in
     trace.npz), the launcher says the recording is incomplete, summary.json says what it
     lacks, and `swarm review DIR` reports the directory's whole trace."""
-    from rangeswarm.channel.steplog import steps_on_disk
+    from rangeswarm.engine.steplog import steps_on_disk
 
     scenario = random_scenario(4, seed=5, steps=3000)
     path, out = tmp_path / "s.toml", tmp_path / "run"

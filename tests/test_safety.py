@@ -15,13 +15,13 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from rangeswarm.audit import lost_edges, previous_send
-from rangeswarm.faults import alive_table
-from rangeswarm.generate import random_scenario
-from rangeswarm.policies import PlanInput, lemma, safe
-from rangeswarm.scenario import AgentSpec, Allow, Crash, Faults, Scenario, load
-from rangeswarm.schedules import At, Every, Random, Schedule
-from rangeswarm.sim import simulate, simulate_batch
+from rangeswarm.engine.sim import simulate, simulate_batch
+from rangeswarm.model.faults import alive_table
+from rangeswarm.model.policies import PlanInput, lemma, safe
+from rangeswarm.model.schedules import At, Every, Random, Schedule
+from rangeswarm.spec.scenario import AgentSpec, Allow, Crash, Faults, Scenario, load
+from rangeswarm.study.audit import lost_edges, previous_send
+from rangeswarm.study.generate import random_scenario
 
 STEPS = 60
 KINDS = ["sync", "periodic:1-6", "random:1-6", "at:1-4", "bursty:2-8"]

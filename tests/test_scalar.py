@@ -1,4 +1,4 @@
-"""The scalar twin of an agent's step (rangeswarm.scalar, agents.state.ScalarAgentState)
+"""The scalar twin of an agent's step (rangeswarm.model.scalar, agents.state.ScalarAgentState)
 is bitwise the numpy laws and policies: one row at a time over random inputs, and whole
 agents step by step on every schedule kind."""
 
@@ -14,15 +14,15 @@ from emu_helpers import assert_traces_equal
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
-from rangeswarm import scalar
 from rangeswarm.agents.state import AgentState, ScalarAgentState, make_state
 from rangeswarm.channel import emulate
-from rangeswarm.channel.world import World
-from rangeswarm.generate import random_scenario
-from rangeswarm.laws import consensus_control
-from rangeswarm.policies import BUILTIN, PlanInput, PolicyError, plan_ranges
-from rangeswarm.sim import simulate
-from rangeswarm.wire import decode_delivery, decode_report
+from rangeswarm.engine.sim import simulate
+from rangeswarm.engine.world import World
+from rangeswarm.model import scalar
+from rangeswarm.model.laws import consensus_control
+from rangeswarm.model.policies import BUILTIN, PlanInput, PolicyError, plan_ranges
+from rangeswarm.study.generate import random_scenario
+from rangeswarm.wire.messages import decode_delivery, decode_report
 
 POLICIES = sorted(BUILTIN)
 SCALES = [1e-3, 1.0, 1e3, 1e150, 1e308]  # 1e308: differences and sums overflow to inf
@@ -187,7 +187,7 @@ def test_resumed_scalar_agent_reports_the_numpy_bytes() -> None:
 
 
 def test_custom_policy_keeps_the_numpy_path() -> None:
-    s = random_scenario(3, seed=0, policy="rangeswarm.policies:lemma")
+    s = random_scenario(3, seed=0, policy="rangeswarm.model.policies:lemma")
     assert type(make_state(s, 0)) is AgentState
     assert type(make_state(random_scenario(3, seed=0), 0, fast=False)) is AgentState
 

@@ -15,19 +15,19 @@ from emu_helpers import assert_traces_equal
 
 from rangeswarm.channel import emulate
 from rangeswarm.channel.emulator import free_port
-from rangeswarm.channel.world import World
-from rangeswarm.generate import random_scenario
-from rangeswarm.laws import (
+from rangeswarm.engine.sim import simulate
+from rangeswarm.engine.world import World
+from rangeswarm.model.laws import (
     consensus_control,
     delivery,
     has_spanning_tree,
     pairwise_distances,
     spread,
 )
-from rangeswarm.scenario import Faults, Scenario, to_toml
-from rangeswarm.sim import simulate
-from rangeswarm.trace import load_run, spreads
-from rangeswarm.wire import encode_deliveries
+from rangeswarm.runs.trace import load_run, spreads
+from rangeswarm.spec.scenario import Faults, Scenario, to_toml
+from rangeswarm.study.generate import random_scenario
+from rangeswarm.wire.messages import encode_deliveries
 
 
 @pytest.mark.parametrize("seed", range(4))

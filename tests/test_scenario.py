@@ -8,8 +8,8 @@ from typing import Any
 
 import pytest
 
-from rangeswarm.generate import random_scenario
-from rangeswarm.scenario import PAPER, ScenarioError, load, parse, to_toml
+from rangeswarm.spec.scenario import PAPER, ScenarioError, load, parse, to_toml
+from rangeswarm.study.generate import random_scenario
 
 
 def paper_dict() -> dict[str, Any]:

@@ -10,7 +10,8 @@ from typing import Any
 import numpy as np
 import pytest
 
-from rangeswarm.scenario import (
+from rangeswarm.model.schedules import At, Every, Random
+from rangeswarm.spec.scenario import (
     PAPER,
     AgentSpec,
     Allow,
@@ -23,7 +24,6 @@ from rangeswarm.scenario import (
     parse,
     to_toml,
 )
-from rangeswarm.schedules import At, Every, Random
 
 
 def paper_dict() -> dict[str, Any]:

@@ -7,7 +7,7 @@ import pytest
 from hypothesis import given
 from hypothesis import strategies as st
 
-from rangeswarm.schedules import NO_NEXT, At, Every, Random, schedule_table, send_steps
+from rangeswarm.model.schedules import NO_NEXT, At, Every, Random, schedule_table, send_steps
 
 
 def test_every_with_offset_includes_first_step_beyond_horizon() -> None:

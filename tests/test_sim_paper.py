@@ -5,9 +5,9 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from rangeswarm.scenario import PAPER
-from rangeswarm.sim import simulate
-from rangeswarm.trace import Trace
+from rangeswarm.engine.sim import simulate
+from rangeswarm.runs.trace import Trace
+from rangeswarm.spec.scenario import PAPER
 
 
 @pytest.fixture(scope="module", params=["fixed", "lemma", "alg1"])

@@ -9,11 +9,11 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from bench.loop_sim import loop_simulate
-from rangeswarm.generate import random_scenario
-from rangeswarm.scenario import PAPER, AgentSpec, Allow, Scenario
-from rangeswarm.schedules import At, Every
-from rangeswarm.sim import simulate, simulate_batch
-from rangeswarm.trace import ARRAYS, Trace
+from rangeswarm.engine.sim import simulate, simulate_batch
+from rangeswarm.model.schedules import At, Every
+from rangeswarm.runs.trace import ARRAYS, Trace
+from rangeswarm.spec.scenario import PAPER, AgentSpec, Allow, Scenario
+from rangeswarm.study.generate import random_scenario
 
 KINDS = ["sync", "periodic:1-4", "random:1-5", "at:1-3", "bursty:2-6"]
 
@@ -95,7 +95,7 @@ def test_lost_edge_counted_at_next_transmission() -> None:
 
 
 def test_custom_policy_by_dotted_path() -> None:
-    s = PAPER.with_policy("rangeswarm.policies:lemma")
+    s = PAPER.with_policy("rangeswarm.model.policies:lemma")
     assert_traces_equal(simulate(s), simulate(PAPER.with_policy("lemma")), atol=0.0)
 
 

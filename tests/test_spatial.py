@@ -7,11 +7,11 @@ import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
-from rangeswarm import spatial
-from rangeswarm.generate import random_scenario
-from rangeswarm.laws import delivery, pairwise_distances
-from rangeswarm.sim import simulate
-from rangeswarm.spatial import sparse_delivery
+from rangeswarm.engine.sim import simulate
+from rangeswarm.model import spatial
+from rangeswarm.model.laws import delivery, pairwise_distances
+from rangeswarm.model.spatial import sparse_delivery
+from rangeswarm.study.generate import random_scenario
 
 SLOW_OK = [HealthCheck.too_slow]  # a loaded machine may generate slowly; that is no failure
 

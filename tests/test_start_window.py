@@ -13,9 +13,9 @@ import pytest
 import rangeswarm.channel.emulator
 from rangeswarm.channel import emulate
 from rangeswarm.channel.procs import ChildFailed, Children
-from rangeswarm.compare import compare_traces
-from rangeswarm.generate import random_scenario
-from rangeswarm.sim import simulate
+from rangeswarm.engine.sim import simulate
+from rangeswarm.runs.compare import compare_traces
+from rangeswarm.study.generate import random_scenario
 
 SLEEPER = [sys.executable, "-c", "import time; time.sleep(30)"]
 

@@ -14,12 +14,12 @@ from typing import Any
 
 import pytest
 
-from rangeswarm.audit import Edge, first_lost_edge
 from rangeswarm.cli.main import main
-from rangeswarm.scenario import Scenario, load
-from rangeswarm.sim import simulate
-from rangeswarm.stress import StressConfig, emulate_trials, run_stress, trial_scenarios
-from rangeswarm.trace import Trace, load_run
+from rangeswarm.engine.sim import simulate
+from rangeswarm.runs.trace import Trace, load_run
+from rangeswarm.spec.scenario import Scenario, load
+from rangeswarm.study.audit import Edge, first_lost_edge
+from rangeswarm.study.stress import StressConfig, emulate_trials, run_stress, trial_scenarios
 
 pytestmark = pytest.mark.stress
 KINDS = ["sync", "periodic:1-5", "random:1-5", "bursty:2-8", "at:1-4"]

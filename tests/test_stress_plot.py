@@ -8,7 +8,7 @@ from pathlib import Path
 import pytest
 
 from rangeswarm.cli.main import main
-from rangeswarm.stress import StressConfig, run_points, write_outputs
+from rangeswarm.study.stress import StressConfig, run_points, write_outputs
 from rangeswarm.viz.stressplot import load_stress
 
 pytestmark = pytest.mark.stress

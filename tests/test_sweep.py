@@ -11,7 +11,7 @@ from typing import Any
 import pytest
 
 from rangeswarm.cli.main import main
-from rangeswarm.stress import (
+from rangeswarm.study.stress import (
     TRIAL_COLUMNS,
     StressConfig,
     run_points,
@@ -19,7 +19,7 @@ from rangeswarm.stress import (
     tidy_rows,
     trial_scenario,
 )
-from rangeswarm.sweep import SweepError, build_sweep, from_options, parse_param
+from rangeswarm.study.sweep import SweepError, build_sweep, from_options, parse_param
 
 pytestmark = pytest.mark.stress
 BASE = ["stress", "--trials", "6", "--steps", "40", "--seed", "7", "--quiet"]
@@ -111,7 +111,7 @@ def test_parse_param_types() -> None:
 
 
 def test_a_bad_point_is_an_error_before_any_work(monkeypatch: pytest.MonkeyPatch) -> None:
-    import rangeswarm.stress as stress_mod
+    import rangeswarm.study.stress as stress_mod
 
     def no_work(*_: Any, **__: Any) -> Any:
         raise AssertionError("simulated before validating every point")
@@ -171,9 +171,9 @@ def test_options_override_the_sweep_file_and_param_overrides_its_axis(tmp_path: 
 
 
 def test_reproducers_of_faulty_points_replay_their_first_lost_edge(tmp_path: Path) -> None:
-    from rangeswarm.audit import Edge, first_lost_edge
-    from rangeswarm.scenario import load
-    from rangeswarm.trace import load_run
+    from rangeswarm.runs.trace import load_run
+    from rangeswarm.spec.scenario import load
+    from rangeswarm.study.audit import Edge, first_lost_edge
 
     code, out = stress(tmp_path, "faults", "--agents", "5", "--policies", "lemma",
                        "--param", "loss=0.1,0.3", "--param", "crashes=1")
@@ -205,7 +205,7 @@ def test_workers_without_dask_is_one_line_exit_2(
 
 
 def test_trial_seeds_of_a_smaller_run_are_a_prefix() -> None:
-    from rangeswarm.stress import trial_seeds
+    from rangeswarm.study.stress import trial_seeds
 
     for seed in (0, 1, 12345):
         full = trial_seeds(seed, 1000)

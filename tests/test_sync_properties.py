@@ -11,11 +11,11 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from rangeswarm.audit import lost_edges
-from rangeswarm.generate import random_scenario
-from rangeswarm.laws import FloatArray
-from rangeswarm.sim import simulate_batch
-from rangeswarm.trace import Trace
+from rangeswarm.engine.sim import simulate_batch
+from rangeswarm.model.laws import FloatArray
+from rangeswarm.runs.trace import Trace
+from rangeswarm.study.audit import lost_edges
+from rangeswarm.study.generate import random_scenario
 
 TOL = 1e-12
 

@@ -1,4 +1,4 @@
-"""Zenoh's callback threads keep their Python thread state (rangeswarm.threadstate): what a
+"""Zenoh's callback threads keep their Python thread state (rangeswarm.net.threadstate): what a
 callback leaves in a thread-local is still there at the next callback on that thread, and
 the GIL is still released between callbacks. Each case runs in a fresh process: Zenoh's
 threads live as long as the process, so a state kept by an earlier test would stay kept."""
@@ -12,9 +12,9 @@ import sys
 MARKS = """
 import json, sys, threading, time
 import zenoh
-from rangeswarm.channel.bridge import client_config, loopback, publisher, router_config
+from rangeswarm.net.bridge import client_config, loopback, publisher, router_config
 from rangeswarm.channel.emulator import free_port
-from rangeswarm.threadstate import keep_thread_state
+from rangeswarm.net.threadstate import keep_thread_state
 
 keep, messages = sys.argv[1] == "keep", int(sys.argv[2])
 local, seen, done = threading.local(), [], threading.Event()

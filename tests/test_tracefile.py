@@ -11,12 +11,10 @@ import numpy as np
 import pytest
 
 from rangeswarm.cli.main import main
-from rangeswarm.compare import compare_traces
-from rangeswarm.generate import random_scenario
-from rangeswarm.scenario import PAPER, to_toml
-from rangeswarm.sim import simulate
-from rangeswarm.trace import ARRAYS, Trace, load_run, save_run
-from rangeswarm.tracefile import (
+from rangeswarm.engine.sim import simulate
+from rangeswarm.runs.compare import compare_traces
+from rangeswarm.runs.trace import ARRAYS, Trace, load_run, save_run
+from rangeswarm.runs.tracefile import (
     SCHEMA_MEMBER,
     SPARSE_ABOVE,
     SparseDelivered,
@@ -26,6 +24,8 @@ from rangeswarm.tracefile import (
     read_trace,
     write_trace,
 )
+from rangeswarm.spec.scenario import PAPER, to_toml
+from rangeswarm.study.generate import random_scenario
 
 ROOT = Path(__file__).resolve().parent.parent
 
@@ -92,7 +92,7 @@ def test_a_large_team_does_not_need_k_n_squared_bytes(tmp_path: Path) -> None:
                   delivered=delivered,  # type: ignore[arg-type]
                   lost=np.zeros((k, n), dtype=np.int64))
     tmp_path.joinpath("scenario.toml").write_text(to_toml(s))
-    from rangeswarm.trace import trace_arrays
+    from rangeswarm.runs.trace import trace_arrays
 
     write_trace(tmp_path / "trace.npz", trace_arrays(trace), n)
     assert isinstance(trace.__dict__["_delivered"], SparseDelivered)  # never densified
@@ -158,7 +158,7 @@ def _write(tmp_path: Path, s: object) -> Path:
 
 
 def test_only_the_loader_opens_trace_files() -> None:
-    """Every module and test that reads trace.npz does it through rangeswarm.tracefile."""
+    """Every module and test that reads trace.npz does it through rangeswarm.runs.tracefile."""
     offenders = []
     for folder in ("rangeswarm", "channel", "agents", "viz", "bench", "deploy", "tests"):
         for path in (ROOT / folder).rglob("*.py"):

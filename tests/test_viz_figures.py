@@ -11,7 +11,7 @@ import pytest
 from viz_support import paper_run
 
 from rangeswarm.cli.main import main
-from rangeswarm.trace import save_run
+from rangeswarm.runs.trace import save_run
 from rangeswarm.viz.commands import record_trace
 from rangeswarm.viz.figures import FIGURES, load_trace
 from rangeswarm.viz.recorder import agent_colors

@@ -10,10 +10,10 @@ import zenoh
 from machine import wait_for
 from viz_support import assert_same_trace, paper_run, router, start_viz, wait_ready
 
-from rangeswarm.scenario import to_toml
-from rangeswarm.telemetry import EndRecord, StartRecord, records
-from rangeswarm.trace import Trace
+from rangeswarm.runs.trace import Trace
+from rangeswarm.spec.scenario import to_toml
 from rangeswarm.viz.review import read_recording
+from rangeswarm.wire.telemetry import EndRecord, StartRecord, records
 
 
 def recorded_steps(rrd: Path) -> int:

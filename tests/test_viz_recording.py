@@ -14,10 +14,10 @@ from rerun.chunk import RrdReader
 from viz_support import assert_same_trace, intermittent_scenario, paper_run
 
 from rangeswarm.cli.main import main
-from rangeswarm.scenario import Scenario
-from rangeswarm.scenario import load as load_scenario
-from rangeswarm.sim import simulate
-from rangeswarm.trace import Trace, save_run
+from rangeswarm.engine.sim import simulate
+from rangeswarm.runs.trace import Trace, save_run
+from rangeswarm.spec.scenario import Scenario
+from rangeswarm.spec.scenario import load as load_scenario
 from rangeswarm.viz.commands import record_trace
 from rangeswarm.viz.options import viz_args
 from rangeswarm.viz.recorder import blueprint
@@ -142,7 +142,7 @@ def test_unreadable_recording_is_a_clear_error(tmp_path: Path,
 
 
 def test_lost_edges_are_warned_and_marked(tmp_path: Path) -> None:
-    from rangeswarm.generate import random_scenario
+    from rangeswarm.study.generate import random_scenario
 
     scenario = random_scenario(agents=6, seed=4, schedule="sync", policy="fixed", steps=60)
     trace = simulate(scenario)
@@ -177,7 +177,7 @@ def test_a_file_cut_mid_frame_is_read_up_to_its_last_whole_frame(tmp_path: Path)
 def test_review_of_a_lossy_run_counts_its_dropped_deliveries(tmp_path: Path,
                                                             capsys: pytest.CaptureFixture[str]
                                                             ) -> None:
-    from rangeswarm.scenario import Faults, to_toml
+    from rangeswarm.spec.scenario import Faults, to_toml
 
     lossy = replace(load_scenario("paper"), steps=120, faults=Faults(loss=0.3))
     (tmp_path / "lossy.toml").write_text(to_toml(lossy))
@@ -193,7 +193,7 @@ def test_review_of_a_lossy_run_counts_its_dropped_deliveries(tmp_path: Path,
 
 
 def test_step_records_carry_dropped_deliveries_on_the_wire() -> None:
-    from rangeswarm.telemetry import StepRecord, records
+    from rangeswarm.wire.telemetry import StepRecord, records
 
     trace = simulate(replace(load_scenario("paper"), steps=3))
     record = next(records(trace))
@@ -208,7 +208,7 @@ def test_step_records_carry_dropped_deliveries_on_the_wire() -> None:
 def test_faults_are_events_of_the_recording(tmp_path: Path) -> None:
     """A crash, a restart and dropped deliveries each give a WARN line at their step, and
     the recording reads back ``up`` and ``dropped`` as the trace has them."""
-    from rangeswarm.scenario import Crash, Faults
+    from rangeswarm.spec.scenario import Crash, Faults
 
     scenario = replace(load_scenario("paper"), steps=40,
                        faults=Faults(loss=0.2, crashes=(Crash(agent=1, step=5, restart=12),)))
@@ -230,7 +230,7 @@ def test_faults_are_events_of_the_recording(tmp_path: Path) -> None:
 
 
 def test_step_records_carry_up_on_the_wire() -> None:
-    from rangeswarm.telemetry import StepRecord, records
+    from rangeswarm.wire.telemetry import StepRecord, records
 
     record = next(records(simulate(replace(load_scenario("paper"), steps=2))))
     down = replace(record, up=np.array([True, False, True, True]))

@@ -27,7 +27,7 @@ from viz_support import paper_run
 import rangeswarm.viz.screenshot
 import rangeswarm.viz.sinks
 from rangeswarm.cli.main import main
-from rangeswarm.scenario import load, to_toml
+from rangeswarm.spec.scenario import load, to_toml
 from rangeswarm.viz.commands import record_trace
 from rangeswarm.viz.recorder import Recorder, agent_colors
 from rangeswarm.viz.screenshot import (

@@ -13,9 +13,9 @@ import pytest
 from hypothesis import given
 from hypothesis import strategies as st
 
-from rangeswarm.channel.bridge import Direct, Inbox
-from rangeswarm.schedules import NO_NEXT
-from rangeswarm.wire import (
+from rangeswarm.model.schedules import NO_NEXT
+from rangeswarm.net.bridge import Direct, Inbox
+from rangeswarm.wire.messages import (
     Delivery,
     PlainDelivery,
     Report,

@@ -15,10 +15,10 @@ import numpy as np
 import zenoh
 from machine import generous
 
-from rangeswarm.generate import random_scenario
-from rangeswarm.scenario import Scenario, load
-from rangeswarm.sim import simulate
-from rangeswarm.trace import Trace, save_run
+from rangeswarm.engine.sim import simulate
+from rangeswarm.runs.trace import Trace, save_run
+from rangeswarm.spec.scenario import Scenario, load
+from rangeswarm.study.generate import random_scenario
 from rangeswarm.viz.sinks import free_port
 
 ROOT = Path(__file__).resolve().parents[1]

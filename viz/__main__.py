@@ -1,6 +1,6 @@
 """``python -m rangeswarm.viz``: see viz.process."""
 
-from rangeswarm.lifeline import watch_parent
+from rangeswarm.net.lifeline import watch_parent
 
 watch_parent("viz")  # started by a launcher: leave when it dies, even while still loading
 

@@ -14,7 +14,7 @@ from typing import TYPE_CHECKING, Any
 from rangeswarm.viz.options import live_ports, record_path, viz_args, wants_recording
 
 if TYPE_CHECKING:
-    from rangeswarm.trace import Trace
+    from rangeswarm.runs.trace import Trace
     from rangeswarm.viz.review import Recording
 
 
@@ -22,9 +22,9 @@ def record_trace(trace: Trace, run: str, args: argparse.Namespace, run_dir: Path
     """Record a finished (or partial) trace with the sinks the options ask for; the .rrd path."""
     if not wants_recording(args):
         return None
-    from rangeswarm.telemetry import EndRecord, records
     from rangeswarm.viz.recorder import Recorder
     from rangeswarm.viz.sinks import open_sinks
+    from rangeswarm.wire.telemetry import EndRecord, records
 
     path = record_path(args, run_dir)
     with open_sinks(run, path, args.live, args.viewer,
@@ -53,8 +53,8 @@ def observer_args(args: argparse.Namespace, run_dir: Path) -> list[str]:
 
 
 def cmd_review(args: argparse.Namespace) -> int:
-    from rangeswarm.provenance import dumps
-    from rangeswarm.trace import format_summary
+    from rangeswarm.runs.provenance import dumps
+    from rangeswarm.runs.trace import format_summary
     from rangeswarm.viz.figures import load_trace
     from rangeswarm.viz.review import Recording, RecordingError, open_in_viewer, read_recording
 
@@ -107,8 +107,8 @@ def check_against_run(run_dir: Path, recording: Recording) -> Recording:
     """The recording of a run directory if it is that run's and agrees with its trace
     (trace.npz, else steps.bin); otherwise, with a warning, the directory's own trace: a
     session.rrd left by another run, or cut short, never passes for the directory's run."""
-    from rangeswarm.compare import compare_traces
-    from rangeswarm.trace import RunDirError
+    from rangeswarm.runs.compare import compare_traces
+    from rangeswarm.runs.trace import RunDirError
     from rangeswarm.viz.figures import load_trace
     from rangeswarm.viz.review import Recording
 

@@ -17,8 +17,8 @@ from matplotlib.axes import Axes
 from matplotlib.figure import Figure
 from matplotlib.patches import Circle
 
-from rangeswarm.laws import delivery, pairwise_distances
-from rangeswarm.trace import Trace, load_run
+from rangeswarm.model.laws import delivery, pairwise_distances
+from rangeswarm.runs.trace import Trace, load_run
 from rangeswarm.viz.recorder import agent_colors
 
 FIGURES = ("trajectories", "topology", "x", "y", "ranges", "energy")
@@ -30,7 +30,7 @@ def load_trace(run_dir: Path) -> Trace:
     if (run_dir / "trace.npz").is_file():
         return load_run(run_dir)
     if (run_dir / "steps.bin").is_file() and (run_dir / "scenario.toml").is_file():
-        from rangeswarm.channel.steplog import recover
+        from rangeswarm.engine.steplog import recover
 
         return recover(run_dir)
     from rangeswarm.viz.review import read_recording

@@ -26,9 +26,14 @@ from types import FrameType
 
 import zenoh
 
-from rangeswarm.mac import Keys, MacError, sealer
-from rangeswarm.scenario import ScenarioError, parse
-from rangeswarm.telemetry import (
+from rangeswarm.net.runtime import apply as apply_runtime
+from rangeswarm.net.threadstate import keep_thread_state
+from rangeswarm.spec.scenario import ScenarioError, parse
+from rangeswarm.viz.options import add_record_options, live_ports, record_path, wants_recording
+from rangeswarm.viz.recorder import Recorder
+from rangeswarm.viz.sinks import open_sinks
+from rangeswarm.wire.mac import Keys, MacError, sealer
+from rangeswarm.wire.telemetry import (
     EndRecord,
     EventRecord,
     StartRecord,
@@ -36,11 +41,6 @@ from rangeswarm.telemetry import (
     TelemetryError,
     decode,
 )
-from rangeswarm.threadstate import keep_thread_state
-from rangeswarm.viz.options import add_record_options, live_ports, record_path, wants_recording
-from rangeswarm.viz.recorder import Recorder
-from rangeswarm.viz.sinks import open_sinks
-from rangeswarm.zenoh_runtime import apply as apply_runtime
 
 POLL = 0.2  # seconds between checks for a stop request
 
@@ -62,7 +62,7 @@ def client_config(endpoint: str, config_file: str | None = None) -> zenoh.Config
     cfg.insert_json5("scouting/multicast/enabled", "false")
     # reconnect within about 0.5 s after a router restart (a real-time channel fault)
     cfg.insert_json5("connect/retry", json.dumps({"period_init_ms": 50, "period_max_ms": 500}))
-    from rangeswarm.channel.auth import apply_client_auth
+    from rangeswarm.net.auth import apply_client_auth
 
     apply_client_auth(cfg)  # swarm run --auth: the observer's credentials (environment)
     return cfg
@@ -80,7 +80,7 @@ def build_parser() -> argparse.ArgumentParser:
                    "recording yields the CPU to the run it observes")
     p.add_argument("--zenoh-runtime", metavar="RON",
                    help="this process's ZENOH_RUNTIME (default: one worker thread; '' for "
-                   "Zenoh's defaults; rangeswarm/zenoh_runtime.py)")
+                   "Zenoh's defaults; rangeswarm/net/runtime.py)")
     add_record_options(p, viewer_flags=("--viewer",), many_viewers=True)
     return p
 

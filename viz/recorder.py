@@ -27,9 +27,9 @@ import pyarrow as pa
 import rerun as rr
 import rerun.blueprint as rrb
 
-from rangeswarm.laws import BoolArray, FloatArray, spread
-from rangeswarm.scenario import Scenario, to_toml
-from rangeswarm.telemetry import EndRecord, EventRecord, StepRecord
+from rangeswarm.model.laws import BoolArray, FloatArray, spread
+from rangeswarm.spec.scenario import Scenario, to_toml
+from rangeswarm.wire.telemetry import EndRecord, EventRecord, StepRecord
 
 TIMELINES = ("step", "sim_time")
 WORLD = ("world/agents", "world/ranges", "world/links", "world/trails", "world/lost")

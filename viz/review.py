@@ -19,8 +19,8 @@ import numpy as np
 import pyarrow as pa
 from rerun.chunk import RrdReader
 
-from rangeswarm.scenario import parse
-from rangeswarm.trace import Trace
+from rangeswarm.runs.trace import Trace
+from rangeswarm.spec.scenario import parse
 from rangeswarm.viz.options import RECORDING, VizError
 
 STEP_ENTITY = "/data/step"

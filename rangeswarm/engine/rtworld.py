@@ -1,0 +1,252 @@
+"""The channel's truth under the real-time clock, without Zenoh (docs/emulator.md).
+
+``RtWorld.on_report`` takes one agent's report of its own step k as it arrives: the
+reported position becomes that agent's latest true position, and a transmission is
+delivered to every j != i that is up and whose latest known position lies within d_i
+(inclusive, the distance as ``hypot``), charged epsilon d_i^alpha and acknowledged. Lost
+edges: agents reached at i's previous transmission and not now (geometric, as in
+lockstep). Faults (rangeswarm.model.faults): a seeded loss drops deliveries (still paid, not
+acked, counted in ``dropped``); a seeded delay holds each delivery (``Outgoing.delay``,
+model seconds) and the ack until its last delivery; a crashed agent is down (silent,
+deaf, still) until a fresh process of it reports again. Arrays are indexed by each agent's
+own step, so they have the shapes of a lockstep Trace; latencies are kept per report and
+per delivery. ``assume`` (rangeswarm.engine.rtassume) counts what breaks the real-time model's
+assumptions and classifies every lost edge.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+
+from rangeswarm.engine.rtassume import RtAssumptions, percentiles_ms
+from rangeswarm.model.faults import delivery_delays, dropped_deliveries
+from rangeswarm.model.laws import BoolArray, delivery, pairwise_distances, transmit_energy
+from rangeswarm.runs.trace import Trace
+from rangeswarm.spec.scenario import Scenario
+from rangeswarm.wire.realtime import RtAck, RtMessage, RtReport
+
+
+@dataclass(frozen=True)
+class Outgoing:
+    """A message to publish to agent ``to`` after ``delay`` model seconds: a delivery of
+    ``sender``'s own-step-``k`` transmission, or its ack (``to == sender``)."""
+
+    to: int
+    message: RtMessage | RtAck
+    delay: float
+    sender: int
+    k: int
+
+
+class RtWorld:
+    def __init__(self, scenario: Scenario, speed: float = 1.0) -> None:
+        self.scenario = scenario
+        self.assume = RtAssumptions(scenario, speed)
+        n, K = scenario.n, scenario.steps
+        self.n, self.K = n, K
+        self.latest = np.array([a.position for a in scenario.agents], dtype=np.float64)
+        self.positions = np.full((K + 1, n, 2), np.nan)
+        self.positions[0] = self.latest
+        self.controls = np.zeros((K, n, 2))
+        self.sent = np.zeros((K, n), dtype=np.bool_)
+        self.ranges = np.full((K, n), np.nan)
+        self.energy = np.zeros((K, n))
+        self.delivered = np.zeros((K, n, n), dtype=np.bool_)
+        self.lost = np.zeros((K, n), dtype=np.int64)
+        self.dropped = np.zeros((K, n), dtype=np.int64)
+        self.dropped_to = np.zeros((K, n, n), dtype=np.bool_)  # [k, i, j] dropped by loss
+        self.down = np.zeros((K + 1, n), dtype=np.bool_)  # own steps without a process
+        # (the trace's ``up`` is its complement)
+        self.send_time = np.full((K + 1, n), np.nan)  # agent's stamp, s since the epoch
+        self.latency = np.full((K + 1, n), np.nan)  # arrival - send stamp, s
+        # [k, i, j]: publication of i's own-step-k delivery to j - i's stamp, s (NaN: none)
+        self.delivery_latency = np.full((K, n, n), np.nan)
+        self.last_k = np.full(n, -1, dtype=np.int64)
+        self.prev_reach: list[np.ndarray | None] = [None] * n
+        self.up = np.ones(n, dtype=np.bool_)  # has a process that reports
+        # set by the fault driver: down for good (no restart to come); a fresh process of
+        # a crashed agent is on its way (its first report is awaited)
+        self.gone = np.zeros(n, dtype=np.bool_)
+        self.resuming = np.zeros(n, dtype=np.bool_)
+        self.resumed_at = np.full(n, np.inf)  # wall time the fresh process was started
+        self.ignored = 0  # stale or duplicate reports
+        self.final_copies = 0  # copies of final reports already received
+        self.skipped = np.zeros(n, dtype=np.int64)  # own steps never reported (lost)
+        self.delayed = 0  # deliveries held by the latency fault
+        self.t0 = 0.0
+        f = scenario.faults
+        self._loss, self._latency, self._jitter = f.loss, f.latency, f.jitter
+        self._drops: dict[int, BoolArray] = {}  # loss decisions by own step (a few kept)
+
+    @property
+    def final(self) -> bool:
+        return bool(((self.last_k >= self.K) | self.gone).all())
+
+    def resume(self, i: int, since: float) -> None:
+        """A fresh process of crashed agent i was started at wall time ``since``."""
+        self.resuming[i], self.resumed_at[i] = True, since
+
+    def takes(self, rep: RtReport) -> bool:
+        """Whether a report is news: a later step of an agent that is up, or of the fresh
+        process of a crashed one, sent after that process started (the killed process's
+        reports still queued, under load seconds of them, are not its fresh successor's)."""
+        i = rep.agent
+        return rep.k > self.last_k[i] and bool(
+            self.up[i] or (self.resuming[i] and rep.t >= self.resumed_at[i]))
+
+    def on_report(self, rep: RtReport, arrival: float, t0: float, crash: bool = False
+                  ) -> list[Outgoing]:
+        """Record the report; return what to publish. ``crash``: the agent is killed right
+        after this report (it carries its last control; its transmission is discarded)."""
+        i, k = rep.agent, rep.k
+        self.t0 = t0
+        if k == self.last_k[i] == self.K:
+            self.final_copies += 1  # a copy of the final report (agents.realtime repeats it)
+            return []
+        if not self.takes(rep):
+            self.ignored += 1  # a duplicate, reordered, or from a killed process
+            if k < self.last_k[i] and self.up[i]:
+                self.assume.stale(i, k)
+            return []
+        if self.up[i]:
+            self.skipped[i] += int(k - self.last_k[i] - 1)
+            self.assume.skipped(i, int(self.last_k[i]) + 1, k)
+        else:  # a fresh process after a crash, joining at its own step k: still meanwhile
+            self.up[i], self.resuming[i] = True, False
+            self.down[k:, i] = False
+        self.last_k[i] = k
+        self.latest[i] = rep.position
+        self.positions[k, i] = rep.position
+        if rep.control is not None and k > 0 and not self.down[k - 1, i]:
+            self.controls[k - 1, i] = rep.control
+        self.send_time[k, i] = rep.t - t0
+        self.latency[k, i] = arrival - rep.t
+        self.assume.report(i, k, rep.t, arrival, t0)
+        if crash:
+            self.up[i] = False
+            self.down[k:, i] = True
+            self.positions[k + 1:, i] = rep.position
+            return []
+        if rep.range is None or k >= self.K:
+            return []
+        return self._transmit(rep, i, k)
+
+    def _transmit(self, rep: RtReport, i: int, k: int) -> list[Outgoing]:
+        assert rep.range is not None
+        d = rep.range
+        only = np.arange(self.n) == i
+        distances = pairwise_distances(self.latest)  # the shared laws, on the latest positions
+        reach = delivery(distances, np.where(only, d, 0.0), only)[i] & self.up
+        dist = distances[i]
+        e = self.scenario.energy
+        self.sent[k, i] = True
+        self.ranges[k, i] = d
+        self.energy[k, i] = transmit_energy(np.array(d), np.array(True), e.epsilon, e.alpha)
+        prev = self.prev_reach[i]
+        if prev is not None:
+            self.lost[k, i] = int((prev & ~reach).sum())
+        self.assume.transmitted(i, k, rep.next_k, reach, prev, self.last_k, self.up, self.down,
+                                self.dropped_to)
+        self.prev_reach[i] = reach
+        got = reach
+        if self._loss > 0.0:
+            drop = reach & self._drop_row(i, k)
+            got = reach & ~drop
+            self.dropped[k, i] = int(drop.sum())
+            self.dropped_to[k, i] = drop
+        self.delivered[k, i] = got
+        to = np.flatnonzero(got)
+        delay = np.zeros(self.n)
+        if self._latency > 0.0 or self._jitter > 0.0:
+            delay = delivery_delays(self.scenario.seed, i, k, self.n, self._latency,
+                                    self._jitter)
+            self.delayed += int(to.size)
+        msg = RtMessage(i, k, rep.position, rep.next_k)
+        ack = RtAck(k, to, dist[to])
+        return [Outgoing(int(j), msg, float(delay[j]), i, k) for j in to] + [
+            Outgoing(i, ack, float(delay[to].max()) if to.size else 0.0, i, k)]
+
+    def _drop_row(self, i: int, k: int) -> BoolArray:
+        """Row i of the lockstep loss law at step k (computed once per own step)."""
+        if k not in self._drops:
+            for old in [s for s in self._drops if s < self.completed]:
+                del self._drops[old]
+            self._drops[k] = dropped_deliveries(self.scenario.seed, k, self.n, self._loss)
+        row: BoolArray = self._drops[k][i]
+        return row
+
+    def lose(self, i: int) -> None:
+        """Agent i died unexpectedly: down for good from the own step after its last report
+        (silent, deaf, still)."""
+        k = int(self.last_k[i]) + 1
+        self.up[i], self.gone[i], self.resuming[i] = False, True, False
+        self.down[k:, i] = True
+        self.positions[k:, i] = self.latest[i]
+
+    def published(self, out: Outgoing, now: float) -> None:
+        """Record the publication time of a delivery (wall clock ``now``)."""
+        if out.to != out.sender:
+            self.delivery_latency[out.k, out.sender, out.to] = (
+                now - self.t0 - self.send_time[out.k, out.sender])
+
+    @property
+    def completed(self) -> int:
+        """Own steps every live agent has completed (the trace's K when partial); an agent
+        that is down counts as complete (it is still: its rows are filled)."""
+        return self._min_step(self.up)
+
+    @property
+    def settled(self) -> int:
+        """Like ``completed``, but an agent whose fresh process is on its way holds it at
+        its crash step: its rows after the step it joins at are not known yet."""
+        return self._min_step(self.up | self.resuming)
+
+    def _min_step(self, counted: BoolArray) -> int:
+        done = np.where(counted, self.last_k, self.K)
+        return int(max(0, min(self.K, int(done.min()))))
+
+    def trace(self) -> Trace:
+        s = self.completed
+        return Trace(self.scenario, self.positions[:s + 1].copy(), self.controls[:s].copy(),
+                     self.sent[:s].copy(), self.ranges[:s].copy(), self.energy[:s].copy(),
+                     self.delivered[:s].copy(), self.lost[:s].copy(), self.dropped[:s].copy(),
+                     ~self.down[:s])
+
+    def extra_arrays(self) -> dict[str, np.ndarray]:
+        s = self.completed
+        return {"send_time": self.send_time[:s + 1].copy(),
+                "latency": self.latency[:s + 1].copy(),
+                "delivery_latency": self.delivery_latency[:s].copy(),
+                "dropped_to": self.dropped_to[:s].copy()}
+
+    def latency_summary(self) -> dict[str, Any]:
+        """Percentiles (ms) of the report latency (all reports, transmissions) and of the
+        delivery latency (sender's stamp to the channel's publication, holds included)."""
+        pct = percentiles_ms
+        sent = np.zeros_like(self.latency, dtype=np.bool_)
+        sent[:self.K] = self.sent
+        return {"latency_ms": pct(self.latency),
+                "transmission_latency_ms": pct(self.latency[sent]),
+                "delivery_latency_ms": pct(self.delivery_latency)}
+
+
+# An agent acts half a period after it transmits (agents.realtime.SETTLE): a report latency
+# above a quarter period leaves no time for the way back, the run then shows the machine
+# more than the model.
+LATENCY_SHARE = 0.25
+
+
+def latency_warning(latency_ms: dict[str, Any], period_s: float) -> str | None:
+    """Why the run is not representative of the real-time model (None if it is): the
+    report latency's p90 is a large share of the step period."""
+    if not latency_ms.get("count"):
+        return None
+    share = latency_ms["p90"] / (1e3 * period_s)
+    if share <= LATENCY_SHARE:
+        return None
+    return (f"report latency p90 {latency_ms['p90']:.3g} ms is {share:.0%} of the step period "
+            f"{1e3 * period_s:.3g} ms (more than {LATENCY_SHARE:.0%}): the run shows this "
+            f"machine's delays more than the model; use a lower --speed or a quieter machine")

@@ -1,0 +1,195 @@
+"""trace.npz: the one writer and the one reader of a run's arrays (docs/formats.md).
+
+The file is a numpy .npz (a zip of .npy members) holding the arrays of ``trace.ARRAYS``
+plus ``schema.json``, a JSON member that names every array with its shape, dtype and unit
+(``unzip -p trace.npz schema.json``). ``delivered`` (K, N, N) bool is stored as such for
+teams of up to ``SPARSE_ABOVE`` agents; larger teams store it sparse, as
+``delivered_counts`` (K,) int64, the deliveries of each step, and ``delivered_keys`` (D,)
+int64, the keys ``i * N + j`` (j heard i) of step 0, then step 1, ..., sorted within a step
+(D = the sum of the counts): about 8 D bytes instead of K N^2. ``read_trace`` returns the
+sparse form as a ``SparseDelivered``, which ``Trace`` densifies only when ``delivered`` is
+asked for; ``load_arrays`` gives every array dense.
+"""
+
+from __future__ import annotations
+
+import json
+import zipfile
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from rangeswarm.model.laws import BoolArray, IntArray
+
+SPARSE_ABOVE = 256  # teams larger than this store ``delivered`` sparse
+SCHEMA_MEMBER = "schema.json"
+FORMAT, VERSION = "rangeswarm-trace", 2
+
+# name: (shape, dtype, unit, meaning); K steps, N agents, D deliveries
+SCHEMA: dict[str, tuple[str, str, str, str]] = {
+    "positions": ("K+1, N, 2", "float64", "length", "r[k], k = 0..K (x, y)"),
+    "controls": ("K, N, 2", "float64", "length / time", "u[k], the bounded control of step k"),
+    "sent": ("K, N", "bool", "", "whether agent i transmitted at step k"),
+    "ranges": ("K, N", "float64", "length", "range transmitted with at k (NaN where silent)"),
+    "energy": ("K, N", "float64", "energy", "charged at k: epsilon * range ** alpha"),
+    "delivered": ("K, N, N", "bool", "",
+                  "[k, i, j]: j received i's step-k transmission (dense form, N <= 256)"),
+    "delivered_counts": ("K", "int64", "count",
+                         "sparse form of delivered (N > 256): deliveries of each step"),
+    "delivered_keys": ("D", "int64", "",
+                       "sparse form of delivered: i * N + j of each delivery, step after "
+                       "step, sorted within a step; D = sum(delivered_counts)"),
+    "lost": ("K, N", "int64", "count", "edges i lost at its step-k transmission"),
+    "dropped": ("K, N", "int64", "count",
+                "deliveries of i's step-k transmission dropped by the loss fault"),
+    "up": ("K, N", "bool", "", "whether agent i was up at step k (False while crashed)"),
+}
+# arrays only the real-time clock writes (docs/emulator.md, "Real-time clock")
+EXTRAS: dict[str, tuple[str, str, str, str]] = {
+    "send_time": ("K+1, N", "float64", "s", "agent's stamp of its report, since the epoch"),
+    "latency": ("K+1, N", "float64", "s", "arrival at the channel minus the send stamp"),
+    "delivery_latency": ("K, N, N", "float64", "s",
+                         "[k, i, j]: publication to j minus i's send stamp (NaN: none)"),
+    "dropped_to": ("K, N, N", "bool", "", "[k, i, j]: the loss fault dropped i -> j"),
+}
+
+
+class TraceFileError(ValueError):
+    """A trace.npz that is not a readable rangeswarm trace."""
+
+
+@dataclass(frozen=True)
+class SparseDelivered:
+    """``delivered`` (K, N, N) bool as per-step sorted keys ``i * N + j`` and counts."""
+
+    n: int
+    counts: IntArray  # (K,)
+    keys: IntArray  # (sum(counts),)
+
+    @property
+    def shape(self) -> tuple[int, int, int]:
+        return (int(self.counts.size), self.n, self.n)
+
+    @classmethod
+    def from_dense(cls, delivered: BoolArray) -> SparseDelivered:
+        k, n = delivered.shape[0], delivered.shape[-1]
+        step, key = np.nonzero(delivered.reshape(k, n * n))  # row-major: sorted per step
+        return cls(n, np.bincount(step, minlength=k).astype(np.int64), key.astype(np.int64))
+
+    @classmethod
+    def from_steps(cls, n: int, steps: Sequence[IntArray]) -> SparseDelivered:
+        """From each step's sorted keys (e.g. the step log's records)."""
+        counts = np.array([s.size for s in steps], dtype=np.int64)
+        keys = np.concatenate(steps).astype(np.int64) if steps else np.zeros(0, np.int64)
+        return cls(n, counts, keys)
+
+    def check(self) -> None:
+        """Raise TraceFileError unless the counts and keys describe a (K, N, N) array."""
+        if self.counts.ndim != 1 or self.keys.ndim != 1 or (self.counts < 0).any():
+            raise TraceFileError("delivered_counts, delivered_keys: not a sparse delivered")
+        if int(self.counts.sum()) != self.keys.size:
+            raise TraceFileError("delivered_keys: length differs from sum(delivered_counts)")
+        if self.keys.size and not (self.keys.min() >= 0 and self.keys.max() < self.n ** 2):
+            raise TraceFileError("delivered_keys: a key outside 0..N^2-1")
+        step = np.repeat(np.arange(self.counts.size), self.counts)
+        if self.keys.size > 1 and not (
+                (np.diff(self.keys) > 0) | (np.diff(step) > 0)).all():
+            raise TraceFileError("delivered_keys: not strictly increasing within a step")
+
+    def step(self, k: int) -> IntArray:
+        """The sorted keys of step k."""
+        start = int(self.counts[:k].sum())
+        out: IntArray = self.keys[start:start + int(self.counts[k])]
+        return out
+
+    def dense(self) -> BoolArray:
+        k, n = self.counts.size, self.n
+        out = np.zeros((k, n * n), dtype=np.bool_)
+        out[np.repeat(np.arange(k), self.counts), self.keys] = True
+        return out.reshape(k, n, n)
+
+
+def schema(arrays: Mapping[str, np.ndarray], n: int, sparse: bool) -> dict[str, Any]:
+    """The schema.json member of a trace file with these stored arrays."""
+    table = SCHEMA | EXTRAS
+    return {
+        "format": FORMAT,
+        "version": VERSION,
+        "agents": n,
+        "delivered": "sparse" if sparse else "dense",
+        "arrays": {
+            name: {"shape": list(a.shape), "dtype": str(a.dtype),
+                   "dims": table[name][0] if name in table else "",
+                   "unit": table[name][2] if name in table else "",
+                   "meaning": table[name][3] if name in table else ""}
+            for name, a in arrays.items()
+        },
+    }
+
+
+def write_trace(path: Path, arrays: Mapping[str, np.ndarray | SparseDelivered],
+                n: int) -> None:
+    """Write ``arrays`` (``delivered`` dense or sparse) to ``path`` with its schema."""
+    stored: dict[str, np.ndarray] = {}
+    sparse = n > SPARSE_ABOVE
+    for name, value in arrays.items():
+        if name != "delivered":
+            assert isinstance(value, np.ndarray)
+            stored[name] = value
+        elif sparse:
+            keys = value if isinstance(value, SparseDelivered) else \
+                SparseDelivered.from_dense(value)
+            stored["delivered_counts"], stored["delivered_keys"] = keys.counts, keys.keys
+        else:
+            stored[name] = value.dense() if isinstance(value, SparseDelivered) else value
+    np.savez_compressed(path, **stored)  # type: ignore[arg-type]
+    with zipfile.ZipFile(path, "a", compression=zipfile.ZIP_DEFLATED) as z:
+        z.writestr(SCHEMA_MEMBER, json.dumps(schema(stored, n, sparse), indent=1) + "\n")
+
+
+def read_schema(path: Path) -> dict[str, Any] | None:
+    """The file's schema.json (None for files written before it existed)."""
+    try:
+        with zipfile.ZipFile(path) as z:
+            if SCHEMA_MEMBER not in z.namelist():
+                return None
+            doc: dict[str, Any] = json.loads(z.read(SCHEMA_MEMBER))
+    except (OSError, zipfile.BadZipFile, json.JSONDecodeError) as exc:
+        raise TraceFileError(f"{path}: not a trace file: {exc}") from exc
+    return doc
+
+
+def read_trace(path: Path, names: Sequence[str] | None = None
+               ) -> dict[str, np.ndarray | SparseDelivered]:
+    """The arrays of a trace file by name (default: all), ``delivered`` as stored: a dense
+    array, or a SparseDelivered for a sparse file."""
+    doc = read_schema(path)
+    try:
+        with np.load(path, allow_pickle=False) as data:
+            files = [f for f in data.files if f != SCHEMA_MEMBER]
+            out: dict[str, np.ndarray | SparseDelivered] = {
+                f: data[f] for f in files
+                if f not in ("delivered_counts", "delivered_keys") and
+                (names is None or f in names)}
+            if "delivered_keys" in files and (names is None or "delivered" in names):
+                if "delivered" in files:
+                    raise TraceFileError(f"{path}: delivered both dense and sparse")
+                n = int(doc["agents"]) if doc else int(data["positions"].shape[1])
+                sparse = SparseDelivered(n, data["delivered_counts"].astype(np.int64),
+                                         data["delivered_keys"].astype(np.int64))
+                sparse.check()
+                out["delivered"] = sparse
+    except (OSError, ValueError, KeyError, zipfile.BadZipFile) as exc:
+        if isinstance(exc, TraceFileError):
+            raise
+        raise TraceFileError(f"{path}: not a readable trace file: {exc}") from exc
+    return out
+
+
+def load_arrays(path: Path, names: Sequence[str] | None = None) -> dict[str, np.ndarray]:
+    """``read_trace`` with ``delivered`` dense (K, N, N) bool, whatever the stored form."""
+    return {name: value.dense() if isinstance(value, SparseDelivered) else value
+            for name, value in read_trace(path, names).items()}

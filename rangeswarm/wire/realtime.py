@@ -1,0 +1,198 @@
+"""Wire messages of the real-time clock (docs/emulator.md, "Real-time clock").
+
+msgpack maps, validated on decode (``RtWireError`` names the field). Kinds:
+``RtReport`` agent -> channel at each of its own ticks; ``RtMessage`` channel -> receiver
+(one delivered transmission); ``RtAck`` channel -> sender (receivers and distances);
+``RtStart`` channel -> agents (the common wall-clock epoch and the speed); ``RtEnd``
+channel -> agents (every final report is in: leave).
+"""
+
+from __future__ import annotations
+
+import itertools
+import math
+from dataclasses import dataclass
+from typing import Any
+
+import msgpack
+import numpy as np
+
+from rangeswarm.wire.messages import WireError, refused_counts
+
+
+def _pack(m: dict[str, Any]) -> bytes:
+    out: bytes = msgpack.packb(m)
+    return out
+
+
+class RtWireError(ValueError):
+    """A malformed real-time message; ``kind`` is "garbage" or the bad field."""
+
+    def __init__(self, message: str, kind: str = "garbage") -> None:
+        super().__init__(message)
+        self.kind = kind
+
+
+def _float(m: dict[Any, Any], name: str, optional: bool = False) -> float | None:
+    v = m.get(name)
+    if v is None and optional:
+        return None
+    if not isinstance(v, (int, float)) or isinstance(v, bool) or not math.isfinite(v):
+        raise RtWireError(f"field {name!r}: expected a finite number, got {v!r}", name)
+    return float(v)
+
+
+def _int(m: dict[Any, Any], name: str, lo: int, hi: int) -> int:
+    v = m.get(name)
+    if not isinstance(v, int) or isinstance(v, bool) or not lo <= v < hi:
+        raise RtWireError(f"field {name!r}: expected an integer in [{lo}, {hi}), got {v!r}",
+                          name)
+    return v
+
+
+def _pair(m: dict[Any, Any], name: str, optional: bool = False) -> np.ndarray | None:
+    v = m.get(name)
+    if v is None and optional:
+        return None
+    if not isinstance(v, list) or len(v) != 2:
+        raise RtWireError(f"field {name!r}: expected [x, y], got {v!r}", name)
+    return np.array([_float({"x": x}, "x") for x in v])
+
+
+def _map(payload: bytes, kind: str) -> dict[Any, Any]:
+    try:
+        m = msgpack.unpackb(payload, raw=False, strict_map_key=True)
+    except (ValueError, msgpack.UnpackException) as exc:
+        raise RtWireError(f"not msgpack: {exc}") from None
+    if not isinstance(m, dict) or m.get("kind") != kind:
+        raise RtWireError(f"expected a {kind!r} map", "kind")
+    return m
+
+
+@dataclass(frozen=True)
+class RtReport:
+    """Agent i at its own step k: r_i[k], u_i[k-1] (None at k = 0), and, if it transmits at
+    k, the range d and next_k (-1: none). ``t``: wall-clock send time (time.time()).
+    ``refused``: in the step-K report, the messages the agent refused, by kind."""
+
+    agent: int
+    k: int
+    t: float
+    position: np.ndarray
+    control: np.ndarray | None = None
+    range: float | None = None
+    next_k: int = -1
+    refused: tuple[tuple[str, int], ...] = ()
+
+    def to_wire(self) -> bytes:
+        return _pack({
+            "kind": "rt-report", "i": self.agent, "k": self.k, "t": self.t,
+            "r": [float(x) for x in self.position],
+            "u": None if self.control is None else [float(x) for x in self.control],
+            "d": self.range, "next": self.next_k}
+            | ({"f": dict(self.refused)} if self.refused else {}))
+
+
+def decode_report(payload: bytes, n: int, steps: int) -> RtReport:
+    m = _map(payload, "rt-report")
+    k = _int(m, "k", 0, steps + 1)
+    d = _float(m, "d", optional=True)
+    if d is not None and (d <= 0 or k == steps):
+        raise RtWireError(f"field 'd': a positive range before the last step, got {d!r}", "d")
+    nxt = _int(m, "next", -1, steps + 1 << 20)
+    pos = _pair(m, "r")
+    assert pos is not None
+    return RtReport(_int(m, "i", 0, n), k, float(_float(m, "t") or 0.0), pos,
+                    _pair(m, "u", optional=True), d, nxt, _refused(m))
+
+
+def _refused(m: dict[Any, Any]) -> tuple[tuple[str, int], ...]:
+    try:
+        return refused_counts(m.get("f"))
+    except WireError as exc:
+        raise RtWireError(str(exc), "f") from None
+
+
+@dataclass(frozen=True)
+class RtMessage:
+    """Sender i's transmission of its own step k, as heard: r_i[k] and next_k (-1: none)."""
+
+    sender: int
+    k: int
+    position: np.ndarray
+    next_k: int
+
+    def to_wire(self) -> bytes:
+        return _pack({"kind": "rt-msg", "i": self.sender, "k": self.k,
+                              "r": [float(x) for x in self.position], "next": self.next_k})
+
+
+@dataclass(frozen=True)
+class RtAck:
+    """The ack of the sender's own-step-k transmission: receivers (increasing) and distances."""
+
+    k: int
+    receivers: np.ndarray
+    distance: np.ndarray
+
+    def to_wire(self) -> bytes:
+        return _pack({"kind": "rt-ack", "k": self.k,
+                              "to": [int(x) for x in self.receivers],
+                              "dist": [float(x) for x in self.distance]})
+
+
+def decode_incoming(payload: bytes, n: int, steps: int) -> RtMessage | RtAck:
+    """What an agent receives on its deliver key: an RtMessage or an RtAck."""
+    try:
+        kind = msgpack.unpackb(payload, raw=False).get("kind")
+    except (ValueError, AttributeError, msgpack.UnpackException):
+        raise RtWireError("not a msgpack map") from None
+    if kind == "rt-msg":
+        m = _map(payload, "rt-msg")
+        pos = _pair(m, "r")
+        assert pos is not None
+        return RtMessage(_int(m, "i", 0, n), _int(m, "k", 0, steps), pos,
+                         _int(m, "next", -1, steps + 1 << 20))
+    m = _map(payload, "rt-ack")
+    to, dist = m.get("to"), m.get("dist")
+    if not isinstance(to, list) or not isinstance(dist, list) or len(to) != len(dist):
+        raise RtWireError("fields 'to'/'dist': lists of equal length", "to")
+    ids = [_int({"j": j}, "j", 0, n) for j in to]
+    if any(a >= b for a, b in itertools.pairwise(ids)):
+        raise RtWireError("field 'to': ids must be strictly increasing", "to")
+    return RtAck(_int(m, "k", 0, steps), np.array(ids, dtype=np.int64),
+                 np.array([_float({"d": x}, "d") for x in dist], dtype=np.float64))
+
+
+@dataclass(frozen=True)
+class RtStart:
+    """Tick k of every agent is due at wall-clock ``t0 + k * T / speed`` (its own clock)."""
+
+    t0: float
+    speed: float
+
+    def to_wire(self) -> bytes:
+        return _pack({"kind": "rt-start", "t0": self.t0, "speed": self.speed})
+
+
+def decode_start(payload: bytes) -> RtStart:
+    m = _map(payload, "rt-start")
+    speed = _float(m, "speed")
+    assert speed is not None
+    if speed <= 0:
+        raise RtWireError("field 'speed': must be positive", "speed")
+    return RtStart(float(_float(m, "t0") or 0.0), speed)
+
+
+@dataclass(frozen=True)
+class RtEnd:
+    """Channel -> agents: every final report is in; the agents may leave."""
+
+    steps: int
+
+    def to_wire(self) -> bytes:
+        return _pack({"kind": "rt-end", "steps": self.steps})
+
+
+def decode_end(payload: bytes) -> RtEnd:
+    return RtEnd(_int(_map(payload, "rt-end"), "steps", 0, 1 << 62))
