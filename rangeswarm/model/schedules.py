@@ -5,8 +5,8 @@ Three kinds, as in the scenario file:
 - ``Every(every=p, offset=o)``: steps o, o+p, o+2p, ...
 - ``At(steps=(k0, k1, ...))``: explicit steps; after the last one the agent is silent.
 - ``Random(low=a, high=b, offset=o)``: first at o, then intervals drawn uniformly from the
-  integers a..b by the agent's own generator, ``SeedSequence(seed, spawn_key=(agent,))``
-  (a child of the scenario's root seed), one draw per transmission, in order.
+  integers a..b by the agent's own generator, the stream ``(agent,)`` of the scenario's
+  root seed (rangeswarm.model.streams), one draw per transmission, in order.
 
 A schedule is state-free: ``send_steps`` lists an agent's steps below a horizon plus the
 first one at or beyond it, so that the last transmission inside the run knows its
