@@ -51,7 +51,7 @@ from rangeswarm.net.bridge import Inbox, Liveliness, loopback
 from rangeswarm.net.keys import key
 from rangeswarm.runs.progress import ProgressBar
 from rangeswarm.runs.provenance import now, provenance, write_json
-from rangeswarm.runs.trace import Trace
+from rangeswarm.runs.trace import Trace, trace_arrays
 from rangeswarm.runs.tracefile import write_trace
 from rangeswarm.spec.scenario import Scenario, to_toml
 from rangeswarm.wire.mac import Keys, sealer
@@ -416,8 +416,8 @@ class _Run:
         w, steplog = self.world, self.steplog
         assert steplog is not None
         for k in range(steplog.steps, upto):
-            i, j = np.nonzero(w.delivered[k])
-            pairs = Deliveries(i.astype(np.int64), j.astype(np.int64), np.zeros(i.size), w.n)
+            i, j = np.divmod(w.heard_keys(k), w.n)
+            pairs = Deliveries(i, j, np.zeros(i.size), w.n)
             air = Transmissions(k, w.positions[k], w.sent[k], w.ranges[k],
                                 np.zeros(w.n, dtype=np.int64),  # next_k: not logged
                                 pairs, w.energy[k], w.lost[k], w.dropped[k], ~w.down[k])
@@ -429,7 +429,7 @@ class _Run:
         if self.window is not None:
             self._recovered(time.time(), force=True)
         trace = world.trace()
-        write_trace(out / "trace.npz", trace.arrays() | world.extra_arrays(), world.n)
+        write_trace(out / "trace.npz", trace_arrays(trace) | world.extra_arrays(), world.n)
         self.faults.write(out, world)
         summary: dict[str, Any] = trace.summary() | world.latency_summary() | {
             "engine": "emulator", "clock": "realtime", "speed": self.speed,

@@ -83,7 +83,7 @@ class RtFaults:
         transmission that lost any) included, in time order."""
         dropped = [{"kind": "dropped", "agent": int(i), "step": int(k),
                     "time": round(float(world.send_time[k, i]), 6),
-                    "receivers": np.flatnonzero(world.dropped_to[k, i]).tolist()}
+                    "receivers": world.dropped_at[(int(k), int(i))].tolist()}
                    for k, i in zip(*np.nonzero(world.dropped), strict=True)]
         events = sorted(self.events + dropped, key=lambda e: (e["time"], e["kind"]))
         (out / "events.jsonl").write_text("".join(json.dumps(e) + "\n" for e in events))

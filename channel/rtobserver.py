@@ -46,7 +46,7 @@ class RtTelemetry:
             self._put(StepRecord(
                 k=k, T=w.scenario.T, positions=w.positions[k], next_positions=w.positions[k + 1],
                 controls=w.controls[k], sent=w.sent[k], ranges=w.ranges[k],
-                energy=w.energy[k], delivered=w.delivered[k], lost=w.lost[k],
+                energy=w.energy[k], delivered=w.heard(k), lost=w.lost[k],
                 dropped=w.dropped[k], up=~w.down[k]).to_wire())
             self.steps = k + 1
 

@@ -18,6 +18,7 @@ from rangeswarm.engine.steplog import steps_on_disk
 from rangeswarm.model.faults import delivery_delays, dropped_deliveries
 from rangeswarm.runs.tracefile import load_arrays
 from rangeswarm.spec.scenario import Faults, Scenario, load
+from rangeswarm.study.generate import random_scenario
 from rangeswarm.wire.realtime import RtAck, RtReport
 
 
@@ -43,23 +44,39 @@ def test_loss_drops_the_seeded_deliveries_whatever_the_arrival_order() -> None:
     a, b = RtWorld(s), RtWorld(s)
     outs = feed(a, np.random.default_rng(1))
     feed(b, np.random.default_rng(2))
-    np.testing.assert_array_equal(a.dropped_to, b.dropped_to)
-    np.testing.assert_array_equal(a.delivered, b.delivered)
-    in_range = a.delivered | a.dropped_to
+    delivered, dropped_to = a.delivered, a.dropped_to  # dense views, built on demand
+    np.testing.assert_array_equal(dropped_to, b.dropped_to)
+    np.testing.assert_array_equal(delivered, b.delivered)
+    in_range = delivered | dropped_to
     assert (in_range.sum(axis=2) > 0).all()  # every transmission reaches someone
     for k in range(s.steps):  # the lockstep law, keyed by (k, sender, receiver)
         np.testing.assert_array_equal(
-            a.dropped_to[k], dropped_deliveries(s.seed, k, s.n, 0.3) & in_range[k])
-    np.testing.assert_array_equal(a.dropped, a.dropped_to.sum(axis=2))
-    assert not (a.delivered & a.dropped_to).any()
+            dropped_to[k], dropped_deliveries(s.seed, k, s.n, 0.3) & in_range[k])
+    np.testing.assert_array_equal(a.dropped, dropped_to.sum(axis=2))
+    assert not (delivered & dropped_to).any()
     rate = a.dropped.sum() / in_range.sum()
     assert abs(rate - 0.3) < 0.03, rate  # 5000 in-range deliveries
     for o in outs:  # a dropped delivery is neither published nor acknowledged
         if isinstance(o.message, RtAck):
-            assert not a.dropped_to[o.k, o.sender, o.message.receivers].any()
+            assert not dropped_to[o.k, o.sender, o.message.receivers].any()
         else:
-            assert a.delivered[o.k, o.sender, o.to]
+            assert delivered[o.k, o.sender, o.to]
     assert a.energy.sum() == pytest.approx(1000 * sum(x.range ** 2 for x in s.agents))
+
+
+def test_the_world_keeps_nothing_n_by_n_per_step() -> None:
+    """Who heard whom, drops and delivery latencies are kept per delivery: no array of
+    the world grows as K N^2 (a report costs O(N), not an N x N distance matrix)."""
+    s = random_scenario(64, seed=3, steps=30)
+    s = dataclasses.replace(s, faults=Faults(loss=0.2))
+    w = RtWorld(s)
+    for o in feed(w, np.random.default_rng(0)):
+        w.published(o, 2.0)
+    big = {name: v.shape for name, v in vars(w).items()
+           if isinstance(v, np.ndarray) and v.size >= s.steps * s.n * s.n}
+    assert not big, big
+    assert w.delivered.any() and w.dropped_to.any()
+    assert len(w.delivery_latencies) == int(w.delivered.sum())
 
 
 def test_no_loss_drops_nothing() -> None:
@@ -286,9 +303,10 @@ def test_swarm_run_realtime_lists_every_fault_as_an_event(tmp_path: Path) -> Non
     assert summary["reason"] == "completed" and summary["agent_exit_codes"] == [0] * 4
     # the observer (python -m rangeswarm.viz) recorded every own step and every fault event
     assert f"(recording {out / 'session.rrd'})" in done.stdout
+    from test_viz_recording import entity_rows
+    from viz_support import assert_same_trace
+
     from rangeswarm.viz.review import read_recording
-    from tests.test_viz_recording import entity_rows
-    from tests.viz_support import assert_same_trace
 
     rec = read_recording(out)
     data = load_arrays(out / "trace.npz")

@@ -70,6 +70,20 @@ def test_sparse_delivery_equals_dense_law(team: Team) -> None:
     check_equal(*team)
 
 
+@settings(max_examples=300, deadline=None, suppress_health_check=SLOW_OK)
+@given(teams())
+def test_one_sender_is_its_row_of_the_dense_law(team: Team) -> None:
+    """The real-time channel's law for one report: the sender's row, the same bits."""
+    pos, ranges, _ = team
+    dist = pairwise_distances(pos)
+    for i in range(pos.shape[0]):
+        only = np.arange(pos.shape[0]) == i
+        row = delivery(dist, np.where(only, ranges, 0.0), only)[i]
+        j, d = spatial.one_sender(pos, i, float(ranges[i]))
+        np.testing.assert_array_equal(j, np.flatnonzero(row))
+        assert d.tobytes() == dist[i, j].tobytes()
+
+
 @settings(max_examples=150, deadline=None, suppress_health_check=SLOW_OK)
 @given(teams())
 def test_small_teams_take_the_dense_law_with_the_same_pairs(team: Team) -> None:

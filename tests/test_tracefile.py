@@ -168,3 +168,26 @@ def test_only_the_loader_opens_trace_files() -> None:
             if "trace.npz" in text and ("np.load(" in text or "np.savez" in text):
                 offenders.append(str(path.relative_to(ROOT)))
     assert offenders == []
+
+
+@pytest.mark.parametrize("n", [5, SPARSE_ABOVE + 1])
+def test_real_time_extras_round_trip_in_both_forms(tmp_path: Path, n: int) -> None:
+    """dropped_to follows delivered's dense-or-sparse rule; delivery_latency is one value
+    per delivery in delivered's key order, read back dense with NaN elsewhere."""
+    rng = np.random.default_rng(n)
+    k = 3
+    delivered = rng.random((k, n, n)) < 0.01
+    dropped = (rng.random((k, n, n)) < 0.01) & ~delivered
+    pairs = SparseDelivered.from_dense(delivered)
+    lat = rng.random(pairs.keys.size)
+    arrays = {"positions": np.zeros((k + 1, n, 2)), "delivered": pairs,
+              "dropped_to": SparseDelivered.from_dense(dropped), "delivery_latency": lat}
+    write_trace(tmp_path / "t.npz", arrays, n)
+    stored = set(np.load(tmp_path / "t.npz").files)
+    assert ("dropped_to_keys" in stored) == (n > SPARSE_ABOVE)
+    back = load_arrays(tmp_path / "t.npz")
+    np.testing.assert_array_equal(back["dropped_to"], dropped)
+    want = np.full((k, n, n), np.nan)
+    want[delivered] = lat
+    np.testing.assert_array_equal(back["delivery_latency"], want)
+    assert back["delivery_latency"].shape == (k, n, n)

@@ -21,6 +21,7 @@ the derivation: it is counted in ``lost_without_violation`` (0 in every test).
 
 from __future__ import annotations
 
+from collections.abc import Mapping
 from typing import Any
 
 import numpy as np
@@ -84,7 +85,7 @@ class RtAssumptions:
 
     def transmitted(self, i: int, k: int, next_k: int, reach: BoolArray, prev: BoolArray | None,
                     last_k: np.ndarray, up: BoolArray, down: BoolArray,
-                    dropped_to: BoolArray) -> None:
+                    dropped_at: Mapping[tuple[int, int], np.ndarray]) -> None:
         """i's own-step-k transmission was judged (``reach``); ``prev``: the reach of its
         previous one (None: first). Classifies the edges lost now; remembers the latest
         steps of the others for the next one."""
@@ -98,16 +99,16 @@ class RtAssumptions:
             skipped_tx = self.prev_next[i] >= 0 and k != self.prev_next[i]
             for j in np.flatnonzero(prev & ~reach).tolist():
                 self._classify(i, j, k0, k, int(m1[j]), int(m2[j]), bool(exceeded[j]),
-                               skipped_tx, up, down, dropped_to)
+                               skipped_tx, up, down, dropped_at)
         self.seen[i] = latest
         self.prev_k[i], self.prev_next[i] = k, next_k
 
     def _classify(self, i: int, j: int, k0: int, k: int, m1: int, m2: int, exceeded: bool,
-                  skipped_tx: bool, up: BoolArray, down: BoolArray, dropped_to: BoolArray
-                  ) -> None:
+                  skipped_tx: bool, up: BoolArray, down: BoolArray,
+                  dropped_at: Mapping[tuple[int, int], np.ndarray]) -> None:
         relevant = bool(self.violated[k0:k + 1, i].any()
                         or self.violated[m1 + 1:m2 + 1, j].any())
-        if dropped_to[k0, i, j]:
+        if j in dropped_at.get((k0, i), ()):
             kind, why = "fault", "its delivery at the previous transmission was dropped"
         elif down[k0:k + 1, i].any() or down[m1:m2 + 1, j].any() or not up[j]:
             kind, why = "fault", "sender or receiver down in between"

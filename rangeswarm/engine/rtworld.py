@@ -10,8 +10,11 @@ acked, counted in ``dropped``); a seeded delay holds each delivery (``Outgoing.d
 model seconds) and the ack until its last delivery; a crashed agent is down (silent,
 deaf, still) until a fresh process of it reports again. Arrays are indexed by each agent's
 own step, so they have the shapes of a lockstep Trace; latencies are kept per report and
-per delivery. ``assume`` (rangeswarm.engine.rtassume) counts what breaks the real-time model's
-assumptions and classifies every lost edge.
+per delivery. Nothing is N x N: a report costs O(N) (``spatial.one_sender``), and who
+heard whom, the dropped deliveries and the delivery latencies are kept sparse, per
+delivery (the dense (K, N, N) views are built only when asked for). ``assume``
+(rangeswarm.engine.rtassume) counts what breaks the real-time model's assumptions and
+classifies every lost edge.
 """
 
 from __future__ import annotations
@@ -23,8 +26,10 @@ import numpy as np
 
 from rangeswarm.engine.rtassume import RtAssumptions, percentiles_ms
 from rangeswarm.model.faults import delivery_delays, dropped_deliveries
-from rangeswarm.model.laws import BoolArray, delivery, pairwise_distances, transmit_energy
+from rangeswarm.model.laws import BoolArray, transmit_energy
+from rangeswarm.model.spatial import one_sender
 from rangeswarm.runs.trace import Trace
+from rangeswarm.runs.tracefile import SparseDelivered
 from rangeswarm.spec.scenario import Scenario
 from rangeswarm.wire.realtime import RtAck, RtMessage, RtReport
 
@@ -54,16 +59,16 @@ class RtWorld:
         self.sent = np.zeros((K, n), dtype=np.bool_)
         self.ranges = np.full((K, n), np.nan)
         self.energy = np.zeros((K, n))
-        self.delivered = np.zeros((K, n, n), dtype=np.bool_)
+        self._heard: list[list[np.ndarray]] = [[] for _ in range(K)]  # keys i*N+j per step
         self.lost = np.zeros((K, n), dtype=np.int64)
         self.dropped = np.zeros((K, n), dtype=np.int64)
-        self.dropped_to = np.zeros((K, n, n), dtype=np.bool_)  # [k, i, j] dropped by loss
+        self.dropped_at: dict[tuple[int, int], np.ndarray] = {}  # (k, i): receivers dropped
         self.down = np.zeros((K + 1, n), dtype=np.bool_)  # own steps without a process
         # (the trace's ``up`` is its complement)
         self.send_time = np.full((K + 1, n), np.nan)  # agent's stamp, s since the epoch
         self.latency = np.full((K + 1, n), np.nan)  # arrival - send stamp, s
-        # [k, i, j]: publication of i's own-step-k delivery to j - i's stamp, s (NaN: none)
-        self.delivery_latency = np.full((K, n, n), np.nan)
+        # (k, i * N + j): publication of i's own-step-k delivery to j - i's stamp, s
+        self.delivery_latencies: dict[tuple[int, int], float] = {}
         self.last_k = np.full(n, -1, dtype=np.int64)
         self.prev_reach: list[np.ndarray | None] = [None] * n
         self.up = np.ones(n, dtype=np.bool_)  # has a process that reports
@@ -137,10 +142,11 @@ class RtWorld:
     def _transmit(self, rep: RtReport, i: int, k: int) -> list[Outgoing]:
         assert rep.range is not None
         d = rep.range
-        only = np.arange(self.n) == i
-        distances = pairwise_distances(self.latest)  # the shared laws, on the latest positions
-        reach = delivery(distances, np.where(only, d, 0.0), only)[i] & self.up
-        dist = distances[i]
+        heard, dist = one_sender(self.latest, i, d)  # the shared law, on the latest positions
+        up = self.up[heard]
+        heard, dist = heard[up], dist[up]
+        reach = np.zeros(self.n, dtype=np.bool_)
+        reach[heard] = True
         e = self.scenario.energy
         self.sent[k, i] = True
         self.ranges[k, i] = d
@@ -149,23 +155,23 @@ class RtWorld:
         if prev is not None:
             self.lost[k, i] = int((prev & ~reach).sum())
         self.assume.transmitted(i, k, rep.next_k, reach, prev, self.last_k, self.up, self.down,
-                                self.dropped_to)
+                                self.dropped_at)
         self.prev_reach[i] = reach
-        got = reach
+        to, to_dist = heard, dist
         if self._loss > 0.0:
-            drop = reach & self._drop_row(i, k)
-            got = reach & ~drop
+            drop = self._drop_row(i, k)[heard]
+            to, to_dist = heard[~drop], dist[~drop]
             self.dropped[k, i] = int(drop.sum())
-            self.dropped_to[k, i] = drop
-        self.delivered[k, i] = got
-        to = np.flatnonzero(got)
+            if drop.any():
+                self.dropped_at[(k, i)] = heard[drop]
+        self._heard[k].append(i * self.n + to)
         delay = np.zeros(self.n)
         if self._latency > 0.0 or self._jitter > 0.0:
             delay = delivery_delays(self.scenario.seed, i, k, self.n, self._latency,
                                     self._jitter)
             self.delayed += int(to.size)
         msg = RtMessage(i, k, rep.position, rep.next_k)
-        ack = RtAck(k, to, dist[to])
+        ack = RtAck(k, to, to_dist)
         return [Outgoing(int(j), msg, float(delay[j]), i, k) for j in to] + [
             Outgoing(i, ack, float(delay[to].max()) if to.size else 0.0, i, k)]
 
@@ -189,8 +195,52 @@ class RtWorld:
     def published(self, out: Outgoing, now: float) -> None:
         """Record the publication time of a delivery (wall clock ``now``)."""
         if out.to != out.sender:
-            self.delivery_latency[out.k, out.sender, out.to] = (
+            self.delivery_latencies[(out.k, out.sender * self.n + out.to)] = (
                 now - self.t0 - self.send_time[out.k, out.sender])
+
+    def heard_keys(self, k: int) -> np.ndarray:
+        """The sorted keys i * N + j of own step k's deliveries (j received i's message)."""
+        keys = self._heard[k]
+        return np.sort(np.concatenate(keys)) if keys else np.zeros(0, dtype=np.int64)
+
+    def heard(self, k: int) -> BoolArray:
+        """(N, N) [i, j]: j received i's own-step-k transmission (built on demand)."""
+        out = np.zeros(self.n * self.n, dtype=np.bool_)
+        out[self.heard_keys(k)] = True
+        return out.reshape(self.n, self.n)
+
+    def delivered_sparse(self, steps: int | None = None) -> SparseDelivered:
+        """Who heard whom over the own steps 0..steps-1 (default: all), sparse."""
+        return SparseDelivered.from_steps(self.n, [self.heard_keys(k)
+                                                   for k in range(self.K if steps is None
+                                                                  else steps)])
+
+    @property
+    def delivered(self) -> BoolArray:
+        """(K, N, N) [k, i, j]: j received i's own-step-k transmission (dense, on demand)."""
+        return self.delivered_sparse().dense()
+
+    def dropped_sparse(self, steps: int | None = None) -> SparseDelivered:
+        """The deliveries the loss fault dropped, as keys i * N + j per own step."""
+        per: list[list[int]] = [[] for _ in range(self.K if steps is None else steps)]
+        for (k, i), js in self.dropped_at.items():
+            if k < len(per):
+                per[k] += (i * self.n + js).tolist()
+        return SparseDelivered.from_steps(self.n, [np.sort(np.array(s, dtype=np.int64))
+                                                   for s in per])
+
+    @property
+    def dropped_to(self) -> BoolArray:
+        """(K, N, N) [k, i, j]: the loss fault dropped i -> j (dense, on demand)."""
+        return self.dropped_sparse().dense()
+
+    def delivery_latency(self, delivered: SparseDelivered) -> np.ndarray:
+        """(D,) the latency of each delivery of ``delivered``, in its order (NaN: not
+        published, e.g. held when the run ended)."""
+        step = np.repeat(np.arange(delivered.counts.size), delivered.counts)
+        get = self.delivery_latencies.get
+        return np.array([get((int(k), int(key)), np.nan)
+                         for k, key in zip(step, delivered.keys, strict=True)])
 
     @property
     def completed(self) -> int:
@@ -212,15 +262,16 @@ class RtWorld:
         s = self.completed
         return Trace(self.scenario, self.positions[:s + 1].copy(), self.controls[:s].copy(),
                      self.sent[:s].copy(), self.ranges[:s].copy(), self.energy[:s].copy(),
-                     self.delivered[:s].copy(), self.lost[:s].copy(), self.dropped[:s].copy(),
-                     ~self.down[:s])
+                     self.delivered_sparse(s),  # type: ignore[arg-type]  # kept sparse
+                     self.lost[:s].copy(), self.dropped[:s].copy(), ~self.down[:s])
 
-    def extra_arrays(self) -> dict[str, np.ndarray]:
+    def extra_arrays(self) -> dict[str, np.ndarray | SparseDelivered]:
+        """The arrays only the real-time clock writes (rangeswarm.runs.tracefile.EXTRAS)."""
         s = self.completed
         return {"send_time": self.send_time[:s + 1].copy(),
                 "latency": self.latency[:s + 1].copy(),
-                "delivery_latency": self.delivery_latency[:s].copy(),
-                "dropped_to": self.dropped_to[:s].copy()}
+                "delivery_latency": self.delivery_latency(self.delivered_sparse(s)),
+                "dropped_to": self.dropped_sparse(s)}
 
     def latency_summary(self) -> dict[str, Any]:
         """Percentiles (ms) of the report latency (all reports, transmissions) and of the
@@ -230,7 +281,8 @@ class RtWorld:
         sent[:self.K] = self.sent
         return {"latency_ms": pct(self.latency),
                 "transmission_latency_ms": pct(self.latency[sent]),
-                "delivery_latency_ms": pct(self.delivery_latency)}
+                "delivery_latency_ms": pct(np.fromiter(self.delivery_latencies.values(),
+                                                       dtype=np.float64))}
 
 
 # An agent acts half a period after it transmits (agents.realtime.SETTLE): a report latency

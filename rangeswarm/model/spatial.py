@@ -15,9 +15,11 @@ inside the scanned window. Cost: O(N log N) for the grid plus O(candidates) for 
 where candidates are about (2d + 2h)^2 / (pi d^2) times the deliveries for cell side h.
 
 Teams of at most ``DENSE_UP_TO`` agents take the dense law itself (faster there, the same
-pairs by construction). ``lost_edges`` counts lost edges (docs/semantics.md §4) on sparse reach
-sets. Together they are what a channel needs per step without any N x N array. Nothing
-here imports zenoh, rerun or asyncio.
+pairs by construction). ``one_sender`` is the same law for one transmitter (the real-time
+channel judges each report on arrival): O(N), the same pairs and bits. ``lost_edges``
+counts lost edges (docs/semantics.md §4) on sparse reach sets. Together they are what a
+channel needs per step without any N x N array. Nothing here imports zenoh, rerun or
+asyncio.
 """
 
 from __future__ import annotations
@@ -212,6 +214,19 @@ def sparse_delivery(
     return Deliveries(
         np.concatenate(senders), np.concatenate(receivers), np.concatenate(distances), n
     )
+
+
+def one_sender(position: FloatArray, i: int, d: float) -> tuple[IntArray, FloatArray]:
+    """The receivers of ``i``'s transmission with range ``d`` and their distances: row i
+    of ``laws.delivery(laws.pairwise_distances(position), ...)``, in increasing order of
+    receiver, with the same bits (``np.hypot`` of ``x_i - x_j`` and ``y_i - y_j``).
+
+    position: (N, 2); i: the sender; d: its range (NaN or negative reach nobody)."""
+    dist = np.hypot(position[i, 0] - position[:, 0], position[i, 1] - position[:, 1])
+    heard = dist <= d
+    heard[i] = False
+    j = np.flatnonzero(heard)
+    return j, dist[j]
 
 
 def _dense(pos: FloatArray, ranges: FloatArray, sent: BoolArray) -> Deliveries:

@@ -8,7 +8,10 @@ teams of up to ``SPARSE_ABOVE`` agents; larger teams store it sparse, as
 int64, the keys ``i * N + j`` (j heard i) of step 0, then step 1, ..., sorted within a step
 (D = the sum of the counts): about 8 D bytes instead of K N^2. ``read_trace`` returns the
 sparse form as a ``SparseDelivered``, which ``Trace`` densifies only when ``delivered`` is
-asked for; ``load_arrays`` gives every array dense.
+asked for; ``load_arrays`` gives every array dense. The real-time clock's ``dropped_to`` is
+a set of pairs per step like ``delivered`` and stored by the same rule; its
+``delivery_latency`` holds one value per delivery, in the order of ``delivered``'s keys
+(version 3; a version-2 file holds it as (K, N, N), which ``load_arrays`` also reads).
 """
 
 from __future__ import annotations
@@ -26,7 +29,8 @@ from rangeswarm.model.laws import BoolArray, IntArray
 
 SPARSE_ABOVE = 256  # teams larger than this store ``delivered`` sparse
 SCHEMA_MEMBER = "schema.json"
-FORMAT, VERSION = "rangeswarm-trace", 2
+FORMAT, VERSION = "rangeswarm-trace", 3
+PAIR_SETS = ("delivered", "dropped_to")  # (K, N, N) bool, stored dense or sparse by one rule
 
 # name: (shape, dtype, unit, meaning); K steps, N agents, D deliveries
 SCHEMA: dict[str, tuple[str, str, str, str]] = {
@@ -51,9 +55,14 @@ SCHEMA: dict[str, tuple[str, str, str, str]] = {
 EXTRAS: dict[str, tuple[str, str, str, str]] = {
     "send_time": ("K+1, N", "float64", "s", "agent's stamp of its report, since the epoch"),
     "latency": ("K+1, N", "float64", "s", "arrival at the channel minus the send stamp"),
-    "delivery_latency": ("K, N, N", "float64", "s",
-                         "[k, i, j]: publication to j minus i's send stamp (NaN: none)"),
-    "dropped_to": ("K, N, N", "bool", "", "[k, i, j]: the loss fault dropped i -> j"),
+    "delivery_latency": ("D", "float64", "s",
+                         "per delivery, in the order of delivered's keys (step, then i * N + "
+                         "j): publication to j minus i's send stamp (NaN: not published)"),
+    "dropped_to_counts": ("K", "int64", "count", "sparse form of dropped_to (N > 256)"),
+    "dropped_to_keys": ("D'", "int64", "", "sparse form of dropped_to, as delivered_keys"),
+    "dropped_to": ("K, N, N", "bool", "",
+                   "[k, i, j]: the loss fault dropped i -> j (sparse as dropped_to_counts, "
+                   "dropped_to_keys above 256 agents, like delivered)"),
 }
 
 
@@ -136,13 +145,13 @@ def write_trace(path: Path, arrays: Mapping[str, np.ndarray | SparseDelivered],
     stored: dict[str, np.ndarray] = {}
     sparse = n > SPARSE_ABOVE
     for name, value in arrays.items():
-        if name != "delivered":
+        if name not in PAIR_SETS:
             assert isinstance(value, np.ndarray)
             stored[name] = value
         elif sparse:
             keys = value if isinstance(value, SparseDelivered) else \
                 SparseDelivered.from_dense(value)
-            stored["delivered_counts"], stored["delivered_keys"] = keys.counts, keys.keys
+            stored[f"{name}_counts"], stored[f"{name}_keys"] = keys.counts, keys.keys
         else:
             stored[name] = value.dense() if isinstance(value, SparseDelivered) else value
     np.savez_compressed(path, **stored)  # type: ignore[arg-type]
@@ -170,18 +179,20 @@ def read_trace(path: Path, names: Sequence[str] | None = None
     try:
         with np.load(path, allow_pickle=False) as data:
             files = [f for f in data.files if f != SCHEMA_MEMBER]
+            parts = {f"{s}_{p}" for s in PAIR_SETS for p in ("counts", "keys")}
             out: dict[str, np.ndarray | SparseDelivered] = {
                 f: data[f] for f in files
-                if f not in ("delivered_counts", "delivered_keys") and
-                (names is None or f in names)}
-            if "delivered_keys" in files and (names is None or "delivered" in names):
-                if "delivered" in files:
-                    raise TraceFileError(f"{path}: delivered both dense and sparse")
+                if f not in parts and (names is None or f in names)}
+            for name in PAIR_SETS:
+                if f"{name}_keys" not in files or (names is not None and name not in names):
+                    continue
+                if name in files:
+                    raise TraceFileError(f"{path}: {name} both dense and sparse")
                 n = int(doc["agents"]) if doc else int(data["positions"].shape[1])
-                sparse = SparseDelivered(n, data["delivered_counts"].astype(np.int64),
-                                         data["delivered_keys"].astype(np.int64))
+                sparse = SparseDelivered(n, data[f"{name}_counts"].astype(np.int64),
+                                         data[f"{name}_keys"].astype(np.int64))
                 sparse.check()
-                out["delivered"] = sparse
+                out[name] = sparse
     except (OSError, ValueError, KeyError, zipfile.BadZipFile) as exc:
         if isinstance(exc, TraceFileError):
             raise
@@ -190,6 +201,19 @@ def read_trace(path: Path, names: Sequence[str] | None = None
 
 
 def load_arrays(path: Path, names: Sequence[str] | None = None) -> dict[str, np.ndarray]:
-    """``read_trace`` with ``delivered`` dense (K, N, N) bool, whatever the stored form."""
-    return {name: value.dense() if isinstance(value, SparseDelivered) else value
-            for name, value in read_trace(path, names).items()}
+    """``read_trace`` with every array dense, whatever the stored form: ``delivered`` and
+    ``dropped_to`` (K, N, N) bool, ``delivery_latency`` (K, N, N) float64 (NaN where no
+    delivery was published)."""
+    raw = read_trace(path, None if names is None else [*names, "delivered"])
+    out = {name: value.dense() if isinstance(value, SparseDelivered) else value
+           for name, value in raw.items()}
+    lat = out.get("delivery_latency")
+    if lat is not None and lat.ndim == 1:  # one per delivery (version 3)
+        delivered = raw["delivered"]
+        pairs = delivered if isinstance(delivered, SparseDelivered) else \
+            SparseDelivered.from_dense(delivered)
+        dense = np.full(pairs.counts.size * pairs.n ** 2, np.nan)
+        dense[np.repeat(np.arange(pairs.counts.size), pairs.counts) * pairs.n ** 2
+              + pairs.keys] = lat
+        out["delivery_latency"] = dense.reshape(pairs.counts.size, pairs.n, pairs.n)
+    return {k: v for k, v in out.items() if names is None or k in names}
