@@ -188,3 +188,20 @@ def test_private_cluster_listens_on_loopback_with_tls_and_serves_no_http() -> No
                     pass  # not HTTP (a TLS listener)
                 else:
                     raise AssertionError(f"port {a.port} served {route}")
+
+
+def test_the_code_digest_covers_the_linked_process_folders(tmp_path: Path) -> None:
+    """A checkout links agents/, channel/, viz/, cli/ into the package; a wheel copies them:
+    both digests are equal, and a change inside a linked folder changes the digest."""
+    import shutil
+
+    import rangeswarm
+    from rangeswarm.study.cluster import code_digest
+
+    package = Path(rangeswarm.__file__).parent
+    copy = tmp_path / "rangeswarm"
+    shutil.copytree(package, copy, ignore=shutil.ignore_patterns("__pycache__"))
+    assert not any(p.is_symlink() for p in copy.iterdir())  # as in a wheel
+    assert code_digest(copy) == code_digest(package)
+    (copy / "agents" / "state.py").write_text("# changed\n")
+    assert code_digest(copy) != code_digest(package)

@@ -15,8 +15,9 @@ from typing import Any
 
 import pytest
 import yaml
+from project_files import project_module
 
-from deploy.entrypoint import command
+command = project_module("deploy/entrypoint.py").command
 
 ROOT = Path(__file__).resolve().parents[1]
 COMPOSE = ROOT / "compose.yaml"

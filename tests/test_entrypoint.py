@@ -12,16 +12,13 @@ import threading
 from pathlib import Path
 
 import pytest
+from project_files import project_module
 
-from deploy.entrypoint import (
-    EntrypointError,
-    _read_name,
-    agent_id,
-    command,
-    nameserver,
-    ptr_lookup,
-    replica_index,
-)
+_entrypoint = project_module("deploy/entrypoint.py")
+EntrypointError = _entrypoint.EntrypointError
+_read_name, agent_id, command = _entrypoint._read_name, _entrypoint.agent_id, _entrypoint.command
+nameserver, ptr_lookup = _entrypoint.nameserver, _entrypoint.ptr_lookup
+replica_index = _entrypoint.replica_index
 
 ENTRYPOINT = Path(__file__).resolve().parents[1] / "deploy" / "entrypoint.py"
 

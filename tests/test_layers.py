@@ -131,5 +131,10 @@ def test_installed_under_one_top_level_name() -> None:
     top = importlib.metadata.distribution("rangeswarm").read_text("top_level.txt")
     assert top is not None and top.split() == ["rangeswarm"]
     for floor in FLOORS:
-        link = ROOT / "rangeswarm" / floor
-        assert link.is_symlink() and link.resolve() == (ROOT / floor).resolve()
+        inside, top = ROOT / "rangeswarm" / floor, ROOT / floor
+        if inside.is_symlink():  # a checkout
+            assert inside.resolve() == top.resolve()
+        else:  # an unpacked source distribution: copies, equal to the top folder's files
+            names = sorted(p.name for p in top.glob("*.py"))
+            assert names == sorted(p.name for p in inside.glob("*.py"))
+            assert all((inside / n).read_bytes() == (top / n).read_bytes() for n in names)

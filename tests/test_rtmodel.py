@@ -12,6 +12,7 @@ import numpy as np
 import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
+from rtdes import Replay
 
 from rangeswarm.engine.rtworld import RtWorld
 from rangeswarm.engine.sim import simulate
@@ -19,7 +20,6 @@ from rangeswarm.model.policies import PlanInput, plan_ranges, safe, safe_rt
 from rangeswarm.model.timing import window_steps, window_steps_seen
 from rangeswarm.spec.scenario import Realtime, Scenario, ScenarioError, parse, to_toml
 from rangeswarm.study.generate import random_scenario
-from tests.rtdes import Replay
 
 # ------------------------------------------------------------------ F8: the window bound
 

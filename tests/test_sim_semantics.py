@@ -7,13 +7,15 @@ import numpy as np
 import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
+from project_files import project_module
 
-from bench.loop_sim import loop_simulate
 from rangeswarm.engine.sim import simulate, simulate_batch
 from rangeswarm.model.schedules import At, Every
 from rangeswarm.runs.trace import ARRAYS, Trace
 from rangeswarm.spec.scenario import PAPER, AgentSpec, Allow, Scenario
 from rangeswarm.study.generate import random_scenario
+
+loop_simulate = project_module("bench/loop_sim.py").loop_simulate
 
 KINDS = ["sync", "periodic:1-4", "random:1-5", "at:1-3", "bursty:2-6"]
 

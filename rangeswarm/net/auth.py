@@ -40,11 +40,11 @@ CA_PEM_ENV = "RANGESWARM_ZENOH_CA_PEM"  # --tls: the run's CA certificate itself
 VIZ_USER = "viz"
 
 
-
 def process_user(ids: Sequence[int]) -> str:
     """The Zenoh user of the process running ``ids``: ``agent-<i>`` for one agent,
     ``agents-<a>-<b>`` for a packed block."""
     return f"agent-{ids[0]}" if len(ids) == 1 else f"agents-{block_name(ids[0], ids[-1])}"
+
 
 def agent_user(i: int) -> str:
     return process_user((i,))

@@ -18,6 +18,7 @@ from __future__ import annotations
 import hashlib
 import logging
 import math
+import os
 import uuid
 from collections.abc import Iterator, Sequence
 from contextlib import contextmanager
@@ -44,13 +45,21 @@ class ClusterError(RuntimeError):
     """The cluster cannot be used or a task failed there: one line for the user."""
 
 
-def code_digest() -> str:
-    """SHA-256 of the rangeswarm package's sources (names and bytes): equal on the client
-    and every worker when they run the same code."""
-    root = Path(rangeswarm.__file__).parent
+def code_digest(root: Path | None = None) -> str:
+    """SHA-256 of the rangeswarm package's sources (names and bytes) under ``root`` (default:
+    the package's folder): equal on the client and every worker when they run the same
+    code, whether it runs from a checkout (whose process folders are linked into the
+    package) or from a wheel (where they are copies)."""
+    root = Path(rangeswarm.__file__).parent if root is None else root
+    found: list[tuple[str, Path]] = []
+    for folder, dirs, names in os.walk(root, followlinks=True):
+        dirs[:] = [d for d in dirs if d != "__pycache__"]
+        rel = Path(folder).relative_to(root)
+        found += [((rel / name).as_posix(), Path(folder, name)) for name in names
+                  if name.endswith(".py")]
     h = hashlib.sha256()
-    for path in sorted(root.rglob("*.py")):
-        h.update(str(path.relative_to(root)).encode() + b"\0" + path.read_bytes() + b"\0")
+    for name, path in sorted(found):
+        h.update(name.encode() + b"\0" + path.read_bytes() + b"\0")
     return h.hexdigest()
 
 
