@@ -11,7 +11,15 @@ import sys
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
-from rangeswarm.viz.options import live_ports, record_path, viz_args, wants_recording
+from rangeswarm.viz.options import (
+    add_figure_options,
+    fraction,
+    live_ports,
+    record_path,
+    viz_args,
+    wants_recording,
+)
+from rangeswarm.viz.palette import MARGIN, MIN_TAIL
 
 if TYPE_CHECKING:
     from rangeswarm.trace import Trace
@@ -159,13 +167,33 @@ def not_a_run(folder: Path) -> None:
 
 
 def cmd_figures(args: argparse.Namespace) -> int:
-    from rangeswarm.viz.figures import write_figures
+    from rangeswarm.viz.options import VizError
 
-    run_dir = Path(args.run_dir)
-    if not run_dir.is_dir():
-        raise NotADirectoryError(f"{run_dir}: not a run directory")
-    not_a_run(run_dir)
-    for path in write_figures(run_dir, Path(args.out) if args.out else None):
+    run_dirs = [Path(d) for d in args.run_dir]
+    for run_dir in run_dirs:
+        if not run_dir.is_dir():
+            raise NotADirectoryError(f"{run_dir}: not a run directory")
+        not_a_run(run_dir)
+    margin = None if args.full_horizon else args.margin
+    out = Path(args.out) if args.out else None
+    if args.compare:
+        if len(run_dirs) < 2:
+            raise VizError("--compare: give two runs or more")
+        from rangeswarm.viz.comparefig import write_comparison
+
+        paths = write_comparison(run_dirs, out or run_dirs[0] / "figures", args.format,
+                                 args.dpi, margin)
+    else:
+        from rangeswarm.viz.figures import write_figures
+
+        if out is not None and len(run_dirs) > 1:
+            names = [d.resolve().name for d in run_dirs]
+            if len(set(names)) < len(names):
+                raise VizError("--out with several runs: their directory names must differ")
+        paths = [p for d in run_dirs for p in write_figures(
+            d, out / d.resolve().name if out is not None and len(run_dirs) > 1 else out,
+            args.format, args.dpi, margin)]
+    for path in paths:
         print(path)
     return 0
 
@@ -184,10 +212,24 @@ def add_commands(sub: argparse._SubParsersAction) -> None:  # type: ignore[type-
                    "the recording (steps, energy, lost edges, consensus, ...)")
     p.set_defaults(func=cmd_review)
 
-    p = sub.add_parser("figures", help="write the paper's figures of a run as PNG",
-                       description="Write PNG figures like the paper's Section V "
-                       "(trajectories, x and y components, ranges, energy against fixed "
-                       "ranges) from a run directory (trace.npz, else session.rrd).")
-    p.add_argument("run_dir", help="a run directory")
-    p.add_argument("--out", help="output directory (default RUN_DIR/figures)")
+    p = sub.add_parser("figures", help="write the paper's figures of a run (PNG, PDF, SVG)",
+                       description="Write figures like the paper's Section V "
+                       "(trajectories, G[0], x and y components, ranges, energy against fixed "
+                       "ranges) from a run directory (trace.npz, else session.rrd); readable "
+                       "from 2 to 1000 agents. With --compare, one figure comparing several "
+                       "runs (docs/viz.md).")
+    p.add_argument("run_dir", nargs="+", help="a run directory (several: each one's figures, "
+                   "or with --compare one figure of them all)")
+    p.add_argument("--out", help="output directory (default RUN_DIR/figures; several runs: "
+                   "OUT/<run directory name>; --compare: OUT/compare.F, default the first "
+                   "run's figures directory)")
+    add_figure_options(p, ["png"])
+    p.add_argument("--compare", action="store_true",
+                   help="one figure of all the runs: spread, energy, ranges, energy to "
+                   "consensus")
+    p.add_argument("--margin", type=fraction, default=MARGIN, metavar="F",
+                   help=f"time axes end at the consensus step times 1 + F, at least "
+                   f"{MIN_TAIL} steps later (default %(default)s)")
+    p.add_argument("--full-horizon", action="store_true",
+                   help="time axes to the last step K, not the consensus plus the margin")
     p.set_defaults(func=cmd_figures)

@@ -1,5 +1,5 @@
 """The recording options shared by ``swarm simulate``, ``swarm run`` and
-``python -m rangeswarm.viz``.
+``python -m rangeswarm.viz``, and the file options of ``swarm figures`` and ``swarm plot``.
 
 Pure argparse: importing this module does not import rerun.
 """
@@ -10,6 +10,7 @@ import argparse
 from pathlib import Path
 
 RECORDING = "session.rrd"
+FORMATS = ("png", "pdf", "svg")  # what `swarm figures` and `swarm plot` write
 
 
 def port(text: str) -> int:
@@ -94,6 +95,41 @@ def viz_args(args: argparse.Namespace, run_dir: Path) -> list[str]:
     if args.viewer:
         out += ["--viewer", str(args.viewer)]
     return out
+
+
+def formats(text: str) -> list[str]:
+    """``"png,svg"`` -> ["png", "svg"] (from FORMATS)."""
+    chosen = [f.strip().lower() for f in text.split(",") if f.strip()]
+    bad = [f for f in chosen if f not in FORMATS]
+    if bad or not chosen:
+        raise argparse.ArgumentTypeError(f"formats from {', '.join(FORMATS)}, got {text!r}")
+    return list(dict.fromkeys(chosen))
+
+
+def _number(text: str, low: float, high: float, what: str) -> float:
+    try:
+        value = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected a number, got {text!r}") from None
+    if not low <= value <= high:
+        raise argparse.ArgumentTypeError(f"expected {low:g} to {high:g}{what}, got {text}")
+    return value
+
+
+def dpi(text: str) -> float:
+    return _number(text, 10.0, 2400.0, " dots per inch")
+
+
+def fraction(text: str) -> float:
+    return _number(text, 0.0, 100.0, "")
+
+
+def add_figure_options(p: argparse.ArgumentParser, default_formats: list[str]) -> None:
+    """--format and --dpi, shared by ``swarm figures`` and ``swarm plot``."""
+    p.add_argument("--format", type=formats, default=default_formats, metavar="F[,F]",
+                   help=f"png, pdf, svg (default {','.join(default_formats)})")
+    p.add_argument("--dpi", type=dpi, default=150.0,
+                   help="resolution of PNG files (default %(default)g)")
 
 
 class VizError(Exception):

@@ -30,6 +30,7 @@ import rerun.blueprint as rrb
 from rangeswarm.laws import BoolArray, FloatArray, spread
 from rangeswarm.scenario import Scenario, to_toml
 from rangeswarm.telemetry import EndRecord, EventRecord, StepRecord
+from rangeswarm.viz.palette import FIXED_COLOR, TEAM_COLOR, agent_colors
 
 TIMELINES = ("step", "sim_time")
 WORLD = ("world/agents", "world/ranges", "world/links", "world/trails", "world/lost")
@@ -37,20 +38,8 @@ WORLD = ("world/agents", "world/ranges", "world/links", "world/trails", "world/l
 # entity keeps the logged (and hovered) coordinates true while the picture matches the paper.
 Y_UP = rr.Transform3D(scale=[1.0, -1.0, 1.0])
 LOST_COLOR = (230, 30, 30)
-INFO_COLOR = (200, 200, 200)
-WARN_COLOR = (255, 170, 40)
-TEAM_COLOR = (235, 235, 235)
-FIXED_COLOR = (150, 150, 150)
-# matplotlib's tab10: the same colours as the PNG figures.
-PALETTE = np.array([
-    (31, 119, 180), (255, 127, 14), (44, 160, 44), (214, 39, 40), (148, 103, 189),
-    (140, 86, 75), (227, 119, 194), (127, 127, 127), (188, 189, 34), (23, 190, 207),
-], dtype=np.uint8)
-
-
-def agent_colors(n: int) -> np.ndarray:
-    """(n, 3) uint8 RGB colours, one per agent, cycling through tab10."""
-    return PALETTE[np.arange(n) % len(PALETTE)]
+INFO_COLOR = (110, 110, 110)
+WARN_COLOR = (230, 140, 0)
 
 
 def shorten(origins: FloatArray, targets: FloatArray, gap: float) -> FloatArray:

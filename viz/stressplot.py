@@ -5,7 +5,8 @@ One group per point of the grid (labelled by its swept values), one colour per p
   median; whiskers: 1.5 IQR; outliers as dots), log scale when the medians span > 20x;
 - lossy: the share of trials that lost at least one edge;
 - consensus: the share of trials that reached consensus within K steps;
-- stress: the three panels stacked.
+- stress: the three panels stacked;
+- on a sweep with a numeric parameter, each metric against it (viz/sweepplot.py).
 Each is written as PNG and, by default, PDF (``--format png,svg`` etc.).
 """
 
@@ -18,9 +19,9 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-from rangeswarm.viz.options import VizError
+from rangeswarm.viz.options import VizError, add_figure_options
+from rangeswarm.viz.sweepplot import choose_x, facets, line_figure, metrics, sweep_of
 
-FORMATS = ("png", "pdf", "svg")
 PANELS = ("energy", "lossy", "consensus")
 
 
@@ -43,9 +44,8 @@ class StressData:
     cells: dict[tuple[int, str], Cell]
 
 
-def load_stress(run_dir: Path) -> StressData:
-    """The cells of a stress directory's stress.json (older files without a grid: one
-    point)."""
+def read_stress(run_dir: Path) -> dict[str, Any]:
+    """A stress directory's stress.json."""
     path = run_dir / "stress.json"
     if not run_dir.is_dir():
         raise NotADirectoryError(f"{run_dir}: not a directory")
@@ -53,6 +53,19 @@ def load_stress(run_dir: Path) -> StressData:
         raise FileNotFoundError(f"{run_dir}: no stress.json (not a `swarm stress` directory)")
     try:
         doc = json.loads(path.read_text())
+    except ValueError as exc:
+        raise VizError(f"{path}: not a stress.json this version reads ({exc!r})") from None
+    if not isinstance(doc, dict):
+        raise VizError(f"{path}: not a stress.json this version reads (not an object)")
+    return doc
+
+
+def load_stress(run_dir: Path, doc: dict[str, Any] | None = None) -> StressData:
+    """The cells of a stress directory's stress.json (older files without a grid: one
+    point)."""
+    path = run_dir / "stress.json"
+    doc = read_stress(run_dir) if doc is None else doc
+    try:
         trials: list[dict[str, Any]] = doc["trials"]
         sweep = doc.get("sweep") or {"axes": [], "points": [{"point": 0, **doc["config"]}]}
         axes, points = list(sweep["axes"]), sweep["points"]
@@ -120,7 +133,10 @@ def draw(ax: Any, data: StressData, panel: str) -> None:
     else:
         ax.set_ylim(0, 1.05)
         ax.set_ylabel("share of trials lossy" if panel == "lossy" else "share reaching consensus")
-    ax.set_xticks(xs, data.labels, fontsize=8)
+    turn = len(xs) > 8  # many points: one line per label, turned
+    labels = [label.replace("\n", " ") for label in data.labels] if turn else data.labels
+    ax.set_xticks(xs, labels, fontsize=7 if turn else 8, rotation=50 if turn else 0,
+                  ha="right" if turn else "center", rotation_mode="anchor")
     ax.set_xlim(-0.6, len(xs) - 0.4)
     ax.grid(axis="y", alpha=0.3)
     ax.legend(fontsize=8, loc="upper left", bbox_to_anchor=(1.01, 1.0), title="policy",
@@ -128,55 +144,80 @@ def draw(ax: Any, data: StressData, panel: str) -> None:
 
 
 def write_plots(run_dir: Path, out: Path | None = None,
-                formats: Sequence[str] = ("png", "pdf")) -> list[Path]:
-    """Write energy, lossy, consensus and stress (all three) figures; their paths."""
+                formats: Sequence[str] = ("png", "pdf"), dpi: float = 150.0,
+                x: str | None = None, chosen: Sequence[str] = (), xscale: str = "auto",
+                yscale: str = "auto") -> list[Path]:
+    """Write energy, lossy, consensus and stress (all three) figures, and on a numeric
+    sweep each metric (``chosen``, default all) against ``x``; their paths."""
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    data = load_stress(run_dir)
+    doc = read_stress(run_dir)
+    data = load_stress(run_dir, doc)
+    sweep = sweep_of(doc, data.title)
+    x = choose_x(sweep, x)
+    known = metrics(sweep)
+    unknown = [m for m in chosen if m not in known]
+    if unknown:
+        raise VizError(f"--metric {unknown[0]}: not a metric of this run (known: "
+                       f"{', '.join(known)})")
+    if chosen and x is None:
+        raise VizError("--metric: this run sweeps no numeric parameter to plot it against")
     out = out or run_dir / "plots"
     out.mkdir(parents=True, exist_ok=True)
-    chars = max(len(line) for label in data.labels for line in label.split("\n"))
-    wide = min(40.0, max(6.0, len(data.labels) * max(1.0, 0.35 * len(data.policies),
-                                                      0.08 * chars) + 1.5))
-    titles = {"energy": "Energy by policy and point (box: quartiles, whiskers: 1.5 IQR)",
-              "lossy": "Trials that lost an edge", "consensus": "Trials reaching consensus"}
-    figures = {}
-    for panel in PANELS:
-        fig, ax = plt.subplots(figsize=(wide, 4.2))
-        draw(ax, data, panel)
-        ax.set_title(f"{titles[panel]}\n{data.title}", fontsize=9)
-        figures[panel] = fig
-    fig, axs = plt.subplots(3, 1, figsize=(wide, 10.5), sharex=True)
-    for ax, panel in zip(axs, PANELS, strict=True):
-        draw(ax, data, panel)
-        ax.set_title(titles[panel], fontsize=9)
-    fig.suptitle(data.title, fontsize=10)
-    figures["stress"] = fig
+    figures = categorical(data)
+    if x is not None:
+        for metric in chosen or known:
+            figures[f"{metric}-vs-{x}"] = line_figure(sweep, metric, x, facets(sweep, x),
+                                                     xscale, yscale)
     paths = []
     for name, figure in figures.items():
-        figure.tight_layout()
         for fmt in formats:
             path = out / f"{name}.{fmt}"
-            figure.savefig(path, dpi=130)
+            figure.savefig(path, dpi=dpi)
             paths.append(path)
         plt.close(figure)
     return paths
 
 
-def formats(text: str) -> list[str]:
-    chosen = [f.strip().lower() for f in text.split(",") if f.strip()]
-    bad = [f for f in chosen if f not in FORMATS]
-    if bad or not chosen:
-        raise argparse.ArgumentTypeError(f"formats from {', '.join(FORMATS)}, got {text!r}")
+def categorical(data: StressData) -> dict[str, Any]:
+    """The box and bar figures, one group per point: at most 14 inches wide (more points:
+    narrower groups)."""
+    import matplotlib.pyplot as plt
+
+    chars = max(len(line) for label in data.labels for line in label.split("\n"))
+    per_point = max(0.45, 0.3 * len(data.policies), 0.07 * chars)
+    wide = min(14.0, max(6.0, len(data.labels) * per_point + 2.5))
+    titles = {"energy": "Energy by policy and point (box: quartiles, whiskers: 1.5 IQR)",
+              "lossy": "Trials that lost an edge", "consensus": "Trials reaching consensus"}
+    figures = {}
+    for panel in PANELS:
+        fig, ax = plt.subplots(figsize=(wide, 4.6), layout="constrained")
+        draw(ax, data, panel)
+        ax.set_title(f"{titles[panel]}\n{data.title}", fontsize=9)
+        figures[panel] = fig
+    fig, axs = plt.subplots(3, 1, figsize=(wide, 11.0), sharex=True, layout="constrained")
+    for ax, panel in zip(axs, PANELS, strict=True):
+        draw(ax, data, panel)
+        ax.set_title(titles[panel], fontsize=9)
+    fig.suptitle(data.title, fontsize=10)
+    figures["stress"] = fig
+    return figures
+
+
+def metric_list(text: str) -> list[str]:
+    chosen = [m.strip() for m in text.split(",") if m.strip()]
+    if not chosen:
+        raise argparse.ArgumentTypeError(f"expected metric names, got {text!r}")
     return chosen
 
 
 def cmd_plot(args: argparse.Namespace) -> int:
     for path in write_plots(Path(args.run_dir), Path(args.out) if args.out else None,
-                            args.format):
+                            args.format, args.dpi, args.x, args.metric or (),
+                            args.xscale, args.yscale):
         print(path)
     return 0
 
@@ -186,9 +227,18 @@ def add_plot_command(sub: argparse._SubParsersAction) -> None:  # type: ignore[t
     p = sub.add_parser("plot", help="plot a stress run: energy, lossy and consensus shares",
                        description="Plot a `swarm stress` directory (its stress.json): the "
                        "energy spread, the share of lossy trials and the share reaching "
-                       "consensus, per policy and point of the grid (docs/stress.md).")
+                       "consensus, per policy and point of the grid; on a sweep of a numeric "
+                       "parameter, each metric against it, a line per policy, a panel per "
+                       "value of the other swept parameters (docs/stress.md).")
     p.add_argument("run_dir", help="a stress directory (with stress.json)")
     p.add_argument("--out", help="output directory (default RUN_DIR/plots)")
-    p.add_argument("--format", type=formats, default=["png", "pdf"], metavar="F[,F]",
-                   help="png, pdf, svg (default png,pdf)")
+    add_figure_options(p, ["png", "pdf"])
+    p.add_argument("--x", metavar="PARAM",
+                   help="the numeric swept parameter on the x axis (default: the first)")
+    p.add_argument("--metric", type=metric_list, metavar="M[,M]",
+                   help="the summary columns to plot against it (default: the medians, "
+                   "consensus_rate, lossy_share and any with _lo/_hi columns)")
+    for axis in ("x", "y"):
+        p.add_argument(f"--{axis}scale", choices=("auto", "linear", "log"), default="auto",
+                       help=f"{axis} axis scale (auto: log when the values span a decade)")
     p.set_defaults(func=cmd_plot)
