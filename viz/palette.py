@@ -24,7 +24,7 @@ PALETTE = np.array([
     (140, 86, 75), (227, 119, 194), (127, 127, 127), (188, 189, 34), (23, 190, 207),
 ], dtype=np.uint8)
 # the team's own lines: mid-luminance, so that they show in a light and a dark theme
-TEAM_COLOR = (200, 0, 160)      # magenta: the team (total, median)
+TEAM_COLOR = (230, 40, 200)     # magenta: the team (total, median)
 FIXED_COLOR = (110, 110, 110)   # mid grey: the fixed-initial-range baseline
 SPREAD_COLOR = (0, 140, 130)    # teal: the spread
 TOLERANCE_COLOR = (230, 120, 0)  # orange: the consensus tolerance

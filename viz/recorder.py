@@ -7,6 +7,8 @@ emulator. Per step k it logs, on timelines ``step`` (k) and ``sim_time`` (k T):
 - ``world/ranges``: Ellipses2D of the ranges transmitted at k (empty when nobody sends);
 - ``world/links``: Arrows2D i -> j for every delivery, shortened so the heads show;
 - ``world/trails``: the segments r[k] -> r[k+1] (the blueprint shows them from the start);
+- ``world/grid`` and ``world/ticks`` (static): grid lines at a round spacing over the
+  initial team, their coordinates, and a scale bar, since a 2D view has no axes;
 - ``world/lost`` and ``events``: lost edges, as red marks and WARN text lines; every fault
   (an agent going down or coming back, deliveries dropped by a loss fault) as a WARN line,
   and the fault events of the real-time clock (``EventRecord``) as WARN lines at their step;
@@ -14,7 +16,8 @@ emulator. Per step k it logs, on timelines ``step`` (k) and ``sim_time`` (k T):
   ``series/energy`` (each agent's and the team's cumulative energy), ``series/fixed`` (the
   team's beside the same team keeping its initial ranges, in its own view: that baseline is
   often ten times larger and would flatten the other lines), ``series/spread``: the curves
-  of the paper's figures;
+  of the paper's figures; ``series/log_spread``: log10 of the spread beside log10 of the
+  consensus tolerance (Rerun 0.41's plots have no log axis);
 - ``data/step``: exact copies of what ``swarm review`` reads back (AnyValues).
 
 The scenario TOML is logged once as the static TextDocument ``scenario``.
@@ -30,10 +33,22 @@ import rerun.blueprint as rrb
 from rangeswarm.laws import BoolArray, FloatArray, spread
 from rangeswarm.scenario import Scenario, to_toml
 from rangeswarm.telemetry import EndRecord, EventRecord, StepRecord
-from rangeswarm.viz.palette import FIXED_COLOR, TEAM_COLOR, agent_colors
+from rangeswarm.viz.palette import (
+    FEW,
+    FIXED_COLOR,
+    GRID_COLOR,
+    SPREAD_COLOR,
+    TEAM_COLOR,
+    TOLERANCE_COLOR,
+    agent_colors,
+)
 
 TIMELINES = ("step", "sim_time")
-WORLD = ("world/agents", "world/ranges", "world/links", "world/trails", "world/lost")
+WORLD = ("world/agents", "world/ranges", "world/links", "world/trails", "world/lost",
+         "world/grid", "world/ticks")
+LABELLED = 16  # agents' labels shown up to this many agents,
+LABEL_GAP = 0.04  # while no two are closer than this share of the initial view's extent
+LOG_FLOOR = 10.0  # decades below the tolerance where log10(spread) stops (0 has no log)
 # Rerun's 2D views draw y downwards; the paper's plots have y upwards. Mirroring each world
 # entity keeps the logged (and hovered) coordinates true while the picture matches the paper.
 Y_UP = rr.Transform3D(scale=[1.0, -1.0, 1.0])
@@ -50,17 +65,76 @@ def shorten(origins: FloatArray, targets: FloatArray, gap: float) -> FloatArray:
     return vectors * keep[:, None]
 
 
-def world_bounds(scenario: Scenario) -> rrb.VisualBounds2D:
-    """The initial team's bounding box, padded, as the world view's initial bounds."""
+def padded_box(scenario: Scenario) -> tuple[np.ndarray, np.ndarray]:
+    """The initial team's bounding box, padded: (low, high) corners."""
     pos = scenario.positions()
     low, high = pos.min(axis=0), pos.max(axis=0)
     pad = 0.15 * float(np.max(high - low)) + 0.5
-    return rrb.VisualBounds2D(x_range=[low[0] - pad, high[0] + pad],
-                              y_range=[-high[1] - pad, -low[1] + pad])  # y up: see Y_UP
+    return low - pad, high + pad
+
+
+def world_bounds(scenario: Scenario) -> rrb.VisualBounds2D:
+    """The padded initial box as the world view's initial bounds."""
+    low, high = padded_box(scenario)
+    return rrb.VisualBounds2D(x_range=[low[0], high[0]],
+                              y_range=[-high[1], -low[1]])  # y up: see Y_UP
+
+
+def round_step(extent: float, lines: int = 6) -> float:
+    """A spacing of 1, 2 or 5 times a power of ten giving about ``lines`` lines."""
+    raw = extent / lines
+    power = 10.0 ** np.floor(np.log10(raw))
+    return float(min((m * power for m in (1.0, 2.0, 5.0, 10.0) if m * power >= raw),
+                     default=10.0 * power))
+
+
+def world_grid(scenario: Scenario) -> tuple[np.ndarray, list[str], np.ndarray, float]:
+    """Grid lines over the padded initial box and a scale bar at its lower left: strips
+    (M, 2, 2), the labels of their ends (the coordinates), where those labels go, the
+    spacing."""
+    low, high = padded_box(scenario)
+    step = round_step(float(np.max(high - low)))
+    xs = np.arange(np.ceil(low[0] / step), np.floor(high[0] / step) + 1) * step
+    ys = np.arange(np.ceil(low[1] / step), np.floor(high[1] / step) + 1) * step
+    strips = [[[x, low[1]], [x, high[1]]] for x in xs] + [[[low[0], y], [high[0], y]]
+                                                         for y in ys]
+    labels = [f"x={x:g}" for x in xs] + [f"y={y:g}" for y in ys]
+    at = [[x, low[1]] for x in xs] + [[low[0], y] for y in ys]
+    bar = [low[0] + 0.5 * step, low[1] + 0.5 * step]
+    strips.append([bar, [bar[0] + step, bar[1]]])
+    labels.append(f"scale {step:g}")
+    at.append([bar[0] + 0.5 * step, bar[1]])
+    return np.array(strips), labels, np.array(at), step
+
+
+def labels_shown(pos: np.ndarray, extent: float) -> np.ndarray:
+    """(B,) whether the agents' labels show at each of the steps ``pos`` (B, N, 2): up to
+    LABELLED agents, while no two are closer than LABEL_GAP of ``extent`` (the labels of
+    a team near consensus would pile up)."""
+    b, n = pos.shape[:2]
+    if n > LABELLED:
+        return np.zeros(b, dtype=np.bool_)
+    if n < 2:
+        return np.ones(b, dtype=np.bool_)
+    gaps = np.linalg.norm(pos[:, :, None, :] - pos[:, None, :, :], axis=-1)
+    gaps[:, np.arange(n), np.arange(n)] = np.inf
+    shown: np.ndarray = gaps.min(axis=(1, 2)) >= LABEL_GAP * extent
+    return shown
+
+
+def log_spread(spread_k: np.ndarray, tolerance: float) -> np.ndarray:
+    """(B, 2): log10 of the spread (floored LOG_FLOOR decades below the tolerance) and
+    log10 of the tolerance."""
+    floor = np.log10(tolerance) - LOG_FLOOR
+    with np.errstate(divide="ignore"):
+        logs = np.maximum(np.log10(spread_k), floor)
+    return np.column_stack([logs, np.full_like(logs, np.log10(tolerance))])
 
 
 def blueprint(scenario: Scenario) -> rrb.Blueprint:
-    """World on the left; ranges, energy and spread curves and the event log on the right."""
+    """World on the left; ranges, energy and spread curves and the event log on the right.
+    Above FEW agents the per-agent legends are hidden (hover names a line)."""
+    few = scenario.n <= FEW
     since_start = [
         rrb.VisibleTimeRange(t, start=rrb.TimeRangeBoundary.infinite(),
                              end=rrb.TimeRangeBoundary.cursor_relative())
@@ -76,14 +150,15 @@ def blueprint(scenario: Scenario) -> rrb.Blueprint:
             world,
             rrb.Vertical(
                 rrb.TimeSeriesView(origin="series/range", name="transmit ranges",
-                                   plot_legend=rrb.PlotLegend("RightTop")),
+                                   plot_legend=rrb.PlotLegend("RightTop", visible=few)),
                 rrb.TimeSeriesView(origin="series/energy", name="cumulative energy",
-                                   plot_legend=rrb.PlotLegend("LeftTop")),
+                                   plot_legend=rrb.PlotLegend("LeftTop", visible=few)),
                 rrb.TimeSeriesView(origin="series/fixed",
                                    name="team energy against fixed initial ranges",
                                    plot_legend=rrb.PlotLegend("LeftTop")),
-                rrb.TimeSeriesView(origin="series/spread", name="spread (max distance)",
-                                   plot_legend=rrb.PlotLegend(visible=False)),
+                rrb.TimeSeriesView(origin="series/log_spread",
+                                   name="log10 spread (max distance) and tolerance",
+                                   plot_legend=rrb.PlotLegend("RightTop")),
                 rrb.TextLogView(origin="events", name="events"),
                 row_shares=[3, 3, 2, 2, 2],
             ),
@@ -124,6 +199,8 @@ class Recorder:
         self.pending: list[tuple[StepRecord, np.ndarray]] = []  # with cumulative energy
         self.held = np.full(n, np.nan)  # range of each agent's latest transmission
         self.radius = 0.02 * max(1.0, float(spread(scenario.positions())))
+        low, high = padded_box(scenario)
+        self.extent = float(np.max(high - low))
         stream.send_blueprint(blueprint(scenario), make_active=True, make_default=True)
         self._static()
 
@@ -135,8 +212,13 @@ class Recorder:
         log("run", rr.AnyValues(run=self.run, planned_steps=s.steps, T=s.T), static=True)
         # what does not change from step to step is logged once
         log("world/agents", rr.Points2D.from_fields(
-            labels=self.names, colors=self.colors, radii=r, show_labels=True,
-            draw_order=30.0), static=True)
+            labels=self.names, colors=self.colors, radii=r, draw_order=30.0), static=True)
+        strips, labels, at, _ = world_grid(s)
+        log("world/grid", rr.LineStrips2D(
+            strips, colors=[GRID_COLOR] * (len(strips) - 1) + [(60, 60, 60)],
+            radii=[0.15 * r] * (len(strips) - 1) + [0.6 * r], draw_order=1.0), static=True)
+        log("world/ticks", rr.Points2D(at, radii=0.01 * r, labels=labels, show_labels=True,
+                                       colors=GRID_COLOR[:3], draw_order=2.0), static=True)
         log("world/trails", rr.LineStrips2D.from_fields(
             colors=self.colors, radii=0.3 * r, draw_order=5.0), static=True)
         log("world/ranges", rr.Ellipses2D.from_fields(line_radii=0.4 * r, draw_order=10.0),
@@ -152,7 +234,11 @@ class Recorder:
             colors=[TEAM_COLOR, FIXED_COLOR], names=[f"team, {s.policy}",
                                                      "team, fixed initial ranges"],
             widths=[2.5, 2.5]), static=True)
-        log("series/spread", rr.SeriesLines(colors=[TEAM_COLOR], names=["spread"], widths=2.0),
+        log("series/spread", rr.SeriesLines(colors=[SPREAD_COLOR], names=["spread"],
+                                            widths=2.0), static=True)
+        log("series/log_spread", rr.SeriesLines(
+            colors=[SPREAD_COLOR, TOLERANCE_COLOR],
+            names=["log10 spread", f"log10 tolerance ({s.tolerance:g})"], widths=[2.0, 1.5]),
             static=True)
         self._time(0)
         log("events", rr.TextLog(
@@ -214,7 +300,8 @@ class Recorder:
                                   up=flat(np.stack([r.up_or_ones() for r in rs]))
                                   ).partition(rows(n)),
              rr.AnyValues.columns(delivered=flat(delivered)).partition(rows(n * n)))
-        send("world/agents", rr.Points2D.columns(positions=pos.reshape(-1, 2)).partition(rows(n)))
+        send("world/agents", rr.Points2D.columns(positions=pos.reshape(-1, 2)).partition(rows(n)),
+             rr.Points2D.columns(show_labels=labels_shown(pos, self.extent).tolist()))
         send("world/trails", rr.LineStrips2D.columns(
             strips=np.stack([pos, nxt], axis=2).reshape(-1, 2, 2).astype(np.float32)
         ).partition(rows(n)))
@@ -236,7 +323,10 @@ class Recorder:
              .partition(rows(n + 1)))
         send("series/fixed", rr.Scalars.columns(scalars=cumulative[:, n:].ravel())
              .partition(rows(2)))
-        send("series/spread", rr.Scalars.columns(scalars=spread(pos)))
+        spread_k = spread(pos)
+        send("series/spread", rr.Scalars.columns(scalars=spread_k))
+        send("series/log_spread", rr.Scalars.columns(
+            scalars=log_spread(spread_k, self.scenario.tolerance).ravel()).partition(rows(2)))
 
     def _faults(self, r: StepRecord) -> None:
         """Fault events of step k: agents down or back (``up``), dropped deliveries."""
@@ -293,8 +383,9 @@ class Recorder:
         self.flush()
         self._time(self.steps)
         if self.last is not None:
+            final = self.last.next_positions
             self.stream.log("world/agents", rr.Points2D.from_fields(
-                positions=self.last.next_positions))
+                positions=final, show_labels=bool(labels_shown(final[None], self.extent)[0])))
             self.stream.log("world/ranges", rr.Ellipses2D.from_fields(
                 centers=np.zeros((0, 2)), half_sizes=np.zeros((0, 2))))
             self.stream.log("world/links", rr.Arrows2D.from_fields(
