@@ -21,7 +21,7 @@ def test_readme_has_exactly_two_shell_commands() -> None:
     run, test = (b.strip() for b in blocks)
     assert "\n" not in run and "\n" not in test  # each one line, pasted as it is
     assert run.startswith(VENV + "pip install -e . && ") and run.endswith("swarm run paper")
-    assert test.startswith(VENV + 'pip install -e ".[test,dev,cluster]" && ')
+    assert test.startswith(VENV + 'pip install -e ".[test,dev,cluster,docs]" && ')
     assert "python -m pytest" in test
 
 
