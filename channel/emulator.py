@@ -25,6 +25,7 @@ from typing import Any
 
 import zenoh
 
+from rangeswarm.atomic import WriteFailed
 from rangeswarm.bundle import block_name
 from rangeswarm.channel.auth import Credentials, Tls
 from rangeswarm.channel.bridge import loopback, router_config
@@ -32,7 +33,7 @@ from rangeswarm.channel.faults import FaultDriver, wait_until
 from rangeswarm.channel.keys import key
 from rangeswarm.channel.procs import ChildFailed, Children, process_blocks, python_module
 from rangeswarm.channel.shell import AgentLost, ChannelShell, StartTimeout, StepTimeout
-from rangeswarm.channel.steplog import StepLog, finish
+from rangeswarm.channel.steplog import StepLog, finish, recover
 from rangeswarm.channel.world import World
 from rangeswarm.mac import Keys
 from rangeswarm.policies import resolve
@@ -304,7 +305,8 @@ class _Run:
                 try:
                     await self._drive(shell, steplog, children)
                     await self._wind_down(shell, children)
-                except* (ChildFailed, AgentLost, StartTimeout, StepTimeout) as group:
+                except* (ChildFailed, AgentLost, StartTimeout, StepTimeout,
+                         WriteFailed) as group:  # WriteFailed: steps.bin, a full disk
                     self.error = group.exceptions[0]
                     self.reason = "failed"
                 finally:
@@ -333,7 +335,11 @@ class _Run:
                      "events": self.faults.events if self.faults else []}
             if self.setup.observer is not None:
                 extra["recording"] = recording_status(children, self.scenario.steps)
-            trace = finish(self.out, extra)
+            try:
+                trace = finish(self.out, extra)
+            except WriteFailed as exc:  # a full disk: steps.bin holds the steps
+                self.error = self.error if isinstance(self.error, WriteFailed) else exc
+                trace = recover(self.out)
         return trace
 
     def _clock_done(self) -> bool:

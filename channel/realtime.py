@@ -29,6 +29,7 @@ from typing import Any
 import numpy as np
 import zenoh
 
+from rangeswarm.atomic import write_text
 from rangeswarm.channel.auth import Credentials, Tls
 from rangeswarm.channel.bridge import Inbox, Liveliness, loopback
 from rangeswarm.channel.emulator import (
@@ -104,7 +105,7 @@ def emulate_realtime(scenario: Scenario, out: Path, *, speed: float = 1.0,
     resolve(scenario.policy)  # a policy that cannot be imported fails here, before any child
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
-    (out / "scenario.toml").write_text(to_toml(scenario))
+    write_text(out / "scenario.toml", to_toml(scenario))
     job = _Run(scenario, out, speed, drifts, port or free_port(), ready_timeout, quiet,
                Tls.generate() if tls else None, auth,
                Keys.generate() if (auth if macs is None else macs) else None)
@@ -193,8 +194,9 @@ class _Run:
             reason = "interrupted"
         except EmulationError as exc:
             reason, error = "failed", exc
-        except Exception as exc:  # a child failed (ChildFailed) or Zenoh
+        except Exception as exc:  # a child failed (ChildFailed), Zenoh, a full disk
             reason, error = "failed", EmulationError(str(exc))
+            error.__cause__ = exc  # the CLI reports a WriteFailed (full disk) as such
         finally:
             for h in self.held.values():
                 h.cancel()

@@ -22,6 +22,7 @@ from typing import Any
 
 import numpy as np
 
+from rangeswarm.atomic import write_text
 from rangeswarm.channel.rtworld import RtWorld
 from rangeswarm.scenario import Scenario
 
@@ -86,4 +87,4 @@ class RtFaults:
                     "receivers": np.flatnonzero(world.dropped_to[k, i]).tolist()}
                    for k, i in zip(*np.nonzero(world.dropped), strict=True)]
         events = sorted(self.events + dropped, key=lambda e: (e["time"], e["kind"]))
-        (out / "events.jsonl").write_text("".join(json.dumps(e) + "\n" for e in events))
+        write_text(out / "events.jsonl", "".join(json.dumps(e) + "\n" for e in events))

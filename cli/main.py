@@ -24,6 +24,7 @@ from collections.abc import Callable, Sequence  # noqa: E402
 from pathlib import Path  # noqa: E402
 from typing import TYPE_CHECKING, Any, NoReturn  # noqa: E402
 
+from rangeswarm.atomic import WriteFailed, write_text  # noqa: E402
 from rangeswarm.checks import MAX_INT  # noqa: E402
 from rangeswarm.generate import (  # noqa: E402
     SCHEDULE_KINDS,
@@ -58,6 +59,8 @@ from rangeswarm.viz.options import (  # noqa: E402
     VizError,
     add_record_options,
     check_record,
+    path_text,
+    record_path,
     wants_recording,
 )
 from rangeswarm.viz.stressplot import add_plot_command  # noqa: E402
@@ -72,8 +75,26 @@ USER_ERRORS = (ScenarioError, PolicyError, ScheduleKindError, FileNotFoundError,
                NotADirectoryError, PermissionError, VizError, RunDirError, TooLarge)
 
 
+WRITE_FAILED = 1  # exit status when a file could not be written (docs/runs.md)
+
+
 class CommandError(Exception):
     """A user-facing failure of a command: printed as one line, exit status 2."""
+
+
+def kept(out: Path | None) -> str:
+    """What a run directory holds after a failed write: its run files (steps.bin with its
+    intact steps), for the one line that reports a full disk."""
+    from rangeswarm.rundir import RUN_FILES
+
+    if out is None or not out.is_dir():
+        return ""
+    names = [n for n in (*RUN_FILES, "session.rrd") if (out / n).is_file()]
+    if "steps.bin" in names:
+        from rangeswarm.channel.steplog import steps_on_disk
+
+        names[names.index("steps.bin")] = f"steps.bin ({steps_on_disk(out)} steps)"
+    return f"{out}: {', '.join(names)}" if names else f"nothing in {out}"
 
 
 def scenario_and_run_dir(args: argparse.Namespace, kind: str,
@@ -88,13 +109,15 @@ def scenario_and_run_dir(args: argparse.Namespace, kind: str,
     check_record(args)
     if check is not None:
         check(scenario)
-    return scenario, run_dir(args, scenario.name, kind)
+    args.written = run_dir(args, scenario.name, kind)
+    return scenario, args.written
 
 
 def add_run_arguments(p: argparse.ArgumentParser, kind: str, scenario_help: str) -> None:
     """SCENARIO, --out, --policy, --quiet and the recording options of a run command."""
     p.add_argument("scenario", help=scenario_help)
-    p.add_argument("--out", help=f"run directory (default runs/<name>-{kind}-<time>); "
+    p.add_argument("--out", type=path_text,
+                   help=f"run directory (default runs/<name>-{kind}-<time>); "
                    "refused if not empty, unless --force")
     p.add_argument("--force", action="store_true",
                    help="--out names a previous run directory: replace it whole")
@@ -111,7 +134,10 @@ def cmd_simulate(args: argparse.Namespace) -> int:
     origin = provenance("simulator", "lockstep")
     trace = simulate(scenario, ProgressBar("simulate", enabled=not args.quiet))
     save_run(trace, out, {"engine": "simulator", "provenance": origin})
-    recording = record_trace(trace, out.name, args, out)
+    try:
+        recording = record_trace(trace, out.name, args, out)
+    except RuntimeError as exc:  # rerun's sinks: the file cannot be written (a full disk)
+        raise WriteFailed(record_path(args, out) or out, OSError(0, str(exc))) from None
     print(format_summary(trace.summary()))
     print(f"run directory: {out}" + (f" (recording {recording})" if recording else ""))
     return 0
@@ -146,6 +172,8 @@ def cmd_run(args: argparse.Namespace) -> int:
             return 128 + exc.signum
         trace = done
     except EmulationError as exc:
+        if isinstance(exc.__cause__, WriteFailed):
+            raise exc.__cause__ from None  # a full disk: one line, what was kept
         raise CommandError(f"{exc}\n(completed steps kept in {out})") from exc
     print(format_summary(trace.summary()))
     recording_warning(out)
@@ -199,6 +227,8 @@ def cmd_run_realtime(args: argparse.Namespace) -> int:
             return 128 + exc.signum
         trace = done
     except EmulationError as exc:
+        if isinstance(exc.__cause__, WriteFailed):
+            raise exc.__cause__ from None  # a full disk: one line, what was kept
         raise CommandError(f"{exc}\n(completed steps kept in {out})") from exc
     summary = json.loads((out / "summary.json").read_text())
     print(format_summary(trace.summary()))
@@ -266,8 +296,8 @@ def cmd_scenario_random(args: argparse.Namespace) -> int:
         sys.stdout.write(text)
     else:
         try:
-            Path(args.out).write_text(text)
-        except OSError as exc:
+            write_text(Path(args.out), text)
+        except WriteFailed as exc:
             raise CommandError(f"--out {args.out}: cannot write: {exc.strerror}") from None
         print(f"wrote {args.out}: {scenario.n} agents, schedule {args.schedule}, "
               f"policy {scenario.policy}, T = {scenario.T:g}")
@@ -314,7 +344,7 @@ def cmd_stress(args: argparse.Namespace) -> int:
             raise CommandError(f"--emulate needs the Zenoh emulator (channel.emulate), which "
                                f"is not available here: {exc}") from exc
     first = sweep.points[0]
-    out = run_dir(args, f"stress-n{first.agents}", "stress")
+    out = args.written = run_dir(args, f"stress-n{first.agents}", "stress")
     progress = ProgressBar("stress", enabled=not args.quiet, unit="trials")
     if args.workers or args.scheduler:
         from rangeswarm.cluster import ClusterError, run_on_cluster
@@ -450,7 +480,8 @@ def build_parser() -> argparse.ArgumentParser:
                    help="sampling period (default min(0.1, 0.5/N))")
     r.add_argument("--gamma", type=float, default=1.0, help="control bound (default 1.0)")
     r.add_argument("--name", default=None, help="scenario name")
-    r.add_argument("--out", default=None, help="output file (default: stdout)")
+    r.add_argument("--out", default=None, type=path_text,
+                   help="output file (default: stdout)")
     r.set_defaults(func=cmd_scenario_random)
     s = ssub.add_parser("show", help="print a scenario (e.g. a built-in) as TOML")
     s.add_argument("scenario", help=scenario_help)
@@ -489,7 +520,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--emulate", type=positive_int, default=None, metavar="M",
                    help="also run the first M trials (every policy) through the Zenoh "
                    "emulator and require agreement to 1e-9")
-    p.add_argument("--out", help="output directory (default runs/stress-n<N>-stress-<time>); "
+    p.add_argument("--out", type=path_text,
+                   help="output directory (default runs/stress-n<N>-stress-<time>); "
                    "refused if not empty, unless --force")
     p.add_argument("--force", action="store_true",
                    help="--out names a previous stress directory: replace it whole")
@@ -507,6 +539,10 @@ def main(argv: Sequence[str] | None = None) -> int:
         status = int(args.func(args))
         sys.stdout.flush()  # a closed pipe is noticed here, not at interpreter exit
         return status
+    except WriteFailed as exc:  # a full disk: nothing partial was left; say what is there
+        exc.kept = exc.kept or kept(getattr(args, "written", None))
+        print(f"swarm: error: {exc}", file=sys.stderr)
+        return WRITE_FAILED
     except (*USER_ERRORS, CommandError) as exc:
         print(f"swarm: error: {exc}", file=sys.stderr)
         discard_if_empty(args)

@@ -20,6 +20,8 @@ from importlib import metadata
 from pathlib import Path
 from typing import Any
 
+from rangeswarm.atomic import write_text
+
 DISTRIBUTIONS = {"numpy": "numpy", "zenoh": "eclipse-zenoh", "rerun": "rerun-sdk"}
 CHECKOUT = Path(__file__).resolve().parent.parent  # the checkout, if installed from one
 
@@ -127,5 +129,6 @@ def dumps(doc: dict[str, Any]) -> str:
 
 
 def write_json(path: Path, doc: dict[str, Any]) -> None:
-    """Write ``doc`` to ``path`` as strict JSON (``dumps``)."""
-    path.write_text(dumps(doc))
+    """Write ``doc`` to ``path`` as strict JSON (``dumps``), whole or not at all
+    (rangeswarm.atomic)."""
+    write_text(path, dumps(doc))

@@ -453,15 +453,31 @@ def load(source: str | Path, import_policy: bool = False) -> Scenario:
     if not path.is_file():
         known = ", ".join(sorted(BUILTIN))
         raise ScenarioError(f"{source}: no such scenario file (built-in scenarios: {known})")
+    return parse(read_toml(path), import_policy)
+
+
+def toml_document(text: str, where: str) -> dict[str, Any]:
+    """The table of a TOML text; ScenarioError naming ``where`` if it is not valid TOML,
+    or nests deeper than the parser can follow (``x = [[[[...]]]]``, 5000 deep)."""
     try:
-        data = tomllib.loads(path.read_bytes().decode("utf-8"))
+        return tomllib.loads(text)
+    except tomllib.TOMLDecodeError as exc:
+        raise ScenarioError(f"{where}: not valid TOML: {exc}") from None
+    except RecursionError:
+        raise ScenarioError(f"{where}: not valid TOML here: arrays or tables nested too "
+                            "deeply") from None
+
+
+def read_toml(path: Path) -> dict[str, Any]:
+    """The table of a TOML file (scenario or sweep file); ScenarioError naming the file if
+    it cannot be read, is not UTF-8 or is not valid TOML."""
+    try:
+        text = path.read_bytes().decode("utf-8")
     except UnicodeDecodeError as exc:
         raise ScenarioError(f"{path}: not a UTF-8 text file: {exc}") from None
-    except tomllib.TOMLDecodeError as exc:
-        raise ScenarioError(f"{path}: not valid TOML: {exc}") from exc
     except OSError as exc:
         raise ScenarioError(f"{path}: cannot read: {exc.strerror}") from None
-    return parse(data, import_policy)
+    return toml_document(text, str(path))
 
 
 # ----------------------------------------------------------------------------- encoding

@@ -12,6 +12,7 @@ files that replay them exactly.
 from __future__ import annotations
 
 import csv
+import io
 import statistics
 from collections.abc import Callable, Sequence
 from dataclasses import asdict, dataclass, field, replace
@@ -20,6 +21,7 @@ from typing import Any, Protocol
 
 import numpy as np
 
+from rangeswarm.atomic import write_text
 from rangeswarm.audit import Edge, clairvoyant_energy, first_lost_edge
 from rangeswarm.checks import within
 from rangeswarm.compare import compare_traces
@@ -253,7 +255,7 @@ def write_reproducers(result: StressResult, out: Path) -> None:
         s = replace(s, name=name)
         path = out / "reproducers" / f"{name}.toml"
         path.parent.mkdir(parents=True, exist_ok=True)
-        path.write_text(reproducer_text(s, row.first_lost, row.lost_edges))
+        write_text(path, reproducer_text(s, row.first_lost, row.lost_edges))
         result.trials[idx] = replace(row, reproducer=str(path))
 
 
@@ -382,10 +384,11 @@ def write_outputs(results: StressResult | Sequence[StressResult], out: Path,
 
 
 def _write_csv(path: Path, rows: list[dict[str, Any]], columns: Sequence[str] = ()) -> None:
-    with path.open("w", newline="") as f:
-        w = csv.DictWriter(f, fieldnames=list(columns or rows[0]))
-        w.writeheader()
-        w.writerows({k: "" if v is None else v for k, v in row.items()} for row in rows)
+    text = io.StringIO(newline="")
+    w = csv.DictWriter(text, fieldnames=list(columns or rows[0]))
+    w.writeheader()
+    w.writerows({k: "" if v is None else v for k, v in row.items()} for row in rows)
+    write_text(path, text.getvalue())  # whole or not at all
 
 
 def emulate_trials(result: StressResult, out: Path, count: int, emulate: Emulate,

@@ -19,7 +19,7 @@ from typing import Any
 from rangeswarm.generate import parse_kind
 from rangeswarm.limits import require_scenario_fits
 from rangeswarm.policies import resolve
-from rangeswarm.scenario import ScenarioError, parse, to_toml
+from rangeswarm.scenario import ScenarioError, parse, read_toml, to_toml
 from rangeswarm.stress import StressConfig, trial_scenario
 
 # name -> type of the values; "policy" is the list of policies every point runs
@@ -78,9 +78,9 @@ def load_sweep(path: Path) -> tuple[dict[str, Any], dict[str, list[Any]]]:
     if not path.is_file():
         raise SweepError(f"{path}: no such sweep file")
     try:
-        data = tomllib.loads(path.read_text())
-    except tomllib.TOMLDecodeError as exc:
-        raise SweepError(f"{path}: not valid TOML: {exc}") from exc
+        data = read_toml(path)
+    except ScenarioError as exc:  # not readable, not UTF-8, not TOML
+        raise SweepError(str(exc)) from None
     base: dict[str, Any] = {}
     grid: dict[str, list[Any]] = {}
     allowed = sorted({*SETTINGS, *PARAMS, "policies", "grid"} - {"policy"})

@@ -10,6 +10,7 @@ from typing import Any
 import numpy as np
 
 from rangeswarm import tables
+from rangeswarm.atomic import write_text
 from rangeswarm.laws import BoolArray, FloatArray, IntArray, spread
 from rangeswarm.provenance import provenance, write_json
 from rangeswarm.scenario import Scenario, ScenarioError, load, to_toml
@@ -172,14 +173,15 @@ def summarize(
 
 
 def save_run(trace: Trace, out: str | Path, extra: dict[str, Any] | None = None) -> Path:
-    """Write scenario.toml, trace.npz and summary.json into ``out``; return ``out``.
+    """Write scenario.toml, trace.npz and summary.json into ``out``; return ``out``. Each
+    file is written whole or not at all (rangeswarm.atomic.WriteFailed on a full disk).
 
     ``extra`` joins the summary; its ``provenance`` (rangeswarm.provenance, made when the
     run started) defaults to one made now for ``extra["engine"]`` (default simulator).
     """
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
-    (out / "scenario.toml").write_text(to_toml(trace.scenario))
+    write_text(out / "scenario.toml", to_toml(trace.scenario))
     write_trace(out / "trace.npz", trace_arrays(trace), trace.scenario.n)
     extra = extra or {}
     origin = extra.get("provenance") or provenance(extra.get("engine", "simulator"),

@@ -22,6 +22,7 @@ from typing import Any
 
 import numpy as np
 
+from rangeswarm.atomic import replacing
 from rangeswarm.laws import BoolArray, IntArray
 
 SPARSE_ABOVE = 256  # teams larger than this store ``delivered`` sparse
@@ -132,7 +133,8 @@ def schema(arrays: Mapping[str, np.ndarray], n: int, sparse: bool) -> dict[str, 
 
 def write_trace(path: Path, arrays: Mapping[str, np.ndarray | SparseDelivered],
                 n: int) -> None:
-    """Write ``arrays`` (``delivered`` dense or sparse) to ``path`` with its schema."""
+    """Write ``arrays`` (``delivered`` dense or sparse) to ``path`` with its schema, whole
+    or not at all (rangeswarm.atomic: WriteFailed on a full disk, the old file kept)."""
     stored: dict[str, np.ndarray] = {}
     sparse = n > SPARSE_ABOVE
     for name, value in arrays.items():
@@ -145,9 +147,11 @@ def write_trace(path: Path, arrays: Mapping[str, np.ndarray | SparseDelivered],
             stored["delivered_counts"], stored["delivered_keys"] = keys.counts, keys.keys
         else:
             stored[name] = value.dense() if isinstance(value, SparseDelivered) else value
-    np.savez_compressed(path, **stored)  # type: ignore[arg-type]
-    with zipfile.ZipFile(path, "a", compression=zipfile.ZIP_DEFLATED) as z:
-        z.writestr(SCHEMA_MEMBER, json.dumps(schema(stored, n, sparse), indent=1) + "\n")
+    with replacing(path) as f:
+        np.savez_compressed(f, **stored)  # type: ignore[arg-type]
+        f.seek(0)
+        with zipfile.ZipFile(f, "a", compression=zipfile.ZIP_DEFLATED) as z:
+            z.writestr(SCHEMA_MEMBER, json.dumps(schema(stored, n, sparse), indent=1) + "\n")
 
 
 def read_schema(path: Path) -> dict[str, Any] | None:
@@ -156,35 +160,55 @@ def read_schema(path: Path) -> dict[str, Any] | None:
         with zipfile.ZipFile(path) as z:
             if SCHEMA_MEMBER not in z.namelist():
                 return None
-            doc: dict[str, Any] = json.loads(z.read(SCHEMA_MEMBER))
-    except (OSError, zipfile.BadZipFile, json.JSONDecodeError) as exc:
+            doc: Any = json.loads(z.read(SCHEMA_MEMBER))
+    except Exception as exc:  # zipfile, zlib, json: any failure to read it
         raise TraceFileError(f"{path}: not a trace file: {exc}") from exc
+    if not isinstance(doc, dict):
+        raise TraceFileError(f"{path}: not a trace file: {SCHEMA_MEMBER} is not an object")
     return doc
+
+
+def _member(z: zipfile.ZipFile, name: str, path: Path) -> np.ndarray:
+    """The array ``name``.npy of the archive, read to its end so that the zip's CRC-32 of
+    the member is checked (a flipped bit anywhere in it is an error, not a value), with the
+    dtype its schema gives it."""
+    with z.open(f"{name}.npy") as member:
+        array: np.ndarray = np.lib.format.read_array(member, allow_pickle=False)
+        if member.read():
+            raise TraceFileError(f"{path}: {name}: bytes after the array")
+    table = SCHEMA | EXTRAS
+    if name in table and array.dtype != np.dtype(table[name][1]):
+        raise TraceFileError(f"{path}: {name} has dtype {array.dtype}, expected "
+                             f"{table[name][1]}")
+    return array
 
 
 def read_trace(path: Path, names: Sequence[str] | None = None
                ) -> dict[str, np.ndarray | SparseDelivered]:
     """The arrays of a trace file by name (default: all), ``delivered`` as stored: a dense
-    array, or a SparseDelivered for a sparse file."""
+    array, or a SparseDelivered for a sparse file. TraceFileError for a file that is not
+    whole (truncated, a flipped bit: each member's CRC-32 is checked) or not a trace."""
     doc = read_schema(path)
     try:
-        with np.load(path, allow_pickle=False) as data:
-            files = [f for f in data.files if f != SCHEMA_MEMBER]
+        with zipfile.ZipFile(path) as z:
+            files = [f.removesuffix(".npy") for f in z.namelist() if f != SCHEMA_MEMBER]
             out: dict[str, np.ndarray | SparseDelivered] = {
-                f: data[f] for f in files
+                f: _member(z, f, path) for f in files
                 if f not in ("delivered_counts", "delivered_keys") and
                 (names is None or f in names)}
             if "delivered_keys" in files and (names is None or "delivered" in names):
                 if "delivered" in files:
                     raise TraceFileError(f"{path}: delivered both dense and sparse")
-                n = int(doc["agents"]) if doc else int(data["positions"].shape[1])
-                sparse = SparseDelivered(n, data["delivered_counts"].astype(np.int64),
-                                         data["delivered_keys"].astype(np.int64))
+                n = int(doc["agents"]) if doc else int(_member(z, "positions", path).shape[1])
+                sparse = SparseDelivered(n, _member(z, "delivered_counts", path),
+                                         _member(z, "delivered_keys", path))
                 sparse.check()
                 out["delivered"] = sparse
-    except (OSError, ValueError, KeyError, zipfile.BadZipFile) as exc:
-        if isinstance(exc, TraceFileError):
-            raise
+    except TraceFileError:
+        raise
+    except Exception as exc:  # any failure to parse these bytes: not readable
+        # zipfile, zlib and numpy's header parser raise many kinds (BadZipFile, zlib.error,
+        # EOFError, ValueError, tokenize.TokenError, MemoryError for an absurd shape, ...)
         raise TraceFileError(f"{path}: not a readable trace file: {exc}") from exc
     return out
 

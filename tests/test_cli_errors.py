@@ -119,7 +119,9 @@ def _corrupt_run(tmp_path: Path, how: str) -> Path:
     run = tmp_path / how
     run.mkdir()
     (run / "scenario.toml").write_text(PAPER_TOML)
-    header = b"RSWSTEP4" + (4).to_bytes(8, "little")
+    from rangeswarm.channel.steplog import MAGIC
+
+    header = MAGIC + (4).to_bytes(8, "little")
     body = {"header": b"NOTASTEPLOG12345",
             "order": header + _fake_record(7),
             "npz": b""}[how]
@@ -133,11 +135,11 @@ def _corrupt_run(tmp_path: Path, how: str) -> Path:
 def _fake_record(k: int) -> bytes:
     import numpy as np
 
-    from rangeswarm.channel.steplog import record_dtype
+    from rangeswarm.channel.steplog import record_dtype, seal
 
     rec = np.zeros((), dtype=record_dtype(4))
     rec["k"] = k
-    return rec.tobytes()
+    return seal(rec.tobytes())  # a whole record, its checksum right, out of order
 
 
 @pytest.mark.parametrize("how", ["header", "order", "npz"])

@@ -11,7 +11,14 @@ import sys
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
-from rangeswarm.viz.options import live_ports, record_path, viz_args, wants_recording
+from rangeswarm.viz.options import (
+    VizError,
+    live_ports,
+    path_text,
+    record_path,
+    viz_args,
+    wants_recording,
+)
 
 if TYPE_CHECKING:
     from rangeswarm.trace import Trace
@@ -89,8 +96,9 @@ def cmd_review(args: argparse.Namespace) -> int:
         if summary["steps"] < summary["planned_steps"]:
             print(f"  partial run: {summary['steps']} of {summary['planned_steps']} steps")
     if stored is not None and differ:
-        print(f"swarm: warning: the recording and its summary.json differ in {', '.join(differ)}"
-              f"; shown: what the recording holds", file=sys.stderr)
+        source = "the run directory's trace" if recording.path.is_dir() else "the recording"
+        print(f"swarm: warning: {source} and its summary.json differ in {', '.join(differ)}"
+              f"; shown: what {source} holds", file=sys.stderr)
     if recording.salvaged is not None:
         print(f"swarm: warning: {recording.path} was cut short while being written; read its "
               f"first {recording.salvaged} bytes", file=sys.stderr)
@@ -165,7 +173,10 @@ def cmd_figures(args: argparse.Namespace) -> int:
     if not run_dir.is_dir():
         raise NotADirectoryError(f"{run_dir}: not a run directory")
     not_a_run(run_dir)
-    for path in write_figures(run_dir, Path(args.out) if args.out else None):
+    out = None if args.out is None else Path(args.out)
+    if out is not None and out.exists() and not out.is_dir():
+        raise VizError(f"--out {out}: exists and is not a directory")
+    for path in write_figures(run_dir, out):
         print(path)
     return 0
 
@@ -189,5 +200,5 @@ def add_commands(sub: argparse._SubParsersAction) -> None:  # type: ignore[type-
                        "(trajectories, x and y components, ranges, energy against fixed "
                        "ranges) from a run directory (trace.npz, else session.rrd).")
     p.add_argument("run_dir", help="a run directory")
-    p.add_argument("--out", help="output directory (default RUN_DIR/figures)")
+    p.add_argument("--out", type=path_text, help="output directory (default RUN_DIR/figures)")
     p.set_defaults(func=cmd_figures)

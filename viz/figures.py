@@ -6,6 +6,8 @@ cut short still gets its figures. Partial runs (fewer steps than planned) say so
 
 from __future__ import annotations
 
+import sys
+from collections.abc import Callable
 from pathlib import Path
 
 import matplotlib
@@ -17,25 +19,56 @@ from matplotlib.axes import Axes
 from matplotlib.figure import Figure
 from matplotlib.patches import Circle
 
+from rangeswarm.atomic import replacing
 from rangeswarm.laws import delivery, pairwise_distances
-from rangeswarm.trace import Trace, load_run
+from rangeswarm.trace import RunDirError, Trace, load_run
 from rangeswarm.viz.recorder import agent_colors
 
 FIGURES = ("trajectories", "topology", "x", "y", "ranges", "energy")
 
 
-def load_trace(run_dir: Path) -> Trace:
-    """The run's trace: trace.npz, else the emulator's step log steps.bin (a launcher
-    killed by SIGKILL writes no trace.npz), else rebuilt from the run's recording."""
-    if (run_dir / "trace.npz").is_file():
-        return load_run(run_dir)
-    if (run_dir / "steps.bin").is_file() and (run_dir / "scenario.toml").is_file():
-        from rangeswarm.channel.steplog import recover
+def _warn(message: str) -> None:
+    print(f"swarm: warning: {message}", file=sys.stderr)
 
-        return recover(run_dir)
+
+def _from_log(run_dir: Path, warn: Callable[[str], None]) -> Trace:
+    from rangeswarm.channel.steplog import read_log
+
+    log = read_log(run_dir)
+    if log.damage is not None:
+        warn(log.damage)
+    return log.trace
+
+
+def _from_recording(run_dir: Path, warn: Callable[[str], None]) -> Trace:
     from rangeswarm.viz.review import read_recording
 
     return read_recording(run_dir).trace
+
+
+def load_trace(run_dir: Path, warn: Callable[[str], None] = _warn) -> Trace:
+    """The run's trace: trace.npz, else the emulator's step log steps.bin (a launcher
+    killed by SIGKILL, or a full disk, leaves no trace.npz), else rebuilt from the run's
+    recording. A source that is damaged is warned about (``warn``, one line) and the next
+    one is read; of a damaged steps.bin, the steps before the first damaged record are
+    (warned about). RunDirError (or RecordingError) when no source is usable."""
+    from rangeswarm.viz.review import RecordingError
+
+    readers: tuple[tuple[str, Callable[[], Trace]], ...] = (
+        ("trace.npz", lambda: load_run(run_dir)),
+        ("steps.bin", lambda: _from_log(run_dir, warn)),
+        ("session.rrd", lambda: _from_recording(run_dir, warn)))
+    sources = [(name, read) for name, read in readers if (run_dir / name).is_file()]
+    if not sources:
+        return _from_recording(run_dir, warn)  # says that there is no recording
+    for at, (_, read) in enumerate(sources):
+        try:
+            return read()
+        except (RunDirError, RecordingError) as exc:
+            if at == len(sources) - 1:
+                raise
+            warn(f"{exc}; reading {sources[at + 1][0]} instead")
+    raise AssertionError("unreachable")
 
 
 def _colors(trace: Trace) -> list[tuple[float, float, float]]:
@@ -157,7 +190,12 @@ def write_figures(run_dir: Path, out: Path | None = None) -> list[Path]:
     """Write the PNG figures of the run in ``run_dir`` (default ``run_dir/figures``)."""
     trace = load_trace(run_dir)
     out = out or run_dir / "figures"
-    out.mkdir(parents=True, exist_ok=True)
+    try:
+        out.mkdir(parents=True, exist_ok=True)
+    except OSError as exc:
+        from rangeswarm.viz.options import VizError
+
+        raise VizError(f"{out}: cannot create the figures' directory: {exc.strerror}") from None
     makers = {"trajectories": trajectories, "topology": topology,
               "x": lambda tr: component(tr, 0), "y": lambda tr: component(tr, 1),
               "ranges": ranges, "energy": energy}
@@ -166,7 +204,8 @@ def write_figures(run_dir: Path, out: Path | None = None) -> list[Path]:
         fig = makers[name](trace)
         fig.tight_layout()
         path = out / f"{name}.png"
-        fig.savefig(path, dpi=120)
+        with replacing(path) as f:  # whole or not at all
+            fig.savefig(f, dpi=120, format="png")
         plt.close(fig)
         paths.append(path)
     return paths

@@ -8,8 +8,31 @@ from __future__ import annotations
 
 import argparse
 from pathlib import Path
+from urllib.parse import urlsplit
 
 RECORDING = "session.rrd"
+VIEWER_SCHEMES = ("rerun", "rerun+http", "rerun+https")  # what rerun's gRPC sink takes
+
+
+def path_text(text: str) -> str:
+    """A path option's value: refused if empty (``--out ''`` is not "no --out")."""
+    if not text:
+        raise argparse.ArgumentTypeError("expected a path, got an empty string")
+    return text
+
+
+def viewer_url(text: str) -> str:
+    """A running viewer's address, e.g. rerun+http://127.0.0.1:9876/proxy (checked here, so
+    that a typo is one line before anything runs, not a failure of the recorder)."""
+    try:
+        parts = urlsplit(text)
+        ok = parts.scheme in VIEWER_SCHEMES and bool(parts.hostname) and parts.port is not None
+    except ValueError:
+        ok = False
+    if not ok:
+        raise argparse.ArgumentTypeError(
+            f"{text!r}: not a viewer address (expected e.g. rerun+http://127.0.0.1:9876/proxy)")
+    return text
 
 
 def port(text: str) -> int:
@@ -30,8 +53,9 @@ def add_record_options(
     (``--connect`` on the swarm commands; ``python -m rangeswarm.viz`` uses --connect for the Zenoh
     router, and takes ``--viewer`` more than once: ``many_viewers``)."""
     g = parser.add_argument_group("recording (Rerun)")
-    g.add_argument("--record", metavar="FILE.rrd",
-                   help=f"recording file (default: {RECORDING} in the run directory)")
+    g.add_argument("--record", metavar="FILE.rrd", type=path_text,
+                   help=f"recording file (default: {RECORDING} in the run directory); its "
+                   "directory must exist (or be the run directory)")
     g.add_argument("--no-record", action="store_true", help="write no recording")
     g.add_argument("--live", action="store_true",
                    help="show the run in a new viewer (native if DISPLAY is set, else the "
@@ -43,7 +67,7 @@ def add_record_options(
                    help="--live without DISPLAY: the web viewer's port (default: a free one); "
                    "with both ports fixed an SSH tunnel can forward them: ssh -L WEB:127.0.0.1:"
                    "WEB -L PORT:127.0.0.1:PORT HOST")
-    g.add_argument(*viewer_flags, dest="viewer", metavar="URL",
+    g.add_argument(*viewer_flags, dest="viewer", metavar="URL", type=viewer_url,
                    action="append" if many_viewers else "store",
                    help="also stream to a running viewer, e.g. rerun+http://127.0.0.1:9876/proxy")
 
@@ -56,17 +80,21 @@ def record_path(args: argparse.Namespace, run_dir: Path) -> Path | None:
 
 
 def check_record(args: argparse.Namespace) -> None:
-    """VizError unless ``--record`` names a file that can be written (not a directory)."""
+    """VizError unless ``--record`` names a regular file (or none yet) in a directory that
+    exists or is the run's ``--out``: no directory is created for it, and a device such as
+    /dev/full is refused."""
     if args.no_record or not args.record:
         return
     path = Path(args.record)
     if path.is_dir():
         raise VizError(f"--record {path}: is a directory (give a file, e.g. {path}/run.rrd)")
+    if path.exists() and not path.is_file():
+        raise VizError(f"--record {path}: not a regular file")
     parent = path.parent
-    while not parent.exists() and parent != parent.parent:
-        parent = parent.parent
-    if not parent.is_dir():
-        raise VizError(f"--record {path}: {parent} is not a directory")
+    out = getattr(args, "out", None)
+    if parent.is_dir() or (out and parent.resolve() == Path(out).resolve()):
+        return
+    raise VizError(f"--record {path}: {parent} is not a directory (it is not created)")
 
 
 def live_ports(args: argparse.Namespace) -> tuple[int | None, int | None]:

@@ -9,7 +9,6 @@ from __future__ import annotations
 
 import os
 import tempfile
-import tomllib
 import warnings
 from dataclasses import dataclass
 from pathlib import Path
@@ -19,7 +18,7 @@ import numpy as np
 import pyarrow as pa
 from rerun.chunk import RrdReader
 
-from rangeswarm.scenario import parse
+from rangeswarm.scenario import ScenarioError, parse, toml_document
 from rangeswarm.trace import Trace
 from rangeswarm.viz.options import RECORDING, VizError
 
@@ -133,10 +132,12 @@ def read_recording(path: Path) -> Recording:
             steps.append(chunk.to_record_batch())
     if toml_text is None:
         raise RecordingError(f"{path}: no scenario in this recording (not made by rangeswarm?)")
-    try:  # only displayed: a dotted policy path is not imported (its code not run)
-        scenario = parse(tomllib.loads(toml_text), import_policy=False)
-    except tomllib.TOMLDecodeError as exc:
-        raise RecordingError(f"{path}: the recorded scenario is not valid TOML: {exc}") from None
+    try:
+        doc = toml_document(toml_text, f"{path}: the recorded scenario")
+    except ScenarioError as exc:
+        raise RecordingError(str(exc)) from None
+    # only displayed: a dotted policy path is not imported (its code not run)
+    scenario = parse(doc, import_policy=False)
     n = scenario.n
     widths = {"positions": 2 * n, "next_positions": 2 * n, "controls": 2 * n,
               "delivered": n * n}

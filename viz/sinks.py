@@ -161,8 +161,7 @@ def open_sinks(run: str, record: Path | None = None, live: bool = False,
     stream.send_recording_name(run or APP_ID)
     sinks: list[rr.FileSink | rr.GrpcSink] = []
     out = Sinks(stream, record)
-    if record is not None:
-        record.parent.mkdir(parents=True, exist_ok=True)
+    if record is not None:  # its directory exists (checked by options.check_record)
         sinks.append(rr.FileSink(str(record)))
     if live:
         started = start_live(*ports)

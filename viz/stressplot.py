@@ -18,6 +18,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
+from rangeswarm.atomic import replacing
 from rangeswarm.viz.options import VizError
 
 FORMATS = ("png", "pdf", "svg")
@@ -160,7 +161,8 @@ def write_plots(run_dir: Path, out: Path | None = None,
         figure.tight_layout()
         for fmt in formats:
             path = out / f"{name}.{fmt}"
-            figure.savefig(path, dpi=130)
+            with replacing(path) as f:  # whole or not at all
+                figure.savefig(f, dpi=130, format=fmt)
             paths.append(path)
         plt.close(figure)
     return paths
