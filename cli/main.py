@@ -60,7 +60,6 @@ from rangeswarm.viz.options import (  # noqa: E402
     add_record_options,
     check_record,
     path_text,
-    record_path,
     wants_recording,
 )
 from rangeswarm.viz.stressplot import add_plot_command  # noqa: E402
@@ -134,10 +133,7 @@ def cmd_simulate(args: argparse.Namespace) -> int:
     origin = provenance("simulator", "lockstep")
     trace = simulate(scenario, ProgressBar("simulate", enabled=not args.quiet))
     save_run(trace, out, {"engine": "simulator", "provenance": origin})
-    try:
-        recording = record_trace(trace, out.name, args, out)
-    except RuntimeError as exc:  # rerun's sinks: the file cannot be written (a full disk)
-        raise WriteFailed(record_path(args, out) or out, OSError(0, str(exc))) from None
+    recording = record_trace(trace, out.name, args, out)
     print(format_summary(trace.summary()))
     print(f"run directory: {out}" + (f" (recording {recording})" if recording else ""))
     return 0

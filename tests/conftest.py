@@ -66,6 +66,23 @@ def _openssl() -> str | None:
     return None if shutil.which("openssl") else "no openssl command"
 
 
+def _tmpfs() -> str | None:
+    """Mounts and unmounts a tiny tmpfs (the full-disk tests fill one)."""
+    if shutil.which("mount") is None or shutil.which("umount") is None:
+        return "no mount command"
+    if os.geteuid() != 0:
+        return "not root"
+    import tempfile
+
+    with tempfile.TemporaryDirectory() as where:
+        made = subprocess.run(["mount", "-t", "tmpfs", "-o", "size=16k", "tmpfs", where],
+                              capture_output=True, text=True, timeout=60)
+        if made.returncode != 0:
+            return (made.stderr.strip().splitlines() or ["mount failed"])[-1]
+        subprocess.run(["umount", where], capture_output=True, timeout=60)
+    return None
+
+
 @dataclass(frozen=True)
 class Component:
     purpose: str  # what needs it
@@ -81,6 +98,8 @@ SYSTEM = {
                        "run as root; apt-get install iproute2", _netns),
     "openssl": Component("--tls certificates", "the openssl command",
                          "apt-get install openssl", _openssl),
+    "tmpfs": Component("full-disk tests on a small tmpfs", "root and the mount command",
+                       "run as root; apt-get install mount", _tmpfs),
 }
 
 

@@ -2,9 +2,16 @@
 
 from __future__ import annotations
 
+from pathlib import Path
+
 import numpy as np
 
+from rangeswarm.agents.state import AgentState
+from rangeswarm.channel.steplog import StepLog
+from rangeswarm.channel.world import World
+from rangeswarm.scenario import Scenario
 from rangeswarm.trace import Trace
+from rangeswarm.wire import decode_delivery, decode_report
 
 
 def assert_traces_equal(emu: Trace, ref: Trace, steps: int | None = None) -> None:
@@ -20,3 +27,23 @@ def assert_traces_equal(emu: Trace, ref: Trace, steps: int | None = None) -> Non
         else:
             assert a.dtype == b.dtype, name
             np.testing.assert_array_equal(a, b, err_msg=name)
+
+
+def run_in_process(s: Scenario, out: Path, stop_after: int | None = None) -> None:
+    """The emulator's message flow, with every message through its wire encoding."""
+    world, log = World(s), StepLog(out, s)
+    agents = [AgentState(s, i) for i in range(s.n)]
+    reports = [decode_report(a.report().to_wire(), s.n) for a in agents]
+    for k in range(s.steps if stop_after is None else stop_after):
+        sent = np.array([r.sends for r in reports])
+        ranges = np.array([r.range or 0.0 for r in reports])
+        nxt = np.array([r.next_k for r in reports])
+        air = world.transmit(sent, ranges, nxt)
+        reports = [decode_report(a.on_delivery(
+            decode_delivery(air.delivery_for(j).to_wire(), s.n)).to_wire(), s.n)
+            for j, a in enumerate(agents)]
+        assert all(r.k == k + 1 and r.control is not None for r in reports)
+        controls = np.array([r.control for r in reports])
+        log.append(world.advance(controls))
+        np.testing.assert_array_equal(np.array([r.position for r in reports]), world.positions)
+    log.close()

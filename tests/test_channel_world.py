@@ -8,7 +8,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from emu_helpers import assert_traces_equal
+from emu_helpers import assert_traces_equal, run_in_process
 
 from rangeswarm.agents.state import AgentState, ProtocolError
 from rangeswarm.channel.steplog import LOG_NAME, StepLog, finish, recover
@@ -17,28 +17,6 @@ from rangeswarm.generate import random_scenario
 from rangeswarm.scenario import PAPER, Scenario
 from rangeswarm.sim import simulate
 from rangeswarm.trace import load_run
-from rangeswarm.wire import decode_delivery, decode_report
-
-
-def run_in_process(s: Scenario, out: Path, stop_after: int | None = None) -> None:
-    """The emulator's message flow, with every message through its wire encoding."""
-    world, log = World(s), StepLog(out, s)
-    agents = [AgentState(s, i) for i in range(s.n)]
-    reports = [decode_report(a.report().to_wire(), s.n) for a in agents]
-    for k in range(s.steps if stop_after is None else stop_after):
-        sent = np.array([r.sends for r in reports])
-        ranges = np.array([r.range or 0.0 for r in reports])
-        nxt = np.array([r.next_k for r in reports])
-        air = world.transmit(sent, ranges, nxt)
-        reports = [decode_report(a.on_delivery(
-            decode_delivery(air.delivery_for(j).to_wire(), s.n)).to_wire(), s.n)
-            for j, a in enumerate(agents)]
-        assert all(r.k == k + 1 and r.control is not None for r in reports)
-        controls = np.array([r.control for r in reports])
-        log.append(world.advance(controls))
-        np.testing.assert_array_equal(np.array([r.position for r in reports]), world.positions)
-    log.close()
-
 
 SCENARIOS = {
     "paper-fixed": PAPER.with_policy("fixed"),

@@ -7,10 +7,12 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
 import sys
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
+from rangeswarm.atomic import WriteFailed
 from rangeswarm.viz.options import (
     VizError,
     live_ports,
@@ -26,21 +28,32 @@ if TYPE_CHECKING:
 
 
 def record_trace(trace: Trace, run: str, args: argparse.Namespace, run_dir: Path) -> Path | None:
-    """Record a finished (or partial) trace with the sinks the options ask for; the .rrd path."""
+    """Record a finished (or partial) trace with the sinks the options ask for; the .rrd path.
+    The file is written under a temporary name and renamed when whole; one that cannot be
+    written (a full disk) is removed and reported as WriteFailed (rerun's own log lines
+    about it are silenced unless RUST_LOG is set)."""
     if not wants_recording(args):
         return None
+    os.environ.setdefault("RUST_LOG", "off")  # before rerun loads: our line says it all
     from rangeswarm.telemetry import EndRecord, records
     from rangeswarm.viz.recorder import Recorder
     from rangeswarm.viz.sinks import open_sinks
 
     path = record_path(args, run_dir)
-    with open_sinks(run, path, args.live, args.viewer,
-                    live_ports(args)) as sinks:
-        recorder = Recorder(sinks.stream, trace.scenario, run)
-        for record in records(trace):
-            recorder.log(record)
-        done = trace.steps == trace.scenario.steps
-        recorder.finish(EndRecord(trace.steps, "completed" if done else "partial"))
+    tmp = None if path is None else path.with_name(f".{path.name}.{os.getpid()}.tmp")
+    try:
+        with open_sinks(run, tmp, args.live, args.viewer, live_ports(args)) as sinks:
+            recorder = Recorder(sinks.stream, trace.scenario, run)
+            for record in records(trace):
+                recorder.log(record)
+            done = trace.steps == trace.scenario.steps
+            recorder.finish(EndRecord(trace.steps, "completed" if done else "partial"))
+        if tmp is not None and path is not None:
+            os.replace(tmp, path)
+    except (RuntimeError, OSError) as exc:  # rerun's sinks raise RuntimeError
+        if tmp is not None:
+            tmp.unlink(missing_ok=True)
+        raise WriteFailed(path or run_dir, OSError(0, str(exc))) from None
     return path
 
 
