@@ -203,3 +203,78 @@ def test_refused_runs_leave_no_directory(args: list[str], tmp_path: Path,
     assert main(args) == 2
     assert not (tmp_path / "x").exists()
     assert not any((tmp_path / "runs").glob("*")) if (tmp_path / "runs").exists() else True
+
+
+DEEP = "steps = 10\nT = 0.1\nx = " + "[" * 5000 + "]" * 5000 + "\n"
+
+
+@pytest.mark.parametrize("command", [["scenario", "show"], ["simulate"], ["run"]])
+def test_scenario_nested_too_deeply(command: list[str], tmp_path: Path) -> None:
+    """A 5000-deep array: before, a RecursionError traceback out of tomllib."""
+    deep = tmp_path / "deep.toml"
+    deep.write_text(DEEP)
+    one_line(swarm(*command, str(deep), *(["--no-record"] if len(command) == 1 else [])),
+             str(deep), "nested too deeply")
+
+
+@pytest.mark.parametrize("command", ["simulate", "run"])
+@pytest.mark.parametrize("flags", [["--connect", "not a url"], ["--connect", "http://x:1/"],
+                                   ["--record", "/dev/full"],
+                                   ["--record", "@missing/x/y.rrd"], ["--out", ""],
+                                   ["--record", ""]])
+def test_recording_and_output_options_are_checked_first(
+        command: str, flags: list[str], tmp_path: Path) -> None:
+    """Before: the recorder's traceback (and a 0-step run directory left by `run`), an
+    OSError traceback for /dev/full, parent directories created for --record, and
+    `--out ''` taken as no --out (a default run directory made)."""
+    flags = [f.replace("@missing", str(tmp_path / "missing")) for f in flags]
+    out = tmp_path / "out"
+    argv = [command, "paper", "--quiet", *(["--out", str(out)] if "--out" not in flags else [])]
+    here = os.environ | {"PYTHONPATH": str(Path(__file__).resolve().parents[1])}
+    result = subprocess.run([sys.executable, "-m", "rangeswarm.cli", *argv, *flags],
+                            cwd=tmp_path, env=here, capture_output=True, text=True, timeout=120)
+    one_line(result, flags[0])
+    assert sorted(p.name for p in tmp_path.iterdir()) == []  # no run directory, no parents
+
+
+def test_sweep_file_not_utf8(tmp_path: Path) -> None:
+    bad = tmp_path / "sweep.toml"
+    bad.write_bytes(b"trials = 1\nagents = 3\nname = \"caf\xe9\"\n")
+    one_line(swarm("stress", "--sweep", str(bad), "--out", str(tmp_path / "s"), "--quiet"),
+             str(bad), "not a UTF-8")
+
+
+def _simulated(tmp_path: Path) -> Path:
+    out = tmp_path / "r"
+    assert main(["simulate", "paper", "--no-record", "--quiet", "--out", str(out)]) == 0
+    return out
+
+
+@pytest.mark.parametrize("command", ["review", "figures"])
+def test_trace_file_with_a_flipped_bit(command: str, tmp_path: Path) -> None:
+    """A flipped bit in trace.npz's compressed data: before, a zlib.error traceback."""
+    run = _simulated(tmp_path)
+    data = bytearray((run / "trace.npz").read_bytes())
+    data[200] ^= 0x10  # inside the first member's deflated data
+    (run / "trace.npz").write_bytes(bytes(data))
+    one_line(swarm(command, str(run)), str(run / "trace.npz"))
+
+
+def test_figures_out_naming_a_file(tmp_path: Path) -> None:
+    run = _simulated(tmp_path)
+    (tmp_path / "taken").write_text("mine")
+    one_line(swarm("figures", str(run), "--out", str(tmp_path / "taken")), "--out")
+    assert (tmp_path / "taken").read_text() == "mine"
+    one_line(swarm("figures", str(run), "--out", ""), "--out")
+
+
+def test_review_without_a_recording_names_the_directory_trace(tmp_path: Path) -> None:
+    """summary.json edited: the warning spoke of "the recording" where there is none."""
+    run = _simulated(tmp_path)
+    summary = json.loads((run / "summary.json").read_text())
+    (run / "summary.json").write_text(json.dumps(summary | {"total_energy": 1.0}))
+    result = swarm("review", str(run))
+    assert result.returncode == 0, result.stderr
+    assert result.stderr == ("swarm: warning: the run directory's trace and its summary.json "
+                             "differ in total_energy; shown: what the run directory's trace "
+                             "holds\n")

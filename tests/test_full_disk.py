@@ -16,7 +16,6 @@ from pathlib import Path
 
 import pytest
 
-from rangeswarm.channel.steplog import read_log
 from rangeswarm.trace import load_run
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -69,6 +68,8 @@ def test_run_whose_step_log_fills_the_disk(tmp_path: Path) -> None:
     result = swarm("run", "paper", "--quiet", "--no-record", "--out", str(out),
                    preexec=limited(40_000))  # steps.bin needs 175 kB, trace.npz 17 kB
     line = one_line_write_error(result, str(out / "steps.bin"))
+    from rangeswarm.channel.steplog import read_log
+
     log = read_log(out)
     assert log.damage is None and 0 < log.trace.steps < 400
     assert f"steps.bin ({log.trace.steps} steps)" in line
@@ -99,6 +100,8 @@ def test_run_on_a_full_disk(small_disk: Path) -> None:
     line = one_line_write_error(result, str(out))
     assert "No space left on device" in line
     no_partial_files(out)
+    from rangeswarm.channel.steplog import read_log
+
     steps = read_log(out).trace.steps
     assert 0 < steps < 400
     reviewed = swarm("review", str(out))
