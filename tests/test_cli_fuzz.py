@@ -5,7 +5,9 @@ Bounded on purpose: scenario files have at most 4 agents and either few steps (<
 absurdly many (>= 1e11, which must be refused before anything is allocated), or are the
 built-in paper (400 steps); `swarm run`
 never starts the emulator here (a stand-in checks the sizes it would get and runs the
-simulator instead).
+simulator instead). Among the inputs: arrays nested up to 6000 deep, non-UTF-8 scenario
+and sweep files, viewer URLs that are not (`--connect`), empty paths, and outputs naming
+an existing file or a device (`--record /dev/full`, `figures --out FILE`).
 """
 
 from __future__ import annotations
@@ -158,10 +160,13 @@ FILE_BODY = st.one_of(
     SCENARIO.map(toml_text).map(str.encode),
     st.binary(max_size=40),
     st.text(max_size=40).map(str.encode),
-    st.sampled_from([b"\xff\xfe", b"steps = 10\nT = [", b"", b"[[agents]]\n"]),
+    st.sampled_from([b"\xff\xfe", b"steps = 10\nT = [", b"", b"[[agents]]\n",
+                     b"trials = 1\nagents = 3\nname = \"caf\xe9\"\n"]),
+    st.integers(1, 6000).map(  # arrays nested up to 6000 deep
+        lambda depth: b"steps = 10\nT = 0.1\nx = " + b"[" * depth + b"]" * depth + b"\n"),
 )
 SCENARIO_ARG = st.sampled_from(["@file"] * 6 + ["paper", "nope", "@dir", "@out"])
-OUT = st.sampled_from(["@fresh"] * 4 + ["@out", "@file", "@dir"])
+OUT = st.sampled_from(["@fresh"] * 4 + ["@out", "@file", "@dir", ""])
 INT_TEXT = st.one_of(st.integers(0, 6).map(str), st.integers(0, 6).map(str),
                      st.integers(-3, 6).map(str), HUGE.map(str),
                      st.sampled_from(["x", "1.5", "", "nan", "1e3", "-0"]))
@@ -177,6 +182,9 @@ RUN_FLAGS = st.lists(st.sampled_from(
     [["--no-record"], ["--no-record"], ["--quiet"], ["--force"], ["--force"],
      ["--record", "@dir"],
      ["--record", "@rec"], ["--policy", "lemma"], ["--policy", "os:system"],
+     ["--record", "@file"], ["--record", "/dev/full"], ["--record", "@nowhere"],
+     ["--record", ""], ["--connect", "not a url"], ["--connect", "rerun+http://:1/proxy"],
+     ["--connect", "http://127.0.0.1:9876"],
      ["--clock", "realtime"], ["--speed", "0"], ["--drift", "0.1"], ["--auth"],
      ["--agents-per-process", "0"], ["--agents-per-process", "2"], ["--bogus"]]),
     max_size=4)
@@ -188,7 +196,9 @@ COMMAND = st.one_of(
     st.tuples(SCENARIO_ARG).map(lambda t: ["scenario", "show", t[0]]),
     st.tuples(st.sampled_from(["@run", "@run", "@out", "@file", "@dir", "@rec", "nope"]),
               st.booleans()).map(lambda t: ["review", t[0], *(["--json"] if t[1] else [])]),
-    st.tuples(st.sampled_from(["@file", "@dir", "nope"])).map(lambda t: ["figures", t[0]]),
+    st.tuples(st.sampled_from(["@file", "@dir", "nope", "@file", "@dir", "@run", "@out"]),
+              st.sampled_from([[], [], ["--out", "@file"], ["--out", ""], ["--out", "@dir"]])
+              ).map(lambda t: ["figures", t[0], *t[1]]),
     st.tuples(st.one_of(st.integers(1, 6).map(str), st.integers(1, 6).map(str),
                         st.sampled_from(["100000000", "x", "0", "-1"])),
               INT_TEXT, SCHEDULE, SMALL_TEXT, FLOAT_TEXT, FLOAT_TEXT,
@@ -207,6 +217,7 @@ COMMAND = st.one_of(
         lambda t: ["stress", "--agents", t[0], "--trials", t[1], "--schedule", t[2],
                    "--steps", t[3], "--seed", t[4], "--policies", t[5], "--out", t[6],
                    "--quiet"]),
+    st.tuples(OUT).map(lambda t: ["stress", "--sweep", "@file", "--out", t[0], "--quiet"]),
     st.lists(st.sampled_from(["simulate", "run", "--out", "-x", "paper", "stress", "scenario",
                               "--help", "--policy", ""]), max_size=3),
 )
@@ -230,7 +241,8 @@ def resolve_args(args: list[str], root: Path, body: bytes) -> list[str]:
     (run_dir / "scenario.toml").write_bytes(body)
     (run_dir / "steps.bin").write_bytes(body[:30])
     names = {"@file": scenario, "@out": run_dir, "@dir": directory, "@rec": root / "x.rrd",
-             "@fresh": root / "fresh" / "new", "@new": root / "new.toml", "@run": root / "run"}
+             "@fresh": root / "fresh" / "new", "@new": root / "new.toml", "@run": root / "run",
+             "@nowhere": root / "no" / "such" / "dir.rrd"}
     if "@run" in args:  # a real run directory
         save_run(simulate(PAPER), root / "run", {"engine": "simulator"})
     return [str(names[a]) if a in names else a for a in args]
