@@ -119,9 +119,17 @@ def test_simulate_record_options(tmp_path: Path) -> None:
                  "--no-record"]) == 0
     assert not (tmp_path / "a" / "session.rrd").exists()
     chosen = tmp_path / "elsewhere" / "x.rrd"
-    assert main(["simulate", "paper", "--out", str(tmp_path / "b"), "--quiet",
-                 "--record", str(chosen)]) == 0
+    record = ["simulate", "paper", "--out", str(tmp_path / "b"), "--quiet", "--record",
+              str(chosen)]
+    assert main(record) == 2  # its directory is not created: a typo is not made real
+    assert not (tmp_path / "elsewhere").exists() and not (tmp_path / "b").exists()
+    chosen.parent.mkdir()
+    assert main(record) == 0
     assert read_recording(chosen).trace.steps == 400
+    assert [p.name for p in chosen.parent.iterdir()] == ["x.rrd"]  # no temporary file left
+    inside = ["simulate", "paper", "--out", str(tmp_path / "c"), "--quiet", "--record",
+              str(tmp_path / "c" / "run.rrd")]
+    assert main(inside) == 0  # in the run directory that the command makes
 
 
 def test_viz_args_follow_the_options(tmp_path: Path) -> None:
