@@ -23,6 +23,7 @@ from typing import Any
 import numpy as np
 
 from rangeswarm.engine.rtworld import RtWorld
+from rangeswarm.runs.atomic import write_text
 from rangeswarm.spec.scenario import Scenario
 
 
@@ -86,4 +87,4 @@ class RtFaults:
                     "receivers": world.dropped_at[(int(k), int(i))].tolist()}
                    for k, i in zip(*np.nonzero(world.dropped), strict=True)]
         events = sorted(self.events + dropped, key=lambda e: (e["time"], e["kind"]))
-        (out / "events.jsonl").write_text("".join(json.dumps(e) + "\n" for e in events))
+        write_text(out / "events.jsonl", "".join(json.dumps(e) + "\n" for e in events))

@@ -7,14 +7,18 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
 import sys
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
+from rangeswarm.runs.atomic import WriteFailed
 from rangeswarm.viz.options import (
+    VizError,
     add_figure_options,
     fraction,
     live_ports,
+    path_text,
     record_path,
     viz_args,
     wants_recording,
@@ -27,21 +31,32 @@ if TYPE_CHECKING:
 
 
 def record_trace(trace: Trace, run: str, args: argparse.Namespace, run_dir: Path) -> Path | None:
-    """Record a finished (or partial) trace with the sinks the options ask for; the .rrd path."""
+    """Record a finished (or partial) trace with the sinks the options ask for; the .rrd path.
+    The file is written under a temporary name and renamed when whole; one that cannot be
+    written (a full disk) is removed and reported as WriteFailed (rerun's own log lines
+    about it are silenced unless RUST_LOG is set)."""
     if not wants_recording(args):
         return None
+    os.environ.setdefault("RUST_LOG", "off")  # before rerun loads: our line says it all
     from rangeswarm.viz.recorder import Recorder
     from rangeswarm.viz.sinks import open_sinks
     from rangeswarm.wire.telemetry import EndRecord, records
 
     path = record_path(args, run_dir)
-    with open_sinks(run, path, args.live, args.viewer,
-                    live_ports(args)) as sinks:
-        recorder = Recorder(sinks.stream, trace.scenario, run)
-        for record in records(trace):
-            recorder.log(record)
-        done = trace.steps == trace.scenario.steps
-        recorder.finish(EndRecord(trace.steps, "completed" if done else "partial"))
+    tmp = None if path is None else path.with_name(f".{path.name}.{os.getpid()}.tmp")
+    try:
+        with open_sinks(run, tmp, args.live, args.viewer, live_ports(args)) as sinks:
+            recorder = Recorder(sinks.stream, trace.scenario, run)
+            for record in records(trace):
+                recorder.log(record)
+            done = trace.steps == trace.scenario.steps
+            recorder.finish(EndRecord(trace.steps, "completed" if done else "partial"))
+        if tmp is not None and path is not None:
+            os.replace(tmp, path)
+    except (RuntimeError, OSError) as exc:  # rerun's sinks raise RuntimeError
+        if tmp is not None:
+            tmp.unlink(missing_ok=True)
+        raise WriteFailed(path or run_dir, OSError(0, str(exc))) from None
     return path
 
 
@@ -97,8 +112,9 @@ def cmd_review(args: argparse.Namespace) -> int:
         if summary["steps"] < summary["planned_steps"]:
             print(f"  partial run: {summary['steps']} of {summary['planned_steps']} steps")
     if stored is not None and differ:
-        print(f"swarm: warning: the recording and its summary.json differ in {', '.join(differ)}"
-              f"; shown: what the recording holds", file=sys.stderr)
+        source = "the run directory's trace" if recording.path.is_dir() else "the recording"
+        print(f"swarm: warning: {source} and its summary.json differ in {', '.join(differ)}"
+              f"; shown: what {source} holds", file=sys.stderr)
     if recording.salvaged is not None:
         print(f"swarm: warning: {recording.path} was cut short while being written; read its "
               f"first {recording.salvaged} bytes", file=sys.stderr)
@@ -153,7 +169,6 @@ def stored_summary(path: Path) -> dict[str, Any] | None:
 def not_a_run(folder: Path) -> None:
     """Raise VizError saying what ``folder`` is and which command fits, unless it holds a
     run (trace.npz, steps.bin or session.rrd)."""
-    from rangeswarm.viz.options import VizError
 
     if any((folder / name).is_file() for name in ("trace.npz", "steps.bin", "session.rrd")):
         return
@@ -167,7 +182,6 @@ def not_a_run(folder: Path) -> None:
 
 
 def cmd_figures(args: argparse.Namespace) -> int:
-    from rangeswarm.viz.options import VizError
 
     run_dirs = [Path(d) for d in args.run_dir]
     for run_dir in run_dirs:
@@ -175,7 +189,9 @@ def cmd_figures(args: argparse.Namespace) -> int:
             raise NotADirectoryError(f"{run_dir}: not a run directory")
         not_a_run(run_dir)
     margin = None if args.full_horizon else args.margin
-    out = Path(args.out) if args.out else None
+    out = None if args.out is None else Path(args.out)
+    if out is not None and out.exists() and not out.is_dir():
+        raise VizError(f"--out {out}: exists and is not a directory")
     if args.compare:
         if len(run_dirs) < 2:
             raise VizError("--compare: give two runs or more")
@@ -220,7 +236,8 @@ def add_commands(sub: argparse._SubParsersAction) -> None:  # type: ignore[type-
                        "runs (docs/viz.md).")
     p.add_argument("run_dir", nargs="+", help="a run directory (several: each one's figures, "
                    "or with --compare one figure of them all)")
-    p.add_argument("--out", help="output directory (default RUN_DIR/figures; several runs: "
+    p.add_argument("--out", type=path_text,
+                   help="output directory (default RUN_DIR/figures; several runs: "
                    "OUT/<run directory name>; --compare: OUT/compare.F, default the first "
                    "run's figures directory)")
     add_figure_options(p, ["png"])

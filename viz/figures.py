@@ -11,7 +11,8 @@ Time axes end at consensus plus a margin (``horizon``) unless the full horizon i
 
 from __future__ import annotations
 
-from collections.abc import Sequence
+import sys
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -28,7 +29,8 @@ from matplotlib.figure import Figure
 from matplotlib.patches import Circle
 
 from rangeswarm.model.laws import delivery, pairwise_distances
-from rangeswarm.runs.trace import Trace, load_run
+from rangeswarm.runs.atomic import replacing
+from rangeswarm.runs.trace import RunDirError, Trace, load_run
 from rangeswarm.viz.palette import FEW, MARGIN, MIN_TAIL, TEAM_COLOR, agent_colors, unit
 
 __all__ = ["FIGURES", "MARGIN", "consensus_step", "held_ranges", "horizon", "load_trace",
@@ -37,18 +39,49 @@ FIGURES = ("trajectories", "topology", "x", "y", "ranges", "energy")
 TEAM = unit(TEAM_COLOR)
 
 
-def load_trace(run_dir: Path) -> Trace:
-    """The run's trace: trace.npz, else the emulator's step log steps.bin (a launcher
-    killed by SIGKILL writes no trace.npz), else rebuilt from the run's recording."""
-    if (run_dir / "trace.npz").is_file():
-        return load_run(run_dir)
-    if (run_dir / "steps.bin").is_file() and (run_dir / "scenario.toml").is_file():
-        from rangeswarm.engine.steplog import recover
+def _warn(message: str) -> None:
+    print(f"swarm: warning: {message}", file=sys.stderr)
 
-        return recover(run_dir)
+
+def _from_log(run_dir: Path, warn: Callable[[str], None]) -> Trace:
+    from rangeswarm.engine.steplog import read_log
+
+    log = read_log(run_dir)
+    if log.damage is not None:
+        warn(log.damage)
+    return log.trace
+
+
+def _from_recording(run_dir: Path, warn: Callable[[str], None]) -> Trace:
     from rangeswarm.viz.review import read_recording
 
     return read_recording(run_dir).trace
+
+
+def load_trace(run_dir: Path, warn: Callable[[str], None] = _warn) -> Trace:
+    """The run's trace: trace.npz, else the emulator's step log steps.bin (a launcher
+    killed by SIGKILL, or a full disk, leaves no trace.npz), else rebuilt from the run's
+    recording. A source that is damaged is warned about (``warn``, one line) and the next
+    one is read; of a damaged steps.bin, the steps before the first damaged record are
+    (warned about). RunDirError (or RecordingError) when no source is usable."""
+    from rangeswarm.viz.review import RecordingError
+
+    readers: tuple[tuple[str, Callable[[], Trace]], ...] = (
+        ("trace.npz", lambda: load_run(run_dir)),
+        ("steps.bin", lambda: _from_log(run_dir, warn)),
+        ("session.rrd", lambda: _from_recording(run_dir, warn)))
+    sources = [(name, read) for name, read in readers if (run_dir / name).is_file()]
+    if not sources:
+        return _from_recording(run_dir, warn)  # says that there is no recording
+    for at, (_, read) in enumerate(sources):
+        try:
+            return read()
+        except (RunDirError, RecordingError) as exc:
+            if at == len(sources) - 1:
+                raise
+            warn(f"{exc}; reading {sources[at + 1][0]} instead")
+    raise AssertionError("unreachable")
+
 
 
 def consensus_step(trace: Trace) -> int | None:
@@ -316,7 +349,8 @@ def save(fig: Figure, out: Path, name: str, formats: Sequence[str], dpi: float) 
     paths = []
     for fmt in formats:
         path = out / f"{name}.{fmt}"
-        fig.savefig(path, dpi=dpi)
+        with replacing(path) as f:  # whole or not at all
+            fig.savefig(f, dpi=dpi, format=fmt)
         paths.append(path)
     plt.close(fig)
     return paths
@@ -327,6 +361,11 @@ def write_figures(run_dir: Path, out: Path | None = None, formats: Sequence[str]
     """Write the figures of the run in ``run_dir`` (default ``run_dir/figures``)."""
     trace = load_trace(run_dir)
     out = out or run_dir / "figures"
-    out.mkdir(parents=True, exist_ok=True)
+    try:
+        out.mkdir(parents=True, exist_ok=True)
+    except OSError as exc:
+        from rangeswarm.viz.options import VizError
+
+        raise VizError(f"{out}: cannot create the figures' directory: {exc.strerror}") from None
     return [p for name, fig in make_figures(trace, margin).items()
             for p in save(fig, out, name, formats, dpi)]

@@ -19,6 +19,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
+from rangeswarm.runs.atomic import replacing
 from rangeswarm.viz.options import VizError, add_figure_options
 from rangeswarm.viz.sweepplot import choose_x, facets, line_figure, metrics, sweep_of
 
@@ -176,7 +177,8 @@ def write_plots(run_dir: Path, out: Path | None = None,
     for name, figure in figures.items():
         for fmt in formats:
             path = out / f"{name}.{fmt}"
-            figure.savefig(path, dpi=dpi)
+            with replacing(path) as f:  # whole or not at all
+                figure.savefig(f, dpi=dpi, format=fmt)
             paths.append(path)
         plt.close(figure)
     return paths
