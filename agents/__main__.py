@@ -1,5 +1,7 @@
-"""Agent processes: ``python -m rangeswarm.agents --connect EP --scenario FILE --id N [N ...]
-[--run RUN] [--zenoh-config CFG]`` (the command-line contract of docs/deploy.md).
+"""Agent processes: ``python -m rangeswarm.agents [--clock lockstep|realtime] --connect EP
+--scenario FILE --id N [N ...] [--run RUN] [--zenoh-config CFG]`` (the command-line contract
+of docs/deploy.md). ``--clock realtime`` runs the agents on their own wall-clock timers
+(agents/realtime.py); the rest of this page is the lockstep clock.
 
 A thin shell around ``AgentState``: a Zenoh client session; each delivery is handled on the
 Zenoh thread that brings it (``Relay``: validate, law, encode, publish, no hop into the event
@@ -34,6 +36,7 @@ from typing import Any
 import numpy as np
 import zenoh
 
+from rangeswarm.agents import realtime
 from rangeswarm.agents.guard import run_guarded
 from rangeswarm.agents.packed import Outbox, block_decoder
 from rangeswarm.agents.state import AgentCore, ProtocolError, make_state
@@ -52,6 +55,7 @@ from rangeswarm.wire.messages import (
     decode_delivery,
     decode_plain_delivery,
 )
+from rangeswarm.wire.realtime import RtStart
 
 log = logging.getLogger("agents")
 LINGER = 10.0  # s to wait after the final report for the channel to retire its token
@@ -277,18 +281,21 @@ async def run_agent(connect: str, run: str | None, agent: int | Sequence[int],
 
 
 def hex_pair(text: str) -> list[float]:
-    """'X,Y' of float.hex() values (exact positions on the command line)."""
+    """'X,Y', each float.hex() (exact positions on the command line) or decimal."""
     parts = text.split(",")
     if len(parts) != 2:
         raise argparse.ArgumentTypeError(f"expected X,Y, got {text!r}")
     try:
-        return [float.fromhex(x) for x in parts]
+        return [float.fromhex(x) if "0x" in x.lower() else float(x) for x in parts]
     except ValueError as exc:
         raise argparse.ArgumentTypeError(str(exc)) from None
 
 
 def main(argv: Sequence[str] | None = None) -> int:
     p = argparse.ArgumentParser(prog="python -m rangeswarm.agents", description=__doc__)
+    p.add_argument("--clock", choices=("lockstep", "realtime"), default="lockstep",
+                   help="lockstep (default): one step per delivery; realtime: each agent on "
+                   "its own wall-clock timer")
     p.add_argument("--connect", required=True, help="router endpoint, tcp/127.0.0.1:PORT")
     p.add_argument("--scenario", required=True, help="the run's scenario TOML file")
     p.add_argument("--id", "--agent", dest="agent", type=int, nargs="+", required=True,
@@ -312,6 +319,11 @@ def main(argv: Sequence[str] | None = None) -> int:
                    help="restart after a crash: resume at this step (set by the launcher)")
     p.add_argument("--resume-position", type=hex_pair, metavar="X,Y",
                    help="restart after a crash: true position (hex floats, exact)")
+    p.add_argument("--drift", type=float, nargs="+", metavar="D",
+                   help="realtime: relative clock drift, one value or one per id: the "
+                   "period is (T / speed) * (1 + drift)")
+    p.add_argument("--epoch", type=float, help="realtime restart: the run's epoch t0")
+    p.add_argument("--speed", type=float, help="realtime restart: the run's speed")
     args = p.parse_args(argv)
     resume = None
     if args.resume_step is not None:
@@ -320,6 +332,10 @@ def main(argv: Sequence[str] | None = None) -> int:
         resume = (args.resume_step, args.resume_position)
     logging.basicConfig(level=logging.WARNING, stream=sys.stderr,
                         format="%(name)s: %(message)s")
+    if args.clock == "realtime":
+        return _main_realtime(p, args, resume)
+    if args.drift is not None or args.epoch is not None or args.speed is not None:
+        p.error("--drift, --epoch and --speed need --clock realtime")
     ids = list(dict.fromkeys(args.agent))
     subscribers = len(id_blocks(ids)) if args.bundle and len(ids) > 1 else len(ids)
     try:
@@ -333,6 +349,34 @@ def main(argv: Sequence[str] | None = None) -> int:
         lambda: run_agent(args.connect, args.run, args.agent, args.scenario, args.express,
                           args.zenoh_config, resume, args.bundle, args.scalar),
         (ScenarioError, PolicyError, NoChannel, zenoh.ZError), f"agents: error: agent {who}")
+
+
+def _main_realtime(p: argparse.ArgumentParser, args: argparse.Namespace,
+                   resume: tuple[int, list[float]] | None) -> int:
+    """``--clock realtime``: the agents on their own timers (agents/realtime.py)."""
+    ids = args.agent
+    if len(set(ids)) != len(ids):
+        p.error(f"--id {' '.join(map(str, ids))}: ids must be distinct")
+    drifts = args.drift or [0.0]
+    if len(drifts) == 1:
+        drifts = drifts * len(ids)
+    if len(drifts) != len(ids):
+        p.error(f"--drift: expected 1 or {len(ids)} values, got {len(drifts)}")
+    start = None
+    if args.epoch is not None or args.speed is not None:
+        if args.epoch is None or args.speed is None or not args.speed > 0:
+            p.error("--epoch and --speed (> 0) go together")
+        start = RtStart(args.epoch, args.speed)
+    if resume is not None and (start is None or len(ids) != 1):
+        p.error("--resume-step needs --epoch and --speed, and one --id")
+    if args.run is None:
+        p.error("--clock realtime needs --run")
+    at = None if resume is None else (resume[0], np.array(resume[1]))
+    who = " ".join(map(str, ids))
+    return run_guarded(
+        lambda: realtime.run(args.connect, args.run, ids, args.scenario, drifts, start, at),
+        (ScenarioError, PolicyError, realtime.Refusal, zenoh.ZError),
+        f"agents: error: agent {who}")
 
 
 if __name__ == "__main__":

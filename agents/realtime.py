@@ -1,8 +1,10 @@
-"""One agent on its own wall-clock timer (``swarm run --clock realtime``; docs/emulator.md).
+"""Agents on their own wall-clock timers (``swarm run --clock realtime``; docs/emulator.md).
 
-``python -m rangeswarm.agents.realtime --connect EP --run RUN --id I --scenario FILE``. After the
-channel's ``RtStart`` (epoch t0, speed X), tick k is due at ``t0 + k * (T / X) * (1 +
-drift)`` on this process's clock, with no barrier. At tick k the agent publishes its
+``python -m rangeswarm.agents --clock realtime --connect EP --run RUN --id I [I ...]
+--scenario FILE [--drift D [D ...]]``: one agent, or several packed in this process, each
+with its own timer and drift, its own keys and ready token (one shared session). After the
+channel's ``RtStart`` (epoch t0, speed X), tick k of agent i is due at ``t0 + k * (T / X) *
+(1 + drift_i)`` on this process's clock, with no barrier. At tick k the agent publishes its
 ``RtReport`` (r_i[k], u_i[k-1], and the range and next_k if its schedule transmits at
 its own step k), waits half a period for what is on the air (the ack of its
 transmission, the others' messages), then computes u_i[k] from the messages it holds (a
@@ -14,31 +16,30 @@ repeats that report every REPEAT s until the channel's ``RtEnd``, and leaves. If
 channel's liveliness token goes (a channel restart), it keeps ticking and waits REJOIN s
 for the token to come back (the client session reconnects by itself).
 A restart after a crash (``--epoch --speed --resume-step --resume-position``): a fresh
-process with no memory, at its true position, joining at the current own step of its clock.
+process of one agent with no memory, at its true position, joining at the current own step
+of its clock.
 """
 
 from __future__ import annotations
 
-import argparse
 import asyncio
 import logging
 import math
-import sys
 import time
+from collections import Counter
 from collections.abc import Callable, Sequence
 from dataclasses import replace
+from typing import Any
 
 import numpy as np
 import zenoh
 
-from rangeswarm.agents.guard import run_guarded
 from rangeswarm.agents.rtplan import Pending, replan
 from rangeswarm.agents.state import AgentState
-from rangeswarm.model.policies import PolicyError
 from rangeswarm.model.schedules import NO_NEXT
 from rangeswarm.net.bridge import Inbox, Liveliness, client_config, publisher
 from rangeswarm.net.keys import key
-from rangeswarm.spec.scenario import Scenario, ScenarioError, load
+from rangeswarm.spec.scenario import Scenario, load
 from rangeswarm.wire.mac import NO_MAC, Keys, Sealer, sealer
 from rangeswarm.wire.realtime import (
     RtAck,
@@ -194,72 +195,94 @@ def join_step(start: RtStart, T: float, drift: float, resume_step: int, steps: i
     return min(steps, max(resume_step, math.ceil((now - start.t0) / period)))
 
 
-async def run(connect: str, run_name: str, i: int, scenario_path: str, drift: float,
-              start_given: RtStart | None = None,
+class Refusal(Exception):
+    """A start-up problem told in one line (an id outside the team, a bad key)."""
+
+
+async def run(connect: str, run_name: str, ids: Sequence[int], scenario_path: str,
+              drifts: Sequence[float], start_given: RtStart | None = None,
               resume: tuple[int, np.ndarray] | None = None) -> int:
+    """Run the agents ``ids`` (drift ``drifts[x]`` each) until the channel's RtEnd: 0 when
+    all are done, 3 when the channel went first. ``resume``: (own step, true position) of
+    a restart after a crash (one agent)."""
     scenario = load(scenario_path)
-    if not 0 <= i < scenario.n:
-        print(f"agents.realtime: error: --id {i} outside 0..{scenario.n - 1}", file=sys.stderr)
-        return 2
-    agent = RtAgent(scenario, i)
+    bad = [i for i in ids if not 0 <= i < scenario.n]
+    if bad:
+        raise Refusal(f"--id {bad[0]} outside 0..{scenario.n - 1}")
+    agents = [RtAgent(scenario, i) for i in ids]
     try:  # the message keys, set by the launcher (channel.procs)
         keys = Keys.from_env()
     except ValueError as exc:
-        print(f"agents.realtime: error: {exc}", file=sys.stderr)
-        return 2
-    own = sealer(keys, str(i), key(run_name, "rt", "deliver", i))
+        raise Refusal(str(exc)) from None
     first = sealer(keys, "all", key(run_name, "rt", "start"))
     last = sealer(keys, "all", key(run_name, "rt", "end"))
     loop = asyncio.get_running_loop()
-    # checked on arrival (``early``): a flood of forged messages takes no room in the queues
-    inbox: Inbox[RtMessage | RtAck] = Inbox(
-        loop, lambda b, _: decode_incoming(own.open(b), scenario.n, scenario.steps), 4096,
-        f"agent {i}", early=True)
+    who = " ".join(map(str, ids))
     starts: Inbox[RtStart] = Inbox(loop, lambda b, _: decode_start(first.open(b)), 4,
-                                   f"agent {i}", early=True)
-    ends: Inbox[RtEnd] = Inbox(loop, lambda b, _: decode_end(last.open(b)), 4, f"agent {i}",
-                               early=True)
+                                   f"agents {who}", early=True)
+    ends: Inbox[RtEnd] = Inbox(loop, lambda b, _: decode_end(last.open(b)), 4,
+                               f"agents {who}", early=True)
+    inboxes = [_inbox(loop, keys, run_name, a.agent, scenario) for a in agents]
     alive = Liveliness(loop)
     with zenoh.open(client_config(connect)) as session:
         channel_key = key(run_name, "alive", "channel")
         declared = [
             session.liveliness().declare_subscriber(channel_key, alive.callback, history=True),
-            session.declare_subscriber(key(run_name, "rt", "deliver", i), inbox.handler()),
             session.declare_subscriber(key(run_name, "rt", "start"), starts.handler()),
             session.declare_subscriber(key(run_name, "rt", "end"), ends.handler()),
-        ]
-        pub = publisher(session, key(run_name, "rt", "report", i))
-        token = session.liveliness().declare_token(key(run_name, "ready", "agent", i))
+            *[session.declare_subscriber(key(run_name, "rt", "deliver", a.agent),
+                                         box.handler()) for a, box in zip(agents, inboxes,
+                                                                          strict=True)]]
+        pubs = [publisher(session, key(run_name, "rt", "report", a.agent)) for a in agents]
+        tokens = [session.liveliness().declare_token(key(run_name, "ready", "agent", a.agent))
+                  for a in agents]
         start = start_given or await starts.get()
         if resume is not None:  # a fresh process after a crash: no memory, true position
-            agent.resume(join_step(start, scenario.T, drift, resume[0], scenario.steps,
-                                   time.time()), resume[1])
-        def refused() -> tuple[tuple[str, int], ...]:
-            counts = inbox.kinds + starts.kinds + ends.kinds
-            counts["out_of_step"] += agent.ignored
-            return tuple(sorted((k, v) for k, v in counts.items() if v))
+            agents[0].resume(join_step(start, scenario.T, drifts[0], resume[0],
+                                       scenario.steps, time.time()), resume[1])
 
-        ticks = asyncio.create_task(tick_loop(
-            agent, inbox, start, pub, drift,
-            sealer(keys, str(i), key(run_name, "rt", "report", i)), refused))
-        gone = asyncio.create_task(_watch_channel(alive, channel_key, agent))
+        def refused(x: int) -> Callable[[], tuple[tuple[str, int], ...]]:
+            def counts() -> tuple[tuple[str, int], ...]:  # shared inboxes: the first agent's
+                c = inboxes[x].kinds + (starts.kinds + ends.kinds if x == 0 else Counter())
+                c["out_of_step"] += agents[x].ignored
+                return tuple(sorted((k, v) for k, v in c.items() if v))
+            return counts
+
+        ticks = asyncio.gather(*[tick_loop(
+            a, box, start, pub, drift,
+            sealer(keys, str(a.agent), key(run_name, "rt", "report", a.agent)), refused(x))
+            for x, (a, box, pub, drift) in enumerate(zip(agents, inboxes, pubs, drifts,
+                                                         strict=True))])
+        gone = asyncio.create_task(_watch_channel(alive, channel_key, agents))
         end = asyncio.create_task(ends.get())
-        await asyncio.wait({ticks, gone, end}, return_when=asyncio.FIRST_COMPLETED)
+        tasks: set[asyncio.Future[Any]] = {ticks, gone, end}
+        await asyncio.wait(tasks, return_when=asyncio.FIRST_COMPLETED)
         if not ticks.done():
             ticks.cancel()
-            log.warning("agent %d: channel %s at step %d", i,
-                        "ended the run" if end.done() else "gone", agent.k)
+            log.warning("agents %s: channel %s at step %d", who,
+                        "ended the run" if end.done() else "gone", min(a.k for a in agents))
             return 3
         ticks.result()
-        repeat = asyncio.create_task(_repeat_final(agent, pub))
+        repeat = [asyncio.create_task(_repeat_final(a, pub))
+                  for a, pub in zip(agents, pubs, strict=True)]
         await asyncio.wait({gone, end}, timeout=LINGER, return_when=asyncio.FIRST_COMPLETED)
-        for t in (gone, end, repeat):
+        for t in (gone, end, *repeat):
             t.cancel()
-        bad = inbox.rejected + agent.ignored
-        if bad:
-            log.warning("agent %d: %d malformed or stale messages ignored", i, bad)
-        del declared, token
+        for a, box in zip(agents, inboxes, strict=True):
+            if box.rejected + a.ignored:
+                log.warning("agent %d: %d malformed or stale messages ignored", a.agent,
+                            box.rejected + a.ignored)
+        del declared, tokens
     return 0
+
+
+def _inbox(loop: asyncio.AbstractEventLoop, keys: Keys | None, run_name: str, i: int,
+           scenario: Scenario) -> Inbox[RtMessage | RtAck]:
+    """Agent i's deliveries and acks, checked on arrival (``early``: a flood of forged
+    messages takes no room in the queue)."""
+    own = sealer(keys, str(i), key(run_name, "rt", "deliver", i))
+    return Inbox(loop, lambda b, _: decode_incoming(own.open(b), scenario.n, scenario.steps),
+                 4096, f"agent {i}", early=True)
 
 
 async def _repeat_final(agent: RtAgent, pub: zenoh.Publisher) -> None:
@@ -272,61 +295,18 @@ async def _repeat_final(agent: RtAgent, pub: zenoh.Publisher) -> None:
         pub.put(agent.final)
 
 
-async def _watch_channel(alive: Liveliness, channel_key: str, agent: RtAgent) -> None:
+async def _watch_channel(alive: Liveliness, channel_key: str,
+                         agents: Sequence[RtAgent]) -> None:
     """Return once the channel's token went and did not come back within REJOIN s (a
     channel restart brings it back)."""
     while True:
         while channel_key not in alive.gone or channel_key in alive.alive:
             await alive.wait_change()
-        log.warning("agent %d: channel token gone at step %d; waiting for it", agent.agent,
-                    agent.k)
+        log.warning("agents %s: channel token gone at step %d; waiting for it",
+                    " ".join(str(a.agent) for a in agents), min(a.k for a in agents))
         try:
             async with asyncio.timeout(REJOIN):
                 while channel_key not in alive.alive:
                     await alive.wait_change()
         except TimeoutError:
             return
-
-
-def hex_pair(text: str) -> np.ndarray:
-    """X,Y as two floats, each decimal or float.hex (exact)."""
-    try:
-        x, y = (float.fromhex(v) if "0x" in v.lower() else float(v) for v in text.split(","))
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"expected X,Y, got {text!r}") from None
-    return np.array([x, y])
-
-
-def main(argv: Sequence[str] | None = None) -> int:
-    p = argparse.ArgumentParser(prog="python -m rangeswarm.agents.realtime", description=__doc__)
-    p.add_argument("--connect", required=True)
-    p.add_argument("--run", required=True)
-    p.add_argument("--id", type=int, required=True)
-    p.add_argument("--scenario", required=True)
-    p.add_argument("--drift", type=float, default=0.0,
-                   help="relative clock drift: the period is (T / speed) * (1 + drift)")
-    p.add_argument("--epoch", type=float, help="a restart: the run's epoch t0 (no RtStart)")
-    p.add_argument("--speed", type=float, help="a restart: the run's speed")
-    p.add_argument("--resume-step", type=int, help="a restart: join at this own step or later")
-    p.add_argument("--resume-position", type=hex_pair, metavar="X,Y",
-                   help="a restart: the true position (float.hex pair)")
-    args = p.parse_args(argv)
-    start = resume = None
-    if args.epoch is not None or args.speed is not None:
-        if args.epoch is None or args.speed is None or not args.speed > 0:
-            p.error("--epoch and --speed (> 0) go together")
-        start = RtStart(args.epoch, args.speed)
-    if args.resume_step is not None:
-        if args.resume_position is None or start is None:
-            p.error("--resume-step needs --resume-position, --epoch and --speed")
-        resume = (args.resume_step, args.resume_position)
-    logging.basicConfig(level=logging.WARNING, stream=sys.stderr,
-                        format="%(name)s: %(message)s")
-
-    return run_guarded(
-        lambda: run(args.connect, args.run, args.id, args.scenario, args.drift, start, resume),
-        (ScenarioError, PolicyError, zenoh.ZError), f"agents.realtime: error: agent {args.id}")
-
-
-if __name__ == "__main__":
-    raise SystemExit(main())

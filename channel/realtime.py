@@ -1,15 +1,16 @@
 """``emulate_realtime``: the emulator under a wall-clock (``swarm run --clock realtime``).
 
-The channel hosts the router, spawns one ``python -m rangeswarm.agents.realtime`` process per agent
-(and the observer, if any), waits for their ready tokens and publishes ``RtStart`` (a
-common epoch a little ahead, the speed). From then on there is no barrier: each agent ticks
-on its own timer and the channel handles each report on arrival (``RtWorld``): deliveries
-judged against the latest known positions, acks, energy, latency, and the scenario's
-faults (``RtFaults``: loss and held deliveries in the world, crashes as SIGKILLs and
-fresh processes, channel restarts as a new router session). When every agent's step-K
-report is in, the channel publishes ``RtEnd`` and retires its liveliness token (the agents
-leave) and writes the run directory (events.jsonl included); on SIGINT/SIGTERM or a failed
-child it stops every child and writes the completed steps.
+The channel hosts the router, spawns the agent processes (``python -m rangeswarm.agents
+--clock realtime``, one agent each or a packed block of consecutive ids, each agent with its
+own timer and drift) and the observer, if any, waits for their ready tokens and publishes
+``RtStart`` (a common epoch a little ahead, the speed). From then on there is no barrier:
+each agent ticks on its own timer and the channel handles each report on arrival
+(``RtWorld``): deliveries judged against the latest known positions, acks, energy, latency,
+and the scenario's faults (``RtFaults``: loss and held deliveries in the world, crashes as
+SIGKILLs and fresh processes, channel restarts as a new router session). When every agent's
+step-K report is in, the channel publishes ``RtEnd`` and retires its liveliness token (the
+agents leave) and writes the run directory (events.jsonl included); on SIGINT/SIGTERM or a
+failed child it stops every child and writes the completed steps.
 """
 
 from __future__ import annotations
@@ -37,6 +38,7 @@ from rangeswarm.channel.emulator import (
     free_port,
     recording_status,
 )
+from rangeswarm.channel.procs import process_blocks
 from rangeswarm.channel.rtfaults import RtFaults
 from rangeswarm.channel.rtobserver import RtTelemetry
 from rangeswarm.channel.rtprocs import RtChildren, RtRouter
@@ -85,7 +87,8 @@ def emulate_realtime(scenario: Scenario, out: Path, *, speed: float = 1.0,
                      ready_timeout: float = 60.0, quiet: bool = True,
                      observer: Sequence[str] | None = None,
                      observer_cmd: Sequence[str] = VIZ, tls: bool = False,
-                     auth: bool = True, macs: bool | None = None) -> Trace:
+                     auth: bool = True, macs: bool | None = None,
+                     agents_per_process: int = 1) -> Trace:
     """Run ``scenario`` in real time at ``speed`` (period T / speed s); write ``out``.
 
     ``drift``: per-agent clock drift overriding the scenario's ``agents[i].drift``.
@@ -95,19 +98,27 @@ def emulate_realtime(scenario: Scenario, out: Path, *, speed: float = 1.0,
     certificate made for the run (rangeswarm.net.auth.Tls), trusted by every child; ``auth``
     (default; False is ``--insecure``): per-run Zenoh credentials for every child and the
     allow-list access control on the router (rangeswarm.net.auth.Credentials); ``macs`` (default:
-    as ``auth``): every message authenticated with per-run keys (rangeswarm.wire.mac). Raises
+    as ``auth``): every message authenticated with per-run keys (rangeswarm.wire.mac).
+    ``agents_per_process``: M agents in each process (ceil(N / M) processes; crash faults
+    act on one agent's process and need M = 1). Raises
     Interrupted on SIGINT/SIGTERM (main thread) and EmulationError when a child fails or
     nothing arrives for a while; the run directory holds the completed steps."""
     if not speed > 0 or not np.isfinite(speed):
         raise ValueError(f"speed: must be positive, got {speed!r}")
     drifts = run_drift(scenario, drift)
+    if agents_per_process < 1:
+        raise ValueError(f"agents per process: must be >= 1, got {agents_per_process}")
+    if agents_per_process > 1 and scenario.faults.crashes:
+        raise ValueError("agents per process > 1 works without crash faults (they act on "
+                         "one agent's process)")
     resolve(scenario.policy)  # a policy that cannot be imported fails here, before any child
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     (out / "scenario.toml").write_text(to_toml(scenario))
     job = _Run(scenario, out, speed, drifts, port or free_port(), ready_timeout, quiet,
                Tls.generate() if tls else None, auth,
-               Keys.generate() if (auth if macs is None else macs) else None)
+               Keys.generate() if (auth if macs is None else macs) else None,
+               agents_per_process)
     job.observer, job.observer_cmd = observer, observer_cmd
     return asyncio.run(job.main())
 
@@ -117,7 +128,7 @@ class _Run:
 
     def __init__(self, scenario: Scenario, out: Path, speed: float, drift: list[float],
                  port: int, ready_timeout: float, quiet: bool, tls: Tls | None,
-                 auth: bool, keys: Keys | None = None) -> None:
+                 auth: bool, keys: Keys | None = None, per_process: int = 1) -> None:
         self.scenario, self.out, self.speed, self.drift = scenario, out, speed, drift
         self.ready_timeout, self.quiet, self.tls = ready_timeout, quiet, tls
         self.world = RtWorld(scenario, speed)
@@ -125,8 +136,9 @@ class _Run:
         self.run, self.listen = "rt" + uuid.uuid4().hex[:12], loopback(port)
         if tls is not None:
             self.listen = self.listen.replace("tcp/", "tls/", 1)
-        creds = self.creds = Credentials.generate(self.run, scenario.n, realtime=True) \
-            if auth else None
+        self.per_process = per_process
+        creds = self.creds = Credentials.generate(
+            self.run, process_blocks(scenario.n, per_process), realtime=True) if auth else None
 
         def child_env(user: str) -> dict[str, str]:
             return (creds.env(user) if creds else {}) | (tls.env() if tls else {})
@@ -222,7 +234,7 @@ class _Run:
             lambda i: bool(world.last_k[i] >= K or not world.up[i])))
         tokens = [key(self.run, "ready", "agent", i) for i in range(n)]
         await _either(children.start_agents(  # a window, as in lockstep
-            n, self.listen, self.run, self.out / "scenario.toml", True, 1, True,
+            n, self.listen, self.run, self.out / "scenario.toml", True, self.per_process, True,
             lambda ids: all(tokens[i] in ready.alive or world.gone[i] for i in ids),
             ready.wait_change, START_WINDOW, self.ready_timeout), watch)
         try:

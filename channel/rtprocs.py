@@ -20,8 +20,9 @@ from rangeswarm.wire.realtime import RtEnd, RtReport, RtStart
 
 
 class RtChildren(Children):
-    """Children whose agents are ``python -m rangeswarm.agents.realtime`` processes; once
-    the epoch is set (``start``), a (re)spawned agent is told it on its command line."""
+    """Children whose agents are ``python -m rangeswarm.agents --clock realtime`` processes
+    (one agent or a packed block each); once the epoch is set (``start``), a (re)spawned
+    agent is told it on its command line."""
 
     def __init__(self, log_dir: Path, drift: Sequence[float],
                  env: Callable[[str], dict[str, str]] | None = None,
@@ -36,12 +37,12 @@ class RtChildren(Children):
 
     def _agent_cmd(self, ids: Sequence[int]) -> list[str]:
         connect, run, scenario_path, _ = self._agent_args
-        (i,) = ids
         epoch = [] if self.start is None else [
             f"--epoch={self.start.t0!r}", f"--speed={self.start.speed!r}"]
-        return [*python_module("rangeswarm.agents.realtime"), "--connect", connect, "--run", run,
-                "--id", str(i), "--scenario", str(scenario_path),
-                f"--drift={self.drift[i]!r}", *epoch]
+        return [*python_module("rangeswarm.agents"), "--clock", "realtime", "--connect",
+                connect, "--run", run, "--scenario", str(scenario_path),
+                "--id", *map(str, ids), "--drift", *(repr(self.drift[i]) for i in ids),
+                *epoch]
 
 
 class RtRouter:

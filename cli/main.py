@@ -129,9 +129,7 @@ def cmd_run(args: argparse.Namespace) -> int:
 
     def check(scenario: Scenario) -> None:
         require_lockstep(scenario, "the lockstep clock")
-        if args.agents_per_process > 1 and scenario.faults.crashes:
-            raise CommandError("--agents-per-process > 1 works without crash faults (they act "
-                               "on one agent's process)")
+        require_packable(args, scenario)
 
     scenario, out = scenario_and_run_dir(args, "emu", check)
     observer = observer_args(args, out) if wants_recording(args) else None
@@ -153,6 +151,13 @@ def cmd_run(args: argparse.Namespace) -> int:
         else ""
     print(f"run directory: {out}{recording}")
     return 0
+
+
+def require_packable(args: argparse.Namespace, scenario: Scenario) -> None:
+    """Crash faults act on one agent's process: packed processes (either clock) refuse them."""
+    if args.agents_per_process > 1 and scenario.faults.crashes:
+        raise CommandError("--agents-per-process > 1 works without crash faults (they act "
+                           "on one agent's process)")
 
 
 def completed(exc: Interrupted, scenario: Scenario, out: Path, show_partial: bool
@@ -179,9 +184,7 @@ def cmd_run_realtime(args: argparse.Namespace) -> int:
 
     def check(scenario: Scenario) -> None:
         nonlocal drift
-        if args.agents_per_process > 1:
-            raise CommandError("--clock realtime works without --agents-per-process "
-                               "(not implemented)")
+        require_packable(args, scenario)
         try:  # --drift overrides the scenario's agents[i].drift
             drift = check_drift(args.drift, scenario.n) if args.drift else None
         except ValueError as exc:
@@ -192,7 +195,8 @@ def cmd_run_realtime(args: argparse.Namespace) -> int:
     speed = 1.0 if args.speed is None else args.speed
     try:
         trace = emulate_realtime(scenario, out, speed=speed, drift=drift, quiet=args.quiet,
-                                 observer=observer, tls=args.tls, auth=not args.insecure)
+                                 observer=observer, tls=args.tls, auth=not args.insecure,
+                                 agents_per_process=args.agents_per_process)
     except Interrupted as exc:
         done = completed(exc, scenario, out, show_partial=False)
         if done is None:

@@ -190,7 +190,6 @@ def test_scenario_random_out_a_directory(tmp_path: Path) -> None:
 
 @pytest.mark.parametrize("args", [
     ["simulate", "paper", "--policy", "nope"],
-    ["run", "paper", "--clock", "realtime", "--agents-per-process", "2"],
     ["run", "paper", "--clock", "realtime", "--drift", "0.9"],
 ])
 def test_refused_runs_leave_no_directory(args: list[str], tmp_path: Path,

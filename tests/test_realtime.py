@@ -41,11 +41,11 @@ def paper(steps: int) -> Scenario:
     return dataclasses.replace(load("paper"), steps=steps)
 
 
-def check_run(out: Path, steps: int) -> dict[str, Any]:
+def check_run(out: Path, steps: int, processes: int = 4) -> dict[str, Any]:
     summary: dict[str, Any] = json.loads((out / "summary.json").read_text())
     assert summary["clock"] == "realtime" and summary["reason"] == "completed"
     assert summary["steps"] == steps
-    assert summary["agent_exit_codes"] == [0, 0, 0, 0]  # every agent left by itself
+    assert summary["agent_exit_codes"] == [0] * processes  # every agent left by itself
     for name in ("latency_ms", "transmission_latency_ms"):
         lat = summary[name]
         assert lat["count"] >= 4 * steps  # paper: everyone transmits every step
@@ -93,13 +93,15 @@ def test_speed_10_full_paper(tmp_path: Path) -> None:
 
 @pytest.mark.integration
 @pytest.mark.timeout(180)
-def test_speed_10_full_paper_with_drift(tmp_path: Path) -> None:
+@pytest.mark.parametrize("per_process", [1, 2])
+def test_speed_10_full_paper_with_drift(tmp_path: Path, per_process: int) -> None:
+    """Each agent keeps its own timer and drift, also two to a process (packed)."""
     drifts = (0.0, 0.01, -0.01, 0.02)  # the scenario's agents[i].drift
     s = paper(400)
     s = dataclasses.replace(s, agents=tuple(dataclasses.replace(a, drift=d)
                                             for a, d in zip(s.agents, drifts, strict=True)))
-    emulate_realtime(s, tmp_path / "run", speed=10.0)
-    summary = check_run(tmp_path / "run", 400)
+    emulate_realtime(s, tmp_path / "run", speed=10.0, agents_per_process=per_process)
+    summary = check_run(tmp_path / "run", 400, processes=4 // per_process)
     assert summary["drift"] == [0.0, 0.01, -0.01, 0.02]
     # (K+1, N): own tick k of each agent, s after the epoch
     stamps = load_arrays(tmp_path / "run" / "trace.npz")["send_time"]
@@ -210,3 +212,20 @@ def test_realtime_run_warns_when_latency_swamps_the_period(tmp_path: Path) -> No
     warning = summary["latency_warning"]
     assert warning is not None and "of the step period 0.1 ms" in warning
     assert f"warning: {warning}" in done.stderr
+
+
+@pytest.mark.parametrize(("args", "says"), [
+    (["--id", "0", "--drift", "0.1"], "need --clock realtime"),
+    (["--clock", "realtime", "--run", "r", "--id", "0", "1", "--drift", "0.1", "0.2", "0.3"],
+     "expected 1 or 2 values"),
+    (["--clock", "realtime", "--id", "0"], "needs --run"),
+    (["--clock", "realtime", "--run", "r", "--id", "0", "0"], "must be distinct"),
+])
+def test_one_agent_process_for_both_clocks_refuses_bad_options(args: list[str],
+                                                                says: str) -> None:
+    """``python -m rangeswarm.agents`` is the agent process of both clocks: the real-time
+    options are checked before anything connects (one line, exit 2)."""
+    done = subprocess.run([sys.executable, "-m", "rangeswarm.agents", "--connect",
+                           "tcp/127.0.0.1:9", "--scenario", "paper", *args],
+                          capture_output=True, text=True, timeout=60)
+    assert done.returncode == 2 and says in done.stderr, done.stderr

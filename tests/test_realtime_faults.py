@@ -17,7 +17,7 @@ from rangeswarm.engine.rtworld import RtWorld
 from rangeswarm.engine.steplog import steps_on_disk
 from rangeswarm.model.faults import delivery_delays, dropped_deliveries
 from rangeswarm.runs.tracefile import load_arrays
-from rangeswarm.spec.scenario import Faults, Scenario, load
+from rangeswarm.spec.scenario import Crash, Faults, Scenario, load, to_toml
 from rangeswarm.study.generate import random_scenario
 from rangeswarm.wire.realtime import RtAck, RtReport
 
@@ -334,11 +334,13 @@ def test_event_record_round_trip_and_realtime_refusals(
     assert decode(EventRecord("channel_restart", 5, None, "x").to_wire()).agent is None
     with pytest.raises(TelemetryError):
         decode(b"\x84\xa4kind\xa5event\xa5event\xa1x\xa4step\xa1y\xa4text\xa1z")
-    assert main(["run", "paper", "--clock", "realtime", "--out", str(tmp_path / "r"),
+    crashing = tmp_path / "crash.toml"
+    crashing.write_text(to_toml(paper(50, crashes=(Crash(1, 10, None),))))
+    assert main(["run", str(crashing), "--clock", "realtime", "--out", str(tmp_path / "r"),
                  "--agents-per-process", "2"]) == 2
     err = capsys.readouterr().err.strip().splitlines()
-    assert err == ["swarm: error: --clock realtime works without --agents-per-process "
-                   "(not implemented)"]
+    assert err == ["swarm: error: --agents-per-process > 1 works without crash faults (they "
+                   "act on one agent's process)"]
     assert not (tmp_path / "r").exists()
 
 

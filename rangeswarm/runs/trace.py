@@ -9,11 +9,11 @@ from typing import Any
 
 import numpy as np
 
-from rangeswarm.runs import tables
 from rangeswarm.model.laws import BoolArray, FloatArray, IntArray, spread
+from rangeswarm.runs import tables
 from rangeswarm.runs.provenance import provenance, write_json
-from rangeswarm.spec.scenario import Scenario, ScenarioError, load, to_toml
 from rangeswarm.runs.tracefile import SparseDelivered, TraceFileError, read_trace, write_trace
+from rangeswarm.spec.scenario import Scenario, ScenarioError, load, to_toml
 
 
 class RunDirError(ValueError):
