@@ -40,6 +40,7 @@ from rangeswarm.agents.state import AgentCore, ProtocolError, make_state
 from rangeswarm.bundle import DeliveryBundle, block_name, id_blocks
 from rangeswarm.channel.bridge import Direct, Liveliness, client_config, publisher
 from rangeswarm.channel.keys import key
+from rangeswarm.channel.ready import agent_token, own_secret
 from rangeswarm.mac import Keys, Sealer, sealer
 from rangeswarm.policies import PolicyError
 from rangeswarm.scenario import ScenarioError, load
@@ -248,7 +249,7 @@ async def run_agent(connect: str, run: str | None, agent: int | Sequence[int],
         declared = [
             session.liveliness().declare_subscriber(channel_key, alive.callback, history=True)]
         relay = Relay(session, run, states, express, bundle and len(ids) > 1, keys)
-        tokens = [session.liveliness().declare_token(key(run, "ready", "agent", i))
+        tokens = [session.liveliness().declare_token(agent_token(run, i, own_secret()))
                   for i in ids]
         gone = False
         try:

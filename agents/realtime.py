@@ -36,6 +36,7 @@ from rangeswarm.agents.rtplan import Pending, replan
 from rangeswarm.agents.state import AgentState
 from rangeswarm.channel.bridge import Inbox, Liveliness, client_config, publisher
 from rangeswarm.channel.keys import key
+from rangeswarm.channel.ready import agent_token, own_secret
 from rangeswarm.mac import NO_MAC, Keys, Sealer, sealer
 from rangeswarm.policies import PolicyError
 from rangeswarm.rtwire import (
@@ -229,7 +230,7 @@ async def run(connect: str, run_name: str, i: int, scenario_path: str, drift: fl
             session.declare_subscriber(key(run_name, "rt", "end"), ends.handler()),
         ]
         pub = publisher(session, key(run_name, "rt", "report", i))
-        token = session.liveliness().declare_token(key(run_name, "ready", "agent", i))
+        token = session.liveliness().declare_token(agent_token(run_name, i, own_secret()))
         start = start_given or await starts.get()
         if resume is not None:  # a fresh process after a crash: no memory, true position
             agent.resume(join_step(start, scenario.T, drift, resume[0], scenario.steps,

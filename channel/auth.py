@@ -8,12 +8,12 @@ command line). The router (the channel's session) reads them from a dictionary f
 exists only while the session opens, and applies an allow-list, default deny: an agent
 process may publish only on its own report keys (``swarm/<run>/report/<i>``, its block's
 ``report/<a>-<b>``; ``rt/report/<i>`` under the real-time clock), subscribe only to its own
-delivery keys (and the real-time start and end), declare only its own ready tokens and
-watch the channel's liveliness; the observer may only subscribe to the telemetry and
-declare its ready token. Anything else is dropped by the router, and a client with wrong
-or no credentials cannot join. ``--tls`` makes the router listen on
-``tls/127.0.0.1:PORT`` with a certificate signed by a CA made
-for the run; clients trust that CA only.
+delivery keys (and the real-time start and end), declare only its own ready tokens (under
+its secret ready id, channel.ready) and watch the channel's liveliness; the observer may
+only subscribe to the telemetry and declare its ready token. Anything else is dropped by
+the router, and a client with wrong or no credentials cannot join. ``--tls`` makes the
+router listen on ``tls/127.0.0.1:PORT`` with a certificate signed by a CA made for the run;
+clients trust that CA only.
 """
 
 from __future__ import annotations
@@ -34,6 +34,7 @@ import zenoh
 from rangeswarm.bundle import block_name
 from rangeswarm.channel.keys import key
 from rangeswarm.channel.procs import process_user
+from rangeswarm.channel.ready import ReadyIds, agent_token, viz_token
 
 USER_ENV, PASSWORD_ENV = "RANGESWARM_ZENOH_USER", "RANGESWARM_ZENOH_PASSWORD"
 CA_ENV = "RANGESWARM_ZENOH_CA"  # a CA certificate file trusted by the clients (deployments)
@@ -76,15 +77,21 @@ class Credentials:
     blocks: tuple[tuple[int, ...], ...]  # the agent ids of each process
     passwords: dict[str, str]
     realtime: bool = False  # the real-time clock's keys (swarm/<run>/rt/...)
+    ready: ReadyIds | None = None  # the processes' ready ids (channel.ready)
 
     @staticmethod
     def generate(run: str, blocks: int | Sequence[Sequence[int]],
-                 realtime: bool = False) -> Credentials:
-        """``blocks``: the ids of each agent process, or N for one agent per process."""
+                 realtime: bool = False, ready: ReadyIds | None = None) -> Credentials:
+        """``blocks``: the ids of each agent process, or N for one agent per process;
+        ``ready``: their ready ids (each user may declare only its own tokens)."""
         ids = tuple((i,) for i in range(blocks)) if isinstance(blocks, int) \
             else tuple(tuple(b) for b in blocks)
         users = [process_user(b) for b in ids] + [VIZ_USER, "channel"]
-        return Credentials(run, ids, {u: secrets.token_urlsafe(18) for u in users}, realtime)
+        return Credentials(run, ids, {u: secrets.token_urlsafe(18) for u in users}, realtime,
+                           ready)
+
+    def _secret(self, user: str) -> str | None:
+        return self.ready.get(user) if self.ready is not None else None
 
     def env(self, user: str) -> dict[str, str]:
         """The child's environment entries for ``user``."""
@@ -111,7 +118,7 @@ class Credentials:
             _allow(f"{user}-sub", ["ingress"], ["declare_subscriber"], sub),
             _allow(f"{user}-get", ["egress"], ["put"], sub),
             _allow(f"{user}-token", ["ingress"], ["liveliness_token"],
-                   [key(run, "ready", "agent", i) for i in ids]),
+                   [agent_token(run, i, self._secret(user)) for i in ids]),
             _allow(f"{user}-watch", ["ingress"],
                    ["declare_liveliness_subscriber", "liveliness_query"], alive),
             _allow(f"{user}-alive", ["egress"], ["liveliness_token", "reply"], alive),
@@ -125,7 +132,8 @@ class Credentials:
         users[VIZ_USER] = [
             _allow("viz-sub", ["ingress"], ["declare_subscriber"], [key(run, "telemetry")]),
             _allow("viz-get", ["egress"], ["put"], [key(run, "telemetry")]),
-            _allow("viz-token", ["ingress"], ["liveliness_token"], [key(run, "ready", "viz")]),
+            _allow("viz-token", ["ingress"], ["liveliness_token"],
+                   [viz_token(run, self._secret(VIZ_USER))]),
         ]
         rules = [r for rs in users.values() for r in rs]
         subjects = [{"id": u, "usernames": [u]} for u in users]

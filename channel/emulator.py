@@ -26,13 +26,20 @@ from typing import Any
 import zenoh
 
 from rangeswarm.bundle import block_name
+from rangeswarm.channel import readback
 from rangeswarm.channel.auth import Credentials, Tls
 from rangeswarm.channel.bridge import loopback, router_config
 from rangeswarm.channel.faults import FaultDriver, wait_until
-from rangeswarm.channel.keys import key
-from rangeswarm.channel.procs import ChildFailed, Children, process_blocks, python_module
+from rangeswarm.channel.procs import (
+    ChildFailed,
+    Children,
+    process_blocks,
+    process_user,
+    python_module,
+)
+from rangeswarm.channel.ready import ReadyIds, agent_token, viz_token
 from rangeswarm.channel.shell import AgentLost, ChannelShell, StartTimeout, StepTimeout
-from rangeswarm.channel.steplog import StepLog, finish
+from rangeswarm.channel.steplog import StepLog, finish, recover
 from rangeswarm.channel.world import World
 from rangeswarm.mac import Keys
 from rangeswarm.policies import resolve
@@ -40,7 +47,7 @@ from rangeswarm.progress import ProgressBar
 from rangeswarm.provenance import provenance
 from rangeswarm.rtfaults import require_lockstep
 from rangeswarm.scenario import Scenario
-from rangeswarm.trace import Trace
+from rangeswarm.trace import RunDirError, Trace
 
 log = logging.getLogger("channel")
 VIZ = tuple(python_module("rangeswarm.viz"))
@@ -89,10 +96,18 @@ def run_key(name: str) -> str:
     return cleaned or "run"
 
 
-def recording_status(children: Children, steps: int) -> dict[str, Any]:
+def recording_status(children: Children, steps: int, observer: Sequence[str] = (),
+                     trace: Trace | None = None) -> dict[str, Any]:
     """summary.json's ``recording``: whether the recorder (the observer) got every step,
-    else what the recording lacks. It is complete only if the recorder exited by itself,
-    with code 0, after the end of the run."""
+    else what the recording lacks. With the recording's file (the observer's ``--record``)
+    and the run's ``trace``, that is what the file holds when read back (channel.readback);
+    without, it is complete only if the recorder exited by itself, with code 0, after the
+    end of the run."""
+    return readback.status(_exit_status(children, steps), readback.record_file(observer),
+                           trace)
+
+
+def _exit_status(children: Children, steps: int) -> dict[str, Any]:
     obs = children.observer
     rc = obs.proc.returncode if obs is not None else None
     if children.observer_lost is not None:
@@ -231,6 +246,15 @@ def _execute(scenario: Scenario, out: Path, setup: _Setup,
     return trace
 
 
+def _recovered(out: Path) -> Trace | None:
+    """The steps on disk so far (None if unreadable: then the recording is judged by its
+    recorder's exit only)."""
+    try:
+        return recover(out)
+    except (RunDirError, OSError, ValueError):
+        return None
+
+
 @contextlib.contextmanager
 def _open_router(config: zenoh.Config, creds: Credentials | None) -> Iterator[zenoh.Session]:
     if creds is None:
@@ -282,12 +306,19 @@ class _Run:
     async def main(self) -> Trace:
         steplog = StepLog(self.out, self.scenario)
         setup, n = self.setup, self.scenario.n
-        creds = Credentials.generate(self.run, setup.blocks(n)) \
+        # spawned processes declare their ready tokens under secret ids (channel.ready)
+        ready = ReadyIds.generate([*map(process_user, setup.blocks(n)), "viz"]) \
+            if setup.spawn else ReadyIds({})
+        creds = Credentials.generate(self.run, setup.blocks(n), ready=ready) \
             if setup.auth and setup.spawn else None
         tls = Tls.generate() if setup.listen.startswith("tls/") and setup.spawn else None
 
         def child_env(user: str) -> dict[str, str]:
-            return (creds.env(user) if creds else {}) | (tls.env() if tls else {})
+            return (creds.env(user) if creds else {}) | (tls.env() if tls else {}) | \
+                ready.env(user)
+
+        tokens = [agent_token(self.run, i, ready.get(process_user(b)))
+                  for b in setup.blocks(n) for i in b]
 
         children = Children(self.out / "logs", setup.keys, child_env)
         children.steps_done = lambda: steplog.steps
@@ -300,7 +331,8 @@ class _Run:
             with self._signals(), _open_router(config, creds) as session:
                 shell = ChannelShell(session, self.run, n, asyncio.get_running_loop(),
                                      setup.express, setup.keys, self.scenario.gamma,
-                                     setup.bundle_blocks(n))
+                                     setup.bundle_blocks(n), tokens,
+                                     viz_token(self.run, ready.get("viz")))
                 try:
                     await self._drive(shell, steplog, children)
                     await self._wind_down(shell, children)
@@ -332,7 +364,8 @@ class _Run:
                      "taken": dict(sorted(shell.taken.items())) if shell else {},
                      "events": self.faults.events if self.faults else []}
             if self.setup.observer is not None:
-                extra["recording"] = recording_status(children, self.scenario.steps)
+                extra["recording"] = recording_status(
+                    children, self.scenario.steps, self.setup.observer, _recovered(self.out))
             trace = finish(self.out, extra)
         return trace
 
@@ -347,7 +380,7 @@ class _Run:
         faults = self.faults = self._fault_driver(shell, children)
         shell.tolerate_deaths = setup.spawn
         if setup.spawn:
-            shell.confirm_death = children.died
+            shell.confirm_death = lambda i: children.died(i, lambda: shell.alive(i))
         async with asyncio.TaskGroup() as tg:
             # spawned agents: their exit codes and stderr; external ones: their tokens
             watch = tg.create_task(
@@ -357,8 +390,7 @@ class _Run:
                 await children.start_agents(
                     self.scenario.n, setup.listen, self.run, self.out / "scenario.toml",
                     setup.express, setup.per_process, setup.bundle,
-                    lambda ids: all(key(self.run, "ready", "agent", i) in shell.ready.alive
-                                    for i in ids),
+                    lambda ids: all(shell.alive(i) for i in ids),
                     shell.ready.wait_change, START_WINDOW, self.timeouts.ready)
             await shell.wait_ready(setup.observer is not None or setup.wait_viz,
                                    self.timeouts.ready)
@@ -374,8 +406,7 @@ class _Run:
             return FaultDriver(self.scenario)
 
         async def respawn(i: int, k: int, position: Any) -> None:
-            token = key(self.run, "ready", "agent", i)
-            if not await wait_until(lambda: token not in shell.ready.alive,
+            if not await wait_until(lambda: not shell.alive(i),
                                     shell.ready.wait_change, self.timeouts.ready):
                 raise StartTimeout(f"agent {i}: the crashed process's token is still alive")
             children.restart_agent(i, k, position)

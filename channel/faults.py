@@ -8,7 +8,7 @@ beginning of round r, told its true position and the step (no memory: its next r
 initial one, its schedule goes on). An agent that dies unexpectedly (its liveliness token
 goes before its final report) is down from the step whose report was due: the round goes
 on without it and its missing control counts as zero. Every fault is an event
-``{"step", "kind", "agent", "time"}`` for summary.json.
+``{"step", "kind", "agent", "time"}`` for summary.json (a death also says ``why``).
 """
 
 from __future__ import annotations
@@ -66,9 +66,10 @@ class FaultDriver:
             self.down[i] = False
             self._event(k, "restart", i, position=world.positions[i].tolist())
 
-    def died(self, i: int, k: int) -> bool:
-        """Agent i's token went during round k: unexpected death (True), or the echo of a
-        scheduled kill or an already known death (False)."""
+    def died(self, i: int, k: int, why: str = "") -> bool:
+        """Agent i's token went during round k (``why``: what the launcher found):
+        unexpected death (True), or the echo of a scheduled kill or an already known death
+        (False)."""
         if self._killed[i]:
             self._killed[i] -= 1
             return False
@@ -76,9 +77,9 @@ class FaultDriver:
             return False
         self.down[i] = True
         self._died.append(i)
-        self._event(k, "died", i)
-        log.warning("channel: agent %d died (liveliness token gone) in round %d; down from "
-                    "step %d", i, k, k)
+        self._event(k, "died", i, why=why or "its liveliness token went")
+        log.warning("channel: agent %d died (liveliness token gone%s) in round %d; down from "
+                    "step %d", i, f": {why}" if why else "", k, k)
         return True
 
     def apply(self, k: int, world: World) -> None:

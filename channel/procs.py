@@ -189,14 +189,16 @@ class Children:
         _signal(proc, signal.SIGKILL)
         proc.wait()
 
-    def died(self, i: int, wait: float = 1.0) -> Awaitable[bool]:
-        """Agent i's token went: True if its process was killed by a signal or hangs
-        without its link (then it is SIGKILLed, to be surely silent); False if it exited by
-        itself (code 0: done; else a failure that ``watch`` reports). The process is the
-        one that runs agent i at the call, i.e. call it when the token goes: by the time
-        the answer is awaited, a restart may have given agent i a fresh process, which the
-        old token's news must not touch."""
-        return _Death(self.agents[self._process_of(i)].proc, wait)
+    def died(self, i: int, back: Callable[[], bool] = lambda: False,
+             wait: float = 1.0) -> Awaitable[str]:
+        """Agent i's token went: why it is dead (its process was killed by a signal, or
+        hangs without its link: then it is SIGKILLed, to be surely silent), or "" if it is
+        not: it exited by itself (code 0: done; else a failure that ``watch`` reports), or
+        its token is ``back`` (a lease that lapsed and recovered: the process runs on). The
+        process is the one that runs agent i at the call, i.e. call it when the token goes:
+        by the time the answer is awaited, a restart may have given agent i a fresh
+        process, which the old token's news must not touch."""
+        return _Death(self.agents[self._process_of(i)].proc, wait, back)
 
     def restart_agent(self, i: int, k: int, position: Sequence[float]) -> None:
         """A fresh agent i resuming at step k at the given true position (exact: hex)."""
@@ -288,19 +290,39 @@ class _Death:
 
     proc: subprocess.Popen[bytes]
     wait: float
+    back: Callable[[], bool]
 
-    def __await__(self) -> Generator[Any, None, bool]:
-        return _died(self.proc, self.wait).__await__()
+    def __await__(self) -> Generator[Any, None, str]:
+        return _died(self.proc, self.wait, self.back).__await__()
 
 
-async def _died(proc: subprocess.Popen[bytes], wait: float) -> bool:
+async def _died(proc: subprocess.Popen[bytes], wait: float, back: Callable[[], bool]) -> str:
     deadline = time.monotonic() + wait
-    while proc.poll() is None and time.monotonic() < deadline and not _stopped(proc.pid):
+    stopped = False
+    while proc.poll() is None and time.monotonic() < deadline:
+        if back():
+            return ""  # its token was declared again: the link recovered, the agent lives
+        if stopped := _stopped(proc.pid):
+            break
         await asyncio.sleep(0.005)
     if proc.returncode is None:
+        if not stopped and back():
+            return ""
         _signal(proc, signal.SIGKILL)
         proc.wait()
-    return proc.returncode < 0
+        return ("its process was stopped (SIGSTOP or a debugger): killed by the launcher"
+                if stopped else f"its process still ran {wait:g} s later without its token "
+                "(hung or cut off): killed by the launcher")
+    if proc.returncode < 0:
+        return f"its process was killed by {_signame(-proc.returncode)}"
+    return ""
+
+
+def _signame(signum: int) -> str:
+    try:
+        return signal.Signals(signum).name
+    except ValueError:
+        return f"signal {signum}"
 
 
 async def _wait_all(children: list[Child], timeout: float) -> bool:

@@ -39,7 +39,8 @@ from rangeswarm.channel.emulator import (
     free_port,
     recording_status,
 )
-from rangeswarm.channel.keys import key
+from rangeswarm.channel.procs import process_user
+from rangeswarm.channel.ready import ReadyIds, agent_token, viz_token
 from rangeswarm.channel.rtfaults import RtFaults
 from rangeswarm.channel.rtobserver import RtTelemetry
 from rangeswarm.channel.rtprocs import RtChildren, RtRouter
@@ -125,11 +126,16 @@ class _Run:
         self.run, self.listen = "rt" + uuid.uuid4().hex[:12], loopback(port)
         if tls is not None:
             self.listen = self.listen.replace("tcp/", "tls/", 1)
-        creds = self.creds = Credentials.generate(self.run, scenario.n, realtime=True) \
-            if auth else None
+        users = [process_user((i,)) for i in range(scenario.n)]
+        ready = self.ready_ids = ReadyIds.generate([*users, "viz"])  # channel.ready
+        self.tokens = [agent_token(self.run, i, ready.get(u)) for i, u in enumerate(users)]
+        self._agent_of = {t: i for i, t in enumerate(self.tokens)}
+        creds = self.creds = Credentials.generate(self.run, scenario.n, realtime=True,
+                                                  ready=ready) if auth else None
 
         def child_env(user: str) -> dict[str, str]:
-            return (creds.env(user) if creds else {}) | (tls.env() if tls else {})
+            return (creds.env(user) if creds else {}) | (tls.env() if tls else {}) | \
+                ready.env(user)
 
         self.keys = keys
         self.children = RtChildren(out / "logs", drift, child_env, keys)
@@ -182,7 +188,8 @@ class _Run:
             self.telemetry = RtTelemetry(self.world)
             self.faults.on_event = self.telemetry.event
         router = self.router = RtRouter(self.listen, self.run, n, ready, inbox, self.telemetry,
-                                        self.tls, self.creds, self.keys)
+                                        self.tls, self.creds, self.keys,
+                                        viz_token(self.run, self.ready_ids.get("viz")))
         self.steplog = StepLog(self.out, self.scenario)
         try:
             router.open()
@@ -220,23 +227,24 @@ class _Run:
             children.start_observer(self.observer_cmd, self.listen, self.run, self.observer)
         watch = asyncio.create_task(children.watch(
             lambda i: bool(world.last_k[i] >= K or not world.up[i])))
-        tokens = [key(self.run, "ready", "agent", i) for i in range(n)]
+        tokens = self.tokens
         await _either(children.start_agents(  # a window, as in lockstep
             n, self.listen, self.run, self.out / "scenario.toml", True, 1, True,
             lambda ids: all(tokens[i] in ready.alive or world.gone[i] for i in ids),
             ready.wait_change, START_WINDOW, self.ready_timeout), watch)
         try:
             async with asyncio.timeout(self.ready_timeout):
-                while len(ready.alive) + int(world.gone.sum()) < n:  # died meanwhile: gone
+                while sum(t in ready.alive for t in tokens) + int(world.gone.sum()) < n:
                     with contextlib.suppress(TimeoutError):
                         async with asyncio.timeout(0.1):
                             await _either(ready.wait_change(), watch)
-                viz = self.router.viz
-                while self.telemetry is not None and not viz.alive:
+                viz = self.router.viz  # (an agent that died meanwhile is gone)
+                while self.telemetry is not None and not self.router.viz_ready:
                     await _either(viz.wait_change(), watch)
         except TimeoutError:
-            raise EmulationError(f"only {len(ready.alive)} of {n} agents (and the observer: "
-                                 f"{bool(self.router.viz.alive)}) ready within "
+            ok = sum(t in ready.alive for t in tokens)
+            raise EmulationError(f"only {ok} of {n} agents (and the observer: "
+                                 f"{self.router.viz_ready}) ready within "
                                  f"{self.ready_timeout:g} s") from None
         if self.telemetry is not None:
             self.telemetry.start(self.run, to_toml(self.scenario))
@@ -376,22 +384,26 @@ class _Run:
     def _token_gone(self, name: str) -> None:
         """Liveliness shows a death: the token of a killed agent went (an event); the token
         of an agent that is up and not done went: it may have died (``_confirm``)."""
-        i = int(name.rsplit("/", 1)[1])
+        i = self._agent_of.get(name)
+        if i is None:
+            return  # not a token of this run's agents (another session's): ignored
         killed = self.faults.killed_at.pop(i, None)
         now = time.time()
         if killed is not None:
             self.faults.event("token_gone", i, int(self.world.last_k[i]), now,
                               after_kill_ms=round((now - killed) * 1e3, 3))
         elif self.world.up[i] and self.world.last_k[i] < self.world.K:
-            self._spawn(self._confirm(i, now, self.children.died(i)))  # this process
+            back = self.tokens[i]  # this process's token, declared again: it lives
+            self._spawn(self._confirm(i, now, self.children.died(
+                i, lambda: back in self.router.ready.alive)))
 
-    async def _confirm(self, i: int, gone: float, died: Awaitable[bool]) -> None:
+    async def _confirm(self, i: int, gone: float, died: Awaitable[str]) -> None:
         """An unexpected death (killed by a signal, or hung without its link: then it is
         SIGKILLed, as in lockstep): agent i is down for good from its next own step, and
         the run goes on. An agent that exited by itself is left to the children's watch."""
-        if await died and self.world.up[i]:
+        if (why := await died) and self.world.up[i]:
             self.world.lose(i)
-            self.faults.event("died", i, int(self.world.last_k[i]) + 1, gone)
+            self.faults.event("died", i, int(self.world.last_k[i]) + 1, gone, why=why)
             log.warning("channel: agent %d died (liveliness token gone) at its own step %d; "
                         "down for good", i, int(self.world.last_k[i]) + 1)
 
@@ -445,7 +457,8 @@ class _Run:
             "epoch": None if not np.isfinite(self.t0) else self.t0,
         } | self.faults.summary(world) | world.assume.summary()
         if self.observer is not None:
-            summary["recording"] = recording_status(self.children, self.scenario.steps)
+            summary["recording"] = recording_status(self.children, self.scenario.steps,
+                                                    self.observer, trace)
         summary["latency_warning"] = latency_warning(summary["latency_ms"], summary["period_s"])
         if summary["latency_warning"]:
             log.warning("channel: warning: %s", summary["latency_warning"])

@@ -52,8 +52,9 @@ class RtRouter:
     def __init__(self, listen: str, run: str, n: int, ready: Liveliness,
                  inbox: Inbox[RtReport], telemetry: RtTelemetry | None,
                  tls: Tls | None = None, creds: Credentials | None = None,
-                 keys: Keys | None = None) -> None:
+                 keys: Keys | None = None, viz_token: str | None = None) -> None:
         self.listen, self.run, self.n, self.ready, self.inbox = listen, run, n, ready, inbox
+        self.viz_token = viz_token or key(run, "ready", "viz")  # the one that counts
         self.telemetry, self.tls, self.creds = telemetry, tls, creds
         self.seals = [sealer(keys, str(i), key(run, "rt", "deliver", i)) for i in range(n)]
         self._seal_start = sealer(keys, "all", key(run, "rt", "start"))
@@ -76,7 +77,7 @@ class RtRouter:
             with self.creds.router(config) as secured:  # usrpwd and access control
                 s = self.session = zenoh.open(secured)
         run = self.run
-        self._decl = [s.liveliness().declare_subscriber(key(run, "ready", "agent", "*"),
+        self._decl = [s.liveliness().declare_subscriber(key(run, "ready", "agent", "**"),
                                                         self.ready.callback, history=True),
                       s.declare_subscriber(key(run, "rt", "report", "*"), self.inbox.handler())]
         self.pubs = [publisher(s, key(run, "rt", "deliver", i)) for i in range(self.n)]
@@ -84,10 +85,15 @@ class RtRouter:
         self.end_pub = publisher(s, key(run, "rt", "end"))
         if self.telemetry is not None:
             self._decl.append(s.liveliness().declare_subscriber(
-                key(run, "ready", "viz"), self.viz.callback, history=True))
+                key(run, "ready", "viz", "**"), self.viz.callback, history=True))
             self.telemetry.pub = publisher(s, key(run, "telemetry"))
         # last: an agent that sees the token finds the report subscriber declared
         self._token = s.liveliness().declare_token(key(run, "alive", "channel"))
+
+    @property
+    def viz_ready(self) -> bool:
+        """Whether the recorder's own ready token is declared."""
+        return self.viz_token in self.viz.alive
 
     def put_start(self, start: RtStart) -> None:
         self.start_pub.put(self._seal_start.seal(start.to_wire()))

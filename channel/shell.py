@@ -31,6 +31,7 @@ from rangeswarm.bundle import ReportBundle, decode_report_bundle, parse_block
 from rangeswarm.channel.bridge import Inbox, Liveliness, publisher
 from rangeswarm.channel.faults import FaultDriver
 from rangeswarm.channel.keys import key
+from rangeswarm.channel.ready import agent_token, viz_token
 from rangeswarm.channel.steplog import StepLog
 from rangeswarm.channel.world import StepRow, Transmissions, World
 from rangeswarm.mac import Keys, sealer
@@ -58,9 +59,10 @@ class StepTimeout(RuntimeError):
 @dataclass(frozen=True)
 class AgentGone:
     """Queued with the reports once the death of agent ``agent``, whose liveliness token
-    went, is confirmed (``ChannelShell.confirm_death``)."""
+    went, is confirmed (``ChannelShell.confirm_death``): ``why``."""
 
     agent: int
+    why: str
 
 
 @dataclass(frozen=True)
@@ -113,8 +115,15 @@ class ChannelShell:
     def __init__(self, session: zenoh.Session, run: str, n: int,
                  loop: asyncio.AbstractEventLoop, express: bool = True,
                  keys: Keys | None = None, gamma: float = math.inf,
-                 blocks: Sequence[str] | None = None) -> None:
+                 blocks: Sequence[str] | None = None,
+                 tokens: Sequence[str] | None = None, viz: str | None = None) -> None:
         self.run, self.n = run, n
+        # the ready tokens that count (channel.ready): agent i's, the recorder's; any
+        # other token (another session's, of the same name or not) is ignored
+        self.tokens = list(tokens) if tokens is not None else \
+            [agent_token(run, i) for i in range(n)]
+        self.viz_token = viz or viz_token(run)
+        self._agent_of = {t: i for i, t in enumerate(self.tokens)}
         self.keys, self.max_control = keys, gamma * (1.0 + MOVE_TOLERANCE)
         self.blocks = None if blocks is None else frozenset(blocks)  # bundles allowed
         self._bundled = np.zeros(n, dtype=np.bool_)  # agents that report in bundles only
@@ -130,9 +139,9 @@ class ChannelShell:
         self.ready = Liveliness(loop, self._token_gone)
         self.faults: FaultDriver | None = None  # set by run_clock
         self.tolerate_deaths = False  # a dead agent is down, the run goes on (emulate)
-        # whether agent i, whose token went, is dead (and not finished or failed); called
-        # when the token goes, awaited in a task
-        self.confirm_death: Callable[[int], Awaitable[bool]] = self._after_grace
+        # why agent i, whose token went, is dead ("": it is not, or it finished or
+        # failed); called when the token goes, awaited in a task
+        self.confirm_death: Callable[[int], Awaitable[str]] = self._after_grace
         self._checks: set[asyncio.Task[None]] = set()
         self.ignored = 0  # well-formed reports that did not fit the round
         self.taken: Counter[str] = Counter()  # reports and bundles used, by kind
@@ -153,13 +162,15 @@ class ChannelShell:
         self._watched = False  # telemetry has subscribers, as told by Zenoh
         self._decl.append(self.telemetry.declare_matching_listener(self._on_matching))
 
+    def alive(self, i: int) -> bool:
+        """Whether agent i's own ready token is declared."""
+        return self.tokens[i] in self.ready.alive
+
     def _token_gone(self, name: str) -> None:
         """An agent's ready token went: queue the news for the clock (liveness)."""
-        prefix = key(self.run, "ready", "agent", "")
-        if name.startswith(prefix) and name[len(prefix):].isdigit():
-            i = int(name[len(prefix):])
-            if self.tolerate_deaths and i < self.n and not self.finished[i]:
-                self._confirm(i)
+        i = self._agent_of.get(name)
+        if i is not None and self.tolerate_deaths and not self.finished[i]:
+            self._confirm(i)
 
     def _confirm(self, i: int) -> None:
         """Ask ``confirm_death`` about agent i now, while the process that held the token
@@ -169,9 +180,9 @@ class ChannelShell:
         check = self.confirm_death(i)
 
         async def confirm() -> None:
-            if await check:
+            if why := await check:
                 with contextlib.suppress(asyncio.QueueFull):
-                    self.reports.queue.put_nowait(AgentGone(i))
+                    self.reports.queue.put_nowait(AgentGone(i, why))
 
         task = asyncio.get_running_loop().create_task(confirm())
         self._checks.add(task)
@@ -236,8 +247,7 @@ class ChannelShell:
         return self.reports.rejected + self.reports.dropped + self.ignored
 
     def ready_keys(self, viz: bool) -> set[str]:
-        want = {key(self.run, "ready", "agent", i) for i in range(self.n)}
-        return want | ({key(self.run, "ready", "viz")} if viz else set())
+        return set(self.tokens) | ({self.viz_token} if viz else set())
 
     async def wait_ready(self, viz: bool, timeout: float) -> None:
         want = self.ready_keys(viz)
@@ -251,14 +261,13 @@ class ChannelShell:
 
     async def watch_agents(self, grace: float = 2.0) -> None:
         """Raise AgentLost when a ready agent's token goes before its final report (after
-        ``grace`` seconds: its final report may still be on its way)."""
-        tokens = [key(self.run, "ready", "agent", i) for i in range(self.n)]
+        ``grace`` seconds: its final report may still be on its way, or its token back)."""
         while True:
-            lost = [i for i, t in enumerate(tokens) if t in self.ready.gone
-                    and not self.finished[i]]
+            lost = [i for i, t in enumerate(self.tokens) if t in self.ready.gone
+                    and not self.finished[i] and not self.alive(i)]
             if lost:
                 await asyncio.sleep(grace)
-                lost = [i for i in lost if not self.finished[i]]
+                lost = [i for i in lost if not self.finished[i] and not self.alive(i)]
                 if lost:
                     raise AgentLost(f"agents {lost} left before their final report (liveliness "
                                     "token gone: the process died or lost the router)")
@@ -299,13 +308,14 @@ class ChannelShell:
     def _gone(self, item: AgentGone, k: int) -> None:
         """Agent i's death, confirmed in round k: tell the fault driver."""
         if not self.finished[item.agent] and self.faults is not None:
-            self.faults.died(item.agent, k)
+            self.faults.died(item.agent, k, item.why)
 
-    async def _after_grace(self, agent: int, grace: float = 0.2) -> bool:
-        """Default ``confirm_death``: dead unless its final report arrives within ``grace``
-        (the token and the report travel on different subscribers)."""
+    async def _after_grace(self, agent: int, grace: float = 0.2) -> str:
+        """Default ``confirm_death``: dead unless its final report arrives or its token is
+        back within ``grace`` (the token and the report travel on different subscribers)."""
         await asyncio.sleep(grace)
-        return not self.finished[agent]
+        return "" if self.finished[agent] or self.alive(agent) else \
+            f"its liveliness token went and was not back {grace:g} s later"
 
     def _take(self, r: Report, k: int, final: bool, rnd: Round, down: np.ndarray) -> bool:
         """Store a report in the round; False (counted, logged) if it does not fit."""

@@ -16,6 +16,7 @@ import zenoh
 
 from rangeswarm.channel.bridge import client_config
 from rangeswarm.channel.keys import key
+from rangeswarm.channel.ready import own_secret, viz_token
 from rangeswarm.mac import Keys, sealer
 from rangeswarm.telemetry import EndRecord, StartRecord, StepRecord, decode
 
@@ -40,7 +41,7 @@ def main() -> None:
 
     with zenoh.open(client_config(args.connect)) as session:
         sub = session.declare_subscriber(key(args.run, "telemetry"), on_sample)
-        token = session.liveliness().declare_token(key(args.run, "ready", "viz"))
+        token = session.liveliness().declare_token(viz_token(args.run, own_secret()))
         done.wait(60)
         del sub, token
     steps = [r for r in got if isinstance(r, StepRecord)]

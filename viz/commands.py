@@ -88,6 +88,8 @@ def cmd_review(args: argparse.Namespace) -> int:
         print(f"  energy per agent {per_agent}")
         if summary["steps"] < summary["planned_steps"]:
             print(f"  partial run: {summary['steps']} of {summary['planned_steps']} steps")
+        for line in deaths(stored):
+            print(line)
     if stored is not None and differ:
         print(f"swarm: warning: the recording and its summary.json differ in {', '.join(differ)}"
               f"; shown: what the recording holds", file=sys.stderr)
@@ -130,6 +132,22 @@ def check_against_run(run_dir: Path, recording: Recording) -> Recording:
           file=sys.stderr)
     return Recording(path=run_dir, trace=trace, run=run if isinstance(run, str) else "",
                      beyond_gap=())
+
+
+def deaths(stored: dict[str, Any] | None) -> list[str]:
+    """One line per agent that died during the run (summary.json's ``died`` events): when
+    (its step, and seconds into the run) and why."""
+    events = (stored or {}).get("events")
+    out = []
+    for e in events if isinstance(events, list) else []:
+        if not isinstance(e, dict) or e.get("kind") != "died":
+            continue
+        at = e.get("elapsed_s", e.get("time") if stored and stored.get("clock") == "realtime"
+                   else None)
+        when = f", {at:.3f} s into the run" if isinstance(at, int | float) else ""
+        out.append(f"  agent {e.get('agent')} died at step {e.get('step')}{when}: "
+                   f"{e.get('why', 'its liveliness token went')}")
+    return out
 
 
 def stored_summary(path: Path) -> dict[str, Any] | None:

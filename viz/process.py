@@ -26,6 +26,7 @@ from types import FrameType
 
 import zenoh
 
+from rangeswarm.channel.ready import own_secret, viz_token
 from rangeswarm.mac import Keys, MacError, sealer
 from rangeswarm.scenario import ScenarioError, parse
 from rangeswarm.telemetry import (
@@ -50,7 +51,9 @@ def telemetry_key(run: str) -> str:
 
 
 def ready_key(run: str) -> str:
-    return f"swarm/{run}/ready/viz"
+    """``swarm/<run>/ready/viz``, under the secret ready id the launcher gave this process
+    (channel.ready), if any."""
+    return viz_token(run, own_secret())
 
 
 def client_config(endpoint: str, config_file: str | None = None) -> zenoh.Config:
