@@ -2,9 +2,10 @@
 process's Zenoh user and password, and nothing else, declares and drops that process's
 ready token while the run is on.
 
-- An agent's token, flapped ten times once the clock runs: the launcher must not take the
-  DELETEs for the agent's death (before the fix it SIGKILLed the healthy agent 1 s later,
-  and the run went on without it). The trace still equals ``swarm simulate``; nobody died.
+- An agent's token, flapped ten times while the agent starts: the launcher must not take
+  the DELETEs for the agent's death (before the fix it SIGKILLed the healthy agent 1 s
+  later, once it had joined, and the run went on without it). The trace still equals
+  ``swarm simulate``; nobody died. Without access control (``--insecure``) the same.
 - The recorder's token, declared before the real recorder subscribes (the recorder is made
   slow to start, so that the race is won every time): the clock must wait for the real
   recorder's token, and the recording holds the scenario and every step.
@@ -12,11 +13,12 @@ ready token while the run is on.
 
 from __future__ import annotations
 
+import asyncio
 import json
 import sys
 import threading
 import time
-from collections.abc import Callable
+from collections.abc import Sequence
 from dataclasses import replace
 from pathlib import Path
 from typing import Any
@@ -32,8 +34,9 @@ from rangeswarm.channel.auth import PASSWORD_ENV, USER_ENV, apply_client_auth
 from rangeswarm.channel.bridge import client_config, loopback
 from rangeswarm.channel.emulator import free_port
 from rangeswarm.channel.keys import key
+from rangeswarm.channel.procs import Children
 from rangeswarm.channel.realtime import emulate_realtime
-from rangeswarm.channel.steplog import steps_on_disk
+from rangeswarm.policies import POLICY_ROOT_ENV
 from rangeswarm.scenario import PAPER
 from rangeswarm.sim import simulate
 from rangeswarm.viz.review import read_recording
@@ -59,33 +62,26 @@ def find_process(port: int, module: str, timeout: float = 60.0) -> dict[str, str
 
 
 class Flapper(threading.Thread):
-    """Opens a session with only the user and password of agent ``agent``'s process (or
-    none: ``steal=False``, a run without access control) and, once ``begin()`` holds,
-    declares and drops ``ready/agent/<agent>`` of run ``run_of()`` ``times`` times."""
+    """Finds agent ``agent``'s process (its run key, its environment), opens a session with
+    only that process's user and password (or none: ``steal=False``, a run without access
+    control) and declares and drops ``ready/agent/<agent>`` ``times`` times, while the
+    process starts."""
 
-    def __init__(self, port: int, run_of: Callable[[], str], agent: int,
-                 begin: Callable[[], bool], steal: bool, times: int = 10) -> None:
+    def __init__(self, port: int, agent: int, steal: bool, times: int = 10) -> None:
         super().__init__()
-        self.port, self.run_of, self.agent, self.begin = port, run_of, agent, begin
-        self.steal, self.times = steal, times
+        self.port, self.agent, self.steal, self.times = port, agent, steal, times
         self.flapped = 0
         self.error: BaseException | None = None
-        self.stop = threading.Event()
 
     def run(self) -> None:
         try:
-            env = process_env(self.port, self.agent)[1] if self.steal else {}
+            run, env = process_env(self.port, self.agent)
             cfg = client_config(loopback(self.port), timeout_ms=60_000)
-            apply_client_auth(cfg, {k: env[k] for k in (USER_ENV, PASSWORD_ENV) if k in env})
-            run = self.run_of()
+            if self.steal:
+                apply_client_auth(cfg, {k: env[k] for k in (USER_ENV, PASSWORD_ENV)})
             with zenoh.open(cfg) as s:
-                while not self.begin() and not self.stop.is_set():
-                    time.sleep(0.01)
                 for _ in range(self.times):
-                    if self.stop.is_set():
-                        break
-                    token = s.liveliness().declare_token(
-                        key(run, "ready", "agent", self.agent))
+                    token = s.liveliness().declare_token(key(run, "ready", "agent", self.agent))
                     time.sleep(0.05)
                     token.undeclare()  # type: ignore[no-untyped-call]
                     self.flapped += 1
@@ -94,21 +90,38 @@ class Flapper(threading.Thread):
             self.error = exc
 
 
+# a policy (the fixed ranges) whose import takes 2 s: the agents declare their ready tokens
+# only after it, so that the whole flap falls in an agent's start, where it did harm
+SLOW_POLICY = """
+import time
+time.sleep(2.0)
+def policy(plan):
+    return plan.initial_range.copy()
+"""
+
+
+@pytest.fixture
+def slow_policy(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> str:
+    (tmp_path / "slow_start_policy.py").write_text(SLOW_POLICY)
+    monkeypatch.setenv(POLICY_ROOT_ENV, str(tmp_path))
+    return "slow_start_policy:policy"
+
+
 def died(summary: dict[str, Any]) -> list[dict[str, Any]]:
     return [e for e in summary.get("events", []) if e.get("kind") == "died"]
 
 
 @pytest.mark.parametrize("steal", [True, False], ids=["agent-3-credentials", "insecure"])
-def test_token_flap_does_not_kill_a_healthy_agent(steal: bool, tmp_path: Path) -> None:
-    scenario = replace(PAPER, steps=2500)
+def test_token_flap_does_not_kill_a_healthy_agent(steal: bool, tmp_path: Path,
+                                                  slow_policy: str) -> None:
+    scenario = replace(PAPER, steps=300).with_policy(slow_policy)
     port, out = free_port(), tmp_path / "run"
-    flapper = Flapper(port, lambda: RUN, 3, lambda: steps_on_disk(out) > 5, steal)
+    flapper = Flapper(port, 3, steal)
     flapper.start()
     try:
         kw: dict[str, Any] = {} if steal else {"auth": False}
         trace = emulate(scenario, out, port=port, run=RUN, **kw)
     finally:
-        flapper.stop.set()
         flapper.join(60)
     assert flapper.error is None, flapper.error
     summary = json.loads((out / "summary.json").read_text())
@@ -117,23 +130,42 @@ def test_token_flap_does_not_kill_a_healthy_agent(steal: bool, tmp_path: Path) -
     assert_traces_equal(trace, simulate(scenario))
 
 
-def test_token_flap_under_the_realtime_clock(tmp_path: Path) -> None:
-    scenario = replace(PAPER, steps=200)
-    port, out = free_port(), tmp_path / "run"
-    # the real-time run key is made by the launcher: the flapper reads it from agent 3
-    flapper = Flapper(port, lambda: process_env(port, 3)[0], 3,
-                      lambda: steps_on_disk(out) > 5, True)
+def test_token_flap_under_the_realtime_clock(tmp_path: Path, slow_policy: str) -> None:
+    scenario = replace(PAPER, steps=100).with_policy(slow_policy)
+    out = tmp_path / "run"
+    flapper = Flapper(port := free_port(), 3, True)
     flapper.start()
     try:
         emulate_realtime(scenario, out, speed=5.0, port=port)
     finally:
-        flapper.stop.set()
         flapper.join(60)
     assert flapper.error is None, flapper.error
     summary = json.loads((out / "summary.json").read_text())
     assert flapper.flapped == 10 and summary["steps"] == scenario.steps
     assert died(summary) == [] and summary["agent_exit_codes"] == [0] * scenario.n
-    assert summary["final_spread"] < 1e-3
+
+
+def test_a_token_back_spares_the_process(tmp_path: Path) -> None:
+    """A lease that lapsed and recovered: the token went and is declared again; the
+    launcher leaves the process running. Not back: the process is killed, and why says so."""
+
+    class Sleepers(Children):
+        def _agent_cmd(self, ids: Sequence[int]) -> list[str]:
+            return [sys.executable, "-c", "import time; time.sleep(300)"]
+
+    children = Sleepers(tmp_path / "logs")
+    children._start_block((0,))
+    children._start_block((1,))
+    async def answer(i: int, back: bool) -> str:
+        return await children.died(i, lambda: back, wait=0.5)
+
+    try:
+        assert asyncio.run(answer(0, True)) == ""
+        why = asyncio.run(answer(1, False))
+        assert children.agents[0].proc.poll() is None
+        assert children.agents[1].proc.returncode == -9 and "killed by the launcher" in why
+    finally:
+        children.stop(term_timeout=0.2)
 
 
 # the recorder, made slow to start: a rogue's token is sure to come first
