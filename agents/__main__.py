@@ -42,8 +42,9 @@ from rangeswarm.channel.bridge import Direct, Liveliness, client_config, publish
 from rangeswarm.channel.keys import key
 from rangeswarm.channel.ready import agent_token, own_secret
 from rangeswarm.mac import Keys, Sealer, sealer
+from rangeswarm.pin import load_pinned
 from rangeswarm.policies import PolicyError
-from rangeswarm.scenario import ScenarioError, load
+from rangeswarm.scenario import ScenarioError
 from rangeswarm.wire import (
     Delivery,
     PlainDelivery,
@@ -225,7 +226,7 @@ async def run_agent(connect: str, run: str | None, agent: int | Sequence[int],
     after a crash (one agent only). ``bundle``: several agents use the bundled wire.
     ``fast``: built-in policies step on plain floats (``agents.state.make_state``)."""
     ids = [agent] if isinstance(agent, int) else list(agent)
-    scenario = load(scenario_path)
+    scenario = load_pinned(scenario_path)  # as the launcher wrote it, if it says so
     for i in ids:
         if not 0 <= i < scenario.n:
             raise NoChannel(f"--id {i}: the scenario has agents 0..{scenario.n - 1}")

@@ -38,6 +38,7 @@ from rangeswarm.channel.bridge import Inbox, Liveliness, client_config, publishe
 from rangeswarm.channel.keys import key
 from rangeswarm.channel.ready import agent_token, own_secret
 from rangeswarm.mac import NO_MAC, Keys, Sealer, sealer
+from rangeswarm.pin import load_pinned
 from rangeswarm.policies import PolicyError
 from rangeswarm.rtwire import (
     RtAck,
@@ -49,7 +50,7 @@ from rangeswarm.rtwire import (
     decode_incoming,
     decode_start,
 )
-from rangeswarm.scenario import Scenario, ScenarioError, load
+from rangeswarm.scenario import Scenario, ScenarioError
 from rangeswarm.schedules import NO_NEXT
 
 log = logging.getLogger("agents.realtime")
@@ -198,7 +199,7 @@ def join_step(start: RtStart, T: float, drift: float, resume_step: int, steps: i
 async def run(connect: str, run_name: str, i: int, scenario_path: str, drift: float,
               start_given: RtStart | None = None,
               resume: tuple[int, np.ndarray] | None = None) -> int:
-    scenario = load(scenario_path)
+    scenario = load_pinned(scenario_path)  # as the launcher wrote it, if it says so
     if not 0 <= i < scenario.n:
         print(f"agents.realtime: error: --id {i} outside 0..{scenario.n - 1}", file=sys.stderr)
         return 2

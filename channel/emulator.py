@@ -42,11 +42,13 @@ from rangeswarm.channel.shell import AgentLost, ChannelShell, StartTimeout, Step
 from rangeswarm.channel.steplog import StepLog, finish, recover
 from rangeswarm.channel.world import World
 from rangeswarm.mac import Keys
+from rangeswarm.pin import digest_env
 from rangeswarm.policies import resolve
 from rangeswarm.progress import ProgressBar
 from rangeswarm.provenance import provenance
 from rangeswarm.rtfaults import require_lockstep
-from rangeswarm.scenario import Scenario
+from rangeswarm.rundir import private_dir
+from rangeswarm.scenario import Scenario, to_toml
 from rangeswarm.trace import RunDirError, Trace
 
 log = logging.getLogger("channel")
@@ -172,7 +174,8 @@ def emulate(
                    observer_cmd=observer_cmd, express=express, timeouts=timeouts, auth=auth,
                    per_process=agents_per_process, bundle=bundle,
                    keys=Keys.generate() if (auth if macs is None else macs) else None)
-    return _execute(scenario, Path(out), setup, progress, quiet)
+    # the children read scenario.toml from it: this user's only (rangeswarm.rundir)
+    return _execute(scenario, private_dir(Path(out), str(out)), setup, progress, quiet)
 
 
 def serve(
@@ -313,9 +316,11 @@ class _Run:
             if setup.auth and setup.spawn else None
         tls = Tls.generate() if setup.listen.startswith("tls/") and setup.spawn else None
 
+        pinned = digest_env(to_toml(self.scenario))  # the children check scenario.toml
+
         def child_env(user: str) -> dict[str, str]:
             return (creds.env(user) if creds else {}) | (tls.env() if tls else {}) | \
-                ready.env(user)
+                ready.env(user) | pinned
 
         tokens = [agent_token(self.run, i, ready.get(process_user(b)))
                   for b in setup.blocks(n) for i in b]

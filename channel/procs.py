@@ -11,12 +11,17 @@ last lines of that log.
 from __future__ import annotations
 
 import asyncio
+import atexit
 import contextlib
+import functools
 import logging
 import os
+import shutil
 import signal
+import site
 import subprocess
 import sys
+import tempfile
 import time
 from collections.abc import Awaitable, Callable, Generator, Sequence
 from dataclasses import dataclass
@@ -29,22 +34,49 @@ from rangeswarm.mac import KEYS_ENV, RUN_KEY_ENV, Keys
 from rangeswarm.policies import POLICY_ROOT_ENV, policy_root
 
 log = logging.getLogger("channel")
-# the folder holding the rangeswarm package: this file is rangeswarm/channel/procs.py
-# (installed, or through the checkout's link rangeswarm/channel -> ../channel)
-ROOT = str(Path(__file__).absolute().parents[2])
 
 
 def python_module(module: str) -> list[str]:
     """``python -P -m MODULE``: the launcher's interpreter, without the working directory
     (or the script's) on sys.path, so that a ``msgpack.py`` or ``numpy.py`` lying in the
-    directory a run is started from never runs in a child. The project's own packages come
-    from ROOT, put first on PYTHONPATH by ``Children`` (installed or in a checkout)."""
+    directory a run is started from never runs in a child. The project's own package comes
+    from ``child_pythonpath``."""
     return [sys.executable, "-P", "-m", module]
 
 
-def child_pythonpath(current: str | None) -> str:
-    """PYTHONPATH of a child: ROOT first, then what the launcher had."""
-    return ROOT + (os.pathsep + current if current else "")
+def package_dir() -> Path:
+    """The folder of the launcher's own rangeswarm package (installed, or a checkout's)."""
+    import rangeswarm
+
+    return Path(rangeswarm.__file__).absolute().parent
+
+
+def _installed(package: Path) -> bool:
+    """Whether the package lies in a site-packages folder (found by any child as is)."""
+    sites = {Path(p).resolve() for p in [*site.getsitepackages(), site.getusersitepackages()]}
+    return package.resolve().parent in sites
+
+
+@functools.cache
+def _package_path() -> str | None:
+    """A private folder (mode 0700, removed at exit) holding only a link ``rangeswarm`` to
+    the launcher's package: on a child's path it brings that package and nothing else
+    (never the checkout root, where a planted ``numpy.py`` would run in every child);
+    None when the package is installed in site-packages."""
+    package = package_dir()
+    if _installed(package):
+        return None
+    folder = tempfile.mkdtemp(prefix="swarm-pkg-")
+    atexit.register(shutil.rmtree, folder, ignore_errors=True)
+    (Path(folder) / "rangeswarm").symlink_to(package.resolve(), target_is_directory=True)
+    return folder
+
+
+def child_pythonpath(current: str | None) -> str | None:
+    """PYTHONPATH of a child: the launcher's package alone first (``_package_path``), then
+    what the launcher had (None: none at all)."""
+    parts = [p for p in (_package_path(), current) if p]
+    return os.pathsep.join(parts) if parts else None
 
 
 POLL = 0.05  # seconds between liveness checks of the children (off the step path)
@@ -113,7 +145,7 @@ class Children:
 
     def _spawn(self, name: str, args: Sequence[str], labels: Sequence[str] = (),
                user: str | None = None) -> Child:
-        self.log_dir.mkdir(parents=True, exist_ok=True)
+        self.log_dir.mkdir(parents=True, exist_ok=True, mode=0o700)
         log_path = self.log_dir / f"{name.replace(' ', '-')}.log"
         env = os.environ.copy()
         env.pop(KEYS_ENV, None)
@@ -123,7 +155,8 @@ class Children:
         # dotted-path policies resolve against the launcher's directory (or its own
         # RANGESWARM_POLICY_ROOT), also in children started isolated
         env[POLICY_ROOT_ENV] = str(policy_root())
-        env["PYTHONPATH"] = child_pythonpath(env.get("PYTHONPATH"))
+        if (path := child_pythonpath(env.get("PYTHONPATH"))) is not None:
+            env["PYTHONPATH"] = path
         env[PARENT_ENV] = str(os.getpid())  # the child leaves when this process dies
         if self.env is not None and user is not None:
             env |= self.env(user)

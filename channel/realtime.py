@@ -49,10 +49,12 @@ from rangeswarm.channel.shell import MOVE_TOLERANCE
 from rangeswarm.channel.steplog import StepLog
 from rangeswarm.channel.world import StepRow, Transmissions
 from rangeswarm.mac import Keys, sealer
+from rangeswarm.pin import digest_env
 from rangeswarm.policies import resolve
 from rangeswarm.progress import ProgressBar
 from rangeswarm.provenance import now, provenance, write_json
 from rangeswarm.rtwire import RtReport, RtStart, RtWireError, decode_report
+from rangeswarm.rundir import private_dir
 from rangeswarm.scenario import Scenario, to_toml
 from rangeswarm.spatial import Deliveries
 from rangeswarm.trace import Trace
@@ -103,8 +105,7 @@ def emulate_realtime(scenario: Scenario, out: Path, *, speed: float = 1.0,
         raise ValueError(f"speed: must be positive, got {speed!r}")
     drifts = run_drift(scenario, drift)
     resolve(scenario.policy)  # a policy that cannot be imported fails here, before any child
-    out = Path(out)
-    out.mkdir(parents=True, exist_ok=True)
+    out = private_dir(Path(out), str(out))  # the children read it (rangeswarm.rundir)
     (out / "scenario.toml").write_text(to_toml(scenario))
     job = _Run(scenario, out, speed, drifts, port or free_port(), ready_timeout, quiet,
                Tls.generate() if tls else None, auth,
@@ -133,9 +134,11 @@ class _Run:
         creds = self.creds = Credentials.generate(self.run, scenario.n, realtime=True,
                                                   ready=ready) if auth else None
 
+        pinned = digest_env(to_toml(scenario))  # the children check scenario.toml
+
         def child_env(user: str) -> dict[str, str]:
             return (creds.env(user) if creds else {}) | (tls.env() if tls else {}) | \
-                ready.env(user)
+                ready.env(user) | pinned
 
         self.keys = keys
         self.children = RtChildren(out / "logs", drift, child_env, keys)

@@ -454,13 +454,20 @@ def load(source: str | Path, import_policy: bool = False) -> Scenario:
         known = ", ".join(sorted(BUILTIN))
         raise ScenarioError(f"{source}: no such scenario file (built-in scenarios: {known})")
     try:
-        data = tomllib.loads(path.read_bytes().decode("utf-8"))
+        raw = path.read_bytes()
+    except OSError as exc:
+        raise ScenarioError(f"{path}: cannot read: {exc.strerror}") from None
+    return loads_bytes(raw, path, import_policy)
+
+
+def loads_bytes(raw: bytes, path: str | Path, import_policy: bool = False) -> Scenario:
+    """The scenario of a TOML file's bytes (``path``: its name, for the errors)."""
+    try:
+        data = tomllib.loads(raw.decode("utf-8"))
     except UnicodeDecodeError as exc:
         raise ScenarioError(f"{path}: not a UTF-8 text file: {exc}") from None
     except tomllib.TOMLDecodeError as exc:
         raise ScenarioError(f"{path}: not valid TOML: {exc}") from exc
-    except OSError as exc:
-        raise ScenarioError(f"{path}: cannot read: {exc.strerror}") from None
     return parse(data, import_policy)
 
 
