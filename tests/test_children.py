@@ -9,6 +9,7 @@ import contextlib
 import glob
 import os
 import signal
+import stat
 import subprocess
 import sys
 import time
@@ -71,23 +72,32 @@ def test_children_do_not_import_from_the_working_directory(tmp_path: Path) -> No
 
 @pytest.mark.integration
 def test_children_find_the_project_from_a_checkout(tmp_path: Path) -> None:
-    """Children started with -P still import this checkout's packages (not only through the
-    editable install): their PYTHONPATH starts with the project's root."""
-    from rangeswarm.channel.procs import ROOT, child_pythonpath
+    """Children started with -P still import this checkout's package (not only through the
+    editable install, which may be another checkout's): their PYTHONPATH starts with a
+    private folder that holds only a link to it, never the checkout root."""
+    import rangeswarm
+    from rangeswarm.channel.procs import child_pythonpath
 
-    assert Path(ROOT, "rangeswarm", "__init__.py").is_file()
-    assert child_pythonpath(None) == ROOT
-    assert child_pythonpath("/x").split(os.pathsep) == [ROOT, "/x"]
+    ours = Path(rangeswarm.__file__).resolve().parent
+    path = child_pythonpath(None)
+    assert path is not None
+    assert child_pythonpath("/x") == path + os.pathsep + "/x"
+    folder = Path(path)
+    assert [p.name for p in folder.iterdir()] == ["rangeswarm"]
+    assert (folder / "rangeswarm").resolve() == ours
+    assert stat.S_IMODE(folder.stat().st_mode) == 0o700
     probe = subprocess.run([sys.executable, "-P", "-I", "-c", "import sys; print(sys.path)"],
                            cwd=tmp_path, capture_output=True, text=True, check=True)
     assert str(tmp_path) not in probe.stdout
     out = subprocess.run(
         [sys.executable, "-s", "-P", "-c",
-         "import agents, channel, viz, rangeswarm; print(rangeswarm.__file__)"],
+         "import os, rangeswarm.agents, rangeswarm.viz, rangeswarm\n"
+         "print(os.path.realpath(os.path.dirname(rangeswarm.__file__)))\n"
+         "import importlib.util as u; print(u.find_spec('agents'))"],
         cwd=tmp_path, capture_output=True, text=True,
-        env={"PATH": os.environ.get("PATH", ""), "PYTHONPATH": child_pythonpath(None)})
+        env={"PATH": os.environ.get("PATH", ""), "PYTHONPATH": path})
     assert out.returncode == 0, out.stderr
-    assert out.stdout.strip().startswith(ROOT)
+    assert out.stdout.split() == [str(ours), "None"]  # the root's folders are not modules
 
 
 def _descendants(pid: int) -> list[psutil.Process]:

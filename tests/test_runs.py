@@ -187,7 +187,7 @@ def test_complete_recording_is_said_complete(tmp_path: Path) -> None:
     result = swarm("run", "paper", "--out", str(out), "--quiet")
     assert result.returncode == 0 and "incomplete" not in result.stderr, result.stderr
     assert json.loads((out / "summary.json").read_text())["recording"] == {
-        "complete": True, "recorder_exit": 0}
+        "complete": True, "recorder_exit": 0, "recorded_steps": PAPER.steps}
     assert "warning" not in swarm("review", str(out)).stderr
 
 
