@@ -11,9 +11,7 @@ last lines of that log.
 from __future__ import annotations
 
 import asyncio
-import atexit
 import contextlib
-import functools
 import logging
 import os
 import shutil
@@ -21,7 +19,6 @@ import signal
 import site
 import subprocess
 import sys
-import tempfile
 import time
 from collections.abc import Awaitable, Callable, Generator, Sequence
 from dataclasses import dataclass
@@ -57,25 +54,28 @@ def _installed(package: Path) -> bool:
     return package.resolve().parent in sites
 
 
-@functools.cache
-def _package_path() -> str | None:
-    """A private folder (mode 0700, removed at exit) holding only a link ``rangeswarm`` to
-    the launcher's package: on a child's path it brings that package and nothing else
-    (never the checkout root, where a planted ``numpy.py`` would run in every child);
-    None when the package is installed in site-packages."""
+PATH_DIR = "python-path"  # in the logs folder, while the children run: see package_path
+
+
+def package_path(folder: Path) -> str | None:
+    """``folder`` (in the run's private logs folder, mode 0700), made to hold only a link
+    ``rangeswarm`` to the launcher's package: on a child's path it brings that package and
+    nothing else (never the checkout root, where a planted ``numpy.py`` would run in every
+    child); None when the package is installed in site-packages."""
     package = package_dir()
     if _installed(package):
         return None
-    folder = tempfile.mkdtemp(prefix="swarm-pkg-")
-    atexit.register(shutil.rmtree, folder, ignore_errors=True)
-    (Path(folder) / "rangeswarm").symlink_to(package.resolve(), target_is_directory=True)
-    return folder
+    link = folder / "rangeswarm"
+    if not link.is_symlink():
+        folder.mkdir(parents=True, exist_ok=True, mode=0o700)
+        link.symlink_to(package.resolve(), target_is_directory=True)
+    return str(folder)
 
 
-def child_pythonpath(current: str | None) -> str | None:
-    """PYTHONPATH of a child: the launcher's package alone first (``_package_path``), then
+def child_pythonpath(current: str | None, folder: Path) -> str | None:
+    """PYTHONPATH of a child: the launcher's package alone first (``package_path``), then
     what the launcher had (None: none at all)."""
-    parts = [p for p in (_package_path(), current) if p]
+    parts = [p for p in (package_path(folder), current) if p]
     return os.pathsep.join(parts) if parts else None
 
 
@@ -155,7 +155,8 @@ class Children:
         # dotted-path policies resolve against the launcher's directory (or its own
         # RANGESWARM_POLICY_ROOT), also in children started isolated
         env[POLICY_ROOT_ENV] = str(policy_root())
-        if (path := child_pythonpath(env.get("PYTHONPATH"))) is not None:
+        path = child_pythonpath(env.get("PYTHONPATH"), self.log_dir / PATH_DIR)
+        if path is not None:
             env["PYTHONPATH"] = path
         env[PARENT_ENV] = str(os.getpid())  # the child leaves when this process dies
         if self.env is not None and user is not None:
@@ -315,6 +316,7 @@ class Children:
                 _signal(c.proc, signal.SIGKILL)
         for c in running:
             c.proc.wait()
+        shutil.rmtree(self.log_dir / PATH_DIR, ignore_errors=True)  # no child needs it now
 
 
 @dataclass(frozen=True)

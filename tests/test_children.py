@@ -74,14 +74,16 @@ def test_children_do_not_import_from_the_working_directory(tmp_path: Path) -> No
 def test_children_find_the_project_from_a_checkout(tmp_path: Path) -> None:
     """Children started with -P still import this checkout's package (not only through the
     editable install, which may be another checkout's): their PYTHONPATH starts with a
-    private folder that holds only a link to it, never the checkout root."""
+    private folder of the run's logs that holds only a link to it, never the checkout
+    root."""
     import rangeswarm
     from rangeswarm.channel.procs import child_pythonpath
 
     ours = Path(rangeswarm.__file__).resolve().parent
-    path = child_pythonpath(None)
-    assert path is not None
-    assert child_pythonpath("/x") == path + os.pathsep + "/x"
+    tmp_path.chmod(0o700)
+    path = child_pythonpath(None, tmp_path / "logs" / "python-path")
+    assert path == str(tmp_path / "logs" / "python-path")
+    assert child_pythonpath("/x", Path(path)) == path + os.pathsep + "/x"
     folder = Path(path)
     assert [p.name for p in folder.iterdir()] == ["rangeswarm"]
     assert (folder / "rangeswarm").resolve() == ours

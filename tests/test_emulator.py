@@ -23,6 +23,7 @@ from rangeswarm.channel import EmulationError, emulate
 from rangeswarm.channel.bridge import client_config, publisher
 from rangeswarm.channel.emulator import Timeouts, free_port
 from rangeswarm.channel.keys import key
+from rangeswarm.cli.main import main
 from rangeswarm.generate import random_scenario
 from rangeswarm.scenario import PAPER, Scenario
 from rangeswarm.sim import simulate
@@ -167,10 +168,12 @@ def test_hung_agent_is_reported_not_waited_for(
 
 
 def test_hung_agent_on_one_worker_counts_as_dead(
-        tmp_path: Path, failing_policy: str, monkeypatch: pytest.MonkeyPatch) -> None:
+        tmp_path: Path, failing_policy: str, monkeypatch: pytest.MonkeyPatch,
+        capsys: pytest.CaptureFixture[str]) -> None:
     """On the agents' one-worker runtime (the default) a policy that hangs holds the only
     Zenoh thread: the session's lease lapses, the channel counts the agent dead from that
-    step (as a SIGSTOPped one) and the run completes without waiting for it."""
+    step (as a SIGSTOPped one) and the run completes without waiting for it; `swarm
+    review`'s text says who died, when and why."""
     monkeypatch.setenv("HANG_AT_20", "1")
     scenario = replace(PAPER, steps=60).with_policy(failing_policy)
     trace = emulate(scenario, tmp_path / "run", timeouts=Timeouts(step=round(30 * slowdown())))
@@ -179,3 +182,9 @@ def test_hung_agent_on_one_worker_counts_as_dead(
     died = {e["agent"]: e["step"] for e in summary["events"] if e["kind"] == "died"}
     assert died == dict.fromkeys(range(4), 20)  # every agent hangs at its 20th plan
     assert not trace.up[20:].any() and trace.up[:20].all()
+    capsys.readouterr()
+    assert main(["review", str(tmp_path / "run")]) == 0
+    lines = [ln for ln in capsys.readouterr().out.splitlines() if " died at step " in ln]
+    assert sorted(ln.split()[1] for ln in lines) == ["0", "1", "2", "3"]
+    assert all(" died at step 20, " in ln and " s into the run: its process still ran "
+               in ln and "killed by the launcher" in ln for ln in lines), lines

@@ -368,6 +368,7 @@ def test_realtime_agent_killed_from_outside_is_down_for_good_and_the_run_goes_on
     assert summary["reason"] == "completed" and summary["steps"] == 300
     (died,) = [e for e in summary["events"] if e["kind"] == "died"]
     assert died["agent"] == 2 and 0 <= died["step"] < 300
+    assert died["why"] == "its process was killed by SIGKILL"
     assert summary["crashed"] == [{"kind": "died", "agent": 2, "step": died["step"],
                                    "time": died["time"], "restart": None}]
     assert summary["agent_exit_codes"] == [0, 0, -9, 0]
