@@ -43,9 +43,11 @@ from rangeswarm.agents.state import AgentCore, ProtocolError, make_state
 from rangeswarm.model.policies import PolicyError
 from rangeswarm.net.bridge import Direct, Liveliness, client_config, publisher
 from rangeswarm.net.keys import key
+from rangeswarm.net.ready import agent_token, own_secret
 from rangeswarm.net.runtime import AGENT_ENV
 from rangeswarm.net.runtime import apply as apply_runtime
-from rangeswarm.spec.scenario import ScenarioError, load
+from rangeswarm.spec.pin import load_pinned
+from rangeswarm.spec.scenario import ScenarioError
 from rangeswarm.wire.bundle import DeliveryBundle, block_name, id_blocks
 from rangeswarm.wire.mac import Keys, Sealer, sealer
 from rangeswarm.wire.messages import (
@@ -228,7 +230,7 @@ async def run_agent(connect: str, run: str | None, agent: int | Sequence[int],
     after a crash (one agent only). ``bundle``: several agents use the bundled wire.
     ``fast``: built-in policies step on plain floats (``agents.state.make_state``)."""
     ids = [agent] if isinstance(agent, int) else list(agent)
-    scenario = load(scenario_path)
+    scenario = load_pinned(scenario_path)  # as the launcher wrote it, if it says so
     for i in ids:
         if not 0 <= i < scenario.n:
             raise NoChannel(f"--id {i}: the scenario has agents 0..{scenario.n - 1}")
@@ -252,7 +254,7 @@ async def run_agent(connect: str, run: str | None, agent: int | Sequence[int],
         declared = [
             session.liveliness().declare_subscriber(channel_key, alive.callback, history=True)]
         relay = Relay(session, run, states, express, bundle and len(ids) > 1, keys)
-        tokens = [session.liveliness().declare_token(key(run, "ready", "agent", i))
+        tokens = [session.liveliness().declare_token(agent_token(run, i, own_secret()))
                   for i in ids]
         gone = False
         try:

@@ -39,7 +39,9 @@ from rangeswarm.agents.state import AgentState
 from rangeswarm.model.schedules import NO_NEXT
 from rangeswarm.net.bridge import Inbox, Liveliness, client_config, publisher
 from rangeswarm.net.keys import key
-from rangeswarm.spec.scenario import Scenario, load
+from rangeswarm.net.ready import agent_token, own_secret
+from rangeswarm.spec.pin import load_pinned
+from rangeswarm.spec.scenario import Scenario
 from rangeswarm.wire.mac import NO_MAC, Keys, Sealer, sealer
 from rangeswarm.wire.realtime import (
     RtAck,
@@ -205,7 +207,7 @@ async def run(connect: str, run_name: str, ids: Sequence[int], scenario_path: st
     """Run the agents ``ids`` (drift ``drifts[x]`` each) until the channel's RtEnd: 0 when
     all are done, 3 when the channel went first. ``resume``: (own step, true position) of
     a restart after a crash (one agent)."""
-    scenario = load(scenario_path)
+    scenario = load_pinned(scenario_path)  # as the launcher wrote it, if it says so
     bad = [i for i in ids if not 0 <= i < scenario.n]
     if bad:
         raise Refusal(f"--id {bad[0]} outside 0..{scenario.n - 1}")
@@ -234,7 +236,8 @@ async def run(connect: str, run_name: str, ids: Sequence[int], scenario_path: st
                                          box.handler()) for a, box in zip(agents, inboxes,
                                                                           strict=True)]]
         pubs = [publisher(session, key(run_name, "rt", "report", a.agent)) for a in agents]
-        tokens = [session.liveliness().declare_token(key(run_name, "ready", "agent", a.agent))
+        tokens = [session.liveliness().declare_token(agent_token(run_name, a.agent,
+                                                                 own_secret()))
                   for a in agents]
         start = start_given or await starts.get()
         if resume is not None:  # a fresh process after a crash: no memory, true position

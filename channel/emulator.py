@@ -27,19 +27,22 @@ import zenoh
 
 from rangeswarm.channel.faults import FaultDriver, wait_until
 from rangeswarm.channel.procs import ChildFailed, Children, process_blocks, python_module
+from rangeswarm.channel.recording import recording_status
 from rangeswarm.channel.shell import AgentLost, ChannelShell, StartTimeout, StepTimeout
 from rangeswarm.engine.steplog import StepLog, finish, recover
 from rangeswarm.engine.world import World
 from rangeswarm.model.policies import resolve
-from rangeswarm.net.auth import Credentials, Tls
+from rangeswarm.net.auth import Credentials, Tls, process_user
 from rangeswarm.net.bridge import loopback, router_config
-from rangeswarm.net.keys import key
+from rangeswarm.net.ready import ReadyIds, agent_token, viz_token
 from rangeswarm.runs.atomic import WriteFailed
 from rangeswarm.runs.progress import ProgressBar
 from rangeswarm.runs.provenance import provenance
+from rangeswarm.runs.rundir import private_dir
 from rangeswarm.runs.trace import Trace
 from rangeswarm.spec.engines import require_lockstep
-from rangeswarm.spec.scenario import Scenario
+from rangeswarm.spec.pin import digest_env
+from rangeswarm.spec.scenario import Scenario, to_toml
 from rangeswarm.wire.bundle import block_name
 from rangeswarm.wire.mac import Keys
 
@@ -90,26 +93,6 @@ def run_key(name: str) -> str:
     return cleaned or "run"
 
 
-def recording_status(children: Children, steps: int) -> dict[str, Any]:
-    """summary.json's ``recording``: whether the recorder (the observer) got every step,
-    else what the recording lacks. It is complete only if the recorder exited by itself,
-    with code 0, after the end of the run."""
-    obs = children.observer
-    rc = obs.proc.returncode if obs is not None else None
-    if children.observer_lost is not None:
-        rc, done = children.observer_lost
-        lacks = (f"at least steps {done}..{steps - 1} (the recorder exited with code {rc} "
-                 f"after {done} of {steps} steps)") if done < steps else \
-            f"its end (the recorder exited with code {rc} before the end record)"
-    elif children.observer_stopped:
-        lacks = "possibly its last steps (the recorder was stopped before it had finished)"
-    elif rc != 0:
-        lacks = f"possibly its last steps (the recorder exited with code {rc})"
-    else:
-        return {"complete": True, "recorder_exit": 0}
-    return {"complete": False, "recorder_exit": rc, "lacks": lacks}
-
-
 def emulate(
     scenario: Scenario,
     out: Path,
@@ -158,7 +141,8 @@ def emulate(
                    observer_cmd=observer_cmd, express=express, timeouts=timeouts, auth=auth,
                    per_process=agents_per_process, bundle=bundle,
                    keys=Keys.generate() if (auth if macs is None else macs) else None)
-    return _execute(scenario, Path(out), setup, progress, quiet)
+    # the children read scenario.toml from it: this user's only (rangeswarm.runs.rundir)
+    return _execute(scenario, private_dir(Path(out), str(out)), setup, progress, quiet)
 
 
 def serve(
@@ -283,12 +267,21 @@ class _Run:
     async def main(self) -> Trace:
         steplog = StepLog(self.out, self.scenario)
         setup, n = self.setup, self.scenario.n
-        creds = Credentials.generate(self.run, setup.blocks(n)) \
+        # spawned processes declare their ready tokens under secret ids (channel.ready)
+        ready = ReadyIds.generate([*map(process_user, setup.blocks(n)), "viz"]) \
+            if setup.spawn else ReadyIds({})
+        creds = Credentials.generate(self.run, setup.blocks(n), ready=ready) \
             if setup.auth and setup.spawn else None
         tls = Tls.generate() if setup.listen.startswith("tls/") and setup.spawn else None
 
+        pinned = digest_env(to_toml(self.scenario))  # the children check scenario.toml
+
         def child_env(user: str) -> dict[str, str]:
-            return (creds.env(user) if creds else {}) | (tls.env() if tls else {})
+            return (creds.env(user) if creds else {}) | (tls.env() if tls else {}) | \
+                ready.env(user) | pinned
+
+        tokens = [agent_token(self.run, i, ready.get(process_user(b)))
+                  for b in setup.blocks(n) for i in b]
 
         children = Children(self.out / "logs", setup.keys, child_env)
         children.steps_done = lambda: steplog.steps
@@ -301,7 +294,8 @@ class _Run:
             with self._signals(), _open_router(config, creds) as session:
                 shell = ChannelShell(session, self.run, n, asyncio.get_running_loop(),
                                      setup.express, setup.keys, self.scenario.gamma,
-                                     setup.bundle_blocks(n))
+                                     setup.bundle_blocks(n), tokens,
+                                     viz_token(self.run, ready.get("viz")))
                 try:
                     await self._drive(shell, steplog, children)
                     await self._wind_down(shell, children)
@@ -334,7 +328,8 @@ class _Run:
                      "taken": dict(sorted(shell.taken.items())) if shell else {},
                      "events": self.faults.events if self.faults else []}
             if self.setup.observer is not None:
-                extra["recording"] = recording_status(children, self.scenario.steps)
+                extra["recording"] = recording_status(
+                    children, self.scenario.steps, self.setup.observer, self.out)
             try:
                 trace = finish(self.out, extra)
             except WriteFailed as exc:  # a full disk: steps.bin holds the steps
@@ -353,7 +348,7 @@ class _Run:
         faults = self.faults = self._fault_driver(shell, children)
         shell.tolerate_deaths = setup.spawn
         if setup.spawn:
-            shell.confirm_death = children.died
+            shell.confirm_death = lambda i: children.died(i, lambda: shell.alive(i))
         async with asyncio.TaskGroup() as tg:
             # spawned agents: their exit codes and stderr; external ones: their tokens
             watch = tg.create_task(
@@ -363,8 +358,7 @@ class _Run:
                 await children.start_agents(
                     self.scenario.n, setup.listen, self.run, self.out / "scenario.toml",
                     setup.express, setup.per_process, setup.bundle,
-                    lambda ids: all(key(self.run, "ready", "agent", i) in shell.ready.alive
-                                    for i in ids),
+                    lambda ids: all(shell.alive(i) for i in ids),
                     shell.ready.wait_change, START_WINDOW, self.timeouts.ready)
             await shell.wait_ready(setup.observer is not None or setup.wait_viz,
                                    self.timeouts.ready)
@@ -380,8 +374,7 @@ class _Run:
             return FaultDriver(self.scenario)
 
         async def respawn(i: int, k: int, position: Any) -> None:
-            token = key(self.run, "ready", "agent", i)
-            if not await wait_until(lambda: token not in shell.ready.alive,
+            if not await wait_until(lambda: not shell.alive(i),
                                     shell.ready.wait_change, self.timeouts.ready):
                 raise StartTimeout(f"agent {i}: the crashed process's token is still alive")
             children.restart_agent(i, k, position)

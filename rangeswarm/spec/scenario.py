@@ -468,6 +468,15 @@ def toml_document(text: str, where: str) -> dict[str, Any]:
                             "deeply") from None
 
 
+def loads_bytes(raw: bytes, path: str | Path, import_policy: bool = False) -> Scenario:
+    """The scenario of a TOML file's bytes (``path``: its name, for the errors)."""
+    try:
+        text = raw.decode("utf-8")
+    except UnicodeDecodeError as exc:
+        raise ScenarioError(f"{path}: not a UTF-8 text file: {exc}") from None
+    return parse(toml_document(text, str(path)), import_policy)
+
+
 def read_toml(path: Path) -> dict[str, Any]:
     """The table of a TOML file (scenario or sweep file); ScenarioError naming the file if
     it cannot be read, is not UTF-8 or is not valid TOML."""
