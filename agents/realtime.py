@@ -8,8 +8,9 @@ its own step k), waits half a period for what is on the air (the ack of its
 transmission, the others' messages), then computes u_i[k] from the messages it holds (a
 message of the sender's step k with next_k, arriving at the own step k', is valid while
 the own step < k' + next_k - k), moves and plans its next range from the ack (if the ack
-of this step did not come within the half period, the policy is told so: ``safe_rt``
-plans without it, the others keep the range as it was). After its step-K report it
+of this step did not come within the half period, the policy is told so: one that
+``plans_without_ack`` in the registry, ``safe_rt``, plans without it, the others keep the
+range as it was). After its step-K report it
 repeats that report every REPEAT s until the channel's ``RtEnd``, and leaves. If the
 channel's liveliness token goes (a channel restart), it keeps ticking and waits REJOIN s
 for the token to come back (the client session reconnects by itself).
@@ -124,9 +125,8 @@ class RtAgent(AgentState):
         assert p is not None
         self.pending = None
         self._newer_ack(p.k, p.position, m)
-        self.plan = min(self.plan, replan(self.policy, self.policy_name, p, m, self.n,
-                                          self.initial_range, self.T, self.gamma,
-                                          self.plan_extra))
+        self.plan = min(self.plan, replan(self.policy, p, m, self.n, self.initial_range,
+                                          self.T, self.gamma, self.plan_extra))
         self.replans += 1
 
     def _newer_ack(self, k: int, position: np.ndarray, m: RtAck) -> None:
@@ -150,7 +150,7 @@ class RtAgent(AgentState):
             d_k = self.plan
             self.plan_next(ack.receivers, ack.distance, np.flatnonzero(self.heard_now), u,
                            self.next_of[k] - k)
-            if k_a != k and getattr(self.policy, "plans_without_ack", False):
+            if k_a != k and self.policy.plans_without_ack:
                 self.pending = Pending(k, self.position, u, self.next_of[k] - k, d_k)
         self.ack = None
         self.heard_now[:] = False

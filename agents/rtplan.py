@@ -1,7 +1,7 @@
 """Planning from an ack that came back after the agent acted (real-time clock only).
 
 Under the real-time clock an agent acts half a period after its tick, and the ack of its
-transmission may come later. A policy that plans without an ack (``safe_rt``) has then
+transmission may come later. A policy that ``plans_without_ack`` (``safe_rt``) has then
 planned from its missing-ack rule; ``Pending`` keeps what that plan was made of (the own
 step k, r_i[k], u_i[k], delta, d_k), and when the ack of step k arrives before the next
 transmission, ``replan`` plans again from it (the ack's bound holds whenever it is computed:
@@ -15,7 +15,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from rangeswarm.model.policies import PlanInput, Policy, plan_ranges
+from rangeswarm.model.policies import PlanInput, PolicySpec
 from rangeswarm.wire.realtime import RtAck
 
 
@@ -30,7 +30,7 @@ class Pending:
     range: float  # d_k, the range transmitted with at k
 
 
-def replan(policy: Policy, name: str, p: Pending, ack: RtAck, n: int, initial_range: float,
+def replan(policy: PolicySpec, p: Pending, ack: RtAck, n: int, initial_range: float,
            T: float, gamma: float, extra: dict[str, np.ndarray]) -> float:
     """The policy's range from the ack of ``p.k`` (one row, ack_age 0)."""
     reached = np.zeros((1, n), dtype=np.bool_)
@@ -46,4 +46,4 @@ def replan(policy: Policy, name: str, p: Pending, ack: RtAck, n: int, initial_ra
         held_position=np.zeros((1, n, 2)), held_age=np.zeros((1, n), dtype=np.int64),
         **(extra | {"ack_age": np.zeros(1, dtype=np.int64), "ack_position": p.position[None, :],
                     "step": np.array([p.k])}))
-    return float(plan_ranges(policy, plan, name)[0])
+    return float(policy.ranges(plan)[0])

@@ -5,12 +5,12 @@ range. ``on_delivery`` is one lockstep step seen from the agent: store the recei
 messages, compute u_i[k] with the same law as the simulator (one row), move, plan the next
 range from the ack, and return the report that opens round k+1.
 
-Two implementations of the same step share ``AgentCore`` (identity, schedule, report,
-checks of a delivery): ``AgentState`` calls the numpy laws themselves with a one-row
-PlanInput filled exactly like ``rangeswarm.engine.sim`` fills it (any policy, custom dotted paths
-included), and ``ScalarAgentState`` their bitwise twin on plain floats
-(``rangeswarm.model.scalar``, built-in policies only), several times cheaper per step, which
-takes its deliveries without numpy (``wire.PlainDelivery``).
+Two implementations of the same step share ``AgentCore`` (identity, schedule, policy,
+report, checks of a delivery): ``AgentState`` calls the numpy laws themselves with a one-row
+PlanInput filled exactly like ``rangeswarm.engine.sim`` fills it (any policy, custom dotted
+paths included), and ``ScalarAgentState`` their bitwise twin on plain floats
+(``rangeswarm.model.scalar``: a policy with a row form in the registry), several times
+cheaper per step, which takes its deliveries without numpy (``wire.PlainDelivery``).
 ``make_state`` picks the scalar one when it can.
 """
 
@@ -23,7 +23,7 @@ import numpy as np
 
 from rangeswarm.model import scalar
 from rangeswarm.model.laws import consensus_control
-from rangeswarm.model.policies import PlanInput, plan_ranges, resolve
+from rangeswarm.model.policies import PlanInput, resolve
 from rangeswarm.model.schedules import NO_NEXT, next_after, send_steps
 from rangeswarm.spec.scenario import Scenario
 from rangeswarm.wire.messages import Delivery, PlainDelivery, Report, Vec
@@ -51,7 +51,7 @@ class AgentCore(ABC):
         spec = scenario.agents[agent]
         self.agent, self.n, self.steps = agent, scenario.n, scenario.steps
         self.T, self.gamma = scenario.T, scenario.gamma
-        self.policy_name = scenario.policy
+        self.policy = resolve(scenario.policy)
         self.initial_range = spec.range
         self.next_of = next_after(send_steps(spec.send, scenario.seed, agent, scenario.steps))
         self.k = 0
@@ -108,7 +108,6 @@ class AgentState(AgentCore):
 
     def __init__(self, scenario: Scenario, agent: int) -> None:
         super().__init__(scenario, agent)
-        self.policy = resolve(scenario.policy)
         self.position = np.array(scenario.agents[agent].position, dtype=np.float64)
         self.held = np.zeros((self.n, 2))  # held position of each sender
         self.held_until = np.full(self.n, -1, dtype=np.int64)  # valid while step < this
@@ -183,7 +182,7 @@ class AgentState(AgentCore):
         self._distance[0, acked] = distance
         self._heard[0, heard] = True
         try:
-            self.plan = float(plan_ranges(self.policy, plan, self.policy_name)[0])
+            self.plan = float(self.policy.ranges(plan)[0])
         finally:
             self._reached[0, acked] = False
             self._distance[0, acked] = 0.0
@@ -191,8 +190,8 @@ class AgentState(AgentCore):
 
 
 class ScalarAgentState(AgentCore):
-    """The same step on plain floats (``rangeswarm.model.scalar``), for a built-in policy:
-    bitwise the numbers of ``AgentState`` (tests/test_scalar.py). Held messages are a dict
+    """The same step on plain floats (``rangeswarm.model.scalar``), for a policy with a row
+    form: bitwise the numbers of ``AgentState`` (tests/test_scalar.py). Held messages are a dict
     sender -> (x, y, valid while step < this, sent at step), kept in increasing sender id
     and pruned of the expired ones every step."""
 
@@ -202,7 +201,6 @@ class ScalarAgentState(AgentCore):
 
     def __init__(self, scenario: Scenario, agent: int) -> None:
         super().__init__(scenario, agent)
-        self.policy_law = scalar.BUILTIN[scenario.policy]  # KeyError: not a built-in
         x, y = scenario.agents[agent].position
         self.position = (float(x), float(y))
         self.held: dict[int, tuple[float, float, int, int]] = {}
@@ -228,15 +226,15 @@ class ScalarAgentState(AgentCore):
             plan = scalar.RowPlan(self.n, k, d.acked, d.distance, u,
                                   next_k - k, self.initial_range, self.T, self.gamma,
                                   self.position, held)
-            self.plan = scalar.plan_range(self.policy_law, plan, self.policy_name)
+            self.plan = self.policy.row_range(plan)
         self.control = u
         self.position = (self.position[0] + self.T * u[0], self.position[1] + self.T * u[1])
         self.k = k + 1
 
 
 def make_state(scenario: Scenario, agent: int, fast: bool = True) -> AgentCore:
-    """The agent's state: ``ScalarAgentState`` for a built-in policy (unless ``fast`` is
-    False), else ``AgentState`` (a custom policy runs on numpy rows)."""
-    if fast and scenario.policy in scalar.BUILTIN:
+    """The agent's state: ``ScalarAgentState`` when the policy has a row form (unless
+    ``fast`` is False), else ``AgentState`` (numpy rows: every custom policy)."""
+    if fast and resolve(scenario.policy).row is not None:
         return ScalarAgentState(scenario, agent)
     return AgentState(scenario, agent)

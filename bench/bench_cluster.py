@@ -16,6 +16,7 @@ from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 
+from rangeswarm.model.policies import COMPARED
 from rangeswarm.study.cluster import run_on_cluster
 from rangeswarm.study.stress import StressConfig, run_points, tidy_rows
 
@@ -30,7 +31,7 @@ def main() -> None:
     parser.add_argument("--repeats", type=int, default=1, help="repeats (default 1)")
     args = parser.parse_args()
     points = [StressConfig(args.agents, args.trials, "random:1-5",
-                           ("fixed", "lemma", "alg1", "safe"), args.steps, 1, gamma=float(g))
+                           COMPARED, args.steps, 1, gamma=float(g))
               for g in args.gammas.split(",")]
     local, cluster = [], []
     for _ in range(args.repeats):

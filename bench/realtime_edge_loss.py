@@ -1,7 +1,8 @@
 """How often real-time runs lose edges, per range policy, and whether the model explains it.
 
 ``python bench/realtime_edge_loss.py [--runs 8] [--speeds 10 50] [--steps 200]
-[--latency-ms 20] [--policies fixed,lemma,alg1,safe,safe_rt] [--cases paper,team]``
+[--latency-ms 20] [--policies P1,P2,...] [--cases paper,team]`` (policies: default every
+built-in, ``rangeswarm.model.policies.BUILTIN``)
 
 Cases: ``paper`` (4 agents, every step, no drift) and ``team`` (a generated 8-agent team on
 ``random:1-3`` schedules with declared drifts of +2 % and -2 %, alternating). For each case,
@@ -34,6 +35,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 
 from rangeswarm.channel.realtime import emulate_realtime
 from rangeswarm.engine.sim import simulate
+from rangeswarm.model.policies import BUILTIN
 from rangeswarm.spec.scenario import Realtime, Scenario, load
 from rangeswarm.study.generate import random_scenario
 
@@ -67,7 +69,7 @@ def main() -> None:
     p.add_argument("--steps", type=int, default=200)
     p.add_argument("--latency-ms", type=float, default=20.0,
                    help="the model's report latency bound L in wall milliseconds")
-    p.add_argument("--policies", default="fixed,lemma,alg1,safe,safe_rt")
+    p.add_argument("--policies", default=",".join(BUILTIN), help="default: every built-in")
     p.add_argument("--cases", default="paper,team")
     args = p.parse_args()
     os.environ["PYTHONPATH"] = os.pathsep.join(

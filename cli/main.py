@@ -25,7 +25,8 @@ from pathlib import Path  # noqa: E402
 from typing import TYPE_CHECKING, Any, NoReturn  # noqa: E402
 
 from rangeswarm.model.checks import MAX_INT  # noqa: E402
-from rangeswarm.model.policies import PolicyError, resolve  # noqa: E402
+from rangeswarm.model.policies import BUILTIN as POLICIES  # noqa: E402
+from rangeswarm.model.policies import COMPARED, PolicyError, resolve  # noqa: E402
 from rangeswarm.runs.progress import ProgressBar  # noqa: E402
 from rangeswarm.runs.provenance import provenance, version  # noqa: E402
 from rangeswarm.runs.rundir import discard_if_empty, run_dir  # noqa: E402
@@ -70,6 +71,7 @@ if _MAIN:
 
 USER_ERRORS = (ScenarioError, PolicyError, ScheduleKindError, FileNotFoundError,
                NotADirectoryError, PermissionError, VizError, RunDirError, TooLarge)
+POLICY_HELP = f"{', '.join(POLICIES)} or package.module:function"  # the registry's names
 
 
 class CommandError(Exception):
@@ -98,7 +100,7 @@ def add_run_arguments(p: argparse.ArgumentParser, kind: str, scenario_help: str)
                    "refused if not empty, unless --force")
     p.add_argument("--force", action="store_true",
                    help="--out names a previous run directory: replace it whole")
-    p.add_argument("--policy", help="override the scenario's range policy")
+    p.add_argument("--policy", help=f"override the scenario's range policy ({POLICY_HELP})")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
     add_record_options(p)
 
@@ -444,7 +446,7 @@ def build_parser() -> argparse.ArgumentParser:
     r.add_argument("--seed", type=seed_int, default=0, help="root seed (default 0)")
     r.add_argument("--schedule", default="sync",
                    help=f"send schedule kind: {', '.join(SCHEDULE_KINDS)} (default sync)")
-    r.add_argument("--policy", default="alg1", help="range policy (default alg1)")
+    r.add_argument("--policy", default="alg1", help=f"range policy ({POLICY_HELP}; default alg1)")
     r.add_argument("--steps", type=positive_int, default=300, help="steps K (default 300)")
     r.add_argument("--T", type=float, default=None,
                    help="sampling period (default min(0.1, 0.5/N))")
@@ -469,7 +471,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--schedule", default=None,
                    help=f"send schedule kind: {', '.join(SCHEDULE_KINDS)} (default random:1-5)")
     p.add_argument("--policies", default=None,
-                   help="comma-separated range policies (default fixed,lemma,alg1,safe)")
+                   help=f"comma-separated range policies ({POLICY_HELP}; default "
+                   f"{','.join(COMPARED)})")
     p.add_argument("--steps", type=positive_int, default=None, help="steps K (default 300)")
     p.add_argument("--seed", type=seed_int, default=None, help="root seed (default 0)")
     p.add_argument("--param", action="append", default=[], metavar="NAME=V1,V2,...",

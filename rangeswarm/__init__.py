@@ -38,6 +38,7 @@ if TYPE_CHECKING:
         PlanInput,
         Policy,
         PolicyError,
+        PolicySpec,
         Random,
         Scenario,
         ScenarioError,
@@ -60,7 +61,7 @@ if TYPE_CHECKING:
 
 __all__ = [
     "PAPER", "POLICIES", "AgentSpec", "Allow", "At", "Crash", "Energy", "Every", "Faults",
-    "MissingPandas", "PlanInput", "Policy", "PolicyError", "Random", "Scenario",
+    "MissingPandas", "PlanInput", "Policy", "PolicyError", "PolicySpec", "Random", "Scenario",
     "ScenarioError", "Schedule", "Trace", "__version__", "build", "compare_traces",
     "emulate", "load", "load_run", "parse", "random_scenario", "resolve_policy",
     "save_run", "simulate", "simulate_batch", "stress_trials", "to_toml",

@@ -13,7 +13,7 @@ from typing import TYPE_CHECKING, Any
 
 from rangeswarm.engine.sim import simulate, simulate_batch
 from rangeswarm.model.policies import BUILTIN as POLICIES
-from rangeswarm.model.policies import PlanInput, Policy, PolicyError
+from rangeswarm.model.policies import COMPARED, PlanInput, Policy, PolicyError, PolicySpec
 from rangeswarm.model.policies import resolve as resolve_policy
 from rangeswarm.model.schedules import At, Every, Random, Schedule
 from rangeswarm.runs.compare import compare_traces
@@ -40,7 +40,7 @@ if TYPE_CHECKING:
 
 __all__ = [
     "PAPER", "POLICIES", "AgentSpec", "Allow", "At", "Crash", "Energy", "Every", "Faults",
-    "MissingPandas", "PlanInput", "Policy", "PolicyError", "Random", "Scenario",
+    "MissingPandas", "PlanInput", "Policy", "PolicyError", "PolicySpec", "Random", "Scenario",
     "ScenarioError", "Schedule", "Trace", "build", "compare_traces", "emulate", "load",
     "load_run", "parse", "random_scenario", "resolve_policy", "save_run", "simulate",
     "simulate_batch", "stress_trials", "to_toml", "version",
@@ -95,7 +95,7 @@ def emulate(scenario: Scenario, out: str | Path, *, clock: str = "lockstep",
 
 
 def stress_trials(agents: int, trials: int, *, schedule: str = "random:1-5",
-           policies: Sequence[str] = ("fixed", "lemma", "alg1", "safe"), steps: int = 300,
+           policies: Sequence[str] = COMPARED, steps: int = 300,
            seed: int = 0, progress: Progress | None = None) -> StressResult:
     """``swarm stress`` in Python (not ``stress``: that is the module rangeswarm.study.stress):
     ``trials`` random scenarios of ``agents`` agents with a connected initial graph, every

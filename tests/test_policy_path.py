@@ -53,7 +53,7 @@ def test_resolves_against_the_current_directory(project: Path,
     monkeypatch.delenv("PYTHONPATH", raising=False)
     monkeypatch.delenv(POLICY_ROOT_ENV, raising=False)
     monkeypatch.chdir(project)
-    assert resolve(f"{module}:wide").__name__ == "wide"
+    assert resolve(f"{module}:wide").array.__name__ == "wide"
     with pytest.raises(PolicyError, match=r"has no function 'narrow'"):
         resolve(f"{module}:narrow")
     with pytest.raises(PolicyError, match=r"cannot import 'absent_mod_xyz' \(looked in "):
@@ -66,7 +66,7 @@ def test_an_isolated_child_resolves_against_the_given_root(project: Path,
     launcher's RANGESWARM_POLICY_ROOT is what finds the module."""
     module = (project / "name.txt").read_text()
     code = ("from rangeswarm.model.policies import resolve; "
-            f"print(resolve('{module}:wide').__name__)")
+            f"print(resolve('{module}:wide').array.__name__)")
     elsewhere = tmp_path / "elsewhere"
     elsewhere.mkdir()
     ok = subprocess.run([sys.executable, "-I", "-c", code], cwd=elsewhere, text=True,

@@ -15,7 +15,7 @@ from hypothesis import strategies as st
 
 from rangeswarm.engine.rtworld import RtWorld
 from rangeswarm.engine.sim import simulate
-from rangeswarm.model.policies import PlanInput, plan_ranges, safe, safe_rt
+from rangeswarm.model.policies import BUILTIN, PlanInput, safe, safe_rt
 from rangeswarm.model.timing import window_steps, window_steps_seen
 from rangeswarm.spec.scenario import Realtime, Scenario, ScenarioError, parse, to_toml
 from rangeswarm.study.generate import random_scenario
@@ -103,10 +103,10 @@ def test_missing_ack_grows_from_the_range_or_tracks_the_old_ack() -> None:
     assert safe_rt(plan(age=2, latency=0.1, reached=[1]))[0] == pytest.approx(2.45, rel=1e-9)
 
 
-def test_plan_ranges_keeps_the_range_of_other_policies_without_an_ack() -> None:
+def test_ranges_keeps_the_range_of_other_policies_without_an_ack() -> None:
     p = plan(age=-1, latency=0.1, reached=[])
-    assert plan_ranges(safe, p, "safe")[0] == 2.0  # the range as it was
-    assert plan_ranges(safe_rt, p, "safe_rt")[0] > 2.0
+    assert BUILTIN["safe"].ranges(p)[0] == 2.0  # the range as it was
+    assert BUILTIN["safe_rt"].ranges(p)[0] > 2.0
 
 
 @pytest.mark.parametrize("kind", ["sync", "random:1-5", "bursty:2-8"])

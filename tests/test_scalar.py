@@ -1,6 +1,7 @@
 """The scalar twin of an agent's step (rangeswarm.model.scalar, agents.state.ScalarAgentState)
-is bitwise the numpy laws and policies: one row at a time over random inputs, and whole
-agents step by step on every schedule kind."""
+is bitwise the numpy laws and policies: every row form of the policy registry against its
+array form, one row at a time over random inputs, and whole agents step by step on every
+schedule kind."""
 
 from __future__ import annotations
 
@@ -20,11 +21,13 @@ from rangeswarm.engine.sim import simulate
 from rangeswarm.engine.world import World
 from rangeswarm.model import scalar
 from rangeswarm.model.laws import consensus_control
-from rangeswarm.model.policies import BUILTIN, PlanInput, PolicyError, plan_ranges
+from rangeswarm.model.policies import BUILTIN, PlanInput, PolicyError
 from rangeswarm.study.generate import random_scenario
 from rangeswarm.wire.messages import decode_delivery, decode_report
 
-POLICIES = sorted(BUILTIN)
+ROWS = sorted(name for name, spec in BUILTIN.items() if spec.row is not None)
+TWINS = sorted(name for name, spec in BUILTIN.items() if spec.lockstep_as is not None)
+ARRAY_ONLY: frozenset[str] = frozenset()  # built-ins meant to run on numpy rows only
 SCALES = [1e-3, 1.0, 1e3, 1e150, 1e308]  # 1e308: differences and sums overflow to inf
 
 
@@ -111,23 +114,49 @@ def rows(draw: st.DrawFn) -> tuple[np.ndarray, ...] | tuple:  # type: ignore[typ
     return sparse, dense
 
 
-@pytest.mark.parametrize("name", POLICIES)
+def test_every_builtin_has_a_row_form_or_is_declared_array_only() -> None:
+    """A new built-in gets a row form (checked by the test below with no more code) or is
+    listed in ARRAY_ONLY; make_state steps on plain floats exactly when there is one."""
+    assert ROWS, "no row form in the registry"
+    for name, spec in BUILTIN.items():
+        assert spec.name == name
+        assert (spec.row is None) == (name in ARRAY_ONLY), \
+            f"{name}: give it a row form (rangeswarm/model/scalar.py) or list it in ARRAY_ONLY"
+        state = make_state(random_scenario(3, seed=0, policy=name), 0)
+        assert isinstance(state, ScalarAgentState) == (spec.row is not None), name
+
+
+@pytest.mark.parametrize("name", ROWS)
 @settings(max_examples=400, deadline=None, suppress_health_check=[HealthCheck.too_slow])
 @given(row=rows())
-def test_scalar_policy_is_the_numpy_policy_bitwise(name: str, row: tuple) -> None:  # type: ignore[type-arg]
+def test_row_form_is_the_array_form_bitwise(name: str, row: tuple) -> None:  # type: ignore[type-arg]
     sparse, dense = row
+    spec = BUILTIN[name]
     with np.errstate(all="ignore"):
         try:
-            ref: float | None = float(plan_ranges(BUILTIN[name], dense, name)[0])
+            ref: float | None = float(spec.ranges(dense)[0])
         except PolicyError:
             ref = None
     try:
-        ours: float | None = scalar.plan_range(scalar.BUILTIN[name], sparse, name)
+        ours: float | None = spec.row_range(sparse)
     except PolicyError:
         ours = None
     assert (ref is None) == (ours is None), (ref, ours)
     if ref is not None and ours is not None:
         assert bits(ours) == bits(ref), (ours, ref)
+
+
+@pytest.mark.parametrize("name", TWINS)
+@settings(max_examples=200, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+@given(row=rows())
+def test_lockstep_twin_is_its_builtin_bitwise(name: str, row: tuple) -> None:  # type: ignore[type-arg]
+    """``lockstep_as``: without the real-time fields both array forms give the same bits."""
+    dense = row[1]
+    twin = BUILTIN[name].lockstep_as
+    assert twin is not None and BUILTIN[twin].lockstep_as is None
+    with np.errstate(all="ignore"):
+        ours, ref = BUILTIN[name].array(dense), BUILTIN[twin].array(dense)
+    assert np.asarray(ours).tobytes() == np.asarray(ref).tobytes()
 
 
 @settings(max_examples=600, deadline=None, suppress_health_check=[HealthCheck.too_slow])
@@ -152,7 +181,7 @@ KINDS = ["sync", "periodic:1-4", "random:1-5", "at:1-6", "bursty:2-6"]
 
 @settings(max_examples=40, deadline=None, suppress_health_check=[HealthCheck.too_slow])
 @given(n=st.integers(2, 40), seed=st.integers(0, 10_000), kind=st.sampled_from(KINDS),
-       policy=st.sampled_from(POLICIES), gamma=st.sampled_from([1e-3, 0.05, 1.0, 10.0]))
+       policy=st.sampled_from(ROWS), gamma=st.sampled_from([1e-3, 0.05, 1.0, 10.0]))
 def test_scalar_agents_report_the_numpy_agents_bytes(n: int, seed: int, kind: str,
                                                      policy: str, gamma: float) -> None:
     """Whole agents, fed the same deliveries by a World: every report (position, control,

@@ -20,7 +20,7 @@ from rangeswarm.model.laws import (
     pairwise_distances,
     transmit_energy,
 )
-from rangeswarm.model.policies import PlanInput, plan_ranges, resolve
+from rangeswarm.model.policies import PlanInput, resolve
 from rangeswarm.model.schedules import NO_NEXT, schedule_table
 from rangeswarm.runs.trace import Trace
 from rangeswarm.spec.engines import require_lockstep
@@ -144,7 +144,7 @@ def simulate_batch(scenarios: Sequence[Scenario], progress: Progress | None = No
         if bi.size:
             reached = heard[bi, ii]
             hears = received[bi, ii]
-            plan[bi, ii] = plan_ranges(policy, PlanInput(
+            plan[bi, ii] = policy.ranges(PlanInput(
                 reached=reached,
                 distance=np.where(reached, dist[bi, ii], 0.0),
                 control=u[bi, ii],
@@ -159,7 +159,7 @@ def simulate_batch(scenarios: Sequence[Scenario], progress: Progress | None = No
                 held=planner_rows(valid, bi, ii),
                 held_position=planner_rows(held, bi, ii),
                 held_age=k - planner_rows(held_step, bi, ii),
-            ), policy_name)
+            ))
         if progress is not None:
             progress(k + 1, steps)
 

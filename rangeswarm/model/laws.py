@@ -15,6 +15,10 @@ FloatArray = NDArray[np.float64]
 BoolArray = NDArray[np.bool_]
 IntArray = NDArray[np.int64]
 
+# The relative rounding allowance of the policies ``safe`` and ``safe_rt`` (docs/policies.md,
+# section 4.1), one value for their array forms (policies) and row forms (scalar).
+SAFE_SLACK = 1e-10
+
 
 def norm2(z: FloatArray) -> FloatArray:
     """Euclidean norm of planar vectors: (..., 2) -> (...)."""

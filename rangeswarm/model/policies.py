@@ -8,8 +8,11 @@ process with its single row; both get the same numbers.
 
 Built-in names: ``fixed``, ``lemma``, ``alg1`` (the paper's), ``safe`` (ours, provably
 lossless under every send schedule; proof in docs/policies.md) and ``safe_rt`` (``safe``
-under the real-time clock's model: latency bound, drifts, missing acks; section 8 there). A
-scenario may also name its own policy as a dotted path ``package.module:function``.
+under the real-time clock's model: latency bound, drifts, missing acks; section 8 there).
+``BUILTIN`` is their one registry: per name a ``PolicySpec`` holding the array form (here),
+the row form (``rangeswarm.model.scalar``) and what the engines may do with it; every list
+of built-in names is read from it. A scenario may also name its own policy as a dotted
+path ``package.module:function`` (a function, or a ``PolicySpec`` declaring its abilities).
 """
 
 from __future__ import annotations
@@ -18,13 +21,16 @@ import importlib
 import inspect
 import os
 import sys
-from collections.abc import Callable
-from dataclasses import dataclass
+from collections.abc import Callable, Mapping
+from dataclasses import dataclass, replace
 from pathlib import Path
+from types import MappingProxyType
+from typing import Any
 
 import numpy as np
 
-from rangeswarm.model.laws import BoolArray, FloatArray, IntArray, norm2
+from rangeswarm.model import scalar
+from rangeswarm.model.laws import SAFE_SLACK, BoolArray, FloatArray, IntArray, norm2
 from rangeswarm.model.timing import window_steps, window_steps_seen
 
 
@@ -133,9 +139,6 @@ def alg1(plan: PlanInput) -> FloatArray:
     """
     farthest = plan.farthest
     return np.where(plan.reached_all, 2.0 * farthest, _lemma(plan, farthest))
-
-
-SAFE_SLACK = 1e-10  # relative rounding allowance of ``safe`` (docs/policies.md, section 4.1)
 
 
 def safe(plan: PlanInput) -> FloatArray:
@@ -257,15 +260,74 @@ def safe_rt(plan: PlanInput) -> FloatArray:
     return out
 
 
-safe_rt.plans_without_ack = True  # type: ignore[attr-defined]
-
-
-BUILTIN: dict[str, Policy] = {"fixed": fixed, "lemma": lemma, "alg1": alg1, "safe": safe,
-                              "safe_rt": safe_rt}
-
-
 class PolicyError(ValueError):
     """A policy name that cannot be resolved, or a policy that returned bad ranges."""
+
+
+@dataclass(frozen=True)
+class PolicySpec:
+    """A range policy, as the registry holds it: its forms and its abilities.
+
+    name: the scenario's name for it (a built-in name, or the dotted path).
+    array: the policy, ``array(plan: PlanInput) -> ranges`` over rows: the definition, which
+        the simulator and the numpy agents (``agents.state.AgentState``) call.
+    row: its row form (``scalar.RowPlan`` -> range, plain floats, lockstep rows), bitwise
+        ``array`` (tests/test_scalar.py checks every one in the registry), which the
+        lockstep agents step on; None: array only (a custom policy always is). Required,
+        so that a new built-in says which it is.
+    plans_without_ack: ``array`` plans itself the rows whose ack did not come back in time
+        (real-time clock); without it those rows keep the range they transmitted with.
+    lockstep_as: the built-in this one equals bit for bit without the real-time fields
+        (the simulator and the lockstep clock; tests/test_scalar.py checks it), None if
+        none: stress runs and sweeps compare it only when named (``COMPARED``).
+    """
+
+    name: str
+    array: Policy
+    row: scalar.ScalarPolicy | None
+    plans_without_ack: bool = False
+    lockstep_as: str | None = None
+
+    def ranges(self, plan: PlanInput) -> FloatArray:
+        """The policy's ranges, checked: one finite, non-negative range per row. Rows whose
+        ack did not come back in time (``plan.ack_age`` not 0, real-time clock) keep their
+        range (``plan.range``) unless the policy ``plans_without_ack``."""
+        try:
+            out = np.asarray(self.array(plan), dtype=np.float64)
+        except Exception as exc:  # a user's policy: its failure is told in one line
+            raise self._error(f"failed: {type(exc).__name__}: {exc}") from exc
+        rows = plan.reached.shape[0]
+        if out.shape != (rows,):
+            raise self._error(f"returned shape {out.shape}, expected ({rows},)")
+        if plan.ack_age is not None and not self.plans_without_ack:
+            out = np.where(plan.acked, out, plan.range)
+        if not (np.isfinite(out).all() and (out >= 0.0).all()):
+            raise self._error(_BAD_RANGE)
+        return out
+
+    def row_range(self, plan: scalar.RowPlan) -> float:
+        """``ranges`` of one lockstep row by the row form (which must be set), checked."""
+        assert self.row is not None, f"{self.name} has no row form"
+        out = self.row(plan)
+        if not 0.0 <= out < np.inf:
+            raise self._error(_BAD_RANGE)
+        return out
+
+    def _error(self, what: str) -> PolicyError:
+        return PolicyError(f"range policy {self.name!r} {what}")
+
+
+_BAD_RANGE = "returned a negative or non-finite range"
+
+BUILTIN: Mapping[str, PolicySpec] = MappingProxyType({spec.name: spec for spec in (
+    PolicySpec("fixed", fixed, scalar.fixed),
+    PolicySpec("lemma", lemma, scalar.lemma),
+    PolicySpec("alg1", alg1, scalar.alg1),
+    PolicySpec("safe", safe, scalar.safe),
+    PolicySpec("safe_rt", safe_rt, scalar.safe, plans_without_ack=True, lockstep_as="safe"),
+)})
+# what stress runs and sweeps compare by default: every built-in that is no other in lockstep
+COMPARED: tuple[str, ...] = tuple(n for n, spec in BUILTIN.items() if spec.lockstep_as is None)
 
 
 POLICY_ROOT_ENV = "RANGESWARM_POLICY_ROOT"
@@ -295,8 +357,10 @@ def check_name(name: str) -> tuple[str, str]:
     return module_name, attr
 
 
-def resolve(name: str, root: Path | None = None) -> Policy:
-    """A built-in policy by name, or a user function given as ``package.module:function``.
+def resolve(name: str, root: Path | None = None) -> PolicySpec:
+    """A built-in policy's registry entry by name, or a user's policy given as
+    ``package.module:function``: a function (array only, no ability), or a ``PolicySpec``
+    declaring its abilities (``plans_without_ack``; no row form, no ``lockstep_as``).
 
     The module is imported from ``sys.path`` and, after it, from ``root`` (default
     ``policy_root()``, the current directory): ``mypolicies:wide`` finds
@@ -314,13 +378,18 @@ def resolve(name: str, root: Path | None = None) -> Policy:
     except Exception as exc:  # not found, or the module itself failed: say which
         raise PolicyError(f"range policy {name!r}: cannot import {module_name!r} (looked in "
                           f"{where} and sys.path): {exc}") from exc
-    func = getattr(module, attr, None)
+    found: Any = getattr(module, attr, None)
+    spec = found if isinstance(found, PolicySpec) else PolicySpec(name, found, None)
+    if spec.row is not None or spec.lockstep_as is not None:
+        raise PolicyError(f"range policy {name!r}: a custom PolicySpec declares "
+                          "plans_without_ack only (row=None, no lockstep_as)")
+    func = spec.array
     if not callable(func):
         raise PolicyError(f"range policy {name!r}: {module_name} has no function {attr!r}")
     if inspect.isclass(func) or inspect.isbuiltin(func) or not _takes_one(func):
         raise PolicyError(f"range policy {name!r}: not a function of one PlanInput "
                           "(policy(plan) -> ranges)")
-    return func  # type: ignore[no-any-return]
+    return replace(spec, name=name)
 
 
 def _takes_one(func: Callable[..., object]) -> bool:
@@ -329,25 +398,3 @@ def _takes_one(func: Callable[..., object]) -> bool:
     except (TypeError, ValueError):
         return False
     return True
-
-
-def plan_ranges(policy: Policy, plan: PlanInput, name: str = "policy") -> FloatArray:
-    """Call a policy and check its answer: one finite, non-negative range per row.
-
-    Rows whose ack did not come back in time (``plan.ack_age`` not 0, real-time clock) keep
-    their range (``plan.range``) unless the policy plans without an ack itself (a function
-    attribute ``plans_without_ack = True``, as ``safe_rt``)."""
-    try:
-        out = np.asarray(policy(plan), dtype=np.float64)
-    except Exception as exc:  # a user's policy: its failure is told in one line
-        raise PolicyError(f"range policy {name!r} failed: {type(exc).__name__}: {exc}") \
-            from exc
-    rows = plan.reached.shape[0]
-    if plan.ack_age is not None and not getattr(policy, "plans_without_ack", False) \
-            and out.shape == (rows,):
-        out = np.where(plan.acked, out, plan.range)
-    if out.shape != (rows,):
-        raise PolicyError(f"range policy {name!r} returned shape {out.shape}, expected ({rows},)")
-    if not (np.isfinite(out).all() and (out >= 0.0).all()):
-        raise PolicyError(f"range policy {name!r} returned a negative or non-finite range")
-    return out

@@ -4,10 +4,11 @@ An agent process computes one row per step; numpy's per-call overhead on one-row
 costs several times the arithmetic. These functions repeat, operation for operation, what
 ``rangeswarm.model.laws.consensus_control`` and the built-in policies of
 ``rangeswarm.model.policies`` compute for one row, so that the results are bitwise the
-same (tests/test_scalar.py checks it with hypothesis over random inputs). The numpy
-functions remain the definition and the simulator's; this module is an implementation of
-them for one row, used by agent processes (``agents.state.ScalarAgentState``) when the
-scenario names a built-in policy.
+same. The numpy functions remain the definition and the simulator's; these are their row
+forms, which the registry (``policies.BUILTIN``) pairs with them: an agent process steps
+on plain floats (``agents.state.ScalarAgentState``) when the scenario's policy has a row
+form, and tests/test_scalar.py checks every row form of the registry against its array
+form with hypothesis over random inputs.
 
 Rules that make the bits agree:
 - a norm is ``abs(complex(x, y))``, which calls the C library's ``hypot`` as ``np.hypot``
@@ -27,7 +28,7 @@ from __future__ import annotations
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 
-from rangeswarm.model.policies import SAFE_SLACK, PolicyError
+from rangeswarm.model.laws import SAFE_SLACK
 
 _INF = float("inf")
 Vec = tuple[float, float]
@@ -79,7 +80,8 @@ class RowPlan:
     distances; held: sender id -> (x, y, valid while step < this, sent at step) of every
     message held valid at k, in increasing id (a message sent at k is one heard at k);
     n: the team size. The other fields are PlanInput's, as plain numbers (``range``, which
-    no built-in policy reads, is left out).
+    no row form reads, is left out); there are no real-time fields: a row form plans
+    lockstep rows only (the real-time agents plan on numpy rows).
     """
 
     n: int
@@ -193,18 +195,3 @@ def _certified_box(plan: RowPlan, nx: float, ny: float, gT: float) -> tuple[floa
     diameter = norm(hi_x - lo_x, hi_y - lo_y)
     corner = norm(_max(abs(nx - lo_x), abs(nx - hi_x)), _max(abs(ny - lo_y), abs(ny - hi_y)))
     return diameter, corner
-
-
-# safe_rt is safe bit for bit without the real-time fields, and the scalar path serves only
-# the lockstep clock (real-time agents plan on numpy rows with those fields)
-BUILTIN: dict[str, ScalarPolicy] = {"fixed": fixed, "lemma": lemma, "alg1": alg1,
-                                    "safe": safe, "safe_rt": safe}
-
-
-def plan_range(policy: ScalarPolicy, plan: RowPlan, name: str) -> float:
-    """``policies.plan_ranges`` for one row: the policy's range, finite and >= 0, or
-    PolicyError with the same message."""
-    out = policy(plan)
-    if not (0.0 <= out < _INF):
-        raise PolicyError(f"range policy {name!r} returned a negative or non-finite range")
-    return out

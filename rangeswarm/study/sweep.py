@@ -16,7 +16,7 @@ from dataclasses import dataclass, replace
 from pathlib import Path
 from typing import Any
 
-from rangeswarm.model.policies import resolve
+from rangeswarm.model.policies import COMPARED, resolve
 from rangeswarm.spec.limits import require_scenario_fits
 from rangeswarm.spec.scenario import ScenarioError, parse, to_toml
 from rangeswarm.study.generate import parse_kind
@@ -30,7 +30,7 @@ PARAMS: dict[str, type] = {
 }
 SETTINGS: dict[str, type] = {"trials": int, "seed": int}  # one value per run, not an axis
 DEFAULTS: dict[str, Any] = {"schedule": "random:1-5", "steps": 300, "seed": 0,
-                            "policy": ("fixed", "lemma", "alg1", "safe")}
+                            "policy": COMPARED}
 
 
 class SweepError(ValueError):
