@@ -43,6 +43,7 @@ from rangeswarm.channel.rtfaults import RtFaults
 from rangeswarm.channel.rtobserver import RtTelemetry
 from rangeswarm.channel.rtprocs import RtChildren, RtRouter
 from rangeswarm.channel.shell import MOVE_TOLERANCE
+from rangeswarm.engine.rtassume import representative
 from rangeswarm.engine.rtworld import Outgoing, RtWorld, latency_warning
 from rangeswarm.engine.steplog import StepLog
 from rangeswarm.engine.world import StepRow, Transmissions
@@ -477,8 +478,10 @@ class _Run:
             summary["recording"] = recording_status(self.children, self.scenario.steps,
                                                     self.observer, out)
         summary["latency_warning"] = latency_warning(summary["latency_ms"], summary["period_s"])
-        if summary["latency_warning"]:
-            log.warning("channel: warning: %s", summary["latency_warning"])
+        summary["representative"], summary["representative_reason"] = representative(
+            summary["realtime_model"], int((world.last_k + 1).sum()), summary["latency_warning"])
+        if not summary["representative"]:
+            log.warning("channel: warning: %s", summary["representative_reason"])
         summary["provenance"] = provenance("emulator", "realtime", now(started))
         write_json(out / "summary.json", summary)
         return trace

@@ -148,8 +148,8 @@ def cmd_run(args: argparse.Namespace) -> int:
         raise CommandError("--insecure turns off what --auth asks for: give one of them")
     if args.clock == "realtime":
         return cmd_run_realtime(args)
-    if args.speed is not None or args.drift is not None:
-        raise CommandError("--speed and --drift need --clock realtime")
+    if args.speed is not None or args.drift is not None or args.strict:
+        raise CommandError("--speed, --drift and --strict need --clock realtime")
 
     def check(scenario: Scenario) -> None:
         require_lockstep(scenario, "the lockstep clock")
@@ -251,6 +251,9 @@ def cmd_run_realtime(args: argparse.Namespace) -> int:
     recording = " (recording " + observer[1] + ")" if observer and observer[0] == "--record" \
         else ""
     print(f"run directory: {out}{recording}")
+    if not summary["representative"]:  # the last line: a batch cannot miss it
+        print(f"not representative: {summary['representative_reason']}")
+        return 3 if args.strict else 0
     return 0
 
 
@@ -464,6 +467,10 @@ def build_parser() -> argparse.ArgumentParser:
                    help="realtime: relative clock drift, one value or one per agent, each in "
                    "(-0.5, 0.5): agent i's period is (T / X) * (1 + D_i) (overrides the "
                    "scenario's agents[i].drift)")
+    p.add_argument("--strict", action="store_true",
+                   help="realtime: exit 3 when the run is not representative (more than 1 %% "
+                   "of the reports broke the real-time model's assumptions, or the report "
+                   "latency swamps the period)")
     p.set_defaults(func=cmd_run)
 
     p = sub.add_parser("scenario", help="generate or show scenarios",

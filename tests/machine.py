@@ -50,5 +50,6 @@ def skip_unless_representative(summary: dict[str, Any]) -> None:
     """Skip the rest of a real-time test when the clock flagged its run: the measured
     report latency was a large share of the step period (then timing, not the model,
     decides e.g. consensus within a tolerance). Call it where such a check failed."""
-    if summary.get("latency_warning"):
-        pytest.skip(f"real-time run not representative here: {summary['latency_warning']}")
+    if summary.get("representative") is False or summary.get("latency_warning"):
+        why = summary.get("representative_reason") or summary["latency_warning"]
+        pytest.skip(f"real-time run not representative here: {why}")

@@ -10,10 +10,11 @@ import json
 from pathlib import Path
 from typing import Any
 
+import pytest
 from machine import skip_unless_representative
 
 from rangeswarm.channel.realtime import emulate_realtime
-from rangeswarm.spec.scenario import Faults, Realtime, Scenario, load
+from rangeswarm.spec.scenario import Faults, Realtime, Scenario, load, to_toml
 
 
 def run(s: Scenario, out: Path, speed: float) -> dict[str, Any]:
@@ -67,3 +68,42 @@ def test_clocks_beyond_their_declared_drift_are_counted(tmp_path: Path) -> None:
         # the fast clock's lead (0.3 T per step) is smaller than a loaded machine's delays
         skip_unless_representative(summary)
     assert model["violations"]["early_reports"] > 0
+
+
+def model_with(**violations: int) -> dict[str, Any]:
+    kinds = ("late_reports", "clock_behind", "early_reports", "skipped_reports",
+             "stale_reports")
+    return {"violations": dict.fromkeys(kinds, 0) | violations}
+
+
+def test_a_run_is_representative_unless_over_one_percent_broke_or_latency_swamps() -> None:
+    from rangeswarm.engine.rtassume import representative
+
+    assert representative(model_with(), 400, None) == (True, None)
+    assert representative(model_with(late_reports=4), 400, None) == (True, None)  # 1 %
+    ok, why = representative(model_with(late_reports=3, skipped_reports=2), 400, None)
+    assert not ok and why is not None and "1.2% of the reports (5 of 400" in why
+    assert "late 3, skipped 2" in why and "not the model" in why
+    assert representative(model_with(), 400, "latency p90 swamps") == (False,
+                                                                      "latency p90 swamps")
+
+
+@pytest.mark.integration
+@pytest.mark.timeout(180)
+def test_an_overloaded_run_says_so_last_and_strict_exits_3(
+        tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    """At speed 1000 (a 0.1 ms period, L = 0.1 ms) no machine keeps the reports in time:
+    the run ends its output with one line saying so, summary.json says why, --strict exits
+    3 so that a batch cannot take it in silently."""
+    from rangeswarm.cli.main import main
+
+    path = tmp_path / "short.toml"
+    path.write_text(to_toml(dataclasses.replace(load("paper"), steps=60)))
+    out = tmp_path / "run"
+    code = main(["run", str(path), "--clock", "realtime", "--speed", "1000", "--no-record",
+                 "--quiet", "--strict", "--out", str(out)])
+    lines = capsys.readouterr().out.strip().splitlines()
+    summary = json.loads((out / "summary.json").read_text())
+    assert code == 3 and summary["representative"] is False
+    assert lines[-1] == f"not representative: {summary['representative_reason']}"
+    assert summary["reason"] == "completed"  # the run itself is whole, only not the model's

@@ -140,6 +140,28 @@ class RtAssumptions:
             "lost_without_violation": self.lost_without_violation, "lost": self.listed}}
 
 
+VIOLATION_SHARE = 0.01  # reports that broke an assumption, beyond which a run is no model's
+
+
+def representative(model: dict[str, Any], reports: int, latency: str | None
+                   ) -> tuple[bool, str | None]:
+    """Whether a run's numbers show the real-time model rather than this machine, and why
+    not: more than VIOLATION_SHARE of its ``reports`` broke an assumption (late, early,
+    skipped or stale: ``model`` is summary.json's ``realtime_model``), or its report
+    latency swamps the period (``latency``: rtworld.latency_warning's text, or None)."""
+    v = model["violations"]
+    broken = sum(v[k] for k in ("late_reports", "early_reports", "skipped_reports",
+                                "stale_reports"))
+    if reports and broken / reports > VIOLATION_SHARE:
+        kinds = ", ".join(f"{k.removesuffix('_reports')} {n}" for k, n in v.items()
+                          if n and k != "clock_behind")
+        return False, (f"the real-time model's assumptions broke on {broken / reports:.1%} of "
+                       f"the reports ({broken} of {reports}: {kinds}; more than "
+                       f"{VIOLATION_SHARE:.0%}): its numbers show this machine, not the "
+                       "model; use a lower --speed or a quieter machine")
+    return latency is None, latency
+
+
 def model_line(model: dict[str, Any]) -> str:
     """One line for ``swarm run --clock realtime``: the bound, the violations, the losses."""
     v = {k: n for k, n in model["violations"].items() if n}
