@@ -61,7 +61,8 @@ from rangeswarm.runs.tracefile import write_trace
 from rangeswarm.spec.pin import digest_env
 from rangeswarm.spec.scenario import Scenario, to_toml
 from rangeswarm.wire.mac import Keys, sealer
-from rangeswarm.wire.realtime import RtReport, RtStart, RtWireError, decode_report
+from rangeswarm.wire.messages import WireError
+from rangeswarm.wire.realtime import RtReport, RtStart, decode_report
 
 log = logging.getLogger("channel")
 LEAD = 0.3  # s between RtStart and the epoch t0 (every agent has it by then)
@@ -191,10 +192,10 @@ class _Run:
         def decode(b: bytes, key_expr: str) -> RtReport:
             tail = key_expr.rsplit("/", 1)[-1]
             if not (tail.isdecimal() and int(tail) < n and tail == str(int(tail))):
-                raise RtWireError(f"key {key_expr}: no such agent", "bad_id")
+                raise WireError(f"key {key_expr}: no such agent", "bad_id")
             rep = decode_report(sealer(self.keys, tail, key_expr).open(b), n, K)
             if rep.agent != int(tail):
-                raise RtWireError(f"report of agent {rep.agent} on {key_expr}",
+                raise WireError(f"report of agent {rep.agent} on {key_expr}",
                                   "impersonation")
             self._check_move(rep)
             return rep
@@ -436,7 +437,7 @@ class _Run:
         bound = s.gamma * s.T * (rep.k - last)
         scale = 1.0 + float(np.max(np.abs(w.latest[rep.agent])))
         if gap > bound * (1.0 + MOVE_TOLERANCE) + MOVE_TOLERANCE * scale:
-            raise RtWireError(f"agent {rep.agent}: moved {gap:.6g} in {rep.k - last} own "
+            raise WireError(f"agent {rep.agent}: moved {gap:.6g} in {rep.k - last} own "
                               f"steps, more than gamma T per step", "too_far")
 
     def _log_steps(self, upto: int) -> None:

@@ -20,6 +20,8 @@ import msgpack
 import numpy as np
 import psutil
 import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
 from machine import generous, skip_unless_representative, wait_for
 
 from rangeswarm.channel.realtime import check_drift, emulate_realtime, run_drift
@@ -27,13 +29,15 @@ from rangeswarm.engine.rtworld import RtWorld, latency_warning
 from rangeswarm.engine.steplog import steps_on_disk
 from rangeswarm.runs.tracefile import load_arrays
 from rangeswarm.spec.scenario import Scenario, load, to_toml
+from rangeswarm.wire.messages import KINDS, WireError
 from rangeswarm.wire.realtime import (
     RtAck,
     RtMessage,
     RtReport,
-    RtWireError,
+    decode_end,
     decode_incoming,
     decode_report,
+    decode_start,
 )
 
 
@@ -167,11 +171,11 @@ def test_wire_rejects_malformed() -> None:
            {"kind": "rt-report", "i": 1, "k": 3, "t": 1.0, "r": [0, 0], "d": -1.0},
            {"kind": "rt-ack", "k": 1, "to": [2, 1], "dist": [1.0, 1.0]}]
     for m in bad[:3]:
-        with pytest.raises(RtWireError):
+        with pytest.raises(WireError):
             decode_report(msgpack.packb(m), 4, 10)
-    with pytest.raises(RtWireError):
+    with pytest.raises(WireError):
         decode_incoming(msgpack.packb(bad[3]), 4, 10)
-    with pytest.raises(RtWireError):
+    with pytest.raises(WireError):
         decode_incoming(b"\xc1garbage", 4, 10)
 
 
@@ -229,3 +233,23 @@ def test_one_agent_process_for_both_clocks_refuses_bad_options(args: list[str],
                            "tcp/127.0.0.1:9", "--scenario", "paper", *args],
                           capture_output=True, text=True, timeout=60)
     assert done.returncode == 2 and says in done.stderr, done.stderr
+
+
+@settings(max_examples=300, deadline=None)
+@given(st.one_of(
+    st.binary(max_size=64),
+    st.dictionaries(st.sampled_from(["kind", "i", "k", "t", "r", "u", "d", "next", "f", "to",
+                                     "dist", "t0", "speed", "x"]),
+                    st.one_of(st.none(), st.booleans(), st.integers(-3, 1 << 40),
+                              st.floats(allow_nan=True), st.text(max_size=3),
+                              st.lists(st.floats(allow_nan=True), max_size=3)),
+                    max_size=8).map(msgpack.packb)))
+def test_every_real_time_refusal_is_a_wire_error_of_a_known_kind(payload: bytes) -> None:
+    """One error type for the wire of both clocks, its kind a closed set (what summary.json
+    counts under ``rejected``); nothing else escapes a decoder."""
+    for decode in (lambda b: decode_report(b, 4, 50), lambda b: decode_incoming(b, 4, 50),
+                   decode_start, decode_end):
+        try:
+            decode(payload)
+        except WireError as exc:
+            assert exc.kind in KINDS, exc.kind

@@ -22,15 +22,18 @@ import os
 import secrets
 from collections.abc import Iterable, Mapping
 
+from rangeswarm.wire.messages import WireError
+
 TAG = 16  # bytes of tag appended to every payload
 KEYS_ENV = "RANGESWARM_KEYS"  # a child's keys: "label=hex,label=hex" (channel.procs)
 RUN_KEY_ENV = "RANGESWARM_RUN_KEY"  # the master key in hex (deployments: docs/deploy.md)
 
 
-class MacError(ValueError):
+class MacError(WireError):
     """A payload whose tag does not verify (absent, altered, another key or key)."""
 
-    kind = "forged"
+    def __init__(self, message: str) -> None:
+        super().__init__(message, "forged")
 
 
 def derive(master: bytes, label: str) -> bytes:

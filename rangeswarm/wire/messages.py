@@ -32,15 +32,30 @@ import numpy as np
 from rangeswarm.model.laws import BoolArray, FloatArray, IntArray
 from rangeswarm.model.schedules import NO_NEXT
 
+# Why a message is refused, as counted in summary.json's ``rejected`` (one closed set for
+# every message of both clocks and the bundles; ``forged``: rangeswarm.wire.mac).
+KINDS = frozenset({
+    "garbage",  # not a msgpack map of the expected message kind
+    "wrong_type",  # a field of the wrong type or shape
+    "non_finite",  # a NaN or infinite number
+    "bad_id",  # no such agent (or block), in a field or in the key
+    "invalid",  # a value out of its range or against the message's own rules
+    "duplicate",  # an agent id twice in one bundle
+    "impersonation",  # another agent's report on this key
+    "too_far",  # a move longer than gamma T per step (the actuator bound)
+    "unexpected_report",  # a packed agent's own report beside its block's bundle
+    "unexpected_bundle",  # a bundle of a block no process runs
+    "forged",  # a tag that does not verify
+})
+
 
 class WireError(ValueError):
-    """A payload that is not a valid message of the expected kind.
-
-    ``kind`` classifies it for the receivers' counts: garbage (not a msgpack map of a known
-    message kind), wrong_type, non_finite, bad_id (agent id out of range) or invalid.
-    """
+    """A payload that is not a valid message of the expected kind; ``kind`` (one of
+    ``KINDS``) classifies it for the receivers' counts."""
 
     def __init__(self, message: str, kind: str = "invalid") -> None:
+        if kind not in KINDS:
+            raise ValueError(f"WireError kind {kind!r} is not one of {sorted(KINDS)}")
         super().__init__(message)
         self.kind = kind
 

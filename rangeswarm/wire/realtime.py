@@ -1,6 +1,7 @@
 """Wire messages of the real-time clock (docs/emulator.md, "Real-time clock").
 
-msgpack maps, validated on decode (``RtWireError`` names the field). Kinds:
+msgpack maps, validated on decode (``WireError``, the wire's one error type, names the
+field in its message and classifies it by its ``kind``). Kinds:
 ``RtReport`` agent -> channel at each of its own ticks; ``RtMessage`` channel -> receiver
 (one delivered transmission); ``RtAck`` channel -> sender (receivers and distances);
 ``RtStart`` channel -> agents (the common wall-clock epoch and the speed); ``RtEnd``
@@ -25,28 +26,28 @@ def _pack(m: dict[str, Any]) -> bytes:
     return out
 
 
-class RtWireError(ValueError):
-    """A malformed real-time message; ``kind`` is "garbage" or the bad field."""
-
-    def __init__(self, message: str, kind: str = "garbage") -> None:
-        super().__init__(message)
-        self.kind = kind
+ID_FIELDS = ("i",)  # agent ids: out of range is bad_id
 
 
 def _float(m: dict[Any, Any], name: str, optional: bool = False) -> float | None:
     v = m.get(name)
     if v is None and optional:
         return None
-    if not isinstance(v, (int, float)) or isinstance(v, bool) or not math.isfinite(v):
-        raise RtWireError(f"field {name!r}: expected a finite number, got {v!r}", name)
+    if not isinstance(v, (int, float)) or isinstance(v, bool):
+        raise WireError(f"field {name!r}: expected a finite number, got {v!r}", "wrong_type")
+    if not math.isfinite(v):
+        raise WireError(f"field {name!r}: expected a finite number, got {v!r}", "non_finite")
     return float(v)
 
 
 def _int(m: dict[Any, Any], name: str, lo: int, hi: int) -> int:
     v = m.get(name)
-    if not isinstance(v, int) or isinstance(v, bool) or not lo <= v < hi:
-        raise RtWireError(f"field {name!r}: expected an integer in [{lo}, {hi}), got {v!r}",
-                          name)
+    if not isinstance(v, int) or isinstance(v, bool):
+        raise WireError(f"field {name!r}: expected an integer in [{lo}, {hi}), got {v!r}",
+                        "wrong_type")
+    if not lo <= v < hi:
+        raise WireError(f"field {name!r}: expected an integer in [{lo}, {hi}), got {v!r}",
+                        "bad_id" if name in ID_FIELDS else "invalid")
     return v
 
 
@@ -55,7 +56,7 @@ def _pair(m: dict[Any, Any], name: str, optional: bool = False) -> np.ndarray | 
     if v is None and optional:
         return None
     if not isinstance(v, list) or len(v) != 2:
-        raise RtWireError(f"field {name!r}: expected [x, y], got {v!r}", name)
+        raise WireError(f"field {name!r}: expected [x, y], got {v!r}", "wrong_type")
     return np.array([_float({"x": x}, "x") for x in v])
 
 
@@ -63,9 +64,9 @@ def _map(payload: bytes, kind: str) -> dict[Any, Any]:
     try:
         m = msgpack.unpackb(payload, raw=False, strict_map_key=True)
     except (ValueError, msgpack.UnpackException) as exc:
-        raise RtWireError(f"not msgpack: {exc}") from None
+        raise WireError(f"not msgpack: {exc}", "garbage") from None
     if not isinstance(m, dict) or m.get("kind") != kind:
-        raise RtWireError(f"expected a {kind!r} map", "kind")
+        raise WireError(f"expected a {kind!r} map", "garbage")
     return m
 
 
@@ -98,7 +99,8 @@ def decode_report(payload: bytes, n: int, steps: int) -> RtReport:
     k = _int(m, "k", 0, steps + 1)
     d = _float(m, "d", optional=True)
     if d is not None and (d <= 0 or k == steps):
-        raise RtWireError(f"field 'd': a positive range before the last step, got {d!r}", "d")
+        raise WireError(f"field 'd': a positive range before the last step, got {d!r}",
+                        "invalid")
     nxt = _int(m, "next", -1, steps + 1 << 20)
     pos = _pair(m, "r")
     assert pos is not None
@@ -107,10 +109,7 @@ def decode_report(payload: bytes, n: int, steps: int) -> RtReport:
 
 
 def _refused(m: dict[Any, Any]) -> tuple[tuple[str, int], ...]:
-    try:
-        return refused_counts(m.get("f"))
-    except WireError as exc:
-        raise RtWireError(str(exc), "f") from None
+    return refused_counts(m.get("f"))
 
 
 @dataclass(frozen=True)
@@ -146,7 +145,7 @@ def decode_incoming(payload: bytes, n: int, steps: int) -> RtMessage | RtAck:
     try:
         kind = msgpack.unpackb(payload, raw=False).get("kind")
     except (ValueError, AttributeError, msgpack.UnpackException):
-        raise RtWireError("not a msgpack map") from None
+        raise WireError("not a msgpack map", "garbage") from None
     if kind == "rt-msg":
         m = _map(payload, "rt-msg")
         pos = _pair(m, "r")
@@ -156,10 +155,10 @@ def decode_incoming(payload: bytes, n: int, steps: int) -> RtMessage | RtAck:
     m = _map(payload, "rt-ack")
     to, dist = m.get("to"), m.get("dist")
     if not isinstance(to, list) or not isinstance(dist, list) or len(to) != len(dist):
-        raise RtWireError("fields 'to'/'dist': lists of equal length", "to")
+        raise WireError("fields 'to'/'dist': lists of equal length", "wrong_type")
     ids = [_int({"j": j}, "j", 0, n) for j in to]
     if any(a >= b for a, b in itertools.pairwise(ids)):
-        raise RtWireError("field 'to': ids must be strictly increasing", "to")
+        raise WireError("field 'to': ids must be strictly increasing", "invalid")
     return RtAck(_int(m, "k", 0, steps), np.array(ids, dtype=np.int64),
                  np.array([_float({"d": x}, "d") for x in dist], dtype=np.float64))
 
@@ -180,7 +179,7 @@ def decode_start(payload: bytes) -> RtStart:
     speed = _float(m, "speed")
     assert speed is not None
     if speed <= 0:
-        raise RtWireError("field 'speed': must be positive", "speed")
+        raise WireError("field 'speed': must be positive", "invalid")
     return RtStart(float(_float(m, "t0") or 0.0), speed)
 
 
