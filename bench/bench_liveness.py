@@ -49,8 +49,9 @@ def detection(sig: signal.Signals, work: Path, run: str) -> float:
     t0 = time.time()
     victim.send_signal(sig)
     job.join()
-    events = json.loads((out / "summary.json").read_text())["events"]
-    return float(next(e["time"] for e in events if e["kind"] == "died") - t0)
+    summary = json.loads((out / "summary.json").read_text())
+    died = next(e["time"] for e in summary["events"] if e["kind"] == "died")
+    return float(summary.get("epoch", 0.0) + died - t0)  # events count from the epoch
 
 
 def step_time(scenario: Scenario, out: Path) -> float:

@@ -326,7 +326,8 @@ class _Run:
                      "authenticated": {"credentials": creds is not None,
                                        "messages": setup.keys is not None},
                      "taken": dict(sorted(shell.taken.items())) if shell else {},
-                     "events": self.faults.events if self.faults else []}
+                     "events": self.faults.events if self.faults else [],
+                     "epoch": self.faults.t0 if self.faults else None}
             if self.setup.observer is not None:
                 extra["recording"] = recording_status(
                     children, self.scenario.steps, self.setup.observer, self.out)

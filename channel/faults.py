@@ -7,8 +7,9 @@ s: silent, deaf, still. A scheduled restart at step r starts a fresh process at 
 beginning of round r, told its true position and the step (no memory: its next range is its
 initial one, its schedule goes on). An agent that dies unexpectedly (its liveliness token
 goes before its final report) is down from the step whose report was due: the round goes
-on without it and its missing control counts as zero. Every fault is an event
-``{"step", "kind", "agent", "time"}`` for summary.json (a death also says ``why``).
+on without it and its missing control counts as zero. Every fault is an event of the one
+schema of both clocks (rangeswarm.runs.events; a death also says ``why``), its ``time``
+counted from the clock's start ``t0`` (summary.json's ``epoch``).
 """
 
 from __future__ import annotations
@@ -22,6 +23,7 @@ from typing import Any
 import numpy as np
 
 from rangeswarm.engine.world import World
+from rangeswarm.runs.events import event
 from rangeswarm.spec.scenario import Scenario
 
 log = logging.getLogger("channel")
@@ -51,12 +53,10 @@ class FaultDriver:
         self._died: list[int] = []  # unexpected deaths not yet applied to the World
         self._killed = np.zeros(self.n, dtype=np.int64)  # token DELETEs we caused, pending
         self.events: list[dict[str, Any]] = []
-        self._t0 = time.time()
+        self.t0 = time.time()  # the clock's start (run_clock sets it)
 
     def _event(self, step: int, kind: str, agent: int, **extra: Any) -> None:
-        now = time.time()
-        self.events.append({"step": step, "kind": kind, "agent": agent, "time": now,
-                            "elapsed_s": round(now - self._t0, 6), **extra})
+        self.events.append(event(kind, agent, step, time.time() - self.t0, **extra))
 
     async def begin_round(self, k: int, world: World) -> None:
         """Before round k's reports: start the fresh processes that restart at step k."""

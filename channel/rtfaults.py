@@ -24,6 +24,7 @@ import numpy as np
 
 from rangeswarm.engine.rtworld import RtWorld
 from rangeswarm.runs.atomic import write_text
+from rangeswarm.runs.events import event
 from rangeswarm.spec.scenario import Scenario
 
 
@@ -46,8 +47,7 @@ class RtFaults:
               **extra: Any) -> dict[str, Any]:
         """Record an event (and hand it to ``on_event``, the telemetry, unless told not to:
         a channel restart goes out once what it cost is known)."""
-        e = {"kind": kind, "agent": agent, "step": step, "time": round(now - self.t0, 6),
-             **extra}
+        e = event(kind, agent, step, now - self.t0, **extra)
         self.events.append(e)
         if publish and self.on_event is not None:
             self.on_event(e)
@@ -82,9 +82,8 @@ class RtFaults:
     def write(self, out: Path, world: RtWorld) -> None:
         """events.jsonl: every fault event, the dropped deliveries (one event per
         transmission that lost any) included, in time order."""
-        dropped = [{"kind": "dropped", "agent": int(i), "step": int(k),
-                    "time": round(float(world.send_time[k, i]), 6),
-                    "receivers": world.dropped_at[(int(k), int(i))].tolist()}
+        dropped = [event("dropped", int(i), int(k), float(world.send_time[k, i]),
+                         receivers=world.dropped_at[(int(k), int(i))].tolist())
                    for k, i in zip(*np.nonzero(world.dropped), strict=True)]
         events = sorted(self.events + dropped, key=lambda e: (e["time"], e["kind"]))
         write_text(out / "events.jsonl", "".join(json.dumps(e) + "\n" for e in events))

@@ -19,6 +19,7 @@ import asyncio
 import contextlib
 import logging
 import math
+import time
 from collections import Counter
 from collections.abc import Awaitable, Callable, Sequence
 from dataclasses import dataclass
@@ -430,6 +431,7 @@ class ChannelShell:
         off the round trip's critical path, in the same loop iteration."""
         s = world.scenario
         self.faults = faults = faults or FaultDriver(s)
+        faults.t0 = time.time()  # fault events count from the clock's start
         self.publish_start(to_toml(s))
         for k in range(s.steps + 1):
             await faults.begin_round(k, world)

@@ -112,7 +112,7 @@ def test_agent_killed_from_outside_is_detected_and_the_run_goes_on(
     k = died[0]["step"]
     # noticed from its token (a step timeout would have failed the run), in ``within`` s on an
     # idle machine
-    assert 0 < died[0]["time"] - t_kill < generous(within)
+    assert 0 < summary["epoch"] + died[0]["time"] - t_kill < generous(within)
     assert 50 <= k < scenario.steps
     assert not trace.sent[k:, 2].any() and not trace.delivered[k:, :, 2].any()
     assert trace.up[:k].all() and not trace.up[k:, 2].any() and trace.up[k:, [0, 1, 3]].all()

@@ -166,8 +166,7 @@ def deaths(stored: dict[str, Any] | None) -> list[str]:
     for e in events if isinstance(events, list) else []:
         if not isinstance(e, dict) or e.get("kind") != "died":
             continue
-        at = e.get("elapsed_s", e.get("time") if stored and stored.get("clock") == "realtime"
-                   else None)
+        at = e.get("time")
         when = f", {at:.3f} s into the run" if isinstance(at, int | float) else ""
         out.append(f"  agent {e.get('agent')} died at step {e.get('step')}{when}: "
                    f"{e.get('why', 'its liveliness token went')}")
