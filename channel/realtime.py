@@ -46,9 +46,7 @@ from rangeswarm.channel.shell import MOVE_TOLERANCE
 from rangeswarm.engine.rtassume import representative
 from rangeswarm.engine.rtworld import Outgoing, RtWorld, latency_warning
 from rangeswarm.engine.steplog import StepLog
-from rangeswarm.engine.world import StepRow, Transmissions
 from rangeswarm.model.policies import resolve
-from rangeswarm.model.spatial import Deliveries
 from rangeswarm.net.auth import Credentials, Tls, process_user
 from rangeswarm.net.bridge import Inbox, Liveliness, loopback
 from rangeswarm.net.ready import ReadyIds, agent_token, viz_token
@@ -447,12 +445,7 @@ class _Run:
         w, steplog = self.world, self.steplog
         assert steplog is not None
         for k in range(steplog.steps, upto):
-            i, j = np.divmod(w.heard_keys(k), w.n)
-            pairs = Deliveries(i, j, np.zeros(i.size), w.n)
-            air = Transmissions(k, w.positions[k], w.sent[k], w.ranges[k],
-                                np.zeros(w.n, dtype=np.int64),  # next_k: not logged
-                                pairs, w.energy[k], w.lost[k], w.dropped[k], ~w.down[k])
-            steplog.append(StepRow(air, w.controls[k], w.positions[k + 1]))
+            steplog.append(w.row(k))
 
     def _write(self, started: float, reason: str, codes: list[int | None],
                malformed: int, rejected: dict[str, int]) -> Trace:

@@ -18,7 +18,7 @@ import zenoh
 
 from rangeswarm.engine.rtworld import RtWorld
 from rangeswarm.wire.mac import NO_MAC, Sealer
-from rangeswarm.wire.telemetry import EndRecord, EventRecord, StartRecord, StepRecord
+from rangeswarm.wire.telemetry import EndRecord, EventRecord, StartRecord
 
 
 class RtTelemetry:
@@ -43,11 +43,7 @@ class RtTelemetry:
         """Queue the StepRecords of the own steps every agent is past (or up to ``upto``)."""
         w = self.world
         for k in range(self.steps, w.settled if upto is None else upto):
-            self._put(StepRecord(
-                k=k, T=w.scenario.T, positions=w.positions[k], next_positions=w.positions[k + 1],
-                controls=w.controls[k], sent=w.sent[k], ranges=w.ranges[k],
-                energy=w.energy[k], delivered=w.heard(k), lost=w.lost[k],
-                dropped=w.dropped[k], up=~w.down[k]).to_wire())
+            self._put(w.row(k).telemetry(w.scenario.T).to_wire())
             self.steps = k + 1
 
     def end(self, reason: str) -> None:

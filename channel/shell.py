@@ -39,7 +39,7 @@ from rangeswarm.spec.scenario import to_toml
 from rangeswarm.wire.bundle import ReportBundle, decode_report_bundle, parse_block
 from rangeswarm.wire.mac import Keys, sealer
 from rangeswarm.wire.messages import Report, WireError, decode_report
-from rangeswarm.wire.telemetry import EndRecord, StartRecord, StepRecord
+from rangeswarm.wire.telemetry import EndRecord, StartRecord
 
 log = logging.getLogger("channel")
 MOVE_TOLERANCE = 1e-9  # relative tolerance of the actuator bound ||u|| <= gamma
@@ -416,12 +416,7 @@ class ChannelShell:
         steplog.append(row)
         self.step += 1
         if self._observed():
-            a = row.air
-            self.telemetry.put(self._seal_telemetry.seal(StepRecord(
-                k=a.k, T=T, positions=a.positions, next_positions=row.next_positions,
-                controls=row.controls, sent=a.sent, ranges=a.ranges, energy=a.energy,
-                delivered=a.heard, lost=a.lost, dropped=a.dropped, up=a.up,
-            ).to_wire()))
+            self.telemetry.put(self._seal_telemetry.seal(row.telemetry(T).to_wire()))
 
     async def run_clock(self, world: World, steplog: StepLog,
                         progress: Callable[[int, int], None], step_timeout: float,

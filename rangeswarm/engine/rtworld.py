@@ -25,9 +25,10 @@ from typing import Any
 import numpy as np
 
 from rangeswarm.engine.rtassume import RtAssumptions, percentiles_ms
+from rangeswarm.engine.world import StepRow, Transmissions
 from rangeswarm.model.faults import delivery_delays, dropped_deliveries
 from rangeswarm.model.laws import BoolArray, transmit_energy
-from rangeswarm.model.spatial import one_sender
+from rangeswarm.model.spatial import Deliveries, one_sender
 from rangeswarm.runs.trace import Trace
 from rangeswarm.runs.tracefile import SparseDelivered
 from rangeswarm.spec.scenario import Scenario
@@ -198,16 +199,21 @@ class RtWorld:
             self.delivery_latencies[(out.k, out.sender * self.n + out.to)] = (
                 now - self.t0 - self.send_time[out.k, out.sender])
 
+    def row(self, k: int) -> StepRow:
+        """Own step k as a settled step row (once every agent is past it), the form the
+        lockstep world yields: for the step log and the telemetry alike (the real-time
+        row has no ``next_k`` and no acked distances: zeros)."""
+        i, j = np.divmod(self.heard_keys(k), self.n)
+        air = Transmissions(k, self.positions[k], self.sent[k], self.ranges[k],
+                            np.zeros(self.n, dtype=np.int64),
+                            Deliveries(i, j, np.zeros(i.size), self.n), self.energy[k],
+                            self.lost[k], self.dropped[k], ~self.down[k])
+        return StepRow(air, self.controls[k], self.positions[k + 1])
+
     def heard_keys(self, k: int) -> np.ndarray:
         """The sorted keys i * N + j of own step k's deliveries (j received i's message)."""
         keys = self._heard[k]
         return np.sort(np.concatenate(keys)) if keys else np.zeros(0, dtype=np.int64)
-
-    def heard(self, k: int) -> BoolArray:
-        """(N, N) [i, j]: j received i's own-step-k transmission (built on demand)."""
-        out = np.zeros(self.n * self.n, dtype=np.bool_)
-        out[self.heard_keys(k)] = True
-        return out.reshape(self.n, self.n)
 
     def delivered_sparse(self, steps: int | None = None) -> SparseDelivered:
         """Who heard whom over the own steps 0..steps-1 (default: all), sparse."""

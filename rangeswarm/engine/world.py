@@ -22,6 +22,7 @@ from rangeswarm.model.spatial import Deliveries, lost_edges, sparse_delivery
 from rangeswarm.spec.scenario import Scenario
 from rangeswarm.wire.bundle import encode_delivery_bundles
 from rangeswarm.wire.messages import Delivery, encode_sparse_deliveries
+from rangeswarm.wire.telemetry import StepRecord
 
 
 @dataclass(frozen=True)
@@ -76,6 +77,14 @@ class StepRow:
     air: Transmissions
     controls: FloatArray  # (N, 2) u[k]
     next_positions: FloatArray  # (N, 2) r[k+1]
+
+    def telemetry(self, T: float) -> StepRecord:
+        """The step's telemetry record for viewers and recorders (either clock)."""
+        a = self.air
+        return StepRecord(k=a.k, T=T, positions=a.positions, next_positions=self.next_positions,
+                          controls=self.controls, sent=a.sent, ranges=a.ranges,
+                          energy=a.energy, delivered=a.heard, lost=a.lost, dropped=a.dropped,
+                          up=a.up)
 
 
 class World:
