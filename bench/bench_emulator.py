@@ -215,7 +215,10 @@ def lockstep(n: int, steps: int, record: bool, per_process: int,
         from rangeswarm.channel import emulate
     except ImportError:  # a --base checkout from before the packages moved under rangeswarm
         from channel import emulate
-    from rangeswarm.study.generate import random_scenario
+    try:
+        from rangeswarm.study.generate import random_scenario
+    except ImportError:  # a --base checkout from before the core's parts
+        from rangeswarm.generate import random_scenario  # type: ignore[no-redef,import-not-found]
 
     options = dict(options)
     os.environ.update(options.pop("env", {}))  # the children's environment
