@@ -35,6 +35,7 @@ def saved(monkeypatch: pytest.MonkeyPatch) -> Iterator[list[dict[str, Any]]]:
         result = original(self, fname, *args, **kw)  # drawn: the layout is final
         axes = [a for a in self.axes if a.get_visible() and a.get_label() != "<colorbar>"]
         boxes = [a.get_position() for a in axes]
+        fname = getattr(fname, "name", fname)  # an atomic write's file is named as its path
         seen.append({"name": Path(str(fname)).stem, "file": Path(str(fname)),
                      "size": tuple(self.get_size_inches()), "boxes": boxes,
                      "legend": [len(leg.get_texts()) for leg in

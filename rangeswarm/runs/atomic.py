@@ -35,7 +35,8 @@ class WriteFailed(OSError):
 def replacing(path: Path, mode: int = 0o666) -> Iterator[BinaryIO]:
     """A new binary file that becomes ``path`` when the block ends without an error; on any
     error it is removed and ``path`` is left as it was. ``mode`` as for ``os.open`` (the
-    umask applies). OSError from the block or the file system is raised as WriteFailed."""
+    umask applies). The file's ``name`` is ``path`` (what it becomes). OSError from the
+    block or the file system is raised as WriteFailed."""
     path = Path(path)
     tmp = path.with_name(f".{path.name}.{secrets.token_hex(4)}.tmp")
     try:
@@ -44,6 +45,7 @@ def replacing(path: Path, mode: int = 0o666) -> Iterator[BinaryIO]:
         raise WriteFailed(path, exc) from exc
     try:
         with os.fdopen(fd, "w+b") as f:
+            f.raw.name = str(path)  # type: ignore[attr-defined]
             yield f
         os.replace(tmp, path)
     except BaseException as exc:
