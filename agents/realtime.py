@@ -30,7 +30,7 @@ import time
 from collections import Counter
 from collections.abc import Callable, Sequence
 from dataclasses import replace
-from typing import Any
+from typing import Any, Protocol
 
 import numpy as np
 import zenoh
@@ -160,10 +160,24 @@ class RtAgent(AgentState):
         self.advance(u)
 
 
-async def tick_loop(agent: RtAgent, inbox: Inbox[RtMessage | RtAck], start: RtStart,
-                    pub: zenoh.Publisher, drift: float, seal: Sealer = NO_MAC,
-                    refused: Callable[[], tuple[tuple[str, int], ...]] = tuple) -> None:
-    """Tick until the own step K; the step-K report carries ``refused()``."""
+class Incoming(Protocol):
+    """Where an agent's deliveries and acks come from (an Inbox, or a memory link)."""
+
+    async def get(self) -> RtMessage | RtAck: ...
+
+
+class Outgoing(Protocol):
+    """Where its reports go (a Zenoh publisher, or a memory link)."""
+
+    def put(self, payload: bytes) -> Any: ...
+
+
+async def tick_loop(agent: RtAgent, inbox: Incoming, start: RtStart, pub: Outgoing,
+                    drift: float, seal: Sealer = NO_MAC,
+                    refused: Callable[[], tuple[tuple[str, int], ...]] = tuple,
+                    clock: Callable[[], float] = time.time) -> None:
+    """Tick until the own step K; the step-K report carries ``refused()``. ``clock``: the
+    wall clock of a run (the event loop's own time on a virtual clock, in tests)."""
     period = agent.T / start.speed * (1.0 + drift)
 
     async def drain() -> None:
@@ -174,8 +188,8 @@ async def tick_loop(agent: RtAgent, inbox: Inbox[RtMessage | RtAck], start: RtSt
     try:
         while True:
             due = start.t0 + agent.k * period
-            await asyncio.sleep(max(0.0, due - time.time()))
-            report = agent.transmit(time.time())
+            await asyncio.sleep(max(0.0, due - clock()))
+            report = agent.transmit(clock())
             if agent.done:
                 report = replace(report, refused=refused())
             wire = seal.seal(report.to_wire())
@@ -183,7 +197,7 @@ async def tick_loop(agent: RtAgent, inbox: Inbox[RtMessage | RtAck], start: RtSt
             if agent.done:
                 agent.final = wire
                 return
-            await asyncio.sleep(max(0.0, due + SETTLE * period - time.time()))
+            await asyncio.sleep(max(0.0, due + SETTLE * period - clock()))
             agent.act()
     finally:
         drainer.cancel()

@@ -22,7 +22,6 @@ import signal
 import threading
 import time
 import uuid
-from collections import Counter
 from collections.abc import Awaitable, Sequence
 from pathlib import Path
 from typing import Any
@@ -42,6 +41,7 @@ from rangeswarm.channel.recording import recording_status
 from rangeswarm.channel.rtfaults import RtFaults
 from rangeswarm.channel.rtobserver import RtTelemetry
 from rangeswarm.channel.rtprocs import RtChildren, RtRouter
+from rangeswarm.channel.rtservice import RtService
 from rangeswarm.channel.shell import MOVE_TOLERANCE
 from rangeswarm.engine.rtassume import representative
 from rangeswarm.engine.rtworld import Outgoing, RtWorld, latency_warning
@@ -157,18 +157,16 @@ class _Run:
         self.children = RtChildren(out / "logs", drift, child_env, keys)
         self.children.steps_done = lambda: self.world.completed
         self.t0 = float("nan")
-        self.held: dict[int, asyncio.TimerHandle] = {}  # deliveries held by a latency fault
-        self._hid = 0
         self.tasks: set[asyncio.Task[None]] = set()  # restarts on their way
         self.window: dict[str, Any] | None = None  # the channel restart being recovered
-        self.stamped = np.zeros(scenario.n)  # send stamp of each agent's last report
         self.observer: Sequence[str] | None = None
         self.observer_cmd: Sequence[str] = VIZ
         self.telemetry: RtTelemetry | None = None
         self.ended = False
         self.ended_waited = False  # the observer had its time after the end
         self.steplog: StepLog | None = None  # steps.bin: own steps every agent is past
-        self.refused_by_agents: Counter[str] = Counter()  # from the step-K reports
+        self.service = RtService(self.world, self.faults, speed, self._publish, time.time,
+                                 self._crash)
 
     async def main(self) -> Trace:
         loop = asyncio.get_running_loop()
@@ -220,8 +218,7 @@ class _Run:
             reason, error = "failed", EmulationError(str(exc))
             error.__cause__ = exc  # the CLI reports a WriteFailed (full disk) as such
         finally:
-            for h in self.held.values():
-                h.cancel()
+            self.service.cancel()
             for t in self.tasks:
                 t.cancel()
             self._end("interrupted" if signals else reason)
@@ -265,7 +262,7 @@ class _Run:
                                  f"{self.ready_timeout:g} s") from None
         if self.telemetry is not None:
             self.telemetry.start(self.run, to_toml(self.scenario))
-        self.t0 = self.faults.t0 = time.time() + LEAD
+        self.t0 = self.faults.t0 = self.service.t0 = time.time() + LEAD
         start = children.start = RtStart(self.t0, self.speed)
         self.router.put_start(start)
         children.clock_started = True  # from now on the recorder may die: no abort
@@ -280,7 +277,13 @@ class _Run:
             except TimeoutError:
                 raise EmulationError(f"no report for {quiet_limit:g} s; agents at steps "
                                      f"{world.last_k.tolist()}") from None
-            self._on_report(rep, time.time())
+            now = time.time()
+            self.service.on_report(rep, now)
+            if self.window is not None:
+                self._recovered(now)
+            if self.telemetry is not None:
+                self.telemetry.advance()
+                self.telemetry.flush()
             if world.completed != shown:
                 shown = world.completed
                 bar(shown, K)
@@ -303,51 +306,24 @@ class _Run:
             with contextlib.suppress(zenoh.ZError):
                 self.telemetry.end(reason)
 
-    def _on_report(self, rep: RtReport, now: float) -> None:
-        world, faults, i, k = self.world, self.faults, rep.agent, rep.k
-        fresh = world.takes(rep)
-        rejoin = fresh and bool(world.resuming[i])
-        restart = faults.crash_due(i, k) if fresh else None
-        outs = world.on_report(rep, now, self.t0, crash=restart is not None)
-        if fresh:
-            self.stamped[i] = rep.t
-            if k == world.K:
-                self.refused_by_agents.update(dict(rep.refused))
-        if rejoin:
-            faults.event("rejoin", i, k, now, position=rep.position.tolist())
-        if restart is not None:
-            self.children.kill_agent(i)
-            faults.killed_at[i] = time.time()
-            faults.event("crash", i, k, now, restart=None if restart < 0 else restart)
-            if restart < 0:
-                world.gone[i] = True
-            else:
-                self._spawn(self._respawn(i, restart, world.latest[i].copy()))
-        loop = asyncio.get_running_loop()
-        for out in outs:
-            if out.delay > 0.0:
-                self._hid += 1
-                self.held[self._hid] = loop.call_later(out.delay / self.speed, self._release,
-                                                       self._hid, out)
-            else:
-                self._send(out)
-        if self.window is not None:
-            self._recovered(now)
-        if self.telemetry is not None:
-            self.telemetry.advance()
-            self.telemetry.flush()
+    def _crash(self, i: int, k: int, restart: int) -> None:
+        """A crash fault at agent i's own step k: SIGKILL its process, and restart a fresh
+        one at the due time of its own step ``restart`` (-1: down for good)."""
+        world, faults = self.world, self.faults
+        self.children.kill_agent(i)
+        faults.killed_at[i] = time.time()
+        faults.event("crash", i, k, time.time(), restart=None if restart < 0 else restart)
+        if restart < 0:
+            world.gone[i] = True
+        else:
+            self._spawn(self._respawn(i, restart, world.latest[i].copy()))
 
-    def _release(self, hid: int, out: Outgoing) -> None:
-        del self.held[hid]
-        self._send(out)
-
-    def _send(self, out: Outgoing) -> None:
+    def _publish(self, out: Outgoing) -> None:
         pub = self.router.pubs[out.to]
         status: Any = pub.matching_status  # a MatchingStatus (the stub says bool)
         if self.window is not None and not status.matching:
             self.window["unmatched_deliveries"] += 1  # nobody subscribed yet: lost
         pub.put(self.router.seals[out.to].seal(out.message.to_wire()))
-        self.world.published(out, time.time())
 
     def _spawn(self, coro: Any) -> None:
         t = asyncio.create_task(coro)
@@ -388,7 +364,7 @@ class _Run:
         never received)."""
         w, world = self.window, self.world
         assert w is not None
-        waiting = world.up & (world.last_k < world.K) & (self.stamped <= w["_open"])
+        waiting = world.up & (world.last_k < world.K) & (self.service.stamped <= w["_open"])
         if waiting.any() and not force:
             return
         w["lost_reports"] += int(world.skipped.sum())
@@ -461,7 +437,7 @@ class _Run:
             "stale_reports": world.ignored, "skipped_steps": int(world.skipped.sum()),
             "final_report_copies": world.final_copies,
             "malformed_reports": malformed, "rejected": dict(sorted(rejected.items())),
-            "rejected_by_agents": dict(sorted(self.refused_by_agents.items())),
+            "rejected_by_agents": dict(sorted(self.service.refused_by_agents.items())),
             "authenticated": {"credentials": self.creds is not None,
                               "messages": self.keys is not None},
             "agent_exit_codes": codes,
@@ -474,8 +450,9 @@ class _Run:
         summary["latency_warning"] = latency_warning(summary["latency_ms"], summary["period_s"])
         summary["representative"], summary["representative_reason"] = representative(
             summary["realtime_model"], int((world.last_k + 1).sum()), summary["latency_warning"])
-        if not summary["representative"]:
-            log.warning("channel: warning: %s", summary["representative_reason"])
+        for why in dict.fromkeys([summary["latency_warning"], summary["representative_reason"]]):
+            if why:
+                log.warning("channel: warning: %s", why)
         summary["provenance"] = provenance("emulator", "realtime", now(started))
         write_json(out / "summary.json", summary)
         return trace

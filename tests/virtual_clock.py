@@ -1,0 +1,111 @@
+"""The production real-time drivers in one process on a virtual clock, with a memory link.
+
+``VirtualLoop`` is an asyncio event loop whose time is virtual: when nothing is ready it
+jumps to the next timer instead of waiting, so ``asyncio.sleep`` and ``call_later`` cost
+no wall time and a run is deterministic at any machine load. ``run_virtual`` drives the
+channel's ``RtService`` (the very object the channel process uses) and every agent's
+``tick_loop`` (the agent process's) on it: each report reaches the channel ``transit(j, k)``
+model seconds after its tick (in order per agent), each delivery and ack reaches its agent
+``back(j, k)`` after the channel publishes it, all through the wire codec. Speed 1, epoch 0.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import selectors
+from collections.abc import Callable
+from typing import Any
+
+from rangeswarm.agents.realtime import RtAgent, tick_loop
+from rangeswarm.channel.rtfaults import RtFaults
+from rangeswarm.channel.rtservice import RtService
+from rangeswarm.engine.rtworld import Outgoing, RtWorld
+from rangeswarm.spec.scenario import Scenario
+from rangeswarm.wire.realtime import RtStart, decode_incoming, decode_report
+
+Delay = Callable[[int, int], float]  # (agent, own step) -> model seconds
+
+
+class _Selector(selectors.BaseSelector):
+    """No I/O: a select with a timeout moves the loop's virtual time by it."""
+
+    def __init__(self, loop: VirtualLoop) -> None:
+        self._loop, self._keys = loop, {}  # type: ignore[var-annotated]
+
+    def register(self, fileobj: Any, events: int, data: Any = None) -> selectors.SelectorKey:
+        fd = fileobj if isinstance(fileobj, int) else fileobj.fileno()
+        key = selectors.SelectorKey(fileobj, fd, events, data)
+        self._keys[fd] = key
+        return key
+
+    def unregister(self, fileobj: Any) -> selectors.SelectorKey:
+        fd = fileobj if isinstance(fileobj, int) else fileobj.fileno()
+        return self._keys.pop(fd)  # type: ignore[no-any-return]
+
+    def select(self, timeout: float | None = None) -> list[Any]:
+        if timeout is None:
+            raise RuntimeError("virtual clock: nothing left to wait for (a deadlock)")
+        self._loop.now += max(0.0, timeout)
+        return []
+
+    def get_map(self) -> Any:
+        return self._keys
+
+
+class VirtualLoop(asyncio.SelectorEventLoop):
+    def __init__(self) -> None:
+        self.now = 0.0
+        super().__init__(_Selector(self))
+
+    def time(self) -> float:
+        return self.now
+
+
+def _zero(_j: int, _k: int) -> float:
+    return 0.0
+
+
+def run_virtual(s: Scenario, transit: Delay = _zero, back: Delay = _zero,
+                drift: list[float] | None = None) -> RtWorld:
+    """Run ``s`` under the real-time clock on a virtual clock; the channel's world."""
+    drifts = [a.drift for a in s.agents] if drift is None else drift
+    loop = VirtualLoop()
+    try:
+        return loop.run_until_complete(_run(loop, s, transit, back, drifts))
+    finally:
+        loop.close()
+
+
+async def _run(loop: VirtualLoop, s: Scenario, transit: Delay, back: Delay,
+               drifts: list[float]) -> RtWorld:
+    n, K = s.n, s.steps
+    world = RtWorld(s, 1.0)
+    faults = RtFaults(s, drifts, 1.0)
+    faults.t0 = 0.0
+    inboxes: list[asyncio.Queue[Any]] = [asyncio.Queue() for _ in range(n)]
+
+    def send(out: Outgoing) -> None:  # channel -> agent, through the wire codec
+        message = decode_incoming(out.message.to_wire(), n, K)
+        loop.call_later(back(out.to, out.k), inboxes[out.to].put_nowait, message)
+
+    service = RtService(world, faults, 1.0, send, loop.time)
+    service.t0 = 0.0
+    arrived = [0.0] * n  # each agent's latest report arrival: one link keeps the order
+
+    class Link:
+        def __init__(self, j: int) -> None:
+            self.j = j
+
+        def put(self, payload: bytes) -> None:  # agent -> channel
+            rep = decode_report(payload, n, K)
+            at = max(arrived[self.j], loop.time() + transit(self.j, rep.k))
+            arrived[self.j] = at
+            loop.call_at(at, lambda: service.on_report(rep, loop.time()))
+
+    agents = [RtAgent(s, j) for j in range(n)]
+    start = RtStart(0.0, 1.0)
+    await asyncio.gather(*[tick_loop(a, inboxes[j], start, Link(j), drifts[j],
+                                     clock=loop.time) for j, a in enumerate(agents)])
+    while not world.final or service.held:  # reports and held deliveries on their way
+        await asyncio.sleep(s.T)
+    return world
