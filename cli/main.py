@@ -22,7 +22,7 @@ import sys  # noqa: E402
 import tomllib  # noqa: E402
 from collections.abc import Callable, Sequence  # noqa: E402
 from pathlib import Path  # noqa: E402
-from typing import TYPE_CHECKING, Any, NoReturn  # noqa: E402
+from typing import TYPE_CHECKING, NoReturn  # noqa: E402
 
 from rangeswarm.checks import MAX_INT  # noqa: E402
 from rangeswarm.generate import (  # noqa: E402
@@ -282,20 +282,28 @@ def cmd_scenario_show(args: argparse.Namespace) -> int:
 def cmd_stress(args: argparse.Namespace) -> int:
     import importlib
 
+    from rangeswarm.journal import Interrupted, JournalError, check, read, run_journaled
     from rangeswarm.stress import (
         CHUNK,
         emulate_trials,
         format_table,
-        run_points,
         write_outputs,
         write_reproducers,
     )
     from rangeswarm.sweep import SweepError, from_options
 
     options = {k: getattr(args, k) for k in ("agents", "trials", "schedule", "steps", "seed")}
+    given = any(v is not None for v in (*options.values(), args.policies, args.sweep)) \
+        or bool(args.param)  # else --resume runs the recorded sweep
+    if args.resume and (args.out or args.force):
+        raise CommandError("--resume DIR writes into DIR: give no --out or --force with it")
     try:
-        sweep = from_options(options, args.policies, args.param, args.sweep)
-    except SweepError as exc:
+        recorded = read(Path(args.resume)) if args.resume else None
+        sweep = recorded.sweep if recorded and not given else \
+            from_options(options, args.policies, args.param, args.sweep)
+        if recorded:
+            check(recorded, sweep, f"--resume {args.resume}")
+    except (SweepError, JournalError) as exc:
         raise CommandError(str(exc)) from None
     if args.workers and args.scheduler:
         raise CommandError("--workers and --scheduler: give one of them")
@@ -314,23 +322,22 @@ def cmd_stress(args: argparse.Namespace) -> int:
             raise CommandError(f"--emulate needs the Zenoh emulator (channel.emulate), which "
                                f"is not available here: {exc}") from exc
     first = sweep.points[0]
-    out = run_dir(args, f"stress-n{first.agents}", "stress")
+    out = Path(args.resume) if recorded else run_dir(args, f"stress-n{first.agents}", "stress")
     progress = ProgressBar("stress", enabled=not args.quiet, unit="trials")
-    if args.workers or args.scheduler:
-        from rangeswarm.cluster import ClusterError, run_on_cluster
-
-        try:
-            results = run_on_cluster(sweep.points, progress, args.workers, args.scheduler,
-                                     args.batch)
-        except ClusterError as exc:
-            raise CommandError(str(exc)) from None
-    else:
-        results = run_points(sweep.points, progress, batch=batch)
+    try:
+        results, extra = run_journaled(sweep, out, recorded, progress, args.batch,
+                                       args.workers, args.scheduler)
+    except Interrupted as stop:
+        print(f"\nswarm: {stop.kept} of {stop.total} trial runs are kept in "
+              f"{out / 'journal.jsonl'}; finish with: swarm stress --resume {out}",
+              file=sys.stderr)
+        raise
+    except RuntimeError as exc:  # cluster.ClusterError
+        raise CommandError(str(exc)) from None
     for r in results:
         write_reproducers(r, out)
-    write_outputs(results, out, axes=sweep.axes)
+    write_outputs(results, out, extra, axes=sweep.axes)
     print(format_table(results, sweep.axes))
-    extra: dict[str, Any] = {}
     if emulate is not None:
         grid = len(results) > 1
         extra["emulate"] = []
@@ -493,6 +500,10 @@ def build_parser() -> argparse.ArgumentParser:
                    "refused if not empty, unless --force")
     p.add_argument("--force", action="store_true",
                    help="--out names a previous stress directory: replace it whole")
+    p.add_argument("--resume", default=None, metavar="DIR",
+                   help="finish the interrupted run in DIR (its journal.jsonl) to the rows "
+                   "of an uninterrupted run: DIR's recorded sweep, or the one the other "
+                   "arguments make, which must be the same")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
     p.set_defaults(func=cmd_stress)
     add_commands(sub)

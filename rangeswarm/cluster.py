@@ -15,20 +15,22 @@ and only when a cluster is used.
 
 from __future__ import annotations
 
-import hashlib
 import logging
 import math
 import uuid
 from collections.abc import Iterator, Sequence
 from contextlib import contextmanager
-from pathlib import Path
 from typing import Any
 
-import rangeswarm
+from rangeswarm.progress import Weighted
+from rangeswarm.provenance import code_digest
 from rangeswarm.stress import (
     CHUNK,
     Batch,
+    Finished,
+    Key,
     Progress,
+    Sink,
     StressConfig,
     StressResult,
     TrialResult,
@@ -38,20 +40,11 @@ from rangeswarm.stress import (
 
 CONNECT_TIMEOUT = 20  # seconds to reach a scheduler
 WORKER_TIMEOUT = 60  # seconds for a first worker to join it
+HEARTBEAT = 2.0  # seconds between progress reports while no task ends
 
 
 class ClusterError(RuntimeError):
     """The cluster cannot be used or a task failed there: one line for the user."""
-
-
-def code_digest() -> str:
-    """SHA-256 of the rangeswarm package's sources (names and bytes): equal on the client
-    and every worker when they run the same code."""
-    root = Path(rangeswarm.__file__).parent
-    h = hashlib.sha256()
-    for path in sorted(root.rglob("*.py")):
-        h.update(str(path.relative_to(root)).encode() + b"\0" + path.read_bytes() + b"\0")
-    return h.hexdigest()
 
 
 @contextmanager
@@ -95,7 +88,7 @@ def check_workers(client: Any) -> int:
     mine = code_digest()
     try:
         theirs = client.run(code_digest)
-    except Exception as exc:  # a worker that cannot import rangeswarm
+    except Exception as exc:  # a worker that cannot from rangeswarm.provenance import code_digest
         raise ClusterError(f"a worker cannot run rangeswarm: {type(exc).__name__}: "
                            f"{exc}") from None
     other = sorted(addr for addr, digest in theirs.items() if digest != mine)
@@ -113,28 +106,37 @@ def cluster_batch(points: Sequence[StressConfig], threads: int) -> int:
 
 
 def dask_runner(client: Any) -> Any:
-    """A ``stress.Runner`` submitting each batch as one task; progress in trials."""
+    """A ``stress.Runner`` submitting each batch as one task, yielding each batch's rows as
+    its task ends; progress in trials as tasks end, and redrawn every HEARTBEAT seconds
+    while none does (a long task of a large point)."""
 
     def run(points: Sequence[StressConfig], batches: Sequence[Batch],
-            progress: Progress | None = None) -> list[list[TrialResult]]:
-        from distributed import as_completed
+            work: Weighted) -> Finished:
+        from distributed import wait
 
         token = uuid.uuid4().hex[:12]
         futures = [client.submit(run_batch, points[b.point], b.policy, b.start, b.stop,
                                  key=f"rangeswarm-stress-{token}-{i}", pure=False)
                    for i, b in enumerate(batches)]
-        size = {f.key: b.stop - b.start for f, b in zip(futures, batches, strict=True)}
-        total, done = sum(size.values()), 0
+        index = {f.key: i for i, f in enumerate(futures)}
+        pending = set(futures)
         try:
-            for future in as_completed(futures):
-                if future.status == "error":
-                    exc = future.exception()
-                    raise ClusterError(f"a stress batch failed on the cluster: "
-                                       f"{type(exc).__name__}: {exc}")
-                done += size[future.key]
-                if progress is not None:
-                    progress(done, total)
-            return [f.result() for f in futures]
+            while pending:
+                try:
+                    finished, pending = wait(pending, timeout=HEARTBEAT,
+                                             return_when="FIRST_COMPLETED")
+                except TimeoutError:
+                    work.refresh()
+                    continue
+                for future in sorted(finished, key=lambda f: index[f.key]):
+                    if future.status == "error":
+                        exc = future.exception()
+                        raise ClusterError(f"a stress batch failed on the cluster: "
+                                           f"{type(exc).__name__}: {exc}")
+                    i = index[future.key]
+                    rows = future.result()
+                    work.advance(i, batches[i].stop - batches[i].start)
+                    yield i, rows
         finally:
             client.cancel(futures)
 
@@ -143,9 +145,16 @@ def dask_runner(client: Any) -> Any:
 
 def run_on_cluster(points: Sequence[StressConfig], progress: Progress | None = None,
                    workers: int | None = None, scheduler: str | None = None,
-                   batch: int | None = None) -> list[StressResult]:
-    """``stress.run_points`` on Dask: the same results as the local run, row for row."""
+                   batch: int | None = None, done: dict[Key, TrialResult] | None = None,
+                   sink: Sink | None = None,
+                   where: dict[str, Any] | None = None) -> list[StressResult]:
+    """``stress.run_points`` on Dask: the same results as the local run, row for row.
+    ``where``, if given, receives the cluster used: ``scheduler`` (its address, or
+    ``private`` for --workers) and ``workers`` (address: threads)."""
     with connect(workers, scheduler) as client:
         threads = check_workers(client)
+        if where is not None:
+            where |= {"scheduler": scheduler or "private",
+                      "workers": {str(a): int(n) for a, n in client.nthreads().items()}}
         return run_points(points, progress, dask_runner(client),
-                          batch or cluster_batch(points, threads))
+                          batch or cluster_batch(points, threads), done, sink)

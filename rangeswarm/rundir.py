@@ -11,7 +11,8 @@ from pathlib import Path
 
 from rangeswarm.trace import RunDirError
 
-RUN_FILES = ("scenario.toml", "summary.json", "steps.bin", "trace.npz", "stress.json")
+RUN_FILES = ("scenario.toml", "summary.json", "steps.bin", "trace.npz", "stress.json",
+             "journal.jsonl")
 
 
 def safe_name(name: str) -> str:

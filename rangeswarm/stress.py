@@ -11,9 +11,9 @@ files that replay them exactly.
 
 from __future__ import annotations
 
-import csv
+import contextlib
 import statistics
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Container, Generator, Sequence
 from dataclasses import asdict, dataclass, field, replace
 from pathlib import Path
 from typing import Any, Protocol
@@ -23,8 +23,10 @@ import numpy as np
 from rangeswarm.audit import Edge, clairvoyant_energy, first_lost_edge
 from rangeswarm.checks import within
 from rangeswarm.compare import compare_traces
+from rangeswarm.csvfile import write_csv
 from rangeswarm.generate import default_T, draw_crashes, random_scenario
-from rangeswarm.provenance import now, provenance, write_json
+from rangeswarm.progress import Weighted
+from rangeswarm.provenance import csv_comment, now, provenance, write_json
 from rangeswarm.scenario import Energy, Faults, Scenario, to_toml
 from rangeswarm.sim import simulate_batch
 from rangeswarm.trace import Trace
@@ -173,45 +175,76 @@ def run_batch(cfg: StressConfig, policy: str, start: int, stop: int,
     return [audit(start + i, trace) for i, trace in enumerate(simulate_batch(scenarios, tick))]
 
 
-def plan_batches(points: Sequence[StressConfig], size: int = CHUNK) -> list[Batch]:
-    """Every point's (policy, trial range) batches, in the order of the result rows."""
-    return [Batch(p, policy, a, min(a + size, cfg.trials))
-            for p, cfg in enumerate(points) for policy in cfg.policies
-            for a in range(0, cfg.trials, size)]
+Key = tuple[int, str, int]  # (point, policy, trial): one row of trials.csv
 
 
-Runner = Callable[[Sequence[StressConfig], Sequence[Batch], Progress | None],
-                  list[list[TrialResult]]]
-
-
-def run_local(points: Sequence[StressConfig], batches: Sequence[Batch],
-              progress: Progress | None = None) -> list[list[TrialResult]]:
-    """Run the batches one after the other in this process (progress within a batch)."""
-    total = sum(b.stop - b.start for b in batches)
-    out: list[list[TrialResult]] = []
-    done = 0
-    for b in batches:
-        size = b.stop - b.start
-
-        def tick(k: int, steps: int, base: int = done, size: int = size,
-                 note: str = f"policy {b.policy}") -> None:
-            if progress is not None:
-                progress(base + size * k // steps, total, note)
-
-        out.append(run_batch(points[b.point], b.policy, b.start, b.stop, tick))
-        done += size
+def plan_batches(points: Sequence[StressConfig], size: int = CHUNK,
+                 done: Container[Key] = ()) -> list[Batch]:
+    """Every point's (policy, trial range) batches, in the order of the result rows: runs
+    of at most ``size`` consecutive trials, leaving out the trials ``done`` (a resume)."""
+    out: list[Batch] = []
+    for p, cfg in enumerate(points):
+        for policy in cfg.policies:
+            start = None
+            for t in range(cfg.trials + 1):
+                if start is not None and (t == cfg.trials or (p, policy, t) in done
+                                          or t - start == size):
+                    out.append(Batch(p, policy, start, t))
+                    start = None
+                if start is None and t < cfg.trials and (p, policy, t) not in done:
+                    start = t
     return out
 
 
+def trial_cost(cfg: StressConfig) -> float:
+    """The relative cost of one trial of a point, for the progress display: steps times
+    N^1.5 (the batched simulator's time per trial and step grows about so from N = 8 to
+    64; docs/stress.md)."""
+    return float(cfg.steps * cfg.agents ** 1.5)
+
+
+Sink = Callable[[Batch, list[TrialResult]], None]  # called as each batch is done
+Finished = Generator[tuple[int, list[TrialResult]], None, None]  # (batch index, its rows)
+Runner = Callable[[Sequence[StressConfig], Sequence[Batch], Weighted],
+                  Finished]
+
+
+def run_local(points: Sequence[StressConfig], batches: Sequence[Batch],
+              work: Weighted) -> Finished:
+    """Run the batches one after the other in this process, yielding (index, rows) as each
+    is done; progress at every step of a batch."""
+    for i, b in enumerate(batches):
+        size, note = b.stop - b.start, f"policy {b.policy}"
+
+        def tick(k: int, steps: int, i: int = i, size: int = size, note: str = note) -> None:
+            work.advance(i, size * k / steps, note)
+
+        yield i, run_batch(points[b.point], b.policy, b.start, b.stop, tick)
+        work.advance(i, size, note)
+
+
 def run_points(points: Sequence[StressConfig], progress: Progress | None = None,
-               runner: Runner = run_local, batch: int = CHUNK) -> list[StressResult]:
+               runner: Runner = run_local, batch: int = CHUNK,
+               done: dict[Key, TrialResult] | None = None,
+               sink: Sink | None = None) -> list[StressResult]:
     """Run every point (every policy on every trial); rows in (point, policy, trial) order,
-    whatever the runner and the batch size (simulate_batch is exact per scenario)."""
-    batches = plan_batches(points, batch)
-    results = [StressResult(cfg, point=p) for p, cfg in enumerate(points)]
-    for b, rows in zip(batches, runner(points, batches, progress), strict=True):
-        results[b.point].trials.extend(rows)
-    return results
+    whatever the runner and the batch size (simulate_batch is exact per scenario). ``done``:
+    rows already run (a resumed run), not run again; ``sink`` gets each batch's rows as
+    soon as the batch is done (the journal of rangeswarm.journal)."""
+    started, rows = now(), dict(done or {})
+    batches = plan_batches(points, batch, rows)
+    work = Weighted([b.stop - b.start for b in batches],
+                    [trial_cost(points[b.point]) for b in batches], progress,
+                    len(rows), sum(trial_cost(points[p]) for p, _, _ in rows))
+    with contextlib.closing(runner(points, batches, work)) as finished:
+        for i, batch_rows in finished:
+            if sink is not None:
+                sink(batches[i], batch_rows)
+            rows |= {(batches[i].point, r.policy, r.trial): r for r in batch_rows}
+    return [StressResult(cfg, trials=[rows[(p, policy, t)] for policy in cfg.policies
+                                      for t in range(cfg.trials)], point=p,
+                         started=started)
+            for p, cfg in enumerate(points)]
 
 
 def run_stress(cfg: StressConfig, progress: Progress | None = None, keep: int = 0) -> StressResult:
@@ -377,15 +410,9 @@ def write_outputs(results: StressResult | Sequence[StressResult], out: Path,
     doc = stress_document(results, axes) | (extra or {})
     doc["provenance"] = provenance("simulator", "lockstep", _points(results)[0].started)
     write_json(out / "stress.json", doc)
-    _write_csv(out / "summary.csv", doc["policies"])
-    _write_csv(out / "trials.csv", doc["trials"], TRIAL_COLUMNS)
-
-
-def _write_csv(path: Path, rows: list[dict[str, Any]], columns: Sequence[str] = ()) -> None:
-    with path.open("w", newline="") as f:
-        w = csv.DictWriter(f, fieldnames=list(columns or rows[0]))
-        w.writeheader()
-        w.writerows({k: "" if v is None else v for k, v in row.items()} for row in rows)
+    comment = csv_comment(doc["provenance"])
+    write_csv(out / "summary.csv", doc["policies"], comment=comment)
+    write_csv(out / "trials.csv", doc["trials"], TRIAL_COLUMNS, comment)
 
 
 def emulate_trials(result: StressResult, out: Path, count: int, emulate: Emulate,

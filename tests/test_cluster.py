@@ -76,7 +76,7 @@ def scheduler(tmp_path: Path) -> Iterator[str]:
 
 def rows(out: Path, name: str) -> list[dict[str, str]]:
     with (out / name).open() as f:
-        table = list(csv.DictReader(f))
+        table = list(csv.DictReader(line for line in f if not line.startswith("#")))
     for r in table:
         if "reproducer" in r:  # a path under the run's own directory
             r["reproducer"] = Path(r["reproducer"]).name

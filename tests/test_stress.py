@@ -63,6 +63,7 @@ def test_cli_writes_table_json_csv_and_replayable_reproducers(
     assert [s["policy"] for s in doc["policies"]] == list(POLICIES)
     assert len(doc["trials"]) == 40 * len(POLICIES)
     with (out / "summary.csv").open() as f:
+        assert f.readline().startswith("# rangeswarm ")  # the provenance line
         assert [r["policy"] for r in csv.DictReader(f)] == list(POLICIES)
     lossy = [t for t in doc["trials"] if t["lost_edges"]]
     assert lossy, "fixed ranges lose edges on random schedules: expected reproducers"

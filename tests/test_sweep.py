@@ -27,7 +27,7 @@ BASE = ["stress", "--trials", "6", "--steps", "40", "--seed", "7", "--quiet"]
 
 def read_csv(path: Path) -> list[dict[str, str]]:
     with path.open() as f:
-        return list(csv.DictReader(f))
+        return list(csv.DictReader(line for line in f if not line.startswith("#")))
 
 
 def stress(tmp_path: Path, name: str, *args: str) -> tuple[int, Path]:
