@@ -328,7 +328,9 @@ def cmd_stress(args: argparse.Namespace) -> int:
         results, extra = run_journaled(sweep, out, recorded, progress, args.batch,
                                        args.workers, args.scheduler)
     except Interrupted as stop:
-        print(f"\nswarm: {stop.kept} of {stop.total} trial runs are kept in "
+        if progress.enabled and progress.tty:
+            print(file=sys.stderr)  # below the bar
+        print(f"swarm: {stop.kept} of {stop.total} trial runs are kept in "
               f"{out / 'journal.jsonl'}; finish with: swarm stress --resume {out}",
               file=sys.stderr)
         raise

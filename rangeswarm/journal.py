@@ -256,8 +256,9 @@ def run_journaled(sweep: Sweep, out: Path, recorded: Recorded | None = None,
             results = run_points(sweep.points, progress, batch=batch or CHUNK, done=done,
                                  sink=journal)
     except KeyboardInterrupt:
+        journal.close()
         total = sum(p.trials * len(p.policies) for p in sweep.points)
-        raise Interrupted(len(done or ()) + journal.written, total) from None
+        raise Interrupted(len(read(out).done), total) from None  # what the disk has
     except Exception:
         if journal.written == 0:  # e.g. no cluster: leave the directory as it was
             journal.undo()

@@ -12,6 +12,7 @@ import sys
 import time
 from collections.abc import Iterator
 from pathlib import Path
+from typing import Any
 
 import pytest
 
@@ -188,3 +189,69 @@ def test_private_cluster_listens_on_loopback_with_tls_and_serves_no_http() -> No
                     pass  # not HTTP (a TLS listener)
                 else:
                     raise AssertionError(f"port {a.port} served {route}")
+
+
+def same_bytes(a: Path, b: Path) -> None:
+    """trials.csv and summary.csv equal byte for byte, the run directory's own path aside."""
+    for name in ("trials.csv", "summary.csv"):
+        assert (a / name).read_bytes().replace(str(a).encode(), b"DIR") == \
+            (b / name).read_bytes().replace(str(b).encode(), b"DIR"), name
+
+
+def test_interrupted_on_workers_2_resumes_on_workers_2_to_the_local_files(
+        local: Path, tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    from rangeswarm.journal import Journal
+
+    original, seen = Journal.__call__, [0]
+
+    def interrupt_after_two(self: Journal, batch: Any, rows: Any) -> None:
+        original(self, batch, rows)
+        seen[0] += 1
+        if seen[0] == 2:
+            raise KeyboardInterrupt
+
+    monkeypatch.setattr(Journal, "__call__", interrupt_after_two)
+    out = tmp_path / "workers"
+    assert main([*GRID, "--out", str(out), "--workers", "2", "--batch", "4"]) == 130
+    assert not (out / "trials.csv").exists()
+    monkeypatch.undo()
+    assert main([*GRID, "--resume", str(out), "--workers", "2"]) == 0
+    assert_same_results(local, out)
+    same_bytes(local, out)
+    run = json.loads((out / "stress.json").read_text())["run"]
+    assert run["cluster"]["scheduler"] == "private" and len(run["cluster"]["workers"]) == 2
+    assert [s["trials"] for s in run["sessions"]] == [8, 4 * 3 * 14 - 8]
+
+
+def test_a_killed_scheduler_client_resumes_to_the_local_files(
+        scheduler: str, local: Path, tmp_path: Path) -> None:
+    """A preempted job: the client of --scheduler killed (SIGKILL) in the middle, then
+    `--resume` on the same scheduler."""
+    from machine import generous
+
+    from rangeswarm.journal import NAME
+
+    out = tmp_path / "preempted"
+    env = os.environ | {"PYTHONPATH": str(Path(__file__).resolve().parent.parent)}
+    child = subprocess.Popen([sys.executable, "-m", "rangeswarm.cli", *GRID, "--out",
+                              str(out), "--scheduler", scheduler, "--batch", "1"],
+                             env=env, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    try:
+        deadline = time.monotonic() + generous(120.0)
+        while child.poll() is None and (not (out / NAME).is_file() or
+                                        (out / NAME).read_bytes().count(b'{"point"') < 3):
+            assert time.monotonic() < deadline, "no trial finished"
+            time.sleep(0.01)
+        child.kill()
+        child.wait()
+    finally:
+        if child.poll() is None:
+            child.kill()
+            child.wait()
+    kept = (out / NAME).read_bytes().count(b'{"point"')
+    assert 3 <= kept < 4 * 3 * 14 and not (out / "trials.csv").exists(), kept
+    assert main(["stress", "--resume", str(out), "--scheduler", scheduler, "--quiet"]) == 0
+    assert_same_results(local, out)
+    same_bytes(local, out)
+    run = json.loads((out / "stress.json").read_text())["run"]
+    assert run["cluster"]["scheduler"] == scheduler and len(run["cluster"]["workers"]) == 2
