@@ -19,16 +19,22 @@ def cell(value: Any) -> str:
     return text
 
 
+def line(values: Sequence[Any]) -> str:
+    """One CSV line (without its end): the cells, a lone empty cell as ``""``."""
+    text = ",".join(cell(v) for v in values)
+    return '""' if text == "" and len(values) == 1 else text
+
+
 def write_csv(path: Path, rows: Sequence[dict[str, Any]], columns: Sequence[str] = (),
               comment: str = "") -> None:
     """``comment`` (one line starting with ``#``, if given), the header ``columns`` (default:
     the first row's keys), then one line per row; lines end with CRLF as csv's do."""
     names = list(columns or rows[0])
     lines = [comment] if comment else []
-    lines.append(",".join(cell(n) for n in names))
+    lines.append(line(names))
     for row in rows:
         if set(row) != set(names):
             raise ValueError(f"{path.name}: a row has other columns than {names}")
-        lines.append(",".join(cell(row[n]) for n in names))
+        lines.append(line([row[n] for n in names]))
     with path.open("w", newline="") as f:
         f.write("".join(line + "\r\n" for line in lines))

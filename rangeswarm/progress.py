@@ -108,7 +108,9 @@ class Weighted:
     @property
     def work(self) -> float:
         """The fraction of the cost done (0 to 1)."""
-        return self.cost / self.total_cost if self.total_cost > 0 else 1.0
+        if self.units >= self.total_units or self.total_cost <= 0:
+            return 1.0
+        return min(self.cost / self.total_cost, 1.0)
 
     def advance(self, part: int, units: float, note: str | None = None) -> None:
         """``units`` of part ``part`` are done now (a count, not an increment)."""

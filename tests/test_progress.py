@@ -9,8 +9,8 @@ from pathlib import Path
 
 import pytest
 
-from rangeswarm.progress import ProgressBar
-from rangeswarm.stress import StressConfig, format_table, run_stress
+from rangeswarm.progress import ProgressBar, Weighted, eta
+from rangeswarm.stress import StressConfig, format_table, run_stress, trial_cost
 
 
 class Clock:
@@ -78,3 +78,73 @@ def test_a_long_policy_name_keeps_the_stress_table_in_columns(
     for row in rows:  # each number ends where its column's title does
         assert len(row) == len(header)
         assert [m.end() for m in re.finditer(r"\S+", row)][1:] == ends
+
+
+def test_the_eta_is_the_rate_of_the_cost_done() -> None:
+    assert eta(0.0, (0.0, 0.0), 10.0) is None  # nothing done yet
+    assert eta(0.25, (0.0, 0.0), 0.0) is None  # no time measured
+    assert eta(0.25, (0.0, 0.0), 10.0) == pytest.approx(30.0)
+    assert eta(0.5, (4.0, 0.25), 14.0) == pytest.approx(20.0)  # rate since the first call
+    assert eta(1.0, (0.0, 0.0), 10.0) == 0.0
+
+
+def test_weighted_progress_counts_trials_and_weighs_them_by_cost() -> None:
+    """A mixed-N grid: 100 cheap trials, then 10 trials 100 times dearer. When the cheap
+    ones are done, 91 % of the trials but 9 % of the work is: the eta says so."""
+    small = StressConfig(4, 100, "sync", ("fixed",), 100, 0)
+    large = StressConfig(64, 10, "sync", ("fixed",), 400, 0)
+    assert trial_cost(large) / trial_cost(small) == pytest.approx(4 * 16 ** 1.5)
+    calls: list[tuple[int, int, str, float]] = []
+
+    class Recorder(ProgressBar):
+        def __call__(self, done: int, total: int, note: str = "",
+                     work: float | None = None) -> None:
+            assert work is not None
+            calls.append((done, total, note, work))
+
+    w = Weighted([100, 10], [1.0, 100.0], Recorder("t", io.StringIO()))
+    w.advance(0, 50, "cheap")
+    w.advance(0, 100)
+    assert calls[-1] == (100, 110, "cheap", pytest.approx(100 / 1100))
+    assert eta(calls[-1][3], (0.0, 0.0), 10.0) == pytest.approx(100.0)  # not 1 s
+    w.advance(1, 2.5, "dear")  # within a part: a fraction of its trials
+    assert calls[-1] == (102, 110, "dear", pytest.approx(350 / 1100))
+    w.refresh()  # a heartbeat: the same state again
+    assert calls[-1] == calls[-2]
+    plain: list[tuple[int, int, str]] = []
+    resumed = Weighted([10], [100.0], lambda d, t, n="": plain.append((d, t, n)),
+                       done_units=100, done_cost=100.0)
+    resumed.advance(0, 10, "dear")  # a plain callable gets (done, total, note)
+    assert plain == [(110, 110, "dear")] and resumed.work == 1.0
+
+
+def test_a_large_point_moves_the_bar_within_its_batch() -> None:
+    """One batch of a costly point: progress at every step, work strictly growing."""
+    cfg = StressConfig(agents=6, trials=2, schedule="sync", policies=("fixed",), steps=30,
+                       seed=0)
+    works: list[float] = []
+
+    class Recorder(ProgressBar):
+        def __call__(self, done: int, total: int, note: str = "",
+                     work: float | None = None) -> None:
+            assert work is not None
+            works.append(work)
+
+    run_stress(cfg, Recorder("t", io.StringIO()))
+    assert len(set(works)) >= 30 and works == sorted(works) and works[-1] == 1.0
+
+
+def test_off_a_terminal_a_line_every_few_seconds_while_work_goes_on() -> None:
+    clock = Clock()
+    bar = ProgressBar("stress", io.StringIO(), unit="trials", clock=clock, every=5.0)
+    clock.now = 2.0
+    bar(1, 10, work=0.01)  # the first tenth: a line
+    for t in range(3, 30):  # no tenth passes for 27 s (one long point)
+        clock.now = float(t)
+        bar(1, 10, work=0.01 + t / 10000)
+    clock.now = 30.0
+    bar(10, 10)
+    lines = lines_of(bar)
+    assert len(lines) == 1 + 27 // 5 + 1  # one every 5 s, and the last
+    assert lines[-1].startswith("stress [" + "#" * 30 + "] 10/10 trials")
+    assert "1/10 trials" in lines[1] and "7.0s elapsed" in lines[1]

@@ -3,6 +3,8 @@
 from __future__ import annotations
 
 import json
+import os
+import shutil
 import subprocess
 import sys
 import time
@@ -15,12 +17,20 @@ import numpy as np
 import pytest
 
 import rangeswarm
-from rangeswarm.provenance import command_line, dumps, git_commit, provenance, version
+from rangeswarm.provenance import (
+    code_digest,
+    command_line,
+    dumps,
+    git_commit,
+    git_state,
+    provenance,
+    version,
+)
 from rangeswarm.scenario import PAPER, to_toml
 
 ROOT = Path(__file__).resolve().parent.parent
-FIELDS = {"rangeswarm", "commit", "command", "python", "numpy", "zenoh", "rerun", "engine",
-          "clock", "started"}
+FIELDS = {"rangeswarm", "code", "commit", "dirty", "diff", "command", "python", "numpy",
+          "zenoh", "rerun", "engine", "clock", "started"}
 
 
 def strict(text: str) -> Any:
@@ -40,6 +50,8 @@ def check(origin: dict[str, Any], engine: str, clock: str, command: str) -> None
     assert set(origin) == FIELDS
     assert origin["rangeswarm"] == rangeswarm.__version__ == metadata.version("rangeswarm")
     assert origin["commit"] == head_commit()
+    assert origin["code"] == code_digest()
+    assert {k: origin[k] for k in ("dirty", "diff")} == git_state()
     assert origin["numpy"] == np.__version__
     assert origin["zenoh"] == metadata.version("eclipse-zenoh")
     assert origin["rerun"] == metadata.version("rerun-sdk")
@@ -51,7 +63,8 @@ def check(origin: dict[str, Any], engine: str, clock: str, command: str) -> None
 
 
 def swarm(*args: str, cwd: Path) -> subprocess.CompletedProcess[str]:
-    return subprocess.run([sys.executable, "-m", "rangeswarm.cli", *args], cwd=cwd,
+    env = os.environ | {"PYTHONPATH": str(ROOT)}  # this checkout's code, from any cwd
+    return subprocess.run([sys.executable, "-m", "rangeswarm.cli", *args], cwd=cwd, env=env,
                           capture_output=True, text=True, timeout=300)
 
 
@@ -131,3 +144,91 @@ def test_git_commit_of_repositories_worktrees_and_none(tmp_path: Path) -> None:
     assert git_commit(wt) == sha
     (wt / ".git").write_text("garbage")
     assert git_commit(wt) is None
+
+
+def git(repo: Path, *args: str) -> None:
+    subprocess.run(["git", "-C", str(repo), "-c", "user.name=t", "-c", "user.email=t@t",
+                    *args], check=True, capture_output=True, timeout=60)
+
+
+@pytest.mark.skipif(shutil.which("git") is None, reason="needs the git command")
+def test_a_modified_working_tree_is_dirty_with_a_digest_of_its_difference(
+        tmp_path: Path) -> None:
+    """issue 23: an edit of the package ran under the same commit string."""
+    repo = tmp_path / "repo"
+    (repo / "pkg").mkdir(parents=True)
+    (repo / "channel").mkdir()
+    (repo / "pkg" / "channel").symlink_to("../channel")  # a folder linked into the package
+    (repo / "pkg" / "policies.py").write_text("MARGIN = 1.0\n")
+    (repo / "channel" / "bridge.py").write_text("PORT = 1\n")
+    (repo / "README.md").write_text("readme\n")
+    (repo / ".gitignore").write_text("*.log\n")
+    git(repo, "init", "-q")
+    git(repo, "add", ".")
+    git(repo, "commit", "-qm", "first")
+    assert git_commit(repo) is not None
+    clean = git_state(repo, "pkg")
+    assert clean == {"dirty": False, "diff": None}
+    (repo / "notes.txt").write_text("outside the package\n")  # untracked, not the package
+    (repo / "pkg" / "run.log").write_text("ignored\n")
+    assert git_state(repo, "pkg") == clean
+    (repo / "pkg" / "policies.py").write_text("MARGIN = 2.0\n")  # the edit of issue 23
+    edited = git_state(repo, "pkg")
+    assert edited["dirty"] is True and edited["diff"].startswith("sha256:")
+    (repo / "pkg" / "policies.py").write_text("MARGIN = 3.0\n")
+    other = git_state(repo, "pkg")
+    assert other["dirty"] and other["diff"] != edited["diff"]  # the digest tells edits apart
+    (repo / "pkg" / "policies.py").write_text("MARGIN = 2.0\n")
+    assert git_state(repo, "pkg") == edited  # and is the same for the same edit
+    (repo / "pkg" / "policies.py").write_text("MARGIN = 1.0\n")
+    assert git_state(repo, "pkg") == clean
+    for new in (repo / "pkg" / "extra.py", repo / "channel" / "extra.py"):  # untracked code
+        new.write_text("X = 1\n")
+        state = git_state(repo, "pkg")
+        assert state["dirty"] is True and state["diff"] != edited["diff"], new
+        new.unlink()
+    (repo / "README.md").write_text("changed\n")  # git diff HEAD: every tracked file
+    assert git_state(repo, "pkg")["dirty"] is True
+    git(repo, "commit", "-qam", "second")
+    assert git_state(repo, "pkg") == clean
+    assert git_state(tmp_path / "nothing") == {"dirty": None, "diff": None}
+
+
+def test_csv_files_carry_the_provenance_on_a_comment_line(tmp_path: Path) -> None:
+    """trials.csv and summary.csv: version, code, commit and dirty flag on line 1, and
+    pandas.read_csv(comment="#") reads the table (a '#' in a value is kept)."""
+    import pandas as pd
+
+    from rangeswarm.provenance import csv_comment
+    from rangeswarm.stress import StressConfig, run_stress, write_outputs, write_reproducers
+
+    result = run_stress(StressConfig(4, 6, "random:1-5", ("fixed", "safe"), 40, 0))
+    out = tmp_path / "study #1"  # a '#' in every reproducer path
+    write_reproducers(result, out)
+    write_outputs(result, out)
+    doc = strict((out / "stress.json").read_text())
+    origin = doc["provenance"]
+    assert origin["commit"] == head_commit() and origin["code"] == code_digest()
+    for name in ("trials.csv", "summary.csv"):
+        first = (out / name).read_text().splitlines()[0]
+        assert first == csv_comment(origin)
+        assert first.startswith(f"# rangeswarm {version()}, code sha256:{code_digest()}, "
+                                f"commit {head_commit()}, dirty ")
+    frame = pd.read_csv(out / "trials.csv", comment="#")
+    assert frame.equals(pd.read_csv(out / "trials.csv", skiprows=1))
+    assert len(frame) == len(doc["trials"]) == 12
+    paths = [t["reproducer"] for t in doc["trials"] if t["reproducer"]]
+    assert paths and [p for p in frame["reproducer"] if isinstance(p, str)] == paths
+    assert len(pd.read_csv(out / "summary.csv", comment="#")) == 2
+
+
+def test_stress_json_says_how_long_where_and_on_what_cluster(tmp_path: Path) -> None:
+    import socket
+
+    done = swarm("stress", "--agents", "4", "--trials", "3", "--steps", "30", "--out", "st",
+                 "--quiet", cwd=tmp_path)
+    assert done.returncode == 0, done.stderr
+    run = strict((tmp_path / "st" / "stress.json").read_text())["run"]
+    assert run["host"] == socket.gethostname() and run["cluster"] is None
+    assert 0 < run["elapsed"] < 300
+    assert [(s["host"], s["trials"]) for s in run["sessions"]] == [(socket.gethostname(), 12)]
