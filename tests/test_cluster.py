@@ -198,7 +198,7 @@ def same_bytes(a: Path, b: Path) -> None:
             (b / name).read_bytes().replace(str(b).encode(), b"DIR"), name
 
 
-def test_interrupted_on_workers_2_resumes_on_workers_2_to_the_local_files(
+def test_interrupted_run_resumes_on_workers_2_to_the_local_files(
         local: Path, tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
     from rangeswarm.journal import Journal
 
@@ -211,8 +211,8 @@ def test_interrupted_on_workers_2_resumes_on_workers_2_to_the_local_files(
             raise KeyboardInterrupt
 
     monkeypatch.setattr(Journal, "__call__", interrupt_after_two)
-    out = tmp_path / "workers"
-    assert main([*GRID, "--out", str(out), "--workers", "2", "--batch", "4"]) == 130
+    out = tmp_path / "workers"  # interrupted locally (a cluster's sink: the test below)
+    assert main([*GRID, "--out", str(out), "--batch", "4"]) == 130
     assert not (out / "trials.csv").exists()
     monkeypatch.undo()
     assert main([*GRID, "--resume", str(out), "--workers", "2"]) == 0
