@@ -36,6 +36,7 @@ from rangeswarm.stress import (
     TrialResult,
     run_batch,
     run_points,
+    trial_cost,
 )
 
 CONNECT_TIMEOUT = 20  # seconds to reach a scheduler
@@ -98,11 +99,13 @@ def check_workers(client: Any) -> int:
     return int(sum(client.nthreads().values()))
 
 
-def cluster_batch(points: Sequence[StressConfig], threads: int) -> int:
-    """Trials per task: small enough for about 4 tasks per worker thread, at most CHUNK."""
-    groups = sum(len(p.policies) for p in points)
-    per_group = math.ceil(4 * threads / groups)
-    return max(1, min(CHUNK, math.ceil(max(p.trials for p in points) / per_group)))
+def cluster_batch(points: Sequence[StressConfig], threads: int) -> list[int]:
+    """Trials per task, per point: tasks of about equal cost (``stress.trial_cost``: a
+    large point gets fewer trials per task), about 4 per worker thread in all, at most
+    CHUNK trials."""
+    cost = sum(trial_cost(p) * p.trials * len(p.policies) for p in points)
+    budget = cost / (4 * threads)  # the cost of one task
+    return [max(1, min(CHUNK, p.trials, math.ceil(budget / trial_cost(p)))) for p in points]
 
 
 def dask_runner(client: Any) -> Any:

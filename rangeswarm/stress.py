@@ -170,25 +170,36 @@ def audit(trial: int, trace: Trace) -> TrialResult:
 def run_batch(cfg: StressConfig, policy: str, start: int, stop: int,
               tick: Callable[[int, int], None] | None = None) -> list[TrialResult]:
     """Simulate and audit trials start..stop-1 of ``cfg`` under ``policy`` (a pure task:
-    the same arguments give the same rows, here or on a Dask worker)."""
+    the same arguments give the same rows, here or on a Dask worker). ``tick(k, n)``: k of
+    n done, the simulation's steps then the audits (each about half of the time)."""
     scenarios = [s.with_policy(policy) for s in trial_scenarios(cfg, start, stop)]
-    return [audit(start + i, trace) for i, trace in enumerate(simulate_batch(scenarios, tick))]
+    traces = simulate_batch(scenarios, None if tick is None else
+                            lambda k, steps: tick(k, 2 * steps))
+    rows = []
+    for i, trace in enumerate(traces):
+        rows.append(audit(start + i, trace))
+        if tick is not None:
+            tick(len(traces) + i + 1, 2 * len(traces))
+    return rows
 
 
 Key = tuple[int, str, int]  # (point, policy, trial): one row of trials.csv
 
 
-def plan_batches(points: Sequence[StressConfig], size: int = CHUNK,
+def plan_batches(points: Sequence[StressConfig], size: int | Sequence[int] = CHUNK,
                  done: Container[Key] = ()) -> list[Batch]:
     """Every point's (policy, trial range) batches, in the order of the result rows: runs
-    of at most ``size`` consecutive trials, leaving out the trials ``done`` (a resume)."""
+    of at most ``size`` consecutive trials (one size, or one per point), leaving out the
+    trials ``done`` (a resume)."""
+    sizes = [size] * len(points) if isinstance(size, int) else list(size)
     out: list[Batch] = []
     for p, cfg in enumerate(points):
+        limit = sizes[p]
         for policy in cfg.policies:
             start = None
             for t in range(cfg.trials + 1):
                 if start is not None and (t == cfg.trials or (p, policy, t) in done
-                                          or t - start == size):
+                                          or t - start == limit):
                     out.append(Batch(p, policy, start, t))
                     start = None
                 if start is None and t < cfg.trials and (p, policy, t) not in done:
@@ -224,7 +235,7 @@ def run_local(points: Sequence[StressConfig], batches: Sequence[Batch],
 
 
 def run_points(points: Sequence[StressConfig], progress: Progress | None = None,
-               runner: Runner = run_local, batch: int = CHUNK,
+               runner: Runner = run_local, batch: int | Sequence[int] = CHUNK,
                done: dict[Key, TrialResult] | None = None,
                sink: Sink | None = None) -> list[StressResult]:
     """Run every point (every policy on every trial); rows in (point, policy, trial) order,

@@ -10,7 +10,14 @@ from pathlib import Path
 import pytest
 
 from rangeswarm.progress import ProgressBar, Weighted, eta
-from rangeswarm.stress import StressConfig, format_table, run_stress, trial_cost
+from rangeswarm.stress import (
+    StressConfig,
+    format_table,
+    plan_batches,
+    run_batch,
+    run_stress,
+    trial_cost,
+)
 
 
 class Clock:
@@ -148,3 +155,29 @@ def test_off_a_terminal_a_line_every_few_seconds_while_work_goes_on() -> None:
     assert len(lines) == 1 + 27 // 5 + 1  # one every 5 s, and the last
     assert lines[-1].startswith("stress [" + "#" * 30 + "] 10/10 trials")
     assert "1/10 trials" in lines[1] and "7.0s elapsed" in lines[1]
+
+
+def test_a_batch_reports_its_simulation_steps_then_its_audits() -> None:
+    """The audits take about as long as the simulation (N = 64: 16 s against 13 s for 30
+    trials): the bar moves during both."""
+    cfg = StressConfig(agents=5, trials=3, schedule="sync", policies=("fixed",), steps=20,
+                       seed=0)
+    ticks: list[tuple[int, int]] = []
+    run_batch(cfg, "fixed", 0, 3, lambda k, n: ticks.append((k, n)))
+    fractions = [k / n for k, n in ticks]
+    assert fractions == sorted(fractions) and fractions[-1] == 1.0
+    assert ticks[-3:] == [(4, 6), (5, 6), (6, 6)]  # one per audited trial
+    assert max(k / n for k, n in ticks[:-3]) == 0.5  # the simulation: the first half
+
+
+def test_dask_tasks_of_a_mixed_grid_cost_about_the_same() -> None:
+    from rangeswarm.cluster import cluster_batch
+
+    points = [StressConfig(n, 200, "sync", ("fixed", "safe"), 300, 0) for n in (4, 16, 64)]
+    sizes = cluster_batch(points, threads=2)
+    assert sizes[0] >= sizes[1] >= sizes[2] >= 1  # larger points, fewer trials per task
+    tasks = plan_batches(points, sizes)
+    costs = [trial_cost(points[b.point]) * (b.stop - b.start) for b in tasks]
+    assert max(costs) <= 2.5 * sorted(costs)[len(costs) // 2]  # no task dwarfs the others
+    one = [StressConfig(8, 100, "sync", ("fixed", "safe"), 300, 0)]
+    assert len(plan_batches(one, cluster_batch(one, threads=2))) == 8  # 4 per thread
