@@ -279,9 +279,14 @@ def cmd_scenario_show(args: argparse.Namespace) -> int:
     return 0
 
 
+HOW_TO_RUN = {"command", "func", "workers", "scheduler", "batch", "emulate", "out", "force",
+              "resume", "quiet"}  # the arguments of `swarm stress` that leave its rows alone
+
+
 def cmd_stress(args: argparse.Namespace) -> int:
     import importlib
 
+    from rangeswarm.cluster import ClusterError  # imports no Dask
     from rangeswarm.journal import Interrupted, JournalError, check, read, run_journaled
     from rangeswarm.stress import (
         CHUNK,
@@ -293,8 +298,9 @@ def cmd_stress(args: argparse.Namespace) -> int:
     from rangeswarm.sweep import SweepError, from_options
 
     options = {k: getattr(args, k) for k in ("agents", "trials", "schedule", "steps", "seed")}
-    given = any(v is not None for v in (*options.values(), args.policies, args.sweep)) \
-        or bool(args.param)  # else --resume runs the recorded sweep
+    # arguments that say what to run (without any, --resume runs the recorded sweep)
+    given = any(v not in (None, [], False) for k, v in vars(args).items()
+                if k not in HOW_TO_RUN)
     if args.resume and (args.out or args.force):
         raise CommandError("--resume DIR writes into DIR: give no --out or --force with it")
     try:
@@ -334,7 +340,7 @@ def cmd_stress(args: argparse.Namespace) -> int:
               f"{out / 'journal.jsonl'}; finish with: swarm stress --resume {out}",
               file=sys.stderr)
         raise
-    except RuntimeError as exc:  # cluster.ClusterError
+    except ClusterError as exc:
         raise CommandError(str(exc)) from None
     for r in results:
         write_reproducers(r, out)
