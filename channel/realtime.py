@@ -1,15 +1,16 @@
 """``emulate_realtime``: the emulator under a wall-clock (``swarm run --clock realtime``).
 
-The channel hosts the router, spawns one ``python -m rangeswarm.agents.realtime`` process per agent
-(and the observer, if any), waits for their ready tokens and publishes ``RtStart`` (a
-common epoch a little ahead, the speed). From then on there is no barrier: each agent ticks
-on its own timer and the channel handles each report on arrival (``RtWorld``): deliveries
-judged against the latest known positions, acks, energy, latency, and the scenario's
-faults (``RtFaults``: loss and held deliveries in the world, crashes as SIGKILLs and
-fresh processes, channel restarts as a new router session). When every agent's step-K
-report is in, the channel publishes ``RtEnd`` and retires its liveliness token (the agents
-leave) and writes the run directory (events.jsonl included); on SIGINT/SIGTERM or a failed
-child it stops every child and writes the completed steps.
+The channel hosts the router, spawns the agent processes (``python -m rangeswarm.agents
+--clock realtime``, one agent each or a packed block of consecutive ids, each agent with its
+own timer and drift) and the observer, if any, waits for their ready tokens and publishes
+``RtStart`` (a common epoch a little ahead, the speed). From then on there is no barrier:
+each agent ticks on its own timer and the channel handles each report on arrival
+(``RtWorld``): deliveries judged against the latest known positions, acks, energy, latency,
+and the scenario's faults (``RtFaults``: loss and held deliveries in the world, crashes as
+SIGKILLs and fresh processes, channel restarts as a new router session). When every agent's
+step-K report is in, the channel publishes ``RtEnd`` and retires its liveliness token (the
+agents leave) and writes the run directory (events.jsonl included); on SIGINT/SIGTERM or a
+failed child it stops every child and writes the completed steps.
 """
 
 from __future__ import annotations
@@ -29,33 +30,37 @@ from typing import Any
 import numpy as np
 import zenoh
 
-from rangeswarm.channel.auth import Credentials, Tls
-from rangeswarm.channel.bridge import Inbox, Liveliness, loopback
 from rangeswarm.channel.emulator import (
     START_WINDOW,
     VIZ,
     EmulationError,
     Interrupted,
     free_port,
-    recording_status,
 )
-from rangeswarm.channel.keys import key
+from rangeswarm.channel.procs import process_blocks
+from rangeswarm.channel.recording import recording_status
 from rangeswarm.channel.rtfaults import RtFaults
 from rangeswarm.channel.rtobserver import RtTelemetry
 from rangeswarm.channel.rtprocs import RtChildren, RtRouter
-from rangeswarm.channel.rtworld import Outgoing, RtWorld, latency_warning
 from rangeswarm.channel.shell import MOVE_TOLERANCE
-from rangeswarm.channel.steplog import StepLog
-from rangeswarm.channel.world import StepRow, Transmissions
-from rangeswarm.mac import Keys, sealer
-from rangeswarm.policies import resolve
-from rangeswarm.progress import ProgressBar
-from rangeswarm.provenance import now, provenance, write_json
-from rangeswarm.rtwire import RtReport, RtStart, RtWireError, decode_report
-from rangeswarm.scenario import Scenario, to_toml
-from rangeswarm.spatial import Deliveries
-from rangeswarm.trace import Trace
-from rangeswarm.tracefile import write_trace
+from rangeswarm.engine.rtworld import Outgoing, RtWorld, latency_warning
+from rangeswarm.engine.steplog import StepLog
+from rangeswarm.engine.world import StepRow, Transmissions
+from rangeswarm.model.policies import resolve
+from rangeswarm.model.spatial import Deliveries
+from rangeswarm.net.auth import Credentials, Tls, process_user
+from rangeswarm.net.bridge import Inbox, Liveliness, loopback
+from rangeswarm.net.ready import ReadyIds, agent_token, viz_token
+from rangeswarm.runs.atomic import write_text
+from rangeswarm.runs.progress import ProgressBar
+from rangeswarm.runs.provenance import now, provenance, write_json
+from rangeswarm.runs.rundir import private_dir
+from rangeswarm.runs.trace import Trace, trace_arrays
+from rangeswarm.runs.tracefile import write_trace
+from rangeswarm.spec.pin import digest_env
+from rangeswarm.spec.scenario import Scenario, to_toml
+from rangeswarm.wire.mac import Keys, sealer
+from rangeswarm.wire.realtime import RtReport, RtStart, RtWireError, decode_report
 
 log = logging.getLogger("channel")
 LEAD = 0.3  # s between RtStart and the epoch t0 (every agent has it by then)
@@ -85,29 +90,37 @@ def emulate_realtime(scenario: Scenario, out: Path, *, speed: float = 1.0,
                      ready_timeout: float = 60.0, quiet: bool = True,
                      observer: Sequence[str] | None = None,
                      observer_cmd: Sequence[str] = VIZ, tls: bool = False,
-                     auth: bool = True, macs: bool | None = None) -> Trace:
+                     auth: bool = True, macs: bool | None = None,
+                     agents_per_process: int = 1) -> Trace:
     """Run ``scenario`` in real time at ``speed`` (period T / speed s); write ``out``.
 
     ``drift``: per-agent clock drift overriding the scenario's ``agents[i].drift``.
     ``observer``: arguments of an observer (``observer_cmd --connect EP --run RUN
     *observer``, by default ``python -m rangeswarm.viz``) started before the clock, which gets the
     run's telemetry (channel.rtobserver) and records it. ``tls``: a TLS endpoint with a
-    certificate made for the run (channel.auth.Tls), trusted by every child; ``auth``
+    certificate made for the run (rangeswarm.net.auth.Tls), trusted by every child; ``auth``
     (default; False is ``--insecure``): per-run Zenoh credentials for every child and the
-    allow-list access control on the router (channel.auth.Credentials); ``macs`` (default:
-    as ``auth``): every message authenticated with per-run keys (rangeswarm.mac). Raises
+    allow-list access control on the router (rangeswarm.net.auth.Credentials); ``macs`` (default:
+    as ``auth``): every message authenticated with per-run keys (rangeswarm.wire.mac).
+    ``agents_per_process``: M agents in each process (ceil(N / M) processes; crash faults
+    act on one agent's process and need M = 1). Raises
     Interrupted on SIGINT/SIGTERM (main thread) and EmulationError when a child fails or
     nothing arrives for a while; the run directory holds the completed steps."""
     if not speed > 0 or not np.isfinite(speed):
         raise ValueError(f"speed: must be positive, got {speed!r}")
     drifts = run_drift(scenario, drift)
+    if agents_per_process < 1:
+        raise ValueError(f"agents per process: must be >= 1, got {agents_per_process}")
+    if agents_per_process > 1 and scenario.faults.crashes:
+        raise ValueError("agents per process > 1 works without crash faults (they act on "
+                         "one agent's process)")
     resolve(scenario.policy)  # a policy that cannot be imported fails here, before any child
-    out = Path(out)
-    out.mkdir(parents=True, exist_ok=True)
-    (out / "scenario.toml").write_text(to_toml(scenario))
+    out = private_dir(Path(out), str(out))  # the children read it (rangeswarm.runs.rundir)
+    write_text(out / "scenario.toml", to_toml(scenario))
     job = _Run(scenario, out, speed, drifts, port or free_port(), ready_timeout, quiet,
                Tls.generate() if tls else None, auth,
-               Keys.generate() if (auth if macs is None else macs) else None)
+               Keys.generate() if (auth if macs is None else macs) else None,
+               agents_per_process)
     job.observer, job.observer_cmd = observer, observer_cmd
     return asyncio.run(job.main())
 
@@ -117,7 +130,7 @@ class _Run:
 
     def __init__(self, scenario: Scenario, out: Path, speed: float, drift: list[float],
                  port: int, ready_timeout: float, quiet: bool, tls: Tls | None,
-                 auth: bool, keys: Keys | None = None) -> None:
+                 auth: bool, keys: Keys | None = None, per_process: int = 1) -> None:
         self.scenario, self.out, self.speed, self.drift = scenario, out, speed, drift
         self.ready_timeout, self.quiet, self.tls = ready_timeout, quiet, tls
         self.world = RtWorld(scenario, speed)
@@ -125,11 +138,20 @@ class _Run:
         self.run, self.listen = "rt" + uuid.uuid4().hex[:12], loopback(port)
         if tls is not None:
             self.listen = self.listen.replace("tcp/", "tls/", 1)
-        creds = self.creds = Credentials.generate(self.run, scenario.n, realtime=True) \
-            if auth else None
+        self.per_process = per_process
+        blocks = process_blocks(scenario.n, per_process)
+        user_of = {i: process_user(b) for b in blocks for i in b}
+        ready = self.ready_ids = ReadyIds.generate([*(process_user(b) for b in blocks), "viz"])
+        self.tokens = [agent_token(self.run, i, ready.get(user_of[i])) for i in range(scenario.n)]
+        self._agent_of = {t: i for i, t in enumerate(self.tokens)}
+        creds = self.creds = Credentials.generate(self.run, blocks, realtime=True,
+                                                  ready=ready) if auth else None
+
+        pinned = digest_env(to_toml(scenario))  # the children check scenario.toml
 
         def child_env(user: str) -> dict[str, str]:
-            return (creds.env(user) if creds else {}) | (tls.env() if tls else {})
+            return (creds.env(user) if creds else {}) | (tls.env() if tls else {}) | \
+                ready.env(user) | pinned
 
         self.keys = keys
         self.children = RtChildren(out / "logs", drift, child_env, keys)
@@ -182,7 +204,8 @@ class _Run:
             self.telemetry = RtTelemetry(self.world)
             self.faults.on_event = self.telemetry.event
         router = self.router = RtRouter(self.listen, self.run, n, ready, inbox, self.telemetry,
-                                        self.tls, self.creds, self.keys)
+                                        self.tls, self.creds, self.keys,
+                                        viz_token(self.run, self.ready_ids.get("viz")))
         self.steplog = StepLog(self.out, self.scenario)
         try:
             router.open()
@@ -193,8 +216,9 @@ class _Run:
             reason = "interrupted"
         except EmulationError as exc:
             reason, error = "failed", exc
-        except Exception as exc:  # a child failed (ChildFailed) or Zenoh
+        except Exception as exc:  # a child failed (ChildFailed), Zenoh, a full disk
             reason, error = "failed", EmulationError(str(exc))
+            error.__cause__ = exc  # the CLI reports a WriteFailed (full disk) as such
         finally:
             for h in self.held.values():
                 h.cancel()
@@ -220,23 +244,24 @@ class _Run:
             children.start_observer(self.observer_cmd, self.listen, self.run, self.observer)
         watch = asyncio.create_task(children.watch(
             lambda i: bool(world.last_k[i] >= K or not world.up[i])))
-        tokens = [key(self.run, "ready", "agent", i) for i in range(n)]
+        tokens = self.tokens
         await _either(children.start_agents(  # a window, as in lockstep
-            n, self.listen, self.run, self.out / "scenario.toml", True, 1, True,
+            n, self.listen, self.run, self.out / "scenario.toml", True, self.per_process, True,
             lambda ids: all(tokens[i] in ready.alive or world.gone[i] for i in ids),
             ready.wait_change, START_WINDOW, self.ready_timeout), watch)
         try:
             async with asyncio.timeout(self.ready_timeout):
-                while len(ready.alive) + int(world.gone.sum()) < n:  # died meanwhile: gone
+                while sum(t in ready.alive for t in tokens) + int(world.gone.sum()) < n:
                     with contextlib.suppress(TimeoutError):
                         async with asyncio.timeout(0.1):
                             await _either(ready.wait_change(), watch)
-                viz = self.router.viz
-                while self.telemetry is not None and not viz.alive:
+                viz = self.router.viz  # (an agent that died meanwhile is gone)
+                while self.telemetry is not None and not self.router.viz_ready:
                     await _either(viz.wait_change(), watch)
         except TimeoutError:
-            raise EmulationError(f"only {len(ready.alive)} of {n} agents (and the observer: "
-                                 f"{bool(self.router.viz.alive)}) ready within "
+            ok = sum(t in ready.alive for t in tokens)
+            raise EmulationError(f"only {ok} of {n} agents (and the observer: "
+                                 f"{self.router.viz_ready}) ready within "
                                  f"{self.ready_timeout:g} s") from None
         if self.telemetry is not None:
             self.telemetry.start(self.run, to_toml(self.scenario))
@@ -376,22 +401,26 @@ class _Run:
     def _token_gone(self, name: str) -> None:
         """Liveliness shows a death: the token of a killed agent went (an event); the token
         of an agent that is up and not done went: it may have died (``_confirm``)."""
-        i = int(name.rsplit("/", 1)[1])
+        i = self._agent_of.get(name)
+        if i is None:
+            return  # not a token of this run's agents (another session's): ignored
         killed = self.faults.killed_at.pop(i, None)
         now = time.time()
         if killed is not None:
             self.faults.event("token_gone", i, int(self.world.last_k[i]), now,
                               after_kill_ms=round((now - killed) * 1e3, 3))
         elif self.world.up[i] and self.world.last_k[i] < self.world.K:
-            self._spawn(self._confirm(i, now, self.children.died(i)))  # this process
+            back = self.tokens[i]  # this process's token, declared again: it lives
+            self._spawn(self._confirm(i, now, self.children.died(
+                i, lambda: back in self.router.ready.alive)))
 
-    async def _confirm(self, i: int, gone: float, died: Awaitable[bool]) -> None:
+    async def _confirm(self, i: int, gone: float, died: Awaitable[str]) -> None:
         """An unexpected death (killed by a signal, or hung without its link: then it is
         SIGKILLed, as in lockstep): agent i is down for good from its next own step, and
         the run goes on. An agent that exited by itself is left to the children's watch."""
-        if await died and self.world.up[i]:
+        if (why := await died) and self.world.up[i]:
             self.world.lose(i)
-            self.faults.event("died", i, int(self.world.last_k[i]) + 1, gone)
+            self.faults.event("died", i, int(self.world.last_k[i]) + 1, gone, why=why)
             log.warning("channel: agent %d died (liveliness token gone) at its own step %d; "
                         "down for good", i, int(self.world.last_k[i]) + 1)
 
@@ -416,8 +445,8 @@ class _Run:
         w, steplog = self.world, self.steplog
         assert steplog is not None
         for k in range(steplog.steps, upto):
-            i, j = np.nonzero(w.delivered[k])
-            pairs = Deliveries(i.astype(np.int64), j.astype(np.int64), np.zeros(i.size), w.n)
+            i, j = np.divmod(w.heard_keys(k), w.n)
+            pairs = Deliveries(i, j, np.zeros(i.size), w.n)
             air = Transmissions(k, w.positions[k], w.sent[k], w.ranges[k],
                                 np.zeros(w.n, dtype=np.int64),  # next_k: not logged
                                 pairs, w.energy[k], w.lost[k], w.dropped[k], ~w.down[k])
@@ -429,7 +458,7 @@ class _Run:
         if self.window is not None:
             self._recovered(time.time(), force=True)
         trace = world.trace()
-        write_trace(out / "trace.npz", trace.arrays() | world.extra_arrays(), world.n)
+        write_trace(out / "trace.npz", trace_arrays(trace) | world.extra_arrays(), world.n)
         self.faults.write(out, world)
         summary: dict[str, Any] = trace.summary() | world.latency_summary() | {
             "engine": "emulator", "clock": "realtime", "speed": self.speed,
@@ -445,7 +474,8 @@ class _Run:
             "epoch": None if not np.isfinite(self.t0) else self.t0,
         } | self.faults.summary(world) | world.assume.summary()
         if self.observer is not None:
-            summary["recording"] = recording_status(self.children, self.scenario.steps)
+            summary["recording"] = recording_status(self.children, self.scenario.steps,
+                                                    self.observer, out)
         summary["latency_warning"] = latency_warning(summary["latency_ms"], summary["period_s"])
         if summary["latency_warning"]:
             log.warning("channel: warning: %s", summary["latency_warning"])

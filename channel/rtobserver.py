@@ -16,9 +16,9 @@ from typing import Any
 
 import zenoh
 
-from rangeswarm.channel.rtworld import RtWorld
-from rangeswarm.mac import NO_MAC, Sealer
-from rangeswarm.telemetry import EndRecord, EventRecord, StartRecord, StepRecord
+from rangeswarm.engine.rtworld import RtWorld
+from rangeswarm.wire.mac import NO_MAC, Sealer
+from rangeswarm.wire.telemetry import EndRecord, EventRecord, StartRecord, StepRecord
 
 
 class RtTelemetry:
@@ -46,7 +46,7 @@ class RtTelemetry:
             self._put(StepRecord(
                 k=k, T=w.scenario.T, positions=w.positions[k], next_positions=w.positions[k + 1],
                 controls=w.controls[k], sent=w.sent[k], ranges=w.ranges[k],
-                energy=w.energy[k], delivered=w.delivered[k], lost=w.lost[k],
+                energy=w.energy[k], delivered=w.heard(k), lost=w.lost[k],
                 dropped=w.dropped[k], up=~w.down[k]).to_wire())
             self.steps = k + 1
 

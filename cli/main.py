@@ -24,14 +24,15 @@ from collections.abc import Callable, Sequence  # noqa: E402
 from pathlib import Path  # noqa: E402
 from typing import TYPE_CHECKING, NoReturn  # noqa: E402
 
-from rangeswarm.checks import MAX_INT  # noqa: E402
-from rangeswarm.generate import (  # noqa: E402
-    SCHEDULE_KINDS,
-    ScheduleKindError,
-    parse_kind,
-    random_scenario,
-)
-from rangeswarm.limits import (  # noqa: E402
+from rangeswarm.model.checks import MAX_INT  # noqa: E402
+from rangeswarm.model.policies import PolicyError, resolve  # noqa: E402
+from rangeswarm.runs.atomic import WriteFailed, write_text  # noqa: E402
+from rangeswarm.runs.progress import ProgressBar  # noqa: E402
+from rangeswarm.runs.provenance import provenance, version  # noqa: E402
+from rangeswarm.runs.rundir import discard_if_empty, run_dir  # noqa: E402
+from rangeswarm.runs.trace import RunDirError, Trace, format_summary, save_run  # noqa: E402
+from rangeswarm.spec.engines import require_lockstep  # noqa: E402
+from rangeswarm.spec.limits import (  # noqa: E402
     GENERATE_BYTES,
     TooLarge,
     require_memory,
@@ -39,12 +40,7 @@ from rangeswarm.limits import (  # noqa: E402
     require_trace_fits,
     trace_bytes,
 )
-from rangeswarm.policies import PolicyError, resolve  # noqa: E402
-from rangeswarm.progress import ProgressBar  # noqa: E402
-from rangeswarm.provenance import provenance, version  # noqa: E402
-from rangeswarm.rtfaults import require_lockstep  # noqa: E402
-from rangeswarm.rundir import discard_if_empty, run_dir  # noqa: E402
-from rangeswarm.scenario import (  # noqa: E402
+from rangeswarm.spec.scenario import (  # noqa: E402
     BUILTIN,
     Scenario,
     ScenarioError,
@@ -52,12 +48,18 @@ from rangeswarm.scenario import (  # noqa: E402
     parse,
     to_toml,
 )
-from rangeswarm.trace import RunDirError, Trace, format_summary, save_run  # noqa: E402
+from rangeswarm.study.generate import (  # noqa: E402
+    SCHEDULE_KINDS,
+    ScheduleKindError,
+    parse_kind,
+    random_scenario,
+)
 from rangeswarm.viz.commands import add_commands, observer_args, record_trace  # noqa: E402
 from rangeswarm.viz.options import (  # noqa: E402
     VizError,
     add_record_options,
     check_record,
+    path_text,
     wants_recording,
 )
 from rangeswarm.viz.stressplot import add_plot_command  # noqa: E402
@@ -72,8 +74,26 @@ USER_ERRORS = (ScenarioError, PolicyError, ScheduleKindError, FileNotFoundError,
                NotADirectoryError, PermissionError, VizError, RunDirError, TooLarge)
 
 
+WRITE_FAILED = 1  # exit status when a file could not be written (docs/runs.md)
+
+
 class CommandError(Exception):
     """A user-facing failure of a command: printed as one line, exit status 2."""
+
+
+def kept(out: Path | None) -> str:
+    """What a run directory holds after a failed write: its run files (steps.bin with its
+    intact steps), for the one line that reports a full disk."""
+    from rangeswarm.runs.rundir import RUN_FILES
+
+    if out is None or not out.is_dir():
+        return ""
+    names = [n for n in (*RUN_FILES, "session.rrd") if (out / n).is_file()]
+    if "steps.bin" in names:
+        from rangeswarm.engine.steplog import steps_on_disk
+
+        names[names.index("steps.bin")] = f"steps.bin ({steps_on_disk(out)} steps)"
+    return f"{out}: {', '.join(names)}" if names else f"nothing in {out}"
 
 
 def scenario_and_run_dir(args: argparse.Namespace, kind: str,
@@ -88,13 +108,15 @@ def scenario_and_run_dir(args: argparse.Namespace, kind: str,
     check_record(args)
     if check is not None:
         check(scenario)
-    return scenario, run_dir(args, scenario.name, kind)
+    args.written = run_dir(args, scenario.name, kind)
+    return scenario, args.written
 
 
 def add_run_arguments(p: argparse.ArgumentParser, kind: str, scenario_help: str) -> None:
     """SCENARIO, --out, --policy, --quiet and the recording options of a run command."""
     p.add_argument("scenario", help=scenario_help)
-    p.add_argument("--out", help=f"run directory (default runs/<name>-{kind}-<time>); "
+    p.add_argument("--out", type=path_text,
+                   help=f"run directory (default runs/<name>-{kind}-<time>); "
                    "refused if not empty, unless --force")
     p.add_argument("--force", action="store_true",
                    help="--out names a previous run directory: replace it whole")
@@ -104,7 +126,7 @@ def add_run_arguments(p: argparse.ArgumentParser, kind: str, scenario_help: str)
 
 
 def cmd_simulate(args: argparse.Namespace) -> int:
-    from rangeswarm.sim import simulate
+    from rangeswarm.engine.sim import simulate
 
     scenario, out = scenario_and_run_dir(
         args, "sim", lambda s: require_lockstep(s, "the simulator"))
@@ -129,9 +151,7 @@ def cmd_run(args: argparse.Namespace) -> int:
 
     def check(scenario: Scenario) -> None:
         require_lockstep(scenario, "the lockstep clock")
-        if args.agents_per_process > 1 and scenario.faults.crashes:
-            raise CommandError("--agents-per-process > 1 works without crash faults (they act "
-                               "on one agent's process)")
+        require_packable(args, scenario)
 
     scenario, out = scenario_and_run_dir(args, "emu", check)
     observer = observer_args(args, out) if wants_recording(args) else None
@@ -146,6 +166,8 @@ def cmd_run(args: argparse.Namespace) -> int:
             return 128 + exc.signum
         trace = done
     except EmulationError as exc:
+        if isinstance(exc.__cause__, WriteFailed):
+            raise exc.__cause__ from None  # a full disk: one line, what was kept
         raise CommandError(f"{exc}\n(completed steps kept in {out})") from exc
     print(format_summary(trace.summary()))
     recording_warning(out)
@@ -153,6 +175,13 @@ def cmd_run(args: argparse.Namespace) -> int:
         else ""
     print(f"run directory: {out}{recording}")
     return 0
+
+
+def require_packable(args: argparse.Namespace, scenario: Scenario) -> None:
+    """Crash faults act on one agent's process: packed processes (either clock) refuse them."""
+    if args.agents_per_process > 1 and scenario.faults.crashes:
+        raise CommandError("--agents-per-process > 1 works without crash faults (they act "
+                           "on one agent's process)")
 
 
 def completed(exc: Interrupted, scenario: Scenario, out: Path, show_partial: bool
@@ -173,15 +202,13 @@ def cmd_run_realtime(args: argparse.Namespace) -> int:
     """`swarm run --clock realtime`: channel.realtime (docs/emulator.md, "Real-time clock")."""
     from rangeswarm.channel.emulator import EmulationError, Interrupted
     from rangeswarm.channel.realtime import check_drift, emulate_realtime
-    from rangeswarm.channel.rtassume import model_line
+    from rangeswarm.engine.rtassume import model_line
 
     drift: list[float] | None = None
 
     def check(scenario: Scenario) -> None:
         nonlocal drift
-        if args.agents_per_process > 1:
-            raise CommandError("--clock realtime works without --agents-per-process "
-                               "(not implemented)")
+        require_packable(args, scenario)
         try:  # --drift overrides the scenario's agents[i].drift
             drift = check_drift(args.drift, scenario.n) if args.drift else None
         except ValueError as exc:
@@ -192,13 +219,16 @@ def cmd_run_realtime(args: argparse.Namespace) -> int:
     speed = 1.0 if args.speed is None else args.speed
     try:
         trace = emulate_realtime(scenario, out, speed=speed, drift=drift, quiet=args.quiet,
-                                 observer=observer, tls=args.tls, auth=not args.insecure)
+                                 observer=observer, tls=args.tls, auth=not args.insecure,
+                                 agents_per_process=args.agents_per_process)
     except Interrupted as exc:
         done = completed(exc, scenario, out, show_partial=False)
         if done is None:
             return 128 + exc.signum
         trace = done
     except EmulationError as exc:
+        if isinstance(exc.__cause__, WriteFailed):
+            raise exc.__cause__ from None  # a full disk: one line, what was kept
         raise CommandError(f"{exc}\n(completed steps kept in {out})") from exc
     summary = json.loads((out / "summary.json").read_text())
     print(format_summary(trace.summary()))
@@ -266,8 +296,8 @@ def cmd_scenario_random(args: argparse.Namespace) -> int:
         sys.stdout.write(text)
     else:
         try:
-            Path(args.out).write_text(text)
-        except OSError as exc:
+            write_text(Path(args.out), text)
+        except WriteFailed as exc:
             raise CommandError(f"--out {args.out}: cannot write: {exc.strerror}") from None
         print(f"wrote {args.out}: {scenario.n} agents, schedule {args.schedule}, "
               f"policy {scenario.policy}, T = {scenario.T:g}")
@@ -286,16 +316,16 @@ HOW_TO_RUN = {"command", "func", "workers", "scheduler", "batch", "emulate", "ou
 def cmd_stress(args: argparse.Namespace) -> int:
     import importlib
 
-    from rangeswarm.cluster import ClusterError  # imports no Dask
-    from rangeswarm.journal import Interrupted, JournalError, check, read, run_journaled
-    from rangeswarm.stress import (
+    from rangeswarm.study.cluster import ClusterError  # imports no Dask
+    from rangeswarm.study.journal import Interrupted, JournalError, check, read, run_journaled
+    from rangeswarm.study.stress import (
         CHUNK,
         emulate_trials,
         format_table,
         write_outputs,
         write_reproducers,
     )
-    from rangeswarm.sweep import SweepError, from_options
+    from rangeswarm.study.sweep import SweepError, from_options
 
     options = {k: getattr(args, k) for k in ("agents", "trials", "schedule", "steps", "seed")}
     # arguments that say what to run (without any, --resume runs the recorded sweep)
@@ -328,7 +358,8 @@ def cmd_stress(args: argparse.Namespace) -> int:
             raise CommandError(f"--emulate needs the Zenoh emulator (channel.emulate), which "
                                f"is not available here: {exc}") from exc
     first = sweep.points[0]
-    out = Path(args.resume) if recorded else run_dir(args, f"stress-n{first.agents}", "stress")
+    out = args.written = Path(args.resume) if recorded else \
+        run_dir(args, f"stress-n{first.agents}", "stress")
     progress = ProgressBar("stress", enabled=not args.quiet, unit="trials")
     try:
         results, extra = run_journaled(sweep, out, recorded, progress, args.batch,
@@ -465,7 +496,8 @@ def build_parser() -> argparse.ArgumentParser:
                    help="sampling period (default min(0.1, 0.5/N))")
     r.add_argument("--gamma", type=float, default=1.0, help="control bound (default 1.0)")
     r.add_argument("--name", default=None, help="scenario name")
-    r.add_argument("--out", default=None, help="output file (default: stdout)")
+    r.add_argument("--out", default=None, type=path_text,
+                   help="output file (default: stdout)")
     r.set_defaults(func=cmd_scenario_random)
     s = ssub.add_parser("show", help="print a scenario (e.g. a built-in) as TOML")
     s.add_argument("scenario", help=scenario_help)
@@ -504,7 +536,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--emulate", type=positive_int, default=None, metavar="M",
                    help="also run the first M trials (every policy) through the Zenoh "
                    "emulator and require agreement to 1e-9")
-    p.add_argument("--out", help="output directory (default runs/stress-n<N>-stress-<time>); "
+    p.add_argument("--out", type=path_text,
+                   help="output directory (default runs/stress-n<N>-stress-<time>); "
                    "refused if not empty, unless --force")
     p.add_argument("--force", action="store_true",
                    help="--out names a previous stress directory: replace it whole")
@@ -526,6 +559,10 @@ def main(argv: Sequence[str] | None = None) -> int:
         status = int(args.func(args))
         sys.stdout.flush()  # a closed pipe is noticed here, not at interpreter exit
         return status
+    except WriteFailed as exc:  # a full disk: nothing partial was left; say what is there
+        exc.kept = exc.kept or kept(getattr(args, "written", None))
+        print(f"swarm: error: {exc}", file=sys.stderr)
+        return WRITE_FAILED
     except (*USER_ERRORS, CommandError) as exc:
         print(f"swarm: error: {exc}", file=sys.stderr)
         discard_if_empty(args)

@@ -9,6 +9,7 @@ import contextlib
 import glob
 import os
 import signal
+import stat
 import subprocess
 import sys
 import time
@@ -17,8 +18,8 @@ from pathlib import Path
 import psutil
 import pytest
 
-from rangeswarm.generate import random_scenario
-from rangeswarm.scenario import PAPER, to_toml
+from rangeswarm.spec.scenario import PAPER, to_toml
+from rangeswarm.study.generate import random_scenario
 
 pytestmark = [pytest.mark.timeout(180)]
 
@@ -39,7 +40,7 @@ def evil_env(tmp_path: Path) -> dict[str, str]:
     lib = tmp_path / "lib"
     lib.mkdir()
     write_marker_module(lib, "evilpol", tmp_path / "marker",
-                        "from rangeswarm.policies import alg1 as f\n")
+                        "from rangeswarm.model.policies import alg1 as f\n")
     return os.environ | {"PYTHONPATH": str(lib), "MARKER_FILE": str(tmp_path / "marker")}
 
 
@@ -71,23 +72,34 @@ def test_children_do_not_import_from_the_working_directory(tmp_path: Path) -> No
 
 @pytest.mark.integration
 def test_children_find_the_project_from_a_checkout(tmp_path: Path) -> None:
-    """Children started with -P still import this checkout's packages (not only through the
-    editable install): their PYTHONPATH starts with the project's root."""
-    from rangeswarm.channel.procs import ROOT, child_pythonpath
+    """Children started with -P still import this checkout's package (not only through the
+    editable install, which may be another checkout's): their PYTHONPATH starts with a
+    private folder of the run's logs that holds only a link to it, never the checkout
+    root."""
+    import rangeswarm
+    from rangeswarm.channel.procs import child_pythonpath
 
-    assert Path(ROOT, "rangeswarm", "__init__.py").is_file()
-    assert child_pythonpath(None) == ROOT
-    assert child_pythonpath("/x").split(os.pathsep) == [ROOT, "/x"]
+    ours = Path(rangeswarm.__file__).resolve().parent
+    tmp_path.chmod(0o700)
+    path = child_pythonpath(None, tmp_path / "logs" / "python-path")
+    assert path == str(tmp_path / "logs" / "python-path")
+    assert child_pythonpath("/x", Path(path)) == path + os.pathsep + "/x"
+    folder = Path(path)
+    assert [p.name for p in folder.iterdir()] == ["rangeswarm"]
+    assert (folder / "rangeswarm").resolve() == ours
+    assert stat.S_IMODE(folder.stat().st_mode) == 0o700
     probe = subprocess.run([sys.executable, "-P", "-I", "-c", "import sys; print(sys.path)"],
                            cwd=tmp_path, capture_output=True, text=True, check=True)
     assert str(tmp_path) not in probe.stdout
     out = subprocess.run(
         [sys.executable, "-s", "-P", "-c",
-         "import agents, channel, viz, rangeswarm; print(rangeswarm.__file__)"],
+         "import os, rangeswarm.agents, rangeswarm.viz, rangeswarm\n"
+         "print(os.path.realpath(os.path.dirname(rangeswarm.__file__)))\n"
+         "import importlib.util as u; print(u.find_spec('agents'))"],
         cwd=tmp_path, capture_output=True, text=True,
-        env={"PATH": os.environ.get("PATH", ""), "PYTHONPATH": child_pythonpath(None)})
+        env={"PATH": os.environ.get("PATH", ""), "PYTHONPATH": path})
     assert out.returncode == 0, out.stderr
-    assert out.stdout.strip().startswith(ROOT)
+    assert out.stdout.split() == [str(ours), "None"]  # the root's folders are not modules
 
 
 def _descendants(pid: int) -> list[psutil.Process]:
@@ -141,7 +153,7 @@ def test_lifeline_stops_a_process_that_ignores_sigterm(tmp_path: Path) -> None:
     """A child blocked where SIGTERM does nothing still exits once its parent is gone."""
     code = ("import os, signal, sys, time\n"
             "signal.signal(signal.SIGTERM, signal.SIG_IGN)\n"
-            "from rangeswarm.lifeline import watch_parent\n"
+            "from rangeswarm.net.lifeline import watch_parent\n"
             "assert watch_parent('probe', poll=0.05, grace=0.2)\n"
             "print('ready', flush=True)\n"
             "time.sleep(60)\n")
@@ -166,7 +178,7 @@ def test_lifeline_stops_a_process_that_ignores_sigterm(tmp_path: Path) -> None:
 
 
 def test_lifeline_needs_the_variable(monkeypatch: pytest.MonkeyPatch) -> None:
-    from rangeswarm.lifeline import PARENT_ENV, watch_parent
+    from rangeswarm.net.lifeline import PARENT_ENV, watch_parent
 
     monkeypatch.delenv(PARENT_ENV, raising=False)
     assert not watch_parent("x")
@@ -259,8 +271,8 @@ def test_review_and_figures_do_not_import_the_policy(tmp_path: Path) -> None:
 
 def test_viz_start_record_does_not_import_the_policy(tmp_path: Path,
                                                      monkeypatch: pytest.MonkeyPatch) -> None:
-    from rangeswarm.telemetry import StartRecord
     from rangeswarm.viz.process import Listener
+    from rangeswarm.wire.telemetry import StartRecord
 
     env = evil_env(tmp_path)
     monkeypatch.setenv("MARKER_FILE", env["MARKER_FILE"])

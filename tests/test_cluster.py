@@ -121,9 +121,9 @@ def test_unreachable_scheduler_is_one_line_exit_2(
 ) -> None:
     import socket
 
-    import rangeswarm.cluster
+    import rangeswarm.study.cluster
 
-    monkeypatch.setattr(rangeswarm.cluster, "CONNECT_TIMEOUT", 2)
+    monkeypatch.setattr(rangeswarm.study.cluster, "CONNECT_TIMEOUT", 2)
     with socket.socket() as s:  # a port that nobody listens on while the test runs
         s.bind(("127.0.0.1", 0))
         port = s.getsockname()[1]
@@ -148,7 +148,7 @@ class FakeClient:
 
 
 def test_workers_running_other_code_are_refused() -> None:
-    from rangeswarm.cluster import ClusterError, check_workers, code_digest
+    from rangeswarm.study.cluster import ClusterError, check_workers, code_digest
 
     mine = code_digest()
     assert check_workers(FakeClient({"tcp://a:1": mine, "tcp://b:1": mine})) == 2
@@ -170,7 +170,7 @@ def test_private_cluster_listens_on_loopback_with_tls_and_serves_no_http() -> No
 
     import psutil
 
-    from rangeswarm.cluster import connect
+    from rangeswarm.study.cluster import connect
 
     with connect(workers=1) as client:
         assert client.scheduler.address.startswith("tls://127.0.0.1:")
@@ -200,7 +200,7 @@ def same_bytes(a: Path, b: Path) -> None:
 
 def test_interrupted_run_resumes_on_workers_2_to_the_local_files(
         local: Path, tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
-    from rangeswarm.journal import Journal
+    from rangeswarm.study.journal import Journal
 
     original, seen = Journal.__call__, [0]
 
@@ -229,7 +229,7 @@ def test_a_killed_scheduler_client_resumes_to_the_local_files(
     `--resume` on the same scheduler."""
     from machine import generous
 
-    from rangeswarm.journal import NAME
+    from rangeswarm.study.journal import NAME
 
     out = tmp_path / "preempted"
     env = os.environ | {"PYTHONPATH": str(Path(__file__).resolve().parent.parent)}
@@ -255,3 +255,20 @@ def test_a_killed_scheduler_client_resumes_to_the_local_files(
     same_bytes(local, out)
     run = json.loads((out / "stress.json").read_text())["run"]
     assert run["cluster"]["scheduler"] == scheduler and len(run["cluster"]["workers"]) == 2
+
+
+def test_the_code_digest_covers_the_linked_process_folders(tmp_path: Path) -> None:
+    """A checkout links agents/, channel/, viz/, cli/ into the package; a wheel copies them:
+    both digests are equal, and a change inside a linked folder changes the digest."""
+    import shutil
+
+    import rangeswarm
+    from rangeswarm.study.cluster import code_digest
+
+    package = Path(rangeswarm.__file__).parent
+    copy = tmp_path / "rangeswarm"
+    shutil.copytree(package, copy, ignore=shutil.ignore_patterns("__pycache__"))
+    assert not any(p.is_symlink() for p in copy.iterdir())  # as in a wheel
+    assert code_digest(copy) == code_digest(package)
+    (copy / "agents" / "state.py").write_text("# changed\n")
+    assert code_digest(copy) != code_digest(package)

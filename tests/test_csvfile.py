@@ -11,7 +11,7 @@ import pytest
 from hypothesis import given
 from hypothesis import strategies as st
 
-from rangeswarm.csvfile import line, write_csv
+from rangeswarm.study.csvfile import line, write_csv
 
 values = st.one_of(st.none(), st.integers(), st.floats(allow_nan=True), st.booleans(),
                    st.text(alphabet=st.characters(blacklist_categories=("Cs",))))

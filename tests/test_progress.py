@@ -9,8 +9,8 @@ from pathlib import Path
 
 import pytest
 
-from rangeswarm.progress import ProgressBar, Weighted, eta
-from rangeswarm.stress import (
+from rangeswarm.runs.progress import ProgressBar, Weighted, eta
+from rangeswarm.study.stress import (
     StressConfig,
     format_table,
     plan_batches,
@@ -171,7 +171,7 @@ def test_a_batch_reports_its_simulation_steps_then_its_audits() -> None:
 
 
 def test_dask_tasks_of_a_mixed_grid_cost_about_the_same() -> None:
-    from rangeswarm.cluster import cluster_batch
+    from rangeswarm.study.cluster import cluster_batch
 
     points = [StressConfig(n, 200, "sync", ("fixed", "safe"), 300, 0) for n in (4, 16, 64)]
     sizes = cluster_batch(points, threads=2)

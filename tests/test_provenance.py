@@ -17,7 +17,7 @@ import numpy as np
 import pytest
 
 import rangeswarm
-from rangeswarm.provenance import (
+from rangeswarm.runs.provenance import (
     code_digest,
     command_line,
     dumps,
@@ -26,7 +26,7 @@ from rangeswarm.provenance import (
     provenance,
     version,
 )
-from rangeswarm.scenario import PAPER, to_toml
+from rangeswarm.spec.scenario import PAPER, to_toml
 
 ROOT = Path(__file__).resolve().parent.parent
 FIELDS = {"rangeswarm", "code", "commit", "dirty", "diff", "command", "python", "numpy",
@@ -199,8 +199,8 @@ def test_csv_files_carry_the_provenance_on_a_comment_line(tmp_path: Path) -> Non
     pandas.read_csv(comment="#") reads the table (a '#' in a value is kept)."""
     import pandas as pd
 
-    from rangeswarm.provenance import csv_comment
-    from rangeswarm.stress import StressConfig, run_stress, write_outputs, write_reproducers
+    from rangeswarm.runs.provenance import csv_comment
+    from rangeswarm.study.stress import StressConfig, run_stress, write_outputs, write_reproducers
 
     result = run_stress(StressConfig(4, 6, "random:1-5", ("fixed", "safe"), 40, 0))
     out = tmp_path / "study #1"  # a '#' in every reproducer path

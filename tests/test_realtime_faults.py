@@ -13,13 +13,13 @@ import pytest
 from machine import generous, skip_unless_representative, wait_for
 
 from rangeswarm.channel.realtime import emulate_realtime
-from rangeswarm.channel.rtworld import RtWorld
-from rangeswarm.channel.steplog import steps_on_disk
-from rangeswarm.faults import dropped_deliveries
-from rangeswarm.rtfaults import delivery_delays
-from rangeswarm.rtwire import RtAck, RtReport
-from rangeswarm.scenario import Faults, Scenario, load
-from rangeswarm.tracefile import load_arrays
+from rangeswarm.engine.rtworld import RtWorld
+from rangeswarm.engine.steplog import steps_on_disk
+from rangeswarm.model.faults import delivery_delays, dropped_deliveries
+from rangeswarm.runs.tracefile import load_arrays
+from rangeswarm.spec.scenario import Crash, Faults, Scenario, load, to_toml
+from rangeswarm.study.generate import random_scenario
+from rangeswarm.wire.realtime import RtAck, RtReport
 
 
 def paper(steps: int, **faults: Any) -> Scenario:
@@ -44,23 +44,39 @@ def test_loss_drops_the_seeded_deliveries_whatever_the_arrival_order() -> None:
     a, b = RtWorld(s), RtWorld(s)
     outs = feed(a, np.random.default_rng(1))
     feed(b, np.random.default_rng(2))
-    np.testing.assert_array_equal(a.dropped_to, b.dropped_to)
-    np.testing.assert_array_equal(a.delivered, b.delivered)
-    in_range = a.delivered | a.dropped_to
+    delivered, dropped_to = a.delivered, a.dropped_to  # dense views, built on demand
+    np.testing.assert_array_equal(dropped_to, b.dropped_to)
+    np.testing.assert_array_equal(delivered, b.delivered)
+    in_range = delivered | dropped_to
     assert (in_range.sum(axis=2) > 0).all()  # every transmission reaches someone
     for k in range(s.steps):  # the lockstep law, keyed by (k, sender, receiver)
         np.testing.assert_array_equal(
-            a.dropped_to[k], dropped_deliveries(s.seed, k, s.n, 0.3) & in_range[k])
-    np.testing.assert_array_equal(a.dropped, a.dropped_to.sum(axis=2))
-    assert not (a.delivered & a.dropped_to).any()
+            dropped_to[k], dropped_deliveries(s.seed, k, s.n, 0.3) & in_range[k])
+    np.testing.assert_array_equal(a.dropped, dropped_to.sum(axis=2))
+    assert not (delivered & dropped_to).any()
     rate = a.dropped.sum() / in_range.sum()
     assert abs(rate - 0.3) < 0.03, rate  # 5000 in-range deliveries
     for o in outs:  # a dropped delivery is neither published nor acknowledged
         if isinstance(o.message, RtAck):
-            assert not a.dropped_to[o.k, o.sender, o.message.receivers].any()
+            assert not dropped_to[o.k, o.sender, o.message.receivers].any()
         else:
-            assert a.delivered[o.k, o.sender, o.to]
+            assert delivered[o.k, o.sender, o.to]
     assert a.energy.sum() == pytest.approx(1000 * sum(x.range ** 2 for x in s.agents))
+
+
+def test_the_world_keeps_nothing_n_by_n_per_step() -> None:
+    """Who heard whom, drops and delivery latencies are kept per delivery: no array of
+    the world grows as K N^2 (a report costs O(N), not an N x N distance matrix)."""
+    s = random_scenario(64, seed=3, steps=30)
+    s = dataclasses.replace(s, faults=Faults(loss=0.2))
+    w = RtWorld(s)
+    for o in feed(w, np.random.default_rng(0)):
+        w.published(o, 2.0)
+    big = {name: v.shape for name, v in vars(w).items()
+           if isinstance(v, np.ndarray) and v.size >= s.steps * s.n * s.n}
+    assert not big, big
+    assert w.delivered.any() and w.dropped_to.any()
+    assert len(w.delivery_latencies) == int(w.delivered.sum())
 
 
 def test_no_loss_drops_nothing() -> None:
@@ -134,8 +150,8 @@ def test_lockstep_engines_refuse_realtime_faults(tmp_path: Path,
                                                  capsys: pytest.CaptureFixture[str]) -> None:
     from rangeswarm.channel.emulator import emulate
     from rangeswarm.cli.main import main
-    from rangeswarm.scenario import ScenarioError, to_toml
-    from rangeswarm.sim import simulate
+    from rangeswarm.engine.sim import simulate
+    from rangeswarm.spec.scenario import ScenarioError, to_toml
 
     for faults in ({"latency": 0.01}, {"jitter": 0.01}, {"channel_restarts": (5,)}):
         s = paper(10, **faults)
@@ -155,7 +171,7 @@ def test_lockstep_engines_refuse_realtime_faults(tmp_path: Path,
 
 
 def test_world_crash_keeps_the_agent_still_silent_and_deaf_until_it_rejoins() -> None:
-    from rangeswarm.rtwire import RtMessage
+    from rangeswarm.wire.realtime import RtMessage
 
     s = paper(10)
     w = RtWorld(s)
@@ -187,7 +203,7 @@ def test_world_crash_keeps_the_agent_still_silent_and_deaf_until_it_rejoins() ->
 @pytest.mark.integration
 @pytest.mark.timeout(180)
 def test_realtime_crash_restart_and_crash_for_good(tmp_path: Path) -> None:
-    from rangeswarm.scenario import Crash
+    from rangeswarm.spec.scenario import Crash
 
     K = 150
     s = paper(K, crashes=(Crash(1, 20, 40), Crash(3, 30)))
@@ -263,7 +279,7 @@ def test_swarm_run_realtime_lists_every_fault_as_an_event(tmp_path: Path) -> Non
     import sys
     from collections import Counter
 
-    from rangeswarm.scenario import Crash, to_toml
+    from rangeswarm.spec.scenario import Crash, to_toml
 
     s = paper(150, loss=0.1, latency=0.01, jitter=0.01, crashes=(Crash(2, 30, 60),),
               channel_restarts=(100,))
@@ -287,9 +303,10 @@ def test_swarm_run_realtime_lists_every_fault_as_an_event(tmp_path: Path) -> Non
     assert summary["reason"] == "completed" and summary["agent_exit_codes"] == [0] * 4
     # the observer (python -m rangeswarm.viz) recorded every own step and every fault event
     assert f"(recording {out / 'session.rrd'})" in done.stdout
+    from test_viz_recording import entity_rows
+    from viz_support import assert_same_trace
+
     from rangeswarm.viz.review import read_recording
-    from tests.test_viz_recording import entity_rows
-    from tests.viz_support import assert_same_trace
 
     rec = read_recording(out)
     data = load_arrays(out / "trace.npz")
@@ -310,18 +327,20 @@ def test_swarm_run_realtime_lists_every_fault_as_an_event(tmp_path: Path) -> Non
 def test_event_record_round_trip_and_realtime_refusals(
         tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
     from rangeswarm.cli.main import main
-    from rangeswarm.telemetry import EventRecord, TelemetryError, decode
+    from rangeswarm.wire.telemetry import EventRecord, TelemetryError, decode
 
     e = EventRecord("crash", 12, 3, "crash (agent 3) time 0.12, restart 40")
     assert decode(e.to_wire()) == e
     assert decode(EventRecord("channel_restart", 5, None, "x").to_wire()).agent is None
     with pytest.raises(TelemetryError):
         decode(b"\x84\xa4kind\xa5event\xa5event\xa1x\xa4step\xa1y\xa4text\xa1z")
-    assert main(["run", "paper", "--clock", "realtime", "--out", str(tmp_path / "r"),
+    crashing = tmp_path / "crash.toml"
+    crashing.write_text(to_toml(paper(50, crashes=(Crash(1, 10, None),))))
+    assert main(["run", str(crashing), "--clock", "realtime", "--out", str(tmp_path / "r"),
                  "--agents-per-process", "2"]) == 2
     err = capsys.readouterr().err.strip().splitlines()
-    assert err == ["swarm: error: --clock realtime works without --agents-per-process "
-                   "(not implemented)"]
+    assert err == ["swarm: error: --agents-per-process > 1 works without crash faults (they "
+                   "act on one agent's process)"]
     assert not (tmp_path / "r").exists()
 
 
@@ -368,6 +387,7 @@ def test_realtime_agent_killed_from_outside_is_down_for_good_and_the_run_goes_on
     assert summary["reason"] == "completed" and summary["steps"] == 300
     (died,) = [e for e in summary["events"] if e["kind"] == "died"]
     assert died["agent"] == 2 and 0 <= died["step"] < 300
+    assert died["why"] == "its process was killed by SIGKILL"
     assert summary["crashed"] == [{"kind": "died", "agent": 2, "step": died["step"],
                                    "time": died["time"], "restart": None}]
     assert summary["agent_exit_codes"] == [0, 0, -9, 0]

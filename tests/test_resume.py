@@ -17,10 +17,10 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 from machine import generous
 
-import rangeswarm.journal
+import rangeswarm.study.journal
 from rangeswarm.cli.main import main
-from rangeswarm.journal import NAME, Journal
-from rangeswarm.stress import StressConfig, plan_batches
+from rangeswarm.study.journal import NAME, Journal
+from rangeswarm.study.stress import StressConfig, plan_batches
 
 pytestmark = pytest.mark.stress
 ROOT = Path(__file__).resolve().parent.parent
@@ -181,11 +181,11 @@ def test_resume_refuses_other_code_and_directories_without_a_journal(
     interrupt_after(monkeypatch, 1)
     assert main([*RUN, "--out", "run"]) == 130
     capsys.readouterr()
-    monkeypatch.setattr(rangeswarm.journal, "code_digest", lambda: "0" * 64)
+    monkeypatch.setattr(rangeswarm.study.journal, "code_digest", lambda: "0" * 64)
     assert main(["stress", "--resume", "run"]) == 2
     err = capsys.readouterr().err
     assert err.count("\n") == 1 and "resume with the code that started it" in err, err
-    monkeypatch.setattr(rangeswarm.journal, "version", lambda: "9.9.9")
+    monkeypatch.setattr(rangeswarm.study.journal, "version", lambda: "9.9.9")
     assert main(["stress", "--resume", "run"]) == 2
     assert "this is 9.9.9" in capsys.readouterr().err
     (tmp_path / "empty").mkdir()

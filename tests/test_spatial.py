@@ -7,11 +7,11 @@ import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
-from rangeswarm import spatial
-from rangeswarm.generate import random_scenario
-from rangeswarm.laws import delivery, pairwise_distances
-from rangeswarm.sim import simulate
-from rangeswarm.spatial import sparse_delivery
+from rangeswarm.engine.sim import simulate
+from rangeswarm.model import spatial
+from rangeswarm.model.laws import delivery, pairwise_distances
+from rangeswarm.model.spatial import sparse_delivery
+from rangeswarm.study.generate import random_scenario
 
 SLOW_OK = [HealthCheck.too_slow]  # a loaded machine may generate slowly; that is no failure
 
@@ -68,6 +68,20 @@ def check_equal(pos: np.ndarray, ranges: np.ndarray, sent: np.ndarray,
 @given(teams())
 def test_sparse_delivery_equals_dense_law(team: Team) -> None:
     check_equal(*team)
+
+
+@settings(max_examples=300, deadline=None, suppress_health_check=SLOW_OK)
+@given(teams())
+def test_one_sender_is_its_row_of_the_dense_law(team: Team) -> None:
+    """The real-time channel's law for one report: the sender's row, the same bits."""
+    pos, ranges, _ = team
+    dist = pairwise_distances(pos)
+    for i in range(pos.shape[0]):
+        only = np.arange(pos.shape[0]) == i
+        row = delivery(dist, np.where(only, ranges, 0.0), only)[i]
+        j, d = spatial.one_sender(pos, i, float(ranges[i]))
+        np.testing.assert_array_equal(j, np.flatnonzero(row))
+        assert d.tobytes() == dist[i, j].tobytes()
 
 
 @settings(max_examples=150, deadline=None, suppress_health_check=SLOW_OK)

@@ -11,12 +11,10 @@ import numpy as np
 import pytest
 
 from rangeswarm.cli.main import main
-from rangeswarm.compare import compare_traces
-from rangeswarm.generate import random_scenario
-from rangeswarm.scenario import PAPER, to_toml
-from rangeswarm.sim import simulate
-from rangeswarm.trace import ARRAYS, Trace, load_run, save_run
-from rangeswarm.tracefile import (
+from rangeswarm.engine.sim import simulate
+from rangeswarm.runs.compare import compare_traces
+from rangeswarm.runs.trace import ARRAYS, Trace, load_run, save_run
+from rangeswarm.runs.tracefile import (
     SCHEMA_MEMBER,
     SPARSE_ABOVE,
     SparseDelivered,
@@ -26,6 +24,8 @@ from rangeswarm.tracefile import (
     read_trace,
     write_trace,
 )
+from rangeswarm.spec.scenario import PAPER, to_toml
+from rangeswarm.study.generate import random_scenario
 
 ROOT = Path(__file__).resolve().parent.parent
 
@@ -92,7 +92,7 @@ def test_a_large_team_does_not_need_k_n_squared_bytes(tmp_path: Path) -> None:
                   delivered=delivered,  # type: ignore[arg-type]
                   lost=np.zeros((k, n), dtype=np.int64))
     tmp_path.joinpath("scenario.toml").write_text(to_toml(s))
-    from rangeswarm.trace import trace_arrays
+    from rangeswarm.runs.trace import trace_arrays
 
     write_trace(tmp_path / "trace.npz", trace_arrays(trace), n)
     assert isinstance(trace.__dict__["_delivered"], SparseDelivered)  # never densified
@@ -158,7 +158,7 @@ def _write(tmp_path: Path, s: object) -> Path:
 
 
 def test_only_the_loader_opens_trace_files() -> None:
-    """Every module and test that reads trace.npz does it through rangeswarm.tracefile."""
+    """Every module and test that reads trace.npz does it through rangeswarm.runs.tracefile."""
     offenders = []
     for folder in ("rangeswarm", "channel", "agents", "viz", "bench", "deploy", "tests"):
         for path in (ROOT / folder).rglob("*.py"):
@@ -168,3 +168,26 @@ def test_only_the_loader_opens_trace_files() -> None:
             if "trace.npz" in text and ("np.load(" in text or "np.savez" in text):
                 offenders.append(str(path.relative_to(ROOT)))
     assert offenders == []
+
+
+@pytest.mark.parametrize("n", [5, SPARSE_ABOVE + 1])
+def test_real_time_extras_round_trip_in_both_forms(tmp_path: Path, n: int) -> None:
+    """dropped_to follows delivered's dense-or-sparse rule; delivery_latency is one value
+    per delivery in delivered's key order, read back dense with NaN elsewhere."""
+    rng = np.random.default_rng(n)
+    k = 3
+    delivered = rng.random((k, n, n)) < 0.01
+    dropped = (rng.random((k, n, n)) < 0.01) & ~delivered
+    pairs = SparseDelivered.from_dense(delivered)
+    lat = rng.random(pairs.keys.size)
+    arrays = {"positions": np.zeros((k + 1, n, 2)), "delivered": pairs,
+              "dropped_to": SparseDelivered.from_dense(dropped), "delivery_latency": lat}
+    write_trace(tmp_path / "t.npz", arrays, n)
+    stored = set(np.load(tmp_path / "t.npz").files)
+    assert ("dropped_to_keys" in stored) == (n > SPARSE_ABOVE)
+    back = load_arrays(tmp_path / "t.npz")
+    np.testing.assert_array_equal(back["dropped_to"], dropped)
+    want = np.full((k, n, n), np.nan)
+    want[delivered] = lat
+    np.testing.assert_array_equal(back["delivery_latency"], want)
+    assert back["delivery_latency"].shape == (k, n, n)
