@@ -19,6 +19,7 @@ import asyncio
 import contextlib
 import logging
 import math
+import time
 from collections import Counter
 from collections.abc import Awaitable, Callable, Sequence
 from dataclasses import dataclass
@@ -38,7 +39,7 @@ from rangeswarm.spec.scenario import to_toml
 from rangeswarm.wire.bundle import ReportBundle, decode_report_bundle, parse_block
 from rangeswarm.wire.mac import Keys, sealer
 from rangeswarm.wire.messages import Report, WireError, decode_report
-from rangeswarm.wire.telemetry import EndRecord, StartRecord, StepRecord
+from rangeswarm.wire.telemetry import EndRecord, StartRecord
 
 log = logging.getLogger("channel")
 MOVE_TOLERANCE = 1e-9  # relative tolerance of the actuator bound ||u|| <= gamma
@@ -415,12 +416,7 @@ class ChannelShell:
         steplog.append(row)
         self.step += 1
         if self._observed():
-            a = row.air
-            self.telemetry.put(self._seal_telemetry.seal(StepRecord(
-                k=a.k, T=T, positions=a.positions, next_positions=row.next_positions,
-                controls=row.controls, sent=a.sent, ranges=a.ranges, energy=a.energy,
-                delivered=a.heard, lost=a.lost, dropped=a.dropped, up=a.up,
-            ).to_wire()))
+            self.telemetry.put(self._seal_telemetry.seal(row.telemetry(T).to_wire()))
 
     async def run_clock(self, world: World, steplog: StepLog,
                         progress: Callable[[int, int], None], step_timeout: float,
@@ -430,6 +426,7 @@ class ChannelShell:
         off the round trip's critical path, in the same loop iteration."""
         s = world.scenario
         self.faults = faults = faults or FaultDriver(s)
+        faults.t0 = time.time()  # fault events count from the clock's start
         self.publish_start(to_toml(s))
         for k in range(s.steps + 1):
             await faults.begin_round(k, world)
