@@ -22,7 +22,8 @@ from pathlib import Path
 
 from rangeswarm.runs.trace import RunDirError
 
-RUN_FILES = ("scenario.toml", "summary.json", "steps.bin", "trace.npz", "stress.json")
+RUN_FILES = ("scenario.toml", "summary.json", "steps.bin", "trace.npz", "stress.json",
+             "journal.jsonl")
 
 
 def safe_name(name: str) -> str:
