@@ -22,7 +22,7 @@ import sys  # noqa: E402
 import tomllib  # noqa: E402
 from collections.abc import Callable, Sequence  # noqa: E402
 from pathlib import Path  # noqa: E402
-from typing import TYPE_CHECKING, Any, NoReturn  # noqa: E402
+from typing import TYPE_CHECKING, NoReturn  # noqa: E402
 
 from rangeswarm.model.checks import MAX_INT  # noqa: E402
 from rangeswarm.model.policies import PolicyError, resolve  # noqa: E402
@@ -32,12 +32,9 @@ from rangeswarm.runs.rundir import discard_if_empty, run_dir  # noqa: E402
 from rangeswarm.runs.trace import RunDirError, Trace, format_summary, save_run  # noqa: E402
 from rangeswarm.spec.engines import require_lockstep  # noqa: E402
 from rangeswarm.spec.limits import (  # noqa: E402
-    GENERATE_BYTES,
     TooLarge,
-    require_memory,
     require_scenario_fits,
     require_trace_fits,
-    trace_bytes,
 )
 from rangeswarm.spec.scenario import (  # noqa: E402
     BUILTIN,
@@ -280,32 +277,20 @@ def cmd_scenario_show(args: argparse.Namespace) -> int:
 
 
 def cmd_stress(args: argparse.Namespace) -> int:
+    """`swarm stress`: rangeswarm.study.runner does the work (as for rs.stress_trials)."""
     import importlib
 
-    from rangeswarm.study.stress import (
-        CHUNK,
-        emulate_trials,
-        format_table,
-        run_points,
-        write_outputs,
-        write_reproducers,
-    )
-    from rangeswarm.study.sweep import SweepError, from_options
+    from rangeswarm.study import runner as study
+    from rangeswarm.study.sweep import PARAMS, SweepError
 
-    options = {k: getattr(args, k) for k in ("agents", "trials", "schedule", "steps", "seed")}
+    options = {k: getattr(args, k) for k in ("agents", "trials", "seed", *PARAMS)
+               if k != "policy"}
     try:
-        sweep = from_options(options, args.policies, args.param, args.sweep)
+        sweep = study.plan(options, args.policies, args.param, args.sweep, args.batch)
     except SweepError as exc:
         raise CommandError(str(exc)) from None
     if args.workers and args.scheduler:
         raise CommandError("--workers and --scheduler: give one of them")
-    batch = args.batch or CHUNK
-    for point in sweep.points:  # refuse what cannot fit, and unknown policies, before any work
-        require_memory(GENERATE_BYTES * point.agents ** 2
-                       + min(point.trials, batch) * trace_bytes(point.agents, point.steps),
-                       f"a stress run of {point.agents} agents and {point.steps} steps")
-        for policy in point.policies:
-            resolve(policy)
     emulate = None
     if args.emulate:
         try:
@@ -313,48 +298,23 @@ def cmd_stress(args: argparse.Namespace) -> int:
         except (ImportError, AttributeError) as exc:
             raise CommandError(f"--emulate needs the Zenoh emulator (channel.emulate), which "
                                f"is not available here: {exc}") from exc
-    first = sweep.points[0]
-    out = run_dir(args, f"stress-n{first.agents}", "stress")
+    out = run_dir(args, f"stress-n{sweep.points[0].agents}", "stress")
     progress = ProgressBar("stress", enabled=not args.quiet, unit="trials")
-    if args.workers or args.scheduler:
-        from rangeswarm.study.cluster import ClusterError, run_on_cluster
-
-        try:
-            results = run_on_cluster(sweep.points, progress, args.workers, args.scheduler,
-                                     args.batch)
-        except ClusterError as exc:
-            raise CommandError(str(exc)) from None
-    else:
-        results = run_points(sweep.points, progress, batch=batch)
-    for r in results:
-        write_reproducers(r, out)
-    write_outputs(results, out, axes=sweep.axes)
-    print(format_table(results, sweep.axes))
-    extra: dict[str, Any] = {}
-    if emulate is not None:
-        grid = len(results) > 1
-        extra["emulate"] = []
-        try:
-            for i, r in enumerate(results):
-                extra["emulate"] += emulate_trials(r, out, args.emulate, emulate,
-                                                   point=i if grid else None)
-        except RuntimeError as exc:  # channel.EmulationError: a child failed
-            raise CommandError(f"the emulator failed: {exc}") from exc
-        write_outputs(results, out, extra, axes=sweep.axes)
-    lossy = sum(t.reproducer is not None for r in results for t in r.trials)
+    try:
+        result = study.run(sweep, out, progress, args.workers, args.scheduler, args.batch)
+        print(result.table())
+        bad = study.emulate(result, args.emulate, emulate) if emulate is not None else []
+    except study.StudyError as exc:
+        raise CommandError(str(exc)) from None
+    lossy = sum(t.reproducer is not None for t in result.trials)
     if lossy:
         print(f"{lossy} lossy run(s) saved as reproducers in {out / 'reproducers'}")
     print(f"results: {out / 'stress.json'}, {out / 'summary.csv'}, {out / 'trials.csv'}")
     if emulate is not None:
-        bad = [r for r in extra["emulate"] if not r["ok"]]
-        print(f"emulator: {len(extra['emulate']) - len(bad)} of {len(extra['emulate'])} runs "
-              "agree with the simulator to 1e-9")
+        runs = len(result.emulated)
+        print(f"emulator: {runs - len(bad)} of {runs} runs agree with the simulator to 1e-9")
         if bad:
-            first_bad = bad[0]
-            where = f"point {first_bad['point']} " if "point" in first_bad else ""
-            raise CommandError(f"emulator disagrees with the simulator on {where}trial "
-                               f"{first_bad['trial']} policy {first_bad['policy']}: "
-                               f"{first_bad['differences'][0]}")
+            raise CommandError(study.disagreement(bad[0]))
     return 0
 
 
@@ -383,6 +343,17 @@ class OneLineParser(argparse.ArgumentParser):
 
     def error(self, message: str) -> NoReturn:
         self.exit(2, f"{self.prog}: error: {message} (see {self.prog} --help)\n")
+
+
+STRESS_SETTINGS = {  # single-value options of `swarm stress` beside --agents ... --T
+    "gamma": "control bound (default 1.0)",
+    "alpha": "path-loss exponent in [2, 4] (default 2.0)",
+    "epsilon": "energy per transmission at range 1 (default 1.0)",
+    "loss": "delivery loss probability in [0, 1) (default 0)",
+    "crashes": "agents that crash once (default 0)",
+    "down": "steps a crashed agent stays down (default 0: for good)",
+    "spacing": "side of the placement square over sqrt(N) (default 1.5)",
+}
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -470,12 +441,22 @@ def build_parser() -> argparse.ArgumentParser:
                    help=f"send schedule kind: {', '.join(SCHEDULE_KINDS)} (default random:1-5)")
     p.add_argument("--policies", default=None,
                    help="comma-separated range policies (default fixed,lemma,alg1,safe)")
-    p.add_argument("--steps", type=positive_int, default=None, help="steps K (default 300)")
+    p.add_argument("--steps", default=None, metavar="K",
+                   help="steps K (default 300), or Ctc: C times the consensus time scale "
+                   "spacing sqrt(N) / gamma, in steps of T (docs/stress.md)")
     p.add_argument("--seed", type=seed_int, default=None, help="root seed (default 0)")
+    p.add_argument("--T", default=None, metavar="T",
+                   help="sampling period (default min(0.1, 0.5/N)), or C/N: C times 1/N")
+    for name, what in STRESS_SETTINGS.items():
+        p.add_argument(f"--{name}", default=None, metavar="V", help=what)
     p.add_argument("--param", action="append", default=[], metavar="NAME=V1,V2,...",
                    help="sweep a parameter (repeatable; the grid is the product): agents, "
                    "steps, schedule, T, gamma, alpha, epsilon, loss, crashes, down, spacing, "
                    "policy (docs/stress.md)")
+    p.add_argument("--zip", action="append", dest="param", nargs="+",
+                   metavar="NAME=V1,V2,...",
+                   help="axes that advance together, as one axis of the grid (repeatable; "
+                   "equal numbers of values), e.g. --zip agents=4,16,64 steps=3tc,2tc,2tc")
     p.add_argument("--sweep", default=None, metavar="FILE",
                    help="a sweep TOML file: settings, base values and a [grid] table")
     p.add_argument("--workers", type=positive_int, default=None, metavar="N",

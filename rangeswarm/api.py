@@ -7,7 +7,8 @@ matplotlib (``emulate`` imports the emulator when called; tables import pandas).
 
 from __future__ import annotations
 
-from collections.abc import Sequence
+from argparse import Namespace
+from collections.abc import Mapping, Sequence
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
@@ -36,7 +37,8 @@ from rangeswarm.spec.scenario import (
 from rangeswarm.study.generate import random_scenario
 
 if TYPE_CHECKING:
-    from rangeswarm.study.stress import Progress, StressResult
+    from rangeswarm.study.runner import Study
+    from rangeswarm.study.stress import Emulate, Progress
 
 __all__ = [
     "PAPER", "POLICIES", "AgentSpec", "Allow", "At", "Crash", "Energy", "Every", "Faults",
@@ -94,19 +96,48 @@ def emulate(scenario: Scenario, out: str | Path, *, clock: str = "lockstep",
     raise ValueError(f"clock: lockstep or realtime, got {clock!r}")
 
 
-def stress_trials(agents: int, trials: int, *, schedule: str = "random:1-5",
-           policies: Sequence[str] = ("fixed", "lemma", "alg1", "safe"), steps: int = 300,
-           seed: int = 0, progress: Progress | None = None) -> StressResult:
-    """``swarm stress`` in Python (not ``stress``: that is the module rangeswarm.study.stress):
-    ``trials`` random scenarios of ``agents`` agents with a connected initial graph, every
-    policy on each (batched simulator). Returns a StressResult (``.trials``,
-    ``.to_frame()``; ``rangeswarm.study.stress.write_outputs`` writes its files)."""
-    from rangeswarm.study.generate import parse_kind
-    from rangeswarm.study.stress import StressConfig, run_stress
+def stress_trials(
+    agents: int | None = None, trials: int | None = None, *,
+    schedule: str | None = None, policies: str | Sequence[str] | None = None,
+    steps: int | str | None = None, seed: int | None = None, T: float | str | None = None,
+    gamma: float | None = None, alpha: float | None = None, epsilon: float | None = None,
+    loss: float | None = None, crashes: int | None = None, down: int | None = None,
+    spacing: float | None = None, param: Mapping[str, Sequence[Any]] | None = None,
+    zipped: Sequence[Mapping[str, Sequence[Any]]] = (), sweep: str | Path | None = None,
+    workers: int | None = None, scheduler: str | None = None, batch: int | None = None,
+    emulate: int = 0, out: str | Path | None = None, progress: Progress | None = None,
+) -> Study:
+    """``swarm stress`` in Python (not ``stress``: that is the module rangeswarm.study.stress),
+    by the same code (rangeswarm.study.runner): random scenarios with a connected initial graph,
+    every policy on each. Every option of the command is a keyword of the same name (None:
+    not given, the command's default); ``steps="3tc"`` and ``T="0.5/N"`` are relative to
+    the team; ``param={"gamma": [1, 2]}`` is ``--param gamma=1,2`` (each key an axis) and
+    ``zipped=[{"agents": [4, 16], "steps": ["3tc", "2tc"]}]`` one ``--zip``; the grid is
+    the product of the ``param`` axes, then the ``zipped`` groups. ``out`` (which must be
+    new or empty) receives the files of the command; ``emulate=M`` needs it. Returns a
+    Study (``.points``, ``.trials``, ``.to_frame()`` = trials.csv, ``.summary_frame()``,
+    ``.table()``). Bad input raises ValueError (the command's message)."""
+    from rangeswarm.runs.rundir import run_dir
+    from rangeswarm.study import runner as study
 
-    parse_kind(schedule)
-    for p in policies:
-        resolve_policy(p)
-    cfg = StressConfig(agents=agents, trials=trials, schedule=schedule,
-                       policies=tuple(policies), steps=steps, seed=seed)
-    return run_stress(cfg, progress)
+    options = {"agents": agents, "trials": trials, "schedule": schedule, "steps": steps,
+               "seed": seed, "T": T, "gamma": gamma, "alpha": alpha, "epsilon": epsilon,
+               "loss": loss, "crashes": crashes, "down": down, "spacing": spacing}
+    groups = [{k: v} for k, v in (param or {}).items()] + list(zipped)
+    plan = study.plan(options, policies, groups, sweep, batch)
+    if workers and scheduler:
+        raise ValueError("workers and scheduler: give one of them")
+    emulator: Emulate | None = None
+    if emulate:
+        if out is None:
+            raise ValueError("emulate: give out, the directory of the emulated runs")
+        from rangeswarm.channel.emulator import emulate as lockstep
+
+        emulator = lockstep
+    where = None if out is None else run_dir(Namespace(out=str(out), force=False), "", "")
+    result = study.run(plan, where, progress, workers, scheduler, batch)
+    if emulator is not None:
+        bad = study.emulate(result, emulate, emulator)
+        if bad:
+            raise study.StudyError(study.disagreement(bad[0]))
+    return result

@@ -10,7 +10,8 @@ from pathlib import Path
 import pytest
 
 from rangeswarm.runs.progress import ProgressBar
-from rangeswarm.study.stress import StressConfig, format_table, run_stress
+from rangeswarm.study.stress import StressConfig, run_stress
+from rangeswarm.study.table import format_table
 
 
 class Clock:

@@ -18,6 +18,10 @@ if TYPE_CHECKING:
     from rangeswarm.viz.review import Recording
 
 
+# summary keys that summary.json files written before them lack (not a difference)
+LATER_KEYS = frozenset({"numerical_lost_edges"})
+
+
 def record_trace(trace: Trace, run: str, args: argparse.Namespace, run_dir: Path) -> Path | None:
     """Record a finished (or partial) trace with the sinks the options ask for; the .rrd path."""
     if not wants_recording(args):
@@ -74,7 +78,8 @@ def cmd_review(args: argparse.Namespace) -> int:
         recording = read_recording(path)
     summary = recording.trace.summary()
     stored = stored_summary(recording.path)
-    differ = sorted(k for k in summary if stored is not None and stored.get(k) != summary[k])
+    differ = sorted(k for k in summary if stored is not None and stored.get(k) != summary[k]
+                    and (k in stored or k not in LATER_KEYS))
     run = recording.run or str((stored or {}).get("run", ""))
     if args.json:
         print(dumps(stored if stored is not None and not differ else summary), end="")

@@ -7,7 +7,10 @@ emulator. Per step k it logs, on timelines ``step`` (k) and ``sim_time`` (k T):
 - ``world/ranges``: Ellipses2D of the ranges transmitted at k (empty when nobody sends);
 - ``world/links``: Arrows2D i -> j for every delivery, shortened so the heads show;
 - ``world/trails``: the segments r[k] -> r[k+1] (the blueprint shows them from the start);
-- ``world/lost`` and ``events``: lost edges, as red marks and WARN text lines; every fault
+- ``world/lost`` and ``events``: lost edges (those the trace counts: in range and up at the
+  sender's previous transmission, not now), as red marks and WARN text lines; a numerical
+  loss (beyond the range by at most the tolerance, rangeswarm.model.numerical) in orange, its
+  line saying so and by how much; every fault
   (an agent going down or coming back, deliveries dropped by a loss fault) as a WARN line,
   and the fault events of the real-time clock (``EventRecord``) as WARN lines at their step;
 - ``series/range`` (each agent's latest transmitted range, held between transmissions),
@@ -27,7 +30,8 @@ import pyarrow as pa
 import rerun as rr
 import rerun.blueprint as rrb
 
-from rangeswarm.model.laws import BoolArray, FloatArray, spread
+from rangeswarm.model.laws import BoolArray, FloatArray, delivery, pairwise_distances, spread
+from rangeswarm.model.numerical import is_numerical
 from rangeswarm.spec.scenario import Scenario, to_toml
 from rangeswarm.wire.telemetry import EndRecord, EventRecord, StepRecord
 
@@ -272,25 +276,36 @@ class Recorder:
                                                  color=WARN_COLOR))
 
     def _lost(self, r: StepRecord) -> None:
-        """Edges i -> j that i reached at its previous transmission and misses now."""
+        """Edges i -> j that i had in range (and up) at its previous transmission and not
+        now: the trace's lost edges (a delivery dropped by the loss fault is not one)."""
         sent: BoolArray = r.sent
-        lost = self.last_reached & ~r.delivered & sent[:, None]
-        self.last_reached[sent] = r.delivered[sent]
+        up = r.up_or_ones()
+        dist = pairwise_distances(r.positions)
+        inside = delivery(dist, r.ranges, sent) & up[None, :]
+        lost = self.last_reached & ~inside & sent[:, None]
+        self.last_reached[sent] = inside[sent]
         src, dst = np.nonzero(lost)
         if src.size == 0:
             return
+        tol = self.scenario.tolerance
+        numerical = is_numerical(dist[src, dst], r.ranges[src], up[dst], tol)
         self._time(r.k)
         a, b = r.positions[src], r.positions[dst]
         self.stream.log("world/lost", rr.LineStrips2D(
-            np.stack([a, b], axis=1), colors=LOST_COLOR, radii=0.6 * self.radius,
-            labels=[f"lost {self.names[i]}->{self.names[j]} @ {r.k}"
-                    for i, j in zip(src, dst, strict=True)], draw_order=40.0))
-        for i, j in zip(src, dst, strict=True):
-            gap = float(np.hypot(*(r.positions[i] - r.positions[j])))
+            np.stack([a, b], axis=1), radii=0.6 * self.radius,
+            colors=[WARN_COLOR if n else LOST_COLOR for n in numerical],
+            labels=[f"{'numerical loss' if n else 'lost'} {self.names[i]}->{self.names[j]} "
+                    f"@ {r.k}" for i, j, n in zip(src, dst, numerical, strict=True)],
+            draw_order=40.0))
+        for i, j, n in zip(src, dst, numerical, strict=True):
+            gap, d = float(dist[i, j]), float(r.ranges[i])
+            why = (f"numerical: distance {gap:.6g} exceeds range {d:.6g} by {gap - d:.2g} <= "
+                   f"tolerance {tol:g}" if n else
+                   f"distance {gap:.4g} > range {d:.4g}" if up[j] else
+                   f"agent {self.names[j]} is down")
             self.stream.log("events", rr.TextLog(
-                f"step {r.k}: edge {self.names[i]} -> {self.names[j]} lost "
-                f"(distance {gap:.4g} > range {r.ranges[i]:.4g})",
-                level=rr.TextLogLevel.WARN, color=LOST_COLOR))
+                f"step {r.k}: edge {self.names[i]} -> {self.names[j]} lost ({why})",
+                level=rr.TextLogLevel.WARN, color=WARN_COLOR if n else LOST_COLOR))
 
     def log_event(self, e: EventRecord) -> None:
         """A fault event as a WARN line of ``events`` at its step."""

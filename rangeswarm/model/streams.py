@@ -6,7 +6,9 @@ their own above every id, so no two streams ever share a key prefix:
 
 - ``LOSS``: delivery loss of step k, ``(LOSS, k)``;
 - ``DELAY``: real-time delivery delays of sender i's own step k, ``(DELAY, i, k)``;
-- ``CRASH``: the crashes drawn for a random scenario, ``(CRASH,)``.
+- ``CRASH``: the crashes drawn for a random scenario, ``(CRASH,)``;
+- ``BOOTSTRAP``: the resampled trial indices of a stress run's intervals, ``(BOOTSTRAP,)``
+  of the run's root seed (rangeswarm.study.bootstrap).
 """
 
 from __future__ import annotations
@@ -16,7 +18,8 @@ import numpy as np
 LOSS = 2**32 + 1
 CRASH = 2**32 + 2
 DELAY = 2**32 + 3
-CHANNEL_STREAMS = {"loss": LOSS, "crash": CRASH, "delay": DELAY}
+BOOTSTRAP = 2**32 + 4
+CHANNEL_STREAMS = {"loss": LOSS, "crash": CRASH, "delay": DELAY, "bootstrap": BOOTSTRAP}
 
 
 def rng(seed: int, *spawn_key: int) -> np.random.Generator:

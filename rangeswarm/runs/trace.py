@@ -9,11 +9,12 @@ from typing import Any
 
 import numpy as np
 
-from rangeswarm.runs import tables
 from rangeswarm.model.laws import BoolArray, FloatArray, IntArray, spread
+from rangeswarm.model.numerical import numerical_lost
+from rangeswarm.runs import tables
 from rangeswarm.runs.provenance import provenance, write_json
-from rangeswarm.spec.scenario import Scenario, ScenarioError, load, to_toml
 from rangeswarm.runs.tracefile import SparseDelivered, TraceFileError, read_trace, write_trace
+from rangeswarm.spec.scenario import Scenario, ScenarioError, load, to_toml
 
 
 class RunDirError(ValueError):
@@ -100,10 +101,17 @@ class Trace:
         d0 = self.scenario.initial_ranges()
         return np.where(self.sent, e.epsilon * d0[None, :] ** e.alpha, 0.0)
 
+    def numerical_lost(self) -> IntArray:
+        """(K, N): how many of the edges counted in ``lost`` are numerical (beyond the range
+        by at most the scenario's tolerance; rangeswarm.model.numerical)."""
+        return numerical_lost(self.positions, self.ranges, self.sent, self.up, self.lost,
+                              self.scenario.tolerance)
+
     def summary(self) -> dict[str, Any]:
         return summarize(self.scenario, self.positions, self.energy, self.lost, self.sent,
                          self.steps) | {"dropped_deliveries": int(self.dropped.sum()),
-                                        "down_agent_steps": int(np.count_nonzero(~self.up))}
+                                        "down_agent_steps": int(np.count_nonzero(~self.up)),
+                                        "numerical_lost_edges": int(self.numerical_lost().sum())}
 
 
 class _Delivered:
@@ -236,10 +244,17 @@ def format_summary(summary: dict[str, Any]) -> str:
         f"policy {summary['policy']}",
         f"  total energy    {summary['total_energy']:.6g}  "
         f"(fixed initial ranges: {summary['fixed_range_energy']:.6g})",
-        f"  lost edges      {summary['lost_edges']}",
+        f"  lost edges      {summary['lost_edges']}" + numerical_note(summary),
         f"  final spread    {summary['final_spread']:.3e}",
         "  consensus       "
         + (f"at step {cs} (spread <= {summary['tolerance']:g})" if cs is not None
            else f"not reached (tolerance {summary['tolerance']:g})"),
     ]
     return "\n".join(lines)
+
+
+def numerical_note(summary: dict[str, Any]) -> str:
+    """`` (M numerical: ...)`` after a count of lost edges, when M of them are numerical."""
+    m = summary.get("numerical_lost_edges") or 0
+    return (f" ({m} numerical: beyond the range by at most the tolerance "
+            f"{summary['tolerance']:g})") if m else ""

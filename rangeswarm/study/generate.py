@@ -125,6 +125,14 @@ def default_T(agents: int) -> float:
     return min(0.1, 0.5 / agents)
 
 
+def consensus_time(agents: int, gamma: float, spacing: float = 1.5) -> float:
+    """The consensus time scale of a random scenario, ``t_c = spacing sqrt(N) / gamma``: the
+    time an agent moving at the control bound takes to cross the placement square. A scale
+    for the horizon (``steps = "3tc"``, docs/stress.md), not a prediction: small teams
+    converge in a few t_c, large ones within about one."""
+    return spacing * float(np.sqrt(agents)) / gamma
+
+
 def draw_crashes(agents: int, steps: int, count: int, down: int, seed: int) -> tuple[Crash, ...]:
     """``count`` distinct agents, each down from a step drawn from 0..K-1 for ``down`` steps
     (0: for good; also for good when the restart would fall after step K), drawn from

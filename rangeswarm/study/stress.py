@@ -4,9 +4,10 @@ A stress run has one or more points (a parameter grid, rangeswarm.study.sweep); 
 generates B scenarios with a connected initial graph from one root seed. Each (point,
 policy) is cut into batches of trials, each run by ``run_batch`` with ``simulate_batch``
 (locally, or on a Dask cluster: rangeswarm.study.cluster), and every trace is audited: lost edges
-and the first one, consensus within K, total energy against the fixed-range baseline and
-against the clairvoyant lower bound. Trials that lose an edge are written as scenario TOML
-files that replay them exactly.
+and the first one (and how many are numerical: rangeswarm.model.numerical), consensus within K
+and the time and energy it took (medians with bootstrap intervals: rangeswarm.study.bootstrap),
+total energy against the fixed-range baseline and against the clairvoyant lower bound.
+Trials that lose an edge are written as scenario TOML files that replay them exactly.
 """
 
 from __future__ import annotations
@@ -27,6 +28,7 @@ from rangeswarm.runs.provenance import now, provenance, write_json
 from rangeswarm.runs.trace import Trace
 from rangeswarm.spec.scenario import Energy, Faults, Scenario, to_toml
 from rangeswarm.study.audit import Edge, clairvoyant_energy, first_lost_edge
+from rangeswarm.study.bootstrap import median_interval
 from rangeswarm.study.generate import default_T, draw_crashes, random_scenario
 
 
@@ -91,6 +93,23 @@ class TrialResult:
     consensus_step: int | None
     final_spread: float
     reproducer: str | None = None
+    numerical_lost_edges: int = 0  # of lost_edges, beyond the range by <= the tolerance
+    consensus_time: float | None = None  # consensus_step * T (None: never within K)
+    consensus_energy: float | None = None  # energy of steps 0..consensus_step - 1
+
+
+@dataclass(frozen=True)
+class Grid:
+    """How the points of a run were made (stress.json's ``sweep``; rangeswarm.study.sweep)."""
+
+    axes: tuple[str, ...] = ()  # every swept name, in grid order (zipped ones included)
+    labels: tuple[str, ...] = ()  # per point: the values of its label axes, "a=1, b=2"
+    zipped: tuple[tuple[str, ...], ...] = ()  # the zipped groups of axes
+    relative: tuple[tuple[str, str], ...] = ()  # settings given relative: ("T", "0.5/N")
+
+
+def as_grid(axes: Sequence[str] | Grid) -> Grid:
+    return axes if isinstance(axes, Grid) else Grid(axes=tuple(axes))
 
 
 @dataclass
@@ -156,12 +175,16 @@ def trial_scenarios(cfg: StressConfig, start: int = 0, stop: int | None = None) 
 
 def audit(trial: int, trace: Trace) -> TrialResult:
     summary = trace.summary()
+    c = summary["consensus_step"]
     return TrialResult(
         trial=trial, policy=trace.scenario.policy, seed=trace.scenario.seed,
         energy=summary["total_energy"], fixed_energy=summary["fixed_range_energy"],
         bound=clairvoyant_energy(trace), lost_edges=summary["lost_edges"],
-        first_lost=first_lost_edge(trace), consensus_step=summary["consensus_step"],
+        first_lost=first_lost_edge(trace), consensus_step=c,
         final_spread=summary["final_spread"],
+        numerical_lost_edges=summary["numerical_lost_edges"],
+        consensus_time=None if c is None else c * trace.scenario.T,
+        consensus_energy=None if c is None else float(trace.energy[:c].sum()),
     )
 
 
@@ -231,11 +254,13 @@ def keep_traces(result: StressResult, keep: int) -> None:
             result.traces[(t, policy)] = trace
 
 
-def reproducer_text(scenario: Scenario, edge: Edge, lost: int) -> str:
+def reproducer_text(scenario: Scenario, edge: Edge, lost: int, numerical: int = 0) -> str:
     """A scenario file that replays a lossy trial, its first lost edge named on top."""
     names = scenario.names()
     head = [
-        f"# Reproducer: policy {scenario.policy} loses {lost} edge(s) in this scenario.",
+        f"# Reproducer: policy {scenario.policy} loses {lost} edge(s) in this scenario"
+        + (f" ({numerical} numerical: beyond the range by at most the tolerance)."
+           if numerical else "."),
         f"# first lost edge: step {edge.step}, sender {edge.sender}, receiver {edge.receiver} "
         f"(0-based ids; agents {names[edge.sender]} -> {names[edge.receiver]})",
         f"# replay: swarm simulate {scenario.name}.toml",
@@ -253,7 +278,8 @@ def write_reproducers(result: StressResult, out: Path) -> None:
         s = replace(s, name=name)
         path = out / "reproducers" / f"{name}.toml"
         path.parent.mkdir(parents=True, exist_ok=True)
-        path.write_text(reproducer_text(s, row.first_lost, row.lost_edges))
+        path.write_text(reproducer_text(s, row.first_lost, row.lost_edges,
+                                        row.numerical_lost_edges))
         result.trials[idx] = replace(row, reproducer=str(path))
 
 
@@ -269,12 +295,23 @@ def policy_summary(result: StressResult, policy: str) -> dict[str, Any]:
     q1, med, q3 = _quartiles(energy)
     to_fixed = [r.energy / r.fixed_energy if r.fixed_energy > 0 else 1.0 for r in rows]
     to_bound = [r.energy / r.bound if r.bound > 0 else 1.0 for r in rows]
+    seed = result.config.seed
+    horizon_free = {
+        f"{name}_{stat}": value
+        for name in ("consensus_time", "consensus_energy")
+        for stat, value in zip(("median", "ci_low", "ci_high"),
+                               median_interval([getattr(r, name) for r in rows], seed),
+                               strict=True)
+    }
     return {
         "policy": policy,
         "trials": len(rows),
         "trials_with_lost_edge": sum(r.lost_edges > 0 for r in rows),
         "lost_edges": sum(r.lost_edges for r in rows),
+        "trials_with_real_lost_edge": sum(r.lost_edges > r.numerical_lost_edges for r in rows),
+        "numerical_lost_edges": sum(r.numerical_lost_edges for r in rows),
         "consensus_rate": sum(r.consensus_step is not None for r in rows) / len(rows),
+        **horizon_free,
         "energy_median": med,
         "energy_q25": q1,
         "energy_q75": q3,
@@ -285,97 +322,76 @@ def policy_summary(result: StressResult, policy: str) -> dict[str, Any]:
     }
 
 
-def _points(results: StressResult | Sequence[StressResult]) -> list[StressResult]:
+def as_points(results: StressResult | Sequence[StressResult]) -> list[StressResult]:
     return [results] if isinstance(results, StressResult) else list(results)
 
 
 def summary_rows(results: StressResult | Sequence[StressResult]) -> list[dict[str, Any]]:
     """summary.csv: one row per (point, policy), the point's configuration in columns."""
     return [{"point": r.point, **r.config.columns()} | policy_summary(r, p)
-            for r in _points(results) for p in r.config.policies]
+            for r in as_points(results) for p in r.config.policies]
 
 
-def format_table(results: StressResult | Sequence[StressResult],
-                 axes: Sequence[str] = ()) -> str:
-    """The printed table: one row per (point, policy), a column per swept parameter."""
-    points = _points(results)
-    cfg = points[0].config
-    words = {"agents": f"{cfg.agents} agents", "steps": f"{cfg.steps} steps",
-             "schedule": f"schedule {cfg.schedule}"}
-    head = ", ".join(w for c, w in words.items() if c not in axes)
-    lines = [f"stress: {cfg.trials} trials, {head}, seed {cfg.seed}"
-             + (f"; swept: {', '.join(axes)}" if axes else "")]
-    width = {a: max(len(a), *(len(_cell(r.config.columns()[a])) for r in points)) for a in axes}
-    w = max(8, *(len(p) for r in points for p in r.config.policies))  # the longest name fits
-    lines.append("".join(f"{a:<{width[a]}} " for a in axes)
-                 + f"{'policy':<{w}} {'lossy':>7} {'lost':>6} {'consensus':>9} {'energy med':>11} "
-                 f"{'IQR':>10} {'/fixed':>7} {'/bound':>7}")
-    for r in points:
-        cols = r.config.columns()
-        for p in r.config.policies:
-            s = policy_summary(r, p)
-            lines.append(
-                "".join(f"{_cell(cols[a]):<{width[a]}} " for a in axes)
-                + f"{p:<{w}} {s['trials_with_lost_edge']:>7} {s['lost_edges']:>6} "
-                f"{s['consensus_rate']:>9.1%} {s['energy_median']:>11.4g} "
-                f"{s['energy_iqr']:>10.4g} {s['vs_fixed_median']:>7.3f} "
-                f"{s['vs_bound_median']:>7.3f}"
-            )
-    lines.append("lossy: trials with a lost edge; /fixed, /bound: medians of per-trial ratios "
-                 "to the fixed-range energy and to the clairvoyant bound")
-    return "\n".join(lines)
-
-
-def _cell(value: Any) -> str:
+def cell_text(value: Any) -> str:
     return f"{value:g}" if isinstance(value, float) else str(value)
 
 
 TRIAL_COLUMNS = ("point", *CONFIG_COLUMNS, "policy", "trial", "trial_seed", "energy",
-                 "fixed_energy", "bound", "lost_edges", "first_lost_step", "first_lost_sender",
-                 "first_lost_receiver", "consensus_step", "final_spread", "reproducer")
+                 "fixed_energy", "bound", "lost_edges", "numerical_lost_edges",
+                 "first_lost_step", "first_lost_sender", "first_lost_receiver",
+                 "consensus_step", "consensus_time", "consensus_energy", "final_spread",
+                 "reproducer")
 
 
 def tidy_rows(results: StressResult | Sequence[StressResult]) -> list[dict[str, Any]]:
     """One flat record per (point, policy, trial), columns TRIAL_COLUMNS (docs/stress.md);
     None where a value is absent (no lost edge, no consensus, no reproducer)."""
     out = []
-    for r in _points(results):
+    for r in as_points(results):
         cols = {"point": r.point, **r.config.columns()}
         for t in r.trials:
             e = t.first_lost
             out.append(cols | {
                 "policy": t.policy, "trial": t.trial, "trial_seed": t.seed, "energy": t.energy,
                 "fixed_energy": t.fixed_energy, "bound": t.bound, "lost_edges": t.lost_edges,
+                "numerical_lost_edges": t.numerical_lost_edges,
                 "first_lost_step": e.step if e else None,
                 "first_lost_sender": e.sender if e else None,
                 "first_lost_receiver": e.receiver if e else None,
-                "consensus_step": t.consensus_step, "final_spread": t.final_spread,
+                "consensus_step": t.consensus_step, "consensus_time": t.consensus_time,
+                "consensus_energy": t.consensus_energy, "final_spread": t.final_spread,
                 "reproducer": t.reproducer,
             })
     return out
 
 
 def stress_document(results: StressResult | Sequence[StressResult],
-                    axes: Sequence[str] = ()) -> dict[str, Any]:
+                    axes: Sequence[str] | Grid = ()) -> dict[str, Any]:
     """stress.json: the points (configurations), per (point, policy) figures, per-trial
     rows. Add keys with ``write_outputs(..., extra=...)``."""
-    points = _points(results)
+    points = as_points(results)
+    grid = as_grid(axes)
+    labels = grid.labels or [", ".join(f"{a}={cell_text(r.config.columns()[a])}"
+                                       for a in grid.axes) for r in points]
     return {
         "config": asdict(points[0].config) if len(points) == 1 else None,
-        "sweep": {"axes": list(axes),
-                  "points": [{"point": r.point} | asdict(r.config) for r in points]},
+        "sweep": {"axes": list(grid.axes), "zip": [list(g) for g in grid.zipped],
+                  "relative": dict(grid.relative),
+                  "points": [{"point": r.point, "label": label} | asdict(r.config)
+                             for r, label in zip(points, labels, strict=True)]},
         "policies": summary_rows(points),
         "trials": tidy_rows(points),
     }
 
 
 def write_outputs(results: StressResult | Sequence[StressResult], out: Path,
-                  extra: dict[str, Any] | None = None, axes: Sequence[str] = ()) -> None:
+                  extra: dict[str, Any] | None = None, axes: Sequence[str] | Grid = ()
+                  ) -> None:
     """stress.json (stress_document | extra), summary.csv and trials.csv (tidy: one row
     per point, policy and trial, the configuration in columns)."""
     out.mkdir(parents=True, exist_ok=True)
     doc = stress_document(results, axes) | (extra or {})
-    doc["provenance"] = provenance("simulator", "lockstep", _points(results)[0].started)
+    doc["provenance"] = provenance("simulator", "lockstep", as_points(results)[0].started)
     write_json(out / "stress.json", doc)
     _write_csv(out / "summary.csv", doc["policies"])
     _write_csv(out / "trials.csv", doc["trials"], TRIAL_COLUMNS)
