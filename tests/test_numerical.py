@@ -15,15 +15,15 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from rangeswarm.audit import lost_edges
-from rangeswarm.bootstrap import median_interval
 from rangeswarm.cli.main import main
-from rangeswarm.laws import pairwise_distances
-from rangeswarm.numerical import is_numerical
-from rangeswarm.scenario import Faults, load
-from rangeswarm.sim import simulate, simulate_batch
-from rangeswarm.stress import StressConfig, policy_summary, run_stress, trial_scenarios
-from rangeswarm.trace import Trace
+from rangeswarm.engine.sim import simulate, simulate_batch
+from rangeswarm.model.laws import pairwise_distances
+from rangeswarm.model.numerical import is_numerical
+from rangeswarm.runs.trace import Trace
+from rangeswarm.spec.scenario import Faults, load
+from rangeswarm.study.audit import lost_edges
+from rangeswarm.study.bootstrap import median_interval
+from rangeswarm.study.stress import StressConfig, policy_summary, run_stress, trial_scenarios
 
 # alg1 on these trials (N = 8, random:1-5, seed 1): trial 3 loses one edge 7e-11 beyond the
 # range after consensus, trial 14 one real edge (4e-3) and two numerical ones, trial 42 one
@@ -56,7 +56,7 @@ def test_numerical_losses_are_counted_apart_in_the_summary() -> None:
 
 
 def test_a_crashed_receiver_is_a_real_loss() -> None:
-    from rangeswarm.scenario import Crash
+    from rangeswarm.spec.scenario import Crash
 
     paper = replace(load("paper"), steps=30,
                     faults=Faults(crashes=(Crash(agent=1, step=5, restart=None),)))

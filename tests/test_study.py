@@ -13,10 +13,10 @@ import pytest
 
 import rangeswarm as rs
 from rangeswarm.cli.main import main
-from rangeswarm.generate import consensus_time
-from rangeswarm.relative import Relative, parse_relative
-from rangeswarm.stress import StressConfig, run_stress, tidy_rows
-from rangeswarm.sweep import SweepError, from_options
+from rangeswarm.study.generate import consensus_time
+from rangeswarm.study.relative import Relative, parse_relative
+from rangeswarm.study.stress import StressConfig, run_stress, tidy_rows
+from rangeswarm.study.sweep import SweepError, from_options
 
 pytestmark = pytest.mark.stress
 BASE = ["stress", "--trials", "4", "--seed", "3", "--quiet"]
