@@ -64,10 +64,14 @@ def load_stress(run_dir: Path) -> StressData:
                            sum(int(t["lost_edges"]) > 0 for t in rows) / len(rows),
                            sum(t["consensus_step"] is not None for t in rows) / len(rows))
                  for key, rows in groups.items()}
-        labels = ["\n".join(f"{a}={_show(p[a])}" for a in axes) or "all" for p in points]
+        labels = [p["label"].replace(", ", "\n") if p.get("label") is not None else
+                  "\n".join(f"{a}={_show(p[a])}" for a in axes) for p in points]
+        labels = [label or "all" for label in labels]
         first = points[0]
-        fixed = ", ".join(f"{k} {_show(first[k])}" for k in ("agents", "steps", "schedule")
-                          if k not in axes)
+        relative = dict(sweep.get("relative") or {})  # T, steps given relative to N
+        keys = [k for k in ("agents", "steps", "schedule", "T") if k not in axes
+                and (k in relative or (k != "T" and len({str(p[k]) for p in points}) == 1))]
+        fixed = ", ".join(f"{k} {relative.get(k) or _show(first[k])}" for k in keys)
         title = f"stress: {first['trials']} trials per point, {fixed}, seed {first['seed']}"
     except (ValueError, KeyError, TypeError, IndexError) as exc:
         raise VizError(f"{path}: not a stress.json this version reads ({exc!r})") from None
