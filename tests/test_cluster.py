@@ -115,6 +115,16 @@ def test_private_local_cluster_gives_the_local_rows(local: Path, tmp_path: Path)
     assert_same_results(local, out)
 
 
+def test_the_api_on_a_private_cluster_gives_the_local_rows(local: Path, tmp_path: Path) -> None:
+    import rangeswarm as rs
+
+    out = tmp_path / "api"
+    rs.stress_trials(agents=5, trials=14, steps=50, seed=11, policies="fixed,lemma,safe",
+                     param={"gamma": [0.6, 1.4], "schedule": ["sync", "bursty:2-6"]},
+                     workers=2, out=out)
+    assert_same_results(local, out)
+
+
 def test_unreachable_scheduler_is_one_line_exit_2(
     tmp_path: Path, monkeypatch: pytest.MonkeyPatch, capsys: pytest.CaptureFixture[str]
 ) -> None:
