@@ -286,11 +286,10 @@ def cmd_stress(args: argparse.Namespace) -> int:
     options = {k: getattr(args, k) for k in ("agents", "trials", "seed", *PARAMS)
                if k != "policy"}
     try:
-        sweep = study.plan(options, args.policies, args.param, args.sweep, args.batch)
+        sweep = study.plan(options, args.policies, args.param, args.sweep, args.batch,
+                           args.workers, args.scheduler)
     except SweepError as exc:
         raise CommandError(str(exc)) from None
-    if args.workers and args.scheduler:
-        raise CommandError("--workers and --scheduler: give one of them")
     emulate = None
     if args.emulate:
         try:
@@ -430,8 +429,9 @@ def build_parser() -> argparse.ArgumentParser:
     p = sub.add_parser("stress", help="run random scenarios through every policy",
                        description="Generate TRIALS random scenarios with a connected initial "
                        "graph, run every policy on each (batched simulator, locally or on Dask), "
-                       "report lost edges, consensus and energy per policy and point of the "
-                       "parameter grid (--param, --sweep), and save every lossy trial as a "
+                       "report lost edges (numerical ones apart), consensus, energy and the "
+                       "time and energy to consensus per policy and point of the parameter "
+                       "grid (--param, --zip, --sweep), and save every lossy trial as a "
                        "replayable scenario file (docs/stress.md).")
     p.add_argument("--agents", type=positive_int, default=None,
                    help="team size N (required unless swept or in the sweep file)")

@@ -124,9 +124,7 @@ def stress_trials(
                "seed": seed, "T": T, "gamma": gamma, "alpha": alpha, "epsilon": epsilon,
                "loss": loss, "crashes": crashes, "down": down, "spacing": spacing}
     groups = [{k: v} for k, v in (param or {}).items()] + list(zipped)
-    plan = study.plan(options, policies, groups, sweep, batch)
-    if workers and scheduler:
-        raise ValueError("workers and scheduler: give one of them")
+    plan = study.plan(options, policies, groups, sweep, batch, workers, scheduler)
     emulator: Emulate | None = None
     if emulate:
         if out is None:

@@ -129,6 +129,8 @@ def test_single_value_options_equal_their_one_value_axes(tmp_path: Path) -> None
     (["--zip", "agents=4,4", "steps=9,10"], "agents: a value is listed twice"),
     (["--param", "agents=4,8", "--T", "0.15"], "point 1 (agents=8): T: the paper requires"),
     (["--param", "agents=4,8", "--T", "1.2/N"], "point 0 (agents=4): T: the paper requires"),
+    (["--agents", "4", "--workers", "2", "--scheduler", "tcp://127.0.0.1:1"],
+     "--workers and --scheduler: give one of them"),
 ])
 def test_bad_axes_are_one_line_exit_2(args: list[str], words: str, tmp_path: Path,
                                       capsys: pytest.CaptureFixture[str]) -> None:
@@ -197,5 +199,7 @@ def test_api_bad_input_is_the_commands_message(tmp_path: Path) -> None:
         (tmp_path / "full").mkdir()
         (tmp_path / "full" / "x").write_text("")
         rs.stress_trials(agents=4, trials=2, steps=5, out=tmp_path / "full")
+    with pytest.raises(ValueError, match="--workers and --scheduler"):
+        rs.stress_trials(agents=4, trials=2, workers=2, scheduler="tcp://127.0.0.1:1")
     with pytest.raises(ValueError, match="emulate: give out"):
         rs.stress_trials(agents=4, trials=2, steps=5, emulate=1)

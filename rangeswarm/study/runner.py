@@ -32,7 +32,7 @@ from rangeswarm.study.stress import (
     write_outputs,
     write_reproducers,
 )
-from rangeswarm.study.sweep import Given, Sweep, from_options
+from rangeswarm.study.sweep import Given, Sweep, SweepError, from_options
 from rangeswarm.study.table import format_table
 
 
@@ -92,9 +92,13 @@ class Study:
 
 def plan(options: dict[str, Any], policies: str | Sequence[str] | None = None,
          params: Sequence[Given] = (), sweep_file: str | Path | None = None,
-         batch: int | None = None) -> Sweep:
-    """The checked sweep of these options (rangeswarm.study.sweep.from_options): SweepError for
-    a bad grid or point, TooLarge for a point whose batch cannot fit in memory."""
+         batch: int | None = None, workers: int | None = None,
+         scheduler: str | None = None) -> Sweep:
+    """The checked sweep of these options (rangeswarm.study.sweep.from_options): SweepError
+    for a bad grid, point or choice of cluster, TooLarge for a point whose batch cannot fit
+    in memory."""
+    if workers and scheduler:
+        raise SweepError("--workers and --scheduler: give one of them")
     sweep = from_options(options, policies, params, sweep_file)
     for point in sweep.points:  # refuse what cannot fit, and unknown policies, before any work
         require_memory(GENERATE_BYTES * point.agents ** 2
@@ -111,8 +115,6 @@ def run(sweep: Sweep, out: Path | None = None, progress: Progress | None = None,
         batch: int | None = None) -> Study:
     """Run every point (locally, on a private Dask cluster of ``workers`` processes, or on
     the scheduler at ``scheduler``); with ``out``, write the reproducers and the files."""
-    if workers and scheduler:
-        raise StudyError("--workers and --scheduler: give one of them")
     if workers or scheduler:
         from rangeswarm.study.cluster import ClusterError, run_on_cluster
 
