@@ -12,9 +12,12 @@ from __future__ import annotations
 
 import asyncio
 import contextlib
+import json
 import logging
 import os
+import shutil
 import signal
+import site
 import subprocess
 import sys
 import time
@@ -30,22 +33,52 @@ from rangeswarm.wire.bundle import block_name
 from rangeswarm.wire.mac import KEYS_ENV, RUN_KEY_ENV, Keys
 
 log = logging.getLogger("channel")
-# the folder holding the rangeswarm package: this file is rangeswarm/channel/procs.py
-# (installed, or through the checkout's link rangeswarm/channel -> ../channel)
-ROOT = str(Path(__file__).absolute().parents[2])
 
 
 def python_module(module: str) -> list[str]:
     """``python -P -m MODULE``: the launcher's interpreter, without the working directory
     (or the script's) on sys.path, so that a ``msgpack.py`` or ``numpy.py`` lying in the
-    directory a run is started from never runs in a child. The project's own packages come
-    from ROOT, put first on PYTHONPATH by ``Children`` (installed or in a checkout)."""
+    directory a run is started from never runs in a child. The project's own package comes
+    from ``child_pythonpath``."""
     return [sys.executable, "-P", "-m", module]
 
 
-def child_pythonpath(current: str | None) -> str:
-    """PYTHONPATH of a child: ROOT first, then what the launcher had."""
-    return ROOT + (os.pathsep + current if current else "")
+def package_dir() -> Path:
+    """The folder of the launcher's own rangeswarm package (installed, or a checkout's)."""
+    import rangeswarm
+
+    return Path(rangeswarm.__file__).absolute().parent
+
+
+def _installed(package: Path) -> bool:
+    """Whether the package lies in a site-packages folder (found by any child as is)."""
+    sites = {Path(p).resolve() for p in [*site.getsitepackages(), site.getusersitepackages()]}
+    return package.resolve().parent in sites
+
+
+PATH_DIR = "python-path"  # in the logs folder, while the children run: see package_path
+
+
+def package_path(folder: Path) -> str | None:
+    """``folder`` (in the run's private logs folder, mode 0700), made to hold only a link
+    ``rangeswarm`` to the launcher's package: on a child's path it brings that package and
+    nothing else (never the checkout root, where a planted ``numpy.py`` would run in every
+    child); None when the package is installed in site-packages."""
+    package = package_dir()
+    if _installed(package):
+        return None
+    link = folder / "rangeswarm"
+    if not link.is_symlink():
+        folder.mkdir(parents=True, exist_ok=True, mode=0o700)
+        link.symlink_to(package.resolve(), target_is_directory=True)
+    return str(folder)
+
+
+def child_pythonpath(current: str | None, folder: Path) -> str | None:
+    """PYTHONPATH of a child: the launcher's package alone first (``package_path``), then
+    what the launcher had (None: none at all)."""
+    parts = [p for p in (package_path(folder), current) if p]
+    return os.pathsep.join(parts) if parts else None
 
 
 POLL = 0.05  # seconds between liveness checks of the children (off the step path)
@@ -106,10 +139,33 @@ class Children:
         block = [block_name(ids[0], ids[-1])] if len(ids) > 1 else []
         return [*map(str, ids), *block]
 
-    def _spawn(self, name: str, args: Sequence[str], labels: Sequence[str] = (),
-               user: str | None = None) -> Child:
-        self.log_dir.mkdir(parents=True, exist_ok=True)
-        log_path = self.log_dir / f"{name.replace(' ', '-')}.log"
+    def read_back(self, rrd: Path, run_dir: Path, timeout: float = 120.0
+                  ) -> tuple[int, str | None] | None:
+        """What the recording ``rrd`` holds of the run in ``run_dir``: (steps, what it lacks
+        or None), read by a child ``python -m rangeswarm.viz.readback`` (None if it failed:
+        its stderr is logged)."""
+        self.log_dir.mkdir(parents=True, exist_ok=True, mode=0o700)
+        try:
+            done = subprocess.run([*python_module("rangeswarm.viz.readback"), str(rrd),
+                                   str(run_dir)], stdin=subprocess.DEVNULL,
+                                  capture_output=True, text=True, timeout=timeout,
+                                  env=self._env())
+            held = json.loads(done.stdout) if done.returncode == 0 else None
+        except (subprocess.TimeoutExpired, json.JSONDecodeError, OSError) as exc:
+            held, done = None, None
+            log.warning("channel: the recording could not be read back: %s", exc)
+        finally:
+            shutil.rmtree(self.log_dir / PATH_DIR, ignore_errors=True)
+        if held is None:
+            if done is not None:
+                log.warning("channel: the recording could not be read back: %s",
+                            done.stderr.strip()[-500:])
+            return None
+        return int(held["recorded_steps"]), held["lacks"]
+
+    def _env(self, labels: Sequence[str] = (), user: str | None = None) -> dict[str, str]:
+        """A child's environment: the launcher's, without its keys, with its own keys
+        (``labels``), credentials (``user``), the launcher's package and its lifeline."""
         env = os.environ.copy()
         env.pop(KEYS_ENV, None)
         env.pop(RUN_KEY_ENV, None)  # never the master key: each child gets its own keys
@@ -118,10 +174,19 @@ class Children:
         # dotted-path policies resolve against the launcher's directory (or its own
         # RANGESWARM_POLICY_ROOT), also in children started isolated
         env[POLICY_ROOT_ENV] = str(policy_root())
-        env["PYTHONPATH"] = child_pythonpath(env.get("PYTHONPATH"))
+        path = child_pythonpath(env.get("PYTHONPATH"), self.log_dir / PATH_DIR)
+        if path is not None:
+            env["PYTHONPATH"] = path
         env[PARENT_ENV] = str(os.getpid())  # the child leaves when this process dies
         if self.env is not None and user is not None:
             env |= self.env(user)
+        return env
+
+    def _spawn(self, name: str, args: Sequence[str], labels: Sequence[str] = (),
+               user: str | None = None) -> Child:
+        self.log_dir.mkdir(parents=True, exist_ok=True, mode=0o700)
+        log_path = self.log_dir / f"{name.replace(' ', '-')}.log"
+        env = self._env(labels, user)
         with open(log_path, "wb") as err:
             proc = subprocess.Popen(list(args), stdin=subprocess.DEVNULL,
                                     stdout=subprocess.DEVNULL, stderr=err,
@@ -184,14 +249,16 @@ class Children:
         _signal(proc, signal.SIGKILL)
         proc.wait()
 
-    def died(self, i: int, wait: float = 1.0) -> Awaitable[bool]:
-        """Agent i's token went: True if its process was killed by a signal or hangs
-        without its link (then it is SIGKILLed, to be surely silent); False if it exited by
-        itself (code 0: done; else a failure that ``watch`` reports). The process is the
-        one that runs agent i at the call, i.e. call it when the token goes: by the time
-        the answer is awaited, a restart may have given agent i a fresh process, which the
-        old token's news must not touch."""
-        return _Death(self.agents[self._process_of(i)].proc, wait)
+    def died(self, i: int, back: Callable[[], bool] = lambda: False,
+             wait: float = 1.0) -> Awaitable[str]:
+        """Agent i's token went: why it is dead (its process was killed by a signal, or
+        hangs without its link: then it is SIGKILLed, to be surely silent), or "" if it is
+        not: it exited by itself (code 0: done; else a failure that ``watch`` reports), or
+        its token is ``back`` (a lease that lapsed and recovered: the process runs on). The
+        process is the one that runs agent i at the call, i.e. call it when the token goes:
+        by the time the answer is awaited, a restart may have given agent i a fresh
+        process, which the old token's news must not touch."""
+        return _Death(self.agents[self._process_of(i)].proc, wait, back)
 
     def restart_agent(self, i: int, k: int, position: Sequence[float]) -> None:
         """A fresh agent i resuming at step k at the given true position (exact: hex)."""
@@ -275,6 +342,7 @@ class Children:
                 _signal(c.proc, signal.SIGKILL)
         for c in running:
             c.proc.wait()
+        shutil.rmtree(self.log_dir / PATH_DIR, ignore_errors=True)  # no child needs it now
 
 
 @dataclass(frozen=True)
@@ -283,19 +351,39 @@ class _Death:
 
     proc: subprocess.Popen[bytes]
     wait: float
+    back: Callable[[], bool]
 
-    def __await__(self) -> Generator[Any, None, bool]:
-        return _died(self.proc, self.wait).__await__()
+    def __await__(self) -> Generator[Any, None, str]:
+        return _died(self.proc, self.wait, self.back).__await__()
 
 
-async def _died(proc: subprocess.Popen[bytes], wait: float) -> bool:
+async def _died(proc: subprocess.Popen[bytes], wait: float, back: Callable[[], bool]) -> str:
     deadline = time.monotonic() + wait
-    while proc.poll() is None and time.monotonic() < deadline and not _stopped(proc.pid):
+    stopped = False
+    while proc.poll() is None and time.monotonic() < deadline:
+        if back():
+            return ""  # its token was declared again: the link recovered, the agent lives
+        if stopped := _stopped(proc.pid):
+            break
         await asyncio.sleep(0.005)
     if proc.returncode is None:
+        if not stopped and back():
+            return ""
         _signal(proc, signal.SIGKILL)
         proc.wait()
-    return proc.returncode < 0
+        return ("its process was stopped (SIGSTOP or a debugger): killed by the launcher"
+                if stopped else f"its process still ran {wait:g} s later without its token "
+                "(hung or cut off): killed by the launcher")
+    if proc.returncode < 0:
+        return f"its process was killed by {_signame(-proc.returncode)}"
+    return ""
+
+
+def _signame(signum: int) -> str:
+    try:
+        return signal.Signals(signum).name
+    except ValueError:
+        return f"signal {signum}"
 
 
 async def _wait_all(children: list[Child], timeout: float) -> bool:

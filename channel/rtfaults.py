@@ -23,6 +23,7 @@ from typing import Any
 import numpy as np
 
 from rangeswarm.engine.rtworld import RtWorld
+from rangeswarm.runs.atomic import write_text
 from rangeswarm.spec.scenario import Scenario
 
 
@@ -83,7 +84,7 @@ class RtFaults:
         transmission that lost any) included, in time order."""
         dropped = [{"kind": "dropped", "agent": int(i), "step": int(k),
                     "time": round(float(world.send_time[k, i]), 6),
-                    "receivers": np.flatnonzero(world.dropped_to[k, i]).tolist()}
+                    "receivers": world.dropped_at[(int(k), int(i))].tolist()}
                    for k, i in zip(*np.nonzero(world.dropped), strict=True)]
         events = sorted(self.events + dropped, key=lambda e: (e["time"], e["kind"]))
-        (out / "events.jsonl").write_text("".join(json.dumps(e) + "\n" for e in events))
+        write_text(out / "events.jsonl", "".join(json.dumps(e) + "\n" for e in events))

@@ -20,8 +20,9 @@ from rangeswarm.wire.realtime import RtEnd, RtReport, RtStart
 
 
 class RtChildren(Children):
-    """Children whose agents are ``python -m rangeswarm.agents.realtime`` processes; once
-    the epoch is set (``start``), a (re)spawned agent is told it on its command line."""
+    """Children whose agents are ``python -m rangeswarm.agents --clock realtime`` processes
+    (one agent or a packed block each); once the epoch is set (``start``), a (re)spawned
+    agent is told it on its command line."""
 
     def __init__(self, log_dir: Path, drift: Sequence[float],
                  env: Callable[[str], dict[str, str]] | None = None,
@@ -36,12 +37,12 @@ class RtChildren(Children):
 
     def _agent_cmd(self, ids: Sequence[int]) -> list[str]:
         connect, run, scenario_path, _ = self._agent_args
-        (i,) = ids
         epoch = [] if self.start is None else [
             f"--epoch={self.start.t0!r}", f"--speed={self.start.speed!r}"]
-        return [*python_module("rangeswarm.agents.realtime"), "--connect", connect, "--run", run,
-                "--id", str(i), "--scenario", str(scenario_path),
-                f"--drift={self.drift[i]!r}", *epoch]
+        return [*python_module("rangeswarm.agents"), "--clock", "realtime", "--connect",
+                connect, "--run", run, "--scenario", str(scenario_path),
+                "--id", *map(str, ids), "--drift", *(repr(self.drift[i]) for i in ids),
+                *epoch]
 
 
 class RtRouter:
@@ -52,8 +53,9 @@ class RtRouter:
     def __init__(self, listen: str, run: str, n: int, ready: Liveliness,
                  inbox: Inbox[RtReport], telemetry: RtTelemetry | None,
                  tls: Tls | None = None, creds: Credentials | None = None,
-                 keys: Keys | None = None) -> None:
+                 keys: Keys | None = None, viz_token: str | None = None) -> None:
         self.listen, self.run, self.n, self.ready, self.inbox = listen, run, n, ready, inbox
+        self.viz_token = viz_token or key(run, "ready", "viz")  # the one that counts
         self.telemetry, self.tls, self.creds = telemetry, tls, creds
         self.seals = [sealer(keys, str(i), key(run, "rt", "deliver", i)) for i in range(n)]
         self._seal_start = sealer(keys, "all", key(run, "rt", "start"))
@@ -76,7 +78,7 @@ class RtRouter:
             with self.creds.router(config) as secured:  # usrpwd and access control
                 s = self.session = zenoh.open(secured)
         run = self.run
-        self._decl = [s.liveliness().declare_subscriber(key(run, "ready", "agent", "*"),
+        self._decl = [s.liveliness().declare_subscriber(key(run, "ready", "agent", "**"),
                                                         self.ready.callback, history=True),
                       s.declare_subscriber(key(run, "rt", "report", "*"), self.inbox.handler())]
         self.pubs = [publisher(s, key(run, "rt", "deliver", i)) for i in range(self.n)]
@@ -84,10 +86,15 @@ class RtRouter:
         self.end_pub = publisher(s, key(run, "rt", "end"))
         if self.telemetry is not None:
             self._decl.append(s.liveliness().declare_subscriber(
-                key(run, "ready", "viz"), self.viz.callback, history=True))
+                key(run, "ready", "viz", "**"), self.viz.callback, history=True))
             self.telemetry.pub = publisher(s, key(run, "telemetry"))
         # last: an agent that sees the token finds the report subscriber declared
         self._token = s.liveliness().declare_token(key(run, "alive", "channel"))
+
+    @property
+    def viz_ready(self) -> bool:
+        """Whether the recorder's own ready token is declared."""
+        return self.viz_token in self.viz.alive
 
     def put_start(self, start: RtStart) -> None:
         self.start_pub.put(self._seal_start.seal(start.to_wire()))

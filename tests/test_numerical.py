@@ -176,10 +176,10 @@ def test_summary_intervals_come_from_the_root_seed() -> None:
         sa = policy_summary(a, policy)
         assert sa == policy_summary(b, policy)
         times = [t.consensus_time for t in a.rows(policy)]
-        assert (sa["consensus_time_median"], sa["consensus_time_ci_low"],
-                sa["consensus_time_ci_high"]) == median_interval(times, cfg.seed)
-        assert sa["consensus_time_ci_low"] <= sa["consensus_time_median"] <= \
-            sa["consensus_time_ci_high"]
+        assert (sa["consensus_time_median"], sa["consensus_time_lo"],
+                sa["consensus_time_hi"]) == median_interval(times, cfg.seed)
+        assert sa["consensus_time_lo"] <= sa["consensus_time_median"] <= \
+            sa["consensus_time_hi"]
         for t in a.rows(policy):
             assert t.consensus_time == t.consensus_step * (0.5 / 5)
             trace = simulate(a.scenario(t.trial).with_policy(policy))

@@ -8,7 +8,10 @@ teams of up to ``SPARSE_ABOVE`` agents; larger teams store it sparse, as
 int64, the keys ``i * N + j`` (j heard i) of step 0, then step 1, ..., sorted within a step
 (D = the sum of the counts): about 8 D bytes instead of K N^2. ``read_trace`` returns the
 sparse form as a ``SparseDelivered``, which ``Trace`` densifies only when ``delivered`` is
-asked for; ``load_arrays`` gives every array dense.
+asked for; ``load_arrays`` gives every array dense. The real-time clock's ``dropped_to`` is
+a set of pairs per step like ``delivered`` and stored by the same rule; its
+``delivery_latency`` holds one value per delivery, in the order of ``delivered``'s keys
+(version 3; a version-2 file holds it as (K, N, N), which ``load_arrays`` also reads).
 """
 
 from __future__ import annotations
@@ -23,10 +26,12 @@ from typing import Any
 import numpy as np
 
 from rangeswarm.model.laws import BoolArray, IntArray
+from rangeswarm.runs.atomic import replacing
 
 SPARSE_ABOVE = 256  # teams larger than this store ``delivered`` sparse
 SCHEMA_MEMBER = "schema.json"
-FORMAT, VERSION = "rangeswarm-trace", 2
+FORMAT, VERSION = "rangeswarm-trace", 3
+PAIR_SETS = ("delivered", "dropped_to")  # (K, N, N) bool, stored dense or sparse by one rule
 
 # name: (shape, dtype, unit, meaning); K steps, N agents, D deliveries
 SCHEMA: dict[str, tuple[str, str, str, str]] = {
@@ -51,9 +56,14 @@ SCHEMA: dict[str, tuple[str, str, str, str]] = {
 EXTRAS: dict[str, tuple[str, str, str, str]] = {
     "send_time": ("K+1, N", "float64", "s", "agent's stamp of its report, since the epoch"),
     "latency": ("K+1, N", "float64", "s", "arrival at the channel minus the send stamp"),
-    "delivery_latency": ("K, N, N", "float64", "s",
-                         "[k, i, j]: publication to j minus i's send stamp (NaN: none)"),
-    "dropped_to": ("K, N, N", "bool", "", "[k, i, j]: the loss fault dropped i -> j"),
+    "delivery_latency": ("D", "float64", "s",
+                         "per delivery, in the order of delivered's keys (step, then i * N + "
+                         "j): publication to j minus i's send stamp (NaN: not published)"),
+    "dropped_to_counts": ("K", "int64", "count", "sparse form of dropped_to (N > 256)"),
+    "dropped_to_keys": ("D'", "int64", "", "sparse form of dropped_to, as delivered_keys"),
+    "dropped_to": ("K, N, N", "bool", "",
+                   "[k, i, j]: the loss fault dropped i -> j (sparse as dropped_to_counts, "
+                   "dropped_to_keys above 256 agents, like delivered)"),
 }
 
 
@@ -132,22 +142,25 @@ def schema(arrays: Mapping[str, np.ndarray], n: int, sparse: bool) -> dict[str, 
 
 def write_trace(path: Path, arrays: Mapping[str, np.ndarray | SparseDelivered],
                 n: int) -> None:
-    """Write ``arrays`` (``delivered`` dense or sparse) to ``path`` with its schema."""
+    """Write ``arrays`` (``delivered`` dense or sparse) to ``path`` with its schema, whole
+    or not at all (rangeswarm.runs.atomic: WriteFailed on a full disk, the old file kept)."""
     stored: dict[str, np.ndarray] = {}
     sparse = n > SPARSE_ABOVE
     for name, value in arrays.items():
-        if name != "delivered":
+        if name not in PAIR_SETS:
             assert isinstance(value, np.ndarray)
             stored[name] = value
         elif sparse:
             keys = value if isinstance(value, SparseDelivered) else \
                 SparseDelivered.from_dense(value)
-            stored["delivered_counts"], stored["delivered_keys"] = keys.counts, keys.keys
+            stored[f"{name}_counts"], stored[f"{name}_keys"] = keys.counts, keys.keys
         else:
             stored[name] = value.dense() if isinstance(value, SparseDelivered) else value
-    np.savez_compressed(path, **stored)  # type: ignore[arg-type]
-    with zipfile.ZipFile(path, "a", compression=zipfile.ZIP_DEFLATED) as z:
-        z.writestr(SCHEMA_MEMBER, json.dumps(schema(stored, n, sparse), indent=1) + "\n")
+    with replacing(path) as f:
+        np.savez_compressed(f, **stored)  # type: ignore[arg-type]
+        f.seek(0)
+        with zipfile.ZipFile(f, "a", compression=zipfile.ZIP_DEFLATED) as z:
+            z.writestr(SCHEMA_MEMBER, json.dumps(schema(stored, n, sparse), indent=1) + "\n")
 
 
 def read_schema(path: Path) -> dict[str, Any] | None:
@@ -156,40 +169,75 @@ def read_schema(path: Path) -> dict[str, Any] | None:
         with zipfile.ZipFile(path) as z:
             if SCHEMA_MEMBER not in z.namelist():
                 return None
-            doc: dict[str, Any] = json.loads(z.read(SCHEMA_MEMBER))
-    except (OSError, zipfile.BadZipFile, json.JSONDecodeError) as exc:
+            doc: Any = json.loads(z.read(SCHEMA_MEMBER))
+    except Exception as exc:  # zipfile, zlib, json: any failure to read it
         raise TraceFileError(f"{path}: not a trace file: {exc}") from exc
+    if not isinstance(doc, dict):
+        raise TraceFileError(f"{path}: not a trace file: {SCHEMA_MEMBER} is not an object")
     return doc
+
+
+def _member(z: zipfile.ZipFile, name: str, path: Path) -> np.ndarray:
+    """The array ``name``.npy of the archive, read to its end so that the zip's CRC-32 of
+    the member is checked (a flipped bit anywhere in it is an error, not a value), with the
+    dtype its schema gives it."""
+    with z.open(f"{name}.npy") as member:
+        array: np.ndarray = np.lib.format.read_array(member, allow_pickle=False)
+        if member.read():
+            raise TraceFileError(f"{path}: {name}: bytes after the array")
+    table = SCHEMA | EXTRAS
+    if name in table and array.dtype != np.dtype(table[name][1]):
+        raise TraceFileError(f"{path}: {name} has dtype {array.dtype}, expected "
+                             f"{table[name][1]}")
+    return array
 
 
 def read_trace(path: Path, names: Sequence[str] | None = None
                ) -> dict[str, np.ndarray | SparseDelivered]:
     """The arrays of a trace file by name (default: all), ``delivered`` as stored: a dense
-    array, or a SparseDelivered for a sparse file."""
+    array, or a SparseDelivered for a sparse file. TraceFileError for a file that is not
+    whole (truncated, a flipped bit: each member's CRC-32 is checked) or not a trace."""
     doc = read_schema(path)
     try:
-        with np.load(path, allow_pickle=False) as data:
-            files = [f for f in data.files if f != SCHEMA_MEMBER]
+        with zipfile.ZipFile(path) as z:
+            files = [f.removesuffix(".npy") for f in z.namelist() if f != SCHEMA_MEMBER]
+            parts = {f"{s}_{p}" for s in PAIR_SETS for p in ("counts", "keys")}
             out: dict[str, np.ndarray | SparseDelivered] = {
-                f: data[f] for f in files
-                if f not in ("delivered_counts", "delivered_keys") and
-                (names is None or f in names)}
-            if "delivered_keys" in files and (names is None or "delivered" in names):
-                if "delivered" in files:
-                    raise TraceFileError(f"{path}: delivered both dense and sparse")
-                n = int(doc["agents"]) if doc else int(data["positions"].shape[1])
-                sparse = SparseDelivered(n, data["delivered_counts"].astype(np.int64),
-                                         data["delivered_keys"].astype(np.int64))
+                f: _member(z, f, path) for f in files
+                if f not in parts and (names is None or f in names)}
+            for name in PAIR_SETS:
+                if f"{name}_keys" not in files or (names is not None and name not in names):
+                    continue
+                if name in files:
+                    raise TraceFileError(f"{path}: {name} both dense and sparse")
+                n = int(doc["agents"]) if doc else int(_member(z, "positions", path).shape[1])
+                sparse = SparseDelivered(n, _member(z, f"{name}_counts", path),
+                                         _member(z, f"{name}_keys", path))
                 sparse.check()
-                out["delivered"] = sparse
-    except (OSError, ValueError, KeyError, zipfile.BadZipFile) as exc:
-        if isinstance(exc, TraceFileError):
-            raise
+                out[name] = sparse
+    except TraceFileError:
+        raise
+    except Exception as exc:  # any failure to parse these bytes: not readable
+        # zipfile, zlib and numpy's header parser raise many kinds (BadZipFile, zlib.error,
+        # EOFError, ValueError, tokenize.TokenError, MemoryError for an absurd shape, ...)
         raise TraceFileError(f"{path}: not a readable trace file: {exc}") from exc
     return out
 
 
 def load_arrays(path: Path, names: Sequence[str] | None = None) -> dict[str, np.ndarray]:
-    """``read_trace`` with ``delivered`` dense (K, N, N) bool, whatever the stored form."""
-    return {name: value.dense() if isinstance(value, SparseDelivered) else value
-            for name, value in read_trace(path, names).items()}
+    """``read_trace`` with every array dense, whatever the stored form: ``delivered`` and
+    ``dropped_to`` (K, N, N) bool, ``delivery_latency`` (K, N, N) float64 (NaN where no
+    delivery was published)."""
+    raw = read_trace(path, None if names is None else [*names, "delivered"])
+    out = {name: value.dense() if isinstance(value, SparseDelivered) else value
+           for name, value in raw.items()}
+    lat = out.get("delivery_latency")
+    if lat is not None and lat.ndim == 1:  # one per delivery (version 3)
+        delivered = raw["delivered"]
+        pairs = delivered if isinstance(delivered, SparseDelivered) else \
+            SparseDelivered.from_dense(delivered)
+        dense = np.full(pairs.counts.size * pairs.n ** 2, np.nan)
+        dense[np.repeat(np.arange(pairs.counts.size), pairs.counts) * pairs.n ** 2
+              + pairs.keys] = lat
+        out["delivery_latency"] = dense.reshape(pairs.counts.size, pairs.n, pairs.n)
+    return {k: v for k, v in out.items() if names is None or k in names}

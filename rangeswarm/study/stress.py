@@ -13,6 +13,7 @@ Trials that lose an edge are written as scenario TOML files that replay them exa
 from __future__ import annotations
 
 import csv
+import io
 import statistics
 from collections.abc import Callable, Sequence
 from dataclasses import asdict, dataclass, field, replace
@@ -23,6 +24,7 @@ import numpy as np
 
 from rangeswarm.engine.sim import simulate_batch
 from rangeswarm.model.checks import within
+from rangeswarm.runs.atomic import write_text
 from rangeswarm.runs.compare import compare_traces
 from rangeswarm.runs.provenance import now, provenance, write_json
 from rangeswarm.runs.trace import Trace
@@ -278,8 +280,8 @@ def write_reproducers(result: StressResult, out: Path) -> None:
         s = replace(s, name=name)
         path = out / "reproducers" / f"{name}.toml"
         path.parent.mkdir(parents=True, exist_ok=True)
-        path.write_text(reproducer_text(s, row.first_lost, row.lost_edges,
-                                        row.numerical_lost_edges))
+        write_text(path, reproducer_text(s, row.first_lost, row.lost_edges,
+                                         row.numerical_lost_edges))
         result.trials[idx] = replace(row, reproducer=str(path))
 
 
@@ -299,7 +301,7 @@ def policy_summary(result: StressResult, policy: str) -> dict[str, Any]:
     horizon_free = {
         f"{name}_{stat}": value
         for name in ("consensus_time", "consensus_energy")
-        for stat, value in zip(("median", "ci_low", "ci_high"),
+        for stat, value in zip(("median", "lo", "hi"),
                                median_interval([getattr(r, name) for r in rows], seed),
                                strict=True)
     }
@@ -398,10 +400,11 @@ def write_outputs(results: StressResult | Sequence[StressResult], out: Path,
 
 
 def _write_csv(path: Path, rows: list[dict[str, Any]], columns: Sequence[str] = ()) -> None:
-    with path.open("w", newline="") as f:
-        w = csv.DictWriter(f, fieldnames=list(columns or rows[0]))
-        w.writeheader()
-        w.writerows({k: "" if v is None else v for k, v in row.items()} for row in rows)
+    text = io.StringIO(newline="")
+    w = csv.DictWriter(text, fieldnames=list(columns or rows[0]))
+    w.writeheader()
+    w.writerows({k: "" if v is None else v for k, v in row.items()} for row in rows)
+    write_text(path, text.getvalue())  # whole or not at all
 
 
 def emulate_trials(result: StressResult, out: Path, count: int, emulate: Emulate,

@@ -25,7 +25,7 @@ from typing import Any
 
 from rangeswarm.model.policies import resolve as resolve_policy
 from rangeswarm.spec.limits import require_scenario_fits
-from rangeswarm.spec.scenario import ScenarioError, parse, to_toml
+from rangeswarm.spec.scenario import ScenarioError, parse, read_toml, to_toml
 from rangeswarm.study.generate import parse_kind
 from rangeswarm.study.relative import FORMS, Relative, parse_relative, resolve
 from rangeswarm.study.stress import Grid, StressConfig, trial_scenario
@@ -118,9 +118,9 @@ def load_sweep(path: Path) -> tuple[dict[str, Any], list[Group]]:
     if not path.is_file():
         raise SweepError(f"{path}: no such sweep file")
     try:
-        data = tomllib.loads(path.read_text())
-    except tomllib.TOMLDecodeError as exc:
-        raise SweepError(f"{path}: not valid TOML: {exc}") from exc
+        data = read_toml(path)
+    except ScenarioError as exc:  # not readable, not UTF-8, not TOML
+        raise SweepError(str(exc)) from None
     base: dict[str, Any] = {}
     groups: list[Group] = []
     allowed = sorted({*SETTINGS, *PARAMS, "policies", "grid", "zip"} - {"policy"})

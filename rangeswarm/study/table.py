@@ -63,7 +63,7 @@ def format_table(results: StressResult | Sequence[StressResult],
 
 
 def _interval(summary: dict[str, Any], name: str) -> str:
-    med, low, high = (summary[f"{name}_{s}"] for s in ("median", "ci_low", "ci_high"))
+    med, low, high = (summary[f"{name}_{s}"] for s in ("median", "lo", "hi"))
     return f"{_g(med)}[{_g(low)},{_g(high)}]"  # no blank: one token per column
 
 
