@@ -43,11 +43,10 @@ from rangeswarm.channel.rtfaults import RtFaults
 from rangeswarm.channel.rtobserver import RtTelemetry
 from rangeswarm.channel.rtprocs import RtChildren, RtRouter
 from rangeswarm.channel.shell import MOVE_TOLERANCE
+from rangeswarm.engine.rtassume import representative
 from rangeswarm.engine.rtworld import Outgoing, RtWorld, latency_warning
 from rangeswarm.engine.steplog import StepLog
-from rangeswarm.engine.world import StepRow, Transmissions
 from rangeswarm.model.policies import resolve
-from rangeswarm.model.spatial import Deliveries
 from rangeswarm.net.auth import Credentials, Tls, process_user
 from rangeswarm.net.bridge import Inbox, Liveliness, loopback
 from rangeswarm.net.ready import ReadyIds, agent_token, viz_token
@@ -60,7 +59,8 @@ from rangeswarm.runs.tracefile import write_trace
 from rangeswarm.spec.pin import digest_env
 from rangeswarm.spec.scenario import Scenario, to_toml
 from rangeswarm.wire.mac import Keys, sealer
-from rangeswarm.wire.realtime import RtReport, RtStart, RtWireError, decode_report
+from rangeswarm.wire.messages import WireError
+from rangeswarm.wire.realtime import RtReport, RtStart, decode_report
 
 log = logging.getLogger("channel")
 LEAD = 0.3  # s between RtStart and the epoch t0 (every agent has it by then)
@@ -190,10 +190,10 @@ class _Run:
         def decode(b: bytes, key_expr: str) -> RtReport:
             tail = key_expr.rsplit("/", 1)[-1]
             if not (tail.isdecimal() and int(tail) < n and tail == str(int(tail))):
-                raise RtWireError(f"key {key_expr}: no such agent", "bad_id")
+                raise WireError(f"key {key_expr}: no such agent", "bad_id")
             rep = decode_report(sealer(self.keys, tail, key_expr).open(b), n, K)
             if rep.agent != int(tail):
-                raise RtWireError(f"report of agent {rep.agent} on {key_expr}",
+                raise WireError(f"report of agent {rep.agent} on {key_expr}",
                                   "impersonation")
             self._check_move(rep)
             return rep
@@ -435,7 +435,7 @@ class _Run:
         bound = s.gamma * s.T * (rep.k - last)
         scale = 1.0 + float(np.max(np.abs(w.latest[rep.agent])))
         if gap > bound * (1.0 + MOVE_TOLERANCE) + MOVE_TOLERANCE * scale:
-            raise RtWireError(f"agent {rep.agent}: moved {gap:.6g} in {rep.k - last} own "
+            raise WireError(f"agent {rep.agent}: moved {gap:.6g} in {rep.k - last} own "
                               f"steps, more than gamma T per step", "too_far")
 
     def _log_steps(self, upto: int) -> None:
@@ -445,12 +445,7 @@ class _Run:
         w, steplog = self.world, self.steplog
         assert steplog is not None
         for k in range(steplog.steps, upto):
-            i, j = np.divmod(w.heard_keys(k), w.n)
-            pairs = Deliveries(i, j, np.zeros(i.size), w.n)
-            air = Transmissions(k, w.positions[k], w.sent[k], w.ranges[k],
-                                np.zeros(w.n, dtype=np.int64),  # next_k: not logged
-                                pairs, w.energy[k], w.lost[k], w.dropped[k], ~w.down[k])
-            steplog.append(StepRow(air, w.controls[k], w.positions[k + 1]))
+            steplog.append(w.row(k))
 
     def _write(self, started: float, reason: str, codes: list[int | None],
                malformed: int, rejected: dict[str, int]) -> Trace:
@@ -477,8 +472,10 @@ class _Run:
             summary["recording"] = recording_status(self.children, self.scenario.steps,
                                                     self.observer, out)
         summary["latency_warning"] = latency_warning(summary["latency_ms"], summary["period_s"])
-        if summary["latency_warning"]:
-            log.warning("channel: warning: %s", summary["latency_warning"])
+        summary["representative"], summary["representative_reason"] = representative(
+            summary["realtime_model"], int((world.last_k + 1).sum()), summary["latency_warning"])
+        if not summary["representative"]:
+            log.warning("channel: warning: %s", summary["representative_reason"])
         summary["provenance"] = provenance("emulator", "realtime", now(started))
         write_json(out / "summary.json", summary)
         return trace

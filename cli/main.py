@@ -25,7 +25,8 @@ from pathlib import Path  # noqa: E402
 from typing import TYPE_CHECKING, NoReturn  # noqa: E402
 
 from rangeswarm.model.checks import MAX_INT  # noqa: E402
-from rangeswarm.model.policies import PolicyError, resolve  # noqa: E402
+from rangeswarm.model.policies import BUILTIN as POLICIES  # noqa: E402
+from rangeswarm.model.policies import COMPARED, PolicyError, resolve  # noqa: E402
 from rangeswarm.runs.atomic import WriteFailed, write_text  # noqa: E402
 from rangeswarm.runs.progress import ProgressBar  # noqa: E402
 from rangeswarm.runs.provenance import provenance, version  # noqa: E402
@@ -69,6 +70,7 @@ if _MAIN:
 
 USER_ERRORS = (ScenarioError, PolicyError, ScheduleKindError, FileNotFoundError,
                NotADirectoryError, PermissionError, VizError, RunDirError, TooLarge)
+POLICY_HELP = f"{', '.join(POLICIES)} or package.module:function"  # the registry's names
 
 
 WRITE_FAILED = 1  # exit status when a file could not be written (docs/runs.md)
@@ -117,7 +119,7 @@ def add_run_arguments(p: argparse.ArgumentParser, kind: str, scenario_help: str)
                    "refused if not empty, unless --force")
     p.add_argument("--force", action="store_true",
                    help="--out names a previous run directory: replace it whole")
-    p.add_argument("--policy", help="override the scenario's range policy")
+    p.add_argument("--policy", help=f"override the scenario's range policy ({POLICY_HELP})")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
     add_record_options(p)
 
@@ -143,8 +145,8 @@ def cmd_run(args: argparse.Namespace) -> int:
         raise CommandError("--insecure turns off what --auth asks for: give one of them")
     if args.clock == "realtime":
         return cmd_run_realtime(args)
-    if args.speed is not None or args.drift is not None:
-        raise CommandError("--speed and --drift need --clock realtime")
+    if args.speed is not None or args.drift is not None or args.strict:
+        raise CommandError("--speed, --drift and --strict need --clock realtime")
 
     def check(scenario: Scenario) -> None:
         require_lockstep(scenario, "the lockstep clock")
@@ -246,6 +248,9 @@ def cmd_run_realtime(args: argparse.Namespace) -> int:
     recording = " (recording " + observer[1] + ")" if observer and observer[0] == "--record" \
         else ""
     print(f"run directory: {out}{recording}")
+    if not summary["representative"]:  # the last line: a batch cannot miss it
+        print(f"not representative: {summary['representative_reason']}")
+        return 3 if args.strict else 0
     return 0
 
 
@@ -432,6 +437,10 @@ def build_parser() -> argparse.ArgumentParser:
                    help="realtime: relative clock drift, one value or one per agent, each in "
                    "(-0.5, 0.5): agent i's period is (T / X) * (1 + D_i) (overrides the "
                    "scenario's agents[i].drift)")
+    p.add_argument("--strict", action="store_true",
+                   help="realtime: exit 3 when the run is not representative (more than 1 %% "
+                   "of the reports broke the real-time model's assumptions, or the report "
+                   "latency swamps the period)")
     p.set_defaults(func=cmd_run)
 
     p = sub.add_parser("scenario", help="generate or show scenarios",
@@ -444,7 +453,7 @@ def build_parser() -> argparse.ArgumentParser:
     r.add_argument("--seed", type=seed_int, default=0, help="root seed (default 0)")
     r.add_argument("--schedule", default="sync",
                    help=f"send schedule kind: {', '.join(SCHEDULE_KINDS)} (default sync)")
-    r.add_argument("--policy", default="alg1", help="range policy (default alg1)")
+    r.add_argument("--policy", default="alg1", help=f"range policy ({POLICY_HELP}; default alg1)")
     r.add_argument("--steps", type=positive_int, default=300, help="steps K (default 300)")
     r.add_argument("--T", type=float, default=None,
                    help="sampling period (default min(0.1, 0.5/N))")
@@ -471,7 +480,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--schedule", default=None,
                    help=f"send schedule kind: {', '.join(SCHEDULE_KINDS)} (default random:1-5)")
     p.add_argument("--policies", default=None,
-                   help="comma-separated range policies (default fixed,lemma,alg1,safe)")
+                   help=f"comma-separated range policies ({POLICY_HELP}; default "
+                   f"{','.join(COMPARED)})")
     p.add_argument("--steps", default=None, metavar="K",
                    help="steps K (default 300), or Ctc: C times the consensus time scale "
                    "spacing sqrt(N) / gamma, in steps of T (docs/stress.md)")

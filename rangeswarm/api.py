@@ -14,7 +14,7 @@ from typing import TYPE_CHECKING, Any
 
 from rangeswarm.engine.sim import simulate, simulate_batch
 from rangeswarm.model.policies import BUILTIN as POLICIES
-from rangeswarm.model.policies import PlanInput, Policy, PolicyError
+from rangeswarm.model.policies import PlanInput, Policy, PolicyError, PolicySpec
 from rangeswarm.model.policies import resolve as resolve_policy
 from rangeswarm.model.schedules import At, Every, Random, Schedule
 from rangeswarm.runs.compare import compare_traces
@@ -42,7 +42,7 @@ if TYPE_CHECKING:
 
 __all__ = [
     "PAPER", "POLICIES", "AgentSpec", "Allow", "At", "Crash", "Energy", "Every", "Faults",
-    "MissingPandas", "PlanInput", "Policy", "PolicyError", "Random", "Scenario",
+    "MissingPandas", "PlanInput", "Policy", "PolicyError", "PolicySpec", "Random", "Scenario",
     "ScenarioError", "Schedule", "Trace", "build", "compare_traces", "emulate", "load",
     "load_run", "parse", "random_scenario", "resolve_policy", "save_run", "simulate",
     "simulate_batch", "stress_trials", "to_toml", "version",

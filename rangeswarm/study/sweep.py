@@ -23,6 +23,7 @@ from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any
 
+from rangeswarm.model.policies import COMPARED
 from rangeswarm.model.policies import resolve as resolve_policy
 from rangeswarm.spec.limits import require_scenario_fits
 from rangeswarm.spec.scenario import ScenarioError, parse, read_toml, to_toml
@@ -38,7 +39,7 @@ PARAMS: dict[str, type] = {
 }
 SETTINGS: dict[str, type] = {"trials": int, "seed": int}  # one value per run, not an axis
 DEFAULTS: dict[str, Any] = {"schedule": "random:1-5", "steps": 300, "seed": 0,
-                            "policy": ("fixed", "lemma", "alg1", "safe")}
+                            "policy": COMPARED}
 
 
 Group = list[tuple[str, list[Any]]]  # axes that advance together, each with its values
