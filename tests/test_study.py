@@ -203,3 +203,18 @@ def test_api_bad_input_is_the_commands_message(tmp_path: Path) -> None:
         rs.stress_trials(agents=4, trials=2, workers=2, scheduler="tcp://127.0.0.1:1")
     with pytest.raises(ValueError, match="emulate: give out"):
         rs.stress_trials(agents=4, trials=2, steps=5, emulate=1)
+
+
+def test_a_zipped_axis_makes_no_panels_of_the_plot(tmp_path: Path) -> None:
+    """steps zipped with agents follows it (its value differs with gamma here, since t_c
+    does): the plot against agents has one panel per gamma, none per steps."""
+    from rangeswarm.viz.sweepplot import facets, sweep_of
+
+    out = stress(tmp_path, "z", "--policies", "safe", "--T", "0.5/N", "--param", "gamma=1,2",
+                 "--zip", "agents=4,5", "steps=2tc,3tc")
+    sweep = sweep_of(json.loads((out / "stress.json").read_text()), "t")
+    assert len({(r["agents"], r["steps"]) for r in sweep.rows}) == 4  # steps varies at an N
+    assert facets(sweep, "agents") == ["gamma"]
+    assert main(["plot", str(out), "--format", "png", "--x", "agents",
+                 "--metric", "consensus_time_median"]) == 0
+    assert (out / "plots" / "consensus_time_median-vs-agents.png").is_file()

@@ -34,6 +34,7 @@ class Sweep:
     axes: list[str]
     policies: list[str]
     title: str
+    zipped: tuple[tuple[str, ...], ...] = ()  # axes that advance together (--zip)
 
 
 def sweep_of(doc: dict[str, Any], title: str) -> Sweep:
@@ -44,8 +45,9 @@ def sweep_of(doc: dict[str, Any], title: str) -> Sweep:
                 isinstance(r.get("trials_with_lost_edge"), int):
             r["lossy_share"] = r["trials_with_lost_edge"] / r["trials"]
     axes = [str(a) for a in (doc.get("sweep") or {}).get("axes") or []]
+    zipped = tuple(tuple(str(a) for a in g) for g in (doc.get("sweep") or {}).get("zip") or [])
     policies = list(dict.fromkeys(str(r.get("policy")) for r in rows))
-    return Sweep(rows, axes, policies, title)
+    return Sweep(rows, axes, policies, title, zipped)
 
 
 def _number(x: Any) -> bool:
@@ -102,10 +104,11 @@ def choose_x(sweep: Sweep, x: str | None) -> str | None:
 
 def facets(sweep: Sweep, x: str) -> list[str]:
     """The swept parameters other than ``x`` that vary at a given x (one panel per value
-    of them); an axis zipped with x (one value per value of x) is no facet."""
+    of them); an axis zipped with x (one value per value of x, or a member of x's --zip
+    group, whose values follow x's) is no facet."""
     out = []
     for a in sweep.axes:
-        if a == x:
+        if a == x or any(a in g and x in g for g in sweep.zipped):
             continue
         per_x: dict[Any, set[Any]] = {}
         for r in sweep.rows:
