@@ -12,12 +12,12 @@ import pytest
 from rangeswarm.runs.progress import ProgressBar, Weighted, eta
 from rangeswarm.study.stress import (
     StressConfig,
-    format_table,
     plan_batches,
     run_batch,
     run_stress,
     trial_cost,
 )
+from rangeswarm.study.table import format_table
 
 
 class Clock:
