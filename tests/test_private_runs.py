@@ -68,13 +68,14 @@ def test_run_directories_are_private(tmp_path: Path, monkeypatch: pytest.MonkeyP
         assert stat.S_IMODE(d.stat().st_mode) == 0o700, d
 
 
-@pytest.mark.parametrize("module", ["rangeswarm.agents", "rangeswarm.agents.realtime"])
-def test_child_refuses_a_swapped_scenario(module: str, tmp_path: Path) -> None:
+@pytest.mark.parametrize("clock", ["lockstep", "realtime"])
+def test_child_refuses_a_swapped_scenario(clock: str, tmp_path: Path) -> None:
     path = tmp_path / "scenario.toml"
     path.write_text(to_toml(replace(PAPER, steps=10).with_policy("fixed")))  # the swap
     env = os.environ | digest_env(to_toml(PAPER))  # what the launcher wrote and pinned
-    done = subprocess.run([sys.executable, "-m", module, "--connect", "tcp/127.0.0.1:9",
-                           "--run", "r", "--id", "0", "--scenario", str(path)],
+    done = subprocess.run([sys.executable, "-m", "rangeswarm.agents", "--clock", clock,
+                           "--connect", "tcp/127.0.0.1:9", "--run", "r", "--id", "0",
+                           "--scenario", str(path)],
                           env=env, capture_output=True, text=True, timeout=120)
     assert done.returncode == 2, done.stderr
     assert done.stderr.count("\n") == 1 and "not the scenario the launcher wrote" in \
