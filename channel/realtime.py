@@ -116,7 +116,7 @@ def emulate_realtime(scenario: Scenario, out: Path, *, speed: float = 1.0,
                          "one agent's process)")
     resolve(scenario.policy)  # a policy that cannot be imported fails here, before any child
     out = private_dir(Path(out), str(out))  # the children read it (rangeswarm.runs.rundir)
-    write_text(out / "scenario.toml", to_toml(scenario))
+    write_text(out / "scenario.toml", to_toml(scenario), mode=0o600)  # the children read it
     job = _Run(scenario, out, speed, drifts, port or free_port(), ready_timeout, quiet,
                Tls.generate() if tls else None, auth,
                Keys.generate() if (auth if macs is None else macs) else None,

@@ -80,3 +80,12 @@ def test_child_refuses_a_swapped_scenario(clock: str, tmp_path: Path) -> None:
     assert done.returncode == 2, done.stderr
     assert done.stderr.count("\n") == 1 and "not the scenario the launcher wrote" in \
         done.stderr, done.stderr
+
+
+def test_the_scenario_the_children_read_is_this_users_only(tmp_path: Path) -> None:
+    """The emulator's step log writes scenario.toml, which every child reads: mode 0600."""
+    from rangeswarm.engine.steplog import StepLog
+
+    log = StepLog(tmp_path, PAPER)
+    log.close()
+    assert stat.S_IMODE((tmp_path / "scenario.toml").stat().st_mode) == 0o600

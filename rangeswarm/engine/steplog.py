@@ -70,7 +70,7 @@ class StepLog:
 
     def __init__(self, out: Path, scenario: Scenario) -> None:
         out.mkdir(parents=True, exist_ok=True)
-        write_text(out / "scenario.toml", to_toml(scenario))
+        write_text(out / "scenario.toml", to_toml(scenario), mode=0o600)  # the children read it
         self.path = out / LOG_NAME
         self.dtype = record_dtype(scenario.n)
         self.steps = 0
