@@ -172,12 +172,33 @@ class Outgoing(Protocol):
     def put(self, payload: bytes) -> Any: ...
 
 
+class Clock(Protocol):
+    """An agent's clock: ``now()``, and ``tick(k, due)``, when it takes the tick of its own
+    step k that is due at ``due``."""
+
+    def now(self) -> float: ...
+    def tick(self, k: int, due: float) -> float: ...
+
+
+class WallClock:
+    """The wall clock, ticks on time (a virtual clock in the tests makes them late the way
+    a busy machine does)."""
+
+    def now(self) -> float:
+        return time.time()
+
+    def tick(self, k: int, due: float) -> float:
+        return due
+
+
+WALL = WallClock()
+
+
 async def tick_loop(agent: RtAgent, inbox: Incoming, start: RtStart, pub: Outgoing,
                     drift: float, seal: Sealer = NO_MAC,
                     refused: Callable[[], tuple[tuple[str, int], ...]] = tuple,
-                    clock: Callable[[], float] = time.time) -> None:
-    """Tick until the own step K; the step-K report carries ``refused()``. ``clock``: the
-    wall clock of a run (the event loop's own time on a virtual clock, in tests)."""
+                    clock: Clock = WALL) -> None:
+    """Tick until the own step K; the step-K report carries ``refused()``."""
     period = agent.T / start.speed * (1.0 + drift)
 
     async def drain() -> None:
@@ -188,8 +209,8 @@ async def tick_loop(agent: RtAgent, inbox: Incoming, start: RtStart, pub: Outgoi
     try:
         while True:
             due = start.t0 + agent.k * period
-            await asyncio.sleep(max(0.0, due - clock()))
-            report = agent.transmit(clock())
+            await asyncio.sleep(max(0.0, clock.tick(agent.k, due) - clock.now()))
+            report = agent.transmit(clock.now())
             if agent.done:
                 report = replace(report, refused=refused())
             wire = seal.seal(report.to_wire())
@@ -197,7 +218,7 @@ async def tick_loop(agent: RtAgent, inbox: Incoming, start: RtStart, pub: Outgoi
             if agent.done:
                 agent.final = wire
                 return
-            await asyncio.sleep(max(0.0, due + SETTLE * period - clock()))
+            await asyncio.sleep(max(0.0, due + SETTLE * period - clock.now()))
             agent.act()
     finally:
         drainer.cancel()

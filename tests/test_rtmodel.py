@@ -1,8 +1,9 @@
 """The real-time model (docs/policies.md, section 8): the window bound F8 on generated
 timelines, ``safe_rt`` (equal to ``safe`` in lockstep, its missing-ack rule), the
-``[realtime]`` key, and whole real-time runs replayed in model time (tests/rtdes.py): with
-the assumptions respected nothing is lost; with them broken every lost edge is explained by
-a counted violation. No process, no clock: the timing is generated."""
+``[realtime]`` key, and whole real-time runs of the production drivers on a virtual clock
+(tests/virtual_clock.py): with the assumptions respected nothing is lost; with them broken
+every lost edge is explained by a counted violation. No process, no wall clock: the timing
+is generated."""
 
 from __future__ import annotations
 
@@ -12,7 +13,7 @@ import numpy as np
 import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
-from rtdes import Replay
+from virtual_clock import run_virtual
 
 from rangeswarm.engine.rtworld import RtWorld
 from rangeswarm.engine.sim import simulate
@@ -166,9 +167,9 @@ def replay(s: Scenario, seed: int, back: float, late: float = 0.0, factor: float
         rest[j, k] = total - part
         return float(part)
 
-    return Replay(s, lag=lag, transit=lambda j, k: rest.get((j, k), 0.0),
-                  back=lambda j, k: float(back * T * rng.uniform()), drift=drift,
-                  crash=crash or {}).run()
+    return run_virtual(s, transit=lambda j, k: rest.get((j, k), 0.0),
+                       back=lambda j, k: float(back * T * rng.uniform()), drift=drift,
+                       lag=lag, crash=crash)
 
 
 @settings(max_examples=25, deadline=None)

@@ -1,6 +1,7 @@
 """The production real-time drivers (the channel's RtService, the agents' tick_loop) on a
-virtual clock: deterministic at any load, and equal to the discrete-event replay of the
-same timelines (tests/rtdes.py, which the model's tests drive)."""
+virtual clock (tests/virtual_clock.py): a run completes and converges, and a timeline
+gives one world, whatever the machine's load (the real-time model's tests,
+tests/test_rtmodel.py, drive this tier with generated timelines)."""
 
 from __future__ import annotations
 
@@ -9,7 +10,6 @@ import dataclasses
 import numpy as np
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
-from rtdes import Replay
 from virtual_clock import run_virtual
 
 from rangeswarm.spec.scenario import load
@@ -35,22 +35,19 @@ def test_the_virtual_run_completes_and_reaches_consensus() -> None:
     assert spread < 1e-3, spread
 
 
-@settings(max_examples=25, deadline=None, suppress_health_check=[HealthCheck.too_slow])
-@given(st.integers(0, 2**32 - 1), st.sampled_from(["safe_rt", "alg1", "lemma"]))
-def test_production_drivers_equal_the_replay_on_generated_timelines(seed: int,
-                                                                    policy: str) -> None:
-    """Report transits and delivery delays drawn per (agent, own step), within a period:
-    the channel's service and the agents' tick loops give the replay's world exactly."""
+@settings(max_examples=10, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+@given(st.integers(0, 2**32 - 1), st.sampled_from(["safe_rt", "alg1"]), st.booleans())
+def test_a_timeline_gives_one_world(seed: int, policy: str, crash: bool) -> None:
+    """Tick lags, report transits and delivery delays drawn per (agent, own step), and a
+    crash: two runs of one timeline give the same world, array for array."""
     s = drifted(40, policy)
     rng = np.random.default_rng(seed)
-    base = 1e-6 * (1 + np.arange(s.n))  # distinct: no two events at one instant
-    go = rng.uniform(0.0, 0.4 * s.T, (s.n, s.steps + 1)) + base[:, None]
-    ret = rng.uniform(0.0, 0.4 * s.T, (s.n, s.steps + 1)) + base[:, None]
-
-    def transit(j: int, k: int) -> float:
-        return float(go[j, k])
-
-    def back(j: int, k: int) -> float:
-        return float(ret[j, k])
-
-    same_world(run_virtual(s, transit, back), Replay(s, transit=transit, back=back).run())
+    late = rng.uniform(0.0, 0.3 * s.T, (s.n, s.steps + 1)) * (rng.random((s.n, s.steps + 1))
+                                                              < 0.3)
+    go = rng.uniform(0.0, 0.4 * s.T, (s.n, s.steps + 1))
+    ret = rng.uniform(0.0, 0.4 * s.T, (s.n, s.steps + 1))
+    runs = [run_virtual(s, lambda j, k: float(go[j, k]), lambda j, k: float(ret[j, k]),
+                        lag=lambda j, k: float(late[j, k]), crash={1: 20} if crash else {})
+            for _ in range(2)]
+    same_world(*runs)
+    assert runs[0].final and (runs[0].gone[1] if crash else not runs[0].gone.any())

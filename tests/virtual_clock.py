@@ -4,14 +4,22 @@
 jumps to the next timer instead of waiting, so ``asyncio.sleep`` and ``call_later`` cost
 no wall time and a run is deterministic at any machine load. ``run_virtual`` drives the
 channel's ``RtService`` (the very object the channel process uses) and every agent's
-``tick_loop`` (the agent process's) on it: each report reaches the channel ``transit(j, k)``
-model seconds after its tick (in order per agent), each delivery and ack reaches its agent
-``back(j, k)`` after the channel publishes it, all through the wire codec. Speed 1, epoch 0.
+``tick_loop`` (the agent process's) on it: agent j takes the tick of its own step k
+``lag(j, k)`` after its due time (a busy machine), each report reaches the channel
+``transit(j, k)`` model seconds after its tick (in order per agent), each delivery and ack
+reaches its agent ``back(j, k)`` after the channel publishes it, all through the wire
+codec; ``crash`` kills agents for good at their own steps (the scenario's crash faults,
+handled by the service as the channel process handles them). ``drift``: the clocks' true
+drifts (default: the declared ones). Speed 1, epoch 0.
 """
 
 from __future__ import annotations
 
 import asyncio
+import collections
+import dataclasses
+import heapq
+import itertools
 import selectors
 from collections.abc import Callable
 from typing import Any
@@ -20,7 +28,7 @@ from rangeswarm.agents.realtime import RtAgent, tick_loop
 from rangeswarm.channel.rtfaults import RtFaults
 from rangeswarm.channel.rtservice import RtService
 from rangeswarm.engine.rtworld import Outgoing, RtWorld
-from rangeswarm.spec.scenario import Scenario
+from rangeswarm.spec.scenario import Crash, Scenario
 from rangeswarm.wire.realtime import RtStart, decode_incoming, decode_report
 
 Delay = Callable[[int, int], float]  # (agent, own step) -> model seconds
@@ -65,47 +73,86 @@ def _zero(_j: int, _k: int) -> float:
     return 0.0
 
 
+class _Late:
+    """Agent j's clock on the loop: ticks taken ``lag(j, k)`` after their due time."""
+
+    def __init__(self, loop: VirtualLoop, j: int, lag: Delay) -> None:
+        self.loop, self.j, self.lag = loop, j, lag
+
+    def now(self) -> float:
+        return self.loop.time()
+
+    def tick(self, k: int, due: float) -> float:
+        return due + self.lag(self.j, k)
+
+
 def run_virtual(s: Scenario, transit: Delay = _zero, back: Delay = _zero,
-                drift: list[float] | None = None) -> RtWorld:
+                drift: list[float] | None = None, lag: Delay = _zero,
+                crash: dict[int, int] | None = None) -> RtWorld:
     """Run ``s`` under the real-time clock on a virtual clock; the channel's world."""
     drifts = [a.drift for a in s.agents] if drift is None else drift
+    if crash:
+        s = dataclasses.replace(s, faults=dataclasses.replace(
+            s.faults, crashes=tuple(Crash(i, k) for i, k in sorted(crash.items()))))
     loop = VirtualLoop()
     try:
-        return loop.run_until_complete(_run(loop, s, transit, back, drifts))
+        return loop.run_until_complete(_run(loop, s, transit, back, drifts, lag))
     finally:
         loop.close()
 
 
 async def _run(loop: VirtualLoop, s: Scenario, transit: Delay, back: Delay,
-               drifts: list[float]) -> RtWorld:
+               drifts: list[float], lag: Delay) -> RtWorld:
     n, K = s.n, s.steps
     world = RtWorld(s, 1.0)
     faults = RtFaults(s, drifts, 1.0)
     faults.t0 = 0.0
+    ticks: list[asyncio.Task[None]] = []
+
+    def crash(i: int, _k: int, _restart: int) -> None:  # the process is killed: no restart
+        world.gone[i] = True
+        ticks[i].cancel()
     inboxes: list[asyncio.Queue[Any]] = [asyncio.Queue() for _ in range(n)]
+    on_way: list[list[tuple[float, int, Any]]] = [[] for _ in range(n)]
+    order = itertools.count()
 
     def send(out: Outgoing) -> None:  # channel -> agent, through the wire codec
         message = decode_incoming(out.message.to_wire(), n, K)
-        loop.call_later(back(out.to, out.k), inboxes[out.to].put_nowait, message)
+        at = loop.time() + back(out.to, out.k)
+        heapq.heappush(on_way[out.to], (at, next(order), message))
+        loop.call_at(at, arrive, out.to)  # ties at one instant: in publication order
 
-    service = RtService(world, faults, 1.0, send, loop.time)
+    def arrive(j: int) -> None:
+        inboxes[j].put_nowait(heapq.heappop(on_way[j])[2])
+
+    service = RtService(world, faults, 1.0, send, loop.time, crash)
     service.t0 = 0.0
     arrived = [0.0] * n  # each agent's latest report arrival: one link keeps the order
 
     class Link:
         def __init__(self, j: int) -> None:
             self.j = j
+            self.queue: collections.deque[Any] = collections.deque()
 
         def put(self, payload: bytes) -> None:  # agent -> channel
             rep = decode_report(payload, n, K)
             at = max(arrived[self.j], loop.time() + transit(self.j, rep.k))
             arrived[self.j] = at
-            loop.call_at(at, lambda: service.on_report(rep, loop.time()))
+            self.queue.append(rep)  # timers due at one instant may run in any order:
+            loop.call_at(at, self.arrive)  # each arrival takes the oldest report
+
+        def arrive(self) -> None:
+            service.on_report(self.queue.popleft(), loop.time())
 
     agents = [RtAgent(s, j) for j in range(n)]
     start = RtStart(0.0, 1.0)
-    await asyncio.gather(*[tick_loop(a, inboxes[j], start, Link(j), drifts[j],
-                                     clock=loop.time) for j, a in enumerate(agents)])
+    ticks += [asyncio.create_task(tick_loop(a, inboxes[j], start, Link(j), drifts[j],
+                                            clock=_Late(loop, j, lag)))
+              for j, a in enumerate(agents)]
+    await asyncio.gather(*ticks, return_exceptions=True)
+    for task in ticks:
+        if not task.cancelled() and task.exception() is not None:
+            raise task.exception()  # type: ignore[misc]
     while not world.final or service.held:  # reports and held deliveries on their way
         await asyncio.sleep(s.T)
     return world

@@ -19,7 +19,6 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-from rangeswarm.runs.atomic import replacing
 from rangeswarm.viz.options import VizError, add_figure_options
 from rangeswarm.viz.sweepplot import choose_x, facets, line_figure, metrics, sweep_of
 
@@ -157,7 +156,6 @@ def write_plots(run_dir: Path, out: Path | None = None,
     import matplotlib
 
     matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
 
     doc = read_stress(run_dir)
     data = load_stress(run_dir, doc)
@@ -177,15 +175,9 @@ def write_plots(run_dir: Path, out: Path | None = None,
         for metric in chosen or known:
             figures[f"{metric}-vs-{x}"] = line_figure(sweep, metric, x, facets(sweep, x),
                                                      xscale, yscale)
-    paths = []
-    for name, figure in figures.items():
-        for fmt in formats:
-            path = out / f"{name}.{fmt}"
-            with replacing(path) as f:  # whole or not at all
-                figure.savefig(f, dpi=dpi, format=fmt)
-            paths.append(path)
-        plt.close(figure)
-    return paths
+    from rangeswarm.viz.figures import save
+
+    return [p for name, figure in figures.items() for p in save(figure, out, name, formats, dpi)]
 
 
 def categorical(data: StressData) -> dict[str, Any]:
