@@ -77,12 +77,12 @@ def test_trials_csv_table_and_summary_count_them(tmp_path: Path,
     assert main(["stress", "--agents", "8", "--trials", "15", "--steps", "300", "--seed", "1",
                  "--policies", "alg1", "--quiet", "--out", str(out)]) == 0
     table = capsys.readouterr().out.splitlines()
-    with (out / "trials.csv").open() as f:
-        rows = list(csv.DictReader(f))
+    with (out / "trials.csv").open() as f:  # after the provenance line
+        rows = list(csv.DictReader(line for line in f if not line.startswith("#")))
     assert [(r["lost_edges"], r["numerical_lost_edges"]) for r in rows if r["trial"] in
             ("3", "14")] == [("1", "1"), ("3", "2")]
     with (out / "summary.csv").open() as f:
-        summary = next(csv.DictReader(f))
+        summary = next(csv.DictReader(line for line in f if not line.startswith("#")))
     lost = sum(int(r["lost_edges"]) for r in rows)
     numerical = sum(int(r["numerical_lost_edges"]) for r in rows)
     assert 0 < numerical < lost and summary["numerical_lost_edges"] == str(numerical)

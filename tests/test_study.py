@@ -23,8 +23,8 @@ BASE = ["stress", "--trials", "4", "--seed", "3", "--quiet"]
 
 
 def rows(out: Path, name: str) -> list[dict[str, str]]:
-    with (out / name).open() as f:
-        table = list(csv.DictReader(f))
+    with (out / name).open() as f:  # after the provenance line
+        table = list(csv.DictReader(line for line in f if not line.startswith("#")))
     for r in table:
         if r.get("reproducer"):
             r["reproducer"] = Path(r["reproducer"]).name  # under the run's own directory
