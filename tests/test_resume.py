@@ -158,7 +158,7 @@ def test_a_torn_last_line_is_left_out_and_a_damaged_line_refused(
      "point 1: gamma is 2.0 in the recorded run, 3.0 here"),
     (["--trials", "16", "--param", "gamma=0.5"],
      "the recorded run has 2 point(s), these arguments make 1"),
-    (["--trials", "16", "--param", "spacing=1.5"], "the recorded run sweeps gamma, these "
+    (["--trials", "16", "--param", "spacing=1.5,2"], "the recorded run sweeps gamma, these "
      "arguments spacing"),
     (["--out", "x"], "--resume DIR writes into DIR: give no --out or --force with it"),
 ])

@@ -27,6 +27,7 @@ from rangeswarm.study.audit import Edge
 from rangeswarm.study.stress import (
     CHUNK,
     Batch,
+    Grid,
     Key,
     Progress,
     StressConfig,
@@ -67,7 +68,7 @@ class Recorded:
 def header(sweep: Sweep) -> dict[str, Any]:
     """The first line of a new journal."""
     return {"journal": FORMAT, "rangeswarm": version(), "code": code_digest(),
-            "started": now(), "axes": list(sweep.axes),
+            "started": now(), "axes": list(sweep.axes), "grid": asdict(sweep.grid),
             "points": [asdict(p) for p in sweep.points]}
 
 
@@ -92,13 +93,17 @@ def _sweep(head: dict[str, Any], where: str) -> Sweep:
         points = tuple(StressConfig(**{**p, "policies": tuple(p["policies"])})
                        for p in head["points"])
         axes = tuple(head["axes"])
+        g = head.get("grid") or {"axes": axes}  # how the points were made (labels, zips)
+        grid = Grid(tuple(g["axes"]), tuple(g.get("labels", ())),
+                    tuple(tuple(z) for z in g.get("zipped", ())),
+                    tuple((str(k), str(v)) for k, v in g.get("relative", ())))
         for i, cfg in enumerate(points):
             check_point(cfg, f"point {i}")
     except (KeyError, TypeError, ValueError) as exc:
         raise JournalError(f"{where}: the recorded run is not readable: {exc}") from None
     if not points:
         raise JournalError(f"{where}: the recorded run has no points")
-    return Sweep(points, axes)
+    return Sweep(points, axes, grid)
 
 
 def read(out: Path) -> Recorded:
@@ -157,12 +162,16 @@ def check(recorded: Recorded, sweep: Sweep, where: str) -> None:
             f"{str(head.get('code'))[:12]}), this is {version()} (code sha256:"
             f"{code_digest()[:12]}): resume with the code that started it")
     there, here = recorded.sweep, sweep
-    if there.axes != here.axes:
-        raise JournalError(f"{where}: the recorded run sweeps {', '.join(there.axes) or 'nothing'}"
-                           f", these arguments {', '.join(here.axes) or 'nothing'}")
     if len(there.points) != len(here.points):
         raise JournalError(f"{where}: the recorded run has {len(there.points)} point(s), "
                            f"these arguments make {len(here.points)}")
+    shape = [(g.axes, g.zipped, g.relative) for g in (there.grid, here.grid)]  # not labels:
+    if shape[0] != shape[1]:  # the points' values differ then, and say so below
+        raise JournalError(f"{where}: the recorded run sweeps "
+                           f"{', '.join(there.grid.axes) or 'nothing'}, these arguments "
+                           f"{', '.join(here.grid.axes) or 'nothing'}"
+                           + ("" if there.grid.axes != here.grid.axes else
+                              " (zipped or relative otherwise)"))
     for i, (a, b) in enumerate(zip(there.points, here.points, strict=True)):
         for name, value in asdict(a).items():
             if value != getattr(b, name):
