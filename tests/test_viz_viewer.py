@@ -66,8 +66,10 @@ def test_viewer_screenshot_shows_the_swarm(tmp_path: Path) -> None:
     shown, nothing = colour_counts(swarm), colour_counts(blank)
     assert min(shown) > 500, f"agent colours missing from the world view: {shown}"
     assert max(nothing) < 50, f"the empty recording shows agent colours: {nothing}"
-    brightness = matplotlib.image.imread(swarm)[..., :3].std()
-    assert brightness > 3 * matplotlib.image.imread(blank)[..., :3].std()
+    # the empty recording's view holds the grey grid and scale only; the run's is coloured
+    chroma = [float(np.ptp(matplotlib.image.imread(f)[..., :3], axis=-1).mean())
+              for f in (swarm, blank)]
+    assert chroma[0] > 0.005 and chroma[0] > 10 * chroma[1], chroma
 
 
 @pytest.mark.system("vulkan")
