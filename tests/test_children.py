@@ -108,6 +108,13 @@ def _descendants(pid: int) -> list[psutil.Process]:
     return []
 
 
+def _cmdline(proc: psutil.Process) -> str:
+    """A process's command line, "" once it is gone or a zombie (it may go at any time)."""
+    with contextlib.suppress(psutil.Error):
+        return " ".join(proc.cmdline())
+    return ""
+
+
 def _kill_tree(launcher: subprocess.Popen[bytes], children: list[psutil.Process]) -> None:
     """Whatever a test left running: the launcher, its descendants and ``children``."""
     for proc in _descendants(launcher.pid) + children:
@@ -134,8 +141,7 @@ def test_launcher_killed_during_start_up_leaves_no_children(recorded: bool,
         deadline = time.monotonic() + 60
         while time.monotonic() < deadline:  # the first agent process exists: start-up
             children = _descendants(launcher.pid)
-            if any("agents" in " ".join(c.cmdline()) for c in children
-                   if c.is_running()):
+            if any("agents" in _cmdline(c) for c in children):
                 break
             time.sleep(0.01)
         else:

@@ -13,6 +13,7 @@ an existing file or a device (`--record /dev/full`, `figures --out FILE`).
 from __future__ import annotations
 
 import contextlib
+import gc
 import io
 import json
 import math
@@ -264,6 +265,7 @@ def test_cli_exits_0_or_2_with_one_line(args: list[str], body: bytes,
         root = Path(tmp)
         argv = resolve_args(args, root, body)
         out, err = io.StringIO(), io.StringIO()
+        gc.collect()  # what earlier examples left warns now, not inside this call
         with contextlib.chdir(root), contextlib.redirect_stdout(out), \
                 contextlib.redirect_stderr(err), warnings.catch_warnings(record=True) as caught:
             warnings.simplefilter("always")
@@ -275,4 +277,5 @@ def test_cli_exits_0_or_2_with_one_line(args: list[str], body: bytes,
     event(f"{' '.join(args[:2]) if args else '(none)'}: exit {status}")
     assert status in (0, 2), (argv, status, err.getvalue())
     if status == 2:
-        assert len(lines) == 1 and not caught, (argv, err.getvalue(), caught)
+        assert len(lines) == 1 and not caught, (argv, err.getvalue(), [
+            (w.category.__name__, str(w.message), w.filename, w.lineno) for w in caught])
