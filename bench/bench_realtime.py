@@ -2,9 +2,9 @@
 
 ``python bench/bench_realtime.py [--speeds 1 10 20] [--steps 100] [--repeat 1]``
 
-For each speed, ``channel.emulate_realtime`` runs the built-in ``paper`` scenario (4 agent
-processes) for ``--steps`` own steps and reports the medians over repeats of: report
-latency p50 / p99 (agent stamp -> channel arrival), the timer lag p50 / p99 (agent's send
+For each speed, ``channel.emulate(..., clock="realtime")`` runs the built-in ``paper``
+scenario (4 agent processes) for ``--steps`` own steps and reports the medians over repeats
+of: report latency p50 / p99 (agent stamp -> channel arrival), the timer lag p50 / p99 (agent's send
 stamp minus its due tick time), the final spread and lost edges. The ratio column is each
 speed's latency p50 over the first speed's.
 """
@@ -20,7 +20,7 @@ from pathlib import Path
 
 import numpy as np
 
-from rangeswarm.channel.realtime import emulate_realtime
+from rangeswarm.channel.emulator import emulate
 from rangeswarm.runs.tracefile import load_arrays
 from rangeswarm.spec.scenario import load
 
@@ -29,7 +29,7 @@ def one(speed: float, steps: int) -> dict[str, float]:
     scenario = dataclasses.replace(load("paper"), steps=steps)
     with tempfile.TemporaryDirectory() as tmp:
         out = Path(tmp) / "run"
-        emulate_realtime(scenario, out, speed=speed)
+        emulate(scenario, out, clock="realtime", speed=speed)
         s = json.loads((out / "summary.json").read_text())
         data = load_arrays(out / "trace.npz")
         due = np.arange(steps + 1)[:, None] * s["period_s"]

@@ -2,7 +2,7 @@
 
 ``python bench/bench_rtfaults.py [--speed 10] [--steps 200] [--repeat 3]``
 
-Each row runs ``channel.emulate_realtime`` (4 agent processes, no recording) with one
+Each row runs ``channel.emulate(..., clock="realtime")`` (4 agent processes, no recording) with one
 fault and reports medians over repeats:
 
 - ``loss 0.2``: the share of in-range deliveries dropped (the seeded law's rate is 0.2);
@@ -27,7 +27,7 @@ from typing import Any
 
 import numpy as np
 
-from rangeswarm.channel.realtime import emulate_realtime
+from rangeswarm.channel.emulator import emulate
 from rangeswarm.model.faults import delivery_delays
 from rangeswarm.runs.tracefile import load_arrays
 from rangeswarm.spec.scenario import Crash, Faults, Scenario, load
@@ -36,7 +36,7 @@ from rangeswarm.spec.scenario import Crash, Faults, Scenario, load
 def run(scenario: Scenario, speed: float) -> tuple[dict[str, Any], dict[str, np.ndarray]]:
     with tempfile.TemporaryDirectory() as tmp:
         out = Path(tmp) / "run"
-        emulate_realtime(scenario, out, speed=speed)
+        emulate(scenario, out, clock="realtime", speed=speed)
         summary = json.loads((out / "summary.json").read_text())
         arrays = load_arrays(out / "trace.npz")
     return summary, arrays

@@ -6,8 +6,8 @@ built-in, ``rangeswarm.model.policies.BUILTIN``)
 
 Cases: ``paper`` (4 agents, every step, no drift) and ``team`` (a generated 8-agent team on
 ``random:1-3`` schedules with declared drifts of +2 % and -2 %, alternating). For each case,
-policy and speed, ``--runs`` real-time runs (``channel.emulate_realtime``: own timers, no
-barrier, delivery on arrival) with the real-time model's bound L set to ``--latency-ms``
+policy and speed, ``--runs`` real-time runs (``channel.emulate(..., clock="realtime")``: own
+timers, no barrier, delivery on arrival) with the real-time model's bound L set to ``--latency-ms``
 wall milliseconds (``[realtime] latency`` = latency_ms / 1000 * speed model seconds), and
 the lockstep figures (``simulate``, which the lockstep emulator equals). Prints per row:
 runs whose assumptions held (no report late, early, skipped or stale:
@@ -33,7 +33,7 @@ from typing import Any
 
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 
-from rangeswarm.channel.realtime import emulate_realtime
+from rangeswarm.channel.emulator import emulate
 from rangeswarm.engine.sim import simulate
 from rangeswarm.model.policies import BUILTIN
 from rangeswarm.spec.scenario import Realtime, Scenario, load
@@ -99,7 +99,7 @@ def main() -> None:
                     summaries = []
                     for r in range(args.runs):
                         out = Path(tmp) / f"{cname}-{policy}-{speed:g}-{r}"
-                        emulate_realtime(s, out, speed=speed)
+                        emulate(s, out, clock="realtime", speed=speed)
                         summaries.append(json.loads((out / "summary.json").read_text()))
                         print(f"  {cname} {policy} x{speed:g}: run {r + 1}/{args.runs}",
                               end="\r", file=sys.stderr, flush=True)

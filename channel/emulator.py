@@ -1,89 +1,42 @@
-"""``emulate``: one run of the Zenoh emulator, from a Scenario to a run directory.
+"""``emulate``: one run of the Zenoh emulator under either clock, from a Scenario to a run
+directory, and ``serve``: the lockstep channel alone, for agents started elsewhere.
 
-This process is the channel: it hosts the router (a Python Zenoh session in router mode on
-tcp/127.0.0.1:PORT, a free port per run), spawns the N agent processes (and an optional
-observer, ``python -m rangeswarm.viz --connect ... --run ...``), waits for their ready tokens, runs
-the lockstep clock and writes the run directory as it goes. Whatever happens (completion,
-SIGINT/SIGTERM, a dead agent), every child is stopped and the completed steps end up in
-trace.npz and summary.json.
+channel.launch does what both clocks share (the router, the children, the signals, the
+summary); channel.lockstep and channel.realtime run their clocks.
 """
 
 from __future__ import annotations
 
 import asyncio
-import contextlib
-import logging
-import os
+import math
 import re
-import signal
-import socket
 import uuid
-from collections.abc import Callable, Iterator, Sequence
-from dataclasses import dataclass
+from collections.abc import Callable, Sequence
 from pathlib import Path
-from typing import Any
 
-import zenoh
-
-from rangeswarm.channel.faults import FaultDriver, wait_until
-from rangeswarm.channel.procs import ChildFailed, Children, process_blocks, python_module
-from rangeswarm.channel.recording import recording_status
-from rangeswarm.channel.shell import AgentLost, ChannelShell, StartTimeout, StepTimeout
-from rangeswarm.engine.steplog import StepLog, finish, recover
-from rangeswarm.engine.world import World
+from rangeswarm.channel.launch import (
+    VIZ,
+    EmulationError,
+    Interrupted,
+    Setup,
+    Timeouts,
+    free_port,
+)
+from rangeswarm.channel.lockstep import LockstepRun
+from rangeswarm.channel.realtime import RealtimeRun, run_drift
 from rangeswarm.model.policies import resolve
-from rangeswarm.net.auth import Credentials, Tls, process_user
-from rangeswarm.net.bridge import loopback, router_config
-from rangeswarm.net.ready import ReadyIds, agent_token, viz_token
-from rangeswarm.runs.atomic import WriteFailed
+from rangeswarm.net.bridge import loopback
 from rangeswarm.runs.progress import ProgressBar
-from rangeswarm.runs.provenance import provenance
 from rangeswarm.runs.rundir import private_dir
 from rangeswarm.runs.trace import Trace
 from rangeswarm.spec.engines import require_lockstep
-from rangeswarm.spec.pin import digest_env
-from rangeswarm.spec.scenario import Scenario, to_toml
-from rangeswarm.wire.bundle import block_name
+from rangeswarm.spec.scenario import Scenario
 from rangeswarm.wire.mac import Keys
 
-log = logging.getLogger("channel")
-VIZ = tuple(python_module("rangeswarm.viz"))
-START_WINDOW = max(8, 4 * (os.cpu_count() or 1))  # agent processes starting at once
-
-
-class EmulationError(RuntimeError):
-    """A run that could not complete (a child failed, a start timed out); ``trace`` holds
-    the completed steps, also written to the run directory."""
-
-    def __init__(self, message: str, trace: Trace | None = None) -> None:
-        super().__init__(message)
-        self.trace = trace
-
-
-class Interrupted(KeyboardInterrupt):
-    """SIGINT or SIGTERM stopped the run; ``trace`` holds the completed steps."""
-
-    def __init__(self, signum: int, trace: Trace | None = None) -> None:
-        super().__init__(f"interrupted by {signal.Signals(signum).name}")
-        self.signum = signum
-        self.trace = trace
-
-
-@dataclass(frozen=True)
-class Timeouts:
-    """Seconds to wait for: ready tokens, one round of reports (a hung agent), agents
-    leaving after the run, the observer's exit."""
-
-    ready: float = 60.0
-    step: float = 30.0
-    agents_exit: float = 5.0
-    observer_exit: float = 30.0
-
-
-def free_port() -> int:
-    with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as s:
-        s.bind(("127.0.0.1", 0))
-        return int(s.getsockname()[1])
+__all__ = ["EmulationError", "Interrupted", "Timeouts", "emulate", "free_port", "run_key",
+           "serve"]
+CLOCKS = ("lockstep", "realtime")
+TIMEOUTS, SERVE_TIMEOUTS = Timeouts(), Timeouts(ready=600.0)  # the defaults
 
 
 def run_key(name: str) -> str:
@@ -98,11 +51,14 @@ def emulate(
     out: Path,
     quiet: bool = True,
     *,
+    clock: str = "lockstep",
+    speed: float | None = None,
+    drift: Sequence[float] | None = None,
     observer: Sequence[str] | None = None,
     observer_cmd: Sequence[str] = VIZ,
     port: int | None = None,
     run: str | None = None,
-    timeouts: Timeouts = Timeouts(),
+    timeouts: Timeouts = TIMEOUTS,
     progress: Callable[[int, int], None] | None = None,
     express: bool = True,
     auth: bool = True,
@@ -111,38 +67,59 @@ def emulate(
     bundle: bool = True,
     macs: bool | None = None,
 ) -> Trace:
-    """Run ``scenario`` on real processes; write ``out`` and return its Trace.
+    """Run ``scenario`` on real processes under ``clock``; write ``out`` and return its Trace.
 
-    The channel (this process) listens on tcp/127.0.0.1:``port`` (a free port by default)
-    and spawns the agent processes, ``agents_per_process`` agents in each (ceil(N / M)
-    processes). observer: extra arguments of an observer to start
+    ``clock``: "lockstep" (a barrier over each round: the trace equals the simulator's) or
+    "realtime" (every agent on its own wall-clock timer, period T / ``speed`` s, default
+    1; ``drift``: per-agent clock drift overriding the scenario's ``agents[i].drift``;
+    both only under this clock). The channel (this process) listens on
+    tcp/127.0.0.1:``port`` (a free port by default) and spawns the agent processes,
+    ``agents_per_process`` agents in each (ceil(N / M) processes; crash faults act on one
+    agent's process and need M = 1). observer: extra arguments of an observer to start
     before the clock (None: no observer); it is run as ``observer_cmd --connect EP --run
     RUN *observer`` and must declare the liveliness token ``swarm/<run>/ready/viz``.
     ``progress(done, total)`` is called after each completed step (default: a
-    ProgressBar unless quiet). ``express``: Zenoh express publication of reports and
-    deliveries (see bench/bench_emulator.py). Raises Interrupted on SIGINT/SIGTERM (when
-    called from the main thread) and EmulationError when a child fails; the run
-    directory holds the completed steps in both cases. ``auth`` (default; False is
-    ``swarm run --insecure``): per-run Zenoh credentials for every child and an allow-list
-    access control on the router (rangeswarm.net.auth); ``macs`` (default: as ``auth``): every
-    message authenticated with per-run keys (rangeswarm.wire.mac); ``tls``: a TLS endpoint with
-    a certificate made for the run (rangeswarm.net.auth). ``bundle``: processes of several agents
-    send one bundled report and get one bundled delivery per step (rangeswarm.wire.bundle);
-    False: one message per agent each way, as with one agent per process.
+    ProgressBar unless quiet). ``express`` (lockstep): Zenoh express publication of
+    reports and deliveries (see bench/bench_emulator.py). Raises Interrupted on
+    SIGINT/SIGTERM (when called from the main thread) and EmulationError when a child
+    fails (or, in real time, nothing arrives for a while); the run directory holds the
+    completed steps in both cases. ``auth`` (default; False is ``swarm run
+    --insecure``): per-run Zenoh credentials for every child and an allow-list access
+    control on the router (rangeswarm.net.auth); ``macs`` (default: as ``auth``): every
+    message authenticated with per-run keys (rangeswarm.wire.mac); ``tls``: a TLS
+    endpoint with a certificate made for the run (rangeswarm.net.auth). ``bundle``
+    (lockstep): processes of several agents send one bundled report and get one bundled
+    delivery per step (rangeswarm.wire.bundle); False: one message per agent each way.
     """
-    require_lockstep(scenario, "the lockstep clock")
-    resolve(scenario.policy)  # a policy that cannot be imported fails here, before any child
+    if clock not in CLOCKS:
+        raise ValueError(f"clock: lockstep or realtime, got {clock!r}")
+    realtime, rate = clock == "realtime", 1.0 if speed is None else speed
+    if realtime:
+        if not rate > 0 or not math.isfinite(rate):
+            raise ValueError(f"speed: must be positive, got {speed!r}")
+        drifts = run_drift(scenario, drift)
+    elif speed is not None or drift is not None:
+        raise ValueError("speed and drift: only under the real-time clock (clock=\"realtime\")")
+    else:
+        require_lockstep(scenario, "the lockstep clock")
     if agents_per_process > 1 and scenario.faults.crashes:
         raise ValueError("agents per process > 1 works without crash faults (they act on "
                          "one agent's process)")
+    resolve(scenario.policy)  # a policy that cannot be imported fails here, before any child
     listen = loopback(port or free_port())
-    setup = _Setup(listen.replace("tcp/", "tls/", 1) if tls else listen,
-                   run or "r" + uuid.uuid4().hex[:12], spawn=True, observer=observer,
-                   observer_cmd=observer_cmd, express=express, timeouts=timeouts, auth=auth,
-                   per_process=agents_per_process, bundle=bundle,
-                   keys=Keys.generate() if (auth if macs is None else macs) else None)
+    setup = Setup(listen.replace("tcp/", "tls/", 1) if tls else listen,
+                  run or ("rt" if realtime else "r") + uuid.uuid4().hex[:12], spawn=True,
+                  observer=observer, observer_cmd=observer_cmd, express=express,
+                  timeouts=timeouts, auth=auth, per_process=agents_per_process,
+                  bundle=bundle, keys=Keys.generate() if (auth if macs is None else macs)
+                  else None, tls=tls)
     # the children read scenario.toml from it: this user's only (rangeswarm.runs.rundir)
-    return _execute(scenario, private_dir(Path(out), str(out)), setup, progress, quiet)
+    out = private_dir(Path(out), str(out))
+    progress = progress or ProgressBar("realtime" if realtime else "emulate",
+                                       enabled=not quiet)
+    if realtime:
+        return _execute(RealtimeRun(scenario, out, setup, rate, drifts, progress))
+    return _execute(LockstepRun(scenario, out, setup, progress))
 
 
 def serve(
@@ -154,7 +131,7 @@ def serve(
     run: str | None = None,
     zenoh_config: str | None = None,
     wait_viz: bool = False,
-    timeouts: Timeouts = Timeouts(ready=600.0),
+    timeouts: Timeouts = SERVE_TIMEOUTS,
     progress: Callable[[int, int], None] | None = None,
     keys: Keys | None = None,
 ) -> Trace:
@@ -172,232 +149,20 @@ def serve(
     if scenario.faults.crashes:
         raise EmulationError("scheduled crashes need `emulate` (the launcher kills and "
                              "restarts the agent processes); serve cannot")
-    setup = _Setup(listen, run or run_key(out.resolve().name), spawn=False,
-                   wait_viz=wait_viz, zenoh_config=zenoh_config, timeouts=timeouts,
-                   keys=keys, auth=False)
-    return _execute(scenario, out, setup, progress, quiet)
+    setup = Setup(listen, run or run_key(out.resolve().name), spawn=False,
+                  wait_viz=wait_viz, zenoh_config=zenoh_config, timeouts=timeouts,
+                  keys=keys, auth=False)
+    return _execute(LockstepRun(scenario, out, setup, progress or ProgressBar(
+        "emulate", enabled=not quiet)))
 
 
-@dataclass(frozen=True)
-class _Setup:
-    listen: str
-    run: str
-    spawn: bool  # start the agents here (emulate) or wait for external ones (serve)
-    observer: Sequence[str] | None = None
-    observer_cmd: Sequence[str] = VIZ
-    wait_viz: bool = False
-    zenoh_config: str | None = None
-    express: bool = True
-    timeouts: Timeouts = Timeouts()
-    auth: bool = True  # spawned children: per-run credentials and the allow-list
-    per_process: int = 1  # agents per spawned process
-    bundle: bool = True  # packed processes use the bundled wire
-    keys: Keys | None = None  # the run's message keys (None: no tags)
-
-    def blocks(self, n: int) -> list[tuple[int, ...]]:
-        return process_blocks(n, self.per_process)
-
-    def bundle_blocks(self, n: int) -> list[str] | None:
-        """The blocks whose bundles the channel takes: the packed processes' (none with one
-        agent per process); None (any) for agents started elsewhere."""
-        if not self.spawn:
-            return None
-        return [block_name(b[0], b[-1]) for b in self.blocks(n) if len(b) > 1 and self.bundle]
-
-
-def _execute(scenario: Scenario, out: Path, setup: _Setup,
-             progress: Callable[[int, int], None] | None, quiet: bool) -> Trace:
-    job = _Run(scenario, out, setup, progress or ProgressBar("emulate", enabled=not quiet))
+def _execute(job: LockstepRun | RealtimeRun) -> Trace:
     trace = asyncio.run(job.main())
     if job.signum is not None:
         raise Interrupted(job.signum, trace)
+    if isinstance(job.error, EmulationError):
+        job.error.trace = trace
+        raise job.error
     if job.error is not None:
         raise EmulationError(str(job.error), trace) from job.error
     return trace
-
-
-@contextlib.contextmanager
-def _open_router(config: zenoh.Config, creds: Credentials | None) -> Iterator[zenoh.Session]:
-    if creds is None:
-        with zenoh.open(config) as session:
-            yield session
-        return
-    with creds.router(config) as secured:
-        session = zenoh.open(secured)
-    with session:
-        yield session
-
-
-class _Run:
-    def __init__(self, scenario: Scenario, out: Path, setup: _Setup,
-                 progress: Callable[[int, int], None]) -> None:
-        self.scenario, self.out, self.setup, self.progress = scenario, out, setup, progress
-        self.run, self.timeouts = setup.run, setup.timeouts
-        self.signum: int | None = None
-        self.error: Exception | None = None
-        self.reason = "completed"
-        self.ended = False
-        self.faults: FaultDriver | None = None
-        self.waited_observer = False  # the observer already had its time after the end
-        self.origin = provenance("emulator", "lockstep")  # summary.json: who ran, from when
-        self.steplog: StepLog | None = None
-
-    def _on_signal(self, signum: int, task: asyncio.Task[Any]) -> None:
-        if self.signum is None:
-            self.signum = signum
-            task.cancel()
-
-    @contextlib.contextmanager
-    def _signals(self) -> Iterator[None]:
-        loop, task = asyncio.get_running_loop(), asyncio.current_task()
-        assert task is not None
-        installed = []
-        for sig in (signal.SIGINT, signal.SIGTERM):
-            try:
-                loop.add_signal_handler(sig, self._on_signal, sig, task)
-                installed.append(sig)
-            except (ValueError, RuntimeError):  # not the main thread
-                pass
-        try:
-            yield
-        finally:
-            for sig in installed:
-                loop.remove_signal_handler(sig)
-
-    async def main(self) -> Trace:
-        steplog = StepLog(self.out, self.scenario)
-        setup, n = self.setup, self.scenario.n
-        # spawned processes declare their ready tokens under secret ids (channel.ready)
-        ready = ReadyIds.generate([*map(process_user, setup.blocks(n)), "viz"]) \
-            if setup.spawn else ReadyIds({})
-        creds = Credentials.generate(self.run, setup.blocks(n), ready=ready) \
-            if setup.auth and setup.spawn else None
-        tls = Tls.generate() if setup.listen.startswith("tls/") and setup.spawn else None
-
-        pinned = digest_env(to_toml(self.scenario))  # the children check scenario.toml
-
-        def child_env(user: str) -> dict[str, str]:
-            return (creds.env(user) if creds else {}) | (tls.env() if tls else {}) | \
-                ready.env(user) | pinned
-
-        tokens = [agent_token(self.run, i, ready.get(process_user(b)))
-                  for b in setup.blocks(n) for i in b]
-
-        children = Children(self.out / "logs", setup.keys, child_env)
-        children.steps_done = lambda: steplog.steps
-        self.steplog = steplog
-        shell: ChannelShell | None = None
-        try:
-            config = router_config(self.setup.listen, self.setup.zenoh_config)
-            if tls is not None:
-                tls.router(config)
-            with self._signals(), _open_router(config, creds) as session:
-                shell = ChannelShell(session, self.run, n, asyncio.get_running_loop(),
-                                     setup.express, setup.keys, self.scenario.gamma,
-                                     setup.bundle_blocks(n), tokens,
-                                     viz_token(self.run, ready.get("viz")))
-                try:
-                    await self._drive(shell, steplog, children)
-                    await self._wind_down(shell, children)
-                except* (ChildFailed, AgentLost, StartTimeout, StepTimeout,
-                         WriteFailed) as group:  # WriteFailed: steps.bin, a full disk
-                    self.error = group.exceptions[0]
-                    self.reason = "failed"
-                finally:
-                    self._end(shell)
-                    # an observer interrupted mid-run gets a moment to record its queue
-                    children.stop(observer_drain=0.0 if self.waited_observer else 0.5)
-                    shell.close()
-        except asyncio.CancelledError:
-            if self.signum is None:
-                raise
-            self.reason = "interrupted"
-        finally:
-            children.stop()
-            steplog.close()
-            if self.reason == "interrupted" and self._clock_done():
-                self.reason = "completed"  # the signal came after the last step
-            extra = {"engine": "emulator", "provenance": self.origin, "run": self.run,
-                     "reason": self.reason,
-                     "malformed_reports": shell.malformed if shell else 0,
-                     "rejected": shell.rejected if shell else {},
-                     "rejected_by_agents": dict(sorted(shell.refused_by_agents.items()))
-                     if shell else {},
-                     "authenticated": {"credentials": creds is not None,
-                                       "messages": setup.keys is not None},
-                     "taken": dict(sorted(shell.taken.items())) if shell else {},
-                     "events": self.faults.events if self.faults else [],
-                     "epoch": self.faults.t0 if self.faults else None}
-            if self.setup.observer is not None:
-                extra["recording"] = recording_status(
-                    children, self.scenario.steps, self.setup.observer, self.out)
-            try:
-                trace = finish(self.out, extra)
-            except WriteFailed as exc:  # a full disk: steps.bin holds the steps
-                self.error = self.error if isinstance(self.error, WriteFailed) else exc
-                trace = recover(self.out)
-        return trace
-
-    def _clock_done(self) -> bool:
-        return self.steplog is not None and self.steplog.steps == self.scenario.steps
-
-    async def _drive(self, shell: ChannelShell, steplog: StepLog, children: Children) -> None:
-        setup = self.setup
-        if setup.observer is not None:
-            children.start_observer(setup.observer_cmd, setup.listen, self.run,
-                                    setup.observer)
-        faults = self.faults = self._fault_driver(shell, children)
-        shell.tolerate_deaths = setup.spawn
-        if setup.spawn:
-            shell.confirm_death = lambda i: children.died(i, lambda: shell.alive(i))
-        async with asyncio.TaskGroup() as tg:
-            # spawned agents: their exit codes and stderr; external ones: their tokens
-            watch = tg.create_task(
-                children.watch(lambda i: bool(shell.finished[i] or faults.down[i]))
-                if setup.spawn else shell.watch_agents())
-            if setup.spawn:
-                await children.start_agents(
-                    self.scenario.n, setup.listen, self.run, self.out / "scenario.toml",
-                    setup.express, setup.per_process, setup.bundle,
-                    lambda ids: all(shell.alive(i) for i in ids),
-                    shell.ready.wait_change, START_WINDOW, self.timeouts.ready)
-            await shell.wait_ready(setup.observer is not None or setup.wait_viz,
-                                   self.timeouts.ready)
-            children.clock_started = True  # from now on the recorder may die: no abort
-            await shell.run_clock(World(self.scenario), steplog, self.progress,
-                                  self.timeouts.step, faults)
-            shell.retire()  # every final report is in: the agents may leave
-            watch.cancel()
-
-    def _fault_driver(self, shell: ChannelShell, children: Children) -> FaultDriver:
-        """Crashes kill and restart the spawned agent processes (not possible in serve)."""
-        if not self.setup.spawn:
-            return FaultDriver(self.scenario)
-
-        async def respawn(i: int, k: int, position: Any) -> None:
-            if not await wait_until(lambda: not shell.alive(i),
-                                    shell.ready.wait_change, self.timeouts.ready):
-                raise StartTimeout(f"agent {i}: the crashed process's token is still alive")
-            children.restart_agent(i, k, position)
-
-        return FaultDriver(self.scenario, children.kill_agent, respawn)
-
-    async def _wind_down(self, shell: ChannelShell, children: Children) -> None:
-        """After a complete clock: let agents leave, end the telemetry, wait for the
-        observer (asynchronously, so that a signal still stops everything at once)."""
-        await children.wait_agents(self.timeouts.agents_exit)
-        self._end(shell)
-        self.waited_observer = True
-        if not await children.wait_observer(self.timeouts.observer_exit):
-            log.warning("channel: observer still running %g s after the end; stopping it",
-                        self.timeouts.observer_exit)
-
-    def _end(self, shell: ChannelShell) -> None:
-        """Publish the EndRecord, once."""
-        if self.ended:
-            return
-        self.ended = True
-        reason = "interrupted" if self.signum is not None and not self._clock_done() \
-            else self.reason
-        with contextlib.suppress(zenoh.ZError):
-            shell.publish_end(reason)

@@ -1,5 +1,5 @@
-"""The emulator's child processes: the agents (one or several per process) and an
-optional observer.
+"""The emulator's child processes under either clock: the agents (one or several per
+process) and an optional observer.
 
 Children are started with ``subprocess`` (fork + exec, nothing of this interpreter runs in
 the child, so the Zenoh session of the channel is never forked) in a new session, so that
@@ -31,6 +31,7 @@ from rangeswarm.net.auth import process_user
 from rangeswarm.net.lifeline import PARENT_ENV
 from rangeswarm.wire.bundle import block_name
 from rangeswarm.wire.mac import KEYS_ENV, RUN_KEY_ENV, Keys
+from rangeswarm.wire.realtime import RtStart
 
 log = logging.getLogger("channel")
 
@@ -119,13 +120,19 @@ def process_blocks(n: int, per_process: int) -> list[tuple[int, ...]]:
 
 class Children:
     """Starts, watches and stops the run's child processes. ``keys``: the run's message
-    keys (rangeswarm.wire.mac); each child gets those of its own labels in its environment."""
+    keys (rangeswarm.wire.mac); each child gets those of its own labels in its environment.
+    ``drift``: the agents' clock drifts under the real-time clock (None: lockstep); once
+    its epoch is set (``start``), a (re)spawned real-time agent is told it on its command
+    line."""
 
     def __init__(self, log_dir: Path, keys: Keys | None = None,
-                 env: Callable[[str], dict[str, str]] | None = None) -> None:
+                 env: Callable[[str], dict[str, str]] | None = None,
+                 drift: Sequence[float] | None = None) -> None:
         self.log_dir = log_dir
         self.env = env  # extra environment of a child by Zenoh user (auth credentials)
         self.keys = keys
+        self.drift = drift
+        self.start: RtStart | None = None
         self.agents: list[Child] = []
         self.observer: Child | None = None
         # the recorder (observer) may die once the clock runs: the run goes on without it
@@ -135,7 +142,10 @@ class Children:
         self.observer_stopped = False  # still running at stop(): signalled
 
     def labels(self, ids: Sequence[int]) -> list[str]:
-        """The key labels of the process running ``ids``: each agent's, and its block's."""
+        """The key labels of the process running ``ids``: each agent's, and its block's
+        (lockstep) or the one of what the real-time channel sends every agent (start, end)."""
+        if self.drift is not None:
+            return [*map(str, ids), "all"]
         block = [block_name(ids[0], ids[-1])] if len(ids) > 1 else []
         return [*map(str, ids), *block]
 
@@ -233,10 +243,15 @@ class Children:
 
     def _agent_cmd(self, ids: Sequence[int]) -> list[str]:
         connect, run, scenario_path, express = self._agent_args
-        return [*python_module("rangeswarm.agents"), "--connect", connect, "--run", run,
-                "--id", *map(str, ids), "--scenario", str(scenario_path),
-                "--express" if express else "--no-express",
-                *([] if self._bundle else ["--no-bundle"])]
+        cmd = [*python_module("rangeswarm.agents"), "--connect", connect, "--run", run,
+               "--id", *map(str, ids), "--scenario", str(scenario_path)]
+        if self.drift is None:
+            return [*cmd, "--express" if express else "--no-express",
+                    *([] if self._bundle else ["--no-bundle"])]
+        epoch = [] if self.start is None else [
+            f"--epoch={self.start.t0!r}", f"--speed={self.start.speed!r}"]
+        return [*cmd, "--clock", "realtime", "--drift", *(repr(self.drift[i]) for i in ids),
+                *epoch]
 
     def _process_of(self, i: int) -> int:
         """Index in ``agents`` of the process that runs agent i."""

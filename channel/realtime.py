@@ -1,16 +1,16 @@
-"""``emulate_realtime``: the emulator under a wall-clock (``swarm run --clock realtime``).
+"""The real-time clock of a run (``emulate(..., clock="realtime")``, ``swarm run --clock
+realtime``); channel.launch does what both clocks share.
 
-The channel hosts the router, spawns the agent processes (``python -m rangeswarm.agents
---clock realtime``, one agent each or a packed block of consecutive ids, each agent with its
-own timer and drift) and the observer, if any, waits for their ready tokens and publishes
-``RtStart`` (a common epoch a little ahead, the speed). From then on there is no barrier:
-each agent ticks on its own timer and the channel handles each report on arrival
-(``RtWorld``): deliveries judged against the latest known positions, acks, energy, latency,
-and the scenario's faults (``RtFaults``: loss and held deliveries in the world, crashes as
-SIGKILLs and fresh processes, channel restarts as a new router session). When every agent's
-step-K report is in, the channel publishes ``RtEnd`` and retires its liveliness token (the
-agents leave) and writes the run directory (events.jsonl included); on SIGINT/SIGTERM or a
-failed child it stops every child and writes the completed steps.
+The agent processes are ``python -m rangeswarm.agents --clock realtime`` (one agent each or
+a packed block of consecutive ids, each agent with its own timer and drift). Once every
+ready token is in, the channel publishes ``RtStart`` (a common epoch a little ahead, the
+speed). From then on there is no barrier: each agent ticks on its own timer and the channel
+handles each report on arrival (``RtService`` over ``RtWorld``): deliveries judged against
+the latest known positions, acks, energy, latency, and the scenario's faults (``RtFaults``:
+loss and held deliveries in the world, crashes as SIGKILLs and fresh processes, channel
+restarts as a new router session). When every agent's step-K report is in, the channel
+publishes ``RtEnd`` and retires its liveliness token (the agents leave) and writes the run
+directory (events.jsonl included).
 """
 
 from __future__ import annotations
@@ -18,47 +18,30 @@ from __future__ import annotations
 import asyncio
 import contextlib
 import logging
-import signal
-import threading
 import time
-import uuid
-from collections.abc import Awaitable, Sequence
+from collections.abc import Awaitable, Callable, Sequence
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 import zenoh
 
-from rangeswarm.channel.emulator import (
-    START_WINDOW,
-    VIZ,
-    EmulationError,
-    Interrupted,
-    free_port,
-)
-from rangeswarm.channel.procs import process_blocks
-from rangeswarm.channel.recording import recording_status
+from rangeswarm.channel.launch import EmulationError, Launch, Setup
 from rangeswarm.channel.rtfaults import RtFaults
 from rangeswarm.channel.rtobserver import RtTelemetry
-from rangeswarm.channel.rtprocs import RtChildren, RtRouter
+from rangeswarm.channel.rtrouter import RtRouter
 from rangeswarm.channel.rtservice import RtService
 from rangeswarm.channel.shell import MOVE_TOLERANCE
 from rangeswarm.engine.rtassume import representative
 from rangeswarm.engine.rtworld import Outgoing, RtWorld, latency_warning
 from rangeswarm.engine.steplog import StepLog
-from rangeswarm.model.policies import resolve
-from rangeswarm.net.auth import Credentials, Tls, process_user
-from rangeswarm.net.bridge import Inbox, Liveliness, loopback
-from rangeswarm.net.ready import ReadyIds, agent_token, viz_token
-from rangeswarm.runs.atomic import write_text
-from rangeswarm.runs.progress import ProgressBar
-from rangeswarm.runs.provenance import now, provenance, write_json
-from rangeswarm.runs.rundir import private_dir
+from rangeswarm.net.bridge import Inbox, Liveliness
+from rangeswarm.net.ready import viz_token
+from rangeswarm.runs.provenance import write_json
 from rangeswarm.runs.trace import Trace, trace_arrays
 from rangeswarm.runs.tracefile import write_trace
-from rangeswarm.spec.pin import digest_env
 from rangeswarm.spec.scenario import Scenario, to_toml
-from rangeswarm.wire.mac import Keys, sealer
+from rangeswarm.wire.mac import sealer
 from rangeswarm.wire.messages import WireError
 from rangeswarm.wire.realtime import RtReport, RtStart, decode_report
 
@@ -85,111 +68,36 @@ def run_drift(scenario: Scenario, drift: Sequence[float] | None) -> list[float]:
     return check_drift(drift or [a.drift for a in scenario.agents], scenario.n)
 
 
-def emulate_realtime(scenario: Scenario, out: Path, *, speed: float = 1.0,
-                     drift: Sequence[float] | None = None, port: int | None = None,
-                     ready_timeout: float = 60.0, quiet: bool = True,
-                     observer: Sequence[str] | None = None,
-                     observer_cmd: Sequence[str] = VIZ, tls: bool = False,
-                     auth: bool = True, macs: bool | None = None,
-                     agents_per_process: int = 1) -> Trace:
-    """Run ``scenario`` in real time at ``speed`` (period T / speed s); write ``out``.
+class RealtimeRun(Launch):
+    """One real-time run: the router, the world, the faults (channel.launch: the rest)."""
 
-    ``drift``: per-agent clock drift overriding the scenario's ``agents[i].drift``.
-    ``observer``: arguments of an observer (``observer_cmd --connect EP --run RUN
-    *observer``, by default ``python -m rangeswarm.viz``) started before the clock, which gets the
-    run's telemetry (channel.rtobserver) and records it. ``tls``: a TLS endpoint with a
-    certificate made for the run (rangeswarm.net.auth.Tls), trusted by every child; ``auth``
-    (default; False is ``--insecure``): per-run Zenoh credentials for every child and the
-    allow-list access control on the router (rangeswarm.net.auth.Credentials); ``macs`` (default:
-    as ``auth``): every message authenticated with per-run keys (rangeswarm.wire.mac).
-    ``agents_per_process``: M agents in each process (ceil(N / M) processes; crash faults
-    act on one agent's process and need M = 1). Raises
-    Interrupted on SIGINT/SIGTERM (main thread) and EmulationError when a child fails or
-    nothing arrives for a while; the run directory holds the completed steps."""
-    if not speed > 0 or not np.isfinite(speed):
-        raise ValueError(f"speed: must be positive, got {speed!r}")
-    drifts = run_drift(scenario, drift)
-    if agents_per_process < 1:
-        raise ValueError(f"agents per process: must be >= 1, got {agents_per_process}")
-    if agents_per_process > 1 and scenario.faults.crashes:
-        raise ValueError("agents per process > 1 works without crash faults (they act on "
-                         "one agent's process)")
-    resolve(scenario.policy)  # a policy that cannot be imported fails here, before any child
-    out = private_dir(Path(out), str(out))  # the children read it (rangeswarm.runs.rundir)
-    write_text(out / "scenario.toml", to_toml(scenario), mode=0o600)  # the children read it
-    job = _Run(scenario, out, speed, drifts, port or free_port(), ready_timeout, quiet,
-               Tls.generate() if tls else None, auth,
-               Keys.generate() if (auth if macs is None else macs) else None,
-               agents_per_process)
-    job.observer, job.observer_cmd = observer, observer_cmd
-    return asyncio.run(job.main())
-
-
-class _Run:
-    """One real-time run: the router, the children, the world, the faults."""
-
-    def __init__(self, scenario: Scenario, out: Path, speed: float, drift: list[float],
-                 port: int, ready_timeout: float, quiet: bool, tls: Tls | None,
-                 auth: bool, keys: Keys | None = None, per_process: int = 1) -> None:
-        self.scenario, self.out, self.speed, self.drift = scenario, out, speed, drift
-        self.ready_timeout, self.quiet, self.tls = ready_timeout, quiet, tls
+    def __init__(self, scenario: Scenario, out: Path, setup: Setup, speed: float,
+                 drift: list[float], progress: Callable[[int, int], None]) -> None:
+        super().__init__(scenario, out, setup, "realtime", drift)
+        self.speed, self.drift, self.progress = speed, drift, progress
         self.world = RtWorld(scenario, speed)
         self.faults = RtFaults(scenario, drift, speed)
-        self.run, self.listen = "rt" + uuid.uuid4().hex[:12], loopback(port)
-        if tls is not None:
-            self.listen = self.listen.replace("tcp/", "tls/", 1)
-        self.per_process = per_process
-        blocks = process_blocks(scenario.n, per_process)
-        user_of = {i: process_user(b) for b in blocks for i in b}
-        ready = self.ready_ids = ReadyIds.generate([*(process_user(b) for b in blocks), "viz"])
-        self.tokens = [agent_token(self.run, i, ready.get(user_of[i])) for i in range(scenario.n)]
         self._agent_of = {t: i for i, t in enumerate(self.tokens)}
-        creds = self.creds = Credentials.generate(self.run, blocks, realtime=True,
-                                                  ready=ready) if auth else None
-
-        pinned = digest_env(to_toml(scenario))  # the children check scenario.toml
-
-        def child_env(user: str) -> dict[str, str]:
-            return (creds.env(user) if creds else {}) | (tls.env() if tls else {}) | \
-                ready.env(user) | pinned
-
-        self.keys = keys
-        self.children = RtChildren(out / "logs", drift, child_env, keys)
         self.children.steps_done = lambda: self.world.completed
         self.t0 = float("nan")
         self.tasks: set[asyncio.Task[None]] = set()  # restarts on their way
         self.window: dict[str, Any] | None = None  # the channel restart being recovered
-        self.observer: Sequence[str] | None = None
-        self.observer_cmd: Sequence[str] = VIZ
         self.telemetry: RtTelemetry | None = None
         self.ended = False
-        self.ended_waited = False  # the observer had its time after the end
         self.steplog: StepLog | None = None  # steps.bin: own steps every agent is past
         self.service = RtService(self.world, self.faults, speed, self._publish, time.time,
                                  self._crash)
 
     async def main(self) -> Trace:
         loop = asyncio.get_running_loop()
-        task = asyncio.current_task()
-        assert task is not None
-        signals: list[int] = []
-
-        def on_signal(signum: int) -> None:
-            signals.append(signum)
-            task.cancel()
-
-        if threading.current_thread() is threading.main_thread():
-            for sig in (signal.SIGINT, signal.SIGTERM):
-                loop.add_signal_handler(sig, on_signal, sig)
         started = time.time()
-        reason, error = "completed", None
-        n, K = self.scenario.n, self.scenario.steps
+        n, K, keys = self.scenario.n, self.scenario.steps, self.setup.keys
 
         def decode(b: bytes, key_expr: str) -> RtReport:
             tail = key_expr.rsplit("/", 1)[-1]
             if not (tail.isdecimal() and int(tail) < n and tail == str(int(tail))):
                 raise WireError(f"key {key_expr}: no such agent", "bad_id")
-            rep = decode_report(sealer(self.keys, tail, key_expr).open(b), n, K)
+            rep = decode_report(sealer(keys, tail, key_expr).open(b), n, K)
             if rep.agent != int(tail):
                 raise WireError(f"report of agent {rep.agent} on {key_expr}",
                                   "impersonation")
@@ -198,56 +106,47 @@ class _Run:
 
         inbox: Inbox[RtReport] = Inbox(loop, decode, 1 << 16, "channel")
         ready = Liveliness(loop, self._token_gone)
-        if self.observer is not None:
+        if self.setup.observer is not None:
             self.telemetry = RtTelemetry(self.world)
             self.faults.on_event = self.telemetry.event
-        router = self.router = RtRouter(self.listen, self.run, n, ready, inbox, self.telemetry,
-                                        self.tls, self.creds, self.keys,
+        router = self.router = RtRouter(self.open_router, self.run, n, ready, inbox,
+                                        self.telemetry, keys,
                                         viz_token(self.run, self.ready_ids.get("viz")))
         self.steplog = StepLog(self.out, self.scenario)
         try:
-            router.open()
-            await self._drive(inbox, ready)
+            with self.signals():
+                router.open()
+                await self._drive(inbox, ready)
         except asyncio.CancelledError:
-            if not signals:
+            if self.signum is None:
                 raise
-            reason = "interrupted"
-        except EmulationError as exc:
-            reason, error = "failed", exc
+            self.reason = "interrupted"
         except Exception as exc:  # a child failed (ChildFailed), Zenoh, a full disk
-            reason, error = "failed", EmulationError(str(exc))
-            error.__cause__ = exc  # the CLI reports a WriteFailed (full disk) as such
+            self.reason, self.error = "failed", exc
         finally:
             self.service.cancel()
             for t in self.tasks:
                 t.cancel()
-            self._end("interrupted" if signals else reason)
-            self.children.stop(observer_drain=0.0 if self.ended_waited else 0.5)
+            self._end("interrupted" if self.signum is not None else self.reason)
+            self.stop_children()
             router.close()
             codes = [c.proc.returncode for c in self.children.agents]
             self._log_steps(self.world.completed)
             self.steplog.close()
-            trace = self._write(started, reason, codes, inbox.rejected, dict(inbox.kinds))
-        if signals:
-            raise Interrupted(signals[0], trace)
-        if error is not None:
-            error.trace = trace
-            raise error
+            trace = self._write(started, codes, inbox.rejected, dict(inbox.kinds))
         return trace
 
     async def _drive(self, inbox: Inbox[RtReport], ready: Liveliness) -> None:
         world, children, n, K = self.world, self.children, self.scenario.n, self.scenario.steps
-        if self.observer is not None:
-            children.start_observer(self.observer_cmd, self.listen, self.run, self.observer)
+        self.start_observer()
         watch = asyncio.create_task(children.watch(
             lambda i: bool(world.last_k[i] >= K or not world.up[i])))
-        tokens = self.tokens
-        await _either(children.start_agents(  # a window, as in lockstep
-            n, self.listen, self.run, self.out / "scenario.toml", True, self.per_process, True,
+        tokens, wait = self.tokens, self.timeouts.ready
+        await _either(self.start_agents(
             lambda ids: all(tokens[i] in ready.alive or world.gone[i] for i in ids),
-            ready.wait_change, START_WINDOW, self.ready_timeout), watch)
+            ready.wait_change), watch)
         try:
-            async with asyncio.timeout(self.ready_timeout):
+            async with asyncio.timeout(wait):
                 while sum(t in ready.alive for t in tokens) + int(world.gone.sum()) < n:
                     with contextlib.suppress(TimeoutError):
                         async with asyncio.timeout(0.1):
@@ -259,7 +158,7 @@ class _Run:
             ok = sum(t in ready.alive for t in tokens)
             raise EmulationError(f"only {ok} of {n} agents (and the observer: "
                                  f"{self.router.viz_ready}) ready within "
-                                 f"{self.ready_timeout:g} s") from None
+                                 f"{wait:g} s") from None
         if self.telemetry is not None:
             self.telemetry.start(self.run, to_toml(self.scenario))
         self.t0 = self.faults.t0 = self.service.t0 = time.time() + LEAD
@@ -269,7 +168,7 @@ class _Run:
         if self.faults.channel_restarts:
             self._spawn(self._channel_restarts())
         quiet_limit = max(5.0, 50 * self.scenario.T / self.speed)
-        bar, shown = ProgressBar("realtime", enabled=not self.quiet), 0
+        shown = 0
         while not world.final:
             try:
                 async with asyncio.timeout(quiet_limit):
@@ -286,17 +185,15 @@ class _Run:
                 self.telemetry.flush()
             if world.completed != shown:
                 shown = world.completed
-                bar(shown, K)
+                self.progress(shown, K)
                 self._log_steps(world.settled)
         self._end("completed")
         self.router.retire(K)
-        await children.wait_agents(5.0)
+        await children.wait_agents(self.timeouts.agents_exit)
         if self.telemetry is not None and not await self.telemetry.drain(10.0):
             log.warning("channel: %d telemetry records never reached the observer",
                         len(self.telemetry.queue))
-        self.ended_waited = True
-        if self.observer is not None and not await children.wait_observer(30.0):
-            log.warning("channel: observer still running 30 s after the end; stopping it")
+        await self.wait_observer()
         watch.cancel()
 
     def _end(self, reason: str) -> None:
@@ -423,7 +320,7 @@ class _Run:
         for k in range(steplog.steps, upto):
             steplog.append(w.row(k))
 
-    def _write(self, started: float, reason: str, codes: list[int | None],
+    def _write(self, started: float, codes: list[int | None],
                malformed: int, rejected: dict[str, int]) -> Trace:
         world, out = self.world, self.out
         if self.window is not None:
@@ -431,29 +328,23 @@ class _Run:
         trace = world.trace()
         write_trace(out / "trace.npz", trace_arrays(trace) | world.extra_arrays(), world.n)
         self.faults.write(out, world)
-        summary: dict[str, Any] = trace.summary() | world.latency_summary() | {
-            "engine": "emulator", "clock": "realtime", "speed": self.speed,
-            "drift": self.drift, "period_s": self.scenario.T / self.speed, "reason": reason,
+        summary: dict[str, Any] = trace.summary() | world.latency_summary() | self.extras() | {
+            "clock": "realtime", "speed": self.speed,
+            "drift": self.drift, "period_s": self.scenario.T / self.speed,
             "stale_reports": world.ignored, "skipped_steps": int(world.skipped.sum()),
             "final_report_copies": world.final_copies,
             "malformed_reports": malformed, "rejected": dict(sorted(rejected.items())),
             "rejected_by_agents": dict(sorted(self.service.refused_by_agents.items())),
-            "authenticated": {"credentials": self.creds is not None,
-                              "messages": self.keys is not None},
             "agent_exit_codes": codes,
             "elapsed_s": time.time() - started,
             "epoch": None if not np.isfinite(self.t0) else self.t0,
         } | self.faults.summary(world) | world.assume.summary()
-        if self.observer is not None:
-            summary["recording"] = recording_status(self.children, self.scenario.steps,
-                                                    self.observer, out)
         summary["latency_warning"] = latency_warning(summary["latency_ms"], summary["period_s"])
         summary["representative"], summary["representative_reason"] = representative(
             summary["realtime_model"], int((world.last_k + 1).sum()), summary["latency_warning"])
         for why in dict.fromkeys([summary["latency_warning"], summary["representative_reason"]]):
             if why:
                 log.warning("channel: warning: %s", why)
-        summary["provenance"] = provenance("emulator", "realtime", now(started))
         write_json(out / "summary.json", summary)
         return trace
 

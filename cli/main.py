@@ -22,11 +22,16 @@ import sys  # noqa: E402
 import tomllib  # noqa: E402
 from collections.abc import Callable, Sequence  # noqa: E402
 from pathlib import Path  # noqa: E402
-from typing import TYPE_CHECKING, NoReturn  # noqa: E402
+from typing import TYPE_CHECKING, Any, NoReturn  # noqa: E402
 
-from rangeswarm.model.checks import MAX_INT  # noqa: E402
-from rangeswarm.model.policies import BUILTIN as POLICIES  # noqa: E402
-from rangeswarm.model.policies import COMPARED, PolicyError, resolve  # noqa: E402
+from rangeswarm.cli.args import (  # noqa: E402
+    POLICY_HELP,
+    CommandError,
+    positive_int,
+    seed_int,
+)
+from rangeswarm.cli.stress import add_stress_command  # noqa: E402
+from rangeswarm.model.policies import PolicyError, resolve  # noqa: E402
 from rangeswarm.runs.atomic import WriteFailed, write_text  # noqa: E402
 from rangeswarm.runs.progress import ProgressBar  # noqa: E402
 from rangeswarm.runs.provenance import provenance, version  # noqa: E402
@@ -70,14 +75,9 @@ if _MAIN:
 
 USER_ERRORS = (ScenarioError, PolicyError, ScheduleKindError, FileNotFoundError,
                NotADirectoryError, PermissionError, VizError, RunDirError, TooLarge)
-POLICY_HELP = f"{', '.join(POLICIES)} or package.module:function"  # the registry's names
 
 
 WRITE_FAILED = 1  # exit status when a file could not be written (docs/runs.md)
-
-
-class CommandError(Exception):
-    """A user-facing failure of a command: printed as one line, exit status 2."""
 
 
 def kept(out: Path | None) -> str:
@@ -139,28 +139,39 @@ def cmd_simulate(args: argparse.Namespace) -> int:
 
 
 def cmd_run(args: argparse.Namespace) -> int:
+    """`swarm run` under either clock (docs/emulator.md; "Real-time clock" for realtime)."""
     from rangeswarm.channel.emulator import EmulationError, Interrupted, emulate
+    from rangeswarm.channel.realtime import check_drift
 
     if args.insecure and args.auth:
         raise CommandError("--insecure turns off what --auth asks for: give one of them")
-    if args.clock == "realtime":
-        return cmd_run_realtime(args)
-    if args.speed is not None or args.drift is not None or args.strict:
+    realtime = args.clock == "realtime"
+    if not realtime and (args.speed is not None or args.drift is not None or args.strict):
         raise CommandError("--speed, --drift and --strict need --clock realtime")
+    options: dict[str, Any] = {}
 
     def check(scenario: Scenario) -> None:
-        require_lockstep(scenario, "the lockstep clock")
+        if not realtime:
+            require_lockstep(scenario, "the lockstep clock")
         require_packable(args, scenario)
+        if realtime:
+            try:  # --drift overrides the scenario's agents[i].drift
+                options["drift"] = check_drift(args.drift, scenario.n) if args.drift else None
+            except ValueError as exc:
+                raise CommandError(f"--{exc}") from None
 
-    scenario, out = scenario_and_run_dir(args, "emu", check)
+    scenario, out = scenario_and_run_dir(args, "rt" if realtime else "emu", check)
     observer = observer_args(args, out) if wants_recording(args) else None
+    if realtime:
+        options["speed"] = 1.0 if args.speed is None else args.speed
+    else:
+        options["bundle"] = args.bundle
     try:
-        trace = emulate(scenario, out, quiet=args.quiet, observer=observer,
-                        auth=not args.insecure,
-                        tls=args.tls, agents_per_process=args.agents_per_process,
-                        bundle=args.bundle)
+        trace = emulate(scenario, out, quiet=args.quiet, clock=args.clock, observer=observer,
+                        auth=not args.insecure, tls=args.tls,
+                        agents_per_process=args.agents_per_process, **options)
     except Interrupted as exc:
-        done = completed(exc, scenario, out, show_partial=True)
+        done = completed(exc, scenario, out, show_partial=not realtime)
         if done is None:
             return 128 + exc.signum
         trace = done
@@ -168,11 +179,17 @@ def cmd_run(args: argparse.Namespace) -> int:
         if isinstance(exc.__cause__, WriteFailed):
             raise exc.__cause__ from None  # a full disk: one line, what was kept
         raise CommandError(f"{exc}\n(completed steps kept in {out})") from exc
+    summary = json.loads((out / "summary.json").read_text()) if realtime else {}
     print(format_summary(trace.summary()))
     recording_warning(out)
+    if realtime:
+        realtime_lines(summary, scenario, out)
     recording = " (recording " + observer[1] + ")" if observer and observer[0] == "--record" \
         else ""
     print(f"run directory: {out}{recording}")
+    if realtime and not summary["representative"]:  # the last line: a batch cannot miss it
+        print(f"not representative: {summary['representative_reason']}")
+        return 3 if args.strict else 0
     return 0
 
 
@@ -197,41 +214,10 @@ def completed(exc: Interrupted, scenario: Scenario, out: Path, show_partial: boo
     return exc.trace  # every step done: the signal came while the processes left
 
 
-def cmd_run_realtime(args: argparse.Namespace) -> int:
-    """`swarm run --clock realtime`: channel.realtime (docs/emulator.md, "Real-time clock")."""
-    from rangeswarm.channel.emulator import EmulationError, Interrupted
-    from rangeswarm.channel.realtime import check_drift, emulate_realtime
+def realtime_lines(summary: dict[str, Any], scenario: Scenario, out: Path) -> None:
+    """What a real-time run adds to its summary: latencies, faults, the model's counts."""
     from rangeswarm.engine.rtassume import model_line
 
-    drift: list[float] | None = None
-
-    def check(scenario: Scenario) -> None:
-        nonlocal drift
-        require_packable(args, scenario)
-        try:  # --drift overrides the scenario's agents[i].drift
-            drift = check_drift(args.drift, scenario.n) if args.drift else None
-        except ValueError as exc:
-            raise CommandError(f"--{exc}") from None
-
-    scenario, out = scenario_and_run_dir(args, "rt", check)
-    observer = observer_args(args, out) if wants_recording(args) else None
-    speed = 1.0 if args.speed is None else args.speed
-    try:
-        trace = emulate_realtime(scenario, out, speed=speed, drift=drift, quiet=args.quiet,
-                                 observer=observer, tls=args.tls, auth=not args.insecure,
-                                 agents_per_process=args.agents_per_process)
-    except Interrupted as exc:
-        done = completed(exc, scenario, out, show_partial=False)
-        if done is None:
-            return 128 + exc.signum
-        trace = done
-    except EmulationError as exc:
-        if isinstance(exc.__cause__, WriteFailed):
-            raise exc.__cause__ from None  # a full disk: one line, what was kept
-        raise CommandError(f"{exc}\n(completed steps kept in {out})") from exc
-    summary = json.loads((out / "summary.json").read_text())
-    print(format_summary(trace.summary()))
-    recording_warning(out)
     lat = summary["latency_ms"]
     if lat["count"]:
         print(f"report latency ms: p50 {lat['p50']:.3f}  p90 {lat['p90']:.3f}  "
@@ -245,13 +231,6 @@ def cmd_run_realtime(args: argparse.Namespace) -> int:
         print("faults: " + ", ".join(f"{k} {v}" for k, v in counts.items())
               + f" (events in {out / 'events.jsonl'})")
     print(model_line(summary["realtime_model"]))
-    recording = " (recording " + observer[1] + ")" if observer and observer[0] == "--record" \
-        else ""
-    print(f"run directory: {out}{recording}")
-    if not summary["representative"]:  # the last line: a batch cannot miss it
-        print(f"not representative: {summary['representative_reason']}")
-        return 3 if args.strict else 0
-    return 0
 
 
 def recording_warning(out: Path) -> None:
@@ -311,110 +290,11 @@ def cmd_scenario_show(args: argparse.Namespace) -> int:
     return 0
 
 
-HOW_TO_RUN = {"command", "func", "workers", "scheduler", "batch", "emulate", "out", "force",
-              "resume", "quiet"}  # the arguments of `swarm stress` that leave its rows alone
-
-
-def cmd_stress(args: argparse.Namespace) -> int:
-    """`swarm stress`: rangeswarm.study.runner does the work (as for rs.stress_trials)."""
-    import importlib
-
-    from rangeswarm.study import runner as study
-    from rangeswarm.study.journal import Interrupted, JournalError, check, read
-    from rangeswarm.study.sweep import PARAMS, SweepError
-
-    options = {k: getattr(args, k) for k in ("agents", "trials", "seed", *PARAMS)
-               if k != "policy"}
-    # arguments that say what to run (without any, --resume runs the recorded sweep)
-    given = any(v not in (None, [], False) for k, v in vars(args).items()
-                if k not in HOW_TO_RUN)
-    if args.resume and (args.out or args.force):
-        raise CommandError("--resume DIR writes into DIR: give no --out or --force with it")
-    try:
-        recorded = read(Path(args.resume)) if args.resume else None
-        if recorded and not given:
-            study.check_cluster(args.workers, args.scheduler)
-            sweep = recorded.sweep
-        else:
-            sweep = study.plan(options, args.policies, args.param, args.sweep, args.batch,
-                               args.workers, args.scheduler)
-        if recorded:
-            check(recorded, sweep, f"--resume {args.resume}")
-    except (SweepError, JournalError) as exc:
-        raise CommandError(str(exc)) from None
-        raise CommandError(str(exc)) from None
-    emulate = None
-    if args.emulate:
-        try:
-            emulate = importlib.import_module("rangeswarm.channel").emulate
-        except (ImportError, AttributeError) as exc:
-            raise CommandError(f"--emulate needs the Zenoh emulator (channel.emulate), which "
-                               f"is not available here: {exc}") from exc
-    out = args.written = Path(args.resume) if recorded else \
-        run_dir(args, f"stress-n{sweep.points[0].agents}", "stress")
-    progress = ProgressBar("stress", enabled=not args.quiet, unit="trials")
-    try:
-        result = study.run(sweep, out, progress, args.workers, args.scheduler, args.batch,
-                           recorded)
-        print(result.table())
-        bad = study.emulate(result, args.emulate, emulate) if emulate is not None else []
-    except Interrupted as stop:
-        if progress.enabled and progress.tty:
-            print(file=sys.stderr)  # below the bar
-        print(f"swarm: {stop.kept} of {stop.total} trial runs are kept in "
-              f"{out / 'journal.jsonl'}; finish with: swarm stress --resume {out}",
-              file=sys.stderr)
-        raise
-    except study.StudyError as exc:
-        raise CommandError(str(exc)) from None
-    lossy = sum(t.reproducer is not None for t in result.trials)
-    if lossy:
-        print(f"{lossy} lossy run(s) saved as reproducers in {out / 'reproducers'}")
-    print(f"results: {out / 'stress.json'}, {out / 'summary.csv'}, {out / 'trials.csv'}")
-    if emulate is not None:
-        runs = len(result.emulated)
-        print(f"emulator: {runs - len(bad)} of {runs} runs agree with the simulator to 1e-9")
-        if bad:
-            raise CommandError(study.disagreement(bad[0]))
-    return 0
-
-
-def positive_int(text: str) -> int:
-    return bounded_int(text, 1)
-
-
-def seed_int(text: str) -> int:
-    return bounded_int(text, 0)
-
-
-def bounded_int(text: str, low: int) -> int:
-    try:
-        value = int(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"expected an integer, got {text!r}") from None
-    if value < low:
-        raise argparse.ArgumentTypeError(f"must be >= {low}, got {value}")
-    if value > MAX_INT:
-        raise argparse.ArgumentTypeError(f"must be <= 2**62, got {value}")
-    return value
-
-
 class OneLineParser(argparse.ArgumentParser):
     """Usage errors as one line on stderr (exit 2), pointing to --help."""
 
     def error(self, message: str) -> NoReturn:
         self.exit(2, f"{self.prog}: error: {message} (see {self.prog} --help)\n")
-
-
-STRESS_SETTINGS = {  # single-value options of `swarm stress` beside --agents ... --T
-    "gamma": "control bound (default 1.0)",
-    "alpha": "path-loss exponent in [2, 4] (default 2.0)",
-    "epsilon": "energy per transmission at range 1 (default 1.0)",
-    "loss": "delivery loss probability in [0, 1) (default 0)",
-    "crashes": "agents that crash once (default 0)",
-    "down": "steps a crashed agent stays down (default 0: for good)",
-    "spacing": "side of the placement square over sqrt(N) (default 1.5)",
-}
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -493,62 +373,7 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("scenario", help=scenario_help)
     s.set_defaults(func=cmd_scenario_show)
 
-    p = sub.add_parser("stress", help="run random scenarios through every policy",
-                       description="Generate TRIALS random scenarios with a connected initial "
-                       "graph, run every policy on each (batched simulator, locally or on Dask), "
-                       "report lost edges (numerical ones apart), consensus, energy and the "
-                       "time and energy to consensus per policy and point of the parameter "
-                       "grid (--param, --zip, --sweep), and save every lossy trial as a "
-                       "replayable scenario file (docs/stress.md).")
-    p.add_argument("--agents", type=positive_int, default=None,
-                   help="team size N (required unless swept or in the sweep file)")
-    p.add_argument("--trials", type=positive_int, default=None,
-                   help="number of scenarios B per point (required unless in the sweep file)")
-    p.add_argument("--schedule", default=None,
-                   help=f"send schedule kind: {', '.join(SCHEDULE_KINDS)} (default random:1-5)")
-    p.add_argument("--policies", default=None,
-                   help=f"comma-separated range policies ({POLICY_HELP}; default "
-                   f"{','.join(COMPARED)})")
-    p.add_argument("--steps", default=None, metavar="K",
-                   help="steps K (default 300), or Ctc: C times the consensus time scale "
-                   "spacing sqrt(N) / gamma, in steps of T (docs/stress.md)")
-    p.add_argument("--seed", type=seed_int, default=None, help="root seed (default 0)")
-    p.add_argument("--T", default=None, metavar="T",
-                   help="sampling period (default min(0.1, 0.5/N)), or C/N: C times 1/N")
-    for name, what in STRESS_SETTINGS.items():
-        p.add_argument(f"--{name}", default=None, metavar="V", help=what)
-    p.add_argument("--param", action="append", default=[], metavar="NAME=V1,V2,...",
-                   help="sweep a parameter (repeatable; the grid is the product): agents, "
-                   "steps, schedule, T, gamma, alpha, epsilon, loss, crashes, down, spacing, "
-                   "policy (docs/stress.md)")
-    p.add_argument("--zip", action="append", dest="param", nargs="+",
-                   metavar="NAME=V1,V2,...",
-                   help="axes that advance together, as one axis of the grid (repeatable; "
-                   "equal numbers of values), e.g. --zip agents=4,16,64 steps=3tc,2tc,2tc")
-    p.add_argument("--sweep", default=None, metavar="FILE",
-                   help="a sweep TOML file: settings, base values and a [grid] table")
-    p.add_argument("--workers", type=positive_int, default=None, metavar="N",
-                   help="run on a private local Dask cluster of N processes "
-                   "(rangeswarm[cluster])")
-    p.add_argument("--scheduler", default=None, metavar="ADDRESS",
-                   help="run on the Dask scheduler at ADDRESS (e.g. tcp://10.0.0.5:8786)")
-    p.add_argument("--batch", type=positive_int, default=None, metavar="B",
-                   help="trials per simulator batch (default 250; on Dask about 4 tasks "
-                   "per worker thread); results do not depend on it")
-    p.add_argument("--emulate", type=positive_int, default=None, metavar="M",
-                   help="also run the first M trials (every policy) through the Zenoh "
-                   "emulator and require agreement to 1e-9")
-    p.add_argument("--out", type=path_text,
-                   help="output directory (default runs/stress-n<N>-stress-<time>); "
-                   "refused if not empty, unless --force")
-    p.add_argument("--force", action="store_true",
-                   help="--out names a previous stress directory: replace it whole")
-    p.add_argument("--resume", default=None, metavar="DIR",
-                   help="finish the interrupted run in DIR (its journal.jsonl) to the rows "
-                   "of an uninterrupted run: DIR's recorded sweep, or the one the other "
-                   "arguments make, which must be the same")
-    p.add_argument("--quiet", action="store_true", help="no progress bar")
-    p.set_defaults(func=cmd_stress)
+    add_stress_command(sub)
     add_commands(sub)
     add_plot_command(sub)
     return parser

@@ -82,18 +82,12 @@ def emulate(scenario: Scenario, out: str | Path, *, clock: str = "lockstep",
             quiet: bool = True, **options: Any) -> Trace:
     """Run ``scenario`` on real processes (a channel and one process per agent, Zenoh on
     127.0.0.1), write the run directory ``out`` and return its Trace. ``clock``:
-    ``lockstep`` (equal to ``simulate``; options of ``channel.emulator.emulate``, e.g.
-    ``agents_per_process``, ``auth``, ``tls``) or ``realtime`` (options of
-    ``channel.realtime.emulate_realtime``, e.g. ``speed``, ``drift``)."""
-    if clock == "lockstep":
-        from rangeswarm.channel.emulator import emulate as lockstep
+    ``lockstep`` (equal to ``simulate``) or ``realtime`` (``speed``, ``drift``); the
+    options are those of ``channel.emulator.emulate``, e.g. ``agents_per_process``,
+    ``auth``, ``tls``."""
+    from rangeswarm.channel.emulator import emulate as run
 
-        return lockstep(scenario, Path(out), quiet, **options)
-    if clock == "realtime":
-        from rangeswarm.channel.realtime import emulate_realtime
-
-        return emulate_realtime(scenario, Path(out), quiet=quiet, **options)
-    raise ValueError(f"clock: lockstep or realtime, got {clock!r}")
+    return run(scenario, Path(out), quiet, clock=clock, **options)
 
 
 def stress_trials(

@@ -29,7 +29,6 @@ from emu_helpers import assert_traces_equal
 
 from rangeswarm.channel import emulate
 from rangeswarm.channel.emulator import free_port
-from rangeswarm.channel.realtime import emulate_realtime
 from rangeswarm.engine.sim import simulate
 from rangeswarm.net.auth import apply_client_auth
 from rangeswarm.net.bridge import client_config, loopback
@@ -261,7 +260,7 @@ def test_realtime_run_under_attack(steal: int | None, tmp_path: Path) -> None:
     port, out = free_port(), tmp_path / "run"
     kw: dict[str, Any] = {} if steal is not None else {"auth": False, "macs": True}
     with RtRogue(port, "", scenario.n, steal) as rogue:
-        trace = emulate_realtime(scenario, out, speed=5.0, port=port,
+        trace = emulate(scenario, out, clock="realtime", speed=5.0, port=port,
                                  observer=["--record", str(out / "session.rrd")], **kw)
     assert rogue.error is None, rogue.error
     assert rogue.sent_while_alive > 0

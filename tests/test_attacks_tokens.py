@@ -32,7 +32,6 @@ from test_attacks import process_env
 from rangeswarm.channel import emulate
 from rangeswarm.channel.emulator import free_port
 from rangeswarm.channel.procs import Children
-from rangeswarm.channel.realtime import emulate_realtime
 from rangeswarm.engine.sim import simulate
 from rangeswarm.model.policies import POLICY_ROOT_ENV
 from rangeswarm.net.auth import PASSWORD_ENV, USER_ENV, apply_client_auth
@@ -136,7 +135,7 @@ def test_token_flap_under_the_realtime_clock(tmp_path: Path, slow_policy: str) -
     flapper = Flapper(port := free_port(), 3, True)
     flapper.start()
     try:
-        emulate_realtime(scenario, out, speed=5.0, port=port)
+        emulate(scenario, out, clock="realtime", speed=5.0, port=port)
     finally:
         flapper.join(60)
     assert flapper.error is None, flapper.error

@@ -257,10 +257,8 @@ def resolve_args(args: list[str], root: Path, body: bytes) -> list[str]:
 def test_cli_exits_0_or_2_with_one_line(args: list[str], body: bytes,
                                         monkeypatch: pytest.MonkeyPatch) -> None:
     import rangeswarm.channel.emulator
-    import rangeswarm.channel.realtime
 
     monkeypatch.setattr(rangeswarm.channel.emulator, "emulate", fake_emulate)
-    monkeypatch.setattr(rangeswarm.channel.realtime, "emulate_realtime", fake_emulate)
     with tempfile.TemporaryDirectory() as tmp:
         root = Path(tmp)
         argv = resolve_args(args, root, body)

@@ -101,8 +101,8 @@ def test_realtime_run_killed_keeps_every_settled_step(tmp_path: Path) -> None:
     assert figures.returncode == 0, figures.stderr
 
     done = tmp_path / "done"
-    from rangeswarm.channel.realtime import emulate_realtime
+    from rangeswarm.channel.emulator import emulate
     from rangeswarm.runs.compare import compare_traces
 
-    emulate_realtime(replace(load("paper"), steps=80), done, speed=10.0)
+    emulate(replace(load("paper"), steps=80), done, clock="realtime", speed=10.0)
     assert compare_traces(recover(done), load_run(done), atol=0.0) == []

@@ -24,7 +24,8 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 from machine import generous, skip_unless_representative, wait_for
 
-from rangeswarm.channel.realtime import check_drift, emulate_realtime, run_drift
+from rangeswarm.channel.emulator import emulate
+from rangeswarm.channel.realtime import check_drift, run_drift
 from rangeswarm.engine.rtworld import RtWorld, latency_warning
 from rangeswarm.engine.steplog import steps_on_disk
 from rangeswarm.runs.tracefile import load_arrays
@@ -79,7 +80,7 @@ def check_consensus(summary: dict[str, Any]) -> None:
 @pytest.mark.integration
 @pytest.mark.timeout(180)
 def test_speed_1_short_run_reaches_consensus(tmp_path: Path) -> None:
-    t = emulate_realtime(paper(60), tmp_path / "run", speed=1.0)
+    t = emulate(paper(60), tmp_path / "run", clock="realtime", speed=1.0)
     summary = check_run(tmp_path / "run", 60)
     assert t.steps == 60
     assert float(summary["elapsed_s"]) >= 6.0  # 60 ticks of 0.1 s, wall clock, never early
@@ -89,7 +90,7 @@ def test_speed_1_short_run_reaches_consensus(tmp_path: Path) -> None:
 @pytest.mark.integration
 @pytest.mark.timeout(180)
 def test_speed_10_full_paper(tmp_path: Path) -> None:
-    emulate_realtime(paper(400), tmp_path / "run", speed=10.0)
+    emulate(paper(400), tmp_path / "run", clock="realtime", speed=10.0)
     summary = check_run(tmp_path / "run", 400)
     assert summary["drift"] == [0.0] * 4
     check_consensus(summary)
@@ -104,7 +105,7 @@ def test_speed_10_full_paper_with_drift(tmp_path: Path, per_process: int) -> Non
     s = paper(400)
     s = dataclasses.replace(s, agents=tuple(dataclasses.replace(a, drift=d)
                                             for a, d in zip(s.agents, drifts, strict=True)))
-    emulate_realtime(s, tmp_path / "run", speed=10.0, agents_per_process=per_process)
+    emulate(s, tmp_path / "run", clock="realtime", speed=10.0, agents_per_process=per_process)
     summary = check_run(tmp_path / "run", 400, processes=4 // per_process)
     assert summary["drift"] == [0.0, 0.01, -0.01, 0.02]
     # (K+1, N): own tick k of each agent, s after the epoch

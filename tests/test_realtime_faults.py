@@ -12,7 +12,7 @@ import numpy as np
 import pytest
 from machine import generous, skip_unless_representative, wait_for
 
-from rangeswarm.channel.realtime import emulate_realtime
+from rangeswarm.channel.emulator import emulate
 from rangeswarm.engine.rtworld import RtWorld
 from rangeswarm.engine.steplog import steps_on_disk
 from rangeswarm.model.faults import delivery_delays, dropped_deliveries
@@ -89,7 +89,7 @@ def test_no_loss_drops_nothing() -> None:
 @pytest.mark.timeout(180)
 def test_realtime_run_with_loss(tmp_path: Path) -> None:
     s = paper(100, loss=0.2)
-    emulate_realtime(s, tmp_path / "run", speed=10.0)
+    emulate(s, tmp_path / "run", clock="realtime", speed=10.0)
     summary = json.loads((tmp_path / "run" / "summary.json").read_text())
     assert summary["reason"] == "completed" and summary["steps"] == 100
     assert summary["agent_exit_codes"] == [0, 0, 0, 0]
@@ -131,7 +131,7 @@ def test_world_holds_each_delivery_for_its_seeded_delay_and_the_ack_for_the_last
 def test_realtime_run_with_latency_and_jitter(tmp_path: Path) -> None:
     lat, jit, speed = 0.03, 0.04, 10.0  # model s: deliveries held 3 to 7 ms of wall time
     s = paper(60, latency=lat, jitter=jit)
-    emulate_realtime(s, tmp_path / "run", speed=speed)
+    emulate(s, tmp_path / "run", clock="realtime", speed=speed)
     summary = json.loads((tmp_path / "run" / "summary.json").read_text())
     assert summary["reason"] == "completed" and summary["agent_exit_codes"] == [0] * 4
     data = load_arrays(tmp_path / "run" / "trace.npz")
@@ -207,7 +207,7 @@ def test_realtime_crash_restart_and_crash_for_good(tmp_path: Path) -> None:
 
     K = 150
     s = paper(K, crashes=(Crash(1, 20, 40), Crash(3, 30)))
-    emulate_realtime(s, tmp_path / "run", speed=5.0)
+    emulate(s, tmp_path / "run", clock="realtime", speed=5.0)
     out = tmp_path / "run"
     summary = json.loads((out / "summary.json").read_text())
     assert summary["reason"] == "completed" and summary["steps"] == K
@@ -243,7 +243,7 @@ def test_realtime_crash_restart_and_crash_for_good(tmp_path: Path) -> None:
 def test_realtime_channel_restart_agents_keep_ticking_and_losses_are_counted(
         tmp_path: Path) -> None:
     K, speed = 200, 10.0
-    emulate_realtime(paper(K, channel_restarts=(60,)), tmp_path / "run", speed=speed)
+    emulate(paper(K, channel_restarts=(60,)), tmp_path / "run", clock="realtime", speed=speed)
     out = tmp_path / "run"
     summary = json.loads((out / "summary.json").read_text())
     assert summary["reason"] == "completed" and summary["steps"] == K
@@ -360,7 +360,7 @@ def test_realtime_agent_killed_from_outside_is_down_for_good_and_the_run_goes_on
 
     def target() -> None:
         try:
-            emulate_realtime(paper(300), out, speed=10.0)  # 3 s of ticks
+            emulate(paper(300), out, clock="realtime", speed=10.0)  # 3 s of ticks
             done.append(None)
         except BaseException as exc:
             done.append(exc)

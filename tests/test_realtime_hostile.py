@@ -19,8 +19,7 @@ import pytest
 import zenoh
 from machine import skip_unless_representative, wait_for
 
-from rangeswarm.channel.emulator import free_port
-from rangeswarm.channel.realtime import emulate_realtime
+from rangeswarm.channel.emulator import emulate, free_port
 from rangeswarm.net.auth import Credentials, agent_user, apply_client_auth
 from rangeswarm.net.bridge import client_config, loopback, publisher, router_config
 from rangeswarm.net.keys import key
@@ -72,7 +71,7 @@ def test_forged_and_malformed_reports_are_rejected_and_never_reach_the_trace(
     fuzzer = threading.Thread(target=flood, args=(port, scenario.n, scenario.steps, stop, sent))
     fuzzer.start()
     try:
-        trace = emulate_realtime(scenario, tmp_path / "run", speed=10.0, port=port,
+        trace = emulate(scenario, tmp_path / "run", clock="realtime", speed=10.0, port=port,
                                  auth=False, macs=macs)
     finally:
         stop.set()
@@ -100,7 +99,7 @@ def test_authenticated_realtime_run_over_tls(tmp_path: Path) -> None:
     every child has its own credentials and trusts the run's CA, and the run completes."""
     scenario = dataclasses.replace(load("paper"), steps=200)
     port = free_port()
-    emulate_realtime(scenario, tmp_path / "run", speed=10.0, port=port, tls=True)
+    emulate(scenario, tmp_path / "run", clock="realtime", speed=10.0, port=port, tls=True)
     summary = json.loads((tmp_path / "run" / "summary.json").read_text())
     assert summary["reason"] == "completed" and summary["agent_exit_codes"] == [0] * 4
     assert summary["steps"] == 200

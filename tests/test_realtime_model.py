@@ -13,12 +13,12 @@ from typing import Any
 import pytest
 from machine import skip_unless_representative
 
-from rangeswarm.channel.realtime import emulate_realtime
+from rangeswarm.channel.emulator import emulate
 from rangeswarm.spec.scenario import Faults, Realtime, Scenario, load, to_toml
 
 
 def run(s: Scenario, out: Path, speed: float) -> dict[str, Any]:
-    trace = emulate_realtime(s, out, speed=speed)
+    trace = emulate(s, out, clock="realtime", speed=speed)
     summary: dict[str, Any] = json.loads((out / "summary.json").read_text())
     model = summary["realtime_model"]
     assert summary["reason"] == "completed"
@@ -57,7 +57,7 @@ def test_clocks_beyond_their_declared_drift_are_counted(tmp_path: Path) -> None:
     stamps fall behind by 0.3 periods per step, beyond L = T after step 4 whatever the load;
     the fast one reports before its declared due times. Losses, if any, are explained."""
     s = dataclasses.replace(load("paper"), steps=60, policy="safe_rt")
-    trace = emulate_realtime(s, tmp_path / "run", speed=10.0, drift=[0.3, -0.3, 0.0, 0.0])
+    trace = emulate(s, tmp_path / "run", clock="realtime", speed=10.0, drift=[0.3, -0.3, 0.0, 0.0])
     summary = json.loads((tmp_path / "run" / "summary.json").read_text())
     model = summary["realtime_model"]
     assert model["declared_drift"] == [0.0] * 4

@@ -10,7 +10,7 @@ from pathlib import Path
 
 import pytest
 
-import rangeswarm.channel.emulator
+import rangeswarm.channel.launch
 from rangeswarm.channel import emulate
 from rangeswarm.channel.procs import ChildFailed, Children
 from rangeswarm.engine.sim import simulate
@@ -72,6 +72,6 @@ def test_a_process_that_never_gets_ready_is_reported(tmp_path: Path) -> None:
 @pytest.mark.integration
 def test_emulation_through_a_window_of_two_equals_the_simulator(
         tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
-    monkeypatch.setattr(rangeswarm.channel.emulator, "START_WINDOW", 2)
+    monkeypatch.setattr(rangeswarm.channel.launch, "START_WINDOW", 2)
     scenario = random_scenario(6, seed=3, schedule="random:1-3", steps=30)
     assert compare_traces(emulate(scenario, tmp_path / "run"), simulate(scenario)) == []

@@ -1,48 +1,19 @@
-"""The real-time channel's processes and router session (channel.realtime): the agent
-processes it spawns, and the router session it can close and reopen (a channel restart)."""
+"""The real-time channel's router session (channel.realtime), which it can close and
+reopen (a channel restart)."""
 
 from __future__ import annotations
 
 import contextlib
-from collections.abc import Callable, Sequence
-from pathlib import Path
+from collections.abc import Callable
 from typing import Any
 
 import zenoh
 
-from rangeswarm.channel.procs import Children, python_module
 from rangeswarm.channel.rtobserver import RtTelemetry
-from rangeswarm.net.auth import Credentials, Tls
-from rangeswarm.net.bridge import Inbox, Liveliness, publisher, router_config
+from rangeswarm.net.bridge import Inbox, Liveliness, publisher
 from rangeswarm.net.keys import key
 from rangeswarm.wire.mac import Keys, sealer
 from rangeswarm.wire.realtime import RtEnd, RtReport, RtStart
-
-
-class RtChildren(Children):
-    """Children whose agents are ``python -m rangeswarm.agents --clock realtime`` processes
-    (one agent or a packed block each); once the epoch is set (``start``), a (re)spawned
-    agent is told it on its command line."""
-
-    def __init__(self, log_dir: Path, drift: Sequence[float],
-                 env: Callable[[str], dict[str, str]] | None = None,
-                 keys: Keys | None = None) -> None:
-        super().__init__(log_dir, keys, env)
-        self.drift = drift
-        self.start: RtStart | None = None
-
-    def labels(self, ids: Sequence[int]) -> list[str]:
-        """Its own key, and the one of what the channel sends every agent (start, end)."""
-        return [*map(str, ids), "all"]
-
-    def _agent_cmd(self, ids: Sequence[int]) -> list[str]:
-        connect, run, scenario_path, _ = self._agent_args
-        epoch = [] if self.start is None else [
-            f"--epoch={self.start.t0!r}", f"--speed={self.start.speed!r}"]
-        return [*python_module("rangeswarm.agents"), "--clock", "realtime", "--connect",
-                connect, "--run", run, "--scenario", str(scenario_path),
-                "--id", *map(str, ids), "--drift", *(repr(self.drift[i]) for i in ids),
-                *epoch]
 
 
 class RtRouter:
@@ -50,13 +21,13 @@ class RtRouter:
     session and opens a new one on the same endpoint (a channel restart fault): the agents'
     client sessions reconnect by themselves; what is published meanwhile is lost."""
 
-    def __init__(self, listen: str, run: str, n: int, ready: Liveliness,
-                 inbox: Inbox[RtReport], telemetry: RtTelemetry | None,
-                 tls: Tls | None = None, creds: Credentials | None = None,
+    def __init__(self, opener: Callable[[], zenoh.Session], run: str, n: int,
+                 ready: Liveliness, inbox: Inbox[RtReport], telemetry: RtTelemetry | None,
                  keys: Keys | None = None, viz_token: str | None = None) -> None:
-        self.listen, self.run, self.n, self.ready, self.inbox = listen, run, n, ready, inbox
+        """``opener``: opens the router session (channel.launch.Launch.open_router)."""
+        self.opener, self.run, self.n, self.ready, self.inbox = opener, run, n, ready, inbox
         self.viz_token = viz_token or key(run, "ready", "viz")  # the one that counts
-        self.telemetry, self.tls, self.creds = telemetry, tls, creds
+        self.telemetry = telemetry
         self.seals = [sealer(keys, str(i), key(run, "rt", "deliver", i)) for i in range(n)]
         self._seal_start = sealer(keys, "all", key(run, "rt", "start"))
         self._seal_end = sealer(keys, "all", key(run, "rt", "end"))
@@ -69,14 +40,7 @@ class RtRouter:
         self._token: Any = None
 
     def open(self) -> None:
-        config = router_config(self.listen)
-        if self.tls is not None:
-            self.tls.router(config)
-        if self.creds is None:
-            s = self.session = zenoh.open(config)
-        else:
-            with self.creds.router(config) as secured:  # usrpwd and access control
-                s = self.session = zenoh.open(secured)
+        s = self.session = self.opener()
         run = self.run
         self._decl = [s.liveliness().declare_subscriber(key(run, "ready", "agent", "**"),
                                                         self.ready.callback, history=True),
