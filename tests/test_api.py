@@ -106,6 +106,19 @@ def test_emulate_rejects_an_unknown_clock(tmp_path: Path) -> None:
         rs.emulate(rs.PAPER, tmp_path / "x", clock="wallclock")
 
 
+@pytest.mark.parametrize("option", [{"speed": 2.0}, {"drift": [0.1]}])
+def test_emulate_takes_speed_and_drift_only_under_the_realtime_clock(
+        tmp_path: Path, option: dict[str, object]) -> None:
+    """One entry for both clocks: the real-time options under lockstep are a clear
+    ValueError before anything starts (no run directory); under realtime, a bad one too."""
+    with pytest.raises(ValueError, match=r"only under the real-time clock"):
+        rs.emulate(rs.PAPER, tmp_path / "x", **option)
+    with pytest.raises(ValueError, match=r"speed: must be positive|drift: each value"):
+        rs.emulate(rs.PAPER, tmp_path / "x", clock="realtime",
+                   **{k: -1.0 if k == "speed" else [0.9] for k in option})
+    assert not (tmp_path / "x").exists()
+
+
 @pytest.mark.integration
 @pytest.mark.timeout(180)
 def test_emulate_equals_simulate(tmp_path: Path) -> None:
