@@ -1,8 +1,10 @@
-"""The channel process: Zenoh router, lockstep clock, delivery rule, energy ledger, trace.
+"""The channel process: Zenoh router, clock (lockstep or real time), delivery rule, energy
+ledger, trace.
 
-``emulate(scenario, out)`` runs a whole emulation (see ``channel.emulator``); ``recover`` and
-``finish`` rebuild a run directory from its step log. Imports are lazy so that agent
-processes, which use ``rangeswarm.net.bridge``, do not load the channel's own modules.
+``emulate(scenario, out, clock=...)`` runs a whole emulation under either clock (see
+``channel.emulator``); ``recover`` and ``finish`` rebuild a run directory from its step
+log. Imports are lazy so that agent processes, which use ``rangeswarm.net.bridge``, do not
+load the channel's own modules.
 """
 
 from __future__ import annotations
