@@ -132,6 +132,8 @@ class Children:
         self.clock_started = False
         self.steps_done: Callable[[], int] = lambda: 0
         self.observer_lost: tuple[int, int] | None = None  # (exit code, steps done then)
+        # the EndRecord is out: the recorder's exit from then on is its normal end
+        self.observer_ended = False
         self.observer_stopped = False  # still running at stop(): signalled
 
     def labels(self, ids: Sequence[int]) -> list[str]:
@@ -301,6 +303,8 @@ class Children:
                     if not self.clock_started:
                         raise self.observer.failure(f"exited with code {rc} before the run "
                                                     "started")
+                    if self.observer_ended and rc == 0:
+                        continue  # it had the EndRecord: done, not lost
                     self.observer_lost = (rc, self.steps_done())
                     log.warning("channel: the recorder (observer) exited with code %d after "
                                 "%d steps; the run goes on without it", rc,

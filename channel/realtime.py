@@ -303,6 +303,7 @@ class _Run:
         """The EndRecord for the observer, once."""
         if self.telemetry is not None and not self.ended:
             self.ended = True
+            self.children.observer_ended = True  # its exit from now on is no loss
             with contextlib.suppress(zenoh.ZError):
                 self.telemetry.end(reason)
 

@@ -17,14 +17,20 @@ from rangeswarm.runs.trace import Trace
 COMPARED = ("controls", "sent", "ranges", "energy", "lost", "dropped", "up")
 
 
+def _same(a: np.ndarray, b: np.ndarray) -> bool:
+    """Equal arrays, NaN matching NaN (a real-time run's silent agents have NaN ranges, a
+    lost report NaN positions)."""
+    return bool(np.array_equal(a, b, equal_nan=a.dtype.kind == "f" and b.dtype.kind == "f"))
+
+
 def _disagreement(recorded: Trace, trace: Trace, steps: int) -> str | None:
     """The first array in which the recording's first ``steps`` steps differ from the
     run's, or None."""
-    if not np.array_equal(recorded.positions[: steps + 1], trace.positions[: steps + 1]):
+    if not _same(recorded.positions[: steps + 1], trace.positions[: steps + 1]):
         return "positions"
     for name in COMPARED:
         a, b = np.asarray(getattr(recorded, name)), np.asarray(getattr(trace, name))
-        if not np.array_equal(a[:steps], b[:steps]):
+        if not _same(a[:steps], b[:steps]):
             return name
     return None
 
