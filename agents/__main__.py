@@ -375,6 +375,11 @@ def _main_realtime(p: argparse.ArgumentParser, args: argparse.Namespace,
         p.error("--clock realtime needs --run")
     at = None if resume is None else (resume[0], np.array(resume[1]))
     who = " ".join(map(str, ids))
+    try:
+        apply_runtime(args.zenoh_runtime, len(ids))  # before Zenoh starts here
+    except ValueError as exc:
+        print(f"agents: error: {exc}", file=sys.stderr)
+        return 2
     return run_guarded(
         lambda: realtime.run(args.connect, args.run, ids, args.scenario, drifts, start, at),
         (ScenarioError, PolicyError, realtime.Refusal, zenoh.ZError),

@@ -165,6 +165,7 @@ class _Run:
         self.ended = False
         self.ended_waited = False  # the observer had its time after the end
         self.steplog: StepLog | None = None  # steps.bin: own steps every agent is past
+        self._encoded: tuple[object, bytes] = (None, b"")  # the last message, on the wire
         self.service = RtService(self.world, self.faults, speed, self._publish, time.time,
                                  self._crash)
 
@@ -270,6 +271,7 @@ class _Run:
             self._spawn(self._channel_restarts())
         quiet_limit = max(5.0, 50 * self.scenario.T / self.speed)
         bar, shown = ProgressBar("realtime", enabled=not self.quiet), 0
+        queue = inbox.queue
         while not world.final:
             try:
                 async with asyncio.timeout(quiet_limit):
@@ -277,17 +279,18 @@ class _Run:
             except TimeoutError:
                 raise EmulationError(f"no report for {quiet_limit:g} s; agents at steps "
                                      f"{world.last_k.tolist()}") from None
-            now = time.time()
-            self.service.on_report(rep, now)
-            if self.window is not None:
-                self._recovered(now)
-            if self.telemetry is not None:
-                self.telemetry.advance()
-                self.telemetry.flush()
+            while True:  # every report already queued, each stamped as it is taken
+                now = time.time()
+                self.service.on_report(rep, now)
+                if self.window is not None:
+                    self._recovered(now)
+                if world.final or queue.empty():
+                    break
+                rep = queue.get_nowait()
+            self._settle(world.settled)
             if world.completed != shown:
                 shown = world.completed
                 bar(shown, K)
-                self._log_steps(world.settled)
         self._end("completed")
         self.router.retire(K)
         await children.wait_agents(5.0)
@@ -321,10 +324,13 @@ class _Run:
 
     def _publish(self, out: Outgoing) -> None:
         pub = self.router.pubs[out.to]
-        status: Any = pub.matching_status  # a MatchingStatus (the stub says bool)
-        if self.window is not None and not status.matching:
-            self.window["unmatched_deliveries"] += 1  # nobody subscribed yet: lost
-        pub.put(self.router.seals[out.to].seal(out.message.to_wire()))
+        if self.window is not None:
+            status: Any = pub.matching_status  # a MatchingStatus (the stub says bool)
+            if not status.matching:
+                self.window["unmatched_deliveries"] += 1  # nobody subscribed yet: lost
+        if out.message is not self._encoded[0]:  # one transmission's deliveries share it
+            self._encoded = (out.message, out.message.to_wire())
+        pub.put(self.router.seals[out.to].seal(self._encoded[1]))
 
     def _spawn(self, coro: Any) -> None:
         t = asyncio.create_task(coro)
@@ -414,6 +420,21 @@ class _Run:
         if gap > bound * (1.0 + MOVE_TOLERANCE) + MOVE_TOLERANCE * scale:
             raise WireError(f"agent {rep.agent}: moved {gap:.6g} in {rep.k - last} own "
                               f"steps, more than gamma T per step", "too_far")
+
+    def _settle(self, upto: int) -> None:
+        """The own steps below ``upto`` that every agent is past: each row built once, for
+        the step log and the observer's telemetry alike."""
+        steplog, telemetry = self.steplog, self.telemetry
+        assert steplog is not None
+        first = steplog.steps if telemetry is None else min(steplog.steps, telemetry.steps)
+        for k in range(first, upto):
+            row = self.world.row(k)
+            if k >= steplog.steps:
+                steplog.append(row)
+            if telemetry is not None and k >= telemetry.steps:
+                telemetry.row(row)
+        if telemetry is not None:
+            telemetry.flush()
 
     def _log_steps(self, upto: int) -> None:
         """Append the own steps below ``upto`` to steps.bin (flushed each step), as the

@@ -17,6 +17,7 @@ from typing import Any
 import zenoh
 
 from rangeswarm.engine.rtworld import RtWorld
+from rangeswarm.engine.world import StepRow
 from rangeswarm.wire.mac import NO_MAC, Sealer
 from rangeswarm.wire.telemetry import EndRecord, EventRecord, StartRecord
 
@@ -43,16 +44,22 @@ class RtTelemetry:
         """Queue the StepRecords of the own steps every agent is past (or up to ``upto``)."""
         w = self.world
         for k in range(self.steps, w.settled if upto is None else upto):
-            self._put(w.row(k).telemetry(w.scenario.T).to_wire())
-            self.steps = k + 1
+            self.row(w.row(k))
+
+    def row(self, row: StepRow) -> None:
+        """Queue the StepRecord of the next own step, whose settled row is ``row``."""
+        assert row.air.k == self.steps, (row.air.k, self.steps)
+        self._put(row.telemetry(self.world.scenario.T).to_wire(), flush=False)
+        self.steps += 1
 
     def end(self, reason: str) -> None:
         self.advance(self.world.completed)
         self._put(EndRecord(self.world.completed, reason).to_wire())
 
-    def _put(self, payload: bytes) -> None:
+    def _put(self, payload: bytes, flush: bool = True) -> None:
         self.queue.append(self.seal.seal(payload))
-        self.flush()
+        if flush:
+            self.flush()
 
     async def drain(self, timeout: float) -> bool:
         """Flush until the queue is empty (the observer back after a channel restart);

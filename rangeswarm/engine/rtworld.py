@@ -166,15 +166,16 @@ class RtWorld:
             if drop.any():
                 self.dropped_at[(k, i)] = heard[drop]
         self._heard[k].append(i * self.n + to)
-        delay = np.zeros(self.n)
+        msg = RtMessage(i, k, rep.position, rep.next_k)
+        ack = RtAck(k, to, to_dist)
         if self._latency > 0.0 or self._jitter > 0.0:
             delay = delivery_delays(self.scenario.seed, i, k, self.n, self._latency,
                                     self._jitter)
             self.delayed += int(to.size)
-        msg = RtMessage(i, k, rep.position, rep.next_k)
-        ack = RtAck(k, to, to_dist)
-        return [Outgoing(int(j), msg, float(delay[j]), i, k) for j in to] + [
-            Outgoing(i, ack, float(delay[to].max()) if to.size else 0.0, i, k)]
+            return [Outgoing(int(j), msg, float(delay[j]), i, k) for j in to] + [
+                Outgoing(i, ack, float(delay[to].max()) if to.size else 0.0, i, k)]
+        return [Outgoing(j, msg, 0.0, i, k) for j in to.tolist()] + [
+            Outgoing(i, ack, 0.0, i, k)]
 
     def _drop_row(self, i: int, k: int) -> BoolArray:
         """Row i of the lockstep loss law at step k (computed once per own step)."""
