@@ -24,21 +24,25 @@ of its clock.
 from __future__ import annotations
 
 import asyncio
+import contextlib
 import logging
 import math
+import threading
 import time
 from collections import Counter
 from collections.abc import Callable, Sequence
+from contextlib import AbstractContextManager
 from dataclasses import replace
 from typing import Any, Protocol
 
 import numpy as np
 import zenoh
 
-from rangeswarm.agents.rtplan import Pending, replan
+from rangeswarm.agents.rtplan import Pending, replan, row_plan, scalar_policy
 from rangeswarm.agents.state import AgentState
+from rangeswarm.model import scalar
 from rangeswarm.model.schedules import NO_NEXT
-from rangeswarm.net.bridge import Inbox, Liveliness, client_config, publisher
+from rangeswarm.net.bridge import Direct, Inbox, Liveliness, client_config, publisher
 from rangeswarm.net.keys import key
 from rangeswarm.net.ready import agent_token, own_secret
 from rangeswarm.spec.pin import load_pinned
@@ -64,10 +68,17 @@ _EMPTY = RtAck(-1, np.zeros(0, dtype=np.int64), np.zeros(0))  # no ack received 
 
 
 class RtAgent(AgentState):
-    """AgentState driven by its own ticks instead of lockstep deliveries (no networking)."""
+    """AgentState driven by its own ticks instead of lockstep deliveries (no networking).
 
-    def __init__(self, scenario: Scenario, agent: int) -> None:
+    ``fast`` (default): the control and, for a policy whose row form is its own law (not
+    a lockstep stand-in for a real-time law: ``rtplan.scalar_policy``), the plan are
+    computed on plain floats (rangeswarm.model.scalar), bitwise the numpy rows
+    (tests/test_rtscalar.py); the state is kept in numpy arrays either way."""
+
+    def __init__(self, scenario: Scenario, agent: int, fast: bool = True) -> None:
         super().__init__(scenario, agent)
+        self.scalar = fast and scalar_policy(self.policy)
+        self.fast = fast
         self.heard_now = np.zeros(self.n, dtype=np.bool_)  # messages since the last act
         self.ack: RtAck | None = None
         self.ignored = 0
@@ -138,6 +149,27 @@ class RtAgent(AgentState):
         for old in [x for x in self.unacked if x <= k]:
             del self.unacked[old]
 
+    def control_at(self, k: int) -> np.ndarray:
+        """u_i[k] as a (1, 2) row (``AgentState.control_at``; on floats when ``fast``)."""
+        if not self.fast:
+            return super().control_at(k)
+        held = self.held[(self.held_until > k).nonzero()[0]].tolist()
+        p = self.position.tolist()
+        return np.array([scalar.control((p[0], p[1]), held, self.gamma)])
+
+    def plan_next(self, acked: np.ndarray, distance: np.ndarray, heard: np.ndarray,
+                  u: np.ndarray, delta: int) -> None:
+        """``AgentState.plan_next``; on floats by the row form when ``scalar``."""
+        if not self.scalar:
+            return super().plan_next(acked, distance, heard, u, delta)
+        if self._age[0] != 0:
+            return  # this step's ack did not come back: the range stays as it was
+        plan = row_plan(self, acked, distance, heard, u, delta)
+        if plan is None:  # a message heard but no longer held: the numpy row
+            return super().plan_next(acked, distance, heard, u, delta)
+        self.plan = self.policy.row_range(plan)
+        return None
+
     def act(self) -> None:
         """u_i[k] from the held messages valid at the own step k, move, plan; k += 1."""
         k = self.k
@@ -194,34 +226,43 @@ class WallClock:
 WALL = WallClock()
 
 
-async def tick_loop(agent: RtAgent, inbox: Incoming, start: RtStart, pub: Outgoing,
+async def tick_loop(agent: RtAgent, inbox: Incoming | None, start: RtStart, pub: Outgoing,
                     drift: float, seal: Sealer = NO_MAC,
                     refused: Callable[[], tuple[tuple[str, int], ...]] = tuple,
-                    clock: Clock = WALL) -> None:
-    """Tick until the own step K; the step-K report carries ``refused()``."""
+                    clock: Clock = WALL,
+                    lock: AbstractContextManager[Any] | None = None) -> None:
+    """Tick until the own step K; the step-K report carries ``refused()``. ``inbox``: where
+    the agent's messages come from, or None when they are handed to ``agent.on_message``
+    elsewhere (on the Zenoh thread that brings them, under ``lock``, which the ticks then
+    take too)."""
     period = agent.T / start.speed * (1.0 + drift)
+    lock = lock or contextlib.nullcontext()
 
     async def drain() -> None:
+        assert inbox is not None
         while True:
             agent.on_message(await inbox.get())
 
-    drainer = asyncio.create_task(drain())
+    drainer = asyncio.create_task(drain()) if inbox is not None else None
     try:
         while True:
             due = start.t0 + agent.k * period
             await asyncio.sleep(max(0.0, clock.tick(agent.k, due) - clock.now()))
-            report = agent.transmit(clock.now())
-            if agent.done:
-                report = replace(report, refused=refused())
+            with lock:
+                report = agent.transmit(clock.now())
+                if agent.done:
+                    report = replace(report, refused=refused())
             wire = seal.seal(report.to_wire())
             pub.put(wire)
             if agent.done:
                 agent.final = wire
                 return
             await asyncio.sleep(max(0.0, due + SETTLE * period - clock.now()))
-            agent.act()
+            with lock:
+                agent.act()
     finally:
-        drainer.cancel()
+        if drainer is not None:
+            drainer.cancel()
 
 
 def join_step(start: RtStart, T: float, drift: float, resume_step: int, steps: int,
@@ -259,7 +300,15 @@ async def run(connect: str, run_name: str, ids: Sequence[int], scenario_path: st
                                    f"agents {who}", early=True)
     ends: Inbox[RtEnd] = Inbox(loop, lambda b, _: decode_end(last.open(b)), 4,
                                f"agents {who}", early=True)
-    inboxes = [_inbox(loop, keys, run_name, a.agent, scenario) for a in agents]
+    failed: asyncio.Future[None] = loop.create_future()  # a message handler's bug
+
+    def fail(exc: BaseException) -> None:
+        if not failed.done():
+            failed.set_exception(exc)
+
+    locks = [threading.Lock() for _ in agents]  # each agent's state: its ticks, its messages
+    inboxes = [_inbox(loop, keys, run_name, a, scenario, lock, fail)
+               for a, lock in zip(agents, locks, strict=True)]
     alive = Liveliness(loop)
     with zenoh.open(client_config(connect)) as session:
         channel_key = key(run_name, "alive", "channel")
@@ -281,20 +330,25 @@ async def run(connect: str, run_name: str, ids: Sequence[int], scenario_path: st
 
         def refused(x: int) -> Callable[[], tuple[tuple[str, int], ...]]:
             def counts() -> tuple[tuple[str, int], ...]:  # shared inboxes: the first agent's
-                c = inboxes[x].kinds + (starts.kinds + ends.kinds if x == 0 else Counter())
+                c = inboxes[x].rejections.kinds + (starts.kinds + ends.kinds if x == 0
+                                                   else Counter())
                 c["out_of_step"] += agents[x].ignored
                 return tuple(sorted((k, v) for k, v in c.items() if v))
             return counts
 
         ticks = asyncio.gather(*[tick_loop(
-            a, box, start, pub, drift,
-            sealer(keys, str(a.agent), key(run_name, "rt", "report", a.agent)), refused(x))
-            for x, (a, box, pub, drift) in enumerate(zip(agents, inboxes, pubs, drifts,
-                                                         strict=True))])
+            a, None, start, pub, drift,
+            sealer(keys, str(a.agent), key(run_name, "rt", "report", a.agent)), refused(x),
+            lock=lock)
+            for x, (a, pub, drift, lock) in enumerate(zip(agents, pubs, drifts, locks,
+                                                          strict=True))])
         gone = asyncio.create_task(_watch_channel(alive, channel_key, agents))
         end = asyncio.create_task(ends.get())
-        tasks: set[asyncio.Future[Any]] = {ticks, gone, end}
+        tasks: set[asyncio.Future[Any]] = {ticks, gone, end, failed}
         await asyncio.wait(tasks, return_when=asyncio.FIRST_COMPLETED)
+        if failed.done():
+            ticks.cancel()
+            failed.result()  # raised: the process fails loudly
         if not ticks.done():
             ticks.cancel()
             log.warning("agents %s: channel %s at step %d", who,
@@ -314,13 +368,17 @@ async def run(connect: str, run_name: str, ids: Sequence[int], scenario_path: st
     return 0
 
 
-def _inbox(loop: asyncio.AbstractEventLoop, keys: Keys | None, run_name: str, i: int,
-           scenario: Scenario) -> Inbox[RtMessage | RtAck]:
-    """Agent i's deliveries and acks, checked on arrival (``early``: a flood of forged
-    messages takes no room in the queue)."""
+def _inbox(loop: asyncio.AbstractEventLoop, keys: Keys | None, run_name: str, agent: RtAgent,
+           scenario: Scenario, lock: threading.Lock,
+           fail: Callable[[BaseException], None]) -> Direct[RtMessage | RtAck]:
+    """The agent's deliveries and acks, each checked and handed to ``agent.on_message`` on
+    the Zenoh thread that brings it, under ``lock`` (no hop into the event loop, whose
+    wake-up costs more than the message: rangeswarm.net.bridge.Direct); a bug there is
+    passed to ``fail`` on the loop."""
+    i = agent.agent
     own = sealer(keys, str(i), key(run_name, "rt", "deliver", i))
-    return Inbox(loop, lambda b, _: decode_incoming(own.open(b), scenario.n, scenario.steps),
-                 4096, f"agent {i}", early=True)
+    return Direct(loop, lambda b, _: decode_incoming(own.open(b), scenario.n, scenario.steps),
+                  agent.on_message, lock, f"agent {i}", fail)
 
 
 async def _repeat_final(agent: RtAgent, pub: zenoh.Publisher) -> None:

@@ -12,11 +12,16 @@ bounds. Both plans bound every receiver of that transmission; the agent keeps th
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import TYPE_CHECKING
 
 import numpy as np
 
+from rangeswarm.model import scalar
 from rangeswarm.model.policies import PlanInput, PolicySpec
 from rangeswarm.wire.realtime import RtAck
+
+if TYPE_CHECKING:
+    from rangeswarm.agents.realtime import RtAgent
 
 
 @dataclass(frozen=True)
@@ -47,3 +52,31 @@ def replan(policy: PolicySpec, p: Pending, ack: RtAck, n: int, initial_range: fl
         **(extra | {"ack_age": np.zeros(1, dtype=np.int64), "ack_position": p.position[None, :],
                     "step": np.array([p.k])}))
     return float(policy.ranges(plan)[0])
+
+
+def scalar_policy(policy: PolicySpec) -> bool:
+    """Whether a real-time agent may plan by the policy's row form: it has one, and it is
+    the policy's own law (a ``lockstep_as`` twin, ``safe_rt``, reads the real-time fields,
+    which no row form has; one that ``plans_without_ack`` plans without the ack)."""
+    return policy.row is not None and policy.lockstep_as is None \
+        and not policy.plans_without_ack
+
+
+def row_plan(agent: RtAgent, acked: np.ndarray, distance: np.ndarray, heard: np.ndarray,
+             u: np.ndarray, delta: int) -> scalar.RowPlan | None:
+    """The one-row plan of a real-time agent at its own step k with this step's ack, on
+    plain floats: what ``AgentState.plan_next`` gives the policy (held: the messages valid
+    at k, with the sender's step as their age's origin; heard: since the last act). None
+    when a heard message is no longer held (the row form cannot say it: numpy plans)."""
+    k = agent.k
+    ids = (agent.held_until > k).nonzero()[0]
+    ids_l, heard_l = ids.tolist(), frozenset(heard.tolist())
+    if not heard_l.issubset(ids_l):
+        return None
+    held = {j: (x, y, until, at) for j, (x, y), until, at in zip(
+        ids_l, agent.held[ids].tolist(), agent.held_until[ids].tolist(),
+        agent.held_step[ids].tolist(), strict=True)}
+    ux, uy = u[0].tolist()
+    x, y = agent.position.tolist()
+    return scalar.RowPlan(agent.n, k, acked.tolist(), distance.tolist(), (ux, uy), delta,
+                          agent.initial_range, agent.T, agent.gamma, (x, y), held, heard_l)

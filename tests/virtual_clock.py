@@ -88,21 +88,22 @@ class _Late:
 
 def run_virtual(s: Scenario, transit: Delay = _zero, back: Delay = _zero,
                 drift: list[float] | None = None, lag: Delay = _zero,
-                crash: dict[int, int] | None = None) -> RtWorld:
-    """Run ``s`` under the real-time clock on a virtual clock; the channel's world."""
+                crash: dict[int, int] | None = None, fast: bool = True) -> RtWorld:
+    """Run ``s`` under the real-time clock on a virtual clock; the channel's world.
+    ``fast``: the agents' float path (RtAgent's), else their numpy rows."""
     drifts = [a.drift for a in s.agents] if drift is None else drift
     if crash:
         s = dataclasses.replace(s, faults=dataclasses.replace(
             s.faults, crashes=tuple(Crash(i, k) for i, k in sorted(crash.items()))))
     loop = VirtualLoop()
     try:
-        return loop.run_until_complete(_run(loop, s, transit, back, drifts, lag))
+        return loop.run_until_complete(_run(loop, s, transit, back, drifts, lag, fast))
     finally:
         loop.close()
 
 
 async def _run(loop: VirtualLoop, s: Scenario, transit: Delay, back: Delay,
-               drifts: list[float], lag: Delay) -> RtWorld:
+               drifts: list[float], lag: Delay, fast: bool) -> RtWorld:
     n, K = s.n, s.steps
     world = RtWorld(s, 1.0)
     faults = RtFaults(s, drifts, 1.0)
@@ -144,7 +145,7 @@ async def _run(loop: VirtualLoop, s: Scenario, transit: Delay, back: Delay,
         def arrive(self) -> None:
             service.on_report(self.queue.popleft(), loop.time())
 
-    agents = [RtAgent(s, j) for j in range(n)]
+    agents = [RtAgent(s, j, fast) for j in range(n)]
     start = RtStart(0.0, 1.0)
     ticks += [asyncio.create_task(tick_loop(a, inboxes[j], start, Link(j), drifts[j],
                                             clock=_Late(loop, j, lag)))

@@ -78,10 +78,12 @@ class RowPlan:
 
     k: the step; reached, distance: the acked receivers (increasing ids) and their
     distances; held: sender id -> (x, y, valid while step < this, sent at step) of every
-    message held valid at k, in increasing id (a message sent at k is one heard at k);
-    n: the team size. The other fields are PlanInput's, as plain numbers (``range``, which
-    no row form reads, is left out); there are no real-time fields: a row form plans
-    lockstep rows only (the real-time agents plan on numpy rows).
+    message held valid at k, in increasing id; heard: the senders heard since the last
+    step (None: those whose message was sent at k, the lockstep rule; a real-time agent's
+    own steps are not its senders', so it names them), each one held; n: the team size.
+    The other fields are PlanInput's, as plain numbers (``range``, which no row form reads,
+    is left out); there are no real-time fields: a row form plans a row that does not read
+    them (the real-time agents plan on numpy rows for a policy that does).
     """
 
     n: int
@@ -95,6 +97,7 @@ class RowPlan:
     gamma: float
     position: Vec
     held: dict[int, tuple[float, float, int, int]]
+    heard: frozenset[int] | None = None
 
 
 ScalarPolicy = Callable[[RowPlan], float]
@@ -142,7 +145,7 @@ def safe(plan: RowPlan) -> float:
     ox, oy = plan.position
     nx, ny = ox + T * ux, oy + T * uy  # r_i[k+1]
     gT = gamma * T
-    held, k = plan.held, plan.k
+    held, k, heard = plan.held, plan.k, plan.heard
     own = norm(nx - ox, ny - oy)  # to_held and to_heard of an entry not held
     to_held_max = own + 0.0 * gT
     by_u = T * norm(ux, uy)
@@ -152,7 +155,7 @@ def safe(plan: RowPlan) -> float:
         by_ack = d + by_u
         if h is None:
             b = by_ack
-        elif h[3] == k:  # heard at k
+        elif h[3] == k if heard is None else j in heard:  # heard at k
             b = norm(nx - h[0], ny - h[1])
         else:
             b = _min(by_ack, norm(nx - h[0], ny - h[1]) + max(k - h[3], 0) * gT)
