@@ -55,7 +55,7 @@ from rangeswarm.wire.realtime import (
     RtReport,
     RtStart,
     decode_end,
-    decode_incoming,
+    decode_incoming_all,
     decode_start,
 )
 
@@ -370,15 +370,21 @@ async def run(connect: str, run_name: str, ids: Sequence[int], scenario_path: st
 
 def _inbox(loop: asyncio.AbstractEventLoop, keys: Keys | None, run_name: str, agent: RtAgent,
            scenario: Scenario, lock: threading.Lock,
-           fail: Callable[[BaseException], None]) -> Direct[RtMessage | RtAck]:
-    """The agent's deliveries and acks, each checked and handed to ``agent.on_message`` on
-    the Zenoh thread that brings it, under ``lock`` (no hop into the event loop, whose
-    wake-up costs more than the message: rangeswarm.net.bridge.Direct); a bug there is
-    passed to ``fail`` on the loop."""
+           fail: Callable[[BaseException], None]) -> Direct[list[RtMessage | RtAck]]:
+    """The agent's deliveries and acks (one, or a batch: ``wire.realtime.batch_wire``),
+    each checked and handed to ``agent.on_message`` on the Zenoh thread that brings it,
+    under ``lock`` (no hop into the event loop, whose wake-up costs more than the message:
+    rangeswarm.net.bridge.Direct); a bug there is passed to ``fail`` on the loop."""
     i = agent.agent
     own = sealer(keys, str(i), key(run_name, "rt", "deliver", i))
-    return Direct(loop, lambda b, _: decode_incoming(own.open(b), scenario.n, scenario.steps),
-                  agent.on_message, lock, f"agent {i}", fail)
+
+    def handle(messages: list[RtMessage | RtAck]) -> None:
+        for m in messages:
+            agent.on_message(m)
+
+    return Direct(loop, lambda b, _: decode_incoming_all(own.open(b), scenario.n,
+                                                         scenario.steps),
+                  handle, lock, f"agent {i}", fail)
 
 
 async def _repeat_final(agent: RtAgent, pub: zenoh.Publisher) -> None:

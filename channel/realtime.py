@@ -60,7 +60,7 @@ from rangeswarm.spec.pin import digest_env
 from rangeswarm.spec.scenario import Scenario, to_toml
 from rangeswarm.wire.mac import Keys, sealer
 from rangeswarm.wire.messages import WireError
-from rangeswarm.wire.realtime import RtReport, RtStart, decode_report
+from rangeswarm.wire.realtime import RtReport, RtStart, batch_wire, decode_report
 
 log = logging.getLogger("channel")
 LEAD = 0.3  # s between RtStart and the epoch t0 (every agent has it by then)
@@ -166,6 +166,7 @@ class _Run:
         self.ended_waited = False  # the observer had its time after the end
         self.steplog: StepLog | None = None  # steps.bin: own steps every agent is past
         self._encoded: tuple[object, bytes] = (None, b"")  # the last message, on the wire
+        self._batch: dict[int, list[tuple[Outgoing, bytes]]] | None = None  # see _publish
         self.service = RtService(self.world, self.faults, speed, self._publish, time.time,
                                  self._crash)
 
@@ -279,6 +280,7 @@ class _Run:
             except TimeoutError:
                 raise EmulationError(f"no report for {quiet_limit:g} s; agents at steps "
                                      f"{world.last_k.tolist()}") from None
+            self._batch = {}  # what this pass publishes, by receiver: one put each
             while True:  # every report already queued, each stamped as it is taken
                 now = time.time()
                 self.service.on_report(rep, now)
@@ -287,6 +289,7 @@ class _Run:
                 if world.final or queue.empty():
                     break
                 rep = queue.get_nowait()
+            self._put_batch()
             self._settle(world.settled)
             if world.completed != shown:
                 shown = world.completed
@@ -323,14 +326,31 @@ class _Run:
             self._spawn(self._respawn(i, restart, world.latest[i].copy()))
 
     def _publish(self, out: Outgoing) -> None:
+        """Publish a delivery or an ack: at once, or (inside a pass over the queued
+        reports, outside a channel restart's window) with the pass's other messages to
+        the same agent, in order, as one batch (``_put_batch``)."""
+        if out.message is not self._encoded[0]:  # one transmission's deliveries share it
+            self._encoded = (out.message, out.message.to_wire())
+        if self._batch is not None and self.window is None:
+            self._batch.setdefault(out.to, []).append((out, self._encoded[1]))
+            return
         pub = self.router.pubs[out.to]
         if self.window is not None:
             status: Any = pub.matching_status  # a MatchingStatus (the stub says bool)
             if not status.matching:
                 self.window["unmatched_deliveries"] += 1  # nobody subscribed yet: lost
-        if out.message is not self._encoded[0]:  # one transmission's deliveries share it
-            self._encoded = (out.message, out.message.to_wire())
         pub.put(self.router.seals[out.to].seal(self._encoded[1]))
+
+    def _put_batch(self) -> None:
+        """One put per agent for what the pass gave it (a batch if more than one); each
+        delivery's publication time is the put's."""
+        batch, self._batch = self._batch, None
+        for to, outs in (batch or {}).items():
+            wire = outs[0][1] if len(outs) == 1 else batch_wire([w for _, w in outs])
+            self.router.pubs[to].put(self.router.seals[to].seal(wire))
+            now = time.time()
+            for out, _ in outs:
+                self.world.published(out, now)
 
     def _spawn(self, coro: Any) -> None:
         t = asyncio.create_task(coro)

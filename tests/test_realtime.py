@@ -34,8 +34,10 @@ from rangeswarm.wire.realtime import (
     RtAck,
     RtMessage,
     RtReport,
+    batch_wire,
     decode_end,
     decode_incoming,
+    decode_incoming_all,
     decode_report,
     decode_start,
 )
@@ -179,6 +181,23 @@ def test_wire_rejects_malformed() -> None:
         decode_incoming(b"\xc1garbage", 4, 10)
 
 
+def test_a_batch_of_deliveries_decodes_in_order_and_refuses_a_bad_one() -> None:
+    """What the channel handled in one pass for one agent is one put (batch_wire)."""
+    msg = RtMessage(2, 3, np.array([1.0, -2.0]), 5)
+    ack = RtAck(3, np.array([0, 2]), np.array([0.5, 1.5]))
+    got = decode_incoming_all(batch_wire([msg.to_wire(), ack.to_wire(), msg.to_wire()]), 4, 10)
+    assert [type(m) for m in got] == [RtMessage, RtAck, RtMessage]
+    assert got[0].position.tolist() == [1.0, -2.0] and got[1].receivers.tolist() == [0, 2]
+    assert [type(m) for m in decode_incoming_all(ack.to_wire(), 4, 10)] == [RtAck]
+    bad_ack = msgpack.packb({"kind": "rt-ack", "k": 1, "to": [2, 1], "dist": [1.0, 1.0]})
+    for payload, kind in [(batch_wire([msg.to_wire(), bad_ack]), "invalid"),
+                          (batch_wire([]), "wrong_type"),
+                          (msgpack.packb({"kind": "rt-batch", "m": [1]}), "wrong_type")]:
+        with pytest.raises(WireError) as exc:
+            decode_incoming_all(payload, 4, 10)
+        assert exc.value.kind == kind
+
+
 def test_drift_validation() -> None:
     assert check_drift(None, 3) == [0.0] * 3 and check_drift([0.1], 2) == [0.1, 0.1]
     s = load("paper")
@@ -248,7 +267,9 @@ def test_every_real_time_refusal_is_a_wire_error_of_a_known_kind(payload: bytes)
     """One error type for the wire of both clocks, its kind a closed set (what summary.json
     counts under ``rejected``); nothing else escapes a decoder."""
     for decode in (lambda b: decode_report(b, 4, 50), lambda b: decode_incoming(b, 4, 50),
-                   decode_start, decode_end):
+                   lambda b: decode_incoming_all(b, 4, 50), decode_start, decode_end,
+                   lambda b: decode_incoming_all(msgpack.packb({"kind": "rt-batch",
+                                                                "m": [b]}), 4, 50)):
         try:
             decode(payload)
         except WireError as exc:

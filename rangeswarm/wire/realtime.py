@@ -195,3 +195,28 @@ class RtEnd:
 
 def decode_end(payload: bytes) -> RtEnd:
     return RtEnd(_int(_map(payload, "rt-end"), "steps", 0, 1 << 62))
+
+
+BATCH_MAX = 4096  # messages in one batch (the agents' inbox held at most this many)
+
+
+def batch_wire(payloads: list[bytes]) -> bytes:
+    """Several encoded channel -> agent messages (RtMessage, RtAck) as one payload, in
+    order: what the channel handled in one pass for one agent goes out as one put."""
+    return _pack({"kind": "rt-batch", "m": payloads})
+
+
+def decode_incoming_all(payload: bytes, n: int, steps: int) -> list[RtMessage | RtAck]:
+    """What an agent receives on its deliver key, in order: one message, or a batch of
+    them (``batch_wire``), each validated as ``decode_incoming`` does."""
+    try:
+        m = msgpack.unpackb(payload, raw=False)
+    except (ValueError, msgpack.UnpackException):
+        raise WireError("not a msgpack map", "garbage") from None
+    if not isinstance(m, dict) or m.get("kind") != "rt-batch":
+        return [decode_incoming(payload, n, steps)]
+    inner = m.get("m")
+    if not isinstance(inner, list) or not 1 <= len(inner) <= BATCH_MAX \
+            or not all(isinstance(b, bytes) for b in inner):
+        raise WireError(f"field 'm': a list of 1 to {BATCH_MAX} messages", "wrong_type")
+    return [decode_incoming(b, n, steps) for b in inner]
