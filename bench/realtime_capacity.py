@@ -15,7 +15,10 @@ on ``random_scenario(N, seed=1, schedule)`` (T = min(0.1, 0.5 / N), L = T):
    passes while the median of the runs' report lateness p99 (``summary.json``
    ``realtime_model.lateness_ms``: arrival at the channel minus the report's due time)
    stays within the model's bound L (``latency_bound_ms``, L / speed of wall time). The
-   ladder stops at the first rate that fails; the knee is the last rate that passed.
+   ladder stops after ``--misses`` (2) failing rates in a row (a shared machine's stall
+   can fail one); the knee is the last rate that passed. Since the knee moves with the
+   machine's load, the CPU capacity is printed too: the cores over the channel's and the
+   agents' CPU per report (median over the rungs).
    Beside it per rate: the late share (late reports / reports), report latency p50/p99,
    the CPU per offered report of the channel (the launcher's process) and of the agent
    processes (all threads, sampled every 0.25 s over the clock's window), and
@@ -155,6 +158,8 @@ def main() -> None:
     p.add_argument("--lockstep-steps", type=int, default=150)
     p.add_argument("--repeats", type=int)
     p.add_argument("--max-rate", type=float, default=20000.0)
+    p.add_argument("--misses", type=int, default=2,
+                   help="failing rungs in a row that end the ladder (one may be noise)")
     p.add_argument("--schedule", default="random:1-3")
     p.add_argument("--base", type=Path, metavar="DIR", help="also run the checkout at DIR")
     p.add_argument("--quick", action="store_true")
@@ -195,6 +200,7 @@ def main() -> None:
               f"{'bound':>7} {'late %':>6} {'lat p50':>8} {'lat p99':>8} {'us/rep':>7} "
               f"{'repr':>4} {'load':>9}   (ms)")
         rate, active = a.start, [s for s in sides]
+        misses = {name: 0 for name, _ in sides}  # failing rungs in a row
         while active and rate <= a.max_rate:
             runs: dict[str, list[Figures]] = {name: [] for name, _ in active}
             for r in range(repeats):
@@ -214,16 +220,21 @@ def main() -> None:
                       f"{sum(x['representative'] for x in rs):>2}/{len(rs)} "
                       f"{_loads(rs):>9}", flush=True)
                 if p99 <= bound:
-                    knee[name] = rate
+                    knee[name], misses[name] = rate, 0
+                    failed.pop(name, None)
                 else:
-                    failed[name] = rate
-                    active.remove((name, root))
+                    failed.setdefault(name, rate)
+                    misses[name] += 1
+                    if misses[name] >= a.misses:
+                        active.remove((name, root))
             rate *= factor
         for name, _ in sides:
             lk, kn = _med(lock[name], "rate"), knee.get(name, 0.0)
-            line = (f"N = {n:>3}, M = {m:>2}, {name}: knee {kn:.0f} reports/s (fails at "
+            per = [cpu[name][x] + agcpu[name][x] for x in cpu[name]]
+            cap = (os.cpu_count() or 1) / statistics.median(per) if per else float("nan")
+            line = (f"N = {n:>3}, M = {m:>2}, {name}: knee {kn:.0f} reports/s (fails from "
                     f"{failed.get(name, float('nan')):.0f}), lockstep {lk:.0f} reports/s, "
-                    f"knee / lockstep {kn / lk:.2f}")
+                    f"knee / lockstep {kn / lk:.2f}; CPU capacity {cap:.0f} reports/s")
             print(line)
             summary.append(line)
         if len(sides) == 2:
@@ -245,7 +256,9 @@ def main() -> None:
     print("rate/s: offered reports/s (N speed / T); late p99: report lateness p99 (arrival "
           "minus due time); bound: L / speed; late %: late reports; us/rep: the channel "
           "process's CPU per offered report (all threads, over the clock's window); ag us: "
-          "the agent processes' (all of them, all threads); repr: representative runs.")
+          "the agent processes' (all of them, all threads); repr: representative runs. "
+          "CPU capacity: the cores over the channel's and agents' CPU per report (median "
+          "over the rungs): the rate that would keep every core busy.")
     print(f"load average {os.getloadavg()[0]:.1f} at the end")
 
 
