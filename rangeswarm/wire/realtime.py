@@ -31,6 +31,8 @@ ID_FIELDS = ("i",)  # agent ids: out of range is bad_id
 
 def _float(m: dict[Any, Any], name: str, optional: bool = False) -> float | None:
     v = m.get(name)
+    if type(v) is float and math.isfinite(v):  # the common case, at once
+        return v
     if v is None and optional:
         return None
     if not isinstance(v, (int, float)) or isinstance(v, bool):
@@ -42,6 +44,8 @@ def _float(m: dict[Any, Any], name: str, optional: bool = False) -> float | None
 
 def _int(m: dict[Any, Any], name: str, lo: int, hi: int) -> int:
     v = m.get(name)
+    if type(v) is int and lo <= v < hi:  # the common case, at once
+        return v
     if not isinstance(v, int) or isinstance(v, bool):
         raise WireError(f"field {name!r}: expected an integer in [{lo}, {hi}), got {v!r}",
                         "wrong_type")
@@ -57,6 +61,9 @@ def _pair(m: dict[Any, Any], name: str, optional: bool = False) -> np.ndarray | 
         return None
     if not isinstance(v, list) or len(v) != 2:
         raise WireError(f"field {name!r}: expected [x, y], got {v!r}", "wrong_type")
+    x, y = v
+    if type(x) is float and type(y) is float and math.isfinite(x) and math.isfinite(y):
+        return np.array(v)  # the common case, at once
     return np.array([_float({"x": x}, "x") for x in v])
 
 
