@@ -12,16 +12,13 @@ bounds. Both plans bound every receiver of that transmission; the agent keeps th
 from __future__ import annotations
 
 from dataclasses import dataclass
-from typing import TYPE_CHECKING
+from typing import Protocol
 
 import numpy as np
 
 from rangeswarm.model import scalar
 from rangeswarm.model.policies import PlanInput, PolicySpec
 from rangeswarm.wire.realtime import RtAck
-
-if TYPE_CHECKING:
-    from rangeswarm.agents.realtime import RtAgent
 
 
 @dataclass(frozen=True)
@@ -62,7 +59,21 @@ def scalar_policy(policy: PolicySpec) -> bool:
         and not policy.plans_without_ack
 
 
-def row_plan(agent: RtAgent, acked: np.ndarray, distance: np.ndarray, heard: np.ndarray,
+class Held(Protocol):
+    """What ``row_plan`` reads of an agent (agents.realtime.RtAgent's numpy state)."""
+
+    k: int
+    n: int
+    held: np.ndarray
+    held_until: np.ndarray
+    held_step: np.ndarray
+    position: np.ndarray
+    initial_range: float
+    T: float
+    gamma: float
+
+
+def row_plan(agent: Held, acked: np.ndarray, distance: np.ndarray, heard: np.ndarray,
              u: np.ndarray, delta: int) -> scalar.RowPlan | None:
     """The one-row plan of a real-time agent at its own step k with this step's ack, on
     plain floats: what ``AgentState.plan_next`` gives the policy (held: the messages valid
