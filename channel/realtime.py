@@ -43,7 +43,7 @@ from rangeswarm.runs.tracefile import write_trace
 from rangeswarm.spec.scenario import Scenario, to_toml
 from rangeswarm.wire.mac import sealer
 from rangeswarm.wire.messages import WireError
-from rangeswarm.wire.realtime import RtReport, RtStart, decode_report
+from rangeswarm.wire.realtime import RtReport, RtStart, batch_wire, decode_report
 
 log = logging.getLogger("channel")
 LEAD = 0.3  # s between RtStart and the epoch t0 (every agent has it by then)
@@ -85,6 +85,8 @@ class RealtimeRun(Launch):
         self.telemetry: RtTelemetry | None = None
         self.ended = False
         self.steplog: StepLog | None = None  # steps.bin: own steps every agent is past
+        self._encoded: tuple[object, bytes] = (None, b"")  # the last message, on the wire
+        self._batch: dict[int, list[tuple[Outgoing, bytes]]] | None = None  # see _publish
         self.service = RtService(self.world, self.faults, speed, self._publish, time.time,
                                  self._crash)
 
@@ -169,6 +171,7 @@ class RealtimeRun(Launch):
             self._spawn(self._channel_restarts())
         quiet_limit = max(5.0, 50 * self.scenario.T / self.speed)
         shown = 0
+        queue = inbox.queue
         while not world.final:
             try:
                 async with asyncio.timeout(quiet_limit):
@@ -176,17 +179,20 @@ class RealtimeRun(Launch):
             except TimeoutError:
                 raise EmulationError(f"no report for {quiet_limit:g} s; agents at steps "
                                      f"{world.last_k.tolist()}") from None
-            now = time.time()
-            self.service.on_report(rep, now)
-            if self.window is not None:
-                self._recovered(now)
-            if self.telemetry is not None:
-                self.telemetry.advance()
-                self.telemetry.flush()
+            self._batch = {}  # what this pass publishes, by receiver: one put each
+            while True:  # every report already queued, each stamped as it is taken
+                now = time.time()
+                self.service.on_report(rep, now)
+                if self.window is not None:
+                    self._recovered(now)
+                if world.final or queue.empty():
+                    break
+                rep = queue.get_nowait()
+            self._put_batch()
+            self._settle(world.settled)
             if world.completed != shown:
                 shown = world.completed
                 self.progress(shown, K)
-                self._log_steps(world.settled)
         self._end("completed")
         self.router.retire(K)
         await children.wait_agents(self.timeouts.agents_exit)
@@ -200,6 +206,7 @@ class RealtimeRun(Launch):
         """The EndRecord for the observer, once."""
         if self.telemetry is not None and not self.ended:
             self.ended = True
+            self.children.observer_ended = True  # its exit from now on is no loss
             with contextlib.suppress(zenoh.ZError):
                 self.telemetry.end(reason)
 
@@ -216,11 +223,31 @@ class RealtimeRun(Launch):
             self._spawn(self._respawn(i, restart, world.latest[i].copy()))
 
     def _publish(self, out: Outgoing) -> None:
+        """Publish a delivery or an ack: at once, or (inside a pass over the queued
+        reports, outside a channel restart's window) with the pass's other messages to
+        the same agent, in order, as one batch (``_put_batch``)."""
+        if out.message is not self._encoded[0]:  # one transmission's deliveries share it
+            self._encoded = (out.message, out.message.to_wire())
+        if self._batch is not None and self.window is None:
+            self._batch.setdefault(out.to, []).append((out, self._encoded[1]))
+            return
         pub = self.router.pubs[out.to]
-        status: Any = pub.matching_status  # a MatchingStatus (the stub says bool)
-        if self.window is not None and not status.matching:
-            self.window["unmatched_deliveries"] += 1  # nobody subscribed yet: lost
-        pub.put(self.router.seals[out.to].seal(out.message.to_wire()))
+        if self.window is not None:
+            status: Any = pub.matching_status  # a MatchingStatus (the stub says bool)
+            if not status.matching:
+                self.window["unmatched_deliveries"] += 1  # nobody subscribed yet: lost
+        pub.put(self.router.seals[out.to].seal(self._encoded[1]))
+
+    def _put_batch(self) -> None:
+        """One put per agent for what the pass gave it (a batch if more than one); each
+        delivery's publication time is the put's."""
+        batch, self._batch = self._batch, None
+        for to, outs in (batch or {}).items():
+            wire = outs[0][1] if len(outs) == 1 else batch_wire([w for _, w in outs])
+            self.router.pubs[to].put(self.router.seals[to].seal(wire))
+            now = time.time()
+            for out, _ in outs:
+                self.world.published(out, now)
 
     def _spawn(self, coro: Any) -> None:
         t = asyncio.create_task(coro)
@@ -310,6 +337,21 @@ class RealtimeRun(Launch):
         if gap > bound * (1.0 + MOVE_TOLERANCE) + MOVE_TOLERANCE * scale:
             raise WireError(f"agent {rep.agent}: moved {gap:.6g} in {rep.k - last} own "
                               f"steps, more than gamma T per step", "too_far")
+
+    def _settle(self, upto: int) -> None:
+        """The own steps below ``upto`` that every agent is past: each row built once, for
+        the step log and the observer's telemetry alike."""
+        steplog, telemetry = self.steplog, self.telemetry
+        assert steplog is not None
+        first = steplog.steps if telemetry is None else min(steplog.steps, telemetry.steps)
+        for k in range(first, upto):
+            row = self.world.row(k)
+            if k >= steplog.steps:
+                steplog.append(row)
+            if telemetry is not None and k >= telemetry.steps:
+                telemetry.row(row)
+        if telemetry is not None:
+            telemetry.flush()
 
     def _log_steps(self, upto: int) -> None:
         """Append the own steps below ``upto`` to steps.bin (flushed each step), as the

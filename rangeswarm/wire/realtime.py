@@ -31,6 +31,8 @@ ID_FIELDS = ("i",)  # agent ids: out of range is bad_id
 
 def _float(m: dict[Any, Any], name: str, optional: bool = False) -> float | None:
     v = m.get(name)
+    if type(v) is float and math.isfinite(v):  # the common case, at once
+        return v
     if v is None and optional:
         return None
     if not isinstance(v, (int, float)) or isinstance(v, bool):
@@ -42,6 +44,8 @@ def _float(m: dict[Any, Any], name: str, optional: bool = False) -> float | None
 
 def _int(m: dict[Any, Any], name: str, lo: int, hi: int) -> int:
     v = m.get(name)
+    if type(v) is int and lo <= v < hi:  # the common case, at once
+        return v
     if not isinstance(v, int) or isinstance(v, bool):
         raise WireError(f"field {name!r}: expected an integer in [{lo}, {hi}), got {v!r}",
                         "wrong_type")
@@ -57,6 +61,9 @@ def _pair(m: dict[Any, Any], name: str, optional: bool = False) -> np.ndarray | 
         return None
     if not isinstance(v, list) or len(v) != 2:
         raise WireError(f"field {name!r}: expected [x, y], got {v!r}", "wrong_type")
+    x, y = v
+    if type(x) is float and type(y) is float and math.isfinite(x) and math.isfinite(y):
+        return np.array(v)  # the common case, at once
     return np.array([_float({"x": x}, "x") for x in v])
 
 
@@ -195,3 +202,28 @@ class RtEnd:
 
 def decode_end(payload: bytes) -> RtEnd:
     return RtEnd(_int(_map(payload, "rt-end"), "steps", 0, 1 << 62))
+
+
+BATCH_MAX = 4096  # messages in one batch (the agents' inbox held at most this many)
+
+
+def batch_wire(payloads: list[bytes]) -> bytes:
+    """Several encoded channel -> agent messages (RtMessage, RtAck) as one payload, in
+    order: what the channel handled in one pass for one agent goes out as one put."""
+    return _pack({"kind": "rt-batch", "m": payloads})
+
+
+def decode_incoming_all(payload: bytes, n: int, steps: int) -> list[RtMessage | RtAck]:
+    """What an agent receives on its deliver key, in order: one message, or a batch of
+    them (``batch_wire``), each validated as ``decode_incoming`` does."""
+    try:
+        m = msgpack.unpackb(payload, raw=False)
+    except (ValueError, msgpack.UnpackException):
+        raise WireError("not a msgpack map", "garbage") from None
+    if not isinstance(m, dict) or m.get("kind") != "rt-batch":
+        return [decode_incoming(payload, n, steps)]
+    inner = m.get("m")
+    if not isinstance(inner, list) or not 1 <= len(inner) <= BATCH_MAX \
+            or not all(isinstance(b, bytes) for b in inner):
+        raise WireError(f"field 'm': a list of 1 to {BATCH_MAX} messages", "wrong_type")
+    return [decode_incoming(b, n, steps) for b in inner]
