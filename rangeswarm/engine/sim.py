@@ -21,7 +21,9 @@ from rangeswarm.model.laws import (
     transmit_energy,
 )
 from rangeswarm.model.policies import PlanInput, resolve
-from rangeswarm.model.schedules import NO_NEXT, schedule_table
+from rangeswarm.model.schedules import NO_NEXT, schedule_table, send_steps
+from rangeswarm.model.sendpolicies import SendInput, SendSpec
+from rangeswarm.model.sendpolicies import resolve as resolve_send
 from rangeswarm.runs.trace import Trace
 from rangeswarm.spec.engines import require_lockstep
 from rangeswarm.spec.scenario import Scenario
@@ -66,10 +68,12 @@ def simulate_batch(scenarios: Sequence[Scenario], progress: Progress | None = No
     first = scenarios[0]
     n, steps, policy_name = first.n, first.steps, first.policy
     for s in scenarios:
-        if (s.n, s.steps, s.policy) != (n, steps, policy_name):
-            raise ValueError("a batch needs equal agents, steps and policy in every scenario")
+        if (s.n, s.steps, s.policy, s.send) != (n, steps, policy_name, first.send):
+            raise ValueError("a batch needs equal agents, steps, policy and send policy in "
+                             "every scenario")
         require_lockstep(s, "the simulator")
     policy = resolve(policy_name)
+    sender = resolve_send(first.send)
     b = len(scenarios)
 
     def per_scenario(values: list[float]) -> np.ndarray:
@@ -80,9 +84,13 @@ def simulate_batch(scenarios: Sequence[Scenario], progress: Progress | None = No
     epsilon = per_scenario([s.energy.epsilon for s in scenarios])
     alpha = per_scenario([s.energy.alpha for s in scenarios])
     initial = np.stack([s.initial_ranges() for s in scenarios])  # (B, N)
-    tables = [schedule_table([a.send for a in s.agents], s.seed, steps) for s in scenarios]
-    sent_all = np.stack([t[0] for t in tables], axis=1)  # (K, B, N)
-    next_all = np.stack([t[1] for t in tables], axis=1)  # (K, B, N)
+    if sender is None:
+        tables = [schedule_table([a.send for a in s.agents], s.seed, steps) for s in scenarios]
+        sent_all = np.stack([t[0] for t in tables], axis=1)  # (K, B, N)
+        next_all = np.stack([t[1] for t in tables], axis=1)  # (K, B, N)
+    else:  # decided as the run goes (``sends``); the tables give the first steps only
+        sent_all = np.zeros((steps, b, n), dtype=np.bool_)
+        decide = Sends(sender, scenarios, T, gamma)
 
     positions = np.empty((steps + 1, b, n, 2))
     positions[0] = np.stack([s.positions() for s in scenarios])
@@ -105,7 +113,12 @@ def simulate_batch(scenarios: Sequence[Scenario], progress: Progress | None = No
 
     for k in range(steps):
         pos = positions[k]
-        sent, next_k = sent_all[k], next_all[k]
+        if sender is None:
+            sent, next_k = sent_all[k], next_all[k]
+        else:
+            sent, next_k = decide.at(k, pos, controls[k - 1] if k else None, plan, held,
+                                     held_until, held_step)
+            sent_all[k] = sent
         dist = pairwise_distances(pos)
         if crashes:
             up = alive[k]
@@ -127,6 +140,8 @@ def simulate_batch(scenarios: Sequence[Scenario], progress: Progress | None = No
         ranges[k] = np.where(sent, plan, np.nan)
         lost[k] = np.count_nonzero(last_reached & ~in_range, axis=-1) * sent
         np.copyto(last_reached, in_range, where=sent[..., None])
+        if sender is not None:
+            decide.acked(k, sent, heard, dist)
 
         received = heard.transpose(0, 2, 1)  # [receiver j, sender i]
         np.copyto(held, pos[:, None, :, :], where=received[..., None])
@@ -178,3 +193,53 @@ def simulate_batch(scenarios: Sequence[Scenario], progress: Progress | None = No
         )
         for i, s in enumerate(scenarios)
     ]
+
+
+class Sends:
+    """The transmissions a send policy decides (docs/semantics.md §5): each agent's first
+    step is its send table's; at each transmission at k the policy, on what the agent knows
+    then (before the step-k deliveries), gives the gap to the next one, the message's
+    ``next_k``. Keeps each agent's next step and its latest ack."""
+
+    def __init__(self, sender: SendSpec, scenarios: Sequence[Scenario], T: np.ndarray,
+                 gamma: np.ndarray) -> None:
+        b, n = T.shape
+        self.sender, self.T, self.gamma = sender, T, gamma
+        self.max_gap = np.repeat(np.array([s.max_gap for s in scenarios], dtype=np.int64)
+                                 [:, None], n, axis=1)
+        self.next_send = np.full((b, n), NO_NEXT, dtype=np.int64)
+        for bi, s in enumerate(scenarios):
+            for i, a in enumerate(s.agents):
+                first = send_steps(a.send, s.seed, i, 1)
+                if first.size:
+                    self.next_send[bi, i] = first[0]
+        self.ack_reached = np.zeros((b, n, n), dtype=np.bool_)
+        self.ack_distance = np.zeros((b, n, n))
+        self.ack_step = np.full((b, n), -1, dtype=np.int64)
+
+    def at(self, k: int, pos: np.ndarray, last_u: np.ndarray | None, plan: np.ndarray,
+           held: np.ndarray, held_until: np.ndarray, held_step: np.ndarray
+           ) -> tuple[np.ndarray, np.ndarray]:
+        """(sent, next_k) of step k: who transmits, and the next step each announces."""
+        sent = self.next_send == k
+        next_k = np.full(sent.shape, NO_NEXT, dtype=np.int64)
+        bi, ii = np.nonzero(sent)
+        if bi.size:
+            control = np.zeros((bi.size, 2)) if last_u is None else last_u[bi, ii]
+            acked = self.ack_step[bi, ii]
+            gaps = self.sender.gaps(SendInput(
+                step=np.full(bi.size, k, dtype=np.int64), position=pos[bi, ii],
+                control=control, range=plan[bi, ii], held=held_until[bi, ii] > k,
+                held_position=held[bi, ii], held_age=k - held_step[bi, ii],
+                reached=self.ack_reached[bi, ii], distance=self.ack_distance[bi, ii],
+                ack_age=np.where(acked >= 0, k - acked, -1), T=self.T[bi, ii],
+                gamma=self.gamma[bi, ii], max_gap=self.max_gap[bi, ii]))
+            next_k[bi, ii] = k + gaps
+            self.next_send[bi, ii] = k + gaps
+        return sent, next_k
+
+    def acked(self, k: int, sent: np.ndarray, heard: np.ndarray, dist: np.ndarray) -> None:
+        """Keep the step-k acks of the transmitters (``heard``: [sender, receiver])."""
+        np.copyto(self.ack_reached, heard, where=sent[..., None])
+        np.copyto(self.ack_distance, np.where(heard, dist, 0.0), where=sent[..., None])
+        self.ack_step[sent] = k

@@ -32,6 +32,9 @@ from rangeswarm.model.checks import (
 from rangeswarm.model.laws import has_spanning_tree
 from rangeswarm.model.policies import PolicyError, check_name, resolve
 from rangeswarm.model.schedules import At, Every, Random, Schedule
+from rangeswarm.model.sendpolicies import MAX_GAP, SCHEDULE, SendPolicyError
+from rangeswarm.model.sendpolicies import check_name as check_send
+from rangeswarm.model.sendpolicies import resolve as resolve_send
 from rangeswarm.model.spatial import sparse_delivery
 
 
@@ -174,6 +177,8 @@ class Scenario:
     seed: int = 0
     tolerance: float = 1e-6
     policy: str = "alg1"
+    send: str = SCHEDULE  # [policy] send: a send policy, or the agents' own tables
+    max_gap: int = MAX_GAP  # [policy] max_gap: the largest gap a send policy may choose
     energy: Energy = field(default_factory=Energy)
     allow: Allow = field(default_factory=Allow)
     faults: Faults = field(default_factory=Faults)
@@ -191,6 +196,12 @@ class Scenario:
             check_name(self.policy)
         except PolicyError as exc:
             raise ScenarioError(f"policy.range: {exc}") from None
+        string(self.send, "policy.send")
+        try:
+            check_send(self.send)
+        except SendPolicyError as exc:
+            raise ScenarioError(f"policy.send: {exc}") from None
+        _set(self, "max_gap", integer(self.max_gap, "policy.max_gap", 1))
         if isinstance(self.agents, str | bytes) or not isinstance(self.agents, Sequence):
             raise ScenarioError("agents: must be a non-empty sequence of AgentSpec")
         agents = tuple(self.agents)
@@ -227,6 +238,11 @@ class Scenario:
 
     def with_policy(self, policy: str) -> Scenario:
         return replace(self, policy=policy)
+
+    @property
+    def decides_sends(self) -> bool:
+        """Whether a send policy decides the transmissions (else the agents' tables)."""
+        return self.send != SCHEDULE
 
 
 # ----------------------------------------------------------------------------- decoding
@@ -345,7 +361,7 @@ def parse(data: dict[str, Any], import_policy: bool = False) -> Scenario:
     allow_t = _table(data.get("allow", {}), "allow")
     _check_keys(allow_t, {"any_alpha", "no_spanning_tree"}, "allow")
     policy_t = _table(data.get("policy", {}), "policy")
-    _check_keys(policy_t, {"range"}, "policy")
+    _check_keys(policy_t, {"range", "send", "max_gap"}, "policy")
     agents_v = data["agents"]
     if not isinstance(agents_v, list) or not agents_v:
         raise ScenarioError("agents: must be a non-empty array of tables ([[agents]])")
@@ -362,6 +378,8 @@ def parse(data: dict[str, Any], import_policy: bool = False) -> Scenario:
         seed=data.get("seed", 0),
         tolerance=data.get("tolerance", 1e-6),
         policy=policy_t.get("range", "alg1"),
+        send=policy_t.get("send", SCHEDULE),
+        max_gap=policy_t.get("max_gap", MAX_GAP),
         energy=energy,
         allow=allow,
         agents=agents,
@@ -373,6 +391,10 @@ def parse(data: dict[str, Any], import_policy: bool = False) -> Scenario:
             resolve(scenario.policy)
         except PolicyError as exc:
             raise ScenarioError(f"policy.range: {exc}") from None
+        try:
+            resolve_send(scenario.send)
+        except SendPolicyError as exc:
+            raise ScenarioError(f"policy.send: {exc}") from None
     return scenario
 
 
@@ -395,6 +417,10 @@ def validate(s: Scenario) -> None:
                                 f"got {crash.step}")
         if crash.restart is not None and crash.restart > s.steps:
             raise ScenarioError(f"faults.crash[{c}].restart: after the last step {s.steps}")
+    if s.decides_sends and s.faults.crashes:
+        raise ScenarioError("faults.crash: not supported with a send policy yet (a restarted "
+                            "agent would not know its announced next step); use policy.send "
+                            "= \"schedule\"")
     for c, step in enumerate(s.faults.channel_restarts):
         if step >= s.steps:
             raise ScenarioError(f"faults.channel_restart[{c}].step: must be < steps = "
@@ -520,6 +546,8 @@ def to_toml(s: Scenario) -> str:
         "[policy]",
         f"range = {_quote(s.policy)}",
     ]
+    if s.send != SCHEDULE or s.max_gap != MAX_GAP:
+        lines += [f"send = {_quote(s.send)}", f"max_gap = {s.max_gap}"]
     if s.allow != Allow():
         lines += ["", "[allow]", f"any_alpha = {str(s.allow.any_alpha).lower()}",
                   f"no_spanning_tree = {str(s.allow.no_spanning_tree).lower()}"]

@@ -1,0 +1,223 @@
+"""Send policies (docs/semantics.md §5, docs/policies.md section 9): when an agent transmits.
+
+A send policy is a pure function ``send(x: SendInput) -> gaps`` vectorized over rows: each
+row is one agent that is about to transmit at step k and knows only its own state then
+(before the step-k deliveries). It returns one integer gap in [1, max_gap] per row; the
+agent's next transmission is at ``k + gap``, which the step-k message carries as its
+``next_k`` (so the range policy's ``delta`` is the real gap, as the proof of ``safe``
+needs). The simulator calls it with every transmitting agent of every scenario at once,
+an agent process with its single row (the numpy form), or the row form on plain floats;
+all give the same numbers.
+
+``BUILTIN`` is the registry (``SendSpec``: array form, row form). The scenario key
+``[policy] send`` names one, or ``package.module:function`` (array form only); absent or
+``"schedule"``, the agents transmit by their own ``send`` tables (``rangeswarm.model
+.schedules``). With a send policy, the agent's own table gives its first transmission only.
+"""
+
+from __future__ import annotations
+
+import importlib
+import inspect
+import math
+import sys
+from collections.abc import Callable, Mapping
+from dataclasses import dataclass
+from pathlib import Path
+from types import MappingProxyType
+from typing import Any
+
+import numpy as np
+
+from rangeswarm.model.laws import BoolArray, FloatArray, IntArray, norm2
+from rangeswarm.model.policies import policy_root
+from rangeswarm.model.scalar import Vec, norm
+
+SCHEDULE = "schedule"  # the name of "no send policy: the agents' own send tables"
+MAX_GAP = 10  # default of the scenario's [policy] max_gap
+
+# selftriggered's parameters (docs/policies.md, section 9)
+SIGMA = 0.5  # the share of the local spread the staleness of a message may reach
+
+
+@dataclass(frozen=True)
+class SendInput:
+    """What an agent knows when it is about to transmit at step k; M rows, N agents.
+
+    step: (M,) int, k. position: (M, 2) its position r_i[k]. control: (M, 2) its last
+    control u_i[k-1] (0 at its first step or after a restart). range: (M,) the range it
+    transmits with at k. held, held_position, held_age: (M, N) the messages it holds valid
+    at k (received before k), their positions and ages in steps. reached, distance:
+    (M, N) the latest ack it received (empty if none), ack_age: (M,) int steps since that
+    ack's transmission (-1: none yet). T, gamma: (M,) float. max_gap: (M,) int, the
+    scenario's bound on a gap.
+    """
+
+    step: IntArray
+    position: FloatArray
+    control: FloatArray
+    range: FloatArray
+    held: BoolArray
+    held_position: FloatArray
+    held_age: IntArray
+    reached: BoolArray
+    distance: FloatArray
+    ack_age: IntArray
+    T: FloatArray
+    gamma: FloatArray
+    max_gap: IntArray
+
+
+@dataclass(frozen=True, slots=True)
+class RowSend:
+    """``SendInput`` of one row, sparse, plain numbers: held is sender id -> (x, y, valid
+    while step < this, sent at step) of the messages valid at k, in increasing id;
+    reached, distance: the latest ack (ids increasing); ack_k: its step (-1: none)."""
+
+    n: int
+    k: int
+    position: Vec
+    control: Vec
+    range: float
+    held: dict[int, tuple[float, float, int, int]]
+    reached: tuple[int, ...] | list[int]
+    distance: tuple[float, ...] | list[float]
+    ack_k: int
+    T: float
+    gamma: float
+    max_gap: int
+
+
+SendPolicy = Callable[[SendInput], IntArray]
+RowSendPolicy = Callable[[RowSend], int]
+
+
+def every_step(x: SendInput) -> IntArray:
+    """Gap 1: every agent transmits every step (``sync``, decided by the agent)."""
+    return np.ones(x.step.shape, dtype=np.int64)
+
+
+def _every_step_row(x: RowSend) -> int:
+    return 1
+
+
+def selftriggered(x: SendInput) -> IntArray:
+    """The self-triggered gap (docs/policies.md, section 9): the largest gap over which the
+    agent's predicted move ``gap T ||u||`` stays within SIGMA times its local spread ``s``
+    (the distance to its farthest held neighbour):
+    ``clip(floor(SIGMA s / (T ||u||)), 1, max_gap)``; ``max_gap`` when it is not moving."""
+    dx = np.where(x.held, x.held_position[..., 0] - x.position[:, 0:1], 0.0)
+    dy = np.where(x.held, x.held_position[..., 1] - x.position[:, 1:2], 0.0)
+    spread = np.max(np.hypot(dx, dy), axis=-1, initial=0.0)
+    move = x.T * norm2(x.control)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        ratio = np.where(move > 0.0, SIGMA * spread / np.where(move > 0.0, move, 1.0),
+                         np.inf)
+    top = x.max_gap.astype(np.float64)
+    out: IntArray = np.floor(np.clip(ratio, 1.0, top)).astype(np.int64)
+    return out
+
+
+def _selftriggered_row(x: RowSend) -> int:
+    """``selftriggered`` of one row, bitwise."""
+    px, py = x.position
+    spread = 0.0
+    for hx, hy, _, _ in x.held.values():
+        d = norm(hx - px, hy - py)
+        spread = d if d > spread or d != d else spread
+    move = x.T * norm(*x.control)
+    ratio = SIGMA * spread / move if move > 0.0 else math.inf
+    top = float(x.max_gap)
+    return math.floor(min(max(ratio, 1.0), top))
+
+
+class SendPolicyError(ValueError):
+    """A send-policy name that cannot be resolved, or one that returned bad gaps."""
+
+
+@dataclass(frozen=True)
+class SendSpec:
+    """A send policy as the registry holds it: ``array`` (the definition, over rows) and
+    ``row`` (its form on one row of plain numbers, bitwise ``array``; None: array only)."""
+
+    name: str
+    array: SendPolicy
+    row: RowSendPolicy | None
+
+    def gaps(self, x: SendInput) -> IntArray:
+        """The policy's gaps, checked: one integer in [1, max_gap] per row."""
+        try:
+            raw = np.asarray(self.array(x))
+        except Exception as exc:  # a user's policy: its failure is told in one line
+            raise self._error(f"failed: {type(exc).__name__}: {exc}") from exc
+        rows = x.step.shape[0]
+        if raw.shape != (rows,):
+            raise self._error(f"returned shape {raw.shape}, expected ({rows},)")
+        whole = raw.dtype.kind == "f" and bool(np.all(np.isfinite(raw) & (raw == np.floor(raw))))
+        if raw.dtype.kind not in "iu" and not whole:
+            raise self._error("returned a non-integer gap")
+        out = raw.astype(np.int64)
+        if not np.all((out >= 1) & (out <= x.max_gap)):
+            raise self._error(_BAD_GAP)
+        return out
+
+    def row_gap(self, x: RowSend) -> int:
+        """``gaps`` of one row by the row form (which must be set), checked."""
+        assert self.row is not None, f"{self.name} has no row form"
+        out = self.row(x)
+        if not 1 <= out <= x.max_gap:
+            raise self._error(_BAD_GAP)
+        return out
+
+    def _error(self, what: str) -> SendPolicyError:
+        return SendPolicyError(f"send policy {self.name!r} {what}")
+
+
+_BAD_GAP = "returned a gap outside [1, max_gap]"
+
+BUILTIN: Mapping[str, SendSpec] = MappingProxyType({spec.name: spec for spec in (
+    SendSpec("every_step", every_step, _every_step_row),
+    SendSpec("selftriggered", selftriggered, _selftriggered_row),
+)})
+NAMES: tuple[str, ...] = (SCHEDULE, *BUILTIN)  # what a scenario's [policy] send may name
+
+
+def check_name(name: str) -> tuple[str, str]:
+    """The (module, function) of a dotted send-policy path, checked for its form only
+    (nothing imported); built-in names and ``schedule`` give ("", name)."""
+    if name == SCHEDULE or name in BUILTIN:
+        return "", name
+    module_name, colon, attr = name.partition(":")
+    if not colon:
+        raise SendPolicyError(f"unknown send policy {name!r} (built-in: {', '.join(NAMES)}; "
+                              "or package.module:function)")
+    if not (all(p.isidentifier() for p in module_name.split(".")) and attr.isidentifier()):
+        raise SendPolicyError(f"send policy {name!r}: expected package.module:function")
+    return module_name, attr
+
+
+def resolve(name: str, root: Path | None = None) -> SendSpec | None:
+    """The registry entry of a built-in send policy, a user's ``package.module:function``
+    (array form), or None for ``schedule`` (the agents' own tables). Looked for as range
+    policies are (``policies.resolve``): sys.path, then ``root`` (default the current
+    directory or RANGESWARM_POLICY_ROOT)."""
+    module_name, attr = check_name(name)
+    if not module_name:
+        return None if name == SCHEDULE else BUILTIN[name]
+    where = str(root or policy_root())
+    if where not in sys.path:
+        sys.path.append(where)
+    try:
+        module = importlib.import_module(module_name)
+    except Exception as exc:
+        raise SendPolicyError(f"send policy {name!r}: cannot import {module_name!r} (looked "
+                              f"in {where} and sys.path): {exc}") from exc
+    func: Any = getattr(module, attr, None)
+    if not callable(func) or inspect.isclass(func) or inspect.isbuiltin(func):
+        raise SendPolicyError(f"send policy {name!r}: {module_name} has no function {attr!r}")
+    try:
+        inspect.signature(func).bind(None)
+    except (TypeError, ValueError):
+        raise SendPolicyError(f"send policy {name!r}: not a function of one SendInput "
+                              "(send(x) -> gaps)") from None
+    return SendSpec(name, func, None)
