@@ -25,8 +25,12 @@ from rangeswarm.model import scalar
 from rangeswarm.model.laws import consensus_control
 from rangeswarm.model.policies import PlanInput, resolve
 from rangeswarm.model.schedules import NO_NEXT, next_after, send_steps
+from rangeswarm.model.sendpolicies import RowSend, SendInput
+from rangeswarm.model.sendpolicies import resolve as resolve_send
 from rangeswarm.spec.scenario import Scenario
 from rangeswarm.wire.messages import Delivery, PlainDelivery, Report, Vec
+
+_UNDECIDED = -1  # next_of's value for a transmission whose gap is decided when it comes
 
 
 class ProtocolError(ValueError):
@@ -53,7 +57,18 @@ class AgentCore(ABC):
         self.T, self.gamma = scenario.T, scenario.gamma
         self.policy = resolve(scenario.policy)
         self.initial_range = spec.range
-        self.next_of = next_after(send_steps(spec.send, scenario.seed, agent, scenario.steps))
+        # a send policy decides each next step at the transmission (``report``); the own
+        # table then gives the first one only (docs/semantics.md §5)
+        self.sender = resolve_send(scenario.send_policy)
+        self.max_gap = scenario.max_gap
+        if self.sender is None:
+            self.next_of = next_after(send_steps(spec.send, scenario.seed, agent,
+                                                 scenario.steps))
+        else:
+            first = send_steps(spec.send, scenario.seed, agent, 1)
+            self.next_of = {int(first[0]): _UNDECIDED} if first.size else {}
+        # the latest ack received: (receivers, distances, the step of its transmission)
+        self.send_ack: tuple[Any, Any, int] = ((), (), -1)
         self.k = 0
         self.control = None
         self.plan = spec.range  # range of the next transmission
@@ -69,8 +84,24 @@ class AgentCore(ABC):
         """The report opening round k: r_i[k], u_i[k-1], and the step-k transmission."""
         if self.sends(self.k):
             return Report(self.agent, self.k, self.position, self.control, self.plan,
-                          self.next_of[self.k])
+                          self.next_step(self.k))
         return Report(self.agent, self.k, self.position, self.control)
+
+    def next_step(self, k: int) -> int:
+        """The step after k at which the agent transmits next (it transmits at k): its
+        table's, or the send policy's decision, made once, here, at the transmission."""
+        nxt = self.next_of[k]
+        if nxt == _UNDECIDED:
+            assert self.sender is not None
+            nxt = self.next_of[k] = k + self._gap(k)
+            for old in [j for j in self.next_of if j < k]:  # used: keep the dict small
+                del self.next_of[old]
+            self.next_of[nxt] = _UNDECIDED
+        return nxt
+
+    @abstractmethod
+    def _gap(self, k: int) -> int:
+        """The send policy's gap at the transmission of step k (before its deliveries)."""
 
     def on_delivery(self, d: Delivery | PlainDelivery) -> Report:
         """Step k: received messages and ack in (a scalar state takes either form); the
@@ -85,7 +116,9 @@ class AgentCore(ABC):
             raise ProtocolError(f"step {k}: own id among senders or receivers")
         if self.plain and isinstance(d, Delivery):  # a packed process's, from its bundle
             d = d.plain()
-        self._apply(d, self.next_of[k] if sent else NO_NEXT)
+        if sent and self.sender is not None:
+            self.send_ack = (d.acked, d.distance, k)
+        self._apply(d, self.next_step(k) if sent else NO_NEXT)
         return self.report()
 
     @abstractmethod
@@ -133,6 +166,22 @@ class AgentState(AgentCore):
     def resume(self, k: int, position: np.ndarray) -> None:
         self.k, self.position = k, np.array(position, dtype=np.float64)
         self.control = np.zeros(2)
+
+    def _gap(self, k: int) -> int:
+        assert self.sender is not None
+        acked, distance, at = self.send_ack
+        reached = np.zeros((1, self.n), dtype=np.bool_)
+        dist = np.zeros((1, self.n))
+        reached[0, acked] = True
+        dist[0, acked] = distance
+        gap = self.sender.gaps(SendInput(
+            step=np.array([k]), position=self.position[None, :],
+            control=np.zeros((1, 2)) if self.control is None else self.control[None, :],
+            range=np.array([self.plan]), held=(self.held_until > k)[None, :],
+            held_position=self.held[None], held_age=(k - self.held_step)[None, :],
+            reached=reached, distance=dist, ack_age=np.array([k - at if at >= 0 else -1]),
+            T=self._T, gamma=self._gamma, max_gap=np.array([self.max_gap])))
+        return int(gap[0])
 
     def _apply(self, d: Delivery, next_k: int) -> None:
         k = self.k
@@ -210,6 +259,17 @@ class ScalarAgentState(AgentCore):
         self.control = (0.0, 0.0)
         self.held = {}
 
+    def _gap(self, k: int) -> int:
+        assert self.sender is not None
+        if self.sender.row is None:
+            raise AssertionError(f"send policy {self.sender.name} has no row form")
+        acked, distance, at = self.send_ack
+        x, y = self.position
+        held = {j: h for j, h in self.held.items() if h[2] > k}
+        return self.sender.row_gap(RowSend(
+            self.n, k, (x, y), self.control or (0.0, 0.0), self.plan, held,
+            tuple(acked or ()), tuple(distance or ()), at, self.T, self.gamma, self.max_gap))
+
     def _apply(self, d: PlainDelivery, next_k: int) -> None:
         k = self.k
         held, fresh = self.held, False
@@ -235,6 +295,8 @@ class ScalarAgentState(AgentCore):
 def make_state(scenario: Scenario, agent: int, fast: bool = True) -> AgentCore:
     """The agent's state: ``ScalarAgentState`` when the policy has a row form (unless
     ``fast`` is False), else ``AgentState`` (numpy rows: every custom policy)."""
-    if fast and resolve(scenario.policy).row is not None:
+    sender = resolve_send(scenario.send_policy)
+    if fast and resolve(scenario.policy).row is not None and (sender is None
+                                                             or sender.row is not None):
         return ScalarAgentState(scenario, agent)
     return AgentState(scenario, agent)

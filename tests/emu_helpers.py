@@ -2,11 +2,12 @@
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from pathlib import Path
 
 import numpy as np
 
-from rangeswarm.agents.state import AgentState
+from rangeswarm.agents.state import AgentCore, AgentState
 from rangeswarm.engine.steplog import StepLog
 from rangeswarm.engine.world import World
 from rangeswarm.runs.trace import Trace
@@ -29,10 +30,12 @@ def assert_traces_equal(emu: Trace, ref: Trace, steps: int | None = None) -> Non
             np.testing.assert_array_equal(a, b, err_msg=name)
 
 
-def run_in_process(s: Scenario, out: Path, stop_after: int | None = None) -> None:
-    """The emulator's message flow, with every message through its wire encoding."""
+def run_in_process(s: Scenario, out: Path, stop_after: int | None = None,
+                   make: Callable[[Scenario, int], AgentCore] = AgentState) -> None:
+    """The emulator's message flow, with every message through its wire encoding
+    (``make``: the agents' state, the numpy one by default)."""
     world, log = World(s), StepLog(out, s)
-    agents = [AgentState(s, i) for i in range(s.n)]
+    agents = [make(s, i) for i in range(s.n)]
     reports = [decode_report(a.report().to_wire(), s.n) for a in agents]
     for k in range(s.steps if stop_after is None else stop_after):
         sent = np.array([r.sends for r in reports])

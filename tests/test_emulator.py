@@ -42,6 +42,9 @@ CASES = {
     # safe's held-message certificate takes its ranges to the rounding floor by step ~110
     "random-safe": random_scenario(6, seed=13, schedule="random:1-5", policy="safe",
                                    steps=130),
+    # a send policy decides the instants: each agent's next_k comes from its own state
+    "selftriggered": replace(random_scenario(6, seed=13, schedule="sync", policy="safe",
+                                             steps=130), send_policy="selftriggered"),
 }
 
 

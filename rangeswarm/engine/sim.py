@@ -68,12 +68,12 @@ def simulate_batch(scenarios: Sequence[Scenario], progress: Progress | None = No
     first = scenarios[0]
     n, steps, policy_name = first.n, first.steps, first.policy
     for s in scenarios:
-        if (s.n, s.steps, s.policy, s.send) != (n, steps, policy_name, first.send):
+        if (s.n, s.steps, s.policy, s.send_policy) != (n, steps, policy_name, first.send_policy):
             raise ValueError("a batch needs equal agents, steps, policy and send policy in "
                              "every scenario")
         require_lockstep(s, "the simulator")
     policy = resolve(policy_name)
-    sender = resolve_send(first.send)
+    sender = resolve_send(first.send_policy)
     b = len(scenarios)
 
     def per_scenario(values: list[float]) -> np.ndarray:

@@ -177,7 +177,7 @@ class Scenario:
     seed: int = 0
     tolerance: float = 1e-6
     policy: str = "alg1"
-    send: str = SCHEDULE  # [policy] send: a send policy, or the agents' own tables
+    send_policy: str = SCHEDULE  # [policy] send: a send policy, or the agents' own tables
     max_gap: int = MAX_GAP  # [policy] max_gap: the largest gap a send policy may choose
     energy: Energy = field(default_factory=Energy)
     allow: Allow = field(default_factory=Allow)
@@ -196,9 +196,9 @@ class Scenario:
             check_name(self.policy)
         except PolicyError as exc:
             raise ScenarioError(f"policy.range: {exc}") from None
-        string(self.send, "policy.send")
+        string(self.send_policy, "policy.send")
         try:
-            check_send(self.send)
+            check_send(self.send_policy)
         except SendPolicyError as exc:
             raise ScenarioError(f"policy.send: {exc}") from None
         _set(self, "max_gap", integer(self.max_gap, "policy.max_gap", 1))
@@ -242,7 +242,7 @@ class Scenario:
     @property
     def decides_sends(self) -> bool:
         """Whether a send policy decides the transmissions (else the agents' tables)."""
-        return self.send != SCHEDULE
+        return self.send_policy != SCHEDULE
 
 
 # ----------------------------------------------------------------------------- decoding
@@ -378,7 +378,7 @@ def parse(data: dict[str, Any], import_policy: bool = False) -> Scenario:
         seed=data.get("seed", 0),
         tolerance=data.get("tolerance", 1e-6),
         policy=policy_t.get("range", "alg1"),
-        send=policy_t.get("send", SCHEDULE),
+        send_policy=policy_t.get("send", SCHEDULE),
         max_gap=policy_t.get("max_gap", MAX_GAP),
         energy=energy,
         allow=allow,
@@ -392,7 +392,7 @@ def parse(data: dict[str, Any], import_policy: bool = False) -> Scenario:
         except PolicyError as exc:
             raise ScenarioError(f"policy.range: {exc}") from None
         try:
-            resolve_send(scenario.send)
+            resolve_send(scenario.send_policy)
         except SendPolicyError as exc:
             raise ScenarioError(f"policy.send: {exc}") from None
     return scenario
@@ -546,8 +546,8 @@ def to_toml(s: Scenario) -> str:
         "[policy]",
         f"range = {_quote(s.policy)}",
     ]
-    if s.send != SCHEDULE or s.max_gap != MAX_GAP:
-        lines += [f"send = {_quote(s.send)}", f"max_gap = {s.max_gap}"]
+    if s.send_policy != SCHEDULE or s.max_gap != MAX_GAP:
+        lines += [f"send = {_quote(s.send_policy)}", f"max_gap = {s.max_gap}"]
     if s.allow != Allow():
         lines += ["", "[allow]", f"any_alpha = {str(s.allow.any_alpha).lower()}",
                   f"no_spanning_tree = {str(s.allow.no_spanning_tree).lower()}"]
