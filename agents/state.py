@@ -60,7 +60,7 @@ class AgentCore(ABC):
         # a send policy decides each next step at the transmission (``report``); the own
         # table then gives the first one only (docs/semantics.md §5)
         self.sender = resolve_send(scenario.send_policy)
-        self.max_gap = scenario.max_gap
+        self.max_gap, self.alpha = scenario.max_gap, scenario.energy.alpha
         if self.sender is None:
             self.next_of = next_after(send_steps(spec.send, scenario.seed, agent,
                                                  scenario.steps))
@@ -180,7 +180,8 @@ class AgentState(AgentCore):
             range=np.array([self.plan]), held=(self.held_until > k)[None, :],
             held_position=self.held[None], held_age=(k - self.held_step)[None, :],
             reached=reached, distance=dist, ack_age=np.array([k - at if at >= 0 else -1]),
-            T=self._T, gamma=self._gamma, max_gap=np.array([self.max_gap])))
+            T=self._T, gamma=self._gamma, alpha=np.array([self.alpha]),
+            max_gap=np.array([self.max_gap])))
         return int(gap[0])
 
     def _apply(self, d: Delivery, next_k: int) -> None:
@@ -268,7 +269,8 @@ class ScalarAgentState(AgentCore):
         held = {j: h for j, h in self.held.items() if h[2] > k}
         return self.sender.row_gap(RowSend(
             self.n, k, (x, y), self.control or (0.0, 0.0), self.plan, held,
-            tuple(acked or ()), tuple(distance or ()), at, self.T, self.gamma, self.max_gap))
+            tuple(acked or ()), tuple(distance or ()), at, self.T, self.gamma, self.alpha,
+            self.max_gap))
 
     def _apply(self, d: PlainDelivery, next_k: int) -> None:
         k = self.k

@@ -90,7 +90,7 @@ def simulate_batch(scenarios: Sequence[Scenario], progress: Progress | None = No
         next_all = np.stack([t[1] for t in tables], axis=1)  # (K, B, N)
     else:  # decided as the run goes (``sends``); the tables give the first steps only
         sent_all = np.zeros((steps, b, n), dtype=np.bool_)
-        decide = Sends(sender, scenarios, T, gamma)
+        decide = Sends(sender, scenarios, T, gamma, alpha)
 
     positions = np.empty((steps + 1, b, n, 2))
     positions[0] = np.stack([s.positions() for s in scenarios])
@@ -202,9 +202,9 @@ class Sends:
     ``next_k``. Keeps each agent's next step and its latest ack."""
 
     def __init__(self, sender: SendSpec, scenarios: Sequence[Scenario], T: np.ndarray,
-                 gamma: np.ndarray) -> None:
+                 gamma: np.ndarray, alpha: np.ndarray) -> None:
         b, n = T.shape
-        self.sender, self.T, self.gamma = sender, T, gamma
+        self.sender, self.T, self.gamma, self.alpha = sender, T, gamma, alpha
         self.max_gap = np.repeat(np.array([s.max_gap for s in scenarios], dtype=np.int64)
                                  [:, None], n, axis=1)
         self.next_send = np.full((b, n), NO_NEXT, dtype=np.int64)
@@ -233,7 +233,8 @@ class Sends:
                 held_position=held[bi, ii], held_age=k - held_step[bi, ii],
                 reached=self.ack_reached[bi, ii], distance=self.ack_distance[bi, ii],
                 ack_age=np.where(acked >= 0, k - acked, -1), T=self.T[bi, ii],
-                gamma=self.gamma[bi, ii], max_gap=self.max_gap[bi, ii]))
+                gamma=self.gamma[bi, ii], alpha=self.alpha[bi, ii],
+                max_gap=self.max_gap[bi, ii]))
             next_k[bi, ii] = k + gaps
             self.next_send[bi, ii] = k + gaps
         return sent, next_k

@@ -29,15 +29,15 @@ from typing import Any
 
 import numpy as np
 
-from rangeswarm.model.laws import BoolArray, FloatArray, IntArray, norm2
+from rangeswarm.model.laws import BoolArray, FloatArray, IntArray
 from rangeswarm.model.policies import policy_root
-from rangeswarm.model.scalar import Vec, norm
+from rangeswarm.model.scalar import Vec
 
 SCHEDULE = "schedule"  # the name of "no send policy: the agents' own send tables"
 MAX_GAP = 10  # default of the scenario's [policy] max_gap
 
-# selftriggered's parameters (docs/policies.md, section 9)
-SIGMA = 0.5  # the share of the local spread the staleness of a message may reach
+# selftriggered's parameter (docs/policies.md, section 9): 1 is the energy-rate optimum
+SCALE = 1.0
 
 
 @dataclass(frozen=True)
@@ -49,7 +49,8 @@ class SendInput:
     transmits with at k. held, held_position, held_age: (M, N) the messages it holds valid
     at k (received before k), their positions and ages in steps. reached, distance:
     (M, N) the latest ack it received (empty if none), ack_age: (M,) int steps since that
-    ack's transmission (-1: none yet). T, gamma: (M,) float. max_gap: (M,) int, the
+    ack's transmission (-1: none yet). T, gamma, alpha: (M,) float (alpha: the energy
+    exponent). max_gap: (M,) int, the
     scenario's bound on a gap.
     """
 
@@ -65,6 +66,7 @@ class SendInput:
     ack_age: IntArray
     T: FloatArray
     gamma: FloatArray
+    alpha: FloatArray
     max_gap: IntArray
 
 
@@ -85,6 +87,7 @@ class RowSend:
     ack_k: int
     T: float
     gamma: float
+    alpha: float
     max_gap: int
 
 
@@ -102,33 +105,29 @@ def _every_step_row(x: RowSend) -> int:
 
 
 def selftriggered(x: SendInput) -> IntArray:
-    """The self-triggered gap (docs/policies.md, section 9): the largest gap over which the
-    agent's predicted move ``gap T ||u||`` stays within SIGMA times its local spread ``s``
-    (the distance to its farthest held neighbour):
-    ``clip(floor(SIGMA s / (T ||u||)), 1, max_gap)``; ``max_gap`` when it is not moving."""
-    dx = np.where(x.held, x.held_position[..., 0] - x.position[:, 0:1], 0.0)
-    dy = np.where(x.held, x.held_position[..., 1] - x.position[:, 1:2], 0.0)
-    spread = np.max(np.hypot(dx, dy), axis=-1, initial=0.0)
-    move = x.T * norm2(x.control)
-    with np.errstate(divide="ignore", invalid="ignore"):
-        ratio = np.where(move > 0.0, SIGMA * spread / np.where(move > 0.0, move, 1.0),
-                         np.inf)
+    """The self-triggered gap (docs/policies.md, section 9): the gap that minimises the
+    energy per step ``(b + (2 gap - 1) gamma T)^alpha / gap`` of the ranges ``safe`` plans,
+    where b, the distance the next range must cover, is estimated by the farthest receiver
+    of the latest ack: ``clip(floor(SCALE (b / (gamma T) - 1) / (2 (alpha - 1))), 1,
+    max_gap)``; 1 before any ack."""
+    far = np.max(np.where(x.reached, x.distance, 0.0), axis=-1, initial=0.0)
+    step = x.gamma * x.T
+    best = SCALE * (far / step - 1.0) / (2.0 * (x.alpha - 1.0))
+    best = np.where(x.ack_age >= 0, best, 1.0)
     top = x.max_gap.astype(np.float64)
-    out: IntArray = np.floor(np.clip(ratio, 1.0, top)).astype(np.int64)
+    out: IntArray = np.floor(np.clip(best, 1.0, top)).astype(np.int64)
     return out
 
 
 def _selftriggered_row(x: RowSend) -> int:
     """``selftriggered`` of one row, bitwise."""
-    px, py = x.position
-    spread = 0.0
-    for hx, hy, _, _ in x.held.values():
-        d = norm(hx - px, hy - py)
-        spread = d if d > spread or d != d else spread
-    move = x.T * norm(*x.control)
-    ratio = SIGMA * spread / move if move > 0.0 else math.inf
-    top = float(x.max_gap)
-    return math.floor(min(max(ratio, 1.0), top))
+    far = 0.0
+    for d in x.distance:
+        far = d if d > far or d != d else far
+    best = SCALE * (far / (x.gamma * x.T) - 1.0) / (2.0 * (x.alpha - 1.0))
+    if x.ack_k < 0:
+        best = 1.0
+    return math.floor(min(max(best, 1.0), float(x.max_gap)))
 
 
 class SendPolicyError(ValueError):
