@@ -36,8 +36,9 @@ from rangeswarm.model.scalar import Vec
 SCHEDULE = "schedule"  # the name of "no send policy: the agents' own send tables"
 MAX_GAP = 10  # default of the scenario's [policy] max_gap
 
-# selftriggered's parameter (docs/policies.md, section 9): 1 is the energy-rate optimum
-SCALE = 1.0
+# selftriggered's parameter (docs/policies.md, section 9): 1 is the optimum of the energy
+# model; 0.5 (measured on stress seed 2, not the reported seed 1) also pays for staleness
+SCALE = 0.5
 
 
 @dataclass(frozen=True)
@@ -105,7 +106,7 @@ def _every_step_row(x: RowSend) -> int:
 
 
 def selftriggered(x: SendInput) -> IntArray:
-    """The self-triggered gap (docs/policies.md, section 9): the gap that minimises the
+    """The self-triggered gap (docs/policies.md, section 9): SCALE times the gap minimising the
     energy per step ``(b + (2 gap - 1) gamma T)^alpha / gap`` of the ranges ``safe`` plans,
     where b, the distance the next range must cover, is estimated by the farthest receiver
     of the latest ack: ``clip(floor(SCALE (b / (gamma T) - 1) / (2 (alpha - 1))), 1,
