@@ -17,6 +17,7 @@ _MAIN = threading.current_thread() is threading.main_thread()
 _previous = signal.signal(signal.SIGINT, _interrupted_early) if _MAIN else None
 
 import argparse  # noqa: E402
+import dataclasses  # noqa: E402
 import json  # noqa: E402
 import sys  # noqa: E402
 import tomllib  # noqa: E402
@@ -27,6 +28,9 @@ from typing import TYPE_CHECKING, NoReturn  # noqa: E402
 from rangeswarm.model.checks import MAX_INT  # noqa: E402
 from rangeswarm.model.policies import BUILTIN as POLICIES  # noqa: E402
 from rangeswarm.model.policies import COMPARED, PolicyError, resolve  # noqa: E402
+from rangeswarm.model.sendpolicies import NAMES as SEND_NAMES  # noqa: E402
+from rangeswarm.model.sendpolicies import SendPolicyError  # noqa: E402
+from rangeswarm.model.sendpolicies import resolve as resolve_send  # noqa: E402
 from rangeswarm.runs.atomic import WriteFailed, write_text  # noqa: E402
 from rangeswarm.runs.progress import ProgressBar  # noqa: E402
 from rangeswarm.runs.provenance import provenance, version  # noqa: E402
@@ -68,7 +72,7 @@ if TYPE_CHECKING:
 if _MAIN:
     signal.signal(signal.SIGINT, _previous)
 
-USER_ERRORS = (ScenarioError, PolicyError, ScheduleKindError, FileNotFoundError,
+USER_ERRORS = (ScenarioError, PolicyError, SendPolicyError, ScheduleKindError, FileNotFoundError,
                NotADirectoryError, PermissionError, VizError, RunDirError, TooLarge)
 POLICY_HELP = f"{', '.join(POLICIES)} or package.module:function"  # the registry's names
 
@@ -103,6 +107,9 @@ def scenario_and_run_dir(args: argparse.Namespace, kind: str,
     if args.policy:
         resolve(args.policy)
         scenario = scenario.with_policy(args.policy)
+    if args.send:
+        resolve_send(args.send)
+        scenario = dataclasses.replace(scenario, send_policy=args.send)
     require_trace_fits(scenario.n, scenario.steps)
     check_record(args)
     if check is not None:
@@ -120,6 +127,9 @@ def add_run_arguments(p: argparse.ArgumentParser, kind: str, scenario_help: str)
     p.add_argument("--force", action="store_true",
                    help="--out names a previous run directory: replace it whole")
     p.add_argument("--policy", help=f"override the scenario's range policy ({POLICY_HELP})")
+    p.add_argument("--send", help="override the scenario's send policy ("
+                   f"{', '.join(SEND_NAMES)} or package.module:function; schedule: the "
+                   "agents' own send tables)")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
     add_record_options(p)
 

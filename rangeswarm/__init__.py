@@ -27,6 +27,7 @@ if TYPE_CHECKING:
     from rangeswarm.api import (
         PAPER,
         POLICIES,
+        SEND_POLICIES,
         AgentSpec,
         Allow,
         At,
@@ -40,9 +41,13 @@ if TYPE_CHECKING:
         PolicyError,
         PolicySpec,
         Random,
+        RowSend,
         Scenario,
         ScenarioError,
         Schedule,
+        SendInput,
+        SendPolicyError,
+        SendSpec,
         Trace,
         build,
         compare_traces,
@@ -52,6 +57,7 @@ if TYPE_CHECKING:
         parse,
         random_scenario,
         resolve_policy,
+        resolve_send,
         save_run,
         simulate,
         simulate_batch,
@@ -60,11 +66,12 @@ if TYPE_CHECKING:
     )
 
 __all__ = [
-    "PAPER", "POLICIES", "AgentSpec", "Allow", "At", "Crash", "Energy", "Every", "Faults",
-    "MissingPandas", "PlanInput", "Policy", "PolicyError", "PolicySpec", "Random", "Scenario",
-    "ScenarioError", "Schedule", "Trace", "__version__", "build", "compare_traces",
+    "PAPER", "POLICIES", "SEND_POLICIES", "AgentSpec", "Allow", "At", "Crash", "Energy",
+    "Every", "Faults", "MissingPandas", "PlanInput", "Policy", "PolicyError", "PolicySpec",
+    "Random", "RowSend", "Scenario", "ScenarioError", "Schedule", "SendInput",
+    "SendPolicyError", "SendSpec", "Trace", "__version__", "build", "compare_traces",
     "emulate", "load", "load_run", "parse", "random_scenario", "resolve_policy",
-    "save_run", "simulate", "simulate_batch", "stress_trials", "to_toml",
+    "resolve_send", "save_run", "simulate", "simulate_batch", "stress_trials", "to_toml",
 ]
 
 

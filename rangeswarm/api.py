@@ -17,6 +17,9 @@ from rangeswarm.model.policies import BUILTIN as POLICIES
 from rangeswarm.model.policies import PlanInput, Policy, PolicyError, PolicySpec
 from rangeswarm.model.policies import resolve as resolve_policy
 from rangeswarm.model.schedules import At, Every, Random, Schedule
+from rangeswarm.model.sendpolicies import BUILTIN as SEND_POLICIES
+from rangeswarm.model.sendpolicies import RowSend, SendInput, SendPolicyError, SendSpec
+from rangeswarm.model.sendpolicies import resolve as resolve_send
 from rangeswarm.runs.compare import compare_traces
 from rangeswarm.runs.provenance import version
 from rangeswarm.runs.tables import MissingPandas
@@ -41,11 +44,12 @@ if TYPE_CHECKING:
     from rangeswarm.study.stress import Emulate, Progress
 
 __all__ = [
-    "PAPER", "POLICIES", "AgentSpec", "Allow", "At", "Crash", "Energy", "Every", "Faults",
-    "MissingPandas", "PlanInput", "Policy", "PolicyError", "PolicySpec", "Random", "Scenario",
-    "ScenarioError", "Schedule", "Trace", "build", "compare_traces", "emulate", "load",
-    "load_run", "parse", "random_scenario", "resolve_policy", "save_run", "simulate",
-    "simulate_batch", "stress_trials", "to_toml", "version",
+    "PAPER", "POLICIES", "SEND_POLICIES", "AgentSpec", "Allow", "At", "Crash", "Energy", "Every",
+    "Faults", "MissingPandas", "PlanInput", "Policy", "PolicyError", "PolicySpec", "Random",
+    "RowSend", "Scenario", "ScenarioError", "Schedule", "SendInput", "SendPolicyError", "SendSpec",
+    "Trace", "build", "compare_traces", "emulate", "load", "load_run", "parse", "random_scenario",
+    "resolve_policy", "resolve_send", "save_run", "simulate", "simulate_batch", "stress_trials",
+    "to_toml", "version",
 ]
 
 

@@ -169,10 +169,12 @@ def summarize(
         "planned_steps": int(scenario.steps),
         "agents": scenario.n,
         "policy": scenario.policy,
+        "send_policy": scenario.send_policy,
         "total_energy": float(per_agent.sum()),
         "energy_per_agent": [float(x) for x in per_agent],
         "fixed_range_energy": float(baseline),
         "transmissions": int(sent[:steps].sum()),
+        "transmissions_per_agent": [int(x) for x in sent[:steps].sum(axis=0)],
         "lost_edges": int(lost[:steps].sum()),
         "final_spread": float(spread_k[-1]),
         "tolerance": scenario.tolerance,
@@ -243,7 +245,10 @@ def format_summary(summary: dict[str, Any]) -> str:
     cs = summary["consensus_step"]
     lines = [
         f"scenario {summary['scenario']}: {summary['agents']} agents, {summary['steps']} steps, "
-        f"policy {summary['policy']}",
+        f"policy {summary['policy']}" + (f", send {summary['send_policy']}"
+                                         if summary.get("send_policy", "schedule") != "schedule"
+                                         else ""),
+        f"  transmissions   {summary['transmissions']}",
         f"  total energy    {summary['total_energy']:.6g}  "
         f"(fixed initial ranges: {summary['fixed_range_energy']:.6g})",
         f"  lost edges      {summary['lost_edges']}" + numerical_note(summary),

@@ -23,6 +23,7 @@ import numpy as np
 
 from rangeswarm.engine.sim import simulate_batch
 from rangeswarm.model.checks import within
+from rangeswarm.model.sendpolicies import MAX_GAP, SCHEDULE
 from rangeswarm.runs.atomic import write_text
 from rangeswarm.runs.compare import compare_traces
 from rangeswarm.runs.progress import Weighted
@@ -64,6 +65,8 @@ class StressConfig:
     down: int = 0  # steps a crashed agent stays down (0: for good)
     spacing: float = 1.5
     name: str = ""  # scenario name prefix (default stress-s<seed>)
+    send: str = SCHEDULE  # the send policy ([policy] send); schedule: the drawn tables
+    max_gap: int = MAX_GAP  # [policy] max_gap
 
     @property
     def period(self) -> float:
@@ -75,7 +78,7 @@ class StressConfig:
                 "seed": self.seed, "trials": self.trials, "T": self.period,
                 "gamma": self.gamma, "alpha": self.alpha, "epsilon": self.epsilon,
                 "loss": self.loss, "crashes": self.crashes, "down": self.down,
-                "spacing": self.spacing}
+                "spacing": self.spacing, "send": self.send, "max_gap": self.max_gap}
 
 
 CONFIG_COLUMNS = tuple(StressConfig(1, 1, "sync", ("fixed",), 1, 0).columns())
@@ -99,6 +102,7 @@ class TrialResult:
     numerical_lost_edges: int = 0  # of lost_edges, beyond the range by <= the tolerance
     consensus_time: float | None = None  # consensus_step * T (None: never within K)
     consensus_energy: float | None = None  # energy of steps 0..consensus_step - 1
+    transmissions: int = 0  # transmissions of all agents in the trial
 
 
 @dataclass(frozen=True)
@@ -166,7 +170,9 @@ def trial_scenario(cfg: StressConfig, t: int, seed: int | None = None) -> Scenar
         energy = Energy(epsilon=cfg.epsilon, alpha=cfg.alpha)
     with within("faults"):
         faults = Faults(loss=cfg.loss, crashes=crashes)
-    return replace(s, energy=energy, faults=faults)
+    with within("policy"):
+        return replace(s, energy=energy, faults=faults, send_policy=cfg.send,
+                       max_gap=cfg.max_gap)
 
 
 def trial_scenarios(cfg: StressConfig, start: int = 0, stop: int | None = None) -> list[Scenario]:
@@ -188,6 +194,7 @@ def audit(trial: int, trace: Trace) -> TrialResult:
         numerical_lost_edges=summary["numerical_lost_edges"],
         consensus_time=None if c is None else c * trace.scenario.T,
         consensus_energy=None if c is None else float(trace.energy[:c].sum()),
+        transmissions=summary["transmissions"],
     )
 
 
@@ -364,6 +371,7 @@ def policy_summary(result: StressResult, policy: str) -> dict[str, Any]:
         "energy_mean": statistics.fmean(energy),
         "vs_fixed_median": float(np.median(to_fixed)),
         "vs_bound_median": float(np.median(to_bound)),
+        "transmissions_median": float(np.median([r.transmissions for r in rows])),
     }
 
 
@@ -385,7 +393,7 @@ TRIAL_COLUMNS = ("point", *CONFIG_COLUMNS, "policy", "trial", "trial_seed", "ene
                  "fixed_energy", "bound", "lost_edges", "numerical_lost_edges",
                  "first_lost_step", "first_lost_sender", "first_lost_receiver",
                  "consensus_step", "consensus_time", "consensus_energy", "final_spread",
-                 "reproducer")
+                 "transmissions", "transmissions_per_agent", "reproducer")
 
 
 def tidy_rows(results: StressResult | Sequence[StressResult]) -> list[dict[str, Any]]:
@@ -405,6 +413,8 @@ def tidy_rows(results: StressResult | Sequence[StressResult]) -> list[dict[str, 
                 "first_lost_receiver": e.receiver if e else None,
                 "consensus_step": t.consensus_step, "consensus_time": t.consensus_time,
                 "consensus_energy": t.consensus_energy, "final_spread": t.final_spread,
+                "transmissions": t.transmissions,
+                "transmissions_per_agent": t.transmissions / r.config.agents,
                 "reproducer": t.reproducer,
             })
     return out

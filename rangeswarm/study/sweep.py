@@ -25,6 +25,8 @@ from typing import Any
 
 from rangeswarm.model.policies import COMPARED
 from rangeswarm.model.policies import resolve as resolve_policy
+from rangeswarm.model.sendpolicies import MAX_GAP, SCHEDULE
+from rangeswarm.model.sendpolicies import resolve as resolve_send
 from rangeswarm.spec.limits import require_scenario_fits
 from rangeswarm.spec.scenario import ScenarioError, parse, read_toml, to_toml
 from rangeswarm.study.generate import parse_kind
@@ -35,11 +37,12 @@ from rangeswarm.study.stress import Grid, StressConfig, trial_scenario
 PARAMS: dict[str, type] = {
     "agents": int, "steps": int, "schedule": str, "T": float, "gamma": float,
     "alpha": float, "epsilon": float, "loss": float, "crashes": int, "down": int,
-    "spacing": float, "policy": str,
+    "spacing": float, "policy": str, "send": str, "max_gap": int,
 }
+ALIASES = {"policy.send": "send", "policy.max_gap": "max_gap"}  # the scenario keys' names
 SETTINGS: dict[str, type] = {"trials": int, "seed": int}  # one value per run, not an axis
 DEFAULTS: dict[str, Any] = {"schedule": "random:1-5", "steps": 300, "seed": 0,
-                            "policy": COMPARED}
+                            "policy": COMPARED, "send": SCHEDULE, "max_gap": MAX_GAP}
 
 
 Group = list[tuple[str, list[Any]]]  # axes that advance together, each with its values
@@ -86,7 +89,7 @@ def _value(name: str, text: Any, where: str, cli: bool = False) -> Any:
 def parse_param(text: str, flag: str = "--param") -> tuple[str, list[Any]]:
     """``"gamma=0.5,1,2"`` -> ("gamma", [0.5, 1.0, 2.0])."""
     name, eq, values = text.partition("=")
-    name = name.strip()
+    name = ALIASES.get(name.strip(), name.strip())
     if not eq or not values.strip():
         raise SweepError(f"{flag} {text!r}: expected NAME=V1,V2,...")
     if name not in PARAMS:
@@ -201,7 +204,7 @@ def build_sweep(base: dict[str, Any], grid: dict[str, list[Any]] | Sequence[Grou
             agents=v["agents"], trials=v["trials"], schedule=v["schedule"], policies=policies,
             steps=v["steps"], seed=v["seed"], T=v.get("T"),
             **{k: v[k] for k in ("gamma", "alpha", "epsilon", "loss", "crashes", "down",
-                                 "spacing") if k in v},
+                                 "spacing", "send", "max_gap") if k in v},
             name=f"stress-s{v['seed']}-p{i}" if len(combos) > 1 else "",
         )
         check_point(cfg, prefix)
@@ -227,6 +230,7 @@ def check_point(cfg: StressConfig, prefix: str) -> None:
         raise SweepError(f"{prefix}: alpha: must lie in [2, 4] (path-loss exponents), got "
                          f"{cfg.alpha!r}")
     try:
+        resolve_send(cfg.send)  # a send policy that cannot be imported fails here
         parse_kind(cfg.schedule)
         require_scenario_fits(cfg.agents)
         parse(tomllib.loads(to_toml(trial_scenario(replace(cfg, trials=1), 0))))
