@@ -1,0 +1,208 @@
+"""Send policies (docs/semantics.md §5, docs/policies.md section 9): the gap is always in
+[1, max_gap] and the row form equals the array form; ``safe`` loses no edge under any send
+policy, an erratic one included; the lockstep agents (numpy and scalar) equal the
+simulator; the scenario keys fail with one line."""
+
+from __future__ import annotations
+
+from dataclasses import replace
+from pathlib import Path
+
+import numpy as np
+import pytest
+from emu_helpers import assert_traces_equal, run_in_process
+from hypothesis import HealthCheck, given, settings
+from hypothesis import strategies as st
+
+from rangeswarm.agents.state import ScalarAgentState
+from rangeswarm.engine.sim import simulate, simulate_batch
+from rangeswarm.engine.steplog import finish
+from rangeswarm.model.sendpolicies import (
+    BUILTIN,
+    RowSend,
+    SendInput,
+    SendPolicyError,
+    SendSpec,
+    resolve,
+)
+from rangeswarm.spec.scenario import Crash, Faults, ScenarioError, loads_bytes, to_toml
+from rangeswarm.study.generate import random_scenario
+from rangeswarm.study.sweep import parse_param
+
+ROOT = Path(__file__).parent
+
+
+def erratic(x: SendInput) -> np.ndarray:
+    """A deliberately erratic send policy: a gap anywhere in [1, max_gap] from the low bits
+    of every field the agent knows (so that the engines agree only if they fill all alike)."""
+    held = np.where(x.held[..., None], x.held_position, 0.0).sum(axis=(1, 2))
+    age = np.where(x.held, x.held_age, 0).sum(axis=1)
+    acked = np.where(x.reached, x.distance, 0.0).sum(axis=1)
+    mix = x.position[:, 0] + x.control[:, 1] + x.range + held + acked
+    bits = np.abs(mix * 1e6).astype(np.int64) + 7 * x.step + 3 * age + x.ack_age
+    out: np.ndarray = 1 + np.abs(bits) % x.max_gap
+    return out
+
+
+coord = st.floats(-50, 50, allow_nan=False)
+small = st.floats(0, 20, allow_nan=False)
+
+
+@st.composite
+def send_rows(draw: st.DrawFn) -> tuple[SendInput, list[RowSend]]:
+    """M rows of SendInput and the same rows as RowSend."""
+    n = draw(st.integers(2, 6))
+    m = draw(st.integers(1, 4))
+    k = draw(st.integers(0, 300))
+    T = draw(st.floats(0.001, 1.0 / n - 1e-6))
+    gamma = draw(st.floats(0.01, 5.0))
+    alpha = draw(st.floats(2.0, 4.0))
+    max_gap = draw(st.integers(1, 40))
+    rows, arrays = [], []
+    for _ in range(m):
+        pos = (draw(coord), draw(coord))
+        u = (draw(st.floats(-gamma, gamma)), draw(st.floats(-gamma, gamma)))
+        held_ids = draw(st.lists(st.integers(0, n - 1), unique=True))
+        held = {j: (draw(coord), draw(coord), k + 1 + draw(st.integers(0, 5)),
+                    k - draw(st.integers(1, 9))) for j in sorted(held_ids)}
+        acked = sorted(draw(st.lists(st.integers(0, n - 1), unique=True)))
+        dist = [draw(small) for _ in acked]
+        ack_k = draw(st.sampled_from([-1, k - 1, k - draw(st.integers(1, 12))]))
+        if ack_k < 0:
+            acked, dist = [], []
+        rows.append(RowSend(n, k, pos, u, draw(small), held, acked, dist, ack_k, T, gamma,
+                            alpha, max_gap))
+        hmask = np.zeros(n, dtype=np.bool_)
+        hpos = np.zeros((n, 2))
+        hage = np.zeros(n, dtype=np.int64)
+        for j, (x, y, _, at) in held.items():
+            hmask[j], hpos[j], hage[j] = True, (x, y), k - at
+        reached = np.zeros(n, dtype=np.bool_)
+        distance = np.zeros(n)
+        reached[acked] = True
+        distance[acked] = dist
+        arrays.append((pos, u, rows[-1].range, hmask, hpos, hage, reached, distance,
+                       k - ack_k if ack_k >= 0 else -1))
+    col = list(zip(*arrays, strict=True))
+    x = SendInput(
+        step=np.full(m, k, dtype=np.int64), position=np.array(col[0]),
+        control=np.array(col[1]), range=np.array(col[2]), held=np.array(col[3]),
+        held_position=np.array(col[4]), held_age=np.array(col[5]), reached=np.array(col[6]),
+        distance=np.array(col[7]), ack_age=np.array(col[8], dtype=np.int64),
+        T=np.full(m, T), gamma=np.full(m, gamma), alpha=np.full(m, alpha),
+        max_gap=np.full(m, max_gap, dtype=np.int64))
+    return x, rows
+
+
+@settings(max_examples=300, deadline=None)
+@given(send_rows())
+def test_gap_in_range_and_row_form_equal(case: tuple[SendInput, list[RowSend]]) -> None:
+    x, rows = case
+    for spec in BUILTIN.values():
+        gaps = spec.gaps(x)
+        assert gaps.dtype == np.int64
+        assert ((gaps >= 1) & (gaps <= x.max_gap)).all()
+        assert spec.row is not None
+        assert [spec.row_gap(r) for r in rows] == gaps.tolist(), spec.name
+
+
+def test_every_step_equals_the_agents_own_every_step_tables() -> None:
+    s = random_scenario(6, seed=4, schedule="sync", policy="safe", steps=60)
+    assert_traces_equal(simulate(replace(s, send_policy="every_step")), simulate(s))
+
+
+def test_selftriggered_decides_fewer_transmissions_from_the_agents_state() -> None:
+    s = replace(random_scenario(8, seed=5, schedule="sync", policy="safe", steps=120),
+                send_policy="selftriggered")
+    trace = simulate(s)
+    assert 0 < trace.sent.sum() < trace.sent.size  # not every step
+    gaps = np.concatenate([np.diff(np.flatnonzero(trace.sent[:, i])) for i in range(s.n)])
+    assert gaps.min() >= 1 and gaps.max() <= s.max_gap and gaps.max() > 1
+
+
+@settings(max_examples=25, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+@given(n=st.integers(2, 7), seed=st.integers(0, 2**31), max_gap=st.integers(1, 15),
+       send=st.sampled_from(["selftriggered", "test_sendpolicies:erratic"]),
+       first=st.sampled_from(["sync", "periodic:1-4", "random:1-5", "at:1-3"]),
+       loss=st.sampled_from([0.0, 0.2]))
+def test_safe_loses_no_acked_edge_under_any_send_policy(
+        n: int, seed: int, max_gap: int, send: str, first: str, loss: float) -> None:
+    s = random_scenario(n, seed=seed, schedule=first, policy="safe", steps=80)
+    s = replace(s, send_policy=send, max_gap=max_gap, faults=Faults(loss=loss))
+    trace = simulate(s)
+    if loss == 0.0:
+        assert trace.lost.sum() == 0
+    # every acked receiver is in range at the sender's next transmission (docs/policies.md
+    # 4.2: a loss may cost an edge only to a receiver whose delivery was dropped)
+    acked = np.zeros((n, n), dtype=np.bool_)
+    for k in range(s.steps):
+        for i in np.flatnonzero(trace.sent[k]):
+            assert not (acked[i] & ~_in_range(trace, k, i)).any(), (k, i)
+            acked[i] = trace.delivered[k, i]
+
+
+def _in_range(trace, k: int, i: int) -> np.ndarray:  # type: ignore[no-untyped-def]
+    """Who lies within i's step-k range (the geometric delivery test)."""
+    pos = trace.positions[k]
+    return np.hypot(*(pos - pos[i]).T) <= trace.ranges[k, i]
+
+
+@pytest.mark.parametrize("send", ["selftriggered", "test_sendpolicies:erratic"])
+def test_lockstep_agents_equal_the_simulator(send: str, tmp_path: Path,
+                                              monkeypatch: pytest.MonkeyPatch) -> None:
+    monkeypatch.syspath_prepend(str(ROOT))
+    s = replace(random_scenario(6, seed=21, schedule="random:1-3", policy="safe", steps=90),
+                send_policy=send, max_gap=7)
+    ref = simulate(s)
+    makers = [None, ScalarAgentState] if resolve(send) in BUILTIN.values() else [None]
+    for i, make in enumerate(makers):
+        out = tmp_path / f"run{i}"
+        if make is None:
+            run_in_process(s, out)
+        else:
+            run_in_process(s, out, make=make)
+        assert_traces_equal(finish(out, {"engine": "in-process"}), ref)
+
+
+def test_a_batch_equals_its_scenarios_alone() -> None:
+    scenarios = [replace(random_scenario(5, seed=t, schedule="sync", policy="safe", steps=50),
+                         send_policy="selftriggered", max_gap=3 + t) for t in range(3)]
+    for trace, s in zip(simulate_batch(scenarios), scenarios, strict=True):
+        assert_traces_equal(trace, simulate(s))
+
+
+def test_scenario_keys_round_trip_and_bad_values_fail_in_one_line() -> None:
+    s = replace(random_scenario(3, seed=1, policy="safe", steps=10),
+                send_policy="selftriggered", max_gap=4)
+    back = loads_bytes(to_toml(s).encode(), "x.toml")
+    assert (back.send_policy, back.max_gap) == ("selftriggered", 4)
+    with pytest.raises(ScenarioError, match=r"^policy.send: unknown send policy 'often'"):
+        replace(s, send_policy="often")
+    with pytest.raises(ScenarioError, match=r"^policy.max_gap: must be >= 1"):
+        replace(s, max_gap=0)
+    with pytest.raises(ScenarioError, match=r"^faults.crash: not supported with a send"):
+        replace(s, faults=Faults(crashes=(Crash(agent=0, step=2),)))
+    text = to_toml(s).replace("max_gap = 4", "max_gap = 4\nevery = 2")
+    with pytest.raises(ScenarioError, match="every"):
+        loads_bytes(text.encode(), "x.toml")
+
+
+def test_a_bad_gap_is_an_error_naming_the_policy() -> None:
+    s = replace(random_scenario(3, seed=2, policy="safe", steps=10), max_gap=3)
+    x = SendInput(step=np.zeros(1, dtype=np.int64), position=np.zeros((1, 2)),
+                  control=np.zeros((1, 2)), range=np.ones(1), held=np.zeros((1, 3), bool),
+                  held_position=np.zeros((1, 3, 2)), held_age=np.zeros((1, 3), np.int64),
+                  reached=np.zeros((1, 3), bool), distance=np.zeros((1, 3)),
+                  ack_age=np.full(1, -1), T=np.full(1, s.T), gamma=np.ones(1),
+                  alpha=np.full(1, 2.0), max_gap=np.full(1, s.max_gap))
+    for bad, what in ((lambda x: np.array([4]), "outside"), (lambda x: np.array([0]), "outside"),
+                      (lambda x: np.array([1.5]), "non-integer"),
+                      (lambda x: np.array([1, 2]), "shape")):
+        with pytest.raises(SendPolicyError, match=f"send policy 'bad' .*{what}"):
+            SendSpec("bad", bad, None).gaps(x)
+
+
+def test_sweep_takes_the_send_policy_as_a_parameter() -> None:
+    assert parse_param("policy.send=schedule,selftriggered") == \
+        ("send", ["schedule", "selftriggered"])
+    assert parse_param("policy.max_gap=5,10") == ("max_gap", [5, 10])
