@@ -424,6 +424,9 @@ STRESS_SETTINGS = {  # single-value options of `swarm stress` beside --agents ..
     "crashes": "agents that crash once (default 0)",
     "down": "steps a crashed agent stays down (default 0: for good)",
     "spacing": "side of the placement square over sqrt(N) (default 1.5)",
+    "send": "send policy: schedule (the drawn send tables, default), every_step, "
+            "selftriggered or package.module:function",
+    "max_gap": "largest gap a send policy may choose (default 10)",
 }
 
 
@@ -526,11 +529,12 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--T", default=None, metavar="T",
                    help="sampling period (default min(0.1, 0.5/N)), or C/N: C times 1/N")
     for name, what in STRESS_SETTINGS.items():
-        p.add_argument(f"--{name}", default=None, metavar="V", help=what)
+        p.add_argument(f"--{name.replace('_', '-')}", dest=name, default=None, metavar="V",
+                       help=what)
     p.add_argument("--param", action="append", default=[], metavar="NAME=V1,V2,...",
                    help="sweep a parameter (repeatable; the grid is the product): agents, "
                    "steps, schedule, T, gamma, alpha, epsilon, loss, crashes, down, spacing, "
-                   "policy (docs/stress.md)")
+                   "policy, policy.send, policy.max_gap (docs/stress.md)")
     p.add_argument("--zip", action="append", dest="param", nargs="+",
                    metavar="NAME=V1,V2,...",
                    help="axes that advance together, as one axis of the grid (repeatable; "
