@@ -277,3 +277,15 @@ def test_review_without_a_recording_names_the_directory_trace(tmp_path: Path) ->
     assert result.stderr == ("swarm: warning: the run directory's trace and its summary.json "
                              "differ in total_energy; shown: what the run directory's trace "
                              "holds\n")
+
+
+@pytest.mark.parametrize("send", ["often", "os:system", "rangeswarm.model.sendpolicies:SendInput",
+                                  "a b:c"])
+def test_send_policy_not_a_function_of_a_send_input(send: str, tmp_path: Path) -> None:
+    one_line(swarm("simulate", "paper", "--send", send, "--no-record", "--quiet",
+                   "--out", str(tmp_path / "r")), "send policy")
+
+
+def test_send_policy_refused_by_the_realtime_clock(tmp_path: Path) -> None:
+    one_line(swarm("run", "paper", "--send", "selftriggered", "--clock", "realtime",
+                   "--no-record", "--quiet", "--out", str(tmp_path / "r")), "policy.send")
