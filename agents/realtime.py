@@ -92,7 +92,7 @@ class RtAgent(AgentState):
         """The report of the current own step k (the transmission, if scheduled)."""
         k = self.k
         if self.sends(k):
-            nxt = self.next_of[k]
+            nxt = self.next_step(k)  # a send policy decides it here (agents.state)
             self.pending = None  # too late now: this transmission uses the plan it has
             self._seen[0] = self.held_step  # what the channel had surely handled (F8')
             return RtReport(self.agent, k, t, self.position, self.control, self.plan,
@@ -135,6 +135,7 @@ class RtAgent(AgentState):
     def _newer_ack(self, k: int, position: np.ndarray, m: RtAck) -> None:
         """The latest ack received is now the one of the own step k (r_i[k] = position)."""
         self.last_ack = (k, position, m)
+        self.send_ack = (m.receivers, m.distance, k)  # what a send policy reads
         for old in [x for x in self.unacked if x <= k]:
             del self.unacked[old]
 

@@ -57,7 +57,7 @@ from rangeswarm.runs.rundir import private_dir
 from rangeswarm.runs.trace import Trace, trace_arrays
 from rangeswarm.runs.tracefile import write_trace
 from rangeswarm.spec.pin import digest_env
-from rangeswarm.spec.scenario import Scenario, ScenarioError, to_toml
+from rangeswarm.spec.scenario import Scenario, to_toml
 from rangeswarm.wire.mac import Keys, sealer
 from rangeswarm.wire.messages import WireError
 from rangeswarm.wire.realtime import RtReport, RtStart, decode_report
@@ -114,9 +114,6 @@ def emulate_realtime(scenario: Scenario, out: Path, *, speed: float = 1.0,
     if agents_per_process > 1 and scenario.faults.crashes:
         raise ValueError("agents per process > 1 works without crash faults (they act on "
                          "one agent's process)")
-    if scenario.decides_sends:
-        raise ScenarioError("policy.send: the real-time clock takes no send policy yet "
-                            "(the agents' own send tables only; use --clock lockstep)")
     resolve(scenario.policy)  # a policy that cannot be imported fails here, before any child
     out = private_dir(Path(out), str(out))  # the children read it (rangeswarm.runs.rundir)
     write_text(out / "scenario.toml", to_toml(scenario), mode=0o600)  # the children read it

@@ -285,7 +285,3 @@ def test_send_policy_not_a_function_of_a_send_input(send: str, tmp_path: Path) -
     one_line(swarm("simulate", "paper", "--send", send, "--no-record", "--quiet",
                    "--out", str(tmp_path / "r")), "send policy")
 
-
-def test_send_policy_refused_by_the_realtime_clock(tmp_path: Path) -> None:
-    one_line(swarm("run", "paper", "--send", "selftriggered", "--clock", "realtime",
-                   "--no-record", "--quiet", "--out", str(tmp_path / "r")), "policy.send")

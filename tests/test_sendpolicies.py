@@ -13,6 +13,7 @@ import pytest
 from emu_helpers import assert_traces_equal, run_in_process
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
+from virtual_clock import run_virtual
 
 from rangeswarm.agents.state import ScalarAgentState
 from rangeswarm.engine.sim import simulate, simulate_batch
@@ -25,7 +26,14 @@ from rangeswarm.model.sendpolicies import (
     SendSpec,
     resolve,
 )
-from rangeswarm.spec.scenario import Crash, Faults, ScenarioError, loads_bytes, to_toml
+from rangeswarm.spec.scenario import (
+    Crash,
+    Faults,
+    ScenarioError,
+    load,
+    loads_bytes,
+    to_toml,
+)
 from rangeswarm.study.generate import random_scenario
 from rangeswarm.study.sweep import parse_param
 
@@ -206,3 +214,17 @@ def test_sweep_takes_the_send_policy_as_a_parameter() -> None:
     assert parse_param("policy.send=schedule,selftriggered") == \
         ("send", ["schedule", "selftriggered"])
     assert parse_param("policy.max_gap=5,10") == ("max_gap", [5, 10])
+
+
+def test_realtime_agents_decide_their_sends_too() -> None:
+    """The real-time agents (virtual clock, drifting clocks): selftriggered with safe_rt
+    completes, converges, keeps every edge and transmits less than every step."""
+    paper = replace(load("paper"), steps=200).with_policy("safe_rt")
+    drifts = (0.0, 0.011, -0.013, 0.017)
+    s = replace(paper, send_policy="selftriggered", agents=tuple(
+        replace(a, drift=d) for a, d in zip(paper.agents, drifts, strict=True)))
+    w = run_virtual(s)
+    assert w.final and w.completed == 200
+    assert np.ptp(w.positions[200], axis=0).max() < 1e-3
+    assert w.lost.sum() == 0
+    assert 0 < w.sent.sum() < w.sent.size
