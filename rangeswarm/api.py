@@ -106,7 +106,8 @@ def stress_trials(
     steps: int | str | None = None, seed: int | None = None, T: float | str | None = None,
     gamma: float | None = None, alpha: float | None = None, epsilon: float | None = None,
     loss: float | None = None, crashes: int | None = None, down: int | None = None,
-    spacing: float | None = None, param: Mapping[str, Sequence[Any]] | None = None,
+    spacing: float | None = None, send: str | None = None, max_gap: int | None = None,
+    param: Mapping[str, Sequence[Any]] | None = None,
     zipped: Sequence[Mapping[str, Sequence[Any]]] = (), sweep: str | Path | None = None,
     workers: int | None = None, scheduler: str | None = None, batch: int | None = None,
     emulate: int = 0, out: str | Path | None = None, progress: Progress | None = None,
@@ -115,7 +116,9 @@ def stress_trials(
     by the same code (rangeswarm.study.runner): random scenarios with a connected initial graph,
     every policy on each. Every option of the command is a keyword of the same name (None:
     not given, the command's default); ``steps="3tc"`` and ``T="0.5/N"`` are relative to
-    the team; ``param={"gamma": [1, 2]}`` is ``--param gamma=1,2`` (each key an axis) and
+    the team (``send``, ``max_gap``: the send policy, docs/semantics.md §5);
+    ``param={"gamma": [1, 2]}`` is ``--param gamma=1,2`` (each key an axis; ``"policy.send"``
+    is ``"send"``) and
     ``zipped=[{"agents": [4, 16], "steps": ["3tc", "2tc"]}]`` one ``--zip``; the grid is
     the product of the ``param`` axes, then the ``zipped`` groups. ``out`` (which must be
     new or empty) receives the files of the command; ``emulate=M`` needs it. Returns a
@@ -126,7 +129,8 @@ def stress_trials(
 
     options = {"agents": agents, "trials": trials, "schedule": schedule, "steps": steps,
                "seed": seed, "T": T, "gamma": gamma, "alpha": alpha, "epsilon": epsilon,
-               "loss": loss, "crashes": crashes, "down": down, "spacing": spacing}
+               "loss": loss, "crashes": crashes, "down": down, "spacing": spacing,
+               "send": send, "max_gap": max_gap}
     groups = [{k: v} for k, v in (param or {}).items()] + list(zipped)
     plan = study.plan(options, policies, groups, sweep, batch, workers, scheduler)
     emulator: Emulate | None = None

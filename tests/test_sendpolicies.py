@@ -228,3 +228,20 @@ def test_realtime_agents_decide_their_sends_too() -> None:
     assert np.ptp(w.positions[200], axis=0).max() < 1e-3
     assert w.lost.sum() == 0
     assert 0 < w.sent.sum() < w.sent.size
+
+
+def test_stress_trials_compares_send_policies_on_the_same_trials() -> None:
+    import rangeswarm as rs
+
+    study = rs.stress_trials(5, 4, schedule="sync", policies="safe", steps=60, seed=3,
+                             param={"policy.send": ["schedule", "selftriggered"]})
+    rows = study.rows()
+    assert {r["send"] for r in rows} == {"schedule", "selftriggered"}
+    by = {(r["send"], r["trial"]): r for r in rows}
+    for t in range(4):
+        assert by[("schedule", t)]["trial_seed"] == by[("selftriggered", t)]["trial_seed"]
+        assert by[("schedule", t)]["transmissions"] == 5 * 60
+        assert 0 < by[("selftriggered", t)]["transmissions"] <= 5 * 60
+        assert by[("selftriggered", t)]["lost_edges"] == 0
+    assert rs.stress_trials(5, 2, schedule="sync", policies="safe", steps=30,
+                            send="selftriggered", max_gap=3).rows()[0]["max_gap"] == 3

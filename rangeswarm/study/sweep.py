@@ -253,7 +253,8 @@ def _given(item: Given) -> tuple[str, Group]:
     if isinstance(item, Mapping):
         flag = "--zip" if len(item) > 1 else "--param"
         group: Group = []
-        for name, vals in item.items():
+        for given, vals in item.items():
+            name = ALIASES.get(given, given)
             if name not in PARAMS:
                 raise SweepError(f"{flag} {name}: unknown parameter (known: {', '.join(PARAMS)})")
             if isinstance(vals, str) or not isinstance(vals, Sequence) or not vals:
