@@ -37,6 +37,7 @@ import zenoh
 
 from rangeswarm.agents.rtplan import Pending, replan
 from rangeswarm.agents.state import AgentState
+from rangeswarm.model.announce import Commitments
 from rangeswarm.model.schedules import NO_NEXT
 from rangeswarm.net.bridge import Inbox, Liveliness, client_config, publisher
 from rangeswarm.net.keys import key
@@ -87,17 +88,26 @@ class RtAgent(AgentState):
         self.pending: Pending | None = None  # a plan made without its ack (agents.rtplan)
         self.unacked: dict[int, np.ndarray] = {}  # own transmissions after last_ack: r_i[k]
         self.replans = 0  # plans made again from a late ack
+        # announced speed bounds (rangeswarm.model.announce), if the policy announces
+        self.commit = Commitments(self.gamma) if self.policy.announces else None
+        if self.commit is not None:
+            self._announced = np.full(1, self.gamma)
+            self._team_bound = np.full((1, self.n), self.gamma)
+            self.plan_extra |= {"announced": self._announced, "team_bound": self._team_bound}
 
     def transmit(self, t: float) -> RtReport:
         """The report of the current own step k (the transmission, if scheduled)."""
         k = self.k
+        bound = None
+        if self.commit is not None:  # announced with every report, kept (section 8.7)
+            bound = self._announced[0] = self.commit.announce(k)
         if self.sends(k):
             nxt = self.next_of[k]
             self.pending = None  # too late now: this transmission uses the plan it has
             self._seen[0] = self.held_step  # what the channel had surely handled (F8')
             return RtReport(self.agent, k, t, self.position, self.control, self.plan,
-                            -1 if nxt == NO_NEXT else nxt)
-        return RtReport(self.agent, k, t, self.position, self.control)
+                            -1 if nxt == NO_NEXT else nxt, bound=bound)
+        return RtReport(self.agent, k, t, self.position, self.control, bound=bound)
 
     def on_message(self, m: RtMessage | RtAck) -> None:
         if isinstance(m, RtAck):
@@ -142,6 +152,8 @@ class RtAgent(AgentState):
         """u_i[k] from the held messages valid at the own step k, move, plan; k += 1."""
         k = self.k
         u = self.control_at(k)
+        if self.commit is not None:
+            u = self.commit.clip(k, u)
         if self.sends(k) and self.next_of[k] != NO_NEXT:
             if self.ack is not None and self.ack.k == k:
                 self._newer_ack(k, self.position, self.ack)
@@ -150,11 +162,16 @@ class RtAgent(AgentState):
             # without this step's ack: the latest one received, its age and position
             k_a, self._ack_position[0], ack = self.last_ack or (k + 1, self.position, _EMPTY)
             self._age[0], self._step[0] = k - k_a, k
+            if self.commit is not None:  # the receivers' bounds, from that ack
+                self._team_bound[0] = self.gamma
+                if ack.bound is not None:
+                    self._team_bound[0, ack.receivers] = ack.bound
             d_k = self.plan
             self.plan_next(ack.receivers, ack.distance, np.flatnonzero(self.heard_now), u,
                            self.next_of[k] - k)
             if k_a != k and self.policy.plans_without_ack:
-                self.pending = Pending(k, self.position, u, self.next_of[k] - k, d_k)
+                self.pending = Pending(k, self.position, u, self.next_of[k] - k, d_k,
+                                       float(self._announced[0]) if self.commit else None)
         self.ack = None
         self.heard_now[:] = False
         self.advance(u)

@@ -28,6 +28,7 @@ class Pending:
     control: np.ndarray  # u_i[k], a (1, 2) row
     delta: int
     range: float  # d_k, the range transmitted with at k
+    announced: float | None = None  # the bound announced at k (a policy that announces)
 
 
 def replan(policy: PolicySpec, p: Pending, ack: RtAck, n: int, initial_range: float,
@@ -38,6 +39,12 @@ def replan(policy: PolicySpec, p: Pending, ack: RtAck, n: int, initial_range: fl
     reached[0, ack.receivers] = True
     distance[0, ack.receivers] = ack.distance
     nothing = np.zeros((1, n), dtype=np.bool_)
+    own: dict[str, np.ndarray] = {}
+    if p.announced is not None:  # the own bound of step k, the receivers' from this ack
+        bound = np.full((1, n), gamma)
+        if ack.bound is not None:
+            bound[0, ack.receivers] = ack.bound
+        own = {"announced": np.array([p.announced]), "team_bound": bound}
     plan = PlanInput(
         reached=reached, distance=distance, control=p.control, delta=np.array([p.delta]),
         range=np.array([p.range]), initial_range=np.array([initial_range]),
@@ -45,5 +52,5 @@ def replan(policy: PolicySpec, p: Pending, ack: RtAck, n: int, initial_range: fl
         heard=nothing, heard_position=np.zeros((1, n, 2)), held=nothing,
         held_position=np.zeros((1, n, 2)), held_age=np.zeros((1, n), dtype=np.int64),
         **(extra | {"ack_age": np.zeros(1, dtype=np.int64), "ack_position": p.position[None, :],
-                    "step": np.array([p.k])}))
+                    "step": np.array([p.k])} | own))
     return float(policy.ranges(plan)[0])

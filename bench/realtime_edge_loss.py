@@ -13,7 +13,8 @@ the lockstep figures (``simulate``, which the lockstep emulator equals). Prints 
 runs whose assumptions held (no report late, early, skipped or stale:
 ``summary.json`` ``realtime_model``), the edges lost in those runs (the target is 0 for
 ``safe_rt``), all lost edges split into fault / assumption / law, the median energy over
-the runs against lockstep ``safe`` on the same scenario, how many runs reached consensus
+the runs against lockstep ``safe`` on the same scenario, the median share of the energy
+spent in the second half of the own steps, how many runs reached consensus
 with the median consensus step, and the median over the runs of the p99 of a report's
 arrival after its due time (``lateness_ms``). Wall-clock timing decides which assumptions hold,
 so the figures depend on the machine's load: the load averages are printed with them.
@@ -30,6 +31,8 @@ import sys
 import tempfile
 from pathlib import Path
 from typing import Any
+
+import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 
@@ -48,7 +51,13 @@ def cases(steps: int) -> dict[str, Scenario]:
     return {"paper": paper, "team": dataclasses.replace(team, agents=drifted)}
 
 
-def row(summaries: list[dict[str, Any]], safe_energy: float) -> str:
+def late_share(energy: np.ndarray) -> float:
+    """The share of a run's energy spent in the second half of its own steps."""
+    total = float(energy.sum())
+    return float(energy[energy.shape[0] // 2:].sum()) / total if total else 0.0
+
+
+def row(summaries: list[dict[str, Any]], safe_energy: float, halves: list[float]) -> str:
     models = [s["realtime_model"] for s in summaries]
     held = [s for s, m in zip(summaries, models, strict=True) if m["assumptions_held"]]
     kinds = {k: sum(m["lost_edges"][k] for m in models) for k in ("fault", "assumption", "law")}
@@ -59,7 +68,7 @@ def row(summaries: list[dict[str, Any]], safe_energy: float) -> str:
     p99 = f"{statistics.median(late):.1f}" if late else "-"
     return (f"{len(held):>2}/{len(summaries):<2} {sum(s['lost_edges'] for s in held):>5} "
             f"{kinds['fault']:>3}/{kinds['assumption']:>3}/{kinds['law']:>3} {ratio:>7.3f} "
-            f"{len(steps):>2} {med:>5} {p99:>7}")
+            f"{statistics.median(halves):>9.2e} {len(steps):>2} {med:>5} {p99:>7}")
 
 
 def main() -> None:
@@ -77,10 +86,11 @@ def main() -> None:
     policies = args.policies.split(",")
     print(f"L = {args.latency_ms:g} ms wall; per row: runs whose assumptions held / runs, "
           f"edges lost in those, all lost edges fault/assumption/law, median energy / "
-          f"lockstep safe, runs reaching consensus and the median step, median over runs of "
+          f"lockstep safe, share of the energy in the second half, runs reaching consensus "
+          f"and the median step, median over runs of "
           f"the p99 of arrival - due (ms)", flush=True)
     print(f"{'case':<6} {'policy':<8} {'clock':<12} {'held':>5} {'lost':>5} "
-          f"{'f/a/law':>11} {'E/safe':>7} {'consensus':>8} {'late p99':>7}")
+          f"{'f/a/law':>11} {'E/safe':>7} {'2nd half':>9} {'consensus':>8} {'late p99':>7}")
     loads = [os.getloadavg()]
     with tempfile.TemporaryDirectory() as tmp:
         for cname, base in cases(args.steps).items():
@@ -88,23 +98,24 @@ def main() -> None:
                 continue
             safe_energy = float(simulate(base.with_policy("safe")).energy.sum())
             for policy in policies:
-                lock = simulate(base.with_policy(policy)).summary()
+                trace = simulate(base.with_policy(policy))
+                lock = trace.summary()
                 lock["realtime_model"] = {"assumptions_held": True, "lost_edges": {
                     "fault": 0, "assumption": 0, "law": lock["lost_edges"]}}
-                print(f"{cname:<6} {policy:<8} {'lockstep':<12} {row([lock], safe_energy)}",
-                      flush=True)
+                first = row([lock], safe_energy, [late_share(trace.energy)])
+                print(f"{cname:<6} {policy:<8} {'lockstep':<12} {first}", flush=True)
                 for speed in args.speeds:
                     s = dataclasses.replace(base.with_policy(policy), realtime=Realtime(
                         args.latency_ms / 1e3 * speed))
-                    summaries = []
+                    summaries, halves = [], []
                     for r in range(args.runs):
                         out = Path(tmp) / f"{cname}-{policy}-{speed:g}-{r}"
-                        emulate_realtime(s, out, speed=speed)
+                        halves.append(late_share(emulate_realtime(s, out, speed=speed).energy))
                         summaries.append(json.loads((out / "summary.json").read_text()))
                         print(f"  {cname} {policy} x{speed:g}: run {r + 1}/{args.runs}",
                               end="\r", file=sys.stderr, flush=True)
                     print(f"{cname:<6} {policy:<8} {f'realtime x{speed:g}':<12} "
-                          f"{row(summaries, safe_energy)}", flush=True)
+                          f"{row(summaries, safe_energy, halves)}", flush=True)
                     loads.append(os.getloadavg())
     one = [x[0] for x in loads]
     print(f"load average (1 min) during the run: {min(one):.1f} to {max(one):.1f} on "

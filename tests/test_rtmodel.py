@@ -8,6 +8,7 @@ is generated."""
 from __future__ import annotations
 
 import dataclasses
+from typing import Any
 
 import numpy as np
 import pytest
@@ -153,7 +154,8 @@ def team(seed: int, n: int, kind: str, policy: str, steps: int, latency: float,
 
 
 def replay(s: Scenario, seed: int, back: float, late: float = 0.0, factor: float = 3.0,
-           drift: list[float] | None = None, crash: dict[int, int] | None = None) -> RtWorld:
+           drift: list[float] | None = None, crash: dict[int, int] | None = None,
+           **agent: Any) -> RtWorld:
     """Replay ``s`` with a tick lag (at most T/2) and a report transit of lag + transit in
     [0, L] (a share ``late`` of the reports: up to ``factor`` L instead), deliveries and
     acks up to ``back`` T after publication (beyond half a period an ack misses the act)."""
@@ -169,7 +171,7 @@ def replay(s: Scenario, seed: int, back: float, late: float = 0.0, factor: float
 
     return run_virtual(s, transit=lambda j, k: rest.get((j, k), 0.0),
                        back=lambda j, k: float(back * T * rng.uniform()), drift=drift,
-                       lag=lag, crash=crash)
+                       lag=lag, crash=crash, **agent)
 
 
 @settings(max_examples=25, deadline=None)

@@ -10,7 +10,8 @@ channel's ``RtService`` (the very object the channel process uses) and every age
 reaches its agent ``back(j, k)`` after the channel publishes it, all through the wire
 codec; ``crash`` kills agents for good at their own steps (the scenario's crash faults,
 handled by the service as the channel process handles them). ``drift``: the clocks' true
-drifts (default: the declared ones). Speed 1, epoch 0.
+drifts (default: the declared ones); ``agent``: how each agent's state is made (a test
+agent that misbehaves; default ``RtAgent``). Speed 1, epoch 0.
 """
 
 from __future__ import annotations
@@ -88,7 +89,8 @@ class _Late:
 
 def run_virtual(s: Scenario, transit: Delay = _zero, back: Delay = _zero,
                 drift: list[float] | None = None, lag: Delay = _zero,
-                crash: dict[int, int] | None = None) -> RtWorld:
+                crash: dict[int, int] | None = None,
+                agent: Callable[[Scenario, int], RtAgent] = RtAgent) -> RtWorld:
     """Run ``s`` under the real-time clock on a virtual clock; the channel's world."""
     drifts = [a.drift for a in s.agents] if drift is None else drift
     if crash:
@@ -96,13 +98,14 @@ def run_virtual(s: Scenario, transit: Delay = _zero, back: Delay = _zero,
             s.faults, crashes=tuple(Crash(i, k) for i, k in sorted(crash.items()))))
     loop = VirtualLoop()
     try:
-        return loop.run_until_complete(_run(loop, s, transit, back, drifts, lag))
+        return loop.run_until_complete(_run(loop, s, transit, back, drifts, lag, agent))
     finally:
         loop.close()
 
 
 async def _run(loop: VirtualLoop, s: Scenario, transit: Delay, back: Delay,
-               drifts: list[float], lag: Delay) -> RtWorld:
+               drifts: list[float], lag: Delay, make: Callable[[Scenario, int], RtAgent]
+               ) -> RtWorld:
     n, K = s.n, s.steps
     world = RtWorld(s, 1.0)
     faults = RtFaults(s, drifts, 1.0)
@@ -144,7 +147,7 @@ async def _run(loop: VirtualLoop, s: Scenario, transit: Delay, back: Delay,
         def arrive(self) -> None:
             service.on_report(self.queue.popleft(), loop.time())
 
-    agents = [RtAgent(s, j) for j in range(n)]
+    agents = [make(s, j) for j in range(n)]
     start = RtStart(0.0, 1.0)
     ticks += [asyncio.create_task(tick_loop(a, inboxes[j], start, Link(j), drifts[j],
                                             clock=_Late(loop, j, lag)))

@@ -6,7 +6,9 @@ it, without Zenoh. Per report of agent j's own step m (wall clock, ``due`` the t
 when it arrived more than L / speed after its due time (of which ``clock_behind`` when the
 agent's own stamp was already that late: its clock or timer, not the link), ``early`` when
 it arrived before its due time (a clock ahead of its declared drift), ``skipped`` when it
-never arrived (a later one did), ``stale`` when it came after a later one. Per transmission of
+never arrived (a later one did), ``stale`` when it came after a later one,
+``broken_announcements`` when the agent moved farther since its previous report than the
+speed bounds it announced allow (docs/policies.md, section 8.7). Per transmission of
 i at own step k' after one at k, for each receiver j of the one at k: ``window_exceeded`` when
 the channel's latest step of j advanced by more than ``window_steps`` (the bound the proof
 derives from those assumptions). Each lost edge is put in the first class that fits:
@@ -26,11 +28,13 @@ from typing import Any
 
 import numpy as np
 
+from rangeswarm.model import announce
 from rangeswarm.model.laws import BoolArray
 from rangeswarm.model.timing import due_time, window_steps
 from rangeswarm.spec.scenario import Scenario
 
-KINDS = ("late_reports", "clock_behind", "early_reports", "skipped_reports", "stale_reports")
+KINDS = ("late_reports", "clock_behind", "early_reports", "skipped_reports", "stale_reports",
+         "broken_announcements")
 LISTED = 100  # lost edges listed one by one in summary.json
 
 
@@ -61,6 +65,29 @@ class RtAssumptions:
         self.lost = {"fault": 0, "assumption": 0, "law": 0}
         self.lost_without_violation = 0
         self.listed: list[dict[str, Any]] = []
+        self.gamma = scenario.gamma
+        self.bounds = np.full((K + 1, n), np.nan)  # [m, j]: the bound j announced at m
+
+    def moved(self, i: int, last: int, k: int, before: np.ndarray, after: np.ndarray,
+              bound: float | None) -> None:
+        """i's fresh report of own step k moved it from ``before`` (its latest position, of
+        own step ``last``) to ``after``: a move longer than its announcements of the
+        steps last..k-1 allow (``announce.allowed``) is a ``broken_announcements``
+        violation of the report k. Then ``bound`` (its announcement at k) is recorded."""
+        window = self.bounds[max(0, last - announce.HORIZON + 1):k, i]
+        if k > last and np.isfinite(window).any():
+            allowed = announce.allowed(self.bounds[:, i], last, k, self.gamma, self.T)
+            gap = float(np.hypot(*(after - before)))
+            scale = 1.0 + float(np.max(np.abs(before)))
+            if gap > allowed * (1.0 + announce.TOLERANCE) + announce.TOLERANCE * scale:
+                self.counts["broken_announcements"] += 1
+                self.violated[k, i] = True
+        if bound is not None:
+            self.bounds[k, i] = bound
+
+    def forget(self, i: int) -> None:
+        """A fresh process of i (after a crash) is not bound by the killed one's promises."""
+        self.bounds[:, i] = np.nan
 
     def report(self, i: int, k: int, stamp: float, arrival: float, t0: float) -> None:
         """A fresh report of i's own step k (stamped, arrived: wall clock)."""

@@ -86,6 +86,11 @@ class RtWorld:
         f = scenario.faults
         self._loss, self._latency, self._jitter = f.loss, f.latency, f.jitter
         self._drops: dict[int, BoolArray] = {}  # loss decisions by own step (a few kept)
+        # announced speed bounds (docs/policies.md, section 8.7): each agent's, from its
+        # latest report (gamma: none), sent with the acks once any agent announces
+        self.gamma = scenario.gamma
+        self.bound = np.full(n, scenario.gamma)
+        self.announcing = False
 
     @property
     def final(self) -> bool:
@@ -123,6 +128,12 @@ class RtWorld:
         else:  # a fresh process after a crash, joining at its own step k: still meanwhile
             self.up[i], self.resuming[i] = True, False
             self.down[k:, i] = False
+            self.assume.forget(i)
+        self.assume.moved(i, max(0, int(self.last_k[i])), k, self.latest[i], rep.position,
+                          rep.bound)
+        if rep.bound is not None:
+            self.announcing = True
+        self.bound[i] = self.gamma if rep.bound is None else min(self.gamma, rep.bound)
         self.last_k[i] = k
         self.latest[i] = rep.position
         self.positions[k, i] = rep.position
@@ -172,7 +183,7 @@ class RtWorld:
                                     self._jitter)
             self.delayed += int(to.size)
         msg = RtMessage(i, k, rep.position, rep.next_k)
-        ack = RtAck(k, to, to_dist)
+        ack = RtAck(k, to, to_dist, self.bound[to] if self.announcing else None)
         return [Outgoing(int(j), msg, float(delay[j]), i, k) for j in to] + [
             Outgoing(i, ack, float(delay[to].max()) if to.size else 0.0, i, k)]
 

@@ -30,6 +30,7 @@ from typing import Any
 import numpy as np
 
 from rangeswarm.model import scalar
+from rangeswarm.model.announce import moves
 from rangeswarm.model.laws import SAFE_SLACK, BoolArray, FloatArray, IntArray, norm2
 from rangeswarm.model.timing import window_steps, window_steps_seen
 
@@ -68,6 +69,10 @@ class PlanInput:
     step: (M,) int, the agent's own step k (None: the window is bounded without it).
     seen_step: (M, N) int, per agent j the highest own step of j among the messages received
         before this transmission was sent (-1: none; None: not used).
+    announced: (M,) float, the speed bound the agent announced at its own step k (section
+        8.7; None: gamma, no announcement).
+    team_bound: (M, N) float, per receiver of the ack the bound it announced in the report
+        the ack's distance was measured at (gamma elsewhere; None: gamma everywhere).
     """
 
     reached: BoolArray
@@ -91,6 +96,8 @@ class PlanInput:
     team_drift: FloatArray | None = None
     step: IntArray | None = None
     seen_step: IntArray | None = None
+    announced: FloatArray | None = None
+    team_bound: FloatArray | None = None
 
     @property
     def acked(self) -> BoolArray:
@@ -226,6 +233,30 @@ def safe_rt(plan: PlanInput) -> FloatArray:
     """
     if plan.latency is None:
         return safe(plan)
+    return _realtime(plan, False)
+
+
+def safe_ann(plan: PlanInput) -> FloatArray:
+    """``safe_rt`` with announced motion bounds (docs/policies.md, section 8.7, F11-F13).
+
+    Without the real-time fields this is ``safe`` itself, bit for bit. Otherwise each
+    ``w gamma T`` of ``safe_rt`` (a receiver's move over its window w) becomes
+    ``moves(w, b_j)``, b_j the bound the receiver announced in the report the ack's distance
+    was measured at (``team_bound``; gamma where unknown: the missing-ack line A_j), and the
+    agent's own ``(delta - 1) gamma T`` becomes ``moves(delta - 1, a_i[k])`` with the bound
+    it announced itself at k (``announced``): it keeps it, its control clipped
+    (rangeswarm.model.announce). Once the team has converged the bounds, the distances and
+    the controls go to 0 and so does the range, to the rounding allowance.
+    """
+    if plan.latency is None:
+        return safe(plan)
+    return _realtime(plan, True)
+
+
+def _realtime(plan: PlanInput, announced: bool) -> FloatArray:
+    """The real-time bound of ``safe_rt`` (``announced`` False: every agent may move gamma
+    T per own step) or of ``safe_ann`` (the announced bounds where known)."""
+    assert plan.latency is not None
     m, n = plan.reached.shape
     latency = plan.latency
     own = np.zeros(m) if plan.drift is None else plan.drift
@@ -238,10 +269,19 @@ def safe_rt(plan: PlanInput) -> FloatArray:
     else:  # F8': fewer steps of j where a message of j was in before this transmission
         w = window_steps_seen(plan.step[:, None], delta[:, None], own[:, None], team,
                               latency[:, None], T[:, None], plan.seen_step)
-    own_move = (T * norm2(plan.control) + (delta - 1) * gamma * T)[:, None]
+    if announced:  # F11, F12: the announced bounds (gamma where unknown)
+        bounds = np.broadcast_to(gamma[:, None], (m, n)) if plan.team_bound is None \
+            else plan.team_bound
+        rest = moves(delta - 1, gamma if plan.announced is None else plan.announced, gamma,
+                     T, after=1)[:, None]  # own steps k+1 .. k'-1 (F12)
+        move_j = moves(w, bounds, gamma[:, None], T[:, None])
+    else:
+        rest = ((delta - 1) * gamma * T)[:, None]
+        move_j = w * step
+    own_move = (T * norm2(plan.control))[:, None] + rest
     reached, dist = plan.reached, plan.distance
     # acked in time: the ack's distances
-    per_j = np.where(reached, dist + own_move + w * step, -np.inf)
+    per_j = np.where(reached, dist + own_move + move_j, -np.inf)
     by_ack = np.where(reached.any(axis=-1), np.max(per_j, axis=-1), 0.0)
     # no ack: within d_k at k (A), or tracked from the latest ack that reached everyone (B)
     a_j = plan.range[:, None] + own_move + w * step
@@ -250,7 +290,10 @@ def safe_rt(plan: PlanInput) -> FloatArray:
     since = norm2(own_next - ack_pos)[:, None]
     w_old = window_steps((delta + age)[:, None], own[:, None], team, latency[:, None],
                          T[:, None])
-    b_j = dist + since + ((delta - 1)[:, None] + w_old) * step
+    if announced:
+        b_j = dist + since + rest + moves(w_old, bounds, gamma[:, None], T[:, None])
+    else:
+        b_j = dist + since + ((delta - 1)[:, None] + w_old) * step
     everyone = (age > 0) & (np.count_nonzero(reached, axis=-1) == n - 1)
     tracked = np.max(np.where(reached, np.minimum(a_j, b_j), -np.inf), axis=-1)
     no_ack = np.where(everyone, tracked, np.max(a_j, axis=-1))
@@ -280,6 +323,9 @@ class PolicySpec:
     lockstep_as: the built-in this one equals bit for bit without the real-time fields
         (the simulator and the lockstep clock; tests/test_scalar.py checks it), None if
         none: stress runs and sweeps compare it only when named (``COMPARED``).
+    announces: under the real-time clock the agents announce and keep a bound on their own
+        speed (rangeswarm.model.announce), which ``array`` reads (``announced``,
+        ``team_bound``); built-ins only.
     """
 
     name: str
@@ -287,6 +333,7 @@ class PolicySpec:
     row: scalar.ScalarPolicy | None
     plans_without_ack: bool = False
     lockstep_as: str | None = None
+    announces: bool = False
 
     def ranges(self, plan: PlanInput) -> FloatArray:
         """The policy's ranges, checked: one finite, non-negative range per row. Rows whose
@@ -325,6 +372,8 @@ BUILTIN: Mapping[str, PolicySpec] = MappingProxyType({spec.name: spec for spec i
     PolicySpec("alg1", alg1, scalar.alg1),
     PolicySpec("safe", safe, scalar.safe),
     PolicySpec("safe_rt", safe_rt, scalar.safe, plans_without_ack=True, lockstep_as="safe"),
+    PolicySpec("safe_ann", safe_ann, scalar.safe, plans_without_ack=True, lockstep_as="safe",
+               announces=True),
 )})
 # what stress runs and sweeps compare by default: every built-in that is no other in lockstep
 COMPARED: tuple[str, ...] = tuple(n for n, spec in BUILTIN.items() if spec.lockstep_as is None)

@@ -74,7 +74,9 @@ def _map(payload: bytes, kind: str) -> dict[Any, Any]:
 class RtReport:
     """Agent i at its own step k: r_i[k], u_i[k-1] (None at k = 0), and, if it transmits at
     k, the range d and next_k (-1: none). ``t``: wall-clock send time (time.time()).
-    ``refused``: in the step-K report, the messages the agent refused, by kind."""
+    ``refused``: in the step-K report, the messages the agent refused, by kind.
+    ``bound``: the speed bound it announces for its own steps k .. k + W - 1 (None: none;
+    rangeswarm.model.announce), a number >= 0."""
 
     agent: int
     k: int
@@ -84,6 +86,7 @@ class RtReport:
     range: float | None = None
     next_k: int = -1
     refused: tuple[tuple[str, int], ...] = ()
+    bound: float | None = None
 
     def to_wire(self) -> bytes:
         return _pack({
@@ -91,7 +94,8 @@ class RtReport:
             "r": [float(x) for x in self.position],
             "u": None if self.control is None else [float(x) for x in self.control],
             "d": self.range, "next": self.next_k}
-            | ({"f": dict(self.refused)} if self.refused else {}))
+            | ({"f": dict(self.refused)} if self.refused else {})
+            | ({} if self.bound is None else {"b": self.bound}))
 
 
 def decode_report(payload: bytes, n: int, steps: int) -> RtReport:
@@ -105,7 +109,16 @@ def decode_report(payload: bytes, n: int, steps: int) -> RtReport:
     pos = _pair(m, "r")
     assert pos is not None
     return RtReport(_int(m, "i", 0, n), k, float(_float(m, "t") or 0.0), pos,
-                    _pair(m, "u", optional=True), d, nxt, _refused(m))
+                    _pair(m, "u", optional=True), d, nxt, _refused(m), _bound(m, "b"))
+
+
+def _bound(m: dict[Any, Any], name: str, optional: bool = True) -> float | None:
+    """An announced speed bound: a finite number >= 0 (absent: None, if ``optional``)."""
+    b = _float(m, name, optional=optional)
+    if b is not None and b < 0.0:
+        raise WireError(f"field {name!r}: an announced bound must be >= 0, got {b!r}",
+                        "invalid")
+    return b
 
 
 def _refused(m: dict[Any, Any]) -> tuple[tuple[str, int], ...]:
@@ -128,16 +141,21 @@ class RtMessage:
 
 @dataclass(frozen=True)
 class RtAck:
-    """The ack of the sender's own-step-k transmission: receivers (increasing) and distances."""
+    """The ack of the sender's own-step-k transmission: receivers (increasing) and distances;
+    ``bound``: per receiver the bound it announced in the report the distance was measured
+    at (None: no agent announces)."""
 
     k: int
     receivers: np.ndarray
     distance: np.ndarray
+    bound: np.ndarray | None = None
 
     def to_wire(self) -> bytes:
         return _pack({"kind": "rt-ack", "k": self.k,
                               "to": [int(x) for x in self.receivers],
-                              "dist": [float(x) for x in self.distance]})
+                              "dist": [float(x) for x in self.distance]}
+                     | ({} if self.bound is None else
+                        {"b": [float(x) for x in self.bound]}))
 
 
 def decode_incoming(payload: bytes, n: int, steps: int) -> RtMessage | RtAck:
@@ -159,8 +177,13 @@ def decode_incoming(payload: bytes, n: int, steps: int) -> RtMessage | RtAck:
     ids = [_int({"j": j}, "j", 0, n) for j in to]
     if any(a >= b for a, b in itertools.pairwise(ids)):
         raise WireError("field 'to': ids must be strictly increasing", "invalid")
+    bound = m.get("b")
+    if bound is not None and (not isinstance(bound, list) or len(bound) != len(ids)):
+        raise WireError("field 'b': a list as long as 'to'", "wrong_type")
     return RtAck(_int(m, "k", 0, steps), np.array(ids, dtype=np.int64),
-                 np.array([_float({"d": x}, "d") for x in dist], dtype=np.float64))
+                 np.array([_float({"d": x}, "d") for x in dist], dtype=np.float64),
+                 None if bound is None else
+                 np.array([_bound({"b": x}, "b", False) for x in bound], dtype=np.float64))
 
 
 @dataclass(frozen=True)
