@@ -162,10 +162,12 @@ class RtAgent(AgentState):
             # without this step's ack: the latest one received, its age and position
             k_a, self._ack_position[0], ack = self.last_ack or (k + 1, self.position, _EMPTY)
             self._age[0], self._step[0] = k - k_a, k
-            if self.commit is not None:  # the receivers' bounds, from that ack
+            if self.commit is not None:  # the receivers' bounds and steps, from that ack
                 self._team_bound[0] = self.gamma
                 if ack.bound is not None:
                     self._team_bound[0, ack.receivers] = ack.bound
+                if k_a == k and ack.steps is not None:  # F8'': the step measured, exactly
+                    np.maximum.at(self._seen[0], ack.receivers, ack.steps)
             d_k = self.plan
             self.plan_next(ack.receivers, ack.distance, np.flatnonzero(self.heard_now), u,
                            self.next_of[k] - k)

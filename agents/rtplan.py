@@ -45,6 +45,10 @@ def replan(policy: PolicySpec, p: Pending, ack: RtAck, n: int, initial_range: fl
         if ack.bound is not None:
             bound[0, ack.receivers] = ack.bound
         own = {"announced": np.array([p.announced]), "team_bound": bound}
+        if ack.steps is not None and "seen_step" in extra:  # F8'': the steps measured
+            seen = extra["seen_step"].copy()
+            np.maximum.at(seen[0], ack.receivers, ack.steps)
+            own["seen_step"] = seen
     plan = PlanInput(
         reached=reached, distance=distance, control=p.control, delta=np.array([p.delta]),
         range=np.array([p.range]), initial_range=np.array([initial_range]),

@@ -23,7 +23,7 @@ from rangeswarm.engine.sim import simulate
 from rangeswarm.model import announce
 from rangeswarm.model.announce import HORIZON, Commitments, allowed, moves
 from rangeswarm.model.policies import BUILTIN, PlanInput, safe_ann, safe_rt
-from rangeswarm.model.timing import window_steps
+from rangeswarm.model.timing import window_steps, window_steps_seen
 from rangeswarm.spec.scenario import Scenario
 from rangeswarm.wire.messages import WireError
 from rangeswarm.wire.realtime import RtAck, RtReport, decode_incoming, decode_report
@@ -132,6 +132,30 @@ def test_allowed_uses_gamma_where_nothing_arrived() -> None:
     assert allowed(bounds, 3 + HORIZON, 4 + HORIZON, GAMMA, T) == pytest.approx(GAMMA * T)
 
 
+# ------------------------------------------------------------------ F8'': the ack's step
+
+
+@settings(max_examples=300, deadline=None)
+@given(st.integers(0, 2**32 - 1), st.floats(-0.2, 0.2), st.floats(-0.2, 0.2),
+       st.floats(0.0, 3.0), st.integers(1, 6), st.floats(0.0, 1.0))
+def test_f8_seen_with_the_acks_step(seed: int, d_i: float, d_j: float, l_periods: float,
+                                    delta: int, skew: float) -> None:
+    """F8'': the ack names m1, the step of j its distance was measured at; with it as the
+    step seen, window_steps_seen still bounds m2 - m1 (reports within [due, due + L])."""
+    rng = np.random.default_rng(seed)
+    L = l_periods * T
+    m = np.arange(200)
+    arrival_j = m * T * (1 + d_j) + rng.uniform(0.0, 1.0, m.size) * L
+    k = int(rng.integers(0, 100))
+    a1 = k * T * (1 + d_i) + skew * L
+    a2 = (k + delta) * T * (1 + d_i) + float(rng.uniform(0.0, 1.0)) * L
+    m1 = int(m[arrival_j <= a1].max(initial=0))
+    m2 = int(m[arrival_j <= a2].max(initial=0))
+    assert m2 - m1 <= int(window_steps_seen(k, delta, d_i, d_j, L, T, m1))
+    assert int(window_steps_seen(k, delta, d_i, d_j, L, T, m1)) <= \
+        int(window_steps(delta, d_i, d_j, L, T))
+
+
 # ------------------------------------------------------------------ the law
 
 
@@ -202,10 +226,17 @@ def test_the_bound_on_the_wire() -> None:
     rep = RtReport(1, 3, 0.5, np.array([1.0, 2.0]), bound=0.25)
     assert decode_report(rep.to_wire(), 4, 10).bound == 0.25
     assert decode_report(dataclasses.replace(rep, bound=None).to_wire(), 4, 10).bound is None
-    ack = RtAck(3, np.array([0, 2]), np.array([0.5, 0.7]), np.array([0.1, 1.0]))
+    ack = RtAck(3, np.array([0, 2]), np.array([0.5, 0.7]), np.array([0.1, 1.0]),
+                np.array([2, 4]))
     got = decode_incoming(ack.to_wire(), 4, 10)
-    assert isinstance(got, RtAck) and got.bound is not None
-    assert got.bound.tolist() == [0.1, 1.0]
+    assert isinstance(got, RtAck) and got.bound is not None and got.steps is not None
+    assert got.bound.tolist() == [0.1, 1.0] and got.steps.tolist() == [2, 4]
+    a = msgpack.unpackb(ack.to_wire())
+    for bad, kind in (([2, -1], "invalid"), ([2, 11], "invalid"), ([2, 1.5], "wrong_type"),
+                      ([2], "wrong_type"), (3, "wrong_type")):
+        with pytest.raises(WireError) as exc:
+            decode_incoming(msgpack.packb(a | {"m": bad}), 4, 10)
+        assert exc.value.kind == kind, bad
 
 
 @pytest.mark.parametrize(("value", "kind"), [(-0.1, "invalid"), (float("nan"), "non_finite"),

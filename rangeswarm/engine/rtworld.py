@@ -87,7 +87,8 @@ class RtWorld:
         self._loss, self._latency, self._jitter = f.loss, f.latency, f.jitter
         self._drops: dict[int, BoolArray] = {}  # loss decisions by own step (a few kept)
         # announced speed bounds (docs/policies.md, section 8.7): each agent's, from its
-        # latest report (gamma: none), sent with the acks once any agent announces
+        # latest report (gamma: none), sent with the acks once any agent announces, with
+        # the own step of that report
         self.gamma = scenario.gamma
         self.bound = np.full(n, scenario.gamma)
         self.announcing = False
@@ -183,7 +184,8 @@ class RtWorld:
                                     self._jitter)
             self.delayed += int(to.size)
         msg = RtMessage(i, k, rep.position, rep.next_k)
-        ack = RtAck(k, to, to_dist, self.bound[to] if self.announcing else None)
+        ack = RtAck(k, to, to_dist, *((self.bound[to], np.maximum(self.last_k[to], 0))
+                                      if self.announcing else (None, None)))
         return [Outgoing(int(j), msg, float(delay[j]), i, k) for j in to] + [
             Outgoing(i, ack, float(delay[to].max()) if to.size else 0.0, i, k)]
 

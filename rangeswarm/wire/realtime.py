@@ -143,19 +143,21 @@ class RtMessage:
 class RtAck:
     """The ack of the sender's own-step-k transmission: receivers (increasing) and distances;
     ``bound``: per receiver the bound it announced in the report the distance was measured
-    at (None: no agent announces)."""
+    at, ``steps`` that report's own step (None: no agent announces)."""
 
     k: int
     receivers: np.ndarray
     distance: np.ndarray
     bound: np.ndarray | None = None
+    steps: np.ndarray | None = None
 
     def to_wire(self) -> bytes:
         return _pack({"kind": "rt-ack", "k": self.k,
                               "to": [int(x) for x in self.receivers],
                               "dist": [float(x) for x in self.distance]}
                      | ({} if self.bound is None else
-                        {"b": [float(x) for x in self.bound]}))
+                        {"b": [float(x) for x in self.bound]})
+                     | ({} if self.steps is None else {"m": [int(x) for x in self.steps]}))
 
 
 def decode_incoming(payload: bytes, n: int, steps: int) -> RtMessage | RtAck:
@@ -177,13 +179,16 @@ def decode_incoming(payload: bytes, n: int, steps: int) -> RtMessage | RtAck:
     ids = [_int({"j": j}, "j", 0, n) for j in to]
     if any(a >= b for a, b in itertools.pairwise(ids)):
         raise WireError("field 'to': ids must be strictly increasing", "invalid")
-    bound = m.get("b")
-    if bound is not None and (not isinstance(bound, list) or len(bound) != len(ids)):
-        raise WireError("field 'b': a list as long as 'to'", "wrong_type")
+    bound, at = m.get("b"), m.get("m")
+    for name, v in (("b", bound), ("m", at)):
+        if v is not None and (not isinstance(v, list) or len(v) != len(ids)):
+            raise WireError(f"field {name!r}: a list as long as 'to'", "wrong_type")
     return RtAck(_int(m, "k", 0, steps), np.array(ids, dtype=np.int64),
                  np.array([_float({"d": x}, "d") for x in dist], dtype=np.float64),
                  None if bound is None else
-                 np.array([_bound({"b": x}, "b", False) for x in bound], dtype=np.float64))
+                 np.array([_bound({"b": x}, "b", False) for x in bound], dtype=np.float64),
+                 None if at is None else
+                 np.array([_int({"m": x}, "m", 0, steps + 1) for x in at], dtype=np.int64))
 
 
 @dataclass(frozen=True)
