@@ -323,3 +323,36 @@ def test_the_breaker_loses_edges_under_safe_ann_only_by_its_breaks() -> None:
     s = team(0, 5, "sync", "safe_ann", 60, 1.0, 0.02)
     assert int(replay(s, 0, 0.3).lost.sum()) == 0
     assert announce.TOLERANCE < 1e-10  # below the policy's rounding allowance
+
+
+def test_the_ack_carries_the_receivers_bounds_and_steps() -> None:
+    """The channel's ack: per receiver the bound and the own step of the report its
+    distance was measured at (gamma and 0 before any report); none while nobody
+    announces."""
+    from rangeswarm.engine.rtworld import RtWorld
+
+    s = team(0, 3, "sync", "safe_ann", 10, 1.0, 0.0)
+    world = RtWorld(s, 1.0)
+    here = np.array(s.agents[0].position)
+    out = world.on_report(RtReport(0, 0, 0.0, here, range=100.0, next_k=1), 0.0, 0.0)
+    ack = out[-1].message
+    assert isinstance(ack, RtAck) and ack.bound is None and ack.steps is None
+    world.on_report(RtReport(1, 0, 0.0, np.array(s.agents[1].position), bound=0.25), 0.0, 0.0)
+    out = world.on_report(RtReport(0, 1, 0.1, here, range=100.0, next_k=2, bound=0.5),
+                          0.1, 0.0)
+    ack = out[-1].message
+    assert isinstance(ack, RtAck) and ack.bound is not None and ack.steps is not None
+    assert ack.receivers.tolist() == [1, 2]
+    assert ack.bound.tolist() == [0.25, s.gamma] and ack.steps.tolist() == [0, 0]
+
+
+def test_a_fresh_process_is_not_bound_by_the_killed_ones_announcements() -> None:
+    s = team(0, 2, "sync", "safe_ann", 10, 1.0, 0.0)
+    r0, r1 = np.zeros(2), np.array([0.5 * s.gamma * s.T, 0.0])
+    for forget, counted in ((False, 1), (True, 0)):
+        a = RtAssumptions(s, 1.0)
+        a.moved(0, 0, 0, r0, r0, 0.0)  # announced: still for W steps
+        if forget:
+            a.forget(0)
+        a.moved(0, 0, 1, r0, r1, None)
+        assert a.counts["broken_announcements"] == counted
