@@ -200,6 +200,39 @@ def test_theorem_chain_safe_ann_bounds_every_kept_motion(
     assert float(np.hypot(*(ri - rj))) <= d
 
 
+@settings(max_examples=300, deadline=None)
+@given(st.floats(0.0, 5.0), st.floats(0.0, 1.0), st.integers(1, 12), st.integers(1, 6),
+       st.floats(0.0, 1.0), st.floats(0.0, 1.0), st.floats(0.0, 0.3), st.booleans(),
+       st.data())
+def test_theorem_chain_without_the_ack(dist: float, speed: float, delta: int, age: int,
+                                       a_i: float, b_j: float, latency: float,
+                                       tracked: bool, data: st.DataObject) -> None:
+    """The missing-ack lines on generated motions. A (``tracked`` False, no ack ever):
+    j within d_k of r_i[k] moves F8's window at gamma. B (the latest ack, ``age`` steps
+    old, reached everyone; d_k huge so that A does not bind): j at the acked distance from
+    r_i[k_a] moves the window of delta + age steps within its announcement then."""
+    p = ann_plan(dist, (0.0, 0.0), delta, a_i, b_j, latency, age if tracked else -1)
+    i_k = p.position[0]
+    k_a = i_k + T * age * a_i * unit(data)  # where i was at the old ack (it moved since)
+    u = speed * a_i * unit(data)
+    p = dataclasses.replace(p, control=u[None, :], ack_position=k_a[None, :],
+                            range=np.array([1e6 if tracked else dist]),
+                            reached=p.reached if tracked else np.zeros((1, 2), bool))
+    d = float(BUILTIN["safe_ann"].ranges(p)[0])
+    ri = i_k + T * u
+    for s in range(delta - 1):
+        ri = ri + T * (a_i if s < HORIZON - 1 else GAMMA) * unit(data)
+    if tracked:
+        rj = k_a + dist * unit(data)
+        steps, bound = int(window_steps(delta + age, 0.0, 0.0, latency, T)), b_j
+    else:
+        rj = i_k + dist * unit(data)
+        steps, bound = int(window_steps(delta, 0.0, 0.0, latency, T)), GAMMA
+    for s in range(steps):
+        rj = rj + T * (bound if s < HORIZON else GAMMA) * unit(data)
+    assert float(np.hypot(*(ri - rj))) <= d
+
+
 def unit(data: st.DataObject) -> np.ndarray:
     a = data.draw(st.floats(0, 6.3))
     return np.array([np.cos(a), np.sin(a)])
