@@ -86,6 +86,12 @@ class RtWorld:
         f = scenario.faults
         self._loss, self._latency, self._jitter = f.loss, f.latency, f.jitter
         self._drops: dict[int, BoolArray] = {}  # loss decisions by own step (a few kept)
+        # announced speed bounds (docs/policies.md, section 8.7): each agent's, from its
+        # latest report (gamma: none), sent with the acks once any agent announces, with
+        # the own step of that report
+        self.gamma = scenario.gamma
+        self.bound = np.full(n, scenario.gamma)
+        self.announcing = False
 
     @property
     def final(self) -> bool:
@@ -123,6 +129,12 @@ class RtWorld:
         else:  # a fresh process after a crash, joining at its own step k: still meanwhile
             self.up[i], self.resuming[i] = True, False
             self.down[k:, i] = False
+            self.assume.forget(i)
+        self.assume.moved(i, max(0, int(self.last_k[i])), k, self.latest[i], rep.position,
+                          rep.bound)
+        if rep.bound is not None:
+            self.announcing = True
+        self.bound[i] = self.gamma if rep.bound is None else min(self.gamma, rep.bound)
         self.last_k[i] = k
         self.latest[i] = rep.position
         self.positions[k, i] = rep.position
@@ -167,7 +179,8 @@ class RtWorld:
                 self.dropped_at[(k, i)] = heard[drop]
         self._heard[k].append(i * self.n + to)
         msg = RtMessage(i, k, rep.position, rep.next_k)
-        ack = RtAck(k, to, to_dist)
+        ack = RtAck(k, to, to_dist, *((self.bound[to], np.maximum(self.last_k[to], 0))
+                                      if self.announcing else (None, None)))
         if self._latency > 0.0 or self._jitter > 0.0:
             delay = delivery_delays(self.scenario.seed, i, k, self.n, self._latency,
                                     self._jitter)
