@@ -181,6 +181,23 @@ def test_wire_rejects_malformed() -> None:
         decode_incoming(b"\xc1garbage", 4, 10)
 
 
+def test_a_zero_range_is_a_report_and_reaches_the_coincident_agents() -> None:
+    """At exact consensus alg1 plans 2 x farthest = 0 (a range the policies may give:
+    non-negative); the channel refused it as malformed and counted every such step as
+    skipped (found on 16 agents at speed 0.5, spread 0.0: 361 reports refused)."""
+    rep = decode_report(RtReport(1, 3, 5.0, np.array([1.0, 2.0]), np.array([0.0, 0.0]),
+                                 0.0, 4).to_wire(), 4, 10)
+    assert rep.range == 0.0
+    w = RtWorld(paper(10))
+    for j in (0, 2):  # agents 0 and 2 where agent 1 is: the distance 0 is inclusive
+        w.on_report(RtReport(j, 3, 5.0, np.array([1.0, 2.0]), np.array([0.0, 0.0])),
+                    5.0, 0.0)
+    assert not np.array_equal(w.latest[3], [1.0, 2.0])
+    out = w.on_report(rep, 5.0, 0.0)
+    assert sorted(o.to for o in out if isinstance(o.message, RtMessage)) == [0, 2]
+    assert w.energy[3, 1] == 0.0
+
+
 def test_a_batch_of_deliveries_decodes_in_order_and_refuses_a_bad_one() -> None:
     """What the channel handled in one pass for one agent is one put (batch_wire)."""
     msg = RtMessage(2, 3, np.array([1.0, -2.0]), 5)

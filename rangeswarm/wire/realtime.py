@@ -105,8 +105,8 @@ def decode_report(payload: bytes, n: int, steps: int) -> RtReport:
     m = _map(payload, "rt-report")
     k = _int(m, "k", 0, steps + 1)
     d = _float(m, "d", optional=True)
-    if d is not None and (d <= 0 or k == steps):
-        raise WireError(f"field 'd': a positive range before the last step, got {d!r}",
+    if d is not None and (d < 0 or k == steps):  # >= 0, as the policies' ranges are
+        raise WireError(f"field 'd': a non-negative range before the last step, got {d!r}",
                         "invalid")
     nxt = _int(m, "next", -1, steps + 1 << 20)
     pos = _pair(m, "r")
