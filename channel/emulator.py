@@ -35,7 +35,6 @@ from rangeswarm.wire.mac import Keys
 
 __all__ = ["EmulationError", "Interrupted", "Timeouts", "emulate", "free_port", "run_key",
            "serve"]
-CLOCKS = ("lockstep", "realtime")
 TIMEOUTS, SERVE_TIMEOUTS = Timeouts(), Timeouts(ready=600.0)  # the defaults
 
 
@@ -91,7 +90,7 @@ def emulate(
     (lockstep): processes of several agents send one bundled report and get one bundled
     delivery per step (rangeswarm.wire.bundle); False: one message per agent each way.
     """
-    if clock not in CLOCKS:
+    if clock not in ("lockstep", "realtime"):
         raise ValueError(f"clock: lockstep or realtime, got {clock!r}")
     realtime, rate = clock == "realtime", 1.0 if speed is None else speed
     if realtime:

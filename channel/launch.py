@@ -27,6 +27,7 @@ from typing import Any
 import zenoh
 
 from rangeswarm.channel.procs import Children, process_blocks, python_module
+from rangeswarm.engine.steplog import StepLog
 from rangeswarm.net.auth import Credentials, Tls, process_user
 from rangeswarm.net.bridge import router_config
 from rangeswarm.net.ready import ReadyIds, agent_token
@@ -129,6 +130,29 @@ class Launch:
                        for b in blocks for i in b]
         self._pinned = digest_env(to_toml(scenario))  # the children check scenario.toml
         self.children = Children(out / "logs", setup.keys, self._child_env, drift)
+        self.steplog = StepLog(out, scenario)  # steps.bin (and scenario.toml, for the children)
+
+    async def main(self) -> Trace:
+        """The run: the clock's ``body`` under the signals (a signal ends it: reason
+        interrupted), then, whatever happened, the clock's ``write`` of the run directory."""
+        try:
+            with self.signals():
+                await self.body()
+        except asyncio.CancelledError:
+            if self.signum is None:
+                raise
+            self.reason = "interrupted"
+        finally:
+            trace = self.write()
+        return trace
+
+    async def body(self) -> None:
+        """The clock's part: router, children, clock, wind-down (it stops the children)."""
+        raise NotImplementedError
+
+    def write(self) -> Trace:
+        """trace.npz and summary.json (the steps completed), once the children are gone."""
+        raise NotImplementedError
 
     def _child_env(self, user: str) -> dict[str, str]:
         creds, tls = self.creds, self.tls

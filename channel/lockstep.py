@@ -31,56 +31,50 @@ class LockstepRun(Launch):
         self.progress = progress
         self.ended = False
         self.faults: FaultDriver | None = None
-        self.steplog: StepLog | None = None
+        self.shell: ChannelShell | None = None
 
-    async def main(self) -> Trace:
-        steplog = self.steplog = StepLog(self.out, self.scenario)
-        setup, n, children = self.setup, self.scenario.n, self.children
-        children.steps_done = lambda: steplog.steps
-        shell: ChannelShell | None = None
-        try:
-            with self.signals(), self.open_router() as session:
-                shell = ChannelShell(session, self.run, n, asyncio.get_running_loop(),
-                                     setup.express, setup.keys, self.scenario.gamma,
-                                     setup.bundle_blocks(n), self.tokens,
-                                     viz_token(self.run, self.ready_ids.get("viz")))
-                try:
-                    await self._drive(shell, steplog)
-                    await self._wind_down(shell)
-                except* (ChildFailed, AgentLost, StartTimeout, StepTimeout,
-                         WriteFailed) as group:  # WriteFailed: steps.bin, a full disk
-                    self.error = group.exceptions[0]
-                    self.reason = "failed"
-                finally:
-                    self._end(shell)
-                    self.stop_children()
-                    shell.close()
-        except asyncio.CancelledError:
-            if self.signum is None:
-                raise
-            self.reason = "interrupted"
-        finally:
-            children.stop()
-            steplog.close()
-            if self.reason == "interrupted" and self._clock_done():
-                self.reason = "completed"  # the signal came after the last step
-            extra = self.extras() | {
-                "malformed_reports": shell.malformed if shell else 0,
-                "rejected": shell.rejected if shell else {},
-                "rejected_by_agents": dict(sorted(shell.refused_by_agents.items()))
-                if shell else {},
-                "taken": dict(sorted(shell.taken.items())) if shell else {},
-                "events": self.faults.events if self.faults else [],
-                "epoch": self.faults.t0 if self.faults else None}
+    async def body(self) -> None:
+        setup, n, steplog = self.setup, self.scenario.n, self.steplog
+        self.children.steps_done = lambda: steplog.steps
+        with self.open_router() as session:
+            shell = self.shell = ChannelShell(
+                session, self.run, n, asyncio.get_running_loop(), setup.express, setup.keys,
+                self.scenario.gamma, setup.bundle_blocks(n), self.tokens,
+                viz_token(self.run, self.ready_ids.get("viz")))
             try:
-                trace = finish(self.out, extra)
-            except WriteFailed as exc:  # a full disk: steps.bin holds the steps
-                self.error = self.error if isinstance(self.error, WriteFailed) else exc
-                trace = recover(self.out)
-        return trace
+                await self._drive(shell, steplog)
+                await self._wind_down(shell)
+            except* (ChildFailed, AgentLost, StartTimeout, StepTimeout,
+                     WriteFailed) as group:  # WriteFailed: steps.bin, a full disk
+                self.error = group.exceptions[0]
+                self.reason = "failed"
+            finally:
+                self._end(shell)
+                self.stop_children()
+                shell.close()
+
+    def write(self) -> Trace:
+        shell = self.shell
+        self.children.stop()
+        self.steplog.close()
+        if self.reason == "interrupted" and self._clock_done():
+            self.reason = "completed"  # the signal came after the last step
+        extra = self.extras() | {
+            "malformed_reports": shell.malformed if shell else 0,
+            "rejected": shell.rejected if shell else {},
+            "rejected_by_agents": dict(sorted(shell.refused_by_agents.items()))
+            if shell else {},
+            "taken": dict(sorted(shell.taken.items())) if shell else {},
+            "events": self.faults.events if self.faults else [],
+            "epoch": self.faults.t0 if self.faults else None}
+        try:
+            return finish(self.out, extra)
+        except WriteFailed as exc:  # a full disk: steps.bin holds the steps
+            self.error = self.error if isinstance(self.error, WriteFailed) else exc
+            return recover(self.out)
 
     def _clock_done(self) -> bool:
-        return self.steplog is not None and self.steplog.steps == self.scenario.steps
+        return self.steplog.steps == self.scenario.steps
 
     async def _drive(self, shell: ChannelShell, steplog: StepLog) -> None:
         setup, children = self.setup, self.children

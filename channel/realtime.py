@@ -34,7 +34,6 @@ from rangeswarm.channel.rtservice import RtService
 from rangeswarm.channel.shell import MOVE_TOLERANCE
 from rangeswarm.engine.rtassume import representative
 from rangeswarm.engine.rtworld import Outgoing, RtWorld, latency_warning
-from rangeswarm.engine.steplog import StepLog
 from rangeswarm.net.bridge import Inbox, Liveliness
 from rangeswarm.net.ready import viz_token
 from rangeswarm.runs.provenance import write_json
@@ -84,13 +83,13 @@ class RealtimeRun(Launch):
         self.window: dict[str, Any] | None = None  # the channel restart being recovered
         self.telemetry: RtTelemetry | None = None
         self.ended = False
-        self.steplog: StepLog | None = None  # steps.bin: own steps every agent is past
+        self.inbox: Inbox[RtReport] | None = None
+        self.started = time.time()
         self.service = RtService(self.world, self.faults, speed, self._publish, time.time,
                                  self._crash)
 
-    async def main(self) -> Trace:
+    async def body(self) -> None:
         loop = asyncio.get_running_loop()
-        started = time.time()
         n, K, keys = self.scenario.n, self.scenario.steps, self.setup.keys
 
         def decode(b: bytes, key_expr: str) -> RtReport:
@@ -104,7 +103,7 @@ class RealtimeRun(Launch):
             self._check_move(rep)
             return rep
 
-        inbox: Inbox[RtReport] = Inbox(loop, decode, 1 << 16, "channel")
+        inbox = self.inbox = Inbox(loop, decode, 1 << 16, "channel")
         ready = Liveliness(loop, self._token_gone)
         if self.setup.observer is not None:
             self.telemetry = RtTelemetry(self.world)
@@ -112,15 +111,9 @@ class RealtimeRun(Launch):
         router = self.router = RtRouter(self.open_router, self.run, n, ready, inbox,
                                         self.telemetry, keys,
                                         viz_token(self.run, self.ready_ids.get("viz")))
-        self.steplog = StepLog(self.out, self.scenario)
         try:
-            with self.signals():
-                router.open()
-                await self._drive(inbox, ready)
-        except asyncio.CancelledError:
-            if self.signum is None:
-                raise
-            self.reason = "interrupted"
+            router.open()
+            await self._drive(inbox, ready)
         except Exception as exc:  # a child failed (ChildFailed), Zenoh, a full disk
             self.reason, self.error = "failed", exc
         finally:
@@ -130,11 +123,6 @@ class RealtimeRun(Launch):
             self._end("interrupted" if self.signum is not None else self.reason)
             self.stop_children()
             router.close()
-            codes = [c.proc.returncode for c in self.children.agents]
-            self._log_steps(self.world.completed)
-            self.steplog.close()
-            trace = self._write(started, codes, inbox.rejected, dict(inbox.kinds))
-        return trace
 
     async def _drive(self, inbox: Inbox[RtReport], ready: Liveliness) -> None:
         world, children, n, K = self.world, self.children, self.scenario.n, self.scenario.steps
@@ -316,13 +304,13 @@ class RealtimeRun(Launch):
         lockstep channel does: their rows are final (every agent is past them), and a
         launcher killed without a chance to write (SIGKILL) leaves them on disk."""
         w, steplog = self.world, self.steplog
-        assert steplog is not None
         for k in range(steplog.steps, upto):
             steplog.append(w.row(k))
 
-    def _write(self, started: float, codes: list[int | None],
-               malformed: int, rejected: dict[str, int]) -> Trace:
-        world, out = self.world, self.out
+    def write(self) -> Trace:
+        world, out, inbox = self.world, self.out, self.inbox
+        self._log_steps(world.completed)
+        self.steplog.close()
         if self.window is not None:
             self._recovered(time.time(), force=True)
         trace = world.trace()
@@ -333,10 +321,11 @@ class RealtimeRun(Launch):
             "drift": self.drift, "period_s": self.scenario.T / self.speed,
             "stale_reports": world.ignored, "skipped_steps": int(world.skipped.sum()),
             "final_report_copies": world.final_copies,
-            "malformed_reports": malformed, "rejected": dict(sorted(rejected.items())),
+            "malformed_reports": inbox.rejected if inbox else 0,
+            "rejected": dict(sorted(inbox.kinds.items())) if inbox else {},
             "rejected_by_agents": dict(sorted(self.service.refused_by_agents.items())),
-            "agent_exit_codes": codes,
-            "elapsed_s": time.time() - started,
+            "agent_exit_codes": [c.proc.returncode for c in self.children.agents],
+            "elapsed_s": time.time() - self.started,
             "epoch": None if not np.isfinite(self.t0) else self.t0,
         } | self.faults.summary(world) | world.assume.summary()
         summary["latency_warning"] = latency_warning(summary["latency_ms"], summary["period_s"])
