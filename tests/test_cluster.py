@@ -174,6 +174,28 @@ def test_tls_scheduler_without_credentials_is_one_line_exit_2(
     assert code == 2 and err.count("\n") == 1 and "TLS" in err, err
 
 
+def test_a_failed_connection_leaves_no_client_for_a_later_collection() -> None:
+    """A Client whose constructor failed is garbage in a reference cycle; its __del__ takes
+    distributed's class-wide LoopRunner lock, so a collection that ran inside a later
+    client's start (which holds that lock) hung the run (found by the full suite under
+    load). connect collects it at once, while no lock is held."""
+    import gc
+
+    from distributed import Client
+
+    from rangeswarm.study.cluster import ClusterError, connect
+
+    gc.collect()
+    gc.disable()  # only the code under test may collect
+    try:
+        with pytest.raises(ClusterError), connect(scheduler="tls://127.0.0.1:1"):
+            pass
+        orphans = [o for o in gc.get_objects() if isinstance(o, Client)]
+    finally:
+        gc.enable()
+    assert orphans == [], orphans
+
+
 def test_private_cluster_listens_on_loopback_with_tls_and_serves_no_http() -> None:
     import urllib.error
     import urllib.request

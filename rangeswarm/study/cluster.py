@@ -15,6 +15,7 @@ and only when a cluster is used.
 
 from __future__ import annotations
 
+import gc
 import logging
 import math
 import uuid
@@ -59,11 +60,18 @@ def connect(workers: int | None = None, scheduler: str | None = None) -> Iterato
         raise ClusterError("--workers and --scheduler need dask.distributed: "
                            "pip install 'rangeswarm[cluster]'") from exc
     if scheduler is not None:
+        failed = None
         try:
             client = Client(scheduler, timeout=CONNECT_TIMEOUT)
         except (OSError, TimeoutError, ValueError, TypeError) as exc:  # TypeError: tls://
             # without TLS credentials in Dask's configuration
-            raise ClusterError(f"--scheduler {scheduler}: cannot connect: {exc}") from None
+            failed = f"--scheduler {scheduler}: cannot connect: {exc}"
+        if failed is not None:
+            # the half-made Client is cyclic garbage whose __del__ takes distributed's
+            # class-wide LoopRunner lock: collected now, it cannot run inside a later
+            # client's start, which holds that lock (a hang)
+            gc.collect()
+            raise ClusterError(failed)
         with client:
             yield client
         return
