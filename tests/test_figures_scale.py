@@ -71,7 +71,7 @@ def test_figures_of_large_teams_keep_their_axes(agents: int, steps: int, tmp_pat
                                steps=steps)
     save_run(simulate(scenario), tmp_path)
     assert main(["figures", str(tmp_path)]) == 0
-    check_canvas(saved, {"trajectories", "topology", "x", "y", "ranges", "energy"})
+    check_canvas(saved, {"trajectories", "topology", "x", "y", "ranges", "instants", "energy"})
     for s in saved:  # the agents' colours are drawn (16 of them, evenly sampled)
         if s["name"] in ("trajectories", "topology"):
             image = matplotlib.image.imread(s["file"])[..., :3].reshape(-1, 3)

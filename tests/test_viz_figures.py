@@ -81,3 +81,29 @@ def test_figures_and_review_of_a_stress_directory_say_what_it_is(
     assert capsys.readouterr().err.strip() == (
         f"swarm: error: {tmp_path / 'empty'}: not a run directory (no trace.npz, steps.bin or "
         "session.rrd)")
+
+
+def test_instants_mark_every_transmission_of_every_agent() -> None:
+    """The instants figure draws agent i's transmissions at their times, and its row
+    names their count, for a team that chooses its own instants (a send policy)."""
+    import dataclasses
+
+    from rangeswarm.engine.sim import simulate
+    from rangeswarm.study.generate import random_scenario
+    from rangeswarm.viz.figures import MARGIN, instants, view
+
+    s = dataclasses.replace(random_scenario(5, seed=3, policy="safe", steps=60),
+                            send_policy="selftriggered")
+    trace = simulate(s)
+    v = view(trace, MARGIN)
+    ax = instants(v).axes[0]
+    sent = trace.sent[: v.k]
+    lines = [line for line in ax.get_lines() if line.get_marker() == "|"]
+    assert len(lines) == s.n
+    for i, line in enumerate(lines):
+        np.testing.assert_array_equal(line.get_xdata(), np.flatnonzero(sent[:, i]) * s.T)
+        np.testing.assert_array_equal(line.get_ydata(), np.full(int(sent[:, i].sum()), i))
+    labels = [t.get_text() for t in ax.get_yticklabels()]
+    assert labels == [f"{name} ({int(c)})" for name, c in zip(s.names(), sent.sum(axis=0),
+                                                              strict=True)]
+    assert f"{int(sent.sum())} in all, sends selftriggered" in ax.get_title()

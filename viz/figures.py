@@ -35,7 +35,7 @@ from rangeswarm.viz.palette import FEW, MARGIN, MIN_TAIL, TEAM_COLOR, agent_colo
 
 __all__ = ["FIGURES", "MARGIN", "consensus_step", "held_ranges", "horizon", "load_trace",
            "make_figures", "save", "write_figures"]
-FIGURES = ("trajectories", "topology", "x", "y", "ranges", "energy")
+FIGURES = ("trajectories", "topology", "x", "y", "ranges", "instants", "energy")
 TEAM = unit(TEAM_COLOR)
 
 
@@ -302,6 +302,35 @@ def ranges(v: View) -> Figure:
     return fig
 
 
+def instants(v: View) -> Figure:
+    """When each agent transmitted (its schedule or its send policy): a mark per
+    transmission on the agent's row, each row naming its count (few agents), or one pixel
+    per agent and step (many)."""
+    tr, sent = v.trace, v.trace.sent[: v.k]
+    n, T = tr.scenario.n, tr.scenario.T
+    fig, ax = plt.subplots(figsize=(7.0, float(np.clip(1.6 + 0.4 * n, 3.2, 5.5))),
+                           layout="constrained")
+    counts = sent.sum(axis=0)
+    if not v.many:
+        t = v.time(v.k)
+        for i in range(n):
+            ax.plot(t[sent[:, i]], np.full(int(counts[i]), i), "|", color=v.colors[i],
+                    ms=10, mew=1.6)
+        ax.set_yticks(range(n), [f"{name} ({c})" for name, c in
+                                 zip(tr.scenario.names(), counts.tolist(), strict=True)])
+        ax.set_ylim(n - 0.5, -0.5)
+    else:
+        ax.imshow(sent.T, aspect="auto", interpolation="nearest", cmap="Greys", vmin=0,
+                  vmax=1, extent=(0.0, v.k * T, n + 0.5, 0.5))
+    mark_consensus(ax, v)
+    ax.set(xlabel="time $t = kT$", ylabel="agent (transmissions)" if not v.many else "agent",
+           title=v.title(f"Transmission instants: {int(counts.sum())} in all, sends "
+                         f"{tr.scenario.send_policy}"))
+    ax.grid(alpha=0.3, axis="x")
+    legend(ax, v)
+    return fig
+
+
 def _cumulative(ax: Axes, v: View, per_step: np.ndarray, what: str) -> None:
     t = v.time(v.k + 1)
     per_step = per_step[: v.k]
@@ -335,7 +364,7 @@ def energy(v: View) -> Figure:
 
 MAKERS = {"trajectories": trajectories, "topology": topology,
           "x": lambda v: component(v, 0), "y": lambda v: component(v, 1),
-          "ranges": ranges, "energy": energy}
+          "ranges": ranges, "instants": instants, "energy": energy}
 
 
 def make_figures(trace: Trace, margin: float | None = MARGIN) -> dict[str, Figure]:
