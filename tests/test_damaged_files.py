@@ -23,7 +23,7 @@ from rangeswarm.cli.main import main
 from rangeswarm.engine.steplog import LOG_NAME, MAGIC, read_log, record_dtype
 from rangeswarm.runs.trace import ARRAYS, RunDirError, Trace, save_run
 from rangeswarm.spec.scenario import PAPER, to_toml
-from rangeswarm.viz.figures import load_trace
+from rangeswarm.viz.figures import FIGURES, load_trace
 
 S = replace(PAPER, steps=20)
 HEADER = len(MAGIC) + 8
@@ -161,7 +161,7 @@ def test_figures_of_a_damaged_step_log_draw_the_intact_steps(
     out, err = io.StringIO(), io.StringIO()
     with contextlib.redirect_stdout(out), contextlib.redirect_stderr(err):
         status = main(["figures", str(tmp_path)])
-    assert status == 0 and len(out.getvalue().splitlines()) == 6
+    assert status == 0 and len(out.getvalue().splitlines()) == len(FIGURES)
     assert err.getvalue() == (f"swarm: warning: {tmp_path / LOG_NAME} is damaged at step 7; "
                               "the first 7 steps are intact\n")
     assert load_trace(tmp_path, lambda _: None).steps == 7
