@@ -395,15 +395,35 @@ def check_name(name: str) -> tuple[str, str]:
     reviewed never runs its policy's code). Built-in names give ("", name)."""
     if name in BUILTIN:
         return "", name
+    return split_dotted(name, "range policy", ", ".join(sorted(BUILTIN)), PolicyError)
+
+
+def split_dotted(name: str, kind: str, known: str, error: type[Exception]
+                 ) -> tuple[str, str]:
+    """The (module, function) of a dotted path ``package.module:function`` of a ``kind``
+    (range or send policy), checked for its form only; ``error`` names what is wrong."""
     module_name, colon, attr = name.partition(":")
     if not colon:
-        known = ", ".join(sorted(BUILTIN))
-        raise PolicyError(
-            f"unknown range policy {name!r} (built-in: {known}; or package.module:function)"
-        )
+        raise error(f"unknown {kind} {name!r} (built-in: {known}; or package.module:function)")
     if not (all(part.isidentifier() for part in module_name.split(".")) and attr.isidentifier()):
-        raise PolicyError(f"range policy {name!r}: expected package.module:function")
+        raise error(f"{kind} {name!r}: expected package.module:function")
     return module_name, attr
+
+
+def import_dotted(name: str, module_name: str, attr: str, kind: str, error: type[Exception],
+                  root: Path | None = None) -> Any:
+    """The attribute ``attr`` of ``module_name`` (None if it has none), imported from
+    ``sys.path`` and, after it, from ``root`` (default ``policy_root()``); a module that
+    cannot be imported is an ``error`` naming where it was looked for."""
+    where = str(root or policy_root())
+    if where not in sys.path:
+        sys.path.append(where)
+    try:
+        module = importlib.import_module(module_name)
+    except Exception as exc:  # not found, or the module itself failed: say which
+        raise error(f"{kind} {name!r}: cannot import {module_name!r} (looked in "
+                    f"{where} and sys.path): {exc}") from exc
+    return getattr(module, attr, None)
 
 
 def resolve(name: str, root: Path | None = None) -> PolicySpec:
@@ -419,15 +439,7 @@ def resolve(name: str, root: Path | None = None) -> PolicySpec:
     module_name, attr = check_name(name)
     if not module_name:
         return BUILTIN[name]
-    where = str(root or policy_root())
-    if where not in sys.path:
-        sys.path.append(where)
-    try:
-        module = importlib.import_module(module_name)
-    except Exception as exc:  # not found, or the module itself failed: say which
-        raise PolicyError(f"range policy {name!r}: cannot import {module_name!r} (looked in "
-                          f"{where} and sys.path): {exc}") from exc
-    found: Any = getattr(module, attr, None)
+    found = import_dotted(name, module_name, attr, "range policy", PolicyError, root)
     spec = found if isinstance(found, PolicySpec) else PolicySpec(name, found, None)
     if spec.row is not None or spec.lockstep_as is not None:
         raise PolicyError(f"range policy {name!r}: a custom PolicySpec declares "

@@ -17,10 +17,8 @@ all give the same numbers.
 
 from __future__ import annotations
 
-import importlib
 import inspect
 import math
-import sys
 from collections.abc import Callable, Mapping
 from dataclasses import dataclass
 from pathlib import Path
@@ -30,7 +28,7 @@ from typing import Any
 import numpy as np
 
 from rangeswarm.model.laws import BoolArray, FloatArray, IntArray
-from rangeswarm.model.policies import policy_root
+from rangeswarm.model.policies import import_dotted, split_dotted
 from rangeswarm.model.scalar import Vec
 
 SCHEDULE = "schedule"  # the name of "no send policy: the agents' own send tables"
@@ -187,13 +185,7 @@ def check_name(name: str) -> tuple[str, str]:
     (nothing imported); built-in names and ``schedule`` give ("", name)."""
     if name == SCHEDULE or name in BUILTIN:
         return "", name
-    module_name, colon, attr = name.partition(":")
-    if not colon:
-        raise SendPolicyError(f"unknown send policy {name!r} (built-in: {', '.join(NAMES)}; "
-                              "or package.module:function)")
-    if not (all(p.isidentifier() for p in module_name.split(".")) and attr.isidentifier()):
-        raise SendPolicyError(f"send policy {name!r}: expected package.module:function")
-    return module_name, attr
+    return split_dotted(name, "send policy", ", ".join(NAMES), SendPolicyError)
 
 
 def resolve(name: str, root: Path | None = None) -> SendSpec | None:
@@ -204,15 +196,7 @@ def resolve(name: str, root: Path | None = None) -> SendSpec | None:
     module_name, attr = check_name(name)
     if not module_name:
         return None if name == SCHEDULE else BUILTIN[name]
-    where = str(root or policy_root())
-    if where not in sys.path:
-        sys.path.append(where)
-    try:
-        module = importlib.import_module(module_name)
-    except Exception as exc:
-        raise SendPolicyError(f"send policy {name!r}: cannot import {module_name!r} (looked "
-                              f"in {where} and sys.path): {exc}") from exc
-    func: Any = getattr(module, attr, None)
+    func: Any = import_dotted(name, module_name, attr, "send policy", SendPolicyError, root)
     if not callable(func) or inspect.isclass(func) or inspect.isbuiltin(func):
         raise SendPolicyError(f"send policy {name!r}: {module_name} has no function {attr!r}")
     try:
