@@ -15,7 +15,7 @@ import numpy as np
 import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
-from test_rtmodel import replay, team
+from test_rtmodel import late_losses_are_explained, replay, team
 
 from rangeswarm.agents.realtime import RtAgent
 from rangeswarm.engine.rtassume import RtAssumptions
@@ -394,13 +394,4 @@ def test_a_fresh_process_is_not_bound_by_the_killed_ones_announcements() -> None
 def test_late_reports_under_safe_ann_are_explained() -> None:
     """Beyond the timing model (half of the reports up to 40 L late) safe_ann loses edges,
     and each loss is explained by a counted violation, none a law loss."""
-    losses = 0
-    for seed in range(5):
-        s = team(seed, 6, "sync", "safe_ann", 60, 0.1, 0.02)
-        world = replay(s, seed, 0.3, 0.5, 40.0)
-        model = world.assume.summary()["realtime_model"]
-        assert model["violations"]["late_reports"] > 0
-        assert model["lost_edges"]["law"] == 0 and model["lost_without_violation"] == 0
-        assert model["lost_edges"]["assumption"] == int(world.lost.sum())
-        losses += int(world.lost.sum())
-    assert losses > 0
+    late_losses_are_explained("safe_ann", 5, 6)

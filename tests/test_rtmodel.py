@@ -206,12 +206,13 @@ def test_replay_beyond_the_model_explains_every_loss(seed: int, n: int, kind: st
         assert not model["assumptions_held"] or model["lost_edges"]["law"] == lost
 
 
-def test_replay_with_late_reports_loses_and_explains() -> None:
-    """Deterministic: half of the reports up to 40 L late lose edges under safe_rt, and
-    each loss is explained by a counted violation."""
+def late_losses_are_explained(policy: str, seeds: int, n: int) -> None:
+    """Half of the reports up to 40 L late: ``policy`` loses edges on some of the
+    ``seeds`` teams of ``n``, and each loss is explained by a counted violation, none a
+    law loss."""
     losses = 0
-    for seed in range(10):
-        s = team(seed, 8, "sync", "safe_rt", 60, 0.1, 0.02)
+    for seed in range(seeds):
+        s = team(seed, n, "sync", policy, 60, 0.1, 0.02)
         world = replay(s, seed, 0.3, 0.5, 40.0)
         model = world.assume.summary()["realtime_model"]
         assert model["violations"]["late_reports"] > 0
@@ -219,6 +220,12 @@ def test_replay_with_late_reports_loses_and_explains() -> None:
         assert model["lost_edges"]["assumption"] == int(world.lost.sum())
         losses += int(world.lost.sum())
     assert losses > 0  # the checks above are not vacuous
+
+
+def test_replay_with_late_reports_loses_and_explains() -> None:
+    """Deterministic: half of the reports up to 40 L late lose edges under safe_rt, and
+    each loss is explained by a counted violation."""
+    late_losses_are_explained("safe_rt", 10, 8)
 
 
 def test_replay_with_a_clock_beyond_its_declared_drift() -> None:
