@@ -1,16 +1,17 @@
 """The channel's truth under the real-time clock, without Zenoh (docs/emulator.md).
 
 ``RtWorld.on_report`` takes one agent's report of its own step k as it arrives: the
-reported position becomes that agent's latest true position, and a transmission is
-delivered to every j != i that is up and whose latest known position lies within d_i
-(inclusive, the distance as ``hypot``), charged epsilon d_i^alpha and acknowledged. Lost
-edges: agents reached at i's previous transmission and not now (geometric, as in
-lockstep). Faults (rangeswarm.model.faults): a seeded loss drops deliveries (still paid, not
-acked, counted in ``dropped``); a seeded delay holds each delivery (``Outgoing.delay``,
-model seconds) and the ack until its last delivery; a crashed agent is down (silent,
+reported position becomes that agent's latest true position, and its transmission goes
+to the one judge of both clocks (rangeswarm.engine.judge) on the latest positions: it is
+delivered to every j != i that is up and within d_i (inclusive, the distance as
+``hypot``), charged epsilon d_i^alpha and acknowledged; lost edges are the agents reached
+at i's previous transmission and not now (geometric, as in lockstep). Faults
+(rangeswarm.model.faults): a seeded loss drops deliveries (still paid, not acked,
+counted in ``dropped``); a seeded delay holds each delivery (``Outgoing.delay``, model
+seconds) and the ack until its last delivery; a crashed agent is down (silent,
 deaf, still) until a fresh process of it reports again. Arrays are indexed by each agent's
 own step, so they have the shapes of a lockstep Trace; latencies are kept per report and
-per delivery. Nothing is N x N: a report costs O(N) (``spatial.one_sender``), and who
+per delivery. Nothing is N x N: a report costs O(N) (the judge's one-sender path), and who
 heard whom, the dropped deliveries and the delivery latencies are kept sparse, per
 delivery (the dense (K, N, N) views are built only when asked for). ``assume``
 (rangeswarm.engine.rtassume) counts what breaks the real-time model's assumptions and
@@ -24,11 +25,12 @@ from typing import Any
 
 import numpy as np
 
+from rangeswarm.engine.judge import Judge
 from rangeswarm.engine.rtassume import RtAssumptions, percentiles_ms
 from rangeswarm.engine.world import StepRow, Transmissions
-from rangeswarm.model.faults import delivery_delays, dropped_deliveries
-from rangeswarm.model.laws import BoolArray, transmit_energy
-from rangeswarm.model.spatial import Deliveries, one_sender
+from rangeswarm.model.faults import delivery_delays
+from rangeswarm.model.laws import BoolArray
+from rangeswarm.model.spatial import Deliveries
 from rangeswarm.runs.trace import Trace
 from rangeswarm.runs.tracefile import SparseDelivered
 from rangeswarm.spec.scenario import Scenario
@@ -71,7 +73,7 @@ class RtWorld:
         # (k, i * N + j): publication of i's own-step-k delivery to j - i's stamp, s
         self.delivery_latencies: dict[tuple[int, int], float] = {}
         self.last_k = np.full(n, -1, dtype=np.int64)
-        self.prev_reach: list[np.ndarray | None] = [None] * n
+        self.judge = Judge(scenario)
         self.up = np.ones(n, dtype=np.bool_)  # has a process that reports
         # set by the fault driver: down for good (no restart to come); a fresh process of
         # a crashed agent is on its way (its first report is awaited)
@@ -84,8 +86,7 @@ class RtWorld:
         self.delayed = 0  # deliveries held by the latency fault
         self.t0 = 0.0
         f = scenario.faults
-        self._loss, self._latency, self._jitter = f.loss, f.latency, f.jitter
-        self._drops: dict[int, BoolArray] = {}  # loss decisions by own step (a few kept)
+        self._latency, self._jitter = f.latency, f.jitter
         # announced speed bounds (docs/policies.md, section 8.7): each agent's, from its
         # latest report (gamma: none), sent with the acks once any agent announces, with
         # the own step of that report
@@ -155,28 +156,22 @@ class RtWorld:
     def _transmit(self, rep: RtReport, i: int, k: int) -> list[Outgoing]:
         assert rep.range is not None
         d = rep.range
-        heard, dist = one_sender(self.latest, i, d)  # the shared law, on the latest positions
-        up = self.up[heard]
-        heard, dist = heard[up], dist[up]
-        reach = np.zeros(self.n, dtype=np.bool_)
-        reach[heard] = True
-        e = self.scenario.energy
+        sent = np.zeros(self.n, dtype=np.bool_)
+        sent[i] = True
+        prev = self._reach_mask(self.judge.reach(i)) if self.assume.prev_k[i] >= 0 else None
+        # the one judge, on the latest positions (docs/emulator.md)
+        v = self.judge.judge(k, self.latest, sent, np.full(self.n, d), self.up)
+        reach = self._reach_mask(v.in_range.receiver)
         self.sent[k, i] = True
         self.ranges[k, i] = d
-        self.energy[k, i] = transmit_energy(np.array(d), np.array(True), e.epsilon, e.alpha)
-        prev = self.prev_reach[i]
-        if prev is not None:
-            self.lost[k, i] = int((prev & ~reach).sum())
+        self.energy[k, i] = v.energy[i]
+        self.lost[k, i] = v.lost[i]
         self.assume.transmitted(i, k, rep.next_k, reach, prev, self.last_k, self.up, self.down,
                                 self.dropped_at)
-        self.prev_reach[i] = reach
-        to, to_dist = heard, dist
-        if self._loss > 0.0:
-            drop = self._drop_row(i, k)[heard]
-            to, to_dist = heard[~drop], dist[~drop]
-            self.dropped[k, i] = int(drop.sum())
-            if drop.any():
-                self.dropped_at[(k, i)] = heard[drop]
+        to, to_dist = v.pairs.receiver, v.pairs.distance
+        if v.drops is not None and v.drops.any():  # a loss fault: paid, not delivered
+            self.dropped[k, i] = np.count_nonzero(v.drops)
+            self.dropped_at[(k, i)] = v.in_range.receiver[v.drops]
         self._heard[k].append(i * self.n + to)
         msg = RtMessage(i, k, rep.position, rep.next_k)
         ack = RtAck(k, to, to_dist, *((self.bound[to], np.maximum(self.last_k[to], 0))
@@ -190,14 +185,10 @@ class RtWorld:
         return [Outgoing(j, msg, 0.0, i, k) for j in to.tolist()] + [
             Outgoing(i, ack, 0.0, i, k)]
 
-    def _drop_row(self, i: int, k: int) -> BoolArray:
-        """Row i of the lockstep loss law at step k (computed once per own step)."""
-        if k not in self._drops:
-            for old in [s for s in self._drops if s < self.completed]:
-                del self._drops[old]
-            self._drops[k] = dropped_deliveries(self.scenario.seed, k, self.n, self._loss)
-        row: BoolArray = self._drops[k][i]
-        return row
+    def _reach_mask(self, receivers: np.ndarray) -> BoolArray:
+        mask = np.zeros(self.n, dtype=np.bool_)
+        mask[receivers] = True
+        return mask
 
     def lose(self, i: int) -> None:
         """Agent i died unexpectedly: down for good from the own step after its last report

@@ -1,10 +1,10 @@
 """The channel's model of the world (docs/semantics.md §2): true positions, who hears whom, energy.
 
 ``World`` is pure state and numpy, no zenoh: the shell feeds it one round of agent
-reports at a time. Per step it applies the shared laws to the whole team at once
-(``transmit_energy``, and ``rangeswarm.model.spatial.sparse_delivery``, bitwise equal to
-``laws.delivery``), keeps the energy ledger and the lost-edge bookkeeping on sparse reach
-sets, and integrates the true positions r[k+1] = r[k] + T u[k]. Nothing per step is
+reports at a time. Per step the one judge (``rangeswarm.engine.judge``, the real-time
+clock's too) applies the shared laws to the whole round at once: delivery on the true
+positions r[k], the loss fault, the energy and the lost edges on sparse reach sets; the
+world keeps the energy ledger and integrates r[k+1] = r[k] + T u[k]. Nothing per step is
 N x N: a step costs about O(N log N + deliveries); ``Transmissions.heard`` builds the dense
 matrix only when asked for (telemetry, tests).
 """
@@ -16,9 +16,9 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from rangeswarm.model.faults import dropped_deliveries
-from rangeswarm.model.laws import BoolArray, FloatArray, IntArray, transmit_energy
-from rangeswarm.model.spatial import Deliveries, lost_edges, sparse_delivery
+from rangeswarm.engine.judge import Judge
+from rangeswarm.model.laws import BoolArray, FloatArray, IntArray
+from rangeswarm.model.spatial import Deliveries
 from rangeswarm.spec.scenario import Scenario
 from rangeswarm.wire.bundle import encode_delivery_bundles
 from rangeswarm.wire.messages import Delivery, encode_sparse_deliveries
@@ -95,15 +95,11 @@ class World:
         self.n = scenario.n
         self.k = 0
         self.positions = scenario.positions()
-        # per-agent parameter arrays, as the simulator passes them (bitwise equal energy)
-        self._epsilon = np.full(self.n, scenario.energy.epsilon)
-        self._alpha = np.full(self.n, scenario.energy.alpha)
+        self.judge = Judge(scenario)
         self.energy_total = np.zeros(self.n)  # the ledger: energy charged so far, per agent
-        self._reached = np.zeros(0, dtype=np.int64)  # sorted keys i * N + j, last reach of i
         self._air: Transmissions | None = None
         # faults (rangeswarm.model.faults): who is up (the shell crashes and restarts agents)
         self.up = np.ones(self.n, dtype=np.bool_)
-        self._loss = scenario.faults.loss
 
     def transmit(self, sent: BoolArray, ranges: FloatArray, next_k: IntArray) -> Transmissions:
         """Step k on the air: deliver every transmission on the true positions r[k].
@@ -116,23 +112,12 @@ class World:
             raise RuntimeError(f"step {self.k}: transmit called twice")
         everyone = bool(self.up.all())
         sent = sent & self.up  # a new array, kept in the Transmissions
-        rng = np.where(sent, ranges, 0.0)
-        in_range = sparse_delivery(self.positions, rng, sent)
-        if not everyone:  # a crashed agent hears nothing
-            in_range = _subset(in_range, self.up[in_range.receiver])
-        pairs, dropped = in_range, None
-        if self._loss > 0.0:
-            lose = dropped_deliveries(self.scenario.seed, self.k, self.n, self._loss)
-            gone = lose[in_range.sender, in_range.receiver]
-            pairs = _subset(in_range, ~gone)
-            dropped = np.bincount(in_range.sender[gone], minlength=self.n).astype(np.int64)
-        energy = transmit_energy(rng, sent, self._epsilon, self._alpha)
-        lost, self._reached = lost_edges(self._reached, in_range, sent)  # geometric
-        self.energy_total += energy
+        v = self.judge.judge(self.k, self.positions, sent, ranges, self.up)
+        self.energy_total += v.energy
         self._air = Transmissions(
             k=self.k, positions=self.positions.copy(), sent=sent,
             ranges=np.where(sent, ranges, np.nan), next_k=next_k.copy(),
-            pairs=pairs, energy=energy, lost=lost, dropped=dropped,
+            pairs=v.pairs, energy=v.energy, lost=v.lost, dropped=v.dropped,
             up=None if everyone else self.up.copy(),
         )
         return self._air
@@ -149,7 +134,3 @@ class World:
         self._air = None
         return row
 
-
-def _subset(pairs: Deliveries, keep: BoolArray) -> Deliveries:
-    """The pairs where ``keep`` holds (order kept: still by sender, then receiver)."""
-    return Deliveries(pairs.sender[keep], pairs.receiver[keep], pairs.distance[keep], pairs.n)

@@ -251,6 +251,13 @@ def lost_edges(
     on = np.asarray(sent, dtype=np.bool_)
     keys = np.asarray(reached, dtype=np.int64)
     current = now.sender * n + now.receiver  # sorted: pairs are by sender, then receiver
+    senders = np.flatnonzero(on)
+    if senders.size == 1:  # one report on arrival (real time): splice i's block, O(keys)
+        i = int(senders[0])
+        a, b = np.searchsorted(keys, [i * n, (i + 1) * n])
+        lost = np.zeros(n, dtype=np.int64)
+        lost[i] = int(np.count_nonzero(~np.isin(keys[a:b], current)))
+        return lost, np.concatenate([keys[:a], current, keys[b:]])
     owner = keys // n
     renewed = on[owner]
     everyone = bool(renewed.all())  # e.g. synchronous schedules: no mask, no merge
