@@ -223,12 +223,13 @@ async def discover_run(session: zenoh.Session, timeout: float) -> str:
 
 async def run_agent(connect: str, run: str | None, agent: int | Sequence[int],
                     scenario_path: str, express: bool, zenoh_config: str | None = None,
-                    resume: tuple[int, list[float]] | None = None,
+                    resume: tuple[int, list[float], int | None] | None = None,
                     bundle: bool = True, fast: bool = True) -> int:
     """Run one agent, or several (a sequence of ids) in this process; 0 when all are
-    done, 3 when the channel went first. ``resume``: (step, true position) of a restart
-    after a crash (one agent only). ``bundle``: several agents use the bundled wire.
-    ``fast``: built-in policies step on plain floats (``agents.state.make_state``)."""
+    done, 3 when the channel went first. ``resume``: (step, true position, the next_k its
+    last transmission announced or None) of a restart after a crash (one agent only).
+    ``bundle``: several agents use the bundled wire. ``fast``: built-in policies step on
+    plain floats (``agents.state.make_state``)."""
     ids = [agent] if isinstance(agent, int) else list(agent)
     scenario = load_pinned(scenario_path)  # as the launcher wrote it, if it says so
     for i in ids:
@@ -244,7 +245,7 @@ async def run_agent(connect: str, run: str | None, agent: int | Sequence[int],
     except ValueError as exc:
         raise NoChannel(str(exc)) from None
     if resume is not None:
-        states[0].resume(resume[0], np.array(resume[1]))
+        states[0].resume(resume[0], np.array(resume[1]), resume[2])
     alive = Liveliness(asyncio.get_running_loop())
     with zenoh.open(client_config(connect, config_file=zenoh_config)) as session:
         if run is None:
@@ -321,6 +322,9 @@ def main(argv: Sequence[str] | None = None) -> int:
                    help="restart after a crash: resume at this step (set by the launcher)")
     p.add_argument("--resume-position", type=hex_pair, metavar="X,Y",
                    help="restart after a crash: true position (hex floats, exact)")
+    p.add_argument("--resume-next", type=int, metavar="K",
+                   help="restart after a crash under a send policy: the next_k its last "
+                   "transmission announced (set by the launcher; absent: none yet)")
     p.add_argument("--drift", type=float, nargs="+", metavar="D",
                    help="realtime: relative clock drift, one value or one per id: the "
                    "period is (T / speed) * (1 + drift)")
@@ -331,7 +335,9 @@ def main(argv: Sequence[str] | None = None) -> int:
     if args.resume_step is not None:
         if args.resume_position is None:
             p.error("--resume-step needs --resume-position")
-        resume = (args.resume_step, args.resume_position)
+        resume = (args.resume_step, args.resume_position, args.resume_next)
+    elif args.resume_next is not None:
+        p.error("--resume-next needs --resume-step")
     logging.basicConfig(level=logging.WARNING, stream=sys.stderr,
                         format="%(name)s: %(message)s")
     if args.clock == "realtime":
@@ -354,7 +360,7 @@ def main(argv: Sequence[str] | None = None) -> int:
 
 
 def _main_realtime(p: argparse.ArgumentParser, args: argparse.Namespace,
-                   resume: tuple[int, list[float]] | None) -> int:
+                   resume: tuple[int, list[float], int | None] | None) -> int:
     """``--clock realtime``: the agents on their own timers (agents/realtime.py)."""
     ids = args.agent
     if len(set(ids)) != len(ids):
@@ -371,6 +377,9 @@ def _main_realtime(p: argparse.ArgumentParser, args: argparse.Namespace,
         start = RtStart(args.epoch, args.speed)
     if resume is not None and (start is None or len(ids) != 1):
         p.error("--resume-step needs --epoch and --speed, and one --id")
+    if resume is not None and resume[2] is not None:
+        p.error("--resume-next: the lockstep clock's (the real-time clock restarts no agent "
+                "under a send policy)")
     if args.run is None:
         p.error("--clock realtime needs --run")
     at = None if resume is None else (resume[0], np.array(resume[1]))

@@ -22,6 +22,7 @@ from typing import Any
 import numpy as np
 
 from rangeswarm.model import scalar
+from rangeswarm.model.faults import resumed_send
 from rangeswarm.model.laws import consensus_control
 from rangeswarm.model.policies import PlanInput, resolve
 from rangeswarm.model.schedules import NO_NEXT, next_after, send_steps
@@ -126,11 +127,22 @@ class AgentCore(ABC):
         """Store the messages, compute u_i[k], plan (if ``next_k`` is a next transmission:
         not NO_NEXT), move; k += 1."""
 
-    @abstractmethod
-    def resume(self, k: int, position: np.ndarray) -> None:
+    def resume(self, k: int, position: np.ndarray, announced: int | None = None) -> None:
         """A fresh process restarting after a crash (rangeswarm.model.faults): at step k at its
         true position, with no memory; it was still while down (u[k-1] = 0) and its next
-        transmission uses its initial range."""
+        transmission uses its initial range. Under a send policy it is also told the
+        ``announced`` next_k of its last transmission (None: it had not transmitted) and
+        transmits first at ``resumed_send``; its own table goes on otherwise."""
+        self.k = k
+        self._forget(position)
+        if self.sender is not None:
+            pending = min(self.next_of, default=NO_NEXT) if announced is None else announced
+            first = int(resumed_send(k, pending))
+            self.next_of = {} if first == NO_NEXT else {first: _UNDECIDED}
+
+    @abstractmethod
+    def _forget(self, position: np.ndarray) -> None:
+        """``resume``'s state: the true position, u[k-1] = 0, nothing held."""
 
 
 class AgentState(AgentCore):
@@ -163,9 +175,10 @@ class AgentState(AgentCore):
         # extra PlanInput fields of the real-time clock (acked, latency, drifts): none here
         self.plan_extra: dict[str, np.ndarray] = {}
 
-    def resume(self, k: int, position: np.ndarray) -> None:
-        self.k, self.position = k, np.array(position, dtype=np.float64)
+    def _forget(self, position: np.ndarray) -> None:
+        self.position = np.array(position, dtype=np.float64)
         self.control = np.zeros(2)
+        self.held_until[:] = -1
 
     def _gap(self, k: int) -> int:
         assert self.sender is not None
@@ -255,8 +268,8 @@ class ScalarAgentState(AgentCore):
         self.position = (float(x), float(y))
         self.held: dict[int, tuple[float, float, int, int]] = {}
 
-    def resume(self, k: int, position: np.ndarray) -> None:
-        self.k, self.position = k, (float(position[0]), float(position[1]))
+    def _forget(self, position: np.ndarray) -> None:
+        self.position = (float(position[0]), float(position[1]))
         self.control = (0.0, 0.0)
         self.held = {}
 

@@ -5,9 +5,12 @@ SIGKILLs the agent right after its round-s report arrived (that report carries u
 last act; its step-s transmission is discarded), and the World treats it as down from step
 s: silent, deaf, still. A scheduled restart at step r starts a fresh process at the
 beginning of round r, told its true position and the step (no memory: its next range is its
-initial one, its schedule goes on). An agent that dies unexpectedly (its liveliness token
-goes before its final report) is down from the step whose report was due: the round goes
-on without it and its missing control counts as zero. Every fault is an event of the one
+initial one, its schedule goes on) and, under a send policy, the ``next_k`` its last
+transmission announced (``announced``: the channel delivered it), at which it transmits
+first unless that step has passed (rangeswarm.model.faults.resumed_send). An agent that
+dies unexpectedly (its liveliness token goes before its final report) is down from the step
+whose report was due: the round goes on without it and its missing control counts as
+zero. Every fault is an event of the one
 schema of both clocks (rangeswarm.runs.events; a death also says ``why``), its ``time``
 counted from the clock's start ``t0`` (summary.json's ``epoch``).
 """
@@ -22,14 +25,15 @@ from typing import Any
 
 import numpy as np
 
-from rangeswarm.engine.world import World
+from rangeswarm.engine.world import Transmissions, World
 from rangeswarm.runs.events import event
 from rangeswarm.spec.scenario import Scenario
 
 log = logging.getLogger("channel")
 
 Kill = Callable[[int], None]  # SIGKILL agent i and reap it
-Respawn = Callable[[int, int, np.ndarray], Awaitable[None]]  # (agent, step, true position)
+# (agent, step, true position, the next_k it announced last or None)
+Respawn = Callable[[int, int, np.ndarray, int | None], Awaitable[None]]
 
 
 class FaultDriver:
@@ -50,6 +54,10 @@ class FaultDriver:
             if c.restart is not None and c.restart < scenario.steps:
                 self.restart_at.setdefault(c.restart, []).append(c.agent)
         self.down = np.zeros(self.n, dtype=np.bool_)  # no process expected to report
+        # under a send policy, the next_k of each agent's last transmission (-1: none yet),
+        # which a restarted process is told
+        self.announced = np.full(self.n, -1, dtype=np.int64) \
+            if scenario.decides_sends and self.restart_at else None
         self._died: list[int] = []  # unexpected deaths not yet applied to the World
         self._killed = np.zeros(self.n, dtype=np.int64)  # token DELETEs we caused, pending
         self.events: list[dict[str, Any]] = []
@@ -62,9 +70,16 @@ class FaultDriver:
         """Before round k's reports: start the fresh processes that restart at step k."""
         for i in self.restart_at.get(k, []):
             assert self._respawn is not None
-            await self._respawn(i, k, world.positions[i].copy())
+            told = None if self.announced is None or self.announced[i] < 0 \
+                else int(self.announced[i])
+            await self._respawn(i, k, world.positions[i].copy(), told)
             self.down[i] = False
             self._event(k, "restart", i, position=world.positions[i].tolist())
+
+    def on_air(self, air: Transmissions) -> None:
+        """Step k's transmissions are out: keep the next_k each transmitter announced."""
+        if self.announced is not None:
+            np.copyto(self.announced, air.next_k, where=air.sent)
 
     def died(self, i: int, k: int, why: str = "") -> bool:
         """Agent i's token went during round k (``why``: what the launcher found):

@@ -105,11 +105,11 @@ class LockstepRun(Launch):
             return FaultDriver(self.scenario)
         children = self.children
 
-        async def respawn(i: int, k: int, position: Any) -> None:
+        async def respawn(i: int, k: int, position: Any, announced: int | None) -> None:
             if not await wait_until(lambda: not shell.alive(i),
                                     shell.ready.wait_change, self.timeouts.ready):
                 raise StartTimeout(f"agent {i}: the crashed process's token is still alive")
-            children.restart_agent(i, k, position)
+            children.restart_agent(i, k, position, announced)
 
         return FaultDriver(self.scenario, children.kill_agent, respawn)
 

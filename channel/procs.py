@@ -277,11 +277,14 @@ class Children:
         process, which the old token's news must not touch."""
         return _Death(self.agents[self._process_of(i)].proc, wait, back)
 
-    def restart_agent(self, i: int, k: int, position: Sequence[float]) -> None:
-        """A fresh agent i resuming at step k at the given true position (exact: hex)."""
+    def restart_agent(self, i: int, k: int, position: Sequence[float],
+                      announced: int | None = None) -> None:
+        """A fresh agent i resuming at step k at the given true position (exact: hex) and,
+        under a send policy, told the next_k it announced last (``announced``)."""
+        told = [] if announced is None else ["--resume-next", str(announced)]
         child = self._spawn(f"agent {i} restart {k}", [
             *self._agent_cmd((i,)), "--resume-step", str(k),
-            "--resume-position=" + ",".join(float(x).hex() for x in position)],
+            "--resume-position=" + ",".join(float(x).hex() for x in position), *told],
             self.labels((i,)), process_user((i,)))
         child.ids = (i,)
         self.agents[self._process_of(i)] = child

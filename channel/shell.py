@@ -435,7 +435,9 @@ class ChannelShell:
             self._check_positions(k, rnd, world.positions)
             faults.apply(k, world)
             if k < s.steps:
-                self._publish(world.transmit(rnd.sent, rnd.ranges, rnd.next_k), rnd)
+                air = world.transmit(rnd.sent, rnd.ranges, rnd.next_k)
+                faults.on_air(air)
+                self._publish(air, rnd)
             if row is not None:
                 self._complete(row, steplog, s.T)
                 progress(k, s.steps)

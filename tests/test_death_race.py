@@ -51,8 +51,8 @@ async def crash_restart_with_token_news(tmp_path: Path) -> tuple[list[int | None
     children._start_block((0,))
     children._start_block((1,))
 
-    async def respawn(i: int, k: int, position: np.ndarray) -> None:
-        children.restart_agent(i, k, position.tolist())
+    async def respawn(i: int, k: int, position: np.ndarray, announced: int | None) -> None:
+        children.restart_agent(i, k, position.tolist(), announced)
 
     try:
         with zenoh.open(router_config(loopback(free_port()))) as session:

@@ -13,7 +13,7 @@ from collections.abc import Callable, Sequence
 
 import numpy as np
 
-from rangeswarm.model.faults import alive_table, dropped_deliveries
+from rangeswarm.model.faults import alive_table, dropped_deliveries, resumed_send
 from rangeswarm.model.laws import (
     consensus_control,
     delivery,
@@ -113,19 +113,22 @@ def simulate_batch(scenarios: Sequence[Scenario], progress: Progress | None = No
 
     for k in range(steps):
         pos = positions[k]
+        if crashes:
+            up = alive[k]
+            restarted = up & ~alive[k - 1] if k else np.zeros_like(up)
+            held_until[restarted] = -1  # a restarted agent has lost its memory
+            plan[restarted] = initial[restarted]  # it transmits with its initial range
+            if sender is not None:
+                decide.restart(k, restarted)
         if sender is None:
             sent, next_k = sent_all[k], next_all[k]
         else:
             sent, next_k = decide.at(k, pos, controls[k - 1] if k else None, plan, held,
-                                     held_until, held_step)
+                                     held_until, held_step, up if crashes else None)
             sent_all[k] = sent
         dist = pairwise_distances(pos)
         if crashes:
-            up = alive[k]
-            restarted = up & ~alive[k - 1] if k else np.zeros_like(up)
             sent = sent_all[k] = sent & up
-            held_until[restarted] = -1  # a restarted agent has lost its memory
-            plan[restarted] = initial[restarted]  # before delivery: it transmits with it
         in_range = delivery(dist, plan, sent)  # [sender i, receiver j]
         if crashes:
             in_range &= up[..., None, :]
@@ -199,7 +202,8 @@ class Sends:
     """The transmissions a send policy decides (docs/semantics.md §5): each agent's first
     step is its send table's; at each transmission at k the policy, on what the agent knows
     then (before the step-k deliveries), gives the gap to the next one, the message's
-    ``next_k``. Keeps each agent's next step and its latest ack."""
+    ``next_k``. Keeps each agent's next step (for a crashed agent: the one it announced
+    last) and its latest ack."""
 
     def __init__(self, sender: SendSpec, scenarios: Sequence[Scenario], T: np.ndarray,
                  gamma: np.ndarray, alpha: np.ndarray) -> None:
@@ -218,10 +222,13 @@ class Sends:
         self.ack_step = np.full((b, n), -1, dtype=np.int64)
 
     def at(self, k: int, pos: np.ndarray, last_u: np.ndarray | None, plan: np.ndarray,
-           held: np.ndarray, held_until: np.ndarray, held_step: np.ndarray
-           ) -> tuple[np.ndarray, np.ndarray]:
-        """(sent, next_k) of step k: who transmits, and the next step each announces."""
+           held: np.ndarray, held_until: np.ndarray, held_step: np.ndarray,
+           up: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
+        """(sent, next_k) of step k: who transmits, and the next step each announces.
+        An agent that is down (``up`` False) decides nothing: its announced step stays."""
         sent = self.next_send == k
+        if up is not None:
+            sent &= up
         next_k = np.full(sent.shape, NO_NEXT, dtype=np.int64)
         bi, ii = np.nonzero(sent)
         if bi.size:
@@ -238,6 +245,15 @@ class Sends:
             next_k[bi, ii] = k + gaps
             self.next_send[bi, ii] = k + gaps
         return sent, next_k
+
+    def restart(self, k: int, restarted: np.ndarray) -> None:
+        """The agents that restart at k (docs/semantics.md §6): their ack is forgotten, and
+        they transmit first at ``resumed_send`` of the step each last announced."""
+        if restarted.any():
+            self.next_send[restarted] = resumed_send(k, self.next_send[restarted])
+            self.ack_reached[restarted] = False
+            self.ack_distance[restarted] = 0.0
+            self.ack_step[restarted] = -1
 
     def acked(self, k: int, sent: np.ndarray, heard: np.ndarray, dist: np.ndarray) -> None:
         """Keep the step-k acks of the transmitters (``heard``: [sender, receiver])."""

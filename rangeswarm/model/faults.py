@@ -6,7 +6,9 @@
 - Crashes: agent i is down during steps [step, restart) (forever without restart): it
   neither transmits, receives nor moves. On restart it has lost its memory: no held
   messages, its next range is its initial range; its schedule goes on as if nothing
-  happened (it transmits at its first scheduled step >= restart).
+  happened (it transmits at its first scheduled step >= restart). With a send policy it
+  transmits first at ``resumed_send``: the step its last transmission announced (its
+  ``next_k``, which the restarted agent is told) or the restart step if that has passed.
 - Latency with jitter (the real-time clock only): each delivery i -> j of i's own step k is
   held by the channel for ``latency + jitter * U`` model seconds (the unit of T; wall
   seconds = that / speed), U uniform in [0, 1) from the stream ``(streams.DELAY, i, k)``
@@ -20,7 +22,7 @@ from __future__ import annotations
 import numpy as np
 
 from rangeswarm.model import streams
-from rangeswarm.model.laws import BoolArray, FloatArray
+from rangeswarm.model.laws import BoolArray, FloatArray, IntArray
 
 
 def dropped_deliveries(seed: int, k: int, n: int, loss: float) -> BoolArray:
@@ -37,6 +39,17 @@ def alive_table(n: int, steps: int, crashes: tuple[tuple[int, int, int | None], 
     for agent, step, restart in crashes:
         alive[step : steps if restart is None else restart, agent] = False
     return alive
+
+
+def resumed_send(restart: int | IntArray, announced: int | IntArray) -> IntArray:
+    """The first transmission of an agent that restarts at step ``restart`` under a send
+    policy (docs/semantics.md §6): the ``next_k`` its last transmission announced before
+    the crash (its own table's first step if it had not transmitted yet), or the restart
+    step if that has passed. Never earlier: a message it sent before the crash stays valid
+    until that ``next_k``, and one value per sender (docs/policies.md, F6) needs its next
+    message to come no sooner."""
+    out: IntArray = np.maximum(restart, announced)
+    return out
 
 
 def delivery_delays(seed: int, sender: int, k: int, n: int, latency: float,

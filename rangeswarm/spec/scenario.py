@@ -417,10 +417,6 @@ def validate(s: Scenario) -> None:
                                 f"got {crash.step}")
         if crash.restart is not None and crash.restart > s.steps:
             raise ScenarioError(f"faults.crash[{c}].restart: after the last step {s.steps}")
-    if s.decides_sends and s.faults.crashes:
-        raise ScenarioError("faults.crash: not supported with a send policy yet (a restarted "
-                            "agent would not know its announced next step); use policy.send "
-                            "= \"schedule\"")
     for c, step in enumerate(s.faults.channel_restarts):
         if step >= s.steps:
             raise ScenarioError(f"faults.channel_restart[{c}].step: must be < steps = "
