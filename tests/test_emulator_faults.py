@@ -16,6 +16,7 @@ import psutil
 import pytest
 from emu_helpers import assert_traces_equal
 from machine import generous
+from test_sendpolicies import SEND_CRASH, first_sends_after_restarts
 
 from rangeswarm.channel import emulate
 from rangeswarm.engine.sim import simulate
@@ -36,6 +37,8 @@ CASES = {
     "everything": replace(random_scenario(5, seed=7, schedule="periodic:1-3", steps=60),
                           faults=Faults(loss=0.2, crashes=(Crash(1, 0, 4), Crash(2, 20, 21),
                                                            Crash(1, 30)))),
+    # a self-triggered team: agent 4, restarted at 4, is told it announced 6 and waits
+    "send-policy": SEND_CRASH,
 }
 
 
@@ -67,6 +70,8 @@ def test_emulator_with_faults_equals_simulator(scenario: Scenario, tmp_path: Pat
         down[c.step:c.restart, c.agent] = True
     np.testing.assert_array_equal(trace.up, ~down)
     assert summary["down_agent_steps"] == int(down.sum())
+    if scenario.decides_sends:  # a restart that had to wait for the step it announced
+        assert (4, 4, 6) in first_sends_after_restarts(scenario, trace.sent)
 
 
 def test_crashed_agent_is_really_killed_and_restarted(tmp_path: Path) -> None:

@@ -19,8 +19,9 @@ from rangeswarm.engine.sim import simulate, simulate_batch
 from rangeswarm.model.faults import alive_table
 from rangeswarm.model.policies import PlanInput, lemma, safe
 from rangeswarm.model.schedules import At, Every, Random, Schedule
+from rangeswarm.runs.trace import Trace
 from rangeswarm.spec.scenario import AgentSpec, Allow, Crash, Faults, Scenario, load
-from rangeswarm.study.audit import lost_edges, previous_send
+from rangeswarm.study.audit import Edge, lost_edges, previous_send
 from rangeswarm.study.generate import random_scenario
 
 STEPS = 60
@@ -180,13 +181,22 @@ def test_safe_under_faults_loses_only_what_no_policy_can_keep(
     faults = Faults(loss=loss, crashes=(Crash(n - 1, crash, restart),))
     s = replace(random_scenario(n, seed=seed, schedule=kind, policy="safe", steps=80),
                 faults=faults)
-    t = simulate(s)
-    alive = alive_table(n, s.steps, faults.crash_triples())
+    assert unexplained_losses(simulate(s)) == []
+
+
+def unexplained_losses(t: Trace) -> list[Edge]:
+    """The lost edges of ``t`` outside the classes no policy can keep under faults
+    (docs/policies.md 4.2): to a receiver whose previous delivery was dropped (never
+    acked), to a receiver that is down, or of a sender that was down since its previous
+    transmission (it restarted with its initial range)."""
     prev = previous_send(t.sent)
+    out = []
     for e in lost_edges(t):
         acked = t.delivered[prev[e.step, e.sender], e.sender, e.receiver]
-        restarted = not alive[prev[e.step, e.sender]:e.step, e.sender].all()
-        assert not acked or not alive[e.step, e.receiver] or restarted, e
+        restarted = not t.up[prev[e.step, e.sender]:e.step, e.sender].all()
+        if acked and t.up[e.step, e.receiver] and not restarted:
+            out.append(e)
+    return out
 
 
 def pull_apart(p0: tuple[float, float], x: float, theta: float, gamma: float, T: float,

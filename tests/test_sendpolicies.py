@@ -11,8 +11,9 @@ from pathlib import Path
 import numpy as np
 import pytest
 from emu_helpers import assert_traces_equal, run_in_process
-from hypothesis import HealthCheck, given, settings
+from hypothesis import HealthCheck, example, given, settings
 from hypothesis import strategies as st
+from test_safety import unexplained_losses
 from virtual_clock import run_virtual
 
 from rangeswarm.agents.state import ScalarAgentState
@@ -26,9 +27,11 @@ from rangeswarm.model.sendpolicies import (
     SendSpec,
     resolve,
 )
+from rangeswarm.spec.engines import require_lockstep, require_realtime
 from rangeswarm.spec.scenario import (
     Crash,
     Faults,
+    Scenario,
     ScenarioError,
     load,
     loads_bytes,
@@ -172,6 +175,85 @@ def test_lockstep_agents_equal_the_simulator(send: str, tmp_path: Path,
         assert_traces_equal(finish(out, {"engine": "in-process"}), ref)
 
 
+# agent 4 transmits at 1 and announces 6 (selftriggered, its receivers far): restarted at
+# 4, it waits for 6; agent 1 crashes before its first transmission, agent 3 past the step it
+# announced, agent 2 for good
+SEND_CRASH = replace(
+    random_scenario(5, seed=3, schedule="random:1-3", policy="safe", steps=60),
+    send_policy="selftriggered", max_gap=6,
+    faults=Faults(crashes=(Crash(1, 0, 4), Crash(4, 2, 4), Crash(3, 20, 35), Crash(2, 40))))
+
+
+def first_sends_after_restarts(s: Scenario, sent: np.ndarray) -> list[tuple[int, int, int]]:
+    """(agent, restart step, its first transmission from then on: -1 if none)."""
+    out = []
+    for c in s.faults.crashes:
+        if c.restart is not None and c.restart < s.steps:
+            after = np.flatnonzero(sent[c.restart:, c.agent])
+            out.append((c.agent, c.restart, c.restart + int(after[0]) if after.size else -1))
+    return out
+
+
+def test_a_restarted_agent_keeps_the_step_it_announced() -> None:
+    # docs/semantics.md 6: the first transmission after a restart is the later of the
+    # restart step and the next_k of the agent's last transmission (4 -> 6 here)
+    t = simulate(SEND_CRASH)
+    assert first_sends_after_restarts(SEND_CRASH, t.sent) == [(1, 4, 4), (4, 4, 6), (3, 35, 35)]
+    assert np.flatnonzero(t.sent[:8, 4]).tolist() == [0, 1, 6, 7]
+    assert unexplained_losses(t) == []
+
+
+@pytest.mark.parametrize("send", ["selftriggered", "test_sendpolicies:erratic"])
+def test_lockstep_agents_equal_the_simulator_with_crashes(send: str, tmp_path: Path,
+                                                           monkeypatch: pytest.MonkeyPatch
+                                                           ) -> None:
+    """A crash drops the agent's state, a restart resumes a fresh one with what the channel
+    tells it (emu_helpers.run_in_process, through the channel's FaultDriver)."""
+    monkeypatch.syspath_prepend(str(ROOT))
+    s = replace(SEND_CRASH, send_policy=send, max_gap=7,
+                faults=Faults(loss=0.1, crashes=(*SEND_CRASH.faults.crashes, Crash(0, 50, 53))))
+    ref = simulate(s)
+    assert any(first > restart for _, restart, first in first_sends_after_restarts(s, ref.sent))
+    makers = [None, ScalarAgentState] if resolve(send) in BUILTIN.values() else [None]
+    for i, make in enumerate(makers):
+        out = tmp_path / f"run{i}"
+        if make is None:
+            run_in_process(s, out)
+        else:
+            run_in_process(s, out, make=make)
+        assert_traces_equal(finish(out, {"engine": "in-process"}), ref)
+
+
+@settings(max_examples=40, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+@given(n=st.integers(2, 7), seed=st.integers(0, 2**31), max_gap=st.integers(1, 12),
+       send=st.sampled_from(["selftriggered", "test_sendpolicies:erratic"]),
+       first=st.sampled_from(["sync", "periodic:1-4", "random:1-5", "at:1-3"]),
+       loss=st.sampled_from([0.0, 0.2]), agent=st.integers(0, 6), crash=st.integers(0, 70),
+       down=st.integers(0, 10))
+@example(n=5, seed=33, max_gap=8, send="test_sendpolicies:erratic", first="random:1-5",
+         loss=0.0, agent=0, crash=11, down=2)  # announced 14, restart 13: it waits
+def test_safe_with_a_send_policy_and_crashes_loses_only_what_no_policy_can_keep(
+        n: int, seed: int, max_gap: int, send: str, first: str, loss: float, agent: int,
+        crash: int, down: int) -> None:
+    # docs/policies.md 9.1 and 4.2: every lost edge is to a dropped (unacked) or down
+    # receiver, or of the restarted sender; and the restarted agent transmits first at the
+    # later of its restart and the step it announced, which is the crash-free run's first
+    # transmission from the crash on (the runs are equal before it)
+    i, steps = agent % n, 80
+    restart = None if down == 0 else min(crash + down, steps)  # 0: down for good
+    base = replace(random_scenario(n, seed=seed, schedule=first, policy="safe", steps=steps),
+                   send_policy=send, max_gap=max_gap, faults=Faults(loss=loss))
+    s = replace(base, faults=Faults(loss=loss, crashes=(Crash(i, crash, restart),)))
+    t = simulate(s)
+    assert unexplained_losses(t) == []
+    assert not t.sent[crash:restart, i].any()
+    if restart is not None and restart < steps:
+        free = np.flatnonzero(simulate(base).sent[crash:, i]) + crash
+        want = max(restart, int(free[0])) if free.size else steps
+        got = np.flatnonzero(t.sent[restart:, i]) + restart
+        assert (int(got[0]) if got.size else steps) == min(want, steps)
+
+
 def test_a_batch_equals_its_scenarios_alone() -> None:
     scenarios = [replace(random_scenario(5, seed=t, schedule="sync", policy="safe", steps=50),
                          send_policy="selftriggered", max_gap=3 + t) for t in range(3)]
@@ -188,8 +270,13 @@ def test_scenario_keys_round_trip_and_bad_values_fail_in_one_line() -> None:
         replace(s, send_policy="often")
     with pytest.raises(ScenarioError, match=r"^policy.max_gap: must be >= 1"):
         replace(s, max_gap=0)
-    with pytest.raises(ScenarioError, match=r"^faults.crash: not supported with a send"):
-        replace(s, faults=Faults(crashes=(Crash(agent=0, step=2),)))
+    crashing = replace(s, faults=Faults(crashes=(Crash(agent=0, step=2, restart=5),)))
+    assert simulate(crashing).up[2:5, 0].sum() == 0  # taken by the simulator (issue 24)
+    require_lockstep(crashing, "the lockstep clock")
+    with pytest.raises(ScenarioError, match=r"^faults.crash: the real-time clock does not "
+                       r"take crash faults with a send policy yet \(use the lockstep clock"):
+        require_realtime(crashing)
+    require_realtime(replace(crashing, send_policy="schedule"))  # its own tables: taken
     text = to_toml(s).replace("max_gap = 4", "max_gap = 4\nevery = 2")
     with pytest.raises(ScenarioError, match="every"):
         loads_bytes(text.encode(), "x.toml")
