@@ -377,12 +377,9 @@ def _main_realtime(p: argparse.ArgumentParser, args: argparse.Namespace,
         start = RtStart(args.epoch, args.speed)
     if resume is not None and (start is None or len(ids) != 1):
         p.error("--resume-step needs --epoch and --speed, and one --id")
-    if resume is not None and resume[2] is not None:
-        p.error("--resume-next: the lockstep clock's (the real-time clock restarts no agent "
-                "under a send policy)")
     if args.run is None:
         p.error("--clock realtime needs --run")
-    at = None if resume is None else (resume[0], np.array(resume[1]))
+    at = None if resume is None else (resume[0], np.array(resume[1]), resume[2])
     who = " ".join(map(str, ids))
     try:
         apply_runtime(args.zenoh_runtime, len(ids))  # before Zenoh starts here

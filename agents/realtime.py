@@ -16,9 +16,10 @@ range as it was). After its step-K report it
 repeats that report every REPEAT s until the channel's ``RtEnd``, and leaves. If the
 channel's liveliness token goes (a channel restart), it keeps ticking and waits REJOIN s
 for the token to come back (the client session reconnects by itself).
-A restart after a crash (``--epoch --speed --resume-step --resume-position``): a fresh
-process of one agent with no memory, at its true position, joining at the current own step
-of its clock.
+A restart after a crash (``--epoch --speed --resume-step --resume-position``, and under a
+send policy ``--resume-next``): a fresh process of one agent with no memory, at its true
+position, joining at the current own step of its clock (and transmitting first at the
+later of that step and the next_k it announced: rangeswarm.model.faults.resumed_send).
 """
 
 from __future__ import annotations
@@ -299,10 +300,11 @@ class Refusal(Exception):
 
 async def run(connect: str, run_name: str, ids: Sequence[int], scenario_path: str,
               drifts: Sequence[float], start_given: RtStart | None = None,
-              resume: tuple[int, np.ndarray] | None = None) -> int:
+              resume: tuple[int, np.ndarray, int | None] | None = None) -> int:
     """Run the agents ``ids`` (drift ``drifts[x]`` each) until the channel's RtEnd: 0 when
-    all are done, 3 when the channel went first. ``resume``: (own step, true position) of
-    a restart after a crash (one agent)."""
+    all are done, 3 when the channel went first. ``resume``: (own step, true position, the
+    next_k its last transmission announced or None) of a restart after a crash (one
+    agent)."""
     scenario = load_pinned(scenario_path)  # as the launcher wrote it, if it says so
     bad = [i for i in ids if not 0 <= i < scenario.n]
     if bad:
@@ -346,7 +348,7 @@ async def run(connect: str, run_name: str, ids: Sequence[int], scenario_path: st
         start = start_given or await starts.get()
         if resume is not None:  # a fresh process after a crash: no memory, true position
             agents[0].resume(join_step(start, scenario.T, drifts[0], resume[0],
-                                       scenario.steps, time.time()), resume[1])
+                                       scenario.steps, time.time()), resume[1], resume[2])
 
         def refused(x: int) -> Callable[[], tuple[tuple[str, int], ...]]:
             def counts() -> tuple[tuple[str, int], ...]:  # shared inboxes: the first agent's

@@ -29,7 +29,7 @@ from rangeswarm.net.bridge import loopback
 from rangeswarm.runs.progress import ProgressBar
 from rangeswarm.runs.rundir import private_dir
 from rangeswarm.runs.trace import Trace
-from rangeswarm.spec.engines import require_lockstep, require_realtime
+from rangeswarm.spec.engines import require_lockstep
 from rangeswarm.spec.scenario import Scenario
 from rangeswarm.wire.mac import Keys
 
@@ -97,7 +97,6 @@ def emulate(
         if not rate > 0 or not math.isfinite(rate):
             raise ValueError(f"speed: must be positive, got {speed!r}")
         drifts = run_drift(scenario, drift)
-        require_realtime(scenario)
     elif speed is not None or drift is not None:
         raise ValueError("speed and drift: only under the real-time clock (clock=\"realtime\")")
     else:

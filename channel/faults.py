@@ -74,7 +74,8 @@ class FaultDriver:
                 else int(self.announced[i])
             await self._respawn(i, k, world.positions[i].copy(), told)
             self.down[i] = False
-            self._event(k, "restart", i, position=world.positions[i].tolist())
+            self._event(k, "restart", i, position=world.positions[i].tolist(),
+                        **({} if told is None else {"announced": told}))
 
     def on_air(self, air: Transmissions) -> None:
         """Step k's transmissions are out: keep the next_k each transmitter announced."""

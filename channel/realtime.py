@@ -248,11 +248,15 @@ class RealtimeRun(Launch):
             log.error("channel: fault task failed: %r", t.exception())
 
     async def _respawn(self, i: int, r: int, position: np.ndarray) -> None:
-        """A fresh process of agent i at the due time of its own step r (no memory)."""
+        """A fresh process of agent i at the due time of its own step r (no memory; under a
+        send policy told the next_k of its last transmission, as the lockstep clock's)."""
         await asyncio.sleep(max(0.0, self.faults.due_time(i, r) - time.time()))
         self.world.resume(i, time.time())
-        self.children.restart_agent(i, r, position.tolist())
-        self.faults.event("restart", i, r, time.time(), position=position.tolist())
+        last = int(self.service.announced[i])
+        told = last if self.scenario.decides_sends and last >= 0 else None
+        self.children.restart_agent(i, r, position.tolist(), told)
+        extra: dict[str, Any] = {} if told is None else {"announced": told}
+        self.faults.event("restart", i, r, time.time(), position=position.tolist(), **extra)
 
     async def _channel_restarts(self) -> None:
         for step, due in self.faults.channel_restart_times():

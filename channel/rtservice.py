@@ -30,6 +30,9 @@ class RtService:
         self.held: dict[int, asyncio.TimerHandle] = {}  # deliveries held by a latency fault
         self._hid = 0
         self.stamped = np.zeros(world.n)  # send stamp of each agent's last report
+        # the next_k of each agent's last transmission (-1: none yet, or "none"), which a
+        # restarted process is told under a send policy (rangeswarm.model.faults)
+        self.announced = np.full(world.n, -1, dtype=np.int64)
         self.refused_by_agents: Counter[str] = Counter()  # from the step-K reports
 
     def on_report(self, rep: RtReport, now: float) -> None:
@@ -41,6 +44,8 @@ class RtService:
         outs = world.on_report(rep, now, self.t0, crash=restart is not None)
         if fresh:
             self.stamped[i] = rep.t
+            if restart is None and rep.range is not None and k < world.K:  # it transmitted
+                self.announced[i] = rep.next_k
             if k == world.K:
                 self.refused_by_agents.update(dict(rep.refused))
         if rejoin:

@@ -41,7 +41,7 @@ from rangeswarm.runs.progress import ProgressBar  # noqa: E402
 from rangeswarm.runs.provenance import provenance, version  # noqa: E402
 from rangeswarm.runs.rundir import discard_if_empty, run_dir  # noqa: E402
 from rangeswarm.runs.trace import RunDirError, Trace, format_summary, save_run  # noqa: E402
-from rangeswarm.spec.engines import require_lockstep, require_realtime  # noqa: E402
+from rangeswarm.spec.engines import require_lockstep  # noqa: E402
 from rangeswarm.spec.limits import (  # noqa: E402
     TooLarge,
     require_scenario_fits,
@@ -165,7 +165,6 @@ def cmd_run(args: argparse.Namespace) -> int:
             require_lockstep(scenario, "the lockstep clock")
         require_packable(args, scenario)
         if realtime:
-            require_realtime(scenario)
             try:  # --drift overrides the scenario's agents[i].drift
                 options["drift"] = check_drift(args.drift, scenario.n) if args.drift else None
             except ValueError as exc:

@@ -287,10 +287,8 @@ def test_send_policy_not_a_function_of_a_send_input(send: str, tmp_path: Path) -
 
 
 
-def test_crash_faults_with_a_send_policy_run_in_lockstep_and_one_line_in_real_time(
-        tmp_path: Path) -> None:
-    # issue 24: the scenario was refused everywhere; the simulator takes it now, the
-    # real-time clock refuses it in one line, before any process starts
+def test_crash_faults_with_a_send_policy_are_no_longer_refused(tmp_path: Path) -> None:
+    # issue 24: the scenario was refused with one line, exit 2; the simulator takes it now
     path = tmp_path / "crash.toml"
     path.write_text(PAPER_TOML.replace("steps = 400", "steps = 30") + (
         "\n[faults]\n\n[[faults.crash]]\nagent = 1\nstep = 5\nrestart = 9\n"))
@@ -298,7 +296,3 @@ def test_crash_faults_with_a_send_policy_run_in_lockstep_and_one_line_in_real_ti
                "--out", str(tmp_path / "sim"))
     assert ok.returncode == 0, ok.stderr
     assert json.loads((tmp_path / "sim" / "summary.json").read_text())["down_agent_steps"] == 4
-    one_line(swarm("run", str(path), "--send", "selftriggered", "--clock", "realtime",
-                   "--no-record", "--quiet", "--out", str(tmp_path / "rt")),
-             "faults.crash: the real-time clock does not take crash faults with a send policy")
-    assert not (tmp_path / "rt").exists()

@@ -202,11 +202,13 @@ def test_world_crash_keeps_the_agent_still_silent_and_deaf_until_it_rejoins() ->
 
 @pytest.mark.integration
 @pytest.mark.timeout(180)
-def test_realtime_crash_restart_and_crash_for_good(tmp_path: Path) -> None:
+@pytest.mark.parametrize("send", ["schedule", "selftriggered"])
+def test_realtime_crash_restart_and_crash_for_good(send: str, tmp_path: Path) -> None:
     from rangeswarm.spec.scenario import Crash
 
     K = 150
-    s = paper(K, crashes=(Crash(1, 20, 40), Crash(3, 30)))
+    s = dataclasses.replace(paper(K, crashes=(Crash(1, 20, 40), Crash(3, 30))),
+                            send_policy=send)
     emulate(s, tmp_path / "run", clock="realtime", speed=5.0)
     out = tmp_path / "run"
     summary = json.loads((out / "summary.json").read_text())
@@ -234,8 +236,14 @@ def test_realtime_crash_restart_and_crash_for_good(tmp_path: Path) -> None:
     np.testing.assert_array_equal(pos[20:join + 1, 1], np.repeat(pos[20:21, 1], join - 19, 0))
     np.testing.assert_array_equal(by[("restart", 1)]["position"], pos[20, 1])
     assert (controls[20:join, 1] == 0).all() and (controls[30:, 3] == 0).all()
-    if join < K:  # no memory: its first transmission uses its initial range
-        assert sent[join, 1] and ranges[join, 1] == s.agents[1].range
+    # under a send policy the fresh process is told the next_k it announced last (the
+    # restart event says which) and transmits first at the later of that and its join
+    announced = by[("restart", 1)].get("announced", -1)
+    assert (announced >= 0) == s.decides_sends and announced <= 19 + s.max_gap
+    first = max(join, announced)
+    assert not sent[join:first, 1].any()
+    if first < K:  # no memory: its first transmission uses its initial range
+        assert sent[first, 1] and ranges[first, 1] == s.agents[1].range
 
 
 @pytest.mark.integration

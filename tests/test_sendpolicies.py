@@ -27,7 +27,7 @@ from rangeswarm.model.sendpolicies import (
     SendSpec,
     resolve,
 )
-from rangeswarm.spec.engines import require_lockstep, require_realtime
+from rangeswarm.spec.engines import require_lockstep
 from rangeswarm.spec.scenario import (
     Crash,
     Faults,
@@ -271,12 +271,8 @@ def test_scenario_keys_round_trip_and_bad_values_fail_in_one_line() -> None:
     with pytest.raises(ScenarioError, match=r"^policy.max_gap: must be >= 1"):
         replace(s, max_gap=0)
     crashing = replace(s, faults=Faults(crashes=(Crash(agent=0, step=2, restart=5),)))
-    assert simulate(crashing).up[2:5, 0].sum() == 0  # taken by the simulator (issue 24)
+    assert simulate(crashing).up[2:5, 0].sum() == 0  # taken now (issue 24): no refusal
     require_lockstep(crashing, "the lockstep clock")
-    with pytest.raises(ScenarioError, match=r"^faults.crash: the real-time clock does not "
-                       r"take crash faults with a send policy yet \(use the lockstep clock"):
-        require_realtime(crashing)
-    require_realtime(replace(crashing, send_policy="schedule"))  # its own tables: taken
     text = to_toml(s).replace("max_gap = 4", "max_gap = 4\nevery = 2")
     with pytest.raises(ScenarioError, match="every"):
         loads_bytes(text.encode(), "x.toml")
@@ -303,13 +299,18 @@ def test_sweep_takes_the_send_policy_as_a_parameter() -> None:
     assert parse_param("policy.max_gap=5,10") == ("max_gap", [5, 10])
 
 
+def drifting_paper() -> Scenario:
+    """The paper's team, 200 steps, safe_rt and selftriggered, on drifting clocks."""
+    paper = replace(load("paper"), steps=200).with_policy("safe_rt")
+    drifts = (0.0, 0.011, -0.013, 0.017)
+    return replace(paper, send_policy="selftriggered", agents=tuple(
+        replace(a, drift=d) for a, d in zip(paper.agents, drifts, strict=True)))
+
+
 def test_realtime_agents_decide_their_sends_too() -> None:
     """The real-time agents (virtual clock, drifting clocks): selftriggered with safe_rt
     completes, converges, keeps every edge and transmits less than every step."""
-    paper = replace(load("paper"), steps=200).with_policy("safe_rt")
-    drifts = (0.0, 0.011, -0.013, 0.017)
-    s = replace(paper, send_policy="selftriggered", agents=tuple(
-        replace(a, drift=d) for a, d in zip(paper.agents, drifts, strict=True)))
+    s = drifting_paper()
     w = run_virtual(s)
     assert w.final and w.completed == 200
     assert np.ptp(w.positions[200], axis=0).max() < 1e-3
@@ -332,3 +333,26 @@ def test_stress_trials_compares_send_policies_on_the_same_trials() -> None:
         assert by[("selftriggered", t)]["lost_edges"] == 0
     assert rs.stress_trials(5, 2, schedule="sync", policies="safe", steps=30,
                             send="selftriggered", max_gap=3).rows()[0]["max_gap"] == 3
+
+
+def test_realtime_agents_restart_at_the_step_they_announced() -> None:
+    """The real-time clock's crashes under a send policy (virtual clock, the channel's
+    RtService, no start-up delay): agent 0, killed at its own step 3 after announcing 9 and
+    restarted at 5, transmits first at 9 (the crash-free run's next step: both runs are
+    equal until the crash); every lost edge falls in a crash window (a down receiver, or a
+    restarted sender's first transmissions); the team converges."""
+    s = drifting_paper()
+    crashes = (Crash(0, 3, 5), Crash(1, 40, 50), Crash(3, 100))
+    w = run_virtual(replace(s, faults=Faults(crashes=crashes)))
+    free = run_virtual(s)
+    assert w.final and np.ptp(w.positions[200, :3], axis=0).max() < 1e-3
+    announced = int(np.flatnonzero(free.sent[3:, 0])[0]) + 3
+    assert announced == 9 and np.flatnonzero(w.sent[:12, 0]).tolist()[:3] == [0, 1, 9]
+    # agent 1 announced 40, its crash step (the run with agent 0's crash alone says so: it
+    # equals this one until 40): it transmits at its restart; agent 3 never again
+    first = run_virtual(replace(s, faults=Faults(crashes=crashes[:1])))
+    assert first.sent[40, 1] and w.sent[50, 1]
+    assert not w.sent[40:50, 1].any() and not w.sent[100:, 3].any()
+    windows = [(c.step, (c.restart or s.steps) + s.max_gap) for c in crashes]
+    for k in np.flatnonzero(w.lost.sum(axis=1)):
+        assert any(a <= k <= b for a, b in windows), k

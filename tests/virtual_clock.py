@@ -8,10 +8,12 @@ channel's ``RtService`` (the very object the channel process uses) and every age
 ``lag(j, k)`` after its due time (a busy machine), each report reaches the channel
 ``transit(j, k)`` model seconds after its tick (in order per agent), each delivery and ack
 reaches its agent ``back(j, k)`` after the channel publishes it, all through the wire
-codec; ``crash`` kills agents for good at their own steps (the scenario's crash faults,
-handled by the service as the channel process handles them). ``drift``: the clocks' true
-drifts (default: the declared ones); ``agent``: how each agent's state is made (a test
-agent that misbehaves; default ``RtAgent``). Speed 1, epoch 0.
+codec; ``crash`` kills agents for good at their own steps, and the scenario's own crash
+faults kill and restart them (handled by the service as the channel process handles them;
+a restart starts a fresh agent at the due time of its own restart step, with a new inbox,
+told what the channel process tells a fresh process, and no start-up delay). ``drift``:
+the clocks' true drifts (default: the declared ones); ``agent``: how each agent's state
+is made (a test agent that misbehaves; default ``RtAgent``). Speed 1, epoch 0.
 """
 
 from __future__ import annotations
@@ -25,7 +27,7 @@ import selectors
 from collections.abc import Callable
 from typing import Any
 
-from rangeswarm.agents.realtime import RtAgent, tick_loop
+from rangeswarm.agents.realtime import RtAgent, join_step, tick_loop
 from rangeswarm.channel.rtfaults import RtFaults
 from rangeswarm.channel.rtservice import RtService
 from rangeswarm.engine.rtworld import Outgoing, RtWorld
@@ -113,10 +115,28 @@ async def _run(loop: VirtualLoop, s: Scenario, transit: Delay, back: Delay,
     faults = RtFaults(s, drifts, 1.0)
     faults.t0 = 0.0
     ticks: list[asyncio.Task[None]] = []
+    start = RtStart(0.0, 1.0)
+    respawns = [0]  # restarts scheduled, not yet started
 
-    def crash(i: int, _k: int, _restart: int) -> None:  # the process is killed: no restart
-        world.gone[i] = True
+    def crash(i: int, _k: int, restart: int) -> None:  # the process is killed
         ticks[i].cancel()
+        if restart < 0:
+            world.gone[i] = True
+        else:
+            respawns[0] += 1
+            loop.call_at(faults.due_time(i, restart), respawn, i, restart)
+
+    def respawn(i: int, r: int) -> None:  # a fresh process, as channel.realtime starts one
+        respawns[0] -= 1
+        world.resume(i, loop.time())
+        told = int(service.announced[i])
+        fresh = make(s, i, fast)
+        fresh.resume(join_step(start, s.T, drifts[i], r, K, loop.time()),
+                     world.latest[i].copy(), told if s.decides_sends and told >= 0 else None)
+        inboxes[i], on_way[i] = asyncio.Queue(), []  # the killed process's queue died with it
+        ticks[i] = asyncio.create_task(tick_loop(fresh, inboxes[i], start, Link(i), drifts[i],
+                                                 clock=_Late(loop, i, lag)))
+        everything.append(ticks[i])
     inboxes: list[asyncio.Queue[Any]] = [asyncio.Queue() for _ in range(n)]
     on_way: list[list[tuple[float, int, Any]]] = [[] for _ in range(n)]
     order = itertools.count()
@@ -150,12 +170,13 @@ async def _run(loop: VirtualLoop, s: Scenario, transit: Delay, back: Delay,
             service.on_report(self.queue.popleft(), loop.time())
 
     agents = [make(s, j, fast) for j in range(n)]
-    start = RtStart(0.0, 1.0)
     ticks += [asyncio.create_task(tick_loop(a, inboxes[j], start, Link(j), drifts[j],
                                             clock=_Late(loop, j, lag)))
               for j, a in enumerate(agents)]
-    await asyncio.gather(*ticks, return_exceptions=True)
-    for task in ticks:
+    everything = list(ticks)  # with the restarted agents' ticks
+    while respawns[0] or not all(task.done() for task in everything):
+        await asyncio.sleep(s.T)  # virtual time: free
+    for task in everything:
         if not task.cancelled() and task.exception() is not None:
             raise task.exception()  # type: ignore[misc]
     while not world.final or service.held:  # reports and held deliveries on their way

@@ -4,7 +4,8 @@ clock's events.jsonl): ``{"kind", "agent", "step", "time", ...}``.
 ``agent`` is the 0-based id (None for the channel itself), ``step`` the step (under the
 real-time clock the agent's own step, or a channel restart's nominal step), ``time`` the
 seconds since the clock started (summary.json's ``epoch``, wall clock), then the kind's own
-fields: a death's ``why``, a crash's ``restart``, a restart's ``position``, ...
+fields: a death's ``why``, a crash's ``restart``, a restart's ``position`` (and under a
+send policy ``announced``, the next_k the fresh process is told), ...
 """
 
 from __future__ import annotations

@@ -1,5 +1,4 @@
-"""Which engine takes which scenario: the faults that only the real-time clock has, and what
-that clock does not do yet."""
+"""Which engine takes which scenario: the faults that only the real-time clock has."""
 
 from __future__ import annotations
 
@@ -19,12 +18,3 @@ def require_lockstep(scenario: Scenario, engine: str) -> None:
     if keys:
         raise ScenarioError(f"faults.{keys[0]}: {engine} has no notion of it (a real-time "
                             "fault: use swarm run --clock realtime)")
-
-
-def require_realtime(scenario: Scenario) -> None:
-    """Raise ScenarioError if ``scenario`` asks the real-time clock for what only the lockstep
-    clock and the simulator do: a crash restart under a send policy (docs/semantics.md §6)."""
-    if scenario.decides_sends and scenario.faults.crashes:
-        raise ScenarioError("faults.crash: the real-time clock does not take crash faults with "
-                            "a send policy yet (use the lockstep clock, or policy.send = "
-                            "\"schedule\")")
