@@ -285,3 +285,14 @@ def test_send_policy_not_a_function_of_a_send_input(send: str, tmp_path: Path) -
     one_line(swarm("simulate", "paper", "--send", send, "--no-record", "--quiet",
                    "--out", str(tmp_path / "r")), "send policy")
 
+
+
+def test_crash_faults_with_a_send_policy_are_no_longer_refused(tmp_path: Path) -> None:
+    # issue 24: the scenario was refused with one line, exit 2; the simulator takes it now
+    path = tmp_path / "crash.toml"
+    path.write_text(PAPER_TOML.replace("steps = 400", "steps = 30") + (
+        "\n[faults]\n\n[[faults.crash]]\nagent = 1\nstep = 5\nrestart = 9\n"))
+    ok = swarm("simulate", str(path), "--send", "selftriggered", "--no-record", "--quiet",
+               "--out", str(tmp_path / "sim"))
+    assert ok.returncode == 0, ok.stderr
+    assert json.loads((tmp_path / "sim" / "summary.json").read_text())["down_agent_steps"] == 4
