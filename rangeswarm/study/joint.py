@@ -1,0 +1,85 @@
+"""The joint clairvoyant bound (docs/stress.md, "/joint"): the least energy any choice of
+transmission instants and ranges could have cost without losing an edge, along a trace's
+realised trajectory.
+
+Agent i's first transmission is the trace's (at step s_i, with its initial range d_i[0]);
+later instants are free, gaps in [1, max_gap], the last within max_gap of the end (the next
+one falls beyond the run, as a send policy's does); a step at which i is down is an instant
+that costs nothing (a send policy's instant while crashed: no transmission). Every lossless
+later transmission at t' reaches every agent R_i reached at s_i, and everyone within
+``c_i[t]`` of i at i's previous transmission t, so it costs at least ``epsilon *
+max(c_i[t'], m_i(t, t'))^alpha`` (``reach_floor``, ``step_costs``); the minimum over instant
+sequences is a shortest path (``joint_energies``).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from rangeswarm.model.faults import alive_table
+from rangeswarm.model.laws import BoolArray, FloatArray, IntArray, pairwise_distances
+from rangeswarm.runs.trace import Trace
+from rangeswarm.study.audit import in_range
+
+
+def first_sends(trace: Trace) -> IntArray:
+    """(N,): s_i, the step of each agent's first transmission (-1: none in the run)."""
+    sent = trace.sent
+    out: IntArray = np.where(sent.any(axis=0), np.argmax(sent, axis=0), -1)
+    return out
+
+
+def reach_floor(trace: Trace) -> FloatArray:
+    """(K, N): c_i[t] = max over j in R_i of ||r_i[t] - r_j[t]|| (0 where R_i is empty or i
+    never transmits), R_i the agents in range at i's first transmission."""
+    first = first_sends(trace)
+    n = first.size
+    reach = in_range(trace)[np.maximum(first, 0), np.arange(n)] & (first >= 0)[:, None]
+    dist = pairwise_distances(trace.positions[:-1])  # (K, N, N)
+    out: FloatArray = np.max(np.where(reach[None], dist, 0.0), axis=-1)
+    return out
+
+
+def step_costs(trace: Trace, max_gap: int) -> FloatArray:
+    """(K, max_gap, N): [t, g - 1, i] the least energy of i's instant t + g after its
+    instant t (inf beyond the run; 0 where i is down at t + g): ``epsilon * max(c_i[t + g],
+    m)^alpha``, m the farthest at t + g of B_i(t) = {j != i up at t, within c_i[t] at t} if
+    i is up at t (it transmitted then, with a range >= c_i[t]), else 0."""
+    e = trace.scenario.energy
+    steps, n = trace.sent.shape
+    dist = pairwise_distances(trace.positions[:-1])  # (K, N, N)
+    c = reach_floor(trace)
+    alive: BoolArray = alive_table(n, steps, trace.scenario.faults.crash_triples())
+    near = (dist <= c[..., None]) & alive[:, None, :] & ~np.eye(n, dtype=np.bool_)
+    out: FloatArray = np.full((steps, max_gap, n), np.inf)
+    for g in range(1, min(max_gap, steps - 1) + 1):
+        m = np.max(np.where(near[:-g], dist[g:], 0.0), axis=-1)  # (K - g, N)
+        need = np.maximum(c[g:], np.where(alive[:-g], m, 0.0))
+        out[:-g, g - 1] = np.where(alive[g:], e.epsilon * need ** e.alpha, 0.0)
+    return out
+
+
+def joint_energies(trace: Trace, max_gap: int | None = None) -> FloatArray:
+    """(N,): per agent the joint bound, the cheapest instant sequence under ``step_costs``
+    (``max_gap``: the scenario's ``[policy] max_gap`` if None); 0 for an agent that never
+    transmits. O(K max_gap N) after the costs."""
+    gap = trace.scenario.max_gap if max_gap is None else max_gap
+    steps, n = trace.sent.shape
+    first = first_sends(trace)
+    e = trace.scenario.energy
+    w = step_costs(trace, gap)
+    best = np.full((steps, n), np.inf)  # best[t, i]: cheapest sequence ending at instant t
+    cols = np.flatnonzero(first >= 0)
+    best[first[cols], cols] = e.epsilon * trace.scenario.initial_ranges()[cols] ** e.alpha
+    for t in range(1, steps):
+        g = min(gap, t)
+        via = best[t - g:t][::-1] + w[t - np.arange(1, g + 1), np.arange(g)]  # (g, N)
+        best[t] = np.minimum(best[t], via.min(axis=0))
+    last = np.arange(steps)[:, None] >= steps - gap  # instants within max_gap of the end
+    out: FloatArray = np.where(first >= 0, np.where(last, best, np.inf).min(axis=0), 0.0)
+    return out
+
+
+def joint_energy(trace: Trace, max_gap: int | None = None) -> float:
+    """The joint clairvoyant bound: the sum of ``joint_energies``."""
+    return float(np.sum(joint_energies(trace, max_gap)))
