@@ -6,7 +6,8 @@ policy) is cut into batches of trials, each run by ``run_batch`` with ``simulate
 (locally, or on a Dask cluster: rangeswarm.study.cluster), and every trace is audited: lost edges
 and the first one (and how many are numerical: rangeswarm.model.numerical), consensus within K
 and the time and energy it took (medians with bootstrap intervals: rangeswarm.study.bootstrap),
-total energy against the fixed-range baseline and against the clairvoyant lower bound.
+total energy against the fixed-range baseline and against the clairvoyant lower bounds (of
+the trace's instants, and of any instants: rangeswarm.study.joint).
 Trials that lose an edge are written as scenario TOML files that replay them exactly.
 """
 
@@ -34,6 +35,7 @@ from rangeswarm.study.audit import Edge, clairvoyant_energy, first_lost_edge
 from rangeswarm.study.bootstrap import median_interval
 from rangeswarm.study.csvfile import write_csv
 from rangeswarm.study.generate import default_T, draw_crashes, random_scenario
+from rangeswarm.study.joint import joint_energy
 
 
 class Progress(Protocol):
@@ -103,6 +105,7 @@ class TrialResult:
     consensus_time: float | None = None  # consensus_step * T (None: never within K)
     consensus_energy: float | None = None  # energy of steps 0..consensus_step - 1
     transmissions: int = 0  # transmissions of all agents in the trial
+    joint_bound: float = 0.0  # the joint clairvoyant bound (any instants, max_gap)
 
 
 @dataclass(frozen=True)
@@ -194,7 +197,7 @@ def audit(trial: int, trace: Trace) -> TrialResult:
         numerical_lost_edges=summary["numerical_lost_edges"],
         consensus_time=None if c is None else c * trace.scenario.T,
         consensus_energy=None if c is None else float(trace.energy[:c].sum()),
-        transmissions=summary["transmissions"],
+        transmissions=summary["transmissions"], joint_bound=joint_energy(trace),
     )
 
 
@@ -347,6 +350,7 @@ def policy_summary(result: StressResult, policy: str) -> dict[str, Any]:
     q1, med, q3 = _quartiles(energy)
     to_fixed = [r.energy / r.fixed_energy if r.fixed_energy > 0 else 1.0 for r in rows]
     to_bound = [r.energy / r.bound if r.bound > 0 else 1.0 for r in rows]
+    to_joint = [r.energy / r.joint_bound if r.joint_bound > 0 else 1.0 for r in rows]
     seed = result.config.seed
     horizon_free = {
         f"{name}_{stat}": value
@@ -371,6 +375,7 @@ def policy_summary(result: StressResult, policy: str) -> dict[str, Any]:
         "energy_mean": statistics.fmean(energy),
         "vs_fixed_median": float(np.median(to_fixed)),
         "vs_bound_median": float(np.median(to_bound)),
+        "vs_joint_median": float(np.median(to_joint)),
         "transmissions_median": float(np.median([r.transmissions for r in rows])),
     }
 
@@ -393,7 +398,7 @@ TRIAL_COLUMNS = ("point", *CONFIG_COLUMNS, "policy", "trial", "trial_seed", "ene
                  "fixed_energy", "bound", "lost_edges", "numerical_lost_edges",
                  "first_lost_step", "first_lost_sender", "first_lost_receiver",
                  "consensus_step", "consensus_time", "consensus_energy", "final_spread",
-                 "transmissions", "transmissions_per_agent", "reproducer")
+                 "transmissions", "transmissions_per_agent", "reproducer", "joint_bound")
 
 
 def tidy_rows(results: StressResult | Sequence[StressResult]) -> list[dict[str, Any]]:
@@ -415,7 +420,7 @@ def tidy_rows(results: StressResult | Sequence[StressResult]) -> list[dict[str, 
                 "consensus_energy": t.consensus_energy, "final_spread": t.final_spread,
                 "transmissions": t.transmissions,
                 "transmissions_per_agent": t.transmissions / r.config.agents,
-                "reproducer": t.reproducer,
+                "reproducer": t.reproducer, "joint_bound": t.joint_bound,
             })
     return out
 

@@ -36,7 +36,7 @@ def format_table(results: StressResult | Sequence[StressResult],
              + (f"; swept: {', '.join(grid.axes)}" if grid.axes else "")]
     shown = [*grid.axes, *varying]
     figures = ("lossy", "lost", "num", "consensus", "t_cons", "E_cons",
-               "energy med", "IQR", "/fixed", "/bound")
+               "energy med", "IQR", "/fixed", "/bound", "/joint")
     rows = []
     for r in points:
         cols = r.config.columns()
@@ -47,7 +47,8 @@ def format_table(results: StressResult | Sequence[StressResult],
                 str(s["numerical_lost_edges"]), f"{s['consensus_rate']:.1%}",
                 _interval(s, "consensus_time"), _interval(s, "consensus_energy"),
                 f"{s['energy_median']:.4g}", f"{s['energy_iqr']:.4g}",
-                f"{s['vs_fixed_median']:.3f}", f"{s['vs_bound_median']:.3f}"])
+                f"{s['vs_fixed_median']:.3f}", f"{s['vs_bound_median']:.3f}",
+                f"{s['vs_joint_median']:.3f}"])
     head_row = [*shown, "policy", *figures]
     width = [max(len(h), *(len(row[i]) for row in rows)) for i, h in enumerate(head_row)]
     left = len(shown) + 1  # parameters and policy: left-aligned; figures: right-aligned
@@ -57,8 +58,9 @@ def format_table(results: StressResult | Sequence[StressResult],
     lines.append("lossy: trials with a lost edge; num: lost edges beyond the range by at most "
                  "the tolerance (numerical)\nt_cons, E_cons: median time and energy to "
                  "consensus [95 % bootstrap interval] (inf: not reached within K); /fixed, "
-                 "/bound: medians of per-trial ratios\nto the fixed-range energy and to the "
-                 "clairvoyant bound")
+                 "/bound, /joint: medians of per-trial ratios\nto the fixed-range energy, to "
+                 "the clairvoyant bound of the same instants and to the joint bound (any "
+                 "instants, gaps <= max_gap)")
     return "\n".join(lines)
 
 
