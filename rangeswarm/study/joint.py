@@ -5,7 +5,7 @@ realised trajectory.
 Agent i's first transmission is the trace's (at step s_i, with its initial range d_i[0]);
 later instants are free, gaps in [1, max_gap], the last within max_gap of the end (the next
 one falls beyond the run, as a send policy's does); a step at which i is down is an instant
-that costs nothing (a send policy's instant while crashed: no transmission). Every lossless
+that costs nothing (a table's instant while crashed: no transmission). Every lossless
 later transmission at t' reaches every agent R_i reached at s_i, and everyone within
 ``c_i[t]`` of i at i's previous transmission t, so it costs at least ``epsilon *
 max(c_i[t'], m_i(t, t'))^alpha`` (``reach_floor``, ``step_costs``); the minimum over instant
@@ -29,13 +29,15 @@ def first_sends(trace: Trace) -> IntArray:
     return out
 
 
-def reach_floor(trace: Trace) -> FloatArray:
+def reach_floor(trace: Trace, dist: FloatArray | None = None) -> FloatArray:
     """(K, N): c_i[t] = max over j in R_i of ||r_i[t] - r_j[t]|| (0 where R_i is empty or i
-    never transmits), R_i the agents in range at i's first transmission."""
+    never transmits), R_i the agents in range at i's first transmission. ``dist``: the
+    trace's (K, N, N) distances, if already computed."""
     first = first_sends(trace)
     n = first.size
     reach = in_range(trace)[np.maximum(first, 0), np.arange(n)] & (first >= 0)[:, None]
-    dist = pairwise_distances(trace.positions[:-1])  # (K, N, N)
+    if dist is None:
+        dist = pairwise_distances(trace.positions[:-1])  # (K, N, N)
     out: FloatArray = np.max(np.where(reach[None], dist, 0.0), axis=-1)
     return out
 
@@ -48,7 +50,7 @@ def step_costs(trace: Trace, max_gap: int) -> FloatArray:
     e = trace.scenario.energy
     steps, n = trace.sent.shape
     dist = pairwise_distances(trace.positions[:-1])  # (K, N, N)
-    c = reach_floor(trace)
+    c = reach_floor(trace, dist)
     alive: BoolArray = alive_table(n, steps, trace.scenario.faults.crash_triples())
     near = (dist <= c[..., None]) & alive[:, None, :] & ~np.eye(n, dtype=np.bool_)
     out: FloatArray = np.full((steps, max_gap, n), np.inf)
