@@ -38,6 +38,8 @@ def test_safety_claims_hold_in_a_stress_run(kind: str) -> None:
         assert r.bound > 0 and r.fixed_energy > 0
         if r.lost_edges == 0:
             assert r.bound <= r.energy * (1 + 1e-12)
+            # every kind here keeps gaps <= 9 < max_gap = 10 to the end (docs/stress.md)
+            assert 0 < r.joint_bound <= r.bound * (1 + 1e-12)
     # issue 5: safe spends less than lemma on the stress averages (median per-trial ratio;
     # 0.88 to 0.94 here, docs/stress.md has the 1000-trial figures)
     energy = {p: {r.trial: r.energy for r in result.rows(p)} for p in ("lemma", "safe")}
