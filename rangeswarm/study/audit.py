@@ -29,13 +29,15 @@ def previous_send(sent: BoolArray) -> IntArray:
     return out
 
 
-def in_range(trace: Trace) -> BoolArray:
+def in_range(trace: Trace, dist: FloatArray | None = None) -> BoolArray:
     """(K, N, N): [k, i, j] j was within i's range at i's step-k transmission and up.
 
     The lost edges of docs/semantics.md §4: with delivery loss this includes the dropped deliveries
-    (``delivered`` does not), exactly as the simulator counts lost edges.
+    (``delivered`` does not), exactly as the simulator counts lost edges. ``dist``: the
+    trace's (K, N, N) distances, if already computed.
     """
-    dist = pairwise_distances(trace.positions[:-1])
+    if dist is None:
+        dist = pairwise_distances(trace.positions[:-1])
     ranges = np.where(trace.sent, trace.ranges, 0.0)
     alive = alive_table(trace.sent.shape[1], trace.steps, trace.scenario.faults.crash_triples())
     out: BoolArray = delivery(dist, ranges, trace.sent) & alive[:, None, :]

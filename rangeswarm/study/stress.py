@@ -35,7 +35,7 @@ from rangeswarm.study.audit import Edge, clairvoyant_energy, first_lost_edge
 from rangeswarm.study.bootstrap import median_interval
 from rangeswarm.study.csvfile import write_csv
 from rangeswarm.study.generate import default_T, draw_crashes, random_scenario
-from rangeswarm.study.joint import joint_energy
+from rangeswarm.study.joint import joint_energy, joint_energy_many
 
 
 class Progress(Protocol):
@@ -185,7 +185,8 @@ def trial_scenarios(cfg: StressConfig, start: int = 0, stop: int | None = None) 
                                                                  else stop)]
 
 
-def audit(trial: int, trace: Trace) -> TrialResult:
+def audit(trial: int, trace: Trace, joint: float | None = None) -> TrialResult:
+    """The trial's row (``joint``: its joint bound if already computed)."""
     summary = trace.summary()
     c = summary["consensus_step"]
     return TrialResult(
@@ -197,7 +198,8 @@ def audit(trial: int, trace: Trace) -> TrialResult:
         numerical_lost_edges=summary["numerical_lost_edges"],
         consensus_time=None if c is None else c * trace.scenario.T,
         consensus_energy=None if c is None else float(trace.energy[:c].sum()),
-        transmissions=summary["transmissions"], joint_bound=joint_energy(trace),
+        transmissions=summary["transmissions"],
+        joint_bound=joint_energy(trace) if joint is None else joint,
     )
 
 
@@ -209,9 +211,9 @@ def run_batch(cfg: StressConfig, policy: str, start: int, stop: int,
     scenarios = [s.with_policy(policy) for s in trial_scenarios(cfg, start, stop)]
     traces = simulate_batch(scenarios, None if tick is None else
                             lambda k, steps: tick(k, 2 * steps))
-    rows = []
+    rows, joints = [], joint_energy_many(traces)  # one shortest-path loop for the batch
     for i, trace in enumerate(traces):
-        rows.append(audit(start + i, trace))
+        rows.append(audit(start + i, trace, joints[i]))
         if tick is not None:
             tick(len(traces) + i + 1, 2 * len(traces))
     return rows
