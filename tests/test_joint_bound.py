@@ -19,7 +19,13 @@ from rangeswarm.runs.trace import Trace
 from rangeswarm.spec.scenario import AgentSpec, Allow, Crash, Faults, Scenario
 from rangeswarm.study.audit import clairvoyant_energy
 from rangeswarm.study.generate import random_scenario
-from rangeswarm.study.joint import first_sends, joint_energies, joint_energy, step_costs
+from rangeswarm.study.joint import (
+    first_sends,
+    joint_energies,
+    joint_energy,
+    joint_energy_many,
+    step_costs,
+)
 
 SENDS = ["schedule", "every_step", "selftriggered", "test_sendpolicies:erratic"]
 TABLES = ["sync", "periodic:1-4", "random:1-5", "at:1-3", "bursty:2-6"]
@@ -163,3 +169,15 @@ def test_a_crashed_agent_costs_nothing_while_down() -> None:
     far = np.hypot(*(back.positions[18:21, 1] - back.positions[18:21, 0]).T)
     assert far.min() > 1.0  # the middle agent moved, towards agent 2 and away from 0
     assert joint_energies(back)[0] == 1.0 + far.min() ** 2
+
+
+def test_a_batch_of_traces_gives_each_traces_own_bound() -> None:
+    runs = [replace(random_scenario(n, seed=seed, schedule="random:1-5", policy="safe",
+                                    steps=steps), max_gap=gap)
+            for n, seed, steps, gap in [(3, 1, 30, 4), (3, 2, 30, 4), (3, 3, 30, 6),
+                                        (4, 4, 30, 6), (4, 5, 20, 6), (4, 6, 20, 6)]]
+    traces = [simulate(s) for s in runs]
+    alone = [joint_energy(t) for t in traces]
+    assert len(set(alone)) == len(alone)
+    for budget in (1, 500, 1 << 22):  # one trace per loop, some, all of a shape
+        assert joint_energy_many(traces, budget) == alone
