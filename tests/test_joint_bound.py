@@ -61,8 +61,7 @@ def test_energy_above_clairvoyant_above_joint(n: int, seed: int, send: str, tabl
                                               max_gap: int, policy: str, crash: int | None,
                                               loss: float) -> None:
     s = random_scenario(n, seed=seed, schedule=table, policy=policy, steps=60)
-    crashes = () if crash is None or send != "schedule" else (  # crashes: tables only
-        Crash(n - 1, crash, crash + 9 if seed % 2 else None),)
+    crashes = () if crash is None else (Crash(n - 1, crash, crash + 9 if seed % 2 else None),)
     s = replace(s, send_policy=send, max_gap=max_gap, faults=Faults(loss=loss, crashes=crashes))
     t = simulate(s)
     joint = joint_energy(t)
