@@ -37,14 +37,19 @@ def _disagreement(recorded: Trace, trace: Trace, steps: int) -> str | None:
 
 def read_back(rrd: Path, trace: Trace) -> tuple[int, str | None]:
     """(how many of the run's steps the recording holds, what it lacks: None if nothing)."""
+    from rangeswarm.viz.instants import disagreement
     from rangeswarm.viz.review import read_recording
 
     try:
-        recorded = read_recording(rrd).trace
+        recording = read_recording(rrd)
     except (OSError, ValueError) as exc:  # missing, unreadable, or without a scenario
         return 0, f"everything: {exc}"
+    recorded = recording.trace
     got, want = min(recorded.steps, trace.steps), trace.steps
-    if (name := _disagreement(recorded, trace, got)) is not None:
+    name = _disagreement(recorded, trace, got)
+    if name is None and recording.instants is not None:  # the views drawn from ``sent``
+        name = disagreement(recording.instants, trace.sent, got)
+    if name is not None:
         return 0, f"agreement with the run's trace ({name} differ)"
     if got < want:
         return got, f"steps {got}..{want - 1} (it holds {got} of the run's {want} steps)"

@@ -21,6 +21,9 @@ emulator. Per step k it logs, on timelines ``step`` (k) and ``sim_time`` (k T):
   often ten times larger and would flatten the other lines), ``series/spread``: the curves
   of the paper's figures; ``series/log_spread``: log10 of the spread beside log10 of the
   consensus tolerance (Rerun 0.41's plots have no log axis);
+- ``series/instants``, ``series/transmissions`` and ``world/senders``: each agent's
+  transmission instants, its running count of them, and a ring around this step's
+  senders (rangeswarm.viz.instants);
 - ``data/step``: exact copies of what ``swarm review`` reads back (AnyValues).
 
 The scenario TOML is logged once as the static TextDocument ``scenario``.
@@ -36,6 +39,7 @@ import rerun.blueprint as rrb
 from rangeswarm.model.laws import BoolArray, FloatArray, delivery, pairwise_distances, spread
 from rangeswarm.model.numerical import is_numerical
 from rangeswarm.spec.scenario import Scenario, to_toml
+from rangeswarm.viz import instants
 from rangeswarm.viz.palette import (
     FEW,
     FIXED_COLOR,
@@ -49,7 +53,7 @@ from rangeswarm.wire.telemetry import EndRecord, EventRecord, StepRecord
 
 TIMELINES = ("step", "sim_time")
 WORLD = ("world/agents", "world/ranges", "world/links", "world/trails", "world/lost",
-         "world/grid", "world/ticks")
+         "world/grid", "world/ticks", instants.SENDERS)
 LABELLED = 16  # agents' labels shown up to this many agents,
 LABEL_GAP = 0.04  # while no two are closer than this share of the initial view's extent
 LOG_FLOOR = 10.0  # decades below the tolerance where log10(spread) stops (0 has no log)
@@ -136,8 +140,9 @@ def log_spread(spread_k: np.ndarray, tolerance: float) -> np.ndarray:
 
 
 def blueprint(scenario: Scenario) -> rrb.Blueprint:
-    """World on the left; ranges, energy and spread curves and the event log on the right.
-    Above FEW agents the per-agent legends are hidden (hover names a line)."""
+    """World and transmission instants on the left; ranges, transmissions, energy and
+    spread curves and the event log on the right. Above FEW agents the per-agent legends
+    are hidden (hover names a line)."""
     few = scenario.n <= FEW
     since_start = [
         rrb.VisibleTimeRange(t, start=rrb.TimeRangeBoundary.infinite(),
@@ -149,12 +154,14 @@ def blueprint(scenario: Scenario) -> rrb.Blueprint:
         overrides={"world/trails": rrb.VisibleTimeRanges(since_start),
                    "world/lost": rrb.VisibleTimeRanges(since_start)},
     )
+    sends, counts = instants.views(scenario.T, scenario.n)
     return rrb.Blueprint(
         rrb.Horizontal(
-            world,
+            rrb.Vertical(world, sends, row_shares=[3, 1]),
             rrb.Vertical(
                 rrb.TimeSeriesView(origin="series/range", name="transmit ranges",
                                    plot_legend=rrb.PlotLegend("RightTop", visible=few)),
+                counts,
                 rrb.TimeSeriesView(origin="series/energy", name="cumulative energy",
                                    plot_legend=rrb.PlotLegend("LeftTop", visible=few)),
                 rrb.TimeSeriesView(origin="series/fixed",
@@ -164,7 +171,7 @@ def blueprint(scenario: Scenario) -> rrb.Blueprint:
                                    name="log10 spread (max distance) and tolerance",
                                    plot_legend=rrb.PlotLegend("RightTop")),
                 rrb.TextLogView(origin="events", name="events"),
-                row_shares=[3, 3, 2, 2, 2],
+                row_shares=[3, 2, 3, 2, 2, 2],
             ),
             column_shares=[3, 2],
         ),
@@ -205,6 +212,7 @@ class Recorder:
         self.radius = 0.02 * max(1.0, float(spread(scenario.positions())))
         low, high = padded_box(scenario)
         self.extent = float(np.max(high - low))
+        self.instants = instants.Instants(self.names, self.colors, self.radius)
         stream.send_blueprint(blueprint(scenario), make_active=True, make_default=True)
         self._static()
 
@@ -238,6 +246,7 @@ class Recorder:
             colors=[TEAM_COLOR, FIXED_COLOR], names=[f"team, {s.policy}",
                                                      "team, fixed initial ranges"],
             widths=[2.5, 2.5]), static=True)
+        self.instants.static(log)
         log("series/spread", rr.SeriesLines(colors=[SPREAD_COLOR], names=["spread"],
                                             widths=2.0), static=True)
         log("series/log_spread", rr.SeriesLines(
@@ -247,7 +256,8 @@ class Recorder:
         self._time(0)
         log("events", rr.TextLog(
             f"run {self.run or '?'}: scenario {s.name}, {s.n} agents, {s.steps} steps planned, "
-            f"policy {s.policy}", level=rr.TextLogLevel.INFO, color=INFO_COLOR))
+            f"policy {s.policy}, send policy {s.send_policy}", level=rr.TextLogLevel.INFO,
+            color=INFO_COLOR))
 
     def _time(self, k: int) -> None:
         self.stream.set_time("step", sequence=k)
@@ -313,6 +323,7 @@ class Recorder:
         send("world/ranges", rr.Ellipses2D.columns(
             centers=pos[who], half_sizes=np.repeat(ranges[who][:, None], 2, axis=1),
             colors=self.colors[who[1]]).partition(sent.sum(axis=1)))
+        self.instants.send(send, sent, pos, who)
         row, src, dst = np.nonzero(delivered)
         origins = pos[row, src]
         send("world/links", rr.Arrows2D.columns(
@@ -405,6 +416,7 @@ class Recorder:
                 centers=np.zeros((0, 2)), half_sizes=np.zeros((0, 2))))
             self.stream.log("world/links", rr.Arrows2D.from_fields(
                 origins=np.zeros((0, 2)), vectors=np.zeros((0, 2))))
+            self.instants.finish(self.stream.log)
         if end is None:
             text, level = f"stream ended after {self.steps} steps (interrupted)", "WARN"
         else:

@@ -20,6 +20,7 @@ from rerun.chunk import RrdReader
 
 from rangeswarm.runs.trace import Trace
 from rangeswarm.spec.scenario import ScenarioError, parse, toml_document
+from rangeswarm.viz.instants import COUNTS, INSTANTS, Logged, logged
 from rangeswarm.viz.options import RECORDING, VizError
 
 STEP_ENTITY = "/data/step"
@@ -37,13 +38,15 @@ class RecordingError(VizError, ValueError):
 class Recording:
     """A recording read back: the trace of its first ``trace.steps`` consecutive steps, the
     steps logged beyond a gap (never silently dropped: reported), and how many bytes of a
-    truncated file (a recorder killed while writing) could be read (None: all)."""
+    truncated file (a recorder killed while writing) could be read (None: all); the
+    transmission instants' series as logged (None: not in this recording)."""
 
     path: Path
     trace: Trace
     run: str
     beyond_gap: tuple[int, ...]
     salvaged: int | None = None
+    instants: Logged | None = None
 
 
 RRD_HEADER = 12  # b"RRF2", version, options
@@ -123,6 +126,7 @@ def read_recording(path: Path) -> Recording:
     chunks, salvaged = _chunks(path)
     toml_text, run = None, ""
     steps: list[pa.RecordBatch] = []
+    sends: dict[str, list[pa.RecordBatch]] = {f"/{INSTANTS}": [], f"/{COUNTS}": []}
     for chunk in chunks:
         if chunk.entity_path == "/scenario":
             toml_text = _column(chunk.to_record_batch(), "TextDocument:text")[0][0].as_py()
@@ -130,6 +134,8 @@ def read_recording(path: Path) -> Recording:
             run = str(_column(chunk.to_record_batch(), "run")[0][0].as_py())
         elif chunk.entity_path == STEP_ENTITY:
             steps.append(chunk.to_record_batch())
+        elif chunk.entity_path in sends:
+            sends[chunk.entity_path].append(chunk.to_record_batch())
     if toml_text is None:
         raise RecordingError(f"{path}: no scenario in this recording (not made by rangeswarm?)")
     try:
@@ -173,7 +179,8 @@ def read_recording(path: Path) -> Recording:
         dropped=data["dropped"][take],
         up=data["up"][take],
     )
-    return Recording(path=path, trace=trace, run=run, beyond_gap=beyond, salvaged=salvaged)
+    return Recording(path=path, trace=trace, run=run, beyond_gap=beyond, salvaged=salvaged,
+                     instants=logged(sends, n))
 
 
 def review_summary(path: Path) -> dict[str, Any]:
