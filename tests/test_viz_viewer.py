@@ -62,10 +62,14 @@ def test_viewer_screenshot_shows_the_swarm(tmp_path: Path) -> None:
     whole = screenshot(rrd, tmp_path / "whole.png", step=12)
     swarm = screenshot(rrd, tmp_path / "swarm.png", step=12, view="swarm")
     blank = screenshot(empty, tmp_path / "empty.png", step=0, view="swarm")
+    sends = screenshot(rrd, tmp_path / "instants.png", step=30,
+                       view="transmission instants, last 100 steps (row = agent)")
     assert matplotlib.image.imread(whole).shape[:2] == (900, 1400)
     shown, nothing = colour_counts(swarm), colour_counts(blank)
     assert min(shown) > 500, f"agent colours missing from the world view: {shown}"
     assert max(nothing) < 50, f"the empty recording shows agent colours: {nothing}"
+    marks = colour_counts(sends)  # every agent transmits at every step: 31 markers a row
+    assert min(marks) > 200, f"agent colours missing from the instants' view: {marks}"
     # the empty recording's view holds the grey grid and scale only; the run's is coloured
     chroma = [float(np.ptp(matplotlib.image.imread(f)[..., :3], axis=-1).mean())
               for f in (swarm, blank)]
