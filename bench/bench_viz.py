@@ -11,6 +11,11 @@
    --record``): the median time between completed steps (or, if ``emulate`` reports no
    progress, the difference of runs of K and 2K steps); bare and recorded runs
    interleaved; medians of the repeats. Target: at most +20 %.
+4. ``--instants``: what the transmission instants (rangeswarm.viz.instants) add to the
+   recorder: the whole recording of each team with and without their columns, in this
+   process, interleaved, CPU seconds of all its threads (the sinks' included) per step,
+   medians of ``--repeats``: a ratio that a loaded machine does not blur as it does wall
+   time.
 """
 
 from __future__ import annotations
@@ -73,6 +78,34 @@ def record_step(scenario: Scenario, repeats: int, wire: bool) -> float:
     return statistics.median(per_step)
 
 
+def instants_cost(scenario: Scenario, repeats: int) -> tuple[float, float]:
+    """CPU seconds per step of a whole recording (flushed) without and with the instants'
+    columns (without: their static, send and finish do nothing), interleaved."""
+    from rangeswarm.viz import instants
+
+    parts = ("static", "send", "finish")
+    real = {name: getattr(instants.Instants, name) for name in parts}
+    steps = list(records(simulate(scenario)))
+    cpu: dict[bool, list[float]] = {False: [], True: []}
+    with tempfile.TemporaryDirectory() as tmp:
+        for i in range(repeats):
+            for on in (True, False) if i % 2 else (False, True):
+                for name in parts:
+                    setattr(instants.Instants, name,
+                            real[name] if on else lambda *a, **kw: None)
+                with open_sinks(f"inst{i}{on}", Path(tmp) / f"{i}{on}.rrd") as sinks:
+                    t = time.process_time()
+                    recorder = Recorder(sinks.stream, scenario, f"inst{i}")
+                    for record in steps:
+                        recorder.log(record)
+                    recorder.finish(None)
+                    sinks.stream.flush(timeout_sec=30.0)
+                    cpu[on].append((time.process_time() - t) / len(steps))
+    for name in parts:
+        setattr(instants.Instants, name, real[name])
+    return statistics.median(cpu[False]), statistics.median(cpu[True])
+
+
 def emulator_step(scenario: Scenario, record: bool) -> float | None:
     """Lockstep seconds per step of the emulator, or None if it is not installed: the
     median time between completed steps (first 20 dropped) where ``emulate`` reports
@@ -106,8 +139,18 @@ def main() -> None:
     p.add_argument("--emulator-steps", type=int, default=300,
                    help="K of the emulator runs (K and 2K are run; default 300)")
     p.add_argument("--emulator-repeats", type=int, default=3)
+    p.add_argument("--instants", action="store_true",
+                   help="only the cost of the transmission instants (CPU, with and without)")
     args = p.parse_args()
 
+    if args.instants:
+        print("recorder CPU per step in microseconds, without and with the instants "
+              f"(medians of {args.repeats}, interleaved)")
+        for n in args.agents:
+            without, with_ = instants_cost(team(n, args.steps), args.repeats)
+            print(f"N={n:>4}: {without * 1e6:8.1f} {with_ * 1e6:8.1f}  ratio "
+                  f"{with_ / without:.3f}")
+        return
     print("per step in microseconds (medians over repeats)")
     print(f"{'N':>4} {'simulate':>10} {'log':>10} {'decode+log':>11} {'log/sim':>9}")
     for n in args.agents:
