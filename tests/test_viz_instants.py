@@ -10,6 +10,8 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from hypothesis import HealthCheck, given, settings
+from hypothesis import strategies as st
 from test_viz_recording import blueprint_views, entity_rows, record_options
 
 from rangeswarm.cli.main import main
@@ -106,3 +108,40 @@ def test_simulate_records_the_instants_of_a_scheduled_team(tmp_path: Path) -> No
     rrd = record_trace(trace, "sched", record_options(), tmp_path)
     assert rrd is not None
     check_instants(rrd, trace)
+
+
+@settings(max_examples=12, deadline=None,
+          suppress_health_check=[HealthCheck.function_scoped_fixture])
+@given(batch=st.integers(1, 40), steps=st.integers(1, 45))
+def test_the_counts_carry_over_from_batch_to_batch(tmp_path: Path, batch: int,
+                                                  steps: int) -> None:
+    """Whatever the batches the steps are sent in (live: every 0.2 s), the markers and
+    running counts read back are those of the whole trace."""
+    trace = simulate(random_scenario(4, seed=5, schedule="random:1-5", steps=steps))
+    rrd = tmp_path / f"b{batch}-{steps}.rrd"
+    with open_sinks("batches", rrd) as sinks:
+        recorder = Recorder(sinks.stream, trace.scenario, "batches", batch=batch)
+        for r in records(trace):
+            recorder.log(r)
+        recorder.finish(EndRecord(trace.steps, "completed"))
+    got = read_recording(rrd).instants
+    assert got is not None and len(instants.prefix(got.counts)) == trace.steps
+    assert instants.disagreement(got, trace.sent, trace.steps) is None
+
+
+@pytest.mark.integration
+@pytest.mark.timeout(240)
+def test_the_lockstep_emulators_recording_has_the_instants(tmp_path: Path) -> None:
+    """The viz process recording a self-triggered team on the lockstep clock: its instants
+    are the trace's, which is the simulator's."""
+    from rangeswarm.channel.emulator import emulate
+
+    s = replace(load("paper"), steps=60, policy="safe", send_policy="selftriggered")
+    out = tmp_path / "run"
+    trace = emulate(s, out, observer=["--record", str(out / "session.rrd")])
+    np.testing.assert_array_equal(trace.sent, simulate(s).sent)
+    assert not trace.sent.all()
+    summary = json.loads((out / "summary.json").read_text())
+    assert summary["recording"] == {"complete": True, "recorder_exit": 0,
+                                    "recorded_steps": 60}
+    check_instants(out / "session.rrd", trace)
