@@ -27,6 +27,7 @@ from rangeswarm.model.sendpolicies import (
     SendSpec,
     resolve,
 )
+from rangeswarm.runs.trace import Trace
 from rangeswarm.spec.engines import require_lockstep
 from rangeswarm.spec.scenario import (
     Crash,
@@ -158,13 +159,9 @@ def _in_range(trace, k: int, i: int) -> np.ndarray:  # type: ignore[no-untyped-d
     return np.hypot(*(pos - pos[i]).T) <= trace.ranges[k, i]
 
 
-@pytest.mark.parametrize("send", ["selftriggered", "test_sendpolicies:erratic"])
-def test_lockstep_agents_equal_the_simulator(send: str, tmp_path: Path,
-                                              monkeypatch: pytest.MonkeyPatch) -> None:
-    monkeypatch.syspath_prepend(str(ROOT))
-    s = replace(random_scenario(6, seed=21, schedule="random:1-3", policy="safe", steps=90),
-                send_policy=send, max_gap=7)
-    ref = simulate(s)
+def agents_equal_the_simulator(s: Scenario, send: str, ref: Trace, tmp_path: Path) -> None:
+    """In-process lockstep agents, numpy and (for a built-in send policy) scalar, give the
+    simulator's trace ``ref``."""
     makers = [None, ScalarAgentState] if resolve(send) in BUILTIN.values() else [None]
     for i, make in enumerate(makers):
         out = tmp_path / f"run{i}"
@@ -173,6 +170,16 @@ def test_lockstep_agents_equal_the_simulator(send: str, tmp_path: Path,
         else:
             run_in_process(s, out, make=make)
         assert_traces_equal(finish(out, {"engine": "in-process"}), ref)
+
+
+@pytest.mark.parametrize("send", ["selftriggered", "test_sendpolicies:erratic"])
+def test_lockstep_agents_equal_the_simulator(send: str, tmp_path: Path,
+                                              monkeypatch: pytest.MonkeyPatch) -> None:
+    monkeypatch.syspath_prepend(str(ROOT))
+    s = replace(random_scenario(6, seed=21, schedule="random:1-3", policy="safe", steps=90),
+                send_policy=send, max_gap=7)
+    ref = simulate(s)
+    agents_equal_the_simulator(s, send, ref, tmp_path)
 
 
 # agent 4 transmits at 1 and announces 6 (selftriggered, its receivers far): restarted at
@@ -214,14 +221,7 @@ def test_lockstep_agents_equal_the_simulator_with_crashes(send: str, tmp_path: P
                 faults=Faults(loss=0.1, crashes=(*SEND_CRASH.faults.crashes, Crash(0, 50, 53))))
     ref = simulate(s)
     assert any(first > restart for _, restart, first in first_sends_after_restarts(s, ref.sent))
-    makers = [None, ScalarAgentState] if resolve(send) in BUILTIN.values() else [None]
-    for i, make in enumerate(makers):
-        out = tmp_path / f"run{i}"
-        if make is None:
-            run_in_process(s, out)
-        else:
-            run_in_process(s, out, make=make)
-        assert_traces_equal(finish(out, {"engine": "in-process"}), ref)
+    agents_equal_the_simulator(s, send, ref, tmp_path)
 
 
 @settings(max_examples=40, deadline=None, suppress_health_check=[HealthCheck.too_slow])
