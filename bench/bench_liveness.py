@@ -3,8 +3,9 @@
 ``python bench/bench_liveness.py [--repeats 3]``
 
 1. Detection latency of an agent killed from outside (SIGKILL) and of a hung one
-   (SIGSTOP: noticed through the 1 s lease): wall time from the signal to the channel's
-   "died" event; median and max over ``--repeats`` runs of the paper scenario.
+   (SIGSTOP: noticed through the lease, rangeswarm.net.bridge.LEASE_MS): wall time from
+   the signal to the channel's "died" event; median and max over ``--repeats`` runs of
+   the paper scenario.
 2. Time per step of the paper scenario with no fault, with loss 0.3, and with a crash and
    restart (mean over the steps after the first 20, from steps.bin's growth), side by side.
 """

@@ -25,7 +25,8 @@ from typing import Any
 
 import numpy as np
 
-from rangeswarm.engine.world import Transmissions, World
+from rangeswarm.engine.core import Transmissions
+from rangeswarm.engine.world import World
 from rangeswarm.runs.events import event
 from rangeswarm.spec.scenario import Scenario
 

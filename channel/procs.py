@@ -214,7 +214,7 @@ class Children:
         ``window`` processes starting at a time: the next one is spawned when one of them
         is ``ready`` (re-checked after each ``change()``).
         Hundreds of Python processes importing at once on a few cores starve the router's
-        1 s liveliness lease (a run of 200 failed that way at step 0); a window keeps the
+        liveliness lease (then 1 s: a run of 200 failed that way at step 0); a window keeps the
         cores as busy and the lease safe. Raises ChildFailed for a process not ready
         ``timeout`` seconds after its start; one that dies is ``watch``'s business."""
         starting: list[tuple[Child, float]] = []

@@ -16,8 +16,8 @@ from typing import Any
 
 import zenoh
 
+from rangeswarm.engine.core import StepRow
 from rangeswarm.engine.rtworld import RtWorld
-from rangeswarm.engine.world import StepRow
 from rangeswarm.wire.mac import NO_MAC, Sealer
 from rangeswarm.wire.telemetry import EndRecord, EventRecord, StartRecord
 

@@ -29,8 +29,9 @@ import numpy as np
 import zenoh
 
 from rangeswarm.channel.faults import FaultDriver
+from rangeswarm.engine.core import StepRow, Transmissions
 from rangeswarm.engine.steplog import StepLog
-from rangeswarm.engine.world import StepRow, Transmissions, World
+from rangeswarm.engine.world import World
 from rangeswarm.model.schedules import NO_NEXT
 from rangeswarm.net.bridge import Inbox, Liveliness, publisher
 from rangeswarm.net.keys import key

@@ -21,12 +21,14 @@ from test_sendpolicies import SEND_CRASH, first_sends_after_restarts
 from rangeswarm.channel import emulate
 from rangeswarm.engine.sim import simulate
 from rangeswarm.engine.steplog import steps_on_disk
+from rangeswarm.net.bridge import LEASE_MS
 from rangeswarm.runs.compare import compare_traces
 from rangeswarm.runs.trace import load_run
 from rangeswarm.spec.scenario import PAPER, Crash, Faults, Scenario
 from rangeswarm.study.generate import random_scenario
 
 pytestmark = [pytest.mark.integration, pytest.mark.timeout(120)]
+STALL = 2.0  # s an agent is stopped: half the lease (rangeswarm.net.bridge.LEASE_MS)
 
 CASES = {
     "loss": replace(random_scenario(6, seed=4, schedule="random:1-3", policy="lemma",
@@ -90,12 +92,37 @@ def agent_process(run: str, agent: int) -> psutil.Process:
     raise LookupError(f"no process of agent {agent}")
 
 
-@pytest.mark.parametrize(("sig", "within"), [(signal.SIGKILL, 1.0), (signal.SIGSTOP, 2.0)],
+def test_a_stall_shorter_than_the_lease_is_no_death(tmp_path: Path) -> None:
+    """A loaded machine stalls a process now and then (an agent flooded by forged
+    deliveries sent nothing for a second): an agent stopped for 2 s, well within the lease,
+    then continued, is neither dead nor gone, and the trace is the simulator's."""
+    scenario = replace(PAPER, steps=400)
+    run, out, result = "rteststall", tmp_path / "run", {}
+    job = threading.Thread(target=lambda: result.update(trace=emulate(scenario, out, run=run)))
+    job.start()
+    deadline = time.monotonic() + generous(60)
+    while steps_on_disk(out) <= 50:
+        assert job.is_alive() and time.monotonic() < deadline
+        time.sleep(0.01)
+    victim = agent_process(run, 2)
+    victim.send_signal(signal.SIGSTOP)
+    time.sleep(STALL)
+    victim.send_signal(signal.SIGCONT)
+    job.join(generous(90))
+    assert not job.is_alive() and "trace" in result, "the run did not complete"
+    summary = summary_of(out)
+    assert summary["reason"] == "completed"
+    assert not [e for e in summary["events"] if e["kind"] == "died"]  # type: ignore[union-attr]
+    assert_traces_equal(result["trace"], simulate(scenario))
+
+
+@pytest.mark.parametrize(("sig", "within"), [(signal.SIGKILL, 1.0),
+                                              (signal.SIGSTOP, LEASE_MS / 1e3 + 1.0)],
                          ids=["SIGKILL", "SIGSTOP-hung"])
 def test_agent_killed_from_outside_is_detected_and_the_run_goes_on(
         sig: signal.Signals, within: float, tmp_path: Path) -> None:
-    """Liveness: a killed (or hung: lease 1 s) agent is down from the step whose report
-    was due; the others finish the run; summary.json names it."""
+    """Liveness: a killed (or hung: noticed after the lease) agent is down from the step
+    whose report was due; the others finish the run; summary.json names it."""
     scenario = replace(PAPER, steps=600)
     run, out, result = "rtestliveness", tmp_path / "run", {}
     job = threading.Thread(target=lambda: result.update(trace=emulate(scenario, out, run=run)))

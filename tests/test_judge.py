@@ -10,7 +10,7 @@ from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 from test_spatial import Team, teams
 
-from rangeswarm.engine.judge import Judge
+from rangeswarm.engine.core import Judge
 from rangeswarm.spec.scenario import PAPER, Faults, Scenario
 from rangeswarm.study.generate import random_scenario
 

@@ -2,7 +2,7 @@
 
 ``RtWorld.on_report`` takes one agent's report of its own step k as it arrives: the
 reported position becomes that agent's latest true position, and its transmission goes
-to the one judge of both clocks (rangeswarm.engine.judge) on the latest positions: it is
+to the one judge of both clocks (rangeswarm.engine.core) on the latest positions: it is
 delivered to every j != i that is up and within d_i (inclusive, the distance as
 ``hypot``), charged epsilon d_i^alpha and acknowledged; lost edges are the agents reached
 at i's previous transmission and not now (geometric, as in lockstep). Faults
@@ -25,9 +25,8 @@ from typing import Any
 
 import numpy as np
 
-from rangeswarm.engine.judge import Judge
+from rangeswarm.engine.core import Judge, StepRow, Transmissions
 from rangeswarm.engine.rtassume import RtAssumptions, percentiles_ms
-from rangeswarm.engine.world import StepRow, Transmissions
 from rangeswarm.model.faults import delivery_delays
 from rangeswarm.model.laws import BoolArray
 from rangeswarm.model.spatial import Deliveries

@@ -26,7 +26,7 @@ from typing import Any
 
 import numpy as np
 
-from rangeswarm.engine.world import StepRow
+from rangeswarm.engine.core import StepRow
 from rangeswarm.model.laws import IntArray
 from rangeswarm.runs.atomic import WriteFailed, write_text
 from rangeswarm.runs.trace import RunDirError, Trace, save_run

@@ -1,7 +1,7 @@
 """The channel's model of the world (docs/semantics.md §2): true positions, who hears whom, energy.
 
 ``World`` is pure state and numpy, no zenoh: the shell feeds it one round of agent
-reports at a time. Per step the one judge (``rangeswarm.engine.judge``, the real-time
+reports at a time. Per step the one judge (``rangeswarm.engine.core``, the real-time
 clock's too) applies the shared laws to the whole round at once: delivery on the true
 positions r[k], the loss fault, the energy and the lost edges on sparse reach sets; the
 world keeps the energy ledger and integrates r[k+1] = r[k] + T u[k]. Nothing per step is
@@ -11,80 +11,11 @@ matrix only when asked for (telemetry, tests).
 
 from __future__ import annotations
 
-from collections.abc import Sequence
-from dataclasses import dataclass
-
 import numpy as np
 
-from rangeswarm.engine.judge import Judge
+from rangeswarm.engine.core import Judge, StepRow, Transmissions
 from rangeswarm.model.laws import BoolArray, FloatArray, IntArray
-from rangeswarm.model.spatial import Deliveries
 from rangeswarm.spec.scenario import Scenario
-from rangeswarm.wire.bundle import encode_delivery_bundles
-from rangeswarm.wire.messages import Delivery, encode_sparse_deliveries
-from rangeswarm.wire.telemetry import StepRecord
-
-
-@dataclass(frozen=True)
-class Transmissions:
-    """What happened on the air at step k, for every agent at once."""
-
-    k: int
-    positions: FloatArray  # (N, 2) r[k]
-    sent: BoolArray  # (N,)
-    ranges: FloatArray  # (N,) range transmitted with, NaN where silent
-    next_k: IntArray  # (N,) next transmission step of each sender
-    pairs: Deliveries  # who heard whom at k (sender, receiver, true distance), sparse
-    energy: FloatArray  # (N,) charged at k
-    lost: IntArray  # (N,) edges i lost at its step-k transmission
-    dropped: IntArray | None = None  # (N,) deliveries of i dropped by a loss fault
-    up: BoolArray | None = None  # (N,) who is up at k (None: everyone)
-
-    @property
-    def heard(self) -> BoolArray:
-        """(N, N) [i, j]: j received i's step-k transmission (built on demand)."""
-        return self.pairs.dense()
-
-    def wire(self, receivers: IntArray | None = None) -> list[bytes]:
-        """The per-agent delivery messages of ``receivers`` (default: every agent), encoded
-        (vectorized; equal to delivery_for)."""
-        p = self.pairs
-        return encode_sparse_deliveries(self.k, p.sender, p.receiver, p.distance,
-                                        self.positions, self.next_k, self.sent, receivers)
-
-    def bundles(self, groups: Sequence[IntArray]) -> list[bytes]:
-        """One encoded DeliveryBundle per group of receivers (rangeswarm.wire.bundle)."""
-        p = self.pairs
-        return encode_delivery_bundles(self.k, p.sender, p.receiver, p.distance,
-                                       self.positions, self.next_k, self.sent, groups)
-
-    def delivery_for(self, j: int) -> Delivery:
-        """Agent j's delivery message: the messages it received, and its ack if it sent."""
-        p = self.pairs
-        senders = p.sender[p.receiver == j]  # increasing: pairs are sorted by sender
-        acked = distance = None
-        if self.sent[j]:
-            a, b = np.searchsorted(p.sender, [j, j + 1])
-            acked, distance = p.receiver[a:b], p.distance[a:b]
-        return Delivery(self.k, senders, self.positions[senders], self.next_k[senders],
-                        acked, distance)
-
-
-@dataclass(frozen=True)
-class StepRow:
-    """One completed step k: everything the trace records about it."""
-
-    air: Transmissions
-    controls: FloatArray  # (N, 2) u[k]
-    next_positions: FloatArray  # (N, 2) r[k+1]
-
-    def telemetry(self, T: float) -> StepRecord:
-        """The step's telemetry record for viewers and recorders (either clock)."""
-        a = self.air
-        return StepRecord(k=a.k, T=T, positions=a.positions, next_positions=self.next_positions,
-                          controls=self.controls, sent=a.sent, ranges=a.ranges,
-                          energy=a.energy, delivered=a.heard, lost=a.lost, dropped=a.dropped,
-                          up=a.up)
 
 
 class World:

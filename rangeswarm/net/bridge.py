@@ -31,7 +31,8 @@ T = TypeVar("T")
 log = logging.getLogger(__name__)
 
 
-LEASE_MS = 1000  # a hung peer is noticed in about 1 s (Zenoh's default lease is 10 s)
+LEASE_MS = 4000  # a hung peer is noticed in about 4 s (Zenoh's default lease is 10 s); a
+# loaded machine stalls processes for a second now and then, which a 1 s lease took for deaths
 
 
 def _base(config_file: str | None) -> zenoh.Config:
