@@ -72,10 +72,10 @@ _EMPTY = RtAck(-1, np.zeros(0, dtype=np.int64), np.zeros(0))  # no ack received 
 class RtAgent(AgentState):
     """AgentState driven by its own ticks instead of lockstep deliveries (no networking).
 
-    ``fast`` (default): the control and, for a policy whose row form is its own law (not
-    a lockstep stand-in for a real-time law: ``rtplan.scalar_policy``), the plan are
-    computed on plain floats (rangeswarm.model.scalar), bitwise the numpy rows
-    (tests/test_rtscalar.py); the state is kept in numpy arrays either way."""
+    ``fast`` (default): the control and, for a policy whose row form plans real-time rows
+    (``rtplan.scalar_policy``: every built-in), the plan are computed on plain floats
+    (rangeswarm.model.scalar, rtscalar), bitwise the numpy rows (tests/test_rtscalar.py);
+    the state is kept in numpy arrays either way."""
 
     def __init__(self, scenario: Scenario, agent: int, fast: bool = True) -> None:
         super().__init__(scenario, agent)
@@ -174,9 +174,10 @@ class RtAgent(AgentState):
         """``AgentState.plan_next``; on floats by the row form when ``scalar``."""
         if not self.scalar:
             return super().plan_next(acked, distance, heard, u, delta)
-        if self._age[0] != 0:
+        if self._age[0] != 0 and not self.policy.plans_without_ack:
             return  # this step's ack did not come back: the range stays as it was
-        plan = row_plan(self, acked, distance, heard, u, delta)
+        plan = row_plan(self, acked, distance, heard, u, delta,
+                        self.plan_extra if self.policy.realtime_row else None)
         if plan is None:  # a message heard but no longer held: the numpy row
             return super().plan_next(acked, distance, heard, u, delta)
         self.plan = self.policy.row_range(plan)

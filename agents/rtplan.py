@@ -63,11 +63,12 @@ def replan(policy: PolicySpec, p: Pending, ack: RtAck, n: int, initial_range: fl
 
 
 def scalar_policy(policy: PolicySpec) -> bool:
-    """Whether a real-time agent may plan by the policy's row form: it has one, and it is
-    the policy's own law (a ``lockstep_as`` twin, ``safe_rt``, reads the real-time fields,
-    which no row form has; one that ``plans_without_ack`` plans without the ack)."""
-    return policy.row is not None and policy.lockstep_as is None \
-        and not policy.plans_without_ack
+    """Whether a real-time agent may plan by the policy's row form: it has one, and it
+    plans the real-time rows (``realtime_row``: ``safe_rt``, ``safe_ann``) or is the
+    policy's own law there (not a ``lockstep_as`` twin of a real-time law, nor one that
+    ``plans_without_ack``)."""
+    return policy.row is not None and (policy.realtime_row or (
+        policy.lockstep_as is None and not policy.plans_without_ack))
 
 
 class Held(Protocol):
@@ -82,14 +83,18 @@ class Held(Protocol):
     initial_range: float
     T: float
     gamma: float
+    plan: float  # d_k, the range planned for this step's transmission
 
 
 def row_plan(agent: Held, acked: np.ndarray, distance: np.ndarray, heard: np.ndarray,
-             u: np.ndarray, delta: int) -> scalar.RowPlan | None:
+             u: np.ndarray, delta: int, rt: dict[str, np.ndarray] | None = None
+             ) -> scalar.RowPlan | None:
     """The one-row plan of a real-time agent at its own step k with this step's ack, on
     plain floats: what ``AgentState.plan_next`` gives the policy (held: the messages valid
     at k, with the sender's step as their age's origin; heard: since the last act). None
-    when a heard message is no longer held (the row form cannot say it: numpy plans)."""
+    when a heard message is no longer held (the row form cannot say it: numpy plans).
+    ``rt``: the agent's real-time fields (``RtAgent.plan_extra``), for a row form that
+    reads them."""
     k = agent.k
     ids = (agent.held_until > k).nonzero()[0]
     ids_l, heard_l = ids.tolist(), frozenset(heard.tolist())
@@ -101,4 +106,17 @@ def row_plan(agent: Held, acked: np.ndarray, distance: np.ndarray, heard: np.nda
     ux, uy = u[0].tolist()
     x, y = agent.position.tolist()
     return scalar.RowPlan(agent.n, k, acked.tolist(), distance.tolist(), (ux, uy), delta,
-                          agent.initial_range, agent.T, agent.gamma, (x, y), held, heard_l)
+                          agent.initial_range, agent.T, agent.gamma, (x, y), held, heard_l,
+                          None if rt is None else rt_row(agent.plan, rt))
+
+
+def rt_row(d_k: float, rt: dict[str, np.ndarray]) -> scalar.RtRow:
+    """The real-time fields of the agent's row (one row of ``PlanInput``'s), on floats."""
+    ax, ay = rt["ack_position"][0].tolist()
+    bound = rt.get("team_bound")
+    announced = rt.get("announced")
+    return scalar.RtRow(
+        d_k, float(rt["latency"][0]), float(rt["drift"][0]), rt["team_drift"][0].tolist(),
+        int(rt["step"][0]), rt["seen_step"][0].tolist(), int(rt["ack_age"][0]), (ax, ay),
+        None if announced is None else float(announced[0]),
+        None if bound is None else bound[0].tolist())

@@ -117,6 +117,7 @@ async def _run(loop: VirtualLoop, s: Scenario, transit: Delay, back: Delay,
     ticks: list[asyncio.Task[None]] = []
     start = RtStart(0.0, 1.0)
     respawns = [0]  # restarts scheduled, not yet started
+    respawned = asyncio.Event()
 
     def crash(i: int, _k: int, restart: int) -> None:  # the process is killed
         ticks[i].cancel()
@@ -137,6 +138,7 @@ async def _run(loop: VirtualLoop, s: Scenario, transit: Delay, back: Delay,
         ticks[i] = asyncio.create_task(tick_loop(fresh, inboxes[i], start, Link(i), drifts[i],
                                                  clock=_Late(loop, i, lag)))
         everything.append(ticks[i])
+        respawned.set()
     inboxes: list[asyncio.Queue[Any]] = [asyncio.Queue() for _ in range(n)]
     on_way: list[list[tuple[float, int, Any]]] = [[] for _ in range(n)]
     order = itertools.count()
@@ -174,8 +176,13 @@ async def _run(loop: VirtualLoop, s: Scenario, transit: Delay, back: Delay,
                                             clock=_Late(loop, j, lag)))
               for j, a in enumerate(agents)]
     everything = list(ticks)  # with the restarted agents' ticks
-    while respawns[0] or not all(task.done() for task in everything):
-        await asyncio.sleep(s.T)  # virtual time: free
+    while True:  # no timer of its own: a poll would reorder the agents' same-time events
+        await asyncio.gather(*everything, return_exceptions=True)
+        if not respawns[0] and all(task.done() for task in everything):
+            break
+        if respawns[0]:
+            await respawned.wait()
+            respawned.clear()
     for task in everything:
         if not task.cancelled() and task.exception() is not None:
             raise task.exception()  # type: ignore[misc]

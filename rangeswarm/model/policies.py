@@ -29,7 +29,7 @@ from typing import Any
 
 import numpy as np
 
-from rangeswarm.model import scalar
+from rangeswarm.model import rtscalar, scalar
 from rangeswarm.model.announce import moves
 from rangeswarm.model.laws import SAFE_SLACK, BoolArray, FloatArray, IntArray, norm2
 from rangeswarm.model.timing import window_steps, window_steps_seen
@@ -326,6 +326,8 @@ class PolicySpec:
     announces: under the real-time clock the agents announce and keep a bound on their own
         speed (rangeswarm.model.announce), which ``array`` reads (``announced``,
         ``team_bound``); built-ins only.
+    realtime_row: ``row`` also plans the real-time agents' rows (it reads ``RowPlan.rt``,
+        rangeswarm.model.rtscalar), bitwise ``array`` on them (tests/test_rtscalar.py).
     """
 
     name: str
@@ -334,6 +336,7 @@ class PolicySpec:
     plans_without_ack: bool = False
     lockstep_as: str | None = None
     announces: bool = False
+    realtime_row: bool = False
 
     def ranges(self, plan: PlanInput) -> FloatArray:
         """The policy's ranges, checked: one finite, non-negative range per row. Rows whose
@@ -353,7 +356,7 @@ class PolicySpec:
         return out
 
     def row_range(self, plan: scalar.RowPlan) -> float:
-        """``ranges`` of one lockstep row by the row form (which must be set), checked."""
+        """``ranges`` of one row by the row form (which must be set), checked."""
         assert self.row is not None, f"{self.name} has no row form"
         out = self.row(plan)
         if not 0.0 <= out < np.inf:
@@ -371,9 +374,10 @@ BUILTIN: Mapping[str, PolicySpec] = MappingProxyType({spec.name: spec for spec i
     PolicySpec("lemma", lemma, scalar.lemma),
     PolicySpec("alg1", alg1, scalar.alg1),
     PolicySpec("safe", safe, scalar.safe),
-    PolicySpec("safe_rt", safe_rt, scalar.safe, plans_without_ack=True, lockstep_as="safe"),
-    PolicySpec("safe_ann", safe_ann, scalar.safe, plans_without_ack=True, lockstep_as="safe",
-               announces=True),
+    PolicySpec("safe_rt", safe_rt, rtscalar.safe_rt, plans_without_ack=True,
+               lockstep_as="safe", realtime_row=True),
+    PolicySpec("safe_ann", safe_ann, rtscalar.safe_ann, plans_without_ack=True,
+               lockstep_as="safe", announces=True, realtime_row=True),
 )})
 # what stress runs and sweeps compare by default: every built-in that is no other in lockstep
 COMPARED: tuple[str, ...] = tuple(n for n, spec in BUILTIN.items() if spec.lockstep_as is None)

@@ -81,9 +81,9 @@ class RowPlan:
     message held valid at k, in increasing id; heard: the senders heard since the last
     step (None: those whose message was sent at k, the lockstep rule; a real-time agent's
     own steps are not its senders', so it names them), each one held; n: the team size.
-    The other fields are PlanInput's, as plain numbers (``range``, which no row form reads,
-    is left out); there are no real-time fields: a row form plans a row that does not read
-    them (the real-time agents plan on numpy rows for a policy that does).
+    The other fields are PlanInput's, as plain numbers (``range`` is in ``rt``, the only
+    row forms that read it); ``rt``: the real-time fields of a real-time agent's row, for
+    the row forms that read them (rangeswarm.model.rtscalar), None in lockstep.
     """
 
     n: int
@@ -98,6 +98,23 @@ class RowPlan:
     position: Vec
     held: dict[int, tuple[float, float, int, int]]
     heard: frozenset[int] | None = None
+    rt: RtRow | None = None
+
+
+@dataclass(frozen=True, slots=True)
+class RtRow:
+    """``PlanInput``'s real-time fields of one row, as plain numbers (lists indexed by j)."""
+
+    range: float  # d_k, the range transmitted with at k
+    latency: float
+    drift: float
+    team_drift: Sequence[float]
+    step: int
+    seen_step: Sequence[int]  # -1 where no message of j was in
+    ack_age: int
+    ack_position: Vec
+    announced: float | None = None  # safe_ann: the own bound of step k
+    team_bound: Sequence[float] | None = None  # safe_ann: each j's bound (gamma: unknown)
 
 
 ScalarPolicy = Callable[[RowPlan], float]
