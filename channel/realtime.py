@@ -252,8 +252,7 @@ class RealtimeRun(Launch):
         send policy told the next_k of its last transmission, as the lockstep clock's)."""
         await asyncio.sleep(max(0.0, self.faults.due_time(i, r) - time.time()))
         self.world.resume(i, time.time())
-        last = int(self.service.announced[i])
-        told = last if self.scenario.decides_sends and last >= 0 else None
+        told = self.service.told(i)
         self.children.restart_agent(i, r, position.tolist(), told)
         extra: dict[str, Any] = {} if told is None else {"announced": told}
         self.faults.event("restart", i, r, time.time(), position=position.tolist(), **extra)

@@ -62,6 +62,12 @@ class RtService:
             else:
                 self._send(out)
 
+    def told(self, i: int) -> int | None:
+        """The next_k a fresh process of agent i is told: under a send policy, that of its
+        last handled transmission (rangeswarm.model.faults.resumed_send); else None."""
+        last = int(self.announced[i])
+        return last if self.world.scenario.decides_sends and last >= 0 else None
+
     def _release(self, hid: int, out: Outgoing) -> None:
         del self.held[hid]
         self._send(out)

@@ -130,10 +130,9 @@ async def _run(loop: VirtualLoop, s: Scenario, transit: Delay, back: Delay,
     def respawn(i: int, r: int) -> None:  # a fresh process, as channel.realtime starts one
         respawns[0] -= 1
         world.resume(i, loop.time())
-        told = int(service.announced[i])
         fresh = make(s, i, fast)
         fresh.resume(join_step(start, s.T, drifts[i], r, K, loop.time()),
-                     world.latest[i].copy(), told if s.decides_sends and told >= 0 else None)
+                     world.latest[i].copy(), service.told(i))
         inboxes[i], on_way[i] = asyncio.Queue(), []  # the killed process's queue died with it
         ticks[i] = asyncio.create_task(tick_loop(fresh, inboxes[i], start, Link(i), drifts[i],
                                                  clock=_Late(loop, i, lag)))
