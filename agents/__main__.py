@@ -381,7 +381,8 @@ def _main_realtime(p: argparse.ArgumentParser, args: argparse.Namespace,
         print(f"agents: error: {exc}", file=sys.stderr)
         return 2
     return run_guarded(
-        lambda: realtime.run(args.connect, args.run, ids, args.scenario, drifts, start, at),
+        lambda: realtime.run(args.connect, args.run, ids, args.scenario, drifts, start, at,
+                             args.bundle),
         (ScenarioError, PolicyError, realtime.Refusal, zenoh.ZError),
         f"agents: error: agent {who}")
 

@@ -48,6 +48,7 @@ from rangeswarm.net.keys import key
 from rangeswarm.net.ready import agent_token, own_secret
 from rangeswarm.spec.pin import load_pinned
 from rangeswarm.spec.scenario import Scenario
+from rangeswarm.wire.bundle import block_name, id_blocks
 from rangeswarm.wire.mac import NO_MAC, Keys, Sealer, sealer
 from rangeswarm.wire.realtime import (
     RtAck,
@@ -55,6 +56,7 @@ from rangeswarm.wire.realtime import (
     RtMessage,
     RtReport,
     RtStart,
+    decode_bundle,
     decode_end,
     decode_incoming_all,
     decode_start,
@@ -299,10 +301,11 @@ class Refusal(Exception):
 
 async def run(connect: str, run_name: str, ids: Sequence[int], scenario_path: str,
               drifts: Sequence[float], start_given: RtStart | None = None,
-              resume: tuple[int, np.ndarray] | None = None) -> int:
+              resume: tuple[int, np.ndarray] | None = None, bundle: bool = True) -> int:
     """Run the agents ``ids`` (drift ``drifts[x]`` each) until the channel's RtEnd: 0 when
     all are done, 3 when the channel went first. ``resume``: (own step, true position) of
-    a restart after a crash (one agent)."""
+    a restart after a crash (one agent). ``bundle``: each block a..b of several
+    consecutive ids also takes the channel's bundles on ``rt/deliver/<a>-<b>``."""
     scenario = load_pinned(scenario_path)  # as the launcher wrote it, if it says so
     bad = [i for i in ids if not 0 <= i < scenario.n]
     if bad:
@@ -329,6 +332,9 @@ async def run(connect: str, run_name: str, ids: Sequence[int], scenario_path: st
     locks = [threading.Lock() for _ in agents]  # each agent's state: its ticks, its messages
     inboxes = [_inbox(loop, keys, run_name, a, scenario, lock, fail)
                for a, lock in zip(agents, locks, strict=True)]
+    mine = {a.agent: (a, lock) for a, lock in zip(agents, locks, strict=True)}
+    bundles = [(b, _bundle_inbox(loop, keys, run_name, b, mine, scenario, fail))
+               for b in (id_blocks(ids) if bundle else []) if b[1] > b[0]]
     alive = Liveliness(loop)
     with zenoh.open(client_config(connect)) as session:
         channel_key = key(run_name, "alive", "channel")
@@ -338,7 +344,9 @@ async def run(connect: str, run_name: str, ids: Sequence[int], scenario_path: st
             session.declare_subscriber(key(run_name, "rt", "end"), ends.handler()),
             *[session.declare_subscriber(key(run_name, "rt", "deliver", a.agent),
                                          box.handler()) for a, box in zip(agents, inboxes,
-                                                                          strict=True)]]
+                                                                          strict=True)],
+            *[session.declare_subscriber(key(run_name, "rt", "deliver", block_name(*b)),
+                                         box.handler()) for b, box in bundles]]
         pubs = [publisher(session, key(run_name, "rt", "report", a.agent)) for a in agents]
         tokens = [session.liveliness().declare_token(agent_token(run_name, a.agent,
                                                                  own_secret()))
@@ -350,8 +358,9 @@ async def run(connect: str, run_name: str, ids: Sequence[int], scenario_path: st
 
         def refused(x: int) -> Callable[[], tuple[tuple[str, int], ...]]:
             def counts() -> tuple[tuple[str, int], ...]:  # shared inboxes: the first agent's
-                c = inboxes[x].rejections.kinds + (starts.kinds + ends.kinds if x == 0
-                                                   else Counter())
+                c = inboxes[x].rejections.kinds + (sum(
+                    (box.rejections.kinds for _, box in bundles), starts.kinds + ends.kinds)
+                    if x == 0 else Counter())
                 c["out_of_step"] += agents[x].ignored
                 return tuple(sorted((k, v) for k, v in c.items() if v))
             return counts
@@ -405,6 +414,28 @@ def _inbox(loop: asyncio.AbstractEventLoop, keys: Keys | None, run_name: str, ag
     return Direct(loop, lambda b, _: decode_incoming_all(own.open(b), scenario.n,
                                                          scenario.steps),
                   handle, lock, f"agent {i}", fail)
+
+
+def _bundle_inbox(loop: asyncio.AbstractEventLoop, keys: Keys | None, run_name: str,
+                  block: tuple[int, int], mine: dict[int, tuple[RtAgent, threading.Lock]],
+                  scenario: Scenario, fail: Callable[[BaseException], None]
+                  ) -> Direct[list[tuple[int, RtMessage | RtAck]]]:
+    """The bundles of the block a..b (``wire.realtime.bundle_wire``): one put per pass of
+    the channel for all the block's agents, checked as a whole (its tag, every receiver in
+    the block) and each message handed to its agent's ``on_message`` under that agent's
+    lock, on the Zenoh thread that brings it (as ``_inbox``)."""
+    name = block_name(*block)
+    own = sealer(keys, name, key(run_name, "rt", "deliver", name))
+
+    def handle(items: list[tuple[int, RtMessage | RtAck]]) -> None:
+        for j, m in items:
+            agent, lock = mine[j]
+            with lock:
+                agent.on_message(m)
+
+    return Direct(loop, lambda b, _: decode_bundle(own.open(b), block[0], block[1], scenario.n,
+                                                   scenario.steps),
+                  handle, threading.Lock(), f"agents {name}", fail)
 
 
 async def _repeat_final(agent: RtAgent, pub: zenoh.Publisher) -> None:

@@ -144,12 +144,11 @@ class Children:
         self.observer_stopped = False  # still running at stop(): signalled
 
     def labels(self, ids: Sequence[int]) -> list[str]:
-        """The key labels of the process running ``ids``: each agent's, and its block's
-        (lockstep) or the one of what the real-time channel sends every agent (start, end)."""
-        if self.drift is not None:
-            return [*map(str, ids), "all"]
+        """The key labels of the process running ``ids``: each agent's, its block's (the
+        bundles), and under the real-time clock the one of what the channel sends every
+        agent (start, end)."""
         block = [block_name(ids[0], ids[-1])] if len(ids) > 1 else []
-        return [*map(str, ids), *block]
+        return [*map(str, ids), *block, *(["all"] if self.drift is not None else [])]
 
     def read_back(self, rrd: Path, run_dir: Path, timeout: float = 120.0
                   ) -> tuple[int, str | None] | None:
@@ -253,7 +252,7 @@ class Children:
         epoch = [] if self.start is None else [
             f"--epoch={self.start.t0!r}", f"--speed={self.start.speed!r}"]
         return [*cmd, "--clock", "realtime", "--drift", *(repr(self.drift[i]) for i in ids),
-                *epoch]
+                *epoch, *([] if self._bundle else ["--no-bundle"])]
 
     def _process_of(self, i: int) -> int:
         """Index in ``agents`` of the process that runs agent i."""

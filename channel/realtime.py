@@ -42,7 +42,7 @@ from rangeswarm.runs.tracefile import write_trace
 from rangeswarm.spec.scenario import Scenario, to_toml
 from rangeswarm.wire.mac import sealer
 from rangeswarm.wire.messages import WireError
-from rangeswarm.wire.realtime import RtReport, RtStart, batch_wire, decode_report
+from rangeswarm.wire.realtime import RtReport, RtStart, batch_wire, bundle_wire, decode_report
 
 log = logging.getLogger("channel")
 LEAD = 0.3  # s between RtStart and the epoch t0 (every agent has it by then)
@@ -86,6 +86,14 @@ class RealtimeRun(Launch):
         self._encoded: tuple[object, bytes] = (None, b"")  # the last message, on the wire
         self._batch: dict[int, list[tuple[Outgoing, bytes]]] | None = None  # see _publish
         self.inbox: Inbox[RtReport] | None = None
+        # the packed processes' blocks, which take one bundle per pass; block_of[i]: the
+        # block of agent i (-1: none, or no longer: its process was killed)
+        n = scenario.n
+        self.blocks = [(b[0], b[-1]) for b in setup.blocks(n) if len(b) > 1] \
+            if setup.spawn and setup.bundle else []
+        self.block_of = [-1] * n
+        for x, (a, b) in enumerate(self.blocks):
+            self.block_of[a:b + 1] = [x] * (b + 1 - a)
         self.started = time.time()
         self.service = RtService(self.world, self.faults, speed, self._publish, time.time,
                                  self._crash)
@@ -112,7 +120,8 @@ class RealtimeRun(Launch):
             self.faults.on_event = self.telemetry.event
         router = self.router = RtRouter(self.open_router, self.run, n, ready, inbox,
                                         self.telemetry, keys,
-                                        viz_token(self.run, self.ready_ids.get("viz")))
+                                        viz_token(self.run, self.ready_ids.get("viz")),
+                                        self.blocks)
         try:
             router.open()
             await self._drive(inbox, ready)
@@ -203,6 +212,9 @@ class RealtimeRun(Launch):
         one at the due time of its own step ``restart`` (-1: down for good)."""
         world, faults = self.world, self.faults
         self.children.kill_agent(i)
+        if (x := self.block_of[i]) >= 0:  # the block's process is gone: per agent from now on
+            a, b = self.blocks[x]
+            self.block_of[a:b + 1] = [-1] * (b + 1 - a)
         faults.killed_at[i] = time.time()
         faults.event("crash", i, k, time.time(), restart=None if restart < 0 else restart)
         if restart < 0:
@@ -227,15 +239,30 @@ class RealtimeRun(Launch):
         pub.put(self.router.seals[out.to].seal(self._encoded[1]))
 
     def _put_batch(self) -> None:
-        """One put per agent for what the pass gave it (a batch if more than one); each
-        delivery's publication time is the put's."""
+        """One put per agent for what the pass gave it (a batch if more than one), or one
+        per packed process (a bundle of its agents'); each delivery's publication time is
+        the put's."""
         batch, self._batch = self._batch, None
+        router = self.router
+        bundles: dict[int, list[tuple[int, list[tuple[Outgoing, bytes]]]]] = {}
         for to, outs in (batch or {}).items():
+            if (x := self.block_of[to]) >= 0:
+                bundles.setdefault(x, []).append((to, outs))
+                continue
             wire = outs[0][1] if len(outs) == 1 else batch_wire([w for _, w in outs])
-            self.router.pubs[to].put(self.router.seals[to].seal(wire))
+            router.pubs[to].put(router.seals[to].seal(wire))
+            self._published(outs, time.time())
+        for x, per in bundles.items():
+            wire = bundle_wire([to for to, outs in per for _ in outs],
+                               [w for _, outs in per for _, w in outs])
+            router.block_pubs[x].put(router.block_seals[x].seal(wire))
             now = time.time()
-            for out, _ in outs:
-                self.world.published(out, now)
+            for _, outs in per:
+                self._published(outs, now)
+
+    def _published(self, outs: list[tuple[Outgoing, bytes]], now: float) -> None:
+        for out, _ in outs:
+            self.world.published(out, now)
 
     def _spawn(self, coro: Any) -> None:
         t = asyncio.create_task(coro)

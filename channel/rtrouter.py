@@ -12,6 +12,7 @@ import zenoh
 from rangeswarm.channel.rtobserver import RtTelemetry
 from rangeswarm.net.bridge import Inbox, Liveliness, publisher
 from rangeswarm.net.keys import key
+from rangeswarm.wire.bundle import block_name
 from rangeswarm.wire.mac import Keys, sealer
 from rangeswarm.wire.realtime import RtEnd, RtReport, RtStart
 
@@ -23,9 +24,15 @@ class RtRouter:
 
     def __init__(self, opener: Callable[[], zenoh.Session], run: str, n: int,
                  ready: Liveliness, inbox: Inbox[RtReport], telemetry: RtTelemetry | None,
-                 keys: Keys | None = None, viz_token: str | None = None) -> None:
-        """``opener``: opens the router session (channel.launch.Launch.open_router)."""
+                 keys: Keys | None = None, viz_token: str | None = None,
+                 blocks: list[tuple[int, int]] | None = None) -> None:
+        """``opener``: opens the router session (channel.launch.Launch.open_router);
+        ``blocks``: the packed processes' id blocks (first, last) that take one bundle per
+        pass (``block_pubs``, ``block_seals``: in that order)."""
         self.opener, self.run, self.n, self.ready, self.inbox = opener, run, n, ready, inbox
+        self.blocks = blocks or []
+        names = [block_name(a, b) for a, b in self.blocks]
+        self.block_seals = [sealer(keys, x, key(run, "rt", "deliver", x)) for x in names]
         self.viz_token = viz_token or key(run, "ready", "viz")  # the one that counts
         self.telemetry = telemetry
         self.seals = [sealer(keys, str(i), key(run, "rt", "deliver", i)) for i in range(n)]
@@ -36,6 +43,7 @@ class RtRouter:
         self.viz = Liveliness(ready.loop)  # the observer's ready token
         self.session: zenoh.Session | None = None
         self.pubs: list[zenoh.Publisher] = []
+        self.block_pubs: list[zenoh.Publisher] = []
         self._decl: list[Any] = []
         self._token: Any = None
 
@@ -46,6 +54,8 @@ class RtRouter:
                                                         self.ready.callback, history=True),
                       s.declare_subscriber(key(run, "rt", "report", "*"), self.inbox.handler())]
         self.pubs = [publisher(s, key(run, "rt", "deliver", i)) for i in range(self.n)]
+        self.block_pubs = [publisher(s, key(run, "rt", "deliver", block_name(a, b)))
+                           for a, b in self.blocks]
         self.start_pub = publisher(s, key(run, "rt", "start"))
         self.end_pub = publisher(s, key(run, "rt", "end"))
         if self.telemetry is not None:
@@ -76,7 +86,7 @@ class RtRouter:
         for d in self._decl:
             with contextlib.suppress(zenoh.ZError):
                 d.undeclare()
-        self._decl, self.pubs, self._token = [], [], None
+        self._decl, self.pubs, self.block_pubs, self._token = [], [], [], None
         if self.telemetry is not None:
             self.telemetry.pub = None
         self.session.close()  # type: ignore[no-untyped-call]

@@ -152,3 +152,34 @@ def test_packed_process_may_use_only_its_own_block() -> None:
         sub.undeclare()  # type: ignore[no-untyped-call]
     assert sorted(got) == sorted(key(RUN, "report", x) for x in ("0-1", 0, 1))
     assert heard == [key(RUN, "deliver", "0-1")]
+
+
+def test_packed_realtime_process_takes_its_block_bundle_and_reports_per_agent() -> None:
+    """Under the real-time clock a packed process takes the channel's bundles on its own
+    block's key (rt/deliver/<a>-<b>) and no other block's or agent's; it reports per agent
+    (rt/report/<i>), never on a block key."""
+    creds = Credentials.generate(RUN, [(0, 1), (2, 3)], realtime=True)
+    ep = loopback(free_port())
+    got: list[str] = []
+    with creds.router(router_config(ep)) as cfg:
+        router = zenoh.open(cfg)
+    with router:
+        sub = router.declare_subscriber(key(RUN, "rt", "report", "*"),
+                                        lambda s: got.append(str(s.key_expr)))
+        heard: list[str] = []
+        user = "agents-0-1"
+        with zenoh.open(client(ep, user, creds.passwords[user])) as s:
+            subs = [s.declare_subscriber(key(RUN, "rt", "deliver", x),
+                                         lambda smp: heard.append(str(smp.key_expr)))
+                    for x in ("0-1", "2-3", 2, 1)]
+            time.sleep(0.3)
+            for x in ("0-1", "2-3", 2, 1):
+                router.put(key(RUN, "rt", "deliver", x), b"d")
+            for x in ("0-1", 0, 1, 2, "2-3"):
+                s.put(key(RUN, "rt", "report", x), b"r")
+            time.sleep(0.5)
+            for d in subs:
+                d.undeclare()  # type: ignore[no-untyped-call]
+        sub.undeclare()  # type: ignore[no-untyped-call]
+    assert sorted(got) == sorted(key(RUN, "rt", "report", x) for x in (0, 1))
+    assert sorted(heard) == sorted(key(RUN, "rt", "deliver", x) for x in ("0-1", 1))

@@ -36,6 +36,8 @@ from rangeswarm.wire.realtime import (
     RtMessage,
     RtReport,
     batch_wire,
+    bundle_wire,
+    decode_bundle,
     decode_end,
     decode_incoming,
     decode_incoming_all,
@@ -216,6 +218,26 @@ def test_a_batch_of_deliveries_decodes_in_order_and_refuses_a_bad_one() -> None:
         assert exc.value.kind == kind
 
 
+def test_a_bundle_gives_each_agent_of_the_block_its_messages_in_order() -> None:
+    """A pass's messages for a packed process's block go out as one put (bundle_wire); a
+    receiver outside the block, or a bad message inside, refuses the whole bundle."""
+    msg = RtMessage(0, 3, np.array([1.0, -2.0]), 5)
+    ack = RtAck(3, np.array([2, 3]), np.array([0.5, 1.5]))
+    got = decode_bundle(bundle_wire([2, 3, 2], [msg.to_wire(), msg.to_wire(), ack.to_wire()]),
+                        2, 3, 4, 10)
+    assert [(j, type(m)) for j, m in got] == [(2, RtMessage), (3, RtMessage), (2, RtAck)]
+    assert got[2][1].receivers.tolist() == [2, 3]  # type: ignore[union-attr]
+    bad_ack = msgpack.packb({"kind": "rt-ack", "k": 1, "to": [2, 1], "dist": [1.0, 1.0]})
+    for payload, kind in [(bundle_wire([1], [msg.to_wire()]), "bad_id"),
+                          (bundle_wire([2, 3], [msg.to_wire(), bad_ack]), "invalid"),
+                          (bundle_wire([2], [msg.to_wire(), msg.to_wire()]), "wrong_type"),
+                          (bundle_wire([], []), "wrong_type"),
+                          (batch_wire([msg.to_wire()]), "garbage")]:
+        with pytest.raises(WireError) as exc:
+            decode_bundle(payload, 2, 3, 4, 10)
+        assert exc.value.kind == kind
+
+
 def test_drift_validation() -> None:
     assert check_drift(None, 3) == [0.0] * 3 and check_drift([0.1], 2) == [0.1, 0.1]
     s = load("paper")
@@ -286,6 +308,7 @@ def test_every_real_time_refusal_is_a_wire_error_of_a_known_kind(payload: bytes)
     counts under ``rejected``); nothing else escapes a decoder."""
     for decode in (lambda b: decode_report(b, 4, 50), lambda b: decode_incoming(b, 4, 50),
                    lambda b: decode_incoming_all(b, 4, 50), decode_start, decode_end,
+                   lambda b: decode_bundle(b, 1, 2, 4, 50),
                    lambda b: decode_incoming_all(msgpack.packb({"kind": "rt-batch",
                                                                 "m": [b]}), 4, 50)):
         try:

@@ -8,7 +8,8 @@ command line). The router (the channel's session) reads them from a dictionary f
 exists only while the session opens, and applies an allow-list, default deny: an agent
 process may publish only on its own report keys (``swarm/<run>/report/<i>``, its block's
 ``report/<a>-<b>``; ``rt/report/<i>`` under the real-time clock), subscribe only to its own
-delivery keys (and the real-time start and end), declare only its own ready tokens (under
+delivery keys (its agents' and its block's, ``deliver/<a>-<b>`` or ``rt/deliver/<a>-<b>``,
+and the real-time start and end), declare only its own ready tokens (under
 its secret ready id, channel.ready) and watch the channel's liveliness; the observer may
 only subscribe to the telemetry and declare its ready token. Anything else is dropped by
 the router, and a client with wrong or no credentials cannot join. ``--tls`` makes the
@@ -107,9 +108,10 @@ class Credentials:
         block's bundle), subscribe to their deliveries (and the real-time start and end),
         declare their ready tokens, and watch the channel's liveliness token."""
         run, rt = self.run, ("rt",) if self.realtime else ()
-        block = [block_name(ids[0], ids[-1])] if len(ids) > 1 and not self.realtime else []
+        block = [block_name(ids[0], ids[-1])] if len(ids) > 1 else []
         names: list[str | int] = [*ids, *block]
-        pub = [key(run, *rt, "report", x) for x in names]
+        # real time: a packed process reports per agent, and takes one bundle per pass
+        pub = [key(run, *rt, "report", x) for x in (ids if self.realtime else names)]
         sub = [key(run, *rt, "deliver", x) for x in names]
         if self.realtime:
             sub += [key(run, "rt", "start"), key(run, "rt", "end")]

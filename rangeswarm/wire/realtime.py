@@ -5,7 +5,9 @@ field in its message and classifies it by its ``kind``). Kinds:
 ``RtReport`` agent -> channel at each of its own ticks; ``RtMessage`` channel -> receiver
 (one delivered transmission); ``RtAck`` channel -> sender (receivers and distances);
 ``RtStart`` channel -> agents (the common wall-clock epoch and the speed); ``RtEnd``
-channel -> agents (every final report is in: leave).
+channel -> agents (every final report is in: leave). What one pass of the channel gives
+one agent goes out as one put (``batch_wire``), and what it gives the agents of one packed
+process's block a..b as one put on that block's key (``bundle_wire``).
 """
 
 from __future__ import annotations
@@ -255,3 +257,25 @@ def decode_incoming_all(payload: bytes, n: int, steps: int) -> list[RtMessage | 
             or not all(isinstance(b, bytes) for b in inner):
         raise WireError(f"field 'm': a list of 1 to {BATCH_MAX} messages", "wrong_type")
     return [decode_incoming(b, n, steps) for b in inner]
+
+
+def bundle_wire(to: list[int], payloads: list[bytes]) -> bytes:
+    """Encoded channel -> agent messages for the agents of one packed process's block
+    (``to[x]`` receives ``payloads[x]``; each agent's in order) as one payload: what the
+    channel handled in one pass for that process goes out as one put on
+    ``rt/deliver/<a>-<b>``."""
+    return _pack({"kind": "rt-bundle", "to": to, "m": payloads})
+
+
+def decode_bundle(payload: bytes, first: int, last: int, n: int,
+                  steps: int) -> list[tuple[int, RtMessage | RtAck]]:
+    """A bundle of the block first..last: (receiver, message) pairs in order, each receiver
+    in the block (else ``bad_id``), each message validated as ``decode_incoming`` does."""
+    m = _map(payload, "rt-bundle")
+    to, inner = m.get("to"), m.get("m")
+    if not isinstance(to, list) or not isinstance(inner, list) or len(to) != len(inner) \
+            or not 1 <= len(inner) <= BATCH_MAX or not all(isinstance(b, bytes) for b in inner):
+        raise WireError(f"fields 'to'/'m': lists of 1 to {BATCH_MAX} ids and messages",
+                        "wrong_type")
+    ids = [_int({"i": j}, "i", first, last + 1) for j in to]
+    return [(j, decode_incoming(b, n, steps)) for j, b in zip(ids, inner, strict=True)]
