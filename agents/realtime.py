@@ -256,9 +256,45 @@ async def tick_loop(agent: RtAgent, inbox: Incoming | None, start: RtStart, pub:
     """Tick until the own step K; the step-K report carries ``refused()``. ``inbox``: where
     the agent's messages come from, or None when they are handed to ``agent.on_message``
     elsewhere (on the Zenoh thread that brings them, under ``lock``, which the ticks then
-    take too)."""
+    take too). Each tick and each act is a callback of the loop's timer that is due then
+    (one loop iteration each, where a sleeping task takes two)."""
     period = agent.T / start.speed * (1.0 + drift)
-    lock = lock or contextlib.nullcontext()
+    guard = lock or contextlib.nullcontext()
+    loop = asyncio.get_running_loop()
+    done: asyncio.Future[None] = loop.create_future()
+    timer: list[asyncio.TimerHandle] = []
+
+    def at(when: float, step: Callable[[], None]) -> None:
+        timer[:] = [loop.call_later(max(0.0, when - clock.now()), run, step)]
+
+    def run(step: Callable[[], None]) -> None:
+        if not done.done():
+            try:
+                step()
+            except Exception as exc:  # raised by the await below
+                done.set_exception(exc)
+
+    def wait_tick() -> None:
+        due = start.t0 + agent.k * period
+        at(clock.tick(agent.k, due), lambda: tick(due))
+
+    def tick(due: float) -> None:
+        with guard:
+            report = agent.transmit(clock.now())
+            if agent.done:
+                report = replace(report, refused=refused())
+        wire = seal.seal(report.to_wire())
+        pub.put(wire)
+        if agent.done:
+            agent.final = wire
+            done.set_result(None)
+        else:
+            at(due + SETTLE * period, act)
+
+    def act() -> None:
+        with guard:
+            agent.act()
+        wait_tick()
 
     async def drain() -> None:
         assert inbox is not None
@@ -267,22 +303,11 @@ async def tick_loop(agent: RtAgent, inbox: Incoming | None, start: RtStart, pub:
 
     drainer = asyncio.create_task(drain()) if inbox is not None else None
     try:
-        while True:
-            due = start.t0 + agent.k * period
-            await asyncio.sleep(max(0.0, clock.tick(agent.k, due) - clock.now()))
-            with lock:
-                report = agent.transmit(clock.now())
-                if agent.done:
-                    report = replace(report, refused=refused())
-            wire = seal.seal(report.to_wire())
-            pub.put(wire)
-            if agent.done:
-                agent.final = wire
-                return
-            await asyncio.sleep(max(0.0, due + SETTLE * period - clock.now()))
-            with lock:
-                agent.act()
+        wait_tick()
+        await done
     finally:
+        for t in timer:
+            t.cancel()
         if drainer is not None:
             drainer.cancel()
 

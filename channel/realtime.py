@@ -18,6 +18,7 @@ from __future__ import annotations
 import asyncio
 import contextlib
 import logging
+import math
 import time
 from collections.abc import Awaitable, Callable, Sequence
 from pathlib import Path
@@ -166,30 +167,32 @@ class RealtimeRun(Launch):
         children.clock_started = True  # from now on the recorder may die: no abort
         if self.faults.channel_restarts:
             self._spawn(self._channel_restarts())
-        quiet_limit = max(5.0, 50 * self.scenario.T / self.speed)
         shown = 0
         queue = inbox.queue
-        while not world.final:
-            try:
-                async with asyncio.timeout(quiet_limit):
-                    rep = await _either(inbox.get(), watch)
-            except TimeoutError:
-                raise EmulationError(f"no report for {quiet_limit:g} s; agents at steps "
-                                     f"{world.last_k.tolist()}") from None
-            self._batch = {}  # what this pass publishes, by receiver: one put each
-            while True:  # every report already queued, each stamped as it is taken
-                now = time.time()
-                self.service.on_report(rep, now)
-                if self.window is not None:
-                    self._recovered(now)
-                if world.final or queue.empty():
-                    break
-                rep = queue.get_nowait()
-            self._put_batch()
-            self._settle(world.settled)
-            if world.completed != shown:
-                shown = world.completed
-                self.progress(shown, K)
+        wake = _Wake(queue, watch, max(5.0, 50 * self.scenario.T / self.speed))
+        try:
+            while not world.final:
+                rep: Any = await queue.get()  # a report, or one of wake's markers
+                marker = None if isinstance(rep, RtReport) else rep
+                self._batch = {}  # what this pass publishes, by receiver: one put each
+                while marker is None:  # every report already queued, each stamped as taken
+                    now = wake.last = time.time()
+                    self.service.on_report(rep, now)
+                    if self.window is not None:
+                        self._recovered(now)
+                    if queue.empty() or world.final:
+                        break
+                    rep = queue.get_nowait()
+                    marker = None if isinstance(rep, RtReport) else rep
+                self._put_batch()
+                if marker is not None:
+                    wake.fail(marker, world.last_k.tolist())
+                self._settle(world.settled)
+                if world.completed != shown:
+                    shown = world.completed
+                    self.progress(shown, K)
+        finally:
+            wake.cancel()
         self._end("completed")
         self.router.retire(K)
         await children.wait_agents(self.timeouts.agents_exit)
@@ -346,9 +349,10 @@ class RealtimeRun(Launch):
         last = int(w.last_k[rep.agent])
         if last < 0 or rep.k <= last:
             return  # the first report, or a stale one (the world counts those)
-        gap = float(np.hypot(*(rep.position - w.latest[rep.agent])))
+        (x, y), (lx, ly) = rep.position.tolist(), w.latest[rep.agent].tolist()  # on floats
+        gap = math.hypot(x - lx, y - ly)
         bound = s.gamma * s.T * (rep.k - last)
-        scale = 1.0 + float(np.max(np.abs(w.latest[rep.agent])))
+        scale = 1.0 + max(abs(lx), abs(ly))
         if gap > bound * (1.0 + MOVE_TOLERANCE) + MOVE_TOLERANCE * scale:
             raise WireError(f"agent {rep.agent}: moved {gap:.6g} in {rep.k - last} own "
                               f"steps, more than gamma T per step", "too_far")
@@ -404,6 +408,43 @@ class RealtimeRun(Launch):
                 log.warning("channel: warning: %s", why)
         write_json(out / "summary.json", summary)
         return trace
+
+
+class _Wake:
+    """Ends the drive's wait for reports without a task and a timer per pass: a marker
+    put in the report queue when the children's watch ends (its exception is then raised)
+    or when no report came for ``limit`` s (``last``: the wall time of the latest)."""
+
+    WATCH, QUIET = object(), object()
+
+    def __init__(self, queue: asyncio.Queue[Any], watch: asyncio.Task[None],
+                 limit: float) -> None:
+        self.queue, self.watch, self.limit = queue, watch, limit
+        self.last = time.time()
+        self.loop = asyncio.get_running_loop()
+        watch.add_done_callback(lambda _: self._put(self.WATCH))
+        self._timer = self.loop.call_later(limit, self._check)
+
+    def _put(self, marker: object) -> None:
+        with contextlib.suppress(asyncio.QueueFull):  # full: the drive is not waiting
+            self.queue.put_nowait(marker)
+
+    def _check(self) -> None:
+        quiet = time.time() - self.last
+        if quiet >= self.limit:
+            self._put(self.QUIET)
+        else:
+            self._timer = self.loop.call_later(self.limit - quiet, self._check)
+
+    def fail(self, marker: object, steps: list[int]) -> None:
+        """Raise what ``marker`` tells."""
+        if marker is self.QUIET:
+            raise EmulationError(f"no report for {self.limit:g} s; agents at steps {steps}")
+        self.watch.result()  # its exception, if it failed
+        raise EmulationError("children watch ended")
+
+    def cancel(self) -> None:
+        self._timer.cancel()
 
 
 async def _either(aw: Any, watch: asyncio.Task[None]) -> Any:
