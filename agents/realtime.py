@@ -1,8 +1,10 @@
 """Agents on their own wall-clock timers (``swarm run --clock realtime``; docs/emulator.md).
 
 ``python -m rangeswarm.agents --clock realtime --connect EP --run RUN --id I [I ...]
---scenario FILE [--drift D [D ...]]``: one agent, or several packed in this process, each
-with its own timer and drift, its own keys and ready token (one shared session). After the
+--scenario FILE [--drift D [D ...]] [--no-bundle]``: one agent, or several packed in this
+process, each with its own timer and drift, its own keys and ready token (one shared
+session; a block of consecutive ids also takes the channel's bundles, one put per pass for
+all of them, on ``rt/deliver/<a>-<b>``). After the
 channel's ``RtStart`` (epoch t0, speed X), tick k of agent i is due at ``t0 + k * (T / X) *
 (1 + drift_i)`` on this process's clock, with no barrier. At tick k the agent publishes its
 ``RtReport`` (r_i[k], u_i[k-1], and the range and next_k if its schedule transmits at
