@@ -1,8 +1,10 @@
 """Agents on their own wall-clock timers (``swarm run --clock realtime``; docs/emulator.md).
 
 ``python -m rangeswarm.agents --clock realtime --connect EP --run RUN --id I [I ...]
---scenario FILE [--drift D [D ...]]``: one agent, or several packed in this process, each
-with its own timer and drift, its own keys and ready token (one shared session). After the
+--scenario FILE [--drift D [D ...]] [--no-bundle]``: one agent, or several packed in this
+process, each with its own timer and drift, its own keys and ready token (one shared
+session; a block of consecutive ids also takes the channel's bundles, one put per pass for
+all of them, on ``rt/deliver/<a>-<b>``). After the
 channel's ``RtStart`` (epoch t0, speed X), tick k of agent i is due at ``t0 + k * (T / X) *
 (1 + drift_i)`` on this process's clock, with no barrier. At tick k the agent publishes its
 ``RtReport`` (r_i[k], u_i[k-1], and the range and next_k if its schedule transmits at
@@ -49,6 +51,7 @@ from rangeswarm.net.keys import key
 from rangeswarm.net.ready import agent_token, own_secret
 from rangeswarm.spec.pin import load_pinned
 from rangeswarm.spec.scenario import Scenario
+from rangeswarm.wire.bundle import block_name, id_blocks
 from rangeswarm.wire.mac import NO_MAC, Keys, Sealer, sealer
 from rangeswarm.wire.realtime import (
     RtAck,
@@ -56,6 +59,7 @@ from rangeswarm.wire.realtime import (
     RtMessage,
     RtReport,
     RtStart,
+    decode_bundle,
     decode_end,
     decode_incoming_all,
     decode_start,
@@ -256,9 +260,45 @@ async def tick_loop(agent: RtAgent, inbox: Incoming | None, start: RtStart, pub:
     """Tick until the own step K; the step-K report carries ``refused()``. ``inbox``: where
     the agent's messages come from, or None when they are handed to ``agent.on_message``
     elsewhere (on the Zenoh thread that brings them, under ``lock``, which the ticks then
-    take too)."""
+    take too). Each tick and each act is a callback of the loop's timer that is due then
+    (one loop iteration each, where a sleeping task takes two)."""
     period = agent.T / start.speed * (1.0 + drift)
-    lock = lock or contextlib.nullcontext()
+    guard = lock or contextlib.nullcontext()
+    loop = asyncio.get_running_loop()
+    done: asyncio.Future[None] = loop.create_future()
+    timer: list[asyncio.TimerHandle] = []
+
+    def at(when: float, step: Callable[[], None]) -> None:
+        timer[:] = [loop.call_later(max(0.0, when - clock.now()), run, step)]
+
+    def run(step: Callable[[], None]) -> None:
+        if not done.done():
+            try:
+                step()
+            except Exception as exc:  # raised by the await below
+                done.set_exception(exc)
+
+    def wait_tick() -> None:
+        due = start.t0 + agent.k * period
+        at(clock.tick(agent.k, due), lambda: tick(due))
+
+    def tick(due: float) -> None:
+        with guard:
+            report = agent.transmit(clock.now())
+            if agent.done:
+                report = replace(report, refused=refused())
+        wire = seal.seal(report.to_wire())
+        pub.put(wire)
+        if agent.done:
+            agent.final = wire
+            done.set_result(None)
+        else:
+            at(due + SETTLE * period, act)
+
+    def act() -> None:
+        with guard:
+            agent.act()
+        wait_tick()
 
     async def drain() -> None:
         assert inbox is not None
@@ -267,22 +307,11 @@ async def tick_loop(agent: RtAgent, inbox: Incoming | None, start: RtStart, pub:
 
     drainer = asyncio.create_task(drain()) if inbox is not None else None
     try:
-        while True:
-            due = start.t0 + agent.k * period
-            await asyncio.sleep(max(0.0, clock.tick(agent.k, due) - clock.now()))
-            with lock:
-                report = agent.transmit(clock.now())
-                if agent.done:
-                    report = replace(report, refused=refused())
-            wire = seal.seal(report.to_wire())
-            pub.put(wire)
-            if agent.done:
-                agent.final = wire
-                return
-            await asyncio.sleep(max(0.0, due + SETTLE * period - clock.now()))
-            with lock:
-                agent.act()
+        wait_tick()
+        await done
     finally:
+        for t in timer:
+            t.cancel()
         if drainer is not None:
             drainer.cancel()
 
@@ -301,11 +330,13 @@ class Refusal(Exception):
 
 async def run(connect: str, run_name: str, ids: Sequence[int], scenario_path: str,
               drifts: Sequence[float], start_given: RtStart | None = None,
-              resume: tuple[int, np.ndarray, int | None] | None = None) -> int:
+              resume: tuple[int, np.ndarray, int | None] | None = None,
+              bundle: bool = True) -> int:
     """Run the agents ``ids`` (drift ``drifts[x]`` each) until the channel's RtEnd: 0 when
     all are done, 3 when the channel went first. ``resume``: (own step, true position, the
     next_k its last transmission announced or None) of a restart after a crash (one
-    agent)."""
+    agent). ``bundle``: each block a..b of several consecutive ids also takes the
+    channel's bundles on ``rt/deliver/<a>-<b>``."""
     scenario = load_pinned(scenario_path)  # as the launcher wrote it, if it says so
     bad = [i for i in ids if not 0 <= i < scenario.n]
     if bad:
@@ -332,6 +363,9 @@ async def run(connect: str, run_name: str, ids: Sequence[int], scenario_path: st
     locks = [threading.Lock() for _ in agents]  # each agent's state: its ticks, its messages
     inboxes = [_inbox(loop, keys, run_name, a, scenario, lock, fail)
                for a, lock in zip(agents, locks, strict=True)]
+    mine = {a.agent: (a, lock) for a, lock in zip(agents, locks, strict=True)}
+    bundles = [(b, _bundle_inbox(loop, keys, run_name, b, mine, scenario, fail))
+               for b in (id_blocks(ids) if bundle else []) if b[1] > b[0]]
     alive = Liveliness(loop)
     with zenoh.open(client_config(connect)) as session:
         channel_key = key(run_name, "alive", "channel")
@@ -341,7 +375,9 @@ async def run(connect: str, run_name: str, ids: Sequence[int], scenario_path: st
             session.declare_subscriber(key(run_name, "rt", "end"), ends.handler()),
             *[session.declare_subscriber(key(run_name, "rt", "deliver", a.agent),
                                          box.handler()) for a, box in zip(agents, inboxes,
-                                                                          strict=True)]]
+                                                                          strict=True)],
+            *[session.declare_subscriber(key(run_name, "rt", "deliver", block_name(*b)),
+                                         box.handler()) for b, box in bundles]]
         pubs = [publisher(session, key(run_name, "rt", "report", a.agent)) for a in agents]
         tokens = [session.liveliness().declare_token(agent_token(run_name, a.agent,
                                                                  own_secret()))
@@ -353,8 +389,9 @@ async def run(connect: str, run_name: str, ids: Sequence[int], scenario_path: st
 
         def refused(x: int) -> Callable[[], tuple[tuple[str, int], ...]]:
             def counts() -> tuple[tuple[str, int], ...]:  # shared inboxes: the first agent's
-                c = inboxes[x].rejections.kinds + (starts.kinds + ends.kinds if x == 0
-                                                   else Counter())
+                c = inboxes[x].rejections.kinds + (sum(
+                    (box.rejections.kinds for _, box in bundles), starts.kinds + ends.kinds)
+                    if x == 0 else Counter())
                 c["out_of_step"] += agents[x].ignored
                 return tuple(sorted((k, v) for k, v in c.items() if v))
             return counts
@@ -408,6 +445,28 @@ def _inbox(loop: asyncio.AbstractEventLoop, keys: Keys | None, run_name: str, ag
     return Direct(loop, lambda b, _: decode_incoming_all(own.open(b), scenario.n,
                                                          scenario.steps),
                   handle, lock, f"agent {i}", fail)
+
+
+def _bundle_inbox(loop: asyncio.AbstractEventLoop, keys: Keys | None, run_name: str,
+                  block: tuple[int, int], mine: dict[int, tuple[RtAgent, threading.Lock]],
+                  scenario: Scenario, fail: Callable[[BaseException], None]
+                  ) -> Direct[list[tuple[int, RtMessage | RtAck]]]:
+    """The bundles of the block a..b (``wire.realtime.bundle_wire``): one put per pass of
+    the channel for all the block's agents, checked as a whole (its tag, every receiver in
+    the block) and each message handed to its agent's ``on_message`` under that agent's
+    lock, on the Zenoh thread that brings it (as ``_inbox``)."""
+    name = block_name(*block)
+    own = sealer(keys, name, key(run_name, "rt", "deliver", name))
+
+    def handle(items: list[tuple[int, RtMessage | RtAck]]) -> None:
+        for j, m in items:
+            agent, lock = mine[j]
+            with lock:
+                agent.on_message(m)
+
+    return Direct(loop, lambda b, _: decode_bundle(own.open(b), block[0], block[1], scenario.n,
+                                                   scenario.steps),
+                  handle, threading.Lock(), f"agents {name}", fail)
 
 
 async def _repeat_final(agent: RtAgent, pub: zenoh.Publisher) -> None:

@@ -18,6 +18,7 @@ from __future__ import annotations
 import asyncio
 import contextlib
 import logging
+import math
 import time
 from collections.abc import Awaitable, Callable, Sequence
 from pathlib import Path
@@ -42,7 +43,7 @@ from rangeswarm.runs.tracefile import write_trace
 from rangeswarm.spec.scenario import Scenario, to_toml
 from rangeswarm.wire.mac import sealer
 from rangeswarm.wire.messages import WireError
-from rangeswarm.wire.realtime import RtReport, RtStart, batch_wire, decode_report
+from rangeswarm.wire.realtime import RtReport, RtStart, batch_wire, bundle_wire, decode_report
 
 log = logging.getLogger("channel")
 LEAD = 0.3  # s between RtStart and the epoch t0 (every agent has it by then)
@@ -86,6 +87,14 @@ class RealtimeRun(Launch):
         self._encoded: tuple[object, bytes] = (None, b"")  # the last message, on the wire
         self._batch: dict[int, list[tuple[Outgoing, bytes]]] | None = None  # see _publish
         self.inbox: Inbox[RtReport] | None = None
+        # the packed processes' blocks, which take one bundle per pass; block_of[i]: the
+        # block of agent i (-1: none, or no longer: its process was killed)
+        n = scenario.n
+        self.blocks = [(b[0], b[-1]) for b in setup.blocks(n) if len(b) > 1] \
+            if setup.spawn and setup.bundle else []
+        self.block_of = [-1] * n
+        for x, (a, b) in enumerate(self.blocks):
+            self.block_of[a:b + 1] = [x] * (b + 1 - a)
         self.started = time.time()
         self.service = RtService(self.world, self.faults, speed, self._publish, time.time,
                                  self._crash)
@@ -112,7 +121,8 @@ class RealtimeRun(Launch):
             self.faults.on_event = self.telemetry.event
         router = self.router = RtRouter(self.open_router, self.run, n, ready, inbox,
                                         self.telemetry, keys,
-                                        viz_token(self.run, self.ready_ids.get("viz")))
+                                        viz_token(self.run, self.ready_ids.get("viz")),
+                                        self.blocks)
         try:
             router.open()
             await self._drive(inbox, ready)
@@ -157,30 +167,32 @@ class RealtimeRun(Launch):
         children.clock_started = True  # from now on the recorder may die: no abort
         if self.faults.channel_restarts:
             self._spawn(self._channel_restarts())
-        quiet_limit = max(5.0, 50 * self.scenario.T / self.speed)
         shown = 0
         queue = inbox.queue
-        while not world.final:
-            try:
-                async with asyncio.timeout(quiet_limit):
-                    rep = await _either(inbox.get(), watch)
-            except TimeoutError:
-                raise EmulationError(f"no report for {quiet_limit:g} s; agents at steps "
-                                     f"{world.last_k.tolist()}") from None
-            self._batch = {}  # what this pass publishes, by receiver: one put each
-            while True:  # every report already queued, each stamped as it is taken
-                now = time.time()
-                self.service.on_report(rep, now)
-                if self.window is not None:
-                    self._recovered(now)
-                if world.final or queue.empty():
-                    break
-                rep = queue.get_nowait()
-            self._put_batch()
-            self._settle(world.settled)
-            if world.completed != shown:
-                shown = world.completed
-                self.progress(shown, K)
+        wake = _Wake(queue, watch, max(5.0, 50 * self.scenario.T / self.speed))
+        try:
+            while not world.final:
+                rep: Any = await queue.get()  # a report, or one of wake's markers
+                marker = None if isinstance(rep, RtReport) else rep
+                self._batch = {}  # what this pass publishes, by receiver: one put each
+                while marker is None:  # every report already queued, each stamped as taken
+                    now = wake.last = time.time()
+                    self.service.on_report(rep, now)
+                    if self.window is not None:
+                        self._recovered(now)
+                    if queue.empty() or world.final:
+                        break
+                    rep = queue.get_nowait()
+                    marker = None if isinstance(rep, RtReport) else rep
+                self._put_batch()
+                if marker is not None:
+                    wake.fail(marker, world.last_k.tolist())
+                self._settle(world.settled)
+                if world.completed != shown:
+                    shown = world.completed
+                    self.progress(shown, K)
+        finally:
+            wake.cancel()
         self._end("completed")
         self.router.retire(K)
         await children.wait_agents(self.timeouts.agents_exit)
@@ -203,6 +215,9 @@ class RealtimeRun(Launch):
         one at the due time of its own step ``restart`` (-1: down for good)."""
         world, faults = self.world, self.faults
         self.children.kill_agent(i)
+        if (x := self.block_of[i]) >= 0:  # the block's process is gone: per agent from now on
+            a, b = self.blocks[x]
+            self.block_of[a:b + 1] = [-1] * (b + 1 - a)
         faults.killed_at[i] = time.time()
         faults.event("crash", i, k, time.time(), restart=None if restart < 0 else restart)
         if restart < 0:
@@ -227,15 +242,30 @@ class RealtimeRun(Launch):
         pub.put(self.router.seals[out.to].seal(self._encoded[1]))
 
     def _put_batch(self) -> None:
-        """One put per agent for what the pass gave it (a batch if more than one); each
-        delivery's publication time is the put's."""
+        """One put per agent for what the pass gave it (a batch if more than one), or one
+        per packed process (a bundle of its agents'); each delivery's publication time is
+        the put's."""
         batch, self._batch = self._batch, None
+        router = self.router
+        bundles: dict[int, list[tuple[int, list[tuple[Outgoing, bytes]]]]] = {}
         for to, outs in (batch or {}).items():
+            if (x := self.block_of[to]) >= 0:
+                bundles.setdefault(x, []).append((to, outs))
+                continue
             wire = outs[0][1] if len(outs) == 1 else batch_wire([w for _, w in outs])
-            self.router.pubs[to].put(self.router.seals[to].seal(wire))
+            router.pubs[to].put(router.seals[to].seal(wire))
+            self._published(outs, time.time())
+        for x, per in bundles.items():
+            wire = bundle_wire([to for to, outs in per for _ in outs],
+                               [w for _, outs in per for _, w in outs])
+            router.block_pubs[x].put(router.block_seals[x].seal(wire))
             now = time.time()
-            for out, _ in outs:
-                self.world.published(out, now)
+            for _, outs in per:
+                self._published(outs, now)
+
+    def _published(self, outs: list[tuple[Outgoing, bytes]], now: float) -> None:
+        for out, _ in outs:
+            self.world.published(out, now)
 
     def _spawn(self, coro: Any) -> None:
         t = asyncio.create_task(coro)
@@ -322,9 +352,10 @@ class RealtimeRun(Launch):
         last = int(w.last_k[rep.agent])
         if last < 0 or rep.k <= last:
             return  # the first report, or a stale one (the world counts those)
-        gap = float(np.hypot(*(rep.position - w.latest[rep.agent])))
+        (x, y), (lx, ly) = rep.position.tolist(), w.latest[rep.agent].tolist()  # on floats
+        gap = math.hypot(x - lx, y - ly)
         bound = s.gamma * s.T * (rep.k - last)
-        scale = 1.0 + float(np.max(np.abs(w.latest[rep.agent])))
+        scale = 1.0 + max(abs(lx), abs(ly))
         if gap > bound * (1.0 + MOVE_TOLERANCE) + MOVE_TOLERANCE * scale:
             raise WireError(f"agent {rep.agent}: moved {gap:.6g} in {rep.k - last} own "
                               f"steps, more than gamma T per step", "too_far")
@@ -380,6 +411,43 @@ class RealtimeRun(Launch):
                 log.warning("channel: warning: %s", why)
         write_json(out / "summary.json", summary)
         return trace
+
+
+class _Wake:
+    """Ends the drive's wait for reports without a task and a timer per pass: a marker
+    put in the report queue when the children's watch ends (its exception is then raised)
+    or when no report came for ``limit`` s (``last``: the wall time of the latest)."""
+
+    WATCH, QUIET = object(), object()
+
+    def __init__(self, queue: asyncio.Queue[Any], watch: asyncio.Task[None],
+                 limit: float) -> None:
+        self.queue, self.watch, self.limit = queue, watch, limit
+        self.last = time.time()
+        self.loop = asyncio.get_running_loop()
+        watch.add_done_callback(lambda _: self._put(self.WATCH))
+        self._timer = self.loop.call_later(limit, self._check)
+
+    def _put(self, marker: object) -> None:
+        with contextlib.suppress(asyncio.QueueFull):  # full: the drive is not waiting
+            self.queue.put_nowait(marker)
+
+    def _check(self) -> None:
+        quiet = time.time() - self.last
+        if quiet >= self.limit:
+            self._put(self.QUIET)
+        else:
+            self._timer = self.loop.call_later(self.limit - quiet, self._check)
+
+    def fail(self, marker: object, steps: list[int]) -> None:
+        """Raise what ``marker`` tells."""
+        if marker is self.QUIET:
+            raise EmulationError(f"no report for {self.limit:g} s; agents at steps {steps}")
+        self.watch.result()  # its exception, if it failed
+        raise EmulationError("children watch ended")
+
+    def cancel(self) -> None:
+        self._timer.cancel()
 
 
 async def _either(aw: Any, watch: asyncio.Task[None]) -> Any:
