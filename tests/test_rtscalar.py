@@ -11,13 +11,13 @@ import numpy as np
 import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
-from test_scalar import bits, rows
+from test_scalar import assert_row_is_array, bits, rows
 from virtual_clock import run_virtual
 
 from rangeswarm.agents.realtime import RtAgent
 from rangeswarm.agents.rtplan import scalar_policy
 from rangeswarm.model import announce, rtscalar, timing
-from rangeswarm.model.policies import BUILTIN, PlanInput, PolicyError
+from rangeswarm.model.policies import BUILTIN, PlanInput
 from rangeswarm.model.scalar import RowPlan, RtRow
 from rangeswarm.study.generate import random_scenario
 
@@ -90,20 +90,7 @@ def rt_rows(draw: st.DrawFn) -> tuple[RowPlan, PlanInput]:
 @given(row=rt_rows())
 def test_realtime_row_forms_are_the_array_forms_bitwise(name: str,
                                                         row: tuple[RowPlan, PlanInput]) -> None:
-    sparse, dense = row
-    spec = BUILTIN[name]
-    with np.errstate(all="ignore"):
-        try:
-            ref: float | None = float(spec.ranges(dense)[0])
-        except PolicyError:
-            ref = None
-    try:
-        ours: float | None = spec.row_range(sparse)
-    except PolicyError:
-        ours = None
-    assert (ref is None) == (ours is None), (ref, ours)
-    if ref is not None and ours is not None:
-        assert bits(ours) == bits(ref), (ours, ref)
+    assert_row_is_array(BUILTIN[name], *row)
 
 
 @settings(max_examples=300, deadline=None)

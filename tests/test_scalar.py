@@ -21,7 +21,7 @@ from rangeswarm.engine.sim import simulate
 from rangeswarm.engine.world import World
 from rangeswarm.model import scalar
 from rangeswarm.model.laws import consensus_control
-from rangeswarm.model.policies import BUILTIN, PlanInput, PolicyError
+from rangeswarm.model.policies import BUILTIN, PlanInput, PolicyError, PolicySpec
 from rangeswarm.study.generate import random_scenario
 from rangeswarm.wire.messages import decode_delivery, decode_report
 
@@ -130,8 +130,11 @@ def test_every_builtin_has_a_row_form_or_is_declared_array_only() -> None:
 @settings(max_examples=400, deadline=None, suppress_health_check=[HealthCheck.too_slow])
 @given(row=rows())
 def test_row_form_is_the_array_form_bitwise(name: str, row: tuple) -> None:  # type: ignore[type-arg]
-    sparse, dense = row
-    spec = BUILTIN[name]
+    assert_row_is_array(BUILTIN[name], *row)
+
+
+def assert_row_is_array(spec: PolicySpec, sparse: scalar.RowPlan, dense: PlanInput) -> None:
+    """The row form gives the array form's bits on this row, or both refuse it."""
     with np.errstate(all="ignore"):
         try:
             ref: float | None = float(spec.ranges(dense)[0])
