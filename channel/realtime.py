@@ -191,6 +191,8 @@ class RealtimeRun(Launch):
                 if world.completed != shown:
                     shown = world.completed
                     self.progress(shown, K)
+                if not queue.empty():  # a get from a full queue never yields: let the
+                    await asyncio.sleep(0)  # loop's timers run (faults, held deliveries)
         finally:
             wake.cancel()
         self._end("completed")
