@@ -17,6 +17,9 @@ from __future__ import annotations
 
 import asyncio
 import contextlib
+import functools
+import heapq
+import itertools
 import logging
 import math
 import time
@@ -80,7 +83,12 @@ class RealtimeRun(Launch):
         self._agent_of = {t: i for i, t in enumerate(self.tokens)}
         self.children.steps_done = lambda: self.world.completed
         self.t0 = float("nan")
-        self.tasks: set[asyncio.Task[None]] = set()  # restarts on their way
+        self.tasks: set[asyncio.Task[None]] = set()  # deaths being confirmed
+        # faults due at a wall time (restarts of crashed agents, channel restarts), run by
+        # the drive at the start of a pass (``_run_due``): (due, order, action)
+        self._due: list[tuple[float, int, Callable[[], None]]] = []
+        self._order = itertools.count()
+        self._wake: _Wake | None = None
         self.window: dict[str, Any] | None = None  # the channel restart being recovered
         self.telemetry: RtTelemetry | None = None
         self.ended = False
@@ -165,14 +173,17 @@ class RealtimeRun(Launch):
         start = children.start = RtStart(self.t0, self.speed)
         self.router.put_start(start)
         children.clock_started = True  # from now on the recorder may die: no abort
-        if self.faults.channel_restarts:
-            self._spawn(self._channel_restarts())
         shown = 0
         queue = inbox.queue
-        wake = _Wake(queue, watch, max(5.0, 50 * self.scenario.T / self.speed))
+        wake = self._wake = _Wake(queue, watch, max(5.0, 50 * self.scenario.T / self.speed))
+        for step, due in self.faults.channel_restart_times():
+            self._at(due, functools.partial(self._channel_restart, step))
         try:
             while not world.final:
                 rep: Any = await queue.get()  # a report, or one of wake's markers
+                self._run_due(time.time())
+                if rep is _Wake.DUE:
+                    continue
                 marker = None if isinstance(rep, RtReport) else rep
                 self._batch = {}  # what this pass publishes, by receiver: one put each
                 while marker is None:  # every report already queued, each stamped as taken
@@ -191,8 +202,6 @@ class RealtimeRun(Launch):
                 if world.completed != shown:
                     shown = world.completed
                     self.progress(shown, K)
-                if not queue.empty():  # a get from a full queue never yields: let the
-                    await asyncio.sleep(0)  # loop's timers run (faults, held deliveries)
         finally:
             wake.cancel()
         self._end("completed")
@@ -225,7 +234,8 @@ class RealtimeRun(Launch):
         if restart < 0:
             world.gone[i] = True
         else:
-            self._spawn(self._respawn(i, restart, world.latest[i].copy()))
+            self._at(faults.due_time(i, restart),
+                     functools.partial(self._respawn, i, restart, world.latest[i].copy()))
 
     def _publish(self, out: Outgoing) -> None:
         """Publish a delivery or an ack: at once, or (inside a pass over the queued
@@ -279,31 +289,43 @@ class RealtimeRun(Launch):
         if not t.cancelled() and t.exception() is not None:
             log.error("channel: fault task failed: %r", t.exception())
 
-    async def _respawn(self, i: int, r: int, position: np.ndarray) -> None:
-        """A fresh process of agent i at the due time of its own step r (no memory; under a
-        send policy told the next_k of its last transmission, as the lockstep clock's)."""
-        await asyncio.sleep(max(0.0, self.faults.due_time(i, r) - time.time()))
+    def _at(self, due: float, action: Callable[[], None]) -> None:
+        """Run ``action`` at the first pass that starts at or after the wall time ``due``,
+        or at ``due`` if no report is waiting then (a marker in the queue)."""
+        heapq.heappush(self._due, (due, next(self._order), action))
+        assert self._wake is not None
+        self._wake.at(due)
+
+    def _run_due(self, now: float) -> None:
+        """The faults due by ``now``, before the pass handles any report: a report sent
+        after a fault's due time is handled after the fault, however far behind the
+        channel is (a timer's task would run only after the pass that woke with it, which
+        under overload may hold the run's last reports)."""
+        while self._due and self._due[0][0] <= now:
+            heapq.heappop(self._due)[2]()
+
+    def _respawn(self, i: int, r: int, position: np.ndarray) -> None:
+        """A fresh process of agent i, due at its own step r (no memory; under a send
+        policy told the next_k of its last transmission, as the lockstep clock's)."""
         self.world.resume(i, time.time())
         told = self.service.told(i)
         self.children.restart_agent(i, r, position.tolist(), told)
         extra: dict[str, Any] = {} if told is None else {"announced": told}
         self.faults.event("restart", i, r, time.time(), position=position.tolist(), **extra)
 
-    async def _channel_restarts(self) -> None:
-        for step, due in self.faults.channel_restart_times():
-            await asyncio.sleep(max(0.0, due - time.time()))
-            if self.world.final:
-                return
-            if self.window is not None:
-                self._recovered(time.time(), force=True)
-            t = time.time()
-            self.router.restart()
-            self.window = self.faults.event(
-                "channel_restart", None, step, t, reopen_ms=round((time.time() - t) * 1e3, 3),
-                unmatched_deliveries=0, lost_reports=-int(self.world.skipped.sum()),
-                recovered_s=None, publish=False)
-            self.window["_t"] = t
-            self.window["_open"] = time.time()
+    def _channel_restart(self, step: int) -> None:
+        """The channel restart due at nominal step ``step``: the router session closed and
+        opened again, and its window (what it cost) open until ``_recovered``."""
+        if self.window is not None:
+            self._recovered(time.time(), force=True)
+        t = time.time()
+        self.router.restart()
+        self.window = self.faults.event(
+            "channel_restart", None, step, t, reopen_ms=round((time.time() - t) * 1e3, 3),
+            unmatched_deliveries=0, lost_reports=-int(self.world.skipped.sum()),
+            recovered_s=None, publish=False)
+        self.window["_t"] = t
+        self.window["_open"] = time.time()
 
     def _recovered(self, now: float, force: bool = False) -> None:
         """Close the channel restart's window once every live, unfinished agent's report
@@ -417,10 +439,11 @@ class RealtimeRun(Launch):
 
 class _Wake:
     """Ends the drive's wait for reports without a task and a timer per pass: a marker
-    put in the report queue when the children's watch ends (its exception is then raised)
-    or when no report came for ``limit`` s (``last``: the wall time of the latest)."""
+    put in the report queue when the children's watch ends (its exception is then raised),
+    when no report came for ``limit`` s (``last``: the wall time of the latest), or when a
+    fault is due (``at``: the drive then runs what is due)."""
 
-    WATCH, QUIET = object(), object()
+    WATCH, QUIET, DUE = object(), object(), object()
 
     def __init__(self, queue: asyncio.Queue[Any], watch: asyncio.Task[None],
                  limit: float) -> None:
@@ -429,6 +452,12 @@ class _Wake:
         self.loop = asyncio.get_running_loop()
         watch.add_done_callback(lambda _: self._put(self.WATCH))
         self._timer = self.loop.call_later(limit, self._check)
+        self._due: list[asyncio.TimerHandle] = []
+
+    def at(self, when: float) -> None:
+        """Put DUE in the queue at the wall time ``when``."""
+        self._due.append(self.loop.call_later(max(0.0, when - time.time()), self._put,
+                                              self.DUE))
 
     def _put(self, marker: object) -> None:
         with contextlib.suppress(asyncio.QueueFull):  # full: the drive is not waiting
@@ -442,7 +471,9 @@ class _Wake:
             self._timer = self.loop.call_later(self.limit - quiet, self._check)
 
     def fail(self, marker: object, steps: list[int]) -> None:
-        """Raise what ``marker`` tells."""
+        """Raise what ``marker`` tells (DUE nothing: the next pass runs what is due)."""
+        if marker is self.DUE:
+            return
         if marker is self.QUIET:
             raise EmulationError(f"no report for {self.limit:g} s; agents at steps {steps}")
         self.watch.result()  # its exception, if it failed
@@ -450,6 +481,8 @@ class _Wake:
 
     def cancel(self) -> None:
         self._timer.cancel()
+        for h in self._due:
+            h.cancel()
 
 
 async def _either(aw: Any, watch: asyncio.Task[None]) -> Any:

@@ -281,6 +281,24 @@ def test_realtime_channel_restart_agents_keep_ticking_and_losses_are_counted(
 
 @pytest.mark.integration
 @pytest.mark.timeout(180)
+def test_a_channel_restart_due_before_the_end_happens_when_the_channel_is_behind(
+        tmp_path: Path) -> None:
+    # 4 agents at a 1 ms period offer 4,000 reports/s, more than a 2-core machine's channel
+    # handles: it falls behind, and its passes over the queued reports grow. The restart
+    # must still come before any report sent after its due time (step 100 of 300) is
+    # handled; a timer's task ran only after the next pass, which here held the last
+    # reports, so the run ended without the restart.
+    K, speed = 300, 100.0
+    emulate(paper(K, channel_restarts=(100,)), tmp_path / "run", clock="realtime",
+            speed=speed)
+    summary = json.loads((tmp_path / "run" / "summary.json").read_text())
+    assert summary["reason"] == "completed"
+    (ev,) = [e for e in summary["events"] if e["kind"] == "channel_restart"]
+    assert ev["step"] == 100 and ev["time"] >= 100 * 0.1 / speed
+
+
+@pytest.mark.integration
+@pytest.mark.timeout(180)
 def test_swarm_run_realtime_lists_every_fault_as_an_event(tmp_path: Path) -> None:
     import os
     import subprocess
