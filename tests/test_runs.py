@@ -237,24 +237,39 @@ def _seconds(code: str) -> float:
     return time.monotonic() - t0
 
 
+def _before_the_project(stderr: str) -> bool:
+    """Whether stderr is the traceback of a SIGINT that came while the interpreter itself
+    was starting (only its frozen runpy and importlib frames), before any code of the
+    project ran: out of the project's reach."""
+    frames = [line for line in stderr.splitlines() if line.lstrip().startswith('File "')]
+    return "Traceback" in stderr and bool(frames) and \
+        all(line.lstrip().startswith('File "<frozen ') for line in frames)
+
+
 @pytest.mark.integration
-@pytest.mark.timeout(240)
+@pytest.mark.timeout(400)
 def test_ctrl_c_during_start_up_is_one_line(tmp_path: Path) -> None:
     """SIGINT at moments spread over the start-up (while the modules load, while the
     processes start): one line on stderr, never a traceback. The interpreter's own first
-    moments (before any of the project's code runs) are out of reach and not sampled."""
+    moments (before any of the project's code runs) are out of reach: a moment that fell
+    there (a busy machine starts an interpreter slower than measured) is sampled again,
+    later."""
     bare = min(_seconds("pass") for _ in range(3))  # the interpreter and its site module
     load = max(min(_seconds("import rangeswarm.cli") for _ in range(2)), bare + 0.1)
     delays = [bare + 0.05 + (load - bare) * f for f in (0.2, 0.5, 0.8)] + \
         [load + d for d in (0.1, 0.4, 0.8)]
     for n, delay in enumerate(delays):
-        launcher = subprocess.Popen(
-            [sys.executable, "-m", "rangeswarm.cli", "run", "paper", "--out",
-             str(tmp_path / f"run{n}"), "--quiet"],
-            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
-        time.sleep(delay)
-        launcher.send_signal(signal.SIGINT)
-        _, stderr = launcher.communicate(timeout=60)
+        for attempt in range(10):
+            launcher = subprocess.Popen(
+                [sys.executable, "-m", "rangeswarm.cli", "run", "paper", "--out",
+                 str(tmp_path / f"run{n}-{attempt}"), "--quiet"],
+                stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+            time.sleep(delay)
+            launcher.send_signal(signal.SIGINT)
+            _, stderr = launcher.communicate(timeout=60)
+            if not _before_the_project(stderr):
+                break
+            delay += 0.05  # this interpreter started slower than measured (a busy machine)
         assert "Traceback" not in stderr, (delay, stderr)
         if launcher.returncode != 0:  # else it was done before the signal
             assert len(stderr.strip().splitlines()) == 1, (delay, stderr)
