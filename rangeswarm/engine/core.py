@@ -82,8 +82,9 @@ class Judge:
 
     def reach(self, i: int) -> IntArray:
         """The receivers (sorted, up and in range) of i's latest judged transmission."""
-        a, b = np.searchsorted(self._reached, [i * self.n, (i + 1) * self.n])
-        out: IntArray = self._reached[a:b] - i * self.n
+        keys = self._reached
+        a, b = int(keys.searchsorted(i * self.n)), int(keys.searchsorted((i + 1) * self.n))
+        out: IntArray = keys[a:b] - i * self.n
         return out
 
     def _drops(self, k: int) -> BoolArray:

@@ -20,8 +20,7 @@ classifies every lost edge.
 
 from __future__ import annotations
 
-from dataclasses import dataclass
-from typing import Any
+from typing import Any, NamedTuple
 
 import numpy as np
 
@@ -36,10 +35,10 @@ from rangeswarm.spec.scenario import Scenario
 from rangeswarm.wire.realtime import RtAck, RtMessage, RtReport
 
 
-@dataclass(frozen=True)
-class Outgoing:
+class Outgoing(NamedTuple):
     """A message to publish to agent ``to`` after ``delay`` model seconds: a delivery of
-    ``sender``'s own-step-``k`` transmission, or its ack (``to == sender``)."""
+    ``sender``'s own-step-``k`` transmission, or its ack (``to == sender``). (A named tuple:
+    several are made per report, and a frozen dataclass costs three times as much.)"""
 
     to: int
     message: RtMessage | RtAck

@@ -254,9 +254,10 @@ def lost_edges(
     senders = np.flatnonzero(on)
     if senders.size == 1:  # one report on arrival (real time): splice i's block, O(keys)
         i = int(senders[0])
-        a, b = np.searchsorted(keys, [i * n, (i + 1) * n])
+        a, b = int(keys.searchsorted(i * n)), int(keys.searchsorted((i + 1) * n))
         lost = np.zeros(n, dtype=np.int64)
-        lost[i] = int(np.count_nonzero(~np.isin(keys[a:b], current)))
+        if b > a:  # a set difference of a few ints: far cheaper than np.isin at this size
+            lost[i] = len(set(keys[a:b].tolist()).difference(current.tolist()))
         return lost, np.concatenate([keys[:a], current, keys[b:]])
     owner = keys // n
     renewed = on[owner]
