@@ -2,7 +2,7 @@
 
 ``python bench/realtime_capacity.py [--agents 8 64 256] [--per-process 1 1 32]
 [--start 250] [--factor 1.5] [--seconds 4] [--min-steps 40] [--repeats 3]
-[--schedule random:1-3] [--base DIR] [--quick]``
+[--schedule random:1-3] [--base DIR] [--floor] [--quick]``
 
 For each N (``--per-process M``: agents packed M to a process, ``--agents-per-process``),
 on ``random_scenario(N, seed=1, schedule)`` (T = min(0.1, 0.5 / N), L = T):
@@ -27,7 +27,11 @@ on ``random_scenario(N, seed=1, schedule)`` (T = min(0.1, 0.5 / N), L = T):
 Every run is a fresh worker process. ``--base DIR``: also run every rung with the checkout
 at DIR (``PYTHONPATH=DIR``), alternating which side goes first; the table then gives both
 sides and their ratios (knee; channel's and agents' CPU per report at the rates both
-ran). ``--quick``: N = 8 and 64, one run per rung, factor 2, 2 s of clock. Medians
+ran). ``--floor``: for each N run one agent to a process, also the transport's floor
+(bench/transport_floor.py: Zenoh alone, as many client processes, the real-time runs'
+puts per report, trivial callbacks) at ``--start`` reports/s, ``--repeats`` times: the
+least CPU a report costs with one session per agent, and the CPU capacity it leaves.
+``--quick``: N = 8 and 64, one run per rung, factor 2, 2 s of clock. Medians
 throughout; the 1-min load averages around the runs are printed (the machine is shared).
 """
 
@@ -44,11 +48,16 @@ import sys
 import tempfile
 import threading
 import time
+from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
 HERE = Path(__file__).resolve()
 ROOT = HERE.parent.parent
+sys.path.insert(0, str(ROOT))
+
+from bench import transport_floor  # noqa: E402
+
 Figures = dict[str, Any]
 
 
@@ -99,6 +108,7 @@ def realtime(n: int, m: int, schedule: str, rate: float, seconds: float,
     span_reports = max(1e-9, (last[0] - first[0]) * rate)
     model = s["realtime_model"]
     reports = model["lateness_ms"].get("count", 0)
+    puts = s["delivery_latency_ms"].get("count", 0) + s["transmissions"]  # deliveries, acks
     return {"rate": rate, "speed": speed, "steps": steps,
             "p99_late": model["lateness_ms"].get("p99", float("inf")),
             "bound": model["latency_bound_ms"],
@@ -108,7 +118,7 @@ def realtime(n: int, m: int, schedule: str, rate: float, seconds: float,
             "cpu": (last[1] - first[1]) / span_reports,
             "agent_cpu": (last[2] - first[2]) / span_reports,
             "representative": bool(s.get("representative")),
-            "load": (load, os.getloadavg()[0])}
+            "fan": puts / max(1, reports), "load": (load, os.getloadavg()[0])}
 
 
 def _sample(samples: list[tuple[float, float, float]], stop: threading.Event) -> None:
@@ -163,12 +173,16 @@ def main() -> None:
     p.add_argument("--schedule", default="random:1-3")
     p.add_argument("--base", type=Path, metavar="DIR", help="also run the checkout at DIR")
     p.add_argument("--quick", action="store_true")
+    p.add_argument("--floor", action="store_true",
+                   help="also the transport's floor (bench/transport_floor.py) per N")
     p.add_argument("--worker", help=argparse.SUPPRESS)
     a = p.parse_args()
     if a.worker:
         job = json.loads(a.worker)
         kind = job.pop("kind")
-        print(json.dumps(lockstep(**job) if kind == "lockstep" else realtime(**job)))
+        run: dict[str, Callable[..., Figures]] = {
+            "lockstep": lockstep, "realtime": realtime, "floor": transport_floor.floor}
+        print(json.dumps(run[kind](**job)))
         return
     agents = a.agents or ([8, 64] if a.quick else [8, 64, 256])
     per = a.per_process or [32 if n >= 256 else 1 for n in agents]
@@ -201,6 +215,7 @@ def main() -> None:
               f"{'repr':>4} {'load':>9}   (ms)")
         rate, active = a.start, [s for s in sides]
         misses = {name: 0 for name, _ in sides}  # failing rungs in a row
+        fans: list[list[Figures]] = []  # this checkout's runs, for the floor's puts per report
         while active and rate <= a.max_rate:
             runs: dict[str, list[Figures]] = {name: [] for name, _ in active}
             for r in range(repeats):
@@ -208,6 +223,7 @@ def main() -> None:
                     runs[name].append(worker(root, {
                         "kind": "realtime", "n": n, "m": m, "schedule": a.schedule,
                         "rate": rate, "seconds": seconds, "min_steps": a.min_steps}))
+            fans.append(runs.get("new", []))
             for name, root in list(active):
                 rs = runs[name]
                 p99, bound = _med(rs, "p99_late"), _med(rs, "bound")
@@ -228,6 +244,18 @@ def main() -> None:
                     if misses[name] >= a.misses:
                         active.remove((name, root))
             rate *= factor
+        if a.floor and m == 1:
+            fan = statistics.median(x["fan"] for rs in fans for x in rs)
+            fl = [worker(None, {"kind": "floor", "n": n, "rate": a.start, "fan": fan,
+                                "seconds": seconds + 2.0}) for _ in range(repeats)]
+            us = _med(fl, "router_us") + _med(fl, "clients_us")
+            line = (f"N = {n:>3}: transport floor at {a.start:.0f} reports/s, {fan:.2f} puts "
+                    f"per report: router {_med(fl, 'router_us'):.0f} us, clients "
+                    f"{_med(fl, 'clients_us'):.0f} us per report, latency p50 "
+                    f"{_med(fl, 'lat50_ms'):.2f} ms, p99 {_med(fl, 'lat99_ms'):.2f} ms; "
+                    f"floor CPU capacity {1e6 * (os.cpu_count() or 1) / us:.0f} reports/s")
+            print(line)
+            summary.append(line)
         for name, _ in sides:
             lk, kn = _med(lock[name], "rate"), knee.get(name, 0.0)
             per = [cpu[name][x] + agcpu[name][x] for x in cpu[name]]
