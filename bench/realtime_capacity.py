@@ -247,7 +247,7 @@ def main() -> None:
         if a.floor and m == 1:
             fan = statistics.median(x["fan"] for rs in fans for x in rs)
             fl = [worker(None, {"kind": "floor", "n": n, "rate": a.start, "fan": fan,
-                                "seconds": seconds + 2.0}) for _ in range(repeats)]
+                                "seconds": seconds}) for _ in range(repeats)]
             us = _med(fl, "router_us") + _med(fl, "clients_us")
             line = (f"N = {n:>3}: transport floor at {a.start:.0f} reports/s, {fan:.2f} puts "
                     f"per report: router {_med(fl, 'router_us'):.0f} us, clients "

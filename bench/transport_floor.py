@@ -10,11 +10,11 @@ also wakes once more, half a period later, as an agent does to act; ``--asyncio`
 wake-up is an asyncio timer's callback, as an agent's are); a router session opened
 like the channel's (``router_config``) answers every report, in the subscriber callback,
 with ``fan`` puts (on average; the real-time channel's deliveries and acks per report) to
-clients drawn at random, whose callbacks only count. No codec, no tags, no event loop, no
-law: what one report costs the machine at the least with one Zenoh session per agent and
-one put per receiver. Prints the router's and the clients' CPU per report (all threads,
-over a window that opens once every client has reported) and the one-way latency p50/p99
-of the reports in it.
+clients drawn at random, whose callbacks only count. No codec, no tags, no law (and no
+event loop without ``--asyncio``): what one report costs the machine at the least with
+one Zenoh session per agent and one put per receiver. Prints the router's and the
+clients' CPU per report (all threads, over a window that opens once every client has
+reported) and the one-way latency p50/p99 of the reports in it.
 ``bench/realtime_capacity.py --floor`` prints it beside the real-time knee.
 """
 

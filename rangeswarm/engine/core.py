@@ -23,7 +23,13 @@ import numpy as np
 
 from rangeswarm.model.faults import dropped_deliveries
 from rangeswarm.model.laws import BoolArray, FloatArray, IntArray, transmit_energy
-from rangeswarm.model.spatial import Deliveries, lost_edges, one_sender, sparse_delivery
+from rangeswarm.model.spatial import (
+    Deliveries,
+    lost_edges,
+    one_sender,
+    sender_block,
+    sparse_delivery,
+)
 from rangeswarm.spec.scenario import Scenario
 from rangeswarm.wire.bundle import encode_delivery_bundles
 from rangeswarm.wire.messages import Delivery, encode_sparse_deliveries
@@ -82,9 +88,8 @@ class Judge:
 
     def reach(self, i: int) -> IntArray:
         """The receivers (sorted, up and in range) of i's latest judged transmission."""
-        keys = self._reached
-        a, b = int(keys.searchsorted(i * self.n)), int(keys.searchsorted((i + 1) * self.n))
-        out: IntArray = keys[a:b] - i * self.n
+        a, b = sender_block(self._reached, i, self.n)
+        out: IntArray = self._reached[a:b] - i * self.n
         return out
 
     def _drops(self, k: int) -> BoolArray:

@@ -236,6 +236,11 @@ def _dense(pos: FloatArray, ranges: FloatArray, sent: BoolArray) -> Deliveries:
     return Deliveries(i.astype(np.int64), j.astype(np.int64), dist[i, j], pos.shape[0])
 
 
+def sender_block(keys: IntArray, i: int, n: int) -> tuple[int, int]:
+    """Where sender i's pairs lie in sorted keys ``i * N + j``: ``keys[a:b]``."""
+    return int(keys.searchsorted(i * n)), int(keys.searchsorted((i + 1) * n))
+
+
 def lost_edges(
     reached: IntArray, now: Deliveries, sent: ArrayLike
 ) -> tuple[IntArray, IntArray]:
@@ -254,7 +259,7 @@ def lost_edges(
     senders = np.flatnonzero(on)
     if senders.size == 1:  # one report on arrival (real time): splice i's block, O(keys)
         i = int(senders[0])
-        a, b = int(keys.searchsorted(i * n)), int(keys.searchsorted((i + 1) * n))
+        a, b = sender_block(keys, i, n)
         lost = np.zeros(n, dtype=np.int64)
         if b > a:  # a set difference of a few ints: far cheaper than np.isin at this size
             lost[i] = len(set(keys[a:b].tolist()).difference(current.tolist()))
