@@ -168,6 +168,28 @@ def test_lost_edges_are_warned_and_marked(tmp_path: Path) -> None:
     assert sum(len(v) for _, v in marks) == trace.lost.sum()
 
 
+def test_lost_edges_are_marked_at_their_steps_with_and_without_dropped_deliveries(
+        tmp_path: Path) -> None:
+    """The recorder finds a lost edge from the deliveries where the loss fault dropped
+    none, and from the positions where it did: both give the trace's lost edges, step by
+    step, in a team that loses some at steps of each kind (and has a crash)."""
+    from rangeswarm.spec.scenario import Crash, Faults
+    from rangeswarm.study.generate import random_scenario
+
+    scenario = replace(random_scenario(agents=6, seed=1, schedule="random:1-3",
+                                       policy="lemma", steps=80),
+                       faults=Faults(loss=0.3, crashes=(Crash(agent=2, step=10, restart=20),)))
+    trace = simulate(scenario)
+    per_step = trace.lost.sum(axis=1)
+    with_drops = trace.dropped.sum(axis=1) > 0
+    assert per_step[with_drops].sum() > 0 and per_step[~with_drops].sum() > 0
+    rrd = record_trace(trace, "lossy", record_options(), tmp_path)
+    assert rrd is not None
+    warned = [k for k, texts in entity_rows(rrd, "/events", "TextLog:text") for text in texts
+              if "edge" in str(text) and "lost" in str(text)]
+    assert warned == np.repeat(np.arange(trace.steps), per_step).tolist()
+
+
 def test_a_file_cut_mid_frame_is_read_up_to_its_last_whole_frame(tmp_path: Path) -> None:
     trace = simulate(replace(load_scenario("paper"), steps=300))
     options = record_options(record=str(tmp_path / "whole.rrd"))

@@ -205,6 +205,7 @@ class Recorder:
         self.fixed_cost = e.epsilon * scenario.initial_ranges() ** e.alpha
         self.last_reached = np.zeros((n, n), dtype=np.bool_)
         self.was_up = np.ones(n, dtype=np.bool_)
+        self.all_up = True  # was_up.all()
         self.scheduled = {(c.agent, c.step) for c in scenario.faults.crashes}
         self.last: StepRecord | None = None
         self.pending: list[tuple[StepRecord, np.ndarray]] = []  # with cumulative energy
@@ -346,6 +347,8 @@ class Recorder:
     def _faults(self, r: StepRecord) -> None:
         """Fault events of step k: agents down or back (``up``), dropped deliveries."""
         up = r.up_or_ones()
+        if self.all_up and up.all() and (r.dropped is None or not r.dropped.any()):
+            return  # nothing to tell (the common step, at no cost)
         lines = []
         if self.up_events:  # the EventRecords say it (crash, died, restart, rejoin)
             self.was_up = up
@@ -359,6 +362,7 @@ class Recorder:
         lines += [f"step {r.k}: loss fault dropped {dropped[i]} deliveries of "
                   f"{self.names[i]}'s transmission" for i in np.flatnonzero(dropped).tolist()]
         self.was_up = up
+        self.all_up = bool(up.all())
         if lines:
             self._time(r.k)
         for line in lines:
@@ -367,16 +371,26 @@ class Recorder:
 
     def _lost(self, r: StepRecord) -> None:
         """Edges i -> j that i had in range (and up) at its previous transmission and not
-        now: the trace's lost edges (a delivery dropped by the loss fault is not one)."""
+        now: the trace's lost edges (a delivery dropped by the loss fault is not one).
+        Without drops at k, who was in range is who was delivered to (the channel's own
+        judgement); with drops, it is computed from the positions."""
         sent: BoolArray = r.sent
+        if not sent.any():
+            return
         up = r.up_or_ones()
-        dist = pairwise_distances(r.positions)
-        inside = delivery(dist, r.ranges, sent) & up[None, :]
+        dist: FloatArray | None = None
+        if r.dropped is None or not r.dropped.any():
+            inside = r.delivered
+        else:
+            dist = pairwise_distances(r.positions)
+            inside = delivery(dist, r.ranges, sent) & up[None, :]
         lost = self.last_reached & ~inside & sent[:, None]
         self.last_reached[sent] = inside[sent]
         src, dst = np.nonzero(lost)
         if src.size == 0:
             return
+        if dist is None:
+            dist = pairwise_distances(r.positions)
         tol = self.scenario.tolerance
         numerical = is_numerical(dist[src, dst], r.ranges[src], up[dst], tol)
         self._time(r.k)
