@@ -45,7 +45,7 @@ from rangeswarm.runs.trace import Trace, trace_arrays
 from rangeswarm.runs.tracefile import write_trace
 from rangeswarm.spec.scenario import Scenario, to_toml
 from rangeswarm.wire.mac import sealer
-from rangeswarm.wire.messages import WireError
+from rangeswarm.wire.messages import WireError, check_sender, key_agent
 from rangeswarm.wire.realtime import RtReport, RtStart, batch_wire, bundle_wire, decode_report
 
 log = logging.getLogger("channel")
@@ -112,13 +112,9 @@ class RealtimeRun(Launch):
         n, K, keys = self.scenario.n, self.scenario.steps, self.setup.keys
 
         def decode(b: bytes, key_expr: str) -> RtReport:
-            tail = key_expr.rsplit("/", 1)[-1]
-            if not (tail.isdecimal() and int(tail) < n and tail == str(int(tail))):
-                raise WireError(f"key {key_expr}: no such agent", "bad_id")
-            rep = decode_report(sealer(keys, tail, key_expr).open(b), n, K)
-            if rep.agent != int(tail):
-                raise WireError(f"report of agent {rep.agent} on {key_expr}",
-                                  "impersonation")
+            own = key_agent(key_expr, n)
+            rep = decode_report(sealer(keys, str(own), key_expr).open(b), n, K)
+            check_sender(rep.agent, own, key_expr)
             self._check_move(rep)
             return rep
 

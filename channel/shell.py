@@ -39,7 +39,7 @@ from rangeswarm.net.ready import agent_token, viz_token
 from rangeswarm.spec.scenario import to_toml
 from rangeswarm.wire.bundle import ReportBundle, decode_report_bundle, parse_block
 from rangeswarm.wire.mac import Keys, sealer
-from rangeswarm.wire.messages import Report, WireError, decode_report
+from rangeswarm.wire.messages import Report, WireError, check_sender, decode_report, key_agent
 from rangeswarm.wire.telemetry import EndRecord, StartRecord
 
 log = logging.getLogger("channel")
@@ -204,17 +204,15 @@ class ChannelShell:
         tail = key_expr.rsplit("/", 1)[-1]
         if "-" in tail:
             return self._decode_bundle(payload, key_expr, tail)
-        if not (tail.isdecimal() and int(tail) < self.n and tail == str(int(tail))):
-            raise WireError(f"key {key_expr}: no such agent", "bad_id")
-        if self._bundled[int(tail)]:
+        own = key_agent(key_expr, self.n)
+        if self._bundled[own]:
             raise WireError(f"report on {tail}: agent {tail} reports in its block's bundle",
                             "unexpected_report")
         r = decode_report(sealer(self.keys, tail, key_expr).open(payload), self.n)
         if r.control is not None and math.hypot(*r.control) > self.max_control:
             raise WireError(f"u: a move longer than gamma T: |u| = {math.hypot(*r.control)}",
                             "too_far")
-        if int(tail) != r.agent:
-            raise WireError(f"report of agent {r.agent} on agent {tail}'s key", "impersonation")
+        check_sender(r.agent, own, key_expr)
         return r
 
     def _decode_bundle(self, payload: bytes, key_expr: str, tail: str) -> BlockReports:

@@ -20,10 +20,12 @@ from rangeswarm.wire.messages import (
     PlainDelivery,
     Report,
     WireError,
+    check_sender,
     decode,
     decode_delivery,
     decode_plain_delivery,
     decode_report,
+    key_agent,
 )
 
 finite = st.floats(allow_nan=False, allow_infinity=False, width=64)
@@ -308,3 +310,20 @@ def test_direct_handles_on_arrival_counts_malformed_and_fails_loudly() -> None:
     handled, rejected, errors = asyncio.run(scenario())
     assert handled == [0] and rejected == len(BAD_REPORTS)
     assert len(errors) == 1 and isinstance(errors[0], RuntimeError)
+
+
+@pytest.mark.parametrize("tail", ["4", "04", "-1", "+1", "1.0", "", "x", "\u0661"])
+def test_a_report_key_must_name_an_agent_plainly(tail: str) -> None:
+    """Both clocks' report keys: an id outside 0..n-1, or not written as Python writes it
+    (a leading zero or sign, another script's digits), is ``bad_id``."""
+    with pytest.raises(WireError) as err:
+        key_agent(f"swarm/run/report/{tail}", 4)
+    assert err.value.kind == "bad_id"
+
+
+def test_a_report_key_names_its_agent_and_only_its_own_report_passes() -> None:
+    assert key_agent("swarm/run/rt/report/3", 4) == 3
+    check_sender(3, 3, "swarm/run/rt/report/3")
+    with pytest.raises(WireError) as err:
+        check_sender(2, 3, "swarm/run/rt/report/3")
+    assert err.value.kind == "impersonation"

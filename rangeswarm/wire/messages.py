@@ -60,6 +60,22 @@ class WireError(ValueError):
         self.kind = kind
 
 
+def key_agent(key_expr: str, n: int) -> int:
+    """The agent id a report key ``.../report/<i>`` names (both clocks), or WireError
+    ``bad_id`` if ``<i>`` is not one of 0..n-1 written plainly."""
+    tail = key_expr.rsplit("/", 1)[-1]
+    if not (tail.isdecimal() and int(tail) < n and tail == str(int(tail))):
+        raise WireError(f"key {key_expr}: no such agent", "bad_id")
+    return int(tail)
+
+
+def check_sender(agent: int, own: int, key_expr: str) -> None:
+    """WireError ``impersonation`` unless the report of ``agent`` came on its own key
+    (that of agent ``own``)."""
+    if agent != own:
+        raise WireError(f"report of agent {agent} on {key_expr}", "impersonation")
+
+
 def _pack(m: dict[str, Any]) -> bytes:
     out: bytes = msgpack.packb(m)
     return out
