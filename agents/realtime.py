@@ -46,6 +46,7 @@ from rangeswarm.agents.state import AgentState
 from rangeswarm.model import scalar
 from rangeswarm.model.announce import Commitments
 from rangeswarm.model.schedules import NO_NEXT
+from rangeswarm.model.timing import due_time
 from rangeswarm.net.bridge import Direct, Inbox, Liveliness, client_config, publisher
 from rangeswarm.net.keys import key
 from rangeswarm.net.ready import agent_token, own_secret
@@ -91,6 +92,7 @@ class RtAgent(AgentState):
         self.final: bytes | None = None  # the step-K report, as published
         # the real-time model (docs/policies.md, section 8) for the policy
         drifts = np.array([a.drift for a in scenario.agents], dtype=np.float64)
+        self.phase = scenario.agents[agent].phase  # its ticks' offset, in own periods
         self._age = np.zeros(1, dtype=np.int64)
         self._ack_position = np.zeros((1, 2))
         self._step = np.zeros(1, dtype=np.int64)
@@ -98,7 +100,8 @@ class RtAgent(AgentState):
         self.plan_extra = {"ack_age": self._age, "ack_position": self._ack_position,
                            "latency": np.array([scenario.latency_bound]),
                            "drift": drifts[agent:agent + 1], "team_drift": drifts[None, :],
-                           "step": self._step, "seen_step": self._seen}
+                           "step": self._step, "seen_step": self._seen,
+                           "phase": np.array([self.phase])}
         # the latest ack received: its own step, the position then, the ack
         self.last_ack: tuple[int, np.ndarray, RtAck] | None = None
         self.pending: Pending | None = None  # a plan made without its ack (agents.rtplan)
@@ -263,6 +266,7 @@ async def tick_loop(agent: RtAgent, inbox: Incoming | None, start: RtStart, pub:
     take too). Each tick and each act is a callback of the loop's timer that is due then
     (one loop iteration each, where a sleeping task takes two)."""
     period = agent.T / start.speed * (1.0 + drift)
+    phase = agent.phase
     guard = lock or contextlib.nullcontext()
     loop = asyncio.get_running_loop()
     done: asyncio.Future[None] = loop.create_future()
@@ -279,7 +283,7 @@ async def tick_loop(agent: RtAgent, inbox: Incoming | None, start: RtStart, pub:
                 done.set_exception(exc)
 
     def wait_tick() -> None:
-        due = start.t0 + agent.k * period
+        due = due_time(start.t0, agent.k, agent.T, start.speed, drift, phase)
         at(clock.tick(agent.k, due), lambda: tick(due))
 
     def tick(due: float) -> None:
@@ -317,11 +321,11 @@ async def tick_loop(agent: RtAgent, inbox: Incoming | None, start: RtStart, pub:
 
 
 def join_step(start: RtStart, T: float, drift: float, resume_step: int, steps: int,
-              now: float) -> int:
+              now: float, phase: float = 0.0) -> int:
     """The own step a restarted agent joins at: the next tick of its clock at or after
     ``now``, not before ``resume_step``, at most K."""
     period = T / start.speed * (1.0 + drift)
-    return min(steps, max(resume_step, math.ceil((now - start.t0) / period)))
+    return min(steps, max(resume_step, math.ceil((now - start.t0) / period - phase)))
 
 
 class Refusal(Exception):
@@ -385,7 +389,8 @@ async def run(connect: str, run_name: str, ids: Sequence[int], scenario_path: st
         start = start_given or await starts.get()
         if resume is not None:  # a fresh process after a crash: no memory, true position
             agents[0].resume(join_step(start, scenario.T, drifts[0], resume[0],
-                                       scenario.steps, time.time()), resume[1], resume[2])
+                                       scenario.steps, time.time(), agents[0].phase),
+                             resume[1], resume[2])
 
         def refused(x: int) -> Callable[[], tuple[tuple[str, int], ...]]:
             def counts() -> tuple[tuple[str, int], ...]:  # shared inboxes: the first agent's

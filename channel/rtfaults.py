@@ -23,6 +23,7 @@ from typing import Any
 import numpy as np
 
 from rangeswarm.engine.rtworld import RtWorld
+from rangeswarm.model.timing import due_time
 from rangeswarm.runs.atomic import write_text
 from rangeswarm.runs.events import event
 from rangeswarm.spec.scenario import Scenario
@@ -31,7 +32,8 @@ from rangeswarm.spec.scenario import Scenario
 class RtFaults:
     def __init__(self, scenario: Scenario, drift: list[float], speed: float) -> None:
         self.K = scenario.steps
-        self.period = [scenario.T / speed * (1.0 + d) for d in drift]
+        self.T, self.speed, self.drift = scenario.T, speed, drift
+        self.phase = [a.phase for a in scenario.agents]
         self.nominal = scenario.T / speed
         self.crashes: dict[int, list[tuple[int, int | None]]] = {}  # agent -> (step, restart)
         for c in sorted(scenario.faults.crashes, key=lambda c: c.step):
@@ -64,7 +66,7 @@ class RtFaults:
 
     def due_time(self, i: int, k: int) -> float:
         """Wall time of agent i's own step k."""
-        return self.t0 + k * self.period[i]
+        return due_time(self.t0, k, self.T, self.speed, self.drift[i], self.phase[i])
 
     def channel_restart_times(self) -> list[tuple[int, float]]:
         return [(s, self.t0 + s * self.nominal) for s in self.channel_restarts]

@@ -26,30 +26,36 @@ from rangeswarm.study.generate import random_scenario
 # ------------------------------------------------------------------ F8: the window bound
 
 
+phases = st.one_of(st.just(0.0), st.floats(0.0, 1.0, exclude_max=True))
+
+
 @settings(max_examples=300, deadline=None)
 @given(st.integers(0, 2**32 - 1), st.floats(-0.2, 0.2), st.floats(-0.2, 0.2),
-       st.floats(0.0, 3.0), st.integers(1, 6), st.floats(0.0, 1.0))
+       st.floats(0.0, 3.0), st.integers(1, 6), st.floats(0.0, 1.0), phases, phases)
 def test_window_bounds_the_receivers_advance(seed: int, d_i: float, d_j: float,
-                                             l_periods: float, delta: int, skew: float) -> None:
+                                             l_periods: float, delta: int, skew: float,
+                                             p_i: float, p_j: float) -> None:
     """Reports of j arrive within [due, due + L] in any order; i's two reports (own steps k
     and k + delta) too; the channel's latest step of j (the largest arrived) advances by at
-    most window_steps between them."""
+    most window_steps between them, whatever the phases P_i, P_j (due at (m + P) T (1 + D));
+    F8' holds with i's step taken as k + P_i."""
     rng = np.random.default_rng(seed)
     T, L = 0.1, l_periods * 0.1
     m = np.arange(200)
-    arrival_j = m * T * (1 + d_j) + rng.uniform(0.0, 1.0, m.size) * L
+    arrival_j = (m + p_j) * T * (1 + d_j) + rng.uniform(0.0, 1.0, m.size) * L
     k = int(rng.integers(0, 100))
-    a1 = k * T * (1 + d_i) + skew * L
-    a2 = (k + delta) * T * (1 + d_i) + float(rng.uniform(0.0, 1.0)) * L
+    due_k = (k + p_i) * T * (1 + d_i)
+    a1 = due_k + skew * L
+    a2 = (k + delta + p_i) * T * (1 + d_i) + float(rng.uniform(0.0, 1.0)) * L
     m1 = int(m[arrival_j <= a1].max(initial=0))
     m2 = int(m[arrival_j <= a2].max(initial=0))
     assert m2 - m1 <= int(window_steps(delta, d_i, d_j, L, T))
     # F8': i sent its report k at some time in [due_i(k), a1] after receiving j's messages
     # delivered some time after the channel handled them
-    sent = k * T * (1 + d_i) + float(rng.uniform(0.0, 1.0)) * (a1 - k * T * (1 + d_i))
+    sent = due_k + float(rng.uniform(0.0, 1.0)) * (a1 - due_k)
     delivered = arrival_j + rng.exponential(0.5 * T, m.size)
     seen = int(m[delivered < sent].max(initial=-1))
-    assert m2 - m1 <= int(window_steps_seen(k, delta, d_i, d_j, L, T, seen))
+    assert m2 - m1 <= int(window_steps_seen(k + p_i, delta, d_i, d_j, L, T, seen))
 
 
 def test_window_values() -> None:
@@ -146,9 +152,12 @@ def parse_toml(text: str) -> Scenario:
 
 
 def team(seed: int, n: int, kind: str, policy: str, steps: int, latency: float,
-         drift: float) -> Scenario:
+         drift: float, phased: bool = False) -> Scenario:
+    """A random team, its clocks drifting by +-``drift`` and, if ``phased``, each ticking at
+    a phase of its own (drawn from ``seed``)."""
     s = random_scenario(n, seed=seed, schedule=kind, policy=policy, steps=steps)
-    agents = tuple(dataclasses.replace(a, drift=drift * (-1) ** i)
+    phase = np.random.default_rng(seed).uniform(0.0, 1.0, n) if phased else np.zeros(n)
+    agents = tuple(dataclasses.replace(a, drift=drift * (-1) ** i, phase=float(phase[i]))
                    for i, a in enumerate(s.agents))
     return dataclasses.replace(s, agents=agents, realtime=Realtime(latency * s.T))
 
@@ -177,10 +186,11 @@ def replay(s: Scenario, seed: int, back: float, late: float = 0.0, factor: float
 @settings(max_examples=25, deadline=None)
 @given(st.integers(0, 2**16), st.integers(2, 6), st.sampled_from(
     ["sync", "random:1-3", "periodic:1-4", "bursty:2-5"]), st.floats(0.05, 3.0),
-    st.sampled_from([0.0, 0.02, 0.05]), st.floats(0.0, 2.0))
+    st.sampled_from([0.0, 0.02, 0.05]), st.floats(0.0, 2.0), st.booleans())
 def test_replay_within_the_model_loses_nothing(seed: int, n: int, kind: str, lat: float,
-                                               drift: float, back: float) -> None:
-    s = team(seed, n, kind, "safe_rt", 60, lat, drift)
+                                               drift: float, back: float,
+                                               phased: bool) -> None:
+    s = team(seed, n, kind, "safe_rt", 60, lat, drift, phased)
     world = replay(s, seed, back)
     model = world.assume.summary()["realtime_model"]
     assert model["assumptions_held"], model["violations"]
@@ -188,13 +198,32 @@ def test_replay_within_the_model_loses_nothing(seed: int, n: int, kind: str, lat
     assert int(world.lost.sum()) == 0, model["lost"]
 
 
+def test_agents_tick_at_their_phase_and_the_channel_expects_them_then() -> None:
+    """With phases, every report is stamped at its agent's due time ``(k + P_i) T (1 +
+    D_i)`` (no lag: exactly), and the channel, expecting it then, counts none early or
+    late."""
+    s = team(3, 4, "random:1-3", "safe_rt", 40, 0.2, 0.03, phased=True)
+    assert len({a.phase for a in s.agents}) == 4 and all(a.phase > 0 for a in s.agents)
+    world = run_virtual(s, crash={2: 10})
+    k = np.arange(s.steps + 1)[:, None]
+    drift = np.array([a.drift for a in s.agents])
+    phase = np.array([a.phase for a in s.agents])
+    due = (k + phase) * (s.T * (1.0 + drift))
+    up = ~np.isnan(world.send_time)
+    np.testing.assert_allclose(world.send_time[up], due[up], rtol=0, atol=1e-12)
+    model = world.assume.summary()["realtime_model"]
+    assert model["violations"]["early_reports"] == model["violations"]["late_reports"] == 0
+    assert model["assumptions_held"]
+
+
 @settings(max_examples=25, deadline=None)
 @given(st.integers(0, 2**16), st.integers(2, 6), st.sampled_from(
     ["sync", "random:1-3", "bursty:2-5"]), st.floats(0.05, 1.0), st.floats(0.05, 0.5),
-    st.sampled_from(["safe_rt", "safe", "alg1"]))
+    st.sampled_from(["safe_rt", "safe", "alg1"]), st.booleans())
 def test_replay_beyond_the_model_explains_every_loss(seed: int, n: int, kind: str, lat: float,
-                                                     late: float, policy: str) -> None:
-    s = team(seed, n, kind, policy, 60, lat, 0.02)
+                                                     late: float, policy: str,
+                                                     phased: bool) -> None:
+    s = team(seed, n, kind, policy, 60, lat, 0.02, phased)
     world = replay(s, seed, 0.3, late, 6.0)
     model = world.assume.summary()["realtime_model"]
     lost = int(world.lost.sum())

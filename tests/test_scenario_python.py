@@ -50,6 +50,8 @@ SAME = [
      lambda: replace(PAPER, energy=Energy(alpha=5.0))),
     (lambda d: d["agents"][2].update(range=-1.0), lambda: _agent(2, range=-1.0)),
     (lambda d: d["agents"][1].update(drift=0.7), lambda: _agent(1, drift=0.7)),
+    (lambda d: d["agents"][2].update(phase=1.0), lambda: _agent(2, phase=1.0)),
+    (lambda d: d["agents"][0].update(phase=-0.1), lambda: _agent(0, phase=-0.1)),
     (lambda d: d["agents"][3].update(position=[50.0, 50.0]),
      lambda: _agent(3, position=(50.0, 50.0))),
     (lambda d: d.update(faults={"loss": 1.0}), lambda: replace(PAPER, faults=Faults(loss=1.0))),
@@ -132,3 +134,10 @@ def test_parse_imports_the_policy_only_when_asked() -> None:
     with pytest.raises(ScenarioError, match=r"^policy\.range: range policy .* cannot import"):
         parse(data, import_policy=True)
     assert parse(tomllib.loads(to_toml(PAPER)), import_policy=True) == PAPER
+
+
+def test_phases_round_trip_through_toml() -> None:
+    phased = replace(PAPER, agents=tuple(replace(a, phase=i / 4) for i, a in
+                                         enumerate(PAPER.agents)))
+    assert parse(tomllib.loads(to_toml(phased))) == phased
+    assert "phase" not in to_toml(PAPER)  # the default (0) is not written

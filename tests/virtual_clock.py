@@ -131,7 +131,7 @@ async def _run(loop: VirtualLoop, s: Scenario, transit: Delay, back: Delay,
         respawns[0] -= 1
         world.resume(i, loop.time())
         fresh = make(s, i, fast)
-        fresh.resume(join_step(start, s.T, drifts[i], r, K, loop.time()),
+        fresh.resume(join_step(start, s.T, drifts[i], r, K, loop.time(), fresh.phase),
                      world.latest[i].copy(), service.told(i))
         inboxes[i], on_way[i] = asyncio.Queue(), []  # the killed process's queue died with it
         ticks[i] = asyncio.create_task(tick_loop(fresh, inboxes[i], start, Link(i), drifts[i],

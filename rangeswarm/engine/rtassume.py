@@ -54,6 +54,7 @@ class RtAssumptions:
         self.n, self.T, self.speed = n, scenario.T, speed
         self.L = scenario.latency_bound  # model seconds
         self.drift = np.array([a.drift for a in scenario.agents], dtype=np.float64)
+        self.phase = [a.phase for a in scenario.agents]
         self.violated = np.zeros((K + 1, n), dtype=np.bool_)  # [m, j]: report m of j broke one
         self.lateness = np.full((K + 1, n), np.nan)  # arrival - due, s
         self.tick_lag = np.full((K + 1, n), np.nan)  # the agent's stamp - due, s
@@ -91,7 +92,7 @@ class RtAssumptions:
 
     def report(self, i: int, k: int, stamp: float, arrival: float, t0: float) -> None:
         """A fresh report of i's own step k (stamped, arrived: wall clock)."""
-        due = due_time(t0, k, self.T, self.speed, float(self.drift[i]))
+        due = due_time(t0, k, self.T, self.speed, float(self.drift[i]), self.phase[i])
         bound = self.L / self.speed
         self.lateness[k, i], self.tick_lag[k, i] = arrival - due, stamp - due
         late, early = arrival - due > bound, arrival < due

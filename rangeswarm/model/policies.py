@@ -67,6 +67,7 @@ class PlanInput:
     drift: (M,) float, the agent's own declared clock drift D_i (None: 0).
     team_drift: (M, N) float, every agent's declared drift D_j (None: 0).
     step: (M,) int, the agent's own step k (None: the window is bounded without it).
+    phase: (M,) float, the agent's own declared phase P_i in [0, 1) (None: 0).
     seen_step: (M, N) int, per agent j the highest own step of j among the messages received
         before this transmission was sent (-1: none; None: not used).
     announced: (M,) float, the speed bound the agent announced at its own step k (section
@@ -95,6 +96,7 @@ class PlanInput:
     drift: FloatArray | None = None
     team_drift: FloatArray | None = None
     step: IntArray | None = None
+    phase: FloatArray | None = None
     seen_step: IntArray | None = None
     announced: FloatArray | None = None
     team_bound: FloatArray | None = None
@@ -267,7 +269,8 @@ def _realtime(plan: PlanInput, announced: bool) -> FloatArray:
     if plan.step is None or plan.seen_step is None:
         w = window_steps(delta[:, None], own[:, None], team, latency[:, None], T[:, None])
     else:  # F8': fewer steps of j where a message of j was in before this transmission
-        w = window_steps_seen(plan.step[:, None], delta[:, None], own[:, None], team,
+        at = plan.step if plan.phase is None else plan.step + plan.phase  # k + P_i
+        w = window_steps_seen(at[:, None], delta[:, None], own[:, None], team,
                               latency[:, None], T[:, None], plan.seen_step)
     if announced:  # F11, F12: the announced bounds (gamma where unknown)
         bounds = np.broadcast_to(gamma[:, None], (m, n)) if plan.team_bound is None \

@@ -28,7 +28,7 @@ def window_steps(delta: int, drift_i: float, drift_j: float, latency: float, T: 
     return math.floor(c * (1.0 + ROUND_UP)) + 1
 
 
-def window_steps_seen(step: int, delta: int, drift_i: float, drift_j: float, latency: float,
+def window_steps_seen(step: float, delta: int, drift_i: float, drift_j: float, latency: float,
                       T: float, seen: int) -> int:
     """``timing.window_steps_seen`` of one pair."""
     w = window_steps(delta, drift_i, drift_j, latency, T)
@@ -60,8 +60,8 @@ def _realtime(plan: RowPlan, rt: RtRow, announced: bool) -> float:
     n, T, gamma, delta = plan.n, plan.T, plan.gamma, plan.delta
     L, own, team, age = rt.latency, rt.drift, rt.team_drift, rt.ack_age
     step = gamma * T
-    w = [window_steps_seen(rt.step, delta, own, team[j], L, T, rt.seen_step[j])
-         for j in range(n)]
+    at = rt.step if rt.phase is None else rt.step + rt.phase  # k + P_i
+    w = [window_steps_seen(at, delta, own, team[j], L, T, rt.seen_step[j]) for j in range(n)]
     bounds = rt.team_bound if rt.team_bound is not None else [gamma] * n
     if announced:
         rest = moves(delta - 1, gamma if rt.announced is None else rt.announced, gamma, T,

@@ -115,6 +115,7 @@ class RtRow:
     ack_position: Vec
     announced: float | None = None  # safe_ann: the own bound of step k
     team_bound: Sequence[float] | None = None  # safe_ann: each j's bound (gamma: unknown)
+    phase: float | None = None  # the own declared phase P_i (None: 0)
 
 
 ScalarPolicy = Callable[[RowPlan], float]

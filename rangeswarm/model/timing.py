@@ -1,14 +1,15 @@
 """The model of what the real-time clock allows (docs/policies.md, section 8), as pure laws.
 
-Agent j's own step m is *due* at ``t0 + m T (1 + D_j)`` model seconds (``D_j`` its declared
-drift, ``agents[j].drift``); its report of step m reaches the channel within ``[due, due +
-L]`` (L the scenario's ``[realtime] latency``), reports of one agent arrive in order and none
-is lost, and every agent moves at most gamma T per own step. Under these assumptions, between
-the channel's handling of two transmissions of agent i (own steps k and k + delta), the
-channel's latest step of any other agent j advances by at most ``window_steps`` own steps of
-j. ``safe_rt`` (rangeswarm.model.policies) and the channel's accounting
+Agent j's own step m is *due* at ``t0 + (m + P_j) T (1 + D_j)`` model seconds (``D_j`` its
+declared drift, ``agents[j].drift``; ``P_j`` in [0, 1) its phase, ``agents[j].phase``);
+its report of step m reaches the channel within ``[due, due + L]`` (L the scenario's
+``[realtime] latency``), reports of one agent arrive in order and none is lost, and every
+agent moves at most gamma T per own step. Under these assumptions, between the channel's
+handling of two transmissions of agent i (own steps k and k + delta), the channel's latest
+step of any other agent j advances by at most ``window_steps`` own steps of j (the phases
+cancel out). ``safe_rt`` (rangeswarm.model.policies) and the channel's accounting
 (rangeswarm.engine.rtassume) use this one function. The simulator and the lockstep clock
-are the case L = 0, D = 0.
+are the case L = 0, D = 0, P = 0.
 """
 
 from __future__ import annotations
@@ -40,20 +41,23 @@ def window_steps(delta: IntArray | int, drift_i: FloatArray | float,
     return out
 
 
-def due_time(t0: float, k: int, T: float, speed: float, drift: float) -> float:
-    """Wall-clock time at which an agent's own tick k is due: the very expression of
-    ``agents.realtime.tick_loop`` (period ``T / speed * (1 + drift)``)."""
-    return t0 + k * (T / speed * (1.0 + drift))
+def due_time(t0: float, k: int, T: float, speed: float, drift: float,
+             phase: float = 0.0) -> float:
+    """Wall-clock time at which an agent's own tick k is due, ``t0 + (k + phase) period``
+    with the period ``T / speed * (1 + drift)``: the agents' ticks (agents.realtime) and
+    the channel's checks (rangeswarm.engine.rtassume) both take it from here."""
+    return t0 + (k + phase) * (T / speed * (1.0 + drift))
 
 
-def window_steps_seen(step: IntArray, delta: IntArray, drift_i: FloatArray,
+def window_steps_seen(step: IntArray | FloatArray, delta: IntArray, drift_i: FloatArray,
                       drift_j: FloatArray, latency: FloatArray, T: FloatArray,
                       seen: IntArray) -> IntArray:
     """``window_steps``, or fewer where i knows a step of j the channel had handled: ``seen``
     (>= 0) is the highest own step of j among the messages i received before it sent its
     step-``step`` report (the channel handled j's report ``seen`` before delivering it, and
     i's report after that: a causal bound, no timing). Then ``m2 - m1 <= floor(((step +
-    delta) T (1 + D_i) + L) / (T (1 + D_j))) - seen`` (docs/policies.md, F8')."""
+    delta) T (1 + D_i) + L) / (T (1 + D_j))) - seen`` (docs/policies.md, F8'). With
+    phases, ``step`` is ``k + P_i`` (a float): the bound holds for any ``P_j >= 0``."""
     w = window_steps(delta, drift_i, drift_j, latency, T)
     d_j = 1.0 + np.asarray(drift_j, dtype=np.float64)
     last = (np.asarray(step) + np.asarray(delta)) * ((1.0 + np.asarray(drift_i)) / d_j) \

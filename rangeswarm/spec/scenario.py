@@ -146,6 +146,7 @@ class AgentSpec:
     send: Schedule = field(default_factory=Every)
     name: str = ""
     drift: float = 0.0  # relative clock drift (real-time clock only), in (-0.5, 0.5)
+    phase: float = 0.0  # offset of the own ticks, in own periods (real-time only), in [0, 1)
 
     def __post_init__(self) -> None:
         pos = self.position
@@ -161,6 +162,10 @@ class AgentSpec:
         if not -0.5 < drift < 0.5:
             raise ScenarioError(f"drift: must lie in (-0.5, 0.5), got {drift!r}")
         _set(self, "drift", drift)
+        phase = number(self.phase, "phase")
+        if not 0.0 <= phase < 1.0:
+            raise ScenarioError(f"phase: must lie in [0, 1), got {phase!r}")
+        _set(self, "phase", phase)
 
 
 @dataclass(frozen=True)
@@ -331,7 +336,7 @@ def _realtime(value: Any) -> Realtime:
 
 def _agent(value: Any, key: str) -> AgentSpec:
     table = _table(value, key)
-    _check_keys(table, {"position", "range", "send", "name", "drift"}, key)
+    _check_keys(table, {"position", "range", "send", "name", "drift", "phase"}, key)
     for required in ("position", "range"):
         if required not in table:
             raise ScenarioError(f"{key}.{required}: missing")
@@ -340,7 +345,7 @@ def _agent(value: Any, key: str) -> AgentSpec:
         pos = table["position"]
         return AgentSpec(position=tuple(pos) if isinstance(pos, list) else pos,
                          range=table["range"], send=send, name=table.get("name", ""),
-                         drift=table.get("drift", 0.0))
+                         drift=table.get("drift", 0.0), phase=table.get("phase", 0.0))
 
 
 def parse(data: dict[str, Any], import_policy: bool = False) -> Scenario:
@@ -570,6 +575,8 @@ def to_toml(s: Scenario) -> str:
         ]
         if a.drift:
             lines.append(f"drift = {a.drift!r}")
+        if a.phase:
+            lines.append(f"phase = {a.phase!r}")
     return "\n".join(lines) + "\n"
 
 
