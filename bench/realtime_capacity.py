@@ -2,7 +2,7 @@
 
 ``python bench/realtime_capacity.py [--agents 8 64 256] [--per-process 1 1 32]
 [--start 250] [--factor 1.5] [--seconds 4] [--min-steps 40] [--repeats 3]
-[--schedule random:1-3] [--base DIR] [--floor] [--quick]``
+[--schedule random:1-3] [--base DIR] [--spread] [--floor] [--quick]``
 
 For each N (``--per-process M``: agents packed M to a process, ``--agents-per-process``),
 on ``random_scenario(N, seed=1, schedule)`` (T = min(0.1, 0.5 / N), L = T):
@@ -27,7 +27,8 @@ on ``random_scenario(N, seed=1, schedule)`` (T = min(0.1, 0.5 / N), L = T):
 Every run is a fresh worker process. ``--base DIR``: also run every rung with the checkout
 at DIR (``PYTHONPATH=DIR``), alternating which side goes first; the table then gives both
 sides and their ratios (knee; channel's and agents' CPU per report at the rates both
-ran). ``--floor``: for each N run one agent to a process, also the transport's floor
+ran). ``--spread``: also this checkout with the agents' phases spread (agent i ticks at
+i / N of a period, ``swarm run --phases spread``) as a side of its own, ``spread``. ``--floor``: for each N run one agent to a process, also the transport's floor
 (bench/transport_floor.py: Zenoh alone, as many client processes, the real-time runs'
 puts per report, trivial callbacks) at ``--start`` reports/s, ``--repeats`` times: the
 least CPU a report costs with one session per agent, and the CPU capacity it leaves.
@@ -81,14 +82,17 @@ def lockstep(n: int, m: int, schedule: str, steps: int) -> Figures:
 
 
 def realtime(n: int, m: int, schedule: str, rate: float, seconds: float,
-             min_steps: int) -> Figures:
-    """One real-time run at an offered ``rate`` reports/s: its latency figures."""
+             min_steps: int, spread: bool = False) -> Figures:
+    """One real-time run at an offered ``rate`` reports/s (``spread``: agent i ticking at
+    phase i / N): its latency figures."""
     from rangeswarm.channel import emulate
 
     T = _scenario(n, schedule, 2).T
     speed = rate * T / n
     steps = max(min_steps, round(seconds * rate / n))
     scenario = dataclasses.replace(_scenario(n, schedule, steps), steps=steps)
+    if spread:
+        scenario = scenario.with_spread_phases()
     load = os.getloadavg()[0]
     samples: list[tuple[float, float, float]] = []  # wall, channel CPU, agents' CPU
     stop = threading.Event()
@@ -173,6 +177,9 @@ def main() -> None:
     p.add_argument("--schedule", default="random:1-3")
     p.add_argument("--base", type=Path, metavar="DIR", help="also run the checkout at DIR")
     p.add_argument("--quick", action="store_true")
+    p.add_argument("--spread", action="store_true",
+                   help="also this checkout with spread phases (agent i at i / N of a "
+                   "period: swarm run --phases spread), side by side")
     p.add_argument("--floor", action="store_true",
                    help="also the transport's floor (bench/transport_floor.py) per N")
     p.add_argument("--worker", help=argparse.SUPPRESS)
@@ -193,6 +200,8 @@ def main() -> None:
     repeats = a.repeats or (1 if a.quick else 3)
     sides: list[tuple[str, Path | None]] = [("base", a.base.resolve())] if a.base else []
     sides.append(("new", None))
+    if a.spread:
+        sides.append(("spread", None))  # this checkout, agent i at phase i / N
     print(f"load average {os.getloadavg()[0]:.1f} at start; {os.cpu_count()} cores; "
           f"schedule {a.schedule}; L = T; medians of {repeats}")
     summary: list[str] = []
@@ -220,9 +229,10 @@ def main() -> None:
             runs: dict[str, list[Figures]] = {name: [] for name, _ in active}
             for r in range(repeats):
                 for name, root in (active if r % 2 == 0 else active[::-1]):
-                    runs[name].append(worker(root, {
-                        "kind": "realtime", "n": n, "m": m, "schedule": a.schedule,
-                        "rate": rate, "seconds": seconds, "min_steps": a.min_steps}))
+                    job = {"kind": "realtime", "n": n, "m": m, "schedule": a.schedule,
+                           "rate": rate, "seconds": seconds, "min_steps": a.min_steps}
+                    runs[name].append(worker(root, job | ({"spread": True}
+                                                          if name == "spread" else {})))
             fans.append(runs.get("new", []))
             for name, root in list(active):
                 rs = runs[name]
@@ -265,19 +275,20 @@ def main() -> None:
                     f"knee / lockstep {kn / lk:.2f}; CPU capacity {cap:.0f} reports/s")
             print(line)
             summary.append(line)
-        if len(sides) == 2:
-            common = sorted(set(cpu["base"]) & set(cpu["new"]))
-            ratios = [cpu["new"][x] / cpu["base"][x] for x in common if cpu["base"][x] > 0]
-            aratios = [agcpu["new"][x] / agcpu["base"][x] for x in common
-                       if agcpu["base"][x] > 0]
-            kb, kr = knee.get("base", 0.0), knee.get("new", 0.0)
+        first = sides[0][0]
+        for other, _ in sides[1:]:  # each side against the first, at the rates both ran
+            common = sorted(set(cpu[first]) & set(cpu[other]))
+            ratios = [cpu[other][x] / cpu[first][x] for x in common if cpu[first][x] > 0]
+            aratios = [agcpu[other][x] / agcpu[first][x] for x in common
+                       if agcpu[first][x] > 0]
+            kb, kr = knee.get(first, 0.0), knee.get(other, 0.0)
             kratio = kr / kb if kb else float("nan")
             cratio = statistics.median(ratios) if ratios else float("nan")
-            lratio = _med(lock["new"], "rate") / _med(lock["base"], "rate")
+            lratio = _med(lock[other], "rate") / _med(lock[first], "rate")
             aratio = statistics.median(aratios) if aratios else float("nan")
-            line = (f"N = {n:>3}: new / base: knee {kratio:.2f}x; CPU per report (median "
-                    f"over the {len(ratios)} rates both ran): channel {cratio:.2f}x, agents "
-                    f"{aratio:.2f}x; lockstep reports/s {lratio:.2f}x")
+            line = (f"N = {n:>3}: {other} / {first}: knee {kratio:.2f}x; CPU per report "
+                    f"(median over the {len(ratios)} rates both ran): channel {cratio:.2f}x, "
+                    f"agents {aratio:.2f}x; lockstep reports/s {lratio:.2f}x")
             print(line)
             summary.append(line)
     print("\n" + "\n".join(summary))

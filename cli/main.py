@@ -156,8 +156,9 @@ def cmd_run(args: argparse.Namespace) -> int:
     if args.insecure and args.auth:
         raise CommandError("--insecure turns off what --auth asks for: give one of them")
     realtime = args.clock == "realtime"
-    if not realtime and (args.speed is not None or args.drift is not None or args.strict):
-        raise CommandError("--speed, --drift and --strict need --clock realtime")
+    if not realtime and (args.speed is not None or args.drift is not None or args.strict
+                         or args.phases != "scenario"):
+        raise CommandError("--speed, --drift, --phases and --strict need --clock realtime")
     options: dict[str, Any] = {}
 
     def check(scenario: Scenario) -> None:
@@ -171,6 +172,8 @@ def cmd_run(args: argparse.Namespace) -> int:
                 raise CommandError(f"--{exc}") from None
 
     scenario, out = scenario_and_run_dir(args, "rt" if realtime else "emu", check)
+    if args.phases == "spread":  # declared: the run directory's scenario says so
+        scenario = scenario.with_spread_phases()
     observer = observer_args(args, out) if wants_recording(args) else None
     if realtime:
         options["speed"] = 1.0 if args.speed is None else args.speed
@@ -354,6 +357,10 @@ def build_parser() -> argparse.ArgumentParser:
                    help="realtime: relative clock drift, one value or one per agent, each in "
                    "(-0.5, 0.5): agent i's period is (T / X) * (1 + D_i) (overrides the "
                    "scenario's agents[i].drift)")
+    p.add_argument("--phases", choices=("scenario", "spread"), default="scenario",
+                   help="realtime: when each agent ticks within its period: the scenario's "
+                   "agents[i].phase (default, 0 unless set), or spread: agent i at i / N "
+                   "of a period, so that the team's reports do not all come at once")
     p.add_argument("--strict", action="store_true",
                    help="realtime: exit 3 when the run is not representative (more than 1 %% "
                    "of the reports broke the real-time model's assumptions, or the report "

@@ -193,6 +193,7 @@ def test_scenario_random_out_a_directory(tmp_path: Path) -> None:
 @pytest.mark.parametrize("args", [
     ["simulate", "paper", "--policy", "nope"],
     ["run", "paper", "--clock", "realtime", "--drift", "0.9"],
+    ["run", "paper", "--phases", "spread"],  # lockstep has no phases
 ])
 def test_refused_runs_leave_no_directory(args: list[str], tmp_path: Path,
                                          monkeypatch: pytest.MonkeyPatch) -> None:

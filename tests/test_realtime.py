@@ -126,6 +126,28 @@ def test_speed_10_full_paper_with_drift(tmp_path: Path, per_process: int) -> Non
 
 @pytest.mark.integration
 @pytest.mark.timeout(180)
+def test_spread_phases_are_declared_and_kept(tmp_path: Path) -> None:
+    """``swarm run --phases spread``: agent i ticks at i / N of its period (also two to a
+    process), the run directory's scenario declares it, and the channel, expecting each
+    report then, counts none early. Were the phases not kept, agents 1 to 3 would tick
+    2.5 to 7.5 ms before the due times the test checks."""
+    from rangeswarm.cli.main import main
+
+    (tmp_path / "paper.toml").write_text(to_toml(paper(200)))
+    out = tmp_path / "run"
+    assert main(["run", str(tmp_path / "paper.toml"), "--clock", "realtime", "--speed", "10",
+                 "--phases", "spread", "--agents-per-process", "2", "--no-record", "--quiet",
+                 "--out", str(out)]) == 0
+    summary = check_run(out, 200, processes=2)
+    assert [a.phase for a in load(str(out / "scenario.toml")).agents] == [0, 0.25, 0.5, 0.75]
+    assert summary["realtime_model"]["violations"]["early_reports"] == 0
+    stamps = load_arrays(out / "trace.npz")["send_time"]
+    due = (np.arange(201)[:, None] + np.array([0, 0.25, 0.5, 0.75])) * summary["period_s"]
+    assert (stamps >= due - 1e-3).all()  # never before its own phased due time
+
+
+@pytest.mark.integration
+@pytest.mark.timeout(180)
 def test_ctrl_c_stops_everything(tmp_path: Path) -> None:
     scenario = tmp_path / "paper.toml"
     scenario.write_text(to_toml(load("paper")))  # 400 steps at speed 1: 40 s

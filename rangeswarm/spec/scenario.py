@@ -244,6 +244,12 @@ class Scenario:
     def with_policy(self, policy: str) -> Scenario:
         return replace(self, policy=policy)
 
+    def with_spread_phases(self) -> Scenario:
+        """Agent i at phase i / N (real-time clock): the team's ticks spread evenly over
+        a period instead of all at once."""
+        return replace(self, agents=tuple(replace(a, phase=i / self.n)
+                                          for i, a in enumerate(self.agents)))
+
     @property
     def decides_sends(self) -> bool:
         """Whether a send policy decides the transmissions (else the agents' tables)."""
