@@ -28,7 +28,8 @@ Every run is a fresh worker process. ``--base DIR``: also run every rung with th
 at DIR (``PYTHONPATH=DIR``), alternating which side goes first; the table then gives both
 sides and their ratios (knee; channel's and agents' CPU per report at the rates both
 ran). ``--spread``: also this checkout with the agents' phases spread (agent i ticks at
-i / N of a period, ``swarm run --phases spread``) as a side of its own, ``spread``. ``--floor``: for each N run one agent to a process, also the transport's floor
+i / N of a period, ``swarm run --phases spread``) as a side of its own, ``spread``.
+``--floor``: for each N run one agent to a process, also the transport's floor
 (bench/transport_floor.py: Zenoh alone, as many client processes, the real-time runs'
 puts per report, trivial callbacks) at ``--start`` reports/s, ``--repeats`` times: the
 least CPU a report costs with one session per agent, and the CPU capacity it leaves.
