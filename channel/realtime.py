@@ -423,9 +423,12 @@ class RealtimeRun(Launch):
             "elapsed_s": time.time() - self.started,
             "epoch": None if not np.isfinite(self.t0) else self.t0,
         } | self.faults.summary(world) | world.assume.summary()
-        summary["latency_warning"] = latency_warning(summary["latency_ms"], summary["period_s"])
+        aligned = not any(a.phase for a in self.scenario.agents)
+        summary["latency_warning"] = latency_warning(summary["latency_ms"], summary["period_s"],
+                                                     aligned)
         summary["representative"], summary["representative_reason"] = representative(
-            summary["realtime_model"], int((world.last_k + 1).sum()), summary["latency_warning"])
+            summary["realtime_model"], int((world.last_k + 1).sum()), summary["latency_warning"],
+            aligned)
         for why in dict.fromkeys([summary["latency_warning"], summary["representative_reason"]]):
             if why:
                 log.warning("channel: warning: %s", why)

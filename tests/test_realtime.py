@@ -68,8 +68,9 @@ def check_run(out: Path, steps: int, processes: int = 4) -> dict[str, Any]:
     assert (np.diff(data["send_time"], axis=0) > 0).all()  # own ticks in order
     # lost edges can happen without a barrier (stale acks); the count is the trace's
     assert summary["lost_edges"] == int(data["lost"].sum())
+    aligned = not any(a.phase for a in load(str(out / "scenario.toml")).agents)
     assert summary["latency_warning"] == latency_warning(summary["latency_ms"],
-                                                         summary["period_s"])
+                                                         summary["period_s"], aligned)
     return summary
 
 
@@ -278,7 +279,9 @@ def test_latency_warning_when_report_latency_is_a_large_share_of_the_period() ->
     assert latency_warning({"count": 0}, period_s=1e-6) is None  # nothing measured
     message = latency_warning(lat, period_s=0.001)  # 30 % of 1 ms
     assert message is not None and "p90 0.3 ms is 30% of the step period 1 ms" in message
-    assert "\n" not in message
+    assert "\n" not in message and "--phases" not in message
+    aligned = latency_warning(lat, period_s=0.001, aligned=True)  # the whole team at once
+    assert aligned is not None and "--phases spread" in aligned
 
 
 @pytest.mark.integration
@@ -296,6 +299,7 @@ def test_realtime_run_warns_when_latency_swamps_the_period(tmp_path: Path) -> No
     summary = json.loads((out / "summary.json").read_text())
     warning = summary["latency_warning"]
     assert warning is not None and "of the step period 0.1 ms" in warning
+    assert "--phases spread" in warning  # every agent of paper ticks at phase 0
     assert f"warning: {warning}" in done.stderr
 
 

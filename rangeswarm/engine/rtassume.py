@@ -171,12 +171,20 @@ class RtAssumptions:
 VIOLATION_SHARE = 0.01  # reports that broke an assumption, beyond which a run is no model's
 
 
-def representative(model: dict[str, Any], reports: int, latency: str | None
-                   ) -> tuple[bool, str | None]:
+def advice(aligned: bool) -> str:
+    """What makes a run that shows the machine show the model; ``aligned``: every agent of
+    the run ticks at phase 0, so the whole team's reports come at once."""
+    return ("use a lower --speed, --phases spread (the whole team ticks at one instant now) "
+            "or a quieter machine") if aligned else "use a lower --speed or a quieter machine"
+
+
+def representative(model: dict[str, Any], reports: int, latency: str | None,
+                   aligned: bool = False) -> tuple[bool, str | None]:
     """Whether a run's numbers show the real-time model rather than this machine, and why
     not: more than VIOLATION_SHARE of its ``reports`` broke an assumption (late, early,
     skipped or stale: ``model`` is summary.json's ``realtime_model``), or its report
-    latency swamps the period (``latency``: rtworld.latency_warning's text, or None)."""
+    latency swamps the period (``latency``: rtworld.latency_warning's text, or None);
+    ``aligned``: see ``advice``."""
     v = model["violations"]
     broken = sum(v[k] for k in ("late_reports", "early_reports", "skipped_reports",
                                 "stale_reports"))
@@ -186,7 +194,7 @@ def representative(model: dict[str, Any], reports: int, latency: str | None
         return False, (f"the real-time model's assumptions broke on {broken / reports:.1%} of "
                        f"the reports ({broken} of {reports}: {kinds}; more than "
                        f"{VIOLATION_SHARE:.0%}): its numbers show this machine, not the "
-                       "model; use a lower --speed or a quieter machine")
+                       f"model; {advice(aligned)}")
     return latency is None, latency
 
 

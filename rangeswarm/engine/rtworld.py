@@ -25,7 +25,7 @@ from typing import Any, NamedTuple
 import numpy as np
 
 from rangeswarm.engine.core import Judge, StepRow, Transmissions
-from rangeswarm.engine.rtassume import RtAssumptions, percentiles_ms
+from rangeswarm.engine.rtassume import RtAssumptions, advice, percentiles_ms
 from rangeswarm.model.faults import delivery_delays
 from rangeswarm.model.laws import BoolArray
 from rangeswarm.model.spatial import Deliveries
@@ -300,9 +300,11 @@ class RtWorld:
 LATENCY_SHARE = 0.25
 
 
-def latency_warning(latency_ms: dict[str, Any], period_s: float) -> str | None:
+def latency_warning(latency_ms: dict[str, Any], period_s: float,
+                    aligned: bool = False) -> str | None:
     """Why the run is not representative of the real-time model (None if it is): the
-    report latency's p90 is a large share of the step period."""
+    report latency's p90 is a large share of the step period (``aligned``:
+    rtassume.advice)."""
     if not latency_ms.get("count"):
         return None
     share = latency_ms["p90"] / (1e3 * period_s)
@@ -310,4 +312,4 @@ def latency_warning(latency_ms: dict[str, Any], period_s: float) -> str | None:
         return None
     return (f"report latency p90 {latency_ms['p90']:.3g} ms is {share:.0%} of the step period "
             f"{1e3 * period_s:.3g} ms (more than {LATENCY_SHARE:.0%}): the run shows this "
-            f"machine's delays more than the model; use a lower --speed or a quieter machine")
+            f"machine's delays more than the model; {advice(aligned)}")
