@@ -5,8 +5,9 @@
 process, each with its own timer and drift, its own keys and ready token (one shared
 session; a block of consecutive ids also takes the channel's bundles, one put per pass for
 all of them, on ``rt/deliver/<a>-<b>``). After the
-channel's ``RtStart`` (epoch t0, speed X), tick k of agent i is due at ``t0 + k * (T / X) *
-(1 + drift_i)`` on this process's clock, with no barrier. At tick k the agent publishes its
+channel's ``RtStart`` (epoch t0, speed X), tick k of agent i is due at ``t0 + (k + phase_i)
+* (T / X) * (1 + drift_i)`` on this process's clock (its scenario's ``phase``), with no
+barrier. At tick k the agent publishes its
 ``RtReport`` (r_i[k], u_i[k-1], and the range and next_k if its schedule transmits at
 its own step k), waits half a period for what is on the air (the ack of its
 transmission, the others' messages), then computes u_i[k] from the messages it holds (a

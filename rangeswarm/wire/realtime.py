@@ -202,7 +202,8 @@ def decode_incoming(payload: bytes, n: int, steps: int) -> RtMessage | RtAck:
 
 @dataclass(frozen=True)
 class RtStart:
-    """Tick k of every agent is due at wall-clock ``t0 + k * T / speed`` (its own clock)."""
+    """Tick k of agent i is due at wall-clock ``t0 + (k + P_i) (T / speed) (1 + D_i)`` on
+    its own clock (``rangeswarm.model.timing.due_time``: its phase and drift)."""
 
     t0: float
     speed: float
