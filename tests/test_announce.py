@@ -137,22 +137,24 @@ def test_allowed_uses_gamma_where_nothing_arrived() -> None:
 
 @settings(max_examples=300, deadline=None)
 @given(st.integers(0, 2**32 - 1), st.floats(-0.2, 0.2), st.floats(-0.2, 0.2),
-       st.floats(0.0, 3.0), st.integers(1, 6), st.floats(0.0, 1.0))
+       st.floats(0.0, 3.0), st.integers(1, 6), st.floats(0.0, 1.0),
+       st.floats(0.0, 1.0, exclude_max=True), st.floats(0.0, 1.0, exclude_max=True))
 def test_f8_seen_with_the_acks_step(seed: int, d_i: float, d_j: float, l_periods: float,
-                                    delta: int, skew: float) -> None:
+                                    delta: int, skew: float, p_i: float, p_j: float) -> None:
     """F8'': the ack names m1, the step of j its distance was measured at; with it as the
-    step seen, window_steps_seen still bounds m2 - m1 (reports within [due, due + L])."""
+    step seen, window_steps_seen still bounds m2 - m1 (reports within [due, due + L],
+    due at (m + P) T (1 + D), i's step taken as k + P_i)."""
     rng = np.random.default_rng(seed)
     L = l_periods * T
     m = np.arange(200)
-    arrival_j = m * T * (1 + d_j) + rng.uniform(0.0, 1.0, m.size) * L
+    arrival_j = (m + p_j) * T * (1 + d_j) + rng.uniform(0.0, 1.0, m.size) * L
     k = int(rng.integers(0, 100))
-    a1 = k * T * (1 + d_i) + skew * L
-    a2 = (k + delta) * T * (1 + d_i) + float(rng.uniform(0.0, 1.0)) * L
+    a1 = (k + p_i) * T * (1 + d_i) + skew * L
+    a2 = (k + delta + p_i) * T * (1 + d_i) + float(rng.uniform(0.0, 1.0)) * L
     m1 = int(m[arrival_j <= a1].max(initial=0))
     m2 = int(m[arrival_j <= a2].max(initial=0))
-    assert m2 - m1 <= int(window_steps_seen(k, delta, d_i, d_j, L, T, m1))
-    assert int(window_steps_seen(k, delta, d_i, d_j, L, T, m1)) <= \
+    assert m2 - m1 <= int(window_steps_seen(k + p_i, delta, d_i, d_j, L, T, m1))
+    assert int(window_steps_seen(k + p_i, delta, d_i, d_j, L, T, m1)) <= \
         int(window_steps(delta, d_i, d_j, L, T))
 
 
@@ -295,12 +297,13 @@ def test_hostile_bounds_are_refused(value: object, kind: str) -> None:
 @settings(max_examples=20, deadline=None)
 @given(st.integers(0, 2**16), st.integers(2, 6), st.sampled_from(
     ["sync", "random:1-3", "periodic:1-4", "bursty:2-5"]), st.floats(0.05, 3.0),
-    st.sampled_from([0.0, 0.02, 0.05]), st.floats(0.0, 2.0))
+    st.sampled_from([0.0, 0.02, 0.05]), st.floats(0.0, 2.0), st.booleans())
 def test_replay_within_the_model_loses_nothing(seed: int, n: int, kind: str, lat: float,
-                                               drift: float, back: float) -> None:
-    """Generated timelines inside the model: nothing counted (no broken announcement
-    either), no edge lost."""
-    s = team(seed, n, kind, "safe_ann", 60, lat, drift)
+                                               drift: float, back: float,
+                                               phased: bool) -> None:
+    """Generated timelines inside the model, the agents at phases of their own or not:
+    nothing counted (no broken announcement either), no edge lost."""
+    s = team(seed, n, kind, "safe_ann", 60, lat, drift, phased)
     world = replay(s, seed, back)
     model = world.assume.summary()["realtime_model"]
     assert model["assumptions_held"], model["violations"]
