@@ -93,7 +93,8 @@ class RtAgent(AgentState):
         self.final: bytes | None = None  # the step-K report, as published
         # the real-time model (docs/policies.md, section 8) for the policy
         drifts = np.array([a.drift for a in scenario.agents], dtype=np.float64)
-        self.phase = scenario.agents[agent].phase  # its ticks' offset, in own periods
+        phases = np.array([a.phase for a in scenario.agents], dtype=np.float64)
+        self.phase = float(phases[agent])  # its ticks' offset, in own periods
         self._age = np.zeros(1, dtype=np.int64)
         self._ack_position = np.zeros((1, 2))
         self._step = np.zeros(1, dtype=np.int64)
@@ -102,7 +103,7 @@ class RtAgent(AgentState):
                            "latency": np.array([scenario.latency_bound]),
                            "drift": drifts[agent:agent + 1], "team_drift": drifts[None, :],
                            "step": self._step, "seen_step": self._seen,
-                           "phase": np.array([self.phase])}
+                           "phase": phases[agent:agent + 1], "team_phase": phases[None, :]}
         # the latest ack received: its own step, the position then, the ack
         self.last_ack: tuple[int, np.ndarray, RtAck] | None = None
         self.pending: Pending | None = None  # a plan made without its ack (agents.rtplan)

@@ -115,10 +115,11 @@ def rt_row(d_k: float, rt: dict[str, np.ndarray]) -> scalar.RtRow:
     ax, ay = rt["ack_position"][0].tolist()
     bound = rt.get("team_bound")
     announced = rt.get("announced")
-    phase = rt.get("phase")
+    phase, team_phase = rt.get("phase"), rt.get("team_phase")
     return scalar.RtRow(
         d_k, float(rt["latency"][0]), float(rt["drift"][0]), rt["team_drift"][0].tolist(),
         int(rt["step"][0]), rt["seen_step"][0].tolist(), int(rt["ack_age"][0]), (ax, ay),
         None if announced is None else float(announced[0]),
         None if bound is None else bound[0].tolist(),
-        None if phase is None else float(phase[0]))
+        None if phase is None else float(phase[0]),
+        None if team_phase is None else team_phase[0].tolist())

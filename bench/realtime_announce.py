@@ -1,7 +1,7 @@
 """Energy and convergence of the real-time range laws on the virtual clock, against lockstep.
 
 ``python bench/realtime_announce.py [--steps 400] [--teams 5] [--transit 0.4] [--back 0.1]
-[--latency 1.0] [--policies safe_rt,safe_ann]``
+[--latency 1.0] [--policies safe_rt,safe_ann] [--spread]``
 
 Runs the production channel service and agents' tick loops on the deterministic virtual
 clock (tests/virtual_clock.py: model time, no wall clock, so the machine's load does not
@@ -13,6 +13,8 @@ measured p90 3.9 ms of a 10 ms period, docs/results.md), the model's bound L is
 ``--latency`` T. Prints per case and policy: energy / lockstep ``safe``, the share of the
 energy spent in the second half of the steps, the consensus step (spread <= the
 scenario's tolerance) against lockstep ``safe``'s, lost edges and counted violations.
+``--spread``: every case also with its agents' phases spread (agent i at i / N of a
+period, ``swarm run --phases spread``), as a row of its own beside the aligned one.
 """
 
 from __future__ import annotations
@@ -74,6 +76,8 @@ def main() -> None:
     p.add_argument("--back", type=float, default=0.1, help="delivery delay, at most, in T")
     p.add_argument("--latency", type=float, default=1.0, help="the model's L, in T")
     p.add_argument("--policies", default="safe_rt,safe_ann")
+    p.add_argument("--spread", action="store_true",
+                   help="also every case with its agents' phases spread (i / N)")
     args = p.parse_args()
     print(f"virtual clock: reports within {args.transit:g} T, deliveries within "
           f"{args.back:g} T, L = {args.latency:g} T, {args.steps} steps")
@@ -84,8 +88,12 @@ def main() -> None:
         ref: Trace = simulate(s.with_policy("safe"))
         e_ref = float(ref.energy.sum())
         c_ref = consensus(ref.positions, s.tolerance)
-        for policy in args.policies.split(","):
-            world = run(s.with_policy(policy), args.transit, args.back)
+        variants = [(policy, s) for policy in args.policies.split(",")]
+        if args.spread:
+            variants += [(f"{policy}/spr", s.with_spread_phases())
+                         for policy in args.policies.split(",")]
+        for policy, s in variants:
+            world = run(s.with_policy(policy.removesuffix("/spr")), args.transit, args.back)
             model = world.assume.summary()["realtime_model"]
             ratio = float(world.energy.sum()) / e_ref
             ratios.setdefault(policy, []).append(ratio)

@@ -153,8 +153,8 @@ def test_f8_seen_with_the_acks_step(seed: int, d_i: float, d_j: float, l_periods
     a2 = (k + delta + p_i) * T * (1 + d_i) + float(rng.uniform(0.0, 1.0)) * L
     m1 = int(m[arrival_j <= a1].max(initial=0))
     m2 = int(m[arrival_j <= a2].max(initial=0))
-    assert m2 - m1 <= int(window_steps_seen(k + p_i, delta, d_i, d_j, L, T, m1))
-    assert int(window_steps_seen(k + p_i, delta, d_i, d_j, L, T, m1)) <= \
+    assert m2 - m1 <= int(window_steps_seen(k + p_i, delta, d_i, d_j, L, T, m1, p_j))
+    assert int(window_steps_seen(k + p_i, delta, d_i, d_j, L, T, m1, p_j)) <= \
         int(window_steps(delta, d_i, d_j, L, T))
 
 

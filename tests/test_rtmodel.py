@@ -38,7 +38,8 @@ def test_window_bounds_the_receivers_advance(seed: int, d_i: float, d_j: float,
     """Reports of j arrive within [due, due + L] in any order; i's two reports (own steps k
     and k + delta) too; the channel's latest step of j (the largest arrived) advances by at
     most window_steps between them, whatever the phases P_i, P_j (due at (m + P) T (1 + D));
-    F8' holds with i's step taken as k + P_i."""
+    F8' holds with i's step taken as k + P_i and j's phase subtracted, and without P_j
+    (a looser bound)."""
     rng = np.random.default_rng(seed)
     T, L = 0.1, l_periods * 0.1
     m = np.arange(200)
@@ -55,7 +56,9 @@ def test_window_bounds_the_receivers_advance(seed: int, d_i: float, d_j: float,
     sent = due_k + float(rng.uniform(0.0, 1.0)) * (a1 - due_k)
     delivered = arrival_j + rng.exponential(0.5 * T, m.size)
     seen = int(m[delivered < sent].max(initial=-1))
-    assert m2 - m1 <= int(window_steps_seen(k + p_i, delta, d_i, d_j, L, T, seen))
+    assert m2 - m1 <= int(window_steps_seen(k + p_i, delta, d_i, d_j, L, T, seen, p_j))
+    assert int(window_steps_seen(k + p_i, delta, d_i, d_j, L, T, seen, p_j)) <= \
+        int(window_steps_seen(k + p_i, delta, d_i, d_j, L, T, seen))
 
 
 def test_window_values() -> None:

@@ -69,6 +69,7 @@ def rt_rows(draw: st.DrawFn) -> tuple[RowPlan, PlanInput]:
     drift = rng.uniform(-0.05, 0.05, n + 1)
     step = draw(st.integers(0, 50))
     phase = draw(st.sampled_from([None, 0.0, 0.25, float(rng.uniform(0.0, 1.0))]))
+    team_phase = None if phase is None else rng.uniform(0.0, 1.0, n) * draw(st.booleans())
     seen = np.where(rng.random(n) < 0.3, -1, rng.integers(0, step + 1, n))
     age = draw(st.sampled_from([-1, 0, 0, 1, 4]))
     ack_position = np.array(sparse.position) + rng.normal(size=2) * gamma * T
@@ -78,14 +79,15 @@ def rt_rows(draw: st.DrawFn) -> tuple[RowPlan, PlanInput]:
     bound = None if announced is None else gamma * rng.uniform(0.0, 1.0, n)
     rt = RtRow(d_k, latency, float(drift[n]), drift[:n].tolist(), step, seen.tolist(), age,
                (float(ack_position[0]), float(ack_position[1])), own_bound,
-               None if bound is None else bound.tolist(), phase)
+               None if bound is None else bound.tolist(), phase,
+               None if team_phase is None else team_phase.tolist())
     extra = {"latency": np.array([latency]), "drift": drift[n:], "team_drift": drift[None, :n],
              "step": np.array([step]), "seen_step": seen[None], "ack_age": np.array([age]),
              "ack_position": ack_position[None], "range": np.array([d_k])}
     if announced is not None:
         extra |= {"announced": np.array([own_bound]), "team_bound": bound[None]}
     if phase is not None:
-        extra["phase"] = np.array([phase])
+        extra |= {"phase": np.array([phase]), "team_phase": team_phase[None]}
     return dataclasses.replace(sparse, rt=rt), dataclasses.replace(dense, **extra)
 
 
@@ -100,10 +102,12 @@ def test_realtime_row_forms_are_the_array_forms_bitwise(name: str,
 @settings(max_examples=300, deadline=None)
 @given(delta=st.integers(1, 80), step=st.integers(0, 200), seen=st.integers(-1, 200),
        phase=st.one_of(st.just(0), st.floats(0.0, 1.0, exclude_max=True)),
+       phase_j=st.one_of(st.just(0.0), st.floats(0.0, 1.0, exclude_max=True)),
        drifts=st.tuples(*[st.floats(-0.2, 0.2)] * 2), latency=st.floats(0.0, 5.0),
        T=st.floats(1e-3, 1.0), w=st.integers(0, 40), after=st.integers(0, 1),
        bound=st.floats(0.0, 10.0), gamma=st.floats(1e-3, 10.0))
 def test_scalar_windows_and_moves_are_numpys(delta: int, step: int, seen: int, phase: float,
+                                             phase_j: float,
                                              drifts: tuple[float, float], latency: float,
                                              T: float, w: int, after: int, bound: float,
                                              gamma: float) -> None:
@@ -112,10 +116,10 @@ def test_scalar_windows_and_moves_are_numpys(delta: int, step: int, seen: int, p
         timing.window_steps(np.array(delta), np.array(di), np.array(dj), np.array(latency),
                             np.array(T)))
     at = step + phase  # k + P_i, as the real-time agents pass it
-    assert rtscalar.window_steps_seen(at, delta, di, dj, latency, T, seen) == int(
+    assert rtscalar.window_steps_seen(at, delta, di, dj, latency, T, seen, phase_j) == int(
         timing.window_steps_seen(np.array(at), np.array(delta), np.array(di),
                                  np.array(dj), np.array(latency), np.array(T),
-                                 np.array(seen)))
+                                 np.array(seen), np.array(phase_j)))
 
     assert bits(rtscalar.moves(w, bound, gamma, T, after)) == bits(float(
         announce.moves(np.array(w), np.array(bound), np.array(gamma), np.array(T), after)))

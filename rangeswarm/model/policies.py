@@ -68,6 +68,7 @@ class PlanInput:
     team_drift: (M, N) float, every agent's declared drift D_j (None: 0).
     step: (M,) int, the agent's own step k (None: the window is bounded without it).
     phase: (M,) float, the agent's own declared phase P_i in [0, 1) (None: 0).
+    team_phase: (M, N) float, every agent's declared phase P_j (None: 0).
     seen_step: (M, N) int, per agent j the highest own step of j among the messages received
         before this transmission was sent (-1: none; None: not used).
     announced: (M,) float, the speed bound the agent announced at its own step k (section
@@ -97,6 +98,7 @@ class PlanInput:
     team_drift: FloatArray | None = None
     step: IntArray | None = None
     phase: FloatArray | None = None
+    team_phase: FloatArray | None = None
     seen_step: IntArray | None = None
     announced: FloatArray | None = None
     team_bound: FloatArray | None = None
@@ -271,7 +273,8 @@ def _realtime(plan: PlanInput, announced: bool) -> FloatArray:
     else:  # F8': fewer steps of j where a message of j was in before this transmission
         at = plan.step if plan.phase is None else plan.step + plan.phase  # k + P_i
         w = window_steps_seen(at[:, None], delta[:, None], own[:, None], team,
-                              latency[:, None], T[:, None], plan.seen_step)
+                              latency[:, None], T[:, None], plan.seen_step,
+                              0.0 if plan.team_phase is None else plan.team_phase)
     if announced:  # F11, F12: the announced bounds (gamma where unknown)
         bounds = np.broadcast_to(gamma[:, None], (m, n)) if plan.team_bound is None \
             else plan.team_bound

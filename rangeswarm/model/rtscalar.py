@@ -29,14 +29,14 @@ def window_steps(delta: int, drift_i: float, drift_j: float, latency: float, T: 
 
 
 def window_steps_seen(step: float, delta: int, drift_i: float, drift_j: float, latency: float,
-                      T: float, seen: int) -> int:
+                      T: float, seen: int, phase_j: float = 0.0) -> int:
     """``timing.window_steps_seen`` of one pair."""
     w = window_steps(delta, drift_i, drift_j, latency, T)
     if seen < 0:
         return w
     d_j = 1.0 + drift_j
     last = (step + delta) * ((1.0 + drift_i) / d_j) + latency / (T * d_j)
-    return min(max(math.floor(last * (1.0 + ROUND_UP)) - seen, 0), w)
+    return min(max(math.floor(last * (1.0 + ROUND_UP) - phase_j) - seen, 0), w)
 
 
 def moves(w: int, bound: float, gamma: float, T: float, after: int = 0) -> float:
@@ -61,7 +61,9 @@ def _realtime(plan: RowPlan, rt: RtRow, announced: bool) -> float:
     L, own, team, age = rt.latency, rt.drift, rt.team_drift, rt.ack_age
     step = gamma * T
     at = rt.step if rt.phase is None else rt.step + rt.phase  # k + P_i
-    w = [window_steps_seen(at, delta, own, team[j], L, T, rt.seen_step[j]) for j in range(n)]
+    phases = rt.team_phase if rt.team_phase is not None else [0.0] * n
+    w = [window_steps_seen(at, delta, own, team[j], L, T, rt.seen_step[j], phases[j])
+         for j in range(n)]
     bounds = rt.team_bound if rt.team_bound is not None else [gamma] * n
     if announced:
         rest = moves(delta - 1, gamma if rt.announced is None else rt.announced, gamma, T,

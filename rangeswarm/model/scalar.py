@@ -116,6 +116,7 @@ class RtRow:
     announced: float | None = None  # safe_ann: the own bound of step k
     team_bound: Sequence[float] | None = None  # safe_ann: each j's bound (gamma: unknown)
     phase: float | None = None  # the own declared phase P_i (None: 0)
+    team_phase: Sequence[float] | None = None  # each j's declared phase P_j (None: 0)
 
 
 ScalarPolicy = Callable[[RowPlan], float]

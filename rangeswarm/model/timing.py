@@ -51,18 +51,20 @@ def due_time(t0: float, k: int, T: float, speed: float, drift: float,
 
 def window_steps_seen(step: IntArray | FloatArray, delta: IntArray, drift_i: FloatArray,
                       drift_j: FloatArray, latency: FloatArray, T: FloatArray,
-                      seen: IntArray) -> IntArray:
+                      seen: IntArray, phase_j: FloatArray | float = 0.0) -> IntArray:
     """``window_steps``, or fewer where i knows a step of j the channel had handled: ``seen``
     (>= 0) is the highest own step of j among the messages i received before it sent its
     step-``step`` report (the channel handled j's report ``seen`` before delivering it, and
     i's report after that: a causal bound, no timing). Then ``m2 - m1 <= floor(((step +
-    delta) T (1 + D_i) + L) / (T (1 + D_j))) - seen`` (docs/policies.md, F8'). With
-    phases, ``step`` is ``k + P_i`` (a float): the bound holds for any ``P_j >= 0``."""
+    delta) T (1 + D_i) + L) / (T (1 + D_j)) - P_j) - seen`` (docs/policies.md, F8'), with
+    ``step`` the own step plus the own phase, ``k + P_i``, and ``phase_j`` P_j (both 0
+    without phases)."""
     w = window_steps(delta, drift_i, drift_j, latency, T)
     d_j = 1.0 + np.asarray(drift_j, dtype=np.float64)
     last = (np.asarray(step) + np.asarray(delta)) * ((1.0 + np.asarray(drift_i)) / d_j) \
         + np.asarray(latency) / (np.asarray(T) * d_j)
-    bound = np.floor(last * (1.0 + ROUND_UP)).astype(np.int64) - np.asarray(seen)
+    bound = np.floor(last * (1.0 + ROUND_UP) - np.asarray(phase_j)).astype(np.int64) \
+        - np.asarray(seen)
     # under the model seen <= m1 <= m2 <= floor(last), so bound >= 0; a clock ahead of its
     # declared drift (an early report, counted) can make it negative: not below 0 steps
     out: IntArray = np.where(np.asarray(seen) >= 0, np.clip(bound, 0, w), w)
