@@ -81,28 +81,29 @@ def main() -> None:
     args = p.parse_args()
     print(f"virtual clock: reports within {args.transit:g} T, deliveries within "
           f"{args.back:g} T, L = {args.latency:g} T, {args.steps} steps")
-    print(f"{'case':<7} {'policy':<9} {'E/safe':>7} {'2nd half':>9} {'consensus':>9} "
+    print(f"{'case':<7} {'policy':<12} {'E/safe':>7} {'2nd half':>9} {'consensus':>9} "
           f"{'safe':>5} {'lost':>5} {'violations':>10}")
     ratios: dict[str, list[float]] = {}
     for name, s in cases(args.steps, args.teams, args.latency).items():
         ref: Trace = simulate(s.with_policy("safe"))
         e_ref = float(ref.energy.sum())
         c_ref = consensus(ref.positions, s.tolerance)
-        variants = [(policy, s) for policy in args.policies.split(",")]
+        policies = args.policies.split(",")
+        variants = [(policy, policy, s) for policy in policies]  # (row label, policy, case)
         if args.spread:
-            variants += [(f"{policy}/spr", s.with_spread_phases())
-                         for policy in args.policies.split(",")]
-        for policy, s in variants:
-            world = run(s.with_policy(policy.removesuffix("/spr")), args.transit, args.back)
+            variants += [(f"{policy}/spr", policy, s.with_spread_phases())
+                         for policy in policies]
+        for label, policy, case in variants:
+            world = run(case.with_policy(policy), args.transit, args.back)
             model = world.assume.summary()["realtime_model"]
             ratio = float(world.energy.sum()) / e_ref
-            ratios.setdefault(policy, []).append(ratio)
-            print(f"{name:<7} {policy:<9} {ratio:>7.3f} {half(world.energy):>9.2e} "
+            ratios.setdefault(label, []).append(ratio)
+            print(f"{name:<7} {label:<12} {ratio:>7.3f} {half(world.energy):>9.2e} "
                   f"{consensus(world.positions, s.tolerance)!s:>9} {c_ref!s:>5} "
                   f"{int(world.lost.sum()):>5} {sum(model['violations'].values()):>10}",
                   flush=True)
-    for policy, r in ratios.items():
-        print(f"{policy}: energy / lockstep safe, median {np.median(r):.3f}, max {max(r):.3f}")
+    for label, r in ratios.items():
+        print(f"{label}: energy / lockstep safe, median {np.median(r):.3f}, max {max(r):.3f}")
 
 
 if __name__ == "__main__":

@@ -205,7 +205,6 @@ class Recorder:
         self.fixed_cost = e.epsilon * scenario.initial_ranges() ** e.alpha
         self.last_reached = np.zeros((n, n), dtype=np.bool_)
         self.was_up = np.ones(n, dtype=np.bool_)
-        self.all_up = True  # was_up.all()
         self.scheduled = {(c.agent, c.step) for c in scenario.faults.crashes}
         self.last: StepRecord | None = None
         self.pending: list[tuple[StepRecord, np.ndarray]] = []  # with cumulative energy
@@ -347,7 +346,7 @@ class Recorder:
     def _faults(self, r: StepRecord) -> None:
         """Fault events of step k: agents down or back (``up``), dropped deliveries."""
         up = r.up_or_ones()
-        if self.all_up and up.all() and (r.dropped is None or not r.dropped.any()):
+        if up.all() and self.was_up.all() and (r.dropped is None or not r.dropped.any()):
             return  # nothing to tell (the common step, at no cost)
         lines = []
         if self.up_events:  # the EventRecords say it (crash, died, restart, rejoin)
@@ -362,7 +361,6 @@ class Recorder:
         lines += [f"step {r.k}: loss fault dropped {dropped[i]} deliveries of "
                   f"{self.names[i]}'s transmission" for i in np.flatnonzero(dropped).tolist()]
         self.was_up = up
-        self.all_up = bool(up.all())
         if lines:
             self._time(r.k)
         for line in lines:
