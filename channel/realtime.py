@@ -424,11 +424,12 @@ class RealtimeRun(Launch):
             "epoch": None if not np.isfinite(self.t0) else self.t0,
         } | self.faults.summary(world) | world.assume.summary()
         aligned = not any(a.phase for a in self.scenario.agents)
+        unpacked = self.setup.spawn and self.setup.per_process == 1 and world.n > 1
         summary["latency_warning"] = latency_warning(summary["latency_ms"], summary["period_s"],
-                                                     aligned)
+                                                     aligned, unpacked)
         summary["representative"], summary["representative_reason"] = representative(
             summary["realtime_model"], int((world.last_k + 1).sum()), summary["latency_warning"],
-            aligned)
+            aligned, unpacked)
         for why in dict.fromkeys([summary["latency_warning"], summary["representative_reason"]]):
             if why:
                 log.warning("channel: warning: %s", why)

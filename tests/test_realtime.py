@@ -68,9 +68,10 @@ def check_run(out: Path, steps: int, processes: int = 4) -> dict[str, Any]:
     assert (np.diff(data["send_time"], axis=0) > 0).all()  # own ticks in order
     # lost edges can happen without a barrier (stale acks); the count is the trace's
     assert summary["lost_edges"] == int(data["lost"].sum())
-    aligned = not any(a.phase for a in load(str(out / "scenario.toml")).agents)
+    agents = load(str(out / "scenario.toml")).agents
+    aligned, unpacked = not any(a.phase for a in agents), processes == len(agents) > 1
     assert summary["latency_warning"] == latency_warning(summary["latency_ms"],
-                                                         summary["period_s"], aligned)
+                                                         summary["period_s"], aligned, unpacked)
     return summary
 
 
@@ -282,6 +283,14 @@ def test_latency_warning_when_report_latency_is_a_large_share_of_the_period() ->
     assert "\n" not in message and "--phases" not in message
     aligned = latency_warning(lat, period_s=0.001, aligned=True)  # the whole team at once
     assert aligned is not None and "--phases spread" in aligned
+    assert "--agents-per-process" not in aligned
+    unpacked = latency_warning(lat, period_s=0.001, unpacked=True)  # a process per agent
+    assert unpacked is not None and "--agents-per-process" in unpacked
+    assert "--phases" not in unpacked
+    both = latency_warning(lat, period_s=0.001, aligned=True, unpacked=True)
+    assert both is not None and both.endswith(
+        "use a lower --speed, --phases spread (the whole team ticks at one instant now), "
+        "--agents-per-process (one Zenoh session per agent now) or a quieter machine")
 
 
 @pytest.mark.integration

@@ -84,6 +84,9 @@ def test_a_run_is_representative_unless_over_one_percent_broke_or_latency_swamps
     ok, why = representative(model_with(late_reports=3, skipped_reports=2), 400, None)
     assert not ok and why is not None and "1.2% of the reports (5 of 400" in why
     assert "late 3, skipped 2" in why and "not the model" in why
+    assert "--agents-per-process" not in why
+    _, packed_why = representative(model_with(late_reports=5), 400, None, unpacked=True)
+    assert packed_why is not None and "--agents-per-process" in packed_why
     assert representative(model_with(), 400, "latency p90 swamps") == (False,
                                                                       "latency p90 swamps")
 

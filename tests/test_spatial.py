@@ -58,7 +58,6 @@ def check_equal(pos: np.ndarray, ranges: np.ndarray, sent: np.ndarray,
     np.testing.assert_array_equal(sparse.dense(), dense)
     # Bitwise: the same float64 distances, not merely close ones.
     assert sparse.distance.tobytes() == dist[sparse.sender, sparse.receiver].tobytes()
-    assert np.array_equal(sparse.dense_distance(), np.where(dense, dist, 0.0))
     key = sparse.sender * pos.shape[0] + sparse.receiver
     assert np.all(np.diff(key) > 0), "pairs must be sorted by sender then receiver"
     return sparse
@@ -133,20 +132,6 @@ def test_matches_every_step_of_a_simulated_run() -> None:
     for k in range(trace.sent.shape[0]):
         sparse = sparse_delivery(trace.positions[k], trace.ranges[k], trace.sent[k])
         np.testing.assert_array_equal(sparse.dense(), trace.delivered[k])
-
-
-def test_indptr_and_receiver_order_slice_acks_and_held_sets() -> None:
-    s = random_scenario(40, seed=1)
-    sparse = sparse_delivery(s.positions(), s.initial_ranges(), np.ones(40, dtype=np.bool_))
-    dense = sparse.dense()
-    ptr = sparse.indptr
-    for i in range(40):
-        assert sparse.receiver[ptr[i]:ptr[i + 1]].tolist() == np.flatnonzero(dense[i]).tolist()
-    by_receiver = sparse.receiver_order()
-    recv, send = sparse.receiver[by_receiver], sparse.sender[by_receiver]
-    for j in range(40):
-        assert send[recv == j].tolist() == np.flatnonzero(dense[:, j]).tolist()
-    assert np.all(np.diff(recv) >= 0)
 
 
 def test_bad_input_is_rejected() -> None:

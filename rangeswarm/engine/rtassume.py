@@ -171,20 +171,25 @@ class RtAssumptions:
 VIOLATION_SHARE = 0.01  # reports that broke an assumption, beyond which a run is no model's
 
 
-def advice(aligned: bool) -> str:
+def advice(aligned: bool, unpacked: bool = False) -> str:
     """What makes a run that shows the machine show the model; ``aligned``: every agent of
-    the run ticks at phase 0, so the whole team's reports come at once."""
-    return ("use a lower --speed, --phases spread (the whole team ticks at one instant now) "
-            "or a quieter machine") if aligned else "use a lower --speed or a quieter machine"
+    the run ticks at phase 0, so the whole team's reports come at once; ``unpacked``: every
+    agent has a process (and a Zenoh session) of its own."""
+    ways = ["a lower --speed"]
+    if aligned:
+        ways.append("--phases spread (the whole team ticks at one instant now)")
+    if unpacked:
+        ways.append("--agents-per-process (one Zenoh session per agent now)")
+    return f"use {', '.join(ways)} or a quieter machine"
 
 
 def representative(model: dict[str, Any], reports: int, latency: str | None,
-                   aligned: bool = False) -> tuple[bool, str | None]:
+                   aligned: bool = False, unpacked: bool = False) -> tuple[bool, str | None]:
     """Whether a run's numbers show the real-time model rather than this machine, and why
     not: more than VIOLATION_SHARE of its ``reports`` broke an assumption (late, early,
     skipped or stale: ``model`` is summary.json's ``realtime_model``), or its report
     latency swamps the period (``latency``: rtworld.latency_warning's text, or None);
-    ``aligned``: see ``advice``."""
+    ``aligned``, ``unpacked``: see ``advice``."""
     v = model["violations"]
     broken = sum(v[k] for k in ("late_reports", "early_reports", "skipped_reports",
                                 "stale_reports"))
@@ -194,7 +199,7 @@ def representative(model: dict[str, Any], reports: int, latency: str | None,
         return False, (f"the real-time model's assumptions broke on {broken / reports:.1%} of "
                        f"the reports ({broken} of {reports}: {kinds}; more than "
                        f"{VIOLATION_SHARE:.0%}): its numbers show this machine, not the "
-                       f"model; {advice(aligned)}")
+                       f"model; {advice(aligned, unpacked)}")
     return latency is None, latency
 
 

@@ -301,10 +301,10 @@ LATENCY_SHARE = 0.25
 
 
 def latency_warning(latency_ms: dict[str, Any], period_s: float,
-                    aligned: bool = False) -> str | None:
+                    aligned: bool = False, unpacked: bool = False) -> str | None:
     """Why the run is not representative of the real-time model (None if it is): the
-    report latency's p90 is a large share of the step period (``aligned``:
-    rtassume.advice)."""
+    report latency's p90 is a large share of the step period (``aligned``,
+    ``unpacked``: rtassume.advice)."""
     if not latency_ms.get("count"):
         return None
     share = latency_ms["p90"] / (1e3 * period_s)
@@ -312,4 +312,4 @@ def latency_warning(latency_ms: dict[str, Any], period_s: float,
         return None
     return (f"report latency p90 {latency_ms['p90']:.3g} ms is {share:.0%} of the step period "
             f"{1e3 * period_s:.3g} ms (more than {LATENCY_SHARE:.0%}): the run shows this "
-            f"machine's delays more than the model; {advice(aligned)}")
+            f"machine's delays more than the model; {advice(aligned, unpacked)}")

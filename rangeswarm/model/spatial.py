@@ -51,26 +51,10 @@ class Deliveries:
     distance: FloatArray
     n: int
 
-    @property
-    def indptr(self) -> IntArray:
-        """(N+1,) offsets: sender i's receivers are ``receiver[indptr[i]:indptr[i+1]]``."""
-        return np.searchsorted(self.sender, np.arange(self.n + 1)).astype(np.int64)
-
-    def receiver_order(self) -> IntArray:
-        """Permutation listing the pairs by receiver, then increasing sender: the order of
-        each agent's held messages (e.g. ``sender[p]`` for ``receiver[p] == j``)."""
-        return np.argsort(self.receiver, kind="stable").astype(np.int64)
-
     def dense(self) -> BoolArray:
         """The (N, N) matrix of ``laws.delivery``: out[i, j] when j heard i."""
         out = np.zeros((self.n, self.n), dtype=np.bool_)
         out[self.sender, self.receiver] = True
-        return out
-
-    def dense_distance(self) -> FloatArray:
-        """(N, N) distances of delivered pairs, 0 elsewhere (the simulator's acked distances)."""
-        out = np.zeros((self.n, self.n))
-        out[self.sender, self.receiver] = self.distance
         return out
 
 
