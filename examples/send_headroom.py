@@ -31,14 +31,17 @@ from collections.abc import Callable
 import numpy as np
 
 import rangeswarm as rs
+from rangeswarm.model.laws import norm2, pairwise_distances
+from rangeswarm.model.sendpolicies import SCALE
 from rangeswarm.study.stress import StressConfig, trial_scenarios
 
 Rule = Callable[[float], int]  # x = b / (gamma T) -> gap
 MAX_GAP = 10
 
 
-def rule(scale: float) -> Rule:
-    """`selftriggered`'s gap with SCALE = ``scale`` (alpha = 2)."""
+def rule(scale: float = SCALE) -> Rule:
+    """`selftriggered`'s gap with SCALE = ``scale`` (alpha = 2; the built-in's at the
+    default, tests/test_send_headroom.py)."""
     return lambda x: int(min(max(math.floor(scale * (x - 1.0) / 2.0), 1), MAX_GAP))
 
 
@@ -87,12 +90,11 @@ def model_table() -> None:
 def farthest(trace: rs.Trace) -> tuple[np.ndarray, np.ndarray]:
     """(K, N) b_i[t] as an ack tells it, and the gap-speed g[t] (K,), per the docstring."""
     s = trace.scenario
-    p = np.asarray(trace.positions)[:-1]  # (K, N, 2)
-    dist = np.linalg.norm(p[:, :, None] - p[:, None], axis=-1)  # [t, i, j]
+    dist = pairwise_distances(trace.positions[:-1])  # [t, i, j]
     ever = np.maximum.accumulate(np.asarray(trace.delivered), axis=0)  # [t, i, j]
-    own = s.T * np.linalg.norm(np.asarray(trace.controls), axis=-1)
+    own = s.T * norm2(trace.controls)
     b = np.where(ever.any(-1), np.max(np.where(ever, dist, 0.0), axis=-1) + own, np.nan)
-    g = np.minimum(s.gamma, (len(s.agents) - 1) * dist.max(axis=(1, 2)))
+    g = np.minimum(s.gamma, (len(s.agents) - 1) * trace.spread()[:-1])
     return b, g
 
 
@@ -137,7 +139,7 @@ def trials_table(trials: int) -> None:
         real = np.array([t.energy.sum() for t in traces])
         base = real if base is None else base
         cells = {"as run": real}
-        for name, gaps in (("every step", lambda x: 1), ("SCALE 0.5", rule(0.5)),
+        for name, gaps in (("every step", lambda x: 1), (f"SCALE {SCALE}", rule()),
                            ("hindsight", None)):
             cells[name] = np.array([replay(t, gaps) for t in traces])
         print(f"  on {send}'s trajectories: " + ", ".join(

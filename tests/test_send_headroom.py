@@ -31,6 +31,16 @@ def every_step(x: float) -> int:
     return 1
 
 
+def test_the_rule_is_the_built_in_selftriggered(headroom: ModuleType) -> None:
+    row = rs.SEND_POLICIES["selftriggered"].row
+    assert row is not None
+    T, gamma = 0.0625, 1.0
+    for x in np.linspace(0.0, 60.0, 481):
+        ask = rs.RowSend(2, 5, (0.0, 0.0), (0.0, 0.0), 1.0, {}, [1], [x * gamma * T], 4, T,
+                         gamma, 2.0, headroom.MAX_GAP)
+        assert headroom.rule()(x) == row(ask), x
+
+
 @pytest.mark.parametrize("v", [1.0, 1.5, 2.0])
 @pytest.mark.parametrize("b0", [8.0, 16.0, 30.0])
 def test_model_cheapest_sequence_is_cheapest(headroom: ModuleType, b0: float, v: float
