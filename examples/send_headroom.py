@@ -32,11 +32,10 @@ import numpy as np
 
 import rangeswarm as rs
 from rangeswarm.model.laws import norm2, pairwise_distances
-from rangeswarm.model.sendpolicies import SCALE
+from rangeswarm.model.sendpolicies import MAX_GAP, SCALE
 from rangeswarm.study.stress import StressConfig, trial_scenarios
 
-Rule = Callable[[float], int]  # x = b / (gamma T) -> gap
-MAX_GAP = 10
+Rule = Callable[[float], int]  # x = b / (gamma T) -> gap, at most the default max_gap
 
 
 def rule(scale: float = SCALE) -> Rule:
