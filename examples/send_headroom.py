@@ -31,8 +31,9 @@ from collections.abc import Callable
 import numpy as np
 
 import rangeswarm as rs
-from rangeswarm.model.laws import norm2, pairwise_distances
+from rangeswarm.model.laws import FloatArray, IntArray, norm2, pairwise_distances
 from rangeswarm.model.sendpolicies import MAX_GAP, SCALE
+from rangeswarm.study.joint import cheapest_instants
 from rangeswarm.study.stress import StressConfig, trial_scenarios
 
 Rule = Callable[[float], int]  # x = b / (gamma T) -> gap, at most the default max_gap
@@ -106,24 +107,24 @@ def replay(trace: rs.Trace, gaps: Rule | None) -> float:
     gt = s.gamma * s.T
     total = float(np.sum(s.energy.epsilon * s.initial_ranges() ** s.energy.alpha))
 
-    def cost(t: int, gap: int, i: int) -> float:
-        return 0.0 if np.isnan(b[t, i]) else \
-            s.energy.epsilon * (b[t, i] + (2 * gap - 1) * g[t] * s.T) ** s.energy.alpha
+    def cost(t: IntArray | int, gap: int, i: IntArray | int) -> FloatArray:
+        """The transmission planned at t with ``gap`` (0 for an agent that reached nobody)."""
+        return np.where(np.isnan(b[t, i]), 0.0, s.energy.epsilon * (
+            b[t, i] + (2 * gap - 1) * g[t] * s.T) ** s.energy.alpha)
 
+    if gaps is None:  # the shortest path of the joint bound, with these costs
+        w = np.full((steps, MAX_GAP, n), np.inf)
+        for gap in range(1, min(MAX_GAP, steps - 1) + 1):
+            w[gap:, gap - 1] = cost(np.arange(steps - gap)[:, None], gap, np.arange(n))
+        return total + float(np.sum(cheapest_instants(np.zeros(n, dtype=np.int64),
+                                                      np.zeros(n), w, MAX_GAP)))
     for i in range(n):
-        if gaps is None:
-            after = np.zeros(steps + MAX_GAP)  # after[t]: cheapest from an instant at t on
-            for t in range(steps - 1, -1, -1):
-                after[t] = min(0.0 if t + gap >= steps else cost(t, gap, i) + after[t + gap]
-                               for gap in range(1, MAX_GAP + 1))
-            total += after[0]
-            continue
         t, known = 0, math.nan  # the gap is chosen before the instant's ack: from the last
         while True:
             gap = 1 if math.isnan(known) else gaps(known / gt)
             if t + gap >= steps:
                 break
-            total += cost(t, gap, i)
+            total += float(cost(t, gap, i))
             t, known = t + gap, b[t, i]
     return total
 

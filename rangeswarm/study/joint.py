@@ -70,7 +70,7 @@ def joint_energies(trace: Trace, max_gap: int | None = None) -> FloatArray:
     (``max_gap``: the scenario's ``[policy] max_gap`` if None); 0 for an agent that never
     transmits. O(K max_gap N) after the costs."""
     gap = trace.scenario.max_gap if max_gap is None else max_gap
-    return _cheapest(*_columns(trace, gap), gap)
+    return cheapest_instants(*_columns(trace, gap), gap)
 
 
 def joint_energy(trace: Trace, max_gap: int | None = None) -> float:
@@ -91,7 +91,7 @@ def joint_energy_many(traces: Sequence[Trace], budget: int = 1 << 22) -> list[fl
                 traces[j].scenario.max_gap == gap and (j - i + 1) * k * gap * n <= budget:
             j += 1
         first, start, w = zip(*(_columns(t, gap) for t in traces[i:j]), strict=True)
-        cheapest = _cheapest(np.concatenate(first), np.concatenate(start),
+        cheapest = cheapest_instants(np.concatenate(first), np.concatenate(start),
                              np.concatenate(w, axis=-1), gap)
         out.extend(float(np.sum(c)) for c in np.split(cheapest, j - i))
         i = j
@@ -105,9 +105,11 @@ def _columns(trace: Trace, gap: int) -> tuple[IntArray, FloatArray, FloatArray]:
     return first_sends(trace), start, step_costs(trace, gap)
 
 
-def _cheapest(first: IntArray, start: FloatArray, w: FloatArray, gap: int) -> FloatArray:
+def cheapest_instants(first: IntArray, start: FloatArray, w: FloatArray, gap: int
+                      ) -> FloatArray:
     """(M,): per column the cheapest instant sequence from ``first`` (cost ``start``) with
-    the costs ``w`` (K, gap, M), ending within gap of K; 0 where ``first`` is -1."""
+    the costs ``w`` (K, gap, M; [t, g - 1]: instant t after instant t - g), ending within
+    gap of K; 0 where ``first`` is -1. A shortest path, O(K gap M)."""
     steps, m = w.shape[0], first.size
     best = np.full((steps, m), np.inf)  # best[t, i]: cheapest sequence ending at instant t
     cols = np.flatnonzero(first >= 0)
